@@ -1,0 +1,53 @@
+# sfmdepth — `make help` lists the targets. `make test` is what CI runs.
+SHELL := /bin/bash
+VENV  ?= .venv
+PY    := $(VENV)/bin/python
+BOOT_PYTHON ?= python3
+# Rust and build inputs of the extension: touching any of them rebuilds it.
+RUST_SRC := $(shell find crates -name '*.rs' -o -name Cargo.toml 2>/dev/null) Cargo.toml pyproject.toml
+STAMP := $(VENV)/.sfmdepth-installed
+PYTEST_ARGS ?=
+
+.PHONY: help dev test test-rust test-python test-slow bench demo lint clean
+
+help: ## list the targets
+	@grep -E '^[a-z-]+:.*## ' $(MAKEFILE_LIST) | sed -E 's/:.*## /\t/' | column -t -s $$'\t'
+
+$(PY):
+	$(BOOT_PYTHON) -m venv $(VENV)
+	$(PY) -m pip install --quiet --upgrade pip
+
+# One install step: maturin builds the extension in release mode into python/warpcore and installs
+# the package (editable) with its pinned dependencies from pyproject.toml, torch included.
+$(STAMP): $(PY) $(RUST_SRC)
+	$(PY) -m pip install --quiet "$$(grep -oE 'maturin[>=<~]=[0-9.]+' pyproject.toml | head -n1)"
+	VIRTUAL_ENV=$(abspath $(VENV)) PATH=$(abspath $(VENV))/bin:$$PATH \
+		$(VENV)/bin/maturin develop --release --extras dev --quiet
+	touch $@
+
+dev: $(STAMP) ## create .venv, install dependencies, build the extension (editable)
+
+test-rust: ## cargo test of the pure crates
+	cargo test --quiet
+
+test-python: $(STAMP) ## pytest, without the tests marked slow
+	$(PY) -m pytest -m "not slow" $(PYTEST_ARGS)
+
+test: test-rust test-python ## everything CI runs: cargo test, then pytest
+
+test-slow: $(STAMP) ## the heavier tests (marked slow), not part of `make test`
+	$(PY) -m pytest -m slow $(PYTEST_ARGS)
+
+bench: $(STAMP) ## side-by-side benchmarks, printed as ms and ratios
+	cargo build --release --quiet -p kitti-eval
+	$(PY) bench/run_all.py
+
+demo: $(STAMP) ## the main job: synthetic video -> trained depth model -> KITTI evaluation
+	$(PY) -m sfmdepth.demo
+
+lint: $(STAMP) ## clippy and stub check
+	cargo clippy --workspace --all-targets -- -D warnings
+
+clean: ## remove build outputs (keeps .venv)
+	cargo clean
+	rm -f $(STAMP) python/warpcore/_native*.so

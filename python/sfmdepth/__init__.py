@@ -1,0 +1,1 @@
+"""sfmdepth: self-supervised monocular depth from video (Luo 2019)."""
