@@ -1,2 +1,71 @@
-"""warpcore: deterministic CPU reference of sfmdepth's image formation and losses."""
-from . import _native  # noqa: F401
+"""warpcore: deterministic CPU reference of sfmdepth's image formation and losses.
+
+The functions are implemented in Rust (``crates/warpcore``) and exposed by the private extension
+``warpcore._native``; this module is their public face. Formulas and conventions are those of
+``DESIGN.md`` ("Conventions", "Image formation", "Losses", "Interfaces").
+
+Arrays: ``numpy.ndarray`` of dtype float32, C-contiguous (non-contiguous input is rejected with
+a ``ValueError`` telling you to use ``np.ascontiguousarray``; nothing is copied behind your
+back), with optional leading batch dimensions. Every argument's leading dimensions are either
+the call's batch shape or absent (the argument is then shared by every sample, e.g. one ``K``).
+Batches run in parallel (rayon); results are bit-identical for any thread count.
+
+Errors: wrong dtype → ``TypeError`` naming float32; wrong or mismatched shapes →
+:class:`ShapeError`; values outside their domain (singular ``K``, ``z_temperature <= 0``, …) →
+:class:`InvalidValueError`. Both subclass ``ValueError``.
+
+NaN: NaN in depth, pose, ``K`` or ``tau`` gives NaN coordinates; ``inverse_warp`` then returns
+NaN colours with ``valid = False`` and ``forward_warp`` drops the pixel. NaN colours propagate
+to every output that reads them (also through bilinear taps of weight 0, like ``grid_sample``);
+SSIM, photometric error, smoothness and resizing follow IEEE arithmetic.
+
+Forked processes (torch ``DataLoader`` workers): rayon's thread pool does not survive ``fork``,
+so a child switches the native side to serial execution (``os.register_at_fork`` below).
+"""
+from __future__ import annotations
+
+import os
+
+from . import _native
+from ._native import (
+    InvalidValueError,
+    ShapeError,
+    Z_MIN,
+    forward_warp,
+    inverse_warp,
+    mean_normalize,
+    objective,
+    photometric_error,
+    points_from_depth,
+    pose_vec_to_mat,
+    project,
+    resize_bilinear,
+    smoothness,
+    ssim,
+)
+
+__all__ = [
+    "InvalidValueError",
+    "ShapeError",
+    "Z_MIN",
+    "forward_warp",
+    "inverse_warp",
+    "mean_normalize",
+    "objective",
+    "photometric_error",
+    "points_from_depth",
+    "pose_vec_to_mat",
+    "project",
+    "resize_bilinear",
+    "smoothness",
+    "ssim",
+]
+
+
+def _serial_after_fork() -> None:
+    """In a forked child, never touch rayon's global pool (its threads stayed in the parent)."""
+    _native._set_serial(True)
+
+
+if hasattr(os, "register_at_fork"):  # POSIX; Windows has no fork
+    os.register_at_fork(after_in_child=_serial_after_fork)

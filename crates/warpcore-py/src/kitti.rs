@@ -1,6 +1,276 @@
-//! Bindings of the `kitti-eval` crate (`warpcore._native.kitti`).
-use pyo3::prelude::*;
+//! Bindings of the `kitti-eval` crate: the submodule `warpcore._native.kitti`.
+//!
+//! Glue only: argument parsing, numpy ↔ `Vec`, the GIL released around compute (`compute`), and
+//! `kitti_eval::Error` mapped in `errors.rs`. The Python facade is `python/warpcore/kitti.py`.
 
-pub fn register(_m: &Bound<'_, PyModule>) -> PyResult<()> {
+use std::path::PathBuf;
+
+use numpy::{PyArray1, PyArrayMethods, PyReadonlyArray2, PyUntypedArrayMethods};
+use pyo3::exceptions::PyValueError;
+use pyo3::prelude::*;
+use pyo3::types::PyDict;
+
+use kitti_eval::evaluate::{EvalOptions, EvalSplit, Mode, Protocol};
+use kitti_eval::gt::{GtSource, RawGtKind, RawGtOptions};
+use kitti_eval::predictions::{PredFrame, Predictions};
+use kitti_eval::protocol::{evaluate_frame, Crop, GtFrame, PredKind};
+use kitti_eval::resize::Coords;
+use kitti_eval::velodyne::GtDepth;
+
+use crate::errors::{compute, is_serial, KittiError, KittiEvalError};
+
+/// Registers the evaluator functions on the `kitti` submodule.
+pub fn register(m: &Bound<'_, PyModule>) -> PyResult<()> {
+    m.add_function(wrap_pyfunction!(run_cli, m)?)?;
+    m.add_function(wrap_pyfunction!(gt_depth_from_velodyne, m)?)?;
+    m.add_function(wrap_pyfunction!(gt_depth_from_png, m)?)?;
+    m.add_function(wrap_pyfunction!(frame_metrics, m)?)?;
+    m.add_function(wrap_pyfunction!(evaluate, m)?)?;
+    m.add("KittiEvalError", m.py().get_type::<KittiEvalError>())?;
     Ok(())
+}
+
+fn bad(msg: String) -> PyErr {
+    PyValueError::new_err(msg)
+}
+
+fn parse_gt_depth(s: &str) -> PyResult<GtDepth> {
+    match s {
+        "lidar" => Ok(GtDepth::Lidar),
+        "camera" => Ok(GtDepth::Camera),
+        _ => Err(bad(format!("gt_depth must be 'lidar' or 'camera', got {s:?}"))),
+    }
+}
+
+/// Options shared by `frame_metrics` and `evaluate`, as strings from Python.
+#[allow(clippy::too_many_arguments)]
+fn options(
+    protocol: &str,
+    eval_split: &str,
+    pred_kind: Option<&str>,
+    mode: &str,
+    scale: Option<f64>,
+    median: Option<bool>,
+    crop: Option<&str>,
+    min_depth: Option<f64>,
+    max_depth: Option<f64>,
+    resize_coords: &str,
+) -> PyResult<EvalOptions> {
+    let protocol = match protocol {
+        "monodepth2" => Protocol::Monodepth2,
+        "sfmlearner" => Protocol::Sfmlearner,
+        _ => return Err(bad(format!("protocol must be 'monodepth2' or 'sfmlearner', got {protocol:?}"))),
+    };
+    let eval_split = match eval_split {
+        "eigen" => EvalSplit::Eigen,
+        "eigen_benchmark" => EvalSplit::EigenBenchmark,
+        _ => return Err(bad(format!("eval_split must be 'eigen' or 'eigen_benchmark', got {eval_split:?}"))),
+    };
+    let pred_kind = match pred_kind {
+        None => None,
+        Some("disp") => Some(PredKind::Disp),
+        Some("depth") => Some(PredKind::Depth),
+        Some(k) => return Err(bad(format!("pred_kind must be 'disp' or 'depth', got {k:?}"))),
+    };
+    let mode = match mode {
+        "mono" => Mode::Mono,
+        "stereo" => Mode::Stereo,
+        _ => return Err(bad(format!("mode must be 'mono' or 'stereo', got {mode:?}"))),
+    };
+    let crop = match crop {
+        None => None,
+        Some("garg") => Some(Crop::Garg),
+        Some("eigen") => Some(Crop::Eigen),
+        Some("none") => Some(Crop::None),
+        Some(c) => return Err(bad(format!("crop must be 'garg', 'eigen' or 'none', got {c:?}"))),
+    };
+    let coords = match resize_coords {
+        "f32" => Coords::F32,
+        "f64" => Coords::F64,
+        _ => return Err(bad(format!("resize_coords must be 'f32' or 'f64', got {resize_coords:?}"))),
+    };
+    if median == Some(true) && mode == Mode::Stereo {
+        return Err(bad("median=True contradicts mode='stereo' (stereo disables median scaling)".into()));
+    }
+    Ok(EvalOptions {
+        protocol,
+        eval_split,
+        pred_kind,
+        mode,
+        scale,
+        no_median: median == Some(false),
+        crop,
+        min_depth,
+        max_depth,
+        coords,
+        ..EvalOptions::default()
+    })
+}
+
+/// Runs the `kitti-eval` command line (`argv[0]` is the program name); returns the exit code.
+#[pyfunction]
+fn run_cli(py: Python<'_>, argv: Vec<String>) -> i32 {
+    py.allow_threads(|| kitti_eval::cli::run(argv))
+}
+
+/// Ground truth `(H, W)` float32 of one velodyne scan (spec §4.1).
+#[pyfunction]
+#[pyo3(signature = (velo_path, calib_dir, cam=2, gt_depth="lidar", legacy_sub2ind=false))]
+fn gt_depth_from_velodyne<'py>(
+    py: Python<'py>,
+    velo_path: PathBuf,
+    calib_dir: PathBuf,
+    cam: u8,
+    gt_depth: &str,
+    legacy_sub2ind: bool,
+) -> PyResult<Bound<'py, PyAny>> {
+    let gt_depth = parse_gt_depth(gt_depth)?;
+    let (map, h, w) = compute(py, || -> Result<_, KittiError> {
+        let calib = kitti_eval::calib::camera_calib(&calib_dir, cam)?;
+        let scan = kitti_eval::velodyne::read_scan(&velo_path)?;
+        let map = kitti_eval::velodyne::depth_map_from_scan(&scan, &calib, gt_depth, legacy_sub2ind);
+        Ok((map, calib.height, calib.width))
+    })?;
+    Ok(PyArray1::from_vec(py, map).reshape([h, w])?.into_any())
+}
+
+/// Depth `(H, W)` float32 of a KITTI 16-bit PNG (value / 256, 0 = none).
+#[pyfunction]
+fn gt_depth_from_png<'py>(py: Python<'py>, path: PathBuf) -> PyResult<Bound<'py, PyAny>> {
+    let img = compute(py, || -> Result<_, KittiError> { Ok(kitti_eval::png16::read(&path)?) })?;
+    let depth = kitti_eval::png16::depth_from_png16(&img);
+    Ok(PyArray1::from_vec(py, depth).reshape([img.height, img.width])?.into_any())
+}
+
+fn frame_of(name: &str, a: &PyReadonlyArray2<'_, f32>) -> PyResult<(usize, usize, Vec<f32>)> {
+    let shape = a.shape();
+    let data = a
+        .as_slice()
+        .map_err(|_| bad(format!("{name} must be C-contiguous; use np.ascontiguousarray({name})")))?
+        .to_vec();
+    Ok((shape[0], shape[1], data))
+}
+
+fn result_dict<'py>(py: Python<'py>, r: &kitti_eval::protocol::FrameResult) -> PyResult<Bound<'py, PyDict>> {
+    let d = PyDict::new(py);
+    for (name, v) in kitti_eval::metrics::METRIC_NAMES.iter().zip(r.metrics.to_array()) {
+        d.set_item(name, v)?;
+    }
+    d.set_item("n_valid", r.n_valid)?;
+    d.set_item("ratio", r.ratio)?;
+    Ok(d)
+}
+
+/// The protocol on one frame: dense `gt (H, W)` metres (0 = none), `pred (h, w)`.
+#[pyfunction]
+#[pyo3(signature = (gt, pred, protocol="monodepth2", eval_split="eigen", pred_kind=None, mode="mono", scale=None,
+                    median=None, crop=None, min_depth=None, max_depth=None, resize_coords="f32"))]
+#[allow(clippy::too_many_arguments)]
+fn frame_metrics<'py>(
+    py: Python<'py>,
+    gt: PyReadonlyArray2<'py, f32>,
+    pred: PyReadonlyArray2<'py, f32>,
+    protocol: &str,
+    eval_split: &str,
+    pred_kind: Option<&str>,
+    mode: &str,
+    scale: Option<f64>,
+    median: Option<bool>,
+    crop: Option<&str>,
+    min_depth: Option<f64>,
+    max_depth: Option<f64>,
+    resize_coords: &str,
+) -> PyResult<Bound<'py, PyDict>> {
+    let opts = options(protocol, eval_split, pred_kind, mode, scale, median, crop, min_depth, max_depth, resize_coords)?;
+    let (gh, gw, gdata) = frame_of("gt", &gt)?;
+    let (ph, pw, pdata) = frame_of("pred", &pred)?;
+    let result = compute(py, || -> Result<_, KittiError> {
+        let proto = opts.resolve()?;
+        let frames = Predictions::Frames(vec![PredFrame { height: ph, width: pw, data: pdata }]);
+        let (pf, _) = frames.frame(0, "pred")?;
+        let gt = GtFrame::from_dense(gh, gw, &gdata);
+        Ok(evaluate_frame(&gt, &pf.data, pf.height, pf.width, &proto)
+            .map_err(|e| kitti_eval::Error::Invalid(format!("frame: {e}")))?)
+    })?;
+    result_dict(py, &result)
+}
+
+fn frames_from_list(name: &str, list: Vec<PyReadonlyArray2<'_, f32>>) -> PyResult<Vec<PredFrame>> {
+    list.iter()
+        .enumerate()
+        .map(|(i, a)| {
+            let (height, width, data) = frame_of(&format!("{name}[{i}]"), a)?;
+            Ok(PredFrame { height, width, data })
+        })
+        .collect()
+}
+
+/// Evaluates a split; returns the JSON document of `kitti-eval eval --json`.
+///
+/// `pred_path` / `gt_path` name files or folders as on the command line; `pred_frames` /
+/// `gt_frames` give the maps directly (lists of 2-D float32 arrays).
+#[pyfunction]
+#[pyo3(signature = (pred_path=None, pred_frames=None, gt_path=None, gt_frames=None, split=None, protocol="monodepth2",
+                    eval_split="eigen", pred_kind=None, mode="mono", scale=None, median=None, crop=None,
+                    min_depth=None, max_depth=None, resize_coords="f32", eigen_to_benchmark=false, threads=0,
+                    gt_depth="lidar", legacy_sub2ind=false, annotated_root=None))]
+#[allow(clippy::too_many_arguments)]
+fn evaluate(
+    py: Python<'_>,
+    pred_path: Option<PathBuf>,
+    pred_frames: Option<Vec<PyReadonlyArray2<'_, f32>>>,
+    gt_path: Option<PathBuf>,
+    gt_frames: Option<Vec<PyReadonlyArray2<'_, f32>>>,
+    split: Option<PathBuf>,
+    protocol: &str,
+    eval_split: &str,
+    pred_kind: Option<&str>,
+    mode: &str,
+    scale: Option<f64>,
+    median: Option<bool>,
+    crop: Option<&str>,
+    min_depth: Option<f64>,
+    max_depth: Option<f64>,
+    resize_coords: &str,
+    eigen_to_benchmark: bool,
+    threads: usize,
+    gt_depth: &str,
+    legacy_sub2ind: bool,
+    annotated_root: Option<PathBuf>,
+) -> PyResult<String> {
+    let mut opts = options(protocol, eval_split, pred_kind, mode, scale, median, crop, min_depth, max_depth, resize_coords)?;
+    opts.eigen_to_benchmark = eigen_to_benchmark;
+    // rayon's threads do not survive fork: a forked child evaluates serially.
+    opts.threads = if is_serial() { 1 } else { threads };
+    let raw = RawGtOptions {
+        kind: if opts.eval_split == EvalSplit::Eigen { RawGtKind::Velodyne } else { RawGtKind::Annotated },
+        gt_depth: parse_gt_depth(gt_depth)?,
+        legacy_sub2ind,
+        annotated_root,
+    };
+    let pred_frames = pred_frames.map(|l| frames_from_list("pred", l)).transpose()?;
+    let gt_frames = match gt_frames {
+        Some(l) => Some(
+            frames_from_list("gt", l)?
+                .into_iter()
+                .map(|f| GtFrame::from_dense(f.height, f.width, &f.data))
+                .collect::<Vec<_>>(),
+        ),
+        None => None,
+    };
+    compute(py, move || -> Result<String, KittiError> {
+        let split = split.as_deref().map(kitti_eval::split::read_split).transpose()?;
+        let gt = match (gt_path, gt_frames) {
+            (Some(p), None) => GtSource::open(&p, split.as_deref(), raw)?,
+            (None, Some(f)) => GtSource::InMemory(f),
+            _ => return Err(kitti_eval::Error::Invalid("give exactly one of gt_path, gt_frames".into()).into()),
+        };
+        let preds = match (pred_path, pred_frames) {
+            (Some(p), None) => Predictions::open(&p)?,
+            (None, Some(f)) => Predictions::Frames(f),
+            _ => return Err(kitti_eval::Error::Invalid("give exactly one of pred_path, pred_frames".into()).into()),
+        };
+        let report = kitti_eval::evaluate::evaluate(&preds, &gt, split.as_deref(), &opts)?;
+        Ok(kitti_eval::report::json(&report))
+    })
 }

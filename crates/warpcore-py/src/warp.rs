@@ -1,6 +1,383 @@
-//! Bindings of the `warpcore` crate.
-use pyo3::prelude::*;
+//! Bindings of the `warpcore` crate: the top-level functions of `warpcore._native`.
+//!
+//! Input arrays are borrowed zero-copy: they must be `numpy.ndarray` of dtype float32 and
+//! C-contiguous (a non-contiguous array is rejected with a message saying so, rather than copied
+//! behind the caller's back). Outputs are new float32 (bool for `valid`) C-contiguous arrays.
+//! Shapes are checked by the core crate; its errors become `ShapeError` / `InvalidValueError`
+//! (both `ValueError`s), a wrong dtype is a `TypeError` naming float32.
 
-pub fn register(_m: &Bound<'_, PyModule>) -> PyResult<()> {
+use numpy::{
+    dtype, PyArray1, PyArrayDescrMethods, PyArrayDyn, PyArrayMethods, PyReadonlyArrayDyn, PyUntypedArray,
+    PyUntypedArrayMethods,
+};
+use pyo3::exceptions::{PyTypeError, PyValueError};
+use pyo3::prelude::*;
+use pyo3::types::{PyDict, PyList, PyTuple};
+
+use warpcore::View;
+
+use crate::errors::{compute, exec, is_serial, set_serial, WarpError};
+
+/// Registers the warpcore functions at the top level of `m`.
+pub fn register(m: &Bound<'_, PyModule>) -> PyResult<()> {
+    m.add_function(wrap_pyfunction!(pose_vec_to_mat, m)?)?;
+    m.add_function(wrap_pyfunction!(points_from_depth, m)?)?;
+    m.add_function(wrap_pyfunction!(project, m)?)?;
+    m.add_function(wrap_pyfunction!(inverse_warp, m)?)?;
+    m.add_function(wrap_pyfunction!(forward_warp, m)?)?;
+    m.add_function(wrap_pyfunction!(ssim, m)?)?;
+    m.add_function(wrap_pyfunction!(photometric_error, m)?)?;
+    m.add_function(wrap_pyfunction!(smoothness, m)?)?;
+    m.add_function(wrap_pyfunction!(resize_bilinear, m)?)?;
+    m.add_function(wrap_pyfunction!(mean_normalize, m)?)?;
+    m.add_function(wrap_pyfunction!(objective, m)?)?;
+    m.add_function(wrap_pyfunction!(_set_serial, m)?)?;
+    m.add_function(wrap_pyfunction!(_is_serial, m)?)?;
+    m.add("Z_MIN", warpcore::Z_MIN)?;
     Ok(())
+}
+
+/// Borrows `obj` as a C-contiguous float32 array, or explains why not.
+fn borrow<'py>(name: &str, obj: &Bound<'py, PyAny>) -> PyResult<PyReadonlyArrayDyn<'py, f32>> {
+    let py = obj.py();
+    let untyped = obj.downcast::<PyUntypedArray>().map_err(|_| {
+        let ty = obj.get_type().name().map(|n| n.to_string()).unwrap_or_else(|_| "?".to_string());
+        PyTypeError::new_err(format!("{name} must be a numpy.ndarray of dtype float32, got {ty}"))
+    })?;
+    let dt = untyped.dtype();
+    if !dt.is_equiv_to(&dtype::<f32>(py)) {
+        return Err(PyTypeError::new_err(format!(
+            "{name} must have dtype float32, got {} (use .astype(np.float32))",
+            dt.str()?
+        )));
+    }
+    if !untyped.is_c_contiguous() {
+        return Err(PyValueError::new_err(format!(
+            "{name} must be C-contiguous; use np.ascontiguousarray({name})"
+        )));
+    }
+    let arr = untyped.downcast::<PyArrayDyn<f32>>()?;
+    arr.try_readonly()
+        .map_err(|e| PyValueError::new_err(format!("{name} cannot be borrowed: {e}")))
+}
+
+/// A borrowed array's data and shape (valid while the borrow lives).
+fn parts<'a>(name: &str, a: &'a PyReadonlyArrayDyn<'_, f32>) -> PyResult<(&'a [f32], Vec<usize>)> {
+    let data = a
+        .as_slice()
+        .map_err(|_| PyValueError::new_err(format!("{name} must be C-contiguous; use np.ascontiguousarray({name})")))?;
+    Ok((data, a.shape().to_vec()))
+}
+
+fn opt_borrow<'py>(name: &str, obj: Option<&Bound<'py, PyAny>>) -> PyResult<Option<PyReadonlyArrayDyn<'py, f32>>> {
+    match obj {
+        Some(o) if !o.is_none() => Ok(Some(borrow(name, o)?)),
+        _ => Ok(None),
+    }
+}
+
+fn to_numpy<'py, T: numpy::Element>(py: Python<'py>, a: warpcore::Array<T>) -> PyResult<Bound<'py, PyArrayDyn<T>>> {
+    PyArray1::from_vec(py, a.data).reshape(a.shape)
+}
+
+/// Pose vectors `(…, 6)` `(tx, ty, tz, rx, ry, rz)` → `T_src_tgt` `(…, 4, 4)`, `R = Rx·Ry·Rz`.
+#[pyfunction]
+fn pose_vec_to_mat<'py>(py: Python<'py>, vec: &Bound<'py, PyAny>) -> PyResult<Bound<'py, PyArrayDyn<f32>>> {
+    let a = borrow("vec", vec)?;
+    let (d, s) = parts("vec", &a)?;
+    let out = compute(py, || warpcore::pose_vec_to_mat(View { data: d, shape: &s }).map_err(WarpError))?;
+    to_numpy(py, out)
+}
+
+/// Back-projects depth `(…, H, W)` with `K (…, 3, 3)` → points `(…, 3, H, W)`.
+#[pyfunction]
+#[pyo3(name = "points_from_depth", signature = (depth, K))]
+#[allow(non_snake_case)]
+fn points_from_depth<'py>(
+    py: Python<'py>,
+    depth: &Bound<'py, PyAny>,
+    K: &Bound<'py, PyAny>,
+) -> PyResult<Bound<'py, PyArrayDyn<f32>>> {
+    let (ad, ak) = (borrow("depth", depth)?, borrow("K", K)?);
+    let ((dd, sd), (dk, sk)) = (parts("depth", &ad)?, parts("K", &ak)?);
+    let ex = exec();
+    let out = compute(py, || {
+        warpcore::points_from_depth(View { data: dd, shape: &sd }, View { data: dk, shape: &sk }, ex).map_err(WarpError)
+    })?;
+    to_numpy(py, out)
+}
+
+/// Projects every target pixel: `→ (u, v, z)`, each `(…, H, W)`.
+#[pyfunction]
+#[pyo3(signature = (depth, T_src_tgt, K, tau=None))]
+#[allow(non_snake_case)]
+fn project<'py>(
+    py: Python<'py>,
+    depth: &Bound<'py, PyAny>,
+    T_src_tgt: &Bound<'py, PyAny>,
+    K: &Bound<'py, PyAny>,
+    tau: Option<&Bound<'py, PyAny>>,
+) -> PyResult<Bound<'py, PyTuple>> {
+    let (ad, at, ak) = (borrow("depth", depth)?, borrow("T_src_tgt", T_src_tgt)?, borrow("K", K)?);
+    let atau = opt_borrow("tau", tau)?;
+    let ((dd, sd), (dt, st), (dk, sk)) = (parts("depth", &ad)?, parts("T_src_tgt", &at)?, parts("K", &ak)?);
+    let ptau = atau.as_ref().map(|a| parts("tau", a)).transpose()?;
+    let ex = exec();
+    let p = compute(py, || {
+        warpcore::project(
+            View { data: dd, shape: &sd },
+            View { data: dt, shape: &st },
+            View { data: dk, shape: &sk },
+            ptau.as_ref().map(|(d, s)| View { data: d, shape: s }),
+            ex,
+        )
+        .map_err(WarpError)
+    })?;
+    PyTuple::new(py, [to_numpy(py, p.u)?, to_numpy(py, p.v)?, to_numpy(py, p.z)?])
+}
+
+/// Inverse warp: `→ (warped (…, C, H, W), valid (…, H, W) bool)`.
+#[pyfunction]
+#[pyo3(signature = (img_src, depth_tgt, T_src_tgt, K, tau=None))]
+#[allow(non_snake_case)]
+fn inverse_warp<'py>(
+    py: Python<'py>,
+    img_src: &Bound<'py, PyAny>,
+    depth_tgt: &Bound<'py, PyAny>,
+    T_src_tgt: &Bound<'py, PyAny>,
+    K: &Bound<'py, PyAny>,
+    tau: Option<&Bound<'py, PyAny>>,
+) -> PyResult<Bound<'py, PyTuple>> {
+    let ai = borrow("img_src", img_src)?;
+    let (ad, at, ak) = (borrow("depth_tgt", depth_tgt)?, borrow("T_src_tgt", T_src_tgt)?, borrow("K", K)?);
+    let atau = opt_borrow("tau", tau)?;
+    let (di, si) = parts("img_src", &ai)?;
+    let ((dd, sd), (dt, st), (dk, sk)) = (parts("depth_tgt", &ad)?, parts("T_src_tgt", &at)?, parts("K", &ak)?);
+    let ptau = atau.as_ref().map(|a| parts("tau", a)).transpose()?;
+    let ex = exec();
+    let (warped, valid) = compute(py, || {
+        warpcore::inverse_warp(
+            View { data: di, shape: &si },
+            View { data: dd, shape: &sd },
+            View { data: dt, shape: &st },
+            View { data: dk, shape: &sk },
+            ptau.as_ref().map(|(d, s)| View { data: d, shape: s }),
+            ex,
+        )
+        .map_err(WarpError)
+    })?;
+    let w = to_numpy(py, warped)?.into_any();
+    let v = to_numpy(py, valid)?.into_any();
+    PyTuple::new(py, [w, v])
+}
+
+/// Forward warp (splat): `→ (splat (…, C, H, W), weight (…, H, W))`.
+#[pyfunction]
+#[pyo3(signature = (img_tgt, depth_tgt, T_src_tgt, K, tau=None, z_temperature=None))]
+#[allow(non_snake_case)]
+fn forward_warp<'py>(
+    py: Python<'py>,
+    img_tgt: &Bound<'py, PyAny>,
+    depth_tgt: &Bound<'py, PyAny>,
+    T_src_tgt: &Bound<'py, PyAny>,
+    K: &Bound<'py, PyAny>,
+    tau: Option<&Bound<'py, PyAny>>,
+    z_temperature: Option<f32>,
+) -> PyResult<Bound<'py, PyTuple>> {
+    let ai = borrow("img_tgt", img_tgt)?;
+    let (ad, at, ak) = (borrow("depth_tgt", depth_tgt)?, borrow("T_src_tgt", T_src_tgt)?, borrow("K", K)?);
+    let atau = opt_borrow("tau", tau)?;
+    let (di, si) = parts("img_tgt", &ai)?;
+    let ((dd, sd), (dt, st), (dk, sk)) = (parts("depth_tgt", &ad)?, parts("T_src_tgt", &at)?, parts("K", &ak)?);
+    let ptau = atau.as_ref().map(|a| parts("tau", a)).transpose()?;
+    let ex = exec();
+    let (splat, weight) = compute(py, || {
+        warpcore::forward_warp(
+            View { data: di, shape: &si },
+            View { data: dd, shape: &sd },
+            View { data: dt, shape: &st },
+            View { data: dk, shape: &sk },
+            ptau.as_ref().map(|(d, s)| View { data: d, shape: s }),
+            z_temperature,
+            ex,
+        )
+        .map_err(WarpError)
+    })?;
+    PyTuple::new(py, [to_numpy(py, splat)?, to_numpy(py, weight)?])
+}
+
+/// SSIM map of `x`, `y` `(…, C, H, W)` → `(…, C, H, W)`.
+#[pyfunction]
+fn ssim<'py>(py: Python<'py>, x: &Bound<'py, PyAny>, y: &Bound<'py, PyAny>) -> PyResult<Bound<'py, PyArrayDyn<f32>>> {
+    let (ax, ay) = (borrow("x", x)?, borrow("y", y)?);
+    let ((dx, sx), (dy, sy)) = (parts("x", &ax)?, parts("y", &ay)?);
+    let ex = exec();
+    let out = compute(py, || {
+        warpcore::ssim(View { data: dx, shape: &sx }, View { data: dy, shape: &sy }, ex).map_err(WarpError)
+    })?;
+    to_numpy(py, out)
+}
+
+/// Photometric error `(…, C, H, W)` ×2 → `(…, H, W)`.
+#[pyfunction]
+#[pyo3(signature = (x, y, ssim_weight=warpcore::SSIM_WEIGHT))]
+fn photometric_error<'py>(
+    py: Python<'py>,
+    x: &Bound<'py, PyAny>,
+    y: &Bound<'py, PyAny>,
+    ssim_weight: f32,
+) -> PyResult<Bound<'py, PyArrayDyn<f32>>> {
+    let (ax, ay) = (borrow("x", x)?, borrow("y", y)?);
+    let ((dx, sx), (dy, sy)) = (parts("x", &ax)?, parts("y", &ay)?);
+    let ex = exec();
+    let out = compute(py, || {
+        warpcore::photometric_error(View { data: dx, shape: &sx }, View { data: dy, shape: &sy }, ssim_weight, ex)
+            .map_err(WarpError)
+    })?;
+    to_numpy(py, out)
+}
+
+/// Smoothness of `f (…, C, H, W)`: a float, or a float64 array `(…)` with batch dims.
+#[pyfunction]
+#[pyo3(signature = (f, beta=warpcore::SMOOTH_BETA))]
+fn smoothness<'py>(py: Python<'py>, f: &Bound<'py, PyAny>, beta: f32) -> PyResult<Bound<'py, PyAny>> {
+    let af = borrow("f", f)?;
+    let (df, sf) = parts("f", &af)?;
+    let ex = exec();
+    let out = compute(py, || warpcore::smoothness(View { data: df, shape: &sf }, beta, ex).map_err(WarpError))?;
+    if out.shape.is_empty() {
+        Ok(out.data[0].into_pyobject(py)?.into_any())
+    } else {
+        Ok(to_numpy(py, out)?.into_any())
+    }
+}
+
+fn positive(name: &str, v: i64) -> PyResult<usize> {
+    if v < 1 {
+        return Err(PyValueError::new_err(format!("{name} must be a positive integer, got {v}")));
+    }
+    Ok(v as usize)
+}
+
+/// Bilinear resize of `x (…, H, W)` to `(…, height, width)` (`align_corners=False`).
+#[pyfunction]
+fn resize_bilinear<'py>(
+    py: Python<'py>,
+    x: &Bound<'py, PyAny>,
+    height: i64,
+    width: i64,
+) -> PyResult<Bound<'py, PyArrayDyn<f32>>> {
+    let (height, width) = (positive("height", height)?, positive("width", width)?);
+    let ax = borrow("x", x)?;
+    let (dx, sx) = parts("x", &ax)?;
+    let ex = exec();
+    let out =
+        compute(py, || warpcore::resize_bilinear(View { data: dx, shape: &sx }, height, width, ex).map_err(WarpError))?;
+    to_numpy(py, out)
+}
+
+/// `disp / mean(disp)` over the last two dims.
+#[pyfunction]
+fn mean_normalize<'py>(py: Python<'py>, disp: &Bound<'py, PyAny>) -> PyResult<Bound<'py, PyArrayDyn<f32>>> {
+    let ad = borrow("disp", disp)?;
+    let (dd, sd) = parts("disp", &ad)?;
+    let ex = exec();
+    let out = compute(py, || warpcore::mean_normalize(View { data: dd, shape: &sd }, ex).map_err(WarpError))?;
+    to_numpy(py, out)
+}
+
+fn view<'a>(p: &'a (&'a [f32], Vec<usize>)) -> View<'a> {
+    View { data: p.0, shape: &p.1 }
+}
+
+/// Three arrays from a list/tuple argument.
+fn three<'py>(name: &str, obj: &Bound<'py, PyAny>) -> PyResult<Vec<PyReadonlyArrayDyn<'py, f32>>> {
+    let items: Vec<Bound<'py, PyAny>> = if let Ok(l) = obj.downcast::<PyList>() {
+        l.iter().collect()
+    } else if let Ok(t) = obj.downcast::<PyTuple>() {
+        t.iter().collect()
+    } else {
+        let ty = obj.get_type().name().map(|n| n.to_string()).unwrap_or_default();
+        return Err(PyValueError::new_err(format!("{name} must be a list of 3 arrays (one per scale), got {ty}")));
+    };
+    if items.len() != 3 {
+        return Err(PyValueError::new_err(format!(
+            "{name} must be a list of 3 arrays (one per scale), got {} items",
+            items.len()
+        )));
+    }
+    items.iter().enumerate().map(|(s, o)| borrow(&format!("{name}[{s}]"), o)).collect()
+}
+
+/// The per-sample objective of DESIGN.md: a dict of floats.
+#[pyfunction]
+#[pyo3(signature = (img_tgt, img_srcs, disps, poses, taus, K, reduction="min", forward=true, z_temperature=None))]
+#[allow(non_snake_case, clippy::too_many_arguments)]
+fn objective<'py>(
+    py: Python<'py>,
+    img_tgt: &Bound<'py, PyAny>,
+    img_srcs: &Bound<'py, PyAny>,
+    disps: &Bound<'py, PyAny>,
+    poses: &Bound<'py, PyAny>,
+    taus: Option<&Bound<'py, PyAny>>,
+    K: &Bound<'py, PyAny>,
+    reduction: &str,
+    forward: bool,
+    z_temperature: Option<f32>,
+) -> PyResult<Bound<'py, PyDict>> {
+    let reduction = match reduction {
+        "min" => warpcore::Reduction::Min,
+        "avg" => warpcore::Reduction::Avg,
+        other => return Err(PyValueError::new_err(format!("reduction must be 'min' or 'avg', got {other:?}"))),
+    };
+    let at = borrow("img_tgt", img_tgt)?;
+    let as_ = borrow("img_srcs", img_srcs)?;
+    let ap = borrow("poses", poses)?;
+    let ak = borrow("K", K)?;
+    let ad = three("disps", disps)?;
+    let ataus = match taus {
+        Some(t) if !t.is_none() => Some(three("taus", t)?),
+        _ => None,
+    };
+    let (dt, st) = parts("img_tgt", &at)?;
+    let (ds, ss) = parts("img_srcs", &as_)?;
+    let (dp, sp) = parts("poses", &ap)?;
+    let (dk, sk) = parts("K", &ak)?;
+    let pd: Vec<(&[f32], Vec<usize>)> = ad.iter().map(|a| parts("disps", a)).collect::<PyResult<_>>()?;
+    let ptaus: Option<Vec<(&[f32], Vec<usize>)>> =
+        ataus.as_ref().map(|v| v.iter().map(|a| parts("taus", a)).collect::<PyResult<_>>()).transpose()?;
+    let ex = exec();
+    let terms = compute(py, || {
+        let disps = [view(&pd[0]), view(&pd[1]), view(&pd[2])];
+        let taus = ptaus.as_ref().map(|t| [view(&t[0]), view(&t[1]), view(&t[2])]);
+        let input = warpcore::ObjectiveInput {
+            img_tgt: View { data: dt, shape: &st },
+            img_srcs: View { data: ds, shape: &ss },
+            disps,
+            poses: View { data: dp, shape: &sp },
+            taus,
+            k: View { data: dk, shape: &sk },
+            reduction,
+            forward,
+            z_temperature,
+        };
+        warpcore::objective(&input, ex).map_err(WarpError)
+    })?;
+    let out = PyDict::new(py);
+    for (name, value) in terms.entries() {
+        out.set_item(name, value)?;
+    }
+    Ok(out)
+}
+
+/// Internal: switch serial execution on/off (set in forked children by `warpcore/__init__.py`).
+#[pyfunction]
+fn _set_serial(serial: bool) {
+    set_serial(serial);
+}
+
+/// Internal: whether calls run serially (True in a forked child).
+#[pyfunction]
+fn _is_serial() -> bool {
+    is_serial()
 }

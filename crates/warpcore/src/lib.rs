@@ -1,1 +1,49 @@
-//! placeholder
+//! warpcore: the deterministic CPU reference of sfmdepth's image formation and losses.
+//!
+//! Every formula here is the one of `DESIGN.md` ("Conventions", "Image formation", "Losses");
+//! the torch code in `sfmdepth` is tested against it. Exactness comes first:
+//!
+//! * geometry (back-projection, rigid motion, projection, bilinear and splat weights) is computed
+//!   per pixel in `f64` and rounded to `f32` once, at the output;
+//! * sums (splat accumulators, means) are `f64` and run in a fixed order: the forward warp
+//!   accumulates each destination pixel in source-pixel raster order;
+//! * leading batch dimensions are processed in parallel with rayon, one sample per task, each
+//!   sample serially, so results are bit-identical for any thread count.
+//!
+//! Arrays are flat, C-contiguous (row-major) `f32` slices with an explicit shape ([`View`]);
+//! images are planar `(…, C, H, W)`, maps `(…, H, W)`. Pixel centres sit at integers.
+//!
+//! NaN handling (documented once here, tested in the bindings): NaN in a depth, pose, `K` or `tau`
+//! makes the projected coordinates NaN; the inverse warp then returns NaN colours and
+//! `valid = false`, the forward warp drops that pixel (it scatters nothing). NaN colours
+//! propagate to every output pixel whose formula reads them (including taps of weight 0, as in
+//! `grid_sample`). SSIM, the photometric error, smoothness and resizing propagate NaN like IEEE
+//! arithmetic does.
+#![deny(missing_docs)]
+
+mod batch;
+mod camera;
+mod error;
+mod objective;
+mod photometric;
+mod resize;
+mod shape;
+mod smooth;
+mod splat;
+mod ssim;
+mod warp;
+
+pub use batch::Exec;
+pub use camera::{points_from_depth, points_from_depth_into, pose_vec_to_mat, project, Projection};
+pub use error::{Error, Result};
+pub use objective::{objective, ObjectiveInput, ObjectiveTerms, Reduction, ScaleTerms, NUM_SCALES, OBJECTIVE_TERMS, REG_WEIGHT};
+pub use photometric::{photometric_error, photometric_error_into, SSIM_WEIGHT};
+pub use resize::{mean_normalize, mean_normalize_into, resize_bilinear, resize_bilinear_into};
+pub use shape::{Array, View};
+pub use smooth::{smoothness, SMOOTH_BETA};
+pub use splat::{forward_warp, forward_warp_into, Z_TEMPERATURE_CLAMP};
+pub use ssim::{ssim, ssim_into, SSIM_C1, SSIM_C2, SSIM_WINDOW_1D};
+pub use warp::{inverse_warp, inverse_warp_into};
+
+/// Smallest valid source depth (scene units): a projected point with `z <= Z_MIN` is invalid.
+pub const Z_MIN: f64 = 1e-3;

@@ -1,0 +1,133 @@
+//! KITTI calibration text files (`calib_cam_to_cam.txt`, `calib_velo_to_cam.txt`).
+//!
+//! One `key: values` pair per line, split at the first `:`. A value is numeric only when every
+//! character is in `0123456789.e+- ` (so `calib_time: 09-Jan-2012 13:57:47` stays text), as in the
+//! reference loaders; numbers are split on whitespace.
+
+use std::collections::HashMap;
+use std::path::Path;
+
+use crate::error::{Error, Result};
+
+/// Numeric entries of a calibration file, key → values (row-major for matrices).
+#[derive(Debug, Clone, Default)]
+pub struct CalibFile {
+    values: HashMap<String, Vec<f64>>,
+}
+
+impl CalibFile {
+    /// Parses calibration text; `path` only names the file in errors.
+    pub fn parse(path: &Path, text: &str) -> Result<CalibFile> {
+        let mut values = HashMap::new();
+        for (i, line) in text.lines().enumerate() {
+            if line.trim().is_empty() {
+                continue;
+            }
+            let Some((key, rest)) = line.split_once(':') else {
+                return Err(Error::format(path, format!("line {}: expected `key: values`, got {:?}", i + 1, clip(line))));
+            };
+            let rest = rest.trim();
+            if !rest.chars().all(|c| "0123456789.e+- \t".contains(c)) {
+                continue; // a text value such as calib_time
+            }
+            let mut nums = Vec::new();
+            for tok in rest.split_whitespace() {
+                let v: f64 = tok
+                    .parse()
+                    .map_err(|_| Error::format(path, format!("line {}: {:?} is not a number", i + 1, clip(tok))))?;
+                nums.push(v);
+            }
+            values.insert(key.trim().to_string(), nums);
+        }
+        Ok(CalibFile { values })
+    }
+
+    /// Reads and parses a calibration file.
+    pub fn read(path: &Path) -> Result<CalibFile> {
+        let bytes = std::fs::read(path).map_err(|e| Error::io(path, e))?;
+        let text = std::str::from_utf8(&bytes).map_err(|_| Error::format(path, "calibration file is not text"))?;
+        Self::parse(path, text)
+    }
+
+    /// The values of `key`, which must have exactly `n` numbers.
+    pub fn get(&self, path: &Path, key: &str, n: usize) -> Result<&[f64]> {
+        match self.values.get(key) {
+            None => Err(Error::format(path, format!("no numeric entry `{key}`"))),
+            Some(v) if v.len() != n => {
+                Err(Error::format(path, format!("`{key}` has {} numbers, expected {n}", v.len())))
+            }
+            Some(v) => Ok(v),
+        }
+    }
+}
+
+fn clip(s: &str) -> String {
+    s.chars().take(60).collect()
+}
+
+/// What ground-truth projection needs from one date's calibration folder.
+#[derive(Debug, Clone, PartialEq)]
+pub struct CameraCalib {
+    /// `M = P_rect_0c · R_rect_00 · Tv` (3×4, row-major, f64): velodyne → image (homogeneous).
+    pub velo_to_image: [f64; 12],
+    /// Image width in pixels, from `S_rect_0c`.
+    pub width: usize,
+    /// Image height in pixels, from `S_rect_0c`.
+    pub height: usize,
+}
+
+/// Image size `(width, height)` of camera `cam` from `calib_cam_to_cam.txt` (`S_rect_0c`).
+pub fn image_size(cam_file: &Path, cam_calib: &CalibFile, cam: u8) -> Result<(usize, usize)> {
+    let s = cam_calib.get(cam_file, &format!("S_rect_0{cam}"), 2)?;
+    let ok = |v: f64| v.is_finite() && v >= 1.0 && v <= 100_000.0 && v.fract() == 0.0;
+    if !ok(s[0]) || !ok(s[1]) {
+        return Err(Error::format(cam_file, format!("S_rect_0{cam} = {} {} is not an image size", s[0], s[1])));
+    }
+    Ok((s[0] as usize, s[1] as usize))
+}
+
+/// Loads `calib_cam_to_cam.txt` and `calib_velo_to_cam.txt` from `calib_dir` (a date folder) and
+/// composes the velodyne → image matrix of camera `cam` (2 = left colour, 3 = right colour).
+pub fn camera_calib(calib_dir: &Path, cam: u8) -> Result<CameraCalib> {
+    if cam != 2 && cam != 3 {
+        return Err(Error::Invalid(format!("camera must be 2 or 3, got {cam}")));
+    }
+    let cam_path = calib_dir.join("calib_cam_to_cam.txt");
+    let velo_path = calib_dir.join("calib_velo_to_cam.txt");
+    let cam_calib = CalibFile::read(&cam_path)?;
+    let velo_calib = CalibFile::read(&velo_path)?;
+    let r = velo_calib.get(&velo_path, "R", 9)?;
+    let t = velo_calib.get(&velo_path, "T", 3)?;
+    let r_rect = cam_calib.get(&cam_path, "R_rect_00", 9)?;
+    let p = cam_calib.get(&cam_path, &format!("P_rect_0{cam}"), 12)?;
+    let (width, height) = image_size(&cam_path, &cam_calib, cam)?;
+    // Tv = [R | T; 0 0 0 1], Rr = diag(R_rect_00, 1).
+    let mut tv = [[0f64; 4]; 4];
+    let mut rr = [[0f64; 4]; 4];
+    for i in 0..3 {
+        for j in 0..3 {
+            tv[i][j] = r[i * 3 + j];
+            rr[i][j] = r_rect[i * 3 + j];
+        }
+        tv[i][3] = t[i];
+    }
+    tv[3][3] = 1.0;
+    rr[3][3] = 1.0;
+    // (P · Rr) · Tv, the association order of the reference code.
+    let mut prr = [[0f64; 4]; 3];
+    for i in 0..3 {
+        for j in 0..4 {
+            prr[i][j] = (0..4).map(|k| p[i * 4 + k] * rr[k][j]).sum();
+        }
+    }
+    let mut m = [0f64; 12];
+    for i in 0..3 {
+        for j in 0..4 {
+            m[i * 4 + j] = (0..4).map(|k| prr[i][k] * tv[k][j]).sum();
+        }
+    }
+    if m.iter().any(|v| !v.is_finite()) {
+        return Err(Error::format(&cam_path, "calibration gives a non-finite projection matrix"));
+    }
+    Ok(CameraCalib { velo_to_image: m, width, height })
+}

@@ -1,0 +1,322 @@
+//! The `kitti-eval` command line, shared by the binary and `warpcore.kitti.main`.
+
+use std::ffi::OsString;
+use std::io::Write;
+use std::path::{Path, PathBuf};
+
+use clap::{Parser, Subcommand, ValueEnum};
+
+use crate::error::{Error, Result};
+use crate::evaluate::{evaluate, EvalOptions, EvalSplit, Mode, Protocol};
+use crate::gt::{export_gt, GtSource, RawGtKind, RawGtOptions};
+use crate::npy::write_atomic;
+use crate::predictions::Predictions;
+use crate::protocol::{Crop, PredKind};
+use crate::report::{json, per_image_csv, text_block};
+use crate::resize::Coords;
+use crate::split::read_split;
+use crate::velodyne::GtDepth;
+
+const GT_HELP: &str = "\
+GROUND-TRUTH FOLDER (written by `export-gt`, format kitti-eval-gt v1; plain .npy, no pickle):
+  kitti_gt.json  format marker and options
+  index.tsv      index, drive, frame, side, height, width, start, count (one row per split line)
+  offsets.npy    <i8 (N+1,)   frame i owns entries offsets[i]..offsets[i+1]
+  shapes.npy     <i8 (N, 2)   (height, width) of frame i
+  pixels.npy     <u4 (total,) flat pixel index row*width+col
+  depth.npy      <f4 (total,) depth in metres
+  NumPy: gt = np.zeros(shapes[i], np.float32); gt.flat[pixels[o[i]:o[i+1]]] = depth[o[i]:o[i+1]]
+
+--gt also accepts a folder of dense maps named by split index (000000.npy float32 metres, or
+000000.png uint16 = depth*256, 0 = none), or a KITTI raw root together with --split (ground truth
+generated on the fly: velodyne for --eval-split eigen, annotated maps for eigen_benchmark).
+
+PREDICTIONS: one .npy stack (N, h, w) or (N, 1, h, w) in split order (monodepth2's pred_disps.npy),
+or a folder with one file per split index: 000000.npy (float32 (h, w)) or 000000.png (16-bit
+depth*256). Files pair with split lines by index, never by listing order.";
+
+#[derive(Parser, Debug)]
+#[command(
+    name = "kitti-eval",
+    version,
+    about = "KITTI Eigen-split monocular depth evaluation (monodepth2 and SfMLearner protocols)",
+    after_help = GT_HELP
+)]
+struct Cli {
+    #[command(subcommand)]
+    command: Command,
+}
+
+#[derive(Subcommand, Debug)]
+enum Command {
+    /// Generate ground truth for a split from KITTI raw and write a ground-truth folder.
+    #[command(after_help = GT_HELP)]
+    ExportGt(ExportArgs),
+    /// Evaluate predictions against ground truth and print monodepth2's table.
+    #[command(after_help = GT_HELP)]
+    Eval(EvalArgs),
+}
+
+#[derive(Copy, Clone, Debug, ValueEnum)]
+enum GtDepthArg {
+    /// LiDAR forward coordinate x_velo (legacy, what every published table used)
+    Lidar,
+    /// camera-frame depth (corrected)
+    Camera,
+}
+
+#[derive(Copy, Clone, Debug, ValueEnum)]
+enum SourceArg {
+    /// project velodyne scans (eigen)
+    Velodyne,
+    /// annotated 16-bit PNG maps (eigen_benchmark)
+    Annotated,
+}
+
+#[derive(clap::Args, Debug)]
+struct RawGtArgs {
+    /// Depth stored by LiDAR ground truth.
+    #[arg(long, value_enum, default_value = "lidar")]
+    gt_depth: GtDepthArg,
+    /// Reproduce monodepth2's buggy duplicate key (row*(W-1)+col-1; changes only columns 0 and W-1),
+    /// to match its gt_depths.npz bit for bit. Without it, the closest point per pixel wins.
+    #[arg(long)]
+    legacy_sub2ind: bool,
+    /// Root of the KITTI depth tree (<root>/{train,val}/<drive>/proj_depth/groundtruth/), when the
+    /// annotated maps are not merged into the raw tree.
+    #[arg(long, value_name = "DIR")]
+    annotated_root: Option<PathBuf>,
+}
+
+#[derive(clap::Args, Debug)]
+struct ExportArgs {
+    /// KITTI raw root (<raw>/<date>/calib_*.txt, <raw>/<date>/<drive>/velodyne_points/...).
+    #[arg(long, value_name = "KITTI_RAW")]
+    raw: PathBuf,
+    /// Split file (`<date>/<drive> <frame> <side>` lines).
+    #[arg(long, value_name = "FILE")]
+    split: PathBuf,
+    /// Ground-truth source.
+    #[arg(long, value_enum, default_value = "velodyne")]
+    source: SourceArg,
+    #[command(flatten)]
+    raw_gt: RawGtArgs,
+    /// Output folder.
+    #[arg(long, short = 'o', value_name = "GT")]
+    out: PathBuf,
+    /// Worker threads (0 = all cores).
+    #[arg(long, default_value_t = 0)]
+    threads: usize,
+}
+
+#[derive(Copy, Clone, Debug, ValueEnum)]
+enum PredKindArg {
+    Disp,
+    Depth,
+}
+#[derive(Copy, Clone, Debug, ValueEnum)]
+enum EvalSplitArg {
+    Eigen,
+    EigenBenchmark,
+}
+#[derive(Copy, Clone, Debug, ValueEnum)]
+enum ProtocolArg {
+    Monodepth2,
+    Sfmlearner,
+}
+#[derive(Copy, Clone, Debug, ValueEnum)]
+enum ModeArg {
+    Mono,
+    Stereo,
+}
+#[derive(Copy, Clone, Debug, ValueEnum)]
+enum CropArg {
+    Garg,
+    Eigen,
+    None,
+}
+#[derive(Copy, Clone, Debug, ValueEnum)]
+enum CoordsArg {
+    F32,
+    F64,
+}
+
+#[derive(clap::Args, Debug)]
+struct EvalArgs {
+    /// Predictions: a .npy stack (N, h, w) in split order, or a folder of 000000.npy / 000000.png.
+    #[arg(long, value_name = "PRED")]
+    pred: PathBuf,
+    /// Ground truth: an export-gt folder, a folder of dense maps, or a KITTI raw root (with --split).
+    #[arg(long, value_name = "GT")]
+    gt: PathBuf,
+    /// Split file; required for a KITTI raw root, checked against an export-gt folder.
+    #[arg(long, value_name = "FILE")]
+    split: Option<PathBuf>,
+    /// What the predictions hold [default: disp for monodepth2, depth for sfmlearner].
+    #[arg(long, value_enum)]
+    pred_kind: Option<PredKindArg>,
+    /// Masks of the split: eigen = 1e-3 < gt < 80 + Garg crop; eigen_benchmark (monodepth2) = gt > 0, no crop.
+    #[arg(long, value_enum, default_value = "eigen")]
+    eval_split: EvalSplitArg,
+    /// Preset: monodepth2 (disparity resized) or sfmlearner (depth resized; the paper's evaluator).
+    #[arg(long, value_enum, default_value = "monodepth2")]
+    protocol: ProtocolArg,
+    /// mono = per-image median scaling; stereo = x5.4, no median.
+    #[arg(long, value_enum, default_value = "mono")]
+    mode: ModeArg,
+    /// Fixed factor applied to the predicted depth (before any median scaling).
+    #[arg(long, value_name = "F")]
+    scale: Option<f64>,
+    /// Disable per-image median scaling.
+    #[arg(long)]
+    no_median: bool,
+    /// Crop of the ground truth [default: garg, none for monodepth2 eigen_benchmark].
+    #[arg(long, value_enum)]
+    crop: Option<CropArg>,
+    /// Lower depth bound in metres (mask and clamp) [default: 1e-3].
+    #[arg(long)]
+    min_depth: Option<f64>,
+    /// Upper depth bound in metres (mask and clamp) [default: 80].
+    #[arg(long)]
+    max_depth: Option<f64>,
+    /// Select the 652 eigen_benchmark frames from 697 Eigen predictions (monodepth2 --eval_eigen_to_benchmark).
+    #[arg(long)]
+    eigen_to_benchmark: bool,
+    /// Resize coordinates: f32 = OpenCV's generic path; f64 = close to IPP-enabled OpenCV wheels.
+    #[arg(long, value_enum, default_value = "f32")]
+    resize_coords: CoordsArg,
+    #[command(flatten)]
+    raw_gt: RawGtArgs,
+    /// Write the results as JSON (means, ratios, per-image metrics).
+    #[arg(long, value_name = "FILE")]
+    json: Option<PathBuf>,
+    /// Write per-image metrics as CSV.
+    #[arg(long, value_name = "FILE.csv")]
+    per_image: Option<PathBuf>,
+    /// Worker threads (0 = all cores); results do not depend on it.
+    #[arg(long, default_value_t = 0)]
+    threads: usize,
+}
+
+fn raw_options(kind: RawGtKind, a: &RawGtArgs) -> RawGtOptions {
+    RawGtOptions {
+        kind,
+        gt_depth: match a.gt_depth {
+            GtDepthArg::Lidar => GtDepth::Lidar,
+            GtDepthArg::Camera => GtDepth::Camera,
+        },
+        legacy_sub2ind: a.legacy_sub2ind,
+        annotated_root: a.annotated_root.clone(),
+    }
+}
+
+fn run_export(a: &ExportArgs) -> Result<()> {
+    let split = read_split(&a.split)?;
+    let kind = match a.source {
+        SourceArg::Velodyne => RawGtKind::Velodyne,
+        SourceArg::Annotated => RawGtKind::Annotated,
+    };
+    if !a.raw.is_dir() {
+        return Err(Error::NotFound { path: a.raw.clone(), hint: " (--raw must be a KITTI raw root)".into() });
+    }
+    let opts = raw_options(kind, &a.raw_gt);
+    let pool = rayon::ThreadPoolBuilder::new()
+        .num_threads(a.threads)
+        .build()
+        .map_err(|e| Error::Invalid(format!("cannot start {} threads: {e}", a.threads)))?;
+    let summary = pool.install(|| export_gt(&a.raw, &split, &opts, &a.out))?;
+    eprintln!(
+        "kitti-eval: wrote ground truth for {} frames ({} pixels) to {}",
+        summary.n_frames,
+        summary.n_pixels,
+        a.out.display()
+    );
+    Ok(())
+}
+
+fn run_eval(a: &EvalArgs, stdout: &mut dyn Write) -> Result<()> {
+    let split = a.split.as_deref().map(read_split).transpose()?;
+    let eval_split = match a.eval_split {
+        EvalSplitArg::Eigen => EvalSplit::Eigen,
+        EvalSplitArg::EigenBenchmark => EvalSplit::EigenBenchmark,
+    };
+    let kind = match eval_split {
+        EvalSplit::Eigen => RawGtKind::Velodyne,
+        EvalSplit::EigenBenchmark => RawGtKind::Annotated,
+    };
+    let options = EvalOptions {
+        protocol: match a.protocol {
+            ProtocolArg::Monodepth2 => Protocol::Monodepth2,
+            ProtocolArg::Sfmlearner => Protocol::Sfmlearner,
+        },
+        eval_split,
+        pred_kind: a.pred_kind.map(|k| match k {
+            PredKindArg::Disp => PredKind::Disp,
+            PredKindArg::Depth => PredKind::Depth,
+        }),
+        mode: match a.mode {
+            ModeArg::Mono => Mode::Mono,
+            ModeArg::Stereo => Mode::Stereo,
+        },
+        scale: a.scale,
+        no_median: a.no_median,
+        crop: a.crop.map(|c| match c {
+            CropArg::Garg => Crop::Garg,
+            CropArg::Eigen => Crop::Eigen,
+            CropArg::None => Crop::None,
+        }),
+        min_depth: a.min_depth,
+        max_depth: a.max_depth,
+        coords: match a.resize_coords {
+            CoordsArg::F32 => Coords::F32,
+            CoordsArg::F64 => Coords::F64,
+        },
+        eigen_to_benchmark: a.eigen_to_benchmark,
+        threads: a.threads,
+        progress: true,
+    };
+    options.resolve()?;
+    let gt = GtSource::open(&a.gt, split.as_deref(), raw_options(kind, &a.raw_gt))?;
+    let preds = Predictions::open(&a.pred)?;
+    let report = evaluate(&preds, &gt, split.as_deref(), &options)?;
+    if let Some(path) = &a.json {
+        write_atomic(path, json(&report).as_bytes())?;
+    }
+    if let Some(path) = &a.per_image {
+        write_atomic(path, per_image_csv(&report).as_bytes())?;
+    }
+    stdout
+        .write_all(text_block(&report).as_bytes())
+        .and_then(|_| stdout.flush())
+        .map_err(|e| Error::io(Path::new("<stdout>"), e))?;
+    Ok(())
+}
+
+/// Runs the command line `args` (the first item is the program name) and returns the exit code:
+/// 0 on success, 1 on an evaluation error, 2 on a usage error. Errors go to stderr as
+/// `kitti-eval: error: <message>`.
+pub fn run<I, T>(args: I) -> i32
+where
+    I: IntoIterator<Item = T>,
+    T: Into<OsString> + Clone,
+{
+    let cli = match Cli::try_parse_from(args) {
+        Ok(c) => c,
+        Err(e) => {
+            let code = e.exit_code();
+            let _ = e.print();
+            return code;
+        }
+    };
+    let res = match &cli.command {
+        Command::ExportGt(a) => run_export(a),
+        Command::Eval(a) => run_eval(a, &mut std::io::stdout().lock()),
+    };
+    match res {
+        Ok(()) => 0,
+        Err(e) => {
+            eprintln!("kitti-eval: error: {e}");
+            1
+        }
+    }
+}

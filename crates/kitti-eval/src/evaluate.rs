@@ -1,0 +1,285 @@
+//! Evaluation of a whole split: presets, pairing by index, parallel frames, summary.
+
+use std::io::{IsTerminal, Write};
+use std::sync::atomic::{AtomicUsize, Ordering};
+
+use rayon::prelude::*;
+
+use crate::error::{Error, Result};
+use crate::gt::GtSource;
+use crate::metrics::{mean_metrics, median, std_population, Metrics};
+use crate::predictions::Predictions;
+use crate::protocol::{evaluate_frame, Crop, FrameProtocol, FrameResult, GtMask, PredKind};
+use crate::resize::Coords;
+use crate::split::{eigen_to_benchmark_ids, SplitEntry, EIGEN_BENCHMARK_LEN, EIGEN_LEN};
+
+/// Reference evaluator whose defaults apply.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub enum Protocol {
+    /// monodepth2 `evaluate_depth.py` (disparity input, resized as disparity).
+    #[default]
+    Monodepth2,
+    /// SfMLearner `kitti_eval/eval_depth.py` (depth input, resized as depth); the paper's evaluator.
+    Sfmlearner,
+}
+
+/// Which split's masks apply (spec §6.1).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub enum EvalSplit {
+    /// LiDAR ground truth: `min < g < max` and the Garg crop.
+    #[default]
+    Eigen,
+    /// Annotated ground truth: monodepth2 uses `g > 0`, no crop.
+    EigenBenchmark,
+}
+
+/// Mono (median scaling) or stereo (×5.4, no median).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub enum Mode {
+    /// Per-image median scaling.
+    #[default]
+    Mono,
+    /// monodepth2's stereo factor 5.4, no median scaling.
+    Stereo,
+}
+
+/// monodepth2's `STEREO_SCALE_FACTOR`: its stereo models train with a 0.1 baseline against KITTI's 0.54 m.
+pub const STEREO_SCALE_FACTOR: f64 = 5.4;
+/// Default lower depth bound, metres (monodepth2 `MIN_DEPTH`).
+pub const MIN_DEPTH: f64 = 1e-3;
+/// Default upper depth bound, metres (monodepth2 `MAX_DEPTH`).
+pub const MAX_DEPTH: f64 = 80.0;
+
+/// Options of an evaluation; `None` means "the preset's default".
+#[derive(Debug, Clone, PartialEq, Default)]
+pub struct EvalOptions {
+    /// Preset.
+    pub protocol: Protocol,
+    /// Split whose masks apply.
+    pub eval_split: EvalSplit,
+    /// Input kind (monodepth2: disp, sfmlearner: depth).
+    pub pred_kind: Option<PredKind>,
+    /// Mono or stereo.
+    pub mode: Mode,
+    /// Fixed factor on the predicted depth (stereo: 5.4).
+    pub scale: Option<f64>,
+    /// Disable per-image median scaling.
+    pub no_median: bool,
+    /// Crop (eigen: Garg; monodepth2 eigen_benchmark: none).
+    pub crop: Option<Crop>,
+    /// Lower depth bound (mask and clamp).
+    pub min_depth: Option<f64>,
+    /// Upper depth bound (mask and clamp).
+    pub max_depth: Option<f64>,
+    /// Resize coordinate precision.
+    pub coords: Coords,
+    /// Select the 652 eigen_benchmark frames out of 697 Eigen predictions.
+    pub eigen_to_benchmark: bool,
+    /// Worker threads (0 = all cores).
+    pub threads: usize,
+    /// Progress on stderr (only drawn when stderr is a terminal).
+    pub progress: bool,
+}
+
+impl EvalOptions {
+    /// Resolves the preset into the per-frame protocol.
+    pub fn resolve(&self) -> Result<FrameProtocol> {
+        let min = self.min_depth.unwrap_or(MIN_DEPTH);
+        let max = self.max_depth.unwrap_or(MAX_DEPTH);
+        if !(min.is_finite() && max.is_finite() && min > 0.0 && max > min) {
+            return Err(Error::Invalid(format!("--min-depth {min} / --max-depth {max}: need 0 < min < max")));
+        }
+        let scale = match (self.scale, self.mode) {
+            (Some(s), _) => s,
+            (None, Mode::Stereo) => STEREO_SCALE_FACTOR,
+            (None, Mode::Mono) => 1.0,
+        };
+        if !(scale.is_finite() && scale > 0.0) {
+            return Err(Error::Invalid(format!("--scale {scale}: must be a positive number")));
+        }
+        let median_scaling = !(self.no_median || self.mode == Mode::Stereo);
+        let (pred_kind, crop, gt_mask) = match (self.protocol, self.eval_split) {
+            (Protocol::Monodepth2, EvalSplit::Eigen) => (PredKind::Disp, Crop::Garg, GtMask::Range { min, max }),
+            (Protocol::Monodepth2, EvalSplit::EigenBenchmark) => (PredKind::Disp, Crop::None, GtMask::Positive),
+            (Protocol::Sfmlearner, _) => (PredKind::Depth, Crop::Garg, GtMask::Range { min, max }),
+        };
+        Ok(FrameProtocol {
+            pred_kind: self.pred_kind.unwrap_or(pred_kind),
+            crop: self.crop.unwrap_or(crop),
+            gt_mask,
+            scale,
+            median_scaling,
+            clamp_min: min,
+            clamp_max: max,
+            coords: self.coords,
+        })
+    }
+}
+
+/// One evaluated frame.
+#[derive(Debug, Clone, PartialEq)]
+pub struct FrameRecord {
+    /// Position in the split (ground-truth index).
+    pub index: usize,
+    /// The split line, when known.
+    pub entry: Option<SplitEntry>,
+    /// Metrics, pixel count, ratio.
+    pub result: FrameResult,
+}
+
+/// The result of an evaluation.
+#[derive(Debug, Clone, PartialEq)]
+pub struct EvalReport {
+    /// Options as given.
+    pub options: EvalOptions,
+    /// The resolved protocol.
+    pub protocol: FrameProtocol,
+    /// Mean over images.
+    pub mean: Metrics,
+    /// Median of the per-image scaling ratios (median scaling only).
+    pub ratio_median: Option<f64>,
+    /// Population std of ratios / ratio_median.
+    pub ratio_std: Option<f64>,
+    /// Per-image results in split order.
+    pub frames: Vec<FrameRecord>,
+}
+
+fn label_of(i: usize, entry: Option<&SplitEntry>) -> String {
+    match entry {
+        Some(e) => format!("split line {} ({})", e.line_no, e.label()),
+        None => format!("frame {i}"),
+    }
+}
+
+/// Evaluates `preds` against `gt`. `split` (when given) names frames and, for a raw root,
+/// generates the ground truth; predictions pair with ground truth by split index.
+pub fn evaluate(preds: &Predictions, gt: &GtSource, split: Option<&[SplitEntry]>, options: &EvalOptions) -> Result<EvalReport> {
+    let protocol = options.resolve()?;
+    // The authoritative list of frames.
+    let entries: Option<Vec<SplitEntry>> = match (split, gt.entries()) {
+        (Some(s), Some(g)) => {
+            if s.len() != g.len() {
+                return Err(Error::Mismatch(format!(
+                    "the split has {} lines but the ground-truth folder was exported for {} frames; \
+                     export it again with this split (kitti-eval export-gt) or pass the split it was made from",
+                    s.len(),
+                    g.len()
+                )));
+            }
+            if let Some((a, b)) = s.iter().zip(g).find(|(a, b)| a.drive != b.drive || a.frame != b.frame || a.side != b.side) {
+                return Err(Error::Mismatch(format!(
+                    "split line {} is {} but the ground-truth folder has {} at that index; it was exported for another split",
+                    a.line_no,
+                    a.label(),
+                    b.label()
+                )));
+            }
+            Some(s.to_vec())
+        }
+        (Some(s), None) => Some(s.to_vec()),
+        (None, Some(g)) => Some(g.to_vec()),
+        (None, None) => None,
+    };
+    let n_gt = match (gt.len(), &entries) {
+        (Some(n), Some(e)) if n != e.len() => {
+            return Err(Error::Mismatch(format!(
+                "{n} ground-truth maps vs {} split lines: the dense ground-truth folder must hold one map per split line",
+                e.len()
+            )))
+        }
+        (Some(n), _) => n,
+        (None, Some(e)) => e.len(),
+        (None, None) => return Err(Error::Invalid("ground truth from a KITTI raw root needs --split".into())),
+    };
+    let n_pred = preds.len();
+    if let (Predictions::Folder { dir, files }, false) = (preds, options.eigen_to_benchmark) {
+        // Name the first split line without a file before talking about counts.
+        if let Some(i) = (0..n_gt).find(|i| !files.contains_key(i)) {
+            let entry = entries.as_ref().map(|e| &e[i]);
+            return Err(Error::NotFound {
+                path: dir.join(format!("{i:06}.npy")),
+                hint: format!(
+                    "; missing prediction for {} (expected {i:06}.npy or {i:06}.png; {} prediction files for {n_gt} split lines)",
+                    label_of(i, entry),
+                    files.len()
+                ),
+            });
+        }
+    }
+    let pred_index: Vec<usize> = if options.eigen_to_benchmark {
+        if n_pred != EIGEN_LEN || n_gt != EIGEN_BENCHMARK_LEN {
+            return Err(Error::Mismatch(format!(
+                "--eigen-to-benchmark maps {EIGEN_LEN} Eigen predictions onto {EIGEN_BENCHMARK_LEN} eigen_benchmark frames, \
+                 but there are {n_pred} predictions and {n_gt} ground-truth frames"
+            )));
+        }
+        eigen_to_benchmark_ids()
+    } else {
+        if n_pred != n_gt {
+            let remedy = if n_pred == EIGEN_LEN && n_gt == EIGEN_BENCHMARK_LEN {
+                "these look like Eigen-split predictions: pass --eigen-to-benchmark to select the 652 frames that have annotated ground truth"
+                    .to_string()
+            } else if n_pred > n_gt {
+                format!("give exactly one prediction per split line, in split order (extra predictions in {})", preds.describe())
+            } else {
+                "give exactly one prediction per split line, in split order".to_string()
+            };
+            return Err(Error::Mismatch(format!(
+                "{n_pred} predictions vs {n_gt} ground-truth frames ({}): {remedy}",
+                preds.describe()
+            )));
+        }
+        (0..n_gt).collect()
+    };
+    if let Predictions::Folder { dir, files } = preds {
+        if let Some(extra) = files.keys().find(|&&k| k >= n_pred.max(n_gt)) {
+            return Err(Error::Mismatch(format!(
+                "{}: prediction file for index {extra} but the split has {n_gt} lines",
+                dir.display()
+            )));
+        }
+    }
+
+    let done = AtomicUsize::new(0);
+    let draw = options.progress && n_gt >= 50 && std::io::stderr().is_terminal();
+    let eval_one = |i: usize| -> Result<FrameRecord> {
+        let entry = entries.as_ref().map(|e| &e[i]);
+        let label = label_of(i, entry);
+        let gt_frame = gt.frame(i, entry)?;
+        let (pred, source) = preds.frame(pred_index[i], &label)?;
+        let result = evaluate_frame(&gt_frame, &pred.data, pred.height, pred.width, &protocol)
+            .map_err(|e| Error::Invalid(format!("{source}: {label}: {e}")))?;
+        if draw {
+            let k = done.fetch_add(1, Ordering::Relaxed) + 1;
+            if k % 25 == 0 || k == n_gt {
+                let mut err = std::io::stderr().lock();
+                let _ = write!(err, "\rkitti-eval: {k}/{n_gt} frames");
+                if k == n_gt {
+                    let _ = writeln!(err);
+                }
+            }
+        }
+        Ok(FrameRecord { index: i, entry: entry.cloned(), result })
+    };
+    let results: Vec<Result<FrameRecord>> = if options.threads == 1 {
+        (0..n_gt).map(eval_one).collect()
+    } else {
+        let pool = rayon::ThreadPoolBuilder::new()
+            .num_threads(options.threads)
+            .build()
+            .map_err(|e| Error::Invalid(format!("cannot start {} threads: {e}", options.threads)))?;
+        pool.install(|| (0..n_gt).into_par_iter().map(eval_one).collect())
+    };
+    let frames = results.into_iter().collect::<Result<Vec<_>>>()?;
+    let per_image: Vec<Metrics> = frames.iter().map(|f| f.result.metrics).collect();
+    let mean = mean_metrics(&per_image);
+    let (ratio_median, ratio_std) = if protocol.median_scaling {
+        let ratios: Vec<f64> = frames.iter().filter_map(|f| f.result.ratio).collect();
+        let med = median(&mut ratios.clone());
+        let normed: Vec<f64> = ratios.iter().map(|r| r / med).collect();
+        (Some(med), Some(std_population(&normed)))
+    } else {
+        (None, None)
+    };
+    Ok(EvalReport { options: options.clone(), protocol, mean, ratio_median, ratio_std, frames })
+}

@@ -1,0 +1,497 @@
+//! NumPy `.npy` files (format versions 1.0, 2.0 and 3.0), read and written without NumPy.
+//!
+//! Header: `\x93NUMPY`, major and minor version bytes, the header length (u16 LE for v1,
+//! u32 LE for v2/v3), then a Python dict literal such as
+//! `{'descr': '<f4', 'fortran_order': False, 'shape': (697, 192, 640), }` padded with spaces and
+//! a final `\n`. Object arrays (`|O`) hold Python pickles and are refused: this crate never
+//! executes pickled data.
+
+use std::fs::File;
+use std::io::{Read, Write};
+use std::path::Path;
+
+use crate::error::{Error, Result};
+
+const MAGIC: &[u8; 6] = b"\x93NUMPY";
+/// Largest header we accept; NumPy itself refuses headers above 10 000 bytes by default.
+const MAX_HEADER_BYTES: usize = 1 << 20;
+
+/// Element type of an array, as its `descr` says.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum DType {
+    /// IEEE half, single or double precision, in the given byte order.
+    Float {
+        /// Bytes per element.
+        bytes: usize,
+        /// Little-endian byte order.
+        little: bool,
+    },
+    /// Unsigned integer.
+    UInt {
+        /// Bytes per element.
+        bytes: usize,
+        /// Little-endian byte order.
+        little: bool,
+    },
+    /// Signed integer.
+    Int {
+        /// Bytes per element.
+        bytes: usize,
+        /// Little-endian byte order.
+        little: bool,
+    },
+    /// `|b1`.
+    Bool,
+}
+
+impl DType {
+    fn parse(descr: &str) -> Option<DType> {
+        let bytes = descr.as_bytes();
+        if descr == "|b1" {
+            return Some(DType::Bool);
+        }
+        if bytes.len() < 3 {
+            return None;
+        }
+        let little = match bytes[0] {
+            b'<' | b'|' | b'=' => true,
+            b'>' => false,
+            _ => return None,
+        };
+        let size: usize = descr[2..].parse().ok()?;
+        let dt = match (bytes[1], size) {
+            (b'f', 2 | 4 | 8) => DType::Float { bytes: size, little },
+            (b'u', 1 | 2 | 4 | 8) => DType::UInt { bytes: size, little },
+            (b'i', 1 | 2 | 4 | 8) => DType::Int { bytes: size, little },
+            _ => return None,
+        };
+        Some(dt)
+    }
+
+    /// Bytes per element.
+    pub fn size(self) -> usize {
+        match self {
+            DType::Float { bytes, .. } | DType::UInt { bytes, .. } | DType::Int { bytes, .. } => bytes,
+            DType::Bool => 1,
+        }
+    }
+
+    fn is_float(self) -> bool {
+        matches!(self, DType::Float { .. })
+    }
+}
+
+/// A parsed `.npy` header.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct NpyHeader {
+    /// Element type.
+    pub dtype: DType,
+    /// Fortran (column-major) element order.
+    pub fortran_order: bool,
+    /// Array shape (empty for a scalar).
+    pub shape: Vec<usize>,
+    /// Byte offset of the data from the start of the file.
+    pub data_offset: usize,
+}
+
+impl NpyHeader {
+    /// Number of elements.
+    pub fn len(&self) -> usize {
+        self.shape.iter().product()
+    }
+
+    /// True when the array has no element.
+    pub fn is_empty(&self) -> bool {
+        self.len() == 0
+    }
+}
+
+fn header_value<'a>(dict: &'a str, key: &str) -> Option<&'a str> {
+    // Keys are quoted with ' (NumPy) or " (some writers).
+    for quote in ['\'', '"'] {
+        let pat = format!("{quote}{key}{quote}");
+        if let Some(pos) = dict.find(&pat) {
+            let rest = dict[pos + pat.len()..].trim_start();
+            let rest = rest.strip_prefix(':')?.trim_start();
+            return Some(rest);
+        }
+    }
+    None
+}
+
+fn parse_header_dict(path: &Path, dict: &str, data_offset: usize) -> Result<NpyHeader> {
+    let bad = |m: &str| Error::format(path, format!("not a valid .npy header ({m}): {dict:?}"));
+    let descr_raw = header_value(dict, "descr").ok_or_else(|| bad("no 'descr'"))?;
+    let descr = {
+        let q = descr_raw.chars().next().ok_or_else(|| bad("empty 'descr'"))?;
+        if q != '\'' && q != '"' {
+            // A structured dtype is a list; refuse it by name.
+            return Err(Error::format(
+                path,
+                format!("structured or unsupported dtype {descr_raw:.40}…: expected a plain numeric array"),
+            ));
+        }
+        let end = descr_raw[1..].find(q).ok_or_else(|| bad("unterminated 'descr'"))?;
+        &descr_raw[1..1 + end]
+    };
+    if descr.contains('O') {
+        return Err(Error::format(
+            path,
+            "object array (dtype |O): its data is a Python pickle, which kitti-eval never loads. \
+             Re-save it as plain numeric arrays (for monodepth2's gt_depths.npz, run `kitti-eval export-gt` instead)",
+        ));
+    }
+    let dtype = DType::parse(descr)
+        .ok_or_else(|| Error::format(path, format!("unsupported dtype {descr:?} (expected e.g. '<f4', '<f8', '<u2')")))?;
+    let fo = header_value(dict, "fortran_order").ok_or_else(|| bad("no 'fortran_order'"))?;
+    let fortran_order = if fo.starts_with("True") {
+        true
+    } else if fo.starts_with("False") {
+        false
+    } else {
+        return Err(bad("bad 'fortran_order'"));
+    };
+    let shape_raw = header_value(dict, "shape").ok_or_else(|| bad("no 'shape'"))?;
+    let shape_raw = shape_raw.strip_prefix('(').ok_or_else(|| bad("'shape' is not a tuple"))?;
+    let end = shape_raw.find(')').ok_or_else(|| bad("unterminated 'shape'"))?;
+    let mut shape = Vec::new();
+    for part in shape_raw[..end].split(',') {
+        let part = part.trim();
+        if part.is_empty() {
+            continue;
+        }
+        let part = part.trim_end_matches('L');
+        shape.push(part.parse::<usize>().map_err(|_| bad("non-integer dimension"))?);
+    }
+    let n = shape
+        .iter()
+        .try_fold(1usize, |acc, &d| acc.checked_mul(d))
+        .and_then(|n| n.checked_mul(dtype.size()))
+        .ok_or_else(|| bad("shape too large"))?;
+    let _ = n;
+    Ok(NpyHeader { dtype, fortran_order, shape, data_offset })
+}
+
+/// Reads and parses the header of an open `.npy` stream.
+pub fn read_header(path: &Path, reader: &mut impl Read) -> Result<NpyHeader> {
+    let io = |e: std::io::Error| {
+        if e.kind() == std::io::ErrorKind::UnexpectedEof {
+            Error::format(path, "truncated .npy file (header cut short)")
+        } else {
+            Error::io(path, e)
+        }
+    };
+    let mut pre = [0u8; 8];
+    reader.read_exact(&mut pre).map_err(io)?;
+    if &pre[..6] != MAGIC {
+        return Err(Error::format(path, "not a .npy file (missing the \\x93NUMPY magic)"));
+    }
+    let (hlen, prefix) = match pre[6] {
+        1 => {
+            let mut b = [0u8; 2];
+            reader.read_exact(&mut b).map_err(io)?;
+            (u16::from_le_bytes(b) as usize, 10)
+        }
+        2 | 3 => {
+            let mut b = [0u8; 4];
+            reader.read_exact(&mut b).map_err(io)?;
+            (u32::from_le_bytes(b) as usize, 12)
+        }
+        v => return Err(Error::format(path, format!("unsupported .npy format version {v}.{}", pre[7]))),
+    };
+    if hlen > MAX_HEADER_BYTES {
+        return Err(Error::format(path, format!(".npy header of {hlen} bytes is implausibly large")));
+    }
+    let mut hbuf = vec![0u8; hlen];
+    reader.read_exact(&mut hbuf).map_err(io)?;
+    let dict = std::str::from_utf8(&hbuf).map_err(|_| Error::format(path, ".npy header is not text"))?;
+    parse_header_dict(path, dict.trim_end(), prefix + hlen)
+}
+
+/// An array read from a `.npy` file, converted to `f32` in C order.
+#[derive(Debug, Clone, PartialEq)]
+pub struct ArrayF32 {
+    /// Shape as stored.
+    pub shape: Vec<usize>,
+    /// Elements in C (row-major) order.
+    pub data: Vec<f32>,
+}
+
+fn convert_chunk(dtype: DType, bytes: &[u8], out: &mut Vec<f32>) {
+    macro_rules! conv {
+        ($t:ty, $n:expr, $little:expr) => {
+            for c in bytes.chunks_exact($n) {
+                let arr: [u8; $n] = c.try_into().expect("chunk size");
+                let v = if $little { <$t>::from_le_bytes(arr) } else { <$t>::from_be_bytes(arr) };
+                out.push(v as f32);
+            }
+        };
+    }
+    match dtype {
+        DType::Float { bytes: 4, little } => conv!(f32, 4, little),
+        DType::Float { bytes: 8, little } => conv!(f64, 8, little),
+        DType::Float { little, .. } => {
+            for c in bytes.chunks_exact(2) {
+                let h = if little { u16::from_le_bytes([c[0], c[1]]) } else { u16::from_be_bytes([c[0], c[1]]) };
+                out.push(f16_to_f32(h));
+            }
+        }
+        DType::UInt { bytes: 1, .. } | DType::Bool => out.extend(bytes.iter().map(|&b| b as f32)),
+        DType::UInt { bytes: 2, little } => conv!(u16, 2, little),
+        DType::UInt { bytes: 4, little } => conv!(u32, 4, little),
+        DType::UInt { little, .. } => conv!(u64, 8, little),
+        DType::Int { bytes: 1, .. } => out.extend(bytes.iter().map(|&b| b as i8 as f32)),
+        DType::Int { bytes: 2, little } => conv!(i16, 2, little),
+        DType::Int { bytes: 4, little } => conv!(i32, 4, little),
+        DType::Int { little, .. } => conv!(i64, 8, little),
+    }
+}
+
+fn f16_to_f32(h: u16) -> f32 {
+    let sign = ((h >> 15) as u32) << 31;
+    let exp = ((h >> 10) & 0x1f) as u32;
+    let mant = (h & 0x3ff) as u32;
+    let bits = match (exp, mant) {
+        (0, 0) => sign,
+        (0, m) => {
+            // Subnormal half: value = m * 2^-24.
+            let v = m as f32 * (1.0 / 16_777_216.0);
+            return if sign != 0 { -v } else { v };
+        }
+        (0x1f, m) => sign | 0x7f80_0000 | (m << 13),
+        (e, m) => sign | ((e + 112) << 23) | (m << 13),
+    };
+    f32::from_bits(bits)
+}
+
+fn transpose_fortran(shape: &[usize], data: Vec<f32>) -> Vec<f32> {
+    if shape.len() < 2 {
+        return data;
+    }
+    let n = data.len();
+    let mut out = vec![0f32; n];
+    // C strides of the output.
+    let nd = shape.len();
+    let mut idx = vec![0usize; nd];
+    for (f_pos, &v) in data.iter().enumerate() {
+        // Fortran order: the first index varies fastest.
+        let mut c_pos = 0usize;
+        for d in 0..nd {
+            c_pos = c_pos * shape[d] + idx[d];
+        }
+        out[c_pos] = v;
+        let _ = f_pos;
+        for d in 0..nd {
+            idx[d] += 1;
+            if idx[d] < shape[d] {
+                break;
+            }
+            idx[d] = 0;
+        }
+    }
+    out
+}
+
+/// Reads a whole `.npy` file as `f32` (C order). Integer and half/double types are converted.
+pub fn read_f32(path: &Path) -> Result<ArrayF32> {
+    let file = File::open(path).map_err(|e| Error::io(path, e))?;
+    let file_len = file.metadata().map_err(|e| Error::io(path, e))?.len();
+    let mut reader = std::io::BufReader::with_capacity(1 << 20, file);
+    read_f32_from(path, &mut reader, file_len)
+}
+
+/// Parses `.npy` bytes held in memory; `path` only names the source in errors.
+pub fn parse_f32(path: &Path, bytes: &[u8]) -> Result<ArrayF32> {
+    read_f32_from(path, &mut std::io::Cursor::new(bytes), bytes.len() as u64)
+}
+
+/// Reads an `.npy` stream of `total_len` bytes as `f32`, converting in 1 MiB chunks.
+pub fn read_f32_from(path: &Path, reader: &mut impl Read, total_len: u64) -> Result<ArrayF32> {
+    let header = read_header(path, reader)?;
+    let n = header.len();
+    let need = (n as u64).saturating_mul(header.dtype.size() as u64);
+    let have = total_len.saturating_sub(header.data_offset as u64);
+    if have < need {
+        return Err(Error::format(
+            path,
+            format!(
+                "truncated .npy file: shape {:?} needs {need} data bytes, the file has {have}",
+                header.shape
+            ),
+        ));
+    }
+    let mut data = Vec::with_capacity(n);
+    let esize = header.dtype.size();
+    let chunk_elems = (1 << 20) / esize;
+    let mut buf = vec![0u8; chunk_elems.min(n.max(1)) * esize];
+    let mut left = n;
+    while left > 0 {
+        let k = left.min(chunk_elems);
+        let b = &mut buf[..k * esize];
+        reader.read_exact(b).map_err(|e| {
+            if e.kind() == std::io::ErrorKind::UnexpectedEof {
+                Error::format(path, "truncated .npy file (data cut short)")
+            } else {
+                Error::io(path, e)
+            }
+        })?;
+        convert_chunk(header.dtype, b, &mut data);
+        left -= k;
+    }
+    let data = if header.fortran_order { transpose_fortran(&header.shape, data) } else { data };
+    if !header.dtype.is_float() && header.dtype != DType::Bool {
+        // Integers convert exactly below 2^24; larger values would silently lose precision.
+        if data.iter().any(|v| v.abs() > 16_777_216.0) {
+            return Err(Error::format(path, "integer values above 2^24 cannot be represented exactly as float32"));
+        }
+    }
+    Ok(ArrayF32 { shape: header.shape, data })
+}
+
+/// Reads a 1-D or n-D `.npy` of integers as `i64` (for index arrays).
+pub fn read_i64(path: &Path) -> Result<(Vec<usize>, Vec<i64>)> {
+    let bytes = std::fs::read(path).map_err(|e| Error::io(path, e))?;
+    let mut cur = std::io::Cursor::new(&bytes[..]);
+    let header = read_header(path, &mut cur)?;
+    let (size, little, signed) = match header.dtype {
+        DType::Int { bytes, little } => (bytes, little, true),
+        DType::UInt { bytes, little } => (bytes, little, false),
+        _ => return Err(Error::format(path, "expected an integer array")),
+    };
+    let n = header.len();
+    let body = bytes.get(header.data_offset..).unwrap_or(&[]);
+    if body.len() < n * size {
+        return Err(Error::format(path, format!("truncated .npy file: shape {:?}", header.shape)));
+    }
+    let mut out = Vec::with_capacity(n);
+    for c in body[..n * size].chunks_exact(size) {
+        let mut v: u64 = 0;
+        for i in 0..size {
+            let b = if little { c[size - 1 - i] } else { c[i] };
+            v = (v << 8) | b as u64;
+        }
+        let val = if signed && size < 8 && (v >> (size * 8 - 1)) & 1 == 1 {
+            (v | (!0u64 << (size * 8))) as i64
+        } else {
+            v as i64
+        };
+        if !signed && val < 0 {
+            return Err(Error::format(path, "unsigned value too large"));
+        }
+        out.push(val);
+    }
+    if header.fortran_order && header.shape.len() > 1 {
+        return Err(Error::format(path, "Fortran-ordered index arrays are not supported"));
+    }
+    Ok((header.shape, out))
+}
+
+/// Bytes of a v1.0 header for `descr` and `shape`, padded so the data starts at a multiple of 64.
+pub fn header_bytes(descr: &str, shape: &[usize]) -> Vec<u8> {
+    let shape_txt = match shape.len() {
+        1 => format!("({},)", shape[0]),
+        _ => format!("({})", shape.iter().map(|d| d.to_string()).collect::<Vec<_>>().join(", ")),
+    };
+    let mut dict = format!("{{'descr': '{descr}', 'fortran_order': False, 'shape': {shape_txt}, }}");
+    let total = 10 + dict.len() + 1;
+    let pad = (64 - total % 64) % 64;
+    dict.push_str(&" ".repeat(pad));
+    dict.push('\n');
+    let mut out = Vec::with_capacity(10 + dict.len());
+    out.extend_from_slice(MAGIC);
+    out.extend_from_slice(&[1, 0]);
+    out.extend_from_slice(&(dict.len() as u16).to_le_bytes());
+    out.extend_from_slice(dict.as_bytes());
+    out
+}
+
+/// Plain element types this crate writes.
+pub trait NpyElement: Copy {
+    /// NumPy `descr`.
+    const DESCR: &'static str;
+    /// Appends the little-endian bytes.
+    fn put(self, out: &mut Vec<u8>);
+}
+impl NpyElement for f32 {
+    const DESCR: &'static str = "<f4";
+    fn put(self, out: &mut Vec<u8>) {
+        out.extend_from_slice(&self.to_le_bytes());
+    }
+}
+impl NpyElement for u32 {
+    const DESCR: &'static str = "<u4";
+    fn put(self, out: &mut Vec<u8>) {
+        out.extend_from_slice(&self.to_le_bytes());
+    }
+}
+impl NpyElement for i64 {
+    const DESCR: &'static str = "<i8";
+    fn put(self, out: &mut Vec<u8>) {
+        out.extend_from_slice(&self.to_le_bytes());
+    }
+}
+
+/// Serialises an array to `.npy` bytes.
+pub fn to_bytes<T: NpyElement>(shape: &[usize], data: &[T]) -> Vec<u8> {
+    let mut out = header_bytes(T::DESCR, shape);
+    out.reserve(data.len() * 8);
+    for &v in data {
+        v.put(&mut out);
+    }
+    out
+}
+
+/// Writes `bytes` to `path` atomically: a temporary file in the same folder, then a rename.
+pub fn write_atomic(path: &Path, bytes: &[u8]) -> Result<()> {
+    let dir = path.parent().filter(|p| !p.as_os_str().is_empty()).unwrap_or(Path::new("."));
+    let name = path.file_name().map(|n| n.to_string_lossy().into_owned()).unwrap_or_default();
+    let tmp = dir.join(format!(".{name}.tmp{}", std::process::id()));
+    let res = (|| {
+        let mut f = File::create(&tmp)?;
+        f.write_all(bytes)?;
+        f.sync_all().ok();
+        std::fs::rename(&tmp, path)
+    })();
+    if let Err(e) = res {
+        let _ = std::fs::remove_file(&tmp);
+        return Err(Error::io(path, e));
+    }
+    Ok(())
+}
+
+/// Writes an array as a `.npy` file atomically.
+pub fn write<T: NpyElement>(path: &Path, shape: &[usize], data: &[T]) -> Result<()> {
+    debug_assert_eq!(shape.iter().product::<usize>(), data.len());
+    write_atomic(path, &to_bytes(shape, data))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn round_trip_header_is_64_aligned() {
+        // NumPy >= 1.?? aligns the data to 64 bytes; our writer does the same so np.load can mmap it.
+        let b = to_bytes(&[2, 3], &[1f32, 2., 3., 4., 5., 6.]);
+        let h = read_header(Path::new("x"), &mut &b[..]).unwrap();
+        assert_eq!(h.data_offset % 64, 0);
+        assert_eq!(h.shape, vec![2, 3]);
+        assert_eq!(b.len(), h.data_offset + 24);
+    }
+
+    #[test]
+    fn f16_conversion_matches_known_values() {
+        // 0x3c00 = 1.0, 0xc000 = -2.0, 0x0001 = 2^-24 (smallest subnormal), 0x7bff = 65504 (max half).
+        assert_eq!(f16_to_f32(0x3c00), 1.0);
+        assert_eq!(f16_to_f32(0xc000), -2.0);
+        assert_eq!(f16_to_f32(0x0001), 2f32.powi(-24));
+        assert_eq!(f16_to_f32(0x7bff), 65504.0);
+    }
+
+    #[test]
+    fn fortran_order_is_transposed() {
+        // Column-major [[1,2,3],[4,5,6]] is stored 1,4,2,5,3,6.
+        let out = transpose_fortran(&[2, 3], vec![1., 4., 2., 5., 3., 6.]);
+        assert_eq!(out, vec![1., 2., 3., 4., 5., 6.]);
+    }
+}

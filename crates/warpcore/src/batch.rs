@@ -1,0 +1,67 @@
+//! Running a per-sample kernel over the leading batch dimensions.
+//!
+//! Each sample is one task and is computed serially inside it, so the output never depends on
+//! how rayon splits the batch: results are bit-identical for any thread count.
+
+use rayon::prelude::*;
+
+use crate::error::Result;
+
+/// How a batched call is executed.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub enum Exec {
+    /// One sample after the other on the calling thread (no rayon). Used in forked processes,
+    /// where rayon's global pool must not be touched.
+    Serial,
+    /// Samples in parallel on the current rayon pool (the global one, or the pool of an
+    /// enclosing `ThreadPool::install`).
+    #[default]
+    Parallel,
+}
+
+/// Runs `f(b, out_b)` for every sample `b`, `out` split into chunks of `len`.
+pub(crate) fn each1<A, F>(exec: Exec, n: usize, out: &mut [A], len: usize, f: F) -> Result<()>
+where
+    A: Send,
+    F: Fn(usize, &mut [A]) -> Result<()> + Sync,
+{
+    if n == 0 || len == 0 {
+        return Ok(());
+    }
+    match exec {
+        Exec::Serial => out.chunks_mut(len).enumerate().try_for_each(|(b, o)| f(b, o)),
+        Exec::Parallel => out.par_chunks_mut(len).enumerate().try_for_each(|(b, o)| f(b, o)),
+    }
+}
+
+/// Runs `f(b, a_b, c_b)` for every sample `b`, with two outputs.
+pub(crate) fn each2<A, C, F>(
+    exec: Exec,
+    n: usize,
+    a: &mut [A],
+    len_a: usize,
+    c: &mut [C],
+    len_c: usize,
+    f: F,
+) -> Result<()>
+where
+    A: Send,
+    C: Send,
+    F: Fn(usize, &mut [A], &mut [C]) -> Result<()> + Sync,
+{
+    if n == 0 || len_a == 0 || len_c == 0 {
+        return Ok(());
+    }
+    match exec {
+        Exec::Serial => a
+            .chunks_mut(len_a)
+            .zip(c.chunks_mut(len_c))
+            .enumerate()
+            .try_for_each(|(b, (x, y))| f(b, x, y)),
+        Exec::Parallel => a
+            .par_chunks_mut(len_a)
+            .zip(c.par_chunks_mut(len_c))
+            .enumerate()
+            .try_for_each(|(b, (x, y))| f(b, x, y)),
+    }
+}

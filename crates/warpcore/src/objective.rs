@@ -1,0 +1,268 @@
+//! The per-sample training objective of DESIGN.md "Objective", with every switch.
+//!
+//! For each scale `s ∈ {0, 1, 2}`: `D_s = disp_s / mean(disp_s)`, `Z_s = upsample(1 / D_s)`,
+//! `tau_s,i = upsample(trans_s[3i..3i+3])` (bilinear, `align_corners=False`, to full size), and
+//! with the full-resolution `K`:
+//!
+//! * `inverse/s`: `e_i = photometric_error(inverse_warp(I_i, Z_s, T_i, K, tau_s,i), I_t)`, `+inf`
+//!   where invalid; `"min"`: `2 · mean` of `min_i e_i` over the pixels where it is finite;
+//!   `"avg"`: `Σ_i` mean of `e_i` over its finite pixels;
+//! * `forward/s`: `Σ_i` mean over `weight > 0` of
+//!   `photometric_error(forward_warp(I_t, Z_s, T_i, K, tau_s,i, z_temperature), I_i)` (0 when off);
+//! * `smooth_disp/s = w_s · smoothness(D_s)`, `smooth_tau/s = w_s · smoothness(trans_s)`,
+//!   `sparse_tau/s = w_s · mean|trans_s|` (both 0 without `taus`), `w_s = 0.01 / 2^s`;
+//! * `total/s` is the sum of those five; the unsuffixed keys sum over scales.
+//!
+//! A mean over an empty pixel set is 0 (that term then contributes nothing).
+
+use crate::batch::Exec;
+use crate::camera::pose_mat_f64;
+use crate::error::{Error, Result};
+use crate::photometric::Photometric;
+use crate::resize::{normalize_one, resize_one};
+use crate::shape::{fmt_shape, View};
+use crate::smooth::{smoothness_sample, SMOOTH_BETA};
+use crate::splat::forward_warp_into;
+use crate::warp::inverse_warp_into;
+use crate::SSIM_WEIGHT;
+
+/// Number of scales (full, 1/2, 1/4).
+pub const NUM_SCALES: usize = 3;
+/// Regulariser weight at scale 0; `w_s = REG_WEIGHT / 2^s` (the paper's 0.01).
+pub const REG_WEIGHT: f64 = 0.01;
+/// Names of the terms, in the order of [`ObjectiveTerms::entries`].
+pub const OBJECTIVE_TERMS: [&str; 6] = ["total", "inverse", "forward", "smooth_disp", "smooth_tau", "sparse_tau"];
+
+/// How the inverse-warp errors of the two sources are combined.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Reduction {
+    /// Per-pixel minimum over the sources, times 2 (the paper's best; default).
+    Min,
+    /// Sum over the sources of each one's mean over its valid pixels.
+    Avg,
+}
+
+/// One sample's inputs (shapes as in DESIGN.md "Interfaces").
+#[derive(Debug, Clone, Copy)]
+pub struct ObjectiveInput<'a> {
+    /// Target frame `(3, H, W)`, H and W divisible by 4.
+    pub img_tgt: View<'a>,
+    /// Source frames `(2, 3, H, W)`, ordered `[t−1, t+1]`.
+    pub img_srcs: View<'a>,
+    /// Raw disparities `(H, W)`, `(H/2, W/2)`, `(H/4, W/4)`.
+    pub disps: [View<'a>; 3],
+    /// Pose vectors `T_src_tgt` `(2, 6)` for `[t−1, t+1]`.
+    pub poses: View<'a>,
+    /// Translation fields `(6, H_s, W_s)` per scale (channels 0–2 for `t−1`), or `None`.
+    pub taus: Option<[View<'a>; 3]>,
+    /// Full-resolution intrinsics `(3, 3)`.
+    pub k: View<'a>,
+    /// Inverse-term reduction.
+    pub reduction: Reduction,
+    /// Include the forward-warp term.
+    pub forward: bool,
+    /// Soft z-buffer temperature of the splat, or `None`.
+    pub z_temperature: Option<f32>,
+}
+
+/// The five weighted terms of one scale; `total` is their sum.
+#[derive(Debug, Clone, Copy, Default, PartialEq)]
+pub struct ScaleTerms {
+    /// Inverse-warp photometric term.
+    pub inverse: f64,
+    /// Forward-warp (splat) photometric term.
+    pub forward: f64,
+    /// `w_s · smoothness(D_s)`.
+    pub smooth_disp: f64,
+    /// `w_s · smoothness(trans_s)`.
+    pub smooth_tau: f64,
+    /// `w_s · mean|trans_s|`.
+    pub sparse_tau: f64,
+}
+
+impl ScaleTerms {
+    fn total(&self) -> f64 {
+        self.inverse + self.forward + self.smooth_disp + self.smooth_tau + self.sparse_tau
+    }
+
+    fn get(&self, name: &str) -> f64 {
+        match name {
+            "inverse" => self.inverse,
+            "forward" => self.forward,
+            "smooth_disp" => self.smooth_disp,
+            "smooth_tau" => self.smooth_tau,
+            "sparse_tau" => self.sparse_tau,
+            _ => self.total(),
+        }
+    }
+}
+
+/// Terms of every scale.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct ObjectiveTerms {
+    /// Per scale, full resolution first.
+    pub scales: [ScaleTerms; 3],
+}
+
+impl ObjectiveTerms {
+    /// `(name, value)` pairs: `total`, `inverse`, …, `sparse_tau` (summed over scales), then
+    /// `<term>/<s>` for every term and scale.
+    pub fn entries(&self) -> Vec<(String, f64)> {
+        let mut out = Vec::new();
+        for name in OBJECTIVE_TERMS {
+            out.push((name.to_string(), self.scales.iter().map(|s| s.get(name)).sum()));
+        }
+        for name in OBJECTIVE_TERMS {
+            for (s, t) in self.scales.iter().enumerate() {
+                out.push((format!("{name}/{s}"), t.get(name)));
+            }
+        }
+        out
+    }
+}
+
+fn expect(what: &str, v: &View<'_>, shape: &[usize]) -> Result<()> {
+    if v.shape != shape {
+        return Err(Error::ShapeMismatch {
+            what: what.to_string(),
+            expected: fmt_shape(shape),
+            got: fmt_shape(v.shape),
+        });
+    }
+    Ok(())
+}
+
+/// The objective of one sample. `exec` only decides whether the three scales run in parallel
+/// (the result is the same either way).
+pub fn objective(inp: &ObjectiveInput<'_>, exec: Exec) -> Result<ObjectiveTerms> {
+    if inp.img_tgt.shape.len() != 3 || inp.img_tgt.shape[0] != 3 {
+        return Err(Error::ShapeMismatch {
+            what: "img_tgt must have shape (3, H, W)".to_string(),
+            expected: "(3, H, W)".to_string(),
+            got: fmt_shape(inp.img_tgt.shape),
+        });
+    }
+    let (h, w) = (inp.img_tgt.shape[1], inp.img_tgt.shape[2]);
+    if h % 4 != 0 || w % 4 != 0 || h < 12 || w < 12 {
+        return Err(Error::TooSmall {
+            what: "img_tgt".to_string(),
+            got: fmt_shape(inp.img_tgt.shape),
+            why: "H and W must be divisible by 4 (three scales) and at least 12".to_string(),
+        });
+    }
+    expect("img_srcs must have shape (2, 3, H, W) like img_tgt", &inp.img_srcs, &[2, 3, h, w])?;
+    expect("poses must have shape (2, 6)", &inp.poses, &[2, 6])?;
+    expect("K must have shape (3, 3)", &inp.k, &[3, 3])?;
+    for s in 0..NUM_SCALES {
+        expect(&format!("disps[{s}] must have shape (H/2^s, W/2^s)"), &inp.disps[s], &[h >> s, w >> s])?;
+        if let Some(taus) = &inp.taus {
+            expect(&format!("taus[{s}] must have shape (6, H/2^s, W/2^s)"), &taus[s], &[6, h >> s, w >> s])?;
+        }
+    }
+    crate::photometric::check_weight(SSIM_WEIGHT)?;
+    if let Some(t) = inp.z_temperature {
+        if !(t.is_finite() && t > 0.0) {
+            return Err(Error::InvalidValue {
+                what: "z_temperature".to_string(),
+                value: t.to_string(),
+                why: "must be a finite number > 0, or None".to_string(),
+            });
+        }
+    }
+    let poses: [[f32; 16]; 2] = [0, 1].map(|i| pose_mat_f64(&inp.poses.data[6 * i..6 * i + 6]).map(|x| x as f32));
+    let run = |s: usize| scale_terms(inp, s, h, w, &poses);
+    let scales = match exec {
+        Exec::Serial => [run(0)?, run(1)?, run(2)?],
+        Exec::Parallel => {
+            let (a, (b, c)) = rayon::join(|| run(0), || rayon::join(|| run(1), || run(2)));
+            [a?, b?, c?]
+        }
+    };
+    Ok(ObjectiveTerms { scales })
+}
+
+/// Mean of `values` where `mask`; 0 for an empty mask. `f64` sum in raster order.
+fn masked_mean(values: &[f32], mask: impl Fn(usize) -> bool) -> f64 {
+    let (mut sum, mut count) = (0.0f64, 0usize);
+    for (i, &v) in values.iter().enumerate() {
+        if mask(i) {
+            sum += v as f64;
+            count += 1;
+        }
+    }
+    if count == 0 {
+        0.0
+    } else {
+        sum / count as f64
+    }
+}
+
+fn scale_terms(inp: &ObjectiveInput<'_>, s: usize, h: usize, w: usize, poses: &[[f32; 16]; 2]) -> Result<ScaleTerms> {
+    let (hs, ws) = (h >> s, w >> s);
+    let hw = h * w;
+    let weight_s = REG_WEIGHT / (1u32 << s) as f64;
+    let mut disp_norm = vec![0.0f32; hs * ws];
+    normalize_one(inp.disps[s].data, &mut disp_norm, s).map_err(|e| match e {
+        Error::InvalidValue { value, why, .. } => Error::InvalidValue { what: format!("disps[{s}]"), value, why },
+        other => other,
+    })?;
+    let inv_depth: Vec<f32> = disp_norm.iter().map(|&d| 1.0 / d).collect();
+    let mut depth = vec![0.0f32; hw];
+    resize_one(&inv_depth, hs, ws, h, w, &mut depth);
+    let tau_full: Option<Vec<f32>> = inp.taus.as_ref().map(|taus| {
+        let mut t = vec![0.0f32; 6 * hw];
+        for ch in 0..6 {
+            resize_one(&taus[s].data[ch * hs * ws..(ch + 1) * hs * ws], hs, ws, h, w, &mut t[ch * hw..(ch + 1) * hw]);
+        }
+        t
+    });
+    let depth_shape = [h, w];
+    let img_shape = [3, h, w];
+    let tau_shape = [3, h, w];
+    let k4 = [4usize, 4];
+    let depth_v = View { data: &depth, shape: &depth_shape };
+    let tgt = inp.img_tgt;
+    let mut pe = Photometric::new(3, h, w);
+    let mut errors = [vec![0.0f32; hw], vec![0.0f32; hw]];
+    let mut forward = 0.0f64;
+    let mut warped = vec![0.0f32; 3 * hw];
+    let mut valid = vec![false; hw];
+    let mut weight = vec![0.0f32; hw];
+    for i in 0..2 {
+        let src = &inp.img_srcs.data[i * 3 * hw..(i + 1) * 3 * hw];
+        let src_v = View { data: src, shape: &img_shape };
+        let t_v = View { data: &poses[i], shape: &k4 };
+        let tau_v = tau_full.as_ref().map(|t| View { data: &t[3 * i * hw..3 * (i + 1) * hw], shape: &tau_shape });
+        inverse_warp_into(src_v, depth_v, t_v, inp.k, tau_v, &mut warped, &mut valid, Exec::Serial)?;
+        pe.error(&warped, tgt.data, SSIM_WEIGHT, &mut errors[i]);
+        for (e, &ok) in errors[i].iter_mut().zip(&valid) {
+            if !ok {
+                *e = f32::INFINITY;
+            }
+        }
+        if inp.forward {
+            forward_warp_into(tgt, depth_v, t_v, inp.k, tau_v, inp.z_temperature, &mut warped, &mut weight, Exec::Serial)?;
+            let mut fe = vec![0.0f32; hw];
+            pe.error(&warped, src, SSIM_WEIGHT, &mut fe);
+            forward += masked_mean(&fe, |j| weight[j] > 0.0);
+        }
+    }
+    let inverse = match inp.reduction {
+        Reduction::Min => {
+            let best: Vec<f32> = errors[0].iter().zip(&errors[1]).map(|(&a, &b)| if a.is_nan() || b.is_nan() { f32::NAN } else { a.min(b) }).collect();
+            2.0 * masked_mean(&best, |j| best[j].is_finite())
+        }
+        Reduction::Avg => errors.iter().map(|e| masked_mean(e, |j| e[j].is_finite())).sum(),
+    };
+    let beta = SMOOTH_BETA as f64;
+    let smooth_disp = weight_s * smoothness_sample(&disp_norm, 1, hs, ws, beta);
+    let (smooth_tau, sparse_tau) = match &inp.taus {
+        Some(taus) => {
+            let t = taus[s].data;
+            let mean_abs = t.iter().map(|&x| (x as f64).abs()).sum::<f64>() / t.len() as f64;
+            (weight_s * smoothness_sample(t, 6, hs, ws, beta), weight_s * mean_abs)
+        }
+        None => (0.0, 0.0),
+    };
+    Ok(ScaleTerms { inverse, forward, smooth_disp, smooth_tau, sparse_tau })
+}

@@ -1,0 +1,141 @@
+//! Forward warping (splatting), the paper's eq. 6 (DESIGN.md "Forward warp").
+//!
+//! Every valid target pixel (`z > Z_MIN`) scatters its colour to the up-to-four integer pixels
+//! `(⌊u'⌋ + i, ⌊v'⌋ + j)` inside the image with weight
+//! `w = exp(−((x − u')² + (y − v')²) / 2) · g(z)`, `g = 1` or `exp(−clamp(z / z_temperature, 0, 10))`;
+//! `splat = Σ w·colour / Σ w` per destination pixel (0 where `Σ w = 0`), `weight = Σ w`.
+//!
+//! Summation order is fixed: each sample is scattered serially, source pixels in raster order
+//! (row by row, left to right), the four taps of one pixel in the order (x0, y0), (x0 + 1, y0),
+//! (x0, y0 + 1), (x0 + 1, y0 + 1), into `f64` accumulators. So the result never depends on the
+//! thread count, and a torch `index_add_`/`scatter_add_` in the same order matches it to float
+//! rounding.
+
+use crate::batch::{each2, Exec};
+use crate::camera::GeomArgs;
+use crate::error::{Error, Result};
+use crate::shape::{check_out, check_same, concat, Arg, Array, View};
+use crate::Z_MIN;
+
+/// Upper clamp of `z / z_temperature` in the soft z-buffer `g(z)` (the paper's code).
+pub const Z_TEMPERATURE_CLAMP: f64 = 10.0;
+
+/// Splats the target image into the source view: `img_tgt (…, C, H, W)`, `depth_tgt (…, H, W)`,
+/// `T_src_tgt (…, 4, 4)`, `K (…, 3, 3)`, optional `tau (…, 3, H, W)`, optional soft z-buffer
+/// temperature (> 0) → `(splat (…, C, H, W), weight (…, H, W))`.
+pub fn forward_warp(
+    img_tgt: View<'_>,
+    depth_tgt: View<'_>,
+    t_src_tgt: View<'_>,
+    k: View<'_>,
+    tau: Option<View<'_>>,
+    z_temperature: Option<f32>,
+    exec: Exec,
+) -> Result<(Array<f32>, Array<f32>)> {
+    let (batch, c, h, w) = check(img_tgt, depth_tgt, t_src_tgt, k, tau, z_temperature)?;
+    let mut splat = Array::filled(concat(&batch, &[c, h, w]), 0.0f32);
+    let mut weight = Array::filled(concat(&batch, &[h, w]), 0.0f32);
+    forward_warp_into(
+        img_tgt, depth_tgt, t_src_tgt, k, tau, z_temperature, &mut splat.data, &mut weight.data, exec,
+    )?;
+    Ok((splat, weight))
+}
+
+fn check(
+    img_tgt: View<'_>,
+    depth_tgt: View<'_>,
+    t_src_tgt: View<'_>,
+    k: View<'_>,
+    tau: Option<View<'_>>,
+    z_temperature: Option<f32>,
+) -> Result<(Vec<usize>, usize, usize, usize)> {
+    if let Some(t) = z_temperature {
+        if !(t.is_finite() && t > 0.0) {
+            return Err(Error::InvalidValue {
+                what: "z_temperature".to_string(),
+                value: t.to_string(),
+                why: "must be a finite number > 0, or None for no soft z-buffer".to_string(),
+            });
+        }
+    }
+    let g = GeomArgs::new("depth_tgt", depth_tgt, Some(t_src_tgt), k, tau);
+    let img = Arg::new("img_tgt", img_tgt, vec![None, None, None], "C, H, W");
+    let (batch, h, w) = g.check(&[&img])?;
+    check_same(&img, 1, &[h, w], &g.depth, "(H, W)")?;
+    Ok((batch, img.core_dims()[0], h, w))
+}
+
+/// [`forward_warp`] into caller buffers `splat (…, C, H, W)` and `weight (…, H, W)`.
+#[allow(clippy::too_many_arguments)]
+pub fn forward_warp_into(
+    img_tgt: View<'_>,
+    depth_tgt: View<'_>,
+    t_src_tgt: View<'_>,
+    k: View<'_>,
+    tau: Option<View<'_>>,
+    z_temperature: Option<f32>,
+    splat: &mut [f32],
+    weight: &mut [f32],
+    exec: Exec,
+) -> Result<()> {
+    let (batch, c, h, w) = check(img_tgt, depth_tgt, t_src_tgt, k, tau, z_temperature)?;
+    check_out("splat", splat, &concat(&batch, &[c, h, w]))?;
+    check_out("weight", weight, &concat(&batch, &[h, w]))?;
+    let g = GeomArgs::new("depth_tgt", depth_tgt, Some(t_src_tgt), k, tau);
+    let img = Arg::new("img_tgt", img_tgt, vec![None, None, None], "C, H, W");
+    let n: usize = batch.iter().product();
+    let hw = h * w;
+    let z_temp = z_temperature.map(|t| t as f64);
+    each2(exec, n, splat, c * hw, weight, hw, |b, out, wsum| {
+        let p = g.projector(b)?;
+        let d = g.depth.sample(b);
+        let tau = g.tau.as_ref().map(|t| t.sample(b));
+        let src = img.sample(b);
+        let mut num = vec![0.0f64; c * hw];
+        let mut den = vec![0.0f64; hw];
+        for y in 0..h {
+            for x in 0..w {
+                let i = y * w + x;
+                let [u, v, z] = p.project(x as f64, y as f64, d[i] as f64, GeomArgs::tau_at(tau, i, hw));
+                // NaN z or NaN/inf coordinates fail these tests: the pixel scatters nothing.
+                if !(z > Z_MIN) {
+                    continue;
+                }
+                let (x0, y0) = (u.floor(), v.floor());
+                if !(x0 >= -1.0 && x0 <= (w - 1) as f64 && y0 >= -1.0 && y0 <= (h - 1) as f64) {
+                    continue;
+                }
+                let gz = match z_temp {
+                    Some(t) => (-(z / t).clamp(0.0, Z_TEMPERATURE_CLAMP)).exp(),
+                    None => 1.0,
+                };
+                let (x0, y0) = (x0 as i64, y0 as i64);
+                for ty in [y0, y0 + 1] {
+                    if ty < 0 || ty >= h as i64 {
+                        continue;
+                    }
+                    let dy = ty as f64 - v;
+                    for tx in [x0, x0 + 1] {
+                        if tx < 0 || tx >= w as i64 {
+                            continue;
+                        }
+                        let dx = tx as f64 - u;
+                        let wt = (-(dx * dx + dy * dy) / 2.0).exp() * gz;
+                        let j = ty as usize * w + tx as usize;
+                        den[j] += wt;
+                        for ch in 0..c {
+                            num[ch * hw + j] += wt * src[ch * hw + i] as f64;
+                        }
+                    }
+                }
+            }
+        }
+        for j in 0..hw {
+            wsum[j] = den[j] as f32;
+            for ch in 0..c {
+                out[ch * hw + j] = if den[j] > 0.0 { (num[ch * hw + j] / den[j]) as f32 } else { 0.0 };
+            }
+        }
+        Ok(())
+    })
+}

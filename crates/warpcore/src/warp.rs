@@ -1,0 +1,127 @@
+//! Inverse warping: bilinear sampling of the source image at the projected coordinates
+//! (DESIGN.md "Inverse warp"; equal to `grid_sample(bilinear, zeros, align_corners=True)`).
+
+use crate::batch::{each2, Exec};
+use crate::camera::GeomArgs;
+use crate::error::Result;
+use crate::shape::{check_out, check_same, concat, Arg, Array, View};
+use crate::Z_MIN;
+
+/// Bilinear taps of a sample at `(u, v)` in an `h × w` grid: up to four `(index, weight)`
+/// pairs in the order (x0, y0), (x0 + 1, y0), (x0, y0 + 1), (x0 + 1, y0 + 1); taps outside the
+/// grid are left out (they contribute 0). `u`, `v` must not be NaN.
+#[inline(always)]
+fn bilinear_taps(u: f64, v: f64, h: usize, w: usize, taps: &mut [(usize, f64); 4]) -> usize {
+    let x0 = u.floor();
+    let y0 = v.floor();
+    // Entirely outside (this also catches ±inf): no tap.
+    if !(x0 >= -1.0 && x0 <= (w - 1) as f64 && y0 >= -1.0 && y0 <= (h - 1) as f64) {
+        return 0;
+    }
+    let fx = u - x0;
+    let fy = v - y0;
+    let (x0, y0) = (x0 as i64, y0 as i64);
+    let mut k = 0;
+    for (dy, wy) in [(0i64, 1.0 - fy), (1, fy)] {
+        let y = y0 + dy;
+        if y < 0 || y >= h as i64 {
+            continue;
+        }
+        for (dx, wx) in [(0i64, 1.0 - fx), (1, fx)] {
+            let x = x0 + dx;
+            if x < 0 || x >= w as i64 {
+                continue;
+            }
+            taps[k] = (y as usize * w + x as usize, wx * wy);
+            k += 1;
+        }
+    }
+    k
+}
+
+/// Warps the source image into the target view: `img_src (…, C, H, W)`, `depth_tgt (…, H, W)`,
+/// `T_src_tgt (…, 4, 4)`, `K (…, 3, 3)`, optional `tau (…, 3, H, W)` →
+/// `(warped (…, C, H, W), valid (…, H, W))`.
+///
+/// `warped` is the bilinear sample wherever the point projects (also where it is invalid);
+/// `valid = z > Z_MIN and 0 ≤ u' ≤ W−1 and 0 ≤ v' ≤ H−1`.
+pub fn inverse_warp(
+    img_src: View<'_>,
+    depth_tgt: View<'_>,
+    t_src_tgt: View<'_>,
+    k: View<'_>,
+    tau: Option<View<'_>>,
+    exec: Exec,
+) -> Result<(Array<f32>, Array<bool>)> {
+    let (batch, c, h, w) = check(img_src, depth_tgt, t_src_tgt, k, tau)?;
+    let mut warped = Array::filled(concat(&batch, &[c, h, w]), 0.0f32);
+    let mut valid = Array::filled(concat(&batch, &[h, w]), false);
+    inverse_warp_into(img_src, depth_tgt, t_src_tgt, k, tau, &mut warped.data, &mut valid.data, exec)?;
+    Ok((warped, valid))
+}
+
+fn check(
+    img_src: View<'_>,
+    depth_tgt: View<'_>,
+    t_src_tgt: View<'_>,
+    k: View<'_>,
+    tau: Option<View<'_>>,
+) -> Result<(Vec<usize>, usize, usize, usize)> {
+    let g = GeomArgs::new("depth_tgt", depth_tgt, Some(t_src_tgt), k, tau);
+    let img = Arg::new("img_src", img_src, vec![None, None, None], "C, H, W");
+    let (batch, h, w) = g.check(&[&img])?;
+    check_same(&img, 1, &[h, w], &g.depth, "(H, W)")?;
+    Ok((batch, img.core_dims()[0], h, w))
+}
+
+/// [`inverse_warp`] into caller buffers `warped (…, C, H, W)` and `valid (…, H, W)`.
+#[allow(clippy::too_many_arguments)]
+pub fn inverse_warp_into(
+    img_src: View<'_>,
+    depth_tgt: View<'_>,
+    t_src_tgt: View<'_>,
+    k: View<'_>,
+    tau: Option<View<'_>>,
+    warped: &mut [f32],
+    valid: &mut [bool],
+    exec: Exec,
+) -> Result<()> {
+    let (batch, c, h, w) = check(img_src, depth_tgt, t_src_tgt, k, tau)?;
+    check_out("warped", warped, &concat(&batch, &[c, h, w]))?;
+    check_out("valid", valid, &concat(&batch, &[h, w]))?;
+    let g = GeomArgs::new("depth_tgt", depth_tgt, Some(t_src_tgt), k, tau);
+    let img = Arg::new("img_src", img_src, vec![None, None, None], "C, H, W");
+    let n: usize = batch.iter().product();
+    let hw = h * w;
+    let (wmax, hmax) = ((w - 1) as f64, (h - 1) as f64);
+    each2(exec, n, warped, c * hw, valid, hw, |b, out, ok| {
+        let p = g.projector(b)?;
+        let d = g.depth.sample(b);
+        let tau = g.tau.as_ref().map(|t| t.sample(b));
+        let src = img.sample(b);
+        let mut taps = [(0usize, 0.0f64); 4];
+        for y in 0..h {
+            for x in 0..w {
+                let i = y * w + x;
+                let [u, v, z] = p.project(x as f64, y as f64, d[i] as f64, GeomArgs::tau_at(tau, i, hw));
+                ok[i] = z > Z_MIN && (0.0..=wmax).contains(&u) && (0.0..=hmax).contains(&v);
+                if u.is_nan() || v.is_nan() {
+                    for ch in 0..c {
+                        out[ch * hw + i] = f32::NAN;
+                    }
+                    continue;
+                }
+                let nt = bilinear_taps(u, v, h, w, &mut taps);
+                for ch in 0..c {
+                    let plane = &src[ch * hw..(ch + 1) * hw];
+                    let mut acc = 0.0f64;
+                    for &(j, wt) in &taps[..nt] {
+                        acc += wt * plane[j] as f64;
+                    }
+                    out[ch * hw + i] = acc as f32;
+                }
+            }
+        }
+        Ok(())
+    })
+}

@@ -1,0 +1,259 @@
+//! SSIM, photometric error, smoothness, resizing, normalisation and the objective on inputs
+//! whose answer is known exactly.
+
+mod common;
+use common::{k_for, noise, view};
+use warpcore::{
+    mean_normalize, objective, photometric_error, resize_bilinear, smoothness, ssim, Error, Exec, ObjectiveInput,
+    Reduction, SSIM_C1, SSIM_C2, SSIM_WINDOW_1D,
+};
+
+#[test]
+fn the_window_is_the_normalised_gaussian_of_sigma_one_and_a_half() {
+    // 1-D taps exp(−k²/(2·1.5²)) for k = −1, 0, 1, normalised; DESIGN.md gives the 2-D values
+    // to four decimals: centre 0.1478, edge 0.1183, corner 0.0947.
+    let e = (-1.0f64 / 4.5).exp();
+    let s = 1.0 + 2.0 * e;
+    assert!((SSIM_WINDOW_1D[0] - e / s).abs() < 1e-15 && (SSIM_WINDOW_1D[1] - 1.0 / s).abs() < 1e-15);
+    let (g0, g1) = (SSIM_WINDOW_1D[0], SSIM_WINDOW_1D[1]);
+    assert_eq!(format!("{:.4}", g1 * g1), "0.1478");
+    assert_eq!(format!("{:.4}", g1 * g0), "0.1183");
+    assert_eq!(format!("{:.4}", g0 * g0), "0.0947");
+    assert!((g0 * 2.0 + g1 - 1.0).abs() < 1e-15);
+}
+
+#[test]
+fn ssim_of_an_image_with_itself_is_exactly_one() {
+    // x = y makes numerator and denominator the same floating-point expression (2ab = a² + a²
+    // exactly), so the ratio is 1.0 bit for bit.
+    let x = noise(2 * 3 * 9 * 11, 7, 0.0, 1.0);
+    let m = ssim(view(&x, &[2, 3, 9, 11]), view(&x, &[2, 3, 9, 11]), Exec::Serial).unwrap();
+    assert!(m.data.iter().all(|&v| v == 1.0));
+}
+
+/// SSIM restated in the test: direct 3×3 window with reflect indices, all in f64.
+fn ssim_reference(x: &[f32], y: &[f32], h: usize, w: usize) -> Vec<f64> {
+    let g = SSIM_WINDOW_1D;
+    let refl = |i: isize, n: usize| -> usize {
+        if i < 0 {
+            1
+        } else if i as usize >= n {
+            n - 2
+        } else {
+            i as usize
+        }
+    };
+    let mut out = vec![0.0; h * w];
+    for r in 0..h {
+        for c in 0..w {
+            let (mut mx, mut my, mut xx, mut yy, mut xy) = (0.0, 0.0, 0.0, 0.0, 0.0);
+            for dr in -1isize..=1 {
+                for dc in -1isize..=1 {
+                    let wt = g[(dr + 1) as usize] * g[(dc + 1) as usize];
+                    let j = refl(r as isize + dr, h) * w + refl(c as isize + dc, w);
+                    let (a, b) = (x[j] as f64, y[j] as f64);
+                    mx += wt * a;
+                    my += wt * b;
+                    xx += wt * a * a;
+                    yy += wt * b * b;
+                    xy += wt * a * b;
+                }
+            }
+            let (c1, c2) = (SSIM_C1 as f64, SSIM_C2 as f64);
+            let (sx, sy, sxy) = (xx - mx * mx, yy - my * my, xy - mx * my);
+            out[r * w + c] = (2.0 * mx * my + c1) * (2.0 * sxy + c2) / ((mx * mx + my * my + c1) * (sx + sy + c2));
+        }
+    }
+    out
+}
+
+#[test]
+fn ssim_matches_a_direct_windowed_restatement() {
+    let (h, w) = (6usize, 7usize);
+    let x = noise(h * w, 8, 0.0, 1.0);
+    let y = noise(h * w, 9, 0.0, 1.0);
+    let got = ssim(view(&x, &[1, h, w]), view(&y, &[1, h, w]), Exec::Serial).unwrap();
+    for (g, r) in got.data.iter().zip(ssim_reference(&x, &y, h, w)) {
+        // f32 separable filtering vs f64 direct sums: agreement to float32 rounding.
+        assert!((*g as f64 - r).abs() < 2e-5, "{g} vs {r}");
+    }
+}
+
+#[test]
+fn photometric_error_of_constant_images_follows_the_formula() {
+    // Constant x = a, y = b: σ = 0, so SSIM = (2ab + C1)/(a² + b² + C1) and |x − y| = |a − b|.
+    let (a, b) = (0.3f64, 0.7f64);
+    let (c1, c2) = (SSIM_C1 as f64, SSIM_C2 as f64);
+    let s = (2.0 * a * b + c1) / (a * a + b * b + c1) * (c2 / c2);
+    let want = 0.85 * ((1.0 - s) / 2.0) + 0.15 * (b - a);
+    let x = vec![a as f32; 3 * 4 * 5];
+    let y = vec![b as f32; 3 * 4 * 5];
+    let pe = photometric_error(view(&x, &[3, 4, 5]), view(&y, &[3, 4, 5]), 0.85, Exec::Serial).unwrap();
+    assert_eq!(pe.shape, vec![4, 5]);
+    assert!(pe.data.iter().all(|&v| (v as f64 - want).abs() < 1e-6), "{:?} vs {want}", pe.data[0]);
+    // Identical images: SSIM = 1 and |x − y| = 0, so the error is exactly 0.
+    let pe = photometric_error(view(&x, &[3, 4, 5]), view(&x, &[3, 4, 5]), 0.85, Exec::Serial).unwrap();
+    assert!(pe.data.iter().all(|&v| v == 0.0));
+    assert!(matches!(photometric_error(view(&x, &[3, 4, 5]), view(&y, &[3, 4, 5]), 1.5, Exec::Serial), Err(Error::InvalidValue { .. })));
+}
+
+#[test]
+fn smoothness_of_ramps_and_parabolas() {
+    let (h, w) = (4usize, 6usize);
+    // f = 2x: ∂x = 2 everywhere, every other difference 0 → β · 2.
+    let ramp: Vec<f32> = (0..h * w).map(|i| 2.0 * (i % w) as f32).collect();
+    let s = smoothness(view(&ramp, &[1, h, w]), 0.25, Exec::Serial).unwrap();
+    assert!((s.data[0] - 0.5).abs() < 1e-12, "{}", s.data[0]);
+    // f = y²: ∂y = 2y + 1 (mean over y = 0..H−2 of 2y + 1 = H − 1 = 3), ∂yy = 2, rest 0
+    // → β · 3 + (1 − β) · 2 = 0.75 + 1.5.
+    let par: Vec<f32> = (0..h * w).map(|i| ((i / w) as f32).powi(2)).collect();
+    let s = smoothness(view(&par, &[1, h, w]), 0.25, Exec::Serial).unwrap();
+    assert!((s.data[0] - 2.25).abs() < 1e-12, "{}", s.data[0]);
+    // f = x·y: ∂x = y, ∂y = x; ∂xy = ∂yx = 1; ∂xx = ∂yy = 0.
+    // mean ∂x over y ∈ 0..H = 1.5, mean ∂y over x ∈ 0..W = 2.5 → β·4 + (1 − β)·2.
+    let xy: Vec<f32> = (0..h * w).map(|i| ((i / w) * (i % w)) as f32).collect();
+    let s = smoothness(view(&xy, &[1, h, w]), 0.25, Exec::Serial).unwrap();
+    assert!((s.data[0] - (0.25 * 4.0 + 0.75 * 2.0)).abs() < 1e-12, "{}", s.data[0]);
+    assert!(matches!(smoothness(view(&ramp[..8], &[1, 2, 4]), 0.25, Exec::Serial), Err(Error::TooSmall { .. })));
+}
+
+#[test]
+fn resize_follows_torch_align_corners_false() {
+    // Halving: src = 2j + 0.5, so out[j] = (x[2j] + x[2j+1]) / 2 per axis.
+    let x: Vec<f32> = (0..16).map(|i| i as f32).collect();
+    let r = resize_bilinear(view(&x, &[4, 4]), 2, 2, Exec::Serial).unwrap();
+    assert_eq!(r.data, vec![2.5, 4.5, 10.5, 12.5]);
+    // Doubling [a, b]: src = (j + 0.5)/2 − 0.5 = −0.25 (clamped to 0), 0.25, 0.75, 1.25 (i1 clamped)
+    // → a, 0.75a + 0.25b, 0.25a + 0.75b, b.
+    let r = resize_bilinear(view(&[0.0, 4.0], &[1, 2]), 1, 4, Exec::Serial).unwrap();
+    assert_eq!(r.data, vec![0.0, 1.0, 3.0, 4.0]);
+    // Same size: the identity.
+    let r = resize_bilinear(view(&x, &[2, 2, 4]), 2, 4, Exec::Serial).unwrap();
+    assert_eq!(r.data, x);
+}
+
+#[test]
+fn mean_normalisation_gives_mean_one() {
+    let d = noise(2 * 5 * 7, 10, 0.1, 3.0);
+    let n = mean_normalize(view(&d, &[2, 5, 7]), Exec::Serial).unwrap();
+    for s in n.data.chunks(35) {
+        let mean: f64 = s.iter().map(|&v| v as f64).sum::<f64>() / 35.0;
+        assert!((mean - 1.0).abs() < 1e-6);
+    }
+    let zeros = vec![0.0f32; 4];
+    assert!(matches!(mean_normalize(view(&zeros, &[2, 2]), Exec::Serial), Err(Error::InvalidValue { .. })));
+}
+
+struct Sample {
+    h: usize,
+    w: usize,
+    tgt: Vec<f32>,
+    srcs: Vec<f32>,
+    disps: [Vec<f32>; 3],
+    taus: [Vec<f32>; 3],
+    poses: Vec<f32>,
+    k: [f32; 9],
+}
+
+fn sample(seed: u64, same_frames: bool) -> Sample {
+    let (h, w) = (16usize, 24usize);
+    let tgt = noise(3 * h * w, seed, 0.0, 1.0);
+    let srcs = if same_frames { [tgt.clone(), tgt.clone()].concat() } else { noise(2 * 3 * h * w, seed + 1, 0.0, 1.0) };
+    let disps = [0, 1, 2].map(|s| noise((h >> s) * (w >> s), seed + 2 + s as u64, 0.1, 2.0));
+    let taus = [0, 1, 2].map(|s| noise(6 * (h >> s) * (w >> s), seed + 5 + s as u64, -0.05, 0.05));
+    let poses = noise(12, seed + 9, -0.05, 0.05);
+    Sample { h, w, tgt, srcs, disps, taus, poses, k: k_for(w, h) }
+}
+
+fn run(s: &Sample, poses: &[f32], disps: Option<&[Vec<f32>; 3]>, taus: bool, reduction: Reduction, forward: bool) -> Vec<(String, f64)> {
+    let (h, w) = (s.h, s.w);
+    let shapes = [[h, w], [h / 2, w / 2], [h / 4, w / 4]];
+    let tshapes = [[6, h, w], [6, h / 2, w / 2], [6, h / 4, w / 4]];
+    let disps = disps.unwrap_or(&s.disps);
+    let inp = ObjectiveInput {
+        img_tgt: view(&s.tgt, &[3, h, w]),
+        img_srcs: view(&s.srcs, &[2, 3, h, w]),
+        disps: [0, 1, 2].map(|i| view(&disps[i], &shapes[i])),
+        poses: view(poses, &[2, 6]),
+        taus: if taus { Some([0, 1, 2].map(|i| view(&s.taus[i], &tshapes[i]))) } else { None },
+        k: view(&s.k, &[3, 3]),
+        reduction,
+        forward,
+        z_temperature: None,
+    };
+    objective(&inp, Exec::Serial).unwrap().entries()
+}
+
+fn get(terms: &[(String, f64)], name: &str) -> f64 {
+    terms.iter().find(|(n, _)| n == name).map(|(_, v)| *v).expect("term present")
+}
+
+#[test]
+fn objective_of_a_static_scene_with_constant_depth() {
+    // Identical frames, zero poses, constant disparity: every inverse warp is the identity, so
+    // e_i = 0 → inverse = 0; D_s = 1 is flat → smooth_disp = 0; no taus → tau terms 0. The
+    // forward term is the blur of the splat and must be > 0.
+    let s = sample(11, true);
+    let flat = [0, 1, 2].map(|sc: usize| vec![0.7f32; (s.h >> sc) * (s.w >> sc)]);
+    let t = run(&s, &[0.0; 12], Some(&flat), false, Reduction::Min, true);
+    for name in ["inverse", "smooth_disp", "smooth_tau", "sparse_tau"] {
+        assert_eq!(get(&t, name), 0.0, "{name}");
+    }
+    assert!(get(&t, "forward") > 0.0);
+    // Switching the forward term off leaves exactly 0.
+    let t = run(&s, &[0.0; 12], Some(&flat), false, Reduction::Min, false);
+    assert_eq!(get(&t, "total"), 0.0);
+}
+
+#[test]
+fn objective_totals_are_sums_of_their_terms() {
+    let s = sample(12, false);
+    for reduction in [Reduction::Min, Reduction::Avg] {
+        let t = run(&s, &s.poses, None, true, reduction, true);
+        let terms = ["inverse", "forward", "smooth_disp", "smooth_tau", "sparse_tau"];
+        for sc in 0..3 {
+            let sum: f64 = terms.iter().map(|n| get(&t, &format!("{n}/{sc}"))).sum();
+            assert!((get(&t, &format!("total/{sc}")) - sum).abs() < 1e-12);
+        }
+        for n in terms {
+            let sum: f64 = (0..3).map(|sc| get(&t, &format!("{n}/{sc}"))).sum();
+            assert!((get(&t, n) - sum).abs() < 1e-12);
+        }
+        // The sparsity term is w_s · mean|tau_s| — restated here from the inputs.
+        for sc in 0..3 {
+            let mean: f64 = s.taus[sc].iter().map(|&v| (v as f64).abs()).sum::<f64>() / s.taus[sc].len() as f64;
+            assert!((get(&t, &format!("sparse_tau/{sc}")) - 0.01 / (1 << sc) as f64 * mean).abs() < 1e-12);
+        }
+    }
+}
+
+#[test]
+fn min_reduction_is_at_most_twice_the_average() {
+    // Where both sources are valid, 2·min(e0, e1) ≤ e0 + e1, pixel by pixel. With poses 0 both
+    // sources are valid everywhere (identity), so inverse(min) ≤ inverse(avg).
+    let s = sample(13, false);
+    let tmin = run(&s, &[0.0; 12], None, false, Reduction::Min, false);
+    let tavg = run(&s, &[0.0; 12], None, false, Reduction::Avg, false);
+    assert!(get(&tmin, "inverse") <= get(&tavg, "inverse") + 1e-12);
+    assert!(get(&tmin, "inverse") > 0.0);
+}
+
+#[test]
+fn objective_rejects_bad_shapes() {
+    let s = sample(14, false);
+    let (h, w) = (s.h, s.w);
+    let wrong = [[h, w], [h / 2, w / 2], [h / 2, w / 2]];
+    let inp = ObjectiveInput {
+        img_tgt: view(&s.tgt, &[3, h, w]),
+        img_srcs: view(&s.srcs, &[2, 3, h, w]),
+        disps: [view(&s.disps[0], &wrong[0]), view(&s.disps[1], &wrong[1]), view(&s.disps[1], &wrong[2])],
+        poses: view(&s.poses, &[2, 6]),
+        taus: None,
+        k: view(&s.k, &[3, 3]),
+        reduction: Reduction::Min,
+        forward: true,
+        z_temperature: None,
+    };
+    let err = objective(&inp, Exec::Serial).unwrap_err().to_string();
+    assert!(err.contains("disps[2]") && err.contains("(4, 6)") && err.contains("(8, 12)"), "{err}");
+}

@@ -1,0 +1,164 @@
+"""``sfmdepth`` command line: synth, prepare, train, predict, infer, eval.
+
+Every subcommand returns an exit code; bad input prints ``sfmdepth <cmd>: error: <message>`` on
+stderr and returns 2 (usage/data) — never a bare traceback.
+"""
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import sys
+from pathlib import Path
+from typing import Callable, Sequence
+
+EXIT_ERROR = 2
+
+
+def _add_train(sub: argparse._SubParsersAction) -> None:
+    from . import config
+
+    p = sub.add_parser("train", help="train DepthNet + PoseNet on video (self-supervised)",
+                       description="Train a depth model. --resume continues <run-dir> exactly; options given "
+                                   "with --resume override the saved config (e.g. --steps).")
+    config.add_arguments(p)
+    p.add_argument("--no-progress", action="store_true", help="no tqdm bar")
+    p.set_defaults(func=_cmd_train)
+
+
+def _cmd_train(args: argparse.Namespace) -> int:
+    from . import config, train
+
+    run_dir = Path(args.run_dir)
+    if args.resume:
+        saved = run_dir / "config.json"
+        if not saved.is_file():
+            raise FileNotFoundError(f"--resume: {saved} not found (is {run_dir} a run folder?)")
+        cfg = config.TrainConfig.load_json(saved)
+        given = {k: getattr(args, k) for k in config._OVERRIDE_KEYS if getattr(args, k, None) is not None}
+        cfg = dataclasses.replace(cfg, **given)
+        cfg.validate()
+    else:
+        cfg = config.config_from_args(args)
+    try:
+        return train.run(cfg, run_dir, resume=args.resume, progress=not args.no_progress)
+    except train.NonFiniteLossError as exc:
+        print(f"sfmdepth train: error: {exc}; the run was stopped (last good checkpoint: "
+              f"{run_dir / train.CHECKPOINT_DIR})", file=sys.stderr)
+        return 3
+
+
+def _add_predict(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser("predict", help="depth for every line of a KITTI split, for kitti-eval",
+                       description="Writes <out>/<index:06d>.npy (float32 depth up to scale) per split line, in "
+                                   "split order; evaluate with `kitti-eval eval --pred-kind depth`.")
+    p.add_argument("--checkpoint", required=True, help="checkpoint written by sfmdepth train")
+    p.add_argument("--data", required=True, help="KITTI raw root")
+    p.add_argument("--split", required=True, help="split file, lines '<date>/<drive> <frame> l|r'")
+    p.add_argument("--out", required=True, help="output folder")
+    p.add_argument("--batch-size", type=int, default=8, help="images per forward pass")
+    p.add_argument("--device", default="auto", choices=("auto", "cpu", "cuda"), help="compute device")
+    p.add_argument("--raw-weights", action="store_true", help="use the raw weights instead of the EMA")
+    p.set_defaults(func=_cmd_predict)
+
+
+def _cmd_predict(args: argparse.Namespace) -> int:
+    from .predict import predict_split
+
+    written = predict_split(args.checkpoint, args.data, args.split, args.out, batch_size=args.batch_size,
+                            device=args.device, use_ema=not args.raw_weights)
+    print(f"wrote {len(written)} depth maps to {args.out}")
+    return 0
+
+
+def _add_infer(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser("infer", help="depth of your own image, image folder or video",
+                       description="Writes <name>_disp.png (colour-mapped disparity) and <name>_depth.npy per "
+                                   "image or video frame.")
+    p.add_argument("input", help="image file, folder of images, or video file")
+    p.add_argument("--checkpoint", required=True, help="checkpoint written by sfmdepth train")
+    p.add_argument("--out", required=True, help="output folder")
+    p.add_argument("--device", default="auto", choices=("auto", "cpu", "cuda"), help="compute device")
+    p.set_defaults(func=_cmd_infer)
+
+
+def _cmd_infer(args: argparse.Namespace) -> int:
+    from .predict import infer
+
+    written = infer(args.checkpoint, args.input, args.out, device=args.device)
+    print(f"wrote {len(written)} disparity images (+ .npy depth) to {args.out}")
+    return 0
+
+
+def _add_forwarded(sub: argparse._SubParsersAction, name: str, help_text: str,
+                   add: Callable[[argparse.ArgumentParser], None], run: Callable[[argparse.Namespace], int]) -> None:
+    p = sub.add_parser(name, help=help_text)
+    add(p)
+    p.set_defaults(func=run)
+
+
+def _add_data_commands(sub: argparse._SubParsersAction) -> None:
+    # The data commands belong to sfmdepth.data; they are registered only when that package has them.
+    try:
+        from .data import synth
+    except ImportError as exc:
+        synth = None
+        synth_error = str(exc)
+    if synth is not None:
+        _add_forwarded(sub, "synth", "render a synthetic KITTI-format dataset", synth.add_arguments, synth.run)
+    else:
+        p = sub.add_parser("synth", help="render a synthetic KITTI-format dataset (unavailable)")
+        p.set_defaults(func=lambda a: _unavailable("synth", synth_error))
+    try:
+        from .data import prepare
+    except ImportError as exc:
+        prepare = None
+        prepare_error = str(exc)
+    if prepare is not None:
+        _add_forwarded(sub, "prepare", "cache resized frames for fast loading", prepare.add_arguments, prepare.run)
+    else:
+        p = sub.add_parser("prepare", help="cache resized frames (unavailable)")
+        p.set_defaults(func=lambda a: _unavailable("prepare", prepare_error))
+
+
+def _unavailable(name: str, why: str) -> int:
+    print(f"sfmdepth {name}: error: not available in this install ({why})", file=sys.stderr)
+    return EXIT_ERROR
+
+
+def build_parser() -> argparse.ArgumentParser:
+    """The ``sfmdepth`` parser with all subcommands."""
+    parser = argparse.ArgumentParser(prog="sfmdepth", description="Self-supervised monocular depth (Luo 2019).")
+    sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
+    _add_data_commands(sub)
+    _add_train(sub)
+    _add_predict(sub)
+    _add_infer(sub)
+    p = sub.add_parser("eval", help="evaluate predictions with kitti-eval (same options)", add_help=False)
+    p.add_argument("rest", nargs=argparse.REMAINDER)
+    p.set_defaults(func=None)
+    return parser
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """Entry point of the ``sfmdepth`` console script; returns the exit code."""
+    argv = list(sys.argv[1:] if argv is None else argv)
+    if argv and argv[0] == "eval":
+        # kitti-eval is the single source of the protocol; `sfmdepth eval ...` = `kitti-eval eval ...`.
+        import warpcore.kitti
+
+        return int(warpcore.kitti.main(["eval", *argv[1:]]))
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    try:
+        return int(args.func(args))
+    except KeyboardInterrupt:
+        print(f"sfmdepth {args.command}: interrupted", file=sys.stderr)
+        return 130
+    except (ValueError, TypeError, OSError) as exc:
+        # Data and usage errors from every layer carry a message naming the file/shape/value.
+        print(f"sfmdepth {args.command}: error: {exc}", file=sys.stderr)
+        return EXIT_ERROR
+
+
+if __name__ == "__main__":  # pragma: no cover
+    sys.exit(main())

@@ -1,0 +1,130 @@
+"""Training augmentation (DESIGN.md "Training"), one draw per sample shared by its three frames.
+
+Order: brightness ×U(5/6, 1.2), per-channel gain ×U(0.8, 1.2), contrast ×U(0.5, 1.5) about the
+per-channel mean, horizontal flip with p = 0.5 (K corrected: ``cx → W − 1 − cx``), clamp to [0, 1].
+
+The contrast mean is taken over the three frames together, so the very same affine colour map
+is applied to each frame and brightness constancy between them (what the photometric loss
+relies on) is kept exactly, up to the final clamp. Draws come from ``rng_for(seed, index, epoch)``:
+the same (seed, epoch, index) always gives the same augmentation, whatever the worker or order,
+so a resumed run sees the same data.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Tuple
+
+import numpy as np
+
+from .images import check_shape
+
+__all__ = [
+    "BRIGHTNESS_RANGE",
+    "GAIN_RANGE",
+    "CONTRAST_RANGE",
+    "FLIP_PROBABILITY",
+    "AugmentParams",
+    "rng_for",
+    "draw_params",
+    "flip_intrinsics",
+    "flip_horizontal",
+    "augment_sample",
+]
+
+# DESIGN.md "Training" (after the paper's code, which draws brightness from U(1/1.2, 1/0.8)).
+BRIGHTNESS_RANGE = (5.0 / 6.0, 1.2)
+GAIN_RANGE = (0.8, 1.2)
+CONTRAST_RANGE = (0.5, 1.5)
+FLIP_PROBABILITY = 0.5
+
+
+@dataclass(frozen=True)
+class AugmentParams:
+    """One sample's augmentation draw.
+
+    Attributes:
+        brightness: global intensity factor.
+        gains: per-channel (R, G, B) factors.
+        contrast: contrast factor about the per-channel mean of the three frames.
+        flip: whether to mirror the frames left-right.
+    """
+
+    brightness: float
+    gains: Tuple[float, float, float]
+    contrast: float
+    flip: bool
+
+
+def rng_for(seed: int, index: int, epoch: int = 0) -> np.random.Generator:
+    """The generator of sample `index` in `epoch` of a run seeded with `seed` (all ≥ 0)."""
+    if min(seed, index, epoch) < 0:
+        raise ValueError(f"seed, index and epoch must be ≥ 0, got {seed}, {index}, {epoch}")
+    return np.random.default_rng([int(seed), int(epoch), int(index)])
+
+
+def draw_params(rng: np.random.Generator) -> AugmentParams:
+    """Draw one sample's augmentation."""
+    brightness = float(rng.uniform(*BRIGHTNESS_RANGE))
+    gains = tuple(float(g) for g in rng.uniform(*GAIN_RANGE, size=3))
+    contrast = float(rng.uniform(*CONTRAST_RANGE))
+    flip = bool(rng.uniform() < FLIP_PROBABILITY)
+    return AugmentParams(brightness, gains, contrast, flip)  # type: ignore[arg-type]
+
+
+def flip_intrinsics(K: np.ndarray, width: int) -> np.ndarray:
+    """K of the mirrored image: ``u → W − 1 − u`` (pixel centres at integers).
+
+    Args:
+        K: ``(3, 3)`` pinhole matrix for images `width` pixels wide.
+        width: image width W.
+
+    Returns:
+        A new ``(3, 3)`` matrix with ``cx → W − 1 − cx`` and the skew negated (0 for KITTI).
+    """
+    check_shape(np.asarray(K), (3, 3), "K")
+    K_flip = np.array(K, copy=True)
+    K_flip[0, 2] = (width - 1) - K_flip[0, 2]
+    K_flip[0, 1] = -K_flip[0, 1]
+    return K_flip
+
+
+def flip_horizontal(img: np.ndarray, K: np.ndarray) -> Tuple[np.ndarray, np.ndarray]:
+    """Mirror images left-right and correct their K.
+
+    Args:
+        img: ``(…, H, W)`` images of one camera.
+        K: ``(3, 3)`` for that size.
+
+    Returns:
+        ``(img_flipped (…, H, W), K_flipped (3, 3))``; applying it twice gives the inputs back.
+    """
+    return np.ascontiguousarray(img[..., ::-1]), flip_intrinsics(K, img.shape[-1])
+
+
+def augment_sample(
+    img_tgt: np.ndarray, img_srcs: np.ndarray, K: np.ndarray, params: AugmentParams
+) -> Tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Apply one draw identically to a sample's three frames.
+
+    Args:
+        img_tgt: float32 ``(3, H, W)`` in [0, 1].
+        img_srcs: float32 ``(2, 3, H, W)`` in [0, 1], ordered [t−1, t+1].
+        K: ``(3, 3)`` for (H, W).
+        params: the draw (see `draw_params`).
+
+    Returns:
+        ``(img_tgt, img_srcs, K)`` augmented, float32, clamped to [0, 1]; K flipped if needed.
+    """
+    check_shape(img_tgt, (3, None, None), "img_tgt")
+    check_shape(img_srcs, (2, 3) + img_tgt.shape[1:], "img_srcs")
+    frames = np.concatenate([img_tgt[None], img_srcs], axis=0).astype(np.float32)  # (3, 3, H, W)
+    scale = np.float32(params.brightness) * np.asarray(params.gains, np.float32)[:, None, None]
+    frames = frames * scale
+    mean = frames.mean(axis=(0, 2, 3), keepdims=True)
+    frames = (frames - mean) * np.float32(params.contrast) + mean
+    np.clip(frames, 0.0, 1.0, out=frames)
+    K_out = np.array(K, copy=True)
+    if params.flip:
+        frames, K_out = flip_horizontal(frames, K_out)
+    frames = frames.astype(np.float32, copy=False)
+    return np.ascontiguousarray(frames[0]), np.ascontiguousarray(frames[1:]), K_out

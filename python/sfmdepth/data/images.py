@@ -1,0 +1,180 @@
+"""Image decoding, resizing and atomic file writing for `sfmdepth.data`.
+
+Resizing uses Pillow's bilinear filter, which widens its support when shrinking (it is
+antialiased: 1242×375 → 416×128 averages about 3×3 source pixels per output pixel instead of
+sampling 2×2 and aliasing). The resized image stays uint8 (Pillow resizes 8-bit images in
+8 bits), so a cached frame (`sfmdepth prepare`) is bit-identical to a freshly decoded one.
+"""
+from __future__ import annotations
+
+import os
+from pathlib import Path
+from typing import Callable, Optional, Sequence, Tuple, Union
+
+import numpy as np
+from PIL import Image
+
+from .errors import DataError
+
+__all__ = [
+    "check_shape",
+    "load_rgb",
+    "read_rgb_uint8",
+    "resize_rgb_uint8",
+    "write_atomic",
+    "save_npy_atomic",
+    "save_png_atomic",
+    "scale_intrinsics",
+]
+
+PathLike = Union[str, "os.PathLike[str]"]
+
+
+def check_shape(x: np.ndarray, shape: Sequence[Optional[int]], name: str) -> None:
+    """The one shape check of this package.
+
+    Args:
+        x: array to check.
+        shape: expected shape; ``None`` entries match any size.
+        name: name of the array in the error message.
+
+    Raises:
+        ValueError: when the number of dimensions or a fixed size differs.
+    """
+    if x.ndim != len(shape) or any(s is not None and s != g for s, g in zip(shape, x.shape)):
+        want = "(" + ", ".join("*" if s is None else str(s) for s in shape) + ")"
+        raise ValueError(f"{name} must have shape {want}, got {tuple(x.shape)}")
+
+
+def _check_size(height: Optional[int], width: Optional[int]) -> None:
+    if (height is None) != (width is None):
+        raise ValueError(f"give both height and width or neither, got height={height}, width={width}")
+    if height is not None and (int(height) < 1 or int(width) < 1):
+        raise ValueError(f"height and width must be positive, got {height}×{width}")
+
+
+def resize_rgb_uint8(img: np.ndarray, height: int, width: int) -> np.ndarray:
+    """Resize a uint8 image with Pillow's (antialiased) bilinear filter.
+
+    Args:
+        img: uint8 ``(3, H0, W0)``.
+        height: output height H.
+        width: output width W.
+
+    Returns:
+        uint8 ``(3, H, W)``.
+    """
+    check_shape(img, (3, None, None), "img")
+    if img.shape[1:] == (height, width):
+        return img.copy()
+    pil = Image.fromarray(np.ascontiguousarray(img.transpose(1, 2, 0)))
+    out = np.asarray(pil.resize((width, height), Image.Resampling.BILINEAR))
+    return np.ascontiguousarray(out.transpose(2, 0, 1))
+
+
+def read_rgb_uint8(
+    path: PathLike, height: Optional[int] = None, width: Optional[int] = None
+) -> Tuple[np.ndarray, Tuple[int, int]]:
+    """Decode an image file to uint8 RGB, optionally resized.
+
+    Args:
+        path: PNG/JPEG/... file.
+        height: output height, or None to keep the file's size (then width must be None too).
+        width: output width.
+
+    Returns:
+        ``(img, (width0, height0))``: img uint8 ``(3, H, W)`` and the file's own size.
+
+    Raises:
+        DataError: the file is missing or cannot be decoded (message names the file).
+    """
+    _check_size(height, width)
+    path = Path(path)
+    try:
+        with Image.open(path) as pil:
+            pil.load()  # decode now: a truncated file fails here, not later
+            size0 = pil.size
+            rgb = pil.convert("RGB")
+    except FileNotFoundError:
+        raise DataError(f"image file not found: {path}") from None
+    except (OSError, SyntaxError, ValueError) as exc:
+        raise DataError(f"cannot decode image {path}: {exc}") from None
+    if height is not None and rgb.size != (width, height):
+        rgb = rgb.resize((int(width), int(height)), Image.Resampling.BILINEAR)
+    img = np.ascontiguousarray(np.asarray(rgb).transpose(2, 0, 1))
+    return img, (int(size0[0]), int(size0[1]))
+
+
+def load_rgb(path: PathLike, height: Optional[int] = None, width: Optional[int] = None) -> np.ndarray:
+    """Decode an image to float32 RGB in [0, 1], optionally resized (see module docstring).
+
+    Args:
+        path: image file.
+        height: output height H (None: the file's size).
+        width: output width W.
+
+    Returns:
+        float32 ``(3, H, W)`` in [0, 1].
+
+    Raises:
+        DataError: missing or undecodable file.
+    """
+    img, _ = read_rgb_uint8(path, height, width)
+    return img.astype(np.float32) / np.float32(255.0)
+
+
+def write_atomic(path: PathLike, write: Callable[[object], None]) -> Path:
+    """Write a file through a temporary sibling and `os.replace`, so readers never see half a file.
+
+    Args:
+        path: destination; parent folders are created.
+        write: called with a binary file object open on the temporary file.
+
+    Returns:
+        The destination path.
+    """
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
+    try:
+        with open(tmp, "wb") as f:
+            write(f)
+        os.replace(tmp, path)
+    finally:
+        if tmp.exists():
+            tmp.unlink()
+    return path
+
+
+def save_npy_atomic(path: PathLike, array: np.ndarray) -> Path:
+    """`np.save` to exactly `path` (no suffix added), atomically."""
+    return write_atomic(path, lambda f: np.save(f, array, allow_pickle=False))
+
+
+def save_png_atomic(path: PathLike, img: np.ndarray) -> Path:
+    """Write a planar uint8 RGB image ``(3, H, W)`` as PNG, atomically."""
+    check_shape(img, (3, None, None), "img")
+    if img.dtype != np.uint8:
+        raise TypeError(f"img must be uint8, got {img.dtype}")
+    pil = Image.fromarray(np.ascontiguousarray(img.transpose(1, 2, 0)))
+    return write_atomic(path, lambda f: pil.save(f, format="PNG", compress_level=1))
+
+
+def scale_intrinsics(K: np.ndarray, size_from: Tuple[int, int], size_to: Tuple[int, int]) -> np.ndarray:
+    """K for a resized image: ``fx, cx (and skew) × W/W0``, ``fy, cy × H/H0`` (DESIGN.md conventions).
+
+    Args:
+        K: ``(3, 3)`` for images of size `size_from`.
+        size_from: ``(W0, H0)``.
+        size_to: ``(W, H)``.
+
+    Returns:
+        New ``(3, 3)`` matrix (same dtype as K for float input, else float64).
+    """
+    K = np.array(K, dtype=np.result_type(np.asarray(K).dtype, np.float32), copy=True)
+    check_shape(K, (3, 3), "K")
+    sx = size_to[0] / size_from[0]
+    sy = size_to[1] / size_from[1]
+    K[0, :] *= sx
+    K[1, :] *= sy
+    return K

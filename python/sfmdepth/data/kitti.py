@@ -1,0 +1,398 @@
+"""KITTI raw: split files, calibration, and the training dataset `KittiRawDataset`.
+
+Layout read (KITTI raw, ``*_sync`` drives)::
+
+    <root>/<date>/calib_cam_to_cam.txt
+    <root>/<date>/<date>_drive_NNNN_sync/image_02/data/%010d.png      side "l" (camera 2)
+    <root>/<date>/<date>_drive_NNNN_sync/image_03/data/%010d.png      side "r" (camera 3)
+
+Split files are monodepth2-style, one sample per line: ``<date>/<drive> <frame> l|r`` with the
+frame zero-padded or not (``2011_09_26/2011_09_26_drive_0013_sync 0000000005 l``). Blank lines
+carry no sample and are ignored; any other malformed line is an error naming file and line.
+"""
+from __future__ import annotations
+
+import json
+import os
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Dict, List, Optional, Tuple, Union
+
+import numpy as np
+import torch
+from torch.utils.data import Dataset
+
+from .augment import augment_sample, draw_params, rng_for
+from .errors import DataError
+from .images import read_rgb_uint8, scale_intrinsics
+
+__all__ = [
+    "SIDE_TO_CAMERA",
+    "SplitEntry",
+    "read_split",
+    "read_calib",
+    "intrinsics_from_calib",
+    "cache_root",
+    "cache_frame_path",
+    "KittiRawDataset",
+]
+
+PathLike = Union[str, "os.PathLike[str]"]
+
+#: KITTI's colour cameras: image_02 is the left one, image_03 the right one.
+SIDE_TO_CAMERA = {"l": 2, "r": 3}
+#: Neighbour offsets of a training triplet, in the order of ``img_srcs``.
+SOURCE_OFFSETS = (-1, 1)
+#: Version of the frame-cache layout written by `sfmdepth prepare` (see `cache_root`).
+CACHE_FORMAT = 1
+_FLOAT_CHARS = set("0123456789.e+- ")
+
+
+@dataclass(frozen=True)
+class SplitEntry:
+    """One line of a split file.
+
+    Attributes:
+        drive: ``<date>/<date>_drive_NNNN_sync``, e.g. ``2011_09_26/2011_09_26_drive_0013_sync``.
+        frame: frame number (int, whatever the padding in the file).
+        side: ``"l"`` (image_02) or ``"r"`` (image_03).
+        line_no: 1-based line number in the split file.
+        split_path: the split file, for messages (not part of equality).
+    """
+
+    drive: str
+    frame: int
+    side: str
+    line_no: int
+    split_path: Optional[Path] = field(default=None, compare=False)
+
+    @property
+    def date(self) -> str:
+        """The date folder, e.g. ``2011_09_26``."""
+        return self.drive.split("/")[0]
+
+    @property
+    def camera(self) -> int:
+        """KITTI camera index: 2 for ``l``, 3 for ``r``."""
+        return SIDE_TO_CAMERA[self.side]
+
+    def image_path(self, root: PathLike, frame: Optional[int] = None) -> Path:
+        """PNG of this entry's camera at `frame` (default: the entry's own frame)."""
+        frame = self.frame if frame is None else frame
+        return Path(root) / self.drive / f"image_0{self.camera}" / "data" / f"{frame:010d}.png"
+
+    def velodyne_path(self, root: PathLike) -> Path:
+        """The LiDAR scan of this entry's frame."""
+        return Path(root) / self.drive / "velodyne_points" / "data" / f"{self.frame:010d}.bin"
+
+    def calib_path(self, root: PathLike) -> Path:
+        """``<root>/<date>/calib_cam_to_cam.txt``."""
+        return Path(root) / self.date / "calib_cam_to_cam.txt"
+
+    def where(self) -> str:
+        """``split file X line N`` for error messages."""
+        return f"split file {self.split_path} line {self.line_no}"
+
+
+def read_split(path: PathLike) -> List[SplitEntry]:
+    """Parse a monodepth2-style split file.
+
+    Args:
+        path: text file of ``<date>/<drive> <frame> l|r`` lines.
+
+    Returns:
+        The entries in file order.
+
+    Raises:
+        DataError: missing file, malformed line (file and line named), or no entry at all.
+    """
+    path = Path(path)
+    try:
+        text = path.read_text()
+    except OSError as exc:
+        raise DataError(f"cannot read split file {path}: {exc}") from None
+    entries: List[SplitEntry] = []
+    for line_no, line in enumerate(text.splitlines(), start=1):
+        fields = line.split()
+        if not fields:
+            continue
+        where = f"split file {path} line {line_no}"
+        if len(fields) != 3:
+            raise DataError(f"{where}: expected '<date>/<drive> <frame> l|r', got {line!r}")
+        drive, frame_text, side = fields
+        parts = drive.strip("/").split("/")
+        if len(parts) != 2 or not all(parts):
+            raise DataError(f"{where}: drive must be '<date>/<date>_drive_NNNN_sync', got {drive!r}")
+        if not frame_text.isdigit():
+            raise DataError(f"{where}: frame must be a non-negative integer, got {frame_text!r}")
+        if side not in SIDE_TO_CAMERA:
+            raise DataError(f"{where}: side must be 'l' or 'r', got {side!r}")
+        entries.append(SplitEntry("/".join(parts), int(frame_text), side, line_no, path))
+    if not entries:
+        raise DataError(f"split file {path} has no entries")
+    return entries
+
+
+def read_calib(path: PathLike) -> Dict[str, Tuple[int, str]]:
+    """Read a KITTI calibration file into ``key -> (line_no, raw value text)``.
+
+    Each line is ``key: values``, split at the first colon (``calib_time: 09-Jan-2012 13:57:47``
+    keeps its colons in the value).
+
+    Raises:
+        DataError: missing file or a non-blank line without a colon.
+    """
+    path = Path(path)
+    try:
+        text = path.read_text()
+    except OSError as exc:
+        raise DataError(f"cannot read calibration file {path}: {exc}") from None
+    calib: Dict[str, Tuple[int, str]] = {}
+    for line_no, line in enumerate(text.splitlines(), start=1):
+        if not line.strip():
+            continue
+        key, sep, value = line.partition(":")
+        if not sep:
+            raise DataError(f"calibration file {path} line {line_no}: expected 'key: values', got {line!r}")
+        calib[key.strip()] = (line_no, value.strip())
+    return calib
+
+
+def _calib_floats(calib: Dict[str, Tuple[int, str]], key: str, count: int, path: Path) -> Optional[np.ndarray]:
+    if key not in calib:
+        return None
+    line_no, value = calib[key]
+    where = f"calibration file {path} line {line_no}"
+    if not value or not set(value) <= _FLOAT_CHARS:
+        raise DataError(f"{where}: {key} must be {count} numbers, got {value!r}")
+    try:
+        numbers = np.array([float(x) for x in value.split()], dtype=np.float64)
+    except ValueError:
+        raise DataError(f"{where}: {key} must be {count} numbers, got {value!r}") from None
+    if numbers.size != count or not np.all(np.isfinite(numbers)):
+        raise DataError(f"{where}: {key} must be {count} finite numbers, got {numbers.size}: {value!r}")
+    return numbers
+
+
+def intrinsics_from_calib(
+    calib_cam_to_cam_path: PathLike, cam: int = 2, image_size: Optional[Tuple[int, int]] = None
+) -> Tuple[np.ndarray, Tuple[int, int]]:
+    """Full-size pinhole K of a rectified KITTI camera, from ``P_rect_0<cam>``.
+
+    Args:
+        calib_cam_to_cam_path: ``<date>/calib_cam_to_cam.txt``.
+        cam: 2 (left colour) or 3 (right colour); 0 and 1 work too.
+        image_size: ``(width, height)`` to use when the file has no ``S_rect_0<cam>``.
+
+    Returns:
+        ``(K (3, 3) float64, (width, height))`` at the full (calibrated) image size; the size
+        comes from ``S_rect_0<cam>`` (``width height``), else from `image_size`.
+
+    Raises:
+        DataError: missing file, no or malformed ``P_rect_0<cam>``, no size available.
+    """
+    path = Path(calib_cam_to_cam_path)
+    calib = read_calib(path)
+    key = f"P_rect_0{cam}"
+    P = _calib_floats(calib, key, 12, path)
+    if P is None:
+        raise DataError(f"calibration file {path} has no {key} line (needed for camera {cam})")
+    K = P.reshape(3, 4)[:, :3].copy()
+    if not (K[0, 0] > 0 and K[1, 1] > 0 and np.allclose(K[2], [0.0, 0.0, 1.0])):
+        raise DataError(f"calibration file {path} line {calib[key][0]}: {key} is not a pinhole projection: {K.tolist()}")
+    size_key = f"S_rect_0{cam}"
+    S = _calib_floats(calib, size_key, 2, path)
+    if S is not None:
+        size = (int(round(S[0])), int(round(S[1])))
+    elif image_size is not None:
+        size = (int(image_size[0]), int(image_size[1]))
+    else:
+        raise DataError(f"calibration file {path} has no {size_key} line and no image size was given")
+    if size[0] < 1 or size[1] < 1:
+        raise DataError(f"calibration file {path}: {size_key} gives a bad image size {size}")
+    return K, size
+
+
+def cache_root(cache_dir: PathLike, height: int, width: int) -> Path:
+    """Folder of the frames cached at ``height × width``: ``<cache_dir>/<H>x<W>``."""
+    return Path(cache_dir) / f"{int(height)}x{int(width)}"
+
+
+def cache_frame_path(cache_dir: PathLike, height: int, width: int, drive: str, cam: int, frame: int) -> Path:
+    """Cached frame: ``<cache_dir>/<H>x<W>/<drive>/image_0<cam>/data/%010d.npy``, uint8 ``(3, H, W)``."""
+    return cache_root(cache_dir, height, width) / drive / f"image_0{cam}" / "data" / f"{frame:010d}.npy"
+
+
+class KittiRawDataset(Dataset):
+    """KITTI raw triplets ``(t−1, t, t+1)`` at a training size, with optional augmentation.
+
+    Every split line must have its frame and both neighbours in the same drive and camera;
+    this is checked for every line when the dataset is built (a missing file is an error
+    naming the split line and the path, nothing is skipped). Frames are decoded and resized
+    to (height, width) per sample, or read from a ``sfmdepth prepare`` cache (`cache_dir`),
+    which gives the same pixels bit for bit. The sample schema is in `sfmdepth.data`.
+
+    Args:
+        root: KITTI raw root (holding the ``<date>`` folders).
+        split_file: monodepth2-style split file.
+        height: training height H.
+        width: training width W.
+        augment: apply `sfmdepth.data.augment` (deterministic from seed, epoch, index).
+        seed: augmentation seed (≥ 0).
+        cache_dir: folder given to ``sfmdepth prepare --out``; None decodes the PNGs.
+    """
+
+    def __init__(
+        self,
+        root: PathLike,
+        split_file: PathLike,
+        height: int,
+        width: int,
+        augment: bool = False,
+        seed: int = 0,
+        cache_dir: Optional[PathLike] = None,
+    ) -> None:
+        if int(height) < 1 or int(width) < 1:
+            raise ValueError(f"height and width must be positive, got {height}×{width}")
+        self.root = Path(root)
+        self.split_file = Path(split_file)
+        self.height = int(height)
+        self.width = int(width)
+        self.augment = bool(augment)
+        self.seed = int(seed)
+        self.epoch = 0
+        self.cache_dir = None if cache_dir is None else Path(cache_dir)
+        self.entries = read_split(self.split_file)
+        if self.cache_dir is not None:
+            self._check_cache_manifest()
+        self._listing: Dict[Path, frozenset] = {}
+        for entry in self.entries:
+            for offset in (0,) + SOURCE_OFFSETS:
+                self._check_exists(entry, offset)
+        # Full-size K and size per (date, camera), and the K at training size.
+        self._calib: Dict[Tuple[str, int], Tuple[np.ndarray, Tuple[int, int]]] = {}
+        for entry in self.entries:
+            key = (entry.date, entry.camera)
+            if key not in self._calib:
+                self._calib[key] = self._read_calib(entry)
+        self._K = {
+            key: scale_intrinsics(K, size, (self.width, self.height)).astype(np.float32)
+            for key, (K, size) in self._calib.items()
+        }
+        del self._listing
+
+    # -- construction checks -------------------------------------------------------------
+    def _frame_path(self, entry: SplitEntry, frame: int) -> Path:
+        if self.cache_dir is None:
+            return entry.image_path(self.root, frame)
+        return cache_frame_path(self.cache_dir, self.height, self.width, entry.drive, entry.camera, frame)
+
+    def _check_exists(self, entry: SplitEntry, offset: int) -> None:
+        frame = entry.frame + offset
+        path = self._frame_path(entry, frame)
+        folder = path.parent
+        if folder not in self._listing:
+            try:
+                self._listing[folder] = frozenset(os.listdir(folder))
+            except OSError:
+                self._listing[folder] = frozenset()
+        if path.name in self._listing[folder]:
+            return
+        what = "frame" if self.cache_dir is None else "cached frame (run `sfmdepth prepare` for this split and size)"
+        if offset == 0:
+            raise DataError(f"{entry.where()}: {entry.drive} frame {entry.frame} side {entry.side}: {what} not found: {path}")
+        name = "t-1" if offset < 0 else "t+1"
+        raise DataError(
+            f"{entry.where()}: {entry.drive} frame {entry.frame} side {entry.side}: neighbour {name} "
+            f"(frame {frame}) not found: {path}; a triplet (t-1, t, t+1) must lie within one drive"
+        )
+
+    def _read_calib(self, entry: SplitEntry) -> Tuple[np.ndarray, Tuple[int, int]]:
+        path = entry.calib_path(self.root)
+        try:
+            return intrinsics_from_calib(path, entry.camera)
+        except DataError as exc:
+            if "no S_rect" not in str(exc) or self.cache_dir is not None:
+                raise DataError(f"{entry.where()}: {exc}") from None
+        # No S_rect_0x: the full size is the image's own.
+        _, size = read_rgb_uint8(entry.image_path(self.root))
+        return intrinsics_from_calib(path, entry.camera, image_size=size)
+
+    def _check_cache_manifest(self) -> None:
+        folder = cache_root(self.cache_dir, self.height, self.width)
+        manifest = folder / "manifest.json"
+        try:
+            meta = json.loads(manifest.read_text())
+        except OSError:
+            raise DataError(
+                f"no frame cache for {self.height}x{self.width} in {self.cache_dir} ({manifest} missing): "
+                f"run `sfmdepth prepare --root {self.root} --split {self.split_file} --height {self.height} "
+                f"--width {self.width} --out {self.cache_dir}`"
+            ) from None
+        except ValueError as exc:
+            raise DataError(f"corrupt cache manifest {manifest}: {exc}") from None
+        if meta.get("format") != CACHE_FORMAT or meta.get("height") != self.height or meta.get("width") != self.width:
+            raise DataError(
+                f"cache manifest {manifest} is for format {meta.get('format')} at "
+                f"{meta.get('height')}x{meta.get('width')}, expected format {CACHE_FORMAT} at {self.height}x{self.width}"
+            )
+
+    # -- Dataset API -----------------------------------------------------------------------
+    def __len__(self) -> int:
+        return len(self.entries)
+
+    def set_epoch(self, epoch: int) -> None:
+        """Select the augmentation draws of `epoch` (call before each epoch; workers see it
+        when they are (re)started, i.e. with ``persistent_workers=False``)."""
+        if epoch < 0:
+            raise ValueError(f"epoch must be ≥ 0, got {epoch}")
+        self.epoch = int(epoch)
+
+    def intrinsics(self, index: int) -> np.ndarray:
+        """K ``(3, 3)`` float32 of sample `index` at the training size, before any flip."""
+        entry = self.entries[index]
+        return self._K[(entry.date, entry.camera)].copy()
+
+    def load_frame_uint8(self, entry: SplitEntry, frame: int) -> np.ndarray:
+        """One frame of `entry`'s drive and camera at the training size, uint8 ``(3, H, W)``."""
+        path = self._frame_path(entry, frame)
+        if self.cache_dir is not None:
+            try:
+                img = np.load(path, allow_pickle=False)
+            except (OSError, ValueError) as exc:
+                raise DataError(f"{entry.where()}: cannot read cached frame {path}: {exc}") from None
+            if img.dtype != np.uint8 or img.shape != (3, self.height, self.width):
+                raise DataError(
+                    f"{entry.where()}: cached frame {path} is {img.dtype} {img.shape}, "
+                    f"expected uint8 (3, {self.height}, {self.width})"
+                )
+            return img
+        try:
+            img, size = read_rgb_uint8(path, self.height, self.width)
+        except DataError as exc:
+            raise DataError(f"{entry.where()}: {exc}") from None
+        expected = self._calib[(entry.date, entry.camera)][1]
+        if size != expected:
+            raise DataError(
+                f"{entry.where()}: image {path} is {size[0]}x{size[1]} but its calibration "
+                f"{entry.calib_path(self.root)} says {expected[0]}x{expected[1]}"
+            )
+        return img
+
+    def __getitem__(self, index: int) -> dict:
+        if not 0 <= index < len(self.entries):
+            raise IndexError(f"index {index} out of range for {len(self.entries)} samples")
+        entry = self.entries[index]
+        frames = [self.load_frame_uint8(entry, entry.frame + o) for o in (0,) + SOURCE_OFFSETS]
+        img_tgt = frames[0].astype(np.float32) / np.float32(255.0)
+        img_srcs = np.stack(frames[1:]).astype(np.float32) / np.float32(255.0)
+        K = self.intrinsics(index)
+        if self.augment:
+            params = draw_params(rng_for(self.seed, index, self.epoch))
+            img_tgt, img_srcs, K = augment_sample(img_tgt, img_srcs, K, params)
+        return {
+            "img_tgt": torch.from_numpy(np.ascontiguousarray(img_tgt)),
+            "img_srcs": torch.from_numpy(np.ascontiguousarray(img_srcs)),
+            "K": torch.from_numpy(np.ascontiguousarray(K, dtype=np.float32)),
+            "index": int(index),
+        }

@@ -1,0 +1,134 @@
+"""``python -m sfmdepth.demo`` (``make demo``): synthetic video in, evaluated depth model out, on CPU.
+
+1. render a small synthetic KITTI-format dataset (``sfmdepth.data.synth``);
+2. train the ``cpu-small`` preset on its training split (the untrained net is kept as step 0);
+3. predict the test split with the EMA model, the untrained net, and a constant depth;
+4. evaluate all of them with ``kitti-eval`` (LiDAR ground truth of the synthetic scans) and print
+   the metric table side by side, with the true depth as the ceiling.
+
+Everything lands in ``--out`` (default ``demo_out/``, git-ignored).
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import shutil
+import sys
+import time
+from pathlib import Path
+from typing import Sequence
+
+import numpy as np
+
+METRICS = ("abs_rel", "sq_rel", "rmse", "rmse_log", "a1", "a2", "a3")
+HEADERS = ("AbsRel", "SqRel", "RMSE", "RMSElog", "d<1.25", "d<1.25^2", "d<1.25^3")
+DEFAULT_STEPS = 600
+
+
+def _kitti_eval(pred_dir: Path, data_root: Path, split: Path, out_json: Path) -> dict:
+    """Run the kitti-eval CLI (the single source of the protocol) and read its JSON report."""
+    import warpcore.kitti
+
+    argv = ["eval", "--split", str(split), "--raw", str(data_root), "--pred", str(pred_dir),
+            "--pred-kind", "depth", "--json", str(out_json)]
+    rc = warpcore.kitti.main(argv)
+    if rc != 0:
+        raise RuntimeError(f"kitti-eval {' '.join(argv)} failed with exit code {rc}")
+    return json.loads(out_json.read_text())
+
+
+def _write_constant(pred_like: Path, out_dir: Path) -> None:
+    # A constant map: after median scaling it predicts the median GT depth everywhere.
+    out_dir.mkdir(parents=True, exist_ok=True)
+    from .data.images import save_npy_atomic
+
+    for p in sorted(pred_like.glob("*.npy")):
+        save_npy_atomic(out_dir / p.name, np.ones_like(np.load(p)))
+
+
+def _write_true_depth(data_root: Path, split: Path, out_dir: Path) -> bool:
+    """The generator's true dense depth (``depth_02/data/*.npy``) as predictions; False if absent."""
+    from .data.images import save_npy_atomic
+    from .data.kitti import read_split
+
+    out_dir.mkdir(parents=True, exist_ok=True)
+    for i, e in enumerate(read_split(split)):
+        cam = "02" if e.side == "l" else "03"
+        p = data_root / e.drive / f"depth_{cam}" / "data" / f"{e.frame:010d}.npy"
+        if not p.is_file():
+            return False
+        save_npy_atomic(out_dir / f"{i:06d}.npy", np.load(p).astype(np.float32))
+    return True
+
+
+def format_table(rows: list[tuple[str, dict]]) -> str:
+    """Rows of the monodepth2-style metric table, one per model."""
+    width = max(len(name) for name, _ in rows) + 2
+    lines = [" " * width + "".join(f"{h:>10}" for h in HEADERS)]
+    for name, m in rows:
+        lines.append(f"{name:<{width}}" + "".join(f"{m[k]:>10.4f}" for k in METRICS))
+    return "\n".join(lines)
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """Run the demo; returns 0 when the trained model beats the untrained one on AbsRel."""
+    from . import config, predict, train
+    from .data import synth
+
+    parser = argparse.ArgumentParser(prog="python -m sfmdepth.demo", description=__doc__.split("\n")[0])
+    parser.add_argument("--out", default="demo_out", help="work folder (recreated)")
+    parser.add_argument("--steps", type=int, default=DEFAULT_STEPS, help="training steps")
+    parser.add_argument("--preset", default="cpu-small", choices=sorted(config.PRESETS), help="training preset")
+    parser.add_argument("--seed", type=int, default=0, help="seed of the data and the run")
+    args = parser.parse_args(argv)
+
+    t0 = time.perf_counter()
+    out = Path(args.out)
+    if out.exists():
+        shutil.rmtree(out)
+    out.mkdir(parents=True)
+
+    print(f"[1/4] synthesising a KITTI-format dataset in {out / 'data'}", flush=True)
+    data_root = Path(synth.synthesize(out / "data", seed=args.seed))
+    train_split, test_split = data_root / "train_files.txt", data_root / "test_files.txt"
+    print(f"      {time.perf_counter() - t0:.0f} s", flush=True)
+
+    print(f"[2/4] training preset {args.preset} for {args.steps} steps", flush=True)
+    cfg = config.config_from_preset(args.preset, dataset="kitti", data=str(data_root), split=str(train_split),
+                                    steps=args.steps, seed=args.seed, device="cpu", image_every=0,
+                                    checkpoint_every=max(1, args.steps // 4))
+    t1 = time.perf_counter()
+    trainer = train.Trainer(cfg, out / "run")
+    untrained = trainer.save_checkpoint("untrained.pt")
+    rc = trainer.train()
+    if rc != 0:
+        return rc
+    train_s = time.perf_counter() - t1
+    print(f"      {train_s:.0f} s ({1000 * train_s / args.steps:.0f} ms/step)", flush=True)
+
+    print("[3/4] predicting the test split", flush=True)
+    trained = out / "run" / train.CHECKPOINT_DIR / train.LAST_CHECKPOINT
+    preds = {"trained (EMA)": out / "pred_trained", "untrained": out / "pred_untrained"}
+    predict.predict_split(trained, data_root, test_split, preds["trained (EMA)"], device="cpu")
+    predict.predict_split(untrained, data_root, test_split, preds["untrained"], device="cpu")
+    preds["constant depth"] = out / "pred_constant"
+    _write_constant(preds["trained (EMA)"], preds["constant depth"])
+    if _write_true_depth(data_root, test_split, out / "pred_true"):
+        preds["true depth (ceiling)"] = out / "pred_true"
+
+    print("[4/4] kitti-eval (median scaling, Garg crop, cap 80 m, LiDAR ground truth)", flush=True)
+    rows = []
+    for name, d in preds.items():
+        rows.append((name, _kitti_eval(d, data_root, test_split, out / f"metrics_{d.name}.json")))
+    print()
+    print(format_table(rows))
+    metrics = dict(rows)
+    gain = metrics["untrained"]["abs_rel"] - metrics["trained (EMA)"]["abs_rel"]
+    print(f"\nAbsRel trained {metrics['trained (EMA)']['abs_rel']:.4f} vs untrained "
+          f"{metrics['untrained']['abs_rel']:.4f} (gain {gain:+.4f}) after {args.steps} steps; "
+          f"total {time.perf_counter() - t0:.0f} s")
+    return 0 if gain > 0 else 1
+
+
+if __name__ == "__main__":
+    sys.exit(main())

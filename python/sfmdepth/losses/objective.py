@@ -1,0 +1,138 @@
+"""The training objective of DESIGN.md "Objective" (torch twin of ``warpcore.objective``)."""
+from __future__ import annotations
+
+import math
+from typing import Optional, Sequence
+
+import torch
+
+from ..geometry import forward_warp, inverse_warp, mean_normalize, pose_vec_to_mat, resize_bilinear
+from ..geometry.checks import check_tensor, full_precision
+from .photometric import photometric_error
+from .smoothness import smoothness
+
+#: Number of scales (full, 1/2, 1/4) and sources ([t−1, t+1]).
+NUM_SCALES = 3
+NUM_SOURCES = 2
+#: Regulariser weight at scale s: ``REG_WEIGHT / 2**s`` (smooth_weight = explain_reg_weight = 0.01).
+REG_WEIGHT = 0.01
+TERMS = ("inverse", "forward", "smooth_disp", "smooth_tau", "sparse_tau")
+
+
+def _masked_mean(values: torch.Tensor, mask: torch.Tensor) -> torch.Tensor:
+    """Per-sample mean of ``values`` over ``mask`` ``(B, 1, H, W)``; 0 for a sample with no pixel."""
+    total = torch.where(mask, values, torch.zeros_like(values)).sum(dim=(1, 2, 3))
+    count = mask.sum(dim=(1, 2, 3))
+    return torch.where(count > 0, total / count.clamp(min=1).to(values.dtype), torch.zeros_like(total))
+
+
+@full_precision
+def objective(
+    img_tgt: torch.Tensor,
+    img_srcs: torch.Tensor,
+    disps: Sequence[torch.Tensor],
+    poses: torch.Tensor,
+    taus: Optional[Sequence[torch.Tensor]],
+    K: torch.Tensor,
+    reduction: str = "min",
+    forward: bool = True,
+    z_temperature: Optional[float] = None,
+) -> dict[str, torch.Tensor]:
+    """Multi-scale photometric objective with forward warping and per-pixel translation.
+
+    For every scale ``s`` (full, 1/2, 1/4): ``D_s = disp_s / mean(disp_s)``, depth
+    ``Z_s = upsample(1/D_s)`` and ``tau_s = upsample(taus[s])`` (bilinear, ``align_corners=False``)
+    at full size, warped with the full-resolution ``K``:
+
+    - ``inverse``: ``"min"`` → ``2 · mean`` over pixels with a finite minimum of
+      ``min_i e_i`` (``e_i`` = photometric error of source ``i`` inverse-warped to the target,
+      ``+inf`` where invalid); ``"avg"`` → ``Σ_i`` mean of ``e_i`` over its valid pixels;
+    - ``forward``: ``Σ_i`` mean over ``weight > 0`` of the photometric error between the target
+      splatted into view ``i`` and image ``i`` (0 when ``forward=False``);
+    - ``smooth_disp``: ``w_s · smoothness(D_s)``; ``smooth_tau``: ``w_s · smoothness(taus[s])``;
+      ``sparse_tau``: ``w_s · mean|taus[s]|``, ``w_s = 0.01 / 2^s`` (0 when ``taus is None``).
+
+    Every term is computed per sample and then averaged over the batch.
+
+    Args:
+        img_tgt: ``(B, 3, H, W)`` target frame in [0, 1].
+        img_srcs: ``(B, 2, 3, H, W)`` source frames ``[t−1, t+1]``.
+        disps: three raw disparities ``(B, 1, H, W)``, ``(B, 1, H/2, W/2)``, ``(B, 1, H/4, W/4)``.
+        poses: ``(B, 2, 6)`` pose vectors of ``T_src_tgt`` for ``[t−1, t+1]``.
+        taus: ``None`` or three fields ``(B, 6, H_s, W_s)`` (channels 0–2 for ``t−1``, 3–5 for
+            ``t+1``) at the sizes of ``disps``.
+        K: ``(B, 3, 3)`` full-resolution intrinsics (used at every scale).
+        reduction: ``"min"`` (paper's best, default) or ``"avg"``.
+        forward: include the forward-warp (splatting) term.
+        z_temperature: soft z-buffer temperature of the splat, or ``None``.
+
+    Returns:
+        0-dim tensors, batch-averaged: ``total`` and the terms ``inverse``, ``forward``,
+        ``smooth_disp``, ``smooth_tau``, ``sparse_tau`` (weighted as they enter ``total``, so
+        ``total`` is their sum), each also per scale as ``"<term>/<s>"``.
+    """
+    if reduction not in ("min", "avg"):
+        raise ValueError(f"objective: reduction must be 'min' or 'avg', got {reduction!r}")
+    dims = check_tensor("img_tgt", img_tgt, ("B", 3, "H", "W"))
+    check_tensor("img_srcs", img_srcs, ("B", NUM_SOURCES, 3, "H", "W"), dims)
+    check_tensor("poses", poses, ("B", NUM_SOURCES, 6), dims)
+    check_tensor("K", K, ("B", 3, 3), dims)
+    if not isinstance(disps, (list, tuple)) or len(disps) != NUM_SCALES:
+        raise ValueError(f"objective: disps must be a list of {NUM_SCALES} tensors, got {type(disps).__name__}"
+                         f"{'' if not isinstance(disps, (list, tuple)) else f' of length {len(disps)}'}")
+    if taus is not None and (not isinstance(taus, (list, tuple)) or len(taus) != NUM_SCALES):
+        raise ValueError(f"objective: taus must be None or a list of {NUM_SCALES} tensors")
+    b, _, h, w = img_tgt.shape
+    if h % 4 or w % 4:
+        raise ValueError(f"objective: H and W must be divisible by 4 (three scales), got {h}×{w}")
+    for s in range(NUM_SCALES):
+        size = {"B": b, "Hs": h >> s, "Ws": w >> s}
+        check_tensor(f"disps[{s}]", disps[s], ("B", 1, "Hs", "Ws"), dict(size))
+        if taus is not None:
+            check_tensor(f"taus[{s}]", taus[s], ("B", 3 * NUM_SOURCES, "Hs", "Ws"), dict(size))
+
+    T_src_tgt = [pose_vec_to_mat(poses[:, i]) for i in range(NUM_SOURCES)]
+    zero = img_tgt.new_zeros(b)
+    per_scale: dict[str, list[torch.Tensor]] = {t: [] for t in TERMS}
+    for s in range(NUM_SCALES):
+        weight_s = REG_WEIGHT / 2**s
+        disp_norm = mean_normalize(disps[s])
+        depth_tgt = resize_bilinear(1.0 / disp_norm, h, w)
+        tau_full = None if taus is None else resize_bilinear(taus[s], h, w)
+
+        errors, fwd = [], zero
+        for i in range(NUM_SOURCES):
+            tau_i = None if tau_full is None else tau_full[:, 3 * i : 3 * i + 3]
+            warped, valid = inverse_warp(img_srcs[:, i], depth_tgt, T_src_tgt[i], K, tau_i)
+            error = photometric_error(warped, img_tgt)
+            errors.append(torch.where(valid, error, torch.full_like(error, math.inf)))
+            if forward:
+                splat, weight = forward_warp(img_tgt, depth_tgt, T_src_tgt[i], K, tau_i, z_temperature)
+                fwd = fwd + _masked_mean(photometric_error(splat, img_srcs[:, i]), weight > 0)
+        if reduction == "min":
+            best = torch.minimum(errors[0], errors[1])
+            inv = 2.0 * _masked_mean(best, torch.isfinite(best))
+        else:
+            inv = sum(_masked_mean(e, torch.isfinite(e)) for e in errors)
+        per_scale["inverse"].append(inv)
+        per_scale["forward"].append(fwd)
+        per_scale["smooth_disp"].append(weight_s * smoothness(disp_norm))
+        if taus is None:
+            per_scale["smooth_tau"].append(zero)
+            per_scale["sparse_tau"].append(zero)
+        else:
+            per_scale["smooth_tau"].append(weight_s * smoothness(taus[s]))
+            per_scale["sparse_tau"].append(weight_s * taus[s].abs().mean(dim=(1, 2, 3)))
+
+    out: dict[str, torch.Tensor] = {}
+    total = zero
+    for term in TERMS:
+        for s, value in enumerate(per_scale[term]):
+            out[f"{term}/{s}"] = value.mean()
+        term_sum = sum(per_scale[term])
+        out[term] = term_sum.mean()
+        total = total + term_sum
+    out["total"] = total.mean()
+    for s in range(NUM_SCALES):
+        out[f"total/{s}"] = sum(per_scale[t][s] for t in TERMS).mean()
+    return out

@@ -1,0 +1,520 @@
+"""Training: the :class:`Trainer` (one step = predict_depth -> predict_poses -> compute_losses -> log).
+
+The maths lives elsewhere (``sfmdepth.losses.objective``, ``sfmdepth.models``); this module owns the
+loop around it: data order, NAdam, the EMA of the weights (what is evaluated and exported),
+atomic checkpoints with everything needed to resume exactly, TensorBoard, signals and
+``torchrun`` / DistributedDataParallel.
+
+Exact resume. A checkpoint stores model, EMA, optimiser, step, the global torch / numpy / Python
+RNG states and the data position (epoch, batch within the epoch). The data order is a pure
+function of (seed, epoch) — :class:`ResumableSampler` is torch's ``DistributedSampler`` plus a
+start offset — and the DataLoader gets its own generator seeded from (seed, epoch), so creating
+an iterator mid-epoch consumes no global randomness. The datasets derive their augmentation from
+(seed, epoch, index) (see ``sfmdepth.data``), so N steps + resume M steps equals N + M steps.
+
+EMA. ``ema = d·ema + (1 − d)·w`` after every optimiser step with
+``d = min(ema_decay, (1 + step) / (10 + step))`` — TensorFlow's ``ExponentialMovingAverage``
+with ``num_updates``. For the paper's 0.9997 the warm-up ends after 33 k steps, long before its
+best checkpoints (357 k–908 k), so it only matters for short runs, where a fixed 0.9997 would
+leave the exported model equal to its random initialisation. BatchNorm buffers are copied from
+the live model (they are statistics, not weights).
+"""
+from __future__ import annotations
+
+import copy
+import math
+import os
+import random
+import signal
+import sys
+import tempfile
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any, Iterator
+
+import numpy as np
+import torch
+import torch.distributed as dist
+from torch.nn.parallel import DistributedDataParallel
+from torch.utils.data import ConcatDataset, DataLoader, Dataset, DistributedSampler
+
+from .config import TrainConfig
+
+CHECKPOINT_FORMAT = 1
+CHECKPOINT_DIR = "checkpoints"
+LAST_CHECKPOINT = "last.pt"
+# Exit codes of an interrupted run: the shell's 128 + signal number convention.
+EXIT_SIGNAL_BASE = 128
+
+
+class NonFiniteLossError(RuntimeError):
+    """A loss term became NaN or infinite; names the step and the term."""
+
+    def __init__(self, step: int, term: str, value: float) -> None:
+        super().__init__(f"non-finite loss at step {step}: term {term!r} = {value}")
+        self.step = step
+        self.term = term
+        self.value = value
+
+
+class ResumableSampler(DistributedSampler):
+    """``DistributedSampler`` (shuffled by seed + epoch, drop_last) that can start mid-epoch.
+
+    Args:
+        dataset: The training set.
+        num_replicas: World size (1 without distributed training).
+        rank: This process's rank.
+        seed: Shuffling seed (the epoch is added, as in ``DistributedSampler``).
+    """
+
+    def __init__(self, dataset: Dataset, num_replicas: int, rank: int, seed: int) -> None:
+        super().__init__(dataset, num_replicas=num_replicas, rank=rank, shuffle=True, seed=seed, drop_last=True)
+        self.start_index = 0
+
+    def set_position(self, epoch: int, start_index: int) -> None:
+        """Start the next iteration at sample ``start_index`` of epoch ``epoch`` (this rank's share)."""
+        self.set_epoch(epoch)
+        self.start_index = start_index
+
+    def __iter__(self) -> Iterator[int]:
+        indices = list(super().__iter__())
+        return iter(indices[self.start_index:])
+
+    def __len__(self) -> int:
+        return self.num_samples - self.start_index
+
+
+@dataclass
+class DistInfo:
+    """Where this process sits in a (possibly single-process) run."""
+
+    rank: int = 0
+    world_size: int = 1
+    local_rank: int = 0
+
+    @property
+    def is_main(self) -> bool:
+        return self.rank == 0
+
+
+def setup_distributed(device_kind: str) -> DistInfo:
+    """Join the process group that ``torchrun`` describes in the environment (no-op without it).
+
+    Args:
+        device_kind: ``cuda`` (NCCL backend) or ``cpu`` (gloo backend).
+    """
+    world_size = int(os.environ.get("WORLD_SIZE", "1"))
+    if world_size <= 1:
+        return DistInfo()
+    rank = int(os.environ["RANK"])
+    local_rank = int(os.environ.get("LOCAL_RANK", rank))
+    if not dist.is_initialized():
+        dist.init_process_group(backend="nccl" if device_kind == "cuda" else "gloo", rank=rank, world_size=world_size)
+    return DistInfo(rank=rank, world_size=world_size, local_rank=local_rank)
+
+
+def resolve_device(cfg: TrainConfig, info: DistInfo) -> torch.device:
+    """``cfg.device`` as a torch device (``auto`` = CUDA when available); one GPU per process."""
+    if cfg.device == "cuda" or (cfg.device == "auto" and torch.cuda.is_available()):
+        if not torch.cuda.is_available():
+            raise ValueError("device 'cuda' requested but torch.cuda.is_available() is False")
+        torch.cuda.set_device(info.local_rank)
+        return torch.device("cuda", info.local_rank)
+    return torch.device("cpu")
+
+
+def build_dataset(cfg: TrainConfig) -> Dataset:
+    """The training set that ``cfg.dataset`` names (``cityscapes+kitti`` concatenates both)."""
+    from .data import kitti as kitti_data
+
+    def kitti() -> Dataset:
+        if not cfg.data or not cfg.split:
+            raise ValueError("--dataset kitti needs --data (KITTI raw root) and --split (split file)")
+        return kitti_data.KittiRawDataset(cfg.data, cfg.split, cfg.height, cfg.width, augment=cfg.augment,
+                                          seed=cfg.seed, cache_dir=cfg.cache_dir or None)
+
+    def cityscapes() -> Dataset:
+        from .data.cityscapes import CityscapesSequenceDataset
+
+        if not cfg.cityscapes_data:
+            raise ValueError(f"--dataset {cfg.dataset} needs --cityscapes-data (Cityscapes root)")
+        return CityscapesSequenceDataset(cfg.cityscapes_data, cfg.height, cfg.width, augment=cfg.augment,
+                                         seed=cfg.seed)
+
+    if cfg.dataset == "kitti":
+        return kitti()
+    if cfg.dataset == "cityscapes":
+        return cityscapes()
+    if cfg.dataset == "cityscapes+kitti":
+        return ConcatDataset([cityscapes(), kitti()])
+    from .data.video import VideoFolderDataset
+
+    if not cfg.data or not cfg.intrinsics:
+        raise ValueError("--dataset video needs --data (video file or frame folder) and --intrinsics (JSON)")
+    return VideoFolderDataset(cfg.data, cfg.intrinsics, cfg.height, cfg.width, augment=cfg.augment)
+
+
+def build_nets(cfg: TrainConfig) -> tuple[torch.nn.Module, torch.nn.Module]:
+    """Fresh (DepthNet, PoseNet) for ``cfg``; the weights depend only on ``cfg.seed``."""
+    from .models import DepthNet, PoseNet
+
+    torch.manual_seed(cfg.seed)
+    depth_net = DepthNet(encoder=cfg.encoder, width=cfg.width_mult, weights_path=cfg.weights_path or None)
+    pose_net = PoseNet(width=cfg.width_mult)
+    return depth_net, pose_net
+
+
+def _unwrap(module: torch.nn.Module) -> torch.nn.Module:
+    return module.module if isinstance(module, DistributedDataParallel) else module
+
+
+def _rng_state() -> dict[str, Any]:
+    # Stored as tensors and plain Python values so torch.load(weights_only=True) can read them.
+    np_name, np_keys, np_pos, np_has_gauss, np_gauss = np.random.get_state()
+    state: dict[str, Any] = {
+        "torch": torch.get_rng_state(),
+        "numpy": [np_name, torch.from_numpy(np_keys.astype(np.int64)), int(np_pos), int(np_has_gauss),
+                  float(np_gauss)],
+        "python": random.getstate(),
+    }
+    if torch.cuda.is_available():
+        state["cuda"] = torch.cuda.get_rng_state_all()
+    return state
+
+
+def _set_rng_state(state: dict[str, Any]) -> None:
+    torch.set_rng_state(state["torch"])
+    name, keys, pos, has_gauss, gauss = state["numpy"]
+    np.random.set_state((name, keys.numpy().astype(np.uint32), pos, has_gauss, gauss))
+    py = state["python"]
+    random.setstate((py[0], tuple(py[1]), py[2]))
+    if "cuda" in state and torch.cuda.is_available():
+        torch.cuda.set_rng_state_all(state["cuda"])
+
+
+def save_atomic(obj: Any, path: Path) -> None:
+    """``torch.save`` to a temp file in ``path``'s folder, then ``os.replace`` (never a torn file)."""
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
+    os.close(fd)
+    try:
+        torch.save(obj, tmp)
+        os.replace(tmp, path)
+    except BaseException:
+        Path(tmp).unlink(missing_ok=True)
+        raise
+
+
+def load_checkpoint_file(path: str | os.PathLike, map_location: str | torch.device = "cpu") -> dict[str, Any]:
+    """Read a checkpoint written by :class:`Trainer`, with a clear error for a wrong file."""
+    path = Path(path)
+    if not path.is_file():
+        raise FileNotFoundError(f"checkpoint not found: {path}")
+    try:
+        ckpt = torch.load(path, map_location=map_location, weights_only=True)
+    except Exception as exc:  # torch raises several types for a corrupt or foreign file
+        raise ValueError(f"cannot read checkpoint {path}: {exc}") from exc
+    if not isinstance(ckpt, dict) or ckpt.get("format") != CHECKPOINT_FORMAT:
+        raise ValueError(f"{path} is not an sfmdepth checkpoint (format {CHECKPOINT_FORMAT})")
+    return ckpt
+
+
+def colormap_disparity(disp: torch.Tensor) -> torch.Tensor:
+    """Colour-map a disparity map for display.
+
+    Args:
+        disp: ``(H, W)`` disparity (any scale).
+
+    Returns:
+        ``(3, H, W)`` float32 RGB in [0, 1] (see ``sfmdepth.predict.rgb_from_disp``).
+    """
+    from .predict import rgb_from_disp
+
+    rgb = rgb_from_disp(disp.detach().float().cpu().numpy())
+    return torch.from_numpy(rgb).permute(2, 0, 1).float() / 255.0
+
+
+class Trainer:
+    """Self-supervised training of DepthNet + PoseNet with the objective of DESIGN.md.
+
+    Args:
+        cfg: The run's configuration (validated here).
+        run_dir: Folder for ``config.json``, ``checkpoints/`` and ``tb/`` (TensorBoard).
+        dataset: Training set; built from ``cfg`` when None. Its samples follow the schema of
+            ``sfmdepth.data`` (``img_tgt (3, H, W)``, ``img_srcs (2, 3, H, W)``, ``K (3, 3)``).
+        progress: Show a tqdm bar (main process only).
+    """
+
+    def __init__(self, cfg: TrainConfig, run_dir: str | os.PathLike, dataset: Dataset | None = None,
+                 progress: bool = True) -> None:
+        cfg.validate()
+        self.cfg = cfg
+        self.run_dir = Path(run_dir)
+        self.info = setup_distributed("cuda" if (cfg.device == "cuda" or (cfg.device == "auto" and
+                                                                       torch.cuda.is_available())) else "cpu")
+        self.device = resolve_device(cfg, self.info)
+        self.dataset = dataset if dataset is not None else build_dataset(cfg)
+        self.progress = progress
+
+        depth_net, pose_net = build_nets(cfg)
+        self.depth_net = depth_net.to(self.device)
+        self.pose_net = pose_net.to(self.device)
+        self.ema_depth = copy.deepcopy(self.depth_net).requires_grad_(False).eval()
+        self.ema_pose = copy.deepcopy(self.pose_net).requires_grad_(False).eval()
+        params = list(self.depth_net.parameters()) + list(self.pose_net.parameters())
+        self.optimizer = torch.optim.NAdam(params, lr=cfg.lr, betas=tuple(cfg.betas), eps=cfg.eps)
+        if self.info.world_size > 1:
+            ids = [self.device.index] if self.device.type == "cuda" else None
+            if self.device.type == "cuda":
+                # One batch over all GPUs, as on one GPU; CPU (gloo tests) keeps per-replica
+                # BN statistics (DDP broadcasts rank 0's buffers at every forward).
+                self.depth_net = torch.nn.SyncBatchNorm.convert_sync_batchnorm(self.depth_net)
+            self.depth_net = DistributedDataParallel(self.depth_net, device_ids=ids)
+            # Without the translation term the pose net's translation decoder gets no gradient.
+            self.pose_net = DistributedDataParallel(self.pose_net, device_ids=ids,
+                                                    find_unused_parameters=not cfg.translation)
+
+        self.sampler = ResumableSampler(self.dataset, self.info.world_size, self.info.rank, cfg.seed)
+        self.batches_per_epoch = len(self.sampler) // cfg.batch_size
+        if self.batches_per_epoch == 0:
+            raise ValueError(f"the training set has {len(self.dataset)} samples, fewer than one batch of "
+                             f"{cfg.batch_size} per process ({self.info.world_size} processes)")
+        self.step = 0
+        self.epoch = 0
+        self.batch_in_epoch = 0
+        self._stop_signal: int | None = None
+        self._writer = None
+
+    # ----------------------------------------------------------------- pipeline stages
+    def predict_depth(self, batch: dict[str, torch.Tensor]) -> list[torch.Tensor]:
+        """Disparities ``[(B, 1, H, W), (B, 1, H/2, W/2), (B, 1, H/4, W/4)]`` of the target frames."""
+        return self.depth_net(batch["img_tgt"])
+
+    def predict_poses(self, batch: dict[str, torch.Tensor]) -> tuple[torch.Tensor, list[torch.Tensor] | None]:
+        """Pose vectors ``(B, 2, 6)`` (``T_src_tgt`` for [t-1, t+1]) and translation fields or None."""
+        poses, taus = self.pose_net(batch["img_tgt"], batch["img_srcs"])
+        return poses, (taus if self.cfg.translation else None)
+
+    def compute_losses(self, batch: dict[str, torch.Tensor], disps: list[torch.Tensor], poses: torch.Tensor,
+                       taus: list[torch.Tensor] | None) -> dict[str, torch.Tensor]:
+        """The objective of DESIGN.md with the run's switches; raises on a non-finite term."""
+        from .losses import objective
+
+        losses = objective(batch["img_tgt"], batch["img_srcs"], disps, poses, taus, batch["K"],
+                           reduction=self.cfg.reduction, forward=self.cfg.forward,
+                           z_temperature=self.cfg.z_temperature)
+        values = {name: float(v.detach()) for name, v in losses.items()}
+        # Per-scale terms first: the message should name the most specific culprit.
+        for name in sorted(values, key=lambda n: ("/" not in n, n)):
+            if not math.isfinite(values[name]):
+                raise NonFiniteLossError(self.step + 1, name, values[name])
+        return losses
+
+    def log(self, losses: dict[str, torch.Tensor], batch: dict[str, torch.Tensor], disps: list[torch.Tensor],
+            poses: torch.Tensor, taus: list[torch.Tensor] | None) -> None:
+        """TensorBoard: every loss term; every ``image_every`` steps disparity and warped/splatted images."""
+        if not self.info.is_main:
+            return
+        if self._writer is None:
+            from torch.utils.tensorboard import SummaryWriter
+
+            self._writer = SummaryWriter(str(self.run_dir / "tb"))
+        if self.step % self.cfg.log_every == 0:
+            for name, value in losses.items():
+                self._writer.add_scalar(f"loss/{name}", float(value), self.step)
+        if self.cfg.image_every and self.step % self.cfg.image_every == 0:
+            self._log_images(batch, disps, poses, taus)
+
+    @torch.no_grad()
+    def _log_images(self, batch: dict[str, torch.Tensor], disps: list[torch.Tensor], poses: torch.Tensor,
+                    taus: list[torch.Tensor] | None) -> None:
+        from .geometry import forward_warp, inverse_warp, pose_vec_to_mat
+
+        w = self._writer
+        disps = [d.detach() for d in disps]
+        poses = poses.detach()
+        taus = [t.detach() for t in taus] if taus is not None else None
+        for s, disp in enumerate(disps):
+            w.add_image(f"disp/{s}", colormap_disparity(disp[0, 0]), self.step)
+        # Scale 0, source t-1, first sample: the images the inverse and forward terms compare.
+        disp0 = disps[0][:1].float()
+        depth_tgt = 1.0 / (disp0 / disp0.mean(dim=(2, 3), keepdim=True))
+        T_src_tgt = pose_vec_to_mat(poses[:1, 0].float())
+        tau = taus[0][:1, 0:3].float() if taus is not None else None
+        img_tgt, img_src, K = batch["img_tgt"][:1], batch["img_srcs"][:1, 0], batch["K"][:1]
+        warped, valid = inverse_warp(img_src, depth_tgt, T_src_tgt, K, tau)
+        splat, weight = forward_warp(img_tgt, depth_tgt, T_src_tgt, K, tau, self.cfg.z_temperature)
+        w.add_image("img/tgt", img_tgt[0].clamp(0, 1), self.step)
+        w.add_image("img/src_prev", img_src[0].clamp(0, 1), self.step)
+        w.add_image("img/inverse_warped_prev", (warped[0] * valid[0]).clamp(0, 1), self.step)
+        w.add_image("img/forward_splatted_tgt_into_prev", splat[0].clamp(0, 1), self.step)
+
+    # ----------------------------------------------------------------- one step
+    def train_step(self, batch: dict[str, torch.Tensor]) -> dict[str, torch.Tensor]:
+        """One optimiser step on ``batch`` followed by the EMA update; returns the loss terms."""
+        self.depth_net.train()
+        self.pose_net.train()
+        batch = {k: v.to(self.device, non_blocking=True) if torch.is_tensor(v) else v for k, v in batch.items()}
+        disps = self.predict_depth(batch)
+        poses, taus = self.predict_poses(batch)
+        losses = self.compute_losses(batch, disps, poses, taus)
+        self.optimizer.zero_grad(set_to_none=True)
+        losses["total"].backward()
+        self.optimizer.step()
+        self.step += 1
+        self.update_ema()
+        losses = {name: value.detach() for name, value in losses.items()}
+        self.log(losses, batch, disps, poses, taus)
+        return losses
+
+    @torch.no_grad()
+    def update_ema(self) -> None:
+        """``ema = d·ema + (1 − d)·w`` with TF's warm-up ``d = min(decay, (1 + n) / (10 + n))``."""
+        decay = min(self.cfg.ema_decay, (1.0 + self.step) / (10.0 + self.step))
+        for live, ema in ((_unwrap(self.depth_net), self.ema_depth), (_unwrap(self.pose_net), self.ema_pose)):
+            for p_ema, p in zip(ema.parameters(), live.parameters()):
+                p_ema.mul_(decay).add_(p.detach(), alpha=1.0 - decay)
+            for b_ema, b in zip(ema.buffers(), live.buffers()):
+                b_ema.copy_(b)
+
+    # ----------------------------------------------------------------- checkpoints
+    def state_dict(self) -> dict[str, Any]:
+        """Everything :meth:`load_state_dict` needs to continue exactly."""
+        return {
+            "format": CHECKPOINT_FORMAT,
+            "config": self.cfg.to_dict(),
+            "step": self.step,
+            "epoch": self.epoch,
+            "batch_in_epoch": self.batch_in_epoch,
+            "world_size": self.info.world_size,
+            "depth_net": _unwrap(self.depth_net).state_dict(),
+            "pose_net": _unwrap(self.pose_net).state_dict(),
+            "ema_depth": self.ema_depth.state_dict(),
+            "ema_pose": self.ema_pose.state_dict(),
+            "optimizer": self.optimizer.state_dict(),
+            "rng": _rng_state(),
+        }
+
+    def load_state_dict(self, ckpt: dict[str, Any]) -> None:
+        """Restore a :meth:`state_dict` (the run's shape must match: model, batch, world size)."""
+        saved = TrainConfig.from_dict(ckpt["config"])
+        for name in ("encoder", "width_mult", "height", "width", "batch_size", "seed", "translation"):
+            if getattr(saved, name) != getattr(self.cfg, name):
+                raise ValueError(f"cannot resume: checkpoint has {name}={getattr(saved, name)!r}, "
+                                 f"this run has {getattr(self.cfg, name)!r}")
+        if ckpt["world_size"] != self.info.world_size:
+            raise ValueError(f"cannot resume exactly: checkpoint was written by {ckpt['world_size']} processes, "
+                             f"this run has {self.info.world_size}")
+        _unwrap(self.depth_net).load_state_dict(ckpt["depth_net"])
+        _unwrap(self.pose_net).load_state_dict(ckpt["pose_net"])
+        self.ema_depth.load_state_dict(ckpt["ema_depth"])
+        self.ema_pose.load_state_dict(ckpt["ema_pose"])
+        self.optimizer.load_state_dict(ckpt["optimizer"])
+        self.step, self.epoch, self.batch_in_epoch = ckpt["step"], ckpt["epoch"], ckpt["batch_in_epoch"]
+        _set_rng_state(ckpt["rng"])
+
+    def save_checkpoint(self, name: str | None = None) -> Path | None:
+        """Write ``checkpoints/<name>`` atomically (main process only); returns its path."""
+        if not self.info.is_main:
+            return None
+        path = self.run_dir / CHECKPOINT_DIR / (name or f"step_{self.step:07d}.pt")
+        save_atomic(self.state_dict(), path)
+        return path
+
+    def resume(self) -> None:
+        """Load ``<run_dir>/checkpoints/last.pt``."""
+        self.load_state_dict(load_checkpoint_file(self.run_dir / CHECKPOINT_DIR / LAST_CHECKPOINT, "cpu"))
+
+    # ----------------------------------------------------------------- the loop
+    def _batches(self) -> Iterator[dict[str, torch.Tensor]]:
+        while True:
+            self.sampler.set_position(self.epoch, self.batch_in_epoch * self.cfg.batch_size)
+            # ConcatDataset (CK) has no set_epoch of its own: tell each part.
+            for part in getattr(self.dataset, "datasets", [self.dataset]):
+                if hasattr(part, "set_epoch"):
+                    part.set_epoch(self.epoch)
+            generator = torch.Generator().manual_seed(self.cfg.seed * 1000 + self.epoch)
+            loader = DataLoader(self.dataset, batch_size=self.cfg.batch_size, sampler=self.sampler, drop_last=True,
+                                num_workers=self.cfg.num_workers, generator=generator,
+                                pin_memory=self.device.type == "cuda",
+                                persistent_workers=False)
+            for batch in loader:
+                # The position counts the batches handed out, so a checkpoint written after this
+                # step resumes at the next one.
+                self.batch_in_epoch += 1
+                end_of_epoch = self.batch_in_epoch >= self.batches_per_epoch
+                if end_of_epoch:
+                    self.epoch += 1
+                    self.batch_in_epoch = 0
+                yield batch
+                if end_of_epoch:
+                    break
+
+    def _on_signal(self, signum: int, frame: Any) -> None:
+        self._stop_signal = signum
+
+    def train(self, steps: int | None = None) -> int:
+        """Train until ``cfg.steps`` (or ``steps`` more steps); returns a process exit code.
+
+        0 when done; ``128 + signum`` when SIGINT/SIGTERM stopped the run (after writing
+        ``last.pt``). A non-finite loss raises :class:`NonFiniteLossError`.
+        """
+        from tqdm import tqdm
+
+        target = self.cfg.steps if steps is None else self.step + steps
+        if self.info.is_main:
+            self.cfg.save_json(self.run_dir / "config.json")
+        handlers = {}
+        if threading_is_main():
+            for sig in (signal.SIGINT, signal.SIGTERM):
+                handlers[sig] = signal.signal(sig, self._on_signal)
+        bar = tqdm(total=target, initial=self.step, desc="train", unit="step", dynamic_ncols=True,
+                   disable=not (self.progress and self.info.is_main), mininterval=1.0, file=sys.stderr)
+        try:
+            batches = self._batches()
+            while self.step < target and self._stop_signal is None:
+                losses = self.train_step(next(batches))
+                bar.update(1)
+                bar.set_postfix(loss=f"{float(losses['total']):.4f}", refresh=False)
+                if self.step % self.cfg.checkpoint_every == 0:
+                    self.save_checkpoint()
+            self.save_checkpoint(LAST_CHECKPOINT)
+            if self._stop_signal is not None:
+                name = signal.Signals(self._stop_signal).name
+                if self.info.is_main:
+                    print(f"sfmdepth train: {name} received at step {self.step}; wrote "
+                          f"{self.run_dir / CHECKPOINT_DIR / LAST_CHECKPOINT}", file=sys.stderr)
+                return EXIT_SIGNAL_BASE + self._stop_signal
+            return 0
+        finally:
+            bar.close()
+            for sig, old in handlers.items():
+                signal.signal(sig, old)
+            if self._writer is not None:
+                self._writer.close()
+                self._writer = None
+
+
+def threading_is_main() -> bool:
+    """Signal handlers can only be installed from the main thread."""
+    import threading
+
+    return threading.current_thread() is threading.main_thread()
+
+
+def run(cfg: TrainConfig, run_dir: str | os.PathLike, resume: bool = False, dataset: Dataset | None = None,
+        progress: bool = True) -> int:
+    """Build a :class:`Trainer`, optionally resume, train; the body of ``sfmdepth train``."""
+    run_dir = Path(run_dir)
+    last = run_dir / CHECKPOINT_DIR / LAST_CHECKPOINT
+    if not resume and last.exists():
+        raise ValueError(f"{run_dir} already holds a run ({last}); pass --resume to continue it or choose a "
+                         f"new --run-dir")
+    trainer = Trainer(cfg, run_dir, dataset=dataset, progress=progress)
+    if resume:
+        trainer.resume()
+    try:
+        return trainer.train()
+    finally:
+        if trainer.info.world_size > 1 and dist.is_initialized():
+            dist.destroy_process_group()

@@ -1,0 +1,124 @@
+"""Type stub of the native extension ``warpcore._native`` (crates/warpcore-py).
+
+Arrays are float32, C-contiguous, with optional leading batch dims ``…``.
+"""
+from typing import Optional, Sequence, Tuple, Union
+
+import numpy as np
+import numpy.typing as npt
+
+F32 = npt.NDArray[np.float32]
+
+Z_MIN: float
+
+class ShapeError(ValueError): ...
+class InvalidValueError(ValueError): ...
+
+def pose_vec_to_mat(vec: F32) -> F32:
+    """``(…, 6)`` pose vectors ``(tx, ty, tz, rx, ry, rz)`` → ``(…, 4, 4)``, ``R = Rx·Ry·Rz``."""
+
+def points_from_depth(depth: F32, K: F32) -> F32:
+    """``(…, H, W)``, ``(…, 3, 3)`` → ``(…, 3, H, W)`` camera points."""
+
+def project(depth: F32, T_src_tgt: F32, K: F32, tau: Optional[F32] = None) -> Tuple[F32, F32, F32]:
+    """→ ``(u, v, z)``, each ``(…, H, W)``."""
+
+def inverse_warp(
+    img_src: F32, depth_tgt: F32, T_src_tgt: F32, K: F32, tau: Optional[F32] = None
+) -> Tuple[F32, npt.NDArray[np.bool_]]:
+    """→ ``(warped (…, C, H, W), valid (…, H, W) bool)``."""
+
+def forward_warp(
+    img_tgt: F32,
+    depth_tgt: F32,
+    T_src_tgt: F32,
+    K: F32,
+    tau: Optional[F32] = None,
+    z_temperature: Optional[float] = None,
+) -> Tuple[F32, F32]:
+    """→ ``(splat (…, C, H, W), weight (…, H, W))``."""
+
+def ssim(x: F32, y: F32) -> F32:
+    """``(…, C, H, W)`` ×2 → SSIM map ``(…, C, H, W)``."""
+
+def photometric_error(x: F32, y: F32, ssim_weight: float = 0.85) -> F32:
+    """``(…, C, H, W)`` ×2 → ``(…, H, W)``."""
+
+def smoothness(f: F32, beta: float = 0.25) -> Union[float, npt.NDArray[np.float64]]:
+    """``(C, H, W)`` → float; ``(…, C, H, W)`` → float64 array ``(…)``."""
+
+def resize_bilinear(x: F32, height: int, width: int) -> F32:
+    """``(…, H, W)`` → ``(…, height, width)``, torch bilinear ``align_corners=False``."""
+
+def mean_normalize(disp: F32) -> F32:
+    """``disp / mean(disp)`` over the last two dims."""
+
+def objective(
+    img_tgt: F32,
+    img_srcs: F32,
+    disps: Sequence[F32],
+    poses: F32,
+    taus: Optional[Sequence[F32]],
+    K: F32,
+    reduction: str = "min",
+    forward: bool = True,
+    z_temperature: Optional[float] = None,
+) -> dict[str, float]:
+    """Per-sample objective: ``total, inverse, forward, smooth_disp, smooth_tau, sparse_tau`` and ``<term>/<s>``."""
+
+def _set_serial(serial: bool) -> None: ...
+def _is_serial() -> bool: ...
+
+# ---- kitti submodule (helper B) ----
+
+class kitti:
+    """``warpcore._native.kitti`` — bindings of the kitti-eval crate (facade: ``warpcore.kitti``)."""
+
+    class KittiEvalError(ValueError): ...
+
+    @staticmethod
+    def run_cli(argv: list[str]) -> int: ...
+    @staticmethod
+    def gt_depth_from_velodyne(
+        velo_path: str, calib_dir: str, cam: int = 2, gt_depth: str = "lidar", legacy_sub2ind: bool = False
+    ) -> npt.NDArray[np.float32]: ...
+    @staticmethod
+    def gt_depth_from_png(path: str) -> npt.NDArray[np.float32]: ...
+    @staticmethod
+    def frame_metrics(
+        gt: npt.NDArray[np.float32],
+        pred: npt.NDArray[np.float32],
+        protocol: str = "monodepth2",
+        eval_split: str = "eigen",
+        pred_kind: Optional[str] = None,
+        mode: str = "mono",
+        scale: Optional[float] = None,
+        median: Optional[bool] = None,
+        crop: Optional[str] = None,
+        min_depth: Optional[float] = None,
+        max_depth: Optional[float] = None,
+        resize_coords: str = "f32",
+    ) -> dict[str, object]: ...
+    @staticmethod
+    def evaluate(
+        pred_path: Optional[str] = None,
+        pred_frames: Optional[list[npt.NDArray[np.float32]]] = None,
+        gt_path: Optional[str] = None,
+        gt_frames: Optional[list[npt.NDArray[np.float32]]] = None,
+        split: Optional[str] = None,
+        protocol: str = "monodepth2",
+        eval_split: str = "eigen",
+        pred_kind: Optional[str] = None,
+        mode: str = "mono",
+        scale: Optional[float] = None,
+        median: Optional[bool] = None,
+        crop: Optional[str] = None,
+        min_depth: Optional[float] = None,
+        max_depth: Optional[float] = None,
+        resize_coords: str = "f32",
+        eigen_to_benchmark: bool = False,
+        threads: int = 0,
+        gt_depth: str = "lidar",
+        legacy_sub2ind: bool = False,
+        annotated_root: Optional[str] = None,
+    ) -> str: ...

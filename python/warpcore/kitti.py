@@ -1,0 +1,229 @@
+"""KITTI Eigen-split depth evaluation, backed by the Rust crate ``kitti-eval``.
+
+The same code as the ``kitti-eval`` binary (``cargo build --release -p kitti-eval``); the
+protocol is ``shared/specs/kitti-eval.md``. Presets: ``monodepth2`` (default; disparity
+predictions, resized as disparity) and ``sfmlearner`` (the paper's evaluator; depth predictions,
+resized as depth).
+
+Functions:
+
+* :func:`gt_depth_from_velodyne` — ground truth ``(H, W)`` float32 of one LiDAR scan.
+* :func:`gt_depth_from_png` — depth of an annotated 16-bit map (value / 256, 0 = none).
+* :func:`frame_metrics` — the protocol on one frame (resize, mask, scale, median, clamp, metrics).
+* :func:`evaluate` — a whole split; returns the dict of ``kitti-eval eval --json``.
+* :func:`main` — the command line (the ``kitti-eval`` console script).
+
+Errors: missing files raise ``FileNotFoundError``; corrupt or mismatched input (counts, shapes,
+NaN, a frame without ground truth, a pickled ``.npy``) raises :class:`KittiEvalError`, a
+``ValueError``; wrong argument types raise ``TypeError``. Messages name the file.
+
+The ``export-gt`` folder format (readable with ``numpy.load``, no pickle)::
+
+    GT/kitti_gt.json   format marker and options
+    GT/index.tsv       index, drive, frame, side, height, width, start, count
+    GT/offsets.npy     <i8 (N+1,)   frame i owns entries offsets[i]..offsets[i+1]
+    GT/shapes.npy      <i8 (N, 2)   (height, width)
+    GT/pixels.npy      <u4 (total,) flat pixel index row*width + col
+    GT/depth.npy       <f4 (total,) depth in metres
+
+:func:`load_exported_gt` turns it into dense maps.
+"""
+from __future__ import annotations
+
+import json
+import os
+import sys
+from pathlib import Path
+from typing import Any, Optional, Sequence, Union
+
+import numpy as np
+
+from ._native import kitti as _kitti
+
+KittiEvalError = _kitti.KittiEvalError
+
+PathLike = Union[str, "os.PathLike[str]"]
+
+__all__ = [
+    "KittiEvalError",
+    "evaluate",
+    "frame_metrics",
+    "gt_depth_from_png",
+    "gt_depth_from_velodyne",
+    "load_exported_gt",
+    "main",
+]
+
+
+def gt_depth_from_velodyne(
+    velo_path: PathLike,
+    calib_dir: PathLike,
+    cam: int = 2,
+    gt_depth: str = "lidar",
+    legacy_sub2ind: bool = False,
+) -> np.ndarray:
+    """Projects one velodyne scan into a depth map (spec §4.1).
+
+    Args:
+        velo_path: ``velodyne_points/data/<frame>.bin`` (float32 x, y, z, r rows).
+        calib_dir: the date folder holding ``calib_cam_to_cam.txt`` and ``calib_velo_to_cam.txt``.
+        cam: 2 (left colour) or 3 (right colour).
+        gt_depth: ``"lidar"`` (x_velo, the legacy depth of every published table) or ``"camera"``.
+        legacy_sub2ind: reproduce monodepth2's duplicate key (differs only in columns 0 and W-1).
+
+    Returns:
+        ``(H, W)`` float32 depth in metres, 0 where no point projects; size from ``S_rect_0c``.
+    """
+    return _kitti.gt_depth_from_velodyne(os.fspath(velo_path), os.fspath(calib_dir), cam, gt_depth, legacy_sub2ind)
+
+
+def gt_depth_from_png(path: PathLike) -> np.ndarray:
+    """Depth ``(H, W)`` float32 of a KITTI 16-bit PNG (``value / 256``; 0 = no data)."""
+    return _kitti.gt_depth_from_png(os.fspath(path))
+
+
+def _f32_2d(name: str, a: Any) -> np.ndarray:
+    arr = np.asarray(a)
+    if arr.dtype.kind != "f":
+        raise TypeError(f"{name} must be a floating-point array, got dtype {arr.dtype}")
+    arr = np.squeeze(arr) if arr.ndim == 3 and 1 in (arr.shape[0], arr.shape[-1]) else arr
+    if arr.ndim != 2:
+        raise KittiEvalError(f"{name} must be a 2-D map (H, W), got shape {np.shape(a)}")
+    return np.ascontiguousarray(arr, dtype=np.float32)
+
+
+def frame_metrics(
+    gt: np.ndarray,
+    pred: np.ndarray,
+    *,
+    protocol: str = "monodepth2",
+    eval_split: str = "eigen",
+    pred_kind: Optional[str] = None,
+    mode: str = "mono",
+    scale: Optional[float] = None,
+    median: Optional[bool] = None,
+    crop: Optional[str] = None,
+    min_depth: Optional[float] = None,
+    max_depth: Optional[float] = None,
+    resize_coords: str = "f32",
+) -> dict[str, Any]:
+    """The evaluation protocol on one frame.
+
+    Args:
+        gt: ``(H, W)`` ground-truth depth in metres, 0 = no data.
+        pred: ``(h, w)`` prediction (disparity or depth per ``pred_kind``), resized to ``(H, W)``
+            with OpenCV's bilinear algorithm.
+        protocol, eval_split, pred_kind, mode, scale, crop, min_depth, max_depth, resize_coords:
+            as the ``kitti-eval eval`` options (``None`` = the preset's default).
+        median: ``False`` disables per-image median scaling (``--no-median``).
+
+    Returns:
+        ``abs_rel, sq_rel, rmse, rmse_log, a1, a2, a3`` (floats), ``n_valid`` (int) and
+        ``ratio`` (the median-scaling ratio, or ``None``).
+    """
+    return _kitti.frame_metrics(
+        _f32_2d("gt", gt), _f32_2d("pred", pred), protocol, eval_split, pred_kind, mode, scale,
+        median, crop, min_depth, max_depth, resize_coords,
+    )
+
+
+def _frames(name: str, x: Any) -> list[np.ndarray]:
+    if isinstance(x, np.ndarray):
+        if x.ndim == 4 and x.shape[1] == 1:
+            x = x[:, 0]
+        if x.ndim != 3:
+            raise KittiEvalError(f"{name} must be a stack (N, h, w) or (N, 1, h, w), got shape {x.shape}")
+        if x.dtype.kind != "f":
+            raise TypeError(f"{name} must be a floating-point array, got dtype {x.dtype}")
+        x = np.ascontiguousarray(x, dtype=np.float32)
+        return [x[i] for i in range(x.shape[0])]
+    return [_f32_2d(f"{name}[{i}]", a) for i, a in enumerate(x)]
+
+
+def evaluate(
+    pred: Union[PathLike, np.ndarray, Sequence[np.ndarray]],
+    gt: Union[PathLike, Sequence[np.ndarray]],
+    split: Optional[PathLike] = None,
+    pred_kind: Optional[str] = None,
+    eval_split: str = "eigen",
+    protocol: str = "monodepth2",
+    *,
+    mode: str = "mono",
+    scale: Optional[float] = None,
+    median: Optional[bool] = None,
+    crop: Optional[str] = None,
+    min_depth: Optional[float] = None,
+    max_depth: Optional[float] = None,
+    resize_coords: str = "f32",
+    eigen_to_benchmark: bool = False,
+    threads: int = 0,
+    gt_depth: str = "lidar",
+    legacy_sub2ind: bool = False,
+    annotated_root: Optional[PathLike] = None,
+) -> dict[str, Any]:
+    """Evaluates a split, exactly as ``kitti-eval eval``.
+
+    Args:
+        pred: a ``.npy`` stack or a folder of ``000000.npy`` / ``000000.png`` (path), a stack
+            ``(N, h, w)`` / ``(N, 1, h, w)``, or a list of ``(h, w)`` maps, in split order.
+        gt: an ``export-gt`` folder, a folder of dense maps named by index, a KITTI raw root
+            (with ``split``), or a list of dense ``(H, W)`` maps in metres (0 = none).
+        split: split file (required for a raw root; checked against an ``export-gt`` folder).
+        pred_kind: ``"disp"`` or ``"depth"`` (default: disp for monodepth2, depth for sfmlearner).
+        eval_split: ``"eigen"`` (1e-3 < gt < 80, Garg crop) or ``"eigen_benchmark"``.
+        protocol: ``"monodepth2"`` or ``"sfmlearner"``.
+        mode, scale, median, crop, min_depth, max_depth, resize_coords, eigen_to_benchmark,
+            threads, gt_depth, legacy_sub2ind, annotated_root: as the command-line options.
+
+    Returns:
+        The JSON document as a dict: ``abs_rel, sq_rel, rmse, rmse_log, a1, a2, a3`` (means over
+        images), ``ratio_median``, ``ratio_std`` (``None`` without median scaling), ``n_frames``,
+        ``protocol`` and ``per_image`` (a list of dicts with the metrics, ``n_valid``, ``ratio``).
+    """
+    kw: dict[str, Any] = {}
+    if isinstance(pred, (str, os.PathLike)):
+        kw["pred_path"] = os.fspath(pred)
+    else:
+        kw["pred_frames"] = _frames("pred", pred)
+    if isinstance(gt, (str, os.PathLike)):
+        kw["gt_path"] = os.fspath(gt)
+    else:
+        kw["gt_frames"] = _frames("gt", gt)
+    doc = _kitti.evaluate(
+        **kw,
+        split=None if split is None else os.fspath(split),
+        protocol=protocol, eval_split=eval_split, pred_kind=pred_kind, mode=mode, scale=scale,
+        median=median, crop=crop, min_depth=min_depth, max_depth=max_depth,
+        resize_coords=resize_coords, eigen_to_benchmark=eigen_to_benchmark, threads=threads,
+        gt_depth=gt_depth, legacy_sub2ind=legacy_sub2ind,
+        annotated_root=None if annotated_root is None else os.fspath(annotated_root),
+    )
+    return json.loads(doc)
+
+
+def load_exported_gt(folder: PathLike) -> list[np.ndarray]:
+    """Dense ``(H, W)`` float32 maps of an ``export-gt`` folder, in split order (plain numpy)."""
+    folder = Path(folder)
+    offsets = np.load(folder / "offsets.npy")
+    shapes = np.load(folder / "shapes.npy")
+    pixels = np.load(folder / "pixels.npy")
+    depth = np.load(folder / "depth.npy")
+    out = []
+    for i, (h, w) in enumerate(shapes):
+        gt = np.zeros((int(h), int(w)), np.float32)
+        a, b = offsets[i], offsets[i + 1]
+        gt.flat[pixels[a:b]] = depth[a:b]
+        out.append(gt)
+    return out
+
+
+def main(argv: Optional[list[str]] = None) -> int:
+    """The ``kitti-eval`` command line; returns the exit code (0 ok, 1 error, 2 usage)."""
+    args = sys.argv[1:] if argv is None else list(argv)
+    sys.stdout.flush()
+    sys.stderr.flush()
+    return int(_kitti.run_cli(["kitti-eval", *args]))
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

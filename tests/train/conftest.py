@@ -1,0 +1,11 @@
+"""Trainer tests share two cores with other jobs: one torch thread avoids oversubscription."""
+import pytest
+import torch
+
+
+@pytest.fixture(autouse=True)
+def _one_thread():
+    old = torch.get_num_threads()
+    torch.set_num_threads(1)
+    yield
+    torch.set_num_threads(old)
