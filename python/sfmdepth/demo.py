@@ -22,14 +22,17 @@ import numpy as np
 
 METRICS = ("abs_rel", "sq_rel", "rmse", "rmse_log", "a1", "a2", "a3")
 HEADERS = ("AbsRel", "SqRel", "RMSE", "RMSElog", "d<1.25", "d<1.25^2", "d<1.25^3")
-DEFAULT_STEPS = 600
+DEFAULT_STEPS = 300
+# A small dataset renders in well under a minute: 2 training drives + 1 test drive of 50 frames.
+DEFAULT_DRIVES = 3
+DEFAULT_FRAMES = 50
 
 
 def _kitti_eval(pred_dir: Path, data_root: Path, split: Path, out_json: Path) -> dict:
     """Run the kitti-eval CLI (the single source of the protocol) and read its JSON report."""
     import warpcore.kitti
 
-    argv = ["eval", "--split", str(split), "--raw", str(data_root), "--pred", str(pred_dir),
+    argv = ["eval", "--split", str(split), "--gt", str(data_root), "--pred", str(pred_dir),
             "--pred-kind", "depth", "--json", str(out_json)]
     rc = warpcore.kitti.main(argv)
     if rc != 0:
@@ -80,8 +83,15 @@ def main(argv: Sequence[str] | None = None) -> int:
     parser.add_argument("--steps", type=int, default=DEFAULT_STEPS, help="training steps")
     parser.add_argument("--preset", default="cpu-small", choices=sorted(config.PRESETS), help="training preset")
     parser.add_argument("--seed", type=int, default=0, help="seed of the data and the run")
+    parser.add_argument("--drives", type=int, default=DEFAULT_DRIVES, help="synthetic drives (the last one is test)")
+    parser.add_argument("--frames", type=int, default=DEFAULT_FRAMES, help="frames per synthetic drive")
+    parser.add_argument("--threads", type=int, default=0, help="torch CPU threads (0 = torch's default)")
     args = parser.parse_args(argv)
 
+    if args.threads:
+        import torch
+
+        torch.set_num_threads(args.threads)
     t0 = time.perf_counter()
     out = Path(args.out)
     if out.exists():
@@ -89,9 +99,11 @@ def main(argv: Sequence[str] | None = None) -> int:
     out.mkdir(parents=True)
 
     print(f"[1/4] synthesising a KITTI-format dataset in {out / 'data'}", flush=True)
-    data_root = Path(synth.synthesize(out / "data", seed=args.seed))
+    data_root = Path(synth.synthesize(out / "data", seed=args.seed, num_drives=args.drives,
+                                      frames_per_drive=args.frames))
     train_split, test_split = data_root / "train_files.txt", data_root / "test_files.txt"
-    print(f"      {time.perf_counter() - t0:.0f} s", flush=True)
+    n_train, n_test = (len(p.read_text().splitlines()) for p in (train_split, test_split))
+    print(f"      {n_train} training and {n_test} test frames in {time.perf_counter() - t0:.0f} s", flush=True)
 
     print(f"[2/4] training preset {args.preset} for {args.steps} steps", flush=True)
     cfg = config.config_from_preset(args.preset, dataset="kitti", data=str(data_root), split=str(train_split),

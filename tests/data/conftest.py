@@ -12,6 +12,12 @@ SYNTH_KW = dict(seed=3, num_drives=2, frames_per_drive=8, width=416, height=128,
 
 
 @pytest.fixture(scope="session")
+def synth_kw() -> dict:
+    """The generator arguments of `synth_root`."""
+    return dict(SYNTH_KW)
+
+
+@pytest.fixture(scope="session")
 def synth_root(tmp_path_factory) -> Path:
     """Root of a synthetic KITTI raw tree (see `SYNTH_KW`)."""
     return synthesize(tmp_path_factory.mktemp("synth") / "kitti", **SYNTH_KW)

@@ -38,7 +38,7 @@ def pil_like_weights(n_in: int, n_out: int) -> np.ndarray:
 def reference_resize(path: Path, height: int, width: int) -> np.ndarray:
     img = np.asarray(Image.open(path).convert("RGB"), np.float64).transpose(2, 0, 1) / 255.0
     wy, wx = pil_like_weights(img.shape[1], height), pil_like_weights(img.shape[2], width)
-    return np.einsum("yh,chw,xw->cyx", wy, img, wx)
+    return wy @ img @ wx.T  # (y, h) · (c, h, w) · (w, x)
 
 
 def test_read_split_padded_and_unpadded(tmp_path):

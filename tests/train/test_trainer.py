@@ -180,7 +180,7 @@ sys.exit(trainer.train())
 """
 
 
-@pytest.mark.parametrize("sig", [signal.SIGTERM, signal.SIGINT])
+@pytest.mark.parametrize("sig", [signal.SIGTERM, pytest.param(signal.SIGINT, marks=pytest.mark.slow)])
 def test_signal_writes_last_checkpoint(tmp_path, sig):
     run = tmp_path / "run"
     proc = subprocess.Popen([sys.executable, "-c", SIGNAL_SCRIPT.format(here=str(HERE), run=str(run))],

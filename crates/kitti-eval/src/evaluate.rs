@@ -247,7 +247,7 @@ pub fn evaluate(preds: &Predictions, gt: &GtSource, split: Option<&[SplitEntry]>
         let label = label_of(i, entry);
         let gt_frame = gt.frame(i, entry)?;
         let (pred, source) = preds.frame(pred_index[i], &label)?;
-        let result = evaluate_frame(&gt_frame, &pred.data, pred.height, pred.width, &protocol)
+        let result = evaluate_frame(gt_frame.view(), &pred.data, pred.height, pred.width, &protocol)
             .map_err(|e| Error::Invalid(format!("{source}: {label}: {e}")))?;
         if draw {
             let k = done.fetch_add(1, Ordering::Relaxed) + 1;

@@ -26,7 +26,7 @@ use rayon::prelude::*;
 
 use crate::calib::{camera_calib, CameraCalib};
 use crate::error::{Error, Result};
-use crate::protocol::GtFrame;
+use crate::protocol::{GtFrame, GtView};
 use crate::split::SplitEntry;
 use crate::velodyne::{depth_map_from_scan, read_scan, GtDepth};
 use crate::{npy, png16};
@@ -165,11 +165,11 @@ impl ExportedGt {
         Ok(ExportedGt { dir: dir.to_path_buf(), entries, offsets, shapes, pixels, depth: depth_arr.data })
     }
 
-    /// Frame `i`.
-    pub fn frame(&self, i: usize) -> GtFrame {
+    /// Frame `i` (borrowed).
+    pub fn frame(&self, i: usize) -> GtView<'_> {
         let (a, b) = (self.offsets[i] as usize, self.offsets[i + 1] as usize);
         let (height, width) = self.shapes[i];
-        GtFrame { height, width, pixels: self.pixels[a..b].to_vec(), depth: self.depth[a..b].to_vec() }
+        GtView { height, width, pixels: &self.pixels[a..b], depth: &self.depth[a..b] }
     }
 }
 
@@ -307,9 +307,10 @@ impl GtSource {
     }
 
     /// Ground truth of frame `i` (`entry` is its split line, required for a raw root).
-    pub fn frame(&self, i: usize, entry: Option<&SplitEntry>) -> Result<GtFrame> {
-        match self {
-            GtSource::Exported(e) => Ok(e.frame(i)),
+    pub fn frame(&self, i: usize, entry: Option<&SplitEntry>) -> Result<GtRef<'_>> {
+        let owned = match self {
+            GtSource::Exported(e) => return Ok(GtRef::Borrowed(e.frame(i))),
+            GtSource::InMemory(v) => return Ok(GtRef::Borrowed(v[i].view())),
             GtSource::Dense { dir, .. } => {
                 let path = dense_file(dir, i).ok_or_else(|| Error::NotFound {
                     path: dir.join(format!("{i:06}.npy")),
@@ -321,7 +322,26 @@ impl GtSource {
                 let entry = entry.ok_or_else(|| Error::Invalid("a KITTI raw root needs --split".into()))?;
                 raw_gt_frame(root, entry, options, calibs.get(&(entry.date().to_string(), entry.cam())))
             }
-            GtSource::InMemory(v) => Ok(v[i].clone()),
+        };
+        owned.map(GtRef::Owned)
+    }
+}
+
+/// Ground truth of one frame, borrowed from a loaded source or generated for the call.
+#[derive(Debug)]
+pub enum GtRef<'a> {
+    /// A view into loaded data.
+    Borrowed(GtView<'a>),
+    /// Read or generated for this frame.
+    Owned(GtFrame),
+}
+
+impl GtRef<'_> {
+    /// The view.
+    pub fn view(&self) -> GtView<'_> {
+        match self {
+            GtRef::Borrowed(v) => *v,
+            GtRef::Owned(f) => f.view(),
         }
     }
 }

@@ -217,13 +217,14 @@ pub struct ArrayF32 {
     pub data: Vec<f32>,
 }
 
-fn convert_chunk(dtype: DType, bytes: &[u8], out: &mut Vec<f32>) {
+/// Converts `bytes` (whole elements of `dtype`) into `out` (one f32 per element).
+fn convert_chunk(dtype: DType, bytes: &[u8], out: &mut [f32]) {
     macro_rules! conv {
         ($t:ty, $n:expr, $little:expr) => {
-            for c in bytes.chunks_exact($n) {
+            for (o, c) in out.iter_mut().zip(bytes.chunks_exact($n)) {
                 let arr: [u8; $n] = c.try_into().expect("chunk size");
                 let v = if $little { <$t>::from_le_bytes(arr) } else { <$t>::from_be_bytes(arr) };
-                out.push(v as f32);
+                *o = v as f32;
             }
         };
     }
@@ -231,16 +232,24 @@ fn convert_chunk(dtype: DType, bytes: &[u8], out: &mut Vec<f32>) {
         DType::Float { bytes: 4, little } => conv!(f32, 4, little),
         DType::Float { bytes: 8, little } => conv!(f64, 8, little),
         DType::Float { little, .. } => {
-            for c in bytes.chunks_exact(2) {
+            for (o, c) in out.iter_mut().zip(bytes.chunks_exact(2)) {
                 let h = if little { u16::from_le_bytes([c[0], c[1]]) } else { u16::from_be_bytes([c[0], c[1]]) };
-                out.push(f16_to_f32(h));
+                *o = f16_to_f32(h);
             }
         }
-        DType::UInt { bytes: 1, .. } | DType::Bool => out.extend(bytes.iter().map(|&b| b as f32)),
+        DType::UInt { bytes: 1, .. } | DType::Bool => {
+            for (o, &b) in out.iter_mut().zip(bytes) {
+                *o = b as f32;
+            }
+        }
         DType::UInt { bytes: 2, little } => conv!(u16, 2, little),
         DType::UInt { bytes: 4, little } => conv!(u32, 4, little),
         DType::UInt { little, .. } => conv!(u64, 8, little),
-        DType::Int { bytes: 1, .. } => out.extend(bytes.iter().map(|&b| b as i8 as f32)),
+        DType::Int { bytes: 1, .. } => {
+            for (o, &b) in out.iter_mut().zip(bytes) {
+                *o = b as i8 as f32;
+            }
+        }
         DType::Int { bytes: 2, little } => conv!(i16, 2, little),
         DType::Int { bytes: 4, little } => conv!(i32, 4, little),
         DType::Int { little, .. } => conv!(i64, 8, little),
@@ -296,7 +305,7 @@ fn transpose_fortran(shape: &[usize], data: Vec<f32>) -> Vec<f32> {
 pub fn read_f32(path: &Path) -> Result<ArrayF32> {
     let file = File::open(path).map_err(|e| Error::io(path, e))?;
     let file_len = file.metadata().map_err(|e| Error::io(path, e))?.len();
-    let mut reader = std::io::BufReader::with_capacity(1 << 20, file);
+    let mut reader = std::io::BufReader::with_capacity(1 << 16, file);
     read_f32_from(path, &mut reader, file_len)
 }
 
@@ -320,13 +329,14 @@ pub fn read_f32_from(path: &Path, reader: &mut impl Read, total_len: u64) -> Res
             ),
         ));
     }
-    let mut data = Vec::with_capacity(n);
+    let mut data = vec![0f32; n];
     let esize = header.dtype.size();
-    let chunk_elems = (1 << 20) / esize;
+    // 256 KiB chunks stay in cache between the read and the conversion.
+    let chunk_elems = (1 << 18) / esize;
     let mut buf = vec![0u8; chunk_elems.min(n.max(1)) * esize];
-    let mut left = n;
-    while left > 0 {
-        let k = left.min(chunk_elems);
+    let mut done = 0;
+    while done < n {
+        let k = (n - done).min(chunk_elems);
         let b = &mut buf[..k * esize];
         reader.read_exact(b).map_err(|e| {
             if e.kind() == std::io::ErrorKind::UnexpectedEof {
@@ -335,8 +345,8 @@ pub fn read_f32_from(path: &Path, reader: &mut impl Read, total_len: u64) -> Res
                 Error::io(path, e)
             }
         })?;
-        convert_chunk(header.dtype, b, &mut data);
-        left -= k;
+        convert_chunk(header.dtype, b, &mut data[done..done + k]);
+        done += k;
     }
     let data = if header.fortran_order { transpose_fortran(&header.shape, data) } else { data };
     if !header.dtype.is_float() && header.dtype != DType::Bool {

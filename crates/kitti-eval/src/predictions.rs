@@ -2,6 +2,7 @@
 //! with one file per split index (`000000.npy` float32 `(h, w)`, or `000000.png` 16-bit
 //! depth×256). Files are paired with split lines by their index, never by listing order.
 
+use std::borrow::Cow;
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
 
@@ -33,7 +34,7 @@ pub enum Predictions {
         /// Width of each map.
         width: usize,
         /// `n · height · width` values.
-        data: Vec<f32>,
+        data: StackData,
     },
     /// Frames given one by one (sizes may differ).
     Frames(Vec<PredFrame>),
@@ -44,6 +45,78 @@ pub enum Predictions {
         /// Index → file.
         files: BTreeMap<usize, PathBuf>,
     },
+}
+
+/// The values of a stack: in memory, or a read-only memory map of a little-endian `<f4` `.npy`.
+pub enum StackData {
+    /// Values in memory.
+    Owned(Vec<f32>),
+    /// The file's data section, mapped (`len` floats from byte `offset`, 4-byte aligned).
+    Mapped {
+        /// The mapping.
+        map: memmap2::Mmap,
+        /// Byte offset of the data.
+        offset: usize,
+        /// Number of floats.
+        len: usize,
+    },
+}
+
+impl std::fmt::Debug for StackData {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        match self {
+            StackData::Owned(v) => write!(f, "Owned({} values)", v.len()),
+            StackData::Mapped { len, .. } => write!(f, "Mapped({len} values)"),
+        }
+    }
+}
+
+impl StackData {
+    /// The values.
+    pub fn as_slice(&self) -> &[f32] {
+        match self {
+            StackData::Owned(v) => v,
+            StackData::Mapped { map, offset, len } => {
+                let bytes = &map[*offset..*offset + *len * 4];
+                // SAFETY: `map_stack` checked that `bytes` is 4-byte aligned and holds `len`
+                // little-endian f32 on a little-endian target; every bit pattern is a valid f32,
+                // and the slice borrows the mapping, which lives as long as `self`.
+                unsafe { std::slice::from_raw_parts(bytes.as_ptr().cast::<f32>(), *len) }
+            }
+        }
+    }
+}
+
+/// Maps a `<f4` C-order `.npy` stack read-only, or `None` when it must be read and converted.
+fn map_stack(path: &Path) -> Result<Option<(Vec<usize>, StackData)>> {
+    if cfg!(target_endian = "big") {
+        return Ok(None);
+    }
+    let file = std::fs::File::open(path).map_err(|e| Error::io(path, e))?;
+    let header = npy::read_header(path, &mut std::io::BufReader::new(&file))?;
+    if header.dtype != (npy::DType::Float { bytes: 4, little: true }) || header.fortran_order {
+        return Ok(None);
+    }
+    let len = header.len();
+    let file_len = file.metadata().map_err(|e| Error::io(path, e))?.len() as usize;
+    if file_len < header.data_offset + len * 4 {
+        return Err(Error::format(
+            path,
+            format!(
+                "truncated .npy file: shape {:?} needs {} data bytes, the file has {}",
+                header.shape,
+                len * 4,
+                file_len.saturating_sub(header.data_offset)
+            ),
+        ));
+    }
+    if len == 0 || header.data_offset % 4 != 0 {
+        return Ok(None);
+    }
+    // SAFETY: the mapping is read-only; like every reader of the file we assume nobody truncates
+    // or rewrites it while the evaluation runs (the CLI and `evaluate` hold it for one call).
+    let map = unsafe { memmap2::Mmap::map(&file) }.map_err(|e| Error::io(path, e))?;
+    Ok(Some((header.shape, StackData::Mapped { map, offset: header.data_offset, len })))
 }
 
 /// Strips a leading singleton channel (`(1, h, w)`) or trailing one (`(h, w, 1)`).
@@ -94,24 +167,34 @@ impl Predictions {
         if path.extension().and_then(|e| e.to_str()) != Some("npy") {
             return Err(Error::format(path, "predictions must be a .npy stack (N, h, w) or a folder of per-frame files"));
         }
-        let arr = npy::read_f32(path)?;
-        let (n, height, width) = match arr.shape.as_slice() {
+        let (shape, data) = match map_stack(path)? {
+            Some(mapped) => mapped,
+            None => {
+                let arr = npy::read_f32(path)?;
+                (arr.shape, StackData::Owned(arr.data))
+            }
+        };
+        let (n, height, width) = match shape.as_slice() {
             [n, h, w] | [n, 1, h, w] | [n, h, w, 1] => (*n, *h, *w),
             s => {
                 return Err(Error::format(path, format!("prediction stack has shape {s:?}; expected (N, h, w) or (N, 1, h, w)")))
             }
         };
-        Predictions::from_stack(Some(path.to_path_buf()), n, height, width, arr.data)
+        Predictions::stack_from(Some(path.to_path_buf()), n, height, width, data)
     }
 
     /// An in-memory stack `(n, height, width)`.
     pub fn from_stack(path: Option<PathBuf>, n: usize, height: usize, width: usize, data: Vec<f32>) -> Result<Predictions> {
+        Self::stack_from(path, n, height, width, StackData::Owned(data))
+    }
+
+    fn stack_from(path: Option<PathBuf>, n: usize, height: usize, width: usize, data: StackData) -> Result<Predictions> {
         let name = path.as_ref().map(|p| p.display().to_string()).unwrap_or_else(|| "predictions".into());
         if n == 0 || height < 2 || width < 2 {
             return Err(Error::Mismatch(format!("{name}: prediction stack of shape ({n}, {height}, {width}) is empty or degenerate")));
         }
-        if data.len() != n * height * width {
-            return Err(Error::Mismatch(format!("{name}: {} values for shape ({n}, {height}, {width})", data.len())));
+        if data.as_slice().len() != n * height * width {
+            return Err(Error::Mismatch(format!("{name}: {} values for shape ({n}, {height}, {width})", data.as_slice().len())));
         }
         Ok(Predictions::Stack { path, n, height, width, data })
     }
@@ -141,7 +224,7 @@ impl Predictions {
 
     /// Frame `i`; `label` (the split line) is used in messages. The values are checked: NaN, inf
     /// or negative values are errors.
-    pub fn frame(&self, i: usize, label: &str) -> Result<(PredFrame, String)> {
+    pub fn frame(&self, i: usize, label: &str) -> Result<(PredRef<'_>, String)> {
         let (frame, source) = match self {
             Predictions::Stack { n, height, width, data, .. } => {
                 if i >= *n {
@@ -149,13 +232,13 @@ impl Predictions {
                 }
                 let sz = height * width;
                 (
-                    PredFrame { height: *height, width: *width, data: data[i * sz..(i + 1) * sz].to_vec() },
+                    PredRef { height: *height, width: *width, data: Cow::Borrowed(&data.as_slice()[i * sz..(i + 1) * sz]) },
                     format!("{} [frame {i}]", self.describe()),
                 )
             }
             Predictions::Frames(v) => {
                 let f = v.get(i).ok_or_else(|| Error::Mismatch(format!("no prediction {i} for {label}")))?;
-                (f.clone(), format!("predictions[{i}]"))
+                (PredRef { height: f.height, width: f.width, data: Cow::Borrowed(&f.data) }, format!("predictions[{i}]"))
             }
             Predictions::Folder { dir, files } => {
                 let Some(path) = files.get(&i) else {
@@ -164,7 +247,8 @@ impl Predictions {
                         hint: format!("; missing prediction for split line {label} (expected {i:06}.npy or {i:06}.png)"),
                     });
                 };
-                (read_frame_file(path)?, path.display().to_string())
+                let f = read_frame_file(path)?;
+                (PredRef { height: f.height, width: f.width, data: Cow::Owned(f.data) }, path.display().to_string())
             }
         };
         check_values(&frame, &source, label)?;
@@ -194,7 +278,23 @@ pub fn read_frame_file(path: &Path) -> Result<PredFrame> {
     Ok(PredFrame { height, width, data: arr.data })
 }
 
-fn check_values(frame: &PredFrame, source: &str, label: &str) -> Result<()> {
+/// A prediction map borrowed from a loaded stack or read for the call.
+#[derive(Debug, Clone, PartialEq)]
+pub struct PredRef<'a> {
+    /// Height.
+    pub height: usize,
+    /// Width.
+    pub width: usize,
+    /// Values.
+    pub data: Cow<'a, [f32]>,
+}
+
+fn check_values(frame: &PredRef<'_>, source: &str, label: &str) -> Result<()> {
+    // Branch-free scan (vectorises); NaN fails `>= 0`, inf fails `<= MAX`.
+    let all_ok = frame.data.iter().fold(true, |ok, &v| ok & (v >= 0.0) & (v <= f32::MAX));
+    if all_ok {
+        return Ok(());
+    }
     if let Some(pos) = frame.data.iter().position(|v| !v.is_finite() || *v < 0.0) {
         let v = frame.data[pos];
         let what = if v.is_nan() {

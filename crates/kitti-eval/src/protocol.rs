@@ -104,8 +104,33 @@ impl GtFrame {
 
     /// The dense row-major map (0 where there is no data).
     pub fn to_dense(&self) -> Vec<f32> {
+        self.view().to_dense()
+    }
+
+    /// A borrowed view.
+    pub fn view(&self) -> GtView<'_> {
+        GtView { height: self.height, width: self.width, pixels: &self.pixels, depth: &self.depth }
+    }
+}
+
+/// Borrowed sparse ground truth of one frame (see [`GtFrame`]).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct GtView<'a> {
+    /// Image height.
+    pub height: usize,
+    /// Image width.
+    pub width: usize,
+    /// Flat pixel indices `row·width + col`, ascending.
+    pub pixels: &'a [u32],
+    /// Depth in metres at those pixels (> 0).
+    pub depth: &'a [f32],
+}
+
+impl GtView<'_> {
+    /// The dense row-major map (0 where there is no data).
+    pub fn to_dense(&self) -> Vec<f32> {
         let mut out = vec![0f32; self.height * self.width];
-        for (&p, &d) in self.pixels.iter().zip(&self.depth) {
+        for (&p, &d) in self.pixels.iter().zip(self.depth) {
             out[p as usize] = d;
         }
         out
@@ -152,7 +177,7 @@ impl std::fmt::Display for FrameError {
 
 /// Evaluates one frame: `pred` is row-major `pred_h × pred_w` (finite), `gt` its ground truth.
 pub fn evaluate_frame(
-    gt: &GtFrame,
+    gt: GtView<'_>,
     pred: &[f32],
     pred_h: usize,
     pred_w: usize,
@@ -163,7 +188,7 @@ pub fn evaluate_frame(
     let (r0, r1, c0, c1) = crop_bounds(proto.crop, h, w);
     let mut g = Vec::with_capacity(gt.pixels.len());
     let mut p = Vec::with_capacity(gt.pixels.len());
-    for (&pix, &d) in gt.pixels.iter().zip(&gt.depth) {
+    for (&pix, &d) in gt.pixels.iter().zip(gt.depth) {
         let (row, col) = (pix as usize / w, pix as usize % w);
         if row < r0 || row >= r1 || col < c0 || col >= c1 {
             continue;

@@ -189,7 +189,7 @@ fn frame_metrics<'py>(
         let frames = Predictions::Frames(vec![PredFrame { height: ph, width: pw, data: pdata }]);
         let (pf, _) = frames.frame(0, "pred")?;
         let gt = GtFrame::from_dense(gh, gw, &gdata);
-        Ok(evaluate_frame(&gt, &pf.data, pf.height, pf.width, &proto)
+        Ok(evaluate_frame(gt.view(), &pf.data, pf.height, pf.width, &proto)
             .map_err(|e| kitti_eval::Error::Invalid(format!("frame: {e}")))?)
     })?;
     result_dict(py, &result)

@@ -98,7 +98,8 @@ pub fn forward_warp_into(
                 let i = y * w + x;
                 let [u, v, z] = p.project(x as f64, y as f64, d[i] as f64, GeomArgs::tau_at(tau, i, hw));
                 // NaN z or NaN/inf coordinates fail these tests: the pixel scatters nothing.
-                if !(z > Z_MIN) {
+                let in_front = z > Z_MIN;
+                if !in_front {
                     continue;
                 }
                 let (x0, y0) = (u.floor(), v.floor());

@@ -2,17 +2,18 @@
 //! one pixel, `C1 = 0.01²`, `C2 = 0.03²`, per channel.
 //!
 //! The window is separable (`g gᵀ`), so each local mean is a horizontal then a vertical 3-tap
-//! filter; `σ² = E[x²] − μ²` as in the usual conv2d formulation. Computed in `f32` (like the
-//! torch twin), each plane serially.
+//! filter; `σ² = E[x²] − μ²` as in the usual conv2d formulation. Computed in `f64` (`E[x²] − μ²`
+//! cancels badly in `f32` on flat patches, up to 1e-5 in the error map), rounded to `f32` once;
+//! each plane serially.
 
 use crate::batch::{each1, Exec};
 use crate::error::{Error, Result};
 use crate::shape::{batch_shape, check_min_hw, check_out, fmt_shape, Arg, Array, View};
 
 /// `C1 = (0.01 · L)²` with dynamic range `L = 1`.
-pub const SSIM_C1: f32 = 0.01 * 0.01;
+pub const SSIM_C1: f64 = 0.01 * 0.01;
 /// `C2 = (0.03 · L)²` with dynamic range `L = 1`.
-pub const SSIM_C2: f32 = 0.03 * 0.03;
+pub const SSIM_C2: f64 = 0.03 * 0.03;
 
 /// The 1-D window `g` (edge, centre, edge): `exp(−k²/(2σ²))`, `k ∈ {−1, 0, 1}`, `σ = 1.5`,
 /// normalised to sum 1. The 3×3 window is `g gᵀ`: centre 0.1478, edge 0.1183, corner 0.0947.
@@ -77,24 +78,25 @@ pub fn ssim_into(x: View<'_>, y: View<'_>, out: &mut [f32], exec: Exec) -> Resul
 
 /// Horizontally filtered planes of x, y, x², y², xy.
 pub(crate) struct Scratch {
-    hx: Vec<f32>,
-    hy: Vec<f32>,
-    hxx: Vec<f32>,
-    hyy: Vec<f32>,
-    hxy: Vec<f32>,
+    hx: Vec<f64>,
+    hy: Vec<f64>,
+    hxx: Vec<f64>,
+    hyy: Vec<f64>,
+    hxy: Vec<f64>,
 }
 
 impl Scratch {
     pub fn new(h: usize, w: usize) -> Self {
-        let z = || vec![0.0f32; h * w];
+        let z = || vec![0.0f64; h * w];
         Scratch { hx: z(), hy: z(), hxx: z(), hyy: z(), hxy: z() }
     }
 }
 
 /// SSIM of one plane `h × w` (`h, w ≥ 2`).
 pub(crate) fn ssim_plane(x: &[f32], y: &[f32], h: usize, w: usize, s: &mut Scratch, out: &mut [f32]) {
-    let ge = SSIM_WINDOW_1D[0] as f32;
-    let gc = SSIM_WINDOW_1D[1] as f32;
+    let ge = SSIM_WINDOW_1D[0];
+    let gc = SSIM_WINDOW_1D[1];
+    let (c1, c2) = (SSIM_C1, SSIM_C2);
     // Horizontal pass: out[c] = ge·in[c−1] + gc·in[c] + ge·in[c+1] (reflected at the borders).
     for r in 0..h {
         let xr = &x[r * w..(r + 1) * w];
@@ -107,8 +109,8 @@ pub(crate) fn ssim_plane(x: &[f32], y: &[f32], h: usize, w: usize, s: &mut Scrat
         for c in 0..w {
             let l = reflect(c as isize - 1, w);
             let rr = reflect(c as isize + 1, w);
-            let (xl, xc, xrr) = (xr[l], xr[c], xr[rr]);
-            let (yl, yc, yrr) = (yr[l], yr[c], yr[rr]);
+            let (xl, xc, xrr) = (xr[l] as f64, xr[c] as f64, xr[rr] as f64);
+            let (yl, yc, yrr) = (yr[l] as f64, yr[c] as f64, yr[rr] as f64);
             hx[c] = ge * xl + gc * xc + ge * xrr;
             hy[c] = ge * yl + gc * yc + ge * yrr;
             hxx[c] = ge * (xl * xl) + gc * (xc * xc) + ge * (xrr * xrr);
@@ -122,16 +124,16 @@ pub(crate) fn ssim_plane(x: &[f32], y: &[f32], h: usize, w: usize, s: &mut Scrat
         let dn = reflect(r as isize + 1, h) * w;
         let me = r * w;
         let orow = &mut out[me..me + w];
-        let v = |b: &[f32], c: usize| ge * b[up + c] + gc * b[me + c] + ge * b[dn + c];
+        let v = |b: &[f64], c: usize| ge * b[up + c] + gc * b[me + c] + ge * b[dn + c];
         for (c, o) in orow.iter_mut().enumerate() {
             let mx = v(&s.hx, c);
             let my = v(&s.hy, c);
             let sxx = v(&s.hxx, c) - mx * mx;
             let syy = v(&s.hyy, c) - my * my;
             let sxy = v(&s.hxy, c) - mx * my;
-            let num = (2.0 * (mx * my) + SSIM_C1) * (2.0 * sxy + SSIM_C2);
-            let den = (mx * mx + my * my + SSIM_C1) * (sxx + syy + SSIM_C2);
-            *o = num / den;
+            let num = (2.0 * (mx * my) + c1) * (2.0 * sxy + c2);
+            let den = (mx * mx + my * my + c1) * (sxx + syy + c2);
+            *o = (num / den) as f32;
         }
     }
 }

@@ -59,7 +59,7 @@ fn ssim_reference(x: &[f32], y: &[f32], h: usize, w: usize) -> Vec<f64> {
                     xy += wt * a * b;
                 }
             }
-            let (c1, c2) = (SSIM_C1 as f64, SSIM_C2 as f64);
+            let (c1, c2) = (SSIM_C1, SSIM_C2);
             let (sx, sy, sxy) = (xx - mx * mx, yy - my * my, xy - mx * my);
             out[r * w + c] = (2.0 * mx * my + c1) * (2.0 * sxy + c2) / ((mx * mx + my * my + c1) * (sx + sy + c2));
         }
@@ -74,8 +74,8 @@ fn ssim_matches_a_direct_windowed_restatement() {
     let y = noise(h * w, 9, 0.0, 1.0);
     let got = ssim(view(&x, &[1, h, w]), view(&y, &[1, h, w]), Exec::Serial).unwrap();
     for (g, r) in got.data.iter().zip(ssim_reference(&x, &y, h, w)) {
-        // f32 separable filtering vs f64 direct sums: agreement to float32 rounding.
-        assert!((*g as f64 - r).abs() < 2e-5, "{g} vs {r}");
+        // f64 separable filtering vs f64 direct sums, rounded to f32 once: float32 rounding.
+        assert!((*g as f64 - r).abs() < 1e-6, "{g} vs {r}");
     }
 }
 
@@ -83,7 +83,7 @@ fn ssim_matches_a_direct_windowed_restatement() {
 fn photometric_error_of_constant_images_follows_the_formula() {
     // Constant x = a, y = b: σ = 0, so SSIM = (2ab + C1)/(a² + b² + C1) and |x − y| = |a − b|.
     let (a, b) = (0.3f64, 0.7f64);
-    let (c1, c2) = (SSIM_C1 as f64, SSIM_C2 as f64);
+    let (c1, c2) = (SSIM_C1, SSIM_C2);
     let s = (2.0 * a * b + c1) / (a * a + b * b + c1) * (c2 / c2);
     let want = 0.85 * ((1.0 - s) / 2.0) + 0.15 * (b - a);
     let x = vec![a as f32; 3 * 4 * 5];
@@ -170,9 +170,10 @@ fn run(s: &Sample, poses: &[f32], disps: Option<&[Vec<f32>; 3]>, taus: bool, red
     let shapes = [[h, w], [h / 2, w / 2], [h / 4, w / 4]];
     let tshapes = [[6, h, w], [6, h / 2, w / 2], [6, h / 4, w / 4]];
     let disps = disps.unwrap_or(&s.disps);
+    let (st, ss) = ([3, h, w], [2, 3, h, w]);
     let inp = ObjectiveInput {
-        img_tgt: view(&s.tgt, &[3, h, w]),
-        img_srcs: view(&s.srcs, &[2, 3, h, w]),
+        img_tgt: view(&s.tgt, &st),
+        img_srcs: view(&s.srcs, &ss),
         disps: [0, 1, 2].map(|i| view(&disps[i], &shapes[i])),
         poses: view(poses, &[2, 6]),
         taus: if taus { Some([0, 1, 2].map(|i| view(&s.taus[i], &tshapes[i]))) } else { None },
@@ -243,9 +244,10 @@ fn objective_rejects_bad_shapes() {
     let s = sample(14, false);
     let (h, w) = (s.h, s.w);
     let wrong = [[h, w], [h / 2, w / 2], [h / 2, w / 2]];
+    let (st, ss) = ([3, h, w], [2, 3, h, w]);
     let inp = ObjectiveInput {
-        img_tgt: view(&s.tgt, &[3, h, w]),
-        img_srcs: view(&s.srcs, &[2, 3, h, w]),
+        img_tgt: view(&s.tgt, &st),
+        img_srcs: view(&s.srcs, &ss),
         disps: [view(&s.disps[0], &wrong[0]), view(&s.disps[1], &wrong[1]), view(&s.disps[1], &wrong[2])],
         poses: view(&s.poses, &[2, 6]),
         taus: None,

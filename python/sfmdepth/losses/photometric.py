@@ -38,12 +38,17 @@ def ssim(x: torch.Tensor, y: torch.Tensor) -> torch.Tensor:
     if h < 2 or w < 2:
         raise ValueError(f"ssim: reflect padding needs images of at least 2×2, got {h}×{w}")
     window = _gaussian_window(x.dtype, x.device).expand(5 * c, 1, 3, 3)
-    stack = torch.cat([x, y, x * x, y * y, x * y], 1)
+    # (Co)variances are shift invariant: computing E[x²] − μ² on x − ½ (values in [−½, ½]) rather
+    # than on x cuts the float32 cancellation error by ~4×, which matters because it is divided
+    # by σ² + C2 ≥ 9e-4 in flat regions.
+    xc, yc = x - 0.5, y - 0.5
+    stack = torch.cat([xc, yc, xc * xc, yc * yc, xc * yc], 1)
     filtered = F.conv2d(F.pad(stack, (1, 1, 1, 1), mode="reflect"), window, groups=5 * c)
-    mu_x, mu_y, xx, yy, xy = filtered.split(c, 1)
-    var_x = xx - mu_x * mu_x
-    var_y = yy - mu_y * mu_y
-    cov_xy = xy - mu_x * mu_y
+    mu_xc, mu_yc, xx, yy, xy = filtered.split(c, 1)
+    var_x = xx - mu_xc * mu_xc
+    var_y = yy - mu_yc * mu_yc
+    cov_xy = xy - mu_xc * mu_yc
+    mu_x, mu_y = mu_xc + 0.5, mu_yc + 0.5
     num = (2 * mu_x * mu_y + SSIM_C1) * (2 * cov_xy + SSIM_C2)
     den = (mu_x * mu_x + mu_y * mu_y + SSIM_C1) * (var_x + var_y + SSIM_C2)
     return num / den

@@ -1,0 +1,246 @@
+"""kitti-eval vs numpy: a full Eigen evaluation (697 frames) and export-gt on real-size scans.
+
+Data (seeded, cached under $TMPDIR/sfmdepth_bench_kitti_v1): 697 synthetic ground-truth frames at
+the five KITTI image sizes in Eigen proportions, LiDAR-like (64 beams over the lower image, about
+5 % of pixels), written in the export-gt format with numpy; monodepth2-like disparities
+(697, 192, 640) float32 (343 MB); and 40 synthetic velodyne scans of 120 000 points with a
+KITTI-like calibration. Prints milliseconds and ratios; asserts nothing.
+"""
+from __future__ import annotations
+
+import os
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+
+REPO = Path(__file__).resolve().parents[1]
+BIN = REPO / "target" / "release" / "kitti-eval"
+CACHE = Path(tempfile.gettempdir()) / "sfmdepth_bench_kitti_v1"
+# (height, width, frames) of the Eigen test split per date (spec §2).
+SIZES = [(375, 1242, 522), (370, 1224, 25), (374, 1238, 25), (370, 1226, 75), (376, 1241, 50)]
+N_SCANS = 40
+
+
+def make_eval_data() -> tuple[Path, Path]:
+    gt_dir, pred = CACHE / "gt", CACHE / "pred_disps.npy"
+    if (gt_dir / "kitti_gt.json").is_file() and pred.is_file():
+        return gt_dir, pred
+    CACHE.mkdir(parents=True, exist_ok=True)
+    rng = np.random.default_rng(0)
+    shapes, pixels, depth, offsets, rows = [], [], [], [0], ["index\tdrive\tframe\tside\theight\twidth\tstart\tcount"]
+    i = 0
+    for h, w, n in SIZES:
+        for _ in range(n):
+            beams = np.linspace(0.4 * h, h - 1, 64).astype(np.int64)
+            r = np.repeat(beams, w // 4)
+            c = rng.integers(0, w, r.size)
+            flat = np.unique(r * w + c)
+            d = (4.0 + 76.0 * (1.0 - (flat // w - 0.4 * h) / (0.6 * h)) + rng.normal(0, 1, flat.size)).clip(1.0, 90.0)
+            shapes.append((h, w))
+            pixels.append(flat.astype(np.uint32))
+            depth.append(d.astype(np.float32))
+            rows.append(f"{i}\tsynthetic/drive\t{i}\tl\t{h}\t{w}\t{offsets[-1]}\t{flat.size}")
+            offsets.append(offsets[-1] + flat.size)
+            i += 1
+    tmp = CACHE / "gt.tmp"
+    tmp.mkdir(exist_ok=True)
+    np.save(tmp / "offsets.npy", np.array(offsets, np.int64))
+    np.save(tmp / "shapes.npy", np.array(shapes, np.int64))
+    np.save(tmp / "pixels.npy", np.concatenate(pixels))
+    np.save(tmp / "depth.npy", np.concatenate(depth))
+    (tmp / "index.tsv").write_text("\n".join(rows) + "\n")
+    (tmp / "kitti_gt.json").write_text('{"format": "kitti-eval-gt", "version": 1}\n')
+    os.replace(tmp, gt_dir)
+    disp = (1.0 / rng.uniform(3.0, 60.0, size=(697, 192, 640))).astype(np.float32)
+    np.save(CACHE / "pred.tmp.npy", disp)
+    os.replace(CACHE / "pred.tmp.npy", pred)
+    return gt_dir, pred
+
+
+def numpy_eval(gt_dir: Path, pred_path: Path, sparse: bool) -> float:
+    """monodepth2's eigen protocol in numpy (resize → mask → median → clamp → metrics → mean).
+
+    sparse=False resizes whole maps (what monodepth2 does); sparse=True only at GT pixels.
+    """
+    offsets, shapes = np.load(gt_dir / "offsets.npy"), np.load(gt_dir / "shapes.npy")
+    pixels, depth = np.load(gt_dir / "pixels.npy"), np.load(gt_dir / "depth.npy")
+    preds = np.load(pred_path, mmap_mode="r")
+    sh, sw = preds.shape[1:]
+    errors, ratios = [], []
+    for i, (H, W) in enumerate(shapes):
+
+        def taps(n_src, n_dst, reset):
+            f = ((np.arange(n_dst) + 0.5) * (n_src / n_dst) - 0.5).astype(np.float32)
+            s = np.floor(f)
+            f = (f - s).astype(np.float32)
+            s = s.astype(np.int64)
+            if reset:
+                f[(s < 0) | (s >= n_src - 1)] = 0
+                s = np.clip(s, 0, n_src - 1)
+            return np.clip(s, 0, n_src - 1), np.clip(s + 1, 0, n_src - 1), np.float32(1) - f, f
+
+        x0, x1, a0, a1 = taps(sw, W, True)
+        y0, y1, b0, b1 = taps(sh, H, False)
+        src = np.asarray(preds[i])
+        a, b = offsets[i], offsets[i + 1]
+        pix, g = pixels[a:b].astype(np.int64), depth[a:b]
+        rr, cc = pix // W, pix % W
+        r0, r1, c0, c1 = np.array([0.40810811 * H, 0.99189189 * H, 0.03594771 * W, 0.96405229 * W]).astype(np.int32)
+        if sparse:
+            m = (rr >= r0) & (rr < r1) & (cc >= c0) & (cc < c1) & (g > 1e-3) & (g < 80)
+            rr, cc, g = rr[m], cc[m], g[m]
+            t0 = src[y0[rr], x0[cc]] * a0[cc] + src[y0[rr], x1[cc]] * a1[cc]
+            t1 = src[y1[rr], x0[cc]] * a0[cc] + src[y1[rr], x1[cc]] * a1[cc]
+            p = 1.0 / (t0 * b0[rr] + t1 * b1[rr])
+        else:
+            gt = np.zeros((H, W), np.float32)
+            gt.flat[pix] = g
+            t = src[:, x0] * a0 + src[:, x1] * a1
+            disp = t[y0] * b0[:, None] + t[y1] * b1[:, None]
+            crop = np.zeros((H, W), bool)
+            crop[r0:r1, c0:c1] = True
+            mask = (gt > 1e-3) & (gt < 80) & crop
+            g, p = gt[mask], 1.0 / disp[mask]
+        ratio = np.median(g) / np.median(p)
+        ratios.append(ratio)
+        p = np.clip(p * ratio, 1e-3, 80)
+        th = np.maximum(g / p, p / g)
+        errors.append([np.mean(np.abs(g - p) / g), np.mean((g - p) ** 2 / g), np.sqrt(np.mean((g - p) ** 2)),
+                       np.sqrt(np.mean((np.log(g) - np.log(p)) ** 2)), np.mean(th < 1.25), np.mean(th < 1.25**2),
+                       np.mean(th < 1.25**3)])
+    return float(np.mean(errors, axis=0)[0])
+
+
+CALIB_CAM = """calib_time: 09-Jan-2012 13:57:47
+S_rect_02: 1.242000e+03 3.750000e+02
+R_rect_00: 9.999e-01 9.8e-03 -7.4e-03 -9.9e-03 9.999e-01 -4.3e-03 7.4e-03 4.4e-03 1.0e+00
+P_rect_02: 7.215377e+02 0.0 6.095593e+02 4.485728e+01 0.0 7.215377e+02 1.728540e+02 2.163791e-01 0.0 0.0 1.0 2.745884e-03
+"""
+CALIB_VELO = """R: 7.5e-03 -1.0e+00 -6.2e-04 1.5e-02 7.3e-04 -1.0e+00 1.0e+00 7.5e-03 1.5e-02
+T: -4.1e-03 -7.6e-02 -2.7e-01
+"""
+
+
+def make_raw_data() -> tuple[Path, Path]:
+    raw, split = CACHE / "raw", CACHE / "raw_split.txt"
+    if split.is_file():
+        return raw, split
+    rng = np.random.default_rng(1)
+    date = raw / "2011_09_26"
+    velo = date / "2011_09_26_drive_0001_sync" / "velodyne_points" / "data"
+    velo.mkdir(parents=True, exist_ok=True)
+    (date / "calib_cam_to_cam.txt").write_text(CALIB_CAM)
+    (date / "calib_velo_to_cam.txt").write_text(CALIB_VELO)
+    for f in range(N_SCANS):
+        # 64 beams × 1875 azimuths: a full 360° sweep, as the HDL-64E gives (~120k points).
+        az = rng.uniform(-np.pi, np.pi, 120_000)
+        el = np.deg2rad(rng.choice(np.linspace(-24.8, 2.0, 64), 120_000))
+        rng_m = rng.uniform(2, 80, 120_000)
+        pts = np.stack([rng_m * np.cos(el) * np.cos(az), rng_m * np.cos(el) * np.sin(az), rng_m * np.sin(el),
+                        rng.random(120_000)], 1).astype("<f4")
+        pts.tofile(velo / f"{f:010d}.bin")
+    split.write_text("".join(f"2011_09_26/2011_09_26_drive_0001_sync {f:010d} l\n" for f in range(N_SCANS)))
+    return raw, split
+
+
+def numpy_export(raw: Path, n: int) -> int:
+    """Spec §4.1 in numpy (per-pixel minimum via a lexsort), for n scans."""
+    def calib(path):
+        out = {}
+        for line in path.read_text().splitlines():
+            k, _, v = line.partition(":")
+            try:
+                out[k] = np.array([float(x) for x in v.split()])
+            except ValueError:
+                pass
+        return out
+    cam, v2c = calib(raw / "2011_09_26/calib_cam_to_cam.txt"), calib(raw / "2011_09_26/calib_velo_to_cam.txt")
+    Tv = np.eye(4)
+    Tv[:3, :3], Tv[:3, 3] = v2c["R"].reshape(3, 3), v2c["T"]
+    Rr = np.eye(4)
+    Rr[:3, :3] = cam["R_rect_00"].reshape(3, 3)
+    M = cam["P_rect_02"].reshape(3, 4) @ Rr @ Tv
+    W, H = (int(x) for x in cam["S_rect_02"])
+    total = 0
+    for f in range(n):
+        pts = np.fromfile(raw / f"2011_09_26/2011_09_26_drive_0001_sync/velodyne_points/data/{f:010d}.bin", "<f4").reshape(-1, 4)
+        pts = pts[pts[:, 0] >= 0].astype(np.float64)
+        pts[:, 3] = 1
+        uvw = pts @ M.T
+        col = np.round(uvw[:, 0] / uvw[:, 2]) - 1
+        row = np.round(uvw[:, 1] / uvw[:, 2]) - 1
+        k = (col >= 0) & (row >= 0) & (col < W) & (row < H)
+        key = (row[k] * W + col[k]).astype(np.int64)
+        d = pts[k, 0]
+        depth = np.zeros(H * W)
+        order = np.lexsort((-d, key))  # per key, the smallest depth written last
+        depth[key[order]] = d[order]
+        total += int((depth > 0).sum())
+    return total
+
+
+def best_ms(fn, repeat: int = 3) -> float:
+    times = []
+    for _ in range(repeat):
+        t0 = time.perf_counter()
+        fn()
+        times.append((time.perf_counter() - t0) * 1e3)
+    return min(times)
+
+
+def main() -> None:
+    if not BIN.is_file():
+        sys.exit(f"{BIN} missing: run `cargo build --release -p kitti-eval` (make bench does)")
+    t0 = time.perf_counter()
+    gt_dir, pred = make_eval_data()
+    raw, split = make_raw_data()
+    print(f"data ready in {time.perf_counter() - t0:.1f} s (cache {CACHE})")
+
+    import warpcore.kitti as kitti
+
+    def run_bin(*args):
+        subprocess.run([str(BIN), *map(str, args)], check=True, stdout=subprocess.DEVNULL)
+
+    np.load(pred, mmap_mode="r").sum()  # warm the page cache for both sides
+    ms_bin = best_ms(lambda: run_bin("eval", "--pred", pred, "--gt", gt_dir))
+    ms_py = best_ms(lambda: kitti.evaluate(pred, gt_dir))
+    ours = kitti.evaluate(pred, gt_dir)["abs_rel"]
+    ms_np_sparse = best_ms(lambda: numpy_eval(gt_dir, pred, sparse=True), repeat=1)
+    n_full = 70
+    sub = CACHE / "pred_sub.npy"
+    if not sub.is_file():
+        np.save(sub, np.load(pred, mmap_mode="r")[:n_full])
+    # The full-map numpy path is slow: time 70 frames and scale to 697.
+    sub_gt = CACHE / "gt_sub"
+    if not (sub_gt / "kitti_gt.json").is_file():
+        sub_gt.mkdir(exist_ok=True)
+        o = np.load(gt_dir / "offsets.npy")
+        np.save(sub_gt / "offsets.npy", o[: n_full + 1])
+        np.save(sub_gt / "shapes.npy", np.load(gt_dir / "shapes.npy")[:n_full])
+        np.save(sub_gt / "pixels.npy", np.load(gt_dir / "pixels.npy")[: o[n_full]])
+        np.save(sub_gt / "depth.npy", np.load(gt_dir / "depth.npy")[: o[n_full]])
+        (sub_gt / "index.tsv").write_text("".join((gt_dir / "index.tsv").read_text().splitlines(True)[: n_full + 1]))
+        (sub_gt / "kitti_gt.json").write_text("{}\n")
+    ms_np_full = best_ms(lambda: numpy_eval(sub_gt, sub, sparse=False), repeat=1) * 697 / n_full
+    ref = numpy_eval(gt_dir, pred, sparse=True)
+    print(f"\neval, 697 frames (192x640 disparities -> KITTI sizes, LiDAR-like GT); abs_rel ours {ours:.9f} numpy {ref:.9f}")
+    print(f"  kitti-eval binary (end to end, process start incl.) {ms_bin:9.1f} ms")
+    print(f"  warpcore.kitti.evaluate (Python API)                {ms_py:9.1f} ms")
+    print(f"  numpy, sparse gather at GT pixels                   {ms_np_sparse:9.1f} ms   ratio {ms_np_sparse / ms_bin:6.1f}x")
+    print(f"  numpy, full-map resize as monodepth2 (70 fr. x 697/70) {ms_np_full:6.1f} ms   ratio {ms_np_full / ms_bin:6.1f}x")
+
+    out = CACHE / "gt_export"
+    ms_exp = best_ms(lambda: run_bin("export-gt", "--raw", raw, "--split", split, "--out", out))
+    ms_np_exp = best_ms(lambda: numpy_export(raw, N_SCANS), repeat=1)
+    n_ours = int(np.load(out / "offsets.npy")[-1])
+    print(f"\nexport-gt, {N_SCANS} scans of 120k points -> 375x1242; pixels ours {n_ours} numpy {numpy_export(raw, N_SCANS)}")
+    print(f"  kitti-eval export-gt (binary, writes the folder)    {ms_exp:9.1f} ms")
+    print(f"  numpy projection (in memory, no writing)            {ms_np_exp:9.1f} ms   ratio {ms_np_exp / ms_exp:6.1f}x")
+
+
+if __name__ == "__main__":
+    main()

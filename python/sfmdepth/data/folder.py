@@ -1,0 +1,196 @@
+"""Your own camera: a folder of frames, or a video file, plus an intrinsics JSON.
+
+Frames are the image files of the folder (``.png``, ``.jpg``, ``.jpeg``, ``.bmp``), in natural
+name order (``f9.png`` before ``f10.png``); a video file is decoded with imageio-ffmpeg (imageio's ffmpeg
+backend) once, at construction, and kept in memory at the training size (H·W·3 bytes a frame).
+Sample ``i`` is the triplet of frames ``(i, i+1, i+2)`` with target ``i+1``; all frames must
+have one size.
+
+The intrinsics JSON is one of::
+
+    {"fx": 721.5, "fy": 721.5, "cx": 609.6, "cy": 172.9}            pixels of the frames
+    {"fx": ..., "width": 1242, "height": 375}                        pixels of another size
+    {"fx": 0.58, "fy": 1.92, "cx": 0.5, "cy": 0.5, "normalized": true}   fractions of W and H
+    [[0.58, 0, 0.5], [0, 1.92, 0.5], [0, 0, 1]]                      a 3×3 matrix: normalised
+                                                                     when cx, cy ≤ 1, else pixels
+
+Normalised values are multiplied by the image size (``fx·W``, ``cx·W``, ``fy·H``, ``cy·H``, the
+convention of monodepth2-style JSON files).
+"""
+from __future__ import annotations
+
+import json
+import re
+import subprocess
+from pathlib import Path
+from typing import List, Optional, Tuple
+
+import numpy as np
+import torch
+from torch.utils.data import Dataset
+
+from .augment import augment_sample, draw_params, rng_for
+from .errors import DataError
+from .images import read_rgb_uint8, resize_rgb_uint8, scale_intrinsics
+
+__all__ = ["IMAGE_SUFFIXES", "intrinsics_from_json", "VideoFolderDataset"]
+
+IMAGE_SUFFIXES = (".png", ".jpg", ".jpeg", ".bmp")
+
+
+def _natural_key(path: Path):
+    return [int(t) if t.isdigit() else t for t in re.split(r"(\d+)", path.name)]
+
+
+def intrinsics_from_json(path, image_size: Tuple[int, int]) -> np.ndarray:
+    """Pixel K ``(3, 3)`` float64 for frames of `image_size` ``(W, H)`` from an intrinsics JSON.
+
+    Raises:
+        DataError: unreadable file, missing or non-positive values (the file is named).
+    """
+    path = Path(path)
+    try:
+        data = json.loads(path.read_text())
+    except OSError as exc:
+        raise DataError(f"cannot read intrinsics file {path}: {exc}") from None
+    except ValueError as exc:
+        raise DataError(f"intrinsics file {path} is not valid JSON: {exc}") from None
+    width, height = image_size
+    ref_size = (width, height)
+    if isinstance(data, list):
+        try:
+            M = np.asarray(data, dtype=np.float64)
+        except (TypeError, ValueError):
+            raise DataError(f"intrinsics file {path}: a matrix must be 3×3 numbers") from None
+        if M.shape != (3, 3):
+            raise DataError(f"intrinsics file {path}: a matrix must be 3×3, got shape {M.shape}")
+        fx, fy, cx, cy = M[0, 0], M[1, 1], M[0, 2], M[1, 2]
+        normalized = cx <= 1.0 and cy <= 1.0
+    elif isinstance(data, dict):
+        missing = [k for k in ("fx", "fy", "cx", "cy") if k not in data]
+        if missing:
+            raise DataError(f"intrinsics file {path} lacks {', '.join(missing)} (needs fx, fy, cx, cy)")
+        try:
+            fx, fy, cx, cy = (float(data[k]) for k in ("fx", "fy", "cx", "cy"))
+        except (TypeError, ValueError):
+            raise DataError(f"intrinsics file {path}: fx, fy, cx, cy must be numbers") from None
+        normalized = bool(data.get("normalized", False))
+        if "width" in data or "height" in data:
+            if normalized:
+                raise DataError(f"intrinsics file {path}: width/height make no sense with normalized values")
+            try:
+                ref_size = (int(data["width"]), int(data["height"]))
+            except (KeyError, TypeError, ValueError):
+                raise DataError(f"intrinsics file {path}: give both width and height as integers") from None
+    else:
+        raise DataError(f"intrinsics file {path}: expected an object {{fx, fy, cx, cy}} or a 3×3 list")
+    values = np.array([fx, fy, cx, cy])
+    if not np.all(np.isfinite(values)) or fx <= 0 or fy <= 0:
+        raise DataError(f"intrinsics file {path}: fx, fy must be positive and all values finite, got {values.tolist()}")
+    if normalized:
+        fx, cx, fy, cy = fx * width, cx * width, fy * height, cy * height
+        ref_size = (width, height)
+    K = np.array([[fx, 0.0, cx], [0.0, fy, cy], [0.0, 0.0, 1.0]])
+    return scale_intrinsics(K, ref_size, (width, height))
+
+
+class VideoFolderDataset(Dataset):
+    """Triplets from a folder of frames or a video file (see module docstring).
+
+    Args:
+        path: folder of frames, or a video file.
+        intrinsics_json: the camera's intrinsics (module docstring).
+        height: training height H.
+        width: training width W.
+        augment: apply `sfmdepth.data.augment`, deterministic from (seed, epoch, index).
+        seed: augmentation seed.
+    """
+
+    def __init__(self, path, intrinsics_json, height: int, width: int, augment: bool = False, seed: int = 0) -> None:
+        if int(height) < 1 or int(width) < 1:
+            raise ValueError(f"height and width must be positive, got {height}×{width}")
+        self.path = Path(path)
+        self.height, self.width = int(height), int(width)
+        self.augment, self.seed, self.epoch = bool(augment), int(seed), 0
+        self._frames: Optional[List[np.ndarray]] = None
+        self._files: List[Path] = []
+        if self.path.is_dir():
+            self._files = sorted(
+                (p for p in self.path.iterdir() if p.suffix.lower() in IMAGE_SUFFIXES and p.is_file()), key=_natural_key
+            )
+            if len(self._files) < 3:
+                raise DataError(f"frame folder {self.path} has {len(self._files)} image files, a triplet needs 3")
+            _, self.full_size = read_rgb_uint8(self._files[0])
+            self.num_frames = len(self._files)
+        elif self.path.is_file():
+            self._frames, self.full_size = self._decode_video()
+            self.num_frames = len(self._frames)
+        else:
+            raise DataError(f"frames folder or video not found: {self.path}")
+        K = intrinsics_from_json(intrinsics_json, self.full_size)
+        self._K = scale_intrinsics(K, self.full_size, (self.width, self.height)).astype(np.float32)
+
+    def _decode_video(self) -> Tuple[List[np.ndarray], Tuple[int, int]]:
+        # The ffmpeg binary of imageio-ffmpeg, driven here: imageio's readers leak their pipes
+        # (ResourceWarning) on exit or on a bad file.
+        import imageio_ffmpeg
+
+        exe = imageio_ffmpeg.get_ffmpeg_exe()
+        probe = subprocess.run([exe, "-hide_banner", "-i", str(self.path)], capture_output=True, text=True)
+        match = re.search(r"Stream #\S+.*Video: .*?(\d{2,5})x(\d{2,5})", probe.stderr)
+        if match is None:
+            tail = probe.stderr.strip().splitlines()[-1:] or ["no video stream"]
+            raise DataError(f"cannot decode video {self.path}: {tail[0]}")
+        w0, h0 = int(match[1]), int(match[2])
+        cmd = [exe, "-v", "error", "-i", str(self.path), "-f", "rawvideo", "-pix_fmt", "rgb24", "-"]
+        frames: List[np.ndarray] = []
+        frame_bytes = w0 * h0 * 3
+        with subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE) as proc:
+            while True:
+                raw = proc.stdout.read(frame_bytes)
+                if len(raw) < frame_bytes:
+                    break
+                rgb = np.frombuffer(raw, np.uint8).reshape(h0, w0, 3).transpose(2, 0, 1)
+                frames.append(resize_rgb_uint8(np.ascontiguousarray(rgb), self.height, self.width))
+            err = proc.stderr.read().decode(errors="replace").strip()
+        if proc.returncode != 0 or raw:
+            raise DataError(f"cannot decode video {self.path} after {len(frames)} frames: {err or 'truncated frame'}")
+        if len(frames) < 3:
+            raise DataError(f"video {self.path} has {len(frames)} frames, a triplet needs 3")
+        return frames, (w0, h0)
+
+    def __len__(self) -> int:
+        return self.num_frames - 2
+
+    def set_epoch(self, epoch: int) -> None:
+        """Select the augmentation draws of `epoch`."""
+        if epoch < 0:
+            raise ValueError(f"epoch must be ≥ 0, got {epoch}")
+        self.epoch = int(epoch)
+
+    def _frame(self, i: int) -> np.ndarray:
+        if self._frames is not None:
+            return self._frames[i]
+        img, size = read_rgb_uint8(self._files[i], self.height, self.width)
+        if size != self.full_size:
+            raise DataError(
+                f"frame {self._files[i]} is {size[0]}x{size[1]}, the first frame {self._files[0].name} "
+                f"is {self.full_size[0]}x{self.full_size[1]}"
+            )
+        return img
+
+    def __getitem__(self, index: int) -> dict:
+        if not 0 <= index < len(self):
+            raise IndexError(f"index {index} out of range for {len(self)} samples")
+        prev, tgt, nxt = (self._frame(index + k).astype(np.float32) / np.float32(255.0) for k in range(3))
+        img_srcs = np.stack([prev, nxt])
+        K = self._K.copy()
+        if self.augment:
+            tgt, img_srcs, K = augment_sample(tgt, img_srcs, K, draw_params(rng_for(self.seed, index, self.epoch)))
+        return {
+            "img_tgt": torch.from_numpy(np.ascontiguousarray(tgt)),
+            "img_srcs": torch.from_numpy(np.ascontiguousarray(img_srcs)),
+            "K": torch.from_numpy(np.ascontiguousarray(K, dtype=np.float32)),
+            "index": int(index),
+        }
+

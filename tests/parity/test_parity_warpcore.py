@@ -1,0 +1,304 @@
+"""sfmdepth (torch) held to warpcore (the Rust oracle), op by op and for the full objective.
+
+Two precisions of the torch side, on the same float32 inputs:
+
+* float64 torch: warpcore computes its geometry per pixel in f64 and rounds once, so the two
+  must agree to the f32 rounding of the outputs: 1e-5 absolute everywhere (observed: 0 for the
+  geometry, < 5e-6 for SSIM, which warpcore computes in f32).
+* float32 torch (what training runs): 1e-5 absolute for every op whose outputs are O(1) values
+  computed from O(1) values. The exceptions are the ops driven by pixel coordinates. A float32
+  ``u'`` in [256, 512) is only resolved to 3.05e-5 px (one ulp); the chain K⁻¹ → R, t → K → a/z
+  in float32 costs a few ulp, while warpcore rounds an f64 result once. So:
+  - ``project``: u', v' to ``COORD_TOL`` = 8 ulp of max(W, H) (2.4e-4 px at W = 416; observed
+    9e-5), z to 1e-5;
+  - ``inverse_warp``: a coordinate error δ moves a bilinear sample by at most
+    δ·(|∂x I| + |∂y I|) ≤ 2δ·L, L the largest neighbour difference of the image, so the
+    tolerance is 1e-5 + 2·COORD_TOL·L (observed 8e-5 on noise images, L ≈ 1);
+  - ``forward_warp``: the same bound holds for the tap weights, except where ⌊u'⌋ or ⌊v'⌋ itself
+    differs (a coordinate within COORD_TOL of an integer): there the point feeds another 2×2
+    block. Destination pixels reachable from source pixels whose floors differ between the two
+    sides are excluded (and counted: < 0.5 % of the image; observed ≈ 0.1 %), the rest must match
+    to 1e-5 + 2·COORD_TOL·L.
+  The full objective averages all this over the image and matches to 1e-5 (observed 4e-6).
+
+Inputs: random scenes (noise images, random depth, small poses, random tau) and real frames
+4, 5, 6 of KITTI drive 0013 (``kitti_sample`` fixture) at 128×416 with random depth and tau.
+"""
+from __future__ import annotations
+
+import itertools
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+
+from sfmdepth import geometry as G
+from sfmdepth import losses as L
+from sfmdepth.models import depth_from_disps
+
+wc = pytest.importorskip("warpcore")
+if not hasattr(wc, "objective"):
+    pytest.skip("warpcore bindings not built (run `make dev`)", allow_module_level=True)
+
+F32, F64 = torch.float32, torch.float64
+TOL = 1e-5
+DTYPES = [pytest.param(F64, id="torch64"), pytest.param(F32, id="torch32")]
+DEVICES = ["cpu"] + (["cuda"] if torch.cuda.is_available() else [])
+
+
+def coord_tol(h: int, w: int) -> float:
+    return 8 * float(np.spacing(np.float32(max(h, w))))
+
+
+def npy(t: torch.Tensor) -> np.ndarray:
+    return np.ascontiguousarray(t.detach().cpu().float().numpy())
+
+
+def lipschitz(img: torch.Tensor) -> float:
+    """Largest absolute difference between horizontal or vertical neighbours."""
+    return max((img[..., 1:] - img[..., :-1]).abs().max().item(), (img[..., 1:, :] - img[..., :-1, :]).abs().max().item())
+
+
+class Scene:
+    """A batch of float32 inputs (torch and numpy views of the same values)."""
+
+    def __init__(self, img_tgt, img_srcs, depth, poses, tau, K, disps, taus):
+        self.img_tgt, self.img_srcs, self.depth, self.poses = img_tgt, img_srcs, depth, poses
+        self.tau, self.K, self.disps, self.taus = tau, K, disps, taus
+        self.b, _, self.h, self.w = img_tgt.shape
+        # T_src_tgt of source t−1 from warpcore (f64 inside, rounded to f32): both sides then
+        # warp with the very same matrix.
+        self.T = torch.from_numpy(wc.pose_vec_to_mat(npy(poses[:, 0])))
+
+
+def random_fields(gen, b, h, w):
+    # Smooth random depth (coarse noise, upsampled) in [0.5, 5]; small poses; tau ±0.02.
+    coarse = torch.rand(b, 1, max(h // 8, 2), max(w // 8, 2), generator=gen)
+    depth = 0.5 + 4.5 * torch.nn.functional.interpolate(coarse, size=(h, w), mode="bilinear", align_corners=False)
+    depth = depth + 0.05 * torch.rand(b, 1, h, w, generator=gen)
+    poses = (torch.rand(b, 2, 6, generator=gen) - 0.5) * torch.tensor([0.1, 0.05, 0.1, 0.02, 0.02, 0.02])
+    tau = (torch.rand(b, 3, h, w, generator=gen) - 0.5) * 0.04
+    disps = [0.3 + torch.rand(b, 1, h >> s, w >> s, generator=gen) for s in range(3)]
+    taus = [(torch.rand(b, 6, h >> s, w >> s, generator=gen) - 0.5) * 0.04 for s in range(3)]
+    return depth, poses, tau, disps, taus
+
+
+def random_scene(seed: int, b: int, h: int, w: int) -> Scene:
+    gen = torch.Generator().manual_seed(seed)
+    img_tgt = torch.rand(b, 3, h, w, generator=gen)
+    img_srcs = (img_tgt[:, None] + 0.3 * (torch.rand(b, 2, 3, h, w, generator=gen) - 0.5)).clamp(0, 1)
+    depth, poses, tau, disps, taus = random_fields(gen, b, h, w)
+    K = torch.tensor([[0.58 * w, 0, 0.49 * w], [0, 1.92 * h, 0.46 * h], [0, 0, 1]]).expand(b, 3, 3).contiguous()
+    return Scene(img_tgt, img_srcs, depth, poses, tau, K, disps, taus)
+
+
+def load_frame(path: Path, h: int, w: int) -> torch.Tensor:
+    from PIL import Image
+
+    with Image.open(path) as im:
+        arr = np.asarray(im.convert("RGB").resize((w, h), Image.BILINEAR), dtype=np.float32) / 255.0
+    return torch.from_numpy(arr).permute(2, 0, 1).contiguous()
+
+
+def kitti_intrinsics(calib: Path, h: int, w: int) -> torch.Tensor:
+    """P_rect_02[:3, :3] scaled from the raw size S_rect_02 to w×h (DESIGN.md "Conventions")."""
+    rows = dict(line.split(":", 1) for line in calib.read_text().splitlines() if ":" in line)
+    P = np.array(rows["P_rect_02"].split(), dtype=np.float64).reshape(3, 4)
+    w0, h0 = np.array(rows["S_rect_02"].split(), dtype=np.float64)
+    K = P[:, :3].copy()
+    K[0] *= w / w0
+    K[1] *= h / h0
+    return torch.from_numpy(K).float()
+
+
+@pytest.fixture(scope="module")
+def kitti_scene(kitti_sample) -> Scene:
+    h, w = 128, 416
+    drive = kitti_sample / "2011_09_26" / "2011_09_26_drive_0013_sync" / "image_02" / "data"
+    frames = [load_frame(drive / f"{i:010d}.png", h, w) for i in (4, 5, 6)]
+    gen = torch.Generator().manual_seed(7)
+    depth, poses, tau, disps, taus = random_fields(gen, 1, h, w)
+    K = kitti_intrinsics(kitti_sample / "2011_09_26" / "calib_cam_to_cam.txt", h, w)[None]
+    return Scene(frames[1][None], torch.stack([frames[0], frames[2]])[None], depth, poses, tau, K, disps, taus)
+
+
+@pytest.fixture(scope="module")
+def scenes(request) -> dict[str, Scene]:
+    return {"small": random_scene(0, 2, 24, 36), "train": random_scene(1, 2, 128, 416)}
+
+
+def scene_params():
+    return [pytest.param("small", id="random24x36"), pytest.param("train", id="random128x416"), pytest.param("kitti", id="kitti128x416")]
+
+
+@pytest.fixture
+def scene(request, scenes) -> Scene:
+    if request.param == "kitti":
+        return request.getfixturevalue("kitti_scene")
+    return scenes[request.param]
+
+
+def to(t, dtype, device):
+    return None if t is None else t.to(device=device, dtype=dtype)
+
+
+def assert_close(name, got: torch.Tensor, ref: np.ndarray, tol: float):
+    # warpcore returns float32: round the torch result the same way before comparing.
+    got = got.detach().cpu().float().double().numpy()
+    ref = np.asarray(ref, dtype=np.float64)
+    assert got.shape == ref.shape, f"{name}: shape {got.shape} vs warpcore {ref.shape}"
+    err = np.abs(got - ref).max() if got.size else 0.0
+    assert err <= tol, f"{name}: max |torch − warpcore| = {err:.3g} > {tol:.3g}"
+
+
+# ----------------------------------------------------------------------------- geometry
+
+
+@pytest.mark.parametrize("dtype", DTYPES)
+def test_pose_vec_to_mat(dtype):
+    gen = torch.Generator().manual_seed(3)
+    vec = (torch.rand(16, 6, generator=gen) - 0.5) * 8.0  # also angles beyond ±π (clamped)
+    assert_close("pose_vec_to_mat", G.pose_vec_to_mat(vec.to(dtype)), wc.pose_vec_to_mat(npy(vec)), TOL)
+
+
+@pytest.mark.parametrize("scene", scene_params(), indirect=True)
+@pytest.mark.parametrize("dtype", DTYPES)
+@pytest.mark.parametrize("device", DEVICES)
+def test_points_from_depth_and_project(scene, dtype, device):
+    depth, K, T, tau = (to(x, dtype, device) for x in (scene.depth, scene.K, scene.T, scene.tau))
+    assert_close("points_from_depth", G.points_from_depth(depth, K), wc.points_from_depth(npy(scene.depth[:, 0]), npy(scene.K)), TOL)
+    # float64: both sides round an f64 coordinate to float32, so they agree to one f32 ulp of the
+    # coordinate (3.05e-5 px for u' ≥ 256), not to 1e-5 (observed: bit-identical almost always).
+    ulp = float(np.spacing(np.float32(max(scene.h, scene.w))))
+    ctol = max(TOL, ulp) if dtype == F64 else coord_tol(scene.h, scene.w)
+    for with_tau in (False, True):
+        uvz = G.project(depth, T, K, tau if with_tau else None)
+        u, v, z = wc.project(npy(scene.depth[:, 0]), npy(scene.T), npy(scene.K), npy(scene.tau) if with_tau else None)
+        assert_close("project u", uvz[:, 0], u, ctol)
+        assert_close("project v", uvz[:, 1], v, ctol)
+        assert_close("project z", uvz[:, 2], z, TOL)
+
+
+@pytest.mark.parametrize("scene", scene_params(), indirect=True)
+@pytest.mark.parametrize("dtype", DTYPES)
+@pytest.mark.parametrize("device", DEVICES)
+@pytest.mark.parametrize("with_tau", [False, True], ids=["no_tau", "tau"])
+def test_inverse_warp(scene, dtype, device, with_tau):
+    img_src = scene.img_srcs[:, 0]
+    tau = scene.tau if with_tau else None
+    warped, valid = G.inverse_warp(*(to(x, dtype, device) for x in (img_src, scene.depth, scene.T, scene.K, tau)))
+    ref_w, ref_valid = wc.inverse_warp(npy(img_src), npy(scene.depth[:, 0]), npy(scene.T), npy(scene.K), None if tau is None else npy(tau))
+    u, v, z = wc.project(npy(scene.depth[:, 0]), npy(scene.T), npy(scene.K), None if tau is None else npy(tau))
+    ok_z = z > wc.Z_MIN  # where z ≤ Z_MIN torch returns 0 and warpcore samples anyway: both invalid
+    ctol = coord_tol(scene.h, scene.w) if dtype == F32 else 0.0
+    tol = TOL + 2 * ctol * lipschitz(img_src)
+    got = warped.detach().cpu().double().numpy().transpose(1, 0, 2, 3)
+    np.testing.assert_array_less(np.abs(got[:, ok_z] - ref_w.transpose(1, 0, 2, 3)[:, ok_z]), tol + 1e-12)
+    mismatch = valid[:, 0].cpu().numpy() != ref_valid
+    if dtype == F64:
+        assert not mismatch.any()
+    else:  # validity may differ only within the coordinate tolerance of the image border
+        near = (np.abs(u) <= ctol) | (np.abs(u - (scene.w - 1)) <= ctol) | (np.abs(v) <= ctol) | (np.abs(v - (scene.h - 1)) <= ctol)
+        assert not (mismatch & ~near).any()
+    assert 0.5 < ref_valid.mean() < 1.0  # the scenes have in- and out-of-view pixels
+
+
+@pytest.mark.parametrize("scene", scene_params(), indirect=True)
+@pytest.mark.parametrize("dtype", DTYPES)
+@pytest.mark.parametrize("device", DEVICES)
+@pytest.mark.parametrize("with_tau, z_temperature", [(False, None), (True, None), (True, 4.0), (False, 0.5)])
+def test_forward_warp(scene, dtype, device, with_tau, z_temperature):
+    tau = scene.tau if with_tau else None
+    splat, weight = G.forward_warp(*(to(x, dtype, device) for x in (scene.img_tgt, scene.depth, scene.T, scene.K, tau)), z_temperature)
+    ref_s, ref_w = wc.forward_warp(npy(scene.img_tgt), npy(scene.depth[:, 0]), npy(scene.T), npy(scene.K), None if tau is None else npy(tau), z_temperature)
+    assert (ref_w == 0).any() and (ref_w > 0).mean() > 0.5  # holes and covered pixels both occur
+    if dtype == F64:
+        assert_close("splat", splat, ref_s, TOL)
+        assert_close("weight", weight[:, 0], ref_w, TOL)
+        return
+    ctol = coord_tol(scene.h, scene.w)
+    u, v, _ = wc.project(npy(scene.depth[:, 0]), npy(scene.T), npy(scene.K), None if tau is None else npy(tau))
+    uvz = G.project(*(to(x, dtype, device) for x in (scene.depth, scene.T, scene.K, tau))).cpu().numpy()
+    # Source pixels whose floor differs between the two sides (torch's float32 ⌊u'⌋ vs warpcore's,
+    # whose returned u' is the f32 rounding of its f64 value: within one ulp of an integer it is
+    # ambiguous too), and every destination pixel they reach under either floor.
+    ulp = float(np.spacing(np.float32(max(scene.h, scene.w))))
+    ambiguous = (np.floor(uvz[:, 0]) != np.floor(u)) | (np.floor(uvz[:, 1]) != np.floor(v))
+    ambiguous |= (np.abs(u - np.round(u)) <= ulp) | (np.abs(v - np.round(v)) <= ulp)
+    excluded = np.zeros_like(ref_w, dtype=bool)
+    for bi, yi, xi in zip(*np.nonzero(ambiguous)):
+        x0, y0 = int(np.floor(u[bi, yi, xi])), int(np.floor(v[bi, yi, xi]))
+        excluded[bi, max(y0 - 1, 0) : max(y0 + 3, 0), max(x0 - 1, 0) : max(x0 + 3, 0)] = True
+    assert excluded.mean() < 0.005, f"{excluded.mean():.2%} of the destination pixels excluded"
+    keep = ~excluded
+    tol = TOL + 2 * ctol * max(lipschitz(scene.img_tgt), 1.0)
+    got_w = weight[:, 0].detach().cpu().double().numpy()
+    got_s = splat.detach().cpu().double().numpy().transpose(1, 0, 2, 3)
+    assert np.abs(got_w[keep] - ref_w[keep]).max() <= tol
+    assert np.abs(got_s[:, keep] - ref_s.transpose(1, 0, 2, 3)[:, keep]).max() <= tol
+    np.testing.assert_array_equal(got_w[keep] > 0, ref_w[keep] > 0)  # same holes
+
+
+# ----------------------------------------------------------------------------- losses
+
+
+@pytest.mark.parametrize("scene", scene_params(), indirect=True)
+@pytest.mark.parametrize("dtype", DTYPES)
+@pytest.mark.parametrize("device", DEVICES)
+def test_ssim_photometric_smoothness(scene, dtype, device):
+    x, y = scene.img_tgt, scene.img_srcs[:, 1]
+    xt, yt = to(x, dtype, device), to(y, dtype, device)
+    assert_close("ssim", L.ssim(xt, yt), wc.ssim(npy(x), npy(y)), TOL)
+    for weight in (0.85, 0.5):
+        assert_close("photometric_error", L.photometric_error(xt, yt, weight)[:, 0], wc.photometric_error(npy(x), npy(y), weight), TOL)
+    for f in (x, scene.taus[1], scene.disps[0]):
+        for beta in (0.25, 0.7):
+            assert_close("smoothness", L.smoothness(to(f, dtype, device), beta), wc.smoothness(npy(f), beta), TOL)
+
+
+@pytest.mark.parametrize("dtype", DTYPES)
+def test_resize_mean_normalize_and_fusion(dtype):
+    gen = torch.Generator().manual_seed(5)
+    disps = [0.2 + torch.rand(3, 1, 32 >> s, 104 >> s, generator=gen) for s in range(3)]
+    for d in disps:
+        for size in ((128, 416), (32, 104), (20, 50)):
+            assert_close("resize_bilinear", G.resize_bilinear(d.to(dtype), *size)[:, 0], wc.resize_bilinear(npy(d[:, 0]), *size), TOL)
+        assert_close("mean_normalize", G.mean_normalize(d.to(dtype))[:, 0], wc.mean_normalize(npy(d[:, 0])), TOL)
+    # The prediction fusion, composed from warpcore's own resize and normalisation.
+    ref = np.mean([wc.resize_bilinear(1.0 / wc.mean_normalize(npy(d[:, 0])), 128, 416) for d in disps], 0)
+    assert_close("depth_from_disps", depth_from_disps([d.to(dtype) for d in disps], 128, 416)[:, 0], ref, TOL)
+
+
+# ----------------------------------------------------------------------------- objective
+
+SWITCHES = list(itertools.product(("min", "avg"), (True, False), (True, False), (None, 4.0)))
+
+
+@pytest.mark.parametrize("scene", scene_params(), indirect=True)
+@pytest.mark.parametrize("dtype", DTYPES)
+@pytest.mark.parametrize(
+    "reduction, forward, with_tau, z_temperature", SWITCHES,
+    ids=[f"{r}-{'fwd' if f else 'nofwd'}-{'tau' if t else 'notau'}-z{z}" for r, f, t, z in SWITCHES],
+)
+def test_objective(scene, dtype, reduction, forward, with_tau, z_temperature):
+    if scene.h == 128 and (z_temperature is None) == forward and dtype == F64:
+        pytest.skip("128×416 float64: half of the switch grid suffices (budget); float32 runs all")
+    taus = scene.taus if with_tau else None
+    kw = dict(reduction=reduction, forward=forward, z_temperature=z_temperature)
+    out = L.objective(
+        scene.img_tgt.to(dtype), scene.img_srcs.to(dtype), [d.to(dtype) for d in scene.disps], scene.poses.to(dtype),
+        None if taus is None else [t.to(dtype) for t in taus], scene.K.to(dtype), **kw,
+    )
+    per_sample = [
+        wc.objective(npy(scene.img_tgt[i]), npy(scene.img_srcs[i]), [npy(d[i, 0]) for d in scene.disps], npy(scene.poses[i]),
+                     None if taus is None else [npy(t[i]) for t in taus], npy(scene.K[i]), **kw)
+        for i in range(scene.b)
+    ]
+    assert set(out) == set(per_sample[0])
+    for key in out:  # torch averages over the batch; warpcore is per sample
+        ref = float(np.mean([r[key] for r in per_sample]))
+        assert abs(out[key].item() - ref) <= TOL, f"{key}: torch {out[key].item():.8g} vs warpcore {ref:.8g}"
+    if forward:
+        assert out["forward"].item() > 0
+    assert (out["smooth_tau"].item() > 0) == with_tau
