@@ -130,3 +130,16 @@ def test_dataset_augmentation_reproducible(kitti_sample, tmp_path):
     assert not torch.equal(ds[0]["img_tgt"], plain[0]["img_tgt"])
     ds.set_epoch(0)
     assert torch.equal(ds[0]["img_tgt"], KittiRawDataset(kitti_sample, split, 128, 416, augment=True, seed=5)[0]["img_tgt"])
+
+
+def test_workers_give_the_same_samples(synth_root):
+    # Draws depend on (seed, epoch, index) only, not on the worker or the order: two worker
+    # processes in shuffled order yield exactly the samples of a single-process pass.
+    ds = KittiRawDataset(synth_root, synth_root / "train_files.txt", 128, 416, augment=True, seed=9)
+    order = torch.randperm(len(ds), generator=torch.Generator().manual_seed(0))[:8].tolist()
+    loader = torch.utils.data.DataLoader(torch.utils.data.Subset(ds, order), batch_size=4, num_workers=2)
+    batches = list(loader)
+    got = torch.cat([b["img_tgt"] for b in batches])
+    assert torch.cat([b["index"] for b in batches]).tolist() == order
+    expected = torch.stack([ds[i]["img_tgt"] for i in order])
+    assert torch.equal(got, expected)

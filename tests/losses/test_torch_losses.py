@@ -261,3 +261,5 @@ def test_objective_bad_input():
         objective(img_tgt, img_srcs[:, :1], disps, poses, taus, K)
     with pytest.raises(ValueError, match="disps"):
         objective(img_tgt, img_srcs, disps[:2], poses, taus, K)
+    with pytest.raises(TypeError, match=r"disps\[0\]: dtype torch.float64.*img_tgt"):
+        objective(img_tgt, img_srcs, [disps[0].double()] + disps[1:], poses, taus, K)

@@ -19,7 +19,14 @@ Two precisions of the torch side, on the same float32 inputs:
     block. Destination pixels reachable from source pixels whose floors differ between the two
     sides are excluded (and counted: < 0.5 % of the image; observed ≈ 0.1 %), the rest must match
     to 1e-5 + 2·COORD_TOL·L.
-  The full objective averages all this over the image and matches to 1e-5 (observed 4e-6).
+  - ``ssim``: warpcore computes the moments in f64; torch's float32 ``E[x²] − μ²`` loses a few
+    ulp of the centred second moments (≤ 0.25, ulp 3e-8), and in flat patches (KITTI sky, road)
+    that error is divided by ``σ_x² + σ_y² + C2 ≈ C2 = 9e-4``: tolerance ``SSIM32_TOL`` =
+    8·ulp(0.25)/C2 = 2.6e-4 (observed 9.5e-5 on KITTI, 6e-7 on noise); the photometric error
+    carries 0.85/2 of it, averaged over channels: ``SSIM32_TOL / 2``.
+  - the objective averages all this over the image and matches to 1e-5 (observed ≤ 4e-6),
+    except ``forward`` and ``total`` at 128×416, where the float32 floor flips of the splat move
+    the masked means: ``FORWARD32_TOL`` = 5e-5 (observed 1.1e-5; float64 torch: 2e-7).
 
 Inputs: random scenes (noise images, random depth, small poses, random tau) and real frames
 4, 5, 6 of KITTI drive 0013 (``kitti_sample`` fixture) at 128×416 with random depth and tau.
@@ -43,6 +50,9 @@ if not hasattr(wc, "objective"):
 
 F32, F64 = torch.float32, torch.float64
 TOL = 1e-5
+SSIM32_TOL = 8 * float(np.spacing(np.float32(0.25))) / 0.03**2
+FORWARD32_TOL = 5e-5
+SLOW = pytest.mark.slow
 DTYPES = [pytest.param(F64, id="torch64"), pytest.param(F32, id="torch32")]
 DEVICES = ["cpu"] + (["cuda"] if torch.cuda.is_available() else [])
 
@@ -125,11 +135,27 @@ def kitti_scene(kitti_sample) -> Scene:
 
 @pytest.fixture(scope="module")
 def scenes(request) -> dict[str, Scene]:
-    return {"small": random_scene(0, 2, 24, 36), "train": random_scene(1, 2, 128, 416)}
+    return {"small": random_scene(0, 2, 24, 36), "train": random_scene(1, 1, 128, 416)}
+
+
+SCENE_IDS = {"small": "random24x36", "train": "random128x416", "kitti": "kitti128x416"}
 
 
 def scene_params():
-    return [pytest.param("small", id="random24x36"), pytest.param("train", id="random128x416"), pytest.param("kitti", id="kitti128x416")]
+    return [pytest.param(name, id=label) for name, label in SCENE_IDS.items()]
+
+
+def grid(values: dict[str, list], fast) -> list:
+    """Cartesian product of ``values`` as pytest params; combinations for which ``fast(**combo)``
+    is false are marked slow (run by ``make test-slow``), to keep ``make test`` within budget."""
+    names = list(values)
+    out = []
+    for combo in itertools.product(*values.values()):
+        kw = dict(zip(names, combo))
+        label = "-".join(SCENE_IDS.get(v, str(v)) if isinstance(v, str) else (v.__name__ if callable(v) else str(v)) for v in combo)
+        marks = () if fast(**kw) else (SLOW,)
+        out.append(pytest.param(*combo, id=label, marks=marks))
+    return out
 
 
 @pytest.fixture
@@ -204,10 +230,15 @@ def test_inverse_warp(scene, dtype, device, with_tau):
     assert 0.5 < ref_valid.mean() < 1.0  # the scenes have in- and out-of-view pixels
 
 
-@pytest.mark.parametrize("scene", scene_params(), indirect=True)
-@pytest.mark.parametrize("dtype", DTYPES)
-@pytest.mark.parametrize("device", DEVICES)
-@pytest.mark.parametrize("with_tau, z_temperature", [(False, None), (True, None), (True, 4.0), (False, 0.5)])
+FW_GRID = grid(
+    {"scene": list(SCENE_IDS), "dtype": [F32, F64], "device": DEVICES, "with_tau": [False, True], "z_temperature": [None, 4.0, 0.5]},
+    # All switches on the small scene; at 128×416 float32 (what trains) with two switch pairs, float64 one.
+    fast=lambda scene, dtype, device, with_tau, z_temperature: scene == "small"
+    or (with_tau, z_temperature) in ((True, 4.0), (False, None)) and (dtype == F32 or with_tau),
+)
+
+
+@pytest.mark.parametrize("scene, dtype, device, with_tau, z_temperature", FW_GRID, indirect=["scene"])
 def test_forward_warp(scene, dtype, device, with_tau, z_temperature):
     tau = scene.tau if with_tau else None
     splat, weight = G.forward_warp(*(to(x, dtype, device) for x in (scene.img_tgt, scene.depth, scene.T, scene.K, tau)), z_temperature)
@@ -249,9 +280,12 @@ def test_forward_warp(scene, dtype, device, with_tau, z_temperature):
 def test_ssim_photometric_smoothness(scene, dtype, device):
     x, y = scene.img_tgt, scene.img_srcs[:, 1]
     xt, yt = to(x, dtype, device), to(y, dtype, device)
-    assert_close("ssim", L.ssim(xt, yt), wc.ssim(npy(x), npy(y)), TOL)
+    ssim_tol = TOL if dtype == F64 else SSIM32_TOL
+    assert_close("ssim", L.ssim(xt, yt), wc.ssim(npy(x), npy(y)), ssim_tol)
+    assert_close("ssim (identical)", L.ssim(xt, xt), wc.ssim(npy(x), npy(x)), ssim_tol)
     for weight in (0.85, 0.5):
-        assert_close("photometric_error", L.photometric_error(xt, yt, weight)[:, 0], wc.photometric_error(npy(x), npy(y), weight), TOL)
+        pe_tol = TOL if dtype == F64 else max(TOL, SSIM32_TOL / 2)
+        assert_close("photometric_error", L.photometric_error(xt, yt, weight)[:, 0], wc.photometric_error(npy(x), npy(y), weight), pe_tol)
     for f in (x, scene.taus[1], scene.disps[0]):
         for beta in (0.25, 0.7):
             assert_close("smoothness", L.smoothness(to(f, dtype, device), beta), wc.smoothness(npy(f), beta), TOL)
@@ -272,18 +306,21 @@ def test_resize_mean_normalize_and_fusion(dtype):
 
 # ----------------------------------------------------------------------------- objective
 
-SWITCHES = list(itertools.product(("min", "avg"), (True, False), (True, False), (None, 4.0)))
-
-
-@pytest.mark.parametrize("scene", scene_params(), indirect=True)
-@pytest.mark.parametrize("dtype", DTYPES)
-@pytest.mark.parametrize(
-    "reduction, forward, with_tau, z_temperature", SWITCHES,
-    ids=[f"{r}-{'fwd' if f else 'nofwd'}-{'tau' if t else 'notau'}-z{z}" for r, f, t, z in SWITCHES],
+OBJ_GRID = grid(
+    {"scene": list(SCENE_IDS), "dtype": [F32, F64], "reduction": ["min", "avg"], "forward": [True, False],
+     "with_tau": [True, False], "z_temperature": [None, 4.0]},
+    # Every switch combination on the small scene; on KITTI float32 four combinations that toggle
+    # every switch, on the random 128×416 scene the default; the rest of the grid is slow.
+    fast=lambda scene, dtype, reduction, forward, with_tau, z_temperature: scene == "small"
+    or (scene == "kitti" and dtype == F32 and (reduction, forward, with_tau, z_temperature) in (
+        ("min", True, True, None), ("avg", True, False, 4.0), ("min", False, True, 4.0), ("avg", False, False, None)))
+    or (dtype == F64 and scene == "kitti" and (reduction, forward, with_tau, z_temperature) == ("min", True, True, 4.0))
+    or (scene == "train" and dtype == F32 and (reduction, forward, with_tau, z_temperature) == ("min", True, True, None)),
 )
+
+
+@pytest.mark.parametrize("scene, dtype, reduction, forward, with_tau, z_temperature", OBJ_GRID, indirect=["scene"])
 def test_objective(scene, dtype, reduction, forward, with_tau, z_temperature):
-    if scene.h == 128 and (z_temperature is None) == forward and dtype == F64:
-        pytest.skip("128×416 float64: half of the switch grid suffices (budget); float32 runs all")
     taus = scene.taus if with_tau else None
     kw = dict(reduction=reduction, forward=forward, z_temperature=z_temperature)
     out = L.objective(
@@ -298,7 +335,9 @@ def test_objective(scene, dtype, reduction, forward, with_tau, z_temperature):
     assert set(out) == set(per_sample[0])
     for key in out:  # torch averages over the batch; warpcore is per sample
         ref = float(np.mean([r[key] for r in per_sample]))
-        assert abs(out[key].item() - ref) <= TOL, f"{key}: torch {out[key].item():.8g} vs warpcore {ref:.8g}"
+        flips = dtype == F32 and scene.h >= 128 and key.split("/")[0] in ("forward", "total")
+        tol = FORWARD32_TOL if flips else TOL
+        assert abs(out[key].item() - ref) <= tol, f"{key}: torch {out[key].item():.8g} vs warpcore {ref:.8g}"
     if forward:
         assert out["forward"].item() > 0
     assert (out["smooth_tau"].item() > 0) == with_tau

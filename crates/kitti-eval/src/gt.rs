@@ -28,7 +28,7 @@ use crate::calib::{camera_calib, CameraCalib};
 use crate::error::{Error, Result};
 use crate::protocol::{GtFrame, GtView};
 use crate::split::SplitEntry;
-use crate::velodyne::{depth_map_from_scan, read_scan, GtDepth};
+use crate::velodyne::{gt_frame_from_scan, read_scan, GtDepth};
 use crate::{npy, png16};
 
 /// Where ground truth comes from when generated from KITTI raw.
@@ -207,8 +207,7 @@ pub fn raw_gt_frame(root: &Path, entry: &SplitEntry, options: &RawGtOptions, cal
                 }
             };
             let scan = read_scan(&entry.velodyne_path(root))?;
-            let dense = depth_map_from_scan(&scan, calib, options.gt_depth, options.legacy_sub2ind);
-            Ok(GtFrame::from_dense(calib.height, calib.width, &dense))
+            Ok(gt_frame_from_scan(&scan, calib, options.gt_depth, options.legacy_sub2ind))
         }
         RawGtKind::Annotated => {
             let cands = entry.annotated_candidates(root, options.annotated_root.as_deref());

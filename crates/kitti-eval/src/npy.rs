@@ -459,7 +459,6 @@ pub fn write_atomic(path: &Path, bytes: &[u8]) -> Result<()> {
     let res = (|| {
         let mut f = File::create(&tmp)?;
         f.write_all(bytes)?;
-        f.sync_all().ok();
         std::fs::rename(&tmp, path)
     })();
     if let Err(e) = res {

@@ -4,6 +4,7 @@ use std::path::Path;
 
 use crate::calib::CameraCalib;
 use crate::error::{Error, Result};
+use crate::protocol::GtFrame;
 
 /// Which depth a LiDAR ground-truth pixel stores.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -38,28 +39,30 @@ pub fn scan_from_bytes(path: &Path, bytes: &[u8]) -> Result<Vec<[f32; 4]>> {
         .collect())
 }
 
-/// Projects velodyne points into a depth map `(H, W)` row-major, exactly as spec §4.1.
-///
-/// Points with `x < 0` are dropped; pixel = round-half-even(u, v) − 1; last write wins, then every
-/// group of points sharing a key gets the group minimum written at its first point's pixel. The
-/// key is `row·W + col` (per-pixel minimum) or, with `legacy_sub2ind`, the reference code's
-/// `row·(W−1) + col − 1`, which also joins pixel (r, 0) with (r−1, W−1). Negative depths become 0.
+/// Projects velodyne points into a dense depth map `(H, W)` row-major, exactly as spec §4.1
+/// (see [`gt_frame_from_scan`]; 0 where no point lands).
 pub fn depth_map_from_scan(
     points: &[[f32; 4]],
     calib: &CameraCalib,
     gt_depth: GtDepth,
     legacy_sub2ind: bool,
 ) -> Vec<f32> {
+    gt_frame_from_scan(points, calib, gt_depth, legacy_sub2ind).to_dense()
+}
+
+/// Projects velodyne points into sparse ground truth, exactly as spec §4.1.
+///
+/// Points with `x < 0` are dropped; pixel = round-half-even(u, v) − 1; last write wins, then every
+/// group of points sharing a key gets the group minimum written at its first point's pixel. The
+/// key is `row·W + col` (per-pixel minimum) or, with `legacy_sub2ind`, the reference code's
+/// `row·(W−1) + col − 1`, which also joins pixel (r, 0) with (r−1, W−1). Negative depths become 0
+/// (absent). Works on the kept points only (sorted by key), never on dense per-pixel tables.
+pub fn gt_frame_from_scan(points: &[[f32; 4]], calib: &CameraCalib, gt_depth: GtDepth, legacy_sub2ind: bool) -> GtFrame {
     let (w, h) = (calib.width, calib.height);
     let m = &calib.velo_to_image;
-    let mut depth = vec![0f64; w * h];
-    // Per key: number of points, group minimum, first point's pixel.
-    let nkeys = if legacy_sub2ind { h * (w - 1) + w + 1 } else { w * h };
-    let mut count = vec![0u32; nkeys];
-    let mut gmin = vec![f64::INFINITY; nkeys];
-    let mut first = vec![0u32; nkeys];
-    let mut any_dupe = false;
-    for p in points {
+    // (key, file order, pixel, depth) of every kept point.
+    let mut kept: Vec<(u64, u32, u32, f64)> = Vec::with_capacity(points.len() / 4);
+    for (order, p) in points.iter().enumerate() {
         if !(p[0] >= 0.0) {
             continue;
         }
@@ -79,25 +82,42 @@ pub fn depth_map_from_scan(
             GtDepth::Camera => c,
         };
         let pix = row * w + col;
-        depth[pix] = d;
-        // Legacy key + 1 so that (0, 0) -> key -1 fits an unsigned index.
+        // Legacy key + 1, so that pixel (0, 0) (key −1) fits an unsigned integer.
         let key = if legacy_sub2ind { row * (w - 1) + col } else { pix };
-        if count[key] == 0 {
-            first[key] = pix as u32;
-        } else {
-            any_dupe = true;
-        }
-        count[key] += 1;
-        if d < gmin[key] {
-            gmin[key] = d;
-        }
+        kept.push((key as u64, order as u32, pix as u32, d));
     }
-    if any_dupe {
-        for key in 0..nkeys {
-            if count[key] > 1 {
-                depth[first[key] as usize] = gmin[key];
+    kept.sort_unstable_by_key(|k| (k.0, k.1));
+    let mut out: Vec<(u32, f64)> = Vec::with_capacity(kept.len());
+    for group in kept.chunk_by(|a, b| a.0 == b.0) {
+        if group.len() == 1 {
+            out.push((group[0].2, group[0].3));
+            continue;
+        }
+        let first_pix = group[0].2;
+        let gmin = group.iter().map(|k| k.3).fold(f64::INFINITY, f64::min);
+        // A key covers at most two pixels; each keeps its last write (file order), and the first
+        // point's pixel then takes the group minimum.
+        let mut seen: [Option<u32>; 2] = [None, None];
+        for k in group.iter().rev() {
+            if seen.contains(&Some(k.2)) {
+                continue;
             }
+            if seen[0].is_none() {
+                seen[0] = Some(k.2);
+            } else {
+                seen[1] = Some(k.2);
+            }
+            out.push((k.2, if k.2 == first_pix { gmin } else { k.3 }));
         }
     }
-    depth.into_iter().map(|d| if d < 0.0 { 0.0 } else { d as f32 }).collect()
+    out.sort_unstable_by_key(|e| e.0);
+    let mut frame = GtFrame { height: h, width: w, pixels: Vec::with_capacity(out.len()), depth: Vec::with_capacity(out.len()) };
+    for (pix, d) in out {
+        let d = d as f32;
+        if d > 0.0 {
+            frame.pixels.push(pix);
+            frame.depth.push(d);
+        }
+    }
+    frame
 }

@@ -73,7 +73,7 @@ fn median_ratio_uses_numpy_even_count_semantics() {
     // Four GT pixels 1, 2, 3, 10 and a constant prediction 1: NumPy's median(g) = (2 + 3)/2 = 2.5
     // (torch's lower median would give 2), median(p) = 1, so the ratio is 2.5.
     let gt = GtFrame { height: 2, width: 2, pixels: vec![0, 1, 2, 3], depth: vec![1.0, 2.0, 3.0, 10.0] };
-    let r = evaluate_frame(&gt, &[1.0; 4], 2, 2, &proto(true)).unwrap();
+    let r = evaluate_frame(gt.view(), &[1.0; 4], 2, 2, &proto(true)).unwrap();
     assert_eq!(r.ratio, Some(2.5));
     assert_eq!(r.n_valid, 4);
     // p = 2.5 everywhere: abs_rel = mean(1.5/1, 0.5/2, 0.5/3, 7.5/10).
@@ -85,7 +85,7 @@ fn median_ratio_uses_numpy_even_count_semantics() {
 fn clamp_after_scaling() {
     // p = 200 m scaled by 1 (no median) is clamped to 80 before the metrics: abs_rel = |40 − 80|/40 = 1.
     let gt = GtFrame { height: 1, width: 2, pixels: vec![0, 1], depth: vec![40.0, 40.0] };
-    let r = evaluate_frame(&gt, &[200.0, 200.0], 1, 2, &proto(false)).unwrap();
+    let r = evaluate_frame(gt.view(), &[200.0, 200.0], 1, 2, &proto(false)).unwrap();
     assert_eq!(r.metrics.abs_rel, 1.0);
     assert_eq!(r.ratio, None);
 }

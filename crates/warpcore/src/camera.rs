@@ -63,6 +63,42 @@ pub(crate) struct Projector {
     /// `R − I`, exactly 0 for the identity rotation.
     r_minus_i: [f64; 9],
     t: [f64; 3],
+    /// `K (R − I) K⁻¹` (exactly 0 for the identity rotation) and `K t`: without `tau`,
+    /// `q = K δ = d · A p̃ + b`.
+    a: [f64; 9],
+    b: [f64; 3],
+}
+
+/// The rigid (no `tau`) projection along one image row `v`: `A p̃ = u · A[:, 0] + (v · A[:, 1] + A[:, 2])`.
+#[derive(Debug, Clone, Copy)]
+pub(crate) struct RigidRow {
+    v: f64,
+    col: [f64; 3],
+    base: [f64; 3],
+    b: [f64; 3],
+}
+
+impl RigidRow {
+    /// `(u', v', z)` of pixel `(u, v)` with depth `d`, as [`Projector::project`] without `tau`.
+    #[inline(always)]
+    pub fn project(&self, u: f64, d: f64) -> [f64; 3] {
+        let q0 = d * (self.base[0] + u * self.col[0]) + self.b[0];
+        let q1 = d * (self.base[1] + u * self.col[1]) + self.b[1];
+        let q2 = d * (self.base[2] + u * self.col[2]) + self.b[2];
+        let z = d + q2;
+        [u + (q0 - u * q2) / z, self.v + (q1 - self.v * q2) / z, z]
+    }
+}
+
+/// `⌊x⌋` for finite `|x| < 2⁶²` without a libm call (x86-64 baseline has no `roundsd`).
+#[inline(always)]
+pub(crate) fn floor_in_range(x: f64) -> f64 {
+    let t = x as i64 as f64;
+    if t > x {
+        t - 1.0
+    } else {
+        t
+    }
 }
 
 impl Projector {
@@ -81,7 +117,21 @@ impl Projector {
         for i in 0..3 {
             r_minus_i[4 * i] -= 1.0;
         }
-        Ok(Projector { k, k_inv, r_minus_i, t })
+        let a = mat3_mul(&mat3_mul(&k, &r_minus_i), &k_inv);
+        let b = [0, 1, 2].map(|i| k[3 * i] * t[0] + k[3 * i + 1] * t[1] + k[3 * i + 2] * t[2]);
+        Ok(Projector { k, k_inv, r_minus_i, t, a, b })
+    }
+
+    /// The rigid projection of row `v` (see [`RigidRow`]).
+    #[inline(always)]
+    pub fn rigid_row(&self, v: f64) -> RigidRow {
+        let a = &self.a;
+        RigidRow {
+            v,
+            col: [a[0], a[3], a[6]],
+            base: [v * a[1] + a[2], v * a[4] + a[5], v * a[7] + a[8]],
+            b: self.b,
+        }
     }
 
     /// `d · K⁻¹ (u, v, 1)ᵀ`.
@@ -103,17 +153,20 @@ impl Projector {
     /// `z = d + q₂`, `u' = u + (q₀ − u q₂) / z`, `v' = v + (q₁ − v q₂) / z` for `q = K δ`.
     /// The identity motion gives `δ = 0` and so `u' = u`, `z = d` bit for bit (a plain
     /// `K K⁻¹` round trip lands 1e-13 off, which flips `floor` and the border tests).
+    ///
+    /// Without `tau` the displacement is `q = d · K (R − I) K⁻¹ p̃ + K t` ([`RigidRow`]).
     #[inline(always)]
     pub fn project(&self, u: f64, v: f64, d: f64, tau: Option<[f64; 3]>) -> [f64; 3] {
+        let Some(tau) = tau else {
+            return self.rigid_row(v).project(u, d);
+        };
         let x0 = self.back_project(u, v, d);
         let mut delta = self.t;
         let mut x = x0;
-        if let Some(tau) = tau {
-            for i in 0..3 {
-                let e = tau[i] * x0[i];
-                delta[i] += e;
-                x[i] += e;
-            }
+        for i in 0..3 {
+            let e = tau[i] * x0[i];
+            delta[i] += e;
+            x[i] += e;
         }
         let rm = &self.r_minus_i;
         delta[0] += rm[0] * x[0] + rm[1] * x[1] + rm[2] * x[2];

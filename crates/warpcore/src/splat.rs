@@ -12,7 +12,7 @@
 //! rounding.
 
 use crate::batch::{each2, Exec};
-use crate::camera::GeomArgs;
+use crate::camera::{floor_in_range, GeomArgs};
 use crate::error::{Error, Result};
 use crate::shape::{check_out, check_same, concat, Arg, Array, View};
 use crate::Z_MIN;
@@ -86,31 +86,55 @@ pub fn forward_warp_into(
     let n: usize = batch.iter().product();
     let hw = h * w;
     let z_temp = z_temperature.map(|t| t as f64);
+    let stride = c + 1;
     each2(exec, n, splat, c * hw, weight, hw, |b, out, wsum| {
         let p = g.projector(b)?;
         let d = g.depth.sample(b);
         let tau = g.tau.as_ref().map(|t| t.sample(b));
         let src = img.sample(b);
-        let mut num = vec![0.0f64; c * hw];
-        let mut den = vec![0.0f64; hw];
+        // Interleaved accumulators: acc[j·(C+1)] = Σ w, acc[j·(C+1) + 1 + ch] = Σ w·colour, so
+        // one tap touches one cache line.
+        let mut acc = vec![0.0f64; stride * hw];
+        let mut colour = vec![0.0f64; c];
         for y in 0..h {
+            let row = p.rigid_row(y as f64);
             for x in 0..w {
                 let i = y * w + x;
-                let [u, v, z] = p.project(x as f64, y as f64, d[i] as f64, GeomArgs::tau_at(tau, i, hw));
+                let [u, v, z] = match tau {
+                    None => row.project(x as f64, d[i] as f64),
+                    Some(_) => p.project(x as f64, y as f64, d[i] as f64, GeomArgs::tau_at(tau, i, hw)),
+                };
                 // NaN z or NaN/inf coordinates fail these tests: the pixel scatters nothing.
                 let in_front = z > Z_MIN;
-                if !in_front {
-                    continue;
-                }
-                let (x0, y0) = (u.floor(), v.floor());
-                if !(x0 >= -1.0 && x0 <= (w - 1) as f64 && y0 >= -1.0 && y0 <= (h - 1) as f64) {
+                let reaches = u >= -1.0 && u < w as f64 && v >= -1.0 && v < h as f64;
+                if !(in_front && reaches) {
                     continue;
                 }
                 let gz = match z_temp {
                     Some(t) => (-(z / t).clamp(0.0, Z_TEMPERATURE_CLAMP)).exp(),
                     None => 1.0,
                 };
-                let (x0, y0) = (x0 as i64, y0 as i64);
+                for (ch, col) in colour.iter_mut().enumerate() {
+                    *col = src[ch * hw + i] as f64;
+                }
+                let (xf, yf) = (floor_in_range(u), floor_in_range(v));
+                let (x0, y0) = (xf as i64, yf as i64);
+                if x0 >= 0 && y0 >= 0 && ((x0 + 1) as usize) < w && ((y0 + 1) as usize) < h {
+                    // All four taps inside (the common case), in the documented tap order.
+                    let j = y0 as usize * w + x0 as usize;
+                    let (dx0, dy0) = (xf - u, yf - v);
+                    let (dx1, dy1) = (dx0 + 1.0, dy0 + 1.0);
+                    let taps = [(j, dx0, dy0), (j + 1, dx1, dy0), (j + w, dx0, dy1), (j + w + 1, dx1, dy1)];
+                    for (jj, dx, dy) in taps {
+                        let wt = (-(dx * dx + dy * dy) / 2.0).exp() * gz;
+                        let cell = &mut acc[jj * stride..(jj + 1) * stride];
+                        cell[0] += wt;
+                        for (a, col) in cell[1..].iter_mut().zip(&colour) {
+                            *a += wt * col;
+                        }
+                    }
+                    continue;
+                }
                 for ty in [y0, y0 + 1] {
                     if ty < 0 || ty >= h as i64 {
                         continue;
@@ -123,18 +147,21 @@ pub fn forward_warp_into(
                         let dx = tx as f64 - u;
                         let wt = (-(dx * dx + dy * dy) / 2.0).exp() * gz;
                         let j = ty as usize * w + tx as usize;
-                        den[j] += wt;
-                        for ch in 0..c {
-                            num[ch * hw + j] += wt * src[ch * hw + i] as f64;
+                        let cell = &mut acc[j * stride..(j + 1) * stride];
+                        cell[0] += wt;
+                        for (a, col) in cell[1..].iter_mut().zip(&colour) {
+                            *a += wt * col;
                         }
                     }
                 }
             }
         }
         for j in 0..hw {
-            wsum[j] = den[j] as f32;
+            let cell = &acc[j * stride..(j + 1) * stride];
+            let den = cell[0];
+            wsum[j] = den as f32;
             for ch in 0..c {
-                out[ch * hw + j] = if den[j] > 0.0 { (num[ch * hw + j] / den[j]) as f32 } else { 0.0 };
+                out[ch * hw + j] = if den > 0.0 { (cell[1 + ch] / den) as f32 } else { 0.0 };
             }
         }
         Ok(())

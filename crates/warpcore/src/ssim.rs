@@ -25,18 +25,6 @@ pub const SSIM_WINDOW_1D: [f64; 3] = {
     [e / s, 1.0 / s, e / s]
 };
 
-/// Reflect index `i ∈ [−1, n]` into `[0, n)` (torch `"reflect"`: the border pixel is not repeated).
-#[inline(always)]
-fn reflect(i: isize, n: usize) -> usize {
-    if i < 0 {
-        (-i) as usize
-    } else if i as usize >= n {
-        2 * n - 2 - i as usize
-    } else {
-        i as usize
-    }
-}
-
 /// SSIM map of `x` and `y`, both `(…, C, H, W)` with the same shape; `H, W ≥ 2`.
 pub fn ssim(x: View<'_>, y: View<'_>, exec: Exec) -> Result<Array<f32>> {
     let shape = check(x, y)?;
@@ -76,20 +64,82 @@ pub fn ssim_into(x: View<'_>, y: View<'_>, out: &mut [f32], exec: Exec) -> Resul
     })
 }
 
-/// Horizontally filtered planes of x, y, x², y², xy.
+/// Horizontally filtered rows of x, y, x², y², xy: a ring of three rows (the vertical window),
+/// so a plane is filtered in one pass with ~50 KB of scratch for W = 416.
 pub(crate) struct Scratch {
-    hx: Vec<f64>,
-    hy: Vec<f64>,
-    hxx: Vec<f64>,
-    hyy: Vec<f64>,
-    hxy: Vec<f64>,
+    w: usize,
+    /// `ring[slot][q]`, `q` = x, y, x², y², xy; row `r` lives in slot `r % 3`.
+    ring: Vec<f64>,
 }
 
 impl Scratch {
-    pub fn new(h: usize, w: usize) -> Self {
-        let z = || vec![0.0f64; h * w];
-        Scratch { hx: z(), hy: z(), hxx: z(), hyy: z(), hxy: z() }
+    pub fn new(_h: usize, w: usize) -> Self {
+        Scratch { w, ring: vec![0.0; 3 * 5 * w] }
     }
+
+    fn row_mut(&mut self, r: usize) -> &mut [f64] {
+        let n = 5 * self.w;
+        let slot = r % 3;
+        &mut self.ring[slot * n..(slot + 1) * n]
+    }
+
+    fn row(&self, r: usize) -> &[f64] {
+        let n = 5 * self.w;
+        let slot = r % 3;
+        &self.ring[slot * n..(slot + 1) * n]
+    }
+}
+
+/// Horizontal 3-tap filter of one row of x and y into `out` (5 consecutive rows of `w`):
+/// `out[c] = ge·in[c−1] + gc·in[c] + ge·in[c+1]`, reflected at both ends.
+fn filter_row(xr: &[f32], yr: &[f32], w: usize, out: &mut [f64]) {
+    let ge = SSIM_WINDOW_1D[0];
+    let gc = SSIM_WINDOW_1D[1];
+    let (hx, rest) = out.split_at_mut(w);
+    let (hy, rest) = rest.split_at_mut(w);
+    let (hxx, rest) = rest.split_at_mut(w);
+    let (hyy, hxy) = rest.split_at_mut(w);
+    let tap = |l: usize, c: usize, r: usize| {
+        let (xl, xc, xrr) = (xr[l] as f64, xr[c] as f64, xr[r] as f64);
+        let (yl, yc, yrr) = (yr[l] as f64, yr[c] as f64, yr[r] as f64);
+        [
+            ge * xl + gc * xc + ge * xrr,
+            ge * yl + gc * yc + ge * yrr,
+            ge * (xl * xl) + gc * (xc * xc) + ge * (xrr * xrr),
+            ge * (yl * yl) + gc * (yc * yc) + ge * (yrr * yrr),
+            ge * (xl * yl) + gc * (xc * yc) + ge * (xrr * yrr),
+        ]
+    };
+    let mut put = |c: usize, v: [f64; 5]| {
+        hx[c] = v[0];
+        hy[c] = v[1];
+        hxx[c] = v[2];
+        hyy[c] = v[3];
+        hxy[c] = v[4];
+    };
+    // Borders: reflect (−1 → 1, w → w − 2).
+    put(0, tap(1, 0, 1));
+    put(w - 1, tap(w - 2, w - 1, w - 2));
+    // Interior as fixed-length slices, so the loop has no bounds checks and vectorises.
+    let m = w - 2;
+    let (xl, xc, xrr) = (&xr[..m], &xr[1..m + 1], &xr[2..]);
+    let (yl, yc, yrr) = (&yr[..m], &yr[1..m + 1], &yr[2..]);
+    let (ox, oy, oxx, oyy, oxy) = (&mut hx[1..m + 1], &mut hy[1..m + 1], &mut hxx[1..m + 1], &mut hyy[1..m + 1], &mut hxy[1..m + 1]);
+    for i in 0..m {
+        let (a0, a1, a2) = (xl[i] as f64, xc[i] as f64, xrr[i] as f64);
+        let (b0, b1, b2) = (yl[i] as f64, yc[i] as f64, yrr[i] as f64);
+        ox[i] = ge * a0 + gc * a1 + ge * a2;
+        oy[i] = ge * b0 + gc * b1 + ge * b2;
+        oxx[i] = ge * (a0 * a0) + gc * (a1 * a1) + ge * (a2 * a2);
+        oyy[i] = ge * (b0 * b0) + gc * (b1 * b1) + ge * (b2 * b2);
+        oxy[i] = ge * (a0 * b0) + gc * (a1 * b1) + ge * (a2 * b2);
+    }
+}
+
+/// Quantity `k` of a filtered ring row.
+#[inline(always)]
+fn part(row: &[f64], k: usize, w: usize) -> &[f64] {
+    &row[k * w..(k + 1) * w]
 }
 
 /// SSIM of one plane `h × w` (`h, w ≥ 2`).
@@ -97,43 +147,32 @@ pub(crate) fn ssim_plane(x: &[f32], y: &[f32], h: usize, w: usize, s: &mut Scrat
     let ge = SSIM_WINDOW_1D[0];
     let gc = SSIM_WINDOW_1D[1];
     let (c1, c2) = (SSIM_C1, SSIM_C2);
-    // Horizontal pass: out[c] = ge·in[c−1] + gc·in[c] + ge·in[c+1] (reflected at the borders).
+    let filter = |s: &mut Scratch, r: usize| filter_row(&x[r * w..(r + 1) * w], &y[r * w..(r + 1) * w], w, s.row_mut(r));
+    filter(s, 0);
+    filter(s, 1);
     for r in 0..h {
-        let xr = &x[r * w..(r + 1) * w];
-        let yr = &y[r * w..(r + 1) * w];
-        let hx = &mut s.hx[r * w..(r + 1) * w];
-        let hy = &mut s.hy[r * w..(r + 1) * w];
-        let hxx = &mut s.hxx[r * w..(r + 1) * w];
-        let hyy = &mut s.hyy[r * w..(r + 1) * w];
-        let hxy = &mut s.hxy[r * w..(r + 1) * w];
-        for c in 0..w {
-            let l = reflect(c as isize - 1, w);
-            let rr = reflect(c as isize + 1, w);
-            let (xl, xc, xrr) = (xr[l] as f64, xr[c] as f64, xr[rr] as f64);
-            let (yl, yc, yrr) = (yr[l] as f64, yr[c] as f64, yr[rr] as f64);
-            hx[c] = ge * xl + gc * xc + ge * xrr;
-            hy[c] = ge * yl + gc * yc + ge * yrr;
-            hxx[c] = ge * (xl * xl) + gc * (xc * xc) + ge * (xrr * xrr);
-            hyy[c] = ge * (yl * yl) + gc * (yc * yc) + ge * (yrr * yrr);
-            hxy[c] = ge * (xl * yl) + gc * (xc * yc) + ge * (xrr * yrr);
+        if r >= 1 && r + 1 < h {
+            filter(s, r + 1);
         }
-    }
-    // Vertical pass and the SSIM formula.
-    for r in 0..h {
-        let up = reflect(r as isize - 1, h) * w;
-        let dn = reflect(r as isize + 1, h) * w;
-        let me = r * w;
-        let orow = &mut out[me..me + w];
-        let v = |b: &[f64], c: usize| ge * b[up + c] + gc * b[me + c] + ge * b[dn + c];
-        for (c, o) in orow.iter_mut().enumerate() {
-            let mx = v(&s.hx, c);
-            let my = v(&s.hy, c);
-            let sxx = v(&s.hxx, c) - mx * mx;
-            let syy = v(&s.hyy, c) - my * my;
-            let sxy = v(&s.hxy, c) - mx * my;
+        // Rows r − 1, r, r + 1 (reflected) occupy three distinct ring slots.
+        let up = if r == 0 { 1 } else { r - 1 };
+        let dn = if r + 1 == h { h - 2 } else { r + 1 };
+        let (ru, rm, rd) = (s.row(up), s.row(r), s.row(dn));
+        let orow = &mut out[r * w..(r + 1) * w];
+        let (ux, mx_, dx) = (part(ru, 0, w), part(rm, 0, w), part(rd, 0, w));
+        let (uy, my_, dy) = (part(ru, 1, w), part(rm, 1, w), part(rd, 1, w));
+        let (uxx, mxx, dxx) = (part(ru, 2, w), part(rm, 2, w), part(rd, 2, w));
+        let (uyy, myy, dyy) = (part(ru, 3, w), part(rm, 3, w), part(rd, 3, w));
+        let (uxy, mxy, dxy) = (part(ru, 4, w), part(rm, 4, w), part(rd, 4, w));
+        for c in 0..w {
+            let mx = ge * ux[c] + gc * mx_[c] + ge * dx[c];
+            let my = ge * uy[c] + gc * my_[c] + ge * dy[c];
+            let sxx = (ge * uxx[c] + gc * mxx[c] + ge * dxx[c]) - mx * mx;
+            let syy = (ge * uyy[c] + gc * myy[c] + ge * dyy[c]) - my * my;
+            let sxy = (ge * uxy[c] + gc * mxy[c] + ge * dxy[c]) - mx * my;
             let num = (2.0 * (mx * my) + c1) * (2.0 * sxy + c2);
             let den = (mx * mx + my * my + c1) * (sxx + syy + c2);
-            *o = (num / den) as f32;
+            orow[c] = (num / den) as f32;
         }
     }
 }

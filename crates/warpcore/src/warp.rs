@@ -2,7 +2,7 @@
 //! (DESIGN.md "Inverse warp"; equal to `grid_sample(bilinear, zeros, align_corners=True)`).
 
 use crate::batch::{each2, Exec};
-use crate::camera::GeomArgs;
+use crate::camera::{floor_in_range, GeomArgs};
 use crate::error::Result;
 use crate::shape::{check_out, check_same, concat, Arg, Array, View};
 use crate::Z_MIN;
@@ -12,12 +12,12 @@ use crate::Z_MIN;
 /// grid are left out (they contribute 0). `u`, `v` must not be NaN.
 #[inline(always)]
 fn bilinear_taps(u: f64, v: f64, h: usize, w: usize, taps: &mut [(usize, f64); 4]) -> usize {
-    let x0 = u.floor();
-    let y0 = v.floor();
     // Entirely outside (this also catches ±inf): no tap.
-    if !(x0 >= -1.0 && x0 <= (w - 1) as f64 && y0 >= -1.0 && y0 <= (h - 1) as f64) {
+    let reaches = u >= -1.0 && u < w as f64 && v >= -1.0 && v < h as f64;
+    if !reaches {
         return 0;
     }
+    let (x0, y0) = (floor_in_range(u), floor_in_range(v));
     let fx = u - x0;
     let fy = v - y0;
     let (x0, y0) = (x0 as i64, y0 as i64);
@@ -101,13 +101,36 @@ pub fn inverse_warp_into(
         let src = img.sample(b);
         let mut taps = [(0usize, 0.0f64); 4];
         for y in 0..h {
+            let row = p.rigid_row(y as f64);
             for x in 0..w {
                 let i = y * w + x;
-                let [u, v, z] = p.project(x as f64, y as f64, d[i] as f64, GeomArgs::tau_at(tau, i, hw));
+                let [u, v, z] = match tau {
+                    None => row.project(x as f64, d[i] as f64),
+                    Some(_) => p.project(x as f64, y as f64, d[i] as f64, GeomArgs::tau_at(tau, i, hw)),
+                };
                 ok[i] = z > Z_MIN && (0.0..=wmax).contains(&u) && (0.0..=hmax).contains(&v);
-                if u.is_nan() || v.is_nan() {
+                // Some tap inside ⟺ u ∈ [−1, W) and v ∈ [−1, H); NaN fails too.
+                let reaches = u >= -1.0 && u < w as f64 && v >= -1.0 && v < h as f64;
+                if !reaches {
+                    let fill = if u.is_nan() || v.is_nan() { f32::NAN } else { 0.0 };
                     for ch in 0..c {
-                        out[ch * hw + i] = f32::NAN;
+                        out[ch * hw + i] = fill;
+                    }
+                    continue;
+                }
+                let (x0, y0) = (floor_in_range(u), floor_in_range(v));
+                let (fx, fy) = (u - x0, v - y0);
+                let (xi, yi) = (x0 as isize, y0 as isize);
+                if xi >= 0 && yi >= 0 && ((xi + 1) as usize) < w && ((yi + 1) as usize) < h {
+                    // All four taps inside (the common case): no per-tap tests.
+                    let j = yi as usize * w + xi as usize;
+                    let (w00, w01) = ((1.0 - fx) * (1.0 - fy), fx * (1.0 - fy));
+                    let (w10, w11) = ((1.0 - fx) * fy, fx * fy);
+                    for ch in 0..c {
+                        let plane = &src[ch * hw..(ch + 1) * hw];
+                        let (top, bot) = (&plane[j..j + 2], &plane[j + w..j + w + 2]);
+                        let acc = w00 * top[0] as f64 + w01 * top[1] as f64 + w10 * bot[0] as f64 + w11 * bot[1] as f64;
+                        out[ch * hw + i] = acc as f32;
                     }
                     continue;
                 }

@@ -14,7 +14,9 @@ key            type, shape                         meaning
 =============  ==================================  ===================================================
 
 Pixel centres are at integers (DESIGN.md). Augmentation (`augment.py`) is identical across the
-three frames of a sample and deterministic from (seed, epoch, index).
+three frames of a sample and deterministic from (seed, epoch, index): call
+``dataset.set_epoch(e)`` before each epoch (DataLoader workers pick it up when they start, i.e.
+with ``persistent_workers=False``); without it every epoch repeats epoch 0's draws.
 
 Datasets: `KittiRawDataset` (KITTI raw + monodepth2 split files), `CityscapesSequenceDataset`
 (``leftImg8bit_sequence`` + ``camera``), `VideoFolderDataset` (a folder of frames or a video file

@@ -117,11 +117,14 @@ def augment_sample(
     """
     check_shape(img_tgt, (3, None, None), "img_tgt")
     check_shape(img_srcs, (2, 3) + img_tgt.shape[1:], "img_srcs")
-    frames = np.concatenate([img_tgt[None], img_srcs], axis=0).astype(np.float32)  # (3, 3, H, W)
-    scale = np.float32(params.brightness) * np.asarray(params.gains, np.float32)[:, None, None]
-    frames = frames * scale
-    mean = frames.mean(axis=(0, 2, 3), keepdims=True)
-    frames = (frames - mean) * np.float32(params.contrast) + mean
+    frames = np.concatenate([img_tgt[None], img_srcs], axis=0).astype(np.float32, copy=False)  # (3, 3, H, W)
+    # ((x · s) − m) · c + m with m = s · mean(x), per channel c: one fused affine map x · a + b.
+    scale = params.brightness * np.asarray(params.gains, np.float64)
+    mean = scale * frames.mean(axis=(0, 2, 3), dtype=np.float64)
+    a = (scale * params.contrast).astype(np.float32)[:, None, None]
+    b = (mean * (1.0 - params.contrast)).astype(np.float32)[:, None, None]
+    frames = frames * a
+    frames += b
     np.clip(frames, 0.0, 1.0, out=frames)
     K_out = np.array(K, copy=True)
     if params.flip:

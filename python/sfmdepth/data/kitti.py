@@ -298,12 +298,16 @@ class KittiRawDataset(Dataset):
                 self._listing[folder] = frozenset()
         if path.name in self._listing[folder]:
             return
-        what = "frame" if self.cache_dir is None else "cached frame (run `sfmdepth prepare` for this split and size)"
+        name = "target" if offset == 0 else ("neighbour t-1" if offset < 0 else "neighbour t+1")
+        if self.cache_dir is not None:
+            raise DataError(
+                f"{entry.where()}: {entry.drive} frame {entry.frame} side {entry.side}: {name} (frame {frame}): "
+                f"cached frame not found: {path}; run `sfmdepth prepare` for this split and size"
+            )
         if offset == 0:
-            raise DataError(f"{entry.where()}: {entry.drive} frame {entry.frame} side {entry.side}: {what} not found: {path}")
-        name = "t-1" if offset < 0 else "t+1"
+            raise DataError(f"{entry.where()}: {entry.drive} frame {entry.frame} side {entry.side}: frame not found: {path}")
         raise DataError(
-            f"{entry.where()}: {entry.drive} frame {entry.frame} side {entry.side}: neighbour {name} "
+            f"{entry.where()}: {entry.drive} frame {entry.frame} side {entry.side}: {name} "
             f"(frame {frame}) not found: {path}; a triplet (t-1, t, t+1) must lie within one drive"
         )
 

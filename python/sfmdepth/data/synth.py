@@ -35,7 +35,9 @@ frames with both neighbours of the other drives (``l``, plus ``r`` with stereo).
 drive, test frames come from it too and are left out of train.
 
 Default size 416×128 with KITTI's intrinsics scaled to it (fx 241.67, fy 246.28, cx 204.17,
-cy 59.0), so a model trained at 128×416 on KITTI sees the same camera.
+cy 59.0), so a model trained at 128×416 on KITTI sees the same camera. Defaults: 3 drives × 100
+frames (300 frames, 196 train and 19 test lines); one core renders 5–7 frames/s (image, depth
+and scan), about 45–60 s for the defaults (``bench/bench_data.py`` prints the rate).
 """
 from __future__ import annotations
 
@@ -45,7 +47,7 @@ import sys
 import time
 from dataclasses import dataclass
 from pathlib import Path
-from typing import List, Optional, Tuple
+from typing import List, Tuple
 
 import numpy as np
 

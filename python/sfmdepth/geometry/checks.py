@@ -21,6 +21,8 @@ Dim = Union[int, str]
 F = TypeVar("F", bound=Callable[..., Any])
 
 _LOW_PRECISION = (torch.float16, torch.bfloat16)
+#: Key of ``dims`` that records the dtype/device of the first floating argument of a call.
+_FIRST = "<first floating argument>"
 
 
 def check_tensor(
@@ -53,6 +55,14 @@ def check_tensor(
         raise TypeError(f"{name}: expected a torch.Tensor, got {type(value).__name__}")
     if floating and not value.is_floating_point():
         raise TypeError(f"{name}: expected a floating-point tensor, got dtype {value.dtype}")
+    if floating:
+        # All floating arguments of one call share a dtype and a device (first one seen wins).
+        first = dims.setdefault(_FIRST, (name, value.dtype, value.device))  # type: ignore[arg-type]
+        if (value.dtype, value.device) != first[1:]:  # type: ignore[index]
+            raise TypeError(
+                f"{name}: dtype {value.dtype} on {value.device} differs from {first[0]} "  # type: ignore[index]
+                f"({first[1]} on {first[2]}); convert the inputs to one dtype and device"  # type: ignore[index]
+            )
     expected = "(" + ", ".join(str(d) for d in shape) + ")"
     if value.dim() != len(shape):
         raise ValueError(f"{name}: expected shape {expected}, got {tuple(value.shape)}")
@@ -65,7 +75,7 @@ def check_tensor(
             dims[want] = int(got)
             ok = True
         if not ok:
-            bound = {k: v for k, v in dims.items() if k in [d for d in shape if isinstance(d, str)]}
+            bound = {k: v for k, v in dims.items() if k in [d for d in shape if isinstance(d, str)] and k != _FIRST}
             raise ValueError(
                 f"{name}: expected shape {expected} with {bound}, got {tuple(value.shape)} "
                 f"(axis {axis})"

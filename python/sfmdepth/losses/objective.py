@@ -86,10 +86,10 @@ def objective(
     if h % 4 or w % 4:
         raise ValueError(f"objective: H and W must be divisible by 4 (three scales), got {h}×{w}")
     for s in range(NUM_SCALES):
-        size = {"B": b, "Hs": h >> s, "Ws": w >> s}
-        check_tensor(f"disps[{s}]", disps[s], ("B", 1, "Hs", "Ws"), dict(size))
+        scale_dims = {**dims, "Hs": h >> s, "Ws": w >> s}
+        check_tensor(f"disps[{s}]", disps[s], ("B", 1, "Hs", "Ws"), scale_dims)
         if taus is not None:
-            check_tensor(f"taus[{s}]", taus[s], ("B", 3 * NUM_SOURCES, "Hs", "Ws"), dict(size))
+            check_tensor(f"taus[{s}]", taus[s], ("B", 3 * NUM_SOURCES, "Hs", "Ws"), scale_dims)
 
     T_src_tgt = [pose_vec_to_mat(poses[:, i]) for i in range(NUM_SOURCES)]
     zero = img_tgt.new_zeros(b)
