@@ -9,6 +9,7 @@ KITTI-like calibration. Prints milliseconds and ratios; asserts nothing.
 from __future__ import annotations
 
 import os
+import resource
 import subprocess
 import sys
 import tempfile
@@ -183,13 +184,35 @@ def numpy_export(raw: Path, n: int) -> int:
     return total
 
 
-def best_ms(fn, repeat: int = 3) -> float:
-    times = []
+def _cpu_s() -> float:
+    """CPU seconds of this process (all threads) plus its finished children."""
+    ch = resource.getrusage(resource.RUSAGE_CHILDREN)
+    return time.process_time() + ch.ru_utime + ch.ru_stime
+
+
+class Timing:
+    """Best wall time and the CPU time of that run, in ms (CPU shows the cost on a busy machine)."""
+
+    def __init__(self, wall: float, cpu: float) -> None:
+        self.wall, self.cpu = wall, cpu
+
+    def __str__(self) -> str:
+        return f"{self.wall:9.1f} ms wall {self.cpu:9.1f} ms cpu"
+
+
+def best_ms(fn, repeat: int = 3) -> Timing:
+    best = None
     for _ in range(repeat):
-        t0 = time.perf_counter()
+        t0, c0 = time.perf_counter(), _cpu_s()
         fn()
-        times.append((time.perf_counter() - t0) * 1e3)
-    return min(times)
+        t = Timing((time.perf_counter() - t0) * 1e3, (_cpu_s() - c0) * 1e3)
+        if best is None or t.wall < best.wall:
+            best = t
+    return best
+
+
+def ratio(a: Timing, b: Timing) -> str:
+    return f"ratio {a.wall / b.wall:6.1f}x wall {a.cpu / b.cpu:6.1f}x cpu"
 
 
 def main() -> None:
@@ -225,21 +248,23 @@ def main() -> None:
         np.save(sub_gt / "depth.npy", np.load(gt_dir / "depth.npy")[: o[n_full]])
         (sub_gt / "index.tsv").write_text("".join((gt_dir / "index.tsv").read_text().splitlines(True)[: n_full + 1]))
         (sub_gt / "kitti_gt.json").write_text("{}\n")
-    ms_np_full = best_ms(lambda: numpy_eval(sub_gt, sub, sparse=False), repeat=1) * 697 / n_full
+    t = best_ms(lambda: numpy_eval(sub_gt, sub, sparse=False), repeat=1)
+    ms_np_full = Timing(t.wall * 697 / n_full, t.cpu * 697 / n_full)
     ref = numpy_eval(gt_dir, pred, sparse=True)
     print(f"\neval, 697 frames (192x640 disparities -> KITTI sizes, LiDAR-like GT); abs_rel ours {ours:.9f} numpy {ref:.9f}")
-    print(f"  kitti-eval binary (end to end, process start incl.) {ms_bin:9.1f} ms")
-    print(f"  warpcore.kitti.evaluate (Python API)                {ms_py:9.1f} ms")
-    print(f"  numpy, sparse gather at GT pixels                   {ms_np_sparse:9.1f} ms   ratio {ms_np_sparse / ms_bin:6.1f}x")
-    print(f"  numpy, full-map resize as monodepth2 (70 fr. x 697/70) {ms_np_full:6.1f} ms   ratio {ms_np_full / ms_bin:6.1f}x")
+    print(f"  kitti-eval binary (end to end, process start incl.)   {ms_bin}")
+    print(f"  warpcore.kitti.evaluate (Python API)                  {ms_py}")
+    print(f"  numpy, sparse gather at GT pixels                     {ms_np_sparse}   {ratio(ms_np_sparse, ms_bin)}")
+    print(f"  numpy, full-map resize as monodepth2 (70 fr. x 697/70){ms_np_full}   {ratio(ms_np_full, ms_bin)}")
 
     out = CACHE / "gt_export"
-    ms_exp = best_ms(lambda: run_bin("export-gt", "--raw", raw, "--split", split, "--out", out))
+    ms_exp = best_ms(lambda: subprocess.run([str(BIN), "export-gt", "--raw", str(raw), "--split", str(split), "--out", str(out)],
+                                            check=True, stderr=subprocess.DEVNULL))
     ms_np_exp = best_ms(lambda: numpy_export(raw, N_SCANS), repeat=1)
     n_ours = int(np.load(out / "offsets.npy")[-1])
     print(f"\nexport-gt, {N_SCANS} scans of 120k points -> 375x1242; pixels ours {n_ours} numpy {numpy_export(raw, N_SCANS)}")
-    print(f"  kitti-eval export-gt (binary, writes the folder)    {ms_exp:9.1f} ms")
-    print(f"  numpy projection (in memory, no writing)            {ms_np_exp:9.1f} ms   ratio {ms_np_exp / ms_exp:6.1f}x")
+    print(f"  kitti-eval export-gt (binary, writes the folder)      {ms_exp}")
+    print(f"  numpy projection (in memory, no writing)              {ms_np_exp}   {ratio(ms_np_exp, ms_exp)}")
 
 
 if __name__ == "__main__":

@@ -7,7 +7,10 @@
    the paper configuration at batch 1, 128×416, and for the ``cpu-small`` preset (ResNet-18,
    width 0.25, 64×224, batch 4).
 
-Environment: ``SFMDEPTH_BENCH_REPEATS`` (default 5) repeats per figure, median reported.
+Environment: ``SFMDEPTH_BENCH_REPEATS`` (default 5) repeats per figure, median reported;
+``SFMDEPTH_BENCH_THREADS`` (default 1) threads for both sides (torch intra-op threads and
+rayon's pool), so the two are compared on the same CPU budget. On a shared, loaded machine more
+torch threads than free cores make torch's OpenMP kernels many times slower, hence the default.
 """
 from __future__ import annotations
 
@@ -16,12 +19,17 @@ import statistics
 import time
 from typing import Callable
 
-import numpy as np
-import torch
+THREADS = int(os.environ.get("SFMDEPTH_BENCH_THREADS", "1"))
+os.environ.setdefault("RAYON_NUM_THREADS", str(THREADS))  # before warpcore starts its pool
 
-from sfmdepth import geometry as G
-from sfmdepth import losses as L
-from sfmdepth.models import DepthNet, PoseNet
+import numpy as np  # noqa: E402
+import torch  # noqa: E402
+
+from sfmdepth import geometry as G  # noqa: E402
+from sfmdepth import losses as L  # noqa: E402
+from sfmdepth.models import DepthNet, PoseNet  # noqa: E402
+
+torch.set_num_threads(THREADS)
 
 REPEATS = int(os.environ.get("SFMDEPTH_BENCH_REPEATS", "5"))
 B, H, W = 8, 128, 416
@@ -85,7 +93,7 @@ def op_table() -> None:
             wc.objective(obj_np[0][b], obj_np[1][b], [d[b] for d in obj_np[2]], obj_np[3][b], [t[b] for t in obj_np[4]], obj_np[5][b])
 
     ops.append(("objective (8 samples)", lambda: L.objective(img, img_srcs, disps, poses, taus, K), wc_objective))
-    print(f"CPU, {torch.get_num_threads()} torch threads; inputs {B}×3×{H}×{W}; median of {REPEATS}")
+    print(f"CPU, {torch.get_num_threads()} torch thread(s), RAYON_NUM_THREADS={os.environ['RAYON_NUM_THREADS']}; inputs {B}×3×{H}×{W}; median of {REPEATS}")
     print(f"{'op':<24}{'warpcore ms':>13}{'torch ms':>11}{'torch/warpcore':>16}")
     with torch.no_grad():
         for name, torch_fn, wc_fn in ops:

@@ -1,16 +1,19 @@
 """warpcore vs the same ops written with torch CPU primitives, side by side (`make bench`).
 
-Batch 8×3×128×416 (the paper's training size). For each op: median ms of warpcore and of the
-torch formulation in this script (conv2d SSIM, grid_sample inverse warp, scatter_add splat), the
-ratio torch/warpcore, the bytes the op must move at least (inputs read once + outputs written
-once) and the bandwidth that implies, next to this machine's memory-copy bandwidth (numpy copy
-of a 256 MiB array). Prints figures only; asserts nothing.
+Batch 8×3×128×416 (the paper's training size). For each op: ms of warpcore and of the torch
+formulation in this script (conv2d SSIM, grid_sample inverse warp, scatter_add splat) with 1 and
+with 2 torch threads, the ratio against the faster torch run, the bytes the op must move at least
+(inputs read once + outputs written once) and the bandwidth that implies, next to this machine's
+memory-copy bandwidth (numpy copy of a 256 MiB array). Prints figures only; asserts nothing.
+
+The machine is shared, so each figure is the *minimum* over repeats (the least disturbed run),
+the runs of one op are interleaved (warpcore, torch×2, torch×1, warpcore, …) so load affects
+them alike, and the load average is printed with the table.
 """
 from __future__ import annotations
 
 import math
 import os
-import statistics
 import time
 
 import numpy as np
@@ -24,13 +27,29 @@ REPEATS = int(os.environ.get("BENCH_REPEATS", "7"))
 
 
 def median_ms(fn, repeats: int = REPEATS) -> float:
+    """Minimum wall time in ms over ``repeats`` runs after one warm-up (name kept for brevity)."""
     fn()  # warm-up (allocations, thread pools)
     times = []
     for _ in range(repeats):
         t0 = time.perf_counter()
         fn()
         times.append((time.perf_counter() - t0) * 1e3)
-    return statistics.median(times)
+    return min(times)
+
+
+def interleaved_ms(fn_wc, fn_torch, repeats: int = REPEATS) -> tuple[float, float, float]:
+    """(warpcore, torch with 2 threads, torch with 1 thread): minimum ms, runs interleaved."""
+    threads = torch.get_num_threads()
+    best = [math.inf, math.inf, math.inf]
+    fn_wc(), fn_torch()  # warm-up
+    for _ in range(repeats):
+        for k, (fn, n_threads) in enumerate([(fn_wc, threads), (fn_torch, 2), (fn_torch, 1)]):
+            torch.set_num_threads(n_threads)
+            t0 = time.perf_counter()
+            fn()
+            best[k] = min(best[k], (time.perf_counter() - t0) * 1e3)
+    torch.set_num_threads(threads)
+    return best[0], best[1], best[2]
 
 
 def copy_bandwidth_gbs() -> float:
@@ -106,24 +125,23 @@ def main() -> None:
     image_bytes, map_bytes = img.nbytes, depth.nbytes
     rows = []
 
-    def row(name, ms_wc, ms_torch, nbytes, torch_name):
-        rows.append((name, ms_wc, ms_torch, nbytes, torch_name))
+    def row(name, fn_wc, fn_torch, nbytes, torch_name):
+        rows.append((name, *interleaved_ms(fn_wc, fn_torch), nbytes, torch_name))
 
-    row("ssim", median_ms(lambda: wc.ssim(img, img2)), median_ms(lambda: torch_ssim(t_img, t_img2)),
+    row("ssim", lambda: wc.ssim(img, img2), lambda: torch_ssim(t_img, t_img2),
         3 * image_bytes, "conv2d (reflect pad, groups=3)")
-    row("inverse_warp", median_ms(lambda: wc.inverse_warp(img, depth, T, K)),
-        median_ms(lambda: torch_inverse_warp(t_img, t_depth, t_T, t_K)),
-        2 * image_bytes + map_bytes + map_bytes // 4, "project + grid_sample")
     grid = torch.from_numpy(rng.uniform(-1, 1, (B, H, W, 2)).astype(np.float32))
-    row("  (grid_sample alone)", float("nan"),
-        median_ms(lambda: F.grid_sample(t_img, grid, mode="bilinear", padding_mode="zeros", align_corners=True)),
-        2 * image_bytes + grid.numel() * 4, "grid_sample only")
-    row("forward_warp (splat)", median_ms(lambda: wc.forward_warp(img, depth, T, K)),
-        median_ms(lambda: torch_splat(t_img, t_depth, t_T, t_K)), 2 * image_bytes + 2 * map_bytes,
+    row("inverse_warp", lambda: wc.inverse_warp(img, depth, T, K),
+        lambda: torch_inverse_warp(t_img, t_depth, t_T, t_K),
+        2 * image_bytes + map_bytes + map_bytes // 4, "project + grid_sample")
+    row("  vs grid_sample alone", lambda: wc.inverse_warp(img, depth, T, K),
+        lambda: F.grid_sample(t_img, grid, mode="bilinear", padding_mode="zeros", align_corners=True),
+        2 * image_bytes + map_bytes + map_bytes // 4, "grid_sample only (given the grid)")
+    row("forward_warp (splat)", lambda: wc.forward_warp(img, depth, T, K),
+        lambda: torch_splat(t_img, t_depth, t_T, t_K), 2 * image_bytes + 2 * map_bytes,
         "project + 4× scatter_add_")
-    row("photometric_error", median_ms(lambda: wc.photometric_error(img, img2)),
-        median_ms(lambda: (0.85 * ((1 - torch_ssim(t_img, t_img2)) / 2).clamp(0, 1)
-                           + 0.15 * (t_img - t_img2).abs()).mean(1)),
+    row("photometric_error", lambda: wc.photometric_error(img, img2),
+        lambda: (0.85 * ((1 - torch_ssim(t_img, t_img2)) / 2).clamp(0, 1) + 0.15 * (t_img - t_img2).abs()).mean(1),
         2 * image_bytes + map_bytes, "conv2d SSIM + L1")
     disp = rng.uniform(0.1, 2, (B, 1, H, W)).astype(np.float32)
     t_disp = torch.from_numpy(disp)
@@ -135,22 +153,25 @@ def main() -> None:
         m = lambda t: t.abs().mean(dim=(1, 2, 3))  # noqa: E731
         return 0.25 * (m(dx) + m(dy)) + 0.75 * sum(m(t) for t in second)
 
-    row("smoothness", median_ms(lambda: wc.smoothness(disp)), median_ms(lambda: torch_smooth(t_disp)),
-        mb(disp), "slicing differences")
+    row("smoothness", lambda: wc.smoothness(disp), lambda: torch_smooth(t_disp), mb(disp), "slicing differences")
     small = rng.uniform(0.1, 2, (B, 1, H // 4, W // 4)).astype(np.float32)
-    row("resize_bilinear ×4", median_ms(lambda: wc.resize_bilinear(small, H, W)),
-        median_ms(lambda: F.interpolate(torch.from_numpy(small), size=(H, W), mode="bilinear", align_corners=False)),
+    t_small = torch.from_numpy(small)
+    row("resize_bilinear ×4", lambda: wc.resize_bilinear(small, H, W),
+        lambda: F.interpolate(t_small, size=(H, W), mode="bilinear", align_corners=False),
         mb(small) + map_bytes, "F.interpolate")
 
     bw = copy_bandwidth_gbs()
     print(f"batch {B}×{C}×{H}×{W}, float32; rayon threads = os cores ({os.cpu_count()}), "
           f"torch threads = {torch.get_num_threads()}, torch {torch.__version__}")
     print(f"memory-copy bandwidth (numpy copyto, 256 MiB, read+write): {bw:.1f} GB/s")
-    print(f"{'op':24s} {'warpcore ms':>12s} {'torch ms':>10s} {'torch/wc':>9s} {'MB moved':>9s} {'wc GB/s':>8s} {'% of copy':>9s}  torch version of the op")
-    for name, ms_wc, ms_torch, nbytes, torch_name in rows:
-        ratio = ms_torch / ms_wc if not math.isnan(ms_wc) else float("nan")
-        gbs = nbytes / (ms_wc * 1e-3) / 1e9 if not math.isnan(ms_wc) else float("nan")
-        print(f"{name:24s} {ms_wc:12.2f} {ms_torch:10.2f} {ratio:9.2f} {nbytes / 1e6:9.2f} {gbs:8.2f} {100 * gbs / bw:8.1f}%  {torch_name}")
+    print(f"load average (1, 5, 15 min): {os.getloadavg()}")
+    print(f"{'op':24s} {'warpcore ms':>11s} {'torch×2 ms':>10s} {'torch×1 ms':>10s} {'best/wc':>8s} "
+          f"{'MB moved':>8s} {'wc GB/s':>7s} {'% copy':>6s}  torch version of the op")
+    for name, ms_wc, ms_t2, ms_t1, nbytes, torch_name in rows:
+        ratio = min(ms_t2, ms_t1) / ms_wc
+        gbs = nbytes / (ms_wc * 1e-3) / 1e9
+        print(f"{name:24s} {ms_wc:11.2f} {ms_t2:10.2f} {ms_t1:10.2f} {ratio:8.2f} {nbytes / 1e6:8.2f} "
+              f"{gbs:7.2f} {100 * gbs / bw:5.1f}%  {torch_name}")
     # The per-sample objective (no torch twin here: that comparison lives in tests/parity).
     sample = dict(img_tgt=img[0], img_srcs=np.stack([img2[0], img2[1]]),
                   disps=[np.ascontiguousarray(disp[0, 0, :: 2**s, :: 2**s]) for s in range(3)],

@@ -381,3 +381,28 @@ def test_forward_warp_float32_and_bad_input():
         forward_warp(img, depth[..., :4], T, K, tau)
     with pytest.raises(ValueError, match="tau"):
         forward_warp(img, depth, T, K, tau[:, :2])
+
+
+def test_extreme_coordinates_give_finite_values_and_gradients():
+    # A point just in front of the camera (z barely above Z_MIN) and a huge translation send
+    # u' to ~1e23 px: both warps must drop it cleanly (no overflowed indices, no NaN/inf
+    # gradients), not wrap it back into the image.
+    K = exact_K()
+    depth = torch.full((1, 1, 3, 4), 1.0, dtype=F64)
+    depth[0, 0, 0, 0] = 1e30
+    T = identity()
+    T[0, 0, 3], T[0, 2, 3] = 1e20, -1 + 1.5e-3  # z = d − 1 + 1.5e-3: 1.5e-3 > Z_MIN at d = 1
+    depth.requires_grad_(True)
+    img = torch.rand(1, 3, 3, 4, dtype=F64)
+    warped, valid = inverse_warp(img, depth, T, K)
+    splat, weight = forward_warp(img, depth, T, K)
+    # Pixel (0, 0) at depth 1e30 is at infinity: the translation is negligible and it lands on
+    # itself (u' = v' = 0); every other pixel is thrown ~1e23 px away and must vanish.
+    expected = torch.zeros(1, 1, 3, 4, dtype=torch.bool)
+    expected[0, 0, 0, 0] = True
+    assert torch.equal(valid, expected)
+    e = math.exp(-0.5)  # its splat: the identity taps 1, e^−½, e^−½, e^−1 on the top-left 2×2
+    ref_w = torch.tensor([[1.0, e, 0, 0], [e, e * e, 0, 0], [0, 0, 0, 0]], dtype=F64)
+    torch.testing.assert_close(weight[0, 0].detach(), ref_w, atol=1e-8, rtol=0)  # t/d = 1e-10 px off
+    (warped.sum() + splat.sum()).backward()
+    assert torch.isfinite(warped).all() and torch.isfinite(depth.grad).all()

@@ -79,7 +79,7 @@ pub struct CameraCalib {
 /// Image size `(width, height)` of camera `cam` from `calib_cam_to_cam.txt` (`S_rect_0c`).
 pub fn image_size(cam_file: &Path, cam_calib: &CalibFile, cam: u8) -> Result<(usize, usize)> {
     let s = cam_calib.get(cam_file, &format!("S_rect_0{cam}"), 2)?;
-    let ok = |v: f64| v.is_finite() && v >= 1.0 && v <= 100_000.0 && v.fract() == 0.0;
+    let ok = |v: f64| (1.0..=100_000.0).contains(&v) && v.fract() == 0.0;
     if !ok(s[0]) || !ok(s[1]) {
         return Err(Error::format(cam_file, format!("S_rect_0{cam} = {} {} is not an image size", s[0], s[1])));
     }

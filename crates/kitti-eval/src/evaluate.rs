@@ -116,6 +116,36 @@ impl EvalOptions {
     }
 }
 
+/// A frame counter drawn on stderr (`\rkitti-eval: k/n frames`), only when stderr is a terminal
+/// and the run is long enough to need it. Safe to tick from several threads.
+pub struct Progress {
+    done: AtomicUsize,
+    total: usize,
+    draw: bool,
+}
+
+impl Progress {
+    /// A counter for `total` frames; drawn only if `enabled`, stderr is a TTY and `total >= 50`.
+    pub fn new(total: usize, enabled: bool) -> Progress {
+        Progress { done: AtomicUsize::new(0), total, draw: enabled && total >= 50 && std::io::stderr().is_terminal() }
+    }
+
+    /// Counts one finished frame.
+    pub fn tick(&self) {
+        if !self.draw {
+            return;
+        }
+        let k = self.done.fetch_add(1, Ordering::Relaxed) + 1;
+        if k % 25 == 0 || k == self.total {
+            let mut err = std::io::stderr().lock();
+            let _ = write!(err, "\rkitti-eval: {k}/{} frames", self.total);
+            if k == self.total {
+                let _ = writeln!(err);
+            }
+        }
+    }
+}
+
 /// One evaluated frame.
 #[derive(Debug, Clone, PartialEq)]
 pub struct FrameRecord {
@@ -180,7 +210,7 @@ pub fn evaluate(preds: &Predictions, gt: &GtSource, split: Option<&[SplitEntry]>
         (None, Some(g)) => Some(g.to_vec()),
         (None, None) => None,
     };
-    let n_gt = match (gt.len(), &entries) {
+    let n_gt = match (gt.n_frames(), &entries) {
         (Some(n), Some(e)) if n != e.len() => {
             return Err(Error::Mismatch(format!(
                 "{n} ground-truth maps vs {} split lines: the dense ground-truth folder must hold one map per split line",
@@ -240,8 +270,7 @@ pub fn evaluate(preds: &Predictions, gt: &GtSource, split: Option<&[SplitEntry]>
         }
     }
 
-    let done = AtomicUsize::new(0);
-    let draw = options.progress && n_gt >= 50 && std::io::stderr().is_terminal();
+    let progress = Progress::new(n_gt, options.progress);
     let eval_one = |i: usize| -> Result<FrameRecord> {
         let entry = entries.as_ref().map(|e| &e[i]);
         let label = label_of(i, entry);
@@ -249,16 +278,7 @@ pub fn evaluate(preds: &Predictions, gt: &GtSource, split: Option<&[SplitEntry]>
         let (pred, source) = preds.frame(pred_index[i], &label)?;
         let result = evaluate_frame(gt_frame.view(), &pred.data, pred.height, pred.width, &protocol)
             .map_err(|e| Error::Invalid(format!("{source}: {label}: {e}")))?;
-        if draw {
-            let k = done.fetch_add(1, Ordering::Relaxed) + 1;
-            if k % 25 == 0 || k == n_gt {
-                let mut err = std::io::stderr().lock();
-                let _ = write!(err, "\rkitti-eval: {k}/{n_gt} frames");
-                if k == n_gt {
-                    let _ = writeln!(err);
-                }
-            }
-        }
+        progress.tick();
         Ok(FrameRecord { index: i, entry: entry.cloned(), result })
     };
     let results: Vec<Result<FrameRecord>> = if options.threads == 1 {

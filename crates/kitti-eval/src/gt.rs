@@ -232,9 +232,8 @@ fn calibs_for(root: &Path, split: &[SplitEntry]) -> Result<HashMap<(String, u8),
     let mut calibs = HashMap::new();
     for e in split {
         let key = (e.date().to_string(), e.cam());
-        if !calibs.contains_key(&key) {
-            let c = camera_calib(&root.join(e.date()), e.cam())?;
-            calibs.insert(key, c);
+        if let std::collections::hash_map::Entry::Vacant(slot) = calibs.entry(key) {
+            slot.insert(camera_calib(&root.join(e.date()), e.cam())?);
         }
     }
     Ok(calibs)
@@ -288,7 +287,7 @@ impl GtSource {
     }
 
     /// Number of frames, when the source knows it (a raw root follows the split).
-    pub fn len(&self) -> Option<usize> {
+    pub fn n_frames(&self) -> Option<usize> {
         match self {
             GtSource::Exported(e) => Some(e.entries.len()),
             GtSource::Dense { n, .. } => Some(*n),
@@ -358,9 +357,14 @@ pub struct ExportSummary {
 /// module docs). Every file is written atomically; `kitti_gt.json` is written last.
 pub fn export_gt(root: &Path, split: &[SplitEntry], options: &RawGtOptions, out: &Path) -> Result<ExportSummary> {
     let calibs = if options.kind == RawGtKind::Velodyne { calibs_for(root, split)? } else { HashMap::new() };
+    let progress = crate::evaluate::Progress::new(split.len(), true);
     let frames: Vec<Result<GtFrame>> = split
         .par_iter()
-        .map(|e| raw_gt_frame(root, e, options, calibs.get(&(e.date().to_string(), e.cam()))))
+        .map(|e| {
+            let f = raw_gt_frame(root, e, options, calibs.get(&(e.date().to_string(), e.cam())));
+            progress.tick();
+            f
+        })
         .collect();
     let mut offsets = vec![0i64];
     let mut shapes = Vec::with_capacity(split.len() * 2);

@@ -45,7 +45,8 @@ pub fn compute_errors(gt: &[f64], pred: &[f64]) -> Metrics {
     const T2: f64 = 1.25 * 1.25;
     const T3: f64 = 1.25 * 1.25 * 1.25;
     for (&g, &p) in gt.iter().zip(pred) {
-        let thresh = (g / p).max(p / g);
+        let q = g / p;
+        let thresh = q.max(p / g);
         a1 += (thresh < T1) as usize;
         a2 += (thresh < T2) as usize;
         a3 += (thresh < T3) as usize;
@@ -53,7 +54,8 @@ pub fn compute_errors(gt: &[f64], pred: &[f64]) -> Metrics {
         abs_rel += e.abs() / g;
         sq_rel += e * e / g;
         sq += e * e;
-        let el = g.ln() - p.ln();
+        // ln g − ln p as one logarithm (equal to within an ulp or two of the difference).
+        let el = q.ln();
         sq_log += el * el;
     }
     Metrics {

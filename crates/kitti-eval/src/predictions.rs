@@ -115,7 +115,7 @@ fn map_stack(path: &Path) -> Result<Option<(Vec<usize>, StackData)>> {
     }
     // SAFETY: the mapping is read-only; like every reader of the file we assume nobody truncates
     // or rewrites it while the evaluation runs (the CLI and `evaluate` hold it for one call).
-    let map = unsafe { memmap2::Mmap::map(&file) }.map_err(|e| Error::io(path, e))?;
+    let map = unsafe { memmap2::MmapOptions::new().populate().map(&file) }.map_err(|e| Error::io(path, e))?;
     Ok(Some((header.shape, StackData::Mapped { map, offset: header.data_offset, len })))
 }
 
@@ -290,8 +290,13 @@ pub struct PredRef<'a> {
 }
 
 fn check_values(frame: &PredRef<'_>, source: &str, label: &str) -> Result<()> {
-    // Branch-free scan (vectorises); NaN fails `>= 0`, inf fails `<= MAX`.
-    let all_ok = frame.data.iter().fold(true, |ok, &v| ok & (v >= 0.0) & (v <= f32::MAX));
+    // Branch-free integer scan (vectorises): a finite non-negative f32 has bits below those of
+    // +inf; −0.0 (sign bit only) counts as 0; NaN, inf and negatives are all above.
+    let max_bits = frame.data.iter().fold(0u32, |m, &v| {
+        let b = v.to_bits();
+        m.max(if b == 0x8000_0000 { 0 } else { b })
+    });
+    let all_ok = max_bits < 0x7f80_0000;
     if all_ok {
         return Ok(());
     }

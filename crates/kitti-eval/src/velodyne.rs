@@ -63,7 +63,8 @@ pub fn gt_frame_from_scan(points: &[[f32; 4]], calib: &CameraCalib, gt_depth: Gt
     // (key, file order, pixel, depth) of every kept point.
     let mut kept: Vec<(u64, u32, u32, f64)> = Vec::with_capacity(points.len() / 4);
     for (order, p) in points.iter().enumerate() {
-        if !(p[0] >= 0.0) {
+        // `x >= 0` keeps the point; NaN (incomparable) is dropped with the negatives.
+        if matches!(p[0].partial_cmp(&0.0), None | Some(std::cmp::Ordering::Less)) {
             continue;
         }
         let (x, y, z) = (p[0] as f64, p[1] as f64, p[2] as f64);

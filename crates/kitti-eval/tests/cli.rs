@@ -1,5 +1,7 @@
 //! The command line end to end on small synthetic fixtures: text block, JSON, CSV, and every
 //! bad-input case of the issue (clear message naming the file, exit code 1, no panic).
+// Spec §4.1/§12.4 values are copied verbatim (9 significant digits round-trip f32 exactly).
+#![allow(clippy::excessive_precision)]
 
 use std::path::{Path, PathBuf};
 use std::process::{Command, Output};
@@ -328,4 +330,17 @@ fn usage_errors_exit_2() {
     let o = run(&["--help"], &[]);
     assert_eq!(o.status.code(), Some(0));
     assert!(String::from_utf8_lossy(&o.stdout).contains("offsets.npy"));
+}
+
+#[test]
+fn sfmlearner_preset_prints_its_table() {
+    // SfMLearner's eval_depth.py format: "{:>10}, " headers and "{:10.4f}, " values, d1_all = 0
+    // for Eigen. Depth input (the preset's default), p = 2·g → median scaling gives exact zeros.
+    let f = Fixture::new(2.0);
+    let o = run(&["eval", "--protocol", "sfmlearner", "--crop", "none"], &[("--pred", &f.p("pred")), ("--gt", &f.p("gt"))]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    let text = String::from_utf8(o.stdout).unwrap();
+    let expected = "   abs_rel,     sq_rel,        rms,    log_rms,     d1_all,         a1,         a2,         a3\n    \
+                    0.0000,     0.0000,     0.0000,     0.0000,     0.0000,     1.0000,     1.0000,     1.0000\n";
+    assert_eq!(text, expected);
 }

@@ -1,4 +1,6 @@
 //! Spec §12.4 (velodyne → depth map, synthetic calibrations A and B) and §12.5 (devkit metrics).
+// Spec §4.1/§12.4 values are copied verbatim (9 significant digits round-trip f32 exactly).
+#![allow(clippy::excessive_precision)]
 
 use std::path::Path;
 

@@ -1,5 +1,7 @@
 //! Checks on the real KITTI sample (`shared/data/kitti_sample`, or `SFMDEPTH_KITTI_SAMPLE`);
 //! each test prints a message and passes vacuously when the sample is absent.
+// Spec §4.1/§12.4 values are copied verbatim (9 significant digits round-trip f32 exactly).
+#![allow(clippy::excessive_precision)]
 
 use std::path::PathBuf;
 

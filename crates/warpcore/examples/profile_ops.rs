@@ -1,7 +1,7 @@
 //! Times each op serially on one 8×3×128×416 batch (for `perf record`); not a benchmark of
 //! record (that is `bench/bench_warpcore.py`).
 use std::time::Instant;
-use warpcore::{forward_warp, inverse_warp, pose_vec_to_mat, ssim, Exec, View};
+use warpcore::{forward_warp, inverse_warp, pose_vec_to_mat, project, ssim, Exec, View};
 
 fn main() {
     let (b, c, h, w) = (8usize, 3usize, 128usize, 416usize);
@@ -26,6 +26,8 @@ fn main() {
         let t0 = Instant::now();
         match which.as_str() {
             "ssim" => drop(ssim(View { data: &img, shape: &si }, View { data: &img2, shape: &si }, Exec::Serial).unwrap()),
+            "project" => drop(project(View { data: &depth, shape: &sd }, View { data: &t, shape: &st }, View { data: &k, shape: &sk }, None, Exec::Serial).unwrap()),
+            "none" => {}
             "inverse" => drop(
                 inverse_warp(View { data: &img, shape: &si }, View { data: &depth, shape: &sd }, View { data: &t, shape: &st }, View { data: &k, shape: &sk }, None, Exec::Serial)
                     .unwrap(),

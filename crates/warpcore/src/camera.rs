@@ -90,6 +90,37 @@ impl RigidRow {
     }
 }
 
+impl Projector {
+    /// `(u', v', z)` of every pixel of row `y` (depths `d`, optional `tau` planes of the sample)
+    /// into `uvz` (`3 × w`: u', then v', then z). Without `tau` the loop is branch-free, so it
+    /// vectorises; the values are those of [`Projector::project`] bit for bit.
+    pub fn project_row(&self, y: usize, w: usize, d: &[f32], tau: Option<&[f32]>, hw: usize, uvz: &mut [f64]) {
+        let (ur, rest) = uvz.split_at_mut(w);
+        let (vr, zr) = rest.split_at_mut(w);
+        let d = &d[y * w..(y + 1) * w];
+        match tau {
+            None => {
+                let row = self.rigid_row(y as f64);
+                for x in 0..w {
+                    let [u, v, z] = row.project(x as f64, d[x] as f64);
+                    ur[x] = u;
+                    vr[x] = v;
+                    zr[x] = z;
+                }
+            }
+            Some(_) => {
+                for x in 0..w {
+                    let i = y * w + x;
+                    let [u, v, z] = self.project(x as f64, y as f64, d[x] as f64, GeomArgs::tau_at(tau, i, hw));
+                    ur[x] = u;
+                    vr[x] = v;
+                    zr[x] = z;
+                }
+            }
+        }
+    }
+}
+
 /// `⌊x⌋` for finite `|x| < 2⁶²` without a libm call (x86-64 baseline has no `roundsd`).
 #[inline(always)]
 pub(crate) fn floor_in_range(x: f64) -> f64 {

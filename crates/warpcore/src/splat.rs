@@ -96,14 +96,12 @@ pub fn forward_warp_into(
         // one tap touches one cache line.
         let mut acc = vec![0.0f64; stride * hw];
         let mut colour = vec![0.0f64; c];
+        let mut uvz = vec![0.0f64; 3 * w];
         for y in 0..h {
-            let row = p.rigid_row(y as f64);
+            p.project_row(y, w, d, tau, hw, &mut uvz);
             for x in 0..w {
                 let i = y * w + x;
-                let [u, v, z] = match tau {
-                    None => row.project(x as f64, d[i] as f64),
-                    Some(_) => p.project(x as f64, y as f64, d[i] as f64, GeomArgs::tau_at(tau, i, hw)),
-                };
+                let (u, v, z) = (uvz[x], uvz[w + x], uvz[2 * w + x]);
                 // NaN z or NaN/inf coordinates fail these tests: the pixel scatters nothing.
                 let in_front = z > Z_MIN;
                 let reaches = u >= -1.0 && u < w as f64 && v >= -1.0 && v < h as f64;

@@ -100,14 +100,12 @@ pub fn inverse_warp_into(
         let tau = g.tau.as_ref().map(|t| t.sample(b));
         let src = img.sample(b);
         let mut taps = [(0usize, 0.0f64); 4];
+        let mut uvz = vec![0.0f64; 3 * w];
         for y in 0..h {
-            let row = p.rigid_row(y as f64);
+            p.project_row(y, w, d, tau, hw, &mut uvz);
             for x in 0..w {
                 let i = y * w + x;
-                let [u, v, z] = match tau {
-                    None => row.project(x as f64, d[i] as f64),
-                    Some(_) => p.project(x as f64, y as f64, d[i] as f64, GeomArgs::tau_at(tau, i, hw)),
-                };
+                let (u, v, z) = (uvz[x], uvz[w + x], uvz[2 * w + x]);
                 ok[i] = z > Z_MIN && (0.0..=wmax).contains(&u) && (0.0..=hmax).contains(&v);
                 // Some tap inside ⟺ u ∈ [−1, W) and v ∈ [−1, H); NaN fails too.
                 let reaches = u >= -1.0 && u < w as f64 && v >= -1.0 && v < h as f64;

@@ -17,6 +17,7 @@ CUDA ``scatter_add`` uses atomics: sums are not bitwise reproducible there.
 """
 from __future__ import annotations
 
+import math
 from typing import Optional
 
 import torch
@@ -53,8 +54,8 @@ def forward_warp(
         destination pixel; a destination pixel is valid where ``weight > 0``.
     """
     dims = check_tensor("img_tgt", img_tgt, ("B", "C", "H", "W"))
-    if z_temperature is not None and not z_temperature > 0:
-        raise ValueError(f"forward_warp: z_temperature must be positive or None, got {z_temperature}")
+    if z_temperature is not None and not (math.isfinite(z_temperature) and z_temperature > 0):
+        raise ValueError(f"forward_warp: z_temperature must be a finite number > 0 or None, got {z_temperature}")
     b, c, h, w = img_tgt.shape
     u, v, z, valid_z = project_safe(depth_tgt, T_src_tgt, K, tau, dims=dims)
     u, v, z, valid_z = u.reshape(b, -1), v.reshape(b, -1), z.reshape(b, -1), valid_z.reshape(b, -1)

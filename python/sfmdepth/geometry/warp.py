@@ -41,6 +41,9 @@ def inverse_warp(
         raise ValueError(f"inverse_warp: image must be at least 2×2, got {h}×{w}")
     u, v, _, valid_z = project_safe(depth_tgt, T_src_tgt, K, tau, dims=dims)
     grid = torch.cat([2.0 * u / (w - 1) - 1.0, 2.0 * v / (h - 1) - 1.0], 1).permute(0, 2, 3, 1)
+    # Beyond ±(1 + 2/(W−1)) every bilinear neighbour is outside (sample 0, gradient 0); clamping to
+    # ±3 changes nothing there and keeps grid_sample's integer indices far from overflow.
+    grid = grid.clamp(-3.0, 3.0)
     warped = F.grid_sample(
         img_src, grid.to(img_src.dtype), mode="bilinear", padding_mode="zeros", align_corners=True
     )
