@@ -145,3 +145,23 @@ def test_depth_from_disps_is_the_mean_of_upsampled_normalised_depths():
     torch.testing.assert_close(depth_from_disps(const, 8, 8), torch.ones(1, 1, 8, 8))
     with pytest.raises(ValueError, match="disps"):
         depth_from_disps([], 8, 8)
+
+
+def test_objective_gradients_reach_every_head_of_both_networks():
+    # End to end at the cpu-tiny size: the loss must train the depth heads (all three scales),
+    # the pose head (through the warps) and the translation heads (through warps + regularisers).
+    from sfmdepth.losses import objective
+
+    torch.manual_seed(5)
+    depth_net, pose_net = DepthNet("resnet18", 0.125), PoseNet(0.125)
+    img_tgt = torch.rand(2, 3, 32, 64)
+    img_srcs = (img_tgt[:, None] + 0.1 * torch.rand(2, 2, 3, 32, 64)).clamp(0, 1)
+    K = torch.tensor([[30.0, 0, 32], [0, 30.0, 16], [0, 0, 1]]).expand(2, 3, 3)
+    disps = depth_net(img_tgt)
+    poses, taus = pose_net(img_tgt, img_srcs)
+    objective(img_tgt, img_srcs, disps, poses, taus, K, z_temperature=4.0)["total"].backward()
+    heads = {f"disp head {s}": h.conv.weight for s, h in enumerate(depth_net.heads)}
+    heads.update({"pose_pred": pose_net.pose_pred.weight})
+    heads.update({f"mask head {s}": m.weight for s, m in enumerate(pose_net.masks)})
+    for name, weight in heads.items():
+        assert weight.grad is not None and torch.isfinite(weight.grad).all() and weight.grad.abs().sum() > 0, name

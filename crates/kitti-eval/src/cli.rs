@@ -117,6 +117,7 @@ enum PredKindArg {
 #[derive(Copy, Clone, Debug, ValueEnum)]
 enum EvalSplitArg {
     Eigen,
+    #[value(name = "eigen_benchmark", alias = "eigen-benchmark")]
     EigenBenchmark,
 }
 #[derive(Copy, Clone, Debug, ValueEnum)]

@@ -344,3 +344,29 @@ fn sfmlearner_preset_prints_its_table() {
                     0.0000,     0.0000,     0.0000,     0.0000,     0.0000,     1.0000,     1.0000,     1.0000\n";
     assert_eq!(text, expected);
 }
+
+#[test]
+fn eigen_benchmark_split_uses_positive_mask_without_crop() {
+    // monodepth2's eigen_benchmark: mask g > 0, no crop, no 80 m cap on the ground truth; a GT
+    // pixel at 90 m then still counts (the prediction is clamped to 80): |90 − 80|/90 enters abs_rel.
+    let f = Fixture::new(1.0);
+    let mut g = gt_map(0);
+    g[0] = 90.0;
+    npy::write(&f.p("gt").join("000000.npy"), &[H, W], &g).unwrap();
+    let mut p = g.clone();
+    p.iter_mut().for_each(|v| if *v == 0.0 { *v = 7.0 });
+    npy::write(&f.p("pred").join("000000.npy"), &[H, W], &p).unwrap();
+    let json = f.p("r.json");
+    let o = run(
+        &["eval", "--eval-split", "eigen_benchmark", "--pred-kind", "depth", "--no-median"],
+        &[("--pred", &f.p("pred")), ("--gt", &f.p("gt")), ("--json", &json)],
+    );
+    assert!(o.status.success(), "{}", stderr(&o));
+    let doc = std::fs::read_to_string(&json).unwrap();
+    assert!(doc.contains("\"eval_split\": \"eigen_benchmark\"") && doc.contains("\"crop\": \"none\""), "{doc}");
+    let n0 = gt_map(0).iter().filter(|&&d| d > 0.0).count() + usize::from(gt_map(0)[0] == 0.0);
+    let abs_rel_0 = (10.0 / 90.0) / n0 as f64;
+    let expected = abs_rel_0 / N as f64;
+    let got: f64 = doc.split("\"abs_rel\": ").nth(1).unwrap().split(',').next().unwrap().parse().unwrap();
+    assert!((got - expected).abs() < 1e-12, "{got} vs {expected}");
+}
