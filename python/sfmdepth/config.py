@@ -9,7 +9,7 @@ Presets:
 * ``paper`` — DESIGN.md "Training" / Luo (2019) §4: ResNet-50 encoder, 128×416, batch 8, NAdam
   lr 1e-4, betas (0.9, 0.999), eps 1e-8, EMA 0.9997, three scales, a checkpoint every 5100 steps.
 * ``cpu-small`` — the same objective on a CPU budget: ResNet-18, decoder width 0.25, 64×224,
-  batch 4.
+  batch 4, lr 5e-4 (short runs).
 * ``cpu-tiny`` — for tests and smoke runs: ResNet-18, width 0.125, 32×64, batch 2.
 """
 from __future__ import annotations
@@ -157,7 +157,9 @@ PRESETS: dict[str, dict[str, Any]] = {
     "paper": {},
     "cpu-small": dict(
         # 64x224, not 64x208: the width must divide by 32 (aspect 3.5 vs KITTI's 3.3).
-        encoder="resnet18", width_mult=0.25, height=64, width=224, batch_size=4, checkpoint_every=500,
+        # lr 5e-4, not the paper's 1e-4: a CPU run has hundreds of steps, not 10^5. Measured on the
+        # synthetic set (AbsRel after 100/200/300 steps): 1e-4 -> 0.78/0.96/0.83, 5e-4 -> 0.95/0.68/0.52.
+        encoder="resnet18", width_mult=0.25, height=64, width=224, batch_size=4, lr=5e-4, checkpoint_every=500,
         log_every=10, image_every=100, num_workers=0, device="cpu",
     ),
     "cpu-tiny": dict(

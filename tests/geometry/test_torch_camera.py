@@ -17,9 +17,6 @@ from sfmdepth.geometry import (
     resize_bilinear,
 )
 
-# KITTI-like intrinsics at 416×128 (seed-code-notes §1.1), shrunk to small test images below.
-K_KITTI = torch.tensor([[241.67, 0.0, 204.17], [0.0, 246.28, 59.0], [0.0, 0.0, 1.0]])
-
 
 def small_K(h: int, w: int, dtype=torch.float64) -> torch.Tensor:
     return torch.tensor([[0.9 * w, 0.0, 0.47 * w], [0.0, 0.95 * w, 0.52 * h], [0.0, 0.0, 1.0]], dtype=dtype)

@@ -2,9 +2,11 @@
 
 Two precisions of the torch side, on the same float32 inputs:
 
-* float64 torch: warpcore computes its geometry per pixel in f64 and rounds once, so the two
-  must agree to the f32 rounding of the outputs: 1e-5 absolute everywhere (observed: 0 for the
-  geometry, < 5e-6 for SSIM, which warpcore computes in f32).
+* float64 torch: warpcore computes geometry and SSIM moments in f64 and rounds once to f32, so
+  after rounding the torch result to f32 the two agree to 1e-5 absolute everywhere, except the
+  pixel coordinates u', v' (up to ~416), compared to one f32 ulp of max(H, W) (3.05e-5 px at 416)
+  because a value that close to a rounding boundary may round either way (observed: bit-identical
+  geometry, warps and SSIM; ≤ 2e-7 for the objective).
 * float32 torch (what training runs): 1e-5 absolute for every op whose outputs are O(1) values
   computed from O(1) values. The exceptions are the ops driven by pixel coordinates. A float32
   ``u'`` in [256, 512) is only resolved to 3.05e-5 px (one ulp); the chain K⁻¹ → R, t → K → a/z

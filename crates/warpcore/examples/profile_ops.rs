@@ -1,5 +1,7 @@
-//! Times each op serially on one 8×3×128×416 batch (for `perf record`); not a benchmark of
-//! record (that is `bench/bench_warpcore.py`).
+//! Runs one op serially, 5 times, on an 8×3×128×416 batch, for profiling:
+//! `cargo build --release -p warpcore --example profile_ops` then
+//! `perf stat -e task-clock target/release/examples/profile_ops ssim|project|inverse|splat|none`
+//! (`none` = input setup only). The benchmark of record is `bench/bench_warpcore.py`.
 use std::time::Instant;
 use warpcore::{forward_warp, inverse_warp, pose_vec_to_mat, project, ssim, Exec, View};
 
@@ -20,8 +22,6 @@ fn main() {
     let t = pose_vec_to_mat(View { data: &vecs, shape: &[b, 6] }).unwrap().data;
     let which = std::env::args().nth(1).unwrap_or_default();
     let (si, sd, st, sk) = ([b, c, h, w], [b, h, w], [b, 4, 4], [3, 3]);
-    let v = |d: &'static [f32], s: &'static [usize]| View { data: d, shape: s };
-    let _ = v;
     for _ in 0..5 {
         let t0 = Instant::now();
         match which.as_str() {

@@ -122,6 +122,7 @@ impl ObjectiveTerms {
 }
 
 fn expect(what: &str, v: &View<'_>, shape: &[usize]) -> Result<()> {
+    crate::shape::check_len(what, *v)?;
     if v.shape != shape {
         return Err(Error::ShapeMismatch {
             what: what.to_string(),
@@ -142,6 +143,7 @@ pub fn objective(inp: &ObjectiveInput<'_>, exec: Exec) -> Result<ObjectiveTerms>
             got: fmt_shape(inp.img_tgt.shape),
         });
     }
+    crate::shape::check_len("img_tgt", inp.img_tgt)?;
     let (h, w) = (inp.img_tgt.shape[1], inp.img_tgt.shape[2]);
     if h % 4 != 0 || w % 4 != 0 || h < 12 || w < 12 {
         return Err(Error::TooSmall {

@@ -111,6 +111,8 @@ impl<'a> Arg<'a> {
 /// Checks rank and fixed core sizes of every argument and returns the call's batch shape.
 pub(crate) fn batch_shape(args: &[&Arg<'_>]) -> Result<Vec<usize>> {
     for a in args {
+        // `View`'s fields are public, so a view may bypass `View::new`: re-check its length.
+        check_len(a.name, a.view)?;
         let nd = a.core.len();
         let expected_core: Vec<String> = a
             .core
@@ -161,6 +163,15 @@ pub(crate) fn batch_shape(args: &[&Arg<'_>]) -> Result<Vec<usize>> {
         }
     }
     Ok(longest.to_vec())
+}
+
+/// Fails when a view's buffer does not hold exactly `product(shape)` elements.
+pub(crate) fn check_len(name: &str, v: View<'_>) -> Result<()> {
+    let len: usize = v.shape.iter().product();
+    if len != v.data.len() {
+        return Err(Error::BufferLength { what: name.to_string(), len: v.data.len(), shape: fmt_shape(v.shape) });
+    }
+    Ok(())
 }
 
 /// Fails unless `arg`'s core dims `[from..]` equal `dims` (taken from `other`).

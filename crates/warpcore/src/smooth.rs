@@ -42,31 +42,44 @@ pub fn smoothness(f: View<'_>, beta: f32, exec: Exec) -> Result<Array<f64>> {
     Ok(out)
 }
 
-/// Smoothness of one `(C, H, W)` sample; every mean is an `f64` sum in raster order.
+/// Smoothness of one `(C, H, W)` sample. First differences are formed in `f32` (like the torch
+/// twin), second differences and every mean in `f64`, sums in raster order per term.
 pub(crate) fn smoothness_sample(f: &[f32], c: usize, h: usize, w: usize, beta: f64) -> f64 {
-    // First differences are formed in f32 (like the torch twin), accumulated in f64.
-    let dx = |ch: usize, y: usize, x: usize| (f[(ch * h + y) * w + x + 1] - f[(ch * h + y) * w + x]) as f64;
-    let dy = |ch: usize, y: usize, x: usize| (f[(ch * h + y + 1) * w + x] - f[(ch * h + y) * w + x]) as f64;
     let (mut sdx, mut sdy, mut sxx, mut sxy, mut syx, mut syy) = (0.0, 0.0, 0.0, 0.0, 0.0, 0.0);
+    // Row buffers of the first differences of the current (`dx0`, `dy0`) and next row (`dx1`).
+    let mut dx0 = vec![0.0f64; w - 1];
+    let mut dx1 = vec![0.0f64; w - 1];
+    let mut dy0 = vec![0.0f64; w];
+    let mut dy1 = vec![0.0f64; w];
+    let diff_x = |row: &[f32], out: &mut [f64]| {
+        for (o, p) in out.iter_mut().zip(row.windows(2)) {
+            *o = (p[1] - p[0]) as f64;
+        }
+    };
+    let diff_y = |a: &[f32], b: &[f32], out: &mut [f64]| {
+        for ((o, &x0), &x1) in out.iter_mut().zip(a).zip(b) {
+            *o = (x1 - x0) as f64;
+        }
+    };
     for ch in 0..c {
+        let plane = &f[ch * h * w..(ch + 1) * h * w];
+        let row = |y: usize| &plane[y * w..(y + 1) * w];
+        diff_x(row(0), &mut dx0);
+        diff_y(row(0), row(1), &mut dy0);
         for y in 0..h {
-            for x in 0..w {
-                if x + 1 < w {
-                    sdx += dx(ch, y, x).abs();
-                }
-                if y + 1 < h {
-                    sdy += dy(ch, y, x).abs();
-                }
-                if x + 2 < w {
-                    sxx += (dx(ch, y, x + 1) - dx(ch, y, x)).abs();
-                }
-                if y + 1 < h && x + 1 < w {
-                    sxy += (dx(ch, y + 1, x) - dx(ch, y, x)).abs();
-                    syx += (dy(ch, y, x + 1) - dy(ch, y, x)).abs();
-                }
+            sdx += dx0.iter().map(|d| d.abs()).sum::<f64>();
+            sxx += dx0.windows(2).map(|p| (p[1] - p[0]).abs()).sum::<f64>();
+            if y + 1 < h {
+                sdy += dy0.iter().map(|d| d.abs()).sum::<f64>();
+                diff_x(row(y + 1), &mut dx1);
+                sxy += dx0.iter().zip(&dx1).map(|(a, b)| (b - a).abs()).sum::<f64>();
+                syx += dy0.windows(2).map(|p| (p[1] - p[0]).abs()).sum::<f64>();
                 if y + 2 < h {
-                    syy += (dy(ch, y + 1, x) - dy(ch, y, x)).abs();
+                    diff_y(row(y + 1), row(y + 2), &mut dy1);
+                    syy += dy0.iter().zip(&dy1).map(|(a, b)| (b - a).abs()).sum::<f64>();
                 }
+                std::mem::swap(&mut dx0, &mut dx1);
+                std::mem::swap(&mut dy0, &mut dy1);
             }
         }
     }

@@ -282,6 +282,11 @@ fn bad_input_is_an_error_naming_the_shapes() {
     let t3 = [EYE4; 3].concat();
     let err = project(view(&d2, &[2, 4, 4]), view(&t3, &[3, 4, 4]), view(&k, &[3, 3]), None, Exec::Serial).unwrap_err();
     assert!(err.to_string().contains("(3, 4, 4)") && err.to_string().contains("(2, 4, 4)"), "{err}");
-    // A buffer that does not match its shape.
+    // A buffer that does not match its shape: refused by `View::new`, and by every function
+    // when the view was built field by field (no panic on a short buffer).
     assert!(matches!(warpcore::View::new("x", &d, &[3, 3]), Err(Error::BufferLength { .. })));
+    let short = warpcore::View { data: &d[..10], shape: &[4, 4] };
+    let err = project(short, view(&EYE4, &[4, 4]), view(&k, &[3, 3]), None, Exec::Serial).unwrap_err();
+    assert!(matches!(err, Error::BufferLength { len: 10, .. }), "{err}");
+    assert!(matches!(warpcore::ssim(short, short, Exec::Serial), Err(Error::BufferLength { .. })));
 }
