@@ -147,11 +147,11 @@ def build_dataset(cfg: TrainConfig) -> Dataset:
         return cityscapes()
     if cfg.dataset == "cityscapes+kitti":
         return ConcatDataset([cityscapes(), kitti()])
-    from .data.video import VideoFolderDataset
+    from .data.folder import VideoFolderDataset
 
     if not cfg.data or not cfg.intrinsics:
         raise ValueError("--dataset video needs --data (video file or frame folder) and --intrinsics (JSON)")
-    return VideoFolderDataset(cfg.data, cfg.intrinsics, cfg.height, cfg.width, augment=cfg.augment)
+    return VideoFolderDataset(cfg.data, cfg.intrinsics, cfg.height, cfg.width, augment=cfg.augment, seed=cfg.seed)
 
 
 def build_nets(cfg: TrainConfig) -> tuple[torch.nn.Module, torch.nn.Module]:
