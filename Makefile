@@ -8,7 +8,7 @@ RUST_SRC := $(shell find crates -name '*.rs' -o -name Cargo.toml 2>/dev/null) Ca
 STAMP := $(VENV)/.sfmdepth-installed
 PYTEST_ARGS ?=
 
-.PHONY: help dev test test-rust test-python test-slow bench demo lint clean
+.PHONY: help dev test test-rust test-python test-fast bench demo lint clean
 
 help: ## list the targets
 	@grep -E '^[a-z-]+:.*## ' $(MAKEFILE_LIST) | sed -E 's/:.*## /\t/' | column -t -s $$'\t'
@@ -30,13 +30,13 @@ dev: $(STAMP) ## create .venv, install dependencies, build the extension (editab
 test-rust: ## cargo test of the pure crates
 	cargo test --quiet
 
-test-python: $(STAMP) ## pytest, without the tests marked slow
-	$(PY) -m pytest -m "not slow" $(PYTEST_ARGS)
+test-python: $(STAMP) ## pytest, every test (about 2 minutes on 2 cores)
+	$(PY) -m pytest $(PYTEST_ARGS)
 
 test: test-rust test-python ## everything CI runs: cargo test, then pytest
 
-test-slow: $(STAMP) ## the heavier tests (marked slow), not part of `make test`
-	$(PY) -m pytest -m slow $(PYTEST_ARGS)
+test-fast: $(STAMP) ## quick loop while developing: pytest without the tests marked slow
+	$(PY) -m pytest -m "not slow" $(PYTEST_ARGS)
 
 bench: $(STAMP) ## side-by-side benchmarks, printed as ms and ratios
 	cargo build --release --quiet -p kitti-eval

@@ -18,10 +18,11 @@ import argparse
 import dataclasses
 import json
 import os
-import tempfile
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
+
+from .files import write_text_atomic
 
 # The depth net's encoder downsamples by 32 (DESIGN.md "Networks"), so sizes must divide by it.
 SIZE_MULTIPLE = 32
@@ -177,19 +178,6 @@ def config_from_preset(name: str, **overrides: Any) -> TrainConfig:
     cfg = dataclasses.replace(cfg, **overrides)
     cfg.validate()
     return cfg
-
-
-def write_text_atomic(path: Path, text: str) -> None:
-    """Write ``text`` to ``path`` through a temp file in the same folder and ``os.replace``."""
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
-    try:
-        with os.fdopen(fd, "w") as f:
-            f.write(text)
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:

@@ -29,15 +29,14 @@ DEFAULT_FRAMES = 50
 
 
 def _kitti_eval(pred_dir: Path, data_root: Path, split: Path, out_json: Path) -> dict:
-    """Run the kitti-eval CLI (the single source of the protocol) and read its JSON report."""
+    """Evaluate with kitti-eval (the single source of the protocol); keep its JSON report."""
     import warpcore.kitti
 
-    argv = ["eval", "--split", str(split), "--gt", str(data_root), "--pred", str(pred_dir),
-            "--pred-kind", "depth", "--json", str(out_json)]
-    rc = warpcore.kitti.main(argv)
-    if rc != 0:
-        raise RuntimeError(f"kitti-eval {' '.join(argv)} failed with exit code {rc}")
-    return json.loads(out_json.read_text())
+    from .files import write_text_atomic
+
+    report = warpcore.kitti.evaluate(pred_dir, data_root, split=split, pred_kind="depth")
+    write_text_atomic(out_json, json.dumps(report, indent=1))
+    return report
 
 
 def _write_constant(pred_like: Path, out_dir: Path) -> None:
@@ -74,7 +73,7 @@ def format_table(rows: list[tuple[str, dict]]) -> str:
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-    """Run the demo; returns 0 when the trained model beats the untrained one on AbsRel."""
+    """Run the demo; returns 0 when the trained model beats the untrained net and a constant depth on AbsRel."""
     from . import config, predict, train
     from .data import synth
 
@@ -135,12 +134,13 @@ def main(argv: Sequence[str] | None = None) -> int:
     print()
     print(format_table(rows))
     metrics = dict(rows)
-    gain = metrics["untrained"]["abs_rel"] - metrics["trained (EMA)"]["abs_rel"]
-    print(f"\nAbsRel trained {metrics['trained (EMA)']['abs_rel']:.4f} vs untrained "
-          f"{metrics['untrained']['abs_rel']:.4f} (gain {gain:+.4f}) after {args.steps} steps; "
-          f"total {time.perf_counter() - t0:.0f} s")
-    return 0 if gain > 0 else 1
-
+    trained, untrained, constant = (metrics[k]["abs_rel"] for k in ("trained (EMA)", "untrained", "constant depth"))
+    print(f"\nAbsRel: trained {trained:.4f}, untrained {untrained:.4f}, constant depth {constant:.4f} "
+          f"after {args.steps} steps; total {time.perf_counter() - t0:.0f} s")
+    if trained >= min(untrained, constant):
+        print("demo: the trained model does not beat the baselines", file=sys.stderr)
+        return 1
+    return 0
 
 if __name__ == "__main__":
     sys.exit(main())

@@ -15,6 +15,7 @@ import numpy as np
 import torch
 
 from .config import TrainConfig
+from .data.images import save_npy_atomic
 
 IMAGE_SUFFIXES = (".png", ".jpg", ".jpeg", ".bmp", ".ppm", ".tif", ".tiff", ".webp")
 VIDEO_SUFFIXES = (".mp4", ".avi", ".mov", ".mkv", ".webm", ".m4v", ".gif")
@@ -104,12 +105,6 @@ def _chunks(items: Sequence, size: int) -> Iterator[Sequence]:
         yield items[i:i + size]
 
 
-def _save_npy_atomic(path: Path, array: np.ndarray) -> None:
-    from .data.images import save_npy_atomic
-
-    save_npy_atomic(path, array)
-
-
 def predict_split(checkpoint: str | os.PathLike, data_root: str | os.PathLike, split_file: str | os.PathLike,
                   out_dir: str | os.PathLike, batch_size: int = 8, device: str = "auto",
                   use_ema: bool = True) -> list[Path]:
@@ -151,7 +146,7 @@ def predict_split(checkpoint: str | os.PathLike, data_root: str | os.PathLike, s
         depth = depth_from_images(net, imgs).cpu().numpy()
         for i, d in zip(idx, depth):
             target = out / f"{i:06d}.npy"
-            _save_npy_atomic(target, np.ascontiguousarray(d[0], dtype=np.float32))
+            save_npy_atomic(target, np.ascontiguousarray(d[0], dtype=np.float32))
             written.append(target)
     return written
 
@@ -212,7 +207,7 @@ def infer(checkpoint: str | os.PathLike, source: str | os.PathLike, out_dir: str
         for (name, size, _), d in zip(pending, depth):
             d_full = torch.nn.functional.interpolate(d[None], size=size, mode="bilinear", align_corners=False)
             d_np = np.ascontiguousarray(d_full[0, 0].cpu().numpy(), dtype=np.float32)
-            _save_npy_atomic(out / f"{name}_depth.npy", d_np)
+            save_npy_atomic(out / f"{name}_depth.npy", d_np)
             png = out / f"{name}_disp.png"
             save_png_atomic(png, np.ascontiguousarray(rgb_from_disp(1.0 / d_np).transpose(2, 0, 1)))
             written.append(png)

@@ -149,7 +149,7 @@ def scene_params():
 
 def grid(values: dict[str, list], fast) -> list:
     """Cartesian product of ``values`` as pytest params; combinations for which ``fast(**combo)``
-    is false are marked slow (run by ``make test-slow``), to keep ``make test`` within budget."""
+    is false are marked slow (run by ``make test``, left out by ``make test-fast``)."""
     names = list(values)
     out = []
     for combo in itertools.product(*values.values()):

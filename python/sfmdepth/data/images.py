@@ -14,6 +14,7 @@ from typing import Callable, Optional, Sequence, Tuple, Union
 import numpy as np
 from PIL import Image
 
+from ..files import write_atomic
 from .errors import DataError
 
 __all__ = [
@@ -121,29 +122,6 @@ def load_rgb(path: PathLike, height: Optional[int] = None, width: Optional[int] 
     """
     img, _ = read_rgb_uint8(path, height, width)
     return img.astype(np.float32) / np.float32(255.0)
-
-
-def write_atomic(path: PathLike, write: Callable[[object], None]) -> Path:
-    """Write a file through a temporary sibling and `os.replace`, so readers never see half a file.
-
-    Args:
-        path: destination; parent folders are created.
-        write: called with a binary file object open on the temporary file.
-
-    Returns:
-        The destination path.
-    """
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
-    try:
-        with open(tmp, "wb") as f:
-            write(f)
-        os.replace(tmp, path)
-    finally:
-        if tmp.exists():
-            tmp.unlink()
-    return path
 
 
 def save_npy_atomic(path: PathLike, array: np.ndarray) -> Path:
