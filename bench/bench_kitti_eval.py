@@ -5,6 +5,11 @@ the five KITTI image sizes in Eigen proportions, LiDAR-like (64 beams over the l
 5 % of pixels), written in the export-gt format with numpy; monodepth2-like disparities
 (697, 192, 640) float32 (343 MB); and 40 synthetic velodyne scans of 120 000 points with a
 KITTI-like calibration. Prints milliseconds and ratios; asserts nothing.
+
+export-gt: every row does the same work per frame (read both calibration files and the .bin scan
+from disk, project as spec §4.1, build the frame's ground-truth map); the binary also writes its
+GT folder, the numpy rows (monodepth2 `generate_depth_map` style, vectorised) keep dense maps in
+memory. Both numpy duplicate rules are timed (np.minimum.at; argsort by depth + assignment).
 """
 from __future__ import annotations
 
@@ -148,40 +153,62 @@ def make_raw_data() -> tuple[Path, Path]:
     return raw, split
 
 
-def numpy_export(raw: Path, n: int) -> int:
-    """Spec §4.1 in numpy (per-pixel minimum via a lexsort), for n scans."""
-    def calib(path):
-        out = {}
-        for line in path.read_text().splitlines():
-            k, _, v = line.partition(":")
-            try:
-                out[k] = np.array([float(x) for x in v.split()])
-            except ValueError:
-                pass
-        return out
-    cam, v2c = calib(raw / "2011_09_26/calib_cam_to_cam.txt"), calib(raw / "2011_09_26/calib_velo_to_cam.txt")
+def _read_calib(path: Path) -> dict[str, np.ndarray]:
+    """A KITTI calibration text file as monodepth2's `read_calib_file` reads it (numeric keys only)."""
+    out = {}
+    for line in path.read_text().splitlines():
+        k, _, v = line.partition(":")
+        try:
+            out[k] = np.array([float(x) for x in v.split()])
+        except ValueError:
+            pass
+    return out
+
+
+def numpy_gt_map(raw: Path, drive: str, frame: int, dedupe: str) -> np.ndarray:
+    """Ground truth (H, W) float32 of one split line: spec §4.1 as users run it in numpy.
+
+    monodepth2's `generate_depth_map` style, vectorised: read both calibration files (per frame,
+    as it does), `np.fromfile` the scan, keep x >= 0, project in f64, round − 1, keep in-image,
+    depth = x_velo, per-pixel minimum (correct key; its Python loop over `Counter` duplicates
+    replaced by `np.minimum.at`, or by sorting by depth and assigning: `dedupe="minimum.at"|"sort"`).
+    """
+    date = raw / drive.split("/")[0]
+    cam, v2c = _read_calib(date / "calib_cam_to_cam.txt"), _read_calib(date / "calib_velo_to_cam.txt")
     Tv = np.eye(4)
     Tv[:3, :3], Tv[:3, 3] = v2c["R"].reshape(3, 3), v2c["T"]
     Rr = np.eye(4)
     Rr[:3, :3] = cam["R_rect_00"].reshape(3, 3)
     M = cam["P_rect_02"].reshape(3, 4) @ Rr @ Tv
     W, H = (int(x) for x in cam["S_rect_02"])
-    total = 0
-    for f in range(n):
-        pts = np.fromfile(raw / f"2011_09_26/2011_09_26_drive_0001_sync/velodyne_points/data/{f:010d}.bin", "<f4").reshape(-1, 4)
-        pts = pts[pts[:, 0] >= 0].astype(np.float64)
-        pts[:, 3] = 1
-        uvw = pts @ M.T
-        col = np.round(uvw[:, 0] / uvw[:, 2]) - 1
-        row = np.round(uvw[:, 1] / uvw[:, 2]) - 1
-        k = (col >= 0) & (row >= 0) & (col < W) & (row < H)
-        key = (row[k] * W + col[k]).astype(np.int64)
-        d = pts[k, 0]
+    velo = np.fromfile(raw / drive / "velodyne_points" / "data" / f"{frame:010d}.bin", np.float32).reshape(-1, 4)
+    velo = velo[velo[:, 0] >= 0]
+    velo[:, 3] = 1
+    uvw = velo @ M.T  # float64
+    col = np.round(uvw[:, 0] / uvw[:, 2]) - 1
+    row = np.round(uvw[:, 1] / uvw[:, 2]) - 1
+    k = (col >= 0) & (row >= 0) & (col < W) & (row < H)
+    key = row[k].astype(np.int64) * W + col[k].astype(np.int64)
+    d = velo[k, 0].astype(np.float64)
+    if dedupe == "minimum.at":
+        depth = np.full(H * W, np.inf)
+        np.minimum.at(depth, key, d)
+        depth[np.isinf(depth)] = 0
+    else:
         depth = np.zeros(H * W)
-        order = np.lexsort((-d, key))  # per key, the smallest depth written last
+        order = np.argsort(-d)  # each pixel's smallest depth is written last
         depth[key[order]] = d[order]
-        total += int((depth > 0).sum())
-    return total
+    depth[depth < 0] = 0
+    return depth.reshape(H, W).astype(np.float32)
+
+
+def split_lines(split: Path) -> list[tuple[str, int]]:
+    return [(ln.split()[0], int(ln.split()[1])) for ln in split.read_text().splitlines() if ln.strip()]
+
+
+def numpy_export(raw: Path, split: Path, dedupe: str) -> list[np.ndarray]:
+    """Ground truth of every split line, in memory (nothing written)."""
+    return [numpy_gt_map(raw, drive, frame, dedupe) for drive, frame in split_lines(split)]
 
 
 def _cpu_s() -> float:
@@ -258,13 +285,28 @@ def main() -> None:
     print(f"  numpy, full-map resize as monodepth2 (70 fr. x 697/70){ms_np_full}   {ratio(ms_np_full, ms_bin)}")
 
     out = CACHE / "gt_export"
-    ms_exp = best_ms(lambda: subprocess.run([str(BIN), "export-gt", "--raw", str(raw), "--split", str(split), "--out", str(out)],
-                                            check=True, stderr=subprocess.DEVNULL))
-    ms_np_exp = best_ms(lambda: numpy_export(raw, N_SCANS), repeat=1)
-    n_ours = int(np.load(out / "offsets.npy")[-1])
-    print(f"\nexport-gt, {N_SCANS} scans of 120k points -> 375x1242; pixels ours {n_ours} numpy {numpy_export(raw, N_SCANS)}")
-    print(f"  kitti-eval export-gt (binary, writes the folder)      {ms_exp}")
-    print(f"  numpy projection (in memory, no writing)              {ms_np_exp}   {ratio(ms_np_exp, ms_exp)}")
+    export = [str(BIN), "export-gt", "--raw", str(raw), "--split", str(split), "--out", str(out)]
+    ms_exp = best_ms(lambda: subprocess.run(export, check=True, stderr=subprocess.DEVNULL))
+    ms_exp1 = best_ms(lambda: subprocess.run([*export, "--threads", "1"], check=True, stderr=subprocess.DEVNULL))
+    lines = split_lines(split)
+    ms_api = best_ms(lambda: [kitti.gt_depth_from_velodyne(raw / d / "velodyne_points" / "data" / f"{f:010d}.bin",
+                                                           raw / d.split("/")[0]) for d, f in lines])
+    ms_np_min = best_ms(lambda: numpy_export(raw, split, "minimum.at"))
+    ms_np_sort = best_ms(lambda: numpy_export(raw, split, "sort"))
+    # Same maps? Ours rebuilt from the exported folder (module docs of kitti-eval's gt.rs) vs numpy.
+    o, pix, dep = np.load(out / "offsets.npy"), np.load(out / "pixels.npy"), np.load(out / "depth.npy")
+    maps_np = numpy_export(raw, split, "minimum.at")
+    same = all(np.array_equal(np.bincount(pix[o[i]:o[i + 1]], dep[o[i]:o[i + 1]], m.size).astype(np.float32), m.ravel())
+               for i, m in enumerate(maps_np))
+    n_np = sum(int((m > 0).sum()) for m in maps_np)
+    print(f"\nexport-gt, {N_SCANS} scans of 120k points -> 375x1242 (files in the page cache); "
+          f"pixels ours {int(o[-1])} numpy {n_np}, maps identical: {same}")
+    print("  each row: read both calibration files + every .bin scan, project (spec §4.1), one GT map per frame")
+    print(f"  kitti-eval export-gt (binary; also writes the GT folder) {ms_exp}")
+    print(f"  kitti-eval export-gt --threads 1                         {ms_exp1}")
+    print(f"  warpcore.kitti.gt_depth_from_velodyne, frame by frame    {ms_api}")
+    print(f"  numpy, np.minimum.at dedupe (dense maps in memory)       {ms_np_min}   {ratio(ms_np_min, ms_exp)}")
+    print(f"  numpy, argsort-by-depth dedupe (dense maps in memory)    {ms_np_sort}   {ratio(ms_np_sort, ms_exp)}")
 
 
 if __name__ == "__main__":

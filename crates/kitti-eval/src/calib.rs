@@ -83,6 +83,13 @@ pub fn image_size(cam_file: &Path, cam_calib: &CalibFile, cam: u8) -> Result<(us
     if !ok(s[0]) || !ok(s[1]) {
         return Err(Error::format(cam_file, format!("S_rect_0{cam} = {} {} is not an image size", s[0], s[1])));
     }
+    // Ground-truth pixels are stored as 32-bit flat indices (`pixels.npy` is <u4).
+    if s[0] * s[1] > u32::MAX as f64 {
+        return Err(Error::format(
+            cam_file,
+            format!("S_rect_0{cam} = {} {} is {} pixels, more than the 2^32 that ground truth can index", s[0], s[1], s[0] * s[1]),
+        ));
+    }
     Ok((s[0] as usize, s[1] as usize))
 }
 
@@ -130,4 +137,21 @@ pub fn camera_calib(calib_dir: &Path, cam: u8) -> Result<CameraCalib> {
         return Err(Error::format(&cam_path, "calibration gives a non-finite projection matrix"));
     }
     Ok(CameraCalib { velo_to_image: m, width, height })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn image_size_rejects_sizes_beyond_32_bit_pixel_indices() {
+        // 100000 × 50000 = 5e9 > 2^32 − 1 = 4 294 967 295: each side is allowed, the product not;
+        // 65536 × 65535 = 2^32 − 65536 still fits.
+        let p = Path::new("calib_cam_to_cam.txt");
+        let big = CalibFile::parse(p, "S_rect_02: 100000 50000\n").unwrap();
+        let err = image_size(p, &big, 2).unwrap_err().to_string();
+        assert!(err.contains("5000000000 pixels") && err.contains("calib_cam_to_cam.txt"), "{err}");
+        let ok = CalibFile::parse(p, "S_rect_02: 65536 65535\n").unwrap();
+        assert_eq!(image_size(p, &ok, 2).unwrap(), (65536, 65535));
+    }
 }

@@ -19,6 +19,7 @@
 //! Only pixels with depth > 0 are stored (LiDAR ground truth is about 5 % dense), so 697 frames
 //! take about 100 MB and load in a fraction of a second.
 
+use std::cell::RefCell;
 use std::collections::HashMap;
 use std::path::{Path, PathBuf};
 
@@ -28,7 +29,7 @@ use crate::calib::{camera_calib, CameraCalib};
 use crate::error::{Error, Result};
 use crate::protocol::{GtFrame, GtView};
 use crate::split::SplitEntry;
-use crate::velodyne::{gt_frame_from_scan, read_scan, GtDepth};
+use crate::velodyne::{GtDepth, GtScratch};
 use crate::{npy, png16};
 
 /// Where ground truth comes from when generated from KITTI raw.
@@ -206,8 +207,13 @@ pub fn raw_gt_frame(root: &Path, entry: &SplitEntry, options: &RawGtOptions, cal
                     &owned
                 }
             };
-            let scan = read_scan(&entry.velodyne_path(root))?;
-            Ok(gt_frame_from_scan(&scan, calib, options.gt_depth, options.legacy_sub2ind))
+            // One set of projection buffers per thread, reused across frames (velodyne docs).
+            thread_local! {
+                static SCRATCH: RefCell<GtScratch> = RefCell::new(GtScratch::new());
+            }
+            SCRATCH.with(|s| {
+                s.borrow_mut().read_gt_frame(&entry.velodyne_path(root), calib, options.gt_depth, options.legacy_sub2ind)
+            })
         }
         RawGtKind::Annotated => {
             let cands = entry.annotated_candidates(root, options.annotated_root.as_deref());
@@ -366,16 +372,16 @@ pub fn export_gt(root: &Path, split: &[SplitEntry], options: &RawGtOptions, out:
             f
         })
         .collect();
+    let mut gts = Vec::with_capacity(split.len());
     let mut offsets = vec![0i64];
     let mut shapes = Vec::with_capacity(split.len() * 2);
-    let mut pixels = Vec::new();
-    let mut depth = Vec::new();
     let mut index = String::from("index\tdrive\tframe\tside\theight\twidth\tstart\tcount\n");
     for (i, (f, e)) in frames.into_iter().zip(split).enumerate() {
         let f = f?;
         if f.pixels.is_empty() {
             return Err(Error::Invalid(format!("{}: frame {i} has no ground-truth pixel", e.label())));
         }
+        let start = *offsets.last().expect("starts with 0");
         index.push_str(&format!(
             "{i}\t{}\t{}\t{}\t{}\t{}\t{}\t{}\n",
             e.drive,
@@ -383,23 +389,24 @@ pub fn export_gt(root: &Path, split: &[SplitEntry], options: &RawGtOptions, out:
             e.side,
             f.height,
             f.width,
-            pixels.len(),
+            start,
             f.pixels.len()
         ));
         shapes.push(f.height as i64);
         shapes.push(f.width as i64);
-        pixels.extend_from_slice(&f.pixels);
-        depth.extend_from_slice(&f.depth);
-        offsets.push(pixels.len() as i64);
+        offsets.push(start + f.pixels.len() as i64);
+        gts.push(f);
     }
+    let n_pixels = *offsets.last().expect("starts with 0") as usize;
     std::fs::create_dir_all(out).map_err(|e| Error::io(out, e))?;
     // A folder being rewritten is not a valid export until its marker is back.
     let _ = std::fs::remove_file(out.join(EXPORT_MARKER));
     let n = split.len();
     npy::write(&out.join("offsets.npy"), &[n + 1], &offsets)?;
     npy::write(&out.join("shapes.npy"), &[n, 2], &shapes)?;
-    npy::write(&out.join("pixels.npy"), &[pixels.len()], &pixels)?;
-    npy::write(&out.join("depth.npy"), &[depth.len()], &depth)?;
+    // Streamed from the per-frame arrays (no concatenated copy).
+    npy::write_parts(&out.join("pixels.npy"), &[n_pixels], gts.iter().map(|f| &f.pixels[..]))?;
+    npy::write_parts(&out.join("depth.npy"), &[n_pixels], gts.iter().map(|f| &f.depth[..]))?;
     npy::write_atomic(&out.join("index.tsv"), index.as_bytes())?;
     let gt_depth = match (options.kind, options.gt_depth) {
         (RawGtKind::Annotated, _) => "null",
@@ -408,10 +415,10 @@ pub fn export_gt(root: &Path, split: &[SplitEntry], options: &RawGtOptions, out:
     };
     let json = format!(
         "{{\"format\": \"kitti-eval-gt\", \"version\": 1, \"n_frames\": {n}, \"n_pixels\": {}, \"source\": \"{}\", \"gt_depth\": {gt_depth}, \"legacy_sub2ind\": {}}}\n",
-        pixels.len(),
+        n_pixels,
         options.kind.name(),
         options.legacy_sub2ind && options.kind == RawGtKind::Velodyne
     );
     npy::write_atomic(&out.join(EXPORT_MARKER), json.as_bytes())?;
-    Ok(ExportSummary { n_frames: n, n_pixels: pixels.len() })
+    Ok(ExportSummary { n_frames: n, n_pixels })
 }

@@ -453,12 +453,19 @@ pub fn to_bytes<T: NpyElement>(shape: &[usize], data: &[T]) -> Vec<u8> {
 
 /// Writes `bytes` to `path` atomically: a temporary file in the same folder, then a rename.
 pub fn write_atomic(path: &Path, bytes: &[u8]) -> Result<()> {
+    write_atomic_with(path, |f| f.write_all(bytes))
+}
+
+/// Writes the file at `path` atomically with `fill` (a temporary file in the same folder, then a
+/// rename; the temporary is removed on error).
+fn write_atomic_with(path: &Path, fill: impl FnOnce(&mut File) -> std::io::Result<()>) -> Result<()> {
     let dir = path.parent().filter(|p| !p.as_os_str().is_empty()).unwrap_or(Path::new("."));
     let name = path.file_name().map(|n| n.to_string_lossy().into_owned()).unwrap_or_default();
     let tmp = dir.join(format!(".{name}.tmp{}", std::process::id()));
     let res = (|| {
         let mut f = File::create(&tmp)?;
-        f.write_all(bytes)?;
+        fill(&mut f)?;
+        drop(f);
         std::fs::rename(&tmp, path)
     })();
     if let Err(e) = res {
@@ -471,7 +478,32 @@ pub fn write_atomic(path: &Path, bytes: &[u8]) -> Result<()> {
 /// Writes an array as a `.npy` file atomically.
 pub fn write<T: NpyElement>(path: &Path, shape: &[usize], data: &[T]) -> Result<()> {
     debug_assert_eq!(shape.iter().product::<usize>(), data.len());
-    write_atomic(path, &to_bytes(shape, data))
+    write_parts(path, shape, [data])
+}
+
+/// Writes the concatenation of `parts` as one `.npy` array of `shape` atomically, streaming
+/// (no concatenated copy in memory; `export-gt` writes its per-frame arrays this way).
+pub fn write_parts<'a, T: NpyElement + 'a>(path: &Path, shape: &[usize], parts: impl IntoIterator<Item = &'a [T]>) -> Result<()> {
+    let n: usize = shape.iter().product();
+    write_atomic_with(path, |f| {
+        f.write_all(&header_bytes(T::DESCR, shape))?;
+        let mut buf = Vec::with_capacity(1 << 16);
+        let mut written = 0usize;
+        for part in parts {
+            written += part.len();
+            for chunk in part.chunks(1 << 13) {
+                buf.clear();
+                for &v in chunk {
+                    v.put(&mut buf);
+                }
+                f.write_all(&buf)?;
+            }
+        }
+        if written != n {
+            return Err(std::io::Error::other(format!("{written} values for an array of shape {shape:?}")));
+        }
+        Ok(())
+    })
 }
 
 #[cfg(test)]

@@ -1,5 +1,16 @@
 //! Ground truth from velodyne scans (spec §4.1): projection, the one-pixel shift, duplicates.
+//!
+//! The projection is exactly spec §4.1 in f64. For speed (`export-gt` on 697 scans of ~120k
+//! points), a scan is streamed from its file in 64 KiB chunks and projected from the bytes in
+//! blocks of 256 points (branch-free arithmetic, AVX2 when the CPU has it, bit-identical), and
+//! the duplicate rule ("last write, then the group minimum at the first point's pixel") is applied
+//! with per-pixel / per-key buffers in one pass in file order instead of sorting the kept points.
+//! The buffers live in a [`GtScratch`] that a worker thread reuses from frame to frame; only
+//! pixels a point touched are visited again, so nothing is cleared per frame but two small
+//! bitmaps. Images larger than [`DENSE_MAX_PIXELS`] use the sorting algorithm (same results,
+//! checked by the property test below) instead of dense buffers.
 
+use std::io::Read;
 use std::path::Path;
 
 use crate::calib::CameraCalib;
@@ -16,27 +27,36 @@ pub enum GtDepth {
     Camera,
 }
 
+/// Images with more pixels than this are projected with the sorting algorithm, so that the
+/// per-thread buffers of [`GtScratch`] stay small (4 Mpx ≈ 80 MB at most, KITTI needs 466 kpx).
+pub const DENSE_MAX_PIXELS: usize = 1 << 22;
+
 /// Reads a velodyne `.bin` scan: little-endian f32 rows (x, y, z, reflectance).
 pub fn read_scan(path: &Path) -> Result<Vec<[f32; 4]>> {
     let bytes = std::fs::read(path).map_err(|e| Error::io(path, e))?;
     scan_from_bytes(path, &bytes)
 }
 
-/// Parses the bytes of a velodyne scan; `path` only names the file in errors.
-pub fn scan_from_bytes(path: &Path, bytes: &[u8]) -> Result<Vec<[f32; 4]>> {
-    if bytes.len() % 16 != 0 {
+fn check_scan_len(path: &Path, n_bytes: usize) -> Result<()> {
+    if n_bytes % 16 != 0 {
         return Err(Error::format(
             path,
-            format!("truncated or corrupt velodyne scan: {} bytes is not a multiple of 16 (4 float32 per point)", bytes.len()),
+            format!("truncated or corrupt velodyne scan: {n_bytes} bytes is not a multiple of 16 (4 float32 per point)"),
         ));
     }
-    Ok(bytes
-        .chunks_exact(16)
-        .map(|c| {
-            let f = |i: usize| f32::from_le_bytes([c[i], c[i + 1], c[i + 2], c[i + 3]]);
-            [f(0), f(4), f(8), f(12)]
-        })
-        .collect())
+    Ok(())
+}
+
+#[inline(always)]
+fn point_from_le(c: &[u8]) -> [f32; 4] {
+    let f = |i: usize| f32::from_le_bytes([c[i], c[i + 1], c[i + 2], c[i + 3]]);
+    [f(0), f(4), f(8), f(12)]
+}
+
+/// Parses the bytes of a velodyne scan; `path` only names the file in errors.
+pub fn scan_from_bytes(path: &Path, bytes: &[u8]) -> Result<Vec<[f32; 4]>> {
+    check_scan_len(path, bytes.len())?;
+    Ok(bytes.chunks_exact(16).map(point_from_le).collect())
 }
 
 /// Projects velodyne points into a dense depth map `(H, W)` row-major, exactly as spec §4.1
@@ -56,64 +76,362 @@ pub fn depth_map_from_scan(
 /// group of points sharing a key gets the group minimum written at its first point's pixel. The
 /// key is `row·W + col` (per-pixel minimum) or, with `legacy_sub2ind`, the reference code's
 /// `row·(W−1) + col − 1`, which also joins pixel (r, 0) with (r−1, W−1). Negative depths become 0
-/// (absent). Works on the kept points only (sorted by key), never on dense per-pixel tables.
+/// (absent). Allocates its buffers; [`GtScratch::gt_frame_from_points`] reuses them.
 pub fn gt_frame_from_scan(points: &[[f32; 4]], calib: &CameraCalib, gt_depth: GtDepth, legacy_sub2ind: bool) -> GtFrame {
+    GtScratch::default().gt_frame_from_points(points, calib, gt_depth, legacy_sub2ind)
+}
+
+/// `x.round_ties_even()` without a libm call (the x86-64 baseline has no `roundsd`, and `rint`
+/// was 8 % of `export-gt`). For |x| < 2⁵², `|x| + 2⁵²` lies where f64 spacing is 1, so the
+/// IEEE addition itself rounds half to even (2⁵² is even), and subtracting 2⁵² is exact; larger
+/// values are already integers; NaN and ±inf pass through; the sign restores −0.
+#[inline(always)]
+fn round_ties_even(x: f64) -> f64 {
+    const TWO_52: f64 = 4_503_599_627_370_496.0;
+    let a = x.abs();
+    if a < TWO_52 {
+        ((a + TWO_52) - TWO_52).copysign(x)
+    } else {
+        x
+    }
+}
+
+/// Random access to a scan's points, parsed or as file bytes (monomorphised, so the hot loop reads
+/// the bytes in place; an iterator's `next` was not inlined and cost 45 % of the projection).
+trait Points: Copy {
+    fn len(self) -> usize;
+    fn get(self, i: usize) -> [f32; 4];
+}
+
+impl Points for &[[f32; 4]] {
+    #[inline(always)]
+    fn len(self) -> usize {
+        <[[f32; 4]]>::len(self)
+    }
+    #[inline(always)]
+    fn get(self, i: usize) -> [f32; 4] {
+        self[i]
+    }
+}
+
+/// Little-endian f32 rows of 16 bytes (length checked to be a multiple of 16).
+#[derive(Clone, Copy)]
+struct ScanBytes<'a>(&'a [u8]);
+
+impl Points for ScanBytes<'_> {
+    #[inline(always)]
+    fn len(self) -> usize {
+        self.0.len() / 16
+    }
+    #[inline(always)]
+    fn get(self, i: usize) -> [f32; 4] {
+        point_from_le(&self.0[i * 16..i * 16 + 16])
+    }
+}
+
+/// Bytes read at a time by [`GtScratch::read_gt_frame`] (4096 points).
+const READ_CHUNK: usize = 1 << 16;
+
+/// Points projected per block of [`for_each_kept`] (the block's buffers stay in L1).
+const BLOCK: usize = 256;
+
+/// Pixel coordinates `col, row` (round-half-even − 1, as f64) and depth of a block of points:
+/// pure arithmetic, vectorised by the compiler. On x86-64 a second copy is compiled with AVX2
+/// (four f64 lanes instead of SSE2's two) and used when the CPU has it; Rust never contracts
+/// `a * b + c` into an FMA, so both copies perform the same IEEE operations (bit-identical).
+fn project_block(pts: &[[f32; 4]; BLOCK], m: &[f64; 12], camera: bool, cols: &mut [f64; BLOCK], rows: &mut [f64; BLOCK], ds: &mut [f64; BLOCK]) {
+    #[inline(always)]
+    fn body(pts: &[[f32; 4]; BLOCK], m: &[f64; 12], camera: bool, cols: &mut [f64; BLOCK], rows: &mut [f64; BLOCK], ds: &mut [f64; BLOCK]) {
+        for i in 0..BLOCK {
+            let p = pts[i];
+            let (x, y, z) = (p[0] as f64, p[1] as f64, p[2] as f64);
+            let a = m[0] * x + m[1] * y + m[2] * z + m[3];
+            let b = m[4] * x + m[5] * y + m[6] * z + m[7];
+            let c = m[8] * x + m[9] * y + m[10] * z + m[11];
+            cols[i] = round_ties_even(a / c) - 1.0;
+            rows[i] = round_ties_even(b / c) - 1.0;
+            ds[i] = if camera { c } else { x };
+        }
+    }
+    #[cfg(target_arch = "x86_64")]
+    {
+        #[target_feature(enable = "avx2")]
+        unsafe fn avx2(pts: &[[f32; 4]; BLOCK], m: &[f64; 12], camera: bool, cols: &mut [f64; BLOCK], rows: &mut [f64; BLOCK], ds: &mut [f64; BLOCK]) {
+            body(pts, m, camera, cols, rows, ds)
+        }
+        if std::arch::is_x86_feature_detected!("avx2") {
+            // SAFETY: the running CPU supports AVX2 (checked just above).
+            unsafe { avx2(pts, m, camera, cols, rows, ds) };
+            return;
+        }
+    }
+    body(pts, m, camera, cols, rows, ds)
+}
+
+/// Calls `f(pixel, legacy key + 1, depth)` for every point that lands in the image, in file order
+/// (spec §4.1 steps 5–8). `pixel = row·W + col`; the key is `row·(W−1) + col` (the reference's
+/// sub2ind plus one, so that pixel (0, 0) fits an unsigned integer).
+///
+/// Points come in blocks: each block is projected without data-dependent branches (the keep-tests
+/// are unpredictable on scans in random order), the kept points are compacted into a small buffer
+/// branch-free, then `f` runs on them in order.
+#[inline(always)]
+fn for_each_kept(points: impl Points, calib: &CameraCalib, gt_depth: GtDepth, mut f: impl FnMut(usize, usize, f64)) {
     let (w, h) = (calib.width, calib.height);
+    let (wf, hf) = (w as f64, h as f64);
     let m = &calib.velo_to_image;
-    // (key, file order, pixel, depth) of every kept point.
-    let mut kept: Vec<(u64, u32, u32, f64)> = Vec::with_capacity(points.len() / 4);
-    for (order, p) in points.iter().enumerate() {
-        // `x >= 0` keeps the point; NaN (incomparable) is dropped with the negatives.
-        if matches!(p[0].partial_cmp(&0.0), None | Some(std::cmp::Ordering::Less)) {
-            continue;
+    let camera = gt_depth == GtDepth::Camera;
+    let mut pts = [[0f32; 4]; BLOCK];
+    let mut cols = [0f64; BLOCK];
+    let mut rows = [0f64; BLOCK];
+    let mut ds = [0f64; BLOCK];
+    let mut kept = [(0usize, 0usize, 0f64); BLOCK];
+    for start in (0..points.len()).step_by(BLOCK) {
+        let n_in = BLOCK.min(points.len() - start);
+        for (i, slot) in pts[..n_in].iter_mut().enumerate() {
+            *slot = points.get(start + i);
         }
-        let (x, y, z) = (p[0] as f64, p[1] as f64, p[2] as f64);
-        let a = m[0] * x + m[1] * y + m[2] * z + m[3];
-        let b = m[4] * x + m[5] * y + m[6] * z + m[7];
-        let c = m[8] * x + m[9] * y + m[10] * z + m[11];
-        let col = (a / c).round_ties_even() - 1.0;
-        let row = (b / c).round_ties_even() - 1.0;
-        // NaN fails every comparison and is dropped here.
-        if !(col >= 0.0 && row >= 0.0 && col < w as f64 && row < h as f64) {
-            continue;
+        // Entries past `n_in` are stale and unused.
+        project_block(&pts, m, camera, &mut cols, &mut rows, &mut ds);
+        let mut n_kept = 0;
+        for i in 0..n_in {
+            let (x, col, row) = (pts[i][0], cols[i], rows[i]);
+            let keep = (x >= 0.0) & (col >= 0.0) & (row >= 0.0) & (col < wf) & (row < hf);
+            let (col, row) = (col as i32 as usize, row as i32 as usize);
+            kept[n_kept] = (row.wrapping_mul(w).wrapping_add(col), row.wrapping_mul(w - 1).wrapping_add(col), ds[i]);
+            n_kept += keep as usize;
         }
-        let (col, row) = (col as usize, row as usize);
-        let d = match gt_depth {
-            GtDepth::Lidar => x,
-            GtDepth::Camera => c,
+        for &(pix, key, d) in &kept[..n_kept] {
+            f(pix, key, d);
+        }
+    }
+}
+
+/// Reusable buffers of the velodyne projection (one per worker thread; see the module docs).
+///
+/// Invariant between calls: both bitmaps are all zero.
+#[derive(Debug, Default)]
+pub struct GtScratch {
+    /// The bytes of the scan being read.
+    bytes: Vec<u8>,
+    /// Bit per pixel: some point landed there.
+    pix_touched: Vec<u64>,
+    /// Per pixel: the last depth written, as f32 (legacy key only; valid where touched).
+    pix_last: Vec<f32>,
+    /// Bit per key: the key has a point.
+    key_touched: Vec<u64>,
+    /// Per key: the minimum depth of its points, as f32 (valid where touched; key = pixel without
+    /// legacy). f32 is exact here: the f64 → f32 cast is monotone, so the minimum of the cast
+    /// depths is the cast of the minimum, and the map is stored as f32 (spec §4.1 step 10).
+    key_min: Vec<f32>,
+    /// Per key: the pixel of its first point in file order (legacy key only).
+    key_first: Vec<u32>,
+}
+
+impl GtScratch {
+    /// Empty buffers (they grow to the first image's size).
+    pub fn new() -> GtScratch {
+        GtScratch::default()
+    }
+
+    /// Reads the scan at `path` and projects it ([`gt_frame_from_scan`]), reusing the buffers.
+    pub fn read_gt_frame(&mut self, path: &Path, calib: &CameraCalib, gt_depth: GtDepth, legacy_sub2ind: bool) -> Result<GtFrame> {
+        let mut file = std::fs::File::open(path).map_err(|e| Error::io(path, e))?;
+        match (calib.width * calib.height <= DENSE_MAX_PIXELS, legacy_sub2ind) {
+            (true, false) => self.read_dense::<false>(&mut file, path, calib, gt_depth),
+            (true, true) => self.read_dense::<true>(&mut file, path, calib, gt_depth),
+            (false, _) => {
+                let mut bytes = Vec::new();
+                file.read_to_end(&mut bytes).map_err(|e| Error::io(path, e))?;
+                self.gt_frame_from_bytes(path, &bytes, calib, gt_depth, legacy_sub2ind)
+            }
+        }
+    }
+
+    /// Projects a scan given as its file bytes (little-endian f32 rows x, y, z, reflectance);
+    /// `path` only names the file in errors.
+    pub fn gt_frame_from_bytes(
+        &mut self,
+        path: &Path,
+        bytes: &[u8],
+        calib: &CameraCalib,
+        gt_depth: GtDepth,
+        legacy_sub2ind: bool,
+    ) -> Result<GtFrame> {
+        check_scan_len(path, bytes.len())?;
+        Ok(self.project(ScanBytes(bytes), calib, gt_depth, legacy_sub2ind))
+    }
+
+    /// Projects parsed points ([`gt_frame_from_scan`]), reusing the buffers.
+    pub fn gt_frame_from_points(&mut self, points: &[[f32; 4]], calib: &CameraCalib, gt_depth: GtDepth, legacy_sub2ind: bool) -> GtFrame {
+        self.project(points, calib, gt_depth, legacy_sub2ind)
+    }
+
+    fn project(&mut self, points: impl Points, calib: &CameraCalib, gt_depth: GtDepth, legacy: bool) -> GtFrame {
+        let n = calib.width * calib.height;
+        match (n <= DENSE_MAX_PIXELS, legacy) {
+            (true, false) => self.project_dense::<false>(points, calib, gt_depth),
+            (true, true) => self.project_dense::<true>(points, calib, gt_depth),
+            (false, _) => project_sorted(points, calib, gt_depth, legacy),
+        }
+    }
+
+    /// Spec §4.1 step 9 with buffers, in one pass in file order. Every pixel belongs to exactly one
+    /// key; a pixel is its key's first pixel → the group minimum, otherwise → its last write.
+    /// Without the legacy key, key = pixel, so every touched pixel gets its minimum.
+    fn project_dense<const LEGACY: bool>(&mut self, points: impl Points, calib: &CameraCalib, gt_depth: GtDepth) -> GtFrame {
+        self.dense_begin::<LEGACY>(calib);
+        let mut n_touched = 0;
+        self.dense_feed::<LEGACY>(points, calib, gt_depth, &mut n_touched);
+        self.dense_finish::<LEGACY>(calib, n_touched)
+    }
+
+    /// Streams the scan from `file` in chunks of [`READ_CHUNK`] bytes (they stay in L2 between
+    /// the kernel's copy and the projection) through the dense pass.
+    fn read_dense<const LEGACY: bool>(&mut self, file: &mut std::fs::File, path: &Path, calib: &CameraCalib, gt_depth: GtDepth) -> Result<GtFrame> {
+        self.dense_begin::<LEGACY>(calib);
+        let mut n_touched = 0;
+        let mut buf = std::mem::take(&mut self.bytes);
+        buf.resize(READ_CHUNK, 0);
+        let (mut filled, mut total) = (0usize, 0usize);
+        let res = loop {
+            match file.read(&mut buf[filled..]) {
+                Ok(0) => break Ok(()),
+                Ok(k) => {
+                    filled += k;
+                    total += k;
+                    let whole = filled / 16 * 16;
+                    self.dense_feed::<LEGACY>(ScanBytes(&buf[..whole]), calib, gt_depth, &mut n_touched);
+                    buf.copy_within(whole..filled, 0);
+                    filled -= whole;
+                }
+                Err(e) if e.kind() == std::io::ErrorKind::Interrupted => continue,
+                Err(e) => break Err(e),
+            }
         };
-        let pix = row * w + col;
-        // Legacy key + 1, so that pixel (0, 0) (key −1) fits an unsigned integer.
-        let key = if legacy_sub2ind { row * (w - 1) + col } else { pix };
-        kept.push((key as u64, order as u32, pix as u32, d));
+        self.bytes = buf;
+        // Always finish: it clears the bitmaps (the invariant), even when the read failed.
+        let frame = self.dense_finish::<LEGACY>(calib, n_touched);
+        res.map_err(|e| Error::io(path, e))?;
+        check_scan_len(path, total)?;
+        Ok(frame)
     }
+
+    fn dense_begin<const LEGACY: bool>(&mut self, calib: &CameraCalib) {
+        let n = calib.width * calib.height;
+        // Legacy keys (+1) run up to (H−1)(W−1) + W−1 = H(W−1) < n.
+        let words = n.div_ceil(64);
+        if self.pix_touched.len() < words {
+            self.pix_touched.resize(words, 0);
+            self.key_touched.resize(words, 0);
+        }
+        if self.key_min.len() < n {
+            self.key_min.resize(n, 0.0f32);
+        }
+        if LEGACY && self.pix_last.len() < n {
+            self.pix_last.resize(n, 0.0f32);
+            self.key_first.resize(n, 0);
+        }
+    }
+
+    /// Adds points in file order (after [`Self::dense_begin`], before [`Self::dense_finish`]).
+    fn dense_feed<const LEGACY: bool>(&mut self, points: impl Points, calib: &CameraCalib, gt_depth: GtDepth, n_touched: &mut usize) {
+        let n = calib.width * calib.height;
+        let words = n.div_ceil(64);
+        let GtScratch { pix_touched, pix_last, key_touched, key_min, key_first, .. } = self;
+        let (pix_touched, key_touched) = (&mut pix_touched[..words], &mut key_touched[..words]);
+        let (key_min, pix_last, key_first) = (&mut key_min[..n], &mut pix_last[..], &mut key_first[..]);
+        for_each_kept(points, calib, gt_depth, |pix, key, d| {
+            let key = if LEGACY { key } else { pix };
+            let d = d as f32;
+            if LEGACY {
+                pix_last[pix] = d;
+                let bit = 1u64 << (pix & 63);
+                if pix_touched[pix >> 6] & bit == 0 {
+                    pix_touched[pix >> 6] |= bit;
+                    *n_touched += 1;
+                }
+            }
+            let bit = 1u64 << (key & 63);
+            if key_touched[key >> 6] & bit == 0 {
+                key_touched[key >> 6] |= bit;
+                key_min[key] = d;
+                if LEGACY {
+                    key_first[key] = pix as u32;
+                } else {
+                    *n_touched += 1;
+                }
+            } else if d < key_min[key] {
+                // `<` leaves NaN out (none reaches here) and differs from f64::min only on ±0
+                // and on f64 values with the same f32, which all give the same map.
+                key_min[key] = d;
+            }
+        });
+    }
+
+    /// The frame of the points fed since [`Self::dense_begin`]; clears the bitmaps.
+    fn dense_finish<const LEGACY: bool>(&mut self, calib: &CameraCalib, n_touched: usize) -> GtFrame {
+        let (w, h) = (calib.width, calib.height);
+        let words = (w * h).div_ceil(64);
+        let GtScratch { pix_touched, pix_last, key_touched, key_min, key_first, .. } = self;
+        let (pix_touched, key_touched) = (&mut pix_touched[..words], &mut key_touched[..words]);
+        let mut frame = GtFrame { height: h, width: w, pixels: Vec::with_capacity(n_touched), depth: Vec::with_capacity(n_touched) };
+        // Pixels in ascending order: walk the set bits, clearing them (restores the invariant).
+        let touched = if LEGACY { &mut pix_touched[..] } else { &mut key_touched[..] };
+        for (wi, word) in touched.iter_mut().enumerate() {
+            let mut bits = std::mem::take(word);
+            while bits != 0 {
+                let pix = wi * 64 + bits.trailing_zeros() as usize;
+                bits &= bits - 1;
+                let d = if LEGACY {
+                    let (row, col) = (pix / w, pix % w);
+                    let key = row * (w - 1) + col;
+                    if key_first[key] as usize == pix {
+                        key_min[key]
+                    } else {
+                        pix_last[pix]
+                    }
+                } else {
+                    key_min[pix]
+                };
+                // Spec §4.1 step 10: negative depths become 0 (absent).
+                if d > 0.0 {
+                    frame.pixels.push(pix as u32);
+                    frame.depth.push(d);
+                }
+            }
+        }
+        if LEGACY {
+            key_touched.fill(0);
+        }
+        frame
+    }
+}
+
+/// Spec §4.1 step 9 by sorting the kept points by (key, file order): for images too large for
+/// dense buffers. Works on the kept points only.
+fn project_sorted(points: impl Points, calib: &CameraCalib, gt_depth: GtDepth, legacy: bool) -> GtFrame {
+    // (key, file order, pixel, depth) of every kept point.
+    let mut kept: Vec<(u64, u32, u32, f64)> = Vec::new();
+    for_each_kept(points, calib, gt_depth, |pix, key, d| {
+        let key = if legacy { key } else { pix };
+        kept.push((key as u64, kept.len() as u32, pix as u32, d));
+    });
     kept.sort_unstable_by_key(|k| (k.0, k.1));
-    let mut out: Vec<(u32, f64)> = Vec::with_capacity(kept.len());
-    for group in kept.chunk_by(|a, b| a.0 == b.0) {
-        if group.len() == 1 {
-            out.push((group[0].2, group[0].3));
-            continue;
+    // (pixel of the group's first point, group minimum), one per key.
+    let mut firsts: Vec<(u32, f64)> =
+        kept.chunk_by(|a, b| a.0 == b.0).map(|g| (g[0].2, g.iter().map(|k| k.3).fold(f64::INFINITY, f64::min))).collect();
+    firsts.sort_unstable_by_key(|e| e.0);
+    // Last write per pixel; a pixel that is its key's first pixel takes the group minimum instead.
+    kept.sort_unstable_by_key(|k| (k.2, k.1));
+    let mut firsts = firsts.into_iter().peekable();
+    let mut frame = GtFrame { height: calib.height, width: calib.width, pixels: Vec::new(), depth: Vec::new() };
+    for same_pixel in kept.chunk_by(|a, b| a.2 == b.2) {
+        let pix = same_pixel[0].2;
+        let mut d = same_pixel[same_pixel.len() - 1].3;
+        if let Some((_, gmin)) = firsts.next_if(|f| f.0 == pix) {
+            d = gmin;
         }
-        let first_pix = group[0].2;
-        let gmin = group.iter().map(|k| k.3).fold(f64::INFINITY, f64::min);
-        // A key covers at most two pixels; each keeps its last write (file order), and the first
-        // point's pixel then takes the group minimum.
-        let mut seen: [Option<u32>; 2] = [None, None];
-        for k in group.iter().rev() {
-            if seen.contains(&Some(k.2)) {
-                continue;
-            }
-            if seen[0].is_none() {
-                seen[0] = Some(k.2);
-            } else {
-                seen[1] = Some(k.2);
-            }
-            out.push((k.2, if k.2 == first_pix { gmin } else { k.3 }));
-        }
-    }
-    out.sort_unstable_by_key(|e| e.0);
-    let mut frame = GtFrame { height: h, width: w, pixels: Vec::with_capacity(out.len()), depth: Vec::with_capacity(out.len()) };
-    for (pix, d) in out {
         let d = d as f32;
         if d > 0.0 {
             frame.pixels.push(pix);
@@ -121,4 +439,154 @@ pub fn gt_frame_from_scan(points: &[[f32; 4]], calib: &CameraCalib, gt_depth: Gt
         }
     }
     frame
+}
+
+#[cfg(test)]
+mod tests {
+    use std::collections::HashMap;
+
+    use proptest::prelude::*;
+
+    use super::*;
+
+    /// Spec §4.1 written out literally, as monodepth2's `generate_depth_map` does it: a dense f64
+    /// map, fancy assignment in file order, then for every duplicated key the group minimum at the
+    /// first point's pixel, then negatives to 0, cast to f32. Independent of the buffers above
+    /// (it uses `f64::round_ties_even` and a hash map of groups).
+    fn reference(points: &[[f32; 4]], calib: &CameraCalib, gt_depth: GtDepth, legacy: bool) -> Vec<f32> {
+        let (w, h) = (calib.width, calib.height);
+        let m = &calib.velo_to_image;
+        let mut kept = Vec::new(); // (row, col, depth)
+        for p in points.iter().filter(|p| p[0] >= 0.0) {
+            let (x, y, z) = (p[0] as f64, p[1] as f64, p[2] as f64);
+            let a = m[0] * x + m[1] * y + m[2] * z + m[3];
+            let b = m[4] * x + m[5] * y + m[6] * z + m[7];
+            let c = m[8] * x + m[9] * y + m[10] * z + m[11];
+            let col = (a / c).round_ties_even() - 1.0;
+            let row = (b / c).round_ties_even() - 1.0;
+            if col >= 0.0 && row >= 0.0 && col < w as f64 && row < h as f64 {
+                kept.push((row as i64, col as i64, if gt_depth == GtDepth::Lidar { x } else { c }));
+            }
+        }
+        let mut depth = vec![0f64; w * h];
+        for &(r, c, d) in &kept {
+            depth[r as usize * w + c as usize] = d;
+        }
+        let mut groups: HashMap<i64, Vec<usize>> = HashMap::new();
+        for (i, &(r, c, _)) in kept.iter().enumerate() {
+            let key = if legacy { r * (w as i64 - 1) + c - 1 } else { r * w as i64 + c };
+            groups.entry(key).or_default().push(i);
+        }
+        for members in groups.values().filter(|g| g.len() > 1) {
+            let (r0, c0, _) = kept[members[0]];
+            depth[r0 as usize * w + c0 as usize] = members.iter().map(|&i| kept[i].2).fold(f64::INFINITY, f64::min);
+        }
+        depth.iter().map(|&d| if d < 0.0 { 0.0 } else { d as f32 }).collect()
+    }
+
+    /// A small image with the identity-like projection of spec §12.4 B (u = −y/x, v = −z/x), so
+    /// that generated points land on chosen pixels, duplicates and legacy collisions included.
+    fn calib(w: usize, h: usize, p23: f64) -> CameraCalib {
+        CameraCalib { velo_to_image: [0.0, -1.0, 0.0, 0.0, 0.0, 0.0, -1.0, 0.0, 1.0, 0.0, 0.0, p23], width: w, height: h }
+    }
+
+    proptest! {
+        #![proptest_config(ProptestConfig::with_cases(300))]
+
+        /// The buffered pass, the sorting pass and the literal reference agree exactly, for both
+        /// keys and both depths, on scans dense in duplicates: points on few pixels (columns 0
+        /// and W−1 often, where the legacy key collides), negative x and depth, NaN, off-image.
+        #[test]
+        fn buffered_and_sorted_passes_match_the_literal_spec(
+            w in 1usize..9, h in 1usize..6, p23 in prop_oneof![Just(0.0), -3.0f64..3.0],
+            raw in proptest::collection::vec((-2.0f32..30.0, 0usize..12, 0usize..8, -0.6f32..0.6, 0u8..20), 0..60),
+        ) {
+            let c = calib(w, h, p23);
+            let points: Vec<[f32; 4]> = raw.iter().map(|&(x, col, row, jitter, kind)| {
+                // Pixel (row, col) ← u = col + 1 (+ jitter), v = row + 1, at depth x (so y = −u·x).
+                let col = match kind { 0..=4 => 0, 5..=9 => w - 1, _ => col } as f32;
+                let (u, v) = (col + 1.0 + jitter, row as f32 + 1.0);
+                match kind {
+                    19 => [f32::NAN, 0.0, 0.0, 0.0],
+                    18 => [x, f32::NAN, -v * x, 0.0],
+                    _ => [x, -u * x, -v * x, 0.0],
+                }
+            }).collect();
+            for gt_depth in [GtDepth::Lidar, GtDepth::Camera] {
+                for legacy in [false, true] {
+                    let expected = reference(&points, &c, gt_depth, legacy);
+                    let mut scratch = GtScratch::new();
+                    // Twice with the same scratch: the buffers must come back clean.
+                    for _ in 0..2 {
+                        let got = scratch.gt_frame_from_points(&points, &c, gt_depth, legacy).to_dense();
+                        prop_assert_eq!(&got, &expected, "buffered, {:?} legacy {}", gt_depth, legacy);
+                    }
+                    let sorted = project_sorted(&points[..], &c, gt_depth, legacy).to_dense();
+                    prop_assert_eq!(&sorted, &expected, "sorted, {:?} legacy {}", gt_depth, legacy);
+                }
+            }
+        }
+
+        /// The addition trick equals `f64::round_ties_even` (ties, near-integers, huge, tiny values).
+        #[test]
+        fn round_ties_even_matches_std(i in -5000i64..5000, frac in prop_oneof![Just(0.5), Just(0.0), Just(0.49999999999999994), 0.0f64..1.0], scale in prop_oneof![Just(1.0), Just(1e-300), Just(1e15), Just(1e300)]) {
+            let x = (i as f64 + frac) * scale;
+            prop_assert_eq!(round_ties_even(x).to_bits(), x.round_ties_even().to_bits(), "x = {}", x);
+        }
+    }
+
+    #[test]
+    fn round_ties_even_special_values() {
+        // IEEE: ties go to the even neighbour; ±0, ±inf pass; NaN stays NaN; 2^52 ± 0.5 region.
+        for x in [0.5, 1.5, 2.5, -0.5, -1.5, -2.5, 0.0, -0.0, -0.3, 4503599627370495.5, 4503599627370496.0, 9007199254740993.0, f64::MAX, f64::MIN_POSITIVE, f64::INFINITY, f64::NEG_INFINITY] {
+            assert_eq!(round_ties_even(x).to_bits(), x.round_ties_even().to_bits(), "x = {x}");
+        }
+        assert!(round_ties_even(f64::NAN).is_nan());
+    }
+
+    #[test]
+    fn streamed_file_reads_match_the_reference_and_survive_a_truncated_file() {
+        // 10 000 points (> 4096 per read chunk) on a 40 × 20 image, many duplicates; the streamed
+        // read must equal the literal spec on the same points, a truncated file must fail naming
+        // the file, and the scratch must be clean afterwards (same result again).
+        let c = calib(40, 20, 0.5);
+        let points: Vec<[f32; 4]> = (0..10_000u32)
+            .map(|i| {
+                let x = 1.0 + (i * 7919 % 997) as f32 / 50.0 - 2.0; // some x < 0
+                let (u, v) = ((i * 31 % 43) as f32 + 0.7, (i * 17 % 23) as f32 + 0.2);
+                [x, -u * x, -v * x, 0.0]
+            })
+            .collect();
+        let dir = tempfile::tempdir().unwrap();
+        let good = dir.path().join("good.bin");
+        let bytes: Vec<u8> = points.iter().flatten().flat_map(|v| v.to_le_bytes()).collect();
+        std::fs::write(&good, &bytes).unwrap();
+        let bad = dir.path().join("bad.bin");
+        std::fs::write(&bad, &bytes[..bytes.len() - 5]).unwrap();
+        let mut scratch = GtScratch::new();
+        for legacy in [false, true] {
+            let expected = reference(&points, &c, GtDepth::Lidar, legacy);
+            assert!(expected.iter().filter(|&&d| d > 0.0).count() > 100);
+            assert_eq!(scratch.read_gt_frame(&good, &c, GtDepth::Lidar, legacy).unwrap().to_dense(), expected);
+            let err = scratch.read_gt_frame(&bad, &c, GtDepth::Lidar, legacy).unwrap_err().to_string();
+            assert!(err.contains("bad.bin") && err.contains("not a multiple of 16"), "{err}");
+            assert_eq!(scratch.read_gt_frame(&good, &c, GtDepth::Lidar, legacy).unwrap().to_dense(), expected);
+        }
+        let err = scratch.read_gt_frame(&dir.path().join("missing.bin"), &c, GtDepth::Lidar, false).unwrap_err().to_string();
+        assert!(err.contains("missing.bin"), "{err}");
+    }
+
+    #[test]
+    fn a_frame_of_another_size_after_a_large_one_is_clean() {
+        // The scratch is reused across dates of different image sizes (spec §2 table).
+        let mut scratch = GtScratch::new();
+        let big = calib(8, 5, 0.0);
+        let small = calib(3, 2, 0.0);
+        let pts = [[2.0, -2.0, -2.0, 0.0], [3.0, -24.0, -15.0, 0.0], [1.0, -3.0, -2.0, 0.0]];
+        for legacy in [false, true] {
+            let _ = scratch.gt_frame_from_points(&pts, &big, GtDepth::Lidar, legacy);
+            let got = scratch.gt_frame_from_points(&pts, &small, GtDepth::Lidar, legacy).to_dense();
+            assert_eq!(got, reference(&pts, &small, GtDepth::Lidar, legacy));
+        }
+    }
 }

@@ -370,3 +370,56 @@ fn eigen_benchmark_split_uses_positive_mask_without_crop() {
     let got: f64 = doc.split("\"abs_rel\": ").nth(1).unwrap().split(',').next().unwrap().parse().unwrap();
     assert!((got - expected).abs() < 1e-12, "{got} vs {expected}");
 }
+
+#[test]
+fn export_gt_is_independent_of_the_thread_count_and_matches_the_library() {
+    // 24 scans of 6000 points (more than one 4096-point read chunk each) with duplicates, written
+    // with --threads 1 and --threads 3: the folders must be byte-identical (frames are computed
+    // independently and written in split order), and each frame must equal the library's
+    // `depth_map_from_scan` on the parsed points (a different read path: whole file, no streaming).
+    let tmp = tempfile::tempdir().unwrap();
+    let raw = raw_fixture(tmp.path());
+    let velo = raw.join("2011_09_26/2011_09_26_drive_0001_sync/velodyne_points/data");
+    let calib = kitti_eval::calib::camera_calib(&raw.join("2011_09_26"), 2).unwrap();
+    let mut split = String::new();
+    let mut scans = Vec::new();
+    for frame in 0..24u32 {
+        let pts: Vec<[f32; 4]> = (0..6000u32)
+            .map(|i| {
+                let k = i.wrapping_mul(2654435761).wrapping_add(frame * 97);
+                let x = 2.0 + (k % 4000) as f32 / 100.0 - 3.0; // some x < 0 (dropped)
+                let (u, v) = ((k >> 7) % 1300, (k >> 17) % 400); // some off-image
+                // Calibration A: u ≈ 600 − 700·y/x, v ≈ 180 − 700·z/x (+ small offsets).
+                [x, (600.0 - u as f32) * x / 700.0, (180.0 - v as f32) * x / 700.0, 0.5]
+            })
+            .collect();
+        let bytes: Vec<u8> = pts.iter().flatten().flat_map(|v| v.to_le_bytes()).collect();
+        std::fs::write(velo.join(format!("{frame:010}.bin")), &bytes).unwrap();
+        split.push_str(&format!("2011_09_26/2011_09_26_drive_0001_sync {frame} l\n"));
+        scans.push(pts);
+    }
+    let split_path = tmp.path().join("split24.txt");
+    std::fs::write(&split_path, split).unwrap();
+    for legacy in [false, true] {
+        let mut outs = Vec::new();
+        for threads in ["1", "3"] {
+            let gt = tmp.path().join(format!("gt_{legacy}_{threads}"));
+            let mut args = vec!["export-gt", "--threads", threads];
+            if legacy {
+                args.push("--legacy-sub2ind");
+            }
+            let o = run(&args, &[("--raw", &raw), ("--split", &split_path), ("--out", &gt)]);
+            assert!(o.status.success(), "{}", stderr(&o));
+            outs.push(gt);
+        }
+        for name in ["offsets.npy", "shapes.npy", "pixels.npy", "depth.npy", "index.tsv", "kitti_gt.json"] {
+            assert_eq!(std::fs::read(outs[0].join(name)).unwrap(), std::fs::read(outs[1].join(name)).unwrap(), "{name}");
+        }
+        let exported = kitti_eval::gt::ExportedGt::load(&outs[0]).unwrap();
+        for (i, pts) in scans.iter().enumerate() {
+            let expected = kitti_eval::velodyne::depth_map_from_scan(pts, &calib, kitti_eval::velodyne::GtDepth::Lidar, legacy);
+            assert!(expected.iter().filter(|&&d| d > 0.0).count() > 1000, "frame {i} too sparse to test");
+            assert_eq!(exported.frame(i).to_dense(), expected, "frame {i}, legacy {legacy}");
+        }
+    }
+}

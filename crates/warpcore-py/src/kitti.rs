@@ -127,8 +127,8 @@ fn gt_depth_from_velodyne<'py>(
     let gt_depth = parse_gt_depth(gt_depth)?;
     let (map, h, w) = compute(py, || -> Result<_, KittiError> {
         let calib = kitti_eval::calib::camera_calib(&calib_dir, cam)?;
-        let scan = kitti_eval::velodyne::read_scan(&velo_path)?;
-        let map = kitti_eval::velodyne::depth_map_from_scan(&scan, &calib, gt_depth, legacy_sub2ind);
+        let mut scratch = kitti_eval::velodyne::GtScratch::new();
+        let map = scratch.read_gt_frame(&velo_path, &calib, gt_depth, legacy_sub2ind)?.to_dense();
         Ok((map, calib.height, calib.width))
     })?;
     Ok(PyArray1::from_vec(py, map).reshape([h, w])?.into_any())

@@ -61,19 +61,43 @@ fn borrow<'py>(name: &str, obj: &Bound<'py, PyAny>) -> PyResult<PyReadonlyArrayD
         .map_err(|e| PyValueError::new_err(format!("{name} cannot be borrowed: {e}")))
 }
 
-/// A borrowed array's data and shape (valid while the borrow lives).
-fn parts<'a>(name: &str, a: &'a PyReadonlyArrayDyn<'_, f32>) -> PyResult<(&'a [f32], Vec<usize>)> {
-    let data = a
-        .as_slice()
-        .map_err(|_| PyValueError::new_err(format!("{name} must be C-contiguous; use np.ascontiguousarray({name})")))?;
-    Ok((data, a.shape().to_vec()))
+/// A borrowed float32 input argument: the read-only array, its name (for messages) and shape.
+/// Borrow every input first ([`Input::new`]), then take their [`View`]s for the compute.
+struct Input<'py> {
+    name: String,
+    array: PyReadonlyArrayDyn<'py, f32>,
+    shape: Vec<usize>,
 }
 
-fn opt_borrow<'py>(name: &str, obj: Option<&Bound<'py, PyAny>>) -> PyResult<Option<PyReadonlyArrayDyn<'py, f32>>> {
-    match obj {
-        Some(o) if !o.is_none() => Ok(Some(borrow(name, o)?)),
-        _ => Ok(None),
+impl<'py> Input<'py> {
+    /// Borrows argument `name` (see [`borrow`] for what is checked).
+    fn new(name: &str, obj: &Bound<'py, PyAny>) -> PyResult<Self> {
+        let array = borrow(name, obj)?;
+        let shape = array.shape().to_vec();
+        Ok(Input { name: name.to_string(), array, shape })
     }
+
+    /// An optional argument: `None` when absent or Python `None`.
+    fn opt(name: &str, obj: Option<&Bound<'py, PyAny>>) -> PyResult<Option<Self>> {
+        match obj {
+            Some(o) if !o.is_none() => Ok(Some(Self::new(name, o)?)),
+            _ => Ok(None),
+        }
+    }
+
+    /// The data and shape (valid while the borrow lives).
+    fn view(&self) -> PyResult<View<'_>> {
+        let data = self.array.as_slice().map_err(|_| {
+            let name = &self.name;
+            PyValueError::new_err(format!("{name} must be C-contiguous; use np.ascontiguousarray({name})"))
+        })?;
+        Ok(View { data, shape: &self.shape })
+    }
+}
+
+/// [`Input::view`] of an optional input.
+fn opt_view<'a>(input: &'a Option<Input<'_>>) -> PyResult<Option<View<'a>>> {
+    input.as_ref().map(Input::view).transpose()
 }
 
 fn to_numpy<'py, T: numpy::Element>(py: Python<'py>, a: warpcore::Array<T>) -> PyResult<Bound<'py, PyArrayDyn<T>>> {
@@ -83,9 +107,9 @@ fn to_numpy<'py, T: numpy::Element>(py: Python<'py>, a: warpcore::Array<T>) -> P
 /// Pose vectors `(…, 6)` `(tx, ty, tz, rx, ry, rz)` → `T_src_tgt` `(…, 4, 4)`, `R = Rx·Ry·Rz`.
 #[pyfunction]
 fn pose_vec_to_mat<'py>(py: Python<'py>, vec: &Bound<'py, PyAny>) -> PyResult<Bound<'py, PyArrayDyn<f32>>> {
-    let a = borrow("vec", vec)?;
-    let (d, s) = parts("vec", &a)?;
-    let out = compute(py, || warpcore::pose_vec_to_mat(View { data: d, shape: &s }).map_err(WarpError))?;
+    let vec = Input::new("vec", vec)?;
+    let vec = vec.view()?;
+    let out = compute(py, || warpcore::pose_vec_to_mat(vec).map_err(WarpError))?;
     to_numpy(py, out)
 }
 
@@ -98,12 +122,10 @@ fn points_from_depth<'py>(
     depth: &Bound<'py, PyAny>,
     K: &Bound<'py, PyAny>,
 ) -> PyResult<Bound<'py, PyArrayDyn<f32>>> {
-    let (ad, ak) = (borrow("depth", depth)?, borrow("K", K)?);
-    let ((dd, sd), (dk, sk)) = (parts("depth", &ad)?, parts("K", &ak)?);
+    let (depth, K) = (Input::new("depth", depth)?, Input::new("K", K)?);
+    let (depth, K) = (depth.view()?, K.view()?);
     let ex = exec();
-    let out = compute(py, || {
-        warpcore::points_from_depth(View { data: dd, shape: &sd }, View { data: dk, shape: &sk }, ex).map_err(WarpError)
-    })?;
+    let out = compute(py, || warpcore::points_from_depth(depth, K, ex).map_err(WarpError))?;
     to_numpy(py, out)
 }
 
@@ -118,21 +140,11 @@ fn project<'py>(
     K: &Bound<'py, PyAny>,
     tau: Option<&Bound<'py, PyAny>>,
 ) -> PyResult<Bound<'py, PyTuple>> {
-    let (ad, at, ak) = (borrow("depth", depth)?, borrow("T_src_tgt", T_src_tgt)?, borrow("K", K)?);
-    let atau = opt_borrow("tau", tau)?;
-    let ((dd, sd), (dt, st), (dk, sk)) = (parts("depth", &ad)?, parts("T_src_tgt", &at)?, parts("K", &ak)?);
-    let ptau = atau.as_ref().map(|a| parts("tau", a)).transpose()?;
+    let (depth, T_src_tgt, K) = (Input::new("depth", depth)?, Input::new("T_src_tgt", T_src_tgt)?, Input::new("K", K)?);
+    let tau = Input::opt("tau", tau)?;
+    let (depth, T_src_tgt, K, tau) = (depth.view()?, T_src_tgt.view()?, K.view()?, opt_view(&tau)?);
     let ex = exec();
-    let p = compute(py, || {
-        warpcore::project(
-            View { data: dd, shape: &sd },
-            View { data: dt, shape: &st },
-            View { data: dk, shape: &sk },
-            ptau.as_ref().map(|(d, s)| View { data: d, shape: s }),
-            ex,
-        )
-        .map_err(WarpError)
-    })?;
+    let p = compute(py, || warpcore::project(depth, T_src_tgt, K, tau, ex).map_err(WarpError))?;
     PyTuple::new(py, [to_numpy(py, p.u)?, to_numpy(py, p.v)?, to_numpy(py, p.z)?])
 }
 
@@ -148,24 +160,15 @@ fn inverse_warp<'py>(
     K: &Bound<'py, PyAny>,
     tau: Option<&Bound<'py, PyAny>>,
 ) -> PyResult<Bound<'py, PyTuple>> {
-    let ai = borrow("img_src", img_src)?;
-    let (ad, at, ak) = (borrow("depth_tgt", depth_tgt)?, borrow("T_src_tgt", T_src_tgt)?, borrow("K", K)?);
-    let atau = opt_borrow("tau", tau)?;
-    let (di, si) = parts("img_src", &ai)?;
-    let ((dd, sd), (dt, st), (dk, sk)) = (parts("depth_tgt", &ad)?, parts("T_src_tgt", &at)?, parts("K", &ak)?);
-    let ptau = atau.as_ref().map(|a| parts("tau", a)).transpose()?;
+    let img_src = Input::new("img_src", img_src)?;
+    let (depth_tgt, T_src_tgt, K) =
+        (Input::new("depth_tgt", depth_tgt)?, Input::new("T_src_tgt", T_src_tgt)?, Input::new("K", K)?);
+    let tau = Input::opt("tau", tau)?;
+    let img_src = img_src.view()?;
+    let (depth_tgt, T_src_tgt, K, tau) = (depth_tgt.view()?, T_src_tgt.view()?, K.view()?, opt_view(&tau)?);
     let ex = exec();
-    let (warped, valid) = compute(py, || {
-        warpcore::inverse_warp(
-            View { data: di, shape: &si },
-            View { data: dd, shape: &sd },
-            View { data: dt, shape: &st },
-            View { data: dk, shape: &sk },
-            ptau.as_ref().map(|(d, s)| View { data: d, shape: s }),
-            ex,
-        )
-        .map_err(WarpError)
-    })?;
+    let (warped, valid) =
+        compute(py, || warpcore::inverse_warp(img_src, depth_tgt, T_src_tgt, K, tau, ex).map_err(WarpError))?;
     let w = to_numpy(py, warped)?.into_any();
     let v = to_numpy(py, valid)?.into_any();
     PyTuple::new(py, [w, v])
@@ -184,24 +187,15 @@ fn forward_warp<'py>(
     tau: Option<&Bound<'py, PyAny>>,
     z_temperature: Option<f32>,
 ) -> PyResult<Bound<'py, PyTuple>> {
-    let ai = borrow("img_tgt", img_tgt)?;
-    let (ad, at, ak) = (borrow("depth_tgt", depth_tgt)?, borrow("T_src_tgt", T_src_tgt)?, borrow("K", K)?);
-    let atau = opt_borrow("tau", tau)?;
-    let (di, si) = parts("img_tgt", &ai)?;
-    let ((dd, sd), (dt, st), (dk, sk)) = (parts("depth_tgt", &ad)?, parts("T_src_tgt", &at)?, parts("K", &ak)?);
-    let ptau = atau.as_ref().map(|a| parts("tau", a)).transpose()?;
+    let img_tgt = Input::new("img_tgt", img_tgt)?;
+    let (depth_tgt, T_src_tgt, K) =
+        (Input::new("depth_tgt", depth_tgt)?, Input::new("T_src_tgt", T_src_tgt)?, Input::new("K", K)?);
+    let tau = Input::opt("tau", tau)?;
+    let img_tgt = img_tgt.view()?;
+    let (depth_tgt, T_src_tgt, K, tau) = (depth_tgt.view()?, T_src_tgt.view()?, K.view()?, opt_view(&tau)?);
     let ex = exec();
     let (splat, weight) = compute(py, || {
-        warpcore::forward_warp(
-            View { data: di, shape: &si },
-            View { data: dd, shape: &sd },
-            View { data: dt, shape: &st },
-            View { data: dk, shape: &sk },
-            ptau.as_ref().map(|(d, s)| View { data: d, shape: s }),
-            z_temperature,
-            ex,
-        )
-        .map_err(WarpError)
+        warpcore::forward_warp(img_tgt, depth_tgt, T_src_tgt, K, tau, z_temperature, ex).map_err(WarpError)
     })?;
     PyTuple::new(py, [to_numpy(py, splat)?, to_numpy(py, weight)?])
 }
@@ -209,12 +203,10 @@ fn forward_warp<'py>(
 /// SSIM map of `x`, `y` `(…, C, H, W)` → `(…, C, H, W)`.
 #[pyfunction]
 fn ssim<'py>(py: Python<'py>, x: &Bound<'py, PyAny>, y: &Bound<'py, PyAny>) -> PyResult<Bound<'py, PyArrayDyn<f32>>> {
-    let (ax, ay) = (borrow("x", x)?, borrow("y", y)?);
-    let ((dx, sx), (dy, sy)) = (parts("x", &ax)?, parts("y", &ay)?);
+    let (x, y) = (Input::new("x", x)?, Input::new("y", y)?);
+    let (x, y) = (x.view()?, y.view()?);
     let ex = exec();
-    let out = compute(py, || {
-        warpcore::ssim(View { data: dx, shape: &sx }, View { data: dy, shape: &sy }, ex).map_err(WarpError)
-    })?;
+    let out = compute(py, || warpcore::ssim(x, y, ex).map_err(WarpError))?;
     to_numpy(py, out)
 }
 
@@ -227,13 +219,10 @@ fn photometric_error<'py>(
     y: &Bound<'py, PyAny>,
     ssim_weight: f32,
 ) -> PyResult<Bound<'py, PyArrayDyn<f32>>> {
-    let (ax, ay) = (borrow("x", x)?, borrow("y", y)?);
-    let ((dx, sx), (dy, sy)) = (parts("x", &ax)?, parts("y", &ay)?);
+    let (x, y) = (Input::new("x", x)?, Input::new("y", y)?);
+    let (x, y) = (x.view()?, y.view()?);
     let ex = exec();
-    let out = compute(py, || {
-        warpcore::photometric_error(View { data: dx, shape: &sx }, View { data: dy, shape: &sy }, ssim_weight, ex)
-            .map_err(WarpError)
-    })?;
+    let out = compute(py, || warpcore::photometric_error(x, y, ssim_weight, ex).map_err(WarpError))?;
     to_numpy(py, out)
 }
 
@@ -241,10 +230,10 @@ fn photometric_error<'py>(
 #[pyfunction]
 #[pyo3(signature = (f, beta=warpcore::SMOOTH_BETA))]
 fn smoothness<'py>(py: Python<'py>, f: &Bound<'py, PyAny>, beta: f32) -> PyResult<Bound<'py, PyAny>> {
-    let af = borrow("f", f)?;
-    let (df, sf) = parts("f", &af)?;
+    let f = Input::new("f", f)?;
+    let f = f.view()?;
     let ex = exec();
-    let out = compute(py, || warpcore::smoothness(View { data: df, shape: &sf }, beta, ex).map_err(WarpError))?;
+    let out = compute(py, || warpcore::smoothness(f, beta, ex).map_err(WarpError))?;
     if out.shape.is_empty() {
         Ok(out.data[0].into_pyobject(py)?.into_any())
     } else {
@@ -268,30 +257,25 @@ fn resize_bilinear<'py>(
     width: i64,
 ) -> PyResult<Bound<'py, PyArrayDyn<f32>>> {
     let (height, width) = (positive("height", height)?, positive("width", width)?);
-    let ax = borrow("x", x)?;
-    let (dx, sx) = parts("x", &ax)?;
+    let x = Input::new("x", x)?;
+    let x = x.view()?;
     let ex = exec();
-    let out =
-        compute(py, || warpcore::resize_bilinear(View { data: dx, shape: &sx }, height, width, ex).map_err(WarpError))?;
+    let out = compute(py, || warpcore::resize_bilinear(x, height, width, ex).map_err(WarpError))?;
     to_numpy(py, out)
 }
 
 /// `disp / mean(disp)` over the last two dims.
 #[pyfunction]
 fn mean_normalize<'py>(py: Python<'py>, disp: &Bound<'py, PyAny>) -> PyResult<Bound<'py, PyArrayDyn<f32>>> {
-    let ad = borrow("disp", disp)?;
-    let (dd, sd) = parts("disp", &ad)?;
+    let disp = Input::new("disp", disp)?;
+    let disp = disp.view()?;
     let ex = exec();
-    let out = compute(py, || warpcore::mean_normalize(View { data: dd, shape: &sd }, ex).map_err(WarpError))?;
+    let out = compute(py, || warpcore::mean_normalize(disp, ex).map_err(WarpError))?;
     to_numpy(py, out)
 }
 
-fn view<'a>(p: &'a (&'a [f32], Vec<usize>)) -> View<'a> {
-    View { data: p.0, shape: &p.1 }
-}
-
-/// Three arrays from a list/tuple argument.
-fn three<'py>(name: &str, obj: &Bound<'py, PyAny>) -> PyResult<Vec<PyReadonlyArrayDyn<'py, f32>>> {
+/// Three arrays from a list/tuple argument, borrowed as `name[0]`, `name[1]`, `name[2]`.
+fn three<'py>(name: &str, obj: &Bound<'py, PyAny>) -> PyResult<Vec<Input<'py>>> {
     let items: Vec<Bound<'py, PyAny>> = if let Ok(l) = obj.downcast::<PyList>() {
         l.iter().collect()
     } else if let Ok(t) = obj.downcast::<PyTuple>() {
@@ -306,7 +290,12 @@ fn three<'py>(name: &str, obj: &Bound<'py, PyAny>) -> PyResult<Vec<PyReadonlyArr
             items.len()
         )));
     }
-    items.iter().enumerate().map(|(s, o)| borrow(&format!("{name}[{s}]"), o)).collect()
+    items.iter().enumerate().map(|(s, o)| Input::new(&format!("{name}[{s}]"), o)).collect()
+}
+
+/// The [`View`]s of the three inputs of [`three`].
+fn views3<'a>(inputs: &'a [Input<'_>]) -> PyResult<[View<'a>; 3]> {
+    Ok([inputs[0].view()?, inputs[1].view()?, inputs[2].view()?])
 }
 
 /// The per-sample objective of DESIGN.md: a dict of floats.
@@ -330,39 +319,28 @@ fn objective<'py>(
         "avg" => warpcore::Reduction::Avg,
         other => return Err(PyValueError::new_err(format!("reduction must be 'min' or 'avg', got {other:?}"))),
     };
-    let at = borrow("img_tgt", img_tgt)?;
-    let as_ = borrow("img_srcs", img_srcs)?;
-    let ap = borrow("poses", poses)?;
-    let ak = borrow("K", K)?;
-    let ad = three("disps", disps)?;
-    let ataus = match taus {
+    let img_tgt = Input::new("img_tgt", img_tgt)?;
+    let img_srcs = Input::new("img_srcs", img_srcs)?;
+    let poses = Input::new("poses", poses)?;
+    let K = Input::new("K", K)?;
+    let disps = three("disps", disps)?;
+    let taus = match taus {
         Some(t) if !t.is_none() => Some(three("taus", t)?),
         _ => None,
     };
-    let (dt, st) = parts("img_tgt", &at)?;
-    let (ds, ss) = parts("img_srcs", &as_)?;
-    let (dp, sp) = parts("poses", &ap)?;
-    let (dk, sk) = parts("K", &ak)?;
-    let pd: Vec<(&[f32], Vec<usize>)> = ad.iter().map(|a| parts("disps", a)).collect::<PyResult<_>>()?;
-    let ptaus: Option<Vec<(&[f32], Vec<usize>)>> =
-        ataus.as_ref().map(|v| v.iter().map(|a| parts("taus", a)).collect::<PyResult<_>>()).transpose()?;
+    let input = warpcore::ObjectiveInput {
+        img_tgt: img_tgt.view()?,
+        img_srcs: img_srcs.view()?,
+        disps: views3(&disps)?,
+        poses: poses.view()?,
+        taus: taus.as_deref().map(views3).transpose()?,
+        k: K.view()?,
+        reduction,
+        forward,
+        z_temperature,
+    };
     let ex = exec();
-    let terms = compute(py, || {
-        let disps = [view(&pd[0]), view(&pd[1]), view(&pd[2])];
-        let taus = ptaus.as_ref().map(|t| [view(&t[0]), view(&t[1]), view(&t[2])]);
-        let input = warpcore::ObjectiveInput {
-            img_tgt: View { data: dt, shape: &st },
-            img_srcs: View { data: ds, shape: &ss },
-            disps,
-            poses: View { data: dp, shape: &sp },
-            taus,
-            k: View { data: dk, shape: &sk },
-            reduction,
-            forward,
-            z_temperature,
-        };
-        warpcore::objective(&input, ex).map_err(WarpError)
-    })?;
+    let terms = compute(py, || warpcore::objective(&input, ex).map_err(WarpError))?;
     let out = PyDict::new(py);
     for (name, value) in terms.entries() {
         out.set_item(name, value)?;

@@ -1,9 +1,9 @@
-//! Runs one op serially, 5 times, on an 8×3×128×416 batch, for profiling:
+//! Runs one op serially, 5 times (or the count given as second argument), on an 8×3×128×416 batch, for profiling:
 //! `cargo build --release -p warpcore --example profile_ops` then
-//! `perf stat -e task-clock target/release/examples/profile_ops ssim|project|inverse|splat|none`
+//! `perf stat -e task-clock target/release/examples/profile_ops ssim|photometric|project|inverse|splat|none`
 //! (`none` = input setup only). The benchmark of record is `bench/bench_warpcore.py`.
 use std::time::Instant;
-use warpcore::{forward_warp, inverse_warp, pose_vec_to_mat, project, ssim, Exec, View};
+use warpcore::{forward_warp, inverse_warp, photometric_error, pose_vec_to_mat, project, ssim, Exec, View};
 
 fn main() {
     let (b, c, h, w) = (8usize, 3usize, 128usize, 416usize);
@@ -22,10 +22,14 @@ fn main() {
     let t = pose_vec_to_mat(View { data: &vecs, shape: &[b, 6] }).unwrap().data;
     let which = std::env::args().nth(1).unwrap_or_default();
     let (si, sd, st, sk) = ([b, c, h, w], [b, h, w], [b, 4, 4], [3, 3]);
-    for _ in 0..5 {
+    let repeats: usize = std::env::args().nth(2).and_then(|r| r.parse().ok()).unwrap_or(5);
+    for _ in 0..repeats {
         let t0 = Instant::now();
         match which.as_str() {
             "ssim" => drop(ssim(View { data: &img, shape: &si }, View { data: &img2, shape: &si }, Exec::Serial).unwrap()),
+            "photometric" => drop(
+                photometric_error(View { data: &img, shape: &si }, View { data: &img2, shape: &si }, 0.85, Exec::Serial).unwrap(),
+            ),
             "project" => drop(project(View { data: &depth, shape: &sd }, View { data: &t, shape: &st }, View { data: &k, shape: &sk }, None, Exec::Serial).unwrap()),
             "none" => {}
             "inverse" => drop(

@@ -34,6 +34,27 @@ where
     }
 }
 
+/// [`each1`] with per-task scratch: `f(scratch, b, out_b)`, `scratch` made by `init` once per
+/// rayon work split (once in total when serial) and reused for the samples of that split.
+/// `f` must overwrite whatever of the scratch it reads, so results do not depend on the split.
+pub(crate) fn each1_with<A, S, I, F>(exec: Exec, n: usize, out: &mut [A], len: usize, init: I, f: F) -> Result<()>
+where
+    A: Send,
+    I: Fn() -> S + Sync + Send,
+    F: Fn(&mut S, usize, &mut [A]) -> Result<()> + Sync,
+{
+    if n == 0 || len == 0 {
+        return Ok(());
+    }
+    match exec {
+        Exec::Serial => {
+            let mut scratch = init();
+            out.chunks_mut(len).enumerate().try_for_each(|(b, o)| f(&mut scratch, b, o))
+        }
+        Exec::Parallel => out.par_chunks_mut(len).enumerate().try_for_each_init(init, |s, (b, o)| f(s, b, o)),
+    }
+}
+
 /// Runs `f(b, a_b, c_b)` for every sample `b`, with two outputs.
 pub(crate) fn each2<A, C, F>(
     exec: Exec,

@@ -239,6 +239,24 @@ fn mat3_inverse(m: &[f64; 9]) -> Result<[f64; 9]> {
     ])
 }
 
+/// The shape check of both warps: image `img (…, C, H, W)` (named `img_name` in messages) and
+/// the geometry `depth_tgt (…, H, W)`, `T_src_tgt`, `K`, `tau` of [`GeomArgs`], the image's
+/// `(H, W)` equal to the depth's → (batch shape, C, H, W).
+pub(crate) fn check_warp_args(
+    img_name: &'static str,
+    img: View<'_>,
+    depth_tgt: View<'_>,
+    t_src_tgt: View<'_>,
+    k: View<'_>,
+    tau: Option<View<'_>>,
+) -> Result<(Vec<usize>, usize, usize, usize)> {
+    let g = GeomArgs::new("depth_tgt", depth_tgt, Some(t_src_tgt), k, tau);
+    let img = Arg::new(img_name, img, vec![None, None, None], "C, H, W");
+    let (batch, h, w) = g.check(&[&img])?;
+    check_same(&img, 1, &[h, w], &g.depth, "(H, W)")?;
+    Ok((batch, img.core_dims()[0], h, w))
+}
+
 /// The arguments shared by project / warps: depth `(…, H, W)`, `T (…, 4, 4)`, `K (…, 3, 3)`,
 /// `tau (…, 3, H, W)`. Returns (batch, H, W) after checking every shape.
 pub(crate) struct GeomArgs<'a> {

@@ -28,6 +28,7 @@ mod objective;
 mod photometric;
 mod resize;
 mod shape;
+mod simd;
 mod smooth;
 mod splat;
 mod ssim;

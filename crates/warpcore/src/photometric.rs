@@ -2,10 +2,11 @@
 //! `α · clamp((1 − SSIM)/2, 0, 1) + (1 − α) · |x − y|`, `α = 0.85` (the paper's code, like
 //! Monodepth).
 
-use crate::batch::{each1, Exec};
+use crate::batch::{each1_with, Exec};
 use crate::error::{Error, Result};
 use crate::shape::{check_out, Array, View};
-use crate::ssim::{check as ssim_check, ssim_plane, Scratch};
+use crate::simd::with_avx2;
+use crate::ssim::{check as ssim_check, ssim_plane_body, Scratch};
 
 /// Default weight `α` of the SSIM term.
 pub const SSIM_WEIGHT: f32 = 0.85;
@@ -52,8 +53,7 @@ pub fn photometric_error_into(
     let (c, h, w) = (shape[nd - 3], shape[nd - 2], shape[nd - 1]);
     let n = out.len() / (h * w);
     let len = c * h * w;
-    each1(exec, n, out, h * w, |b, o| {
-        let mut pe = Photometric::new(c, h, w);
+    each1_with(exec, n, out, h * w, || Photometric::new(c, h, w), |pe, b, o| {
         pe.error(&x.data[b * len..(b + 1) * len], &y.data[b * len..(b + 1) * len], ssim_weight, o);
         Ok(())
     })
@@ -66,30 +66,86 @@ pub(crate) struct Photometric {
     w: usize,
     scratch: Scratch,
     ssim: Vec<f32>,
+    acc: Vec<f64>,
 }
 
 impl Photometric {
     pub fn new(c: usize, h: usize, w: usize) -> Self {
-        Photometric { c, h, w, scratch: Scratch::new(h, w), ssim: vec![0.0; h * w] }
+        Photometric { c, h, w, scratch: Scratch::new(h, w), ssim: vec![0.0; h * w], acc: vec![0.0; h * w] }
     }
 
     /// Error map `(H, W)` of one sample; channel terms summed in `f64`, then divided by `C`.
     pub fn error(&mut self, x: &[f32], y: &[f32], ssim_weight: f32, out: &mut [f32]) {
-        let hw = self.h * self.w;
-        let a = ssim_weight as f64;
-        let mut acc = vec![0.0f64; hw];
-        for ch in 0..self.c {
-            let (xc, yc) = (&x[ch * hw..(ch + 1) * hw], &y[ch * hw..(ch + 1) * hw]);
-            ssim_plane(xc, yc, self.h, self.w, &mut self.scratch, &mut self.ssim);
-            for i in 0..hw {
-                let d = ((1.0 - self.ssim[i]) / 2.0).clamp(0.0, 1.0) as f64;
-                let l1 = (xc[i] - yc[i]).abs() as f64;
-                acc[i] += a * d + (1.0 - a) * l1;
-            }
+        let Photometric { c, h, w, scratch, ssim, acc } = self;
+        sample_error(x, y, ssim_weight, [*c, *h, *w], scratch, ssim, acc, out);
+    }
+}
+
+with_avx2! {
+    /// [`Photometric::error`] with AVX2 when the CPU has it (bit-identical either way).
+    #[allow(clippy::too_many_arguments)]
+    fn sample_error => sample_error_body(
+        x: &[f32],
+        y: &[f32],
+        ssim_weight: f32,
+        chw: [usize; 3],
+        scratch: &mut Scratch,
+        ssim: &mut [f32],
+        acc: &mut [f64],
+        out: &mut [f32],
+    );
+}
+
+#[inline(always)]
+#[allow(clippy::too_many_arguments)]
+fn sample_error_body(
+    x: &[f32],
+    y: &[f32],
+    ssim_weight: f32,
+    [c, h, w]: [usize; 3],
+    scratch: &mut Scratch,
+    ssim: &mut [f32],
+    acc: &mut [f64],
+    out: &mut [f32],
+) {
+    let hw = h * w;
+    let a = ssim_weight as f64;
+    let (ssim, acc, out) = (&mut ssim[..hw], &mut acc[..hw], &mut out[..hw]);
+    acc.fill(0.0);
+    for ch in 0..c {
+        let (xc, yc) = (&x[ch * hw..(ch + 1) * hw], &y[ch * hw..(ch + 1) * hw]);
+        ssim_plane_body(xc, yc, h, w, scratch, ssim);
+        for i in 0..hw {
+            let d = ((1.0 - ssim[i]) / 2.0).clamp(0.0, 1.0) as f64;
+            let l1 = (xc[i] - yc[i]).abs() as f64;
+            acc[i] += a * d + (1.0 - a) * l1;
         }
-        let inv_c = self.c as f64;
-        for (o, s) in out.iter_mut().zip(acc) {
-            *o = (s / inv_c) as f32;
+    }
+    let n_channels = c as f64;
+    for i in 0..hw {
+        out[i] = (acc[i] / n_channels) as f32;
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::ssim::tests::plane;
+
+    #[test]
+    fn dispatched_error_is_bit_identical_to_the_baseline_copy() {
+        // As for SSIM (ssim.rs): `Photometric::error` runs the AVX2 copy where the CPU has it,
+        // `sample_error_body` called here is the baseline copy; same operations, same bits.
+        for &(c, h, w) in &[(1, 2, 2), (3, 5, 17), (2, 12, 416)] {
+            let x: Vec<f32> = (0..c).flat_map(|k| plane(h, w, 10 + k as u64)).collect();
+            let y: Vec<f32> = (0..c).flat_map(|k| plane(h, w, 20 + k as u64)).collect();
+            let (mut a, mut b) = (vec![0.0f32; h * w], vec![0.0f32; h * w]);
+            Photometric::new(c, h, w).error(&x, &y, 0.85, &mut a);
+            let (mut s, mut ss, mut acc) = (Scratch::new(h, w), vec![0.0; h * w], vec![0.0; h * w]);
+            sample_error_body(&x, &y, 0.85, [c, h, w], &mut s, &mut ss, &mut acc, &mut b);
+            let bits = |v: &[f32]| v.iter().map(|f| f.to_bits()).collect::<Vec<_>>();
+            assert_eq!(bits(&a), bits(&b), "c = {c}, h = {h}, w = {w}");
+            assert!(a[h * w - 1].is_nan());
         }
     }
 }

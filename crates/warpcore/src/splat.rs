@@ -12,9 +12,9 @@
 //! rounding.
 
 use crate::batch::{each2, Exec};
-use crate::camera::{floor_in_range, GeomArgs};
+use crate::camera::{check_warp_args, floor_in_range, GeomArgs};
 use crate::error::{Error, Result};
-use crate::shape::{check_out, check_same, concat, Arg, Array, View};
+use crate::shape::{check_out, concat, Arg, Array, View};
 use crate::Z_MIN;
 
 /// Upper clamp of `z / z_temperature` in the soft z-buffer `g(z)` (the paper's code).
@@ -41,6 +41,7 @@ pub fn forward_warp(
     Ok((splat, weight))
 }
 
+/// [`check_warp_args`], after checking the soft z-buffer temperature.
 fn check(
     img_tgt: View<'_>,
     depth_tgt: View<'_>,
@@ -58,11 +59,7 @@ fn check(
             });
         }
     }
-    let g = GeomArgs::new("depth_tgt", depth_tgt, Some(t_src_tgt), k, tau);
-    let img = Arg::new("img_tgt", img_tgt, vec![None, None, None], "C, H, W");
-    let (batch, h, w) = g.check(&[&img])?;
-    check_same(&img, 1, &[h, w], &g.depth, "(H, W)")?;
-    Ok((batch, img.core_dims()[0], h, w))
+    check_warp_args("img_tgt", img_tgt, depth_tgt, t_src_tgt, k, tau)
 }
 
 /// [`forward_warp`] into caller buffers `splat (…, C, H, W)` and `weight (…, H, W)`.

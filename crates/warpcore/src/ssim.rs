@@ -4,10 +4,13 @@
 //! The window is separable (`g gᵀ`), so each local mean is a horizontal then a vertical 3-tap
 //! filter; `σ² = E[x²] − μ²` as in the usual conv2d formulation. Computed in `f64` (`E[x²] − μ²`
 //! cancels badly in `f32` on flat patches, up to 1e-5 in the error map), rounded to `f32` once;
-//! each plane serially.
+//! each plane serially, in vertical strips that keep the scratch in L1, each in one pass over its
+//! rows (a ring of three filtered rows), the loops written over fixed-length slices so they
+//! vectorise (with AVX2 when the CPU has it).
 
-use crate::batch::{each1, Exec};
+use crate::batch::{each1_with, Exec};
 use crate::error::{Error, Result};
+use crate::simd::with_avx2;
 use crate::shape::{batch_shape, check_min_hw, check_out, fmt_shape, Arg, Array, View};
 
 /// `C1 = (0.01 · L)²` with dynamic range `L = 1`.
@@ -57,114 +60,136 @@ pub fn ssim_into(x: View<'_>, y: View<'_>, out: &mut [f32], exec: Exec) -> Resul
     let (h, w) = (shape[nd - 2], shape[nd - 1]);
     let hw = h * w;
     let planes = out.len() / hw;
-    each1(exec, planes, out, hw, |p, o| {
-        let mut scratch = Scratch::new(h, w);
-        ssim_plane(&x.data[p * hw..(p + 1) * hw], &y.data[p * hw..(p + 1) * hw], h, w, &mut scratch, o);
+    each1_with(exec, planes, out, hw, || Scratch::new(h, w), |scratch, p, o| {
+        ssim_plane(&x.data[p * hw..(p + 1) * hw], &y.data[p * hw..(p + 1) * hw], h, w, scratch, o);
         Ok(())
     })
 }
 
-/// Horizontally filtered rows of x, y, x², y², xy: a ring of three rows (the vertical window),
-/// so a plane is filtered in one pass with ~50 KB of scratch for W = 416.
+/// Columns per strip: a plane is processed in vertical strips of at most this width, so that the
+/// ring of filtered rows (`3 · 5 · STRIP` f64 = 15 KB) stays in the L1 cache. Each output pixel
+/// is computed by the same operations whatever the strip width.
+const STRIP: usize = 128;
+
+/// Scratch of one plane: for the current strip of `s ≤ STRIP` columns, a ring of three
+/// horizontally filtered rows of x, y, x², y², xy (the vertical window), and the unfiltered
+/// quantities of the row being filtered.
 pub(crate) struct Scratch {
-    w: usize,
-    /// `ring[slot][q]`, `q` = x, y, x², y², xy; row `r` lives in slot `r % 3`.
+    /// `ring[slot][q][j]`, `q` = x, y, x², y², xy, `j < s`; row `r` lives in slot `r % 3`.
     ring: Vec<f64>,
+    /// `prod[q][k]` for columns `c0 − 1 + k`, `k < s + 2`, reflected at the plane borders.
+    prod: Vec<f64>,
 }
 
 impl Scratch {
     pub fn new(_h: usize, w: usize) -> Self {
-        Scratch { w, ring: vec![0.0; 3 * 5 * w] }
-    }
-
-    fn row_mut(&mut self, r: usize) -> &mut [f64] {
-        let n = 5 * self.w;
-        let slot = r % 3;
-        &mut self.ring[slot * n..(slot + 1) * n]
-    }
-
-    fn row(&self, r: usize) -> &[f64] {
-        let n = 5 * self.w;
-        let slot = r % 3;
-        &self.ring[slot * n..(slot + 1) * n]
+        let s = w.min(STRIP);
+        Scratch { ring: vec![0.0; 3 * 5 * s], prod: vec![0.0; 5 * (s + 2)] }
     }
 }
 
-/// Horizontal 3-tap filter of one row of x and y into `out` (5 consecutive rows of `w`):
-/// `out[c] = ge·in[c−1] + gc·in[c] + ge·in[c+1]`, reflected at both ends.
-fn filter_row(xr: &[f32], yr: &[f32], w: usize, out: &mut [f64]) {
+/// The five quantities of one ring row (`s` each) as separate slices.
+#[inline(always)]
+fn parts(row: &[f64], s: usize) -> [&[f64]; 5] {
+    let row = &row[..5 * s];
+    [&row[..s], &row[s..2 * s], &row[2 * s..3 * s], &row[3 * s..4 * s], &row[4 * s..5 * s]]
+}
+
+/// Horizontal 3-tap filter of columns `c0 .. c0 + s` of one row of x and y (width `w`) into
+/// `out` (5 consecutive rows of `s`): `out[c] = ge·in[c−1] + gc·in[c] + ge·in[c+1]`, reflected at
+/// the plane borders (−1 → 1, w → w − 2), for `in` = x, y, x², y², xy (formed once per column in
+/// `prod`, in `f64`).
+#[inline(always)]
+fn filter_row(xr: &[f32], yr: &[f32], w: usize, c0: usize, s: usize, prod: &mut [f64], out: &mut [f64]) {
     let ge = SSIM_WINDOW_1D[0];
     let gc = SSIM_WINDOW_1D[1];
-    let (hx, rest) = out.split_at_mut(w);
-    let (hy, rest) = rest.split_at_mut(w);
-    let (hxx, rest) = rest.split_at_mut(w);
-    let (hyy, hxy) = rest.split_at_mut(w);
-    let tap = |l: usize, c: usize, r: usize| {
-        let (xl, xc, xrr) = (xr[l] as f64, xr[c] as f64, xr[r] as f64);
-        let (yl, yc, yrr) = (yr[l] as f64, yr[c] as f64, yr[r] as f64);
-        [
-            ge * xl + gc * xc + ge * xrr,
-            ge * yl + gc * yc + ge * yrr,
-            ge * (xl * xl) + gc * (xc * xc) + ge * (xrr * xrr),
-            ge * (yl * yl) + gc * (yc * yc) + ge * (yrr * yrr),
-            ge * (xl * yl) + gc * (xc * yc) + ge * (xrr * yrr),
-        ]
-    };
-    let mut put = |c: usize, v: [f64; 5]| {
-        hx[c] = v[0];
-        hy[c] = v[1];
-        hxx[c] = v[2];
-        hyy[c] = v[3];
-        hxy[c] = v[4];
-    };
-    // Borders: reflect (−1 → 1, w → w − 2).
-    put(0, tap(1, 0, 1));
-    put(w - 1, tap(w - 2, w - 1, w - 2));
-    // Interior as fixed-length slices, so the loop has no bounds checks and vectorises.
-    let m = w - 2;
-    let (xl, xc, xrr) = (&xr[..m], &xr[1..m + 1], &xr[2..]);
-    let (yl, yc, yrr) = (&yr[..m], &yr[1..m + 1], &yr[2..]);
-    let (ox, oy, oxx, oyy, oxy) = (&mut hx[1..m + 1], &mut hy[1..m + 1], &mut hxx[1..m + 1], &mut hyy[1..m + 1], &mut hxy[1..m + 1]);
-    for i in 0..m {
-        let (a0, a1, a2) = (xl[i] as f64, xc[i] as f64, xrr[i] as f64);
-        let (b0, b1, b2) = (yl[i] as f64, yc[i] as f64, yrr[i] as f64);
-        ox[i] = ge * a0 + gc * a1 + ge * a2;
-        oy[i] = ge * b0 + gc * b1 + ge * b2;
-        oxx[i] = ge * (a0 * a0) + gc * (a1 * a1) + ge * (a2 * a2);
-        oyy[i] = ge * (b0 * b0) + gc * (b1 * b1) + ge * (b2 * b2);
-        oxy[i] = ge * (a0 * b0) + gc * (a1 * b1) + ge * (a2 * b2);
+    let (xr, yr) = (&xr[..w], &yr[..w]);
+    let n = s + 2;
+    {
+        let (px, rest) = prod[..5 * n].split_at_mut(n);
+        let (py, rest) = rest.split_at_mut(n);
+        let (pxx, rest) = rest.split_at_mut(n);
+        let (pyy, pxy) = rest.split_at_mut(n);
+        let mut put = |k: usize, a: f64, b: f64| {
+            px[k] = a;
+            py[k] = b;
+            pxx[k] = a * a;
+            pyy[k] = b * b;
+            pxy[k] = a * b;
+        };
+        // The two edge columns (reflected at the plane borders), then the strip itself.
+        let left = if c0 == 0 { 1 } else { c0 - 1 };
+        let right = if c0 + s == w { w - 2 } else { c0 + s };
+        put(0, xr[left] as f64, yr[left] as f64);
+        put(n - 1, xr[right] as f64, yr[right] as f64);
+        let (xs, ys) = (&xr[c0..c0 + s], &yr[c0..c0 + s]);
+        let (px, py, pxx, pyy, pxy) = (&mut px[1..n - 1], &mut py[1..n - 1], &mut pxx[1..n - 1], &mut pyy[1..n - 1], &mut pxy[1..n - 1]);
+        for i in 0..s {
+            let (a, b) = (xs[i] as f64, ys[i] as f64);
+            px[i] = a;
+            py[i] = b;
+            pxx[i] = a * a;
+            pyy[i] = b * b;
+            pxy[i] = a * b;
+        }
+    }
+    for (p, o) in prod[..5 * n].chunks_exact(n).zip(out[..5 * s].chunks_exact_mut(s)) {
+        // Fixed-length slices, so the loop has no bounds checks and vectorises.
+        let (l, c, r) = (&p[..s], &p[1..s + 1], &p[2..s + 2]);
+        for i in 0..s {
+            o[i] = ge * l[i] + gc * c[i] + ge * r[i];
+        }
     }
 }
 
-/// Quantity `k` of a filtered ring row.
-#[inline(always)]
-fn part(row: &[f64], k: usize, w: usize) -> &[f64] {
-    &row[k * w..(k + 1) * w]
+with_avx2! {
+    /// SSIM of one plane `h × w` (`h, w ≥ 2`) into `out`, with AVX2 when the CPU has it
+    /// (bit-identical either way, see `simd.rs`).
+    pub(crate) fn ssim_plane => ssim_plane_body(x: &[f32], y: &[f32], h: usize, w: usize, s: &mut Scratch, out: &mut [f32]);
 }
 
-/// SSIM of one plane `h × w` (`h, w ≥ 2`).
-pub(crate) fn ssim_plane(x: &[f32], y: &[f32], h: usize, w: usize, s: &mut Scratch, out: &mut [f32]) {
+/// [`ssim_plane`], inlined into each instruction-set copy.
+#[inline(always)]
+pub(crate) fn ssim_plane_body(x: &[f32], y: &[f32], h: usize, w: usize, scratch: &mut Scratch, out: &mut [f32]) {
+    assert!(x.len() >= h * w && y.len() >= h * w && out.len() >= h * w);
+    assert!(scratch.ring.len() >= 3 * 5 * w.min(STRIP));
+    // Strips of equal width (±1), each at most STRIP columns.
+    let n_strips = w.div_ceil(STRIP);
+    for k in 0..n_strips {
+        let (c0, c1) = (k * w / n_strips, (k + 1) * w / n_strips);
+        ssim_strip(x, y, h, w, c0, c1 - c0, scratch, out);
+    }
+}
+
+/// Columns `c0 .. c0 + s` of [`ssim_plane`]: one pass over the rows, filtering row `r + 1`
+/// horizontally into the ring, then the vertical filter and the SSIM formula for row `r`.
+#[inline(always)]
+#[allow(clippy::too_many_arguments)]
+fn ssim_strip(x: &[f32], y: &[f32], h: usize, w: usize, c0: usize, s: usize, scratch: &mut Scratch, out: &mut [f32]) {
     let ge = SSIM_WINDOW_1D[0];
     let gc = SSIM_WINDOW_1D[1];
     let (c1, c2) = (SSIM_C1, SSIM_C2);
-    let filter = |s: &mut Scratch, r: usize| filter_row(&x[r * w..(r + 1) * w], &y[r * w..(r + 1) * w], w, s.row_mut(r));
-    filter(s, 0);
-    filter(s, 1);
+    let n = 5 * s;
+    let Scratch { ring, prod } = scratch;
+    // No closures here: a closure would not inherit the caller's `target_feature`.
+    for r in 0..2 {
+        let slot = r % 3;
+        filter_row(&x[r * w..(r + 1) * w], &y[r * w..(r + 1) * w], w, c0, s, prod, &mut ring[slot * n..(slot + 1) * n]);
+    }
     for r in 0..h {
         if r >= 1 && r + 1 < h {
-            filter(s, r + 1);
+            let (q, slot) = (r + 1, (r + 1) % 3);
+            filter_row(&x[q * w..(q + 1) * w], &y[q * w..(q + 1) * w], w, c0, s, prod, &mut ring[slot * n..(slot + 1) * n]);
         }
         // Rows r − 1, r, r + 1 (reflected) occupy three distinct ring slots.
         let up = if r == 0 { 1 } else { r - 1 };
         let dn = if r + 1 == h { h - 2 } else { r + 1 };
-        let (ru, rm, rd) = (s.row(up), s.row(r), s.row(dn));
-        let orow = &mut out[r * w..(r + 1) * w];
-        let (ux, mx_, dx) = (part(ru, 0, w), part(rm, 0, w), part(rd, 0, w));
-        let (uy, my_, dy) = (part(ru, 1, w), part(rm, 1, w), part(rd, 1, w));
-        let (uxx, mxx, dxx) = (part(ru, 2, w), part(rm, 2, w), part(rd, 2, w));
-        let (uyy, myy, dyy) = (part(ru, 3, w), part(rm, 3, w), part(rd, 3, w));
-        let (uxy, mxy, dxy) = (part(ru, 4, w), part(rm, 4, w), part(rd, 4, w));
-        for c in 0..w {
+        let (su, sm, sd) = (up % 3, r % 3, dn % 3);
+        let [ux, uy, uxx, uyy, uxy] = parts(&ring[su * n..(su + 1) * n], s);
+        let [mx_, my_, mxx, myy, mxy] = parts(&ring[sm * n..(sm + 1) * n], s);
+        let [dx, dy, dxx, dyy, dxy] = parts(&ring[sd * n..(sd + 1) * n], s);
+        let orow = &mut out[r * w + c0..r * w + c0 + s];
+        for c in 0..s {
             let mx = ge * ux[c] + gc * mx_[c] + ge * dx[c];
             let my = ge * uy[c] + gc * my_[c] + ge * dy[c];
             let sxx = (ge * uxx[c] + gc * mxx[c] + ge * dxx[c]) - mx * mx;
@@ -173,6 +198,56 @@ pub(crate) fn ssim_plane(x: &[f32], y: &[f32], h: usize, w: usize, s: &mut Scrat
             let num = (2.0 * (mx * my) + c1) * (2.0 * sxy + c2);
             let den = (mx * mx + my * my + c1) * (sxx + syy + c2);
             orow[c] = (num / den) as f32;
+        }
+    }
+}
+
+#[cfg(test)]
+pub(crate) mod tests {
+    use super::*;
+
+    /// Uniform values in [0, 1) from a xorshift generator, with a flat patch and one NaN.
+    pub(crate) fn plane(h: usize, w: usize, seed: u64) -> Vec<f32> {
+        let mut s = seed.wrapping_mul(0x9E37_79B9_7F4A_7C15) | 1;
+        let mut v: Vec<f32> = (0..h * w)
+            .map(|_| {
+                s ^= s << 13;
+                s ^= s >> 7;
+                s ^= s << 17;
+                (s >> 40) as f32 / (1u64 << 24) as f32
+            })
+            .collect();
+        // A flat 3×3 patch (σ = 0: the cancellation case) and a NaN (propagates to its window).
+        for r in 0..h.min(3) {
+            for c in 0..w.min(3) {
+                v[r * w + c] = 0.5;
+            }
+        }
+        let last = v.len() - 1;
+        v[last] = f32::NAN;
+        v
+    }
+
+    #[test]
+    fn dispatched_kernel_is_bit_identical_to_the_baseline_copy() {
+        // `ssim_plane` runs the AVX2 copy on a CPU that has AVX2; calling `ssim_plane_body` from
+        // this (non-AVX2) test function compiles the baseline copy. Both must perform the same
+        // f64 operations (simd.rs), so every output bit must agree, NaN included. Widths cover
+        // the border-only row (w = 2), odd remainders of the 2- and 4-lane loops, uneven column
+        // strips (w = 129) and W = 416.
+        for (k, &(h, w)) in [(2, 2), (3, 5), (7, 3), (5, 17), (9, 31), (4, 129), (12, 416)].iter().enumerate() {
+            let (x, y) = (plane(h, w, 2 * k as u64 + 1), plane(h, w, 2 * k as u64 + 2));
+            let (mut a, mut b) = (vec![0.0f32; h * w], vec![0.0f32; h * w]);
+            ssim_plane(&x, &y, h, w, &mut Scratch::new(h, w), &mut a);
+            ssim_plane_body(&x, &y, h, w, &mut Scratch::new(h, w), &mut b);
+            let bits = |v: &[f32]| v.iter().map(|f| f.to_bits()).collect::<Vec<_>>();
+            assert_eq!(bits(&a), bits(&b), "h = {h}, w = {w}");
+            // The inputs do exercise both special cases: the NaN reaches its own pixel, and away
+            // from it the flat corner (identical in x and y) has SSIM exactly 1.
+            assert!(a[h * w - 1].is_nan());
+            if h >= 5 && w >= 5 {
+                assert_eq!(a[0], 1.0);
+            }
         }
     }
 }

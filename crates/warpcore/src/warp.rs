@@ -2,9 +2,9 @@
 //! (DESIGN.md "Inverse warp"; equal to `grid_sample(bilinear, zeros, align_corners=True)`).
 
 use crate::batch::{each2, Exec};
-use crate::camera::{floor_in_range, GeomArgs};
+use crate::camera::{check_warp_args, floor_in_range, GeomArgs};
 use crate::error::Result;
-use crate::shape::{check_out, check_same, concat, Arg, Array, View};
+use crate::shape::{check_out, concat, Arg, Array, View};
 use crate::Z_MIN;
 
 /// Bilinear taps of a sample at `(u, v)` in an `h × w` grid: up to four `(index, weight)`
@@ -53,25 +53,11 @@ pub fn inverse_warp(
     tau: Option<View<'_>>,
     exec: Exec,
 ) -> Result<(Array<f32>, Array<bool>)> {
-    let (batch, c, h, w) = check(img_src, depth_tgt, t_src_tgt, k, tau)?;
+    let (batch, c, h, w) = check_warp_args("img_src", img_src, depth_tgt, t_src_tgt, k, tau)?;
     let mut warped = Array::filled(concat(&batch, &[c, h, w]), 0.0f32);
     let mut valid = Array::filled(concat(&batch, &[h, w]), false);
     inverse_warp_into(img_src, depth_tgt, t_src_tgt, k, tau, &mut warped.data, &mut valid.data, exec)?;
     Ok((warped, valid))
-}
-
-fn check(
-    img_src: View<'_>,
-    depth_tgt: View<'_>,
-    t_src_tgt: View<'_>,
-    k: View<'_>,
-    tau: Option<View<'_>>,
-) -> Result<(Vec<usize>, usize, usize, usize)> {
-    let g = GeomArgs::new("depth_tgt", depth_tgt, Some(t_src_tgt), k, tau);
-    let img = Arg::new("img_src", img_src, vec![None, None, None], "C, H, W");
-    let (batch, h, w) = g.check(&[&img])?;
-    check_same(&img, 1, &[h, w], &g.depth, "(H, W)")?;
-    Ok((batch, img.core_dims()[0], h, w))
 }
 
 /// [`inverse_warp`] into caller buffers `warped (…, C, H, W)` and `valid (…, H, W)`.
@@ -86,7 +72,7 @@ pub fn inverse_warp_into(
     valid: &mut [bool],
     exec: Exec,
 ) -> Result<()> {
-    let (batch, c, h, w) = check(img_src, depth_tgt, t_src_tgt, k, tau)?;
+    let (batch, c, h, w) = check_warp_args("img_src", img_src, depth_tgt, t_src_tgt, k, tau)?;
     check_out("warped", warped, &concat(&batch, &[c, h, w]))?;
     check_out("valid", valid, &concat(&batch, &[h, w]))?;
     let g = GeomArgs::new("depth_tgt", depth_tgt, Some(t_src_tgt), k, tau);

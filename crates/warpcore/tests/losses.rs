@@ -69,13 +69,16 @@ fn ssim_reference(x: &[f32], y: &[f32], h: usize, w: usize) -> Vec<f64> {
 
 #[test]
 fn ssim_matches_a_direct_windowed_restatement() {
-    let (h, w) = (6usize, 7usize);
-    let x = noise(h * w, 8, 0.0, 1.0);
-    let y = noise(h * w, 9, 0.0, 1.0);
-    let got = ssim(view(&x, &[1, h, w]), view(&y, &[1, h, w]), Exec::Serial).unwrap();
-    for (g, r) in got.data.iter().zip(ssim_reference(&x, &y, h, w)) {
-        // f64 separable filtering vs f64 direct sums, rounded to f32 once: float32 rounding.
-        assert!((*g as f64 - r).abs() < 1e-6, "{g} vs {r}");
+    // 6×7 fits in one column strip of the kernel; 5×300 is cut into strips (of ≤ 128 columns),
+    // so strip edges that are not image borders are covered too.
+    for (k, &(h, w)) in [(6usize, 7usize), (5, 300)].iter().enumerate() {
+        let x = noise(h * w, 8 + 2 * k as u64, 0.0, 1.0);
+        let y = noise(h * w, 9 + 2 * k as u64, 0.0, 1.0);
+        let got = ssim(view(&x, &[1, h, w]), view(&y, &[1, h, w]), Exec::Serial).unwrap();
+        for (g, r) in got.data.iter().zip(ssim_reference(&x, &y, h, w)) {
+            // f64 separable filtering vs f64 direct sums, rounded to f32 once: float32 rounding.
+            assert!((*g as f64 - r).abs() < 1e-6, "{h}×{w}: {g} vs {r}");
+        }
     }
 }
 
