@@ -131,3 +131,32 @@ def augment_sample(
         frames, K_out = flip_horizontal(frames, K_out)
     frames = frames.astype(np.float32, copy=False)
     return np.ascontiguousarray(frames[0]), np.ascontiguousarray(frames[1:]), K_out
+
+
+def build_sample(frames_uint8, K: np.ndarray, index: int, augment: bool, seed: int, epoch: int) -> dict:
+    """One training sample in the schema of `sfmdepth.data` (the one place every loader builds it).
+
+    Args:
+        frames_uint8: three planar uint8 frames ``(3, H, W)`` in the order ``[t−1, t, t+1]``.
+        K: ``(3, 3)`` intrinsics for ``(H, W)``.
+        index: the sample's position in its dataset.
+        augment: apply `augment_sample` with parameters drawn from ``(seed, index, epoch)``.
+        seed: augmentation seed.
+        epoch: current epoch (``set_epoch``).
+
+    Returns:
+        ``{"img_tgt", "img_srcs", "K", "index"}`` as documented in `sfmdepth.data`.
+    """
+    import torch
+
+    prev, tgt, nxt = (f.astype(np.float32) / np.float32(255.0) for f in frames_uint8)
+    img_srcs = np.stack([prev, nxt])
+    K = np.array(K, copy=True)
+    if augment:
+        tgt, img_srcs, K = augment_sample(tgt, img_srcs, K, draw_params(rng_for(seed, index, epoch)))
+    return {
+        "img_tgt": torch.from_numpy(np.ascontiguousarray(tgt)),
+        "img_srcs": torch.from_numpy(np.ascontiguousarray(img_srcs)),
+        "K": torch.from_numpy(np.ascontiguousarray(K, dtype=np.float32)),
+        "index": int(index),
+    }

@@ -19,10 +19,9 @@ from pathlib import Path
 from typing import Dict, List, Tuple
 
 import numpy as np
-import torch
 from torch.utils.data import Dataset
 
-from .augment import augment_sample, draw_params, rng_for
+from .augment import build_sample
 from .errors import DataError
 from .images import read_rgb_uint8, resize_rgb_uint8, scale_intrinsics
 
@@ -121,14 +120,5 @@ class CityscapesSequenceDataset(Dataset):
         if not 0 <= index < len(self.samples):
             raise IndexError(f"index {index} out of range for {len(self.samples)} samples")
         tgt_path, prev_path, next_path, _ = self.samples[index]
-        tgt, prev, nxt = (self._load(p).astype(np.float32) / np.float32(255.0) for p in (tgt_path, prev_path, next_path))
-        img_srcs = np.stack([prev, nxt])
-        K = self.intrinsics(index)
-        if self.augment:
-            tgt, img_srcs, K = augment_sample(tgt, img_srcs, K, draw_params(rng_for(self.seed, index, self.epoch)))
-        return {
-            "img_tgt": torch.from_numpy(np.ascontiguousarray(tgt)),
-            "img_srcs": torch.from_numpy(np.ascontiguousarray(img_srcs)),
-            "K": torch.from_numpy(np.ascontiguousarray(K, dtype=np.float32)),
-            "index": int(index),
-        }
+        frames = [self._load(p) for p in (prev_path, tgt_path, next_path)]
+        return build_sample(frames, self.intrinsics(index), index, self.augment, self.seed, self.epoch)

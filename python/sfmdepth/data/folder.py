@@ -26,10 +26,9 @@ from pathlib import Path
 from typing import List, Optional, Tuple
 
 import numpy as np
-import torch
 from torch.utils.data import Dataset
 
-from .augment import augment_sample, draw_params, rng_for
+from .augment import build_sample
 from .errors import DataError
 from .images import read_rgb_uint8, resize_rgb_uint8, scale_intrinsics
 
@@ -182,15 +181,6 @@ class VideoFolderDataset(Dataset):
     def __getitem__(self, index: int) -> dict:
         if not 0 <= index < len(self):
             raise IndexError(f"index {index} out of range for {len(self)} samples")
-        prev, tgt, nxt = (self._frame(index + k).astype(np.float32) / np.float32(255.0) for k in range(3))
-        img_srcs = np.stack([prev, nxt])
-        K = self._K.copy()
-        if self.augment:
-            tgt, img_srcs, K = augment_sample(tgt, img_srcs, K, draw_params(rng_for(self.seed, index, self.epoch)))
-        return {
-            "img_tgt": torch.from_numpy(np.ascontiguousarray(tgt)),
-            "img_srcs": torch.from_numpy(np.ascontiguousarray(img_srcs)),
-            "K": torch.from_numpy(np.ascontiguousarray(K, dtype=np.float32)),
-            "index": int(index),
-        }
+        frames = [self._frame(index + k) for k in range(3)]
+        return build_sample(frames, self._K, index, self.augment, self.seed, self.epoch)
 

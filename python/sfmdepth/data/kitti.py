@@ -19,10 +19,9 @@ from pathlib import Path
 from typing import Dict, List, Optional, Tuple, Union
 
 import numpy as np
-import torch
 from torch.utils.data import Dataset
 
-from .augment import augment_sample, draw_params, rng_for
+from .augment import build_sample
 from .errors import DataError
 from .images import read_rgb_uint8, scale_intrinsics
 
@@ -387,16 +386,5 @@ class KittiRawDataset(Dataset):
         if not 0 <= index < len(self.entries):
             raise IndexError(f"index {index} out of range for {len(self.entries)} samples")
         entry = self.entries[index]
-        frames = [self.load_frame_uint8(entry, entry.frame + o) for o in (0,) + SOURCE_OFFSETS]
-        img_tgt = frames[0].astype(np.float32) / np.float32(255.0)
-        img_srcs = np.stack(frames[1:]).astype(np.float32) / np.float32(255.0)
-        K = self.intrinsics(index)
-        if self.augment:
-            params = draw_params(rng_for(self.seed, index, self.epoch))
-            img_tgt, img_srcs, K = augment_sample(img_tgt, img_srcs, K, params)
-        return {
-            "img_tgt": torch.from_numpy(np.ascontiguousarray(img_tgt)),
-            "img_srcs": torch.from_numpy(np.ascontiguousarray(img_srcs)),
-            "K": torch.from_numpy(np.ascontiguousarray(K, dtype=np.float32)),
-            "index": int(index),
-        }
+        frames = [self.load_frame_uint8(entry, entry.frame + o) for o in (SOURCE_OFFSETS[0], 0, SOURCE_OFFSETS[1])]
+        return build_sample(frames, self.intrinsics(index), index, self.augment, self.seed, self.epoch)
