@@ -240,6 +240,19 @@ def test_bad_input_from_python(tmp_path: Path) -> None:
     assert issubclass(kitti.KittiEvalError, ValueError)
 
 
+def test_choice_arguments_use_the_command_line_names() -> None:
+    """The Python API parses choices with the CLI's own names (one definition, in the Rust enums)."""
+    gt = np.full((1, 8, 8), 10.0, np.float32)
+    pred = np.full((1, 8, 8), 5.0, np.float32)
+    # A constant depth scaled by the median is exact: every metric is 0 whatever the spelling.
+    for eval_split in ("eigen_benchmark", "eigen-benchmark"):  # the CLI's name and its alias
+        assert kitti.evaluate(pred, gt, pred_kind="depth", eval_split=eval_split)["abs_rel"] == 0.0
+    with pytest.raises(ValueError, match=r"crop must be one of 'garg', 'eigen', 'none', got 'middle'"):
+        kitti.evaluate(pred, gt, pred_kind="depth", crop="middle")
+    with pytest.raises(ValueError, match=r"protocol must be one of 'monodepth2', 'sfmlearner'"):
+        kitti.evaluate(pred, gt, protocol="monodepth")
+
+
 def test_cli_main_text_json_and_errors(tmp_path: Path, capfd: pytest.CaptureFixture[str]) -> None:
     gt_dir = tmp_path / "gt"
     gt_dir.mkdir()

@@ -4,7 +4,9 @@ use std::ffi::OsString;
 use std::io::Write;
 use std::path::{Path, PathBuf};
 
-use clap::{Parser, Subcommand, ValueEnum};
+use clap::{Parser, Subcommand};
+/// The trait of the choice enums (`Protocol`, `Crop`, …), for [`parse_choice`].
+pub use clap::ValueEnum;
 
 use crate::error::{Error, Result};
 use crate::evaluate::{evaluate, EvalOptions, EvalSplit, Mode, Protocol};
@@ -57,27 +59,13 @@ enum Command {
     Eval(EvalArgs),
 }
 
-#[derive(Copy, Clone, Debug, ValueEnum)]
-enum GtDepthArg {
-    /// LiDAR forward coordinate x_velo (legacy, what every published table used)
-    Lidar,
-    /// camera-frame depth (corrected)
-    Camera,
-}
 
-#[derive(Copy, Clone, Debug, ValueEnum)]
-enum SourceArg {
-    /// project velodyne scans (eigen)
-    Velodyne,
-    /// annotated 16-bit PNG maps (eigen_benchmark)
-    Annotated,
-}
 
 #[derive(clap::Args, Debug)]
 struct RawGtArgs {
     /// Depth stored by LiDAR ground truth.
     #[arg(long, value_enum, default_value = "lidar")]
-    gt_depth: GtDepthArg,
+    gt_depth: GtDepth,
     /// Reproduce monodepth2's buggy duplicate key (row*(W-1)+col-1; changes only columns 0 and W-1),
     /// to match its gt_depths.npz bit for bit. Without it, the closest point per pixel wins.
     #[arg(long)]
@@ -98,7 +86,7 @@ struct ExportArgs {
     split: PathBuf,
     /// Ground-truth source.
     #[arg(long, value_enum, default_value = "velodyne")]
-    source: SourceArg,
+    source: RawGtKind,
     #[command(flatten)]
     raw_gt: RawGtArgs,
     /// Output folder.
@@ -109,38 +97,6 @@ struct ExportArgs {
     threads: usize,
 }
 
-#[derive(Copy, Clone, Debug, ValueEnum)]
-enum PredKindArg {
-    Disp,
-    Depth,
-}
-#[derive(Copy, Clone, Debug, ValueEnum)]
-enum EvalSplitArg {
-    Eigen,
-    #[value(name = "eigen_benchmark", alias = "eigen-benchmark")]
-    EigenBenchmark,
-}
-#[derive(Copy, Clone, Debug, ValueEnum)]
-enum ProtocolArg {
-    Monodepth2,
-    Sfmlearner,
-}
-#[derive(Copy, Clone, Debug, ValueEnum)]
-enum ModeArg {
-    Mono,
-    Stereo,
-}
-#[derive(Copy, Clone, Debug, ValueEnum)]
-enum CropArg {
-    Garg,
-    Eigen,
-    None,
-}
-#[derive(Copy, Clone, Debug, ValueEnum)]
-enum CoordsArg {
-    F32,
-    F64,
-}
 
 #[derive(clap::Args, Debug)]
 struct EvalArgs {
@@ -155,16 +111,16 @@ struct EvalArgs {
     split: Option<PathBuf>,
     /// What the predictions hold [default: disp for monodepth2, depth for sfmlearner].
     #[arg(long, value_enum)]
-    pred_kind: Option<PredKindArg>,
+    pred_kind: Option<PredKind>,
     /// Masks of the split: eigen = 1e-3 < gt < 80 + Garg crop; eigen_benchmark (monodepth2) = gt > 0, no crop.
     #[arg(long, value_enum, default_value = "eigen")]
-    eval_split: EvalSplitArg,
+    eval_split: EvalSplit,
     /// Preset: monodepth2 (disparity resized) or sfmlearner (depth resized; the paper's evaluator).
     #[arg(long, value_enum, default_value = "monodepth2")]
-    protocol: ProtocolArg,
+    protocol: Protocol,
     /// mono = per-image median scaling; stereo = x5.4, no median.
     #[arg(long, value_enum, default_value = "mono")]
-    mode: ModeArg,
+    mode: Mode,
     /// Fixed factor applied to the predicted depth (before any median scaling).
     #[arg(long, value_name = "F")]
     scale: Option<f64>,
@@ -173,7 +129,7 @@ struct EvalArgs {
     no_median: bool,
     /// Crop of the ground truth [default: garg, none for monodepth2 eigen_benchmark].
     #[arg(long, value_enum)]
-    crop: Option<CropArg>,
+    crop: Option<Crop>,
     /// Lower depth bound in metres (mask and clamp) [default: 1e-3].
     #[arg(long)]
     min_depth: Option<f64>,
@@ -185,7 +141,7 @@ struct EvalArgs {
     eigen_to_benchmark: bool,
     /// Resize coordinates: f32 = OpenCV's generic path; f64 = close to IPP-enabled OpenCV wheels.
     #[arg(long, value_enum, default_value = "f32")]
-    resize_coords: CoordsArg,
+    resize_coords: Coords,
     #[command(flatten)]
     raw_gt: RawGtArgs,
     /// Write the results as JSON (means, ratios, per-image metrics).
@@ -202,10 +158,7 @@ struct EvalArgs {
 fn raw_options(kind: RawGtKind, a: &RawGtArgs) -> RawGtOptions {
     RawGtOptions {
         kind,
-        gt_depth: match a.gt_depth {
-            GtDepthArg::Lidar => GtDepth::Lidar,
-            GtDepthArg::Camera => GtDepth::Camera,
-        },
+        gt_depth: a.gt_depth,
         legacy_sub2ind: a.legacy_sub2ind,
         annotated_root: a.annotated_root.clone(),
     }
@@ -213,10 +166,7 @@ fn raw_options(kind: RawGtKind, a: &RawGtArgs) -> RawGtOptions {
 
 fn run_export(a: &ExportArgs) -> Result<()> {
     let split = read_split(&a.split)?;
-    let kind = match a.source {
-        SourceArg::Velodyne => RawGtKind::Velodyne,
-        SourceArg::Annotated => RawGtKind::Annotated,
-    };
+    let kind = a.source;
     if !a.raw.is_dir() {
         return Err(Error::NotFound { path: a.raw.clone(), hint: " (--raw must be a KITTI raw root)".into() });
     }
@@ -237,41 +187,22 @@ fn run_export(a: &ExportArgs) -> Result<()> {
 
 fn run_eval(a: &EvalArgs, stdout: &mut dyn Write) -> Result<()> {
     let split = a.split.as_deref().map(read_split).transpose()?;
-    let eval_split = match a.eval_split {
-        EvalSplitArg::Eigen => EvalSplit::Eigen,
-        EvalSplitArg::EigenBenchmark => EvalSplit::EigenBenchmark,
-    };
+    let eval_split = a.eval_split;
     let kind = match eval_split {
         EvalSplit::Eigen => RawGtKind::Velodyne,
         EvalSplit::EigenBenchmark => RawGtKind::Annotated,
     };
     let options = EvalOptions {
-        protocol: match a.protocol {
-            ProtocolArg::Monodepth2 => Protocol::Monodepth2,
-            ProtocolArg::Sfmlearner => Protocol::Sfmlearner,
-        },
+        protocol: a.protocol,
         eval_split,
-        pred_kind: a.pred_kind.map(|k| match k {
-            PredKindArg::Disp => PredKind::Disp,
-            PredKindArg::Depth => PredKind::Depth,
-        }),
-        mode: match a.mode {
-            ModeArg::Mono => Mode::Mono,
-            ModeArg::Stereo => Mode::Stereo,
-        },
+        pred_kind: a.pred_kind,
+        mode: a.mode,
         scale: a.scale,
         no_median: a.no_median,
-        crop: a.crop.map(|c| match c {
-            CropArg::Garg => Crop::Garg,
-            CropArg::Eigen => Crop::Eigen,
-            CropArg::None => Crop::None,
-        }),
+        crop: a.crop,
         min_depth: a.min_depth,
         max_depth: a.max_depth,
-        coords: match a.resize_coords {
-            CoordsArg::F32 => Coords::F32,
-            CoordsArg::F64 => Coords::F64,
-        },
+        coords: a.resize_coords,
         eigen_to_benchmark: a.eigen_to_benchmark,
         threads: a.threads,
         progress: true,
@@ -320,4 +251,16 @@ where
             1
         }
     }
+}
+
+/// Parses one of a choice enum's command-line names (`"monodepth2"`, `"eigen_benchmark"`, …): the
+/// same names and aliases the command line accepts, for the Python bindings.
+pub fn parse_choice<T: ValueEnum>(what: &str, value: &str) -> std::result::Result<T, String> {
+    T::from_str(value, false).map_err(|_| {
+        let names: Vec<String> = T::value_variants()
+            .iter()
+            .filter_map(|v| v.to_possible_value().map(|p| format!("'{}'", p.get_name())))
+            .collect();
+        format!("{what} must be one of {}, got '{value}'", names.join(", "))
+    })
 }

@@ -14,7 +14,7 @@ use crate::resize::Coords;
 use crate::split::{eigen_to_benchmark_ids, SplitEntry, EIGEN_BENCHMARK_LEN, EIGEN_LEN};
 
 /// Reference evaluator whose defaults apply.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, clap::ValueEnum)]
 pub enum Protocol {
     /// monodepth2 `evaluate_depth.py` (disparity input, resized as disparity).
     #[default]
@@ -24,17 +24,18 @@ pub enum Protocol {
 }
 
 /// Which split's masks apply (spec §6.1).
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, clap::ValueEnum)]
 pub enum EvalSplit {
     /// LiDAR ground truth: `min < g < max` and the Garg crop.
     #[default]
     Eigen,
     /// Annotated ground truth: monodepth2 uses `g > 0`, no crop.
+    #[value(name = "eigen_benchmark", alias = "eigen-benchmark")]
     EigenBenchmark,
 }
 
 /// Mono (median scaling) or stereo (×5.4, no median).
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, clap::ValueEnum)]
 pub enum Mode {
     /// Per-image median scaling.
     #[default]

@@ -33,7 +33,7 @@ use crate::velodyne::{GtDepth, GtScratch};
 use crate::{npy, png16};
 
 /// Where ground truth comes from when generated from KITTI raw.
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
 pub enum RawGtKind {
     /// Projected velodyne scans (the `eigen` split).
     Velodyne,

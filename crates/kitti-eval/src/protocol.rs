@@ -4,7 +4,7 @@ use crate::metrics::{compute_errors, median, Metrics};
 use crate::resize::{Coords, Resizer};
 
 /// What the prediction maps hold.
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
 pub enum PredKind {
     /// Disparity (monodepth2's `pred_disps.npy`): resized as disparity, depth = 1/disp.
     Disp,
@@ -13,7 +13,7 @@ pub enum PredKind {
 }
 
 /// Image crop applied to the ground truth.
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
 pub enum Crop {
     /// Garg et al. (ECCV 2016), used by monodepth2 and SfMLearner.
     Garg,

@@ -8,7 +8,7 @@
 //! whole map.
 
 /// How source coordinates are computed.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, clap::ValueEnum)]
 pub enum Coords {
     /// OpenCV's generic path: coordinates rounded to f32 before the floor (the default).
     #[default]

@@ -18,7 +18,7 @@ use crate::error::{Error, Result};
 use crate::protocol::GtFrame;
 
 /// Which depth a LiDAR ground-truth pixel stores.
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
 pub enum GtDepth {
     /// The raw LiDAR forward coordinate `x_velo` (the legacy `vel_depth=True` of every
     /// reference evaluator; about 0.27 m too deep).

@@ -10,6 +10,7 @@ use pyo3::exceptions::PyValueError;
 use pyo3::prelude::*;
 use pyo3::types::PyDict;
 
+use kitti_eval::cli::{parse_choice, ValueEnum};
 use kitti_eval::evaluate::{EvalOptions, EvalSplit, Mode, Protocol};
 use kitti_eval::gt::{GtSource, RawGtKind, RawGtOptions};
 use kitti_eval::predictions::{PredFrame, Predictions};
@@ -34,12 +35,9 @@ fn bad(msg: String) -> PyErr {
     PyValueError::new_err(msg)
 }
 
-fn parse_gt_depth(s: &str) -> PyResult<GtDepth> {
-    match s {
-        "lidar" => Ok(GtDepth::Lidar),
-        "camera" => Ok(GtDepth::Camera),
-        _ => Err(bad(format!("gt_depth must be 'lidar' or 'camera', got {s:?}"))),
-    }
+/// A choice argument (`protocol`, `crop`, …) by the command line's names, or a `ValueError` listing them.
+fn choice<T: ValueEnum>(what: &str, s: &str) -> PyResult<T> {
+    parse_choice(what, s).map_err(bad)
 }
 
 /// Options shared by `frame_metrics` and `evaluate`, as strings from Python.
@@ -56,39 +54,12 @@ fn options(
     max_depth: Option<f64>,
     resize_coords: &str,
 ) -> PyResult<EvalOptions> {
-    let protocol = match protocol {
-        "monodepth2" => Protocol::Monodepth2,
-        "sfmlearner" => Protocol::Sfmlearner,
-        _ => return Err(bad(format!("protocol must be 'monodepth2' or 'sfmlearner', got {protocol:?}"))),
-    };
-    let eval_split = match eval_split {
-        "eigen" => EvalSplit::Eigen,
-        "eigen_benchmark" => EvalSplit::EigenBenchmark,
-        _ => return Err(bad(format!("eval_split must be 'eigen' or 'eigen_benchmark', got {eval_split:?}"))),
-    };
-    let pred_kind = match pred_kind {
-        None => None,
-        Some("disp") => Some(PredKind::Disp),
-        Some("depth") => Some(PredKind::Depth),
-        Some(k) => return Err(bad(format!("pred_kind must be 'disp' or 'depth', got {k:?}"))),
-    };
-    let mode = match mode {
-        "mono" => Mode::Mono,
-        "stereo" => Mode::Stereo,
-        _ => return Err(bad(format!("mode must be 'mono' or 'stereo', got {mode:?}"))),
-    };
-    let crop = match crop {
-        None => None,
-        Some("garg") => Some(Crop::Garg),
-        Some("eigen") => Some(Crop::Eigen),
-        Some("none") => Some(Crop::None),
-        Some(c) => return Err(bad(format!("crop must be 'garg', 'eigen' or 'none', got {c:?}"))),
-    };
-    let coords = match resize_coords {
-        "f32" => Coords::F32,
-        "f64" => Coords::F64,
-        _ => return Err(bad(format!("resize_coords must be 'f32' or 'f64', got {resize_coords:?}"))),
-    };
+    let protocol: Protocol = choice("protocol", protocol)?;
+    let eval_split: EvalSplit = choice("eval_split", eval_split)?;
+    let pred_kind: Option<PredKind> = pred_kind.map(|k| choice("pred_kind", k)).transpose()?;
+    let mode: Mode = choice("mode", mode)?;
+    let crop: Option<Crop> = crop.map(|c| choice("crop", c)).transpose()?;
+    let coords: Coords = choice("resize_coords", resize_coords)?;
     if median == Some(true) && mode == Mode::Stereo {
         return Err(bad("median=True contradicts mode='stereo' (stereo disables median scaling)".into()));
     }
@@ -124,7 +95,7 @@ fn gt_depth_from_velodyne<'py>(
     gt_depth: &str,
     legacy_sub2ind: bool,
 ) -> PyResult<Bound<'py, PyAny>> {
-    let gt_depth = parse_gt_depth(gt_depth)?;
+    let gt_depth = choice::<GtDepth>("gt_depth", gt_depth)?;
     let (map, h, w) = compute(py, || -> Result<_, KittiError> {
         let calib = kitti_eval::calib::camera_calib(&calib_dir, cam)?;
         let mut scratch = kitti_eval::velodyne::GtScratch::new();
@@ -244,7 +215,7 @@ fn evaluate(
     opts.threads = if is_serial() { 1 } else { threads };
     let raw = RawGtOptions {
         kind: if opts.eval_split == EvalSplit::Eigen { RawGtKind::Velodyne } else { RawGtKind::Annotated },
-        gt_depth: parse_gt_depth(gt_depth)?,
+        gt_depth: choice::<GtDepth>("gt_depth", gt_depth)?,
         legacy_sub2ind,
         annotated_root,
     };
