@@ -25,18 +25,13 @@ where
     A: Send,
     F: Fn(usize, &mut [A]) -> Result<()> + Sync,
 {
-    if n == 0 || len == 0 {
-        return Ok(());
-    }
-    match exec {
-        Exec::Serial => out.chunks_mut(len).enumerate().try_for_each(|(b, o)| f(b, o)),
-        Exec::Parallel => out.par_chunks_mut(len).enumerate().try_for_each(|(b, o)| f(b, o)),
-    }
+    each1_with(exec, n, out, len, || (), |_, b, o| f(b, o))
 }
 
 /// [`each1`] with per-task scratch: `f(scratch, b, out_b)`, `scratch` made by `init` once per
 /// rayon work split (once in total when serial) and reused for the samples of that split.
-/// `f` must overwrite whatever of the scratch it reads, so results do not depend on the split.
+/// `f` must leave the scratch as it needs to find it (or overwrite what it reads), so results
+/// do not depend on the split.
 pub(crate) fn each1_with<A, S, I, F>(exec: Exec, n: usize, out: &mut [A], len: usize, init: I, f: F) -> Result<()>
 where
     A: Send,
@@ -56,33 +51,49 @@ where
 }
 
 /// Runs `f(b, a_b, c_b)` for every sample `b`, with two outputs.
-pub(crate) fn each2<A, C, F>(
+#[allow(clippy::too_many_arguments)]
+pub(crate) fn each2<A, C, F>(exec: Exec, n: usize, a: &mut [A], len_a: usize, c: &mut [C], len_c: usize, f: F) -> Result<()>
+where
+    A: Send,
+    C: Send,
+    F: Fn(usize, &mut [A], &mut [C]) -> Result<()> + Sync,
+{
+    each2_with(exec, n, a, len_a, c, len_c, || (), |_, b, x, y| f(b, x, y))
+}
+
+/// [`each2`] with per-task scratch, as [`each1_with`].
+#[allow(clippy::too_many_arguments)]
+pub(crate) fn each2_with<A, C, S, I, F>(
     exec: Exec,
     n: usize,
     a: &mut [A],
     len_a: usize,
     c: &mut [C],
     len_c: usize,
+    init: I,
     f: F,
 ) -> Result<()>
 where
     A: Send,
     C: Send,
-    F: Fn(usize, &mut [A], &mut [C]) -> Result<()> + Sync,
+    I: Fn() -> S + Sync + Send,
+    F: Fn(&mut S, usize, &mut [A], &mut [C]) -> Result<()> + Sync,
 {
     if n == 0 || len_a == 0 || len_c == 0 {
         return Ok(());
     }
     match exec {
-        Exec::Serial => a
-            .chunks_mut(len_a)
-            .zip(c.chunks_mut(len_c))
-            .enumerate()
-            .try_for_each(|(b, (x, y))| f(b, x, y)),
+        Exec::Serial => {
+            let mut scratch = init();
+            a.chunks_mut(len_a)
+                .zip(c.chunks_mut(len_c))
+                .enumerate()
+                .try_for_each(|(b, (x, y))| f(&mut scratch, b, x, y))
+        }
         Exec::Parallel => a
             .par_chunks_mut(len_a)
             .zip(c.par_chunks_mut(len_c))
             .enumerate()
-            .try_for_each(|(b, (x, y))| f(b, x, y)),
+            .try_for_each_init(init, |s, (b, (x, y))| f(s, b, x, y)),
     }
 }

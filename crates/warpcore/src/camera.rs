@@ -6,6 +6,7 @@
 
 use crate::batch::{each1, Exec};
 use crate::error::{Error, Result};
+use crate::expm::ROUND_MAGIC;
 use crate::shape::{batch_shape, check_out, check_same, concat, fmt_shape, Arg, Array, View};
 
 /// `R = Rx(rx) · Ry(ry) · Rz(rz)`, angles clamped to `[−π, π]`; the 4×4 `[R | t; 0 0 0 1]`
@@ -121,10 +122,14 @@ impl Projector {
     }
 }
 
-/// `⌊x⌋` for finite `|x| < 2⁶²` without a libm call (x86-64 baseline has no `roundsd`).
+/// `⌊x⌋` for `|x| < 2⁵¹` without a libm call (x86-64 baseline has no `roundsd`) and without an
+/// integer conversion (AVX2 has no packed `f64 → i64`), so loops of it vectorise: adding and
+/// subtracting [`ROUND_MAGIC`] rounds to the nearest integer exactly, then one step down where
+/// that rounded up. Callers check the range first (`u ∈ [−1, W)`); outside it the value is
+/// unspecified, never undefined behaviour.
 #[inline(always)]
 pub(crate) fn floor_in_range(x: f64) -> f64 {
-    let t = x as i64 as f64;
+    let t = (x + ROUND_MAGIC) - ROUND_MAGIC;
     if t > x {
         t - 1.0
     } else {

@@ -24,6 +24,7 @@
 mod batch;
 mod camera;
 mod error;
+mod expm;
 mod objective;
 mod photometric;
 mod resize;

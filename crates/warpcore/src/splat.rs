@@ -10,12 +10,19 @@
 //! (x0, y0 + 1), (x0 + 1, y0 + 1), into `f64` accumulators. So the result never depends on the
 //! thread count, and a torch `index_add_`/`scatter_add_` in the same order matches it to float
 //! rounding.
+//!
+//! `exp` is warpcore's own (`expm.rs`: within 1 ulp of libm on the splat's arguments, the same
+//! bits on every instruction set), so each row's weights are computed in one vectorised pass
+//! before that row is scattered. An interior pixel of an identity warp still weighs exactly
+//! `exp(0) = 1`.
 
-use crate::batch::{each2, Exec};
+use crate::batch::{each2_with, Exec};
 use crate::camera::{check_warp_args, floor_in_range, GeomArgs, Projector};
 use crate::error::{Error, Result};
+use crate::expm::exp_nonpositive_in_place;
 use crate::simd::with_avx2;
-use crate::shape::{check_out, concat, Arg, Array, View};
+use crate::shape::{check_out, concat, fmt_shape, Arg, Array, View};
+use std::mem::MaybeUninit;
 use crate::Z_MIN;
 
 /// Upper clamp of `z / z_temperature` in the soft z-buffer `g(z)` (the paper's code).
@@ -34,12 +41,21 @@ pub fn forward_warp(
     exec: Exec,
 ) -> Result<(Array<f32>, Array<f32>)> {
     let (batch, c, h, w) = check(img_tgt, depth_tgt, t_src_tgt, k, tau, z_temperature)?;
-    let mut splat = Array::filled(concat(&batch, &[c, h, w]), 0.0f32);
-    let mut weight = Array::filled(concat(&batch, &[h, w]), 0.0f32);
-    forward_warp_into(
-        img_tgt, depth_tgt, t_src_tgt, k, tau, z_temperature, &mut splat.data, &mut weight.data, exec,
-    )?;
-    Ok((splat, weight))
+    let (splat_shape, weight_shape) = (concat(&batch, &[c, h, w]), concat(&batch, &[h, w]));
+    let (n_splat, n_weight) = (splat_shape.iter().product(), weight_shape.iter().product());
+    // Not zero-filled: the finaliser writes every element (zero-filling 8×4×128×416 floats
+    // cost a tenth of the splat).
+    let mut splat: Vec<f32> = Vec::with_capacity(n_splat);
+    let mut weight: Vec<f32> = Vec::with_capacity(n_weight);
+    let args = (img_tgt, depth_tgt, t_src_tgt, k, tau, z_temperature);
+    run(args, (&batch, c, h, w), &mut splat.spare_capacity_mut()[..n_splat], &mut weight.spare_capacity_mut()[..n_weight], exec)?;
+    // SAFETY: `run` returned `Ok`, and then it has initialised every element of both buffers
+    // (its contract); the capacities are at least these lengths.
+    unsafe {
+        splat.set_len(n_splat);
+        weight.set_len(n_weight);
+    }
+    Ok((Array { data: splat, shape: splat_shape }, Array { data: weight, shape: weight_shape }))
 }
 
 /// [`check_warp_args`], after checking the soft z-buffer temperature.
@@ -60,7 +76,15 @@ fn check(
             });
         }
     }
-    check_warp_args("img_tgt", img_tgt, depth_tgt, t_src_tgt, k, tau)
+    let (batch, c, h, w) = check_warp_args("img_tgt", img_tgt, depth_tgt, t_src_tgt, k, tau)?;
+    if c == 0 {
+        return Err(Error::TooSmall {
+            what: "img_tgt".to_string(),
+            got: fmt_shape(img_tgt.shape),
+            why: "the forward warp needs at least one channel".to_string(),
+        });
+    }
+    Ok((batch, c, h, w))
 }
 
 /// [`forward_warp`] into caller buffers `splat (…, C, H, W)` and `weight (…, H, W)`.
@@ -79,47 +103,136 @@ pub fn forward_warp_into(
     let (batch, c, h, w) = check(img_tgt, depth_tgt, t_src_tgt, k, tau, z_temperature)?;
     check_out("splat", splat, &concat(&batch, &[c, h, w]))?;
     check_out("weight", weight, &concat(&batch, &[h, w]))?;
+    let args = (img_tgt, depth_tgt, t_src_tgt, k, tau, z_temperature);
+    run(args, (&batch, c, h, w), as_uninit(splat), as_uninit(weight), exec)
+}
+
+/// An initialised buffer viewed as one that the finaliser fills. Sound because
+/// `MaybeUninit<f32>` has the layout of `f32` and this module only ever stores initialised
+/// values through such a view (`MaybeUninit::new`), so the slice stays initialised.
+fn as_uninit(buf: &mut [f32]) -> &mut [MaybeUninit<f32>] {
+    // SAFETY: see above.
+    unsafe { &mut *(buf as *mut [f32] as *mut [MaybeUninit<f32>]) }
+}
+
+/// The arguments of [`forward_warp`], in its order.
+type SplatArgs<'a> = (View<'a>, View<'a>, View<'a>, View<'a>, Option<View<'a>>, Option<f32>);
+
+/// The splat of checked arguments with batch shape `batch` and `(C ≥ 1, H, W)` into
+/// `splat (…, C, H, W)` and `weight (…, H, W)`. Contract: on `Ok`, every element of both
+/// buffers has been written (each sample's finaliser writes all of its `C·H·W` and `H·W`
+/// outputs, and the samples tile the buffers exactly).
+fn run(
+    (img_tgt, depth_tgt, t_src_tgt, k, tau, z_temperature): SplatArgs<'_>,
+    (batch, c, h, w): (&[usize], usize, usize, usize),
+    splat: &mut [MaybeUninit<f32>],
+    weight: &mut [MaybeUninit<f32>],
+    exec: Exec,
+) -> Result<()> {
+    assert!(c >= 1 && splat.len() == batch.iter().product::<usize>() * c * h * w && weight.len() * c == splat.len());
     let g = GeomArgs::new("depth_tgt", depth_tgt, Some(t_src_tgt), k, tau);
     let img = Arg::new("img_tgt", img_tgt, vec![None, None, None], "C, H, W");
     let n: usize = batch.iter().product();
     let hw = h * w;
     let z_temp = z_temperature.map(|t| t as f64);
     let stride = c + 1;
-    each2(exec, n, splat, c * hw, weight, hw, |b, out, wsum| {
+    // Scratch per rayon split: the accumulators (left zeroed by the finaliser for the next
+    // sample, which saves a 1.7 MB memset per 128×416 sample) and the row buffers.
+    let init = || (vec![0.0f64; stride * hw], RowScratch::new(w));
+    each2_with(exec, n, splat, c * hw, weight, hw, init, |(acc, rows), b, out, wsum| {
         let p = g.projector(b)?;
         let d = g.depth.sample(b);
         let tau = g.tau.as_ref().map(|t| t.sample(b));
         let src = img.sample(b);
         // Interleaved accumulators: acc[j·(C+1)] = Σ w, acc[j·(C+1) + 1 + ch] = Σ w·colour, so
         // one tap touches one cache line.
-        let mut acc = vec![0.0f64; stride * hw];
-        let mut uvz = vec![0.0f64; 3 * w];
         if stride == 4 {
-            accumulate4(&p, d, tau, src, h, w, z_temp, &mut uvz, &mut acc);
+            accumulate4(&p, d, tau, src, h, w, z_temp, rows, acc);
+            finalise4(acc, out, wsum);
         } else {
             let mut colour = vec![0.0f64; stride];
-            accumulate(&p, d, tau, src, c, h, w, z_temp, &mut uvz, &mut colour, &mut acc);
-        }
-        if stride == 4 {
-            finalise4(&acc, out, wsum);
-        } else {
-            finalise(&acc, c, out, wsum);
+            accumulate(&p, d, tau, src, c, h, w, z_temp, rows, &mut colour, acc);
+            finalise(acc, c, out, wsum);
         }
         Ok(())
     })
+}
+
+/// One image row's projections and tap weights, computed before the row is scattered: these
+/// loops have no data-dependent branches and vectorise (the `exp`s above all, see `expm.rs`),
+/// while the scatter itself cannot.
+struct RowScratch {
+    /// `(u', v', z)` of the row, `3 × W` (see [`Projector::project_row`]).
+    uvz: Vec<f64>,
+    /// The four tap weights of each pixel in tap order, pixel-major (`4 × W`).
+    wt: Vec<f64>,
+    /// The soft z-buffer factor `g(z)` of each pixel (`W`; unused without a temperature).
+    gz: Vec<f64>,
+    /// `⌊u'⌋`, `⌊v'⌋` of each pixel, pixel-major (`2 × W`).
+    origin: Vec<f64>,
+    /// Whether the pixel scatters at all: `z > Z_MIN` and `(u', v') ∈ [−1, W) × [−1, H)`.
+    valid: Vec<bool>,
+}
+
+impl RowScratch {
+    fn new(w: usize) -> Self {
+        RowScratch { uvz: vec![0.0; 3 * w], wt: vec![0.0; 4 * w], gz: vec![0.0; w], origin: vec![0.0; 2 * w], valid: vec![false; w] }
+    }
+
+    /// Fills `wt`, `gz`, `origin` and `valid` from `uvz`. Tap `(x₀ + i, y₀ + j)` (tap index
+    /// `2j + i`) weighs `exp(−(dxᵢ² + dyⱼ²) / 2) · g(z)` with `dxᵢ = (x₀ + i) − u'`,
+    /// `dyⱼ = (y₀ + j) − v'`. A pixel that does not scatter gets the coordinates (0, 0) and z = 0
+    /// here, so every `exp` argument stays in `[−10, 0]` (NaN and inf never reach it).
+    #[inline(always)]
+    fn weigh_row(&mut self, h: usize, w: usize, z_temp: Option<f64>) {
+        let (ur, rest) = self.uvz.split_at(w);
+        let (vr, zr) = rest.split_at(w);
+        let (wt, origin, valid, gz) = (&mut self.wt[..4 * w], &mut self.origin[..2 * w], &mut self.valid[..w], &mut self.gz[..w]);
+        for x in 0..w {
+            let (u, v, z) = (ur[x], vr[x], zr[x]);
+            // NaN z or NaN/inf coordinates fail these tests: the pixel scatters nothing.
+            let ok = z > Z_MIN && u >= -1.0 && u < w as f64 && v >= -1.0 && v < h as f64;
+            let (u, v) = if ok { (u, v) } else { (0.0, 0.0) };
+            let (xf, yf) = (floor_in_range(u), floor_in_range(v));
+            let (dx0, dx1) = (xf - u, (xf + 1.0) - u);
+            let (dy0, dy1) = (yf - v, (yf + 1.0) - v);
+            wt[4 * x] = -(dx0 * dx0 + dy0 * dy0) / 2.0;
+            wt[4 * x + 1] = -(dx1 * dx1 + dy0 * dy0) / 2.0;
+            wt[4 * x + 2] = -(dx0 * dx0 + dy1 * dy1) / 2.0;
+            wt[4 * x + 3] = -(dx1 * dx1 + dy1 * dy1) / 2.0;
+            origin[2 * x] = xf;
+            origin[2 * x + 1] = yf;
+            valid[x] = ok;
+        }
+        exp_nonpositive_in_place(wt);
+        // A separate loop, not an `if let` in the one above: LLVM would evaluate `z / t` there
+        // for every pixel even without a temperature, on whatever bits `None` leaves in `t`
+        // (denormal operands made the division a microcode assist: a third of the splat's time).
+        if let Some(t) = z_temp {
+            for ((g, &z), &ok) in gz.iter_mut().zip(zr).zip(valid.iter()) {
+                *g = if ok { -(z / t).clamp(0.0, Z_TEMPERATURE_CLAMP) } else { 0.0 };
+            }
+            exp_nonpositive_in_place(gz);
+            for (cell, g) in wt.chunks_exact_mut(4).zip(gz.iter()) {
+                for a in cell {
+                    *a *= g;
+                }
+            }
+        }
+    }
 }
 
 with_avx2! {
     /// [`accumulate_body`] for `C = 3` (one accumulator cell = four `f64`, one AVX2 register),
     /// with AVX2 when the CPU has it (bit-identical either way, see `simd.rs`).
     #[allow(clippy::too_many_arguments)]
-    fn accumulate4 => accumulate4_body(p: &Projector, d: &[f32], tau: Option<&[f32]>, src: &[f32], h: usize, w: usize, z_temp: Option<f64>, uvz: &mut [f64], acc: &mut [f64]);
+    fn accumulate4 => accumulate4_body(p: &Projector, d: &[f32], tau: Option<&[f32]>, src: &[f32], h: usize, w: usize, z_temp: Option<f64>, rows: &mut RowScratch, acc: &mut [f64]);
 }
 
 with_avx2! {
     /// [`accumulate_body`] for any `C`, with AVX2 when the CPU has it.
     #[allow(clippy::too_many_arguments)]
-    fn accumulate => accumulate_body(p: &Projector, d: &[f32], tau: Option<&[f32]>, src: &[f32], c: usize, h: usize, w: usize, z_temp: Option<f64>, uvz: &mut [f64], colour: &mut [f64], acc: &mut [f64]);
+    fn accumulate => accumulate_body(p: &Projector, d: &[f32], tau: Option<&[f32]>, src: &[f32], c: usize, h: usize, w: usize, z_temp: Option<f64>, rows: &mut RowScratch, colour: &mut [f64], acc: &mut [f64]);
 }
 
 /// [`accumulate_body`] with the cell width fixed at 4 (`C = 3`) so the tap update is one
@@ -134,11 +247,11 @@ fn accumulate4_body(
     h: usize,
     w: usize,
     z_temp: Option<f64>,
-    uvz: &mut [f64],
+    rows: &mut RowScratch,
     acc: &mut [f64],
 ) {
     let mut colour = [1.0f64; 4];
-    splat_taps::<4>(p, d, tau, src, 3, h, w, z_temp, uvz, &mut colour, acc);
+    splat_taps::<4>(p, d, tau, src, 3, h, w, z_temp, rows, &mut colour, acc);
 }
 
 /// Scatters one sample into the interleaved accumulators `acc` (`(C + 1)` `f64` per pixel,
@@ -154,12 +267,12 @@ fn accumulate_body(
     h: usize,
     w: usize,
     z_temp: Option<f64>,
-    uvz: &mut [f64],
+    rows: &mut RowScratch,
     colour: &mut [f64],
     acc: &mut [f64],
 ) {
     colour[0] = 1.0;
-    splat_taps::<0>(p, d, tau, src, c, h, w, z_temp, uvz, colour, acc);
+    splat_taps::<0>(p, d, tau, src, c, h, w, z_temp, rows, colour, acc);
 }
 
 /// The scatter loop. `colour[0] = 1`, so `cell[k] += wt · colour[k]` adds `wt` (exactly:
@@ -176,59 +289,38 @@ fn splat_taps<const S: usize>(
     h: usize,
     w: usize,
     z_temp: Option<f64>,
-    uvz: &mut [f64],
+    rows: &mut RowScratch,
     colour: &mut [f64],
     acc: &mut [f64],
 ) {
     let hw = h * w;
     let stride = if S == 0 { c + 1 } else { S };
-    assert!(colour.len() == stride && acc.len() == stride * hw && uvz.len() == 3 * w && src.len() >= c * hw);
+    assert!(colour.len() == stride && acc.len() == stride * hw && rows.uvz.len() == 3 * w && src.len() >= c * hw);
     for y in 0..h {
-        p.project_row(y, w, d, tau, hw, uvz);
+        p.project_row(y, w, d, tau, hw, &mut rows.uvz);
+        rows.weigh_row(h, w, z_temp);
         for x in 0..w {
-            let i = y * w + x;
-            let (u, v, z) = (uvz[x], uvz[w + x], uvz[2 * w + x]);
-            // NaN z or NaN/inf coordinates fail these tests: the pixel scatters nothing.
-            let in_front = z > Z_MIN;
-            let reaches = u >= -1.0 && u < w as f64 && v >= -1.0 && v < h as f64;
-            if !(in_front && reaches) {
+            if !rows.valid[x] {
                 continue;
             }
-            let gz = match z_temp {
-                Some(t) => (-(z / t).clamp(0.0, Z_TEMPERATURE_CLAMP)).exp(),
-                None => 1.0,
-            };
+            let i = y * w + x;
             for ch in 0..c {
                 colour[1 + ch] = src[ch * hw + i] as f64;
             }
-            let (xf, yf) = (floor_in_range(u), floor_in_range(v));
-            let (x0, y0) = (xf as i64, yf as i64);
+            let wts: &[f64; 4] = rows.wt[4 * x..4 * x + 4].try_into().unwrap();
+            let (x0, y0) = (rows.origin[2 * x] as i64, rows.origin[2 * x + 1] as i64);
             if x0 >= 0 && y0 >= 0 && ((x0 + 1) as usize) < w && ((y0 + 1) as usize) < h {
                 // All four taps inside (the common case), in the documented tap order.
                 let j = y0 as usize * w + x0 as usize;
-                let (dx0, dy0) = (xf - u, yf - v);
-                let (dx1, dy1) = (dx0 + 1.0, dy0 + 1.0);
-                let taps = [(j, dx0, dy0), (j + 1, dx1, dy0), (j + w, dx0, dy1), (j + w + 1, dx1, dy1)];
-                // The four weights first (they do not depend on `acc`), then the four
-                // accumulations in tap order: the same operations, fewer register spills.
-                let wts = taps.map(|(_, dx, dy)| (-(dx * dx + dy * dy) / 2.0).exp() * gz);
-                for ((jj, _, _), wt) in taps.into_iter().zip(wts) {
-                    add_tap::<S>(acc, stride, jj, wt, colour);
+                for (jj, wt) in [j, j + 1, j + w, j + w + 1].into_iter().zip(wts) {
+                    add_tap::<S>(acc, stride, jj, *wt, colour);
                 }
                 continue;
             }
-            for ty in [y0, y0 + 1] {
-                if ty < 0 || ty >= h as i64 {
-                    continue;
-                }
-                let dy = ty as f64 - v;
-                for tx in [x0, x0 + 1] {
-                    if tx < 0 || tx >= w as i64 {
-                        continue;
-                    }
-                    let dx = tx as f64 - u;
-                    let wt = (-(dx * dx + dy * dy) / 2.0).exp() * gz;
-                    add_tap::<S>(acc, stride, ty as usize * w + tx as usize, wt, colour);
+            let taps = [(x0, y0), (x0 + 1, y0), (x0, y0 + 1), (x0 + 1, y0 + 1)];
+            for ((tx, ty), wt) in taps.into_iter().zip(wts) {
+                if tx >= 0 && ty >= 0 && tx < w as i64 && ty < h as i64 {
+                    add_tap::<S>(acc, stride, ty as usize * w + tx as usize, *wt, colour);
                 }
             }
         }
@@ -254,47 +346,50 @@ fn add_tap<const S: usize>(acc: &mut [f64], stride: usize, j: usize, wt: f64, co
 
 with_avx2! {
     /// `weight = Σ w`, `splat = Σ w·colour / Σ w` (0 where `Σ w = 0`) from the interleaved
-    /// accumulators, with AVX2 when the CPU has it (bit-identical either way, see `simd.rs`).
-    fn finalise => finalise_body(acc: &[f64], c: usize, out: &mut [f32], wsum: &mut [f32]);
+    /// accumulators, which it leaves zeroed, with AVX2 when the CPU has it (bit-identical either
+    /// way, see `simd.rs`).
+    fn finalise => finalise_body(acc: &mut [f64], c: usize, out: &mut [MaybeUninit<f32>], wsum: &mut [MaybeUninit<f32>]);
 }
 
 /// [`finalise`], inlined into each instruction-set copy.
 #[inline(always)]
-fn finalise_body(acc: &[f64], c: usize, out: &mut [f32], wsum: &mut [f32]) {
+fn finalise_body(acc: &mut [f64], c: usize, out: &mut [MaybeUninit<f32>], wsum: &mut [MaybeUninit<f32>]) {
     let stride = c + 1;
     let hw = wsum.len();
     assert!(acc.len() == stride * hw && out.len() == c * hw);
-    for (j, (cell, ws)) in acc.chunks_exact(stride).zip(wsum.iter_mut()).enumerate() {
+    for (j, (cell, ws)) in acc.chunks_exact_mut(stride).zip(wsum.iter_mut()).enumerate() {
         let den = cell[0];
-        *ws = den as f32;
+        *ws = MaybeUninit::new(den as f32);
         for ch in 0..c {
-            out[ch * hw + j] = if den > 0.0 { (cell[1 + ch] / den) as f32 } else { 0.0 };
+            out[ch * hw + j] = MaybeUninit::new(if den > 0.0 { (cell[1 + ch] / den) as f32 } else { 0.0 });
         }
+        cell.fill(0.0);
     }
 }
 
 with_avx2! {
     /// [`finalise`] for `C = 3`: the four lanes of a cell divided by `Σ w` at once (lane 0,
     /// `Σ w / Σ w`, is discarded), with AVX2 when the CPU has it.
-    fn finalise4 => finalise4_body(acc: &[f64], out: &mut [f32], wsum: &mut [f32]);
+    fn finalise4 => finalise4_body(acc: &mut [f64], out: &mut [MaybeUninit<f32>], wsum: &mut [MaybeUninit<f32>]);
 }
 
 /// [`finalise4`], inlined into each instruction-set copy.
 #[inline(always)]
-fn finalise4_body(acc: &[f64], out: &mut [f32], wsum: &mut [f32]) {
+fn finalise4_body(acc: &mut [f64], out: &mut [MaybeUninit<f32>], wsum: &mut [MaybeUninit<f32>]) {
     let hw = wsum.len();
     assert!(acc.len() == 4 * hw && out.len() == 3 * hw);
     let (out0, rest) = out.split_at_mut(hw);
     let (out1, out2) = rest.split_at_mut(hw);
-    for (j, cell) in acc.chunks_exact(4).enumerate() {
-        let cell: &[f64; 4] = cell.try_into().unwrap();
+    for (j, cell) in acc.chunks_exact_mut(4).enumerate() {
+        let cell: &mut [f64; 4] = cell.try_into().unwrap();
         let den = cell[0];
         let q = cell.map(|a| a / den);
-        wsum[j] = den as f32;
+        wsum[j] = MaybeUninit::new(den as f32);
         let pos = den > 0.0;
-        out0[j] = if pos { q[1] as f32 } else { 0.0 };
-        out1[j] = if pos { q[2] as f32 } else { 0.0 };
-        out2[j] = if pos { q[3] as f32 } else { 0.0 };
+        out0[j] = MaybeUninit::new(if pos { q[1] as f32 } else { 0.0 });
+        out1[j] = MaybeUninit::new(if pos { q[2] as f32 } else { 0.0 });
+        out2[j] = MaybeUninit::new(if pos { q[3] as f32 } else { 0.0 });
+        *cell = [0.0; 4];
     }
 }
 
@@ -323,14 +418,14 @@ mod tests {
         let t = [1.0f32, 0.01, -0.02, 0.3, -0.01, 1.0, 0.015, -0.1, 0.02, -0.015, 1.0, 0.2, 0.0, 0.0, 0.0, 1.0];
         let p = Projector::new(&k, Some(&t)).unwrap();
         for (tau, z_temp) in [(None, None), (Some(&tau[..]), Some(2.5f64))] {
-            let mut uvz = vec![0.0; 3 * w];
+            let mut rows = RowScratch::new(w);
             let mut colour = vec![0.0; 4];
             let mut acc_a = vec![0.0; 4 * hw];
             let mut acc_b = vec![0.0; 4 * hw];
             let mut acc_c = vec![0.0; 4 * hw];
-            accumulate4(&p, &d, tau, &src, h, w, z_temp, &mut uvz, &mut acc_a);
-            accumulate4_body(&p, &d, tau, &src, h, w, z_temp, &mut uvz, &mut acc_b);
-            accumulate(&p, &d, tau, &src, c, h, w, z_temp, &mut uvz, &mut colour, &mut acc_c);
+            accumulate4(&p, &d, tau, &src, h, w, z_temp, &mut rows, &mut acc_a);
+            accumulate4_body(&p, &d, tau, &src, h, w, z_temp, &mut rows, &mut acc_b);
+            accumulate(&p, &d, tau, &src, c, h, w, z_temp, &mut rows, &mut colour, &mut acc_c);
             assert!(acc_a.iter().any(|&a| a > 0.0), "nothing was splatted: the test is vacuous");
             let bits = |v: &[f64]| v.iter().map(|x| x.to_bits()).collect::<Vec<_>>();
             assert_eq!(bits(&acc_a), bits(&acc_b));
@@ -338,9 +433,13 @@ mod tests {
             let (mut o1, mut w1) = (vec![0.0f32; c * hw], vec![0.0f32; hw]);
             let (mut o2, mut w2) = (vec![0.0f32; c * hw], vec![0.0f32; hw]);
             let (mut o3, mut w3) = (vec![0.0f32; c * hw], vec![0.0f32; hw]);
-            finalise4(&acc_a, &mut o1, &mut w1);
-            finalise4_body(&acc_a, &mut o2, &mut w2);
-            finalise(&acc_a, c, &mut o3, &mut w3);
+            let (mut acc1, mut acc2, mut acc3) = (acc_a.clone(), acc_a.clone(), acc_a.clone());
+            finalise4(&mut acc1, as_uninit(&mut o1), as_uninit(&mut w1));
+            finalise4_body(&mut acc2, as_uninit(&mut o2), as_uninit(&mut w2));
+            finalise(&mut acc3, c, as_uninit(&mut o3), as_uninit(&mut w3));
+            for a in [&acc1, &acc2, &acc3] {
+                assert!(a.iter().all(|&x| x.to_bits() == 0), "the finaliser must leave the accumulators zeroed");
+            }
             let bits32 = |v: &[f32]| v.iter().map(|x| x.to_bits()).collect::<Vec<_>>();
             assert_eq!(bits32(&o1), bits32(&o2));
             assert_eq!(bits32(&o1), bits32(&o3));
