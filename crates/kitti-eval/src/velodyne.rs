@@ -1,8 +1,9 @@
 //! Ground truth from velodyne scans (spec §4.1): projection, the one-pixel shift, duplicates.
 //!
 //! The projection is exactly spec §4.1 in f64. For speed (`export-gt` on 697 scans of ~120k
-//! points), a scan is streamed from its file in 64 KiB chunks and projected from the bytes in
-//! blocks of 256 points (branch-free arithmetic, AVX2 when the CPU has it, bit-identical), and
+//! points), a scan is streamed from its file in 64 KiB chunks read straight into point buffers; a
+//! vectorised division-free test (AVX2 when the CPU has it) first rules out the points that
+//! cannot land in the image, only the rest are projected exactly (bit-identical results); and
 //! the duplicate rule ("last write, then the group minimum at the first point's pixel") is applied
 //! with per-pixel / per-key buffers in one pass in file order instead of sorting the kept points.
 //! The buffers live in a [`GtScratch`] that a worker thread reuses from frame to frame; only
@@ -96,113 +97,122 @@ fn round_ties_even(x: f64) -> f64 {
     }
 }
 
-/// Random access to a scan's points, parsed or as file bytes (monomorphised, so the hot loop reads
-/// the bytes in place; an iterator's `next` was not inlined and cost 45 % of the projection).
-trait Points: Copy {
-    fn len(self) -> usize;
-    fn get(self, i: usize) -> [f32; 4];
-}
-
-impl Points for &[[f32; 4]] {
-    #[inline(always)]
-    fn len(self) -> usize {
-        <[[f32; 4]]>::len(self)
-    }
-    #[inline(always)]
-    fn get(self, i: usize) -> [f32; 4] {
-        self[i]
-    }
-}
-
-/// Little-endian f32 rows of 16 bytes (length checked to be a multiple of 16).
-#[derive(Clone, Copy)]
-struct ScanBytes<'a>(&'a [u8]);
-
-impl Points for ScanBytes<'_> {
-    #[inline(always)]
-    fn len(self) -> usize {
-        self.0.len() / 16
-    }
-    #[inline(always)]
-    fn get(self, i: usize) -> [f32; 4] {
-        point_from_le(&self.0[i * 16..i * 16 + 16])
-    }
+/// The bytes of a point buffer, for reading a file straight into it.
+fn as_bytes_mut(points: &mut [[f32; 4]]) -> &mut [u8] {
+    // SAFETY: `[f32; 4]` is 16 bytes without padding, every bit pattern is a valid f32, and `u8`
+    // has alignment 1; the view borrows `points` mutably for its lifetime.
+    unsafe { std::slice::from_raw_parts_mut(points.as_mut_ptr().cast::<u8>(), points.len() * 16) }
 }
 
 /// Bytes read at a time by [`GtScratch::read_gt_frame`] (4096 points).
 const READ_CHUNK: usize = 1 << 16;
 
-/// Points projected per block of [`for_each_kept`] (the block's buffers stay in L1).
-const BLOCK: usize = 256;
+/// Points per word of candidate bits.
+const BLOCK: usize = 64;
 
-/// Pixel coordinates `col, row` (round-half-even − 1, as f64) and depth of a block of points:
-/// pure arithmetic, vectorised by the compiler. On x86-64 a second copy is compiled with AVX2
-/// (four f64 lanes instead of SSE2's two) and used when the CPU has it; Rust never contracts
-/// `a * b + c` into an FMA, so both copies perform the same IEEE operations (bit-identical).
-fn project_block(pts: &[[f32; 4]; BLOCK], m: &[f64; 12], camera: bool, cols: &mut [f64; BLOCK], rows: &mut [f64; BLOCK], ds: &mut [f64; BLOCK]) {
+/// Spec §4.1 steps 3–4 for one point: `(x, a, b, c) = (x_velo, M·(x, y, z, 1))` in f64,
+/// `M = P_rect · R_rect · Tv`. The one formula of both passes below (so both see the same bits).
+#[inline(always)]
+fn image_coords(p: [f32; 4], m: &[f64; 12]) -> (f64, f64, f64, f64) {
+    let (x, y, z) = (p[0] as f64, p[1] as f64, p[2] as f64);
+    let a = m[0] * x + m[1] * y + m[2] * z + m[3];
+    let b = m[4] * x + m[5] * y + m[6] * z + m[7];
+    let c = m[8] * x + m[9] * y + m[10] * z + m[11];
+    (x, a, b, c)
+}
+
+/// Below this `|c|`, [`may_land`] does not judge (a scaled `c` could lose bits to underflow).
+const TINY_C: f64 = 1e-300;
+
+/// A division-free superset of "pixel `round(a / c) − 1` lies in `[0, n)`": that needs
+/// `a / c ∈ [0.5, n + 0.5]`, and this accepts `a / c ∈ [0.25, n + 0.75]` up to rounding.
+/// Conservative: with `c` normal, `0.25·c` is exact and `(n + 0.75)·c` is off by one rounding, far
+/// inside the 0.25 margins (n < 2²³), so no point the exact test keeps is refused; NaN is refused
+/// here and there.
+#[inline(always)]
+fn may_land(a: f64, c: f64, n: f64) -> bool {
+    let (lo, hi) = (0.25 * c, (n + 0.75) * c);
+    ((c > 0.0) & (a >= lo) & (a <= hi)) | ((c < 0.0) & (a >= hi) & (a <= lo)) | (c.abs() < TINY_C)
+}
+
+/// Bit `i % 64` of `bits[i / 64]` set for every point `i` that may land in the image (`x ≥ 0`
+/// and [`may_land`] for both coordinates): arithmetic and comparisons only, no division and no
+/// data-dependent branch, so it vectorises. On x86-64 a second copy is compiled with AVX2 and
+/// used when the CPU has it (the bits are the same: plain IEEE operations, no FMA contraction).
+/// One call covers a whole chunk (a call per 64 points cost a third of the pass).
+fn candidates(points: &[[f32; 4]], m: &[f64; 12], wf: f64, hf: f64, bits: &mut Vec<u64>) {
     #[inline(always)]
-    fn body(pts: &[[f32; 4]; BLOCK], m: &[f64; 12], camera: bool, cols: &mut [f64; BLOCK], rows: &mut [f64; BLOCK], ds: &mut [f64; BLOCK]) {
-        for i in 0..BLOCK {
-            let p = pts[i];
-            let (x, y, z) = (p[0] as f64, p[1] as f64, p[2] as f64);
-            let a = m[0] * x + m[1] * y + m[2] * z + m[3];
-            let b = m[4] * x + m[5] * y + m[6] * z + m[7];
-            let c = m[8] * x + m[9] * y + m[10] * z + m[11];
-            cols[i] = round_ties_even(a / c) - 1.0;
-            rows[i] = round_ties_even(b / c) - 1.0;
-            ds[i] = if camera { c } else { x };
+    fn block(pts: &[[f32; 4]; BLOCK], m: &[f64; 12], wf: f64, hf: f64) -> u64 {
+        let mut may = [false; BLOCK];
+        for (flag, &p) in may.iter_mut().zip(pts) {
+            let (x, a, b, c) = image_coords(p, m);
+            *flag = (x >= 0.0) & may_land(a, c, wf) & may_land(b, c, hf);
+        }
+        let mut word = 0u64;
+        for (i, &f) in may.iter().enumerate() {
+            word |= (f as u64) << i;
+        }
+        word
+    }
+    #[inline(always)]
+    fn body(points: &[[f32; 4]], m: &[f64; 12], wf: f64, hf: f64, bits: &mut Vec<u64>) {
+        bits.clear();
+        let blocks = points.chunks_exact(BLOCK);
+        let rest = blocks.remainder();
+        for b in blocks {
+            bits.push(block(b.try_into().expect("exact chunks"), m, wf, hf));
+        }
+        if !rest.is_empty() {
+            // The last partial block, padded with points behind the LiDAR (never candidates).
+            let mut tail = [[-1f32, 0.0, 0.0, 0.0]; BLOCK];
+            tail[..rest.len()].copy_from_slice(rest);
+            bits.push(block(&tail, m, wf, hf));
         }
     }
     #[cfg(target_arch = "x86_64")]
     {
         #[target_feature(enable = "avx2")]
-        unsafe fn avx2(pts: &[[f32; 4]; BLOCK], m: &[f64; 12], camera: bool, cols: &mut [f64; BLOCK], rows: &mut [f64; BLOCK], ds: &mut [f64; BLOCK]) {
-            body(pts, m, camera, cols, rows, ds)
+        unsafe fn avx2(points: &[[f32; 4]], m: &[f64; 12], wf: f64, hf: f64, bits: &mut Vec<u64>) {
+            body(points, m, wf, hf, bits)
         }
         if std::arch::is_x86_feature_detected!("avx2") {
             // SAFETY: the running CPU supports AVX2 (checked just above).
-            unsafe { avx2(pts, m, camera, cols, rows, ds) };
-            return;
+            return unsafe { avx2(points, m, wf, hf, bits) };
         }
     }
-    body(pts, m, camera, cols, rows, ds)
+    body(points, m, wf, hf, bits)
 }
 
 /// Calls `f(pixel, legacy key + 1, depth)` for every point that lands in the image, in file order
 /// (spec §4.1 steps 5–8). `pixel = row·W + col`; the key is `row·(W−1) + col` (the reference's
 /// sub2ind plus one, so that pixel (0, 0) fits an unsigned integer).
 ///
-/// Points come in blocks: each block is projected without data-dependent branches (the keep-tests
-/// are unpredictable on scans in random order), the kept points are compacted into a small buffer
-/// branch-free, then `f` runs on them in order.
+/// A chunk of points at a time, [`candidates`] rules out without dividing the points that cannot
+/// land (behind the LiDAR, outside the field of view: most of a 360° scan); only the rest get the
+/// exact projection (two divisions, round-half-even, the keep tests), visited by their set bits
+/// in file order.
 #[inline(always)]
-fn for_each_kept(points: impl Points, calib: &CameraCalib, gt_depth: GtDepth, mut f: impl FnMut(usize, usize, f64)) {
+fn for_each_kept(points: &[[f32; 4]], calib: &CameraCalib, gt_depth: GtDepth, mut f: impl FnMut(usize, usize, f64)) {
     let (w, h) = (calib.width, calib.height);
     let (wf, hf) = (w as f64, h as f64);
     let m = &calib.velo_to_image;
     let camera = gt_depth == GtDepth::Camera;
-    let mut pts = [[0f32; 4]; BLOCK];
-    let mut cols = [0f64; BLOCK];
-    let mut rows = [0f64; BLOCK];
-    let mut ds = [0f64; BLOCK];
-    let mut kept = [(0usize, 0usize, 0f64); BLOCK];
-    for start in (0..points.len()).step_by(BLOCK) {
-        let n_in = BLOCK.min(points.len() - start);
-        for (i, slot) in pts[..n_in].iter_mut().enumerate() {
-            *slot = points.get(start + i);
-        }
-        // Entries past `n_in` are stale and unused.
-        project_block(&pts, m, camera, &mut cols, &mut rows, &mut ds);
-        let mut n_kept = 0;
-        for i in 0..n_in {
-            let (x, col, row) = (pts[i][0], cols[i], rows[i]);
-            let keep = (x >= 0.0) & (col >= 0.0) & (row >= 0.0) & (col < wf) & (row < hf);
-            let (col, row) = (col as i32 as usize, row as i32 as usize);
-            kept[n_kept] = (row.wrapping_mul(w).wrapping_add(col), row.wrapping_mul(w - 1).wrapping_add(col), ds[i]);
-            n_kept += keep as usize;
-        }
-        for &(pix, key, d) in &kept[..n_kept] {
-            f(pix, key, d);
+    let mut bits = Vec::with_capacity(READ_CHUNK / 16 / BLOCK);
+    // A chunk at a time, so the points are still in cache for the exact pass.
+    for chunk in points.chunks(READ_CHUNK / 16) {
+        candidates(chunk, m, wf, hf, &mut bits);
+        for (wi, &word) in bits.iter().enumerate() {
+            let mut word = word;
+            while word != 0 {
+                let i = wi * BLOCK + word.trailing_zeros() as usize;
+                word &= word - 1;
+                let (x, a, b, c) = image_coords(chunk[i], m);
+                let (col, row) = (round_ties_even(a / c) - 1.0, round_ties_even(b / c) - 1.0);
+                if (x >= 0.0) & (col >= 0.0) & (row >= 0.0) & (col < wf) & (row < hf) {
+                    let (col, row) = (col as usize, row as usize);
+                    f(row * w + col, row * (w - 1) + col, if camera { c } else { x });
+                }
+            }
         }
     }
 }
@@ -212,8 +222,8 @@ fn for_each_kept(points: impl Points, calib: &CameraCalib, gt_depth: GtDepth, mu
 /// Invariant between calls: both bitmaps are all zero.
 #[derive(Debug, Default)]
 pub struct GtScratch {
-    /// The bytes of the scan being read.
-    bytes: Vec<u8>,
+    /// The points of the chunk of the scan being read.
+    chunk: Vec<[f32; 4]>,
     /// Bit per pixel: some point landed there.
     pix_touched: Vec<u64>,
     /// Per pixel: the last depth written, as f32 (legacy key only; valid where touched).
@@ -259,57 +269,78 @@ impl GtScratch {
         legacy_sub2ind: bool,
     ) -> Result<GtFrame> {
         check_scan_len(path, bytes.len())?;
-        Ok(self.project(ScanBytes(bytes), calib, gt_depth, legacy_sub2ind))
+        let n = calib.width * calib.height;
+        Ok(match (n <= DENSE_MAX_PIXELS, legacy_sub2ind) {
+            (true, false) => self.bytes_dense::<false>(bytes, calib, gt_depth),
+            (true, true) => self.bytes_dense::<true>(bytes, calib, gt_depth),
+            (false, legacy) => project_sorted(&scan_from_bytes(path, bytes)?, calib, gt_depth, legacy),
+        })
     }
 
     /// Projects parsed points ([`gt_frame_from_scan`]), reusing the buffers.
     pub fn gt_frame_from_points(&mut self, points: &[[f32; 4]], calib: &CameraCalib, gt_depth: GtDepth, legacy_sub2ind: bool) -> GtFrame {
-        self.project(points, calib, gt_depth, legacy_sub2ind)
-    }
-
-    fn project(&mut self, points: impl Points, calib: &CameraCalib, gt_depth: GtDepth, legacy: bool) -> GtFrame {
         let n = calib.width * calib.height;
-        match (n <= DENSE_MAX_PIXELS, legacy) {
+        match (n <= DENSE_MAX_PIXELS, legacy_sub2ind) {
             (true, false) => self.project_dense::<false>(points, calib, gt_depth),
             (true, true) => self.project_dense::<true>(points, calib, gt_depth),
-            (false, _) => project_sorted(points, calib, gt_depth, legacy),
+            (false, legacy) => project_sorted(points, calib, gt_depth, legacy),
         }
     }
 
     /// Spec §4.1 step 9 with buffers, in one pass in file order. Every pixel belongs to exactly one
     /// key; a pixel is its key's first pixel → the group minimum, otherwise → its last write.
     /// Without the legacy key, key = pixel, so every touched pixel gets its minimum.
-    fn project_dense<const LEGACY: bool>(&mut self, points: impl Points, calib: &CameraCalib, gt_depth: GtDepth) -> GtFrame {
+    fn project_dense<const LEGACY: bool>(&mut self, points: &[[f32; 4]], calib: &CameraCalib, gt_depth: GtDepth) -> GtFrame {
         self.dense_begin::<LEGACY>(calib);
         let mut n_touched = 0;
         self.dense_feed::<LEGACY>(points, calib, gt_depth, &mut n_touched);
         self.dense_finish::<LEGACY>(calib, n_touched)
     }
 
+    /// The dense pass over file bytes (length a multiple of 16), parsed a chunk at a time into
+    /// the scratch points so that they stay in cache.
+    fn bytes_dense<const LEGACY: bool>(&mut self, bytes: &[u8], calib: &CameraCalib, gt_depth: GtDepth) -> GtFrame {
+        self.dense_begin::<LEGACY>(calib);
+        let mut n_touched = 0;
+        let mut chunk = std::mem::take(&mut self.chunk);
+        for part in bytes.chunks(READ_CHUNK) {
+            chunk.clear();
+            chunk.extend(part.chunks_exact(16).map(point_from_le));
+            self.dense_feed::<LEGACY>(&chunk, calib, gt_depth, &mut n_touched);
+        }
+        self.chunk = chunk;
+        self.dense_finish::<LEGACY>(calib, n_touched)
+    }
+
     /// Streams the scan from `file` in chunks of [`READ_CHUNK`] bytes (they stay in L2 between
-    /// the kernel's copy and the projection) through the dense pass.
+    /// the kernel's copy and the projection) through the dense pass. The bytes are read straight
+    /// into the scratch points (no parsing copy) and put in host byte order in place.
     fn read_dense<const LEGACY: bool>(&mut self, file: &mut std::fs::File, path: &Path, calib: &CameraCalib, gt_depth: GtDepth) -> Result<GtFrame> {
         self.dense_begin::<LEGACY>(calib);
         let mut n_touched = 0;
-        let mut buf = std::mem::take(&mut self.bytes);
-        buf.resize(READ_CHUNK, 0);
+        let mut buf = std::mem::take(&mut self.chunk);
+        buf.resize(READ_CHUNK / 16, [0.0; 4]);
         let (mut filled, mut total) = (0usize, 0usize);
         let res = loop {
-            match file.read(&mut buf[filled..]) {
+            match file.read(&mut as_bytes_mut(&mut buf)[filled..]) {
                 Ok(0) => break Ok(()),
                 Ok(k) => {
                     filled += k;
                     total += k;
-                    let whole = filled / 16 * 16;
-                    self.dense_feed::<LEGACY>(ScanBytes(&buf[..whole]), calib, gt_depth, &mut n_touched);
-                    buf.copy_within(whole..filled, 0);
-                    filled -= whole;
+                    let whole = filled / 16;
+                    for p in &mut buf[..whole] {
+                        *p = p.map(|v| f32::from_bits(u32::from_le(v.to_bits())));
+                    }
+                    self.dense_feed::<LEGACY>(&buf[..whole], calib, gt_depth, &mut n_touched);
+                    // A partial point (after a short read) moves to the front.
+                    as_bytes_mut(&mut buf).copy_within(whole * 16..filled, 0);
+                    filled -= whole * 16;
                 }
                 Err(e) if e.kind() == std::io::ErrorKind::Interrupted => continue,
                 Err(e) => break Err(e),
             }
         };
-        self.bytes = buf;
+        self.chunk = buf;
         // Always finish: it clears the bitmaps (the invariant), even when the read failed.
         let frame = self.dense_finish::<LEGACY>(calib, n_touched);
         res.map_err(|e| Error::io(path, e))?;
@@ -335,7 +366,7 @@ impl GtScratch {
     }
 
     /// Adds points in file order (after [`Self::dense_begin`], before [`Self::dense_finish`]).
-    fn dense_feed<const LEGACY: bool>(&mut self, points: impl Points, calib: &CameraCalib, gt_depth: GtDepth, n_touched: &mut usize) {
+    fn dense_feed<const LEGACY: bool>(&mut self, points: &[[f32; 4]], calib: &CameraCalib, gt_depth: GtDepth, n_touched: &mut usize) {
         let n = calib.width * calib.height;
         let words = n.div_ceil(64);
         let GtScratch { pix_touched, pix_last, key_touched, key_min, key_first, .. } = self;
@@ -410,7 +441,7 @@ impl GtScratch {
 
 /// Spec §4.1 step 9 by sorting the kept points by (key, file order): for images too large for
 /// dense buffers. Works on the kept points only.
-fn project_sorted(points: impl Points, calib: &CameraCalib, gt_depth: GtDepth, legacy: bool) -> GtFrame {
+fn project_sorted(points: &[[f32; 4]], calib: &CameraCalib, gt_depth: GtDepth, legacy: bool) -> GtFrame {
     // (key, file order, pixel, depth) of every kept point.
     let mut kept: Vec<(u64, u32, u32, f64)> = Vec::new();
     for_each_kept(points, calib, gt_depth, |pix, key, d| {
@@ -524,6 +555,27 @@ mod tests {
                     let sorted = project_sorted(&points[..], &c, gt_depth, legacy).to_dense();
                     prop_assert_eq!(&sorted, &expected, "sorted, {:?} legacy {}", gt_depth, legacy);
                 }
+            }
+        }
+
+        /// The division-free pre-test never refuses a coordinate that the exact test keeps: `c`
+        /// of either sign over the whole range (denormal to 1e300), `a/c` at and around the
+        /// boundaries 0.5 and n + 0.5 (where round-half-even decides) and anywhere in between.
+        #[test]
+        fn may_land_is_a_superset_of_the_exact_test(
+            n in prop_oneof![Just(1usize), 1usize..5000, Just(1242)],
+            c_mag in prop_oneof![Just(5e-324f64), 1e-310f64..1e-290, 1e-3f64..1e3, 1e290f64..1e300],
+            c_neg: bool,
+            q_kind in 0u8..5, q_frac in 0.0f64..1.0, ulps in -4i64..5,
+        ) {
+            let c = if c_neg { -c_mag } else { c_mag };
+            let nf = n as f64;
+            let q = match q_kind { 0 => 0.5, 1 => nf + 0.5, 2 => 0.25 + q_frac * (nf + 0.5), 3 => q_frac, _ => nf + q_frac };
+            let q = f64::from_bits((q.to_bits() as i64 + ulps) as u64);
+            let a = q * c;
+            let col = round_ties_even(a / c) - 1.0;
+            if col >= 0.0 && col < nf {
+                prop_assert!(may_land(a, c, nf), "refused a = {a:e}, c = {c:e}, a/c = {}, n = {n}", a / c);
             }
         }
 
