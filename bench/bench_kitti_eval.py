@@ -8,13 +8,17 @@ KITTI-like calibration. Prints milliseconds and ratios; asserts nothing.
 
 export-gt: every row does the same work per frame (read both calibration files and the .bin scan
 from disk, project as spec §4.1, build the frame's ground-truth map); the binary also writes its
-GT folder, the numpy rows (monodepth2 `generate_depth_map` style, vectorised) keep dense maps in
-memory. Both numpy duplicate rules are timed (np.minimum.at; argsort by depth + assignment).
+GT folder, the numpy rows keep dense maps in memory. Three numpy versions: monodepth2's
+`generate_depth_map` vectorised with either duplicate rule (np.minimum.at; argsort by depth +
+assignment), and as shipped (a Python loop over `Counter` duplicates, legacy key). Also the floor:
+the time to read the scans' bytes at all. Run on synthetic scans (random point order) and, when
+`../shared/data/kitti_sample` exists, on its real scans.
 """
 from __future__ import annotations
 
 import os
 import resource
+from collections import Counter
 import subprocess
 import sys
 import tempfile
@@ -202,6 +206,37 @@ def numpy_gt_map(raw: Path, drive: str, frame: int, dedupe: str) -> np.ndarray:
     return depth.reshape(H, W).astype(np.float32)
 
 
+def monodepth2_gt_map(raw: Path, drive: str, frame: int) -> np.ndarray:
+    """monodepth2's `generate_depth_map` as shipped (its `export_gt_depth.py` calls it per frame):
+    the legacy `sub2ind` key and a Python loop over `Counter` duplicates, each resolved with an
+    `np.where` over all kept points. Restated here (same steps, same order), not copied."""
+    date = raw / drive.split("/")[0]
+    cam, v2c = _read_calib(date / "calib_cam_to_cam.txt"), _read_calib(date / "calib_velo_to_cam.txt")
+    velo2cam = np.vstack((np.hstack((v2c["R"].reshape(3, 3), v2c["T"][:, None])), [0, 0, 0, 1.0]))
+    rect = np.eye(4)
+    rect[:3, :3] = cam["R_rect_00"].reshape(3, 3)
+    p_velo2im = cam["P_rect_02"].reshape(3, 4) @ rect @ velo2cam
+    W, H = (int(x) for x in cam["S_rect_02"])
+    velo = np.fromfile(raw / drive / "velodyne_points" / "data" / f"{frame:010d}.bin", np.float32).reshape(-1, 4)
+    velo[:, 3] = 1.0
+    velo = velo[velo[:, 0] >= 0, :]
+    im = (p_velo2im @ velo.T).T
+    im[:, :2] = im[:, :2] / im[:, 2][:, None]
+    im[:, 2] = velo[:, 0]
+    im[:, 0] = np.round(im[:, 0]) - 1
+    im[:, 1] = np.round(im[:, 1]) - 1
+    ok = (im[:, 0] >= 0) & (im[:, 1] >= 0) & (im[:, 0] < W) & (im[:, 1] < H)
+    im = im[ok]
+    depth = np.zeros((H, W))
+    depth[im[:, 1].astype(int), im[:, 0].astype(int)] = im[:, 2]
+    inds = im[:, 1] * (W - 1) + im[:, 0] - 1
+    for dd in [k for k, count in Counter(inds).items() if count > 1]:
+        pts = np.where(inds == dd)[0]
+        depth[int(im[pts[0], 1]), int(im[pts[0], 0])] = im[pts, 2].min()
+    depth[depth < 0] = 0
+    return depth.astype(np.float32)
+
+
 def split_lines(split: Path) -> list[tuple[str, int]]:
     return [(ln.split()[0], int(ln.split()[1])) for ln in split.read_text().splitlines() if ln.strip()]
 
@@ -284,29 +319,55 @@ def main() -> None:
     print(f"  numpy, sparse gather at GT pixels                     {ms_np_sparse}   {ratio(ms_np_sparse, ms_bin)}")
     print(f"  numpy, full-map resize as monodepth2 (70 fr. x 697/70){ms_np_full}   {ratio(ms_np_full, ms_bin)}")
 
+    export_rows(raw, split, "synthetic", kitti)
+    # The same on the real scans of the repository's KITTI sample (point order as recorded, ~115k
+    # points each), when it is there: each scan listed 3 times.
+    sample = REPO.parent / "shared" / "data" / "kitti_sample"
+    bins = sorted(sample.glob("2011_*/2011_*_sync/velodyne_points/data/*.bin"))
+    if bins:
+        real_split = CACHE / "real_split.txt"
+        real_split.write_text("".join(f"{b.parents[3].name}/{b.parents[2].name} {b.stem} l\n" for b in bins) * 3)
+        export_rows(sample, real_split, "real (kitti_sample)", kitti)
+
+
+def export_rows(raw: Path, split: Path, what: str, kitti) -> None:
+    """export-gt: the binary (2 threads, 1 thread, legacy key) against the numpy rows."""
     out = CACHE / "gt_export"
     export = [str(BIN), "export-gt", "--raw", str(raw), "--split", str(split), "--out", str(out)]
-    ms_exp = best_ms(lambda: subprocess.run(export, check=True, stderr=subprocess.DEVNULL))
-    ms_exp1 = best_ms(lambda: subprocess.run([*export, "--threads", "1"], check=True, stderr=subprocess.DEVNULL))
+    run = lambda *extra: subprocess.run([*export, *extra], check=True, stderr=subprocess.DEVNULL)  # noqa: E731
     lines = split_lines(split)
-    ms_api = best_ms(lambda: [kitti.gt_depth_from_velodyne(raw / d / "velodyne_points" / "data" / f"{f:010d}.bin",
-                                                           raw / d.split("/")[0]) for d, f in lines])
+    paths = [raw / d / "velodyne_points" / "data" / f"{f:010d}.bin" for d, f in lines]
+    ms_exp1 = best_ms(lambda: run("--threads", "1"), repeat=5)
+    ms_legacy = best_ms(lambda: run("--legacy-sub2ind"), repeat=5)
+    o, pix, dep = np.load(out / "offsets.npy"), np.load(out / "pixels.npy"), np.load(out / "depth.npy")
+    ours = lambda i, m: np.bincount(pix[o[i]:o[i + 1]], dep[o[i]:o[i + 1]], m.size).astype(np.float32)  # noqa: E731
+    maps_md2 = [monodepth2_gt_map(raw, d, f) for d, f in lines]
+    same_md2 = all(np.array_equal(ours(i, m), m.ravel()) for i, m in enumerate(maps_md2))
+    ms_exp = best_ms(lambda: run(), repeat=5)  # last, so the folder read below is this run's
+    ms_read = best_ms(lambda: [p.read_bytes() for p in paths], repeat=5)
+    ms_api = best_ms(lambda: [kitti.gt_depth_from_velodyne(p, raw / d.split("/")[0]) for p, (d, _) in zip(paths, lines)])
     ms_np_min = best_ms(lambda: numpy_export(raw, split, "minimum.at"))
     ms_np_sort = best_ms(lambda: numpy_export(raw, split, "sort"))
+    ms_md2 = best_ms(lambda: [monodepth2_gt_map(raw, d, f) for d, f in lines], repeat=2)
     # Same maps? Ours rebuilt from the exported folder (module docs of kitti-eval's gt.rs) vs numpy.
     o, pix, dep = np.load(out / "offsets.npy"), np.load(out / "pixels.npy"), np.load(out / "depth.npy")
     maps_np = numpy_export(raw, split, "minimum.at")
-    same = all(np.array_equal(np.bincount(pix[o[i]:o[i + 1]], dep[o[i]:o[i + 1]], m.size).astype(np.float32), m.ravel())
-               for i, m in enumerate(maps_np))
+    same = all(np.array_equal(ours(i, m), m.ravel()) for i, m in enumerate(maps_np))
     n_np = sum(int((m > 0).sum()) for m in maps_np)
-    print(f"\nexport-gt, {N_SCANS} scans of 120k points -> 375x1242 (files in the page cache); "
-          f"pixels ours {int(o[-1])} numpy {n_np}, maps identical: {same}")
+    n_pts = sum(p.stat().st_size for p in paths) // 16
+    print(f"\nexport-gt, {what}: {len(lines)} scans, {n_pts / len(lines) / 1e3:.0f}k points each -> "
+          f"KITTI size (files in the page cache); pixels ours {int(o[-1])} numpy {n_np}, maps identical: {same}; "
+          f"--legacy-sub2ind maps identical to monodepth2's: {same_md2}")
     print("  each row: read both calibration files + every .bin scan, project (spec §4.1), one GT map per frame")
     print(f"  kitti-eval export-gt (binary; also writes the GT folder) {ms_exp}")
     print(f"  kitti-eval export-gt --threads 1                         {ms_exp1}")
+    print(f"  kitti-eval export-gt --legacy-sub2ind                    {ms_legacy}")
     print(f"  warpcore.kitti.gt_depth_from_velodyne, frame by frame    {ms_api}")
+    print(f"  floor: reading the scans alone (Path.read_bytes)         {ms_read}   {ratio(ms_read, ms_exp)}")
     print(f"  numpy, np.minimum.at dedupe (dense maps in memory)       {ms_np_min}   {ratio(ms_np_min, ms_exp)}")
     print(f"  numpy, argsort-by-depth dedupe (dense maps in memory)    {ms_np_sort}   {ratio(ms_np_sort, ms_exp)}")
+    print(f"  numpy, monodepth2's generate_depth_map as shipped        {ms_md2}   {ratio(ms_md2, ms_legacy)} "
+          "(vs --legacy-sub2ind, its duplicate rule)")
 
 
 if __name__ == "__main__":

@@ -143,6 +143,11 @@ fn may_land(a: f64, c: f64, n: f64) -> bool {
 fn candidates(points: &[[f32; 4]], m: &[f64; 12], wf: f64, hf: f64, bits: &mut Vec<u64>) {
     #[inline(always)]
     fn block(pts: &[[f32; 4]; BLOCK], m: &[f64; 12], wf: f64, hf: f64) -> u64 {
+        // A real scan is recorded ring by ring as the LiDAR turns, so about half of its blocks lie
+        // wholly behind it (x < 0; NaN counts as behind): one cheap pass over x skips them.
+        if !pts.iter().fold(false, |any, p| any | (p[0] >= 0.0)) {
+            return 0;
+        }
         let mut may = [false; BLOCK];
         for (flag, &p) in may.iter_mut().zip(pts) {
             let (x, a, b, c) = image_coords(p, m);
