@@ -7,59 +7,65 @@ from typing import Optional, Sequence, Tuple, Union
 import numpy as np
 import numpy.typing as npt
 
-F32 = npt.NDArray[np.float32]
+_F32 = npt.NDArray[np.float32]
+
+__all__ = [
+    "pose_vec_to_mat", "points_from_depth", "project", "inverse_warp", "forward_warp", "ssim",
+    "photometric_error", "smoothness", "resize_bilinear", "mean_normalize", "objective",
+    "_set_serial", "_is_serial", "Z_MIN", "kitti", "ShapeError", "InvalidValueError",
+]
 
 Z_MIN: float
 
 class ShapeError(ValueError): ...
 class InvalidValueError(ValueError): ...
 
-def pose_vec_to_mat(vec: F32) -> F32:
+def pose_vec_to_mat(vec: _F32) -> _F32:
     """``(…, 6)`` pose vectors ``(tx, ty, tz, rx, ry, rz)`` → ``(…, 4, 4)``, ``R = Rx·Ry·Rz``."""
 
-def points_from_depth(depth: F32, K: F32) -> F32:
+def points_from_depth(depth: _F32, K: _F32) -> _F32:
     """``(…, H, W)``, ``(…, 3, 3)`` → ``(…, 3, H, W)`` camera points."""
 
-def project(depth: F32, T_src_tgt: F32, K: F32, tau: Optional[F32] = None) -> Tuple[F32, F32, F32]:
+def project(depth: _F32, T_src_tgt: _F32, K: _F32, tau: Optional[_F32] = None) -> Tuple[_F32, _F32, _F32]:
     """→ ``(u, v, z)``, each ``(…, H, W)``."""
 
 def inverse_warp(
-    img_src: F32, depth_tgt: F32, T_src_tgt: F32, K: F32, tau: Optional[F32] = None
-) -> Tuple[F32, npt.NDArray[np.bool_]]:
+    img_src: _F32, depth_tgt: _F32, T_src_tgt: _F32, K: _F32, tau: Optional[_F32] = None
+) -> Tuple[_F32, npt.NDArray[np.bool_]]:
     """→ ``(warped (…, C, H, W), valid (…, H, W) bool)``."""
 
 def forward_warp(
-    img_tgt: F32,
-    depth_tgt: F32,
-    T_src_tgt: F32,
-    K: F32,
-    tau: Optional[F32] = None,
+    img_tgt: _F32,
+    depth_tgt: _F32,
+    T_src_tgt: _F32,
+    K: _F32,
+    tau: Optional[_F32] = None,
     z_temperature: Optional[float] = None,
-) -> Tuple[F32, F32]:
+) -> Tuple[_F32, _F32]:
     """→ ``(splat (…, C, H, W), weight (…, H, W))``."""
 
-def ssim(x: F32, y: F32) -> F32:
+def ssim(x: _F32, y: _F32) -> _F32:
     """``(…, C, H, W)`` ×2 → SSIM map ``(…, C, H, W)``."""
 
-def photometric_error(x: F32, y: F32, ssim_weight: float = 0.85) -> F32:
-    """``(…, C, H, W)`` ×2 → ``(…, H, W)``."""
+def photometric_error(x: _F32, y: _F32, ssim_weight: float = ...) -> _F32:
+    """``(…, C, H, W)`` ×2 → ``(…, H, W)``; ``ssim_weight`` defaults to ``SSIM_WEIGHT`` = 0.85."""
 
-def smoothness(f: F32, beta: float = 0.25) -> Union[float, npt.NDArray[np.float64]]:
-    """``(C, H, W)`` → float; ``(…, C, H, W)`` → float64 array ``(…)``."""
+def smoothness(f: _F32, beta: float = ...) -> Union[float, npt.NDArray[np.float64]]:
+    """``(C, H, W)`` → float; ``(…, C, H, W)`` → float64 array ``(…)``; ``beta`` defaults to 0.25."""
 
-def resize_bilinear(x: F32, height: int, width: int) -> F32:
+def resize_bilinear(x: _F32, height: int, width: int) -> _F32:
     """``(…, H, W)`` → ``(…, height, width)``, torch bilinear ``align_corners=False``."""
 
-def mean_normalize(disp: F32) -> F32:
+def mean_normalize(disp: _F32) -> _F32:
     """``disp / mean(disp)`` over the last two dims."""
 
 def objective(
-    img_tgt: F32,
-    img_srcs: F32,
-    disps: Sequence[F32],
-    poses: F32,
-    taus: Optional[Sequence[F32]],
-    K: F32,
+    img_tgt: _F32,
+    img_srcs: _F32,
+    disps: Sequence[_F32],
+    poses: _F32,
+    taus: Optional[Sequence[_F32]],
+    K: _F32,
     reduction: str = "min",
     forward: bool = True,
     z_temperature: Optional[float] = None,
@@ -69,7 +75,9 @@ def objective(
 def _set_serial(serial: bool) -> None: ...
 def _is_serial() -> bool: ...
 
-# ---- kitti submodule (helper B) ----
+# ---- kitti submodule ----
+# A class here because a stub cannot declare a submodule of an extension module without turning
+# `_native` into a package; tests/bindings/test_stubs.py allows that one difference.
 
 class kitti:
     """``warpcore._native.kitti`` — bindings of the kitti-eval crate (facade: ``warpcore.kitti``)."""
