@@ -50,18 +50,8 @@ where
     }
 }
 
-/// Runs `f(b, a_b, c_b)` for every sample `b`, with two outputs.
-#[allow(clippy::too_many_arguments)]
-pub(crate) fn each2<A, C, F>(exec: Exec, n: usize, a: &mut [A], len_a: usize, c: &mut [C], len_c: usize, f: F) -> Result<()>
-where
-    A: Send,
-    C: Send,
-    F: Fn(usize, &mut [A], &mut [C]) -> Result<()> + Sync,
-{
-    each2_with(exec, n, a, len_a, c, len_c, || (), |_, b, x, y| f(b, x, y))
-}
-
-/// [`each2`] with per-task scratch, as [`each1_with`].
+/// Runs `f(scratch, b, a_b, c_b)` for every sample `b`, with two outputs, and per-task scratch as
+/// [`each1_with`].
 #[allow(clippy::too_many_arguments)]
 pub(crate) fn each2_with<A, C, S, I, F>(
     exec: Exec,

@@ -259,7 +259,17 @@ pub(crate) fn check_warp_args(
     let img = Arg::new(img_name, img, vec![None, None, None], "C, H, W");
     let (batch, h, w) = g.check(&[&img])?;
     check_same(&img, 1, &[h, w], &g.depth, "(H, W)")?;
-    Ok((batch, img.core_dims()[0], h, w))
+    let c = img.core_dims()[0];
+    if c == 0 {
+        // The warps' kernels run per channel plane and per pixel; with no plane they would not
+        // visit the pixels (and an image of no channel has nothing to warp).
+        return Err(Error::TooSmall {
+            what: img_name.to_string(),
+            got: fmt_shape(img.view.shape),
+            why: "an image needs at least one channel".to_string(),
+        });
+    }
+    Ok((batch, c, h, w))
 }
 
 /// The arguments shared by project / warps: depth `(…, H, W)`, `T (…, 4, 4)`, `K (…, 3, 3)`,

@@ -5,6 +5,8 @@
 //! the longest of its arguments' leading dimensions; every argument's leading dimensions must be
 //! either that batch shape or empty (then the argument is shared by all samples).
 
+use std::mem::MaybeUninit;
+
 use crate::error::{Error, Result};
 
 /// A borrowed C-contiguous `f32` array: flat data plus its shape.
@@ -223,6 +225,38 @@ pub(crate) fn check_out<T>(what: &str, buf: &[T], shape: &[usize]) -> Result<()>
         });
     }
     Ok(())
+}
+
+/// Two new arrays of shapes `shape_a`, `shape_b` filled by `fill`, without zero-filling them first
+/// (for 8×3×128×416 outputs that memset was a tenth of a warp).
+///
+/// # Safety
+/// When `fill` returns `Ok`, it must have written every element of both buffers.
+pub(crate) unsafe fn new_arrays<A, B>(
+    shape_a: Vec<usize>,
+    shape_b: Vec<usize>,
+    fill: impl FnOnce(&mut [MaybeUninit<A>], &mut [MaybeUninit<B>]) -> Result<()>,
+) -> Result<(Array<A>, Array<B>)> {
+    let (n_a, n_b): (usize, usize) = (shape_a.iter().product(), shape_b.iter().product());
+    let (mut a, mut b) = (Vec::<A>::with_capacity(n_a), Vec::<B>::with_capacity(n_b));
+    fill(&mut a.spare_capacity_mut()[..n_a], &mut b.spare_capacity_mut()[..n_b])?;
+    // SAFETY: `fill` returned `Ok`, so it initialised all `n_a` and `n_b` elements (the caller's
+    // contract), and the capacities are at least these lengths.
+    unsafe {
+        a.set_len(n_a);
+        b.set_len(n_b);
+    }
+    Ok((Array { data: a, shape: shape_a }, Array { data: b, shape: shape_b }))
+}
+
+/// An initialised buffer viewed as one that a kernel fills.
+///
+/// # Safety
+/// Only initialised values (`MaybeUninit::new`) may be stored through the view, so that `buf`
+/// stays initialised (`MaybeUninit<T>` has `T`'s layout).
+pub(crate) unsafe fn as_uninit<T>(buf: &mut [T]) -> &mut [MaybeUninit<T>] {
+    // SAFETY: same layout; the caller only stores initialised values.
+    unsafe { &mut *(buf as *mut [T] as *mut [MaybeUninit<T>]) }
 }
 
 /// `batch ++ core`.

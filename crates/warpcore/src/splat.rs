@@ -21,7 +21,7 @@ use crate::camera::{check_warp_args, floor_in_range, GeomArgs, Projector};
 use crate::error::{Error, Result};
 use crate::expm::exp_nonpositive_in_place;
 use crate::simd::with_avx2;
-use crate::shape::{check_out, concat, fmt_shape, Arg, Array, View};
+use crate::shape::{as_uninit, check_out, concat, new_arrays, Arg, Array, View};
 use std::mem::MaybeUninit;
 use crate::Z_MIN;
 
@@ -41,21 +41,13 @@ pub fn forward_warp(
     exec: Exec,
 ) -> Result<(Array<f32>, Array<f32>)> {
     let (batch, c, h, w) = check(img_tgt, depth_tgt, t_src_tgt, k, tau, z_temperature)?;
-    let (splat_shape, weight_shape) = (concat(&batch, &[c, h, w]), concat(&batch, &[h, w]));
-    let (n_splat, n_weight) = (splat_shape.iter().product(), weight_shape.iter().product());
-    // Not zero-filled: the finaliser writes every element (zero-filling 8×4×128×416 floats
-    // cost a tenth of the splat).
-    let mut splat: Vec<f32> = Vec::with_capacity(n_splat);
-    let mut weight: Vec<f32> = Vec::with_capacity(n_weight);
     let args = (img_tgt, depth_tgt, t_src_tgt, k, tau, z_temperature);
-    run(args, (&batch, c, h, w), &mut splat.spare_capacity_mut()[..n_splat], &mut weight.spare_capacity_mut()[..n_weight], exec)?;
-    // SAFETY: `run` returned `Ok`, and then it has initialised every element of both buffers
-    // (its contract); the capacities are at least these lengths.
+    // SAFETY: on `Ok`, `run` has written every element of both buffers (its contract).
     unsafe {
-        splat.set_len(n_splat);
-        weight.set_len(n_weight);
+        new_arrays(concat(&batch, &[c, h, w]), concat(&batch, &[h, w]), |splat, weight| {
+            run(args, (&batch, c, h, w), splat, weight, exec)
+        })
     }
-    Ok((Array { data: splat, shape: splat_shape }, Array { data: weight, shape: weight_shape }))
 }
 
 /// [`check_warp_args`], after checking the soft z-buffer temperature.
@@ -76,15 +68,7 @@ fn check(
             });
         }
     }
-    let (batch, c, h, w) = check_warp_args("img_tgt", img_tgt, depth_tgt, t_src_tgt, k, tau)?;
-    if c == 0 {
-        return Err(Error::TooSmall {
-            what: "img_tgt".to_string(),
-            got: fmt_shape(img_tgt.shape),
-            why: "the forward warp needs at least one channel".to_string(),
-        });
-    }
-    Ok((batch, c, h, w))
+    check_warp_args("img_tgt", img_tgt, depth_tgt, t_src_tgt, k, tau)
 }
 
 /// [`forward_warp`] into caller buffers `splat (…, C, H, W)` and `weight (…, H, W)`.
@@ -104,15 +88,9 @@ pub fn forward_warp_into(
     check_out("splat", splat, &concat(&batch, &[c, h, w]))?;
     check_out("weight", weight, &concat(&batch, &[h, w]))?;
     let args = (img_tgt, depth_tgt, t_src_tgt, k, tau, z_temperature);
-    run(args, (&batch, c, h, w), as_uninit(splat), as_uninit(weight), exec)
-}
-
-/// An initialised buffer viewed as one that the finaliser fills. Sound because
-/// `MaybeUninit<f32>` has the layout of `f32` and this module only ever stores initialised
-/// values through such a view (`MaybeUninit::new`), so the slice stays initialised.
-fn as_uninit(buf: &mut [f32]) -> &mut [MaybeUninit<f32>] {
-    // SAFETY: see above.
-    unsafe { &mut *(buf as *mut [f32] as *mut [MaybeUninit<f32>]) }
+    // SAFETY: the kernels only store initialised values (`MaybeUninit::new`).
+    let (splat, weight) = unsafe { (as_uninit(splat), as_uninit(weight)) };
+    run(args, (&batch, c, h, w), splat, weight, exec)
 }
 
 /// The arguments of [`forward_warp`], in its order.
@@ -434,9 +412,12 @@ mod tests {
             let (mut o2, mut w2) = (vec![0.0f32; c * hw], vec![0.0f32; hw]);
             let (mut o3, mut w3) = (vec![0.0f32; c * hw], vec![0.0f32; hw]);
             let (mut acc1, mut acc2, mut acc3) = (acc_a.clone(), acc_a.clone(), acc_a.clone());
-            finalise4(&mut acc1, as_uninit(&mut o1), as_uninit(&mut w1));
-            finalise4_body(&mut acc2, as_uninit(&mut o2), as_uninit(&mut w2));
-            finalise(&mut acc3, c, as_uninit(&mut o3), as_uninit(&mut w3));
+            // SAFETY: the finalisers only store initialised values.
+            unsafe {
+                finalise4(&mut acc1, as_uninit(&mut o1), as_uninit(&mut w1));
+                finalise4_body(&mut acc2, as_uninit(&mut o2), as_uninit(&mut w2));
+                finalise(&mut acc3, c, as_uninit(&mut o3), as_uninit(&mut w3));
+            }
             for a in [&acc1, &acc2, &acc3] {
                 assert!(a.iter().all(|&x| x.to_bits() == 0), "the finaliser must leave the accumulators zeroed");
             }

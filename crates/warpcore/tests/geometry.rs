@@ -290,3 +290,24 @@ fn bad_input_is_an_error_naming_the_shapes() {
     assert!(matches!(err, Error::BufferLength { len: 10, .. }), "{err}");
     assert!(matches!(warpcore::ssim(short, short, Exec::Serial), Err(Error::BufferLength { .. })));
 }
+
+/// Both warps write their outputs without zero-filling them first, pixel by pixel inside each
+/// channel plane; an image of zero channels would leave `valid` / `weight` unwritten, so it is
+/// refused with an error that names the argument.
+#[test]
+fn warps_refuse_an_image_without_channels() {
+    let (h, w) = (4usize, 5usize);
+    let depth = noise(h * w, 4, 1.0, 10.0);
+    let k = k_for(w, h);
+    let (img_shape, depth_shape) = ([0, h, w], [h, w]);
+    let (img, d, t, kk) = (view(&[], &img_shape), view(&depth, &depth_shape), view(&EYE4, &[4, 4]), view(&k, &[3, 3]));
+    for err in [inverse_warp(img, d, t, kk, None, Exec::Serial).map(|_| ()), forward_warp(img, d, t, kk, None, None, Exec::Serial).map(|_| ())] {
+        match err {
+            Err(Error::TooSmall { what, got, .. }) => {
+                assert!(what == "img_src" || what == "img_tgt", "{what}");
+                assert_eq!(got, "(0, 4, 5)");
+            }
+            other => panic!("expected TooSmall, got {other:?}"),
+        }
+    }
+}
