@@ -12,7 +12,7 @@ GT folder, the numpy rows keep dense maps in memory. Three numpy versions: monod
 `generate_depth_map` vectorised with either duplicate rule (np.minimum.at; argsort by depth +
 assignment), and as shipped (a Python loop over `Counter` duplicates, legacy key). Also the floor:
 the time to read the scans' bytes at all. Run on synthetic scans (random point order) and, when
-`../shared/data/kitti_sample` exists, on its real scans.
+`../shared/data/kitti_sample` (or $SFMDEPTH_KITTI_SAMPLE) exists, on its real scans.
 """
 from __future__ import annotations
 
@@ -322,9 +322,11 @@ def main() -> None:
     export_rows(raw, split, "synthetic", kitti)
     # The same on the real scans of the repository's KITTI sample (point order as recorded, ~115k
     # points each), when it is there: each scan listed 3 times.
-    sample = REPO.parent / "shared" / "data" / "kitti_sample"
+    sample = Path(os.environ.get("SFMDEPTH_KITTI_SAMPLE", REPO.parent / "shared" / "data" / "kitti_sample"))
     bins = sorted(sample.glob("2011_*/2011_*_sync/velodyne_points/data/*.bin"))
-    if bins:
+    if not bins:
+        print(f"\nexport-gt on real scans: skipped, no KITTI sample at {sample} (set SFMDEPTH_KITTI_SAMPLE)")
+    else:
         real_split = CACHE / "real_split.txt"
         real_split.write_text("".join(f"{b.parents[3].name}/{b.parents[2].name} {b.stem} l\n" for b in bins) * 3)
         export_rows(sample, real_split, "real (kitti_sample)", kitti)
