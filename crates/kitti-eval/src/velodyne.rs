@@ -5,11 +5,9 @@
 //! vectorised division-free test (AVX2 when the CPU has it) first rules out the points that
 //! cannot land in the image, only the rest are projected exactly (bit-identical results); and
 //! the duplicate rule ("last write, then the group minimum at the first point's pixel") is applied
-//! with per-pixel / per-key buffers in one pass in file order instead of sorting the kept points.
-//! The buffers live in a [`GtScratch`] that a worker thread reuses from frame to frame; only
-//! pixels a point touched are visited again, so nothing is cleared per frame but two small
-//! bitmaps. Images larger than [`DENSE_MAX_PIXELS`] use the sorting algorithm (same results,
-//! checked by the property test below) instead of dense buffers.
+//! to the kept points (about a sixth of a scan) with stable radix sorts, so the cost does not
+//! depend on the image size and nothing per pixel is touched. The buffers live in a
+//! [`GtScratch`] that a worker thread reuses from frame to frame.
 
 use std::io::Read;
 use std::path::Path;
@@ -27,10 +25,6 @@ pub enum GtDepth {
     /// The camera depth `w = z_rect + P[2,3]` (corrected).
     Camera,
 }
-
-/// Images with more pixels than this are projected with the sorting algorithm, so that the
-/// per-thread buffers of [`GtScratch`] stay small (4 Mpx ≈ 80 MB at most, KITTI needs 466 kpx).
-pub const DENSE_MAX_PIXELS: usize = 1 << 22;
 
 /// Reads a velodyne `.bin` scan: little-endian f32 rows (x, y, z, reflectance).
 pub fn read_scan(path: &Path) -> Result<Vec<[f32; 4]>> {
@@ -223,106 +217,36 @@ fn for_each_kept(points: &[[f32; 4]], calib: &CameraCalib, gt_depth: GtDepth, mu
 }
 
 /// Reusable buffers of the velodyne projection (one per worker thread; see the module docs).
-///
-/// Invariant between calls: both bitmaps are all zero.
 #[derive(Debug, Default)]
 pub struct GtScratch {
     /// The points of the chunk of the scan being read.
     chunk: Vec<[f32; 4]>,
-    /// Bit per pixel: some point landed there.
-    pix_touched: Vec<u64>,
-    /// Per pixel: the last depth written, as f32 (legacy key only; valid where touched).
-    pix_last: Vec<f32>,
-    /// Bit per key: the key has a point.
-    key_touched: Vec<u64>,
-    /// Per key: the minimum depth of its points, as f32 (valid where touched; key = pixel without
-    /// legacy). f32 is exact here: the f64 → f32 cast is monotone, so the minimum of the cast
-    /// depths is the cast of the minimum, and the map is stored as f32 (spec §4.1 step 10).
-    key_min: Vec<f32>,
-    /// Per key: the pixel of its first point in file order (legacy key only).
-    key_first: Vec<u32>,
+    /// The kept points in file order: (key, pixel, depth as f32). f32 is exact for the rule: the
+    /// f64 → f32 cast is monotone, so the minimum of the cast depths is the cast of the minimum,
+    /// and the map is stored as f32 (spec §4.1 step 10). Without the legacy key, key = pixel.
+    kept: Vec<Kept>,
+    /// Sorting buffer.
+    tmp: Vec<Kept>,
+    /// Legacy key: (pixel of the group's first point, group minimum), one per key.
+    firsts: Vec<Kept>,
 }
 
+/// A kept point: (key, pixel, depth).
+type Kept = (u32, u32, f32);
+
 impl GtScratch {
-    /// Empty buffers (they grow to the first image's size).
+    /// Empty buffers (they grow to the first scan's needs).
     pub fn new() -> GtScratch {
         GtScratch::default()
     }
 
     /// Reads the scan at `path` and projects it ([`gt_frame_from_scan`]), reusing the buffers.
+    /// The file is streamed in chunks of [`READ_CHUNK`] bytes (they stay in L2 between the
+    /// kernel's copy and the projection), read straight into the scratch points (no parsing
+    /// copy) and put in host byte order in place.
     pub fn read_gt_frame(&mut self, path: &Path, calib: &CameraCalib, gt_depth: GtDepth, legacy_sub2ind: bool) -> Result<GtFrame> {
         let mut file = std::fs::File::open(path).map_err(|e| Error::io(path, e))?;
-        match (calib.width * calib.height <= DENSE_MAX_PIXELS, legacy_sub2ind) {
-            (true, false) => self.read_dense::<false>(&mut file, path, calib, gt_depth),
-            (true, true) => self.read_dense::<true>(&mut file, path, calib, gt_depth),
-            (false, _) => {
-                let mut bytes = Vec::new();
-                file.read_to_end(&mut bytes).map_err(|e| Error::io(path, e))?;
-                self.gt_frame_from_bytes(path, &bytes, calib, gt_depth, legacy_sub2ind)
-            }
-        }
-    }
-
-    /// Projects a scan given as its file bytes (little-endian f32 rows x, y, z, reflectance);
-    /// `path` only names the file in errors.
-    pub fn gt_frame_from_bytes(
-        &mut self,
-        path: &Path,
-        bytes: &[u8],
-        calib: &CameraCalib,
-        gt_depth: GtDepth,
-        legacy_sub2ind: bool,
-    ) -> Result<GtFrame> {
-        check_scan_len(path, bytes.len())?;
-        let n = calib.width * calib.height;
-        Ok(match (n <= DENSE_MAX_PIXELS, legacy_sub2ind) {
-            (true, false) => self.bytes_dense::<false>(bytes, calib, gt_depth),
-            (true, true) => self.bytes_dense::<true>(bytes, calib, gt_depth),
-            (false, legacy) => project_sorted(&scan_from_bytes(path, bytes)?, calib, gt_depth, legacy),
-        })
-    }
-
-    /// Projects parsed points ([`gt_frame_from_scan`]), reusing the buffers.
-    pub fn gt_frame_from_points(&mut self, points: &[[f32; 4]], calib: &CameraCalib, gt_depth: GtDepth, legacy_sub2ind: bool) -> GtFrame {
-        let n = calib.width * calib.height;
-        match (n <= DENSE_MAX_PIXELS, legacy_sub2ind) {
-            (true, false) => self.project_dense::<false>(points, calib, gt_depth),
-            (true, true) => self.project_dense::<true>(points, calib, gt_depth),
-            (false, legacy) => project_sorted(points, calib, gt_depth, legacy),
-        }
-    }
-
-    /// Spec §4.1 step 9 with buffers, in one pass in file order. Every pixel belongs to exactly one
-    /// key; a pixel is its key's first pixel → the group minimum, otherwise → its last write.
-    /// Without the legacy key, key = pixel, so every touched pixel gets its minimum.
-    fn project_dense<const LEGACY: bool>(&mut self, points: &[[f32; 4]], calib: &CameraCalib, gt_depth: GtDepth) -> GtFrame {
-        self.dense_begin::<LEGACY>(calib);
-        let mut n_touched = 0;
-        self.dense_feed::<LEGACY>(points, calib, gt_depth, &mut n_touched);
-        self.dense_finish::<LEGACY>(calib, n_touched)
-    }
-
-    /// The dense pass over file bytes (length a multiple of 16), parsed a chunk at a time into
-    /// the scratch points so that they stay in cache.
-    fn bytes_dense<const LEGACY: bool>(&mut self, bytes: &[u8], calib: &CameraCalib, gt_depth: GtDepth) -> GtFrame {
-        self.dense_begin::<LEGACY>(calib);
-        let mut n_touched = 0;
-        let mut chunk = std::mem::take(&mut self.chunk);
-        for part in bytes.chunks(READ_CHUNK) {
-            chunk.clear();
-            chunk.extend(part.chunks_exact(16).map(point_from_le));
-            self.dense_feed::<LEGACY>(&chunk, calib, gt_depth, &mut n_touched);
-        }
-        self.chunk = chunk;
-        self.dense_finish::<LEGACY>(calib, n_touched)
-    }
-
-    /// Streams the scan from `file` in chunks of [`READ_CHUNK`] bytes (they stay in L2 between
-    /// the kernel's copy and the projection) through the dense pass. The bytes are read straight
-    /// into the scratch points (no parsing copy) and put in host byte order in place.
-    fn read_dense<const LEGACY: bool>(&mut self, file: &mut std::fs::File, path: &Path, calib: &CameraCalib, gt_depth: GtDepth) -> Result<GtFrame> {
-        self.dense_begin::<LEGACY>(calib);
-        let mut n_touched = 0;
+        self.kept.clear();
         let mut buf = std::mem::take(&mut self.chunk);
         buf.resize(READ_CHUNK / 16, [0.0; 4]);
         let (mut filled, mut total) = (0usize, 0usize);
@@ -336,7 +260,7 @@ impl GtScratch {
                     for p in &mut buf[..whole] {
                         *p = p.map(|v| f32::from_bits(u32::from_le(v.to_bits())));
                     }
-                    self.dense_feed::<LEGACY>(&buf[..whole], calib, gt_depth, &mut n_touched);
+                    self.feed(&buf[..whole], calib, gt_depth, legacy_sub2ind);
                     // A partial point (after a short read) moves to the front.
                     as_bytes_mut(&mut buf).copy_within(whole * 16..filled, 0);
                     filled -= whole * 16;
@@ -346,135 +270,123 @@ impl GtScratch {
             }
         };
         self.chunk = buf;
-        // Always finish: it clears the bitmaps (the invariant), even when the read failed.
-        let frame = self.dense_finish::<LEGACY>(calib, n_touched);
         res.map_err(|e| Error::io(path, e))?;
         check_scan_len(path, total)?;
-        Ok(frame)
+        Ok(self.finish(calib, legacy_sub2ind))
     }
 
-    fn dense_begin<const LEGACY: bool>(&mut self, calib: &CameraCalib) {
-        let n = calib.width * calib.height;
-        // Legacy keys (+1) run up to (H−1)(W−1) + W−1 = H(W−1) < n.
-        let words = n.div_ceil(64);
-        if self.pix_touched.len() < words {
-            self.pix_touched.resize(words, 0);
-            self.key_touched.resize(words, 0);
+    /// Projects a scan given as its file bytes (little-endian f32 rows x, y, z, reflectance);
+    /// `path` only names the file in errors. Parsed a chunk at a time into the scratch points.
+    pub fn gt_frame_from_bytes(
+        &mut self,
+        path: &Path,
+        bytes: &[u8],
+        calib: &CameraCalib,
+        gt_depth: GtDepth,
+        legacy_sub2ind: bool,
+    ) -> Result<GtFrame> {
+        check_scan_len(path, bytes.len())?;
+        self.kept.clear();
+        let mut chunk = std::mem::take(&mut self.chunk);
+        for part in bytes.chunks(READ_CHUNK) {
+            chunk.clear();
+            chunk.extend(part.chunks_exact(16).map(point_from_le));
+            self.feed(&chunk, calib, gt_depth, legacy_sub2ind);
         }
-        if self.key_min.len() < n {
-            self.key_min.resize(n, 0.0f32);
-        }
-        if LEGACY && self.pix_last.len() < n {
-            self.pix_last.resize(n, 0.0f32);
-            self.key_first.resize(n, 0);
-        }
+        self.chunk = chunk;
+        Ok(self.finish(calib, legacy_sub2ind))
     }
 
-    /// Adds points in file order (after [`Self::dense_begin`], before [`Self::dense_finish`]).
-    fn dense_feed<const LEGACY: bool>(&mut self, points: &[[f32; 4]], calib: &CameraCalib, gt_depth: GtDepth, n_touched: &mut usize) {
-        let n = calib.width * calib.height;
-        let words = n.div_ceil(64);
-        let GtScratch { pix_touched, pix_last, key_touched, key_min, key_first, .. } = self;
-        let (pix_touched, key_touched) = (&mut pix_touched[..words], &mut key_touched[..words]);
-        let (key_min, pix_last, key_first) = (&mut key_min[..n], &mut pix_last[..], &mut key_first[..]);
+    /// Projects parsed points ([`gt_frame_from_scan`]), reusing the buffers.
+    pub fn gt_frame_from_points(&mut self, points: &[[f32; 4]], calib: &CameraCalib, gt_depth: GtDepth, legacy_sub2ind: bool) -> GtFrame {
+        self.kept.clear();
+        self.feed(points, calib, gt_depth, legacy_sub2ind);
+        self.finish(calib, legacy_sub2ind)
+    }
+
+    /// Appends the points that land, in file order.
+    fn feed(&mut self, points: &[[f32; 4]], calib: &CameraCalib, gt_depth: GtDepth, legacy: bool) {
+        // `calib::image_size` refuses larger images; a hand-made `CameraCalib` must too.
+        assert!(calib.width * calib.height <= u32::MAX as usize, "an image of {}×{} pixels cannot be indexed with u32", calib.width, calib.height);
+        let kept = &mut self.kept;
         for_each_kept(points, calib, gt_depth, |pix, key, d| {
-            let key = if LEGACY { key } else { pix };
-            let d = d as f32;
-            if LEGACY {
-                pix_last[pix] = d;
-                let bit = 1u64 << (pix & 63);
-                if pix_touched[pix >> 6] & bit == 0 {
-                    pix_touched[pix >> 6] |= bit;
-                    *n_touched += 1;
-                }
-            }
-            let bit = 1u64 << (key & 63);
-            if key_touched[key >> 6] & bit == 0 {
-                key_touched[key >> 6] |= bit;
-                key_min[key] = d;
-                if LEGACY {
-                    key_first[key] = pix as u32;
-                } else {
-                    *n_touched += 1;
-                }
-            } else if d < key_min[key] {
-                // `<` leaves NaN out (none reaches here) and differs from f64::min only on ±0
-                // and on f64 values with the same f32, which all give the same map.
-                key_min[key] = d;
-            }
+            // Pixel and key indices are < W·H ≤ u32::MAX (asserted above).
+            kept.push((if legacy { key } else { pix } as u32, pix as u32, d as f32));
         });
     }
 
-    /// The frame of the points fed since [`Self::dense_begin`]; clears the bitmaps.
-    fn dense_finish<const LEGACY: bool>(&mut self, calib: &CameraCalib, n_touched: usize) -> GtFrame {
-        let (w, h) = (calib.width, calib.height);
-        let words = (w * h).div_ceil(64);
-        let GtScratch { pix_touched, pix_last, key_touched, key_min, key_first, .. } = self;
-        let (pix_touched, key_touched) = (&mut pix_touched[..words], &mut key_touched[..words]);
-        let mut frame = GtFrame { height: h, width: w, pixels: Vec::with_capacity(n_touched), depth: Vec::with_capacity(n_touched) };
-        // Pixels in ascending order: walk the set bits, clearing them (restores the invariant).
-        let touched = if LEGACY { &mut pix_touched[..] } else { &mut key_touched[..] };
-        for (wi, word) in touched.iter_mut().enumerate() {
-            let mut bits = std::mem::take(word);
-            while bits != 0 {
-                let pix = wi * 64 + bits.trailing_zeros() as usize;
-                bits &= bits - 1;
-                let d = if LEGACY {
-                    let (row, col) = (pix / w, pix % w);
-                    let key = row * (w - 1) + col;
-                    if key_first[key] as usize == pix {
-                        key_min[key]
-                    } else {
-                        pix_last[pix]
-                    }
-                } else {
-                    key_min[pix]
-                };
-                // Spec §4.1 step 10: negative depths become 0 (absent).
-                if d > 0.0 {
-                    frame.pixels.push(pix as u32);
-                    frame.depth.push(d);
-                }
+    /// Spec §4.1 step 9 on the kept points: every pixel takes its last write, then every key
+    /// group its minimum at the pixel of its first point in file order (without the legacy key,
+    /// key = pixel: each pixel its minimum). Stable radix sorts keep file order within equal
+    /// keys, so "first" and "last" survive the sorting. Pixels come out ascending.
+    fn finish(&mut self, calib: &CameraCalib, legacy: bool) -> GtFrame {
+        let bits = usize::BITS - (calib.width * calib.height).leading_zeros();
+        let GtScratch { kept, tmp, firsts, .. } = self;
+        let mut frame = GtFrame { height: calib.height, width: calib.width, pixels: Vec::new(), depth: Vec::new() };
+        radix_sort_by(kept, tmp, bits, |k| k.0);
+        if !legacy {
+            frame.pixels.reserve(kept.len());
+            frame.depth.reserve(kept.len());
+            for group in kept.chunk_by(|a, b| a.0 == b.0) {
+                push_positive(&mut frame, group[0].1, group_min(group));
             }
+            return frame;
         }
-        if LEGACY {
-            key_touched.fill(0);
+        // (first pixel, group minimum) per key; distinct keys have distinct pixels (the key is a
+        // function of the pixel), so sorting these by pixel leaves no ties.
+        firsts.clear();
+        firsts.extend(kept.chunk_by(|a, b| a.0 == b.0).map(|g| (g[0].1, 0, group_min(g))));
+        radix_sort_by(firsts, tmp, bits, |f| f.0);
+        radix_sort_by(kept, tmp, bits, |k| k.1);
+        let mut firsts = firsts.iter().peekable();
+        for same_pixel in kept.chunk_by(|a, b| a.1 == b.1) {
+            let pix = same_pixel[0].1;
+            let last = same_pixel[same_pixel.len() - 1].2;
+            let d = firsts.next_if(|f| f.0 == pix).map_or(last, |f| f.2);
+            push_positive(&mut frame, pix, d);
         }
         frame
     }
 }
 
-/// Spec §4.1 step 9 by sorting the kept points by (key, file order): for images too large for
-/// dense buffers. Works on the kept points only.
-fn project_sorted(points: &[[f32; 4]], calib: &CameraCalib, gt_depth: GtDepth, legacy: bool) -> GtFrame {
-    // (key, file order, pixel, depth) of every kept point.
-    let mut kept: Vec<(u64, u32, u32, f64)> = Vec::new();
-    for_each_kept(points, calib, gt_depth, |pix, key, d| {
-        let key = if legacy { key } else { pix };
-        kept.push((key as u64, kept.len() as u32, pix as u32, d));
-    });
-    kept.sort_unstable_by_key(|k| (k.0, k.1));
-    // (pixel of the group's first point, group minimum), one per key.
-    let mut firsts: Vec<(u32, f64)> =
-        kept.chunk_by(|a, b| a.0 == b.0).map(|g| (g[0].2, g.iter().map(|k| k.3).fold(f64::INFINITY, f64::min))).collect();
-    firsts.sort_unstable_by_key(|e| e.0);
-    // Last write per pixel; a pixel that is its key's first pixel takes the group minimum instead.
-    kept.sort_unstable_by_key(|k| (k.2, k.1));
-    let mut firsts = firsts.into_iter().peekable();
-    let mut frame = GtFrame { height: calib.height, width: calib.width, pixels: Vec::new(), depth: Vec::new() };
-    for same_pixel in kept.chunk_by(|a, b| a.2 == b.2) {
-        let pix = same_pixel[0].2;
-        let mut d = same_pixel[same_pixel.len() - 1].3;
-        if let Some((_, gmin)) = firsts.next_if(|f| f.0 == pix) {
-            d = gmin;
-        }
-        let d = d as f32;
-        if d > 0.0 {
-            frame.pixels.push(pix);
-            frame.depth.push(d);
-        }
+/// The smallest depth of a group (`<` keeps the first of equal values; NaN never reaches here).
+fn group_min(group: &[Kept]) -> f32 {
+    group.iter().map(|k| k.2).fold(f32::INFINITY, |m, d| if d < m { d } else { m })
+}
+
+/// Spec §4.1 step 10: negative depths become 0 (absent), so only positive ones are stored.
+fn push_positive(frame: &mut GtFrame, pix: u32, d: f32) {
+    if d > 0.0 {
+        frame.pixels.push(pix);
+        frame.depth.push(d);
     }
-    frame
+}
+
+/// Stable LSD radix sort of `items` by `key` (values below 2^`bits`), 11 bits a pass, with `tmp`
+/// as the second buffer: linear in the number of items (a frame keeps ~20k points).
+fn radix_sort_by<T: Copy>(items: &mut Vec<T>, tmp: &mut Vec<T>, bits: u32, key: impl Fn(&T) -> u32) {
+    const RADIX: u32 = 11;
+    let mut shift = 0;
+    while shift < bits {
+        let digit = |t: &T| ((key(t) >> shift) & ((1 << RADIX) - 1)) as usize;
+        let mut start = [0usize; 1 << RADIX];
+        for t in items.iter() {
+            start[digit(t)] += 1;
+        }
+        let mut sum = 0;
+        for s in start.iter_mut() {
+            (*s, sum) = (sum, sum + *s);
+        }
+        tmp.clear();
+        tmp.extend_from_slice(items); // any values: every slot is overwritten below
+        for t in items.iter() {
+            let d = digit(t);
+            tmp[start[d]] = *t;
+            start[d] += 1;
+        }
+        std::mem::swap(items, tmp);
+        shift += RADIX;
+    }
 }
 
 #[cfg(test)]
@@ -529,12 +441,13 @@ mod tests {
     proptest! {
         #![proptest_config(ProptestConfig::with_cases(300))]
 
-        /// The buffered pass, the sorting pass and the literal reference agree exactly, for both
-        /// keys and both depths, on scans dense in duplicates: points on few pixels (columns 0
-        /// and W−1 often, where the legacy key collides), negative x and depth, NaN, off-image.
+        /// The scratch pass (from points and from file bytes) and the literal reference agree
+        /// exactly, for both keys and both depths, on scans dense in duplicates: points on few
+        /// pixels (columns 0 and W−1 often, where the legacy key collides), negative x and depth,
+        /// NaN, off-image. Widths up to 2100 make the pixel indices need two radix passes.
         #[test]
-        fn buffered_and_sorted_passes_match_the_literal_spec(
-            w in 1usize..9, h in 1usize..6, p23 in prop_oneof![Just(0.0), -3.0f64..3.0],
+        fn scratch_pass_matches_the_literal_spec(
+            w in prop_oneof![1usize..9, 2040usize..2100], h in 1usize..6, p23 in prop_oneof![Just(0.0), -3.0f64..3.0],
             raw in proptest::collection::vec((-2.0f32..30.0, 0usize..12, 0usize..8, -0.6f32..0.6, 0u8..20), 0..60),
         ) {
             let c = calib(w, h, p23);
@@ -557,8 +470,9 @@ mod tests {
                         let got = scratch.gt_frame_from_points(&points, &c, gt_depth, legacy).to_dense();
                         prop_assert_eq!(&got, &expected, "buffered, {:?} legacy {}", gt_depth, legacy);
                     }
-                    let sorted = project_sorted(&points[..], &c, gt_depth, legacy).to_dense();
-                    prop_assert_eq!(&sorted, &expected, "sorted, {:?} legacy {}", gt_depth, legacy);
+                    let bytes: Vec<u8> = points.iter().flatten().flat_map(|v| v.to_le_bytes()).collect();
+                    let from_bytes = scratch.gt_frame_from_bytes(Path::new("scan.bin"), &bytes, &c, gt_depth, legacy).unwrap().to_dense();
+                    prop_assert_eq!(&from_bytes, &expected, "from bytes, {:?} legacy {}", gt_depth, legacy);
                 }
             }
         }
@@ -631,6 +545,28 @@ mod tests {
         }
         let err = scratch.read_gt_frame(&dir.path().join("missing.bin"), &c, GtDepth::Lidar, false).unwrap_err().to_string();
         assert!(err.contains("missing.bin"), "{err}");
+    }
+
+    /// Three radix passes (a 3000 × 1500 image needs 23 bits), points spread over the whole
+    /// image with duplicates, against the literal spec.
+    #[test]
+    fn a_large_image_sorts_in_three_passes_like_the_spec() {
+        let c = calib(3000, 1500, 0.0);
+        let points: Vec<[f32; 4]> = (0..20_000u32)
+            .map(|i| {
+                let x = 1.0 + (i % 97) as f32 / 10.0;
+                let (u, v) = ((i * 7919 % 3000) as f32 + 1.0, ((i.wrapping_mul(2_654_435_761) >> 8) % 1500) as f32 + 1.0);
+                [x, -u * x, -v * x, 0.0]
+            })
+            .collect();
+        let mut scratch = GtScratch::new();
+        for legacy in [false, true] {
+            let expected = reference(&points, &c, GtDepth::Lidar, legacy);
+            let got = scratch.gt_frame_from_points(&points, &c, GtDepth::Lidar, legacy);
+            assert!(got.pixels.windows(2).all(|p| p[0] < p[1]), "pixels must come out ascending");
+            assert!(got.pixels.len() > 5_000 && got.pixels.iter().any(|&p| p >= 1 << 22), "the test must reach the third pass: {} pixels, max {:?}", got.pixels.len(), got.pixels.last());
+            assert_eq!(got.to_dense(), expected, "legacy {legacy}");
+        }
     }
 
     #[test]
