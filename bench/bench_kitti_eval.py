@@ -10,7 +10,8 @@ export-gt: every row does the same work per frame (read both calibration files a
 from disk, project as spec §4.1, build the frame's ground-truth map); the binary also writes its
 GT folder, the numpy rows keep dense maps in memory. Three numpy versions: monodepth2's
 `generate_depth_map` vectorised with either duplicate rule (np.minimum.at; argsort by depth +
-assignment), and as shipped (a Python loop over `Counter` duplicates, legacy key). Also the floor:
+assignment), and as shipped (a Python loop over `Counter` duplicates, legacy key), also with the
+`np.savez_compressed` of the dense maps that its `export_gt_depth.py` ends with. Also the floor:
 the time to read the scans' bytes at all. Run on synthetic scans (random point order) and, when
 `../shared/data/kitti_sample` (or $SFMDEPTH_KITTI_SAMPLE) exists, on its real scans.
 """
@@ -351,6 +352,12 @@ def export_rows(raw: Path, split: Path, what: str, kitti) -> None:
     ms_np_min = best_ms(lambda: numpy_export(raw, split, "minimum.at"))
     ms_np_sort = best_ms(lambda: numpy_export(raw, split, "sort"))
     ms_md2 = best_ms(lambda: [monodepth2_gt_map(raw, d, f) for d, f in lines], repeat=2)
+
+    def monodepth2_script():
+        # What `export_gt_depth.py` runs end to end: the maps, then one compressed archive.
+        maps = [monodepth2_gt_map(raw, d, f) for d, f in lines]
+        np.savez_compressed(CACHE / "gt_depths.npz", data=np.array(maps))
+    ms_md2_script = best_ms(monodepth2_script, repeat=1)
     # Same maps? Ours rebuilt from the exported folder (module docs of kitti-eval's gt.rs) vs numpy.
     o, pix, dep = np.load(out / "offsets.npy"), np.load(out / "pixels.npy"), np.load(out / "depth.npy")
     maps_np = numpy_export(raw, split, "minimum.at")
@@ -370,6 +377,8 @@ def export_rows(raw: Path, split: Path, what: str, kitti) -> None:
     print(f"  numpy, argsort-by-depth dedupe (dense maps in memory)    {ms_np_sort}   {ratio(ms_np_sort, ms_exp)}")
     print(f"  numpy, monodepth2's generate_depth_map as shipped        {ms_md2}   {ratio(ms_md2, ms_legacy)} "
           "(vs --legacy-sub2ind, its duplicate rule)")
+    print(f"  numpy, monodepth2's export_gt_depth.py (maps + .npz)     {ms_md2_script}   "
+          f"{ratio(ms_md2_script, ms_legacy)} (both write their ground truth)")
 
 
 if __name__ == "__main__":
