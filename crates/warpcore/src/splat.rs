@@ -159,8 +159,8 @@ impl RowScratch {
 
     /// Fills `wt`, `gz`, `origin` and `valid` from `uvz`. Tap `(x₀ + i, y₀ + j)` (tap index
     /// `2j + i`) weighs `exp(−(dxᵢ² + dyⱼ²) / 2) · g(z)` with `dxᵢ = (x₀ + i) − u'`,
-    /// `dyⱼ = (y₀ + j) − v'`. A pixel that does not scatter gets the coordinates (0, 0) and z = 0
-    /// here, so every `exp` argument stays in `[−10, 0]` (NaN and inf never reach it).
+    /// `dyⱼ = (y₀ + j) − v'`. A pixel that does not scatter gets the coordinates (0, 0) and
+    /// `g = 1` here, so every `exp` argument stays in `[−10, 0]` (NaN and inf never reach it).
     #[inline(always)]
     fn weigh_row(&mut self, h: usize, w: usize, z_temp: Option<f64>) {
         let (ur, rest) = self.uvz.split_at(w);
