@@ -232,8 +232,9 @@ fn accumulate4_body(
     splat_taps::<4>(p, d, tau, src, 3, h, w, z_temp, rows, &mut colour, acc);
 }
 
-/// Scatters one sample into the interleaved accumulators `acc` (`(C + 1)` `f64` per pixel,
-/// zeroed by the caller); `colour` is scratch of length `C + 1`.
+/// Scatters one sample into the interleaved accumulators `acc` (`(C + 1)` `f64` per pixel, all
+/// zero on entry: fresh, or left so by the previous sample's finaliser); `colour` is scratch of
+/// length `C + 1`.
 #[allow(clippy::too_many_arguments)]
 #[inline(always)]
 fn accumulate_body(

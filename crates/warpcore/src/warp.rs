@@ -103,17 +103,16 @@ fn run(
     let img = Arg::new("img_src", img_src, vec![None, None, None], "C, H, W");
     let n: usize = batch.iter().product();
     let hw = h * w;
-    each2_with(exec, n, warped, c * hw, valid, hw, || RowScratch::new(w), |rows, b, out, ok| {
+    let init = || (vec![0.0f64; 3 * w], RowScratch::new(w));
+    each2_with(exec, n, warped, c * hw, valid, hw, init, |(uvz, rows), b, out, ok| {
         let p = g.projector(b)?;
         let d = g.depth.sample(b);
         let tau = g.tau.as_ref().map(|t| t.sample(b));
         let src = img.sample(b);
-        let mut uvz = std::mem::take(&mut rows.uvz);
         for y in 0..h {
-            p.project_row(y, w, d, tau, hw, &mut uvz);
-            sample_row(&uvz, y, h, w, c, src, out, ok, rows);
+            p.project_row(y, w, d, tau, hw, uvz);
+            sample_row(uvz, y, h, w, c, src, out, ok, rows);
         }
-        rows.uvz = uvz;
         Ok(())
     })
 }
@@ -200,8 +199,6 @@ fn sample_row_body(
 
 /// Per-row buffers of [`sample_row`].
 struct RowScratch {
-    /// `(u', v', z)` of the row, `3 × W` (see `Projector::project_row`).
-    uvz: Vec<f64>,
     /// The bilinear weights of each interior pixel in tap order, pixel-major (`4 × W`).
     wts: Vec<f64>,
     /// The flat index of each interior pixel's top-left tap, as an exact f64.
@@ -212,6 +209,6 @@ struct RowScratch {
 
 impl RowScratch {
     fn new(w: usize) -> Self {
-        RowScratch { uvz: vec![0.0; 3 * w], wts: vec![0.0; 4 * w], first: vec![0.0; w], inner: vec![false; w] }
+        RowScratch { wts: vec![0.0; 4 * w], first: vec![0.0; w], inner: vec![false; w] }
     }
 }
