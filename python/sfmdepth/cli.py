@@ -1,4 +1,4 @@
-"""``sfmdepth`` command line: synth, prepare, train, predict, infer, eval.
+"""``sfmdepth`` command line: synth, prepare, train, predict, infer, eval, study.
 
 Every subcommand returns an exit code; bad input prints ``sfmdepth <cmd>: error: <message>`` on
 stderr and returns 2 (usage/data) — never a bare traceback.
@@ -89,6 +89,23 @@ def _cmd_infer(args: argparse.Namespace) -> int:
     return 0
 
 
+def _add_study(sub: argparse._SubParsersAction) -> None:
+    from . import study
+
+    p = sub.add_parser("study", help="ablation study: train variants x seeds, kitti-eval them, write a report",
+                       description="Trains every (variant, seed) on one dataset, evaluates each run's checkpoints "
+                                   "with kitti-eval and writes <out>/study.{md,json,csv,png}. Re-running the same "
+                                   "command resumes: finished runs are skipped, partly trained ones continue.")
+    study.add_arguments(p)
+    p.set_defaults(func=_cmd_study)
+
+
+def _cmd_study(args: argparse.Namespace) -> int:
+    from . import study
+
+    return study.run_from_args(args)
+
+
 def _add_forwarded(sub: argparse._SubParsersAction, name: str, help_text: str,
                    add: Callable[[argparse.ArgumentParser], None], run: Callable[[argparse.Namespace], int]) -> None:
     p = sub.add_parser(name, help=help_text)
@@ -133,6 +150,7 @@ def build_parser() -> argparse.ArgumentParser:
     _add_train(sub)
     _add_predict(sub)
     _add_infer(sub)
+    _add_study(sub)
     p = sub.add_parser("eval", help="evaluate predictions with kitti-eval (same options)", add_help=False)
     p.add_argument("rest", nargs=argparse.REMAINDER)
     p.set_defaults(func=None)
@@ -149,6 +167,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         return int(warpcore.kitti.main(["eval", *argv[1:]]))
     parser = build_parser()
     args = parser.parse_args(argv)
+    args.argv = argv  # the command line as given, for reports (sfmdepth study)
     try:
         return int(args.func(args))
     except KeyboardInterrupt:

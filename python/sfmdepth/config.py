@@ -10,6 +10,8 @@ Presets:
   lr 1e-4, betas (0.9, 0.999), eps 1e-8, EMA 0.9997, three scales, a checkpoint every 5100 steps.
 * ``cpu-small`` — the same objective on a CPU budget: ResNet-18, decoder width 0.25, 64×224,
   batch 4, lr 5e-4 (short runs).
+* ``cpu-recipe`` — ``cpu-small`` with the study's recipe (pose output factor 0.1, see
+  ``docs/recipes.md``): what to train on a CPU.
 * ``cpu-tiny`` — for tests and smoke runs: ResNet-18, width 0.125, 32×64, batch 2.
 """
 from __future__ import annotations
@@ -58,6 +60,17 @@ class TrainConfig:
         translation: Use the pose net's per-pixel translation field.
         z_temperature: Soft z-buffer temperature of the forward warp (None = the paper's g = 1).
         augment: Apply DESIGN.md's photometric augmentation and flips.
+        pose_width: Channel multiplier of the pose net (None = ``width_mult``; beyond the paper).
+        pose_scale: Output factor of the pose head (the paper's 0.01; beyond the paper when changed).
+        translation_warmup: Steps during which the translation field is held at zero (beyond the
+            paper; 0 = from the start, as the paper).
+        tau_weight: Factor on the translation field's regularisers (smoothness and sparsity;
+            1 = the paper's ``0.01 / 2^s``).
+        smooth_weight: Factor on the disparity smoothness (1 = the paper's ``0.01 / 2^s``).
+        automask: monodepth2's auto-masking: the inverse term ignores pixels whose error with the
+            unwarped source is lower than with the warped one (beyond the paper).
+        lr_schedule: ``constant`` (the paper) or ``cosine`` (from ``lr`` down to ``lr / 10`` at
+            the last step; beyond the paper).
         seed: Seed of weights, data order and augmentation.
         num_workers: DataLoader worker processes.
         device: ``auto`` (CUDA when available), ``cpu`` or ``cuda``.
@@ -89,6 +102,13 @@ class TrainConfig:
     translation: bool = True
     z_temperature: float | None = None
     augment: bool = True
+    pose_width: float | None = None
+    pose_scale: float = 0.01
+    translation_warmup: int = 0
+    tau_weight: float = 1.0
+    smooth_weight: float = 1.0
+    automask: bool = False
+    lr_schedule: str = "constant"
     seed: int = 8964
     num_workers: int = 4
     device: str = "auto"
@@ -107,6 +127,7 @@ class TrainConfig:
             "encoder": ("resnet50", "resnet18"),
             "reduction": ("min", "avg"),
             "device": ("auto", "cpu", "cuda"),
+            "lr_schedule": ("constant", "cosine"),
         }
         for name, allowed in choices.items():
             if getattr(self, name) not in allowed:
@@ -121,6 +142,16 @@ class TrainConfig:
             raise ValueError(f"z_temperature must be > 0; got {self.z_temperature}")
         if self.width_mult <= 0:
             raise ValueError(f"width_mult must be > 0; got {self.width_mult}")
+        if self.pose_width is not None and not self.pose_width > 0:
+            raise ValueError(f"pose_width must be > 0 (or None); got {self.pose_width}")
+        if not self.pose_scale > 0:
+            raise ValueError(f"pose_scale must be > 0; got {self.pose_scale}")
+        if self.translation_warmup < 0:
+            raise ValueError(f"translation_warmup must be >= 0; got {self.translation_warmup}")
+        if not self.tau_weight >= 0:
+            raise ValueError(f"tau_weight must be >= 0; got {self.tau_weight}")
+        if not self.smooth_weight >= 0:
+            raise ValueError(f"smooth_weight must be >= 0; got {self.smooth_weight}")
 
     def to_dict(self) -> dict[str, Any]:
         """JSON-ready dict (tuples become lists)."""
@@ -162,6 +193,12 @@ PRESETS: dict[str, dict[str, Any]] = {
         # synthetic set (AbsRel after 100/200/300 steps): 1e-4 -> 0.78/0.96/0.83, 5e-4 -> 0.95/0.68/0.52.
         encoder="resnet18", width_mult=0.25, height=64, width=224, batch_size=4, lr=5e-4, checkpoint_every=500,
         log_every=10, image_every=100, num_workers=0, device="cpu",
+    ),
+    # cpu-small with the pose head's output factor 0.1 instead of the paper's 0.01 (docs/recipes.md;
+    # the study behind it: README "Which preset").
+    "cpu-recipe": dict(
+        encoder="resnet18", width_mult=0.25, height=64, width=224, batch_size=4, lr=5e-4, checkpoint_every=500,
+        log_every=10, image_every=100, num_workers=0, device="cpu", pose_scale=0.1,
     ),
     "cpu-tiny": dict(
         encoder="resnet18", width_mult=0.125, height=32, width=64, batch_size=2, checkpoint_every=50,
@@ -213,6 +250,16 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                    help="drop the per-pixel translation field")
     g.add_argument("--z-temperature", type=float, help="soft z-buffer temperature of the forward warp")
 
+    g = parser.add_argument_group("beyond the paper (see README 'Recipes')")
+    g.add_argument("--pose-width", type=float, help="channel multiplier of the pose net (default: --width-mult)")
+    g.add_argument("--pose-scale", type=float, help="output factor of the pose head (paper 0.01)")
+    g.add_argument("--translation-warmup", type=int, help="steps with the translation field held at zero")
+    g.add_argument("--tau-weight", type=float, help="factor on the translation field's regularisers (paper 1)")
+    g.add_argument("--smooth-weight", type=float, help="factor on the disparity smoothness (paper 1)")
+    g.add_argument("--automask", action="store_true", default=None,
+                   help="monodepth2's auto-masking of pixels the unwarped source explains better")
+    g.add_argument("--lr-schedule", choices=("constant", "cosine"), help="learning-rate schedule")
+
     g = parser.add_argument_group("optimisation")
     g.add_argument("--steps", type=int, help="total optimiser steps")
     g.add_argument("--batch-size", type=int, help="samples per step per process")
@@ -230,6 +277,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 _OVERRIDE_KEYS = (
     "dataset", "data", "split", "cityscapes_data", "intrinsics", "cache_dir", "height", "width", "augment", "num_workers",
     "encoder", "width_mult", "weights_path", "reduction", "forward", "translation", "z_temperature", "steps",
+    "pose_width", "pose_scale", "translation_warmup", "tau_weight", "smooth_weight", "automask", "lr_schedule",
     "batch_size", "lr", "ema_decay", "seed", "device", "checkpoint_every", "log_every", "image_every",
 )
 

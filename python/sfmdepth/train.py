@@ -160,8 +160,22 @@ def build_nets(cfg: TrainConfig) -> tuple[torch.nn.Module, torch.nn.Module]:
 
     torch.manual_seed(cfg.seed)
     depth_net = DepthNet(encoder=cfg.encoder, width=cfg.width_mult, weights_path=cfg.weights_path or None)
-    pose_net = PoseNet(width=cfg.width_mult)
+    pose_width = cfg.width_mult if cfg.pose_width is None else cfg.pose_width
+    pose_net = PoseNet(width=pose_width, output_scale=cfg.pose_scale)
     return depth_net, pose_net
+
+
+def learning_rate(cfg: TrainConfig, step: int) -> float:
+    """The learning rate of optimiser step ``step + 1`` (0-based ``step``).
+
+    ``constant``: ``cfg.lr`` (the paper). ``cosine``: ``lr_min + (lr − lr_min)(1 + cos(π·step/steps))/2``
+    with ``lr_min = lr / 10``, so the last steps refine at a tenth of the rate.
+    """
+    if cfg.lr_schedule == "constant":
+        return cfg.lr
+    lr_min = cfg.lr / 10.0
+    progress = min(step, cfg.steps) / cfg.steps
+    return lr_min + (cfg.lr - lr_min) * 0.5 * (1.0 + math.cos(math.pi * progress))
 
 
 def _unwrap(module: torch.nn.Module) -> torch.nn.Module:
@@ -285,7 +299,13 @@ class Trainer:
     def predict_poses(self, batch: dict[str, torch.Tensor]) -> tuple[torch.Tensor, list[torch.Tensor] | None]:
         """Pose vectors ``(B, 2, 6)`` (``T_src_tgt`` for [t-1, t+1]) and translation fields or None."""
         poses, taus = self.pose_net(batch["img_tgt"], batch["img_srcs"])
-        return poses, (taus if self.cfg.translation else None)
+        if not self.cfg.translation:
+            return poses, None
+        if self.step < self.cfg.translation_warmup:
+            # Held at zero (X stays X) while the depth net learns the static scene; the graph keeps
+            # its shape, so DDP sees every parameter.
+            taus = [t * 0.0 for t in taus]
+        return poses, taus
 
     def compute_losses(self, batch: dict[str, torch.Tensor], disps: list[torch.Tensor], poses: torch.Tensor,
                        taus: list[torch.Tensor] | None) -> dict[str, torch.Tensor]:
@@ -294,7 +314,8 @@ class Trainer:
 
         losses = objective(batch["img_tgt"], batch["img_srcs"], disps, poses, taus, batch["K"],
                            reduction=self.cfg.reduction, forward=self.cfg.forward,
-                           z_temperature=self.cfg.z_temperature)
+                           z_temperature=self.cfg.z_temperature, automask=self.cfg.automask,
+                           tau_weight=self.cfg.tau_weight, smooth_weight=self.cfg.smooth_weight)
         values = {name: float(v.detach()) for name, v in losses.items()}
         # Per-scale terms first: the message should name the most specific culprit.
         for name in sorted(values, key=lambda n: ("/" not in n, n)):
@@ -351,6 +372,8 @@ class Trainer:
         poses, taus = self.predict_poses(batch)
         losses = self.compute_losses(batch, disps, poses, taus)
         self.optimizer.zero_grad(set_to_none=True)
+        for group in self.optimizer.param_groups:
+            group["lr"] = learning_rate(self.cfg, self.step)
         losses["total"].backward()
         self.optimizer.step()
         self.step += 1

@@ -69,6 +69,8 @@ def objective(
     reduction: str = "min",
     forward: bool = True,
     z_temperature: Optional[float] = None,
+    automask: bool = False,
+    tau_weight: float = 1.0,
 ) -> dict[str, float]:
     """Per-sample objective: ``total, inverse, forward, smooth_disp, smooth_tau, sparse_tau`` and ``<term>/<s>``."""
 

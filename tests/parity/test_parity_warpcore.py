@@ -323,8 +323,22 @@ OBJ_GRID = grid(
 
 @pytest.mark.parametrize("scene, dtype, reduction, forward, with_tau, z_temperature", OBJ_GRID, indirect=["scene"])
 def test_objective(scene, dtype, reduction, forward, with_tau, z_temperature):
+    _compare_objective(scene, dtype, with_tau, reduction=reduction, forward=forward, z_temperature=z_temperature)
+
+
+@pytest.mark.parametrize("scene", ["small", "kitti"], indirect=True)
+@pytest.mark.parametrize("reduction", ["min", "avg"])
+@pytest.mark.parametrize("automask, tau_weight", [(True, 1.0), (False, 2.5), (True, 0.0)])
+def test_objective_options_beyond_the_paper(scene, reduction, automask, tau_weight):
+    # The options of README "Recipes" (auto-masking, the translation regulariser weight) are held
+    # to warpcore's twin like the paper's switches.
+    _compare_objective(scene, F32, True, reduction=reduction, forward=True, z_temperature=None,
+                       automask=automask, tau_weight=tau_weight)
+
+
+def _compare_objective(scene, dtype, with_tau, **kw):
     taus = scene.taus if with_tau else None
-    kw = dict(reduction=reduction, forward=forward, z_temperature=z_temperature)
+    forward = kw["forward"]
     out = L.objective(
         scene.img_tgt.to(dtype), scene.img_srcs.to(dtype), [d.to(dtype) for d in scene.disps], scene.poses.to(dtype),
         None if taus is None else [t.to(dtype) for t in taus], scene.K.to(dtype), **kw,
@@ -342,4 +356,4 @@ def test_objective(scene, dtype, reduction, forward, with_tau, z_temperature):
         assert abs(out[key].item() - ref) <= tol, f"{key}: torch {out[key].item():.8g} vs warpcore {ref:.8g}"
     if forward:
         assert out["forward"].item() > 0
-    assert (out["smooth_tau"].item() > 0) == with_tau
+    assert (out["smooth_tau"].item() > 0) == (with_tau and kw.get("tau_weight", 1.0) > 0)

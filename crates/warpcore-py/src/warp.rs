@@ -300,7 +300,7 @@ fn views3<'a>(inputs: &'a [Input<'_>]) -> PyResult<[View<'a>; 3]> {
 
 /// The per-sample objective of DESIGN.md: a dict of floats.
 #[pyfunction]
-#[pyo3(signature = (img_tgt, img_srcs, disps, poses, taus, K, reduction="min", forward=true, z_temperature=None))]
+#[pyo3(signature = (img_tgt, img_srcs, disps, poses, taus, K, reduction="min", forward=true, z_temperature=None, automask=false, tau_weight=1.0))]
 #[allow(non_snake_case, clippy::too_many_arguments)]
 fn objective<'py>(
     py: Python<'py>,
@@ -313,6 +313,8 @@ fn objective<'py>(
     reduction: &str,
     forward: bool,
     z_temperature: Option<f32>,
+    automask: bool,
+    tau_weight: f64,
 ) -> PyResult<Bound<'py, PyDict>> {
     let reduction = match reduction {
         "min" => warpcore::Reduction::Min,
@@ -338,6 +340,8 @@ fn objective<'py>(
         reduction,
         forward,
         z_temperature,
+        automask,
+        tau_weight,
     };
     let ex = exec();
     let terms = compute(py, || warpcore::objective(&input, ex).map_err(WarpError))?;

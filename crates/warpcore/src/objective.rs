@@ -13,6 +13,13 @@
 //!   `sparse_tau/s = w_s · mean|trans_s|` (both 0 without `taus`), `w_s = 0.01 / 2^s`;
 //! * `total/s` is the sum of those five; the unsuffixed keys sum over scales.
 //!
+//! Two options beyond the paper (off = the paper):
+//!
+//! * `automask` (monodepth2's auto-masking): with `id_i = photometric_error(I_i, I_t)` (the
+//!   source left unwarped), `"min"` keeps only the pixels where `min_i e_i < min_i id_i` and
+//!   `"avg"` only those where `e_i < id_i`, per source; the forward term is unchanged;
+//! * `tau_weight` multiplies `smooth_tau/s` and `sparse_tau/s` (1 = the paper).
+//!
 //! A mean over an empty pixel set is 0 (that term then contributes nothing).
 
 use crate::batch::Exec;
@@ -63,6 +70,10 @@ pub struct ObjectiveInput<'a> {
     pub forward: bool,
     /// Soft z-buffer temperature of the splat, or `None`.
     pub z_temperature: Option<f32>,
+    /// monodepth2's auto-masking of the inverse term (beyond the paper; `false` = the paper).
+    pub automask: bool,
+    /// Factor on the translation regularisers (`1.0` = the paper).
+    pub tau_weight: f64,
 }
 
 /// The five weighted terms of one scale; `total` is their sum.
@@ -171,6 +182,13 @@ pub fn objective(inp: &ObjectiveInput<'_>, exec: Exec) -> Result<ObjectiveTerms>
             });
         }
     }
+    if !(inp.tau_weight.is_finite() && inp.tau_weight >= 0.0) {
+        return Err(Error::InvalidValue {
+            what: "tau_weight".to_string(),
+            value: inp.tau_weight.to_string(),
+            why: "must be a finite number >= 0".to_string(),
+        });
+    }
     let poses: [[f32; 16]; 2] = [0, 1].map(|i| pose_mat_f64(&inp.poses.data[6 * i..6 * i + 6]).map(|x| x as f32));
     let run = |s: usize| scale_terms(inp, s, h, w, &poses);
     let scales = match exec {
@@ -249,12 +267,30 @@ fn scale_terms(inp: &ObjectiveInput<'_>, s: usize, h: usize, w: usize, poses: &[
             forward += masked_mean(&fe, |j| weight[j] > 0.0);
         }
     }
+    // Auto-masking: the error of each source left where it is (no warp at all).
+    let identity: Option<[Vec<f32>; 2]> = inp.automask.then(|| {
+        [0, 1].map(|i| {
+            let mut id = vec![0.0f32; hw];
+            pe.error(&inp.img_srcs.data[i * 3 * hw..(i + 1) * 3 * hw], tgt.data, SSIM_WEIGHT, &mut id);
+            id
+        })
+    });
     let inverse = match inp.reduction {
         Reduction::Min => {
             let best: Vec<f32> = errors[0].iter().zip(&errors[1]).map(|(&a, &b)| if a.is_nan() || b.is_nan() { f32::NAN } else { a.min(b) }).collect();
-            2.0 * masked_mean(&best, |j| best[j].is_finite())
+            match &identity {
+                None => 2.0 * masked_mean(&best, |j| best[j].is_finite()),
+                Some(id) => 2.0 * masked_mean(&best, |j| best[j].is_finite() && best[j] < id[0][j].min(id[1][j])),
+            }
         }
-        Reduction::Avg => errors.iter().map(|e| masked_mean(e, |j| e[j].is_finite())).sum(),
+        Reduction::Avg => errors
+            .iter()
+            .enumerate()
+            .map(|(i, e)| match &identity {
+                None => masked_mean(e, |j| e[j].is_finite()),
+                Some(id) => masked_mean(e, |j| e[j].is_finite() && e[j] < id[i][j]),
+            })
+            .sum(),
     };
     let beta = SMOOTH_BETA as f64;
     let smooth_disp = weight_s * smoothness_sample(&disp_norm, 1, hs, ws, beta);
@@ -262,7 +298,8 @@ fn scale_terms(inp: &ObjectiveInput<'_>, s: usize, h: usize, w: usize, poses: &[
         Some(taus) => {
             let t = taus[s].data;
             let mean_abs = t.iter().map(|&x| (x as f64).abs()).sum::<f64>() / t.len() as f64;
-            (weight_s * smoothness_sample(t, 6, hs, ws, beta), weight_s * mean_abs)
+            let w = inp.tau_weight * weight_s;
+            (w * smoothness_sample(t, 6, hs, ws, beta), w * mean_abs)
         }
         None => (0.0, 0.0),
     };

@@ -169,6 +169,20 @@ fn sample(seed: u64, same_frames: bool) -> Sample {
 }
 
 fn run(s: &Sample, poses: &[f32], disps: Option<&[Vec<f32>; 3]>, taus: bool, reduction: Reduction, forward: bool) -> Vec<(String, f64)> {
+    run_with(s, poses, disps, taus, reduction, forward, false, 1.0)
+}
+
+#[allow(clippy::too_many_arguments)]
+fn run_with(
+    s: &Sample,
+    poses: &[f32],
+    disps: Option<&[Vec<f32>; 3]>,
+    taus: bool,
+    reduction: Reduction,
+    forward: bool,
+    automask: bool,
+    tau_weight: f64,
+) -> Vec<(String, f64)> {
     let (h, w) = (s.h, s.w);
     let shapes = [[h, w], [h / 2, w / 2], [h / 4, w / 4]];
     let tshapes = [[6, h, w], [6, h / 2, w / 2], [6, h / 4, w / 4]];
@@ -184,6 +198,8 @@ fn run(s: &Sample, poses: &[f32], disps: Option<&[Vec<f32>; 3]>, taus: bool, red
         reduction,
         forward,
         z_temperature: None,
+        automask,
+        tau_weight,
     };
     objective(&inp, Exec::Serial).unwrap().entries()
 }
@@ -243,6 +259,43 @@ fn min_reduction_is_at_most_twice_the_average() {
 }
 
 #[test]
+fn automask_drops_pixels_that_the_unwarped_source_explains() {
+    // Identical frames: the unwarped source has error 0 everywhere, and automask keeps a pixel
+    // only where the warped error is strictly lower, so no pixel is kept and inverse = 0 for any
+    // pose; without automask the same moving poses give a positive inverse term.
+    let s = sample(15, true);
+    for reduction in [Reduction::Min, Reduction::Avg] {
+        let masked = run_with(&s, &s.poses, None, false, reduction, false, true, 1.0);
+        let plain = run_with(&s, &s.poses, None, false, reduction, false, false, 1.0);
+        assert_eq!(get(&masked, "inverse"), 0.0, "{reduction:?}");
+        assert!(get(&plain, "inverse") > 0.0, "{reduction:?}");
+        // Only the inverse term changes.
+        for name in ["smooth_disp", "smooth_tau", "sparse_tau"] {
+            assert_eq!(get(&masked, name), get(&plain, name), "{name}");
+        }
+    }
+    // Different frames, zero poses: the warp is the identity, so e_i = id_i exactly and again
+    // nothing is strictly better than leaving the source where it is.
+    let s = sample(16, false);
+    let t = run_with(&s, &[0.0; 12], None, false, Reduction::Min, false, true, 1.0);
+    assert_eq!(get(&t, "inverse"), 0.0);
+}
+
+#[test]
+fn tau_weight_scales_only_the_translation_regularisers() {
+    let s = sample(17, false);
+    let one = run_with(&s, &s.poses, None, true, Reduction::Min, true, false, 1.0);
+    let three = run_with(&s, &s.poses, None, true, Reduction::Min, true, false, 3.0);
+    for name in ["smooth_tau", "sparse_tau"] {
+        assert!(get(&one, name) > 0.0);
+        assert!((get(&three, name) - 3.0 * get(&one, name)).abs() < 1e-12, "{name}");
+    }
+    for name in ["inverse", "forward", "smooth_disp"] {
+        assert_eq!(get(&three, name), get(&one, name), "{name}");
+    }
+}
+
+#[test]
 fn objective_rejects_bad_shapes() {
     let s = sample(14, false);
     let (h, w) = (s.h, s.w);
@@ -258,6 +311,8 @@ fn objective_rejects_bad_shapes() {
         reduction: Reduction::Min,
         forward: true,
         z_temperature: None,
+        automask: false,
+        tau_weight: 1.0,
     };
     let err = objective(&inp, Exec::Serial).unwrap_err().to_string();
     assert!(err.contains("disps[2]") && err.contains("(4, 6)") && err.contains("(8, 12)"), "{err}");

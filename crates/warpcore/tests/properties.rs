@@ -77,6 +77,8 @@ proptest! {
             reduction: if avg { Reduction::Avg } else { Reduction::Min },
             forward,
             z_temperature,
+            automask: false,
+            tau_weight: 1.0,
         };
         let terms = objective(&inp, Exec::Serial).unwrap();
         for (name, value) in terms.entries() {

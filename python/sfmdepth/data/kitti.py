@@ -250,6 +250,7 @@ class KittiRawDataset(Dataset):
         augment: bool = False,
         seed: int = 0,
         cache_dir: Optional[PathLike] = None,
+        memory_cache_mb: float = 1024.0,
     ) -> None:
         if int(height) < 1 or int(width) < 1:
             raise ValueError(f"height and width must be positive, got {height}×{width}")
@@ -261,6 +262,10 @@ class KittiRawDataset(Dataset):
         self.seed = int(seed)
         self.epoch = 0
         self.cache_dir = None if cache_dir is None else Path(cache_dir)
+        # Decoded, resized frames kept in memory (each frame serves three samples and every
+        # epoch); read-only arrays, filled until the budget is spent.
+        self._memory: Dict[Tuple[str, int, int], np.ndarray] = {}
+        self._memory_left = int(max(0.0, float(memory_cache_mb)) * 2**20)
         self.entries = read_split(self.split_file)
         if self.cache_dir is not None:
             self._check_cache_manifest()
@@ -357,7 +362,19 @@ class KittiRawDataset(Dataset):
         return self._K[(entry.date, entry.camera)].copy()
 
     def load_frame_uint8(self, entry: SplitEntry, frame: int) -> np.ndarray:
-        """One frame of `entry`'s drive and camera at the training size, uint8 ``(3, H, W)``."""
+        """One frame of `entry`'s drive and camera at the training size, uint8 ``(3, H, W)``
+        (read-only: it may be the copy kept in memory)."""
+        key = (entry.drive, entry.camera, frame)
+        img = self._memory.get(key)
+        if img is None:
+            img = self._load_frame_uint8(entry, frame)
+            img.setflags(write=False)
+            if img.nbytes <= self._memory_left:
+                self._memory[key] = img
+                self._memory_left -= img.nbytes
+        return img
+
+    def _load_frame_uint8(self, entry: SplitEntry, frame: int) -> np.ndarray:
         path = self._frame_path(entry, frame)
         if self.cache_dir is not None:
             try:

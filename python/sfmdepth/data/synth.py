@@ -214,6 +214,7 @@ class _Scene:
     cam_speed: float
     cam_yaw_wobble: Tuple[float, float]
     cam_pitch_wobble: Tuple[float, float]
+    texture_grain: float = 0.0  # amplitude of the fine-grain texture (see `synthesize`)
 
     def centre(self, z: np.ndarray) -> np.ndarray:
         """Lateral position x of the road centre line at depth z (world)."""
@@ -510,7 +511,7 @@ def _shade(scene: _Scene, points: np.ndarray, dirs: np.ndarray, t: np.ndarray, m
         asphalt = 0.33 + 0.22 * noise + 0.12 * patches
         # Kerb-side pavement tiles, grass-ish beyond.
         tiles = 0.55 + 0.12 * noise - 0.12 * (1 - _soft_pulse(lateral, 0.6, 0.9, g_fp) * _soft_pulse(Z, 0.6, 0.9, g_fp))
-        lum = np.where(road, asphalt, tiles)
+        lum = np.where(road, asphalt, tiles) + 0.4 * scene.texture_grain * _fbm(X, Z, g_fp, seed + 29, 1.5, 5)
         centre_line = np.clip((0.08 - np.abs(lateral)) / np.maximum(g_fp, 1e-3) + 0.5, 0, 1) * _soft_pulse(Z, 6.0, 0.5, g_fp)
         edge_line = np.clip((0.07 - np.abs(np.abs(lateral) - (ROAD_HALF_WIDTH_M - 0.3))) / np.maximum(g_fp, 1e-3) + 0.5, 0, 1)
         paint = np.maximum(centre_line, edge_line) * _band(3.0, g_fp)
@@ -530,7 +531,7 @@ def _shade(scene: _Scene, points: np.ndarray, dirs: np.ndarray, t: np.ndarray, m
         # One noise field per material: offset the coordinates by the material seed.
         off = (seeds % 1000).astype(np.float64) * 37.0
         noise = _fbm(a + off, b + off, fpb, 101, 0.8, 7)
-        lum = 1.0 + 0.5 * noise
+        lum = 1.0 + 0.5 * noise + scene.texture_grain * _fbm(a + off, b + off, fpb, 131, 1.5, 5)
         c = base * lum[:, None]
         facade = (kind == _FACADE) & (axb != 1)
         if facade.any():
@@ -674,6 +675,7 @@ def synthesize(
     lidar_azimuth_step_deg: float = 0.2,
     overwrite: bool = False,
     progress: bool = False,
+    texture_grain: float = 0.0,
 ) -> Path:
     """Render synthetic drives in the KITTI raw layout (see module docstring).
 
@@ -731,6 +733,7 @@ def synthesize(
         drive = f"{date}/{date}_drive_{d + 1:04d}_sync"
         folder = out / drive
         scene = _make_scene(np.random.default_rng([seed, d]), length_m=12.0 * frames_per_drive / FRAME_RATE_HZ)
+        scene.texture_grain = float(texture_grain)
         poses = []
         for f in range(frames_per_drive):
             R, p = scene.camera_pose(f)

@@ -37,6 +37,9 @@ def objective(
     reduction: str = "min",
     forward: bool = True,
     z_temperature: Optional[float] = None,
+    automask: bool = False,
+    tau_weight: float = 1.0,
+    smooth_weight: float = 1.0,
 ) -> dict[str, torch.Tensor]:
     """Multi-scale photometric objective with forward warping and per-pixel translation.
 
@@ -65,6 +68,13 @@ def objective(
         reduction: ``"min"`` (paper's best, default) or ``"avg"``.
         forward: include the forward-warp (splatting) term.
         z_temperature: soft z-buffer temperature of the splat, or ``None``.
+        automask: monodepth2's auto-masking (beyond the paper): the inverse term keeps only the
+            pixels where the warped error beats the error of the unwarped source —
+            ``"min"``: ``min_i e_i < min_i id_i``; ``"avg"``: ``e_i < id_i`` per source, with
+            ``id_i = photometric_error(I_i, I_t)``. Pixels that move with the camera (or a
+            static camera) then carry no weight. The forward term is unchanged.
+        tau_weight: factor on ``smooth_tau`` and ``sparse_tau`` (1 = the paper).
+        smooth_weight: factor on ``smooth_disp`` (1 = the paper).
 
     Returns:
         0-dim tensors, batch-averaged: ``total`` and the terms ``inverse``, ``forward``,
@@ -91,7 +101,13 @@ def objective(
         if taus is not None:
             check_tensor(f"taus[{s}]", taus[s], ("B", 3 * NUM_SOURCES, "Hs", "Ws"), scale_dims)
 
+    for name, value in (("tau_weight", tau_weight), ("smooth_weight", smooth_weight)):
+        if not (math.isfinite(value) and value >= 0):
+            raise ValueError(f"objective: {name} must be a finite number >= 0, got {value}")
     T_src_tgt = [pose_vec_to_mat(poses[:, i]) for i in range(NUM_SOURCES)]
+    identity = None
+    if automask:
+        identity = [photometric_error(img_srcs[:, i], img_tgt) for i in range(NUM_SOURCES)]
     zero = img_tgt.new_zeros(b)
     per_scale: dict[str, list[torch.Tensor]] = {t: [] for t in TERMS}
     for s in range(NUM_SCALES):
@@ -111,18 +127,24 @@ def objective(
                 fwd = fwd + _masked_mean(photometric_error(splat, img_srcs[:, i]), weight > 0)
         if reduction == "min":
             best = torch.minimum(errors[0], errors[1])
-            inv = 2.0 * _masked_mean(best, torch.isfinite(best))
+            keep = torch.isfinite(best)
+            if identity is not None:
+                keep = keep & (best < torch.minimum(identity[0], identity[1]))
+            inv = 2.0 * _masked_mean(best, keep)
         else:
-            inv = sum(_masked_mean(e, torch.isfinite(e)) for e in errors)
+            keeps = [torch.isfinite(e) for e in errors]
+            if identity is not None:
+                keeps = [k & (e < ident) for k, e, ident in zip(keeps, errors, identity)]
+            inv = sum(_masked_mean(e, k) for e, k in zip(errors, keeps))
         per_scale["inverse"].append(inv)
         per_scale["forward"].append(fwd)
-        per_scale["smooth_disp"].append(weight_s * smoothness(disp_norm))
+        per_scale["smooth_disp"].append(smooth_weight * weight_s * smoothness(disp_norm))
         if taus is None:
             per_scale["smooth_tau"].append(zero)
             per_scale["sparse_tau"].append(zero)
         else:
-            per_scale["smooth_tau"].append(weight_s * smoothness(taus[s]))
-            per_scale["sparse_tau"].append(weight_s * taus[s].abs().mean(dim=(1, 2, 3)))
+            per_scale["smooth_tau"].append(tau_weight * weight_s * smoothness(taus[s]))
+            per_scale["sparse_tau"].append(tau_weight * weight_s * taus[s].abs().mean(dim=(1, 2, 3)))
 
     out: dict[str, torch.Tensor] = {}
     total = zero

@@ -10,6 +10,8 @@ Translation decoder from ``cnv5`` (no encoder skips): bilinear ×2 then 3×3 con
 """
 from __future__ import annotations
 
+import math
+
 import torch
 import torch.nn as nn
 import torch.nn.functional as F
@@ -33,12 +35,16 @@ class PoseNet(nn.Module):
 
     Args:
         width: channel width multiplier (1.0 = Table 2).
+        output_scale: factor of the pose head (the paper's 0.01; the translation heads keep 0.01).
     """
 
-    def __init__(self, width: float = 1.0) -> None:
+    def __init__(self, width: float = 1.0, output_scale: float = OUTPUT_SCALE) -> None:
         super().__init__()
         if not width > 0:
             raise ValueError(f"PoseNet: width must be positive, got {width}")
+        if not (math.isfinite(output_scale) and output_scale > 0):
+            raise ValueError(f"PoseNet: output_scale must be a finite number > 0, got {output_scale}")
+        self.output_scale = float(output_scale)
         enc, c = [], 9
         for kernel, ch in _ENC:
             enc.append(_conv(c, _scaled(ch, width), kernel, 2))
@@ -80,7 +86,7 @@ class PoseNet(nn.Module):
             x = F.relu(conv(x))
         cnv5 = x
         p = F.relu(self.cnv7(F.relu(self.cnv6(cnv5))))
-        poses = OUTPUT_SCALE * self.pose_pred(p).mean(dim=(2, 3)).view(b, 2, 6)
+        poses = self.output_scale * self.pose_pred(p).mean(dim=(2, 3)).view(b, 2, 6)
 
         taus = []
         x = cnv5
