@@ -66,7 +66,6 @@ class TrainConfig:
             paper; 0 = from the start, as the paper).
         tau_weight: Factor on the translation field's regularisers (smoothness and sparsity;
             1 = the paper's ``0.01 / 2^s``).
-        smooth_weight: Factor on the disparity smoothness (1 = the paper's ``0.01 / 2^s``).
         automask: monodepth2's auto-masking: the inverse term ignores pixels whose error with the
             unwarped source is lower than with the warped one (beyond the paper).
         lr_schedule: ``constant`` (the paper) or ``cosine`` (from ``lr`` down to ``lr / 10`` at
@@ -106,7 +105,6 @@ class TrainConfig:
     pose_scale: float = 0.01
     translation_warmup: int = 0
     tau_weight: float = 1.0
-    smooth_weight: float = 1.0
     automask: bool = False
     lr_schedule: str = "constant"
     seed: int = 8964
@@ -150,8 +148,6 @@ class TrainConfig:
             raise ValueError(f"translation_warmup must be >= 0; got {self.translation_warmup}")
         if not self.tau_weight >= 0:
             raise ValueError(f"tau_weight must be >= 0; got {self.tau_weight}")
-        if not self.smooth_weight >= 0:
-            raise ValueError(f"smooth_weight must be >= 0; got {self.smooth_weight}")
 
     def to_dict(self) -> dict[str, Any]:
         """JSON-ready dict (tuples become lists)."""
@@ -255,7 +251,6 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     g.add_argument("--pose-scale", type=float, help="output factor of the pose head (paper 0.01)")
     g.add_argument("--translation-warmup", type=int, help="steps with the translation field held at zero")
     g.add_argument("--tau-weight", type=float, help="factor on the translation field's regularisers (paper 1)")
-    g.add_argument("--smooth-weight", type=float, help="factor on the disparity smoothness (paper 1)")
     g.add_argument("--automask", action="store_true", default=None,
                    help="monodepth2's auto-masking of pixels the unwarped source explains better")
     g.add_argument("--lr-schedule", choices=("constant", "cosine"), help="learning-rate schedule")
@@ -277,7 +272,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 _OVERRIDE_KEYS = (
     "dataset", "data", "split", "cityscapes_data", "intrinsics", "cache_dir", "height", "width", "augment", "num_workers",
     "encoder", "width_mult", "weights_path", "reduction", "forward", "translation", "z_temperature", "steps",
-    "pose_width", "pose_scale", "translation_warmup", "tau_weight", "smooth_weight", "automask", "lr_schedule",
+    "pose_width", "pose_scale", "translation_warmup", "tau_weight", "automask", "lr_schedule",
     "batch_size", "lr", "ema_decay", "seed", "device", "checkpoint_every", "log_every", "image_every",
 )
 

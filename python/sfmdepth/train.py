@@ -315,7 +315,7 @@ class Trainer:
         losses = objective(batch["img_tgt"], batch["img_srcs"], disps, poses, taus, batch["K"],
                            reduction=self.cfg.reduction, forward=self.cfg.forward,
                            z_temperature=self.cfg.z_temperature, automask=self.cfg.automask,
-                           tau_weight=self.cfg.tau_weight, smooth_weight=self.cfg.smooth_weight)
+                           tau_weight=self.cfg.tau_weight)
         values = {name: float(v.detach()) for name, v in losses.items()}
         # Per-scale terms first: the message should name the most specific culprit.
         for name in sorted(values, key=lambda n: ("/" not in n, n)):
