@@ -1,4 +1,4 @@
-"""``sfmdepth`` command line: synth, prepare, train, predict, infer, eval, study.
+"""``sfmdepth`` command line: synth, prepare, train, predict, infer, export, eval, study.
 
 Every subcommand returns an exit code; bad input prints ``sfmdepth <cmd>: error: <message>`` on
 stderr and returns 2 (usage/data) — never a bare traceback.
@@ -12,6 +12,25 @@ from pathlib import Path
 from typing import Callable, Sequence
 
 EXIT_ERROR = 2
+#: Upper bound of --threads: more torch threads than this is a typo, not a machine.
+MAX_THREADS = 1024
+
+
+def _add_threads(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--threads", type=int, default=0,
+                   help="torch CPU threads (0 = torch's default, one per core). Use 1 when another "
+                        "process shares the cores: 2-thread torch slows down by an order of magnitude "
+                        "when it competes for a core")
+
+
+def _apply_threads(args: argparse.Namespace) -> None:
+    n = getattr(args, "threads", 0) or 0
+    if not 0 <= n <= MAX_THREADS:
+        raise ValueError(f"--threads must be between 0 (torch's default) and {MAX_THREADS}, got {n}")
+    if n:
+        import torch
+
+        torch.set_num_threads(n)
 
 
 def _add_train(sub: argparse._SubParsersAction) -> None:
@@ -22,6 +41,7 @@ def _add_train(sub: argparse._SubParsersAction) -> None:
                                    "with --resume override the saved config (e.g. --steps).")
     config.add_arguments(p)
     p.add_argument("--no-progress", action="store_true", help="no tqdm bar")
+    _add_threads(p)
     p.set_defaults(func=_cmd_train)
 
 
@@ -42,8 +62,10 @@ def _cmd_train(args: argparse.Namespace) -> int:
     try:
         return train.run(cfg, run_dir, resume=args.resume, progress=not args.no_progress)
     except train.NonFiniteLossError as exc:
-        print(f"sfmdepth train: error: {exc}; the run was stopped (last good checkpoint: "
-              f"{run_dir / train.CHECKPOINT_DIR})", file=sys.stderr)
+        saved = train.existing_checkpoints(run_dir)
+        where = (f"last checkpoint written before it: {saved[-1]}" if saved else
+                 "no checkpoint had been written yet")
+        print(f"sfmdepth train: error: {exc}; the run was stopped ({where})", file=sys.stderr)
         return 3
 
 
@@ -58,6 +80,7 @@ def _add_predict(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--batch-size", type=int, default=8, help="images per forward pass")
     p.add_argument("--device", default="auto", choices=("auto", "cpu", "cuda"), help="compute device")
     p.add_argument("--raw-weights", action="store_true", help="use the raw weights instead of the EMA")
+    _add_threads(p)
     p.set_defaults(func=_cmd_predict)
 
 
@@ -78,6 +101,7 @@ def _add_infer(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--checkpoint", required=True, help="checkpoint written by sfmdepth train")
     p.add_argument("--out", required=True, help="output folder")
     p.add_argument("--device", default="auto", choices=("auto", "cpu", "cuda"), help="compute device")
+    _add_threads(p)
     p.set_defaults(func=_cmd_infer)
 
 
@@ -86,6 +110,29 @@ def _cmd_infer(args: argparse.Namespace) -> int:
 
     written = infer(args.checkpoint, args.input, args.out, device=args.device)
     print(f"wrote {len(written)} disparity images (+ .npy depth) to {args.out}")
+    return 0
+
+
+def _add_export(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser("export", help="export the depth net as ONNX or TorchScript",
+                       description="Writes a model that maps an RGB batch (B, 3, H, W) in [0, 1] to (depth up to "
+                                   "scale, disparity), batch dynamic, H x W fixed (default: the training size) and "
+                                   "recorded in the file with the preset and commit.")
+    p.add_argument("--checkpoint", required=True, help="checkpoint written by sfmdepth train")
+    p.add_argument("--format", required=True, choices=("onnx", "torchscript"), help="file format")
+    p.add_argument("--out", required=True, help="output file (.onnx / .pt)")
+    p.add_argument("--height", type=int, help="input height (multiple of 32; default: the training height)")
+    p.add_argument("--width", type=int, help="input width (multiple of 32; default: the training width)")
+    p.add_argument("--raw-weights", action="store_true", help="export the raw weights instead of the EMA")
+    p.set_defaults(func=_cmd_export)
+
+
+def _cmd_export(args: argparse.Namespace) -> int:
+    from .export import export_model
+
+    meta = export_model(args.checkpoint, args.format, args.out, args.height, args.width, args.raw_weights)
+    print(f"wrote {args.out} ({args.format}, input (B, 3, {meta['height']}, {meta['width']}), "
+          f"{meta['weights']} weights of preset {meta['preset']})")
     return 0
 
 
@@ -114,32 +161,10 @@ def _add_forwarded(sub: argparse._SubParsersAction, name: str, help_text: str,
 
 
 def _add_data_commands(sub: argparse._SubParsersAction) -> None:
-    # The data commands belong to sfmdepth.data; they are registered only when that package has them.
-    try:
-        from .data import synth
-    except ImportError as exc:
-        synth = None
-        synth_error = str(exc)
-    if synth is not None:
-        _add_forwarded(sub, "synth", "render a synthetic KITTI-format dataset", synth.add_arguments, synth.run)
-    else:
-        p = sub.add_parser("synth", help="render a synthetic KITTI-format dataset (unavailable)")
-        p.set_defaults(func=lambda a: _unavailable("synth", synth_error))
-    try:
-        from .data import prepare
-    except ImportError as exc:
-        prepare = None
-        prepare_error = str(exc)
-    if prepare is not None:
-        _add_forwarded(sub, "prepare", "cache resized frames for fast loading", prepare.add_arguments, prepare.run)
-    else:
-        p = sub.add_parser("prepare", help="cache resized frames (unavailable)")
-        p.set_defaults(func=lambda a: _unavailable("prepare", prepare_error))
+    from .data import prepare, synth
 
-
-def _unavailable(name: str, why: str) -> int:
-    print(f"sfmdepth {name}: error: not available in this install ({why})", file=sys.stderr)
-    return EXIT_ERROR
+    _add_forwarded(sub, "synth", "render a synthetic KITTI-format dataset", synth.add_arguments, synth.run)
+    _add_forwarded(sub, "prepare", "cache resized frames for fast loading", prepare.add_arguments, prepare.run)
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -150,6 +175,7 @@ def build_parser() -> argparse.ArgumentParser:
     _add_train(sub)
     _add_predict(sub)
     _add_infer(sub)
+    _add_export(sub)
     _add_study(sub)
     p = sub.add_parser("eval", help="evaluate predictions with kitti-eval (same options)", add_help=False)
     p.add_argument("rest", nargs=argparse.REMAINDER)
@@ -169,6 +195,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     args = parser.parse_args(argv)
     args.argv = argv  # the command line as given, for reports (sfmdepth study)
     try:
+        if args.command in ("train", "predict", "infer"):
+            _apply_threads(args)
         return int(args.func(args))
     except KeyboardInterrupt:
         print(f"sfmdepth {args.command}: interrupted", file=sys.stderr)

@@ -19,6 +19,7 @@ from __future__ import annotations
 import argparse
 import dataclasses
 import json
+import math
 import os
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -30,106 +31,113 @@ from .files import write_text_atomic
 SIZE_MULTIPLE = 32
 
 
+GROUPS = ("data", "model", "objective (the paper's switches)",
+          "beyond the paper (docs/recipes.md)", "optimisation", "logging")
+
+
+def _opt(default: Any, help: str, group: str, choices: tuple[str, ...] | None = None, flag: str | None = None,
+         action: str | None = None, kind: type | None = None) -> Any:
+    """A config field that carries its command-line option: help, group, choices, flag, type.
+
+    ``flag`` defaults to ``--<name-with-dashes>``; ``action`` is ``store_true`` / ``store_false``
+    for switches; ``kind`` is the argparse type (default: the type of ``default``).
+    """
+    meta = {"help": help, "group": group, "choices": choices, "flag": flag, "action": action, "kind": kind}
+    return field(default=default, metadata=meta)
+
+
 @dataclass
 class TrainConfig:
-    """Everything a training run depends on.
+    """Everything a training run depends on: one field per option, each carrying its help,
+    choices and command-line flag (``sfmdepth train --help`` lists them; :func:`add_arguments`
+    and :meth:`validate` read them from here, so an option is defined once).
 
-    Attributes:
-        preset: Name of the preset the run started from (informative).
-        dataset: ``kitti``, ``cityscapes``, ``cityscapes+kitti`` (the paper's "CK") or ``video``.
-        data: Root of the KITTI raw tree (or the video file/folder for ``video``).
-        split: Training split file (monodepth2 format, ``<date>/<drive> <frame> l|r``).
-        cityscapes_data: Root of Cityscapes (``leftImg8bit_sequence`` + ``camera``), for CK.
-        intrinsics: Intrinsics JSON for ``video`` (``fx, fy, cx, cy``).
-        cache_dir: Frame cache written by ``sfmdepth prepare`` (KITTI; empty = decode PNGs).
-        height: Training image height in pixels (multiple of 32).
-        width: Training image width in pixels (multiple of 32).
-        encoder: ``resnet50`` (paper) or ``resnet18``.
-        width_mult: Channel multiplier of the depth decoder and pose net.
-        batch_size: Samples per step per process.
-        lr: NAdam learning rate (constant).
-        betas: NAdam betas.
-        eps: NAdam epsilon.
-        ema_decay: Decay of the exponential moving average of the weights.
-        steps: Total optimiser steps of the run.
-        checkpoint_every: Steps between numbered checkpoints (``last.pt`` is kept as well).
-        log_every: Steps between TensorBoard scalar logs.
-        image_every: Steps between TensorBoard image logs (0 = never).
-        reduction: Inverse-warp reduction over sources, ``min`` (paper's best) or ``avg``.
-        forward: Use the forward-warp (splatting) term.
-        translation: Use the pose net's per-pixel translation field.
-        z_temperature: Soft z-buffer temperature of the forward warp (None = the paper's g = 1).
-        augment: Apply DESIGN.md's photometric augmentation and flips.
-        pose_width: Channel multiplier of the pose net (None = ``width_mult``; beyond the paper).
-        pose_scale: Output factor of the pose head (the paper's 0.01; beyond the paper when changed).
-        translation_warmup: Steps during which the translation field is held at zero (beyond the
-            paper; 0 = from the start, as the paper).
-        tau_weight: Factor on the translation field's regularisers (smoothness and sparsity;
-            1 = the paper's ``0.01 / 2^s``).
-        automask: monodepth2's auto-masking: the inverse term ignores pixels whose error with the
-            unwarped source is lower than with the warped one (beyond the paper).
-        lr_schedule: ``constant`` (the paper) or ``cosine`` (from ``lr`` down to ``lr / 10`` at
-            the last step; beyond the paper).
-        seed: Seed of weights, data order and augmentation.
-        num_workers: DataLoader worker processes.
-        device: ``auto`` (CUDA when available), ``cpu`` or ``cuda``.
-        weights_path: Optional local encoder weights file (nothing is downloaded).
+    ``preset`` names the preset the run started from (informative); ``betas``, ``eps`` and
+    ``extra`` have no flag.
     """
 
     preset: str = "paper"
-    dataset: str = "kitti"
-    data: str = ""
-    split: str = ""
-    cityscapes_data: str = ""
-    intrinsics: str = ""
-    cache_dir: str = ""
-    height: int = 128
-    width: int = 416
-    encoder: str = "resnet50"
-    width_mult: float = 1.0
-    batch_size: int = 8
-    lr: float = 1e-4
+    dataset: str = _opt("kitti", "training data; cityscapes+kitti is the paper's CK", "data",
+                        choices=("kitti", "cityscapes", "cityscapes+kitti", "video"))
+    data: str = _opt("", "KITTI raw root (or video file/folder for --dataset video)", "data")
+    split: str = _opt("", "training split file, lines '<date>/<drive> <frame> l|r'", "data")
+    cityscapes_data: str = _opt("", "Cityscapes root (leftImg8bit_sequence + camera)", "data")
+    intrinsics: str = _opt("", "intrinsics JSON (fx, fy, cx, cy) for --dataset video", "data")
+    cache_dir: str = _opt("", "frame cache of `sfmdepth prepare` (KITTI; empty = decode the PNGs)", "data")
+    height: int = _opt(128, "training height in pixels (multiple of 32)", "data")
+    width: int = _opt(416, "training width in pixels (multiple of 32)", "data")
+    augment: bool = _opt(True, "disable colour augmentation and flips", "data", flag="--no-augment",
+                         action="store_false")
+    num_workers: int = _opt(4, "DataLoader worker processes", "data")
+    encoder: str = _opt("resnet50", "depth encoder", "model", choices=("resnet50", "resnet18"))
+    width_mult: float = _opt(1.0, "channel multiplier of the depth decoder (and of the pose net unless "
+                                  "--pose-width)", "model")
+    weights_path: str = _opt("", "local encoder weights file (nothing is downloaded)", "model")
+    reduction: str = _opt("min", "inverse-warp reduction over the two sources (min = the paper's best)",
+                          "objective (the paper's switches)", choices=("min", "avg"))
+    forward: bool = _opt(True, "drop the forward-warp (splatting) term", "objective (the paper's switches)",
+                         flag="--no-forward", action="store_false")
+    translation: bool = _opt(True, "drop the per-pixel translation field", "objective (the paper's switches)",
+                             flag="--no-translation", action="store_false")
+    z_temperature: float | None = _opt(None, "soft z-buffer temperature of the forward warp (none = the paper's "
+                                             "g = 1; its code uses 4)", "objective (the paper's switches)",
+                                       kind=float)
+    pose_width: float | None = _opt(None, "channel multiplier of the pose net (default: --width-mult)",
+                                    "beyond the paper (docs/recipes.md)", kind=float)
+    pose_scale: float = _opt(0.01, "output factor of the pose head (the paper's 0.01; the translation heads "
+                                   "keep 0.01)", "beyond the paper (docs/recipes.md)")
+    translation_warmup: int = _opt(0, "steps during which the translation field is held at zero (0 = from the "
+                                      "start, the paper)", "beyond the paper (docs/recipes.md)")
+    tau_weight: float = _opt(1.0, "factor on the translation field's regularisers (1 = the paper's 0.01/2^s)",
+                             "beyond the paper (docs/recipes.md)")
+    automask: bool = _opt(False, "monodepth2's auto-masking: the inverse term ignores pixels that the unwarped "
+                                 "source explains better", "beyond the paper (docs/recipes.md)",
+                          action="store_true")
+    lr_schedule: str = _opt("constant", "learning-rate schedule: constant (the paper) or cosine (from --lr "
+                                        "down to lr/10 at the last step)", "beyond the paper (docs/recipes.md)",
+                            choices=("constant", "cosine"))
+    steps: int = _opt(200_000, "total optimiser steps", "optimisation")
+    batch_size: int = _opt(8, "samples per step per process", "optimisation")
+    lr: float = _opt(1e-4, "NAdam learning rate", "optimisation")
     betas: tuple[float, float] = (0.9, 0.999)
     eps: float = 1e-8
-    ema_decay: float = 0.9997
-    steps: int = 200_000
-    checkpoint_every: int = 5100
-    log_every: int = 50
-    image_every: int = 500
-    reduction: str = "min"
-    forward: bool = True
-    translation: bool = True
-    z_temperature: float | None = None
-    augment: bool = True
-    pose_width: float | None = None
-    pose_scale: float = 0.01
-    translation_warmup: int = 0
-    tau_weight: float = 1.0
-    automask: bool = False
-    lr_schedule: str = "constant"
-    seed: int = 8964
-    num_workers: int = 4
-    device: str = "auto"
-    weights_path: str = ""
+    ema_decay: float = _opt(0.9997, "EMA decay of the exported weights", "optimisation")
+    seed: int = _opt(8964, "seed of weights, data order and augmentation", "optimisation")
+    device: str = _opt("auto", "compute device (auto = CUDA when available)", "optimisation",
+                       choices=("auto", "cpu", "cuda"))
+    checkpoint_every: int = _opt(5100, "steps between numbered checkpoints (last.pt is kept as well)", "logging")
+    autosave_minutes: float = _opt(5.0, "also write last.pt after this many minutes without a checkpoint, so a "
+                                        "SIGKILL or OOM loses at most that much work (0 = off)", "logging")
+    log_every: int = _opt(50, "steps between TensorBoard scalar logs", "logging")
+    image_every: int = _opt(500, "steps between TensorBoard image logs (0 = never)", "logging")
     extra: dict[str, Any] = field(default_factory=dict)
 
     def validate(self) -> None:
         """Raise ``ValueError`` naming the first inconsistent field."""
+        for f in dataclasses.fields(self):
+            value = getattr(self, f.name)
+            values = value if isinstance(value, (tuple, list)) else (value,)
+            if any(isinstance(v, float) and not math.isfinite(v) for v in values):
+                raise ValueError(f"{f.name} must be a finite number; got {value}")
+        if not self.lr > 0:
+            raise ValueError(f"lr must be > 0; got {self.lr}")
+        if not (self.eps > 0 and all(0.0 <= b < 1.0 for b in self.betas)):
+            raise ValueError(f"betas must lie in [0, 1) and eps be > 0; got betas {self.betas}, eps {self.eps}")
+        if self.autosave_minutes < 0:
+            raise ValueError(f"autosave_minutes must be >= 0 (0 = off); got {self.autosave_minutes}")
+        if self.num_workers < 0:
+            raise ValueError(f"num_workers must be >= 0; got {self.num_workers}")
+        if self.image_every < 0:
+            raise ValueError(f"image_every must be >= 0 (0 = never); got {self.image_every}")
         if self.height % SIZE_MULTIPLE or self.width % SIZE_MULTIPLE or self.height <= 0 or self.width <= 0:
             raise ValueError(
                 f"height and width must be positive multiples of {SIZE_MULTIPLE} (the depth net "
                 f"downsamples by {SIZE_MULTIPLE}); got {self.height}x{self.width}"
             )
-        choices = {
-            "dataset": ("kitti", "cityscapes", "cityscapes+kitti", "video"),
-            "encoder": ("resnet50", "resnet18"),
-            "reduction": ("min", "avg"),
-            "device": ("auto", "cpu", "cuda"),
-            "lr_schedule": ("constant", "cosine"),
-        }
-        for name, allowed in choices.items():
-            if getattr(self, name) not in allowed:
-                raise ValueError(f"{name} must be one of {allowed}; got {getattr(self, name)!r}")
+        for f in dataclasses.fields(self):
+            allowed = f.metadata.get("choices")
+            if allowed and getattr(self, f.name) not in allowed:
+                raise ValueError(f"{f.name} must be one of {allowed}; got {getattr(self, f.name)!r}")
         positive = ("batch_size", "steps", "checkpoint_every", "log_every")
         for name in positive:
             if getattr(self, name) <= 0:
@@ -213,68 +221,36 @@ def config_from_preset(name: str, **overrides: Any) -> TrainConfig:
     return cfg
 
 
+def option_fields() -> list[dataclasses.Field]:
+    """The :class:`TrainConfig` fields that have a command-line option, in declaration order."""
+    return [f for f in dataclasses.fields(TrainConfig) if "group" in f.metadata]
+
+
 def add_arguments(parser: argparse.ArgumentParser) -> None:
-    """Add the training options (preset + every override) to ``parser``, grouped by purpose."""
+    """Add the training options (preset + every override) to ``parser``, grouped by purpose.
+
+    Every option comes from a :class:`TrainConfig` field's metadata; its default is ``None``
+    (= not given), so the preset's value stands unless the option is on the command line.
+    """
     parser.add_argument("--preset", default="paper", choices=sorted(PRESETS), help="starting configuration")
     parser.add_argument("--run-dir", required=True, help="folder for config.json, checkpoints, TensorBoard logs")
     parser.add_argument("--resume", action="store_true", help="continue exactly from <run-dir>/checkpoints/last.pt")
-
-    g = parser.add_argument_group("data")
-    g.add_argument("--dataset", choices=("kitti", "cityscapes", "cityscapes+kitti", "video"),
-                   help="training data; cityscapes+kitti is the paper's CK")
-    g.add_argument("--data", help="KITTI raw root (or video file/folder for --dataset video)")
-    g.add_argument("--split", help="training split file, lines '<date>/<drive> <frame> l|r'")
-    g.add_argument("--cityscapes-data", help="Cityscapes root (leftImg8bit_sequence + camera)")
-    g.add_argument("--intrinsics", help="intrinsics JSON for --dataset video")
-    g.add_argument("--cache-dir", help="frame cache of `sfmdepth prepare` (KITTI)")
-    g.add_argument("--height", type=int, help="training height in pixels (multiple of 32)")
-    g.add_argument("--width", type=int, help="training width in pixels (multiple of 32)")
-    g.add_argument("--no-augment", dest="augment", action="store_false", default=None,
-                   help="disable colour augmentation and flips")
-    g.add_argument("--num-workers", type=int, help="DataLoader worker processes")
-
-    g = parser.add_argument_group("model")
-    g.add_argument("--encoder", choices=("resnet50", "resnet18"), help="depth encoder")
-    g.add_argument("--width-mult", type=float, help="channel multiplier of decoder and pose net")
-    g.add_argument("--weights-path", help="local encoder weights file (nothing is downloaded)")
-
-    g = parser.add_argument_group("objective (the paper's switches)")
-    g.add_argument("--reduction", choices=("min", "avg"), help="inverse-warp reduction over sources")
-    g.add_argument("--no-forward", dest="forward", action="store_false", default=None,
-                   help="drop the forward-warp (splatting) term")
-    g.add_argument("--no-translation", dest="translation", action="store_false", default=None,
-                   help="drop the per-pixel translation field")
-    g.add_argument("--z-temperature", type=float, help="soft z-buffer temperature of the forward warp")
-
-    g = parser.add_argument_group("beyond the paper (see README 'Recipes')")
-    g.add_argument("--pose-width", type=float, help="channel multiplier of the pose net (default: --width-mult)")
-    g.add_argument("--pose-scale", type=float, help="output factor of the pose head (paper 0.01)")
-    g.add_argument("--translation-warmup", type=int, help="steps with the translation field held at zero")
-    g.add_argument("--tau-weight", type=float, help="factor on the translation field's regularisers (paper 1)")
-    g.add_argument("--automask", action="store_true", default=None,
-                   help="monodepth2's auto-masking of pixels the unwarped source explains better")
-    g.add_argument("--lr-schedule", choices=("constant", "cosine"), help="learning-rate schedule")
-
-    g = parser.add_argument_group("optimisation")
-    g.add_argument("--steps", type=int, help="total optimiser steps")
-    g.add_argument("--batch-size", type=int, help="samples per step per process")
-    g.add_argument("--lr", type=float, help="NAdam learning rate")
-    g.add_argument("--ema-decay", type=float, help="EMA decay of the exported weights")
-    g.add_argument("--seed", type=int, help="seed of weights, data order and augmentation")
-    g.add_argument("--device", choices=("auto", "cpu", "cuda"), help="compute device")
-
-    g = parser.add_argument_group("logging")
-    g.add_argument("--checkpoint-every", type=int, help="steps between numbered checkpoints")
-    g.add_argument("--log-every", type=int, help="steps between scalar logs")
-    g.add_argument("--image-every", type=int, help="steps between image logs (0 = never)")
+    groups = {name: parser.add_argument_group(name) for name in GROUPS}
+    for f in option_fields():
+        meta = f.metadata
+        flag = meta["flag"] or "--" + f.name.replace("_", "-")
+        kwargs: dict[str, Any] = {"dest": f.name, "default": None, "help": meta["help"]}
+        if meta["action"]:
+            kwargs["action"] = meta["action"]
+        else:
+            kwargs["type"] = meta["kind"] or type(f.default)
+            if meta["choices"]:
+                kwargs["choices"] = meta["choices"]
+        groups[meta["group"]].add_argument(flag, **kwargs)
 
 
-_OVERRIDE_KEYS = (
-    "dataset", "data", "split", "cityscapes_data", "intrinsics", "cache_dir", "height", "width", "augment", "num_workers",
-    "encoder", "width_mult", "weights_path", "reduction", "forward", "translation", "z_temperature", "steps",
-    "pose_width", "pose_scale", "translation_warmup", "tau_weight", "automask", "lr_schedule",
-    "batch_size", "lr", "ema_decay", "seed", "device", "checkpoint_every", "log_every", "image_every",
-)
+#: Config fields settable from the command line (derived from the fields' metadata).
+_OVERRIDE_KEYS = tuple(f.name for f in option_fields())
 
 
 def config_from_args(args: argparse.Namespace) -> TrainConfig:

@@ -8,58 +8,21 @@ per-image median scaling (``--pred-kind depth``).
 from __future__ import annotations
 
 import os
+import sys
 from pathlib import Path
 from typing import Iterator, Sequence
 
 import numpy as np
 import torch
 
+from .checkpoint import load_checkpoint_file
 from .config import TrainConfig
 from .data.images import save_npy_atomic
+from .distributed import resolve_device
+from .viz import rgb_from_disp  # noqa: F401 (re-exported: predict.rgb_from_disp)
 
 IMAGE_SUFFIXES = (".png", ".jpg", ".jpeg", ".bmp", ".ppm", ".tif", ".tiff", ".webp")
 VIDEO_SUFFIXES = (".mp4", ".avi", ".mov", ".mkv", ".webm", ".m4v", ".gif")
-
-# Anchors of a magma-like colour map (dark = far, bright = near), RGB 0..255, evenly spaced in t.
-_CMAP_ANCHORS = np.array(
-    [(0, 0, 4), (28, 16, 68), (79, 18, 123), (129, 37, 129), (181, 54, 122), (229, 80, 100), (251, 135, 97),
-     (254, 194, 135), (252, 253, 191)], dtype=np.float64)
-# Percentile of the disparity mapped to the brightest colour: a few near pixels must not wash out the rest.
-_CMAP_PERCENTILE = 95.0
-
-
-def rgb_from_disp(disp: np.ndarray) -> np.ndarray:
-    """Colour-map a disparity map (near = bright) for display.
-
-    Args:
-        disp: ``(H, W)`` disparity, any positive scale.
-
-    Returns:
-        ``(H, W, 3)`` uint8 RGB; 0 maps to the darkest colour, the 95th percentile and above to
-        the brightest.
-    """
-    if disp.ndim != 2:
-        raise ValueError(f"disp must have shape (H, W), got {disp.shape}")
-    d = np.nan_to_num(disp.astype(np.float64), nan=0.0, posinf=0.0, neginf=0.0)
-    top = np.percentile(d, _CMAP_PERCENTILE)
-    t = np.clip(d / top, 0.0, 1.0) if top > 0 else np.zeros_like(d)
-    pos = t * (len(_CMAP_ANCHORS) - 1)
-    i0 = np.minimum(np.floor(pos).astype(np.int64), len(_CMAP_ANCHORS) - 2)
-    frac = (pos - i0)[..., None]
-    rgb = _CMAP_ANCHORS[i0] * (1.0 - frac) + _CMAP_ANCHORS[i0 + 1] * frac
-    return np.round(rgb).astype(np.uint8)
-
-
-def resolve_device(name: str) -> torch.device:
-    """``auto`` (CUDA when available), ``cpu`` or ``cuda``."""
-    if name == "auto":
-        return torch.device("cuda" if torch.cuda.is_available() else "cpu")
-    if name == "cuda" and not torch.cuda.is_available():
-        raise ValueError("device 'cuda' requested but torch.cuda.is_available() is False")
-    if name not in ("cpu", "cuda"):
-        raise ValueError(f"device must be auto, cpu or cuda; got {name!r}")
-    return torch.device(name)
-
 
 def load_depth_model(checkpoint: str | os.PathLike, device: torch.device | str = "cpu",
                      use_ema: bool = True) -> tuple[torch.nn.Module, TrainConfig]:
@@ -74,7 +37,6 @@ def load_depth_model(checkpoint: str | os.PathLike, device: torch.device | str =
         ``(depth_net, config)``.
     """
     from .models import DepthNet
-    from .train import load_checkpoint_file
 
     ckpt = load_checkpoint_file(checkpoint, map_location="cpu")
     cfg = TrainConfig.from_dict(ckpt["config"])
@@ -140,6 +102,15 @@ def predict_split(checkpoint: str | os.PathLike, data_root: str | os.PathLike, s
     net, cfg = load_depth_model(checkpoint, dev, use_ema)
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
+    # kitti-eval reads every NNNNNN.npy of the folder: files of an earlier, longer prediction
+    # would be scored with this one, so the ones this run does not write are removed (and said).
+    stale = sorted(p for p in out.glob("[0-9][0-9][0-9][0-9][0-9][0-9].npy")
+                   if not p.stem.isdigit() or int(p.stem) >= len(paths))
+    for p in stale:
+        p.unlink()
+    if stale:
+        print(f"predict: removed {len(stale)} older prediction files from {out} ({stale[0].name} …) that this "
+              f"split of {len(paths)} lines does not write", file=sys.stderr)
     written = []
     for idx in _chunks(list(range(len(paths))), batch_size):
         imgs = torch.from_numpy(np.stack([load_rgb(paths[i], cfg.height, cfg.width) for i in idx])).to(dev)

@@ -27,22 +27,26 @@ import os
 import random
 import signal
 import sys
-from dataclasses import dataclass
+import time
 from pathlib import Path
 from typing import Any, Iterator
 
 import numpy as np
 import torch
-import torch.distributed as dist
 from torch.nn.parallel import DistributedDataParallel
-from torch.utils.data import ConcatDataset, DataLoader, Dataset, DistributedSampler
+from torch.utils.data import DataLoader, Dataset, DistributedSampler
 
+from .checkpoint import (  # noqa: F401 (re-exported: the run folder's names)
+    CHECKPOINT_DIR,
+    CHECKPOINT_FORMAT,
+    LAST_CHECKPOINT,
+    existing_checkpoints,
+    load_checkpoint_file,
+    save_checkpoint_file,
+)
 from .config import TrainConfig
-from .files import write_atomic
-
-CHECKPOINT_FORMAT = 1
-CHECKPOINT_DIR = "checkpoints"
-LAST_CHECKPOINT = "last.pt"
+from .data import build_dataset  # noqa: F401 (re-exported)
+from .distributed import DistInfo, resolve_device, setup_distributed, teardown_distributed  # noqa: F401 (DistInfo re-exported)
 # Exit codes of an interrupted run: the shell's 128 + signal number convention.
 EXIT_SIGNAL_BASE = 128
 
@@ -82,76 +86,6 @@ class ResumableSampler(DistributedSampler):
 
     def __len__(self) -> int:
         return self.num_samples - self.start_index
-
-
-@dataclass
-class DistInfo:
-    """Where this process sits in a (possibly single-process) run."""
-
-    rank: int = 0
-    world_size: int = 1
-    local_rank: int = 0
-
-    @property
-    def is_main(self) -> bool:
-        return self.rank == 0
-
-
-def setup_distributed(device_kind: str) -> DistInfo:
-    """Join the process group that ``torchrun`` describes in the environment (no-op without it).
-
-    Args:
-        device_kind: ``cuda`` (NCCL backend) or ``cpu`` (gloo backend).
-    """
-    world_size = int(os.environ.get("WORLD_SIZE", "1"))
-    if world_size <= 1:
-        return DistInfo()
-    rank = int(os.environ["RANK"])
-    local_rank = int(os.environ.get("LOCAL_RANK", rank))
-    if not dist.is_initialized():
-        dist.init_process_group(backend="nccl" if device_kind == "cuda" else "gloo", rank=rank, world_size=world_size)
-    return DistInfo(rank=rank, world_size=world_size, local_rank=local_rank)
-
-
-def resolve_device(cfg: TrainConfig, info: DistInfo) -> torch.device:
-    """``cfg.device`` as a torch device (``auto`` = CUDA when available); one GPU per process."""
-    if cfg.device == "cuda" or (cfg.device == "auto" and torch.cuda.is_available()):
-        if not torch.cuda.is_available():
-            raise ValueError("device 'cuda' requested but torch.cuda.is_available() is False")
-        torch.cuda.set_device(info.local_rank)
-        return torch.device("cuda", info.local_rank)
-    return torch.device("cpu")
-
-
-def build_dataset(cfg: TrainConfig) -> Dataset:
-    """The training set that ``cfg.dataset`` names (``cityscapes+kitti`` concatenates both)."""
-    from .data import kitti as kitti_data
-
-    def kitti() -> Dataset:
-        if not cfg.data or not cfg.split:
-            raise ValueError("--dataset kitti needs --data (KITTI raw root) and --split (split file)")
-        return kitti_data.KittiRawDataset(cfg.data, cfg.split, cfg.height, cfg.width, augment=cfg.augment,
-                                          seed=cfg.seed, cache_dir=cfg.cache_dir or None)
-
-    def cityscapes() -> Dataset:
-        from .data.cityscapes import CityscapesSequenceDataset
-
-        if not cfg.cityscapes_data:
-            raise ValueError(f"--dataset {cfg.dataset} needs --cityscapes-data (Cityscapes root)")
-        return CityscapesSequenceDataset(cfg.cityscapes_data, cfg.height, cfg.width, augment=cfg.augment,
-                                         seed=cfg.seed)
-
-    if cfg.dataset == "kitti":
-        return kitti()
-    if cfg.dataset == "cityscapes":
-        return cityscapes()
-    if cfg.dataset == "cityscapes+kitti":
-        return ConcatDataset([cityscapes(), kitti()])
-    from .data.folder import VideoFolderDataset
-
-    if not cfg.data or not cfg.intrinsics:
-        raise ValueError("--dataset video needs --data (video file or frame folder) and --intrinsics (JSON)")
-    return VideoFolderDataset(cfg.data, cfg.intrinsics, cfg.height, cfg.width, augment=cfg.augment, seed=cfg.seed)
 
 
 def build_nets(cfg: TrainConfig) -> tuple[torch.nn.Module, torch.nn.Module]:
@@ -206,40 +140,6 @@ def _set_rng_state(state: dict[str, Any]) -> None:
         torch.cuda.set_rng_state_all(state["cuda"])
 
 
-def save_atomic(obj: Any, path: Path) -> None:
-    """``torch.save`` atomically (temp file + ``os.replace``): never a torn checkpoint."""
-    write_atomic(path, lambda f: torch.save(obj, f))
-
-
-def load_checkpoint_file(path: str | os.PathLike, map_location: str | torch.device = "cpu") -> dict[str, Any]:
-    """Read a checkpoint written by :class:`Trainer`, with a clear error for a wrong file."""
-    path = Path(path)
-    if not path.is_file():
-        raise FileNotFoundError(f"checkpoint not found: {path}")
-    try:
-        ckpt = torch.load(path, map_location=map_location, weights_only=True)
-    except Exception as exc:  # torch raises several types for a corrupt or foreign file
-        raise ValueError(f"cannot read checkpoint {path}: {exc}") from exc
-    if not isinstance(ckpt, dict) or ckpt.get("format") != CHECKPOINT_FORMAT:
-        raise ValueError(f"{path} is not an sfmdepth checkpoint (format {CHECKPOINT_FORMAT})")
-    return ckpt
-
-
-def colormap_disparity(disp: torch.Tensor) -> torch.Tensor:
-    """Colour-map a disparity map for display.
-
-    Args:
-        disp: ``(H, W)`` disparity (any scale).
-
-    Returns:
-        ``(3, H, W)`` float32 RGB in [0, 1] (see ``sfmdepth.predict.rgb_from_disp``).
-    """
-    from .predict import rgb_from_disp
-
-    rgb = rgb_from_disp(disp.detach().float().cpu().numpy())
-    return torch.from_numpy(rgb).permute(2, 0, 1).float() / 255.0
-
-
 class Trainer:
     """Self-supervised training of DepthNet + PoseNet with the objective of DESIGN.md.
 
@@ -258,7 +158,7 @@ class Trainer:
         self.run_dir = Path(run_dir)
         self.info = setup_distributed("cuda" if (cfg.device == "cuda" or (cfg.device == "auto" and
                                                                        torch.cuda.is_available())) else "cpu")
-        self.device = resolve_device(cfg, self.info)
+        self.device = resolve_device(cfg.device, self.info.local_rank)
         self.dataset = dataset if dataset is not None else build_dataset(cfg)
         self.progress = progress
 
@@ -342,6 +242,7 @@ class Trainer:
     def _log_images(self, batch: dict[str, torch.Tensor], disps: list[torch.Tensor], poses: torch.Tensor,
                     taus: list[torch.Tensor] | None) -> None:
         from .geometry import forward_warp, inverse_warp, pose_vec_to_mat
+        from .viz import colormap_disparity
 
         w = self._writer
         disps = [d.detach() for d in disps]
@@ -433,8 +334,19 @@ class Trainer:
         if not self.info.is_main:
             return None
         path = self.run_dir / CHECKPOINT_DIR / (name or f"step_{self.step:07d}.pt")
-        save_atomic(self.state_dict(), path)
+        save_checkpoint_file(self.state_dict(), path)
+        self._last_save = time.monotonic()
         return path
+
+    def remove_stale_temps(self) -> None:
+        """Delete the temporary files that a killed run left in ``checkpoints/`` (main process)."""
+        from .files import remove_stale_temps
+
+        if self.info.is_main:
+            removed = remove_stale_temps(self.run_dir / CHECKPOINT_DIR)
+            if removed:
+                print(f"sfmdepth train: removed {len(removed)} temporary files of an interrupted write "
+                      f"({removed[0].name} …)", file=sys.stderr)
 
     def resume(self) -> None:
         """Load ``<run_dir>/checkpoints/last.pt``."""
@@ -477,6 +389,7 @@ class Trainer:
         from tqdm import tqdm
 
         target = self.cfg.steps if steps is None else self.step + steps
+        self.remove_stale_temps()
         if self.info.is_main:
             self.cfg.save_json(self.run_dir / "config.json")
         handlers = {}
@@ -485,6 +398,8 @@ class Trainer:
                 handlers[sig] = signal.signal(sig, self._on_signal)
         bar = tqdm(total=target, initial=self.step, desc="train", unit="step", dynamic_ncols=True,
                    disable=not (self.progress and self.info.is_main), mininterval=1.0, file=sys.stderr)
+        self._last_save = time.monotonic()
+        autosave_s = 60.0 * self.cfg.autosave_minutes
         try:
             batches = self._batches()
             while self.step < target and self._stop_signal is None:
@@ -493,6 +408,9 @@ class Trainer:
                 bar.set_postfix(loss=f"{float(losses['total']):.4f}", refresh=False)
                 if self.step % self.cfg.checkpoint_every == 0:
                     self.save_checkpoint()
+                if autosave_s and time.monotonic() - self._last_save >= autosave_s:
+                    # A SIGKILL or OOM between numbered checkpoints loses at most this much work.
+                    self.save_checkpoint(LAST_CHECKPOINT)
             self.save_checkpoint(LAST_CHECKPOINT)
             if self._stop_signal is not None:
                 name = signal.Signals(self._stop_signal).name
@@ -531,5 +449,4 @@ def run(cfg: TrainConfig, run_dir: str | os.PathLike, resume: bool = False, data
     try:
         return trainer.train()
     finally:
-        if trainer.info.world_size > 1 and dist.is_initialized():
-            dist.destroy_process_group()
+        teardown_distributed(trainer.info)

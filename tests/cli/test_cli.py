@@ -218,3 +218,33 @@ def test_colour_map_anchors():
     assert tuple(rgb[0, 95]) == (252, 253, 191)
     lum = rgb[0].astype(float) @ np.array([0.299, 0.587, 0.114])
     assert np.all(np.diff(lum[:96]) >= -1e-9)
+
+
+@pytest.mark.parametrize("value", ["-1", "100000"])
+def test_threads_out_of_range_is_refused(tmp_path, value, capsys):
+    # --threads bounds torch's intra-op pool: a negative or absurd count is a named error, not a
+    # machine full of threads.
+    rc = cli.main(["train", "--preset", "cpu-tiny", "--run-dir", str(tmp_path / "r"), "--threads", value])
+    err = capsys.readouterr().err
+    assert rc == cli.EXIT_ERROR and "--threads" in err and value in err
+
+
+def test_threads_sets_torchs_pool(tmp_path, tiny_checkpoint, kitti_sample, monkeypatch):
+    seen = []
+    monkeypatch.setattr(torch, "set_num_threads", lambda n: seen.append(n))
+    split = _split(tmp_path / "s.txt", [5])
+    rc = cli.main(["predict", "--checkpoint", str(tiny_checkpoint), "--data", str(kitti_sample), "--split",
+                   str(split), "--out", str(tmp_path / "p"), "--threads", "1", "--device", "cpu"])
+    assert rc == 0 and seen == [1]
+
+
+def test_recipe_options_reach_the_config():
+    import argparse
+
+    p = argparse.ArgumentParser()
+    config.add_arguments(p)
+    args = p.parse_args(["--run-dir", "x", "--preset", "cpu-small", "--pose-scale", "0.1", "--translation-warmup",
+                         "50", "--tau-weight", "2", "--automask", "--lr-schedule", "cosine", "--pose-width", "1"])
+    cfg = config.config_from_args(args)
+    assert (cfg.pose_scale, cfg.translation_warmup, cfg.tau_weight, cfg.automask, cfg.lr_schedule, cfg.pose_width) == (
+        0.1, 50, 2.0, True, "cosine", 1.0)

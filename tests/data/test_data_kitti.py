@@ -126,9 +126,9 @@ def test_sample_is_the_triplet_resized(kitti_sample, tmp_path):
 
 # ------------------------------------------------------------------------------------ bad data
 def test_split_line_with_no_file(kitti_sample, tmp_path):
-    # Frame 50 of drive 0013 is not in the sample: the error names the split line and the path.
-    split = write_split(tmp_path / "s.txt", [f"{DRIVE} 5 l", f"{DRIVE} 50 l"])
-    with pytest.raises(DataError, match=r"s\.txt line 2.*frame not found: .*0000000050\.png"):
+    # Frame 99 of drive 0013 is not in the sample (it has frames 0–71): the error names the split line and the path.
+    split = write_split(tmp_path / "s.txt", [f"{DRIVE} 5 l", f"{DRIVE} 99 l"])
+    with pytest.raises(DataError, match=r"s\.txt line 2.*frame not found: .*0000000099\.png"):
         KittiRawDataset(kitti_sample, split, 128, 416)
 
 
@@ -136,7 +136,7 @@ def test_split_line_with_no_file(kitti_sample, tmp_path):
     "line, which",
     [
         (f"{DRIVE} 0 l", "t-1"),  # first frame of the sample: no frame −1
-        (f"{DRIVE} 11 l", "t+1"),  # last frame present: frame 12 is absent
+        (f"{DRIVE} 71 l", "t+1"),  # last frame present: frame 72 is absent
         ("2011_09_26/2011_09_26_drive_0001_sync 5 l", "t-1"),  # a lone training frame
     ],
 )
@@ -177,7 +177,7 @@ def test_corrupt_frame(kitti_sample, tmp_path):
 
 def test_calibration_without_p_rect(kitti_sample, tmp_path):
     def drop(text):
-        return "".join(l + "\n" for l in text.splitlines() if not l.startswith("P_rect_02"))
+        return "".join(ln + "\n" for ln in text.splitlines() if not ln.startswith("P_rect_02"))
 
     root = make_tree(kitti_sample, tmp_path, [4, 5, 6], drop)
     split = write_split(tmp_path / "s.txt", [f"{DRIVE} 5 l"])
@@ -188,10 +188,10 @@ def test_calibration_without_p_rect(kitti_sample, tmp_path):
 def test_calibration_malformed_p_rect(kitti_sample, tmp_path):
     def cut(text):
         lines = text.splitlines()
-        return "".join((l.rsplit(" ", 1)[0] if l.startswith("P_rect_02") else l) + "\n" for l in lines)
+        return "".join((ln.rsplit(" ", 1)[0] if ln.startswith("P_rect_02") else ln) + "\n" for ln in lines)
 
     root = make_tree(kitti_sample, tmp_path, [4, 5, 6], cut)
-    line_no = 1 + [l.split(":")[0] for l in cut((kitti_sample / "2011_09_26" / "calib_cam_to_cam.txt").read_text()).splitlines()].index("P_rect_02")
+    line_no = 1 + [ln.split(":")[0] for ln in cut((kitti_sample / "2011_09_26" / "calib_cam_to_cam.txt").read_text()).splitlines()].index("P_rect_02")
     split = write_split(tmp_path / "s.txt", [f"{DRIVE} 5 l"])
     with pytest.raises(DataError, match=rf"calib_cam_to_cam\.txt line {line_no}: P_rect_02 must be 12"):
         KittiRawDataset(root, split, 128, 416)
@@ -211,7 +211,7 @@ def test_image_size_disagrees_with_calibration(kitti_sample, tmp_path):
 def test_no_s_rect_uses_image_size(kitti_sample, tmp_path):
     # Without S_rect_02 the full size is the image's own (1242×375), so K is the same.
     def drop(text):
-        return "".join(l + "\n" for l in text.splitlines() if not l.startswith("S_rect_02"))
+        return "".join(ln + "\n" for ln in text.splitlines() if not ln.startswith("S_rect_02"))
 
     root = make_tree(kitti_sample, tmp_path, [4, 5, 6], drop)
     split = write_split(tmp_path / "s.txt", [f"{DRIVE} 5 l"])

@@ -60,10 +60,10 @@ def test_cache_errors(kitti_sample, split, tmp_path):
 
 def test_prepare_cli_errors(kitti_sample, tmp_path, capsys):
     bad = tmp_path / "bad.txt"
-    bad.write_text(f"{DRIVE} 11 l\n")  # frame 12 is not in the sample
+    bad.write_text(f"{DRIVE} 71 l\n")  # frame 72 is not in the sample (it has 0–71)
     parser = argparse.ArgumentParser()
     prep.add_arguments(parser)
     args = parser.parse_args(["--root", str(kitti_sample), "--split", str(bad), "--out", str(tmp_path / "c")])
     assert prep.run(args) == 2
     err = capsys.readouterr().err
-    assert "bad.txt line 1" in err and "0000000012.png" in err
+    assert "bad.txt line 1" in err and "0000000072.png" in err

@@ -38,7 +38,40 @@ __all__ = [
     "read_split",
     "CityscapesSequenceDataset",
     "VideoFolderDataset",
+    "build_dataset",
 ]
+
+
+def build_dataset(cfg):
+    """The training set that ``cfg.dataset`` of a ``TrainConfig`` names (``cityscapes+kitti``
+    concatenates both, the paper's "CK")."""
+    from torch.utils.data import ConcatDataset
+
+    def kitti():
+        if not cfg.data or not cfg.split:
+            raise ValueError("--dataset kitti needs --data (KITTI raw root) and --split (split file)")
+        return KittiRawDataset(cfg.data, cfg.split, cfg.height, cfg.width, augment=cfg.augment, seed=cfg.seed,
+                               cache_dir=cfg.cache_dir or None)
+
+    def cityscapes():
+        from .cityscapes import CityscapesSequenceDataset
+
+        if not cfg.cityscapes_data:
+            raise ValueError(f"--dataset {cfg.dataset} needs --cityscapes-data (Cityscapes root)")
+        return CityscapesSequenceDataset(cfg.cityscapes_data, cfg.height, cfg.width, augment=cfg.augment,
+                                         seed=cfg.seed)
+
+    if cfg.dataset == "kitti":
+        return kitti()
+    if cfg.dataset == "cityscapes":
+        return cityscapes()
+    if cfg.dataset == "cityscapes+kitti":
+        return ConcatDataset([cityscapes(), kitti()])
+    from .folder import VideoFolderDataset
+
+    if not cfg.data or not cfg.intrinsics:
+        raise ValueError("--dataset video needs --data (video file or frame folder) and --intrinsics (JSON)")
+    return VideoFolderDataset(cfg.data, cfg.intrinsics, cfg.height, cfg.width, augment=cfg.augment, seed=cfg.seed)
 
 
 def __getattr__(name: str):

@@ -73,6 +73,31 @@ def resize_rgb_uint8(img: np.ndarray, height: int, width: int) -> np.ndarray:
     return np.ascontiguousarray(out.transpose(2, 0, 1))
 
 
+#: Pillow modes of high-bit-depth grey images, with the largest value of their range.
+_HIGH_BIT_MODES = {"I;16": 65535, "I;16L": 65535, "I;16B": 65535, "I;16N": 65535}
+
+
+def _to_rgb8(pil: "Image.Image", path: Path) -> "Image.Image":
+    """8-bit RGB of any image Pillow decodes, high bit depths scaled (not clipped) to 0..255.
+
+    16-bit grey PNGs (Pillow mode ``I;16*``, or ``I`` when its values fit 16 bits) are scaled by
+    255/65535; 32-bit integer or float images have no agreed range and are refused by name.
+    """
+    mode = pil.mode
+    if mode in _HIGH_BIT_MODES or mode == "I":
+        values = np.asarray(pil, dtype=np.float64)
+        top = _HIGH_BIT_MODES.get(mode, 65535)
+        if mode == "I" and (values.min() < 0 or values.max() > 65535):
+            raise DataError(f"image {path}: 32-bit integer pixels (range {values.min():.0f}..{values.max():.0f}) "
+                            f"have no agreed 8-bit range; convert it to 8 or 16 bits per channel")
+        grey = np.clip(np.round(values * (255.0 / top)), 0, 255).astype(np.uint8)
+        return Image.fromarray(grey, mode="L").convert("RGB")
+    if mode == "F":
+        raise DataError(f"image {path}: floating-point pixels (Pillow mode F) have no agreed 8-bit range; "
+                        f"convert it to 8 or 16 bits per channel")
+    return pil.convert("RGB")
+
+
 def read_rgb_uint8(
     path: PathLike, height: Optional[int] = None, width: Optional[int] = None
 ) -> Tuple[np.ndarray, Tuple[int, int]]:
@@ -95,7 +120,7 @@ def read_rgb_uint8(
         with Image.open(path) as pil:
             pil.load()  # decode now: a truncated file fails here, not later
             size0 = pil.size
-            rgb = pil.convert("RGB")
+            rgb = _to_rgb8(pil, path)
     except FileNotFoundError:
         raise DataError(f"image file not found: {path}") from None
     except (OSError, SyntaxError, ValueError) as exc:

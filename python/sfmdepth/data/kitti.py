@@ -106,10 +106,7 @@ def read_split(path: PathLike) -> List[SplitEntry]:
         DataError: missing file, malformed line (file and line named), or no entry at all.
     """
     path = Path(path)
-    try:
-        text = path.read_text()
-    except OSError as exc:
-        raise DataError(f"cannot read split file {path}: {exc}") from None
+    text = _read_text(path, "split file")
     entries: List[SplitEntry] = []
     for line_no, line in enumerate(text.splitlines(), start=1):
         fields = line.split()
@@ -119,6 +116,8 @@ def read_split(path: PathLike) -> List[SplitEntry]:
         if len(fields) != 3:
             raise DataError(f"{where}: expected '<date>/<drive> <frame> l|r', got {line!r}")
         drive, frame_text, side = fields
+        if not drive.isprintable():
+            raise DataError(f"{where}: the drive name {drive!r} contains an invisible character")
         parts = drive.strip("/").split("/")
         if len(parts) != 2 or not all(parts):
             raise DataError(f"{where}: drive must be '<date>/<date>_drive_NNNN_sync', got {drive!r}")
@@ -142,19 +141,31 @@ def read_calib(path: PathLike) -> Dict[str, Tuple[int, str]]:
         DataError: missing file or a non-blank line without a colon.
     """
     path = Path(path)
-    try:
-        text = path.read_text()
-    except OSError as exc:
-        raise DataError(f"cannot read calibration file {path}: {exc}") from None
+    text = _read_text(path, "calibration file")
     calib: Dict[str, Tuple[int, str]] = {}
     for line_no, line in enumerate(text.splitlines(), start=1):
         if not line.strip():
             continue
         key, sep, value = line.partition(":")
-        if not sep:
+        key = key.strip()
+        if not sep or not key:
             raise DataError(f"calibration file {path} line {line_no}: expected 'key: values', got {line!r}")
-        calib[key.strip()] = (line_no, value.strip())
+        if key in calib:
+            raise DataError(f"calibration file {path} line {line_no}: key {key!r} appears twice (first on line "
+                            f"{calib[key][0]}); which value is meant is ambiguous")
+        calib[key] = (line_no, value.strip())
     return calib
+
+
+def _read_text(path: Path, what: str) -> str:
+    """UTF-8 text of a split or calibration file; a leading byte-order mark is dropped (an editor
+    wrote it, it is not part of the first path), any other undecodable byte is an error."""
+    try:
+        return path.read_bytes().decode("utf-8-sig")
+    except OSError as exc:
+        raise DataError(f"cannot read {what} {path}: {exc}") from None
+    except UnicodeDecodeError as exc:
+        raise DataError(f"{what} {path} is not UTF-8 text (byte {exc.start}: {exc.reason})") from None
 
 
 def _calib_floats(calib: Dict[str, Tuple[int, str]], key: str, count: int, path: Path) -> Optional[np.ndarray]:
@@ -162,12 +173,15 @@ def _calib_floats(calib: Dict[str, Tuple[int, str]], key: str, count: int, path:
         return None
     line_no, value = calib[key]
     where = f"calibration file {path} line {line_no}"
-    if not value or not set(value) <= _FLOAT_CHARS:
+    tokens = value.split()
+    for token in tokens:
+        try:
+            float(token)
+        except ValueError:
+            raise DataError(f"{where}: {key} must be {count} numbers; {token!r} is not a number") from None
+    if not tokens or not set(value) <= _FLOAT_CHARS:
         raise DataError(f"{where}: {key} must be {count} numbers, got {value!r}")
-    try:
-        numbers = np.array([float(x) for x in value.split()], dtype=np.float64)
-    except ValueError:
-        raise DataError(f"{where}: {key} must be {count} numbers, got {value!r}") from None
+    numbers = np.array([float(x) for x in tokens], dtype=np.float64)
     if numbers.size != count or not np.all(np.isfinite(numbers)):
         raise DataError(f"{where}: {key} must be {count} finite numbers, got {numbers.size}: {value!r}")
     return numbers

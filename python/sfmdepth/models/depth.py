@@ -233,7 +233,15 @@ def load_encoder_weights(encoder: Encoder, weights_path: Union[str, Path]) -> No
     path = Path(weights_path)
     if not path.is_file():
         raise FileNotFoundError(f"DepthNet: weights file not found: {path}")
-    state = torch.load(path, map_location="cpu", weights_only=True)
+    if path.stat().st_size == 0:
+        raise ValueError(f"DepthNet: weights file {path} is empty (0 bytes)")
+    try:
+        state = torch.load(path, map_location="cpu", weights_only=True)
+    except Exception as exc:  # torch raises several types for a file that is not a state dict
+        reason = str(exc).split("\n")[0].split(" Re-running `torch.load`")[0].strip()
+        if "weights_only" in reason:
+            reason = "it holds objects other than tensors and plain values"
+        raise ValueError(f"DepthNet: weights file {path} is not a torch state dict: {reason}") from None
     if isinstance(state, dict) and "state_dict" in state and isinstance(state["state_dict"], dict):
         state = state["state_dict"]
     if not isinstance(state, dict):

@@ -1,0 +1,106 @@
+"""The options beyond the paper (docs/recipes.md): each does what its formula says, and the
+``paper`` preset keeps the paper's values.
+
+The loss-term options (``automask``, ``tau_weight``) are held to warpcore in
+``tests/parity/test_parity_warpcore.py``; here: the trainer-side options and their validation.
+"""
+from __future__ import annotations
+
+import math
+
+import pytest
+import torch
+
+from sfmdepth import config, train
+from sfmdepth.models import PoseNet
+
+from tinydata import HEIGHT, WIDTH, TinyDataset
+
+
+def _tiny(**overrides) -> config.TrainConfig:
+    return config.config_from_preset("cpu-tiny", **{"height": HEIGHT, "width": WIDTH, "steps": 8, **overrides})
+
+
+def test_paper_preset_keeps_the_papers_values():
+    # DESIGN.md "Networks"/"Objective": pose factor 0.01, the field from the start, weights 1,
+    # no auto-masking, a constant learning rate. Any departure must be an explicit option.
+    cfg = config.config_from_preset("paper")
+    assert (cfg.pose_scale, cfg.translation_warmup, cfg.tau_weight, cfg.automask, cfg.lr_schedule, cfg.pose_width) == (
+        0.01, 0, 1.0, False, "constant", None)
+    assert config.config_from_preset("cpu-small").pose_scale == 0.01
+    # The recipe preset differs from cpu-small in the pose factor only.
+    small, recipe = config.config_from_preset("cpu-small").to_dict(), config.config_from_preset("cpu-recipe").to_dict()
+    assert {k for k in small if small[k] != recipe[k]} == {"preset", "pose_scale"}
+    assert recipe["pose_scale"] == 0.1
+
+
+@pytest.mark.parametrize("field, value", [("pose_scale", 0.0), ("pose_scale", -1.0), ("translation_warmup", -1),
+                                          ("tau_weight", -0.5), ("pose_width", 0.0), ("lr_schedule", "linear")])
+def test_bad_option_values_are_refused_by_name(field, value):
+    with pytest.raises(ValueError, match=field):
+        config.config_from_preset("cpu-tiny", **{field: value})
+
+
+def test_pose_scale_multiplies_the_pose_head_only():
+    # Same weights, output factor 0.1 vs 0.01: the poses are 10× larger, the translation fields
+    # (which keep the paper's 0.01) are identical.
+    torch.manual_seed(3)
+    a = PoseNet(0.25)
+    b = PoseNet(0.25, output_scale=0.1)
+    b.load_state_dict(a.state_dict())
+    # Non-zero outputs: the heads start at zero bias, so perturb them.
+    with torch.no_grad():
+        for net in (a, b):
+            net.pose_pred.bias.fill_(0.3)
+    img, srcs = torch.rand(2, 3, 64, 96), torch.rand(2, 2, 3, 64, 96)
+    pa, ta = a(img, srcs)
+    pb, tb = b(img, srcs)
+    torch.testing.assert_close(pb, 10.0 * pa, rtol=1e-6, atol=1e-7)
+    for x, y in zip(ta, tb):
+        assert torch.equal(x, y)
+    with pytest.raises(ValueError, match="output_scale"):
+        PoseNet(0.25, output_scale=float("nan"))
+
+
+def test_translation_warmup_holds_the_field_at_zero(tmp_path):
+    trainer = train.Trainer(_tiny(translation_warmup=2), tmp_path / "run", dataset=TinyDataset(), progress=False)
+    batch = next(trainer._batches())
+    with torch.no_grad():
+        for head in trainer.pose_net.masks:  # zero-bias heads give a zero field at init: perturb
+            head.bias.fill_(0.5)
+    _, taus = trainer.predict_poses(batch)
+    assert all(torch.count_nonzero(t) == 0 for t in taus)
+    trainer.step = 2  # from step N on the field is the pose net's own
+    _, taus = trainer.predict_poses(batch)
+    assert all(torch.count_nonzero(t) == t.numel() for t in taus)
+    # During the warm-up the field's regularisers are exactly zero.
+    trainer.step = 0
+    out = trainer.train_step(batch)
+    assert float(out["smooth_tau"]) == 0.0 and float(out["sparse_tau"]) == 0.0
+
+
+def test_cosine_schedule_follows_its_formula():
+    cfg = _tiny(lr=1e-3, lr_schedule="cosine", steps=10)
+    # lr(n) = lr/10 + (lr − lr/10)(1 + cos(π n / steps))/2: lr at n = 0, the midpoint at n = 5.
+    assert train.learning_rate(cfg, 0) == pytest.approx(1e-3)
+    assert train.learning_rate(cfg, 5) == pytest.approx(1e-4 + 0.9e-3 * 0.5)
+    assert train.learning_rate(cfg, 10) == pytest.approx(1e-4)
+    assert train.learning_rate(cfg, 3) == pytest.approx(1e-4 + 0.9e-3 * (1 + math.cos(math.pi * 0.3)) / 2)
+    assert train.learning_rate(_tiny(lr=2e-4), 7) == 2e-4  # constant: the paper
+
+
+def test_the_optimiser_runs_at_the_scheduled_rate(tmp_path):
+    trainer = train.Trainer(_tiny(lr=1e-3, lr_schedule="cosine", steps=4), tmp_path / "run", dataset=TinyDataset(),
+                            progress=False)
+    batches = trainer._batches()
+    seen = []
+    for _ in range(3):
+        trainer.train_step(next(batches))
+        seen.append(trainer.optimizer.param_groups[0]["lr"])
+    assert seen == [train.learning_rate(trainer.cfg, n) for n in range(3)]
+
+
+def test_pose_width_sets_the_pose_nets_own_width():
+    depth_net, pose_net = train.build_nets(_tiny(pose_width=0.5))
+    narrow = train.build_nets(_tiny())[1]
+    assert pose_net.encoder[0].out_channels == 8 and narrow.encoder[0].out_channels == 2  # 16 × width
