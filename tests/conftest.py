@@ -27,3 +27,37 @@ def kitti_sample() -> Path:
     if not (root / "2011_09_26" / "calib_cam_to_cam.txt").is_file():
         pytest.skip(f"real KITTI sample not found at {root} (set SFMDEPTH_KITTI_SAMPLE)")
     return root
+
+
+@pytest.fixture
+def one_torch_thread():
+    """One torch intra-op thread for the test: the suite shares two cores with other jobs, and
+    2-thread torch slows down by an order of magnitude when it competes for a core."""
+    import torch
+
+    old = torch.get_num_threads()
+    torch.set_num_threads(1)
+    yield
+    torch.set_num_threads(old)
+
+
+@pytest.fixture(scope="session")
+def tiny_checkpoint(tmp_path_factory) -> Path:
+    """``last.pt`` of a ``cpu-tiny`` run of two steps on the tiny in-memory set (32×64)."""
+    import sys
+
+    import torch
+
+    sys.path.insert(0, str(Path(__file__).resolve().parent / "train"))
+    from tinydata import TinyDataset, tiny_config
+
+    from sfmdepth import train
+
+    old = torch.get_num_threads()
+    torch.set_num_threads(1)
+    try:
+        run = tmp_path_factory.mktemp("tiny_ckpt") / "run"
+        train.Trainer(tiny_config(steps=2), run, dataset=TinyDataset(2), progress=False).train()
+    finally:
+        torch.set_num_threads(old)
+    return run / "checkpoints" / "last.pt"

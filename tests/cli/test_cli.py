@@ -3,7 +3,6 @@ from __future__ import annotations
 
 import json
 import math
-import sys
 from pathlib import Path
 
 import numpy as np
@@ -13,27 +12,13 @@ from PIL import Image
 
 from sfmdepth import cli, config, predict, train
 
-sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "train"))
-from tinydata import TinyDataset, tiny_config  # noqa: E402
 
 DRIVE = "2011_09_26/2011_09_26_drive_0013_sync"
 
 
 @pytest.fixture(autouse=True)
-def _one_thread():
-    old = torch.get_num_threads()
-    torch.set_num_threads(1)
+def _one_thread(one_torch_thread):
     yield
-    torch.set_num_threads(old)
-
-
-@pytest.fixture(scope="module")
-def tiny_checkpoint(tmp_path_factory) -> Path:
-    """A checkpoint of the tiny preset after one step (32×64)."""
-    torch.set_num_threads(1)
-    run = tmp_path_factory.mktemp("ckpt") / "run"
-    train.Trainer(tiny_config(steps=1), run, dataset=TinyDataset(2), progress=False).train()
-    return run / "checkpoints" / "last.pt"
 
 
 def _split(path: Path, frames: list[int]) -> Path:

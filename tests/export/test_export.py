@@ -15,29 +15,18 @@ import numpy as np
 import pytest
 import torch
 
-from sfmdepth import cli, export, predict, train
+from sfmdepth import cli, export, predict
 from sfmdepth.data.images import load_rgb
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "train"))
-from tinydata import HEIGHT, WIDTH, TinyDataset, tiny_config  # noqa: E402
+from tinydata import HEIGHT, WIDTH  # noqa: E402
 
 FRAME = "2011_09_26/2011_09_26_drive_0013_sync/image_02/data/0000000005.png"
 
 
 @pytest.fixture(autouse=True)
-def _one_thread():
-    old = torch.get_num_threads()
-    torch.set_num_threads(1)
+def _one_thread(one_torch_thread):
     yield
-    torch.set_num_threads(old)
-
-
-@pytest.fixture(scope="module")
-def tiny_checkpoint(tmp_path_factory) -> Path:
-    torch.set_num_threads(1)
-    run = tmp_path_factory.mktemp("ckpt") / "run"
-    train.Trainer(tiny_config(steps=2), run, dataset=TinyDataset(2), progress=False).train()
-    return run / "checkpoints" / "last.pt"
 
 
 @pytest.fixture

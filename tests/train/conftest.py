@@ -1,11 +1,7 @@
 """Trainer tests share two cores with other jobs: one torch thread avoids oversubscription."""
 import pytest
-import torch
 
 
 @pytest.fixture(autouse=True)
-def _one_thread():
-    old = torch.get_num_threads()
-    torch.set_num_threads(1)
+def _one_thread(one_torch_thread):
     yield
-    torch.set_num_threads(old)
