@@ -73,6 +73,9 @@ class TrainConfig:
     width_mult: float = _opt(1.0, "channel multiplier of the depth decoder (and of the pose net unless "
                                   "--pose-width)", "model")
     weights_path: str = _opt("", "local encoder weights file (nothing is downloaded)", "model")
+    disp_head_init: str = _opt("kaiming", "initial weights of the disparity heads: kaiming (like every decoder conv) "
+                                          "or zero (the untrained net predicts a flat map)",
+                               "beyond the paper (docs/recipes.md)", choices=("kaiming", "zero"))
     reduction: str = _opt("min", "inverse-warp reduction over the two sources (min = the paper's best)",
                           "objective (the paper's switches)", choices=("min", "avg"))
     forward: bool = _opt(True, "drop the forward-warp (splatting) term", "objective (the paper's switches)",

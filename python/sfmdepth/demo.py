@@ -1,8 +1,7 @@
 """``python -m sfmdepth.demo`` (``make demo``): synthetic video in, evaluated depth model out, on CPU.
 
 1. render a small synthetic KITTI-format dataset (``sfmdepth.data.synth``);
-2. train the ``cpu-recipe`` preset (``cpu-small`` with the study's pose output factor, README
-   "Which preset") on its training split (the untrained net is kept as step 0);
+2. train the ``cpu-small`` preset on its training split (the untrained net is kept as step 0);
 3. predict the test split with the EMA model, the untrained net, and a constant depth;
 4. evaluate all of them with ``kitti-eval`` (LiDAR ground truth of the synthetic scans) and print
    the metric table side by side, with the true depth as the ceiling.
@@ -81,7 +80,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     parser = argparse.ArgumentParser(prog="python -m sfmdepth.demo", description=__doc__.split("\n")[0])
     parser.add_argument("--out", default="demo_out", help="work folder (recreated)")
     parser.add_argument("--steps", type=int, default=DEFAULT_STEPS, help="training steps")
-    parser.add_argument("--preset", default="cpu-recipe", choices=sorted(config.PRESETS), help="training preset")
+    parser.add_argument("--preset", default="cpu-small", choices=sorted(config.PRESETS), help="training preset")
     parser.add_argument("--seed", type=int, default=0, help="seed of the data and the run")
     parser.add_argument("--drives", type=int, default=DEFAULT_DRIVES, help="synthetic drives (the last one is test)")
     parser.add_argument("--frames", type=int, default=DEFAULT_FRAMES, help="frames per synthetic drive")

@@ -54,6 +54,7 @@ VARIANTS: dict[str, dict[str, Any]] = {
     "automask": {"automask": True},
     "tau-warmup": {"translation_warmup": 100},
     "pose-width-1": {"pose_width": 1.0},
+    "zero-head": {"disp_head_init": "zero"},
 }
 DEFAULT_VARIANTS = ("full", "no-forward", "no-translation", "avg")
 DEFAULT_SEEDS = (0, 1, 2)

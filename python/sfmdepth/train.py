@@ -93,7 +93,8 @@ def build_nets(cfg: TrainConfig) -> tuple[torch.nn.Module, torch.nn.Module]:
     from .models import DepthNet, PoseNet
 
     torch.manual_seed(cfg.seed)
-    depth_net = DepthNet(encoder=cfg.encoder, width=cfg.width_mult, weights_path=cfg.weights_path or None)
+    depth_net = DepthNet(encoder=cfg.encoder, width=cfg.width_mult, weights_path=cfg.weights_path or None,
+                         head_init=cfg.disp_head_init)
     pose_width = cfg.width_mult if cfg.pose_width is None else cfg.pose_width
     pose_net = PoseNet(width=pose_width, output_scale=cfg.pose_scale)
     return depth_net, pose_net

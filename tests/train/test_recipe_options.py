@@ -25,8 +25,8 @@ def test_paper_preset_keeps_the_papers_values():
     # DESIGN.md "Networks"/"Objective": pose factor 0.01, the field from the start, weights 1,
     # no auto-masking, a constant learning rate. Any departure must be an explicit option.
     cfg = config.config_from_preset("paper")
-    assert (cfg.pose_scale, cfg.translation_warmup, cfg.tau_weight, cfg.automask, cfg.lr_schedule, cfg.pose_width) == (
-        0.01, 0, 1.0, False, "constant", None)
+    assert (cfg.pose_scale, cfg.translation_warmup, cfg.tau_weight, cfg.automask, cfg.lr_schedule, cfg.pose_width,
+            cfg.disp_head_init) == (0.01, 0, 1.0, False, "constant", None, "kaiming")
     assert config.config_from_preset("cpu-small").pose_scale == 0.01
     # The recipe preset differs from cpu-small in the pose factor only.
     small, recipe = config.config_from_preset("cpu-small").to_dict(), config.config_from_preset("cpu-recipe").to_dict()
@@ -104,3 +104,22 @@ def test_pose_width_sets_the_pose_nets_own_width():
     depth_net, pose_net = train.build_nets(_tiny(pose_width=0.5))
     narrow = train.build_nets(_tiny())[1]
     assert pose_net.encoder[0].out_channels == 8 and narrow.encoder[0].out_channels == 2  # 16 × width
+
+
+def test_zero_head_init_starts_from_a_flat_map():
+    # disp = 10 · sigmoid(0) + 0.01 = 5.01 at every pixel and scale: the untrained net predicts a
+    # constant depth. The other weights are those of the default init (same seed, same draws).
+    from sfmdepth.models import DepthNet
+
+    torch.manual_seed(0)
+    flat = DepthNet("resnet18", 0.125, head_init="zero").eval()
+    torch.manual_seed(0)
+    default = DepthNet("resnet18", 0.125).eval()
+    with torch.no_grad():
+        disps = flat(torch.rand(2, 3, 64, 96))
+    for d in disps:
+        torch.testing.assert_close(d, torch.full_like(d, 5.01))
+    same = {k for k, v in flat.state_dict().items() if torch.equal(v, default.state_dict()[k])}
+    assert set(flat.state_dict()) - same == {f"heads.{i}.conv.weight" for i in range(3)}
+    with pytest.raises(ValueError, match="head_init"):
+        DepthNet("resnet18", 0.125, head_init="xavier")

@@ -164,10 +164,13 @@ class DepthNet(nn.Module):
             ``torch.save(torchvision.models.resnet50(weights="IMAGENET1K_V2").state_dict(), path)``
             on a machine with network access). ``fc.*`` keys are ignored; any other missing or
             unexpected key is an error. Nothing is ever downloaded.
+        head_init: ``kaiming`` (like every decoder conv) or ``zero``: the disparity heads' weights
+            start at 0, so the untrained net predicts a flat map (beyond the paper).
     """
 
     def __init__(
-        self, encoder: str = "resnet50", width: float = 1.0, weights_path: Optional[Union[str, Path]] = None
+        self, encoder: str = "resnet50", width: float = 1.0, weights_path: Optional[Union[str, Path]] = None,
+        head_init: str = "kaiming",
     ) -> None:
         super().__init__()
         if not width > 0:
@@ -194,6 +197,13 @@ class DepthNet(nn.Module):
                 nn.init.kaiming_normal_(module.weight, mode="fan_in", nonlinearity="relu")
                 if module.bias is not None:
                     nn.init.zeros_(module.bias)
+        if head_init not in ("kaiming", "zero"):
+            raise ValueError(f"DepthNet: head_init must be 'kaiming' or 'zero', got {head_init!r}")
+        if head_init == "zero":
+            # Every head starts at sigmoid(0): a flat disparity map, i.e. the constant-depth
+            # prediction, instead of a random pattern of saturated sigmoids.
+            for head in self.heads:
+                nn.init.zeros_(head.conv.weight)
         if weights_path is not None:
             load_encoder_weights(self.encoder, weights_path)
 
