@@ -8,7 +8,7 @@ RUST_SRC := $(shell find crates -name '*.rs' -o -name Cargo.toml 2>/dev/null) Ca
 STAMP := $(VENV)/.sfmdepth-installed
 PYTEST_ARGS ?=
 
-.PHONY: help dev test test-rust test-python test-fast bench demo lint clean
+.PHONY: help dev test test-rust test-python test-fast bench demo lint clean fuzz
 
 help: ## list the targets
 	@grep -E '^[a-z-]+:.*## ' $(MAKEFILE_LIST) | sed -E 's/:.*## /\t/' | column -t -s $$'\t'
@@ -22,7 +22,7 @@ $(PY):
 $(STAMP): $(PY) $(RUST_SRC)
 	$(PY) -m pip install --quiet "$$(grep -oE 'maturin[>=<~]=[0-9.]+' pyproject.toml | head -n1)"
 	VIRTUAL_ENV=$(abspath $(VENV)) PATH=$(abspath $(VENV))/bin:$$PATH \
-		$(VENV)/bin/maturin develop --release --extras dev --quiet
+		$(VENV)/bin/maturin develop --release --extras dev,export --quiet
 	touch $@
 
 dev: $(STAMP) ## create .venv, install dependencies, build the extension (editable)
@@ -45,8 +45,14 @@ bench: $(STAMP) ## side-by-side benchmarks, printed as ms and ratios
 demo: $(STAMP) ## the main job: synthetic video -> trained depth model -> KITTI evaluation
 	$(PY) -m sfmdepth.demo
 
-lint: $(STAMP) ## clippy and stub check
+fuzz: $(STAMP) ## longer property-based fuzzing of every reader (kitti-eval: 4096 cases each; Python: 2000)
+	PROPTEST_CASES=4096 cargo test --release -p kitti-eval --test fuzz
+	SFMDEPTH_FUZZ_EXAMPLES=2000 $(PY) -m pytest -q tests/robustness/test_reader_fuzz.py
+
+lint: $(STAMP) ## clippy -D warnings, ruff check, the stub check
 	cargo clippy --workspace --all-targets -- -D warnings
+	$(VENV)/bin/ruff check python tests bench
+	$(PY) -m pytest -q tests/bindings/test_stubs.py
 
 clean: ## remove build outputs (keeps .venv)
 	cargo clean

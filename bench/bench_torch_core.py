@@ -3,9 +3,9 @@
 1. Every warpcore op against its torch twin at B×3×128×416 (B = 8): warpcore on numpy (rayon over
    the batch), torch batched, both on this machine's CPU threads.
 2. The torch objective, forward and forward+backward, at 8×3×128×416.
-3. One full training step (depth net on the target, pose net, objective, backward, NAdam step) for
-   the paper configuration at batch 1, 128×416, and for the ``cpu-small`` preset (ResNet-18,
-   width 0.25, 64×224, batch 4).
+
+The full training step (data, forward, backward, optimiser, EMA) of the real Trainer is timed in
+``bench_train_step.py``.
 
 Environment: ``SFMDEPTH_BENCH_REPEATS`` (default 5) repeats per figure, median reported;
 ``SFMDEPTH_BENCH_THREADS`` (default 1) threads for both sides (torch intra-op threads and
@@ -27,7 +27,6 @@ import torch  # noqa: E402
 
 from sfmdepth import geometry as G  # noqa: E402
 from sfmdepth import losses as L  # noqa: E402
-from sfmdepth.models import DepthNet, PoseNet  # noqa: E402
 
 torch.set_num_threads(THREADS)
 
@@ -119,27 +118,6 @@ def objective_timing() -> None:
           f"(backward/forward {fb_ms / f_ms - 1:.2f})")
 
 
-def train_step_timing(label: str, encoder: str, width: float, b: int, h: int, w: int, repeats: int) -> None:
-    torch.manual_seed(0)
-    depth_net, pose_net = DepthNet(encoder, width).train(), PoseNet(width).train()
-    opt = torch.optim.NAdam(list(depth_net.parameters()) + list(pose_net.parameters()), lr=1e-4, betas=(0.9, 0.999), eps=1e-8)
-    img, img_srcs, _, _, _, K, _, _, _ = inputs(b, h, w, seed=2)
-
-    def step():
-        opt.zero_grad(set_to_none=True)
-        disps = depth_net(img)
-        poses, taus = pose_net(img, img_srcs)
-        L.objective(img, img_srcs, disps, poses, taus, K)["total"].backward()
-        opt.step()
-
-    ms = median_ms(step, repeats=repeats)
-    print(f"training step, {label}: {encoder} width {width}, batch {b} at {h}×{w}: {ms:.0f} ms/step "
-          f"({1e3 * b / ms:.2f} samples/s)")
-
-
 if __name__ == "__main__":
     op_table()
     objective_timing()
-    print()
-    train_step_timing("paper", "resnet50", 1.0, 1, 128, 416, repeats=max(2, REPEATS // 2))
-    train_step_timing("cpu-small", "resnet18", 0.25, 4, 64, 224, repeats=REPEATS)
