@@ -117,7 +117,7 @@ class kitti:
         gt_frames: Optional[list[npt.NDArray[np.float32]]] = None,
         split: Optional[str] = None,
         protocol: str = "monodepth2",
-        eval_split: str = "eigen",
+        eval_split: Optional[str] = None,
         pred_kind: Optional[str] = None,
         mode: str = "mono",
         scale: Optional[float] = None,
@@ -128,7 +128,7 @@ class kitti:
         resize_coords: str = "f32",
         eigen_to_benchmark: bool = False,
         threads: int = 0,
-        gt_depth: str = "lidar",
-        legacy_sub2ind: bool = False,
+        gt_depth: Optional[str] = None,
+        legacy_sub2ind: Optional[bool] = None,
         annotated_root: Optional[str] = None,
     ) -> str: ...

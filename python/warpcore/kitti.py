@@ -14,8 +14,17 @@ Functions:
 * :func:`main` — the command line (the ``kitti-eval`` console script).
 
 Errors: missing files raise ``FileNotFoundError``; corrupt or mismatched input (counts, shapes,
-NaN, a frame without ground truth, a pickled ``.npy``) raises :class:`KittiEvalError`, a
-``ValueError``; wrong argument types raise ``TypeError``. Messages name the file.
+NaN, a frame without ground truth, a pickled or boolean ``.npy``, a corrupt ``kitti_gt.json``, a
+ground-truth option that contradicts the ground-truth folder, more than 1024 threads) raises
+:class:`KittiEvalError`, a ``ValueError``; other I/O failures (a full disk) raise ``OSError``;
+wrong argument types raise ``TypeError``. Messages name the file. A bug inside the native code
+raises ``RuntimeError`` (never a ``PanicException``).
+
+Ground-truth options (``gt_depth``, ``legacy_sub2ind``, ``eval_split``, ``annotated_root``):
+``None`` means "not given": an ``export-gt`` folder's own (its ``kitti_gt.json``), else the
+default. Given, one that contradicts the folder, or that the ground truth cannot honour (dense
+maps record no options), is an error. Every report records the protocol and the ground truth's
+options under ``protocol`` (``protocol["ground_truth"]``).
 
 The ``export-gt`` folder format (readable with ``numpy.load``, no pickle)::
 
@@ -145,7 +154,7 @@ def evaluate(
     gt: Union[PathLike, Sequence[np.ndarray]],
     split: Optional[PathLike] = None,
     pred_kind: Optional[str] = None,
-    eval_split: str = "eigen",
+    eval_split: Optional[str] = None,
     protocol: str = "monodepth2",
     *,
     mode: str = "mono",
@@ -157,8 +166,8 @@ def evaluate(
     resize_coords: str = "f32",
     eigen_to_benchmark: bool = False,
     threads: int = 0,
-    gt_depth: str = "lidar",
-    legacy_sub2ind: bool = False,
+    gt_depth: Optional[str] = None,
+    legacy_sub2ind: Optional[bool] = None,
     annotated_root: Optional[PathLike] = None,
 ) -> dict[str, Any]:
     """Evaluates a split, exactly as ``kitti-eval eval``.
@@ -170,15 +179,20 @@ def evaluate(
             (with ``split``), or a list of dense ``(H, W)`` maps in metres (0 = none).
         split: split file (required for a raw root; checked against an ``export-gt`` folder).
         pred_kind: ``"disp"`` or ``"depth"`` (default: disp for monodepth2, depth for sfmlearner).
-        eval_split: ``"eigen"`` (1e-3 < gt < 80, Garg crop) or ``"eigen_benchmark"``.
+        eval_split: ``"eigen"`` (1e-3 < gt < 80, Garg crop) or ``"eigen_benchmark"``; ``None``:
+            an ``export-gt`` folder's (``eigen_benchmark`` for annotated maps), else ``"eigen"``.
         protocol: ``"monodepth2"`` or ``"sfmlearner"``.
         mode, scale, median, crop, min_depth, max_depth, resize_coords, eigen_to_benchmark,
-            threads, gt_depth, legacy_sub2ind, annotated_root: as the command-line options.
+            threads, gt_depth, legacy_sub2ind, annotated_root: as the command-line options
+            (``threads`` at most 1024; ``gt_depth``, ``legacy_sub2ind``: ``None`` = the
+            ground-truth folder's, else ``"lidar"`` / ``False``).
 
     Returns:
         The JSON document as a dict: ``abs_rel, sq_rel, rmse, rmse_log, a1, a2, a3`` (means over
         images), ``ratio_median``, ``ratio_std`` (``None`` without median scaling), ``n_frames``,
-        ``protocol`` and ``per_image`` (a list of dicts with the metrics, ``n_valid``, ``ratio``).
+        ``protocol`` (the resolved protocol and, under ``ground_truth``, the ground truth's
+        ``type``, ``path``, ``source``, ``gt_depth`` and ``legacy_sub2ind``) and ``per_image`` (a
+        list of dicts with the metrics, ``n_valid``, ``ratio``).
     """
     kw: dict[str, Any] = {}
     if isinstance(pred, (str, os.PathLike)):

@@ -1,43 +1,65 @@
 //! KITTI calibration text files (`calib_cam_to_cam.txt`, `calib_velo_to_cam.txt`).
 //!
-//! One `key: values` pair per line, split at the first `:`. A value is numeric only when every
-//! character is in `0123456789.e+- ` (so `calib_time: 09-Jan-2012 13:57:47` stays text), as in the
-//! reference loaders; numbers are split on whitespace.
+//! One `key: values` pair per line, split at the first `:`; numbers are split on whitespace.
+//! Parsing is strict, and every error names the file, the line and the key:
+//!
+//! * a key given twice is an error (the reference loaders silently keep the last value);
+//! * a line without `:` or with an empty key is an error;
+//! * values are kept as text and read as numbers only when asked for ([`CalibFile::get`]): a
+//!   text entry nobody needs (`calib_time: 09-Jan-2012 13:57:47`) is fine, but a wanted entry
+//!   with a token that is not a finite number (`6O0`, `1.2.3`, `nan`) is an error naming the
+//!   token, not "missing";
+//! * a UTF-8 byte-order mark at the very start of the file is ignored (editors on Windows write
+//!   one; it is not part of the first key).
 
 use std::collections::HashMap;
 use std::path::Path;
 
 use crate::error::{Error, Result};
 
-/// Numeric entries of a calibration file, key → values (row-major for matrices).
+/// One `key: value` line.
+#[derive(Debug, Clone)]
+struct CalibEntry {
+    /// 1-based line number.
+    line: usize,
+    /// The text after the first `:`, trimmed.
+    value: String,
+}
+
+/// The entries of a calibration file, key → text value (numbers read on demand).
 #[derive(Debug, Clone, Default)]
 pub struct CalibFile {
-    values: HashMap<String, Vec<f64>>,
+    values: HashMap<String, CalibEntry>,
 }
 
 impl CalibFile {
     /// Parses calibration text; `path` only names the file in errors.
     pub fn parse(path: &Path, text: &str) -> Result<CalibFile> {
-        let mut values = HashMap::new();
+        let text = text.strip_prefix('\u{feff}').unwrap_or(text);
+        let mut values: HashMap<String, CalibEntry> = HashMap::new();
         for (i, line) in text.lines().enumerate() {
+            let line_no = i + 1;
             if line.trim().is_empty() {
                 continue;
             }
             let Some((key, rest)) = line.split_once(':') else {
-                return Err(Error::format(path, format!("line {}: expected `key: values`, got {:?}", i + 1, clip(line))));
+                return Err(Error::format(path, format!("line {line_no}: expected `key: values`, got {:?}", clip(line))));
             };
-            let rest = rest.trim();
-            if !rest.chars().all(|c| "0123456789.e+- \t".contains(c)) {
-                continue; // a text value such as calib_time
+            let key = key.trim();
+            if key.is_empty() {
+                return Err(Error::format(path, format!("line {line_no}: empty key before ':' in {:?}", clip(line))));
             }
-            let mut nums = Vec::new();
-            for tok in rest.split_whitespace() {
-                let v: f64 = tok
-                    .parse()
-                    .map_err(|_| Error::format(path, format!("line {}: {:?} is not a number", i + 1, clip(tok))))?;
-                nums.push(v);
+            if let Some(first) = values.get(key) {
+                return Err(Error::format(
+                    path,
+                    format!(
+                        "line {line_no}: key `{}` appears twice (first on line {}); each key must be given once",
+                        clip(key),
+                        first.line
+                    ),
+                ));
             }
-            values.insert(key.trim().to_string(), nums);
+            values.insert(key.to_string(), CalibEntry { line: line_no, value: rest.trim().to_string() });
         }
         Ok(CalibFile { values })
     }
@@ -45,19 +67,30 @@ impl CalibFile {
     /// Reads and parses a calibration file.
     pub fn read(path: &Path) -> Result<CalibFile> {
         let bytes = std::fs::read(path).map_err(|e| Error::io(path, e))?;
-        let text = std::str::from_utf8(&bytes).map_err(|_| Error::format(path, "calibration file is not text"))?;
+        let text = std::str::from_utf8(&bytes).map_err(|_| Error::format(path, "calibration file is not UTF-8 text"))?;
         Self::parse(path, text)
     }
 
-    /// The values of `key`, which must have exactly `n` numbers.
-    pub fn get(&self, path: &Path, key: &str, n: usize) -> Result<&[f64]> {
-        match self.values.get(key) {
-            None => Err(Error::format(path, format!("no numeric entry `{key}`"))),
-            Some(v) if v.len() != n => {
-                Err(Error::format(path, format!("`{key}` has {} numbers, expected {n}", v.len())))
+    /// The values of `key` as numbers; there must be exactly `n`, each a finite number.
+    pub fn get(&self, path: &Path, key: &str, n: usize) -> Result<Vec<f64>> {
+        let Some(entry) = self.values.get(key) else {
+            return Err(Error::format(path, format!("no entry `{key}`")));
+        };
+        let line = entry.line;
+        let mut nums = Vec::with_capacity(n);
+        for tok in entry.value.split_whitespace() {
+            let v: f64 = tok
+                .parse()
+                .map_err(|_| Error::format(path, format!("line {line}: `{key}` has {:?}, which is not a number", clip(tok))))?;
+            if !v.is_finite() {
+                return Err(Error::format(path, format!("line {line}: `{key}` has {:?}, which is not a finite number", clip(tok))));
             }
-            Some(v) => Ok(v),
+            nums.push(v);
         }
+        if nums.len() != n {
+            return Err(Error::format(path, format!("line {line}: `{key}` has {} numbers, expected {n}", nums.len())));
+        }
+        Ok(nums)
     }
 }
 

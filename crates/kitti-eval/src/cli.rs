@@ -9,9 +9,9 @@ use clap::{Parser, Subcommand};
 pub use clap::ValueEnum;
 
 use crate::error::{Error, Result};
-use crate::evaluate::{evaluate, EvalOptions, EvalSplit, Mode, Protocol};
-use crate::gt::{export_gt, GtSource, RawGtKind, RawGtOptions};
-use crate::npy::write_atomic;
+use crate::evaluate::{check_threads, evaluate, with_pool, worker_threads, EvalOptions, EvalSplit, Mode, Protocol};
+use crate::gt::{export_gt, GtRequest, GtSource, RawGtKind, RawGtOptions};
+use crate::output;
 use crate::predictions::Predictions;
 use crate::protocol::{Crop, PredKind};
 use crate::report::{json, per_image_csv, text_block};
@@ -35,7 +35,16 @@ generated on the fly: velodyne for --eval-split eigen, annotated maps for eigen_
 
 PREDICTIONS: one .npy stack (N, h, w) or (N, 1, h, w) in split order (monodepth2's pred_disps.npy),
 or a folder with one file per split index: 000000.npy (float32 (h, w)) or 000000.png (16-bit
-depth*256). Files pair with split lines by index, never by listing order.";
+depth*256). Files pair with split lines by index, never by listing order.
+
+GROUND-TRUTH OPTIONS (--gt-depth, --legacy-sub2ind / --no-legacy-sub2ind, --eval-split,
+--annotated-root): with an export-gt folder, those not given are the folder's (its kitti_gt.json),
+and one given that disagrees with the folder is an error. Every report (JSON and text) records the
+protocol and the ground truth's options it used.
+
+OUTPUTS (--json, --per-image, export-gt files): written atomically (a temporary in the same
+folder, fsynced, renamed); a symlink's target is written and the link kept; a device or FIFO
+(/dev/stdout, a pipe) is written through; a directory is refused. Nothing is left on error.";
 
 #[derive(Parser, Debug)]
 #[command(
@@ -63,13 +72,17 @@ enum Command {
 
 #[derive(clap::Args, Debug)]
 struct RawGtArgs {
-    /// Depth stored by LiDAR ground truth.
-    #[arg(long, value_enum, default_value = "lidar")]
-    gt_depth: GtDepth,
+    /// Depth stored by LiDAR ground truth [default: lidar; with an export-gt folder: the folder's].
+    #[arg(long, value_enum)]
+    gt_depth: Option<GtDepth>,
     /// Reproduce monodepth2's buggy duplicate key (row*(W-1)+col-1; changes only columns 0 and W-1),
-    /// to match its gt_depths.npz bit for bit. Without it, the closest point per pixel wins.
-    #[arg(long)]
+    /// to match its gt_depths.npz bit for bit. Without it, the closest point per pixel wins
+    /// [default: off; with an export-gt folder: the folder's].
+    #[arg(long, conflicts_with = "no_legacy_sub2ind")]
     legacy_sub2ind: bool,
+    /// The correct per-pixel key, explicitly (an error with a folder exported with --legacy-sub2ind).
+    #[arg(long)]
+    no_legacy_sub2ind: bool,
     /// Root of the KITTI depth tree (<root>/{train,val}/<drive>/proj_depth/groundtruth/), when the
     /// annotated maps are not merged into the raw tree.
     #[arg(long, value_name = "DIR")]
@@ -92,11 +105,10 @@ struct ExportArgs {
     /// Output folder.
     #[arg(long, short = 'o', value_name = "GT")]
     out: PathBuf,
-    /// Worker threads (0 = all cores).
+    /// Worker threads (0 = all cores; at most 1024).
     #[arg(long, default_value_t = 0)]
     threads: usize,
 }
-
 
 #[derive(clap::Args, Debug)]
 struct EvalArgs {
@@ -112,9 +124,11 @@ struct EvalArgs {
     /// What the predictions hold [default: disp for monodepth2, depth for sfmlearner].
     #[arg(long, value_enum)]
     pred_kind: Option<PredKind>,
-    /// Masks of the split: eigen = 1e-3 < gt < 80 + Garg crop; eigen_benchmark (monodepth2) = gt > 0, no crop.
-    #[arg(long, value_enum, default_value = "eigen")]
-    eval_split: EvalSplit,
+    /// Masks of the split: eigen = 1e-3 < gt < 80 + Garg crop; eigen_benchmark (monodepth2) = gt > 0,
+    /// no crop. From a KITTI raw root, eigen reads velodyne scans, eigen_benchmark annotated maps
+    /// [default: eigen; with an export-gt folder of annotated maps: eigen_benchmark].
+    #[arg(long, value_enum)]
+    eval_split: Option<EvalSplit>,
     /// Preset: monodepth2 (disparity resized) or sfmlearner (depth resized; the paper's evaluator).
     #[arg(long, value_enum, default_value = "monodepth2")]
     protocol: Protocol,
@@ -150,32 +164,34 @@ struct EvalArgs {
     /// Write per-image metrics as CSV.
     #[arg(long, value_name = "FILE.csv")]
     per_image: Option<PathBuf>,
-    /// Worker threads (0 = all cores); results do not depend on it.
+    /// Worker threads (0 = all cores; at most 1024, never more than frames); results do not depend on it.
     #[arg(long, default_value_t = 0)]
     threads: usize,
 }
 
-fn raw_options(kind: RawGtKind, a: &RawGtArgs) -> RawGtOptions {
-    RawGtOptions {
-        kind,
-        gt_depth: a.gt_depth,
-        legacy_sub2ind: a.legacy_sub2ind,
-        annotated_root: a.annotated_root.clone(),
+impl RawGtArgs {
+    /// The options as given (`None` = not given).
+    fn request(&self, eval_split: Option<EvalSplit>) -> GtRequest {
+        let legacy_sub2ind = match (self.legacy_sub2ind, self.no_legacy_sub2ind) {
+            (true, _) => Some(true),
+            (_, true) => Some(false),
+            _ => None,
+        };
+        GtRequest { eval_split, gt_depth: self.gt_depth, legacy_sub2ind, annotated_root: self.annotated_root.clone() }
     }
 }
 
 fn run_export(a: &ExportArgs) -> Result<()> {
+    check_threads(a.threads)?;
     let split = read_split(&a.split)?;
     let kind = a.source;
     if !a.raw.is_dir() {
         return Err(Error::NotFound { path: a.raw.clone(), hint: " (--raw must be a KITTI raw root)".into() });
     }
-    let opts = raw_options(kind, &a.raw_gt);
-    let pool = rayon::ThreadPoolBuilder::new()
-        .num_threads(a.threads)
-        .build()
-        .map_err(|e| Error::Invalid(format!("cannot start {} threads: {e}", a.threads)))?;
-    let summary = pool.install(|| export_gt(&a.raw, &split, &opts, &a.out))?;
+    let why = format!("--source {} was given", kind.name());
+    let opts = RawGtOptions::from_request(kind, &a.raw_gt.request(None), &why)?;
+    let threads = worker_threads(a.threads, split.len())?;
+    let summary = with_pool(threads, || export_gt(&a.raw, &split, &opts, &a.out))??;
     eprintln!(
         "kitti-eval: wrote ground truth for {} frames ({} pixels) to {}",
         summary.n_frames,
@@ -186,15 +202,11 @@ fn run_export(a: &ExportArgs) -> Result<()> {
 }
 
 fn run_eval(a: &EvalArgs, stdout: &mut dyn Write) -> Result<()> {
+    check_threads(a.threads)?;
     let split = a.split.as_deref().map(read_split).transpose()?;
-    let eval_split = a.eval_split;
-    let kind = match eval_split {
-        EvalSplit::Eigen => RawGtKind::Velodyne,
-        EvalSplit::EigenBenchmark => RawGtKind::Annotated,
-    };
-    let options = EvalOptions {
+    let mut options = EvalOptions {
         protocol: a.protocol,
-        eval_split,
+        eval_split: a.eval_split.unwrap_or_default(),
         pred_kind: a.pred_kind,
         mode: a.mode,
         scale: a.scale,
@@ -207,16 +219,23 @@ fn run_eval(a: &EvalArgs, stdout: &mut dyn Write) -> Result<()> {
         threads: a.threads,
         progress: true,
     };
+    // Bad numbers fail before any file is read.
     options.resolve()?;
-    let gt = GtSource::open(&a.gt, split.as_deref(), raw_options(kind, &a.raw_gt))?;
+    let gt = GtSource::open(&a.gt, split.as_deref(), &a.raw_gt.request(a.eval_split))?;
+    options.eval_split = gt.eval_split(a.eval_split);
     let preds = Predictions::open(&a.pred)?;
     let report = evaluate(&preds, &gt, split.as_deref(), &options)?;
+    // Both outputs are staged before either is put in place: a failure leaves neither.
+    let mut staged = Vec::new();
     if let Some(path) = &a.json {
-        write_atomic(path, json(&report).as_bytes())?;
+        let doc = json(&report);
+        staged.push(output::stage(path, |w| w.write_all(doc.as_bytes()))?);
     }
     if let Some(path) = &a.per_image {
-        write_atomic(path, per_image_csv(&report).as_bytes())?;
+        let csv = per_image_csv(&report);
+        staged.push(output::stage(path, |w| w.write_all(csv.as_bytes()))?);
     }
+    output::commit_all(staged)?;
     stdout
         .write_all(text_block(&report).as_bytes())
         .and_then(|_| stdout.flush())
@@ -251,6 +270,11 @@ where
             1
         }
     }
+}
+
+/// The command-line name of a choice (`Protocol::Monodepth2` → `"monodepth2"`), as reports print it.
+pub fn choice_name<T: ValueEnum>(v: &T) -> String {
+    v.to_possible_value().map(|p| p.get_name().to_string()).unwrap_or_default()
 }
 
 /// Parses one of a choice enum's command-line names (`"monodepth2"`, `"eigen_benchmark"`, …): the

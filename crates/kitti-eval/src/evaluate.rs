@@ -6,7 +6,7 @@ use std::sync::atomic::{AtomicUsize, Ordering};
 use rayon::prelude::*;
 
 use crate::error::{Error, Result};
-use crate::gt::GtSource;
+use crate::gt::{GtInfo, GtSource};
 use crate::metrics::{mean_metrics, median, std_population, Metrics};
 use crate::predictions::Predictions;
 use crate::protocol::{evaluate_frame, Crop, FrameProtocol, FrameResult, GtMask, PredKind};
@@ -50,6 +50,36 @@ pub const STEREO_SCALE_FACTOR: f64 = 5.4;
 pub const MIN_DEPTH: f64 = 1e-3;
 /// Default upper depth bound, metres (monodepth2 `MAX_DEPTH`).
 pub const MAX_DEPTH: f64 = 80.0;
+/// Most worker threads `--threads` may ask for. Frames are independent and a few hundred at most,
+/// so more threads than this is a typo (`--threads 100000` used to spawn them all).
+pub const MAX_THREADS: usize = 1024;
+
+/// Refuses `--threads` above [`MAX_THREADS`] (0 = one per core).
+pub fn check_threads(requested: usize) -> Result<()> {
+    if requested > MAX_THREADS {
+        return Err(Error::Invalid(format!(
+            "--threads {requested}: more than the limit of {MAX_THREADS} worker threads (0 = one per core)"
+        )));
+    }
+    Ok(())
+}
+
+/// The worker threads for `n_items` independent items: `requested` (0 = one per core), never
+/// more than there are items; an error above [`MAX_THREADS`].
+pub fn worker_threads(requested: usize, n_items: usize) -> Result<usize> {
+    check_threads(requested)?;
+    let base = if requested == 0 { std::thread::available_parallelism().map_or(1, |n| n.get()) } else { requested };
+    Ok(base.min(n_items).max(1))
+}
+
+/// Runs `f` on a pool of `threads` workers (its parallel iterators use exactly those).
+pub fn with_pool<T: Send>(threads: usize, f: impl FnOnce() -> T + Send) -> Result<T> {
+    let pool = rayon::ThreadPoolBuilder::new()
+        .num_threads(threads)
+        .build()
+        .map_err(|e| Error::Invalid(format!("cannot start {threads} threads: {e}")))?;
+    Ok(pool.install(f))
+}
 
 /// Options of an evaluation; `None` means "the preset's default".
 #[derive(Debug, Clone, PartialEq, Default)]
@@ -76,7 +106,7 @@ pub struct EvalOptions {
     pub coords: Coords,
     /// Select the 652 eigen_benchmark frames out of 697 Eigen predictions.
     pub eigen_to_benchmark: bool,
-    /// Worker threads (0 = all cores).
+    /// Worker threads (0 = all cores; at most [`MAX_THREADS`], never more than frames).
     pub threads: usize,
     /// Progress on stderr (only drawn when stderr is a terminal).
     pub progress: bool,
@@ -173,6 +203,8 @@ pub struct EvalReport {
     pub ratio_std: Option<f64>,
     /// Per-image results in split order.
     pub frames: Vec<FrameRecord>,
+    /// The ground truth and the options it was made with.
+    pub ground_truth: GtInfo,
 }
 
 fn label_of(i: usize, entry: Option<&SplitEntry>) -> String {
@@ -186,6 +218,7 @@ fn label_of(i: usize, entry: Option<&SplitEntry>) -> String {
 /// generates the ground truth; predictions pair with ground truth by split index.
 pub fn evaluate(preds: &Predictions, gt: &GtSource, split: Option<&[SplitEntry]>, options: &EvalOptions) -> Result<EvalReport> {
     let protocol = options.resolve()?;
+    check_threads(options.threads)?;
     // The authoritative list of frames.
     let entries: Option<Vec<SplitEntry>> = match (split, gt.entries()) {
         (Some(s), Some(g)) => {
@@ -282,14 +315,11 @@ pub fn evaluate(preds: &Predictions, gt: &GtSource, split: Option<&[SplitEntry]>
         progress.tick();
         Ok(FrameRecord { index: i, entry: entry.cloned(), result })
     };
-    let results: Vec<Result<FrameRecord>> = if options.threads == 1 {
+    let threads = worker_threads(options.threads, n_gt)?;
+    let results: Vec<Result<FrameRecord>> = if threads == 1 {
         (0..n_gt).map(eval_one).collect()
     } else {
-        let pool = rayon::ThreadPoolBuilder::new()
-            .num_threads(options.threads)
-            .build()
-            .map_err(|e| Error::Invalid(format!("cannot start {} threads: {e}", options.threads)))?;
-        pool.install(|| (0..n_gt).into_par_iter().map(eval_one).collect())
+        with_pool(threads, || (0..n_gt).into_par_iter().map(eval_one).collect())?
     };
     let frames = results.into_iter().collect::<Result<Vec<_>>>()?;
     let per_image: Vec<Metrics> = frames.iter().map(|f| f.result.metrics).collect();
@@ -302,5 +332,5 @@ pub fn evaluate(preds: &Predictions, gt: &GtSource, split: Option<&[SplitEntry]>
     } else {
         (None, None)
     };
-    Ok(EvalReport { options: options.clone(), protocol, mean, ratio_median, ratio_std, frames })
+    Ok(EvalReport { options: options.clone(), protocol, mean, ratio_median, ratio_std, frames, ground_truth: gt.info() })
 }

@@ -6,7 +6,9 @@
 //! All arrays are plain little-endian `.npy` files (no pickle), loadable with `numpy.load`:
 //!
 //! ```text
-//! GT/kitti_gt.json   {"format": "kitti-eval-gt", "version": 1, "n_frames": N, "source": ..., ...}
+//! GT/kitti_gt.json   {"format": "kitti-eval-gt", "version": 1, "n_frames": N, "n_pixels": P,
+//!                     "source": "velodyne"|"annotated", "gt_depth": "lidar"|"camera"|null,
+//!                     "legacy_sub2ind": true|false}
 //! GT/index.tsv       header + one line per frame: index, drive, frame, side, height, width, start, count
 //! GT/offsets.npy     <i8 (N+1,)   frame i owns entries offsets[i] .. offsets[i+1]
 //! GT/shapes.npy      <i8 (N, 2)   (height, width) of frame i
@@ -18,6 +20,11 @@
 //! `gt = np.zeros(shapes[i], np.float32); gt.flat[pixels[o[i]:o[i+1]]] = depth[o[i]:o[i+1]]`.
 //! Only pixels with depth > 0 are stored (LiDAR ground truth is about 5 % dense), so 697 frames
 //! take about 100 MB and load in a fraction of a second.
+//!
+//! `kitti_gt.json` is validated in full on load: every field present, once, with its type; no
+//! unknown field; the version this reader knows; counts equal to the folder's files. It records
+//! how the ground truth was made, and that is what an evaluation uses: a ground-truth option
+//! given explicitly ([`GtRequest`]) that disagrees with it is an error, never silently ignored.
 
 use std::cell::RefCell;
 use std::collections::HashMap;
@@ -27,10 +34,11 @@ use rayon::prelude::*;
 
 use crate::calib::{camera_calib, CameraCalib};
 use crate::error::{Error, Result};
+use crate::evaluate::EvalSplit;
 use crate::protocol::{GtFrame, GtView};
 use crate::split::SplitEntry;
 use crate::velodyne::{GtDepth, GtScratch};
-use crate::{npy, png16};
+use crate::{npy, output, png16};
 
 /// Where ground truth comes from when generated from KITTI raw.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
@@ -42,11 +50,34 @@ pub enum RawGtKind {
 }
 
 impl RawGtKind {
-    fn name(self) -> &'static str {
+    /// The name used on the command line and in `kitti_gt.json`.
+    pub fn name(self) -> &'static str {
         match self {
             RawGtKind::Velodyne => "velodyne",
             RawGtKind::Annotated => "annotated",
         }
+    }
+
+    /// The ground truth an evaluation split reads from a KITTI raw root.
+    pub fn of_eval_split(split: EvalSplit) -> RawGtKind {
+        match split {
+            EvalSplit::Eigen => RawGtKind::Velodyne,
+            EvalSplit::EigenBenchmark => RawGtKind::Annotated,
+        }
+    }
+}
+
+fn gt_depth_name(d: GtDepth) -> &'static str {
+    match d {
+        GtDepth::Lidar => "lidar",
+        GtDepth::Camera => "camera",
+    }
+}
+
+fn eval_split_name(s: EvalSplit) -> &'static str {
+    match s {
+        EvalSplit::Eigen => "eigen",
+        EvalSplit::EigenBenchmark => "eigen_benchmark",
     }
 }
 
@@ -61,6 +92,102 @@ pub struct RawGtOptions {
     pub legacy_sub2ind: bool,
     /// Root of the KITTI depth (annotated) tree, when not merged into the raw tree.
     pub annotated_root: Option<PathBuf>,
+}
+
+/// Ground-truth options as the user gave them: `None` = not given, so the ground-truth folder's
+/// recorded option (or the default: LiDAR depth, correct key, `eigen`) applies. A given option the
+/// source cannot honour, or that contradicts what an `export-gt` folder was made with, is an error.
+#[derive(Debug, Clone, Default, PartialEq)]
+pub struct GtRequest {
+    /// `--eval-split`: from a raw root, `eigen` reads velodyne scans and `eigen_benchmark` annotated maps.
+    pub eval_split: Option<EvalSplit>,
+    /// `--gt-depth` (velodyne only).
+    pub gt_depth: Option<GtDepth>,
+    /// `--legacy-sub2ind` (`Some(true)`) / `--no-legacy-sub2ind` (`Some(false)`) (velodyne only).
+    pub legacy_sub2ind: Option<bool>,
+    /// `--annotated-root` (annotated maps from a raw root only).
+    pub annotated_root: Option<PathBuf>,
+}
+
+fn legacy_flag(v: bool) -> &'static str {
+    if v {
+        "--legacy-sub2ind"
+    } else {
+        "--no-legacy-sub2ind"
+    }
+}
+
+impl RawGtOptions {
+    /// The generation options of `kind` from `request` (defaults: LiDAR depth, correct key).
+    /// `why` says how `kind` was chosen (e.g. "--eval-split eigen_benchmark reads annotated maps"),
+    /// for the error when a velodyne-only option is given with annotated maps or the reverse.
+    pub fn from_request(kind: RawGtKind, request: &GtRequest, why: &str) -> Result<RawGtOptions> {
+        match kind {
+            RawGtKind::Annotated => {
+                if let Some(d) = request.gt_depth {
+                    return Err(Error::Invalid(format!(
+                        "--gt-depth {} (gt_depth) applies only to velodyne ground truth, but {why}",
+                        gt_depth_name(d)
+                    )));
+                }
+                if let Some(v) = request.legacy_sub2ind {
+                    return Err(Error::Invalid(format!(
+                        "{} (legacy_sub2ind) applies only to velodyne ground truth, but {why}",
+                        legacy_flag(v)
+                    )));
+                }
+            }
+            RawGtKind::Velodyne => {
+                if request.annotated_root.is_some() {
+                    return Err(Error::Invalid(format!(
+                        "--annotated-root (annotated_root) applies only to annotated ground truth, but {why}"
+                    )));
+                }
+            }
+        }
+        Ok(RawGtOptions {
+            kind,
+            gt_depth: request.gt_depth.unwrap_or(GtDepth::Lidar),
+            legacy_sub2ind: request.legacy_sub2ind.unwrap_or(false),
+            annotated_root: request.annotated_root.clone(),
+        })
+    }
+}
+
+/// What the ground truth of an evaluation is and how it was made; every report records it.
+#[derive(Debug, Clone, PartialEq)]
+pub struct GtInfo {
+    /// `"export-gt"`, `"kitti-raw"`, `"dense-maps"` or `"in-memory"`.
+    pub kind: &'static str,
+    /// The folder, when there is one.
+    pub path: Option<PathBuf>,
+    /// Velodyne scans or annotated maps; `None` when the source does not say (dense maps).
+    pub source: Option<RawGtKind>,
+    /// LiDAR or camera depth (velodyne ground truth only).
+    pub gt_depth: Option<GtDepth>,
+    /// The legacy duplicate key (velodyne ground truth only).
+    pub legacy_sub2ind: Option<bool>,
+}
+
+impl GtInfo {
+    /// `source=velodyne gt_depth=lidar legacy_sub2ind=false`, the form of the printed report.
+    pub fn options_text(&self) -> String {
+        let opt = |v: Option<&str>| v.unwrap_or("unknown").to_string();
+        let mut s = format!("source={}", opt(self.source.map(RawGtKind::name)));
+        if self.source != Some(RawGtKind::Annotated) {
+            s.push_str(&format!(
+                " gt_depth={} legacy_sub2ind={}",
+                opt(self.gt_depth.map(gt_depth_name)),
+                opt(self.legacy_sub2ind.map(|b| if b { "true" } else { "false" }))
+            ));
+        }
+        s
+    }
+
+    /// The `gt_depth` name, when known.
+    pub fn gt_depth_name(&self) -> Option<&'static str> {
+        self.gt_depth.map(gt_depth_name)
+    }
 }
 
 /// Ground truth for a split, frame by frame.
@@ -88,11 +215,28 @@ pub enum GtSource {
     InMemory(Vec<GtFrame>),
 }
 
+/// What `kitti_gt.json` records (format `kitti-eval-gt`, version [`EXPORT_VERSION`]).
+#[derive(Debug, Clone, PartialEq)]
+pub struct ExportMeta {
+    /// Frames (lines of the split it was exported for).
+    pub n_frames: usize,
+    /// Ground-truth pixels in all.
+    pub n_pixels: usize,
+    /// Velodyne scans or annotated maps.
+    pub source: RawGtKind,
+    /// LiDAR or camera depth (`None` for annotated maps).
+    pub gt_depth: Option<GtDepth>,
+    /// The legacy duplicate key (always false for annotated maps).
+    pub legacy_sub2ind: bool,
+}
+
 /// A loaded `export-gt` folder.
 #[derive(Debug)]
 pub struct ExportedGt {
     /// The folder.
     pub dir: PathBuf,
+    /// How the ground truth was made (`kitti_gt.json`).
+    pub meta: ExportMeta,
     /// Split entries recorded in `index.tsv`.
     pub entries: Vec<SplitEntry>,
     offsets: Vec<i64>,
@@ -103,33 +247,275 @@ pub struct ExportedGt {
 
 /// The marker file of an `export-gt` folder.
 pub const EXPORT_MARKER: &str = "kitti_gt.json";
+/// The `format` of `kitti_gt.json`.
+pub const EXPORT_FORMAT: &str = "kitti-eval-gt";
+/// The one `version` of `kitti_gt.json` this crate reads and writes.
+pub const EXPORT_VERSION: u64 = 1;
 
-fn read_u32_npy(path: &Path) -> Result<Vec<u32>> {
-    let bytes = std::fs::read(path).map_err(|e| Error::io(path, e))?;
-    let mut cur = std::io::Cursor::new(&bytes[..]);
-    let h = npy::read_header(path, &mut cur)?;
-    if h.dtype != (npy::DType::UInt { bytes: 4, little: true }) || h.shape.len() != 1 {
-        return Err(Error::format(path, "expected a 1-D <u4 array"));
-    }
-    let body = bytes.get(h.data_offset..).unwrap_or(&[]);
-    if body.len() < h.len() * 4 {
-        return Err(Error::format(path, "truncated .npy file"));
-    }
-    Ok(body[..h.len() * 4].chunks_exact(4).map(|c| u32::from_le_bytes([c[0], c[1], c[2], c[3]])).collect())
+/// A value of the flat JSON object of `kitti_gt.json`.
+#[derive(Debug, Clone, PartialEq)]
+enum JsonValue {
+    Null,
+    Bool(bool),
+    /// The number as written (JSON grammar checked).
+    Number(String),
+    Str(String),
 }
 
+impl std::fmt::Display for JsonValue {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        match self {
+            JsonValue::Null => write!(f, "null"),
+            JsonValue::Bool(b) => write!(f, "{b}"),
+            JsonValue::Number(n) => write!(f, "{n}"),
+            JsonValue::Str(s) => write!(f, "{s:?}"),
+        }
+    }
+}
+
+/// A strict parser of one JSON object whose values are scalars (all `kitti_gt.json` holds).
+struct JsonParser<'a> {
+    s: &'a [u8],
+    i: usize,
+}
+
+impl JsonParser<'_> {
+    fn err<T>(&self, m: &str) -> std::result::Result<T, String> {
+        Err(format!("not valid JSON (byte {}: {m})", self.i))
+    }
+
+    fn ws(&mut self) {
+        while self.i < self.s.len() && matches!(self.s[self.i], b' ' | b'\t' | b'\n' | b'\r') {
+            self.i += 1;
+        }
+    }
+
+    fn eat(&mut self, b: u8) -> bool {
+        if self.s.get(self.i) == Some(&b) {
+            self.i += 1;
+            true
+        } else {
+            false
+        }
+    }
+
+    fn string(&mut self) -> std::result::Result<String, String> {
+        if !self.eat(b'"') {
+            return self.err("expected a string");
+        }
+        let mut out: Vec<u8> = Vec::new();
+        loop {
+            let Some(&b) = self.s.get(self.i) else { return self.err("unterminated string") };
+            self.i += 1;
+            match b {
+                b'"' => break,
+                b'\\' => {
+                    let Some(&e) = self.s.get(self.i) else { return self.err("unterminated escape") };
+                    self.i += 1;
+                    let c = match e {
+                        b'"' => '"',
+                        b'\\' => '\\',
+                        b'/' => '/',
+                        b'b' => '\u{8}',
+                        b'f' => '\u{c}',
+                        b'n' => '\n',
+                        b'r' => '\r',
+                        b't' => '\t',
+                        b'u' => {
+                            let hex = self.s.get(self.i..self.i + 4).and_then(|h| std::str::from_utf8(h).ok());
+                            let Some(code) = hex.and_then(|h| u32::from_str_radix(h, 16).ok()) else {
+                                return self.err("bad \\u escape");
+                            };
+                            self.i += 4;
+                            // Surrogates (pairs included) never occur in our fields: a replacement
+                            // character keeps the value wrong, and so refused, without failing here.
+                            char::from_u32(code).unwrap_or('\u{fffd}')
+                        }
+                        _ => return self.err("bad escape"),
+                    };
+                    let mut buf = [0u8; 4];
+                    out.extend_from_slice(c.encode_utf8(&mut buf).as_bytes());
+                }
+                0x00..=0x1f => return self.err("control character in a string"),
+                _ => out.push(b),
+            }
+        }
+        String::from_utf8(out).or_else(|_| self.err("string is not UTF-8"))
+    }
+
+    fn number(&mut self) -> std::result::Result<String, String> {
+        let start = self.i;
+        self.eat(b'-');
+        let digits = |p: &mut Self| {
+            let s = p.i;
+            while p.i < p.s.len() && p.s[p.i].is_ascii_digit() {
+                p.i += 1;
+            }
+            p.i - s
+        };
+        let int_start = self.i;
+        let n = digits(self);
+        if n == 0 || (n > 1 && self.s[int_start] == b'0') {
+            return self.err("bad number");
+        }
+        if self.eat(b'.') && digits(self) == 0 {
+            return self.err("bad number");
+        }
+        if self.eat(b'e') || self.eat(b'E') {
+            let _ = self.eat(b'+') || self.eat(b'-');
+            if digits(self) == 0 {
+                return self.err("bad number");
+            }
+        }
+        Ok(String::from_utf8_lossy(&self.s[start..self.i]).into_owned())
+    }
+
+    fn value(&mut self) -> std::result::Result<JsonValue, String> {
+        let rest = &self.s[self.i..];
+        for (word, v) in [("null", JsonValue::Null), ("true", JsonValue::Bool(true)), ("false", JsonValue::Bool(false))] {
+            if rest.starts_with(word.as_bytes()) {
+                self.i += word.len();
+                return Ok(v);
+            }
+        }
+        match rest.first() {
+            Some(b'"') => Ok(JsonValue::Str(self.string()?)),
+            Some(b'-' | b'0'..=b'9') => Ok(JsonValue::Number(self.number()?)),
+            Some(b'[' | b'{') => self.err("nested arrays and objects are not part of this format"),
+            _ => self.err("expected a value"),
+        }
+    }
+
+    /// The object's fields in file order (duplicates kept, for the caller to refuse).
+    fn object(mut self) -> std::result::Result<Vec<(String, JsonValue)>, String> {
+        self.ws();
+        if !self.eat(b'{') {
+            return self.err("expected '{'");
+        }
+        let mut fields = Vec::new();
+        self.ws();
+        if !self.eat(b'}') {
+            loop {
+                self.ws();
+                let key = self.string()?;
+                self.ws();
+                if !self.eat(b':') {
+                    return self.err("expected ':'");
+                }
+                self.ws();
+                fields.push((key, self.value()?));
+                self.ws();
+                if self.eat(b'}') {
+                    break;
+                }
+                if !self.eat(b',') {
+                    return self.err("expected ',' or '}'");
+                }
+            }
+        }
+        self.ws();
+        if self.i != self.s.len() {
+            return self.err("unexpected text after the object");
+        }
+        Ok(fields)
+    }
+}
+
+/// Parses and validates the text of `kitti_gt.json` (`path` names it in errors).
+pub fn parse_export_meta(path: &Path, text: &str) -> Result<ExportMeta> {
+    let bad = |m: String| Error::format(path, m);
+    let fields = JsonParser { s: text.as_bytes(), i: 0 }.object().map_err(bad)?;
+    const KNOWN: [&str; 7] = ["format", "version", "n_frames", "n_pixels", "source", "gt_depth", "legacy_sub2ind"];
+    let mut map: HashMap<&str, &JsonValue> = HashMap::new();
+    for (k, v) in &fields {
+        if !KNOWN.contains(&k.as_str()) {
+            return Err(bad(format!("unknown field {k:?} (kitti_gt.json version {EXPORT_VERSION} holds {})", KNOWN.join(", "))));
+        }
+        if map.insert(k.as_str(), v).is_some() {
+            return Err(bad(format!("field {k:?} appears twice")));
+        }
+    }
+    let field = |k: &str| map.get(k).copied().ok_or_else(|| bad(format!("missing field {k:?}")));
+    let count = |k: &str| -> Result<usize> {
+        match field(k)? {
+            JsonValue::Number(n) => n.parse::<usize>().map_err(|_| bad(format!("field {k:?} must be a non-negative integer, got {n}"))),
+            v => Err(bad(format!("field {k:?} must be a non-negative integer, got {v}"))),
+        }
+    };
+    match field("format")? {
+        JsonValue::Str(f) if f == EXPORT_FORMAT => {}
+        v => return Err(bad(format!("field \"format\" is {v}, not {EXPORT_FORMAT:?}: not an export-gt folder marker"))),
+    }
+    match field("version")? {
+        JsonValue::Number(n) if n.parse::<u64>() == Ok(EXPORT_VERSION) => {}
+        JsonValue::Number(n) => {
+            return Err(bad(format!(
+                "format version {n} is not supported: this kitti-eval reads version {EXPORT_VERSION} \
+                 (export the ground truth again with this kitti-eval)"
+            )))
+        }
+        v => return Err(bad(format!("field \"version\" must be an integer, got {v}"))),
+    }
+    let n_frames = count("n_frames")?;
+    let n_pixels = count("n_pixels")?;
+    let source = match field("source")? {
+        JsonValue::Str(s) if s == "velodyne" => RawGtKind::Velodyne,
+        JsonValue::Str(s) if s == "annotated" => RawGtKind::Annotated,
+        v => return Err(bad(format!("field \"source\" is {v}; expected \"velodyne\" or \"annotated\""))),
+    };
+    let gt_depth = match (source, field("gt_depth")?) {
+        (RawGtKind::Velodyne, JsonValue::Str(s)) if s == "lidar" => Some(GtDepth::Lidar),
+        (RawGtKind::Velodyne, JsonValue::Str(s)) if s == "camera" => Some(GtDepth::Camera),
+        (RawGtKind::Annotated, JsonValue::Null) => None,
+        (_, v) => {
+            return Err(bad(format!(
+                "field \"gt_depth\" is {v}; expected \"lidar\" or \"camera\" (velodyne) or null (annotated), source is {:?}",
+                source.name()
+            )))
+        }
+    };
+    let legacy_sub2ind = match field("legacy_sub2ind")? {
+        JsonValue::Bool(true) if source == RawGtKind::Annotated => {
+            return Err(bad("field \"legacy_sub2ind\" is true, but annotated maps have no duplicate key".into()))
+        }
+        JsonValue::Bool(b) => *b,
+        v => return Err(bad(format!("field \"legacy_sub2ind\" must be true or false, got {v}"))),
+    };
+    Ok(ExportMeta { n_frames, n_pixels, source, gt_depth, legacy_sub2ind })
+}
+
+/// The text of `kitti_gt.json` for `meta` (read back by [`parse_export_meta`]).
+pub fn export_meta_json(meta: &ExportMeta) -> String {
+    let gt_depth = meta.gt_depth.map(|d| format!("\"{}\"", gt_depth_name(d))).unwrap_or_else(|| "null".into());
+    format!(
+        "{{\"format\": \"{EXPORT_FORMAT}\", \"version\": {EXPORT_VERSION}, \"n_frames\": {}, \"n_pixels\": {}, \"source\": \"{}\", \"gt_depth\": {gt_depth}, \"legacy_sub2ind\": {}}}\n",
+        meta.n_frames,
+        meta.n_pixels,
+        meta.source.name(),
+        meta.legacy_sub2ind
+    )
+}
+
+/// Largest image side of ground truth (`calib::image_size` allows no more).
+const MAX_SIDE: usize = 100_000;
+
 impl ExportedGt {
-    /// Loads an `export-gt` folder.
+    /// Loads an `export-gt` folder, validating `kitti_gt.json` and every array against it.
     pub fn load(dir: &Path) -> Result<ExportedGt> {
+        let marker = dir.join(EXPORT_MARKER);
+        let bytes = std::fs::read(&marker).map_err(|e| Error::io(&marker, e))?;
+        let text = std::str::from_utf8(&bytes).map_err(|_| Error::format(&marker, "not valid JSON (not UTF-8 text)"))?;
+        let meta = parse_export_meta(&marker, text)?;
         let index_path = dir.join("index.tsv");
-        let text = std::fs::read_to_string(&index_path).map_err(|e| Error::io(&index_path, e))?;
+        let bytes = std::fs::read(&index_path).map_err(|e| Error::io(&index_path, e))?;
+        let text = std::str::from_utf8(&bytes).map_err(|_| Error::format(&index_path, "not UTF-8 text"))?;
         let mut entries = Vec::new();
         for (i, line) in text.lines().enumerate().skip(1) {
             if line.trim().is_empty() {
                 continue;
             }
             let cols: Vec<&str> = line.split('\t').collect();
-            let bad = || Error::format(&index_path, format!("line {}: malformed row {line:?}", i + 1));
+            let bad = || Error::format(&index_path, format!("line {}: malformed row {:?}", i + 1, line.chars().take(100).collect::<String>()));
             if cols.len() < 4 {
                 return Err(bad());
             }
@@ -141,29 +527,46 @@ impl ExportedGt {
             };
             entries.push(SplitEntry { drive: cols[1].to_string(), frame, side, line_no: entries.len() + 1 });
         }
+        let n = entries.len();
+        if meta.n_frames != n {
+            return Err(Error::format(
+                &marker,
+                format!("records {} frames but index.tsv lists {n}: the folder is incomplete or was edited", meta.n_frames),
+            ));
+        }
         let (oshape, offsets) = npy::read_i64(&dir.join("offsets.npy"))?;
         let (sshape, shapes_flat) = npy::read_i64(&dir.join("shapes.npy"))?;
-        let pixels = read_u32_npy(&dir.join("pixels.npy"))?;
+        let pixels = npy::read_u32(&dir.join("pixels.npy"))?;
         let depth_arr = npy::read_f32(&dir.join("depth.npy"))?;
-        let n = entries.len();
         let inconsistent = |m: String| Error::format(dir, format!("inconsistent export-gt folder: {m}"));
         if oshape != vec![n + 1] || sshape != vec![n, 2] {
             return Err(inconsistent(format!("index.tsv has {n} frames but offsets {oshape:?}, shapes {sshape:?}")));
         }
-        if depth_arr.data.len() != pixels.len() || offsets[0] != 0 || *offsets.last().unwrap_or(&0) as usize != pixels.len() {
+        if meta.n_pixels != pixels.len() {
+            return Err(Error::format(
+                &marker,
+                format!("records {} pixels but pixels.npy holds {}: the folder is incomplete or was edited", meta.n_pixels, pixels.len()),
+            ));
+        }
+        if depth_arr.data.len() != pixels.len() || offsets[0] != 0 || offsets.last().copied() != Some(pixels.len() as i64) {
             return Err(inconsistent("pixels/depth/offsets lengths disagree".into()));
         }
         if offsets.windows(2).any(|w| w[1] < w[0]) {
             return Err(inconsistent("offsets are not ascending".into()));
         }
-        let shapes: Vec<(usize, usize)> = shapes_flat.chunks_exact(2).map(|c| (c[0].max(0) as usize, c[1].max(0) as usize)).collect();
-        for (i, &(h, w)) in shapes.iter().enumerate() {
+        let mut shapes = Vec::with_capacity(n);
+        for (i, c) in shapes_flat.chunks_exact(2).enumerate() {
+            let side = |v: i64| usize::try_from(v).ok().filter(|s| (1..=MAX_SIDE).contains(s));
+            let (Some(h), Some(w)) = (side(c[0]), side(c[1])) else {
+                return Err(inconsistent(format!("frame {i} has shape {}x{}, not an image size", c[0], c[1])));
+            };
             let (a, b) = (offsets[i] as usize, offsets[i + 1] as usize);
-            if h == 0 || w == 0 || pixels[a..b].iter().any(|&p| p as usize >= h * w) {
+            if pixels[a..b].iter().any(|&p| p as usize >= h * w) {
                 return Err(inconsistent(format!("frame {i} has pixels outside its {h}x{w} image")));
             }
+            shapes.push((h, w));
         }
-        Ok(ExportedGt { dir: dir.to_path_buf(), entries, offsets, shapes, pixels, depth: depth_arr.data })
+        Ok(ExportedGt { dir: dir.to_path_buf(), meta, entries, offsets, shapes, pixels, depth: depth_arr.data })
     }
 
     /// Frame `i` (borrowed).
@@ -171,6 +574,72 @@ impl ExportedGt {
         let (a, b) = (self.offsets[i] as usize, self.offsets[i + 1] as usize);
         let (height, width) = self.shapes[i];
         GtView { height, width, pixels: &self.pixels[a..b], depth: &self.depth[a..b] }
+    }
+
+    /// Refuses an explicitly given option that contradicts `kitti_gt.json`.
+    fn check_request(&self, request: &GtRequest) -> Result<()> {
+        let marker = self.dir.join(EXPORT_MARKER);
+        let m = &self.meta;
+        let conflict = |what: String, remedy: &str| {
+            Error::Mismatch(format!(
+                "{}: {what}; drop the option to use the folder's, or {remedy}",
+                marker.display()
+            ))
+        };
+        if let Some(split) = request.eval_split {
+            let wants = RawGtKind::of_eval_split(split);
+            if wants != m.source {
+                return Err(conflict(
+                    format!(
+                        "the ground truth was exported from {} data (source '{}'), but --eval-split {} (eval_split) evaluates {} ground truth",
+                        m.source.name(),
+                        m.source.name(),
+                        eval_split_name(split),
+                        wants.name()
+                    ),
+                    "evaluate a folder exported with the matching --source",
+                ));
+            }
+        }
+        if request.annotated_root.is_some() {
+            return Err(Error::Invalid(format!(
+                "--annotated-root (annotated_root) applies only to a KITTI raw root; {} is an export-gt folder whose ground truth is already made",
+                self.dir.display()
+            )));
+        }
+        match m.source {
+            RawGtKind::Velodyne => {
+                if let (Some(want), Some(have)) = (request.gt_depth, m.gt_depth) {
+                    if want != have {
+                        return Err(conflict(
+                            format!(
+                                "the ground truth was exported with gt_depth '{}', but --gt-depth '{}' was requested",
+                                gt_depth_name(have),
+                                gt_depth_name(want)
+                            ),
+                            &format!("export the ground truth again with --gt-depth {}", gt_depth_name(want)),
+                        ));
+                    }
+                }
+                if let Some(want) = request.legacy_sub2ind {
+                    if want != m.legacy_sub2ind {
+                        return Err(conflict(
+                            format!(
+                                "the ground truth was exported with legacy_sub2ind {}, but {} was requested",
+                                m.legacy_sub2ind,
+                                legacy_flag(want)
+                            ),
+                            &format!("export the ground truth again with {}", legacy_flag(want)),
+                        ));
+                    }
+                }
+            }
+            RawGtKind::Annotated => {
+                let why = format!("{} holds annotated ground truth (kitti_gt.json source 'annotated')", self.dir.display());
+                RawGtOptions::from_request(RawGtKind::Annotated, &GtRequest { annotated_root: None, ..request.clone() }, &why)?;
+            }
+        }
+        Ok(())
     }
 }
 
@@ -245,10 +714,28 @@ fn calibs_for(root: &Path, split: &[SplitEntry]) -> Result<HashMap<(String, u8),
     Ok(calibs)
 }
 
+/// Refuses generation options for ground truth given as maps (`what` says which), which record
+/// none: a requested `gt_depth` could not be honoured.
+fn refuse_options_for_maps(request: &GtRequest, what: &str) -> Result<()> {
+    let given = [
+        request.gt_depth.map(|d| format!("--gt-depth {} (gt_depth)", gt_depth_name(d))),
+        request.legacy_sub2ind.map(|v| format!("{} (legacy_sub2ind)", legacy_flag(v))),
+        request.annotated_root.as_ref().map(|_| "--annotated-root (annotated_root)".to_string()),
+    ];
+    if let Some(opt) = given.into_iter().flatten().next() {
+        return Err(Error::Invalid(format!(
+            "{opt} cannot be honoured: {what}, which records no ground-truth options; \
+             generate the ground truth with `kitti-eval export-gt` or evaluate against a KITTI raw root"
+        )));
+    }
+    Ok(())
+}
+
 impl GtSource {
     /// Opens `path` as ground truth: an `export-gt` folder, a KITTI raw root (needs `split`), or a
-    /// folder of dense maps named by index.
-    pub fn open(path: &Path, split: Option<&[SplitEntry]>, raw_options: RawGtOptions) -> Result<GtSource> {
+    /// folder of dense maps named by index. Options in `request` that the source cannot honour,
+    /// or that contradict an `export-gt` folder's `kitti_gt.json`, are errors.
+    pub fn open(path: &Path, split: Option<&[SplitEntry]>, request: &GtRequest) -> Result<GtSource> {
         if !path.is_dir() {
             if path.exists() {
                 let hint = if path.extension().and_then(|e| e.to_str()) == Some("npz") {
@@ -264,14 +751,20 @@ impl GtSource {
             }
             return Err(Error::io(path, std::io::Error::from(std::io::ErrorKind::NotFound)));
         }
-        if path.join(EXPORT_MARKER).is_file() {
-            return Ok(GtSource::Exported(ExportedGt::load(path)?));
+        if path.join(EXPORT_MARKER).exists() {
+            let exported = ExportedGt::load(path)?;
+            exported.check_request(request)?;
+            return Ok(GtSource::Exported(exported));
         }
         let is_raw = split.is_some_and(|s| s.iter().any(|e| path.join(e.date()).join("calib_cam_to_cam.txt").is_file()));
         if is_raw {
             let split = split.expect("checked");
-            let calibs = if raw_options.kind == RawGtKind::Velodyne { calibs_for(path, split)? } else { HashMap::new() };
-            return Ok(GtSource::Raw { root: path.to_path_buf(), options: raw_options, calibs });
+            let eval_split = request.eval_split.unwrap_or_default();
+            let kind = RawGtKind::of_eval_split(eval_split);
+            let why = format!("--eval-split {} reads {} ground truth from the KITTI raw root", eval_split_name(eval_split), kind.name());
+            let options = RawGtOptions::from_request(kind, request, &why)?;
+            let calibs = if options.kind == RawGtKind::Velodyne { calibs_for(path, split)? } else { HashMap::new() };
+            return Ok(GtSource::Raw { root: path.to_path_buf(), options, calibs });
         }
         // Dense maps named by index.
         let mut n = 0;
@@ -289,7 +782,51 @@ impl GtSource {
                 format!("not a ground-truth folder: no {EXPORT_MARKER}, no 000000.npy/000000.png, no calibration for the split's dates{what}"),
             ));
         }
+        refuse_options_for_maps(request, &format!("{} is a folder of dense maps", path.display()))?;
         Ok(GtSource::Dense { dir: path.to_path_buf(), n })
+    }
+
+    /// Ground truth given as maps (`InMemory`); `request` must not ask for generation options.
+    pub fn in_memory(frames: Vec<GtFrame>, request: &GtRequest) -> Result<GtSource> {
+        refuse_options_for_maps(request, "the ground truth is given as dense maps (in memory)")?;
+        Ok(GtSource::InMemory(frames))
+    }
+
+    /// The evaluation split: the one requested, else the folder's (`eigen_benchmark` for an
+    /// export of annotated maps), else `eigen`.
+    pub fn eval_split(&self, requested: Option<EvalSplit>) -> EvalSplit {
+        match (requested, self) {
+            (Some(s), _) => s,
+            (None, GtSource::Exported(e)) if e.meta.source == RawGtKind::Annotated => EvalSplit::EigenBenchmark,
+            (None, _) => EvalSplit::default(),
+        }
+    }
+
+    /// What the ground truth is and how it was made, for the report.
+    pub fn info(&self) -> GtInfo {
+        match self {
+            GtSource::Exported(e) => GtInfo {
+                kind: "export-gt",
+                path: Some(e.dir.clone()),
+                source: Some(e.meta.source),
+                gt_depth: e.meta.gt_depth,
+                legacy_sub2ind: (e.meta.source == RawGtKind::Velodyne).then_some(e.meta.legacy_sub2ind),
+            },
+            GtSource::Raw { root, options, .. } => {
+                let velodyne = options.kind == RawGtKind::Velodyne;
+                GtInfo {
+                    kind: "kitti-raw",
+                    path: Some(root.clone()),
+                    source: Some(options.kind),
+                    gt_depth: velodyne.then_some(options.gt_depth),
+                    legacy_sub2ind: velodyne.then_some(options.legacy_sub2ind),
+                }
+            }
+            GtSource::Dense { dir, .. } => {
+                GtInfo { kind: "dense-maps", path: Some(dir.clone()), source: None, gt_depth: None, legacy_sub2ind: None }
+            }
+            GtSource::InMemory(_) => GtInfo { kind: "in-memory", path: None, source: None, gt_depth: None, legacy_sub2ind: None },
+        }
     }
 
     /// Number of frames, when the source knows it (a raw root follows the split).
@@ -360,7 +897,7 @@ pub struct ExportSummary {
 }
 
 /// Generates ground truth for every split line and writes an `export-gt` folder (format in the
-/// module docs). Every file is written atomically; `kitti_gt.json` is written last.
+/// module docs). Every file is written atomically ([`crate::output`]); `kitti_gt.json` last.
 pub fn export_gt(root: &Path, split: &[SplitEntry], options: &RawGtOptions, out: &Path) -> Result<ExportSummary> {
     let calibs = if options.kind == RawGtKind::Velodyne { calibs_for(root, split)? } else { HashMap::new() };
     let progress = crate::evaluate::Progress::new(split.len(), true);
@@ -399,26 +936,31 @@ pub fn export_gt(root: &Path, split: &[SplitEntry], options: &RawGtOptions, out:
     }
     let n_pixels = *offsets.last().expect("starts with 0") as usize;
     std::fs::create_dir_all(out).map_err(|e| Error::io(out, e))?;
-    // A folder being rewritten is not a valid export until its marker is back.
-    let _ = std::fs::remove_file(out.join(EXPORT_MARKER));
     let n = split.len();
-    npy::write(&out.join("offsets.npy"), &[n + 1], &offsets)?;
-    npy::write(&out.join("shapes.npy"), &[n, 2], &shapes)?;
-    // Streamed from the per-frame arrays (no concatenated copy).
-    npy::write_parts(&out.join("pixels.npy"), &[n_pixels], gts.iter().map(|f| &f.pixels[..]))?;
-    npy::write_parts(&out.join("depth.npy"), &[n_pixels], gts.iter().map(|f| &f.depth[..]))?;
-    npy::write_atomic(&out.join("index.tsv"), index.as_bytes())?;
-    let gt_depth = match (options.kind, options.gt_depth) {
-        (RawGtKind::Annotated, _) => "null",
-        (_, GtDepth::Lidar) => "\"lidar\"",
-        (_, GtDepth::Camera) => "\"camera\"",
-    };
-    let json = format!(
-        "{{\"format\": \"kitti-eval-gt\", \"version\": 1, \"n_frames\": {n}, \"n_pixels\": {}, \"source\": \"{}\", \"gt_depth\": {gt_depth}, \"legacy_sub2ind\": {}}}\n",
+    let meta = ExportMeta {
+        n_frames: n,
         n_pixels,
-        options.kind.name(),
-        options.legacy_sub2ind && options.kind == RawGtKind::Velodyne
-    );
-    npy::write_atomic(&out.join(EXPORT_MARKER), json.as_bytes())?;
+        source: options.kind,
+        gt_depth: (options.kind == RawGtKind::Velodyne).then_some(options.gt_depth),
+        legacy_sub2ind: options.legacy_sub2ind && options.kind == RawGtKind::Velodyne,
+    };
+    // Every file is staged (written to a temporary and fsynced) before any is put in place, so a
+    // failed export leaves the previous folder as it was. Then the old marker goes (a folder being
+    // rewritten is not a valid export), the arrays are renamed into place, and the marker last.
+    let staged = [
+        npy::stage_parts(&out.join("offsets.npy"), &[n + 1], [&offsets[..]])?,
+        npy::stage_parts(&out.join("shapes.npy"), &[n, 2], [&shapes[..]])?,
+        // Streamed from the per-frame arrays (no concatenated copy).
+        npy::stage_parts(&out.join("pixels.npy"), &[n_pixels], gts.iter().map(|f| &f.pixels[..]))?,
+        npy::stage_parts(&out.join("depth.npy"), &[n_pixels], gts.iter().map(|f| &f.depth[..]))?,
+        output::stage(&out.join("index.tsv"), |w| w.write_all(index.as_bytes()))?,
+    ];
+    let marker = output::stage(&out.join(EXPORT_MARKER), |w| w.write_all(export_meta_json(&meta).as_bytes()))?;
+    let old_marker = out.join(EXPORT_MARKER);
+    // (A symlinked marker is kept: its target is replaced last, like every output.)
+    if std::fs::symlink_metadata(&old_marker).is_ok_and(|m| m.is_file()) {
+        std::fs::remove_file(&old_marker).map_err(|e| Error::io(&old_marker, e))?;
+    }
+    output::commit_all(staged.into_iter().chain([marker]))?;
     Ok(ExportSummary { n_frames: n, n_pixels })
 }

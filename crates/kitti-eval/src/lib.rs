@@ -4,7 +4,8 @@
 //! ([`png16`], §4.2); split files ([`split`]); prediction readers ([`predictions`], [`npy`]);
 //! the per-frame protocol ([`protocol`]: OpenCV-style resize, crops, masks, median scaling,
 //! clamp) and metrics ([`metrics`], [`devkit`]); whole-split evaluation ([`evaluate`]); output
-//! ([`report`]); and the command line ([`cli`]), shared by the binary and the Python module.
+//! ([`report`], [`output`]: atomic, symlink- and device-safe files); and the command line
+//! ([`cli`]), shared by the binary and the Python module.
 #![deny(missing_docs)]
 
 pub mod calib;
@@ -15,6 +16,7 @@ pub mod evaluate;
 pub mod gt;
 pub mod metrics;
 pub mod npy;
+pub mod output;
 pub mod png16;
 pub mod predictions;
 pub mod protocol;

@@ -58,7 +58,9 @@ impl DType {
             b'>' => false,
             _ => return None,
         };
-        let size: usize = descr[2..].parse().ok()?;
+        // `get`: a non-ASCII descr (a Latin-1 header) must not split a character.
+        let size_txt = descr.get(2..).filter(|t| !t.is_empty() && t.bytes().all(|b| b.is_ascii_digit()))?;
+        let size: usize = size_txt.parse().ok()?;
         let dt = match (bytes[1], size) {
             (b'f', 2 | 4 | 8) => DType::Float { bytes: size, little },
             (b'u', 1 | 2 | 4 | 8) => DType::UInt { bytes: size, little },
@@ -106,34 +108,168 @@ impl NpyHeader {
     }
 }
 
-fn header_value<'a>(dict: &'a str, key: &str) -> Option<&'a str> {
-    // Keys are quoted with ' (NumPy) or " (some writers).
-    for quote in ['\'', '"'] {
-        let pat = format!("{quote}{key}{quote}");
-        if let Some(pos) = dict.find(&pat) {
-            let rest = dict[pos + pat.len()..].trim_start();
-            let rest = rest.strip_prefix(':')?.trim_start();
-            return Some(rest);
-        }
+/// Text of a header dict, shortened for messages.
+fn clip_dict(dict: &str) -> String {
+    let mut s: String = dict.trim_end().chars().take(200).collect();
+    if dict.trim_end().chars().count() > 200 {
+        s.push('…');
     }
-    None
+    s
 }
 
-fn parse_header_dict(path: &Path, dict: &str, data_offset: usize) -> Result<NpyHeader> {
-    let bad = |m: &str| Error::format(path, format!("not a valid .npy header ({m}): {dict:?}"));
-    let descr_raw = header_value(dict, "descr").ok_or_else(|| bad("no 'descr'"))?;
-    let descr = {
-        let q = descr_raw.chars().next().ok_or_else(|| bad("empty 'descr'"))?;
-        if q != '\'' && q != '"' {
-            // A structured dtype is a list; refuse it by name.
-            return Err(Error::format(
-                path,
-                format!("structured or unsupported dtype {descr_raw:.40}…: expected a plain numeric array"),
-            ));
+/// A cursor over the header dict: the subset of Python literal syntax that NumPy writes and reads
+/// (`ast.literal_eval` of a dict of three literals).
+struct DictParser<'a> {
+    chars: std::iter::Peekable<std::str::Chars<'a>>,
+}
+
+impl DictParser<'_> {
+    fn skip_ws(&mut self) {
+        while self.chars.next_if(|c| matches!(c, ' ' | '\t' | '\n' | '\r')).is_some() {}
+    }
+
+    fn expect(&mut self, want: char, what: &str) -> std::result::Result<(), String> {
+        self.skip_ws();
+        match self.chars.next() {
+            Some(c) if c == want => Ok(()),
+            Some(c) => Err(format!("expected {what}, found {c:?}")),
+            None => Err(format!("expected {what}, found the end of the header")),
         }
-        let end = descr_raw[1..].find(q).ok_or_else(|| bad("unterminated 'descr'"))?;
-        &descr_raw[1..1 + end]
-    };
+    }
+
+    /// `'text'` or `"text"` (an optional `u` prefix, as Python 2 may write); no escapes.
+    fn string(&mut self, what: &str) -> std::result::Result<String, String> {
+        self.skip_ws();
+        self.chars.next_if_eq(&'u');
+        let quote = match self.chars.next() {
+            Some(q @ ('\'' | '"')) => q,
+            Some(c) => return Err(format!("expected {what} in quotes, found {c:?}")),
+            None => return Err(format!("expected {what}, found the end of the header")),
+        };
+        let mut out = String::new();
+        loop {
+            match self.chars.next() {
+                Some(c) if c == quote => return Ok(out),
+                Some('\\') => return Err(format!("escape sequences are not supported in {what}")),
+                Some('\n') | None => return Err(format!("unterminated {what}")),
+                Some(c) => out.push(c),
+            }
+        }
+    }
+
+    fn word(&mut self) -> String {
+        self.skip_ws();
+        let mut out = String::new();
+        while let Some(c) = self.chars.next_if(|c| c.is_ascii_alphanumeric() || *c == '_') {
+            out.push(c);
+        }
+        out
+    }
+
+    /// A tuple of non-negative integers: `()`, `(3,)`, `(2, 3)`, `(2, 3,)`; `3L` when `allow_long`
+    /// (NumPy strips Python 2's long suffix from version 1.0 and 2.0 headers).
+    fn shape(&mut self, allow_long: bool) -> std::result::Result<Vec<usize>, String> {
+        self.skip_ws();
+        if self.chars.next_if_eq(&'(').is_none() {
+            return Err("'shape' must be a tuple of integers such as (697, 192, 640)".into());
+        }
+        let mut dims = Vec::new();
+        let mut trailing_comma = false;
+        loop {
+            self.skip_ws();
+            if self.chars.next_if_eq(&')').is_some() {
+                break;
+            }
+            if !dims.is_empty() && !trailing_comma {
+                return Err("expected ',' or ')' in 'shape'".into());
+            }
+            if self.chars.peek() == Some(&'-') {
+                return Err("'shape' has a negative dimension".into());
+            }
+            let digits = self.word();
+            let digits = match digits.strip_suffix('L') {
+                Some(d) if allow_long => d.to_string(),
+                _ => digits,
+            };
+            if digits.is_empty() || !digits.bytes().all(|b| b.is_ascii_digit()) || (digits.len() > 1 && digits.starts_with('0')) {
+                return Err(format!("'shape' must hold non-negative integers, found {digits:?}"));
+            }
+            dims.push(digits.parse::<usize>().map_err(|_| format!("dimension {digits} of 'shape' is too large"))?);
+            self.skip_ws();
+            trailing_comma = self.chars.next_if_eq(&',').is_some();
+        }
+        // `(3)` is the integer 3 in Python, not a tuple.
+        if dims.len() == 1 && !trailing_comma {
+            return Err("'shape' must be a tuple: a single dimension is written (n,)".into());
+        }
+        Ok(dims)
+    }
+}
+
+/// Parses the header dict exactly as NumPy's `read_array_header` accepts it: the keys `'descr'`,
+/// `'fortran_order'` and `'shape'`, each once (NumPy's `literal_eval` would silently keep the last
+/// of a duplicated key; a duplicate is refused here as ambiguous), `fortran_order` a bool and
+/// `shape` a tuple of integers; nothing but whitespace after the closing brace.
+fn parse_header_dict(path: &Path, dict: &str, data_offset: usize, allow_long: bool) -> Result<NpyHeader> {
+    let bad = |m: String| Error::format(path, format!("not a valid .npy header: {m}: {:?}", clip_dict(dict)));
+    let mut p = DictParser { chars: dict.chars().peekable() };
+    let (mut descr, mut fortran_order, mut shape): (Option<String>, Option<bool>, Option<Vec<usize>>) = (None, None, None);
+    p.expect('{', "'{'").map_err(bad)?;
+    loop {
+        p.skip_ws();
+        if p.chars.next_if_eq(&'}').is_some() {
+            break;
+        }
+        let key = p.string("a key").map_err(bad)?;
+        p.expect(':', "':'").map_err(bad)?;
+        let twice = || bad(format!("'{key}' appears twice"));
+        match key.as_str() {
+            "descr" => {
+                p.skip_ws();
+                if p.chars.peek() == Some(&'[') {
+                    // A structured dtype is a list of fields; refuse it by name.
+                    return Err(Error::format(path, "structured dtype (a list of fields): expected a plain numeric array"));
+                }
+                let v = p.string("'descr'").map_err(bad)?;
+                if descr.replace(v).is_some() {
+                    return Err(twice());
+                }
+            }
+            "fortran_order" => {
+                let v = match p.word().as_str() {
+                    "True" => true,
+                    "False" => false,
+                    w => return Err(bad(format!("'fortran_order' must be True or False, found {w:?}"))),
+                };
+                if fortran_order.replace(v).is_some() {
+                    return Err(twice());
+                }
+            }
+            "shape" => {
+                let v = p.shape(allow_long).map_err(bad)?;
+                if shape.replace(v).is_some() {
+                    return Err(twice());
+                }
+            }
+            other => {
+                return Err(bad(format!("unknown key '{other}' (a .npy header holds exactly 'descr', 'fortran_order' and 'shape')")))
+            }
+        }
+        p.skip_ws();
+        match p.chars.next() {
+            Some(',') => {}
+            Some('}') => break,
+            Some(c) => return Err(bad(format!("expected ',' or '}}' after '{key}', found {c:?}"))),
+            None => return Err(bad("the header dict is not closed".into())),
+        }
+    }
+    p.skip_ws();
+    if p.chars.peek().is_some() {
+        return Err(bad("unexpected text after the header dict".into()));
+    }
+    let descr = descr.ok_or_else(|| bad("no 'descr'".into()))?;
+    let fortran_order = fortran_order.ok_or_else(|| bad("no 'fortran_order'".into()))?;
+    let shape = shape.ok_or_else(|| bad("no 'shape'".into()))?;
     if descr.contains('O') {
         return Err(Error::format(
             path,
@@ -141,34 +277,13 @@ fn parse_header_dict(path: &Path, dict: &str, data_offset: usize) -> Result<NpyH
              Re-save it as plain numeric arrays (for monodepth2's gt_depths.npz, run `kitti-eval export-gt` instead)",
         ));
     }
-    let dtype = DType::parse(descr)
+    let dtype = DType::parse(&descr)
         .ok_or_else(|| Error::format(path, format!("unsupported dtype {descr:?} (expected e.g. '<f4', '<f8', '<u2')")))?;
-    let fo = header_value(dict, "fortran_order").ok_or_else(|| bad("no 'fortran_order'"))?;
-    let fortran_order = if fo.starts_with("True") {
-        true
-    } else if fo.starts_with("False") {
-        false
-    } else {
-        return Err(bad("bad 'fortran_order'"));
-    };
-    let shape_raw = header_value(dict, "shape").ok_or_else(|| bad("no 'shape'"))?;
-    let shape_raw = shape_raw.strip_prefix('(').ok_or_else(|| bad("'shape' is not a tuple"))?;
-    let end = shape_raw.find(')').ok_or_else(|| bad("unterminated 'shape'"))?;
-    let mut shape = Vec::new();
-    for part in shape_raw[..end].split(',') {
-        let part = part.trim();
-        if part.is_empty() {
-            continue;
-        }
-        let part = part.trim_end_matches('L');
-        shape.push(part.parse::<usize>().map_err(|_| bad("non-integer dimension"))?);
-    }
-    let n = shape
+    shape
         .iter()
         .try_fold(1usize, |acc, &d| acc.checked_mul(d))
         .and_then(|n| n.checked_mul(dtype.size()))
-        .ok_or_else(|| bad("shape too large"))?;
-    let _ = n;
+        .ok_or_else(|| bad(format!("shape {shape:?} is too large")))?;
     Ok(NpyHeader { dtype, fortran_order, shape, data_offset })
 }
 
@@ -186,26 +301,33 @@ pub fn read_header(path: &Path, reader: &mut impl Read) -> Result<NpyHeader> {
     if &pre[..6] != MAGIC {
         return Err(Error::format(path, "not a .npy file (missing the \\x93NUMPY magic)"));
     }
-    let (hlen, prefix) = match pre[6] {
-        1 => {
-            let mut b = [0u8; 2];
-            reader.read_exact(&mut b).map_err(io)?;
-            (u16::from_le_bytes(b) as usize, 10)
-        }
-        2 | 3 => {
-            let mut b = [0u8; 4];
-            reader.read_exact(&mut b).map_err(io)?;
-            (u32::from_le_bytes(b) as usize, 12)
-        }
-        v => return Err(Error::format(path, format!("unsupported .npy format version {v}.{}", pre[7]))),
+    if !matches!((pre[6], pre[7]), (1..=3, 0)) {
+        return Err(Error::format(
+            path,
+            format!("unsupported .npy format version {}.{} (NumPy reads and writes versions 1.0, 2.0 and 3.0)", pre[6], pre[7]),
+        ));
+    }
+    let (hlen, prefix) = if pre[6] == 1 {
+        let mut b = [0u8; 2];
+        reader.read_exact(&mut b).map_err(io)?;
+        (u16::from_le_bytes(b) as usize, 10)
+    } else {
+        let mut b = [0u8; 4];
+        reader.read_exact(&mut b).map_err(io)?;
+        (u32::from_le_bytes(b) as usize, 12)
     };
     if hlen > MAX_HEADER_BYTES {
         return Err(Error::format(path, format!(".npy header of {hlen} bytes is implausibly large")));
     }
     let mut hbuf = vec![0u8; hlen];
     reader.read_exact(&mut hbuf).map_err(io)?;
-    let dict = std::str::from_utf8(&hbuf).map_err(|_| Error::format(path, ".npy header is not text"))?;
-    parse_header_dict(path, dict.trim_end(), prefix + hlen)
+    // NumPy decodes version 3.0 headers as UTF-8 and older ones as Latin-1.
+    let dict: String = if pre[6] == 3 {
+        std::str::from_utf8(&hbuf).map_err(|_| Error::format(path, ".npy header (version 3.0) is not UTF-8 text"))?.to_string()
+    } else {
+        hbuf.iter().map(|&b| b as char).collect()
+    };
+    parse_header_dict(path, &dict, prefix + hlen, pre[6] < 3)
 }
 
 /// An array read from a `.npy` file, converted to `f32` in C order.
@@ -317,6 +439,13 @@ pub fn parse_f32(path: &Path, bytes: &[u8]) -> Result<ArrayF32> {
 /// Reads an `.npy` stream of `total_len` bytes as `f32`, converting in 1 MiB chunks.
 pub fn read_f32_from(path: &Path, reader: &mut impl Read, total_len: u64) -> Result<ArrayF32> {
     let header = read_header(path, reader)?;
+    if header.dtype == DType::Bool {
+        return Err(Error::format(
+            path,
+            "boolean array (dtype '|b1'): a depth or disparity map must hold numbers, not a mask \
+             (if the values really are depths, save arr.astype(np.float32))",
+        ));
+    }
     let n = header.len();
     let need = (n as u64).saturating_mul(header.dtype.size() as u64);
     let have = total_len.saturating_sub(header.data_offset as u64);
@@ -349,7 +478,7 @@ pub fn read_f32_from(path: &Path, reader: &mut impl Read, total_len: u64) -> Res
         done += k;
     }
     let data = if header.fortran_order { transpose_fortran(&header.shape, data) } else { data };
-    if !header.dtype.is_float() && header.dtype != DType::Bool {
+    if !header.dtype.is_float() {
         // Integers convert exactly below 2^24; larger values would silently lose precision.
         if data.iter().any(|v| v.abs() > 16_777_216.0) {
             return Err(Error::format(path, "integer values above 2^24 cannot be represented exactly as float32"));
@@ -361,7 +490,31 @@ pub fn read_f32_from(path: &Path, reader: &mut impl Read, total_len: u64) -> Res
 /// Reads a 1-D or n-D `.npy` of integers as `i64` (for index arrays).
 pub fn read_i64(path: &Path) -> Result<(Vec<usize>, Vec<i64>)> {
     let bytes = std::fs::read(path).map_err(|e| Error::io(path, e))?;
-    let mut cur = std::io::Cursor::new(&bytes[..]);
+    parse_i64(path, &bytes)
+}
+
+/// Reads a 1-D `<u4` `.npy` (the flat pixel indices of an `export-gt` folder).
+pub fn read_u32(path: &Path) -> Result<Vec<u32>> {
+    let bytes = std::fs::read(path).map_err(|e| Error::io(path, e))?;
+    parse_u32(path, &bytes)
+}
+
+/// [`read_u32`] of bytes in memory; `path` only names the source in errors.
+pub fn parse_u32(path: &Path, bytes: &[u8]) -> Result<Vec<u32>> {
+    let h = read_header(path, &mut &bytes[..])?;
+    if h.dtype != (DType::UInt { bytes: 4, little: true }) || h.shape.len() != 1 {
+        return Err(Error::format(path, "expected a 1-D <u4 array"));
+    }
+    let body = bytes.get(h.data_offset..).unwrap_or(&[]);
+    if body.len() < h.len() * 4 {
+        return Err(Error::format(path, format!("truncated .npy file: shape {:?}", h.shape)));
+    }
+    Ok(body[..h.len() * 4].chunks_exact(4).map(|c| u32::from_le_bytes([c[0], c[1], c[2], c[3]])).collect())
+}
+
+/// [`read_i64`] of bytes in memory; `path` only names the source in errors.
+pub fn parse_i64(path: &Path, bytes: &[u8]) -> Result<(Vec<usize>, Vec<i64>)> {
+    let mut cur = std::io::Cursor::new(bytes);
     let header = read_header(path, &mut cur)?;
     let (size, little, signed) = match header.dtype {
         DType::Int { bytes, little } => (bytes, little, true),
@@ -451,59 +604,51 @@ pub fn to_bytes<T: NpyElement>(shape: &[usize], data: &[T]) -> Vec<u8> {
     out
 }
 
-/// Writes `bytes` to `path` atomically: a temporary file in the same folder, then a rename.
-pub fn write_atomic(path: &Path, bytes: &[u8]) -> Result<()> {
-    write_atomic_with(path, |f| f.write_all(bytes))
-}
-
-/// Writes the file at `path` atomically with `fill` (a temporary file in the same folder, then a
-/// rename; the temporary is removed on error).
-fn write_atomic_with(path: &Path, fill: impl FnOnce(&mut File) -> std::io::Result<()>) -> Result<()> {
-    let dir = path.parent().filter(|p| !p.as_os_str().is_empty()).unwrap_or(Path::new("."));
-    let name = path.file_name().map(|n| n.to_string_lossy().into_owned()).unwrap_or_default();
-    let tmp = dir.join(format!(".{name}.tmp{}", std::process::id()));
-    let res = (|| {
-        let mut f = File::create(&tmp)?;
-        fill(&mut f)?;
-        drop(f);
-        std::fs::rename(&tmp, path)
-    })();
-    if let Err(e) = res {
-        let _ = std::fs::remove_file(&tmp);
-        return Err(Error::io(path, e));
+/// Streams the `.npy` bytes of the concatenation of `parts`, an array of `shape`, into `w`.
+fn write_npy_parts<'a, T: NpyElement + 'a>(
+    w: &mut dyn Write,
+    shape: &[usize],
+    parts: impl IntoIterator<Item = &'a [T]>,
+) -> std::io::Result<()> {
+    let n: usize = shape.iter().product();
+    w.write_all(&header_bytes(T::DESCR, shape))?;
+    let mut buf = Vec::with_capacity(1 << 16);
+    let mut written = 0usize;
+    for part in parts {
+        written += part.len();
+        for chunk in part.chunks(1 << 13) {
+            buf.clear();
+            for &v in chunk {
+                v.put(&mut buf);
+            }
+            w.write_all(&buf)?;
+        }
+    }
+    if written != n {
+        return Err(std::io::Error::other(format!("{written} values for an array of shape {shape:?}")));
     }
     Ok(())
 }
 
-/// Writes an array as a `.npy` file atomically.
+/// Writes an array as a `.npy` file (atomically, see [`crate::output`]).
 pub fn write<T: NpyElement>(path: &Path, shape: &[usize], data: &[T]) -> Result<()> {
-    debug_assert_eq!(shape.iter().product::<usize>(), data.len());
     write_parts(path, shape, [data])
 }
 
-/// Writes the concatenation of `parts` as one `.npy` array of `shape` atomically, streaming
-/// (no concatenated copy in memory; `export-gt` writes its per-frame arrays this way).
+/// Writes the concatenation of `parts` as one `.npy` array of `shape` (atomically, see
+/// [`crate::output`]), streaming: no concatenated copy in memory.
 pub fn write_parts<'a, T: NpyElement + 'a>(path: &Path, shape: &[usize], parts: impl IntoIterator<Item = &'a [T]>) -> Result<()> {
-    let n: usize = shape.iter().product();
-    write_atomic_with(path, |f| {
-        f.write_all(&header_bytes(T::DESCR, shape))?;
-        let mut buf = Vec::with_capacity(1 << 16);
-        let mut written = 0usize;
-        for part in parts {
-            written += part.len();
-            for chunk in part.chunks(1 << 13) {
-                buf.clear();
-                for &v in chunk {
-                    v.put(&mut buf);
-                }
-                f.write_all(&buf)?;
-            }
-        }
-        if written != n {
-            return Err(std::io::Error::other(format!("{written} values for an array of shape {shape:?}")));
-        }
-        Ok(())
-    })
+    stage_parts(path, shape, parts)?.commit()
+}
+
+/// [`write_parts`] staged, not yet in place ([`crate::output::stage`]): `export-gt` stages every
+/// file of its folder before committing any.
+pub fn stage_parts<'a, T: NpyElement + 'a>(
+    path: &Path,
+    shape: &[usize],
+    parts: impl IntoIterator<Item = &'a [T]>,
+) -> Result<crate::output::Staged> {
+    crate::output::stage(path, |w| write_npy_parts(w, shape, parts))
 }
 
 #[cfg(test)]

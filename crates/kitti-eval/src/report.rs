@@ -1,7 +1,13 @@
 //! Output: monodepth2's text block (exact spacing), SfMLearner's table, JSON and per-image CSV.
+//!
+//! Every report records the protocol it used, ground-truth options included: the JSON under
+//! `"protocol"`, the printed report in two `kitti-eval protocol:` / `kitti-eval ground truth:`
+//! lines after the reference block (which stays first and byte-exact, for diffing).
 
+use crate::cli::choice_name;
 use crate::evaluate::{EvalReport, Mode, Protocol};
 use crate::metrics::METRIC_NAMES;
+use crate::protocol::GtMask;
 
 /// Python's `"{: W.Pf}".format(x)`: a space where the sign would be, right-aligned to `width`.
 fn py_space_float(x: f64, width: usize, prec: usize) -> String {
@@ -47,6 +53,41 @@ pub fn text_block(report: &EvalReport) -> String {
             out.push('\n');
         }
     }
+    out.push_str(&protocol_lines(report));
+    out
+}
+
+fn mask_text(mask: GtMask) -> String {
+    match mask {
+        GtMask::Range { min, max } => format!("{min}<gt<{max}"),
+        GtMask::Positive => "gt>0".into(),
+    }
+}
+
+/// The protocol and ground truth of `report`, two lines of `key=value` pairs (the end of
+/// [`text_block`]).
+pub fn protocol_lines(report: &EvalReport) -> String {
+    let (o, p, g) = (&report.options, &report.protocol, &report.ground_truth);
+    let mut out = format!(
+        "kitti-eval protocol: preset={} eval_split={} pred_kind={} mode={} crop={} mask={} median_scaling={} scale={} clamp=[{}, {}] resize_coords={} eigen_to_benchmark={}\n",
+        choice_name(&o.protocol),
+        choice_name(&o.eval_split),
+        choice_name(&p.pred_kind),
+        choice_name(&o.mode),
+        choice_name(&p.crop),
+        mask_text(p.gt_mask),
+        p.median_scaling,
+        p.scale,
+        p.clamp_min,
+        p.clamp_max,
+        choice_name(&p.coords),
+        o.eigen_to_benchmark,
+    );
+    out.push_str(&format!("kitti-eval ground truth: type={} {}", g.kind, g.options_text()));
+    if let Some(path) = &g.path {
+        out.push_str(&format!(" path={}", path.display()));
+    }
+    out.push('\n');
     out
 }
 
@@ -91,31 +132,36 @@ pub fn json(report: &EvalReport) -> String {
     out.push_str(&format!("  \"ratio_median\": {},\n", json_opt(report.ratio_median)));
     out.push_str(&format!("  \"ratio_std\": {},\n", json_opt(report.ratio_std)));
     out.push_str(&format!("  \"n_frames\": {},\n", report.frames.len()));
-    let p = &report.protocol;
-    let o = &report.options;
+    let (p, o, g) = (&report.protocol, &report.options, &report.ground_truth);
+    let name = |s: String| json_str(&s);
+    let null_or = |v: Option<String>| v.unwrap_or_else(|| "null".into());
+    let (mask, mask_min, mask_max) = match p.gt_mask {
+        GtMask::Range { min, max } => ("range", json_f64(min), json_f64(max)),
+        GtMask::Positive => ("positive", "null".into(), "null".into()),
+    };
+    let ground_truth = format!(
+        "{{\"type\": {}, \"path\": {}, \"source\": {}, \"gt_depth\": {}, \"legacy_sub2ind\": {}}}",
+        json_str(g.kind),
+        null_or(g.path.as_ref().map(|p| json_str(&p.to_string_lossy()))),
+        null_or(g.source.map(|s| json_str(s.name()))),
+        null_or(g.gt_depth_name().map(json_str)),
+        null_or(g.legacy_sub2ind.map(|b| b.to_string())),
+    );
     out.push_str(&format!(
-        "  \"protocol\": {{\"preset\": {}, \"eval_split\": {}, \"pred_kind\": {}, \"crop\": {}, \"median_scaling\": {}, \"scale\": {}, \"min_depth\": {}, \"max_depth\": {}}},\n",
-        json_str(match o.protocol {
-            Protocol::Monodepth2 => "monodepth2",
-            Protocol::Sfmlearner => "sfmlearner",
-        }),
-        json_str(match o.eval_split {
-            crate::evaluate::EvalSplit::Eigen => "eigen",
-            crate::evaluate::EvalSplit::EigenBenchmark => "eigen_benchmark",
-        }),
-        json_str(match p.pred_kind {
-            crate::protocol::PredKind::Disp => "disp",
-            crate::protocol::PredKind::Depth => "depth",
-        }),
-        json_str(match p.crop {
-            crate::protocol::Crop::Garg => "garg",
-            crate::protocol::Crop::Eigen => "eigen",
-            crate::protocol::Crop::None => "none",
-        }),
+        "  \"protocol\": {{\"preset\": {}, \"eval_split\": {}, \"pred_kind\": {}, \"crop\": {}, \"median_scaling\": {}, \"scale\": {}, \
+         \"min_depth\": {}, \"max_depth\": {}, \"mode\": {}, \"mask\": \"{mask}\", \"mask_min\": {mask_min}, \"mask_max\": {mask_max}, \
+         \"resize_coords\": {}, \"eigen_to_benchmark\": {}, \"ground_truth\": {ground_truth}}},\n",
+        name(choice_name(&o.protocol)),
+        name(choice_name(&o.eval_split)),
+        name(choice_name(&p.pred_kind)),
+        name(choice_name(&p.crop)),
         p.median_scaling,
         json_f64(p.scale),
         json_f64(p.clamp_min),
         json_f64(p.clamp_max),
+        name(choice_name(&o.mode)),
+        name(choice_name(&p.coords)),
+        o.eigen_to_benchmark,
     ));
     out.push_str("  \"per_image\": [");
     for (k, f) in report.frames.iter().enumerate() {

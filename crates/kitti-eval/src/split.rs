@@ -1,5 +1,10 @@
 //! Split files (spec §3): `<date>/<drive> <frame> <side>` lines (monodepth2; frame padded or
 //! not) or SfMLearner's `<date>/<drive>/image_02/data/<frame>.png` lines.
+//!
+//! A UTF-8 byte-order mark at the very start of the file is stripped (Windows editors save one;
+//! the user means the path without it). Anywhere else an invisible character (a control
+//! character, a byte-order mark, a zero-width space) is an error naming the line, since it would
+//! silently become part of a path.
 
 use std::path::{Path, PathBuf};
 
@@ -63,8 +68,16 @@ impl SplitEntry {
     }
 }
 
+/// Characters that print as nothing and would end up inside a path.
+fn is_invisible(c: char) -> bool {
+    (c.is_control() && c != '\t' && c != '\r') || matches!(c, '\u{feff}' | '\u{200b}'..='\u{200d}' | '\u{2060}' | '\u{00ad}')
+}
+
 fn parse_line(path: &Path, line_no: usize, line: &str) -> Result<SplitEntry> {
     let bad = |m: &str| Error::format(path, format!("line {line_no}: {m}: {:?}", line.chars().take(100).collect::<String>()));
+    if let Some(c) = line.chars().find(|&c| is_invisible(c)) {
+        return Err(bad(&format!("invisible character U+{:04X} in the line", c as u32)));
+    }
     let parts: Vec<&str> = line.split_whitespace().collect();
     match parts.as_slice() {
         [drive, frame, side] => {
@@ -100,6 +113,7 @@ fn parse_line(path: &Path, line_no: usize, line: &str) -> Result<SplitEntry> {
 
 /// Parses split-file text (blank lines are skipped); `path` only names the file in errors.
 pub fn parse_split(path: &Path, text: &str) -> Result<Vec<SplitEntry>> {
+    let text = text.strip_prefix('\u{feff}').unwrap_or(text);
     let mut out = Vec::new();
     for (i, line) in text.lines().enumerate() {
         if line.trim().is_empty() {

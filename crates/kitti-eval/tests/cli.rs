@@ -94,7 +94,13 @@ fn median_scaling_undoes_a_global_factor_text_and_json() {
                     Scaling ratios | med: 0.500 | std: 0.000\n\n   \
                     abs_rel |   sq_rel |     rmse | rmse_log |       a1 |       a2 |       a3 | \n\
                     &   0.000  &   0.000  &   0.000  &   0.000  &   1.000  &   1.000  &   1.000  \\\\\n";
-    assert_eq!(String::from_utf8(o.stdout).unwrap(), expected);
+    // Then the protocol record (the block stays first and exact, for diffing against monodepth2).
+    let text = String::from_utf8(o.stdout).unwrap();
+    assert!(text.starts_with(expected), "{text}");
+    let rest: Vec<&str> = text[expected.len()..].lines().collect();
+    assert_eq!(rest.len(), 2, "{text}");
+    assert!(rest[0].starts_with("kitti-eval protocol: preset=monodepth2 eval_split=eigen pred_kind=depth mode=mono crop=none"), "{text}");
+    assert!(rest[1].starts_with("kitti-eval ground truth: type=dense-maps"), "{text}");
     let doc = std::fs::read_to_string(&json).unwrap();
     for key in ["\"abs_rel\": 0.0,", "\"a1\": 1.0,", "\"ratio_median\": 0.5,", "\"ratio_std\": 0.0,", "\"n_frames\": 3,"] {
         assert!(doc.contains(key), "{key} missing in {doc}");
@@ -257,6 +263,13 @@ fn corrupt_png_ground_truth() {
     fails_with(&o, &["000001.png", "16-bit grayscale"]);
 }
 
+/// `doc` with its `"ground_truth": {…}` object (one line, no nested braces) removed.
+fn without_ground_truth(doc: &str) -> String {
+    let start = doc.find("\"ground_truth\": {").expect("ground_truth recorded");
+    let end = start + doc[start..].find('}').expect("closed");
+    format!("{}{}", &doc[..start], &doc[end + 1..])
+}
+
 /// A raw tree with calibration A of spec §12.4 and two scans (drive 0001 frames 0 and 1).
 fn raw_fixture(dir: &Path) -> PathBuf {
     let date = dir.join("raw/2011_09_26");
@@ -300,7 +313,14 @@ fn export_gt_and_raw_root_agree_on_a_synthetic_tree() {
         assert!(o.status.success(), "{}", stderr(&o));
         docs.push(std::fs::read_to_string(&json).unwrap());
     }
-    assert_eq!(docs[0], docs[1]);
+    // Identical but for the record of where the ground truth came from (both: LiDAR x, correct key).
+    let (a, b) = (without_ground_truth(&docs[0]), without_ground_truth(&docs[1]));
+    assert_eq!(a, b);
+    assert!(docs[0].contains("\"ground_truth\": {\"type\": \"export-gt\""), "{}", docs[0]);
+    assert!(docs[1].contains("\"ground_truth\": {\"type\": \"kitti-raw\""), "{}", docs[1]);
+    for d in &docs {
+        assert!(d.contains("\"source\": \"velodyne\", \"gt_depth\": \"lidar\", \"legacy_sub2ind\": false}"), "{d}");
+    }
     // Only the pixel inside the Garg crop counts: g = 50.267, p = 1/0.05 (f32 0.05 → 19.99999955…).
     let p = 1.0 / (0.05f32 as f64);
     let g = 50.2669983f32 as f64;
@@ -342,7 +362,12 @@ fn sfmlearner_preset_prints_its_table() {
     let text = String::from_utf8(o.stdout).unwrap();
     let expected = "   abs_rel,     sq_rel,        rms,    log_rms,     d1_all,         a1,         a2,         a3\n    \
                     0.0000,     0.0000,     0.0000,     0.0000,     0.0000,     1.0000,     1.0000,     1.0000\n";
-    assert_eq!(text, expected);
+    // The reference table first, exactly; then the protocol record.
+    assert!(text.starts_with(expected), "{text}");
+    let rest: Vec<&str> = text[expected.len()..].lines().collect();
+    assert_eq!(rest.len(), 2, "{text}");
+    assert!(rest[0].starts_with("kitti-eval protocol: preset=sfmlearner eval_split=eigen pred_kind=depth mode=mono crop=none"), "{text}");
+    assert!(rest[1].starts_with("kitti-eval ground truth: type=dense-maps source=unknown"), "{text}");
 }
 
 #[test]

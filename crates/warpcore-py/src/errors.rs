@@ -3,7 +3,7 @@
 use std::sync::atomic::{AtomicBool, Ordering};
 
 use pyo3::create_exception;
-use pyo3::exceptions::PyValueError;
+use pyo3::exceptions::{PyRuntimeError, PyValueError};
 use pyo3::prelude::*;
 
 /// Registers the exception types on the module.
@@ -41,15 +41,34 @@ pub fn exec() -> warpcore::Exec {
 /// Runs `f` with the GIL released, then turns a pending Ctrl-C into `KeyboardInterrupt` and a
 /// Rust error into its Python exception. (Signals are seen when the compute returns: a call
 /// takes milliseconds to seconds, so it is not interrupted half-way.)
+///
+/// A panic in `f` (a bug: every input error is a `Result`) becomes a `RuntimeError` naming it,
+/// never pyo3's `PanicException`, which derives from `BaseException` and so escapes
+/// `except Exception`.
 pub fn compute<T, E, F>(py: Python<'_>, f: F) -> PyResult<T>
 where
     T: Send,
     E: Send + Into<PyErr>,
     F: FnOnce() -> Result<T, E> + Send,
 {
-    let result = py.allow_threads(f);
+    // Unwind safety: `f` owns or borrows its inputs immutably; after a panic nothing it touched
+    // is used again (the error is returned at once).
+    let result = py.allow_threads(|| std::panic::catch_unwind(std::panic::AssertUnwindSafe(f)));
     py.check_signals()?;
-    result.map_err(Into::into)
+    match result {
+        Ok(r) => r.map_err(Into::into),
+        Err(payload) => Err(internal_error(payload.as_ref())),
+    }
+}
+
+/// The `RuntimeError` of a caught panic, with its message.
+fn internal_error(payload: &(dyn std::any::Any + Send)) -> PyErr {
+    let msg = payload
+        .downcast_ref::<&str>()
+        .map(|s| s.to_string())
+        .or_else(|| payload.downcast_ref::<String>().cloned())
+        .unwrap_or_else(|| "unknown panic".to_string());
+    PyRuntimeError::new_err(format!("internal error in warpcore (a bug; please report it): {msg}"))
 }
 
 // ---- warpcore errors (owned by the warpcore bindings) ----

@@ -12,7 +12,7 @@ use pyo3::types::PyDict;
 
 use kitti_eval::cli::{parse_choice, ValueEnum};
 use kitti_eval::evaluate::{EvalOptions, EvalSplit, Mode, Protocol};
-use kitti_eval::gt::{GtSource, RawGtKind, RawGtOptions};
+use kitti_eval::gt::{GtRequest, GtSource};
 use kitti_eval::predictions::{PredFrame, Predictions};
 use kitti_eval::protocol::{evaluate_frame, Crop, GtFrame, PredKind};
 use kitti_eval::resize::Coords;
@@ -80,8 +80,8 @@ fn options(
 
 /// Runs the `kitti-eval` command line (`argv[0]` is the program name); returns the exit code.
 #[pyfunction]
-fn run_cli(py: Python<'_>, argv: Vec<String>) -> i32 {
-    py.allow_threads(|| kitti_eval::cli::run(argv))
+fn run_cli(py: Python<'_>, argv: Vec<String>) -> PyResult<i32> {
+    compute(py, || Ok::<_, PyErr>(kitti_eval::cli::run(argv)))
 }
 
 /// Ground truth `(H, W)` float32 of one velodyne scan (spec §4.1).
@@ -182,9 +182,9 @@ fn frames_from_list(name: &str, list: Vec<PyReadonlyArray2<'_, f32>>) -> PyResul
 /// `gt_frames` give the maps directly (lists of 2-D float32 arrays).
 #[pyfunction]
 #[pyo3(signature = (pred_path=None, pred_frames=None, gt_path=None, gt_frames=None, split=None, protocol="monodepth2",
-                    eval_split="eigen", pred_kind=None, mode="mono", scale=None, median=None, crop=None,
+                    eval_split=None, pred_kind=None, mode="mono", scale=None, median=None, crop=None,
                     min_depth=None, max_depth=None, resize_coords="f32", eigen_to_benchmark=false, threads=0,
-                    gt_depth="lidar", legacy_sub2ind=false, annotated_root=None))]
+                    gt_depth=None, legacy_sub2ind=None, annotated_root=None))]
 #[allow(clippy::too_many_arguments)]
 fn evaluate(
     py: Python<'_>,
@@ -194,7 +194,7 @@ fn evaluate(
     gt_frames: Option<Vec<PyReadonlyArray2<'_, f32>>>,
     split: Option<PathBuf>,
     protocol: &str,
-    eval_split: &str,
+    eval_split: Option<&str>,
     pred_kind: Option<&str>,
     mode: &str,
     scale: Option<f64>,
@@ -205,17 +205,20 @@ fn evaluate(
     resize_coords: &str,
     eigen_to_benchmark: bool,
     threads: usize,
-    gt_depth: &str,
-    legacy_sub2ind: bool,
+    gt_depth: Option<&str>,
+    legacy_sub2ind: Option<bool>,
     annotated_root: Option<PathBuf>,
 ) -> PyResult<String> {
-    let mut opts = options(protocol, eval_split, pred_kind, mode, scale, median, crop, min_depth, max_depth, resize_coords)?;
+    let explicit_split: Option<EvalSplit> = eval_split.map(|s| choice("eval_split", s)).transpose()?;
+    let mut opts = options(protocol, eval_split.unwrap_or("eigen"), pred_kind, mode, scale, median, crop, min_depth, max_depth, resize_coords)?;
     opts.eigen_to_benchmark = eigen_to_benchmark;
+    kitti_eval::evaluate::check_threads(threads).map_err(KittiError)?;
     // rayon's threads do not survive fork: a forked child evaluates serially.
     opts.threads = if is_serial() { 1 } else { threads };
-    let raw = RawGtOptions {
-        kind: if opts.eval_split == EvalSplit::Eigen { RawGtKind::Velodyne } else { RawGtKind::Annotated },
-        gt_depth: choice::<GtDepth>("gt_depth", gt_depth)?,
+    // Options not given (None) are the ground-truth folder's, or the defaults.
+    let request = GtRequest {
+        eval_split: explicit_split,
+        gt_depth: gt_depth.map(|d| choice::<GtDepth>("gt_depth", d)).transpose()?,
         legacy_sub2ind,
         annotated_root,
     };
@@ -232,10 +235,11 @@ fn evaluate(
     compute(py, move || -> Result<String, KittiError> {
         let split = split.as_deref().map(kitti_eval::split::read_split).transpose()?;
         let gt = match (gt_path, gt_frames) {
-            (Some(p), None) => GtSource::open(&p, split.as_deref(), raw)?,
-            (None, Some(f)) => GtSource::InMemory(f),
+            (Some(p), None) => GtSource::open(&p, split.as_deref(), &request)?,
+            (None, Some(f)) => GtSource::in_memory(f, &request)?,
             _ => return Err(kitti_eval::Error::Invalid("give exactly one of gt_path, gt_frames".into()).into()),
         };
+        opts.eval_split = gt.eval_split(explicit_split);
         let preds = match (pred_path, pred_frames) {
             (Some(p), None) => Predictions::open(&p)?,
             (None, Some(f)) => Predictions::Frames(f),

@@ -5,27 +5,69 @@ use crate::batch::{each1, Exec};
 use crate::error::{Error, Result};
 use crate::shape::{batch_shape, check_out, concat, fmt_shape, Arg, Array, View};
 
-/// Source index and weights of one output coordinate, as torch computes them (in `f32`):
+/// Most elements [`resize_bilinear`] allocates for its output: 2^31 `f32` (8 GiB). A larger
+/// request is a mistake (a size in the wrong unit, `10**6`), and refusing it up front keeps an
+/// allocation failure from aborting the process (Python included).
+pub const MAX_RESIZE_ELEMENTS: usize = 1 << 31;
+
+/// One output coordinate's taps: source indices `i0`, `i1` and weights `λ0`, `λ1`.
+type Tap = (usize, usize, f64, f64);
+
+/// Source index and weights of output coordinate `d`, as torch computes them (in `f32`):
 /// `src = max(0, (in/out) · (dst + 0.5) − 0.5)`, `i0 = ⌊src⌋`, `i1 = min(i0 + 1, in − 1)`,
 /// `λ1 = src − i0`, `λ0 = 1 − λ1`.
-fn taps(n_in: usize, n_out: usize) -> Vec<(usize, usize, f64, f64)> {
+fn tap(n_in: usize, n_out: usize, d: usize) -> Tap {
     let scale = n_in as f32 / n_out as f32;
-    (0..n_out)
-        .map(|d| {
-            let src = (scale * (d as f32 + 0.5) - 0.5).max(0.0);
-            let i0 = src as usize;
-            let i1 = if i0 < n_in - 1 { i0 + 1 } else { i0 };
-            let l1 = src - i0 as f32;
-            let l0 = 1.0 - l1;
-            (i0, i1, l0 as f64, l1 as f64)
-        })
-        .collect()
+    let src = (scale * (d as f32 + 0.5) - 0.5).max(0.0);
+    let i0 = src as usize;
+    let i1 = if i0 < n_in - 1 { i0 + 1 } else { i0 };
+    let l1 = src - i0 as f32;
+    let l0 = 1.0 - l1;
+    (i0, i1, l0 as f64, l1 as f64)
 }
 
-/// Resizes `x (…, H, W)` to `(…, height, width)`.
+fn taps(n_in: usize, n_out: usize) -> Vec<Tap> {
+    (0..n_out).map(|d| tap(n_in, n_out, d)).collect()
+}
+
+/// A zeroed buffer of `len` elements, or an error (not an abort) when memory runs out.
+fn try_zeroed<T: Clone>(len: usize, value: T, what: &str) -> Result<Vec<T>> {
+    let mut v = Vec::new();
+    v.try_reserve_exact(len).map_err(|_| Error::InvalidValue {
+        what: what.to_string(),
+        value: format!("{len} elements"),
+        why: "not enough memory for the output".to_string(),
+    })?;
+    v.resize(len, value);
+    Ok(v)
+}
+
+/// Like [`taps`], failing instead of aborting when the allocation fails.
+fn try_taps(n_in: usize, n_out: usize) -> Result<Vec<Tap>> {
+    let mut v = try_zeroed(n_out, (0, 0, 0.0, 0.0), "height, width")?;
+    for (d, t) in v.iter_mut().enumerate() {
+        *t = tap(n_in, n_out, d);
+    }
+    Ok(v)
+}
+
+/// Resizes `x (…, H, W)` to `(…, height, width)`. Outputs of more than
+/// [`MAX_RESIZE_ELEMENTS`] are refused ([`Error::InvalidValue`]).
 pub fn resize_bilinear(x: View<'_>, height: usize, width: usize, exec: Exec) -> Result<Array<f32>> {
     let batch = check(x, height, width)?;
-    let mut out = Array::filled(concat(&batch, &[height, width]), 0.0f32);
+    let shape = concat(&batch, &[height, width]);
+    let len = shape.iter().try_fold(1usize, |a, &d| a.checked_mul(d)).filter(|&n| n <= MAX_RESIZE_ELEMENTS);
+    let Some(len) = len else {
+        return Err(Error::InvalidValue {
+            what: "height, width".to_string(),
+            value: format!("({height}, {width})"),
+            why: format!(
+                "the output {} would hold more than 2^31 elements (the limit of resize_bilinear)",
+                fmt_shape(&shape)
+            ),
+        });
+    };
+    let mut out = Array { data: try_zeroed(len, 0.0f32, "resized")?, shape };
     resize_bilinear_into(x, height, width, &mut out.data, exec)?;
     Ok(out)
 }
@@ -47,12 +89,17 @@ fn check(x: View<'_>, height: usize, width: usize) -> Result<Vec<usize>> {
 /// [`resize_bilinear`] into a caller buffer `(…, height, width)`.
 pub fn resize_bilinear_into(x: View<'_>, height: usize, width: usize, out: &mut [f32], exec: Exec) -> Result<()> {
     let batch = check(x, height, width)?;
-    check_out("resized", out, &concat(&batch, &[height, width]))?;
+    let shape = concat(&batch, &[height, width]);
+    // A product that overflows can match no buffer.
+    if shape.iter().try_fold(1usize, |a, &d| a.checked_mul(d)).is_none() {
+        return Err(Error::BufferLength { what: "resized".to_string(), len: out.len(), shape: fmt_shape(&shape) });
+    }
+    check_out("resized", out, &shape)?;
     let nd = x.shape.len();
     let (h, w) = (x.shape[nd - 2], x.shape[nd - 1]);
     let n = out.len() / (height * width);
-    let ty = taps(h, height);
-    let tx = taps(w, width);
+    let ty = try_taps(h, height)?;
+    let tx = try_taps(w, width)?;
     each1(exec, n, out, height * width, |b, o| {
         resize_plane(&x.data[b * h * w..(b + 1) * h * w], w, &ty, &tx, o);
         Ok(())
@@ -116,4 +163,32 @@ pub(crate) fn normalize_one(d: &[f32], out: &mut [f32], b: usize) -> Result<()> 
         *o = (v as f64 / mean) as f32;
     }
     Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn view<'a>(data: &'a [f32], shape: &'a [usize]) -> View<'a> {
+        View { data, shape }
+    }
+
+    #[test]
+    fn huge_outputs_are_refused_before_allocating() {
+        // 10^6 × 10^6 = 10^12 elements (4 TB) used to abort on the allocation; 2^40 × 2^40
+        // overflowed the element count (a panic). 2^31 + 1 elements is one over the limit.
+        let x = [1.0f32; 16];
+        for (h, w) in [(1_000_000, 1_000_000), (1 << 40, 1 << 40), (1 << 31, 2), (usize::MAX, usize::MAX)] {
+            let e = resize_bilinear(view(&x, &[1, 4, 4]), h, w, Exec::Serial).unwrap_err();
+            assert!(matches!(e, Error::InvalidValue { .. }), "{e}");
+            let msg = e.to_string();
+            assert!(msg.contains(&format!("({h}, {w})")) && msg.contains("2^31"), "{msg}");
+        }
+        // The caller-buffer variant cannot overflow either.
+        let mut out = [0.0f32; 4];
+        assert!(resize_bilinear_into(view(&x, &[1, 4, 4]), usize::MAX, 2, &mut out, Exec::Serial).is_err());
+        // Within the limit it works: 4x4 → 2x2 of a constant is the constant.
+        let ok = resize_bilinear(view(&x, &[1, 4, 4]), 2, 2, Exec::Serial).unwrap();
+        assert_eq!((ok.shape, ok.data), (vec![1, 2, 2], vec![1.0; 4]));
+    }
 }
