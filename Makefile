@@ -49,9 +49,11 @@ fuzz: $(STAMP) ## longer property-based fuzzing of every reader (kitti-eval: 409
 	PROPTEST_CASES=4096 cargo test --release -p kitti-eval --test fuzz
 	SFMDEPTH_FUZZ_EXAMPLES=2000 $(PY) -m pytest -q tests/robustness/test_reader_fuzz.py
 
-lint: $(STAMP) ## clippy -D warnings, ruff check, the stub check
+lint: $(STAMP) ## cargo fmt --check, clippy -D warnings, ruff check, ruff format --check, the stub check
+	cargo fmt --all --check
 	cargo clippy --workspace --all-targets -- -D warnings
 	$(VENV)/bin/ruff check python tests bench
+	$(VENV)/bin/ruff format --check python tests bench
 	$(PY) -m pytest -q tests/bindings/test_stubs.py
 
 clean: ## remove build outputs (keeps .venv)

@@ -1,6 +1,7 @@
 """Data loading speed: KITTI triplets at 128×416 through a DataLoader (2 workers), decoding the
 1242×375 PNGs vs reading the `sfmdepth prepare` cache; the cost of one PNG decode and resize;
 and the synthetic generator's rendering speed. Prints figures and ratios; asserts nothing."""
+
 from __future__ import annotations
 
 import os
@@ -67,23 +68,31 @@ def main() -> None:
             for _ in range(reps * 5):
                 np.load(npy)
             t_npy = (time.perf_counter() - t0) / (reps * 5) * 1e3
-            print(f"one frame: PNG 1242x375 decode {t_decode:.2f} ms, decode+resize {t_both:.2f} ms, "
-                  f"cached .npy {t_npy:.3f} ms  (cache {t_both / t_npy:.0f}x faster)")
+            print(
+                f"one frame: PNG 1242x375 decode {t_decode:.2f} ms, decode+resize {t_both:.2f} ms, "
+                f"cached .npy {t_npy:.3f} ms  (cache {t_both / t_npy:.0f}x faster)"
+            )
             plain = KittiRawDataset(root, split, HEIGHT, WIDTH, augment=True)
             cached = KittiRawDataset(root, split, HEIGHT, WIDTH, augment=True, cache_dir=cache)
             r_png = loader_rate(plain)
             r_cache = loader_rate(cached)
-            print(f"DataLoader {WORKERS} workers, batch {BATCH}, {HEIGHT}x{WIDTH}, augment on, {SAMPLES} samples "
-                  f"(cpus: {os.cpu_count()}):")
+            print(
+                f"DataLoader {WORKERS} workers, batch {BATCH}, {HEIGHT}x{WIDTH}, augment on, {SAMPLES} samples "
+                f"(cpus: {os.cpu_count()}):"
+            )
             print(f"  PNG decode  {r_png:7.1f} samples/s  ({1e3 / r_png:.1f} ms/sample)")
-            print(f"  prepare cache {r_cache:7.1f} samples/s  ({1e3 / r_cache:.1f} ms/sample)  ratio {r_cache / r_png:.1f}x")
+            print(
+                f"  prepare cache {r_cache:7.1f} samples/s  ({1e3 / r_cache:.1f} ms/sample)  ratio {r_cache / r_png:.1f}x"
+            )
     with tempfile.TemporaryDirectory() as tmp:
         n = 20
         t0 = time.perf_counter()
         synthesize(Path(tmp) / "s", seed=0, num_drives=1, frames_per_drive=n)
         dt = time.perf_counter() - t0
-        print(f"synth 416x128: {n} frames (image + depth + 64-beam scan) in {dt:.2f} s = {n / dt:.1f} frames/s "
-              f"({dt / n * 1e3:.0f} ms/frame); the default 3 drives x 100 frames ~ {300 * dt / n:.0f} s")
+        print(
+            f"synth 416x128: {n} frames (image + depth + 64-beam scan) in {dt:.2f} s = {n / dt:.1f} frames/s "
+            f"({dt / n * 1e3:.0f} ms/frame); the default 3 drives x 100 frames ~ {300 * dt / n:.0f} s"
+        )
 
 
 if __name__ == "__main__":

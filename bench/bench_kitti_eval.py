@@ -15,6 +15,7 @@ assignment), and as shipped (a Python loop over `Counter` duplicates, legacy key
 the time to read the scans' bytes at all. Run on synthetic scans (random point order) and, when
 `../shared/data/kitti_sample` (or $SFMDEPTH_KITTI_SAMPLE) exists, on its real scans.
 """
+
 from __future__ import annotations
 
 import os
@@ -120,9 +121,17 @@ def numpy_eval(gt_dir: Path, pred_path: Path, sparse: bool) -> float:
         ratios.append(ratio)
         p = np.clip(p * ratio, 1e-3, 80)
         th = np.maximum(g / p, p / g)
-        errors.append([np.mean(np.abs(g - p) / g), np.mean((g - p) ** 2 / g), np.sqrt(np.mean((g - p) ** 2)),
-                       np.sqrt(np.mean((np.log(g) - np.log(p)) ** 2)), np.mean(th < 1.25), np.mean(th < 1.25**2),
-                       np.mean(th < 1.25**3)])
+        errors.append(
+            [
+                np.mean(np.abs(g - p) / g),
+                np.mean((g - p) ** 2 / g),
+                np.sqrt(np.mean((g - p) ** 2)),
+                np.sqrt(np.mean((np.log(g) - np.log(p)) ** 2)),
+                np.mean(th < 1.25),
+                np.mean(th < 1.25**2),
+                np.mean(th < 1.25**3),
+            ]
+        )
     return float(np.mean(errors, axis=0)[0])
 
 
@@ -151,8 +160,10 @@ def make_raw_data() -> tuple[Path, Path]:
         az = rng.uniform(-np.pi, np.pi, 120_000)
         el = np.deg2rad(rng.choice(np.linspace(-24.8, 2.0, 64), 120_000))
         rng_m = rng.uniform(2, 80, 120_000)
-        pts = np.stack([rng_m * np.cos(el) * np.cos(az), rng_m * np.cos(el) * np.sin(az), rng_m * np.sin(el),
-                        rng.random(120_000)], 1).astype("<f4")
+        pts = np.stack(
+            [rng_m * np.cos(el) * np.cos(az), rng_m * np.cos(el) * np.sin(az), rng_m * np.sin(el), rng.random(120_000)],
+            1,
+        ).astype("<f4")
         pts.tofile(velo / f"{f:010d}.bin")
     split.write_text("".join(f"2011_09_26/2011_09_26_drive_0001_sync {f:010d} l\n" for f in range(N_SCANS)))
     return raw, split
@@ -314,7 +325,9 @@ def main() -> None:
     t = best_ms(lambda: numpy_eval(sub_gt, sub, sparse=False), repeat=1)
     ms_np_full = Timing(t.wall * 697 / n_full, t.cpu * 697 / n_full)
     ref = numpy_eval(gt_dir, pred, sparse=True)
-    print(f"\neval, 697 frames (192x640 disparities -> KITTI sizes, LiDAR-like GT); abs_rel ours {ours:.9f} numpy {ref:.9f}")
+    print(
+        f"\neval, 697 frames (192x640 disparities -> KITTI sizes, LiDAR-like GT); abs_rel ours {ours:.9f} numpy {ref:.9f}"
+    )
     print(f"  kitti-eval binary (end to end, process start incl.)   {ms_bin}")
     print(f"  warpcore.kitti.evaluate (Python API)                  {ms_py}")
     print(f"  numpy, sparse gather at GT pixels                     {ms_np_sparse}   {ratio(ms_np_sparse, ms_bin)}")
@@ -343,12 +356,14 @@ def export_rows(raw: Path, split: Path, what: str, kitti) -> None:
     ms_exp1 = best_ms(lambda: run("--threads", "1"), repeat=5)
     ms_legacy = best_ms(lambda: run("--legacy-sub2ind"), repeat=5)
     o, pix, dep = np.load(out / "offsets.npy"), np.load(out / "pixels.npy"), np.load(out / "depth.npy")
-    ours = lambda i, m: np.bincount(pix[o[i]:o[i + 1]], dep[o[i]:o[i + 1]], m.size).astype(np.float32)  # noqa: E731
+    ours = lambda i, m: np.bincount(pix[o[i] : o[i + 1]], dep[o[i] : o[i + 1]], m.size).astype(np.float32)  # noqa: E731
     maps_md2 = [monodepth2_gt_map(raw, d, f) for d, f in lines]
     same_md2 = all(np.array_equal(ours(i, m), m.ravel()) for i, m in enumerate(maps_md2))
     ms_exp = best_ms(lambda: run(), repeat=5)  # last, so the folder read below is this run's
     ms_read = best_ms(lambda: [p.read_bytes() for p in paths], repeat=5)
-    ms_api = best_ms(lambda: [kitti.gt_depth_from_velodyne(p, raw / d.split("/")[0]) for p, (d, _) in zip(paths, lines)])
+    ms_api = best_ms(
+        lambda: [kitti.gt_depth_from_velodyne(p, raw / d.split("/")[0]) for p, (d, _) in zip(paths, lines)]
+    )
     ms_np_min = best_ms(lambda: numpy_export(raw, split, "minimum.at"))
     ms_np_sort = best_ms(lambda: numpy_export(raw, split, "sort"))
     ms_md2 = best_ms(lambda: [monodepth2_gt_map(raw, d, f) for d, f in lines], repeat=2)
@@ -357,6 +372,7 @@ def export_rows(raw: Path, split: Path, what: str, kitti) -> None:
         # What `export_gt_depth.py` runs end to end: the maps, then one compressed archive.
         maps = [monodepth2_gt_map(raw, d, f) for d, f in lines]
         np.savez_compressed(CACHE / "gt_depths.npz", data=np.array(maps))
+
     ms_md2_script = best_ms(monodepth2_script, repeat=1)
     # Same maps? Ours rebuilt from the exported folder (module docs of kitti-eval's gt.rs) vs numpy.
     o, pix, dep = np.load(out / "offsets.npy"), np.load(out / "pixels.npy"), np.load(out / "depth.npy")
@@ -364,9 +380,11 @@ def export_rows(raw: Path, split: Path, what: str, kitti) -> None:
     same = all(np.array_equal(ours(i, m), m.ravel()) for i, m in enumerate(maps_np))
     n_np = sum(int((m > 0).sum()) for m in maps_np)
     n_pts = sum(p.stat().st_size for p in paths) // 16
-    print(f"\nexport-gt, {what}: {len(lines)} scans, {n_pts / len(lines) / 1e3:.0f}k points each -> "
-          f"KITTI size (files in the page cache); pixels ours {int(o[-1])} numpy {n_np}, maps identical: {same}; "
-          f"--legacy-sub2ind maps identical to monodepth2's: {same_md2}")
+    print(
+        f"\nexport-gt, {what}: {len(lines)} scans, {n_pts / len(lines) / 1e3:.0f}k points each -> "
+        f"KITTI size (files in the page cache); pixels ours {int(o[-1])} numpy {n_np}, maps identical: {same}; "
+        f"--legacy-sub2ind maps identical to monodepth2's: {same_md2}"
+    )
     print("  each row: read both calibration files + every .bin scan, project (spec §4.1), one GT map per frame")
     print(f"  kitti-eval export-gt (binary; also writes the GT folder) {ms_exp}")
     print(f"  kitti-eval export-gt --threads 1                         {ms_exp1}")
@@ -375,10 +393,14 @@ def export_rows(raw: Path, split: Path, what: str, kitti) -> None:
     print(f"  floor: reading the scans alone (Path.read_bytes)         {ms_read}   {ratio(ms_read, ms_exp)}")
     print(f"  numpy, np.minimum.at dedupe (dense maps in memory)       {ms_np_min}   {ratio(ms_np_min, ms_exp)}")
     print(f"  numpy, argsort-by-depth dedupe (dense maps in memory)    {ms_np_sort}   {ratio(ms_np_sort, ms_exp)}")
-    print(f"  numpy, monodepth2's generate_depth_map as shipped        {ms_md2}   {ratio(ms_md2, ms_legacy)} "
-          "(vs --legacy-sub2ind, its duplicate rule)")
-    print(f"  numpy, monodepth2's export_gt_depth.py (maps + .npz)     {ms_md2_script}   "
-          f"{ratio(ms_md2_script, ms_legacy)} (both write their ground truth)")
+    print(
+        f"  numpy, monodepth2's generate_depth_map as shipped        {ms_md2}   {ratio(ms_md2, ms_legacy)} "
+        "(vs --legacy-sub2ind, its duplicate rule)"
+    )
+    print(
+        f"  numpy, monodepth2's export_gt_depth.py (maps + .npz)     {ms_md2_script}   "
+        f"{ratio(ms_md2_script, ms_legacy)} (both write their ground truth)"
+    )
 
 
 if __name__ == "__main__":

@@ -12,6 +12,7 @@ Environment: ``SFMDEPTH_BENCH_REPEATS`` (default 5) repeats per figure, median r
 rayon's pool), so the two are compared on the same CPU budget. On a shared, loaded machine more
 torch threads than free cores make torch's OpenMP kernels many times slower, hence the default.
 """
+
 from __future__ import annotations
 
 import os
@@ -76,23 +77,52 @@ def op_table() -> None:
         ("pose_vec_to_mat", lambda: G.pose_vec_to_mat(vec), lambda: wc.pose_vec_to_mat(n(vec))),
         ("points_from_depth", lambda: G.points_from_depth(depth, K), lambda: wc.points_from_depth(depth_n, K_n)),
         ("project", lambda: G.project(depth, T, K, tau), lambda: wc.project(depth_n, T_n, K_n, tau_n)),
-        ("inverse_warp", lambda: G.inverse_warp(img_srcs[:, 0], depth, T, K, tau), lambda: wc.inverse_warp(src_n, depth_n, T_n, K_n, tau_n)),
-        ("forward_warp", lambda: G.forward_warp(img, depth, T, K, tau), lambda: wc.forward_warp(img_n, depth_n, T_n, K_n, tau_n)),
-        ("forward_warp z_T=4", lambda: G.forward_warp(img, depth, T, K, tau, 4.0), lambda: wc.forward_warp(img_n, depth_n, T_n, K_n, tau_n, 4.0)),
+        (
+            "inverse_warp",
+            lambda: G.inverse_warp(img_srcs[:, 0], depth, T, K, tau),
+            lambda: wc.inverse_warp(src_n, depth_n, T_n, K_n, tau_n),
+        ),
+        (
+            "forward_warp",
+            lambda: G.forward_warp(img, depth, T, K, tau),
+            lambda: wc.forward_warp(img_n, depth_n, T_n, K_n, tau_n),
+        ),
+        (
+            "forward_warp z_T=4",
+            lambda: G.forward_warp(img, depth, T, K, tau, 4.0),
+            lambda: wc.forward_warp(img_n, depth_n, T_n, K_n, tau_n, 4.0),
+        ),
         ("ssim", lambda: L.ssim(img, img_srcs[:, 0]), lambda: wc.ssim(img_n, src_n)),
-        ("photometric_error", lambda: L.photometric_error(img, img_srcs[:, 0]), lambda: wc.photometric_error(img_n, src_n)),
+        (
+            "photometric_error",
+            lambda: L.photometric_error(img, img_srcs[:, 0]),
+            lambda: wc.photometric_error(img_n, src_n),
+        ),
         ("smoothness", lambda: L.smoothness(img), lambda: wc.smoothness(img_n)),
-        ("resize_bilinear ×4", lambda: G.resize_bilinear(small, H, W), lambda: wc.resize_bilinear(n(small[:, 0]), H, W)),
+        (
+            "resize_bilinear ×4",
+            lambda: G.resize_bilinear(small, H, W),
+            lambda: wc.resize_bilinear(n(small[:, 0]), H, W),
+        ),
         ("mean_normalize", lambda: G.mean_normalize(depth), lambda: wc.mean_normalize(depth_n)),
     ]
     obj_np = [n(img), n(img_srcs), [n(d[:, 0]) for d in disps], n(poses), [n(t) for t in taus], n(K)]
 
     def wc_objective():
         for b in range(B):
-            wc.objective(obj_np[0][b], obj_np[1][b], [d[b] for d in obj_np[2]], obj_np[3][b], [t[b] for t in obj_np[4]], obj_np[5][b])
+            wc.objective(
+                obj_np[0][b],
+                obj_np[1][b],
+                [d[b] for d in obj_np[2]],
+                obj_np[3][b],
+                [t[b] for t in obj_np[4]],
+                obj_np[5][b],
+            )
 
     ops.append(("objective (8 samples)", lambda: L.objective(img, img_srcs, disps, poses, taus, K), wc_objective))
-    print(f"CPU, {torch.get_num_threads()} torch thread(s), RAYON_NUM_THREADS={os.environ['RAYON_NUM_THREADS']}; inputs {B}×3×{H}×{W}; median of {REPEATS}")
+    print(
+        f"CPU, {torch.get_num_threads()} torch thread(s), RAYON_NUM_THREADS={os.environ['RAYON_NUM_THREADS']}; inputs {B}×3×{H}×{W}; median of {REPEATS}"
+    )
     print(f"{'op':<24}{'warpcore ms':>13}{'torch ms':>11}{'torch/warpcore':>16}")
     with torch.no_grad():
         for name, torch_fn, wc_fn in ops:
@@ -114,8 +144,10 @@ def objective_timing() -> None:
         L.objective(img, img_srcs, leaves[:3], p, leaves[3:], K)["total"].backward()
 
     f_ms, fb_ms = median_ms(fwd), median_ms(fwd_bwd)
-    print(f"\ntorch objective at {B}×3×{H}×{W}: forward {f_ms:.1f} ms, forward+backward {fb_ms:.1f} ms "
-          f"(backward/forward {fb_ms / f_ms - 1:.2f})")
+    print(
+        f"\ntorch objective at {B}×3×{H}×{W}: forward {f_ms:.1f} ms, forward+backward {fb_ms:.1f} ms "
+        f"(backward/forward {fb_ms / f_ms - 1:.2f})"
+    )
 
 
 if __name__ == "__main__":

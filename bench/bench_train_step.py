@@ -36,6 +36,7 @@ median reported, after one warm-up step; ``SFMDEPTH_BENCH_PAPER_BATCH`` (default
 when set, no batch-2 fallback); ``SFMDEPTH_BENCH_THREADS`` (default 1) torch threads of the CPU
 ``paper`` row; ``SFMDEPTH_BENCH_STEP_LIMIT_S`` (default 60).
 """
+
 from __future__ import annotations
 
 import json
@@ -73,8 +74,15 @@ def worker(spec: dict) -> dict:
     if spec["threads"]:
         torch.set_num_threads(spec["threads"])
     cuda = spec["device"] == "cuda"
-    overrides = dict(data=spec["data"], split=str(Path(spec["data"]) / "train_files.txt"), device=spec["device"],
-                     num_workers=0, image_every=0, log_every=10**9, checkpoint_every=10**9)
+    overrides = dict(
+        data=spec["data"],
+        split=str(Path(spec["data"]) / "train_files.txt"),
+        device=spec["device"],
+        num_workers=0,
+        image_every=0,
+        log_every=10**9,
+        checkpoint_every=10**9,
+    )
     if spec["batch"]:
         overrides["batch_size"] = spec["batch"]
     cfg = config_from_preset(spec["preset"], **overrides)
@@ -82,8 +90,9 @@ def worker(spec: dict) -> dict:
         trainer = Trainer(cfg, run_dir, progress=False)
         dev = trainer.device
         batches = trainer._batches()
-        autocast = (torch.autocast("cuda", dtype=torch.bfloat16) if spec["autocast"] == "bf16"
-                    else contextlib.nullcontext())
+        autocast = (
+            torch.autocast("cuda", dtype=torch.bfloat16) if spec["autocast"] == "bf16" else contextlib.nullcontext()
+        )
 
         def now() -> float:
             if cuda:
@@ -114,8 +123,14 @@ def worker(spec: dict) -> dict:
             trainer.update_ema()
             t5 = now()
             ms = lambda a, b: (b - a) * 1e3  # noqa: E731
-            return dict(data=ms(t0, t1), forward=ms(t1, t2), backward=ms(t2, t3), optimiser=ms(t3, t4),
-                        ema=ms(t4, t5), step=ms(t0, t5))
+            return dict(
+                data=ms(t0, t1),
+                forward=ms(t1, t2),
+                backward=ms(t2, t3),
+                optimiser=ms(t3, t4),
+                ema=ms(t4, t5),
+                step=ms(t0, t5),
+            )
 
         print(WARMUP_START, flush=True)
         warm = step()
@@ -137,15 +152,25 @@ def worker(spec: dict) -> dict:
             peak_mb, peak_of = torch.cuda.max_memory_allocated() / 2**20, "cuda alloc"
         else:
             peak_mb, peak_of = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024, "RSS"  # KiB on Linux
-        return dict(figures, warmup=warm["step"], repeats=repeats, batch=cfg.batch_size, size=f"{cfg.height}x{cfg.width}",
-                    encoder=cfg.encoder, threads=torch.get_num_threads(), peak_mb=peak_mb, peak_of=peak_of)
+        return dict(
+            figures,
+            warmup=warm["step"],
+            repeats=repeats,
+            batch=cfg.batch_size,
+            size=f"{cfg.height}x{cfg.width}",
+            encoder=cfg.encoder,
+            threads=torch.get_num_threads(),
+            peak_mb=peak_mb,
+            peak_of=peak_of,
+        )
 
 
 # ------------------------------------------------------------------------------------ parent
 def run_row(spec: dict, warmup_limit_s: float | None = None) -> dict | None:
     """Run one row in a fresh interpreter; None when its warm-up step ran past ``warmup_limit_s``."""
-    proc = subprocess.Popen([sys.executable, __file__, "--worker", json.dumps(spec)], stdout=subprocess.PIPE,
-                            text=True, bufsize=1)
+    proc = subprocess.Popen(
+        [sys.executable, __file__, "--worker", json.dumps(spec)], stdout=subprocess.PIPE, text=True, bufsize=1
+    )
     lines: queue.Queue = queue.Queue()
 
     def reader() -> None:
@@ -169,14 +194,16 @@ def run_row(spec: dict, warmup_limit_s: float | None = None) -> dict | None:
             if warmup_limit_s is not None:
                 deadline = time.monotonic() + warmup_limit_s
         elif line.startswith(RESULT):
-            result = json.loads(line[len(RESULT):])
+            result = json.loads(line[len(RESULT) :])
             deadline = None
         else:
             print(line, end="", flush=True)
     if proc.wait() != 0 or result is None:
         raise RuntimeError(f"benchmark row {spec['label']} failed (exit {proc.returncode})")
-    print(f"  {spec['label']}: batch {result['batch']}, {result['step']:.0f} ms/step "
-          f"(warm-up {result['warmup']:.0f} ms)", flush=True)
+    print(
+        f"  {spec['label']}: batch {result['batch']}, {result['step']:.0f} ms/step (warm-up {result['warmup']:.0f} ms)",
+        flush=True,
+    )
     return result
 
 
@@ -200,9 +227,11 @@ def main() -> None:
         data = str(Path(tmp) / "kitti")
         t0 = time.perf_counter()
         synthesize(data, seed=0, num_drives=1, frames_per_drive=frames, width=416, height=128, num_test_drives=0)
-        print(f"synthetic KITTI set: 1 drive, {frames} frames at 416×128, {frames - 2} training triplets "
-              f"(rendered in {time.perf_counter() - t0:.1f} s); torch {torch.__version__}, {os.cpu_count()} CPU(s)",
-              flush=True)
+        print(
+            f"synthetic KITTI set: 1 drive, {frames} frames at 416×128, {frames - 2} training triplets "
+            f"(rendered in {time.perf_counter() - t0:.1f} s); torch {torch.__version__}, {os.cpu_count()} CPU(s)",
+            flush=True,
+        )
 
         base = dict(data=data, batch=None, autocast="fp32", repeats=REPEATS, check_train_step=True)
         rows: list[tuple[dict, dict]] = []
@@ -210,13 +239,25 @@ def main() -> None:
             spec = dict(base, label=f"cpu-small cpu t{threads}", preset="cpu-small", device="cpu", threads=threads)
             rows.append((spec, run_row(spec)))
 
-        spec = dict(base, label="paper cpu", preset="paper", device="cpu", threads=PAPER_THREADS, batch=paper_batch,
-                    repeats=2, one_step_after_s=STEP_LIMIT_S / 2, check_train_step=False)
+        spec = dict(
+            base,
+            label="paper cpu",
+            preset="paper",
+            device="cpu",
+            threads=PAPER_THREADS,
+            batch=paper_batch,
+            repeats=2,
+            one_step_after_s=STEP_LIMIT_S / 2,
+            check_train_step=False,
+        )
         fallback = PAPER_BATCH_ENV is None and paper_batch > PAPER_FALLBACK_BATCH
         result = run_row(spec, warmup_limit_s=STEP_LIMIT_S if fallback else None)
         if result is None:
-            print(f"paper on CPU: the batch-{paper_batch} warm-up step ran past {STEP_LIMIT_S:.0f} s on this machine; "
-                  f"stopped it and measured at batch {PAPER_FALLBACK_BATCH} instead", flush=True)
+            print(
+                f"paper on CPU: the batch-{paper_batch} warm-up step ran past {STEP_LIMIT_S:.0f} s on this machine; "
+                f"stopped it and measured at batch {PAPER_FALLBACK_BATCH} instead",
+                flush=True,
+            )
             spec = dict(spec, batch=PAPER_FALLBACK_BATCH)
             result = run_row(spec)
         rows.append((spec, result))
@@ -224,37 +265,57 @@ def main() -> None:
         if torch.cuda.is_available():
             for preset in ("cpu-small", "paper"):
                 for autocast in ("fp32", "bf16"):
-                    spec = dict(base, label=f"{preset} cuda {autocast}", preset=preset, device="cuda", threads=None,
-                                autocast=autocast, check_train_step=autocast == "fp32")
+                    spec = dict(
+                        base,
+                        label=f"{preset} cuda {autocast}",
+                        preset=preset,
+                        device="cuda",
+                        threads=None,
+                        autocast=autocast,
+                        check_train_step=autocast == "fp32",
+                    )
                     rows.append((spec, run_row(spec)))
             cuda_note = None
         else:
-            cuda_note = ("CUDA rows skipped: torch.cuda.is_available() is False on this machine "
-                         f"(torch {torch.__version__}, CUDA build {torch.version.cuda or 'none'})")
+            cuda_note = (
+                "CUDA rows skipped: torch.cuda.is_available() is False on this machine "
+                f"(torch {torch.__version__}, CUDA build {torch.version.cuda or 'none'})"
+            )
 
-    head = (f"{'preset':<10}{'device':<7}{'thr/amp':<8}{'batch':>6}{'size':>8}{'steps':>6}{'data ms':>10}"
-            f"{'fwd ms':>10}{'bwd ms':>10}{'optim ms':>10}{'EMA ms':>9}{'step ms':>10}{'samples/s':>10}"
-            f"{'peak MB':>9} {'peak of':<11}{'train_step ms':>14}")
+    head = (
+        f"{'preset':<10}{'device':<7}{'thr/amp':<8}{'batch':>6}{'size':>8}{'steps':>6}{'data ms':>10}"
+        f"{'fwd ms':>10}{'bwd ms':>10}{'optim ms':>10}{'EMA ms':>9}{'step ms':>10}{'samples/s':>10}"
+        f"{'peak MB':>9} {'peak of':<11}{'train_step ms':>14}"
+    )
     print("\ntraining step of sfmdepth.train.Trainer, median of the timed steps after 1 warm-up step")
     print(head)
     print("-" * len(head))
     for spec, r in rows:
         mode = f"t{r['threads']}" if spec["device"] == "cpu" else spec["autocast"]
-        print(f"{spec['preset']:<10}{spec['device']:<7}{mode:<8}{r['batch']:>6}{r['size']:>8}{r['repeats']:>6}"
-              f"{fmt(r['data']):>10}{fmt(r['forward']):>10}{fmt(r['backward']):>10}{fmt(r['optimiser']):>10}"
-              f"{fmt(r['ema']):>9}{fmt(r['step']):>10}{fmt(1e3 * r['batch'] / r['step'], 2):>10}"
-              f"{fmt(r['peak_mb'], 0):>9} {r['peak_of']:<11}{fmt(r['train_step']):>14}")
+        print(
+            f"{spec['preset']:<10}{spec['device']:<7}{mode:<8}{r['batch']:>6}{r['size']:>8}{r['repeats']:>6}"
+            f"{fmt(r['data']):>10}{fmt(r['forward']):>10}{fmt(r['backward']):>10}{fmt(r['optimiser']):>10}"
+            f"{fmt(r['ema']):>9}{fmt(r['step']):>10}{fmt(1e3 * r['batch'] / r['step'], 2):>10}"
+            f"{fmt(r['peak_mb'], 0):>9} {r['peak_of']:<11}{fmt(r['train_step']):>14}"
+        )
     by_label = {spec["label"]: r for spec, r in rows}
     one, two = (by_label[f"cpu-small cpu t{t}"] for t in CPU_SMALL_THREADS)
     print("\ncpu-small on CPU, 1 vs 2 torch threads (t1 ms / t2 ms; > 1 means 2 threads are faster):")
-    print("  " + "  ".join(f"{part} {one[part] / two[part]:.2f}" for part in
-                           ("data", "forward", "backward", "optimiser", "ema", "step")))
+    print(
+        "  "
+        + "  ".join(
+            f"{part} {one[part] / two[part]:.2f}"
+            for part in ("data", "forward", "backward", "optimiser", "ema", "step")
+        )
+    )
     for preset in ("cpu-small", "paper"):
         if f"{preset} cuda fp32" in by_label:
             a, b = by_label[f"{preset} cuda fp32"], by_label[f"{preset} cuda bf16"]
-            print(f"{preset} on CUDA, fp32 / bf16 autocast: forward {a['forward'] / b['forward']:.2f}, "
-                  f"backward {a['backward'] / b['backward']:.2f}, step {a['step'] / b['step']:.2f}, "
-                  f"peak memory {a['peak_mb'] / b['peak_mb']:.2f}")
+            print(
+                f"{preset} on CUDA, fp32 / bf16 autocast: forward {a['forward'] / b['forward']:.2f}, "
+                f"backward {a['backward'] / b['backward']:.2f}, step {a['step'] / b['step']:.2f}, "
+                f"peak memory {a['peak_mb'] / b['peak_mb']:.2f}"
+            )
     if cuda_note:
         print(cuda_note)
     print(f"(total {time.perf_counter() - started:.0f} s)")

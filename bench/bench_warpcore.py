@@ -10,6 +10,7 @@ The machine is shared, so each figure is the *minimum* over repeats (the least d
 the runs of one op are interleaved (warpcore, torch×2, torch×1, warpcore, …) so load affects
 them alike, and the load average is printed with the table.
 """
+
 from __future__ import annotations
 
 import math
@@ -128,55 +129,94 @@ def main() -> None:
     def row(name, fn_wc, fn_torch, nbytes, torch_name):
         rows.append((name, *interleaved_ms(fn_wc, fn_torch), nbytes, torch_name))
 
-    row("ssim", lambda: wc.ssim(img, img2), lambda: torch_ssim(t_img, t_img2),
-        3 * image_bytes, "conv2d (reflect pad, groups=3)")
+    row(
+        "ssim",
+        lambda: wc.ssim(img, img2),
+        lambda: torch_ssim(t_img, t_img2),
+        3 * image_bytes,
+        "conv2d (reflect pad, groups=3)",
+    )
     grid = torch.from_numpy(rng.uniform(-1, 1, (B, H, W, 2)).astype(np.float32))
-    row("inverse_warp", lambda: wc.inverse_warp(img, depth, T, K),
+    row(
+        "inverse_warp",
+        lambda: wc.inverse_warp(img, depth, T, K),
         lambda: torch_inverse_warp(t_img, t_depth, t_T, t_K),
-        2 * image_bytes + map_bytes + map_bytes // 4, "project + grid_sample")
-    row("  vs grid_sample alone", lambda: wc.inverse_warp(img, depth, T, K),
+        2 * image_bytes + map_bytes + map_bytes // 4,
+        "project + grid_sample",
+    )
+    row(
+        "  vs grid_sample alone",
+        lambda: wc.inverse_warp(img, depth, T, K),
         lambda: F.grid_sample(t_img, grid, mode="bilinear", padding_mode="zeros", align_corners=True),
-        2 * image_bytes + map_bytes + map_bytes // 4, "grid_sample only (given the grid)")
-    row("forward_warp (splat)", lambda: wc.forward_warp(img, depth, T, K),
-        lambda: torch_splat(t_img, t_depth, t_T, t_K), 2 * image_bytes + 2 * map_bytes,
-        "project + 4× scatter_add_")
-    row("photometric_error", lambda: wc.photometric_error(img, img2),
+        2 * image_bytes + map_bytes + map_bytes // 4,
+        "grid_sample only (given the grid)",
+    )
+    row(
+        "forward_warp (splat)",
+        lambda: wc.forward_warp(img, depth, T, K),
+        lambda: torch_splat(t_img, t_depth, t_T, t_K),
+        2 * image_bytes + 2 * map_bytes,
+        "project + 4× scatter_add_",
+    )
+    row(
+        "photometric_error",
+        lambda: wc.photometric_error(img, img2),
         lambda: (0.85 * ((1 - torch_ssim(t_img, t_img2)) / 2).clamp(0, 1) + 0.15 * (t_img - t_img2).abs()).mean(1),
-        2 * image_bytes + map_bytes, "conv2d SSIM + L1")
+        2 * image_bytes + map_bytes,
+        "conv2d SSIM + L1",
+    )
     disp = rng.uniform(0.1, 2, (B, 1, H, W)).astype(np.float32)
     t_disp = torch.from_numpy(disp)
 
     def torch_smooth(f):
         dx, dy = f[..., :, 1:] - f[..., :, :-1], f[..., 1:, :] - f[..., :-1, :]
-        second = [dx[..., :, 1:] - dx[..., :, :-1], dx[..., 1:, :] - dx[..., :-1, :],
-                  dy[..., :, 1:] - dy[..., :, :-1], dy[..., 1:, :] - dy[..., :-1, :]]
+        second = [
+            dx[..., :, 1:] - dx[..., :, :-1],
+            dx[..., 1:, :] - dx[..., :-1, :],
+            dy[..., :, 1:] - dy[..., :, :-1],
+            dy[..., 1:, :] - dy[..., :-1, :],
+        ]
         m = lambda t: t.abs().mean(dim=(1, 2, 3))  # noqa: E731
         return 0.25 * (m(dx) + m(dy)) + 0.75 * sum(m(t) for t in second)
 
     row("smoothness", lambda: wc.smoothness(disp), lambda: torch_smooth(t_disp), mb(disp), "slicing differences")
     small = rng.uniform(0.1, 2, (B, 1, H // 4, W // 4)).astype(np.float32)
     t_small = torch.from_numpy(small)
-    row("resize_bilinear ×4", lambda: wc.resize_bilinear(small, H, W),
+    row(
+        "resize_bilinear ×4",
+        lambda: wc.resize_bilinear(small, H, W),
         lambda: F.interpolate(t_small, size=(H, W), mode="bilinear", align_corners=False),
-        mb(small) + map_bytes, "F.interpolate")
+        mb(small) + map_bytes,
+        "F.interpolate",
+    )
 
     bw = copy_bandwidth_gbs()
-    print(f"batch {B}×{C}×{H}×{W}, float32; rayon threads = os cores ({os.cpu_count()}), "
-          f"torch threads = {torch.get_num_threads()}, torch {torch.__version__}")
+    print(
+        f"batch {B}×{C}×{H}×{W}, float32; rayon threads = os cores ({os.cpu_count()}), "
+        f"torch threads = {torch.get_num_threads()}, torch {torch.__version__}"
+    )
     print(f"memory-copy bandwidth (numpy copyto, 256 MiB, read+write): {bw:.1f} GB/s")
     print(f"load average (1, 5, 15 min): {os.getloadavg()}")
-    print(f"{'op':24s} {'warpcore ms':>11s} {'torch×2 ms':>10s} {'torch×1 ms':>10s} {'best/wc':>8s} "
-          f"{'MB moved':>8s} {'wc GB/s':>7s} {'% copy':>6s}  torch version of the op")
+    print(
+        f"{'op':24s} {'warpcore ms':>11s} {'torch×2 ms':>10s} {'torch×1 ms':>10s} {'best/wc':>8s} "
+        f"{'MB moved':>8s} {'wc GB/s':>7s} {'% copy':>6s}  torch version of the op"
+    )
     for name, ms_wc, ms_t2, ms_t1, nbytes, torch_name in rows:
         ratio = min(ms_t2, ms_t1) / ms_wc
         gbs = nbytes / (ms_wc * 1e-3) / 1e9
-        print(f"{name:24s} {ms_wc:11.2f} {ms_t2:10.2f} {ms_t1:10.2f} {ratio:8.2f} {nbytes / 1e6:8.2f} "
-              f"{gbs:7.2f} {100 * gbs / bw:5.1f}%  {torch_name}")
+        print(
+            f"{name:24s} {ms_wc:11.2f} {ms_t2:10.2f} {ms_t1:10.2f} {ratio:8.2f} {nbytes / 1e6:8.2f} "
+            f"{gbs:7.2f} {100 * gbs / bw:5.1f}%  {torch_name}"
+        )
     # The per-sample objective (no torch twin here: that comparison lives in tests/parity).
-    sample = dict(img_tgt=img[0], img_srcs=np.stack([img2[0], img2[1]]),
-                  disps=[np.ascontiguousarray(disp[0, 0, :: 2**s, :: 2**s]) for s in range(3)],
-                  poses=(rng.uniform(-1, 1, (2, 6)) * 0.05).astype(np.float32),
-                  taus=[rng.uniform(-0.05, 0.05, (6, H >> s, W >> s)).astype(np.float32) for s in range(3)], K=K)
+    sample = dict(
+        img_tgt=img[0],
+        img_srcs=np.stack([img2[0], img2[1]]),
+        disps=[np.ascontiguousarray(disp[0, 0, :: 2**s, :: 2**s]) for s in range(3)],
+        poses=(rng.uniform(-1, 1, (2, 6)) * 0.05).astype(np.float32),
+        taus=[rng.uniform(-0.05, 0.05, (6, H >> s, W >> s)).astype(np.float32) for s in range(3)],
+        K=K,
+    )
     ms_obj = median_ms(lambda: wc.objective(**sample), repeats=3)
     print(f"objective (one sample, 3 scales × 2 sources, forward on): {ms_obj:.1f} ms")
 

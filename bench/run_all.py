@@ -3,6 +3,7 @@
 A fresh interpreter per script keeps one benchmark's thread settings (torch threads, the rayon
 pool size fixed when warpcore first runs) from leaking into the next.
 """
+
 from __future__ import annotations
 
 import subprocess

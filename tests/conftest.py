@@ -4,6 +4,7 @@ The real KITTI sample lives outside the repository (licence: CC BY-NC-SA 3.0), i
 ``../shared/data/kitti_sample`` beside the checkout. ``SFMDEPTH_KITTI_SAMPLE`` overrides the path.
 Tests that need it skip with a message naming the path when it is absent.
 """
+
 from __future__ import annotations
 
 import os

@@ -7,6 +7,7 @@ float64, the ~0.27 m LiDAR-to-camera offset behind the legacy ``vel_depth`` flag
 stereo geometry: a sparse depth map in camera 2 projected by warpcore into camera 3 reproduces
 the direct ``P_rect_03`` projection of the same points.
 """
+
 from __future__ import annotations
 
 from pathlib import Path
@@ -73,11 +74,13 @@ def warpcore_project_points(points_velo: np.ndarray, K: np.ndarray, T_cam_velo: 
 
 def test_composed_matrix_and_sanity_points_of_the_spec(calib):
     M = calib["P2"] @ calib["Rr"] @ calib["Tv"]
-    M_spec = np.array([
-        [6.09695409e02, -7.21421597e02, -1.25125855e00, -1.23041806e02],
-        [1.80384202e02, 7.64479802e00, -7.19651474e02, -1.01016688e02],
-        [9.99945389e-01, 1.24365378e-04, 1.04513030e-02, -2.69386912e-01],
-    ])
+    M_spec = np.array(
+        [
+            [6.09695409e02, -7.21421597e02, -1.25125855e00, -1.23041806e02],
+            [1.80384202e02, 7.64479802e00, -7.19651474e02, -1.01016688e02],
+            [9.99945389e-01, 1.24365378e-04, 1.04513030e-02, -2.69386912e-01],
+        ]
+    )
     np.testing.assert_allclose(M, M_spec, rtol=1e-8, atol=1e-9)
     K, T_cam_velo = cam_from_velo(calib["P2"], calib["Rr"], calib["Tv"])
     pts = np.array([[10.0, 0.0, -1.0], [20.0, 2.0, -1.5]])
@@ -99,7 +102,7 @@ def scan(kitti_sample, calib):
 def test_whole_scan_projection_matches_the_calibration_matrix(scan, calib):
     K, T_cam_velo = cam_from_velo(calib["P2"], calib["Rr"], calib["Tv"])
     u, v, z = warpcore_project_points(scan, K, T_cam_velo)
-    abw = (calib["P2"] @ calib["Rr"] @ calib["Tv"] @ np.c_[scan, np.ones(len(scan))].T)
+    abw = calib["P2"] @ calib["Rr"] @ calib["Tv"] @ np.c_[scan, np.ones(len(scan))].T
     u_ref, v_ref = abw[0] / abw[2], abw[1] / abw[2]
     W, H = calib["width"], calib["height"]
     inside = (abw[2] > 1.0) & (u_ref >= 0) & (u_ref <= W - 1) & (v_ref >= 0) & (v_ref <= H - 1)

@@ -1,4 +1,5 @@
 """``python -m sfmdepth`` = the ``sfmdepth`` command."""
+
 import sys
 
 from .cli import main

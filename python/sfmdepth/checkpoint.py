@@ -6,6 +6,7 @@ atomically (temp file + ``fsync`` + rename, ``sfmdepth.files``) and read with
 archive's own CRC-32 of every entry is verified: a flipped byte is refused with the file's name
 instead of resuming from silently damaged weights.
 """
+
 from __future__ import annotations
 
 import os
@@ -54,8 +55,10 @@ def verify_checkpoint_file(path: str | os.PathLike) -> None:
     except (OSError, EOFError, ValueError, NotImplementedError) as exc:
         raise CheckpointError(f"checkpoint {path} ({size} bytes) is damaged: {exc}") from None
     if bad is not None:
-        raise CheckpointError(f"checkpoint {path} is corrupt: entry {bad!r} fails its CRC-32 check "
-                              f"(the file was damaged after it was written)")
+        raise CheckpointError(
+            f"checkpoint {path} is corrupt: entry {bad!r} fails its CRC-32 check "
+            f"(the file was damaged after it was written)"
+        )
 
 
 def load_checkpoint_file(path: str | os.PathLike, map_location: str | torch.device = "cpu") -> dict[str, Any]:

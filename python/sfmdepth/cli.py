@@ -3,6 +3,7 @@
 Every subcommand returns an exit code; bad input prints ``sfmdepth <cmd>: error: <message>`` on
 stderr and returns 2 (usage/data) — never a bare traceback.
 """
+
 from __future__ import annotations
 
 import argparse
@@ -17,10 +18,14 @@ MAX_THREADS = 1024
 
 
 def _add_threads(p: argparse.ArgumentParser) -> None:
-    p.add_argument("--threads", type=int, default=0,
-                   help="torch CPU threads (0 = torch's default, one per core). Use 1 when another "
-                        "process shares the cores: 2-thread torch slows down by an order of magnitude "
-                        "when it competes for a core")
+    p.add_argument(
+        "--threads",
+        type=int,
+        default=0,
+        help="torch CPU threads (0 = torch's default, one per core). Use 1 when another "
+        "process shares the cores: 2-thread torch slows down by an order of magnitude "
+        "when it competes for a core",
+    )
 
 
 def _apply_threads(args: argparse.Namespace) -> None:
@@ -36,9 +41,12 @@ def _apply_threads(args: argparse.Namespace) -> None:
 def _add_train(sub: argparse._SubParsersAction) -> None:
     from . import config
 
-    p = sub.add_parser("train", help="train DepthNet + PoseNet on video (self-supervised)",
-                       description="Train a depth model. --resume continues <run-dir> exactly; options given "
-                                   "with --resume override the saved config (e.g. --steps).")
+    p = sub.add_parser(
+        "train",
+        help="train DepthNet + PoseNet on video (self-supervised)",
+        description="Train a depth model. --resume continues <run-dir> exactly; options given "
+        "with --resume override the saved config (e.g. --steps).",
+    )
     config.add_arguments(p)
     p.add_argument("--no-progress", action="store_true", help="no tqdm bar")
     _add_threads(p)
@@ -63,16 +71,18 @@ def _cmd_train(args: argparse.Namespace) -> int:
         return train.run(cfg, run_dir, resume=args.resume, progress=not args.no_progress)
     except train.NonFiniteLossError as exc:
         saved = train.existing_checkpoints(run_dir)
-        where = (f"last checkpoint written before it: {saved[-1]}" if saved else
-                 "no checkpoint had been written yet")
+        where = f"last checkpoint written before it: {saved[-1]}" if saved else "no checkpoint had been written yet"
         print(f"sfmdepth train: error: {exc}; the run was stopped ({where})", file=sys.stderr)
         return 3
 
 
 def _add_predict(sub: argparse._SubParsersAction) -> None:
-    p = sub.add_parser("predict", help="depth for every line of a KITTI split, for kitti-eval",
-                       description="Writes <out>/<index:06d>.npy (float32 depth up to scale) per split line, in "
-                                   "split order; evaluate with `kitti-eval eval --pred-kind depth`.")
+    p = sub.add_parser(
+        "predict",
+        help="depth for every line of a KITTI split, for kitti-eval",
+        description="Writes <out>/<index:06d>.npy (float32 depth up to scale) per split line, in "
+        "split order; evaluate with `kitti-eval eval --pred-kind depth`.",
+    )
     p.add_argument("--checkpoint", required=True, help="checkpoint written by sfmdepth train")
     p.add_argument("--data", required=True, help="KITTI raw root")
     p.add_argument("--split", required=True, help="split file, lines '<date>/<drive> <frame> l|r'")
@@ -87,16 +97,25 @@ def _add_predict(sub: argparse._SubParsersAction) -> None:
 def _cmd_predict(args: argparse.Namespace) -> int:
     from .predict import predict_split
 
-    written = predict_split(args.checkpoint, args.data, args.split, args.out, batch_size=args.batch_size,
-                            device=args.device, use_ema=not args.raw_weights)
+    written = predict_split(
+        args.checkpoint,
+        args.data,
+        args.split,
+        args.out,
+        batch_size=args.batch_size,
+        device=args.device,
+        use_ema=not args.raw_weights,
+    )
     print(f"wrote {len(written)} depth maps to {args.out}")
     return 0
 
 
 def _add_infer(sub: argparse._SubParsersAction) -> None:
-    p = sub.add_parser("infer", help="depth of your own image, image folder or video",
-                       description="Writes <name>_disp.png (colour-mapped disparity) and <name>_depth.npy per "
-                                   "image or video frame.")
+    p = sub.add_parser(
+        "infer",
+        help="depth of your own image, image folder or video",
+        description="Writes <name>_disp.png (colour-mapped disparity) and <name>_depth.npy per image or video frame.",
+    )
     p.add_argument("input", help="image file, folder of images, or video file")
     p.add_argument("--checkpoint", required=True, help="checkpoint written by sfmdepth train")
     p.add_argument("--out", required=True, help="output folder")
@@ -114,10 +133,13 @@ def _cmd_infer(args: argparse.Namespace) -> int:
 
 
 def _add_export(sub: argparse._SubParsersAction) -> None:
-    p = sub.add_parser("export", help="export the depth net as ONNX or TorchScript",
-                       description="Writes a model that maps an RGB batch (B, 3, H, W) in [0, 1] to (depth up to "
-                                   "scale, disparity), batch dynamic, H x W fixed (default: the training size) and "
-                                   "recorded in the file with the preset and commit.")
+    p = sub.add_parser(
+        "export",
+        help="export the depth net as ONNX or TorchScript",
+        description="Writes a model that maps an RGB batch (B, 3, H, W) in [0, 1] to (depth up to "
+        "scale, disparity), batch dynamic, H x W fixed (default: the training size) and "
+        "recorded in the file with the preset and commit.",
+    )
     p.add_argument("--checkpoint", required=True, help="checkpoint written by sfmdepth train")
     p.add_argument("--format", required=True, choices=("onnx", "torchscript"), help="file format")
     p.add_argument("--out", required=True, help="output file (.onnx / .pt)")
@@ -131,18 +153,23 @@ def _cmd_export(args: argparse.Namespace) -> int:
     from .export import export_model
 
     meta = export_model(args.checkpoint, args.format, args.out, args.height, args.width, args.raw_weights)
-    print(f"wrote {args.out} ({args.format}, input (B, 3, {meta['height']}, {meta['width']}), "
-          f"{meta['weights']} weights of preset {meta['preset']})")
+    print(
+        f"wrote {args.out} ({args.format}, input (B, 3, {meta['height']}, {meta['width']}), "
+        f"{meta['weights']} weights of preset {meta['preset']})"
+    )
     return 0
 
 
 def _add_study(sub: argparse._SubParsersAction) -> None:
     from . import study
 
-    p = sub.add_parser("study", help="ablation study: train variants x seeds, kitti-eval them, write a report",
-                       description="Trains every (variant, seed) on one dataset, evaluates each run's checkpoints "
-                                   "with kitti-eval and writes <out>/study.{md,json,csv,png}. Re-running the same "
-                                   "command resumes: finished runs are skipped, partly trained ones continue.")
+    p = sub.add_parser(
+        "study",
+        help="ablation study: train variants x seeds, kitti-eval them, write a report",
+        description="Trains every (variant, seed) on one dataset, evaluates each run's checkpoints "
+        "with kitti-eval and writes <out>/study.{md,json,csv,png}. Re-running the same "
+        "command resumes: finished runs are skipped, partly trained ones continue.",
+    )
     study.add_arguments(p)
     p.set_defaults(func=_cmd_study)
 
@@ -153,8 +180,13 @@ def _cmd_study(args: argparse.Namespace) -> int:
     return study.run_from_args(args)
 
 
-def _add_forwarded(sub: argparse._SubParsersAction, name: str, help_text: str,
-                   add: Callable[[argparse.ArgumentParser], None], run: Callable[[argparse.Namespace], int]) -> None:
+def _add_forwarded(
+    sub: argparse._SubParsersAction,
+    name: str,
+    help_text: str,
+    add: Callable[[argparse.ArgumentParser], None],
+    run: Callable[[argparse.Namespace], int],
+) -> None:
     p = sub.add_parser(name, help=help_text)
     add(p)
     p.set_defaults(func=run)

@@ -14,6 +14,7 @@ Presets:
   ``docs/recipes.md``): what to train on a CPU.
 * ``cpu-tiny`` — for tests and smoke runs: ResNet-18, width 0.125, 32×64, batch 2.
 """
+
 from __future__ import annotations
 
 import argparse
@@ -31,12 +32,25 @@ from .files import write_text_atomic
 SIZE_MULTIPLE = 32
 
 
-GROUPS = ("data", "model", "objective (the paper's switches)",
-          "beyond the paper (docs/recipes.md)", "optimisation", "logging")
+GROUPS = (
+    "data",
+    "model",
+    "objective (the paper's switches)",
+    "beyond the paper (docs/recipes.md)",
+    "optimisation",
+    "logging",
+)
 
 
-def _opt(default: Any, help: str, group: str, choices: tuple[str, ...] | None = None, flag: str | None = None,
-         action: str | None = None, kind: type | None = None) -> Any:
+def _opt(
+    default: Any,
+    help: str,
+    group: str,
+    choices: tuple[str, ...] | None = None,
+    flag: str | None = None,
+    action: str | None = None,
+    kind: type | None = None,
+) -> Any:
     """A config field that carries its command-line option: help, group, choices, flag, type.
 
     ``flag`` defaults to ``--<name-with-dashes>``; ``action`` is ``store_true`` / ``store_false``
@@ -57,8 +71,12 @@ class TrainConfig:
     """
 
     preset: str = "paper"
-    dataset: str = _opt("kitti", "training data; cityscapes+kitti is the paper's CK", "data",
-                        choices=("kitti", "cityscapes", "cityscapes+kitti", "video"))
+    dataset: str = _opt(
+        "kitti",
+        "training data; cityscapes+kitti is the paper's CK",
+        "data",
+        choices=("kitti", "cityscapes", "cityscapes+kitti", "video"),
+    )
     data: str = _opt("", "KITTI raw root (or video file/folder for --dataset video)", "data")
     split: str = _opt("", "training split file, lines '<date>/<drive> <frame> l|r'", "data")
     cityscapes_data: str = _opt("", "Cityscapes root (leftImg8bit_sequence + camera)", "data")
@@ -66,39 +84,81 @@ class TrainConfig:
     cache_dir: str = _opt("", "frame cache of `sfmdepth prepare` (KITTI; empty = decode the PNGs)", "data")
     height: int = _opt(128, "training height in pixels (multiple of 32)", "data")
     width: int = _opt(416, "training width in pixels (multiple of 32)", "data")
-    augment: bool = _opt(True, "disable colour augmentation and flips", "data", flag="--no-augment",
-                         action="store_false")
+    augment: bool = _opt(
+        True, "disable colour augmentation and flips", "data", flag="--no-augment", action="store_false"
+    )
     num_workers: int = _opt(4, "DataLoader worker processes", "data")
     encoder: str = _opt("resnet50", "depth encoder", "model", choices=("resnet50", "resnet18"))
-    width_mult: float = _opt(1.0, "channel multiplier of the depth decoder (and of the pose net unless "
-                                  "--pose-width)", "model")
+    width_mult: float = _opt(
+        1.0, "channel multiplier of the depth decoder (and of the pose net unless --pose-width)", "model"
+    )
     weights_path: str = _opt("", "local encoder weights file (nothing is downloaded)", "model")
-    disp_head_init: str = _opt("kaiming", "initial weights of the disparity heads: kaiming (like every decoder conv) "
-                                          "or zero (the untrained net predicts a flat map)",
-                               "beyond the paper (docs/recipes.md)", choices=("kaiming", "zero"))
-    reduction: str = _opt("min", "inverse-warp reduction over the two sources (min = the paper's best)",
-                          "objective (the paper's switches)", choices=("min", "avg"))
-    forward: bool = _opt(True, "drop the forward-warp (splatting) term", "objective (the paper's switches)",
-                         flag="--no-forward", action="store_false")
-    translation: bool = _opt(True, "drop the per-pixel translation field", "objective (the paper's switches)",
-                             flag="--no-translation", action="store_false")
-    z_temperature: float | None = _opt(None, "soft z-buffer temperature of the forward warp (none = the paper's "
-                                             "g = 1; its code uses 4)", "objective (the paper's switches)",
-                                       kind=float)
-    pose_width: float | None = _opt(None, "channel multiplier of the pose net (default: --width-mult)",
-                                    "beyond the paper (docs/recipes.md)", kind=float)
-    pose_scale: float = _opt(0.01, "output factor of the pose head (the paper's 0.01; the translation heads "
-                                   "keep 0.01)", "beyond the paper (docs/recipes.md)")
-    translation_warmup: int = _opt(0, "steps during which the translation field is held at zero (0 = from the "
-                                      "start, the paper)", "beyond the paper (docs/recipes.md)")
-    tau_weight: float = _opt(1.0, "factor on the translation field's regularisers (1 = the paper's 0.01/2^s)",
-                             "beyond the paper (docs/recipes.md)")
-    automask: bool = _opt(False, "monodepth2's auto-masking: the inverse term ignores pixels that the unwarped "
-                                 "source explains better", "beyond the paper (docs/recipes.md)",
-                          action="store_true")
-    lr_schedule: str = _opt("constant", "learning-rate schedule: constant (the paper) or cosine (from --lr "
-                                        "down to lr/10 at the last step)", "beyond the paper (docs/recipes.md)",
-                            choices=("constant", "cosine"))
+    disp_head_init: str = _opt(
+        "kaiming",
+        "initial weights of the disparity heads: kaiming (like every decoder conv) "
+        "or zero (the untrained net predicts a flat map)",
+        "beyond the paper (docs/recipes.md)",
+        choices=("kaiming", "zero"),
+    )
+    reduction: str = _opt(
+        "min",
+        "inverse-warp reduction over the two sources (min = the paper's best)",
+        "objective (the paper's switches)",
+        choices=("min", "avg"),
+    )
+    forward: bool = _opt(
+        True,
+        "drop the forward-warp (splatting) term",
+        "objective (the paper's switches)",
+        flag="--no-forward",
+        action="store_false",
+    )
+    translation: bool = _opt(
+        True,
+        "drop the per-pixel translation field",
+        "objective (the paper's switches)",
+        flag="--no-translation",
+        action="store_false",
+    )
+    z_temperature: float | None = _opt(
+        None,
+        "soft z-buffer temperature of the forward warp (none = the paper's g = 1; its code uses 4)",
+        "objective (the paper's switches)",
+        kind=float,
+    )
+    pose_width: float | None = _opt(
+        None,
+        "channel multiplier of the pose net (default: --width-mult)",
+        "beyond the paper (docs/recipes.md)",
+        kind=float,
+    )
+    pose_scale: float = _opt(
+        0.01,
+        "output factor of the pose head (the paper's 0.01; the translation heads keep 0.01)",
+        "beyond the paper (docs/recipes.md)",
+    )
+    translation_warmup: int = _opt(
+        0,
+        "steps during which the translation field is held at zero (0 = from the start, the paper)",
+        "beyond the paper (docs/recipes.md)",
+    )
+    tau_weight: float = _opt(
+        1.0,
+        "factor on the translation field's regularisers (1 = the paper's 0.01/2^s)",
+        "beyond the paper (docs/recipes.md)",
+    )
+    automask: bool = _opt(
+        False,
+        "monodepth2's auto-masking: the inverse term ignores pixels that the unwarped source explains better",
+        "beyond the paper (docs/recipes.md)",
+        action="store_true",
+    )
+    lr_schedule: str = _opt(
+        "constant",
+        "learning-rate schedule: constant (the paper) or cosine (from --lr down to lr/10 at the last step)",
+        "beyond the paper (docs/recipes.md)",
+        choices=("constant", "cosine"),
+    )
     steps: int = _opt(200_000, "total optimiser steps", "optimisation")
     batch_size: int = _opt(8, "samples per step per process", "optimisation")
     lr: float = _opt(1e-4, "NAdam learning rate", "optimisation")
@@ -106,11 +166,16 @@ class TrainConfig:
     eps: float = 1e-8
     ema_decay: float = _opt(0.9997, "EMA decay of the exported weights", "optimisation")
     seed: int = _opt(8964, "seed of weights, data order and augmentation", "optimisation")
-    device: str = _opt("auto", "compute device (auto = CUDA when available)", "optimisation",
-                       choices=("auto", "cpu", "cuda"))
+    device: str = _opt(
+        "auto", "compute device (auto = CUDA when available)", "optimisation", choices=("auto", "cpu", "cuda")
+    )
     checkpoint_every: int = _opt(5100, "steps between numbered checkpoints (last.pt is kept as well)", "logging")
-    autosave_minutes: float = _opt(5.0, "also write last.pt after this many minutes without a checkpoint, so a "
-                                        "SIGKILL or OOM loses at most that much work (0 = off)", "logging")
+    autosave_minutes: float = _opt(
+        5.0,
+        "also write last.pt after this many minutes without a checkpoint, so a "
+        "SIGKILL or OOM loses at most that much work (0 = off)",
+        "logging",
+    )
     log_every: int = _opt(50, "steps between TensorBoard scalar logs", "logging")
     image_every: int = _opt(500, "steps between TensorBoard image logs (0 = never)", "logging")
     extra: dict[str, Any] = field(default_factory=dict)
@@ -198,18 +263,45 @@ PRESETS: dict[str, dict[str, Any]] = {
         # 64x224, not 64x208: the width must divide by 32 (aspect 3.5 vs KITTI's 3.3).
         # lr 5e-4, not the paper's 1e-4: a CPU run has hundreds of steps, not 10^5. Measured on the
         # synthetic set (AbsRel after 100/200/300 steps): 1e-4 -> 0.78/0.96/0.83, 5e-4 -> 0.95/0.68/0.52.
-        encoder="resnet18", width_mult=0.25, height=64, width=224, batch_size=4, lr=5e-4, checkpoint_every=500,
-        log_every=10, image_every=100, num_workers=0, device="cpu",
+        encoder="resnet18",
+        width_mult=0.25,
+        height=64,
+        width=224,
+        batch_size=4,
+        lr=5e-4,
+        checkpoint_every=500,
+        log_every=10,
+        image_every=100,
+        num_workers=0,
+        device="cpu",
     ),
     # cpu-small with the pose head's output factor 0.1 instead of the paper's 0.01 (docs/recipes.md;
     # the study behind it: README "Which preset").
     "cpu-recipe": dict(
-        encoder="resnet18", width_mult=0.25, height=64, width=224, batch_size=4, lr=5e-4, checkpoint_every=500,
-        log_every=10, image_every=100, num_workers=0, device="cpu", pose_scale=0.1,
+        encoder="resnet18",
+        width_mult=0.25,
+        height=64,
+        width=224,
+        batch_size=4,
+        lr=5e-4,
+        checkpoint_every=500,
+        log_every=10,
+        image_every=100,
+        num_workers=0,
+        device="cpu",
+        pose_scale=0.1,
     ),
     "cpu-tiny": dict(
-        encoder="resnet18", width_mult=0.125, height=32, width=64, batch_size=2, checkpoint_every=50,
-        log_every=5, image_every=0, num_workers=0, device="cpu",
+        encoder="resnet18",
+        width_mult=0.125,
+        height=32,
+        width=64,
+        batch_size=2,
+        checkpoint_every=50,
+        log_every=5,
+        image_every=0,
+        num_workers=0,
+        device="cpu",
     ),
 }
 

@@ -8,6 +8,7 @@
 
 Everything lands in ``--out`` (default ``demo_out/``, git-ignored).
 """
+
 from __future__ import annotations
 
 import argparse
@@ -98,16 +99,25 @@ def main(argv: Sequence[str] | None = None) -> int:
     out.mkdir(parents=True)
 
     print(f"[1/4] synthesising a KITTI-format dataset in {out / 'data'}", flush=True)
-    data_root = Path(synth.synthesize(out / "data", seed=args.seed, num_drives=args.drives,
-                                      frames_per_drive=args.frames))
+    data_root = Path(
+        synth.synthesize(out / "data", seed=args.seed, num_drives=args.drives, frames_per_drive=args.frames)
+    )
     train_split, test_split = data_root / "train_files.txt", data_root / "test_files.txt"
     n_train, n_test = (len(p.read_text().splitlines()) for p in (train_split, test_split))
     print(f"      {n_train} training and {n_test} test frames in {time.perf_counter() - t0:.0f} s", flush=True)
 
     print(f"[2/4] training preset {args.preset} for {args.steps} steps", flush=True)
-    cfg = config.config_from_preset(args.preset, dataset="kitti", data=str(data_root), split=str(train_split),
-                                    steps=args.steps, seed=args.seed, device="cpu", image_every=0,
-                                    checkpoint_every=max(1, args.steps // 4))
+    cfg = config.config_from_preset(
+        args.preset,
+        dataset="kitti",
+        data=str(data_root),
+        split=str(train_split),
+        steps=args.steps,
+        seed=args.seed,
+        device="cpu",
+        image_every=0,
+        checkpoint_every=max(1, args.steps // 4),
+    )
     t1 = time.perf_counter()
     trainer = train.Trainer(cfg, out / "run")
     untrained = trainer.save_checkpoint("untrained.pt")
@@ -135,12 +145,15 @@ def main(argv: Sequence[str] | None = None) -> int:
     print(format_table(rows))
     metrics = dict(rows)
     trained, untrained, constant = (metrics[k]["abs_rel"] for k in ("trained (EMA)", "untrained", "constant depth"))
-    print(f"\nAbsRel: trained {trained:.4f}, untrained {untrained:.4f}, constant depth {constant:.4f} "
-          f"after {args.steps} steps; total {time.perf_counter() - t0:.0f} s")
+    print(
+        f"\nAbsRel: trained {trained:.4f}, untrained {untrained:.4f}, constant depth {constant:.4f} "
+        f"after {args.steps} steps; total {time.perf_counter() - t0:.0f} s"
+    )
     if trained >= min(untrained, constant):
         print("demo: the trained model does not beat the baselines", file=sys.stderr)
         return 1
     return 0
+
 
 if __name__ == "__main__":
     sys.exit(main())

@@ -1,4 +1,5 @@
 """Devices and ``torchrun`` / DistributedDataParallel set-up and teardown (train, predict, infer)."""
+
 from __future__ import annotations
 
 import os

@@ -13,6 +13,7 @@ training size, preset, scale note and the project's commit:
 
 Files are written atomically; a bad checkpoint or size is a named error and writes nothing.
 """
+
 from __future__ import annotations
 
 import io
@@ -57,8 +58,14 @@ def _commit() -> str:
         return "unknown"
 
 
-def export_model(checkpoint: str | os.PathLike, fmt: str, out: str | os.PathLike, height: Optional[int] = None,
-                 width: Optional[int] = None, raw_weights: bool = False) -> dict[str, Any]:
+def export_model(
+    checkpoint: str | os.PathLike,
+    fmt: str,
+    out: str | os.PathLike,
+    height: Optional[int] = None,
+    width: Optional[int] = None,
+    raw_weights: bool = False,
+) -> dict[str, Any]:
     """Export the depth net of ``checkpoint`` to ``out`` as ``fmt`` (``onnx`` or ``torchscript``).
 
     Returns:
@@ -76,17 +83,23 @@ def export_model(checkpoint: str | os.PathLike, fmt: str, out: str | os.PathLike
     h = cfg.height if height is None else int(height)
     w = cfg.width if width is None else int(width)
     if h <= 0 or w <= 0 or h % STRIDE or w % STRIDE:
-        raise ValueError(f"export size must be positive multiples of {STRIDE} (the depth net downsamples by "
-                         f"{STRIDE}); got {h}x{w}")
+        raise ValueError(
+            f"export size must be positive multiples of {STRIDE} (the depth net downsamples by {STRIDE}); got {h}x{w}"
+        )
     model = ExportedDepth(net).eval().requires_grad_(False)
     meta = {
         "format": fmt,
         "inputs": {"rgb": f"(B, 3, {h}, {w}) float32 RGB in [0, 1]; B is dynamic"},
-        "outputs": {"depth": f"(B, 1, {h}, {w}) float32, up to scale (median-scale to metres)",
-                    "disparity": f"(B, 1, {h}, {w}) float32 = 1 / depth"},
-        "height": h, "width": w,
+        "outputs": {
+            "depth": f"(B, 1, {h}, {w}) float32, up to scale (median-scale to metres)",
+            "disparity": f"(B, 1, {h}, {w}) float32 = 1 / depth",
+        },
+        "height": h,
+        "width": w,
         "training_size": [cfg.height, cfg.width],
-        "preset": cfg.preset, "encoder": cfg.encoder, "width_mult": cfg.width_mult,
+        "preset": cfg.preset,
+        "encoder": cfg.encoder,
+        "width_mult": cfg.width_mult,
         "weights": "raw" if raw_weights else "ema",
         "checkpoint": str(Path(checkpoint).name),
         "commit": _commit(),
@@ -117,16 +130,24 @@ def _export_onnx(model: torch.nn.Module, example: torch.Tensor, buf: io.BytesIO,
     try:
         import onnx
     except ImportError:
-        raise ValueError("ONNX export needs the optional dependencies: pip install '.[export]' "
-                         "(onnx and onnxruntime)") from None
+        raise ValueError(
+            "ONNX export needs the optional dependencies: pip install '.[export]' (onnx and onnxruntime)"
+        ) from None
     import warnings
 
     raw = io.BytesIO()
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")  # the legacy exporter's deprecation notice
-        torch.onnx.export(model, (example,), raw, dynamo=False, opset_version=ONNX_OPSET, input_names=["rgb"],
-                          output_names=["depth", "disparity"],
-                          dynamic_axes={"rgb": {0: "batch"}, "depth": {0: "batch"}, "disparity": {0: "batch"}})
+        torch.onnx.export(
+            model,
+            (example,),
+            raw,
+            dynamo=False,
+            opset_version=ONNX_OPSET,
+            input_names=["rgb"],
+            output_names=["depth", "disparity"],
+            dynamic_axes={"rgb": {0: "batch"}, "depth": {0: "batch"}, "disparity": {0: "batch"}},
+        )
     proto = onnx.load_from_string(raw.getvalue())
     entry = proto.metadata_props.add()
     entry.key, entry.value = METADATA_KEY, json.dumps(meta)

@@ -7,6 +7,7 @@ prediction.
   over: the data are written through to it directly.
 - New files get the permissions of the user's umask (like ``open``), not ``mkstemp``'s 0600.
 """
+
 from __future__ import annotations
 
 import os

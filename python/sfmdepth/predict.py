@@ -5,6 +5,7 @@ paper's fusion (``sfmdepth.models.depth_from_disps``): the mean over scales of t
 normalised depths ``1 / D_s`` — metres up to an unknown scale, which ``kitti-eval`` fixes by
 per-image median scaling (``--pred-kind depth``).
 """
+
 from __future__ import annotations
 
 import os
@@ -24,8 +25,10 @@ from .viz import rgb_from_disp  # noqa: F401 (re-exported: predict.rgb_from_disp
 IMAGE_SUFFIXES = (".png", ".jpg", ".jpeg", ".bmp", ".ppm", ".tif", ".tiff", ".webp")
 VIDEO_SUFFIXES = (".mp4", ".avi", ".mov", ".mkv", ".webm", ".m4v", ".gif")
 
-def load_depth_model(checkpoint: str | os.PathLike, device: torch.device | str = "cpu",
-                     use_ema: bool = True) -> tuple[torch.nn.Module, TrainConfig]:
+
+def load_depth_model(
+    checkpoint: str | os.PathLike, device: torch.device | str = "cpu", use_ema: bool = True
+) -> tuple[torch.nn.Module, TrainConfig]:
     """The depth net of a checkpoint, in eval mode.
 
     Args:
@@ -64,12 +67,18 @@ def depth_from_images(net: torch.nn.Module, imgs: torch.Tensor) -> torch.Tensor:
 
 def _chunks(items: Sequence, size: int) -> Iterator[Sequence]:
     for i in range(0, len(items), size):
-        yield items[i:i + size]
+        yield items[i : i + size]
 
 
-def predict_split(checkpoint: str | os.PathLike, data_root: str | os.PathLike, split_file: str | os.PathLike,
-                  out_dir: str | os.PathLike, batch_size: int = 8, device: str = "auto",
-                  use_ema: bool = True) -> list[Path]:
+def predict_split(
+    checkpoint: str | os.PathLike,
+    data_root: str | os.PathLike,
+    split_file: str | os.PathLike,
+    out_dir: str | os.PathLike,
+    batch_size: int = 8,
+    device: str = "auto",
+    use_ema: bool = True,
+) -> list[Path]:
     """Write ``<out_dir>/<index:06d>.npy`` (float32 ``(H, W)`` depth) for every split line, in order.
 
     Every image is checked to exist before the net runs, so a bad split fails before any work.
@@ -104,13 +113,17 @@ def predict_split(checkpoint: str | os.PathLike, data_root: str | os.PathLike, s
     out.mkdir(parents=True, exist_ok=True)
     # kitti-eval reads every NNNNNN.npy of the folder: files of an earlier, longer prediction
     # would be scored with this one, so the ones this run does not write are removed (and said).
-    stale = sorted(p for p in out.glob("[0-9][0-9][0-9][0-9][0-9][0-9].npy")
-                   if not p.stem.isdigit() or int(p.stem) >= len(paths))
+    stale = sorted(
+        p for p in out.glob("[0-9][0-9][0-9][0-9][0-9][0-9].npy") if not p.stem.isdigit() or int(p.stem) >= len(paths)
+    )
     for p in stale:
         p.unlink()
     if stale:
-        print(f"predict: removed {len(stale)} older prediction files from {out} ({stale[0].name} …) that this "
-              f"split of {len(paths)} lines does not write", file=sys.stderr)
+        print(
+            f"predict: removed {len(stale)} older prediction files from {out} ({stale[0].name} …) that this "
+            f"split of {len(paths)} lines does not write",
+            file=sys.stderr,
+        )
     written = []
     for idx in _chunks(list(range(len(paths))), batch_size):
         imgs = torch.from_numpy(np.stack([load_rgb(paths[i], cfg.height, cfg.width) for i in idx])).to(dev)
@@ -149,12 +162,19 @@ def _iter_inputs(source: Path) -> Iterator[tuple[str, np.ndarray]]:
     elif not source.exists():
         raise FileNotFoundError(f"input {source} not found")
     else:
-        raise ValueError(f"input {source}: not an image ({', '.join(IMAGE_SUFFIXES)}), a video "
-                         f"({', '.join(VIDEO_SUFFIXES)}) or a folder")
+        raise ValueError(
+            f"input {source}: not an image ({', '.join(IMAGE_SUFFIXES)}), a video "
+            f"({', '.join(VIDEO_SUFFIXES)}) or a folder"
+        )
 
 
-def infer(checkpoint: str | os.PathLike, source: str | os.PathLike, out_dir: str | os.PathLike,
-          device: str = "auto", batch_size: int = 4) -> list[Path]:
+def infer(
+    checkpoint: str | os.PathLike,
+    source: str | os.PathLike,
+    out_dir: str | os.PathLike,
+    device: str = "auto",
+    batch_size: int = 4,
+) -> list[Path]:
     """Depth of a user's image, image folder or video.
 
     Writes, per image or frame ``<name>``, ``<name>_disp.png`` (colour-mapped disparity, near =

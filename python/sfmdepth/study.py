@@ -18,6 +18,7 @@ made with a different config is an error (results are never silently mixed).
 Variants are :data:`VARIANTS` (name → ``TrainConfig`` overrides; add new ones there) or ad hoc on
 the command line as ``name:key=value;key=value`` (values parsed as JSON, else kept as strings).
 """
+
 from __future__ import annotations
 
 import argparse
@@ -62,12 +63,18 @@ DEFAULT_SEEDS = (0, 1, 2)
 DEFAULT_SYNTH: dict[str, Any] = {"seed": 0, "num_drives": DEFAULT_DRIVES, "frames_per_drive": DEFAULT_FRAMES}
 # Config fields the study sets itself: a variant or --set must not change them.
 RESERVED_KEYS = ("dataset", "data", "split", "steps", "seed", "checkpoint_every", "preset")
-LABELS = {"abs_rel": "AbsRel", "sq_rel": "SqRel", "rmse": "RMSE", "rmse_log": "RMSElog",
-          "a1": "δ<1.25", "a2": "δ<1.25²", "a3": "δ<1.25³"}
+LABELS = {
+    "abs_rel": "AbsRel",
+    "sq_rel": "SqRel",
+    "rmse": "RMSE",
+    "rmse_log": "RMSElog",
+    "a1": "δ<1.25",
+    "a2": "δ<1.25²",
+    "a3": "δ<1.25³",
+}
 BASELINE_CONSTANT = "constant depth"
 BASELINE_TRUE = "true depth (ceiling)"
-STD_NOTE = ("mean ± std over seeds; std is the sample standard deviation (ddof = 1), shown as n/a "
-            "for a single seed")
+STD_NOTE = "mean ± std over seeds; std is the sample standard deviation (ddof = 1), shown as n/a for a single seed"
 _SYNTH_MARKER = ".sfmdepth-study-synth.json"
 _STUDY_TOKEN = "$STUDY"
 
@@ -108,8 +115,10 @@ def parse_overrides(items: Iterable[str], what: str = "--set") -> dict[str, Any]
         if key not in known:
             raise ValueError(f"{what}: unknown config key {key!r}; known: {sorted(known)}")
         if key in RESERVED_KEYS:
-            raise ValueError(f"{what}: {key!r} is set by the study itself (one of {list(RESERVED_KEYS)}); "
-                             f"use the study's own option instead")
+            raise ValueError(
+                f"{what}: {key!r} is set by the study itself (one of {list(RESERVED_KEYS)}); "
+                f"use the study's own option instead"
+            )
         out[key] = parse_value(value.strip())
     return out
 
@@ -125,14 +134,17 @@ def parse_variant(spec: str) -> tuple[str, dict[str, Any]]:
     name = name.strip()
     if not sep:
         if name not in VARIANTS:
-            raise ValueError(f"unknown variant {name!r}; known variants: {', '.join(VARIANTS)} "
-                             f"(or define one ad hoc as name:key=value;key=value)")
+            raise ValueError(
+                f"unknown variant {name!r}; known variants: {', '.join(VARIANTS)} "
+                f"(or define one ad hoc as name:key=value;key=value)"
+            )
         return name, dict(VARIANTS[name])
     if not name or "/" in name or name.startswith("."):
         raise ValueError(f"bad ad-hoc variant name {name!r} in {spec!r} (it becomes a folder name)")
     if name in VARIANTS:
-        raise ValueError(f"ad-hoc variant {spec!r} reuses the name of the built-in variant {name!r}; "
-                         f"choose another name")
+        raise ValueError(
+            f"ad-hoc variant {spec!r} reuses the name of the built-in variant {name!r}; choose another name"
+        )
     items = [s for s in rest.split(";") if s.strip()]
     if not items:
         raise ValueError(f"ad-hoc variant {spec!r} has no key=value overrides")
@@ -183,12 +195,14 @@ def git_commit() -> str:
     """``git rev-parse HEAD`` of the checkout holding the sfmdepth package (+ ``-dirty``), or ``unknown``."""
     where = Path(__file__).resolve().parent
     try:
-        head = subprocess.run(["git", "-C", str(where), "rev-parse", "HEAD"], capture_output=True, text=True,
-                              timeout=30)
+        head = subprocess.run(
+            ["git", "-C", str(where), "rev-parse", "HEAD"], capture_output=True, text=True, timeout=30
+        )
         if head.returncode != 0:
             return "unknown"
-        status = subprocess.run(["git", "-C", str(where), "status", "--porcelain"], capture_output=True, text=True,
-                                timeout=60)
+        status = subprocess.run(
+            ["git", "-C", str(where), "status", "--porcelain"], capture_output=True, text=True, timeout=60
+        )
     except (OSError, subprocess.SubprocessError):
         return "unknown"
     commit = head.stdout.strip()
@@ -260,8 +274,10 @@ def _prepare_synth(out: Path, synth: dict[str, Any]) -> Path:
     if marker.is_file():
         saved = _read_json(marker)
         if saved != _json_ready(synth):
-            raise ValueError(f"{root} was rendered with {saved}, this study asks for {_json_ready(synth)}; "
-                             f"use another --out or matching --synth-* options")
+            raise ValueError(
+                f"{root} was rendered with {saved}, this study asks for {_json_ready(synth)}; "
+                f"use another --out or matching --synth-* options"
+            )
         if (root / "train_files.txt").is_file() and (root / "test_files.txt").is_file():
             return root
     print(f"sfmdepth study: rendering a synthetic data set into {root}", file=sys.stderr, flush=True)
@@ -300,8 +316,10 @@ def _run_state(run: _Run, out: Path, steps: int, eval_every: int) -> tuple[str, 
         except (ValueError, TypeError) as exc:
             raise ValueError(f"{run.run_dir}: cannot read the config of its {what}: {exc}") from exc
         if have != want:
-            raise ValueError(f"{run.run_dir} holds a {what} with a different config (differs in "
-                             f"{_config_difference(have, want)}); use another --out or delete that folder")
+            raise ValueError(
+                f"{run.run_dir} holds a {what} with a different config (differs in "
+                f"{_config_difference(have, want)}); use another --out or delete that folder"
+            )
 
     if run.metrics_path.is_file():
         m = _read_json(run.metrics_path)
@@ -347,8 +365,9 @@ def _train_run(run: _Run, steps: int, eval_every: int, bar: Any, done: int) -> d
     return timing
 
 
-def _evaluate_run(run: _Run, steps: int, eval_every: int, data_root: Path, test_split: Path,
-                  timing: dict[str, Any], threads: int) -> dict[str, Any]:
+def _evaluate_run(
+    run: _Run, steps: int, eval_every: int, data_root: Path, test_split: Path, timing: dict[str, Any], threads: int
+) -> dict[str, Any]:
     from .train import CHECKPOINT_DIR
 
     reports: dict[str, Any] = {}
@@ -356,8 +375,9 @@ def _evaluate_run(run: _Run, steps: int, eval_every: int, data_root: Path, test_
         for step in _expected_steps(steps, eval_every):
             ckpt = run.run_dir / CHECKPOINT_DIR / f"step_{step:07d}.pt"
             if not ckpt.is_file():
-                raise FileNotFoundError(f"{run.run_dir}: checkpoint {ckpt.name} is missing; delete the run "
-                                        f"folder to retrain it")
+                raise FileNotFoundError(
+                    f"{run.run_dir}: checkpoint {ckpt.name} is missing; delete the run folder to retrain it"
+                )
             reports[str(step)] = _eval_checkpoint(ckpt, data_root, test_split, Path(scratch))
     n = timing.get("steps_timed", 0)
     metrics = {
@@ -385,8 +405,9 @@ def _prune_checkpoints(run: _Run, steps: int) -> None:
 
 
 # --------------------------------------------------------------------------------- baselines
-def _baselines(out: Path, data_root: Path, test_split: Path, data_id: dict[str, Any],
-               pred_like_ckpt: Path | None) -> dict[str, Any] | None:
+def _baselines(
+    out: Path, data_root: Path, test_split: Path, data_id: dict[str, Any], pred_like_ckpt: Path | None
+) -> dict[str, Any] | None:
     """Constant depth and true depth on the test split, cached in ``baselines.json``."""
     path = out / "baselines.json"
     if path.is_file():
@@ -412,12 +433,21 @@ def _baselines(out: Path, data_root: Path, test_split: Path, data_id: dict[str, 
 # --------------------------------------------------------------------------------- report
 def _stats(values: list[float]) -> dict[str, Any]:
     a = np.asarray(values, dtype=np.float64)
-    return {"mean": float(a.mean()), "std": float(a.std(ddof=1)) if a.size >= 2 else None,
-            "min": float(a.min()), "max": float(a.max()), "values": [float(v) for v in a]}
+    return {
+        "mean": float(a.mean()),
+        "std": float(a.std(ddof=1)) if a.size >= 2 else None,
+        "min": float(a.min()),
+        "max": float(a.max()),
+        "values": [float(v) for v in a],
+    }
 
 
-def summarize(metrics: dict[str, list[dict[str, Any]]], steps: int, eval_every: int,
-              overrides: dict[str, dict[str, Any]] | None = None) -> dict[str, Any]:
+def summarize(
+    metrics: dict[str, list[dict[str, Any]]],
+    steps: int,
+    eval_every: int,
+    overrides: dict[str, dict[str, Any]] | None = None,
+) -> dict[str, Any]:
     """Per variant: seeds, and per step the mean/std/min/max and per-seed values of every metric.
 
     Args:
@@ -466,25 +496,38 @@ def _markdown(doc: dict[str, Any]) -> str:
     for name, rep in (doc.get("baselines") or {}).items():
         cells = [f"_{name}_", "–"] + [f"{rep[k]:.4f}" for k in METRICS]
         lines.append("| " + " | ".join(cells) + " |")
-    lines += ["", f"Values are {STD_NOTE}. AbsRel, SqRel, RMSE, RMSElog: lower is better; δ: higher is "
-              f"better. kitti-eval with median scaling (`pred_kind=depth`) on {doc['data']['n_test']} test "
-              f"frames; baselines (italic) are evaluated once on the same split.", ""]
+    lines += [
+        "",
+        f"Values are {STD_NOTE}. AbsRel, SqRel, RMSE, RMSElog: lower is better; δ: higher is "
+        f"better. kitti-eval with median scaling (`pred_kind=depth`) on {doc['data']['n_test']} test "
+        f"frames; baselines (italic) are evaluated once on the same split.",
+        "",
+    ]
     eval_steps = [str(s) for s in doc["eval_steps"]]
-    lines += ["## AbsRel at every evaluated step", "",
-              "| variant | " + " | ".join(f"step {s}" for s in eval_steps) + " |",
-              "|" + "---|" * (len(eval_steps) + 1)]
+    lines += [
+        "## AbsRel at every evaluated step",
+        "",
+        "| variant | " + " | ".join(f"step {s}" for s in eval_steps) + " |",
+        "|" + "---|" * (len(eval_steps) + 1),
+    ]
     for name, v in doc["variants"].items():
         lines.append(f"| {name} | " + " | ".join(_fmt(v["steps"][s]["abs_rel"]) for s in eval_steps) + " |")
     lines += ["", "## Variants", ""]
     for name, v in doc["variants"].items():
         sps = v.get("seconds_per_step")
-        lines.append(f"- `{name}`: overrides `{json.dumps(v['overrides'])}`, seeds {v['seeds']}"
-                     + (f", {sps['mean']:.3f} s/step" if sps else ""))
-    lines += ["", f"- preset `{doc['preset']}`, common overrides `{json.dumps(doc['overrides'])}`, "
-              f"torch threads {doc['torch_threads']}",
-              f"- data: {doc['data']['description']}",
-              f"- command: `{doc['command']}`",
-              f"- commit: `{doc['git_commit']}`", ""]
+        lines.append(
+            f"- `{name}`: overrides `{json.dumps(v['overrides'])}`, seeds {v['seeds']}"
+            + (f", {sps['mean']:.3f} s/step" if sps else "")
+        )
+    lines += [
+        "",
+        f"- preset `{doc['preset']}`, common overrides `{json.dumps(doc['overrides'])}`, "
+        f"torch threads {doc['torch_threads']}",
+        f"- data: {doc['data']['description']}",
+        f"- command: `{doc['command']}`",
+        f"- commit: `{doc['git_commit']}`",
+        "",
+    ]
     return "\n".join(lines)
 
 
@@ -497,8 +540,16 @@ def _csv(metrics: dict[str, list[dict[str, Any]]], steps: int, eval_every: int) 
             for step in _expected_steps(steps, eval_every):
                 rep = m["steps"][str(step)]
                 sps = m.get("seconds_per_step")
-                w.writerow([variant, m["seed"], step, *(repr(float(rep[k])) for k in METRICS), rep.get("n_frames", ""),
-                            "" if sps is None else repr(float(sps))])
+                w.writerow(
+                    [
+                        variant,
+                        m["seed"],
+                        step,
+                        *(repr(float(rep[k])) for k in METRICS),
+                        rep.get("n_frames", ""),
+                        "" if sps is None else repr(float(sps)),
+                    ]
+                )
     return buf.getvalue()
 
 
@@ -517,10 +568,11 @@ def _plot(doc: dict[str, Any], path: Path) -> bool:
     for name, v in doc["variants"].items():
         stats = [v["steps"][str(s)]["abs_rel"] for s in xs]
         mean = [s["mean"] for s in stats]
-        line, = ax.plot(xs, mean, marker="o", ms=3, label=f"{name} (n={v['n_seeds']})")
+        (line,) = ax.plot(xs, mean, marker="o", ms=3, label=f"{name} (n={v['n_seeds']})")
         if v["n_seeds"] > 1:
-            ax.fill_between(xs, [s["min"] for s in stats], [s["max"] for s in stats], color=line.get_color(),
-                            alpha=0.2, lw=0)
+            ax.fill_between(
+                xs, [s["min"] for s in stats], [s["max"] for s in stats], color=line.get_color(), alpha=0.2, lw=0
+            )
     for i, (name, rep) in enumerate((doc.get("baselines") or {}).items()):
         ax.axhline(rep["abs_rel"], ls="--", lw=1, color=f"C{7 + i}", label=name)
     ax.set_xlabel("training step")
@@ -538,8 +590,9 @@ def _plot(doc: dict[str, Any], path: Path) -> bool:
     return True
 
 
-def _write_report(out: Path, doc: dict[str, Any], metrics: dict[str, list[dict[str, Any]]], steps: int,
-                  eval_every: int) -> None:
+def _write_report(
+    out: Path, doc: dict[str, Any], metrics: dict[str, list[dict[str, Any]]], steps: int, eval_every: int
+) -> None:
     _write_json(out / "study.json", doc)
     write_text_atomic(out / "study.csv", _csv(metrics, steps, eval_every))
     write_text_atomic(out / "study.md", _markdown(doc))
@@ -548,12 +601,23 @@ def _write_report(out: Path, doc: dict[str, Any], metrics: dict[str, list[dict[s
 
 
 # --------------------------------------------------------------------------------- the study
-def run_study(out_dir: str | os.PathLike, variants: Sequence[str | tuple[str, dict[str, Any]]] = DEFAULT_VARIANTS,
-              seeds: Sequence[int] = DEFAULT_SEEDS, steps: int = DEFAULT_STEPS, eval_every: int | None = None,
-              preset: str = "cpu-small", data: str | os.PathLike | None = None,
-              train_split: str | os.PathLike | None = None, test_split: str | os.PathLike | None = None,
-              synth: dict[str, Any] | None = None, overrides: dict[str, Any] | None = None, threads: int = 0,
-              progress: bool = True, command: str | None = None, keep_checkpoints: bool = False) -> dict[str, Any]:
+def run_study(
+    out_dir: str | os.PathLike,
+    variants: Sequence[str | tuple[str, dict[str, Any]]] = DEFAULT_VARIANTS,
+    seeds: Sequence[int] = DEFAULT_SEEDS,
+    steps: int = DEFAULT_STEPS,
+    eval_every: int | None = None,
+    preset: str = "cpu-small",
+    data: str | os.PathLike | None = None,
+    train_split: str | os.PathLike | None = None,
+    test_split: str | os.PathLike | None = None,
+    synth: dict[str, Any] | None = None,
+    overrides: dict[str, Any] | None = None,
+    threads: int = 0,
+    progress: bool = True,
+    command: str | None = None,
+    keep_checkpoints: bool = False,
+) -> dict[str, Any]:
     """Train and evaluate every (variant, seed); returns the content of ``study.json``.
 
     Args:
@@ -627,9 +691,18 @@ def run_study(out_dir: str | os.PathLike, variants: Sequence[str | tuple[str, di
         for name, variant_overrides in chosen.items():
             merged = {**variant_overrides, **common}
             try:
-                cfg = config.config_from_preset(preset, dataset="kitti", data=str(data_root), split=str(train_path),
-                                                steps=steps, seed=seed, device="cpu", image_every=0,
-                                                checkpoint_every=eval_every, **merged)
+                cfg = config.config_from_preset(
+                    preset,
+                    dataset="kitti",
+                    data=str(data_root),
+                    split=str(train_path),
+                    steps=steps,
+                    seed=seed,
+                    device="cpu",
+                    image_every=0,
+                    checkpoint_every=eval_every,
+                    **merged,
+                )
             except TypeError as exc:
                 raise ValueError(f"variant {name!r}: bad overrides {merged}: {exc}") from exc
             except ValueError as exc:
@@ -645,16 +718,28 @@ def run_study(out_dir: str | os.PathLike, variants: Sequence[str | tuple[str, di
         if data is None:
             _prepare_synth(out, synth_args)
             data_id = {"kind": "synthetic", "synth": _json_ready(synth_args)}
-            description = (f"synthetic ({synth_args['num_drives']} drives × {synth_args['frames_per_drive']} frames, "
-                           f"seed {synth_args['seed']}) in {data_root}")
+            description = (
+                f"synthetic ({synth_args['num_drives']} drives × {synth_args['frames_per_drive']} frames, "
+                f"seed {synth_args['seed']}) in {data_root}"
+            )
         else:
-            data_id = {"kind": "folder", "root": str(data_root), "train_split": str(train_path),
-                       "test_split": str(test_path)}
+            data_id = {
+                "kind": "folder",
+                "root": str(data_root),
+                "train_split": str(train_path),
+                "test_split": str(test_path),
+            }
             description = f"{data_root}, train {train_path}, test {test_path}"
         n_train, n_test = _n_lines(train_path), _n_lines(test_path)
-        data_doc = {**data_id, "root": str(data_root), "train_split": str(train_path), "test_split": str(test_path),
-                    "n_train": n_train, "n_test": n_test,
-                    "description": f"{description}; {n_train} training and {n_test} test lines"}
+        data_doc = {
+            **data_id,
+            "root": str(data_root),
+            "train_split": str(train_path),
+            "test_split": str(test_path),
+            "n_train": n_train,
+            "n_test": n_test,
+            "description": f"{description}; {n_train} training and {n_test} test lines",
+        }
         n_threads = torch.get_num_threads()
 
         metrics: dict[str, list[dict[str, Any]]] = {name: [] for name in chosen}
@@ -679,16 +764,25 @@ def run_study(out_dir: str | os.PathLike, variants: Sequence[str | tuple[str, di
                 "variants": summary,
                 "baselines": baselines,
                 "data": data_doc,
-                "command": command or f"run_study({str(out)!r}, variants={list(chosen)}, seeds={seeds}, "
-                                      f"steps={steps}, eval_every={eval_every}, preset={preset!r})",
+                "command": command
+                or f"run_study({str(out)!r}, variants={list(chosen)}, seeds={seeds}, "
+                f"steps={steps}, eval_every={eval_every}, preset={preset!r})",
                 "git_commit": git_commit(),
             }
             _write_report(out, doc, metrics, steps, eval_every)
             return doc
 
         initial = sum(done for _, done in states)
-        bar = tqdm(total=len(runs) * steps, initial=initial, desc="study", unit="step", dynamic_ncols=True,
-                   disable=not progress, mininterval=1.0, file=sys.stderr)
+        bar = tqdm(
+            total=len(runs) * steps,
+            initial=initial,
+            desc="study",
+            unit="step",
+            dynamic_ncols=True,
+            disable=not progress,
+            mininterval=1.0,
+            file=sys.stderr,
+        )
         try:
             for run, (state, done) in zip(runs, states):
                 if state == "done":
@@ -697,18 +791,21 @@ def run_study(out_dir: str | os.PathLike, variants: Sequence[str | tuple[str, di
                 bar.set_postfix_str(f"{run.variant} seed {run.seed}", refresh=False)
                 timing = _train_run(run, steps, eval_every, bar, done)
                 metrics[run.variant].append(
-                    _evaluate_run(run, steps, eval_every, data_root, test_path, timing, n_threads))
+                    _evaluate_run(run, steps, eval_every, data_root, test_path, timing, n_threads)
+                )
                 if not keep_checkpoints:
                     _prune_checkpoints(run, steps)
                 if baselines is None:
-                    baselines = _baselines(out, data_root, test_path, data_id,
-                                           run.run_dir / "checkpoints" / f"step_{steps:07d}.pt")
+                    baselines = _baselines(
+                        out, data_root, test_path, data_id, run.run_dir / "checkpoints" / f"step_{steps:07d}.pt"
+                    )
                 report()
         finally:
             bar.close()
         if baselines is None:
-            baselines = _baselines(out, data_root, test_path, data_id, runs[0].run_dir / "checkpoints" /
-                                   f"step_{steps:07d}.pt")
+            baselines = _baselines(
+                out, data_root, test_path, data_id, runs[0].run_dir / "checkpoints" / f"step_{steps:07d}.pt"
+            )
         return report()
     finally:
         torch.set_num_threads(old_threads)
@@ -720,14 +817,27 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     from . import config
 
     p.add_argument("--out", required=True, help="study folder (an existing one is resumed)")
-    p.add_argument("--variants", action="append", default=None, metavar="LIST",
-                   help=f"comma-separated variants (repeatable): {', '.join(VARIANTS)}, or ad hoc "
-                        f"'name:key=value;key=value' (default: {','.join(DEFAULT_VARIANTS)})")
-    p.add_argument("--seeds", default=",".join(map(str, DEFAULT_SEEDS)), help="comma-separated training seeds (default: %(default)s)")
+    p.add_argument(
+        "--variants",
+        action="append",
+        default=None,
+        metavar="LIST",
+        help=f"comma-separated variants (repeatable): {', '.join(VARIANTS)}, or ad hoc "
+        f"'name:key=value;key=value' (default: {','.join(DEFAULT_VARIANTS)})",
+    )
+    p.add_argument(
+        "--seeds",
+        default=",".join(map(str, DEFAULT_SEEDS)),
+        help="comma-separated training seeds (default: %(default)s)",
+    )
     p.add_argument("--steps", type=int, default=DEFAULT_STEPS, help="training steps per run (default: %(default)s)")
-    p.add_argument("--eval-every", type=int, default=None,
-                   help="steps between evaluated checkpoints, a divisor of --steps (default: steps/4 when "
-                        "4 divides steps, else steps); step 0 (untrained) is always evaluated")
+    p.add_argument(
+        "--eval-every",
+        type=int,
+        default=None,
+        help="steps between evaluated checkpoints, a divisor of --steps (default: steps/4 when "
+        "4 divides steps, else steps); step 0 (untrained) is always evaluated",
+    )
     p.add_argument("--preset", default="cpu-small", choices=sorted(config.PRESETS), help="training preset")
     g = p.add_argument_group("data (default: a synthetic set rendered into <out>/data)")
     g.add_argument("--data", help="KITTI-layout root (e.g. KITTI raw)")
@@ -737,11 +847,20 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     g.add_argument("--synth-frames", type=int, help=f"frames per synthetic drive (default {DEFAULT_FRAMES})")
     g.add_argument("--synth-seed", type=int, help="seed of the synthetic set (default 0)")
     p.add_argument("--threads", type=int, default=0, help="torch CPU threads (0 = torch's default)")
-    p.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE",
-                   help="config override for every variant (repeatable; value parsed as JSON, else a string)")
-    p.add_argument("--keep-checkpoints", action="store_true",
-                   help="keep every numbered checkpoint (default: after evaluation only last.pt and the final "
-                        "step_<steps>.pt stay; each is ~190 MB)")
+    p.add_argument(
+        "--set",
+        dest="overrides",
+        action="append",
+        default=[],
+        metavar="KEY=VALUE",
+        help="config override for every variant (repeatable; value parsed as JSON, else a string)",
+    )
+    p.add_argument(
+        "--keep-checkpoints",
+        action="store_true",
+        help="keep every numbered checkpoint (default: after evaluation only last.pt and the final "
+        "step_<steps>.pt stay; each is ~190 MB)",
+    )
     p.add_argument("--no-progress", action="store_true", help="no tqdm bar")
 
 
@@ -752,8 +871,15 @@ def run_from_args(args: argparse.Namespace) -> int:
         seeds = [int(s) for s in split_list(args.seeds)]
     except ValueError as exc:
         raise ValueError(f"--seeds must be comma-separated integers; got {args.seeds!r}") from exc
-    synth = {k: v for k, v in (("num_drives", args.synth_drives), ("frames_per_drive", args.synth_frames),
-                               ("seed", args.synth_seed)) if v is not None}
+    synth = {
+        k: v
+        for k, v in (
+            ("num_drives", args.synth_drives),
+            ("frames_per_drive", args.synth_frames),
+            ("seed", args.synth_seed),
+        )
+        if v is not None
+    }
     if args.data is None and (args.train_split or args.test_split):
         raise ValueError("--train-split / --test-split need --data")
     if args.data is not None and synth:
@@ -763,11 +889,23 @@ def run_from_args(args: argparse.Namespace) -> int:
     argv = getattr(args, "argv", None)
     command = "sfmdepth " + shlex.join(argv) if argv is not None else None
     try:
-        doc = run_study(args.out, specs, seeds, args.steps, args.eval_every, preset=args.preset, data=args.data,
-                        train_split=args.train_split, test_split=args.test_split, synth=synth or None,
-                        overrides=parse_overrides(args.overrides), threads=args.threads,
-                        progress=not args.no_progress, command=command,
-                        keep_checkpoints=args.keep_checkpoints)
+        doc = run_study(
+            args.out,
+            specs,
+            seeds,
+            args.steps,
+            args.eval_every,
+            preset=args.preset,
+            data=args.data,
+            train_split=args.train_split,
+            test_split=args.test_split,
+            synth=synth or None,
+            overrides=parse_overrides(args.overrides),
+            threads=args.threads,
+            progress=not args.no_progress,
+            command=command,
+            keep_checkpoints=args.keep_checkpoints,
+        )
     except StudyStopped as exc:
         print(f"sfmdepth study: {exc}", file=sys.stderr)
         return exc.rc

@@ -19,6 +19,7 @@ best checkpoints (357 k–908 k), so it only matters for short runs, where a fix
 leave the exported model equal to its random initialisation. BatchNorm buffers are copied from
 the live model (they are statistics, not weights).
 """
+
 from __future__ import annotations
 
 import copy
@@ -47,6 +48,7 @@ from .checkpoint import (  # noqa: F401 (re-exported: the run folder's names)
 from .config import TrainConfig
 from .data import build_dataset  # noqa: F401 (re-exported)
 from .distributed import DistInfo, resolve_device, setup_distributed, teardown_distributed  # noqa: F401 (DistInfo re-exported)
+
 # Exit codes of an interrupted run: the shell's 128 + signal number convention.
 EXIT_SIGNAL_BASE = 128
 
@@ -82,7 +84,7 @@ class ResumableSampler(DistributedSampler):
 
     def __iter__(self) -> Iterator[int]:
         indices = list(super().__iter__())
-        return iter(indices[self.start_index:])
+        return iter(indices[self.start_index :])
 
     def __len__(self) -> int:
         return self.num_samples - self.start_index
@@ -93,8 +95,9 @@ def build_nets(cfg: TrainConfig) -> tuple[torch.nn.Module, torch.nn.Module]:
     from .models import DepthNet, PoseNet
 
     torch.manual_seed(cfg.seed)
-    depth_net = DepthNet(encoder=cfg.encoder, width=cfg.width_mult, weights_path=cfg.weights_path or None,
-                         head_init=cfg.disp_head_init)
+    depth_net = DepthNet(
+        encoder=cfg.encoder, width=cfg.width_mult, weights_path=cfg.weights_path or None, head_init=cfg.disp_head_init
+    )
     pose_width = cfg.width_mult if cfg.pose_width is None else cfg.pose_width
     pose_net = PoseNet(width=pose_width, output_scale=cfg.pose_scale)
     return depth_net, pose_net
@@ -122,8 +125,7 @@ def _rng_state() -> dict[str, Any]:
     np_name, np_keys, np_pos, np_has_gauss, np_gauss = np.random.get_state()
     state: dict[str, Any] = {
         "torch": torch.get_rng_state(),
-        "numpy": [np_name, torch.from_numpy(np_keys.astype(np.int64)), int(np_pos), int(np_has_gauss),
-                  float(np_gauss)],
+        "numpy": [np_name, torch.from_numpy(np_keys.astype(np.int64)), int(np_pos), int(np_has_gauss), float(np_gauss)],
         "python": random.getstate(),
     }
     if torch.cuda.is_available():
@@ -152,13 +154,15 @@ class Trainer:
         progress: Show a tqdm bar (main process only).
     """
 
-    def __init__(self, cfg: TrainConfig, run_dir: str | os.PathLike, dataset: Dataset | None = None,
-                 progress: bool = True) -> None:
+    def __init__(
+        self, cfg: TrainConfig, run_dir: str | os.PathLike, dataset: Dataset | None = None, progress: bool = True
+    ) -> None:
         cfg.validate()
         self.cfg = cfg
         self.run_dir = Path(run_dir)
-        self.info = setup_distributed("cuda" if (cfg.device == "cuda" or (cfg.device == "auto" and
-                                                                       torch.cuda.is_available())) else "cpu")
+        self.info = setup_distributed(
+            "cuda" if (cfg.device == "cuda" or (cfg.device == "auto" and torch.cuda.is_available())) else "cpu"
+        )
         self.device = resolve_device(cfg.device, self.info.local_rank)
         self.dataset = dataset if dataset is not None else build_dataset(cfg)
         self.progress = progress
@@ -178,14 +182,17 @@ class Trainer:
                 self.depth_net = torch.nn.SyncBatchNorm.convert_sync_batchnorm(self.depth_net)
             self.depth_net = DistributedDataParallel(self.depth_net, device_ids=ids)
             # Without the translation term the pose net's translation decoder gets no gradient.
-            self.pose_net = DistributedDataParallel(self.pose_net, device_ids=ids,
-                                                    find_unused_parameters=not cfg.translation)
+            self.pose_net = DistributedDataParallel(
+                self.pose_net, device_ids=ids, find_unused_parameters=not cfg.translation
+            )
 
         self.sampler = ResumableSampler(self.dataset, self.info.world_size, self.info.rank, cfg.seed)
         self.batches_per_epoch = len(self.sampler) // cfg.batch_size
         if self.batches_per_epoch == 0:
-            raise ValueError(f"the training set has {len(self.dataset)} samples, fewer than one batch of "
-                             f"{cfg.batch_size} per process ({self.info.world_size} processes)")
+            raise ValueError(
+                f"the training set has {len(self.dataset)} samples, fewer than one batch of "
+                f"{cfg.batch_size} per process ({self.info.world_size} processes)"
+            )
         self.step = 0
         self.epoch = 0
         self.batch_in_epoch = 0
@@ -208,15 +215,29 @@ class Trainer:
             taus = [t * 0.0 for t in taus]
         return poses, taus
 
-    def compute_losses(self, batch: dict[str, torch.Tensor], disps: list[torch.Tensor], poses: torch.Tensor,
-                       taus: list[torch.Tensor] | None) -> dict[str, torch.Tensor]:
+    def compute_losses(
+        self,
+        batch: dict[str, torch.Tensor],
+        disps: list[torch.Tensor],
+        poses: torch.Tensor,
+        taus: list[torch.Tensor] | None,
+    ) -> dict[str, torch.Tensor]:
         """The objective of DESIGN.md with the run's switches; raises on a non-finite term."""
         from .losses import objective
 
-        losses = objective(batch["img_tgt"], batch["img_srcs"], disps, poses, taus, batch["K"],
-                           reduction=self.cfg.reduction, forward=self.cfg.forward,
-                           z_temperature=self.cfg.z_temperature, automask=self.cfg.automask,
-                           tau_weight=self.cfg.tau_weight)
+        losses = objective(
+            batch["img_tgt"],
+            batch["img_srcs"],
+            disps,
+            poses,
+            taus,
+            batch["K"],
+            reduction=self.cfg.reduction,
+            forward=self.cfg.forward,
+            z_temperature=self.cfg.z_temperature,
+            automask=self.cfg.automask,
+            tau_weight=self.cfg.tau_weight,
+        )
         values = {name: float(v.detach()) for name, v in losses.items()}
         # Per-scale terms first: the message should name the most specific culprit.
         for name in sorted(values, key=lambda n: ("/" not in n, n)):
@@ -224,8 +245,14 @@ class Trainer:
                 raise NonFiniteLossError(self.step + 1, name, values[name])
         return losses
 
-    def log(self, losses: dict[str, torch.Tensor], batch: dict[str, torch.Tensor], disps: list[torch.Tensor],
-            poses: torch.Tensor, taus: list[torch.Tensor] | None) -> None:
+    def log(
+        self,
+        losses: dict[str, torch.Tensor],
+        batch: dict[str, torch.Tensor],
+        disps: list[torch.Tensor],
+        poses: torch.Tensor,
+        taus: list[torch.Tensor] | None,
+    ) -> None:
         """TensorBoard: every loss term; every ``image_every`` steps disparity and warped/splatted images."""
         if not self.info.is_main:
             return
@@ -240,8 +267,13 @@ class Trainer:
             self._log_images(batch, disps, poses, taus)
 
     @torch.no_grad()
-    def _log_images(self, batch: dict[str, torch.Tensor], disps: list[torch.Tensor], poses: torch.Tensor,
-                    taus: list[torch.Tensor] | None) -> None:
+    def _log_images(
+        self,
+        batch: dict[str, torch.Tensor],
+        disps: list[torch.Tensor],
+        poses: torch.Tensor,
+        taus: list[torch.Tensor] | None,
+    ) -> None:
         from .geometry import forward_warp, inverse_warp, pose_vec_to_mat
         from .viz import colormap_disparity
 
@@ -317,11 +349,15 @@ class Trainer:
         saved = TrainConfig.from_dict(ckpt["config"])
         for name in ("encoder", "width_mult", "height", "width", "batch_size", "seed", "translation"):
             if getattr(saved, name) != getattr(self.cfg, name):
-                raise ValueError(f"cannot resume: checkpoint has {name}={getattr(saved, name)!r}, "
-                                 f"this run has {getattr(self.cfg, name)!r}")
+                raise ValueError(
+                    f"cannot resume: checkpoint has {name}={getattr(saved, name)!r}, "
+                    f"this run has {getattr(self.cfg, name)!r}"
+                )
         if ckpt["world_size"] != self.info.world_size:
-            raise ValueError(f"cannot resume exactly: checkpoint was written by {ckpt['world_size']} processes, "
-                             f"this run has {self.info.world_size}")
+            raise ValueError(
+                f"cannot resume exactly: checkpoint was written by {ckpt['world_size']} processes, "
+                f"this run has {self.info.world_size}"
+            )
         _unwrap(self.depth_net).load_state_dict(ckpt["depth_net"])
         _unwrap(self.pose_net).load_state_dict(ckpt["pose_net"])
         self.ema_depth.load_state_dict(ckpt["ema_depth"])
@@ -346,8 +382,11 @@ class Trainer:
         if self.info.is_main:
             removed = remove_stale_temps(self.run_dir / CHECKPOINT_DIR)
             if removed:
-                print(f"sfmdepth train: removed {len(removed)} temporary files of an interrupted write "
-                      f"({removed[0].name} …)", file=sys.stderr)
+                print(
+                    f"sfmdepth train: removed {len(removed)} temporary files of an interrupted write "
+                    f"({removed[0].name} …)",
+                    file=sys.stderr,
+                )
 
     def resume(self) -> None:
         """Load ``<run_dir>/checkpoints/last.pt``."""
@@ -362,10 +401,16 @@ class Trainer:
                 if hasattr(part, "set_epoch"):
                     part.set_epoch(self.epoch)
             generator = torch.Generator().manual_seed(self.cfg.seed * 1000 + self.epoch)
-            loader = DataLoader(self.dataset, batch_size=self.cfg.batch_size, sampler=self.sampler, drop_last=True,
-                                num_workers=self.cfg.num_workers, generator=generator,
-                                pin_memory=self.device.type == "cuda",
-                                persistent_workers=False)
+            loader = DataLoader(
+                self.dataset,
+                batch_size=self.cfg.batch_size,
+                sampler=self.sampler,
+                drop_last=True,
+                num_workers=self.cfg.num_workers,
+                generator=generator,
+                pin_memory=self.device.type == "cuda",
+                persistent_workers=False,
+            )
             for batch in loader:
                 # The position counts the batches handed out, so a checkpoint written after this
                 # step resumes at the next one.
@@ -397,8 +442,16 @@ class Trainer:
         if threading_is_main():
             for sig in (signal.SIGINT, signal.SIGTERM):
                 handlers[sig] = signal.signal(sig, self._on_signal)
-        bar = tqdm(total=target, initial=self.step, desc="train", unit="step", dynamic_ncols=True,
-                   disable=not (self.progress and self.info.is_main), mininterval=1.0, file=sys.stderr)
+        bar = tqdm(
+            total=target,
+            initial=self.step,
+            desc="train",
+            unit="step",
+            dynamic_ncols=True,
+            disable=not (self.progress and self.info.is_main),
+            mininterval=1.0,
+            file=sys.stderr,
+        )
         self._last_save = time.monotonic()
         autosave_s = 60.0 * self.cfg.autosave_minutes
         try:
@@ -416,8 +469,11 @@ class Trainer:
             if self._stop_signal is not None:
                 name = signal.Signals(self._stop_signal).name
                 if self.info.is_main:
-                    print(f"sfmdepth train: {name} received at step {self.step}; wrote "
-                          f"{self.run_dir / CHECKPOINT_DIR / LAST_CHECKPOINT}", file=sys.stderr)
+                    print(
+                        f"sfmdepth train: {name} received at step {self.step}; wrote "
+                        f"{self.run_dir / CHECKPOINT_DIR / LAST_CHECKPOINT}",
+                        file=sys.stderr,
+                    )
                 return EXIT_SIGNAL_BASE + self._stop_signal
             return 0
         finally:
@@ -436,14 +492,20 @@ def threading_is_main() -> bool:
     return threading.current_thread() is threading.main_thread()
 
 
-def run(cfg: TrainConfig, run_dir: str | os.PathLike, resume: bool = False, dataset: Dataset | None = None,
-        progress: bool = True) -> int:
+def run(
+    cfg: TrainConfig,
+    run_dir: str | os.PathLike,
+    resume: bool = False,
+    dataset: Dataset | None = None,
+    progress: bool = True,
+) -> int:
     """Build a :class:`Trainer`, optionally resume, train; the body of ``sfmdepth train``."""
     run_dir = Path(run_dir)
     last = run_dir / CHECKPOINT_DIR / LAST_CHECKPOINT
     if not resume and last.exists():
-        raise ValueError(f"{run_dir} already holds a run ({last}); pass --resume to continue it or choose a "
-                         f"new --run-dir")
+        raise ValueError(
+            f"{run_dir} already holds a run ({last}); pass --resume to continue it or choose a new --run-dir"
+        )
     trainer = Trainer(cfg, run_dir, dataset=dataset, progress=progress)
     if resume:
         trainer.resume()

@@ -1,12 +1,24 @@
 """Colour maps for display: disparity images (``infer``) and TensorBoard panels (``train``)."""
+
 from __future__ import annotations
 
 import numpy as np
 
 # Anchors of a magma-like colour map (dark = far, bright = near), RGB 0..255, evenly spaced in t.
 _CMAP_ANCHORS = np.array(
-    [(0, 0, 4), (28, 16, 68), (79, 18, 123), (129, 37, 129), (181, 54, 122), (229, 80, 100), (251, 135, 97),
-     (254, 194, 135), (252, 253, 191)], dtype=np.float64)
+    [
+        (0, 0, 4),
+        (28, 16, 68),
+        (79, 18, 123),
+        (129, 37, 129),
+        (181, 54, 122),
+        (229, 80, 100),
+        (251, 135, 97),
+        (254, 194, 135),
+        (252, 253, 191),
+    ],
+    dtype=np.float64,
+)
 # Percentile of the disparity mapped to the brightest colour: a few near pixels must not wash out the rest.
 _CMAP_PERCENTILE = 95.0
 

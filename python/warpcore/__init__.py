@@ -22,6 +22,7 @@ SSIM, photometric error, smoothness and resizing follow IEEE arithmetic.
 Forked processes (torch ``DataLoader`` workers): rayon's thread pool does not survive ``fork``,
 so a child switches the native side to serial execution (``os.register_at_fork`` below).
 """
+
 from __future__ import annotations
 
 import os

@@ -2,6 +2,7 @@
 
 Arrays are float32, C-contiguous, with optional leading batch dims ``…``.
 """
+
 from typing import Optional, Sequence, Tuple, Union
 
 import numpy as np
@@ -10,9 +11,23 @@ import numpy.typing as npt
 _F32 = npt.NDArray[np.float32]
 
 __all__ = [
-    "pose_vec_to_mat", "points_from_depth", "project", "inverse_warp", "forward_warp", "ssim",
-    "photometric_error", "smoothness", "resize_bilinear", "mean_normalize", "objective",
-    "_set_serial", "_is_serial", "Z_MIN", "kitti", "ShapeError", "InvalidValueError",
+    "pose_vec_to_mat",
+    "points_from_depth",
+    "project",
+    "inverse_warp",
+    "forward_warp",
+    "ssim",
+    "photometric_error",
+    "smoothness",
+    "resize_bilinear",
+    "mean_normalize",
+    "objective",
+    "_set_serial",
+    "_is_serial",
+    "Z_MIN",
+    "kitti",
+    "ShapeError",
+    "InvalidValueError",
 ]
 
 Z_MIN: float

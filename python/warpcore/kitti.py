@@ -37,6 +37,7 @@ The ``export-gt`` folder format (readable with ``numpy.load``, no pickle)::
 
 :func:`load_exported_gt` turns it into dense maps.
 """
+
 from __future__ import annotations
 
 import json
@@ -131,8 +132,18 @@ def frame_metrics(
         ``ratio`` (the median-scaling ratio, or ``None``).
     """
     return _kitti.frame_metrics(
-        _f32_2d("gt", gt), _f32_2d("pred", pred), protocol, eval_split, pred_kind, mode, scale,
-        median, crop, min_depth, max_depth, resize_coords,
+        _f32_2d("gt", gt),
+        _f32_2d("pred", pred),
+        protocol,
+        eval_split,
+        pred_kind,
+        mode,
+        scale,
+        median,
+        crop,
+        min_depth,
+        max_depth,
+        resize_coords,
     )
 
 
@@ -206,10 +217,20 @@ def evaluate(
     doc = _kitti.evaluate(
         **kw,
         split=None if split is None else os.fspath(split),
-        protocol=protocol, eval_split=eval_split, pred_kind=pred_kind, mode=mode, scale=scale,
-        median=median, crop=crop, min_depth=min_depth, max_depth=max_depth,
-        resize_coords=resize_coords, eigen_to_benchmark=eigen_to_benchmark, threads=threads,
-        gt_depth=gt_depth, legacy_sub2ind=legacy_sub2ind,
+        protocol=protocol,
+        eval_split=eval_split,
+        pred_kind=pred_kind,
+        mode=mode,
+        scale=scale,
+        median=median,
+        crop=crop,
+        min_depth=min_depth,
+        max_depth=max_depth,
+        resize_coords=resize_coords,
+        eigen_to_benchmark=eigen_to_benchmark,
+        threads=threads,
+        gt_depth=gt_depth,
+        legacy_sub2ind=legacy_sub2ind,
         annotated_root=None if annotated_root is None else os.fspath(annotated_root),
     )
     return json.loads(doc)

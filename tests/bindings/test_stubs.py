@@ -5,6 +5,7 @@ mypy's stubtest compares every name, signature and default of `warpcore._native`
 (see the allowlist), so its functions are compared here: same names, same parameters in the
 same order, the same ones with defaults.
 """
+
 from __future__ import annotations
 
 import ast
@@ -21,8 +22,17 @@ STUB = Path(native.__file__).with_name("_native.pyi")
 
 def test_stubtest_finds_no_difference():
     res = subprocess.run(
-        [sys.executable, "-m", "mypy.stubtest", "warpcore._native", "--allowlist", str(HERE / "stubtest_allowlist.txt")],
-        capture_output=True, text=True, timeout=300,
+        [
+            sys.executable,
+            "-m",
+            "mypy.stubtest",
+            "warpcore._native",
+            "--allowlist",
+            str(HERE / "stubtest_allowlist.txt"),
+        ],
+        capture_output=True,
+        text=True,
+        timeout=300,
     )
     assert res.returncode == 0, res.stdout + res.stderr
 

@@ -2,6 +2,7 @@
 float32; non-arrays → TypeError; non-contiguous → ValueError saying so; wrong or mismatched
 shapes → ShapeError (a ValueError) naming the shapes; bad values → InvalidValueError; NaN
 propagates as documented in ``warpcore.__doc__``."""
+
 from __future__ import annotations
 
 import numpy as np
@@ -82,8 +83,11 @@ def test_wrong_rank_is_a_shape_error_naming_the_shape(name, i):
 
 
 # Arguments whose size must agree with another argument, or with a fixed core (4×4, 3×3, 6).
-AGREEING = [(n, i) for n, i in ARRAY_ARGS
-            if n not in ("smoothness", "mean_normalize", "resize_bilinear") and (n, i) != ("points_from_depth", 0)]
+AGREEING = [
+    (n, i)
+    for n, i in ARRAY_ARGS
+    if n not in ("smoothness", "mean_normalize", "resize_bilinear") and (n, i) != ("points_from_depth", 0)
+]
 
 
 @pytest.mark.parametrize("name,i", AGREEING)

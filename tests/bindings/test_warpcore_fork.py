@@ -6,6 +6,7 @@ survive ``fork``, so a child that used the pool could hang. ``warpcore/__init__.
 in the parent, then computes in two forked workers and checks they ran serially (no hang: the
 loader's timeout turns one into a failure) and produced the parent's exact numbers.
 """
+
 from __future__ import annotations
 
 import multiprocessing
@@ -45,8 +46,7 @@ def test_forked_dataloader_workers_run_serially_and_match_the_parent():
     # Start rayon's global pool in the parent (a batched call runs on it).
     reference = [WarpDataset()[i] for i in range(6)]
     assert reference[0]["serial"] is False
-    loader = DataLoader(WarpDataset(), batch_size=None, num_workers=2,
-                        multiprocessing_context="fork", timeout=60)
+    loader = DataLoader(WarpDataset(), batch_size=None, num_workers=2, multiprocessing_context="fork", timeout=60)
     got = list(loader)
     assert len(got) == 6
     for ref, item in zip(reference, got):

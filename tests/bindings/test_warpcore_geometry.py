@@ -1,6 +1,7 @@
 """warpcore geometry (pose, back-projection, projection, inverse and forward warp) against
 independent formulations written here: scipy rotations, numpy projection, torch ``grid_sample``
 and a numpy scatter."""
+
 from __future__ import annotations
 
 import numpy as np
@@ -82,8 +83,13 @@ def grid_sample_reference(img, u, v):
     """``grid_sample(bilinear, zeros, align_corners=True)`` in float64 at pixel coords (u, v)."""
     c, h, w = img.shape
     grid = np.stack([2 * u / (w - 1) - 1, 2 * v / (h - 1) - 1], axis=-1)[None]
-    out = F.grid_sample(torch.from_numpy(img.astype(np.float64))[None], torch.from_numpy(grid),
-                        mode="bilinear", padding_mode="zeros", align_corners=True)
+    out = F.grid_sample(
+        torch.from_numpy(img.astype(np.float64))[None],
+        torch.from_numpy(grid),
+        mode="bilinear",
+        padding_mode="zeros",
+        align_corners=True,
+    )
     return out[0].numpy()
 
 

@@ -1,6 +1,7 @@
 """warpcore losses (SSIM, photometric error, smoothness, resize, normalisation, objective)
 against independent formulations written here: scipy correlate with mirror padding, numpy
 differences, torch ``F.interpolate``, and the objective re-stated in numpy on warpcore's warps."""
+
 from __future__ import annotations
 
 import numpy as np
@@ -73,7 +74,9 @@ def test_smoothness_matches_numpy_differences_and_is_per_sample():
     np.testing.assert_allclose(one, numpy_smoothness(f[0], 0.5), rtol=1e-6)
 
 
-@pytest.mark.parametrize("size_in,size_out", [((8, 12), (4, 6)), ((4, 6), (16, 24)), ((7, 9), (5, 13)), ((32, 104), (128, 416))])
+@pytest.mark.parametrize(
+    "size_in,size_out", [((8, 12), (4, 6)), ((4, 6), (16, 24)), ((7, 9), (5, 13)), ((32, 104), (128, 416))]
+)
 def test_resize_matches_torch_interpolate_align_corners_false(size_in, size_out):
     x = RNG.uniform(0, 1, (2, 3, *size_in)).astype(np.float32)
     ref = F.interpolate(torch.from_numpy(x), size=size_out, mode="bilinear", align_corners=False).numpy()
@@ -87,6 +90,7 @@ def test_mean_normalize_divides_by_the_mean_of_the_last_two_dims():
 
 
 # ---- objective: re-stated in numpy on top of warpcore's (separately tested) warps ----
+
 
 def make_sample(h=16, w=24, seed=3, taus=True):
     rng = np.random.default_rng(seed)
@@ -118,23 +122,31 @@ def numpy_objective(img_tgt, img_srcs, disps, poses, taus, K, reduction="min", f
         tau_full = None if taus is None else torch_resize(taus[s], h, w)
         errors, fwd = [], 0.0
         for i in range(2):
-            tau_i = None if tau_full is None else np.ascontiguousarray(tau_full[3 * i:3 * i + 3])
+            tau_i = None if tau_full is None else np.ascontiguousarray(tau_full[3 * i : 3 * i + 3])
             warped, valid = wc.inverse_warp(img_srcs[i], Z, T[i], K, tau_i)
-            e = np.clip((1 - scipy_ssim(warped, img_tgt)) / 2, 0, 1) * 0.85 + 0.15 * np.abs(warped - img_tgt.astype(np.float64))
+            e = np.clip((1 - scipy_ssim(warped, img_tgt)) / 2, 0, 1) * 0.85 + 0.15 * np.abs(
+                warped - img_tgt.astype(np.float64)
+            )
             errors.append(np.where(valid, e.mean(axis=0), np.inf))
             if forward:
                 splat, weight = wc.forward_warp(img_tgt, Z, T[i], K, tau_i, z_temperature)
-                f = (np.clip((1 - scipy_ssim(splat, img_srcs[i])) / 2, 0, 1) * 0.85
-                     + 0.15 * np.abs(splat - img_srcs[i].astype(np.float64))).mean(axis=0)
+                f = (
+                    np.clip((1 - scipy_ssim(splat, img_srcs[i])) / 2, 0, 1) * 0.85
+                    + 0.15 * np.abs(splat - img_srcs[i].astype(np.float64))
+                ).mean(axis=0)
                 fwd += f[weight > 0].mean() if (weight > 0).any() else 0.0
         if reduction == "min":
             best = np.minimum(*errors)
             inv = 2 * best[np.isfinite(best)].mean()
         else:
             inv = sum(e[np.isfinite(e)].mean() for e in errors)
-        terms = dict(inverse=inv, forward=fwd, smooth_disp=ws * numpy_smoothness(D[None], 0.25),
-                     smooth_tau=0.0 if taus is None else ws * numpy_smoothness(taus[s], 0.25),
-                     sparse_tau=0.0 if taus is None else ws * np.abs(taus[s].astype(np.float64)).mean())
+        terms = dict(
+            inverse=inv,
+            forward=fwd,
+            smooth_disp=ws * numpy_smoothness(D[None], 0.25),
+            smooth_tau=0.0 if taus is None else ws * numpy_smoothness(taus[s], 0.25),
+            sparse_tau=0.0 if taus is None else ws * np.abs(taus[s].astype(np.float64)).mean(),
+        )
         terms["total"] = sum(terms.values())
         for k, v in terms.items():
             out[f"{k}/{s}"] = v
@@ -142,9 +154,15 @@ def numpy_objective(img_tgt, img_srcs, disps, poses, taus, K, reduction="min", f
     return out
 
 
-@pytest.mark.parametrize("reduction,forward,taus,z_temperature", [
-    ("min", True, True, None), ("avg", True, True, 4.0), ("min", False, False, None), ("avg", False, True, None),
-])
+@pytest.mark.parametrize(
+    "reduction,forward,taus,z_temperature",
+    [
+        ("min", True, True, None),
+        ("avg", True, True, 4.0),
+        ("min", False, False, None),
+        ("avg", False, True, None),
+    ],
+)
 def test_objective_matches_a_numpy_restatement(reduction, forward, taus, z_temperature):
     sample = make_sample(taus=taus)
     got = wc.objective(**sample, reduction=reduction, forward=forward, z_temperature=z_temperature)

@@ -1,4 +1,5 @@
 """``sfmdepth`` CLI: train/predict/infer/eval end to end, on real KITTI frames, and bad input."""
+
 from __future__ import annotations
 
 import json
@@ -34,15 +35,48 @@ def test_real_kitti_chain_train_predict_eval(tmp_path, kitti_sample, capsys):
     train_split = _split(tmp_path / "train.txt", list(range(1, 11)))
     test_split = _split(tmp_path / "test.txt", [5, 10])
     run = tmp_path / "run"
-    rc = cli.main(["train", "--preset", "cpu-tiny", "--run-dir", str(run), "--dataset", "kitti",
-                   "--data", str(kitti_sample), "--split", str(train_split), "--steps", "2", "--batch-size", "2",
-                   "--no-progress"])
+    rc = cli.main(
+        [
+            "train",
+            "--preset",
+            "cpu-tiny",
+            "--run-dir",
+            str(run),
+            "--dataset",
+            "kitti",
+            "--data",
+            str(kitti_sample),
+            "--split",
+            str(train_split),
+            "--steps",
+            "2",
+            "--batch-size",
+            "2",
+            "--no-progress",
+        ]
+    )
     assert rc == 0
     saved = json.loads((run / "config.json").read_text())
     assert saved["steps"] == 2 and saved["split"] == str(train_split) and saved["height"] == 32
     pred = tmp_path / "pred"
-    assert cli.main(["predict", "--checkpoint", str(run / "checkpoints" / "last.pt"), "--data", str(kitti_sample),
-                     "--split", str(test_split), "--out", str(pred), "--device", "cpu"]) == 0
+    assert (
+        cli.main(
+            [
+                "predict",
+                "--checkpoint",
+                str(run / "checkpoints" / "last.pt"),
+                "--data",
+                str(kitti_sample),
+                "--split",
+                str(test_split),
+                "--out",
+                str(pred),
+                "--device",
+                "cpu",
+            ]
+        )
+        == 0
+    )
     files = sorted(p.name for p in pred.iterdir())
     assert files == ["000000.npy", "000001.npy"]  # split order, named by split index
     depths = [np.load(pred / f) for f in files]
@@ -62,8 +96,21 @@ def test_real_kitti_chain_train_predict_eval(tmp_path, kitti_sample, capsys):
     np.testing.assert_allclose(depths[1], ref, rtol=1e-5, atol=1e-6)
 
     report = tmp_path / "metrics.json"
-    rc = cli.main(["eval", "--split", str(test_split), "--gt", str(kitti_sample), "--pred", str(pred),
-                   "--pred-kind", "depth", "--json", str(report)])
+    rc = cli.main(
+        [
+            "eval",
+            "--split",
+            str(test_split),
+            "--gt",
+            str(kitti_sample),
+            "--pred",
+            str(pred),
+            "--pred-kind",
+            "depth",
+            "--json",
+            str(report),
+        ]
+    )
     assert rc == 0
     metrics = json.loads(report.read_text())
     assert metrics["n_frames"] == 2
@@ -74,8 +121,19 @@ def test_real_kitti_chain_train_predict_eval(tmp_path, kitti_sample, capsys):
 
 def test_predict_missing_checkpoint(tmp_path, kitti_sample, capsys):
     split = _split(tmp_path / "s.txt", [5])
-    rc = cli.main(["predict", "--checkpoint", str(tmp_path / "nope.pt"), "--data", str(kitti_sample), "--split",
-                   str(split), "--out", str(tmp_path / "p")])
+    rc = cli.main(
+        [
+            "predict",
+            "--checkpoint",
+            str(tmp_path / "nope.pt"),
+            "--data",
+            str(kitti_sample),
+            "--split",
+            str(split),
+            "--out",
+            str(tmp_path / "p"),
+        ]
+    )
     err = capsys.readouterr().err
     assert rc == cli.EXIT_ERROR and "checkpoint not found" in err and "nope.pt" in err
 
@@ -86,8 +144,19 @@ def test_predict_bad_split_names_line_and_file(tmp_path, kitti_sample, tiny_chec
     split = tmp_path / "s.txt"
     split.write_text(f"{DRIVE} 0000000005 l\n{DRIVE} 0000000099 l\n")
     out = tmp_path / "p"
-    rc = cli.main(["predict", "--checkpoint", str(tiny_checkpoint), "--data", str(kitti_sample), "--split",
-                   str(split), "--out", str(out)])
+    rc = cli.main(
+        [
+            "predict",
+            "--checkpoint",
+            str(tiny_checkpoint),
+            "--data",
+            str(kitti_sample),
+            "--split",
+            str(split),
+            "--out",
+            str(out),
+        ]
+    )
     err = capsys.readouterr().err
     assert rc == cli.EXIT_ERROR
     assert "s.txt:2" in err and "0000000099.png" in err
@@ -97,8 +166,19 @@ def test_predict_bad_split_names_line_and_file(tmp_path, kitti_sample, tiny_chec
 def test_predict_malformed_split(tmp_path, tiny_checkpoint, capsys):
     split = tmp_path / "bad.txt"
     split.write_text("this is not a split line\n")
-    rc = cli.main(["predict", "--checkpoint", str(tiny_checkpoint), "--data", str(tmp_path), "--split", str(split),
-                   "--out", str(tmp_path / "p")])
+    rc = cli.main(
+        [
+            "predict",
+            "--checkpoint",
+            str(tiny_checkpoint),
+            "--data",
+            str(tmp_path),
+            "--split",
+            str(split),
+            "--out",
+            str(tmp_path / "p"),
+        ]
+    )
     err = capsys.readouterr().err
     assert rc == cli.EXIT_ERROR and "bad.txt" in err
 
@@ -127,13 +207,13 @@ def test_paper_switches_reach_the_config():
 
     p = argparse.ArgumentParser()
     config.add_arguments(p)
-    args = p.parse_args(["--run-dir", "x", "--reduction", "avg", "--no-forward", "--no-translation",
-                         "--z-temperature", "4"])
+    args = p.parse_args(
+        ["--run-dir", "x", "--reduction", "avg", "--no-forward", "--no-translation", "--z-temperature", "4"]
+    )
     cfg = config.config_from_args(args)
     assert (cfg.reduction, cfg.forward, cfg.translation, cfg.z_temperature) == ("avg", False, False, 4.0)
     default = config.config_from_args(p.parse_args(["--run-dir", "x"]))
-    assert (default.reduction, default.forward, default.translation, default.z_temperature) == ("min", True, True,
-                                                                                                 None)
+    assert (default.reduction, default.forward, default.translation, default.z_temperature) == ("min", True, True, None)
 
 
 def test_paper_preset_is_design_md():
@@ -141,8 +221,7 @@ def test_paper_preset_is_design_md():
     # checkpoints every 5100 steps; Luo (2019) trained from scratch.
     cfg = config.config_from_preset("paper")
     assert (cfg.encoder, cfg.height, cfg.width, cfg.batch_size) == ("resnet50", 128, 416, 8)
-    assert (cfg.lr, cfg.betas, cfg.eps, cfg.ema_decay, cfg.checkpoint_every) == (1e-4, (0.9, 0.999), 1e-8, 0.9997,
-                                                                                 5100)
+    assert (cfg.lr, cfg.betas, cfg.eps, cfg.ema_decay, cfg.checkpoint_every) == (1e-4, (0.9, 0.999), 1e-8, 0.9997, 5100)
     assert cfg.width_mult == 1.0 and not cfg.weights_path
     assert config.TrainConfig.from_dict(json.loads(json.dumps(cfg.to_dict()))) == cfg
     with pytest.raises(ValueError, match="unknown config keys"):
@@ -159,8 +238,21 @@ def test_infer_image_folder_and_video(tmp_path, tiny_checkpoint):
     for i, f in enumerate(frames):
         Image.fromarray(f).save(folder / f"f{i}.png")
     out = tmp_path / "out_img"
-    assert cli.main(["infer", str(folder / "f0.png"), "--checkpoint", str(tiny_checkpoint), "--out", str(out),
-                     "--device", "cpu"]) == 0
+    assert (
+        cli.main(
+            [
+                "infer",
+                str(folder / "f0.png"),
+                "--checkpoint",
+                str(tiny_checkpoint),
+                "--out",
+                str(out),
+                "--device",
+                "cpu",
+            ]
+        )
+        == 0
+    )
     png, npy = np.asarray(Image.open(out / "f0_disp.png")), np.load(out / "f0_depth.npy")
     assert png.shape == (40, 70, 3) and npy.shape == (40, 70) and npy.dtype == np.float32
     np.testing.assert_array_equal(png, predict.rgb_from_disp(1.0 / npy))
@@ -181,16 +273,26 @@ def test_infer_image_folder_and_video(tmp_path, tiny_checkpoint):
 
 
 def test_infer_bad_inputs(tmp_path, tiny_checkpoint, capsys):
-    assert cli.main(["infer", str(tmp_path / "none.png"), "--checkpoint", str(tiny_checkpoint), "--out",
-                     str(tmp_path / "o")]) == cli.EXIT_ERROR
+    assert (
+        cli.main(
+            ["infer", str(tmp_path / "none.png"), "--checkpoint", str(tiny_checkpoint), "--out", str(tmp_path / "o")]
+        )
+        == cli.EXIT_ERROR
+    )
     assert "none.png" in capsys.readouterr().err
     (tmp_path / "empty").mkdir()
-    assert cli.main(["infer", str(tmp_path / "empty"), "--checkpoint", str(tiny_checkpoint), "--out",
-                     str(tmp_path / "o")]) == cli.EXIT_ERROR
+    assert (
+        cli.main(["infer", str(tmp_path / "empty"), "--checkpoint", str(tiny_checkpoint), "--out", str(tmp_path / "o")])
+        == cli.EXIT_ERROR
+    )
     assert "contains no images" in capsys.readouterr().err
     (tmp_path / "notes.txt").write_text("x")
-    assert cli.main(["infer", str(tmp_path / "notes.txt"), "--checkpoint", str(tiny_checkpoint), "--out",
-                     str(tmp_path / "o")]) == cli.EXIT_ERROR
+    assert (
+        cli.main(
+            ["infer", str(tmp_path / "notes.txt"), "--checkpoint", str(tiny_checkpoint), "--out", str(tmp_path / "o")]
+        )
+        == cli.EXIT_ERROR
+    )
     assert "not an image" in capsys.readouterr().err
 
 
@@ -218,8 +320,23 @@ def test_threads_sets_torchs_pool(tmp_path, tiny_checkpoint, kitti_sample, monke
     seen = []
     monkeypatch.setattr(torch, "set_num_threads", lambda n: seen.append(n))
     split = _split(tmp_path / "s.txt", [5])
-    rc = cli.main(["predict", "--checkpoint", str(tiny_checkpoint), "--data", str(kitti_sample), "--split",
-                   str(split), "--out", str(tmp_path / "p"), "--threads", "1", "--device", "cpu"])
+    rc = cli.main(
+        [
+            "predict",
+            "--checkpoint",
+            str(tiny_checkpoint),
+            "--data",
+            str(kitti_sample),
+            "--split",
+            str(split),
+            "--out",
+            str(tmp_path / "p"),
+            "--threads",
+            "1",
+            "--device",
+            "cpu",
+        ]
+    )
     assert rc == 0 and seen == [1]
 
 
@@ -228,8 +345,31 @@ def test_recipe_options_reach_the_config():
 
     p = argparse.ArgumentParser()
     config.add_arguments(p)
-    args = p.parse_args(["--run-dir", "x", "--preset", "cpu-small", "--pose-scale", "0.1", "--translation-warmup",
-                         "50", "--tau-weight", "2", "--automask", "--lr-schedule", "cosine", "--pose-width", "1"])
+    args = p.parse_args(
+        [
+            "--run-dir",
+            "x",
+            "--preset",
+            "cpu-small",
+            "--pose-scale",
+            "0.1",
+            "--translation-warmup",
+            "50",
+            "--tau-weight",
+            "2",
+            "--automask",
+            "--lr-schedule",
+            "cosine",
+            "--pose-width",
+            "1",
+        ]
+    )
     cfg = config.config_from_args(args)
     assert (cfg.pose_scale, cfg.translation_warmup, cfg.tau_weight, cfg.automask, cfg.lr_schedule, cfg.pose_width) == (
-        0.1, 50, 2.0, True, "cosine", 1.0)
+        0.1,
+        50,
+        2.0,
+        True,
+        "cosine",
+        1.0,
+    )

@@ -1,4 +1,5 @@
 """The demo end to end at a toy size (slow: renders, trains, predicts and evaluates)."""
+
 from __future__ import annotations
 
 import json

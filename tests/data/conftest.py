@@ -1,4 +1,5 @@
 """Fixtures of the data tests: a small synthetic KITTI-format data set, made once per session."""
+
 from __future__ import annotations
 
 from pathlib import Path

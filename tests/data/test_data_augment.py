@@ -1,5 +1,6 @@
 """Augmentation invariants: flip twice = identity, K consistent with the flipped image, one draw
 shared by the three frames, determinism from (seed, epoch, index)."""
+
 from __future__ import annotations
 
 import numpy as np
@@ -129,7 +130,9 @@ def test_dataset_augmentation_reproducible(kitti_sample, tmp_path):
     ds.set_epoch(1)
     assert not torch.equal(ds[0]["img_tgt"], plain[0]["img_tgt"])
     ds.set_epoch(0)
-    assert torch.equal(ds[0]["img_tgt"], KittiRawDataset(kitti_sample, split, 128, 416, augment=True, seed=5)[0]["img_tgt"])
+    assert torch.equal(
+        ds[0]["img_tgt"], KittiRawDataset(kitti_sample, split, 128, 416, augment=True, seed=5)[0]["img_tgt"]
+    )
 
 
 def test_workers_give_the_same_samples(synth_root):

@@ -1,5 +1,6 @@
 """The video-folder loader (frames folder, video file, intrinsics JSON) and the Cityscapes
 sequence loader (bottom-25 % crop, K adjusted), on small data written by the tests."""
+
 from __future__ import annotations
 
 import json
@@ -122,7 +123,9 @@ def make_cityscapes(root: Path, split="train", cities=("aachen",), seqs=(0, 1), 
                 cam_dir = root / "camera" / split / city
                 cam_dir.mkdir(parents=True, exist_ok=True)
                 intrinsic = {"fx": 100.0 + seq, "fy": 90.0, "u0": 48.0, "v0": 30.0}
-                write_json(cam_dir / f"{city}_{seq:06d}_{12:06d}_camera.json", {"extrinsic": {}, "intrinsic": intrinsic})
+                write_json(
+                    cam_dir / f"{city}_{seq:06d}_{12:06d}_camera.json", {"extrinsic": {}, "intrinsic": intrinsic}
+                )
     return imgs
 
 

@@ -1,4 +1,5 @@
 """KITTI raw loader on the real sample (drive 0013 frames 0–11), and every bad-data case."""
+
 from __future__ import annotations
 
 import re
@@ -191,7 +192,9 @@ def test_calibration_malformed_p_rect(kitti_sample, tmp_path):
         return "".join((ln.rsplit(" ", 1)[0] if ln.startswith("P_rect_02") else ln) + "\n" for ln in lines)
 
     root = make_tree(kitti_sample, tmp_path, [4, 5, 6], cut)
-    line_no = 1 + [ln.split(":")[0] for ln in cut((kitti_sample / "2011_09_26" / "calib_cam_to_cam.txt").read_text()).splitlines()].index("P_rect_02")
+    line_no = 1 + [
+        ln.split(":")[0] for ln in cut((kitti_sample / "2011_09_26" / "calib_cam_to_cam.txt").read_text()).splitlines()
+    ].index("P_rect_02")
     split = write_split(tmp_path / "s.txt", [f"{DRIVE} 5 l"])
     with pytest.raises(DataError, match=rf"calib_cam_to_cam\.txt line {line_no}: P_rect_02 must be 12"):
         KittiRawDataset(root, split, 128, 416)
@@ -225,4 +228,3 @@ def test_split_entry_equality_ignores_path():
     a = SplitEntry(DRIVE, 5, "l", 1, Path("a.txt"))
     b = SplitEntry(DRIVE, 5, "l", 1, Path("b.txt"))
     assert a == b and "a.txt line 1" in a.where()
-

@@ -1,4 +1,5 @@
 """The in-memory frame cache of `KittiRawDataset` and the synthetic world's texture grain."""
+
 from __future__ import annotations
 
 import numpy as np

@@ -1,4 +1,5 @@
 """`sfmdepth prepare`: the frame cache gives the same samples bit for bit, and fails loudly."""
+
 from __future__ import annotations
 
 import argparse

@@ -1,5 +1,6 @@
 """LiDAR → ground truth round trip: the generator's true depth scored by kitti-eval against the
 ground truth that kitti-eval makes from the generated scans (`export-gt`)."""
+
 from __future__ import annotations
 
 import json
@@ -29,8 +30,26 @@ def _export_true_depth(root: Path, split: Path, out: Path, undo_shift: bool) -> 
 def _evaluate(root: Path, gt: Path, pred: Path, tmp: Path) -> dict:
     split = root / "test_files.txt"
     report = tmp / f"{pred.name}.json"
-    assert kitti.main(["eval", "--pred", str(pred), "--gt", str(gt), "--split", str(split),
-                       "--pred-kind", "depth", "--json", str(report), "--threads", "1"]) == 0
+    assert (
+        kitti.main(
+            [
+                "eval",
+                "--pred",
+                str(pred),
+                "--gt",
+                str(gt),
+                "--split",
+                str(split),
+                "--pred-kind",
+                "depth",
+                "--json",
+                str(report),
+                "--threads",
+                "1",
+            ]
+        )
+        == 0
+    )
     return json.loads(report.read_text())
 
 
@@ -38,8 +57,24 @@ def _evaluate(root: Path, gt: Path, pred: Path, tmp: Path) -> dict:
 def test_true_depth_scores_near_perfectly(synth_root, tmp_path, gt_depth):
     split = synth_root / "test_files.txt"
     gt = tmp_path / "gt"
-    assert kitti.main(["export-gt", "--raw", str(synth_root), "--split", str(split), "--out", str(gt),
-                       "--gt-depth", gt_depth, "--threads", "1"]) == 0
+    assert (
+        kitti.main(
+            [
+                "export-gt",
+                "--raw",
+                str(synth_root),
+                "--split",
+                str(split),
+                "--out",
+                str(gt),
+                "--gt-depth",
+                gt_depth,
+                "--threads",
+                "1",
+            ]
+        )
+        == 0
+    )
     r = _evaluate(synth_root, gt, _export_true_depth(synth_root, split, tmp_path / "pred", False), tmp_path)
     assert r["n_frames"] == 3
     # Not exactly perfect, for two reasons: (1) the protocol's one-pixel shift (spec §4.1 step 7:

@@ -1,5 +1,6 @@
 """The synthetic KITTI-format generator: layout, calibration, determinism, geometry consistency
 (LiDAR vs true depth, true depth + true pose explain the next frame), and loading it."""
+
 from __future__ import annotations
 
 import argparse
@@ -59,8 +60,13 @@ def test_layout(synth_root, synth_kw):
     for d in (1, 2):
         folder = drive_dir(synth_root, d)
         for f in range(n):
-            for sub, ext in [("image_02", "png"), ("image_03", "png"), ("velodyne_points", "bin"),
-                             ("depth_02", "npy"), ("depth_03", "npy")]:
+            for sub, ext in [
+                ("image_02", "png"),
+                ("image_03", "png"),
+                ("velodyne_points", "bin"),
+                ("depth_02", "npy"),
+                ("depth_03", "npy"),
+            ]:
                 assert (folder / sub / "data" / f"{f:010d}.{ext}").is_file(), (sub, f)
         with Image.open(folder / "image_02" / "data" / "0000000000.png") as img:
             assert img.size == (416, 128) and img.mode == "RGB"
@@ -156,7 +162,10 @@ def test_true_depth_and_pose_explain_the_next_frame(synth_root):
     err_identity = np.abs(img[1] - img[0]).mean(-1)[valid]
     assert valid.mean() > 0.5
     assert np.median(err_warp) < 0.02 and err_warp.mean() < 0.5 * err_identity.mean(), (
-        np.median(err_warp), err_warp.mean(), err_identity.mean())
+        np.median(err_warp),
+        err_warp.mean(),
+        err_identity.mean(),
+    )
 
 
 def test_scene_has_moving_objects():
@@ -169,7 +178,11 @@ def test_scene_has_moving_objects():
 
 
 def _digest(root: Path) -> dict:
-    return {str(p.relative_to(root)): hashlib.sha256(p.read_bytes()).hexdigest() for p in sorted(root.rglob("*")) if p.is_file()}
+    return {
+        str(p.relative_to(root)): hashlib.sha256(p.read_bytes()).hexdigest()
+        for p in sorted(root.rglob("*"))
+        if p.is_file()
+    }
 
 
 def test_deterministic_from_seed(tmp_path):
@@ -203,7 +216,9 @@ def test_loader_trains_on_it(synth_root):
 def test_cli_run(tmp_path, capsys):
     parser = argparse.ArgumentParser()
     synth.add_arguments(parser)
-    args = parser.parse_args(["--out", str(tmp_path / "s"), "--drives", "1", "--frames", "3", "--width", "32", "--height", "16"])
+    args = parser.parse_args(
+        ["--out", str(tmp_path / "s"), "--drives", "1", "--frames", "3", "--width", "32", "--height", "16"]
+    )
     assert synth.run(args) == 0
     assert "wrote 3 images of 32x16" in capsys.readouterr().out
     assert synth.run(args) == 2  # not empty: refused, with a message

@@ -4,6 +4,7 @@ Tolerances: TorchScript runs the same kernels (trace of the same graph), so it m
 1e-6 relative; onnxruntime's CPU kernels differ in summation order and fused ops, so 1e-4
 relative on depth (a model whose fusion or weights were wrong would be off by orders more).
 """
+
 from __future__ import annotations
 
 import warnings
@@ -58,7 +59,12 @@ def test_torchscript_reproduces_the_model(tiny_checkpoint, frames, tmp_path):
     np.testing.assert_allclose(disp, ref_disp, rtol=1e-6)
     meta = export.read_metadata(out)
     assert (meta["height"], meta["width"], meta["training_size"], meta["preset"], meta["weights"]) == (
-        HEIGHT, WIDTH, [HEIGHT, WIDTH], "cpu-tiny", "ema")
+        HEIGHT,
+        WIDTH,
+        [HEIGHT, WIDTH],
+        "cpu-tiny",
+        "ema",
+    )
     assert meta["commit"]
 
 
@@ -84,9 +90,12 @@ def test_export_at_another_size(tiny_checkpoint, tmp_path):
     assert depth.shape == (1, 1, 64, 128)
 
 
-@pytest.mark.parametrize("args, needle", [
-    (["--height", "50"], "multiples of 32"),
-])
+@pytest.mark.parametrize(
+    "args, needle",
+    [
+        (["--height", "50"], "multiples of 32"),
+    ],
+)
 def test_bad_export_is_a_named_error_and_writes_nothing(tiny_checkpoint, tmp_path, args, needle, capsys):
     out = tmp_path / "m.pt"
     rc = cli.main(["export", "--checkpoint", str(tiny_checkpoint), "--format", "torchscript", "--out", str(out), *args])

@@ -1,4 +1,5 @@
 """sfmdepth.geometry camera functions: pose vectors, back-projection, projection, resize."""
+
 from __future__ import annotations
 
 import math
@@ -113,7 +114,9 @@ def test_resize_bilinear_matches_an_independent_half_pixel_formula():
 
 
 def test_mean_normalize_has_unit_mean_per_sample():
-    disp = torch.rand(3, 1, 4, 5, dtype=torch.float64) * torch.tensor([1.0, 10.0, 0.1], dtype=torch.float64).view(3, 1, 1, 1)
+    disp = torch.rand(3, 1, 4, 5, dtype=torch.float64) * torch.tensor([1.0, 10.0, 0.1], dtype=torch.float64).view(
+        3, 1, 1, 1
+    )
     out = mean_normalize(disp)
     torch.testing.assert_close(out.mean(dim=(1, 2, 3)), torch.ones(3, dtype=torch.float64))
     torch.testing.assert_close(out * disp.mean(dim=(1, 2, 3), keepdim=True), disp)
@@ -126,7 +129,11 @@ def test_mean_normalize_has_unit_mean_per_sample():
         (lambda: pose_vec_to_mat(torch.zeros(2, 6, dtype=torch.int64)), TypeError, "dtype"),
         (lambda: points_from_depth(torch.ones(1, 1, 3, 4), torch.eye(3).expand(2, 3, 3)), ValueError, "K"),
         (lambda: project(torch.ones(1, 2, 3, 4), torch.eye(4)[None], torch.eye(3)[None]), ValueError, "depth"),
-        (lambda: project(torch.ones(1, 1, 3, 4), torch.eye(4)[None], torch.eye(3)[None], torch.zeros(1, 3, 3, 5)), ValueError, "tau"),
+        (
+            lambda: project(torch.ones(1, 1, 3, 4), torch.eye(4)[None], torch.eye(3)[None], torch.zeros(1, 3, 3, 5)),
+            ValueError,
+            "tau",
+        ),
         (lambda: project(np.ones((1, 1, 3, 4)), torch.eye(4)[None], torch.eye(3)[None]), TypeError, "depth"),
     ],
 )

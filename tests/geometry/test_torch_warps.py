@@ -5,6 +5,7 @@ from every side: an independent per-pixel loop implementation (numpy, float64) o
 closed-form cases for the 2×2 taps and their Gaussian weights, the per-destination normaliser,
 holes, dropped out-of-image taps and the soft z-buffer; and float64 gradcheck.
 """
+
 from __future__ import annotations
 
 import math
@@ -240,8 +241,8 @@ def test_forward_warp_single_point_feeds_exactly_its_2x2_floor_neighbours():
     torch.testing.assert_close(splat[0][:, hit], colour[:, None].expand(-1, 4), atol=1e-12, rtol=0)
     assert splat[0][:, ~hit].abs().max() == 0  # holes: weight 0 and splat 0
     # seed-code-notes test vectors: 1-D tap factors for offsets 0.3 and 0.7.
-    assert math.isclose(math.exp(-0.3**2 / 2), 0.956, abs_tol=1e-3)
-    assert math.isclose(math.exp(-0.7**2 / 2), 0.783, abs_tol=1e-3)
+    assert math.isclose(math.exp(-(0.3**2) / 2), 0.956, abs_tol=1e-3)
+    assert math.isclose(math.exp(-(0.7**2) / 2), 0.783, abs_tol=1e-3)
 
 
 @pytest.mark.parametrize(
@@ -289,7 +290,9 @@ def test_forward_warp_normaliser_is_per_destination():
     splat, weight = forward_warp(img, depth, T, K, tau)
     hit = weight[0, 0] > 0
     assert int(hit.sum()) == 4
-    ref_w = torch.tensor([math.exp(-((x - 2.4) ** 2 + (y - 1.3) ** 2) / 2) * 2 for y in (1, 2) for x in (2, 3)], dtype=F64)
+    ref_w = torch.tensor(
+        [math.exp(-((x - 2.4) ** 2 + (y - 1.3) ** 2) / 2) * 2 for y in (1, 2) for x in (2, 3)], dtype=F64
+    )
     torch.testing.assert_close(weight[0, 0][hit], ref_w, atol=1e-12, rtol=0)
     torch.testing.assert_close(splat[0][:, hit], ((c1 + c2) / 2)[:, None].expand(-1, 4), atol=1e-12, rtol=0)
 

@@ -3,6 +3,7 @@
 The numpy reference below is written from spec §4.1 (projection), §7 (crops), §8 (metrics),
 §9 (OpenCV's generic bilinear resize) and §6.1 (monodepth2's order: mask → median → clamp).
 """
+
 from __future__ import annotations
 
 import json
@@ -264,8 +265,21 @@ def test_cli_main_text_json_and_errors(tmp_path: Path, capfd: pytest.CaptureFixt
         np.save(gt_dir / f"{i:06d}.npy", g)
         np.save(pred_dir / f"{i:06d}.npy", np.full((16, 32), 4.0, np.float32))  # depth; ratio 2 (2.25)
     out = tmp_path / "r.json"
-    code = kitti.main(["eval", "--pred", str(pred_dir), "--gt", str(gt_dir), "--pred-kind", "depth",
-                       "--crop", "none", "--json", str(out)])
+    code = kitti.main(
+        [
+            "eval",
+            "--pred",
+            str(pred_dir),
+            "--gt",
+            str(gt_dir),
+            "--pred-kind",
+            "depth",
+            "--crop",
+            "none",
+            "--json",
+            str(out),
+        ]
+    )
     text = capfd.readouterr().out
     assert code == 0
     assert text.splitlines()[1] == " Scaling ratios | med: 2.125 | std: 0.059"  # median(2, 2.25); std(r/med)

@@ -1,4 +1,5 @@
 """kitti-eval on helper D's synthetic KITTI raw tree (``sfmdepth.data.synth``), as the demo uses it."""
+
 from __future__ import annotations
 
 from pathlib import Path

@@ -3,6 +3,7 @@
 Numbers are checked against independent numpy implementations written here from DESIGN.md
 ("Losses"); the objective is held to warpcore in tests/parity.
 """
+
 from __future__ import annotations
 
 import math
@@ -21,7 +22,7 @@ F64 = torch.float64
 def np_ssim(x: np.ndarray, y: np.ndarray) -> np.ndarray:
     """SSIM per channel, 3×3 Gaussian σ = 1.5, reflect padding, C1 = 0.01², C2 = 0.03², using the
     centred form of the (co)variances (a different arithmetic path from the torch code)."""
-    g = np.exp(-np.array([-1.0, 0.0, 1.0]) ** 2 / (2 * 1.5**2))
+    g = np.exp(-(np.array([-1.0, 0.0, 1.0]) ** 2) / (2 * 1.5**2))
     win = np.outer(g, g) / np.outer(g, g).sum()
     c, h, w = x.shape
     out = np.empty_like(x)
@@ -34,9 +35,7 @@ def np_ssim(x: np.ndarray, y: np.ndarray) -> np.ndarray:
                 mx, my = (win * px).sum(), (win * py).sum()
                 vx, vy = (win * (px - mx) ** 2).sum(), (win * (py - my) ** 2).sum()
                 cxy = (win * (px - mx) * (py - my)).sum()
-                out[ch, i, j] = ((2 * mx * my + 1e-4) * (2 * cxy + 9e-4)) / (
-                    (mx**2 + my**2 + 1e-4) * (vx + vy + 9e-4)
-                )
+                out[ch, i, j] = ((2 * mx * my + 1e-4) * (2 * cxy + 9e-4)) / ((mx**2 + my**2 + 1e-4) * (vx + vy + 9e-4))
     return out
 
 
@@ -51,7 +50,9 @@ def test_ssim_window_values_of_design():
     # DESIGN.md: centre 0.1478, edge 0.1183, corner 0.0947 (normalised 3×3 Gaussian, σ = 1.5).
     win = _gaussian_window(F64, torch.device("cpu"))
     assert math.isclose(win.sum().item(), 1.0, abs_tol=1e-15)
-    np.testing.assert_allclose(win.numpy(), [[0.0947, 0.1183, 0.0947], [0.1183, 0.1478, 0.1183], [0.0947, 0.1183, 0.0947]], atol=5e-5)
+    np.testing.assert_allclose(
+        win.numpy(), [[0.0947, 0.1183, 0.0947], [0.1183, 0.1478, 0.1183], [0.0947, 0.1183, 0.0947]], atol=5e-5
+    )
 
 
 def test_ssim_matches_independent_implementation_and_is_one_on_identical_images():
@@ -186,7 +187,9 @@ def test_objective_min_is_twice_the_mean_of_the_pixelwise_minimum():
     depth = 1.0 / mean_normalize(disps[0])
     errs, valids = [], []
     for i in range(2):
-        warped, valid = inverse_warp(img_srcs[:, i], depth, pose_vec_to_mat(poses[:, i]), K, taus[0][:, 3 * i : 3 * i + 3])
+        warped, valid = inverse_warp(
+            img_srcs[:, i], depth, pose_vec_to_mat(poses[:, i]), K, taus[0][:, 3 * i : 3 * i + 3]
+        )
         errs.append(photometric_error(warped, img_tgt))
         valids.append(valid)
     e0 = torch.where(valids[0], errs[0], torch.inf)
@@ -205,7 +208,10 @@ def test_objective_is_per_sample_then_batch_mean():
     a = make_batch(b=1, seed=5)
     b = make_batch(b=1, seed=6)
     b[3].mul_(40.0)  # large motion: few valid pixels in sample b
-    both = [torch.cat([x, y]) if isinstance(x, torch.Tensor) else [torch.cat([p, q]) for p, q in zip(x, y)] for x, y in zip(a, b)]
+    both = [
+        torch.cat([x, y]) if isinstance(x, torch.Tensor) else [torch.cat([p, q]) for p, q in zip(x, y)]
+        for x, y in zip(a, b)
+    ]
     for kw in ({}, {"reduction": "avg", "z_temperature": 4.0}):
         out_a, out_b, out_ab = objective(*a, **kw), objective(*b, **kw), objective(*both, **kw)
         for key in out_ab:
@@ -230,7 +236,11 @@ def test_objective_switches_change_the_right_terms():
 def test_objective_gradients_reach_depth_pose_and_translation():
     img_tgt, img_srcs, disps, poses, taus, K = make_batch(requires_grad=True)
     objective(img_tgt, img_srcs, disps, poses, taus, K, z_temperature=4.0)["total"].backward()
-    for name, t in [(f"disp{s}", d) for s, d in enumerate(disps)] + [("poses", poses)] + [(f"tau{s}", t) for s, t in enumerate(taus)]:
+    for name, t in (
+        [(f"disp{s}", d) for s, d in enumerate(disps)]
+        + [("poses", poses)]
+        + [(f"tau{s}", t) for s, t in enumerate(taus)]
+    ):
         assert t.grad is not None and torch.isfinite(t.grad).all() and t.grad.abs().sum() > 0, name
 
 

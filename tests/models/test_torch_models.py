@@ -1,5 +1,6 @@
 """sfmdepth.models: network shapes and activations (DESIGN.md "Networks"), width multiplier,
 local weights loader and the prediction fusion."""
+
 from __future__ import annotations
 
 import torch
@@ -35,7 +36,11 @@ def test_depthnet_encoder_features_sit_at_the_design_strides():
     net = DepthNet("resnet50")
     feats = net.encoder(torch.rand(1, 3, 64, 96))
     assert [tuple(f.shape[1:]) for f in feats] == [
-        (64, 32, 48), (256, 16, 24), (512, 8, 12), (1024, 4, 6), (2048, 2, 3)
+        (64, 32, 48),
+        (256, 16, 24),
+        (512, 8, 12),
+        (1024, 4, 6),
+        (2048, 2, 3),
     ]
     small = DepthNet("resnet18", width=0.25)
     feats = small.encoder(torch.rand(1, 3, 64, 96))
@@ -136,10 +141,13 @@ def test_depth_from_disps_is_the_mean_of_upsampled_normalised_depths():
     gen = torch.Generator().manual_seed(4)
     disps = [0.1 + torch.rand(2, 1, 16 >> s, 24 >> s, generator=gen, dtype=torch.float64) for s in range(3)]
     out = depth_from_disps(disps, 32, 48)
-    ref = sum(
-        torch.nn.functional.interpolate(1 / mean_normalize(d), size=(32, 48), mode="bilinear", align_corners=False)
-        for d in disps
-    ) / 3
+    ref = (
+        sum(
+            torch.nn.functional.interpolate(1 / mean_normalize(d), size=(32, 48), mode="bilinear", align_corners=False)
+            for d in disps
+        )
+        / 3
+    )
     torch.testing.assert_close(out, ref, atol=1e-12, rtol=0)
     const = [torch.full((1, 1, 8 >> s, 8 >> s), 3.0 + s) for s in range(3)]
     torch.testing.assert_close(depth_from_disps(const, 8, 8), torch.ones(1, 1, 8, 8))

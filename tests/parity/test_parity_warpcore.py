@@ -33,6 +33,7 @@ Two precisions of the torch side, on the same float32 inputs:
 Inputs: random scenes (noise images, random depth, small poses, random tau) and real frames
 4, 5, 6 of KITTI drive 0013 (``kitti_sample`` fixture) at 128×416 with random depth and tau.
 """
+
 from __future__ import annotations
 
 import itertools
@@ -69,7 +70,9 @@ def npy(t: torch.Tensor) -> np.ndarray:
 
 def lipschitz(img: torch.Tensor) -> float:
     """Largest absolute difference between horizontal or vertical neighbours."""
-    return max((img[..., 1:] - img[..., :-1]).abs().max().item(), (img[..., 1:, :] - img[..., :-1, :]).abs().max().item())
+    return max(
+        (img[..., 1:] - img[..., :-1]).abs().max().item(), (img[..., 1:, :] - img[..., :-1, :]).abs().max().item()
+    )
 
 
 class Scene:
@@ -154,7 +157,9 @@ def grid(values: dict[str, list], fast) -> list:
     out = []
     for combo in itertools.product(*values.values()):
         kw = dict(zip(names, combo))
-        label = "-".join(SCENE_IDS.get(v, str(v)) if isinstance(v, str) else (v.__name__ if callable(v) else str(v)) for v in combo)
+        label = "-".join(
+            SCENE_IDS.get(v, str(v)) if isinstance(v, str) else (v.__name__ if callable(v) else str(v)) for v in combo
+        )
         marks = () if fast(**kw) else (SLOW,)
         out.append(pytest.param(*combo, id=label, marks=marks))
     return out
@@ -195,7 +200,12 @@ def test_pose_vec_to_mat(dtype):
 @pytest.mark.parametrize("device", DEVICES)
 def test_points_from_depth_and_project(scene, dtype, device):
     depth, K, T, tau = (to(x, dtype, device) for x in (scene.depth, scene.K, scene.T, scene.tau))
-    assert_close("points_from_depth", G.points_from_depth(depth, K), wc.points_from_depth(npy(scene.depth[:, 0]), npy(scene.K)), TOL)
+    assert_close(
+        "points_from_depth",
+        G.points_from_depth(depth, K),
+        wc.points_from_depth(npy(scene.depth[:, 0]), npy(scene.K)),
+        TOL,
+    )
     # float64: both sides round an f64 coordinate to float32, so they agree to one f32 ulp of the
     # coordinate (3.05e-5 px for u' ≥ 256), not to 1e-5 (observed: bit-identical almost always).
     ulp = float(np.spacing(np.float32(max(scene.h, scene.w))))
@@ -216,7 +226,9 @@ def test_inverse_warp(scene, dtype, device, with_tau):
     img_src = scene.img_srcs[:, 0]
     tau = scene.tau if with_tau else None
     warped, valid = G.inverse_warp(*(to(x, dtype, device) for x in (img_src, scene.depth, scene.T, scene.K, tau)))
-    ref_w, ref_valid = wc.inverse_warp(npy(img_src), npy(scene.depth[:, 0]), npy(scene.T), npy(scene.K), None if tau is None else npy(tau))
+    ref_w, ref_valid = wc.inverse_warp(
+        npy(img_src), npy(scene.depth[:, 0]), npy(scene.T), npy(scene.K), None if tau is None else npy(tau)
+    )
     u, v, z = wc.project(npy(scene.depth[:, 0]), npy(scene.T), npy(scene.K), None if tau is None else npy(tau))
     ok_z = z > wc.Z_MIN  # where z ≤ Z_MIN torch returns 0 and warpcore samples anyway: both invalid
     ctol = coord_tol(scene.h, scene.w) if dtype == F32 else 0.0
@@ -227,24 +239,45 @@ def test_inverse_warp(scene, dtype, device, with_tau):
     if dtype == F64:
         assert not mismatch.any()
     else:  # validity may differ only within the coordinate tolerance of the image border
-        near = (np.abs(u) <= ctol) | (np.abs(u - (scene.w - 1)) <= ctol) | (np.abs(v) <= ctol) | (np.abs(v - (scene.h - 1)) <= ctol)
+        near = (
+            (np.abs(u) <= ctol)
+            | (np.abs(u - (scene.w - 1)) <= ctol)
+            | (np.abs(v) <= ctol)
+            | (np.abs(v - (scene.h - 1)) <= ctol)
+        )
         assert not (mismatch & ~near).any()
     assert 0.5 < ref_valid.mean() < 1.0  # the scenes have in- and out-of-view pixels
 
 
 FW_GRID = grid(
-    {"scene": list(SCENE_IDS), "dtype": [F32, F64], "device": DEVICES, "with_tau": [False, True], "z_temperature": [None, 4.0, 0.5]},
+    {
+        "scene": list(SCENE_IDS),
+        "dtype": [F32, F64],
+        "device": DEVICES,
+        "with_tau": [False, True],
+        "z_temperature": [None, 4.0, 0.5],
+    },
     # All switches on the small scene; at 128×416 float32 (what trains) with two switch pairs, float64 one.
     fast=lambda scene, dtype, device, with_tau, z_temperature: scene == "small"
-    or (with_tau, z_temperature) in ((True, 4.0), (False, None)) and (dtype == F32 or with_tau),
+    or (with_tau, z_temperature) in ((True, 4.0), (False, None))
+    and (dtype == F32 or with_tau),
 )
 
 
 @pytest.mark.parametrize("scene, dtype, device, with_tau, z_temperature", FW_GRID, indirect=["scene"])
 def test_forward_warp(scene, dtype, device, with_tau, z_temperature):
     tau = scene.tau if with_tau else None
-    splat, weight = G.forward_warp(*(to(x, dtype, device) for x in (scene.img_tgt, scene.depth, scene.T, scene.K, tau)), z_temperature)
-    ref_s, ref_w = wc.forward_warp(npy(scene.img_tgt), npy(scene.depth[:, 0]), npy(scene.T), npy(scene.K), None if tau is None else npy(tau), z_temperature)
+    splat, weight = G.forward_warp(
+        *(to(x, dtype, device) for x in (scene.img_tgt, scene.depth, scene.T, scene.K, tau)), z_temperature
+    )
+    ref_s, ref_w = wc.forward_warp(
+        npy(scene.img_tgt),
+        npy(scene.depth[:, 0]),
+        npy(scene.T),
+        npy(scene.K),
+        None if tau is None else npy(tau),
+        z_temperature,
+    )
     assert (ref_w == 0).any() and (ref_w > 0).mean() > 0.5  # holes and covered pixels both occur
     if dtype == F64:
         assert_close("splat", splat, ref_s, TOL)
@@ -287,7 +320,12 @@ def test_ssim_photometric_smoothness(scene, dtype, device):
     assert_close("ssim (identical)", L.ssim(xt, xt), wc.ssim(npy(x), npy(x)), ssim_tol)
     for weight in (0.85, 0.5):
         pe_tol = TOL if dtype == F64 else max(TOL, SSIM32_TOL / 2)
-        assert_close("photometric_error", L.photometric_error(xt, yt, weight)[:, 0], wc.photometric_error(npy(x), npy(y), weight), pe_tol)
+        assert_close(
+            "photometric_error",
+            L.photometric_error(xt, yt, weight)[:, 0],
+            wc.photometric_error(npy(x), npy(y), weight),
+            pe_tol,
+        )
     for f in (x, scene.taus[1], scene.disps[0]):
         for beta in (0.25, 0.7):
             assert_close("smoothness", L.smoothness(to(f, dtype, device), beta), wc.smoothness(npy(f), beta), TOL)
@@ -299,7 +337,12 @@ def test_resize_mean_normalize_and_fusion(dtype):
     disps = [0.2 + torch.rand(3, 1, 32 >> s, 104 >> s, generator=gen) for s in range(3)]
     for d in disps:
         for size in ((128, 416), (32, 104), (20, 50)):
-            assert_close("resize_bilinear", G.resize_bilinear(d.to(dtype), *size)[:, 0], wc.resize_bilinear(npy(d[:, 0]), *size), TOL)
+            assert_close(
+                "resize_bilinear",
+                G.resize_bilinear(d.to(dtype), *size)[:, 0],
+                wc.resize_bilinear(npy(d[:, 0]), *size),
+                TOL,
+            )
         assert_close("mean_normalize", G.mean_normalize(d.to(dtype))[:, 0], wc.mean_normalize(npy(d[:, 0])), TOL)
     # The prediction fusion, composed from warpcore's own resize and normalisation.
     ref = np.mean([wc.resize_bilinear(1.0 / wc.mean_normalize(npy(d[:, 0])), 128, 416) for d in disps], 0)
@@ -309,15 +352,32 @@ def test_resize_mean_normalize_and_fusion(dtype):
 # ----------------------------------------------------------------------------- objective
 
 OBJ_GRID = grid(
-    {"scene": list(SCENE_IDS), "dtype": [F32, F64], "reduction": ["min", "avg"], "forward": [True, False],
-     "with_tau": [True, False], "z_temperature": [None, 4.0]},
+    {
+        "scene": list(SCENE_IDS),
+        "dtype": [F32, F64],
+        "reduction": ["min", "avg"],
+        "forward": [True, False],
+        "with_tau": [True, False],
+        "z_temperature": [None, 4.0],
+    },
     # Every switch combination on the small scene; on KITTI float32 four combinations that toggle
     # every switch, on the random 128×416 scene the default; the rest of the grid is slow.
     fast=lambda scene, dtype, reduction, forward, with_tau, z_temperature: scene == "small"
-    or (scene == "kitti" and dtype == F32 and (reduction, forward, with_tau, z_temperature) in (
-        ("min", True, True, None), ("avg", True, False, 4.0), ("min", False, True, 4.0), ("avg", False, False, None)))
+    or (
+        scene == "kitti"
+        and dtype == F32
+        and (reduction, forward, with_tau, z_temperature)
+        in (
+            ("min", True, True, None),
+            ("avg", True, False, 4.0),
+            ("min", False, True, 4.0),
+            ("avg", False, False, None),
+        )
+    )
     or (dtype == F64 and scene == "kitti" and (reduction, forward, with_tau, z_temperature) == ("min", True, True, 4.0))
-    or (scene == "train" and dtype == F32 and (reduction, forward, with_tau, z_temperature) == ("min", True, True, None)),
+    or (
+        scene == "train" and dtype == F32 and (reduction, forward, with_tau, z_temperature) == ("min", True, True, None)
+    ),
 )
 
 
@@ -331,30 +391,57 @@ def test_objective(scene, dtype, reduction, forward, with_tau, z_temperature):
 # either side, and on the 128×416 KITTI scene a handful do (moving the mean by ~2e-4). So the mask
 # is held to warpcore on the small scene, where no pixel is that close; the KITTI scene checks the
 # regulariser weight, which has no such threshold.
-OPTION_CASES = [(scene, reduction, automask, tau_weight)
-                for reduction in ("min", "avg")
-                for scene, automask, tau_weight in (("small", True, 1.0), ("small", True, 0.0), ("small", False, 2.5),
-                                                    ("kitti", False, 2.5), ("kitti", False, 0.0))]
+OPTION_CASES = [
+    (scene, reduction, automask, tau_weight)
+    for reduction in ("min", "avg")
+    for scene, automask, tau_weight in (
+        ("small", True, 1.0),
+        ("small", True, 0.0),
+        ("small", False, 2.5),
+        ("kitti", False, 2.5),
+        ("kitti", False, 0.0),
+    )
+]
 
 
 @pytest.mark.parametrize("scene, reduction, automask, tau_weight", OPTION_CASES, indirect=["scene"])
 def test_objective_options_beyond_the_paper(scene, reduction, automask, tau_weight):
     # The options of docs/recipes.md (auto-masking, the translation regulariser weight) are held
     # to warpcore's twin like the paper's switches.
-    _compare_objective(scene, F32, True, reduction=reduction, forward=True, z_temperature=None,
-                       automask=automask, tau_weight=tau_weight)
+    _compare_objective(
+        scene,
+        F32,
+        True,
+        reduction=reduction,
+        forward=True,
+        z_temperature=None,
+        automask=automask,
+        tau_weight=tau_weight,
+    )
 
 
 def _compare_objective(scene, dtype, with_tau, **kw):
     taus = scene.taus if with_tau else None
     forward = kw["forward"]
     out = L.objective(
-        scene.img_tgt.to(dtype), scene.img_srcs.to(dtype), [d.to(dtype) for d in scene.disps], scene.poses.to(dtype),
-        None if taus is None else [t.to(dtype) for t in taus], scene.K.to(dtype), **kw,
+        scene.img_tgt.to(dtype),
+        scene.img_srcs.to(dtype),
+        [d.to(dtype) for d in scene.disps],
+        scene.poses.to(dtype),
+        None if taus is None else [t.to(dtype) for t in taus],
+        scene.K.to(dtype),
+        **kw,
     )
     per_sample = [
-        wc.objective(npy(scene.img_tgt[i]), npy(scene.img_srcs[i]), [npy(d[i, 0]) for d in scene.disps], npy(scene.poses[i]),
-                     None if taus is None else [npy(t[i]) for t in taus], npy(scene.K[i]), **kw)
+        wc.objective(
+            npy(scene.img_tgt[i]),
+            npy(scene.img_srcs[i]),
+            [npy(d[i, 0]) for d in scene.disps],
+            npy(scene.poses[i]),
+            None if taus is None else [npy(t[i]) for t in taus],
+            npy(scene.K[i]),
+            **kw,
+        )
         for i in range(scene.b)
     ]
     assert set(out) == set(per_sample[0])

@@ -8,6 +8,7 @@ two scans of two points), so every test runs in well under a second.
 The command is ``$KITTI_EVAL_BIN`` when set (e.g. ``target/release/kitti-eval``), else the
 ``kitti-eval`` console script of this environment (the same Rust code through ``warpcore``).
 """
+
 from __future__ import annotations
 
 import json
@@ -288,7 +289,9 @@ def test_duplicate_and_non_numeric_calibration_values_are_named(raw: Path) -> No
     cam.write_text(CAM_TO_CAM.replace("P_rect_02: 700 0 600", "P_rect_02: 700 0 6OO"))
     fails_with(evaluate(raw, raw / "raw"), "calib_cam_to_cam.txt", "P_rect_02", '"6OO"', "not a number")
     with pytest.raises(kitti.KittiEvalError, match="6OO"):
-        kitti.gt_depth_from_velodyne(raw / "raw" / DRIVE / "velodyne_points/data/0000000000.bin", raw / "raw" / "2011_09_26")
+        kitti.gt_depth_from_velodyne(
+            raw / "raw" / DRIVE / "velodyne_points/data/0000000000.bin", raw / "raw" / "2011_09_26"
+        )
 
 
 def test_a_split_saved_with_a_byte_order_mark_works(raw: Path) -> None:

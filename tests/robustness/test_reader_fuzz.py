@@ -5,6 +5,7 @@ Every input — random bytes, or a valid file with bytes flipped — gives a res
 A fixed budget keeps ``make test`` fast; ``make fuzz`` runs more examples
 (``SFMDEPTH_FUZZ_EXAMPLES``).
 """
+
 from __future__ import annotations
 
 import os
@@ -35,9 +36,11 @@ def _mutate(data: bytes, flips: list[tuple[int, int]]) -> bytes:
 
 flips = st.lists(st.tuples(st.integers(0, 2**31), st.integers(0, 255)), max_size=8)
 SPLIT = b"2011_09_26/2011_09_26_drive_0013_sync 0000000005 l\n2011_09_26/2011_09_26_drive_0013_sync 10 r\n"
-CALIB = (b"calib_time: 09-Jan-2012 13:57:47\nS_rect_02: 1.242000e+03 3.750000e+02\n"
-         b"P_rect_02: 7.215377e+02 0 6.095593e+02 4.485728e+01 0 7.215377e+02 1.728540e+02 2.163791e-01 0 0 1 "
-         b"2.745884e-03\n")
+CALIB = (
+    b"calib_time: 09-Jan-2012 13:57:47\nS_rect_02: 1.242000e+03 3.750000e+02\n"
+    b"P_rect_02: 7.215377e+02 0 6.095593e+02 4.485728e+01 0 7.215377e+02 1.728540e+02 2.163791e-01 0 0 1 "
+    b"2.745884e-03\n"
+)
 
 
 @FUZZ

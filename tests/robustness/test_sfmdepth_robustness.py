@@ -1,5 +1,6 @@
 """Issue 13, sfmdepth side: every case of the hostile probe → a named error, a non-zero exit, and
 nothing left that a later run could mistake for a result. Each test reproduces the probe's case."""
+
 from __future__ import annotations
 
 import os
@@ -95,8 +96,12 @@ def test_last_checkpoint_is_written_on_a_time_basis(tmp_path):
     trainer.save_checkpoint = lambda name=None: saved.append((trainer.step, name)) or original(name)
     trainer.train()
     assert [s for s, n in saved if n == train.LAST_CHECKPOINT][:3] == [1, 2, 3]
-    off = train.Trainer(tiny_config(steps=2, checkpoint_every=1000, autosave_minutes=0), tmp_path / "off",
-                        dataset=TinyDataset(2), progress=False)
+    off = train.Trainer(
+        tiny_config(steps=2, checkpoint_every=1000, autosave_minutes=0),
+        tmp_path / "off",
+        dataset=TinyDataset(2),
+        progress=False,
+    )
     calls = []
     off_save = off.save_checkpoint
     off.save_checkpoint = lambda name=None: calls.append(off.step) or off_save(name)
@@ -114,10 +119,17 @@ def test_stale_temp_files_are_removed_at_start(tmp_path):
 
 
 # ------------------------------------------------------------------------------ validation
-@pytest.mark.parametrize("flag, value, field", [("--lr", "inf", "lr"), ("--lr", "nan", "lr"), ("--lr", "0", "lr"),
-                                                ("--ema-decay", "nan", "ema_decay"),
-                                                ("--z-temperature", "inf", "z_temperature"),
-                                                ("--autosave-minutes", "-1", "autosave_minutes")])
+@pytest.mark.parametrize(
+    "flag, value, field",
+    [
+        ("--lr", "inf", "lr"),
+        ("--lr", "nan", "lr"),
+        ("--lr", "0", "lr"),
+        ("--ema-decay", "nan", "ema_decay"),
+        ("--z-temperature", "inf", "z_temperature"),
+        ("--autosave-minutes", "-1", "autosave_minutes"),
+    ],
+)
 def test_numeric_options_must_be_finite(tmp_path, flag, value, field, capsys):
     rc = cli.main(["train", "--preset", "cpu-tiny", "--run-dir", str(tmp_path / "r"), flag, value])
     err = capsys.readouterr().err
@@ -130,8 +142,21 @@ def test_weights_path_that_is_not_weights_is_a_named_error(tmp_path, capsys, mon
     bogus = tmp_path / "weights.pth"
     bogus.write_text("not a state dict")
     monkeypatch.setattr(train, "build_dataset", lambda cfg: TinyDataset(2))
-    rc = cli.main(["train", "--preset", "cpu-tiny", "--run-dir", str(tmp_path / "r"), "--weights-path", str(bogus),
-                   "--height", "32", "--width", "64"])
+    rc = cli.main(
+        [
+            "train",
+            "--preset",
+            "cpu-tiny",
+            "--run-dir",
+            str(tmp_path / "r"),
+            "--weights-path",
+            str(bogus),
+            "--height",
+            "32",
+            "--width",
+            "64",
+        ]
+    )
     err = capsys.readouterr().err
     assert rc == cli.EXIT_ERROR and str(bogus) in err and "not a torch state dict" in err
 
@@ -156,8 +181,9 @@ def test_non_finite_loss_names_only_existing_checkpoints(tmp_path, capsys, monke
 
     monkeypatch.setattr(train.Trainer, "train", boom)
     monkeypatch.setattr(train, "build_dataset", lambda cfg: TinyDataset(2))
-    rc = cli.main(["train", "--preset", "cpu-tiny", "--run-dir", str(tmp_path / "r"), "--height", "32",
-                   "--width", "64"])
+    rc = cli.main(
+        ["train", "--preset", "cpu-tiny", "--run-dir", str(tmp_path / "r"), "--height", "32", "--width", "64"]
+    )
     err = capsys.readouterr().err
     assert rc == 3 and "no checkpoint had been written yet" in err
 
@@ -191,8 +217,9 @@ def test_predict_removes_older_predictions(tiny_run, tmp_path, kitti_sample, cap
     for i in range(5):
         np.save(out / f"{i:06d}.npy", np.ones((4, 4), np.float32))
     split = tmp_path / "split.txt"
-    split.write_text("2011_09_26/2011_09_26_drive_0013_sync 0000000005 l\n"
-                     "2011_09_26/2011_09_26_drive_0013_sync 0000000010 l\n")
+    split.write_text(
+        "2011_09_26/2011_09_26_drive_0013_sync 0000000005 l\n2011_09_26/2011_09_26_drive_0013_sync 0000000010 l\n"
+    )
     predict.predict_split(tiny_run / "checkpoints" / "last.pt", kitti_sample, split, out, device="cpu")
     assert sorted(p.name for p in out.iterdir()) == ["000000.npy", "000001.npy"]
     assert "removed 3 older prediction files" in capsys.readouterr().err
@@ -266,8 +293,21 @@ def test_failed_run_does_not_block_the_next_one(tmp_path, capsys, monkeypatch):
     # A run that stops on its data (NaN images at step 1) leaves no checkpoint; the same command
     # again must start afresh, not ask for --resume.
     monkeypatch.setattr(train, "build_dataset", lambda cfg: TinyDataset(2, nan_index=0))
-    args = ["train", "--preset", "cpu-tiny", "--run-dir", str(tmp_path / "r"), "--height", "32", "--width", "64",
-            "--steps", "1", "--batch-size", "2"]
+    args = [
+        "train",
+        "--preset",
+        "cpu-tiny",
+        "--run-dir",
+        str(tmp_path / "r"),
+        "--height",
+        "32",
+        "--width",
+        "64",
+        "--steps",
+        "1",
+        "--batch-size",
+        "2",
+    ]
     assert cli.main(args) == 3
     monkeypatch.setattr(train, "build_dataset", lambda cfg: TinyDataset(2))
     assert cli.main(args) == 0, capsys.readouterr().err

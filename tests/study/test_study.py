@@ -4,6 +4,7 @@ One small study (``cpu-tiny``, 2 variants × 1 seed, 4 steps evaluated every 2, 
 synthetic set) is run once through the CLI and shared by the tests marked slow (about 45 s in
 all on one thread); the argument tests are fast.
 """
+
 from __future__ import annotations
 
 import csv
@@ -25,14 +26,44 @@ SYNTH = {"seed": 0, "num_drives": 2, "frames_per_drive": 12}  # test lines: fram
 
 
 def _argv(out: Path, *extra: str) -> list[str]:
-    return ["study", "--out", str(out), "--variants", ",".join(VARIANTS), "--seeds", "0", "--steps", str(STEPS),
-            "--eval-every", str(EVAL_EVERY), "--preset", "cpu-tiny", "--synth-drives", str(SYNTH["num_drives"]),
-            "--synth-frames", str(SYNTH["frames_per_drive"]), "--threads", "1", "--no-progress", *extra]
+    return [
+        "study",
+        "--out",
+        str(out),
+        "--variants",
+        ",".join(VARIANTS),
+        "--seeds",
+        "0",
+        "--steps",
+        str(STEPS),
+        "--eval-every",
+        str(EVAL_EVERY),
+        "--preset",
+        "cpu-tiny",
+        "--synth-drives",
+        str(SYNTH["num_drives"]),
+        "--synth-frames",
+        str(SYNTH["frames_per_drive"]),
+        "--threads",
+        "1",
+        "--no-progress",
+        *extra,
+    ]
 
 
 def _run_study(out: Path, variants=VARIANTS, **kw) -> dict:
-    return study.run_study(out, list(variants), [0], STEPS, EVAL_EVERY, preset="cpu-tiny", synth=dict(SYNTH),
-                           threads=1, progress=False, **kw)
+    return study.run_study(
+        out,
+        list(variants),
+        [0],
+        STEPS,
+        EVAL_EVERY,
+        preset="cpu-tiny",
+        synth=dict(SYNTH),
+        threads=1,
+        progress=False,
+        **kw,
+    )
 
 
 @pytest.fixture(autouse=True)
@@ -79,7 +110,8 @@ def test_report_files(study_dir):
 
     rows = list(csv.DictReader((study_dir / "study.csv").read_text().splitlines()))
     assert [(r["variant"], r["seed"], r["step"]) for r in rows] == [
-        (v, "0", s) for v in VARIANTS for s in ("0", "2", "4")]
+        (v, "0", s) for v in VARIANTS for s in ("0", "2", "4")
+    ]
     assert all(float(r["seconds_per_step"]) > 0 for r in rows)
 
     md = (study_dir / "study.md").read_text()
@@ -107,8 +139,9 @@ def test_runs_match_independent_evaluation(study_dir, tmp_path):
         assert sorted(p.name for p in (run / "checkpoints").iterdir()) == ["last.pt", "step_0000004.pt"]
         # Re-evaluate the final checkpoint here, independently of the study.
         pred = tmp_path / variant
-        predict.predict_split(run / "checkpoints" / "step_0000004.pt", data, data / "test_files.txt", pred,
-                              device="cpu")
+        predict.predict_split(
+            run / "checkpoints" / "step_0000004.pt", data, data / "test_files.txt", pred, device="cpu"
+        )
         report = warpcore_kitti.evaluate(pred, data, split=data / "test_files.txt", pred_kind="depth")
         assert m["steps"]["4"] == report  # the whole kitti-eval report is kept
         row = next(r for r in rows if r["variant"] == variant and r["step"] == "4")
@@ -130,8 +163,9 @@ def test_second_invocation_does_not_retrain(study_dir, monkeypatch):
     assert cli.main(_argv(study_dir)) == 0
     assert time.perf_counter() - t0 < 10
     assert _mtimes(study_dir) == before
-    assert {v: (study_dir / "runs" / v / "seed0" / "metrics.json").stat().st_mtime_ns for v in VARIANTS} == \
-        metrics_before
+    assert {
+        v: (study_dir / "runs" / v / "seed0" / "metrics.json").stat().st_mtime_ns for v in VARIANTS
+    } == metrics_before
 
 
 @pytest.mark.slow
@@ -199,17 +233,20 @@ def test_unknown_variant_names_the_known_ones(tmp_path, capsys):
         study.parse_variant("nope")
 
 
-@pytest.mark.parametrize("argv, message", [
-    (["--steps", "5", "--eval-every", "2"], "must be a divisor of steps"),
-    (["--set", "nonsense=1"], "unknown config key 'nonsense'"),
-    (["--set", "steps=3"], "set by the study itself"),
-    (["--variants", "x:seed=3"], "set by the study itself"),
-    (["--variants", "full:lr=0.1"], "reuses the name of the built-in variant"),
-    (["--variants", "full,full"], "given twice"),
-    (["--data", "somewhere"], "--data needs both --train-split and --test-split"),
-    (["--train-split", "a.txt"], "need --data"),
-    (["--variants", "x:reduction=median"], "reduction must be one of"),
-])
+@pytest.mark.parametrize(
+    "argv, message",
+    [
+        (["--steps", "5", "--eval-every", "2"], "must be a divisor of steps"),
+        (["--set", "nonsense=1"], "unknown config key 'nonsense'"),
+        (["--set", "steps=3"], "set by the study itself"),
+        (["--variants", "x:seed=3"], "set by the study itself"),
+        (["--variants", "full:lr=0.1"], "reuses the name of the built-in variant"),
+        (["--variants", "full,full"], "given twice"),
+        (["--data", "somewhere"], "--data needs both --train-split and --test-split"),
+        (["--train-split", "a.txt"], "need --data"),
+        (["--variants", "x:reduction=median"], "reduction must be one of"),
+    ],
+)
 def test_bad_arguments_exit_2(tmp_path, capsys, argv, message):
     assert cli.main(["study", "--out", str(tmp_path / "s"), *argv]) == 2
     err = capsys.readouterr().err
@@ -219,12 +256,17 @@ def test_bad_arguments_exit_2(tmp_path, capsys, argv, message):
 def test_ad_hoc_variants_parse():
     assert study.parse_variant("lr3:lr=0.003") == ("lr3", {"lr": 0.003})
     assert study.parse_variant("x:forward=false;reduction=avg;z_temperature=null") == (
-        "x", {"forward": False, "reduction": "avg", "z_temperature": None})
+        "x",
+        {"forward": False, "reduction": "avg", "z_temperature": None},
+    )
     assert study.parse_variant("no-forward") == ("no-forward", {"forward": False})
     assert study.split_list("full,b:betas=[0.9,0.99];lr=0.001, avg") == ["full", "b:betas=[0.9,0.99];lr=0.001", "avg"]
     assert study.parse_variant("b:betas=[0.9,0.99]") == ("b", {"betas": [0.9, 0.99]})
     assert study.parse_overrides(["lr=0.001", "width-mult=0.5", "encoder=resnet18"]) == {
-        "lr": 0.001, "width_mult": 0.5, "encoder": "resnet18"}
+        "lr": 0.001,
+        "width_mult": 0.5,
+        "encoder": "resnet18",
+    }
     with pytest.raises(ValueError, match="expected key=value"):
         study.parse_variant("x:lr")
     # VARIANTS is a plain dict: a new entry is usable by name at once.

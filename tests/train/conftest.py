@@ -1,4 +1,5 @@
 """Trainer tests share two cores with other jobs: one torch thread avoids oversubscription."""
+
 import pytest
 
 

@@ -4,6 +4,7 @@ Written on small data made here: a folder of frames with an intrinsics JSON (``v
 minimal Cityscapes sequence layout (``cityscapes``). Each check is against what the files
 imply: N frames give N − 2 triplets, and the sample schema of ``sfmdepth.data``.
 """
+
 from __future__ import annotations
 
 import json
@@ -30,8 +31,9 @@ def test_video_folder_dataset(tmp_path):
         Image.fromarray(img).save(folder / f"{i:04d}.png")
     intrinsics = tmp_path / "k.json"
     intrinsics.write_text(json.dumps({"fx": 60.0, "fy": 60.0, "cx": 47.5, "cy": 23.5}))
-    cfg = config_from_preset("cpu-tiny", dataset="video", data=str(folder), intrinsics=str(intrinsics),
-                             height=H, width=W, augment=False)
+    cfg = config_from_preset(
+        "cpu-tiny", dataset="video", data=str(folder), intrinsics=str(intrinsics), height=H, width=W, augment=False
+    )
     ds = build_dataset(cfg)
     # 5 consecutive frames give 3 triplets (t−1, t, t+1).
     assert len(ds) == 3
@@ -57,9 +59,11 @@ def test_cityscapes_dataset(tmp_path):
     cam_dir = tmp_path / "camera" / "train" / city
     cam_dir.mkdir(parents=True)
     (cam_dir / f"{city}_{seq:06d}_{12:06d}_camera.json").write_text(
-        json.dumps({"extrinsic": {}, "intrinsic": {"fx": 100.0, "fy": 90.0, "u0": 48.0, "v0": 30.0}}))
-    cfg = config_from_preset("cpu-tiny", dataset="cityscapes", cityscapes_data=str(tmp_path),
-                             height=H, width=W, augment=False)
+        json.dumps({"extrinsic": {}, "intrinsic": {"fx": 100.0, "fy": 90.0, "u0": 48.0, "v0": 30.0}})
+    )
+    cfg = config_from_preset(
+        "cpu-tiny", dataset="cityscapes", cityscapes_data=str(tmp_path), height=H, width=W, augment=False
+    )
     ds = build_dataset(cfg)
     # 4 frames of one sequence give 2 triplets.
     assert len(ds) == 2

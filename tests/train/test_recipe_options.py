@@ -4,6 +4,7 @@
 The loss-term options (``automask``, ``tau_weight``) are held to warpcore in
 ``tests/parity/test_parity_warpcore.py``; here: the trainer-side options and their validation.
 """
+
 from __future__ import annotations
 
 import math
@@ -25,8 +26,15 @@ def test_paper_preset_keeps_the_papers_values():
     # DESIGN.md "Networks"/"Objective": pose factor 0.01, the field from the start, weights 1,
     # no auto-masking, a constant learning rate. Any departure must be an explicit option.
     cfg = config.config_from_preset("paper")
-    assert (cfg.pose_scale, cfg.translation_warmup, cfg.tau_weight, cfg.automask, cfg.lr_schedule, cfg.pose_width,
-            cfg.disp_head_init) == (0.01, 0, 1.0, False, "constant", None, "kaiming")
+    assert (
+        cfg.pose_scale,
+        cfg.translation_warmup,
+        cfg.tau_weight,
+        cfg.automask,
+        cfg.lr_schedule,
+        cfg.pose_width,
+        cfg.disp_head_init,
+    ) == (0.01, 0, 1.0, False, "constant", None, "kaiming")
     assert config.config_from_preset("cpu-small").pose_scale == 0.01
     # The recipe preset differs from cpu-small in the pose factor only.
     small, recipe = config.config_from_preset("cpu-small").to_dict(), config.config_from_preset("cpu-recipe").to_dict()
@@ -34,8 +42,17 @@ def test_paper_preset_keeps_the_papers_values():
     assert recipe["pose_scale"] == 0.1
 
 
-@pytest.mark.parametrize("field, value", [("pose_scale", 0.0), ("pose_scale", -1.0), ("translation_warmup", -1),
-                                          ("tau_weight", -0.5), ("pose_width", 0.0), ("lr_schedule", "linear")])
+@pytest.mark.parametrize(
+    "field, value",
+    [
+        ("pose_scale", 0.0),
+        ("pose_scale", -1.0),
+        ("translation_warmup", -1),
+        ("tau_weight", -0.5),
+        ("pose_width", 0.0),
+        ("lr_schedule", "linear"),
+    ],
+)
 def test_bad_option_values_are_refused_by_name(field, value):
     with pytest.raises(ValueError, match=field):
         config.config_from_preset("cpu-tiny", **{field: value})
@@ -90,8 +107,9 @@ def test_cosine_schedule_follows_its_formula():
 
 
 def test_the_optimiser_runs_at_the_scheduled_rate(tmp_path):
-    trainer = train.Trainer(_tiny(lr=1e-3, lr_schedule="cosine", steps=4), tmp_path / "run", dataset=TinyDataset(),
-                            progress=False)
+    trainer = train.Trainer(
+        _tiny(lr=1e-3, lr_schedule="cosine", steps=4), tmp_path / "run", dataset=TinyDataset(), progress=False
+    )
     batches = trainer._batches()
     seen = []
     for _ in range(3):

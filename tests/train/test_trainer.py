@@ -1,4 +1,5 @@
 """Trainer: exact resume, checkpoints, EMA, non-finite losses, signals, two-process DDP (gloo)."""
+
 from __future__ import annotations
 
 import json
@@ -28,8 +29,12 @@ def deterministic():
 
 def _state(trainer: train.Trainer) -> dict[str, torch.Tensor]:
     out = {}
-    for prefix, module in (("depth", trainer.depth_net), ("pose", trainer.pose_net), ("ema_depth", trainer.ema_depth),
-                           ("ema_pose", trainer.ema_pose)):
+    for prefix, module in (
+        ("depth", trainer.depth_net),
+        ("pose", trainer.pose_net),
+        ("ema_depth", trainer.ema_depth),
+        ("ema_pose", trainer.ema_pose),
+    ):
         out.update({f"{prefix}.{k}": v.detach().clone() for k, v in module.state_dict().items()})
     for i, st in trainer.optimizer.state_dict()["state"].items():
         out.update({f"opt.{i}.{k}": torch.as_tensor(v).clone() for k, v in st.items()})
@@ -46,8 +51,12 @@ def straight_run(tmp_path_factory):
     torch.use_deterministic_algorithms(True)
     torch.set_num_threads(1)
     try:
-        trainer = train.Trainer(tiny_config(steps=N_STEPS + M_STEPS), tmp_path_factory.mktemp("straight"),
-                                dataset=TinyDataset(6), progress=False)
+        trainer = train.Trainer(
+            tiny_config(steps=N_STEPS + M_STEPS),
+            tmp_path_factory.mktemp("straight"),
+            dataset=TinyDataset(6),
+            progress=False,
+        )
         assert trainer.train() == 0
         return _state(trainer)
     finally:
@@ -98,8 +107,18 @@ def test_checkpoint_contents_and_atomic_write(tmp_path):
     # Numbered checkpoints every step (checkpoint_every=1) plus last.pt; no temp file left behind.
     assert names == ["last.pt", "step_0000001.pt", "step_0000002.pt"]
     ckpt = train.load_checkpoint_file(ckdir / "last.pt")  # weights_only=True: plain tensors and values
-    for key in ("depth_net", "pose_net", "ema_depth", "ema_pose", "optimizer", "step", "epoch", "batch_in_epoch",
-                "rng", "config"):
+    for key in (
+        "depth_net",
+        "pose_net",
+        "ema_depth",
+        "ema_pose",
+        "optimizer",
+        "step",
+        "epoch",
+        "batch_in_epoch",
+        "rng",
+        "config",
+    ):
         assert key in ckpt
     assert ckpt["step"] == 2 and ckpt["batch_in_epoch"] == 0 and ckpt["epoch"] == 1  # 4 samples / batch 2
     assert TrainConfig.from_dict(ckpt["config"]) == cfg
@@ -154,8 +173,12 @@ def test_non_finite_loss_names_step_and_term(tmp_path, monkeypatch):
 def test_nan_images_stop_at_step_one(tmp_path):
     # Real non-finite data (no patching): with batch 1 and sample 0 all NaN, whichever step first
     # draws sample 0 must stop; the shuffle of epoch 0 decides which, so accept step 1 or 2.
-    trainer = train.Trainer(tiny_config(steps=3, batch_size=1), tmp_path / "run",
-                            dataset=TinyDataset(2, augment=False, nan_index=0), progress=False)
+    trainer = train.Trainer(
+        tiny_config(steps=3, batch_size=1),
+        tmp_path / "run",
+        dataset=TinyDataset(2, augment=False, nan_index=0),
+        progress=False,
+    )
     with pytest.raises(train.NonFiniteLossError, match=r"step [12]: term '[a-z_]+/\d' = nan"):
         trainer.train()
 
@@ -183,8 +206,12 @@ sys.exit(trainer.train())
 @pytest.mark.parametrize("sig", [signal.SIGTERM, pytest.param(signal.SIGINT, marks=pytest.mark.slow)])
 def test_signal_writes_last_checkpoint(tmp_path, sig):
     run = tmp_path / "run"
-    proc = subprocess.Popen([sys.executable, "-c", SIGNAL_SCRIPT.format(here=str(HERE), run=str(run))],
-                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    proc = subprocess.Popen(
+        [sys.executable, "-c", SIGNAL_SCRIPT.format(here=str(HERE), run=str(run))],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+    )
     try:
         assert proc.stdout.readline().strip() == "STEP2"
         proc.send_signal(sig)

@@ -43,7 +43,10 @@ impl CalibFile {
                 continue;
             }
             let Some((key, rest)) = line.split_once(':') else {
-                return Err(Error::format(path, format!("line {line_no}: expected `key: values`, got {:?}", clip(line))));
+                return Err(Error::format(
+                    path,
+                    format!("line {line_no}: expected `key: values`, got {:?}", clip(line)),
+                ));
             };
             let key = key.trim();
             if key.is_empty() {
@@ -67,7 +70,8 @@ impl CalibFile {
     /// Reads and parses a calibration file.
     pub fn read(path: &Path) -> Result<CalibFile> {
         let bytes = std::fs::read(path).map_err(|e| Error::io(path, e))?;
-        let text = std::str::from_utf8(&bytes).map_err(|_| Error::format(path, "calibration file is not UTF-8 text"))?;
+        let text =
+            std::str::from_utf8(&bytes).map_err(|_| Error::format(path, "calibration file is not UTF-8 text"))?;
         Self::parse(path, text)
     }
 
@@ -79,11 +83,14 @@ impl CalibFile {
         let line = entry.line;
         let mut nums = Vec::with_capacity(n);
         for tok in entry.value.split_whitespace() {
-            let v: f64 = tok
-                .parse()
-                .map_err(|_| Error::format(path, format!("line {line}: `{key}` has {:?}, which is not a number", clip(tok))))?;
+            let v: f64 = tok.parse().map_err(|_| {
+                Error::format(path, format!("line {line}: `{key}` has {:?}, which is not a number", clip(tok)))
+            })?;
             if !v.is_finite() {
-                return Err(Error::format(path, format!("line {line}: `{key}` has {:?}, which is not a finite number", clip(tok))));
+                return Err(Error::format(
+                    path,
+                    format!("line {line}: `{key}` has {:?}, which is not a finite number", clip(tok)),
+                ));
             }
             nums.push(v);
         }
@@ -120,7 +127,12 @@ pub fn image_size(cam_file: &Path, cam_calib: &CalibFile, cam: u8) -> Result<(us
     if s[0] * s[1] > u32::MAX as f64 {
         return Err(Error::format(
             cam_file,
-            format!("S_rect_0{cam} = {} {} is {} pixels, more than the 2^32 that ground truth can index", s[0], s[1], s[0] * s[1]),
+            format!(
+                "S_rect_0{cam} = {} {} is {} pixels, more than the 2^32 that ground truth can index",
+                s[0],
+                s[1],
+                s[0] * s[1]
+            ),
         ));
     }
     Ok((s[0] as usize, s[1] as usize))

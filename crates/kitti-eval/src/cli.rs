@@ -4,9 +4,9 @@ use std::ffi::OsString;
 use std::io::Write;
 use std::path::{Path, PathBuf};
 
-use clap::{Parser, Subcommand};
 /// The trait of the choice enums (`Protocol`, `Crop`, …), for [`parse_choice`].
 pub use clap::ValueEnum;
+use clap::{Parser, Subcommand};
 
 use crate::error::{Error, Result};
 use crate::evaluate::{check_threads, evaluate, with_pool, worker_threads, EvalOptions, EvalSplit, Mode, Protocol};
@@ -67,8 +67,6 @@ enum Command {
     #[command(after_help = GT_HELP)]
     Eval(EvalArgs),
 }
-
-
 
 #[derive(clap::Args, Debug)]
 struct RawGtArgs {

@@ -216,7 +216,12 @@ fn label_of(i: usize, entry: Option<&SplitEntry>) -> String {
 
 /// Evaluates `preds` against `gt`. `split` (when given) names frames and, for a raw root,
 /// generates the ground truth; predictions pair with ground truth by split index.
-pub fn evaluate(preds: &Predictions, gt: &GtSource, split: Option<&[SplitEntry]>, options: &EvalOptions) -> Result<EvalReport> {
+pub fn evaluate(
+    preds: &Predictions,
+    gt: &GtSource,
+    split: Option<&[SplitEntry]>,
+    options: &EvalOptions,
+) -> Result<EvalReport> {
     let protocol = options.resolve()?;
     check_threads(options.threads)?;
     // The authoritative list of frames.
@@ -230,7 +235,9 @@ pub fn evaluate(preds: &Predictions, gt: &GtSource, split: Option<&[SplitEntry]>
                     g.len()
                 )));
             }
-            if let Some((a, b)) = s.iter().zip(g).find(|(a, b)| a.drive != b.drive || a.frame != b.frame || a.side != b.side) {
+            if let Some((a, b)) =
+                s.iter().zip(g).find(|(a, b)| a.drive != b.drive || a.frame != b.frame || a.side != b.side)
+            {
                 return Err(Error::Mismatch(format!(
                     "split line {} is {} but the ground-truth folder has {} at that index; it was exported for another split",
                     a.line_no,
@@ -245,12 +252,10 @@ pub fn evaluate(preds: &Predictions, gt: &GtSource, split: Option<&[SplitEntry]>
         (None, None) => None,
     };
     let n_gt = match (gt.n_frames(), &entries) {
-        (Some(n), Some(e)) if n != e.len() => {
-            return Err(Error::Mismatch(format!(
-                "{n} ground-truth maps vs {} split lines: the dense ground-truth folder must hold one map per split line",
-                e.len()
-            )))
-        }
+        (Some(n), Some(e)) if n != e.len() => return Err(Error::Mismatch(format!(
+            "{n} ground-truth maps vs {} split lines: the dense ground-truth folder must hold one map per split line",
+            e.len()
+        ))),
         (Some(n), _) => n,
         (None, Some(e)) => e.len(),
         (None, None) => return Err(Error::Invalid("ground truth from a KITTI raw root needs --split".into())),
@@ -284,7 +289,10 @@ pub fn evaluate(preds: &Predictions, gt: &GtSource, split: Option<&[SplitEntry]>
                 "these look like Eigen-split predictions: pass --eigen-to-benchmark to select the 652 frames that have annotated ground truth"
                     .to_string()
             } else if n_pred > n_gt {
-                format!("give exactly one prediction per split line, in split order (extra predictions in {})", preds.describe())
+                format!(
+                    "give exactly one prediction per split line, in split order (extra predictions in {})",
+                    preds.describe()
+                )
             } else {
                 "give exactly one prediction per split line, in split order".to_string()
             };
@@ -332,5 +340,13 @@ pub fn evaluate(preds: &Predictions, gt: &GtSource, split: Option<&[SplitEntry]>
     } else {
         (None, None)
     };
-    Ok(EvalReport { options: options.clone(), protocol, mean, ratio_median, ratio_std, frames, ground_truth: gt.info() })
+    Ok(EvalReport {
+        options: options.clone(),
+        protocol,
+        mean,
+        ratio_median,
+        ratio_std,
+        frames,
+        ground_truth: gt.info(),
+    })
 }

@@ -372,7 +372,8 @@ impl JsonParser<'_> {
 
     fn value(&mut self) -> std::result::Result<JsonValue, String> {
         let rest = &self.s[self.i..];
-        for (word, v) in [("null", JsonValue::Null), ("true", JsonValue::Bool(true)), ("false", JsonValue::Bool(false))] {
+        for (word, v) in [("null", JsonValue::Null), ("true", JsonValue::Bool(true)), ("false", JsonValue::Bool(false))]
+        {
             if rest.starts_with(word.as_bytes()) {
                 self.i += word.len();
                 return Ok(v);
@@ -429,7 +430,10 @@ pub fn parse_export_meta(path: &Path, text: &str) -> Result<ExportMeta> {
     let mut map: HashMap<&str, &JsonValue> = HashMap::new();
     for (k, v) in &fields {
         if !KNOWN.contains(&k.as_str()) {
-            return Err(bad(format!("unknown field {k:?} (kitti_gt.json version {EXPORT_VERSION} holds {})", KNOWN.join(", "))));
+            return Err(bad(format!(
+                "unknown field {k:?} (kitti_gt.json version {EXPORT_VERSION} holds {})",
+                KNOWN.join(", ")
+            )));
         }
         if map.insert(k.as_str(), v).is_some() {
             return Err(bad(format!("field {k:?} appears twice")));
@@ -438,13 +442,17 @@ pub fn parse_export_meta(path: &Path, text: &str) -> Result<ExportMeta> {
     let field = |k: &str| map.get(k).copied().ok_or_else(|| bad(format!("missing field {k:?}")));
     let count = |k: &str| -> Result<usize> {
         match field(k)? {
-            JsonValue::Number(n) => n.parse::<usize>().map_err(|_| bad(format!("field {k:?} must be a non-negative integer, got {n}"))),
+            JsonValue::Number(n) => {
+                n.parse::<usize>().map_err(|_| bad(format!("field {k:?} must be a non-negative integer, got {n}")))
+            }
             v => Err(bad(format!("field {k:?} must be a non-negative integer, got {v}"))),
         }
     };
     match field("format")? {
         JsonValue::Str(f) if f == EXPORT_FORMAT => {}
-        v => return Err(bad(format!("field \"format\" is {v}, not {EXPORT_FORMAT:?}: not an export-gt folder marker"))),
+        v => {
+            return Err(bad(format!("field \"format\" is {v}, not {EXPORT_FORMAT:?}: not an export-gt folder marker")))
+        }
     }
     match field("version")? {
         JsonValue::Number(n) if n.parse::<u64>() == Ok(EXPORT_VERSION) => {}
@@ -504,7 +512,8 @@ impl ExportedGt {
     pub fn load(dir: &Path) -> Result<ExportedGt> {
         let marker = dir.join(EXPORT_MARKER);
         let bytes = std::fs::read(&marker).map_err(|e| Error::io(&marker, e))?;
-        let text = std::str::from_utf8(&bytes).map_err(|_| Error::format(&marker, "not valid JSON (not UTF-8 text)"))?;
+        let text =
+            std::str::from_utf8(&bytes).map_err(|_| Error::format(&marker, "not valid JSON (not UTF-8 text)"))?;
         let meta = parse_export_meta(&marker, text)?;
         let index_path = dir.join("index.tsv");
         let bytes = std::fs::read(&index_path).map_err(|e| Error::io(&index_path, e))?;
@@ -515,7 +524,12 @@ impl ExportedGt {
                 continue;
             }
             let cols: Vec<&str> = line.split('\t').collect();
-            let bad = || Error::format(&index_path, format!("line {}: malformed row {:?}", i + 1, line.chars().take(100).collect::<String>()));
+            let bad = || {
+                Error::format(
+                    &index_path,
+                    format!("line {}: malformed row {:?}", i + 1, line.chars().take(100).collect::<String>()),
+                )
+            };
             if cols.len() < 4 {
                 return Err(bad());
             }
@@ -531,7 +545,10 @@ impl ExportedGt {
         if meta.n_frames != n {
             return Err(Error::format(
                 &marker,
-                format!("records {} frames but index.tsv lists {n}: the folder is incomplete or was edited", meta.n_frames),
+                format!(
+                    "records {} frames but index.tsv lists {n}: the folder is incomplete or was edited",
+                    meta.n_frames
+                ),
             ));
         }
         let (oshape, offsets) = npy::read_i64(&dir.join("offsets.npy"))?;
@@ -545,10 +562,17 @@ impl ExportedGt {
         if meta.n_pixels != pixels.len() {
             return Err(Error::format(
                 &marker,
-                format!("records {} pixels but pixels.npy holds {}: the folder is incomplete or was edited", meta.n_pixels, pixels.len()),
+                format!(
+                    "records {} pixels but pixels.npy holds {}: the folder is incomplete or was edited",
+                    meta.n_pixels,
+                    pixels.len()
+                ),
             ));
         }
-        if depth_arr.data.len() != pixels.len() || offsets[0] != 0 || offsets.last().copied() != Some(pixels.len() as i64) {
+        if depth_arr.data.len() != pixels.len()
+            || offsets[0] != 0
+            || offsets.last().copied() != Some(pixels.len() as i64)
+        {
             return Err(inconsistent("pixels/depth/offsets lengths disagree".into()));
         }
         if offsets.windows(2).any(|w| w[1] < w[0]) {
@@ -581,10 +605,7 @@ impl ExportedGt {
         let marker = self.dir.join(EXPORT_MARKER);
         let m = &self.meta;
         let conflict = |what: String, remedy: &str| {
-            Error::Mismatch(format!(
-                "{}: {what}; drop the option to use the folder's, or {remedy}",
-                marker.display()
-            ))
+            Error::Mismatch(format!("{}: {what}; drop the option to use the folder's, or {remedy}", marker.display()))
         };
         if let Some(split) = request.eval_split {
             let wants = RawGtKind::of_eval_split(split);
@@ -635,8 +656,13 @@ impl ExportedGt {
                 }
             }
             RawGtKind::Annotated => {
-                let why = format!("{} holds annotated ground truth (kitti_gt.json source 'annotated')", self.dir.display());
-                RawGtOptions::from_request(RawGtKind::Annotated, &GtRequest { annotated_root: None, ..request.clone() }, &why)?;
+                let why =
+                    format!("{} holds annotated ground truth (kitti_gt.json source 'annotated')", self.dir.display());
+                RawGtOptions::from_request(
+                    RawGtKind::Annotated,
+                    &GtRequest { annotated_root: None, ..request.clone() },
+                    &why,
+                )?;
             }
         }
         Ok(())
@@ -655,7 +681,10 @@ pub fn read_dense_gt(path: &Path) -> Result<GtFrame> {
         s => return Err(Error::format(path, format!("ground truth has shape {s:?}; expected (H, W)"))),
     };
     if let Some(pos) = arr.data.iter().position(|v| v.is_infinite()) {
-        return Err(Error::format(path, format!("ground truth has an infinite value at pixel (row {}, col {})", pos / w, pos % w)));
+        return Err(Error::format(
+            path,
+            format!("ground truth has an infinite value at pixel (row {}, col {})", pos / w, pos % w),
+        ));
     }
     Ok(GtFrame::from_dense(h, w, &arr.data))
 }
@@ -665,7 +694,12 @@ fn dense_file(dir: &Path, i: usize) -> Option<PathBuf> {
 }
 
 /// Generates the ground truth of one split entry from KITTI raw.
-pub fn raw_gt_frame(root: &Path, entry: &SplitEntry, options: &RawGtOptions, calib: Option<&CameraCalib>) -> Result<GtFrame> {
+pub fn raw_gt_frame(
+    root: &Path,
+    entry: &SplitEntry,
+    options: &RawGtOptions,
+    calib: Option<&CameraCalib>,
+) -> Result<GtFrame> {
     match options.kind {
         RawGtKind::Velodyne => {
             let owned;
@@ -681,7 +715,12 @@ pub fn raw_gt_frame(root: &Path, entry: &SplitEntry, options: &RawGtOptions, cal
                 static SCRATCH: RefCell<GtScratch> = RefCell::new(GtScratch::new());
             }
             SCRATCH.with(|s| {
-                s.borrow_mut().read_gt_frame(&entry.velodyne_path(root), calib, options.gt_depth, options.legacy_sub2ind)
+                s.borrow_mut().read_gt_frame(
+                    &entry.velodyne_path(root),
+                    calib,
+                    options.gt_depth,
+                    options.legacy_sub2ind,
+                )
             })
         }
         RawGtKind::Annotated => {
@@ -756,12 +795,17 @@ impl GtSource {
             exported.check_request(request)?;
             return Ok(GtSource::Exported(exported));
         }
-        let is_raw = split.is_some_and(|s| s.iter().any(|e| path.join(e.date()).join("calib_cam_to_cam.txt").is_file()));
+        let is_raw =
+            split.is_some_and(|s| s.iter().any(|e| path.join(e.date()).join("calib_cam_to_cam.txt").is_file()));
         if is_raw {
             let split = split.expect("checked");
             let eval_split = request.eval_split.unwrap_or_default();
             let kind = RawGtKind::of_eval_split(eval_split);
-            let why = format!("--eval-split {} reads {} ground truth from the KITTI raw root", eval_split_name(eval_split), kind.name());
+            let why = format!(
+                "--eval-split {} reads {} ground truth from the KITTI raw root",
+                eval_split_name(eval_split),
+                kind.name()
+            );
             let options = RawGtOptions::from_request(kind, request, &why)?;
             let calibs = if options.kind == RawGtKind::Velodyne { calibs_for(path, split)? } else { HashMap::new() };
             return Ok(GtSource::Raw { root: path.to_path_buf(), options, calibs });
@@ -772,11 +816,7 @@ impl GtSource {
             n += 1;
         }
         if n == 0 {
-            let what = if split.is_none() {
-                " (a KITTI raw root also needs --split)"
-            } else {
-                ""
-            };
+            let what = if split.is_none() { " (a KITTI raw root also needs --split)" } else { "" };
             return Err(Error::format(
                 path,
                 format!("not a ground-truth folder: no {EXPORT_MARKER}, no 000000.npy/000000.png, no calibration for the split's dates{what}"),
@@ -822,10 +862,16 @@ impl GtSource {
                     legacy_sub2ind: velodyne.then_some(options.legacy_sub2ind),
                 }
             }
-            GtSource::Dense { dir, .. } => {
-                GtInfo { kind: "dense-maps", path: Some(dir.clone()), source: None, gt_depth: None, legacy_sub2ind: None }
+            GtSource::Dense { dir, .. } => GtInfo {
+                kind: "dense-maps",
+                path: Some(dir.clone()),
+                source: None,
+                gt_depth: None,
+                legacy_sub2ind: None,
+            },
+            GtSource::InMemory(_) => {
+                GtInfo { kind: "in-memory", path: None, source: None, gt_depth: None, legacy_sub2ind: None }
             }
-            GtSource::InMemory(_) => GtInfo { kind: "in-memory", path: None, source: None, gt_depth: None, legacy_sub2ind: None },
         }
     }
 
@@ -853,10 +899,8 @@ impl GtSource {
             GtSource::Exported(e) => return Ok(GtRef::Borrowed(e.frame(i))),
             GtSource::InMemory(v) => return Ok(GtRef::Borrowed(v[i].view())),
             GtSource::Dense { dir, .. } => {
-                let path = dense_file(dir, i).ok_or_else(|| Error::NotFound {
-                    path: dir.join(format!("{i:06}.npy")),
-                    hint: String::new(),
-                })?;
+                let path = dense_file(dir, i)
+                    .ok_or_else(|| Error::NotFound { path: dir.join(format!("{i:06}.npy")), hint: String::new() })?;
                 read_dense_gt(&path)
             }
             GtSource::Raw { root, options, calibs } => {

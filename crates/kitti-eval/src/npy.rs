@@ -191,7 +191,10 @@ impl DictParser<'_> {
                 Some(d) if allow_long => d.to_string(),
                 _ => digits,
             };
-            if digits.is_empty() || !digits.bytes().all(|b| b.is_ascii_digit()) || (digits.len() > 1 && digits.starts_with('0')) {
+            if digits.is_empty()
+                || !digits.bytes().all(|b| b.is_ascii_digit())
+                || (digits.len() > 1 && digits.starts_with('0'))
+            {
                 return Err(format!("'shape' must hold non-negative integers, found {digits:?}"));
             }
             dims.push(digits.parse::<usize>().map_err(|_| format!("dimension {digits} of 'shape' is too large"))?);
@@ -213,7 +216,8 @@ impl DictParser<'_> {
 fn parse_header_dict(path: &Path, dict: &str, data_offset: usize, allow_long: bool) -> Result<NpyHeader> {
     let bad = |m: String| Error::format(path, format!("not a valid .npy header: {m}: {:?}", clip_dict(dict)));
     let mut p = DictParser { chars: dict.chars().peekable() };
-    let (mut descr, mut fortran_order, mut shape): (Option<String>, Option<bool>, Option<Vec<usize>>) = (None, None, None);
+    let (mut descr, mut fortran_order, mut shape): (Option<String>, Option<bool>, Option<Vec<usize>>) =
+        (None, None, None);
     p.expect('{', "'{'").map_err(bad)?;
     loop {
         p.skip_ws();
@@ -228,7 +232,10 @@ fn parse_header_dict(path: &Path, dict: &str, data_offset: usize, allow_long: bo
                 p.skip_ws();
                 if p.chars.peek() == Some(&'[') {
                     // A structured dtype is a list of fields; refuse it by name.
-                    return Err(Error::format(path, "structured dtype (a list of fields): expected a plain numeric array"));
+                    return Err(Error::format(
+                        path,
+                        "structured dtype (a list of fields): expected a plain numeric array",
+                    ));
                 }
                 let v = p.string("'descr'").map_err(bad)?;
                 if descr.replace(v).is_some() {
@@ -252,7 +259,9 @@ fn parse_header_dict(path: &Path, dict: &str, data_offset: usize, allow_long: bo
                 }
             }
             other => {
-                return Err(bad(format!("unknown key '{other}' (a .npy header holds exactly 'descr', 'fortran_order' and 'shape')")))
+                return Err(bad(format!(
+                    "unknown key '{other}' (a .npy header holds exactly 'descr', 'fortran_order' and 'shape')"
+                )))
             }
         }
         p.skip_ws();
@@ -277,8 +286,9 @@ fn parse_header_dict(path: &Path, dict: &str, data_offset: usize, allow_long: bo
              Re-save it as plain numeric arrays (for monodepth2's gt_depths.npz, run `kitti-eval export-gt` instead)",
         ));
     }
-    let dtype = DType::parse(&descr)
-        .ok_or_else(|| Error::format(path, format!("unsupported dtype {descr:?} (expected e.g. '<f4', '<f8', '<u2')")))?;
+    let dtype = DType::parse(&descr).ok_or_else(|| {
+        Error::format(path, format!("unsupported dtype {descr:?} (expected e.g. '<f4', '<f8', '<u2')"))
+    })?;
     shape
         .iter()
         .try_fold(1usize, |acc, &d| acc.checked_mul(d))
@@ -304,7 +314,10 @@ pub fn read_header(path: &Path, reader: &mut impl Read) -> Result<NpyHeader> {
     if !matches!((pre[6], pre[7]), (1..=3, 0)) {
         return Err(Error::format(
             path,
-            format!("unsupported .npy format version {}.{} (NumPy reads and writes versions 1.0, 2.0 and 3.0)", pre[6], pre[7]),
+            format!(
+                "unsupported .npy format version {}.{} (NumPy reads and writes versions 1.0, 2.0 and 3.0)",
+                pre[6], pre[7]
+            ),
         ));
     }
     let (hlen, prefix) = if pre[6] == 1 {
@@ -323,7 +336,9 @@ pub fn read_header(path: &Path, reader: &mut impl Read) -> Result<NpyHeader> {
     reader.read_exact(&mut hbuf).map_err(io)?;
     // NumPy decodes version 3.0 headers as UTF-8 and older ones as Latin-1.
     let dict: String = if pre[6] == 3 {
-        std::str::from_utf8(&hbuf).map_err(|_| Error::format(path, ".npy header (version 3.0) is not UTF-8 text"))?.to_string()
+        std::str::from_utf8(&hbuf)
+            .map_err(|_| Error::format(path, ".npy header (version 3.0) is not UTF-8 text"))?
+            .to_string()
     } else {
         hbuf.iter().map(|&b| b as char).collect()
     };
@@ -452,10 +467,7 @@ pub fn read_f32_from(path: &Path, reader: &mut impl Read, total_len: u64) -> Res
     if have < need {
         return Err(Error::format(
             path,
-            format!(
-                "truncated .npy file: shape {:?} needs {need} data bytes, the file has {have}",
-                header.shape
-            ),
+            format!("truncated .npy file: shape {:?} needs {need} data bytes, the file has {have}", header.shape),
         ));
     }
     let mut data = vec![0f32; n];
@@ -637,7 +649,11 @@ pub fn write<T: NpyElement>(path: &Path, shape: &[usize], data: &[T]) -> Result<
 
 /// Writes the concatenation of `parts` as one `.npy` array of `shape` (atomically, see
 /// [`crate::output`]), streaming: no concatenated copy in memory.
-pub fn write_parts<'a, T: NpyElement + 'a>(path: &Path, shape: &[usize], parts: impl IntoIterator<Item = &'a [T]>) -> Result<()> {
+pub fn write_parts<'a, T: NpyElement + 'a>(
+    path: &Path,
+    shape: &[usize],
+    parts: impl IntoIterator<Item = &'a [T]>,
+) -> Result<()> {
     stage_parts(path, shape, parts)?.commit()
 }
 

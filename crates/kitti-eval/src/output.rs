@@ -88,7 +88,9 @@ fn resolve(path: &Path) -> Result<Target> {
     let magic = path.starts_with("/dev") || path.starts_with("/proc");
     match std::fs::metadata(path) {
         Ok(m) if m.is_file() && magic => Ok(Target::Special { append: true }),
-        Ok(m) if m.is_file() => Ok(Target::Regular { path: follow_links(path)?, mode: Some(m.permissions().mode() & 0o7777) }),
+        Ok(m) if m.is_file() => {
+            Ok(Target::Regular { path: follow_links(path)?, mode: Some(m.permissions().mode() & 0o7777) })
+        }
         Ok(m) if m.is_dir() => Err(Error::format(path, "is a directory; the output must be a file name")),
         Ok(m) => {
             let t = m.file_type();
@@ -98,7 +100,9 @@ fn resolve(path: &Path) -> Result<Target> {
                 Err(Error::format(path, "is a socket or another special file that cannot hold the output"))
             }
         }
-        Err(e) if e.kind() == std::io::ErrorKind::NotFound => Ok(Target::Regular { path: follow_links(path)?, mode: None }),
+        Err(e) if e.kind() == std::io::ErrorKind::NotFound => {
+            Ok(Target::Regular { path: follow_links(path)?, mode: None })
+        }
         Err(e) => Err(Error::io(path, e)),
     }
 }

@@ -123,14 +123,19 @@ fn map_stack(path: &Path) -> Result<Option<(Vec<usize>, StackData)>> {
 fn map_shape(path: &Path, shape: &[usize]) -> Result<(usize, usize)> {
     match shape {
         [h, w] | [1, h, w] | [h, w, 1] => Ok((*h, *w)),
-        _ => Err(Error::format(path, format!("prediction has shape {shape:?}; expected (h, w), (1, h, w) or (h, w, 1)"))),
+        _ => {
+            Err(Error::format(path, format!("prediction has shape {shape:?}; expected (h, w), (1, h, w) or (h, w, 1)")))
+        }
     }
 }
 
 /// Parses `000123.npy` / `0000000123.png` into (index, extension).
 fn index_of(name: &str) -> Option<(usize, &str)> {
     let (stem, ext) = name.rsplit_once('.')?;
-    if !(ext == "npy" || ext == "png") || !(stem.len() == 6 || stem.len() == 10) || !stem.bytes().all(|b| b.is_ascii_digit()) {
+    if !(ext == "npy" || ext == "png")
+        || !(stem.len() == 6 || stem.len() == 10)
+        || !stem.bytes().all(|b| b.is_ascii_digit())
+    {
         return None;
     }
     Some((stem.parse().ok()?, ext))
@@ -165,7 +170,10 @@ impl Predictions {
             return Ok(Predictions::Folder { dir: path.to_path_buf(), files });
         }
         if path.extension().and_then(|e| e.to_str()) != Some("npy") {
-            return Err(Error::format(path, "predictions must be a .npy stack (N, h, w) or a folder of per-frame files"));
+            return Err(Error::format(
+                path,
+                "predictions must be a .npy stack (N, h, w) or a folder of per-frame files",
+            ));
         }
         let (shape, data) = match map_stack(path)? {
             Some(mapped) => mapped,
@@ -177,24 +185,44 @@ impl Predictions {
         let (n, height, width) = match shape.as_slice() {
             [n, h, w] | [n, 1, h, w] | [n, h, w, 1] => (*n, *h, *w),
             s => {
-                return Err(Error::format(path, format!("prediction stack has shape {s:?}; expected (N, h, w) or (N, 1, h, w)")))
+                return Err(Error::format(
+                    path,
+                    format!("prediction stack has shape {s:?}; expected (N, h, w) or (N, 1, h, w)"),
+                ))
             }
         };
         Predictions::stack_from(Some(path.to_path_buf()), n, height, width, data)
     }
 
     /// An in-memory stack `(n, height, width)`.
-    pub fn from_stack(path: Option<PathBuf>, n: usize, height: usize, width: usize, data: Vec<f32>) -> Result<Predictions> {
+    pub fn from_stack(
+        path: Option<PathBuf>,
+        n: usize,
+        height: usize,
+        width: usize,
+        data: Vec<f32>,
+    ) -> Result<Predictions> {
         Self::stack_from(path, n, height, width, StackData::Owned(data))
     }
 
-    fn stack_from(path: Option<PathBuf>, n: usize, height: usize, width: usize, data: StackData) -> Result<Predictions> {
+    fn stack_from(
+        path: Option<PathBuf>,
+        n: usize,
+        height: usize,
+        width: usize,
+        data: StackData,
+    ) -> Result<Predictions> {
         let name = path.as_ref().map(|p| p.display().to_string()).unwrap_or_else(|| "predictions".into());
         if n == 0 || height < 2 || width < 2 {
-            return Err(Error::Mismatch(format!("{name}: prediction stack of shape ({n}, {height}, {width}) is empty or degenerate")));
+            return Err(Error::Mismatch(format!(
+                "{name}: prediction stack of shape ({n}, {height}, {width}) is empty or degenerate"
+            )));
         }
         if data.as_slice().len() != n * height * width {
-            return Err(Error::Mismatch(format!("{name}: {} values for shape ({n}, {height}, {width})", data.as_slice().len())));
+            return Err(Error::Mismatch(format!(
+                "{name}: {} values for shape ({n}, {height}, {width})",
+                data.as_slice().len()
+            )));
         }
         Ok(Predictions::Stack { path, n, height, width, data })
     }
@@ -232,19 +260,28 @@ impl Predictions {
                 }
                 let sz = height * width;
                 (
-                    PredRef { height: *height, width: *width, data: Cow::Borrowed(&data.as_slice()[i * sz..(i + 1) * sz]) },
+                    PredRef {
+                        height: *height,
+                        width: *width,
+                        data: Cow::Borrowed(&data.as_slice()[i * sz..(i + 1) * sz]),
+                    },
                     format!("{} [frame {i}]", self.describe()),
                 )
             }
             Predictions::Frames(v) => {
                 let f = v.get(i).ok_or_else(|| Error::Mismatch(format!("no prediction {i} for {label}")))?;
-                (PredRef { height: f.height, width: f.width, data: Cow::Borrowed(&f.data) }, format!("predictions[{i}]"))
+                (
+                    PredRef { height: f.height, width: f.width, data: Cow::Borrowed(&f.data) },
+                    format!("predictions[{i}]"),
+                )
             }
             Predictions::Folder { dir, files } => {
                 let Some(path) = files.get(&i) else {
                     return Err(Error::NotFound {
                         path: dir.join(format!("{i:06}.npy")),
-                        hint: format!("; missing prediction for split line {label} (expected {i:06}.npy or {i:06}.png)"),
+                        hint: format!(
+                            "; missing prediction for split line {label} (expected {i:06}.npy or {i:06}.png)"
+                        ),
                     });
                 };
                 let f = read_frame_file(path)?;

@@ -21,7 +21,8 @@ pub fn text_block(report: &EvalReport) -> String {
     let mut out = String::new();
     match report.options.protocol {
         Protocol::Monodepth2 => {
-            if report.options.mode == Mode::Stereo && report.options.scale.is_none() && !report.protocol.median_scaling {
+            if report.options.mode == Mode::Stereo && report.options.scale.is_none() && !report.protocol.median_scaling
+            {
                 out.push_str(&format!(
                     "   Stereo evaluation - disabling median scaling, scaling by {}\n",
                     report.protocol.scale
@@ -168,7 +169,12 @@ pub fn json(report: &EvalReport) -> String {
         out.push_str(if k == 0 { "\n    {" } else { ",\n    {" });
         out.push_str(&format!("\"index\": {}", f.index));
         if let Some(e) = &f.entry {
-            out.push_str(&format!(", \"drive\": {}, \"frame\": {}, \"side\": \"{}\"", json_str(&e.drive), e.frame, e.side));
+            out.push_str(&format!(
+                ", \"drive\": {}, \"frame\": {}, \"side\": \"{}\"",
+                json_str(&e.drive),
+                e.frame,
+                e.side
+            ));
         }
         for (name, v) in METRIC_NAMES.iter().zip(f.result.metrics.to_array()) {
             out.push_str(&format!(", \"{name}\": {}", json_f64(v)));

@@ -33,7 +33,12 @@ pub struct Taps {
 fn taps(src: usize, dst: usize, coords: Coords, reset_border: bool) -> Taps {
     let inv_scale = dst as f64 / src as f64;
     let scale = 1.0 / inv_scale;
-    let mut t = Taps { i0: Vec::with_capacity(dst), i1: Vec::with_capacity(dst), w0: Vec::with_capacity(dst), w1: Vec::with_capacity(dst) };
+    let mut t = Taps {
+        i0: Vec::with_capacity(dst),
+        i1: Vec::with_capacity(dst),
+        w0: Vec::with_capacity(dst),
+        w1: Vec::with_capacity(dst),
+    };
     let last = src as i64 - 1;
     for d in 0..dst {
         let (mut s, mut f) = match coords {

@@ -70,11 +70,13 @@ impl SplitEntry {
 
 /// Characters that print as nothing and would end up inside a path.
 fn is_invisible(c: char) -> bool {
-    (c.is_control() && c != '\t' && c != '\r') || matches!(c, '\u{feff}' | '\u{200b}'..='\u{200d}' | '\u{2060}' | '\u{00ad}')
+    (c.is_control() && c != '\t' && c != '\r')
+        || matches!(c, '\u{feff}' | '\u{200b}'..='\u{200d}' | '\u{2060}' | '\u{00ad}')
 }
 
 fn parse_line(path: &Path, line_no: usize, line: &str) -> Result<SplitEntry> {
-    let bad = |m: &str| Error::format(path, format!("line {line_no}: {m}: {:?}", line.chars().take(100).collect::<String>()));
+    let bad =
+        |m: &str| Error::format(path, format!("line {line_no}: {m}: {:?}", line.chars().take(100).collect::<String>()));
     if let Some(c) = line.chars().find(|&c| is_invisible(c)) {
         return Err(bad(&format!("invisible character U+{:04X} in the line", c as u32)));
     }
@@ -96,7 +98,9 @@ fn parse_line(path: &Path, line_no: usize, line: &str) -> Result<SplitEntry> {
             // SfMLearner: <date>/<drive>/image_0c/data/<frame>.<ext>
             let segs: Vec<&str> = single.split('/').collect();
             if segs.len() != 5 || segs[3] != "data" {
-                return Err(bad("expected `<date>/<drive> <frame> <side>` or `<date>/<drive>/image_02/data/<frame>.png`"));
+                return Err(bad(
+                    "expected `<date>/<drive> <frame> <side>` or `<date>/<drive>/image_02/data/<frame>.png`",
+                ));
             }
             let side = match segs[2] {
                 "image_02" => 'l',
@@ -142,9 +146,8 @@ pub const EIGEN_BENCHMARK_LEN: usize = 652;
 /// The 45 Eigen indices (0-based) without annotated ground truth (spec §3.2). Dropping them from
 /// the 697-line Eigen split gives the 652-line `eigen_benchmark` split.
 pub const EIGEN_DROPPED_FOR_BENCHMARK: [usize; 45] = [
-    7, 11, 12, 18, 25, 58, 68, 75, 82, 83, 142, 153, 175, 193, 200, 224, 225, 226, 227, 228, 229, 242, 243,
-    244, 245, 246, 268, 269, 270, 298, 316, 327, 397, 422, 517, 525, 535, 549, 556, 580, 591, 617, 641, 671,
-    676,
+    7, 11, 12, 18, 25, 58, 68, 75, 82, 83, 142, 153, 175, 193, 200, 224, 225, 226, 227, 228, 229, 242, 243, 244, 245,
+    246, 268, 269, 270, 298, 316, 327, 397, 422, 517, 525, 535, 549, 556, 580, 591, 617, 641, 671, 676,
 ];
 
 /// monodepth2's `eigen_to_benchmark_ids`: the 652 kept Eigen indices in ascending order.

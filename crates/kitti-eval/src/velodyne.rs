@@ -36,7 +36,9 @@ fn check_scan_len(path: &Path, n_bytes: usize) -> Result<()> {
     if n_bytes % 16 != 0 {
         return Err(Error::format(
             path,
-            format!("truncated or corrupt velodyne scan: {n_bytes} bytes is not a multiple of 16 (4 float32 per point)"),
+            format!(
+                "truncated or corrupt velodyne scan: {n_bytes} bytes is not a multiple of 16 (4 float32 per point)"
+            ),
         ));
     }
     Ok(())
@@ -72,7 +74,12 @@ pub fn depth_map_from_scan(
 /// key is `row·W + col` (per-pixel minimum) or, with `legacy_sub2ind`, the reference code's
 /// `row·(W−1) + col − 1`, which also joins pixel (r, 0) with (r−1, W−1). Negative depths become 0
 /// (absent). Allocates its buffers; [`GtScratch::gt_frame_from_points`] reuses them.
-pub fn gt_frame_from_scan(points: &[[f32; 4]], calib: &CameraCalib, gt_depth: GtDepth, legacy_sub2ind: bool) -> GtFrame {
+pub fn gt_frame_from_scan(
+    points: &[[f32; 4]],
+    calib: &CameraCalib,
+    gt_depth: GtDepth,
+    legacy_sub2ind: bool,
+) -> GtFrame {
     GtScratch::default().gt_frame_from_points(points, calib, gt_depth, legacy_sub2ind)
 }
 
@@ -244,7 +251,13 @@ impl GtScratch {
     /// The file is streamed in chunks of [`READ_CHUNK`] bytes (they stay in L2 between the
     /// kernel's copy and the projection), read straight into the scratch points (no parsing
     /// copy) and put in host byte order in place.
-    pub fn read_gt_frame(&mut self, path: &Path, calib: &CameraCalib, gt_depth: GtDepth, legacy_sub2ind: bool) -> Result<GtFrame> {
+    pub fn read_gt_frame(
+        &mut self,
+        path: &Path,
+        calib: &CameraCalib,
+        gt_depth: GtDepth,
+        legacy_sub2ind: bool,
+    ) -> Result<GtFrame> {
         let mut file = std::fs::File::open(path).map_err(|e| Error::io(path, e))?;
         self.kept.clear();
         let mut buf = std::mem::take(&mut self.chunk);
@@ -298,7 +311,13 @@ impl GtScratch {
     }
 
     /// Projects parsed points ([`gt_frame_from_scan`]), reusing the buffers.
-    pub fn gt_frame_from_points(&mut self, points: &[[f32; 4]], calib: &CameraCalib, gt_depth: GtDepth, legacy_sub2ind: bool) -> GtFrame {
+    pub fn gt_frame_from_points(
+        &mut self,
+        points: &[[f32; 4]],
+        calib: &CameraCalib,
+        gt_depth: GtDepth,
+        legacy_sub2ind: bool,
+    ) -> GtFrame {
         self.kept.clear();
         self.feed(points, calib, gt_depth, legacy_sub2ind);
         self.finish(calib, legacy_sub2ind)
@@ -307,7 +326,12 @@ impl GtScratch {
     /// Appends the points that land, in file order.
     fn feed(&mut self, points: &[[f32; 4]], calib: &CameraCalib, gt_depth: GtDepth, legacy: bool) {
         // `calib::image_size` refuses larger images; a hand-made `CameraCalib` must too.
-        assert!(calib.width * calib.height <= u32::MAX as usize, "an image of {}×{} pixels cannot be indexed with u32", calib.width, calib.height);
+        assert!(
+            calib.width * calib.height <= u32::MAX as usize,
+            "an image of {}×{} pixels cannot be indexed with u32",
+            calib.width,
+            calib.height
+        );
         let kept = &mut self.kept;
         for_each_kept(points, calib, gt_depth, |pix, key, d| {
             // Pixel and key indices are < W·H ≤ u32::MAX (asserted above).
@@ -435,7 +459,11 @@ mod tests {
     /// A small image with the identity-like projection of spec §12.4 B (u = −y/x, v = −z/x), so
     /// that generated points land on chosen pixels, duplicates and legacy collisions included.
     fn calib(w: usize, h: usize, p23: f64) -> CameraCalib {
-        CameraCalib { velo_to_image: [0.0, -1.0, 0.0, 0.0, 0.0, 0.0, -1.0, 0.0, 1.0, 0.0, 0.0, p23], width: w, height: h }
+        CameraCalib {
+            velo_to_image: [0.0, -1.0, 0.0, 0.0, 0.0, 0.0, -1.0, 0.0, 1.0, 0.0, 0.0, p23],
+            width: w,
+            height: h,
+        }
     }
 
     proptest! {
@@ -509,7 +537,24 @@ mod tests {
     #[test]
     fn round_ties_even_special_values() {
         // IEEE: ties go to the even neighbour; ±0, ±inf pass; NaN stays NaN; 2^52 ± 0.5 region.
-        for x in [0.5, 1.5, 2.5, -0.5, -1.5, -2.5, 0.0, -0.0, -0.3, 4503599627370495.5, 4503599627370496.0, 9007199254740993.0, f64::MAX, f64::MIN_POSITIVE, f64::INFINITY, f64::NEG_INFINITY] {
+        for x in [
+            0.5,
+            1.5,
+            2.5,
+            -0.5,
+            -1.5,
+            -2.5,
+            0.0,
+            -0.0,
+            -0.3,
+            4503599627370495.5,
+            4503599627370496.0,
+            9007199254740993.0,
+            f64::MAX,
+            f64::MIN_POSITIVE,
+            f64::INFINITY,
+            f64::NEG_INFINITY,
+        ] {
             assert_eq!(round_ties_even(x).to_bits(), x.round_ties_even().to_bits(), "x = {x}");
         }
         assert!(round_ties_even(f64::NAN).is_nan());
@@ -543,7 +588,8 @@ mod tests {
             assert!(err.contains("bad.bin") && err.contains("not a multiple of 16"), "{err}");
             assert_eq!(scratch.read_gt_frame(&good, &c, GtDepth::Lidar, legacy).unwrap().to_dense(), expected);
         }
-        let err = scratch.read_gt_frame(&dir.path().join("missing.bin"), &c, GtDepth::Lidar, false).unwrap_err().to_string();
+        let err =
+            scratch.read_gt_frame(&dir.path().join("missing.bin"), &c, GtDepth::Lidar, false).unwrap_err().to_string();
         assert!(err.contains("missing.bin"), "{err}");
     }
 
@@ -555,7 +601,8 @@ mod tests {
         let points: Vec<[f32; 4]> = (0..20_000u32)
             .map(|i| {
                 let x = 1.0 + (i % 97) as f32 / 10.0;
-                let (u, v) = ((i * 7919 % 3000) as f32 + 1.0, ((i.wrapping_mul(2_654_435_761) >> 8) % 1500) as f32 + 1.0);
+                let (u, v) =
+                    ((i * 7919 % 3000) as f32 + 1.0, ((i.wrapping_mul(2_654_435_761) >> 8) % 1500) as f32 + 1.0);
                 [x, -u * x, -v * x, 0.0]
             })
             .collect();
@@ -564,7 +611,12 @@ mod tests {
             let expected = reference(&points, &c, GtDepth::Lidar, legacy);
             let got = scratch.gt_frame_from_points(&points, &c, GtDepth::Lidar, legacy);
             assert!(got.pixels.windows(2).all(|p| p[0] < p[1]), "pixels must come out ascending");
-            assert!(got.pixels.len() > 5_000 && got.pixels.iter().any(|&p| p >= 1 << 22), "the test must reach the third pass: {} pixels, max {:?}", got.pixels.len(), got.pixels.last());
+            assert!(
+                got.pixels.len() > 5_000 && got.pixels.iter().any(|&p| p >= 1 << 22),
+                "the test must reach the third pass: {} pixels, max {:?}",
+                got.pixels.len(),
+                got.pixels.last()
+            );
             assert_eq!(got.to_dense(), expected, "legacy {legacy}");
         }
     }

@@ -86,7 +86,13 @@ fn median_scaling_undoes_a_global_factor_text_and_json() {
     let csv = f.p("r.csv");
     let o = run(
         &["eval", "--pred-kind", "depth", "--crop", "none"],
-        &[("--pred", &f.p("pred")), ("--gt", &f.p("gt")), ("--split", &f.p("split.txt")), ("--json", &json), ("--per-image", &csv)],
+        &[
+            ("--pred", &f.p("pred")),
+            ("--gt", &f.p("gt")),
+            ("--split", &f.p("split.txt")),
+            ("--json", &json),
+            ("--per-image", &csv),
+        ],
     );
     assert!(o.status.success(), "{}", stderr(&o));
     // monodepth2's block, spacing exact (spec §11).
@@ -99,10 +105,16 @@ fn median_scaling_undoes_a_global_factor_text_and_json() {
     assert!(text.starts_with(expected), "{text}");
     let rest: Vec<&str> = text[expected.len()..].lines().collect();
     assert_eq!(rest.len(), 2, "{text}");
-    assert!(rest[0].starts_with("kitti-eval protocol: preset=monodepth2 eval_split=eigen pred_kind=depth mode=mono crop=none"), "{text}");
+    assert!(
+        rest[0]
+            .starts_with("kitti-eval protocol: preset=monodepth2 eval_split=eigen pred_kind=depth mode=mono crop=none"),
+        "{text}"
+    );
     assert!(rest[1].starts_with("kitti-eval ground truth: type=dense-maps"), "{text}");
     let doc = std::fs::read_to_string(&json).unwrap();
-    for key in ["\"abs_rel\": 0.0,", "\"a1\": 1.0,", "\"ratio_median\": 0.5,", "\"ratio_std\": 0.0,", "\"n_frames\": 3,"] {
+    for key in
+        ["\"abs_rel\": 0.0,", "\"a1\": 1.0,", "\"ratio_median\": 0.5,", "\"ratio_std\": 0.0,", "\"n_frames\": 3,"]
+    {
         assert!(doc.contains(key), "{key} missing in {doc}");
     }
     assert!(doc.contains("\"drive\": \"2011_09_26/2011_09_26_drive_0001_sync\", \"frame\": 11"), "{doc}");
@@ -148,11 +160,17 @@ fn fixed_scale_without_median_gives_the_hand_computed_metrics() {
 fn stereo_mode_scales_by_5_4_without_median() {
     // p = g / 5.4 (rounded to f32), so 5.4·p = g up to f32 rounding: errors ~1e-7, thresholds 1.
     let f = Fixture::new(1.0 / 5.4);
-    let o = run(&["eval", "--pred-kind", "depth", "--crop", "none", "--mode", "stereo"], &[("--pred", &f.p("pred")), ("--gt", &f.p("gt"))]);
+    let o = run(
+        &["eval", "--pred-kind", "depth", "--crop", "none", "--mode", "stereo"],
+        &[("--pred", &f.p("pred")), ("--gt", &f.p("gt"))],
+    );
     assert!(o.status.success(), "{}", stderr(&o));
     let text = String::from_utf8(o.stdout).unwrap();
     assert!(text.starts_with("   Stereo evaluation - disabling median scaling, scaling by 5.4\n\n"), "{text}");
-    assert!(text.contains("&   0.000  &   0.000  &   0.000  &   0.000  &   1.000  &   1.000  &   1.000  \\\\"), "{text}");
+    assert!(
+        text.contains("&   0.000  &   0.000  &   0.000  &   0.000  &   1.000  &   1.000  &   1.000  \\\\"),
+        "{text}"
+    );
 }
 
 #[test]
@@ -161,7 +179,10 @@ fn results_do_not_depend_on_the_thread_count() {
     let mut docs = Vec::new();
     for t in ["1", "3"] {
         let json = f.p(&format!("r{t}.json"));
-        let o = run(&["eval", "--pred-kind", "depth", "--threads", t], &[("--pred", &f.p("pred")), ("--gt", &f.p("gt")), ("--json", &json)]);
+        let o = run(
+            &["eval", "--pred-kind", "depth", "--threads", t],
+            &[("--pred", &f.p("pred")), ("--gt", &f.p("gt")), ("--json", &json)],
+        );
         assert!(o.status.success(), "{}", stderr(&o));
         docs.push(std::fs::read_to_string(&json).unwrap());
     }
@@ -172,7 +193,10 @@ fn results_do_not_depend_on_the_thread_count() {
 fn missing_prediction_names_the_file_and_split_line() {
     let f = Fixture::new(2.0);
     std::fs::remove_file(f.p("pred").join("000001.npy")).unwrap();
-    let o = run(&["eval", "--pred-kind", "depth"], &[("--pred", &f.p("pred")), ("--gt", &f.p("gt")), ("--split", &f.p("split.txt"))]);
+    let o = run(
+        &["eval", "--pred-kind", "depth"],
+        &[("--pred", &f.p("pred")), ("--gt", &f.p("gt")), ("--split", &f.p("split.txt"))],
+    );
     fails_with(&o, &["000001.npy", "split line 2", "2011_09_26_drive_0001_sync 0000000011 l"]);
 }
 
@@ -212,7 +236,10 @@ fn frame_without_valid_ground_truth() {
     let f = Fixture::new(2.0);
     // All ground truth beyond the 80 m cap: nothing survives the eigen mask.
     npy::write(&f.p("gt").join("000001.npy"), &[H, W], &vec![90.0f32; H * W]).unwrap();
-    let o = run(&["eval", "--pred-kind", "depth"], &[("--pred", &f.p("pred")), ("--gt", &f.p("gt")), ("--split", &f.p("split.txt"))]);
+    let o = run(
+        &["eval", "--pred-kind", "depth"],
+        &[("--pred", &f.p("pred")), ("--gt", &f.p("gt")), ("--split", &f.p("split.txt"))],
+    );
     fails_with(&o, &["split line 2", "no valid ground-truth pixel"]);
 }
 
@@ -282,12 +309,17 @@ fn raw_fixture(dir: &Path) -> PathBuf {
     )
     .unwrap();
     // Point 11 of §12.4 lands at (179, 599) inside the Garg crop; point 6 at (59, 0) outside it.
-    let pts: [[f32; 4]; 2] = [[50.2669983, 0.0617142841, -0.0804857165, 0.5], [30.2670002, 25.7331429, 5.06237125, 0.5]];
+    let pts: [[f32; 4]; 2] =
+        [[50.2669983, 0.0617142841, -0.0804857165, 0.5], [30.2670002, 25.7331429, 5.06237125, 0.5]];
     let bytes: Vec<u8> = pts.iter().flatten().flat_map(|v| v.to_le_bytes()).collect();
     for frame in 0..2 {
         std::fs::write(velo.join(format!("{frame:010}.bin")), &bytes).unwrap();
     }
-    std::fs::write(dir.join("split.txt"), "2011_09_26/2011_09_26_drive_0001_sync 0000000000 l\n2011_09_26/2011_09_26_drive_0001_sync 1 l\n").unwrap();
+    std::fs::write(
+        dir.join("split.txt"),
+        "2011_09_26/2011_09_26_drive_0001_sync 0000000000 l\n2011_09_26/2011_09_26_drive_0001_sync 1 l\n",
+    )
+    .unwrap();
     dir.join("raw")
 }
 
@@ -309,7 +341,8 @@ fn export_gt_and_raw_root_agree_on_a_synthetic_tree() {
     let mut docs = Vec::new();
     for (k, g) in [&gt, &raw].into_iter().enumerate() {
         let json = tmp.path().join(format!("r{k}.json"));
-        let o = run(&["eval", "--no-median"], &[("--pred", &pred), ("--gt", g), ("--split", &split), ("--json", &json)]);
+        let o =
+            run(&["eval", "--no-median"], &[("--pred", &pred), ("--gt", g), ("--split", &split), ("--json", &json)]);
         assert!(o.status.success(), "{}", stderr(&o));
         docs.push(std::fs::read_to_string(&json).unwrap());
     }
@@ -357,16 +390,22 @@ fn sfmlearner_preset_prints_its_table() {
     // SfMLearner's eval_depth.py format: "{:>10}, " headers and "{:10.4f}, " values, d1_all = 0
     // for Eigen. Depth input (the preset's default), p = 2·g → median scaling gives exact zeros.
     let f = Fixture::new(2.0);
-    let o = run(&["eval", "--protocol", "sfmlearner", "--crop", "none"], &[("--pred", &f.p("pred")), ("--gt", &f.p("gt"))]);
+    let o =
+        run(&["eval", "--protocol", "sfmlearner", "--crop", "none"], &[("--pred", &f.p("pred")), ("--gt", &f.p("gt"))]);
     assert!(o.status.success(), "{}", stderr(&o));
     let text = String::from_utf8(o.stdout).unwrap();
-    let expected = "   abs_rel,     sq_rel,        rms,    log_rms,     d1_all,         a1,         a2,         a3\n    \
+    let expected =
+        "   abs_rel,     sq_rel,        rms,    log_rms,     d1_all,         a1,         a2,         a3\n    \
                     0.0000,     0.0000,     0.0000,     0.0000,     0.0000,     1.0000,     1.0000,     1.0000\n";
     // The reference table first, exactly; then the protocol record.
     assert!(text.starts_with(expected), "{text}");
     let rest: Vec<&str> = text[expected.len()..].lines().collect();
     assert_eq!(rest.len(), 2, "{text}");
-    assert!(rest[0].starts_with("kitti-eval protocol: preset=sfmlearner eval_split=eigen pred_kind=depth mode=mono crop=none"), "{text}");
+    assert!(
+        rest[0]
+            .starts_with("kitti-eval protocol: preset=sfmlearner eval_split=eigen pred_kind=depth mode=mono crop=none"),
+        "{text}"
+    );
     assert!(rest[1].starts_with("kitti-eval ground truth: type=dense-maps source=unknown"), "{text}");
 }
 
@@ -379,7 +418,11 @@ fn eigen_benchmark_split_uses_positive_mask_without_crop() {
     g[0] = 90.0;
     npy::write(&f.p("gt").join("000000.npy"), &[H, W], &g).unwrap();
     let mut p = g.clone();
-    p.iter_mut().for_each(|v| if *v == 0.0 { *v = 7.0 });
+    p.iter_mut().for_each(|v| {
+        if *v == 0.0 {
+            *v = 7.0
+        }
+    });
     npy::write(&f.p("pred").join("000000.npy"), &[H, W], &p).unwrap();
     let json = f.p("r.json");
     let o = run(
@@ -414,7 +457,7 @@ fn export_gt_is_independent_of_the_thread_count_and_matches_the_library() {
                 let k = i.wrapping_mul(2654435761).wrapping_add(frame * 97);
                 let x = 2.0 + (k % 4000) as f32 / 100.0 - 3.0; // some x < 0 (dropped)
                 let (u, v) = ((k >> 7) % 1300, (k >> 17) % 400); // some off-image
-                // Calibration A: u ≈ 600 − 700·y/x, v ≈ 180 − 700·z/x (+ small offsets).
+                                                                 // Calibration A: u ≈ 600 − 700·y/x, v ≈ 180 − 700·z/x (+ small offsets).
                 [x, (600.0 - u as f32) * x / 700.0, (180.0 - v as f32) * x / 700.0, 0.5]
             })
             .collect();
@@ -438,11 +481,16 @@ fn export_gt_is_independent_of_the_thread_count_and_matches_the_library() {
             outs.push(gt);
         }
         for name in ["offsets.npy", "shapes.npy", "pixels.npy", "depth.npy", "index.tsv", "kitti_gt.json"] {
-            assert_eq!(std::fs::read(outs[0].join(name)).unwrap(), std::fs::read(outs[1].join(name)).unwrap(), "{name}");
+            assert_eq!(
+                std::fs::read(outs[0].join(name)).unwrap(),
+                std::fs::read(outs[1].join(name)).unwrap(),
+                "{name}"
+            );
         }
         let exported = kitti_eval::gt::ExportedGt::load(&outs[0]).unwrap();
         for (i, pts) in scans.iter().enumerate() {
-            let expected = kitti_eval::velodyne::depth_map_from_scan(pts, &calib, kitti_eval::velodyne::GtDepth::Lidar, legacy);
+            let expected =
+                kitti_eval::velodyne::depth_map_from_scan(pts, &calib, kitti_eval::velodyne::GtDepth::Lidar, legacy);
             assert!(expected.iter().filter(|&&d| d > 0.0).count() > 1000, "frame {i} too sparse to test");
             assert_eq!(exported.frame(i).to_dense(), expected, "frame {i}, legacy {legacy}");
         }

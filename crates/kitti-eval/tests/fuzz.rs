@@ -44,7 +44,11 @@ fn valid_png() -> Vec<u8> {
 }
 
 fn valid_scan() -> Vec<u8> {
-    [[10.0f32, 1.0, 0.5, 0.3], [20.0, -2.0, 1.0, 0.1], [-3.0, 0.0, 0.0, 0.0]].iter().flatten().flat_map(|v| v.to_le_bytes()).collect()
+    [[10.0f32, 1.0, 0.5, 0.3], [20.0, -2.0, 1.0, 0.1], [-3.0, 0.0, 0.0, 0.0]]
+        .iter()
+        .flatten()
+        .flat_map(|v| v.to_le_bytes())
+        .collect()
 }
 
 const CAM_TO_CAM: &str = "calib_time: 09-Jan-2012 13:57:47\nS_rect_02: 1.200000e+03 3.600000e+02\n\
@@ -61,8 +65,12 @@ fn calib_a() -> kitti_eval::calib::CameraCalib {
 /// A valid file with a few bytes overwritten, bytes inserted, and possibly cut short.
 fn mutated(base: Vec<u8>) -> impl Strategy<Value = Vec<u8>> {
     let len = base.len();
-    (prop::collection::vec((0..len, any::<u8>()), 0..8), prop::collection::vec((0..=len, any::<u8>()), 0..3), 0..=len + 3).prop_map(
-        move |(edits, inserts, cut)| {
+    (
+        prop::collection::vec((0..len, any::<u8>()), 0..8),
+        prop::collection::vec((0..=len, any::<u8>()), 0..3),
+        0..=len + 3,
+    )
+        .prop_map(move |(edits, inserts, cut)| {
             let mut b = base.clone();
             for (i, v) in edits {
                 b[i] = v;
@@ -72,8 +80,7 @@ fn mutated(base: Vec<u8>) -> impl Strategy<Value = Vec<u8>> {
             }
             b.truncate(cut);
             b
-        },
-    )
+        })
 }
 
 /// Every in-memory reader on the same bytes.
@@ -105,9 +112,14 @@ fn valid_export() -> &'static [(String, Vec<u8>)] {
         for f in 0..2 {
             std::fs::write(velo.join(format!("{f:010}.bin")), valid_scan()).unwrap();
         }
-        let entries = split::parse_split(Path::new("s"), "2011_09_26/2011_09_26_drive_0001_sync 0 l\n2011_09_26/2011_09_26_drive_0001_sync 1 l\n")
-            .unwrap();
-        let opts = kitti_eval::gt::RawGtOptions::from_request(kitti_eval::gt::RawGtKind::Velodyne, &GtRequest::default(), "").unwrap();
+        let entries = split::parse_split(
+            Path::new("s"),
+            "2011_09_26/2011_09_26_drive_0001_sync 0 l\n2011_09_26/2011_09_26_drive_0001_sync 1 l\n",
+        )
+        .unwrap();
+        let opts =
+            kitti_eval::gt::RawGtOptions::from_request(kitti_eval::gt::RawGtKind::Velodyne, &GtRequest::default(), "")
+                .unwrap();
         let out = tmp.path().join("gt");
         kitti_eval::gt::export_gt(&root, &entries, &opts, &out).unwrap();
         let mut files: Vec<(String, Vec<u8>)> = std::fs::read_dir(&out)

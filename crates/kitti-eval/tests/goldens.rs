@@ -102,7 +102,8 @@ fn calibration_b_ties_round_half_even() {
     let dir = tempfile::tempdir().unwrap();
     write_calib(dir.path(), "0 -1 0 0 0 -1 1 0 0", "0 0 0", "1 0 0 0 1 0 0 0 1", "1 0 0 0 0 1 0 0 0 0 1 0", "640 480");
     let c = camera_calib(dir.path(), 2).unwrap();
-    let pts = [[1.0, -300.5, -100.5, 0.0], [2.0, -601.0, -201.0, 0.0], [1.0, -301.5, -101.5, 0.0], [4.0, -2.0, -2.0, 0.0]];
+    let pts =
+        [[1.0, -300.5, -100.5, 0.0], [2.0, -601.0, -201.0, 0.0], [1.0, -301.5, -101.5, 0.0], [4.0, -2.0, -2.0, 0.0]];
     for legacy in [true, false] {
         let got = nonzero(&depth_map_from_scan(&pts, &c, GtDepth::Lidar, legacy), 640);
         assert_eq!(got, vec![(99, 299, 1.0), (101, 301, 1.0)]);

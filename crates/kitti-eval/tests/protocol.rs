@@ -96,11 +96,21 @@ fn eigen_predictions_select_the_benchmark_frames() {
     // below the 80 m clamp) and GT frame j holds 1 + ids[j]/20, so only the eigen → benchmark map pairs them exactly (abs_rel 0
     // without median scaling); without the flag the count mismatch names the remedy.
     let ids = eigen_to_benchmark_ids();
-    let preds = Predictions::Frames((0..697).map(|i| PredFrame { height: 2, width: 2, data: vec![1.0 + i as f32 / 20.0; 4] }).collect());
-    let gt = GtSource::InMemory(
-        ids.iter().map(|&i| GtFrame { height: 2, width: 2, pixels: vec![0, 1, 2, 3], depth: vec![1.0 + i as f32 / 20.0; 4] }).collect(),
+    let preds = Predictions::Frames(
+        (0..697).map(|i| PredFrame { height: 2, width: 2, data: vec![1.0 + i as f32 / 20.0; 4] }).collect(),
     );
-    let mut opts = EvalOptions { eval_split: EvalSplit::EigenBenchmark, pred_kind: Some(PredKind::Depth), no_median: true, threads: 2, ..Default::default() };
+    let gt = GtSource::InMemory(
+        ids.iter()
+            .map(|&i| GtFrame { height: 2, width: 2, pixels: vec![0, 1, 2, 3], depth: vec![1.0 + i as f32 / 20.0; 4] })
+            .collect(),
+    );
+    let mut opts = EvalOptions {
+        eval_split: EvalSplit::EigenBenchmark,
+        pred_kind: Some(PredKind::Depth),
+        no_median: true,
+        threads: 2,
+        ..Default::default()
+    };
     let err = evaluate(&preds, &gt, None, &opts).unwrap_err().to_string();
     assert!(err.contains("697 predictions vs 652") && err.contains("--eigen-to-benchmark"), "{err}");
     opts.eigen_to_benchmark = true;

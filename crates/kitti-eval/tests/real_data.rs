@@ -28,8 +28,18 @@ fn calibration_2011_09_26_matches_the_spec_sanity_value() {
     assert_eq!((c.width, c.height), (1242, 375));
     // M = P_rect_02 · R_rect_00 · Tv of spec §4.1 (9 significant digits there).
     let expected = [
-        6.09695409e+02, -7.21421597e+02, -1.25125855e+00, -1.23041806e+02, 1.80384202e+02, 7.64479802e+00,
-        -7.19651474e+02, -1.01016688e+02, 9.99945389e-01, 1.24365378e-04, 1.04513030e-02, -2.69386912e-01,
+        6.09695409e+02,
+        -7.21421597e+02,
+        -1.25125855e+00,
+        -1.23041806e+02,
+        1.80384202e+02,
+        7.64479802e+00,
+        -7.19651474e+02,
+        -1.01016688e+02,
+        9.99945389e-01,
+        1.24365378e-04,
+        1.04513030e-02,
+        -2.69386912e-01,
     ];
     for (i, (&a, &e)) in c.velo_to_image.iter().zip(&expected).enumerate() {
         assert!((a - e).abs() <= 1e-8 * e.abs().max(1e-3) + 1e-12, "M[{i}] = {a}, expected {e}");
@@ -49,11 +59,13 @@ fn camera_depth_lidar_map_agrees_with_the_annotated_map() {
     // legacy LiDAR-x depth is ~0.27 m too deep, so it must disagree more (the test discriminates).
     let Some(root) = sample() else { return };
     let calib = camera_calib(&root.join("2011_09_26"), 2).unwrap();
-    let scan = read_scan(&root.join("2011_09_26/2011_09_26_drive_0001_sync/velodyne_points/data/0000000005.bin")).unwrap();
-    let ann = png16::read(&root.join(
-        "data_depth_annotated/train/2011_09_26_drive_0001_sync/proj_depth/groundtruth/image_02/0000000005.png",
-    ))
-    .unwrap();
+    let scan =
+        read_scan(&root.join("2011_09_26/2011_09_26_drive_0001_sync/velodyne_points/data/0000000005.bin")).unwrap();
+    let ann =
+        png16::read(&root.join(
+            "data_depth_annotated/train/2011_09_26_drive_0001_sync/proj_depth/groundtruth/image_02/0000000005.png",
+        ))
+        .unwrap();
     assert_eq!((ann.width, ann.height), (calib.width, calib.height));
     let ann = png16::depth_from_png16(&ann);
     let w = calib.width;
@@ -133,7 +145,10 @@ fn export_then_eval_on_the_three_eigen_frames() {
         .unwrap();
     assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
     let text = String::from_utf8(out.stdout).unwrap();
-    assert!(text.contains("&   0.000  &   0.000  &   0.000  &   0.000  &   1.000  &   1.000  &   1.000  \\\\"), "{text}");
+    assert!(
+        text.contains("&   0.000  &   0.000  &   0.000  &   0.000  &   1.000  &   1.000  &   1.000  \\\\"),
+        "{text}"
+    );
     assert!(text.contains(" Scaling ratios | med: 1.000 | std: 0.000"), "{text}");
     let doc = std::fs::read_to_string(&json).unwrap();
     assert!(doc.contains("\"n_frames\": 3"), "{doc}");

@@ -67,7 +67,8 @@ impl Raw {
         )
         .unwrap();
         // Point 11 of §12.4 lands at (179, 599) inside the Garg crop; point 6 at (59, 0) outside it.
-        let pts: [[f32; 4]; 2] = [[50.2669983, 0.0617142841, -0.0804857165, 0.5], [30.2670002, 25.7331429, 5.06237125, 0.5]];
+        let pts: [[f32; 4]; 2] =
+            [[50.2669983, 0.0617142841, -0.0804857165, 0.5], [30.2670002, 25.7331429, 5.06237125, 0.5]];
         let bytes: Vec<u8> = pts.iter().flatten().flat_map(|v| v.to_le_bytes()).collect();
         for frame in 0..2 {
             std::fs::write(velo.join(format!("{frame:010}.bin")), &bytes).unwrap();
@@ -148,7 +149,10 @@ fn reports_record_the_ground_truth_options_in_json_and_text() {
     );
     // From a raw root, the options used are the ones given (or the defaults).
     let text = succeeds(&raw.eval(&raw.p("raw"), &["--gt-depth", "camera"]));
-    assert!(text.contains("kitti-raw") && text.contains("gt_depth=camera") && text.contains("legacy_sub2ind=false"), "{text}");
+    assert!(
+        text.contains("kitti-raw") && text.contains("gt_depth=camera") && text.contains("legacy_sub2ind=false"),
+        "{text}"
+    );
 }
 
 #[test]
@@ -171,9 +175,11 @@ fn an_export_of_annotated_maps_defaults_to_eigen_benchmark_and_refuses_lidar_opt
         &[("--pred", &raw.p("pred.npy")), ("--gt", &gt), ("--split", &raw.p("split.txt")), ("--json", &json)],
     ));
     let doc = std::fs::read_to_string(&json).unwrap();
-    for needle in
-        ["\"eval_split\": \"eigen_benchmark\"", "\"mask\": \"positive\"", "\"source\": \"annotated\", \"gt_depth\": null"]
-    {
+    for needle in [
+        "\"eval_split\": \"eigen_benchmark\"",
+        "\"mask\": \"positive\"",
+        "\"source\": \"annotated\", \"gt_depth\": null",
+    ] {
         assert!(doc.contains(needle), "JSON lacks {needle}: {doc}");
     }
     fails_with(&raw.eval(&gt, &["--eval-split", "eigen"]), &["--eval-split", "annotated", "velodyne"]);
@@ -223,14 +229,23 @@ fn the_folder_marker_is_validated() {
         (Box::new(|t| t.replace("\"gt_depth\": \"lidar\", ", "")), vec!["kitti_gt.json", "missing field \"gt_depth\""]),
         (Box::new(|t| t.replace("\"version\": 1", "\"version\": 2")), vec!["kitti_gt.json", "version 2", "version 1"]),
         (Box::new(|t| t.replace("\"n_frames\": 2", "\"n_frames\": 3")), vec!["kitti_gt.json", "3 frames", "2"]),
-        (Box::new(|t| t.replace("\"format\": \"kitti-eval-gt\"", "\"format\": \"other\"")), vec!["kitti_gt.json", "\"other\""]),
+        (
+            Box::new(|t| t.replace("\"format\": \"kitti-eval-gt\"", "\"format\": \"other\"")),
+            vec!["kitti_gt.json", "\"other\""],
+        ),
         (
             Box::new(|t| t.replace("\"gt_depth\": \"lidar\"", "\"gt_depth\": \"laser\"")),
             vec!["kitti_gt.json", "gt_depth", "\"laser\""],
         ),
-        (Box::new(|t| t.replace("\"legacy_sub2ind\": false", "\"legacy_sub2ind\": 0")), vec!["kitti_gt.json", "legacy_sub2ind"]),
+        (
+            Box::new(|t| t.replace("\"legacy_sub2ind\": false", "\"legacy_sub2ind\": 0")),
+            vec!["kitti_gt.json", "legacy_sub2ind"],
+        ),
         (Box::new(|t| t.replace('}', ", \"extra\": 1}")), vec!["kitti_gt.json", "unknown field \"extra\""]),
-        (Box::new(|t| t.replace('}', ", \"source\": \"velodyne\"}")), vec!["kitti_gt.json", "\"source\" appears twice"]),
+        (
+            Box::new(|t| t.replace('}', ", \"source\": \"velodyne\"}")),
+            vec!["kitti_gt.json", "\"source\" appears twice"],
+        ),
     ];
     for (k, (edit, needles)) in cases.iter().enumerate() {
         let gt = raw.export(&format!("gt{k}"), &[]);
@@ -309,7 +324,13 @@ fn json_into_a_fifo_is_written_through() {
 /// A character device equal to /dev/full (major 1, minor 7) in `dir`, when this process may make one.
 fn dev_full_in(dir: &Path) -> Option<PathBuf> {
     let p = dir.join("full");
-    let ok = Command::new("mknod").arg(&p).args(["c", "1", "7"]).stderr(std::process::Stdio::null()).status().ok()?.success();
+    let ok = Command::new("mknod")
+        .arg(&p)
+        .args(["c", "1", "7"])
+        .stderr(std::process::Stdio::null())
+        .status()
+        .ok()?
+        .success();
     (ok && std::fs::OpenOptions::new().write(true).open(&p).is_ok()).then_some(p)
 }
 
@@ -451,14 +472,24 @@ fn boolean_predictions_are_refused() {
 #[test]
 fn calibration_is_parsed_strictly() {
     let p = Path::new("calib_cam_to_cam.txt");
-    let e =
-        CalibFile::parse(p, "S_rect_02: 1242 375\nR_rect_00: 1 0 0 0 1 0 0 0 1\nS_rect_02: 1200 360\n").unwrap_err().to_string();
-    assert!(e.contains("calib_cam_to_cam.txt") && e.contains("line 3") && e.contains("S_rect_02") && e.contains("line 1"), "{e}");
+    let e = CalibFile::parse(p, "S_rect_02: 1242 375\nR_rect_00: 1 0 0 0 1 0 0 0 1\nS_rect_02: 1200 360\n")
+        .unwrap_err()
+        .to_string();
+    assert!(
+        e.contains("calib_cam_to_cam.txt") && e.contains("line 3") && e.contains("S_rect_02") && e.contains("line 1"),
+        "{e}"
+    );
     // A mistyped number is named as such (key, token, line), not reported as a missing key.
-    let c =
-        CalibFile::parse(p, "calib_time: 09-Jan-2012 13:57:47\nP_rect_02: 7.2e+02 0 6O0 45 0 700 180 0.2 0 0 1 0.003\n").unwrap();
+    let c = CalibFile::parse(
+        p,
+        "calib_time: 09-Jan-2012 13:57:47\nP_rect_02: 7.2e+02 0 6O0 45 0 700 180 0.2 0 0 1 0.003\n",
+    )
+    .unwrap();
     let e = c.get(p, "P_rect_02", 12).unwrap_err().to_string();
-    assert!(e.contains("line 2") && e.contains("P_rect_02") && e.contains("\"6O0\"") && e.contains("not a number"), "{e}");
+    assert!(
+        e.contains("line 2") && e.contains("P_rect_02") && e.contains("\"6O0\"") && e.contains("not a number"),
+        "{e}"
+    );
     let c = CalibFile::parse(p, "T: 0 1.2.3 nan\n").unwrap();
     let e = c.get(p, "T", 3).unwrap_err().to_string();
     assert!(e.contains("`T`") && e.contains("\"1.2.3\""), "{e}");
@@ -466,7 +497,10 @@ fn calibration_is_parsed_strictly() {
     let e = c.get(p, "T", 3).unwrap_err().to_string();
     assert!(e.contains("`T`") && e.contains("\"nan\"") && e.contains("finite"), "{e}");
     // A text value (calib_time) is fine as long as nobody asks for it as numbers.
-    assert!(CalibFile::parse(p, "\u{feff}calib_time: 09-Jan-2012 13:57:47\nT: 1 2 3\n").unwrap().get(p, "T", 3).is_ok());
+    assert!(CalibFile::parse(p, "\u{feff}calib_time: 09-Jan-2012 13:57:47\nT: 1 2 3\n")
+        .unwrap()
+        .get(p, "T", 3)
+        .is_ok());
     let e = CalibFile::parse(p, ": 1 2 3\n").unwrap_err().to_string();
     assert!(e.contains("line 1") && e.contains("empty key"), "{e}");
 }
@@ -490,10 +524,12 @@ fn a_byte_order_mark_at_the_start_of_a_split_is_stripped() {
     assert_eq!(with_bom, plain);
     assert_eq!(with_bom[0].date(), "2011_09_26");
     // Anywhere else an invisible character in a path is an error naming the line.
-    let e =
-        split::parse_split(p, "2011_09_26/2011_09_26_drive_0001_sync 0 l\n2011_09_26/\u{feff}2011_09_26_drive_0001_sync 1 l\n")
-            .unwrap_err()
-            .to_string();
+    let e = split::parse_split(
+        p,
+        "2011_09_26/2011_09_26_drive_0001_sync 0 l\n2011_09_26/\u{feff}2011_09_26_drive_0001_sync 1 l\n",
+    )
+    .unwrap_err()
+    .to_string();
     assert!(e.contains("split.txt") && e.contains("line 2") && e.contains("U+FEFF"), "{e}");
     // Through the command line: the BOM'd split evaluates like the plain one.
     let raw = Raw::new();

@@ -152,7 +152,8 @@ fn frame_metrics<'py>(
     max_depth: Option<f64>,
     resize_coords: &str,
 ) -> PyResult<Bound<'py, PyDict>> {
-    let opts = options(protocol, eval_split, pred_kind, mode, scale, median, crop, min_depth, max_depth, resize_coords)?;
+    let opts =
+        options(protocol, eval_split, pred_kind, mode, scale, median, crop, min_depth, max_depth, resize_coords)?;
     let (gh, gw, gdata) = frame_of("gt", &gt)?;
     let (ph, pw, pdata) = frame_of("pred", &pred)?;
     let result = compute(py, || -> Result<_, KittiError> {
@@ -210,7 +211,18 @@ fn evaluate(
     annotated_root: Option<PathBuf>,
 ) -> PyResult<String> {
     let explicit_split: Option<EvalSplit> = eval_split.map(|s| choice("eval_split", s)).transpose()?;
-    let mut opts = options(protocol, eval_split.unwrap_or("eigen"), pred_kind, mode, scale, median, crop, min_depth, max_depth, resize_coords)?;
+    let mut opts = options(
+        protocol,
+        eval_split.unwrap_or("eigen"),
+        pred_kind,
+        mode,
+        scale,
+        median,
+        crop,
+        min_depth,
+        max_depth,
+        resize_coords,
+    )?;
     opts.eigen_to_benchmark = eigen_to_benchmark;
     kitti_eval::evaluate::check_threads(threads).map_err(KittiError)?;
     // rayon's threads do not survive fork: a forked child evaluates serially.

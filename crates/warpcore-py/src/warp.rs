@@ -52,13 +52,10 @@ fn borrow<'py>(name: &str, obj: &Bound<'py, PyAny>) -> PyResult<PyReadonlyArrayD
         )));
     }
     if !untyped.is_c_contiguous() {
-        return Err(PyValueError::new_err(format!(
-            "{name} must be C-contiguous; use np.ascontiguousarray({name})"
-        )));
+        return Err(PyValueError::new_err(format!("{name} must be C-contiguous; use np.ascontiguousarray({name})")));
     }
     let arr = untyped.downcast::<PyArrayDyn<f32>>()?;
-    arr.try_readonly()
-        .map_err(|e| PyValueError::new_err(format!("{name} cannot be borrowed: {e}")))
+    arr.try_readonly().map_err(|e| PyValueError::new_err(format!("{name} cannot be borrowed: {e}")))
 }
 
 /// A borrowed float32 input argument: the read-only array, its name (for messages) and shape.

@@ -26,19 +26,51 @@ fn main() {
     for _ in 0..repeats {
         let t0 = Instant::now();
         match which.as_str() {
-            "ssim" => drop(ssim(View { data: &img, shape: &si }, View { data: &img2, shape: &si }, Exec::Serial).unwrap()),
+            "ssim" => {
+                drop(ssim(View { data: &img, shape: &si }, View { data: &img2, shape: &si }, Exec::Serial).unwrap())
+            }
             "photometric" => drop(
-                photometric_error(View { data: &img, shape: &si }, View { data: &img2, shape: &si }, 0.85, Exec::Serial).unwrap(),
+                photometric_error(
+                    View { data: &img, shape: &si },
+                    View { data: &img2, shape: &si },
+                    0.85,
+                    Exec::Serial,
+                )
+                .unwrap(),
             ),
-            "project" => drop(project(View { data: &depth, shape: &sd }, View { data: &t, shape: &st }, View { data: &k, shape: &sk }, None, Exec::Serial).unwrap()),
+            "project" => drop(
+                project(
+                    View { data: &depth, shape: &sd },
+                    View { data: &t, shape: &st },
+                    View { data: &k, shape: &sk },
+                    None,
+                    Exec::Serial,
+                )
+                .unwrap(),
+            ),
             "none" => {}
             "inverse" => drop(
-                inverse_warp(View { data: &img, shape: &si }, View { data: &depth, shape: &sd }, View { data: &t, shape: &st }, View { data: &k, shape: &sk }, None, Exec::Serial)
-                    .unwrap(),
+                inverse_warp(
+                    View { data: &img, shape: &si },
+                    View { data: &depth, shape: &sd },
+                    View { data: &t, shape: &st },
+                    View { data: &k, shape: &sk },
+                    None,
+                    Exec::Serial,
+                )
+                .unwrap(),
             ),
             _ => drop(
-                forward_warp(View { data: &img, shape: &si }, View { data: &depth, shape: &sd }, View { data: &t, shape: &st }, View { data: &k, shape: &sk }, None, None, Exec::Serial)
-                    .unwrap(),
+                forward_warp(
+                    View { data: &img, shape: &si },
+                    View { data: &depth, shape: &sd },
+                    View { data: &t, shape: &st },
+                    View { data: &k, shape: &sk },
+                    None,
+                    None,
+                    Exec::Serial,
+                )
+                .unwrap(),
             ),
         }
         println!("{which}: {:.2} ms (serial)", t0.elapsed().as_secs_f64() * 1e3);

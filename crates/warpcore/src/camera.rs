@@ -24,10 +24,22 @@ pub(crate) fn pose_mat_f64(vec: &[f32]) -> [f64; 16] {
     // `Rx · Ry · Rz` applies Rz first.
     let r = mat3_mul(&mat3_mul(&m_x, &m_y), &m_z);
     [
-        r[0], r[1], r[2], vec[0] as f64, //
-        r[3], r[4], r[5], vec[1] as f64, //
-        r[6], r[7], r[8], vec[2] as f64, //
-        0.0, 0.0, 0.0, 1.0,
+        r[0],
+        r[1],
+        r[2],
+        vec[0] as f64, //
+        r[3],
+        r[4],
+        r[5],
+        vec[1] as f64, //
+        r[6],
+        r[7],
+        r[8],
+        vec[2] as f64, //
+        0.0,
+        0.0,
+        0.0,
+        1.0,
     ]
 }
 
@@ -162,23 +174,14 @@ impl Projector {
     #[inline(always)]
     pub fn rigid_row(&self, v: f64) -> RigidRow {
         let a = &self.a;
-        RigidRow {
-            v,
-            col: [a[0], a[3], a[6]],
-            base: [v * a[1] + a[2], v * a[4] + a[5], v * a[7] + a[8]],
-            b: self.b,
-        }
+        RigidRow { v, col: [a[0], a[3], a[6]], base: [v * a[1] + a[2], v * a[4] + a[5], v * a[7] + a[8]], b: self.b }
     }
 
     /// `d · K⁻¹ (u, v, 1)ᵀ`.
     #[inline(always)]
     pub fn back_project(&self, u: f64, v: f64, d: f64) -> [f64; 3] {
         let ki = &self.k_inv;
-        [
-            d * (ki[0] * u + ki[1] * v + ki[2]),
-            d * (ki[3] * u + ki[4] * v + ki[5]),
-            d * (ki[6] * u + ki[7] * v + ki[8]),
-        ]
+        [d * (ki[0] * u + ki[1] * v + ki[2]), d * (ki[3] * u + ki[4] * v + ki[5]), d * (ki[6] * u + ki[7] * v + ki[8])]
     }
 
     /// `(u', v', z)` of target pixel `(u, v)` with depth `d` and optional `tau`.

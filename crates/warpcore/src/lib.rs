@@ -38,7 +38,9 @@ mod warp;
 pub use batch::Exec;
 pub use camera::{points_from_depth, points_from_depth_into, pose_vec_to_mat, project, Projection};
 pub use error::{Error, Result};
-pub use objective::{objective, ObjectiveInput, ObjectiveTerms, Reduction, ScaleTerms, NUM_SCALES, OBJECTIVE_TERMS, REG_WEIGHT};
+pub use objective::{
+    objective, ObjectiveInput, ObjectiveTerms, Reduction, ScaleTerms, NUM_SCALES, OBJECTIVE_TERMS, REG_WEIGHT,
+};
 pub use photometric::{photometric_error, photometric_error_into, SSIM_WEIGHT};
 pub use resize::{mean_normalize, mean_normalize_into, resize_bilinear, resize_bilinear_into};
 pub use shape::{Array, View};

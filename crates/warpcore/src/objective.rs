@@ -261,7 +261,17 @@ fn scale_terms(inp: &ObjectiveInput<'_>, s: usize, h: usize, w: usize, poses: &[
             }
         }
         if inp.forward {
-            forward_warp_into(tgt, depth_v, t_v, inp.k, tau_v, inp.z_temperature, &mut warped, &mut weight, Exec::Serial)?;
+            forward_warp_into(
+                tgt,
+                depth_v,
+                t_v,
+                inp.k,
+                tau_v,
+                inp.z_temperature,
+                &mut warped,
+                &mut weight,
+                Exec::Serial,
+            )?;
             let mut fe = vec![0.0f32; hw];
             pe.error(&warped, src, SSIM_WEIGHT, &mut fe);
             forward += masked_mean(&fe, |j| weight[j] > 0.0);
@@ -277,7 +287,11 @@ fn scale_terms(inp: &ObjectiveInput<'_>, s: usize, h: usize, w: usize, poses: &[
     });
     let inverse = match inp.reduction {
         Reduction::Min => {
-            let best: Vec<f32> = errors[0].iter().zip(&errors[1]).map(|(&a, &b)| if a.is_nan() || b.is_nan() { f32::NAN } else { a.min(b) }).collect();
+            let best: Vec<f32> = errors[0]
+                .iter()
+                .zip(&errors[1])
+                .map(|(&a, &b)| if a.is_nan() || b.is_nan() { f32::NAN } else { a.min(b) })
+                .collect();
             match &identity {
                 None => 2.0 * masked_mean(&best, |j| best[j].is_finite()),
                 Some(id) => 2.0 * masked_mean(&best, |j| best[j].is_finite() && best[j] < id[0][j].min(id[1][j])),

@@ -39,13 +39,7 @@ pub(crate) fn check_weight(ssim_weight: f32) -> Result<()> {
 }
 
 /// [`photometric_error`] into a caller buffer `(…, H, W)`.
-pub fn photometric_error_into(
-    x: View<'_>,
-    y: View<'_>,
-    ssim_weight: f32,
-    out: &mut [f32],
-    exec: Exec,
-) -> Result<()> {
+pub fn photometric_error_into(x: View<'_>, y: View<'_>, ssim_weight: f32, out: &mut [f32], exec: Exec) -> Result<()> {
     check_weight(ssim_weight)?;
     let shape = ssim_check(x, y)?;
     check_out("photometric_error", out, &out_shape(&shape))?;
@@ -53,10 +47,17 @@ pub fn photometric_error_into(
     let (c, h, w) = (shape[nd - 3], shape[nd - 2], shape[nd - 1]);
     let n = out.len() / (h * w);
     let len = c * h * w;
-    each1_with(exec, n, out, h * w, || Photometric::new(c, h, w), |pe, b, o| {
-        pe.error(&x.data[b * len..(b + 1) * len], &y.data[b * len..(b + 1) * len], ssim_weight, o);
-        Ok(())
-    })
+    each1_with(
+        exec,
+        n,
+        out,
+        h * w,
+        || Photometric::new(c, h, w),
+        |pe, b, o| {
+            pe.error(&x.data[b * len..(b + 1) * len], &y.data[b * len..(b + 1) * len], ssim_weight, o);
+            Ok(())
+        },
+    )
 }
 
 /// Reusable buffers for the photometric error of one `(C, H, W)` sample.

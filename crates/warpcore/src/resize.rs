@@ -106,7 +106,13 @@ pub fn resize_bilinear_into(x: View<'_>, height: usize, width: usize, out: &mut 
     })
 }
 
-fn resize_plane(x: &[f32], w: usize, ty: &[(usize, usize, f64, f64)], tx: &[(usize, usize, f64, f64)], out: &mut [f32]) {
+fn resize_plane(
+    x: &[f32],
+    w: usize,
+    ty: &[(usize, usize, f64, f64)],
+    tx: &[(usize, usize, f64, f64)],
+    out: &mut [f32],
+) {
     let width = tx.len();
     for (r, &(y0, y1, a0, a1)) in ty.iter().enumerate() {
         let (row0, row1) = (&x[y0 * w..(y0 + 1) * w], &x[y1 * w..(y1 + 1) * w]);

@@ -23,11 +23,7 @@ impl<'a> View<'a> {
     pub fn new(what: &str, data: &'a [f32], shape: &'a [usize]) -> Result<Self> {
         let len: usize = shape.iter().product();
         if len != data.len() {
-            return Err(Error::BufferLength {
-                what: what.to_string(),
-                len: data.len(),
-                shape: fmt_shape(shape),
-            });
+            return Err(Error::BufferLength { what: what.to_string(), len: data.len(), shape: fmt_shape(shape) });
         }
         Ok(View { data, shape })
     }
@@ -71,12 +67,7 @@ pub(crate) struct Arg<'a> {
 }
 
 impl<'a> Arg<'a> {
-    pub fn new(
-        name: &'static str,
-        view: View<'a>,
-        core: Vec<Option<usize>>,
-        core_names: &'static str,
-    ) -> Self {
+    pub fn new(name: &'static str, view: View<'a>, core: Vec<Option<usize>>, core_names: &'static str) -> Self {
         Arg { name, view, core, core_names }
     }
 
@@ -139,16 +130,8 @@ pub(crate) fn batch_shape(args: &[&Arg<'_>]) -> Result<Vec<usize>> {
             });
         }
     }
-    let longest = args
-        .iter()
-        .max_by_key(|a| a.batch_dims().len())
-        .map(|a| a.batch_dims())
-        .unwrap_or(&[]);
-    let longest_name = args
-        .iter()
-        .find(|a| a.batch_dims() == longest)
-        .map(|a| a.name)
-        .unwrap_or("");
+    let longest = args.iter().max_by_key(|a| a.batch_dims().len()).map(|a| a.batch_dims()).unwrap_or(&[]);
+    let longest_name = args.iter().find(|a| a.batch_dims() == longest).map(|a| a.name).unwrap_or("");
     for a in args {
         let b = a.batch_dims();
         if !b.is_empty() && b != longest {
@@ -177,13 +160,7 @@ pub(crate) fn check_len(name: &str, v: View<'_>) -> Result<()> {
 }
 
 /// Fails unless `arg`'s core dims `[from..]` equal `dims` (taken from `other`).
-pub(crate) fn check_same(
-    arg: &Arg<'_>,
-    from: usize,
-    dims: &[usize],
-    other: &Arg<'_>,
-    which: &str,
-) -> Result<()> {
+pub(crate) fn check_same(arg: &Arg<'_>, from: usize, dims: &[usize], other: &Arg<'_>, which: &str) -> Result<()> {
     let got = &arg.core_dims()[from..];
     if got != dims {
         return Err(Error::ShapeMismatch {
@@ -195,7 +172,11 @@ pub(crate) fn check_same(
                 other.name,
                 fmt_shape(other.view.shape)
             ),
-            expected: format!("(…, {}{})", if from > 0 { "*, " } else { "" }, dims.iter().map(|d| d.to_string()).collect::<Vec<_>>().join(", ")),
+            expected: format!(
+                "(…, {}{})",
+                if from > 0 { "*, " } else { "" },
+                dims.iter().map(|d| d.to_string()).collect::<Vec<_>>().join(", ")
+            ),
             got: fmt_shape(arg.view.shape),
         });
     }
@@ -218,11 +199,7 @@ pub(crate) fn check_min_hw(arg: &Arg<'_>, h: usize, w: usize, min: usize, why: &
 pub(crate) fn check_out<T>(what: &str, buf: &[T], shape: &[usize]) -> Result<()> {
     let len: usize = shape.iter().product();
     if buf.len() != len {
-        return Err(Error::BufferLength {
-            what: what.to_string(),
-            len: buf.len(),
-            shape: fmt_shape(shape),
-        });
+        return Err(Error::BufferLength { what: what.to_string(), len: buf.len(), shape: fmt_shape(shape) });
     }
     Ok(())
 }

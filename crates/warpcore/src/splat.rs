@@ -20,10 +20,10 @@ use crate::batch::{each2_with, Exec};
 use crate::camera::{check_warp_args, floor_in_range, GeomArgs, Projector};
 use crate::error::{Error, Result};
 use crate::expm::exp_nonpositive_in_place;
-use crate::simd::with_avx2;
 use crate::shape::{as_uninit, check_out, concat, new_arrays, Arg, Array, View};
-use std::mem::MaybeUninit;
+use crate::simd::with_avx2;
 use crate::Z_MIN;
+use std::mem::MaybeUninit;
 
 /// Upper clamp of `z / z_temperature` in the soft z-buffer `g(z)` (the paper's code).
 pub const Z_TEMPERATURE_CLAMP: f64 = 10.0;
@@ -154,7 +154,13 @@ struct RowScratch {
 
 impl RowScratch {
     fn new(w: usize) -> Self {
-        RowScratch { uvz: vec![0.0; 3 * w], wt: vec![0.0; 4 * w], gz: vec![0.0; w], origin: vec![0.0; 2 * w], valid: vec![false; w] }
+        RowScratch {
+            uvz: vec![0.0; 3 * w],
+            wt: vec![0.0; 4 * w],
+            gz: vec![0.0; w],
+            origin: vec![0.0; 2 * w],
+            valid: vec![false; w],
+        }
     }
 
     /// Fills `wt`, `gz`, `origin` and `valid` from `uvz`. Tap `(x₀ + i, y₀ + j)` (tap index
@@ -165,7 +171,8 @@ impl RowScratch {
     fn weigh_row(&mut self, h: usize, w: usize, z_temp: Option<f64>) {
         let (ur, rest) = self.uvz.split_at(w);
         let (vr, zr) = rest.split_at(w);
-        let (wt, origin, valid, gz) = (&mut self.wt[..4 * w], &mut self.origin[..2 * w], &mut self.valid[..w], &mut self.gz[..w]);
+        let (wt, origin, valid, gz) =
+            (&mut self.wt[..4 * w], &mut self.origin[..2 * w], &mut self.valid[..w], &mut self.gz[..w]);
         for x in 0..w {
             let (u, v, z) = (ur[x], vr[x], zr[x]);
             // NaN z or NaN/inf coordinates fail these tests: the pixel scatters nothing.

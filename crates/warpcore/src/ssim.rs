@@ -10,8 +10,8 @@
 
 use crate::batch::{each1_with, Exec};
 use crate::error::{Error, Result};
-use crate::simd::with_avx2;
 use crate::shape::{batch_shape, check_min_hw, check_out, fmt_shape, Arg, Array, View};
+use crate::simd::with_avx2;
 
 /// `C1 = (0.01 · L)²` with dynamic range `L = 1`.
 pub const SSIM_C1: f64 = 0.01 * 0.01;
@@ -60,10 +60,17 @@ pub fn ssim_into(x: View<'_>, y: View<'_>, out: &mut [f32], exec: Exec) -> Resul
     let (h, w) = (shape[nd - 2], shape[nd - 1]);
     let hw = h * w;
     let planes = out.len() / hw;
-    each1_with(exec, planes, out, hw, || Scratch::new(h, w), |scratch, p, o| {
-        ssim_plane(&x.data[p * hw..(p + 1) * hw], &y.data[p * hw..(p + 1) * hw], h, w, scratch, o);
-        Ok(())
-    })
+    each1_with(
+        exec,
+        planes,
+        out,
+        hw,
+        || Scratch::new(h, w),
+        |scratch, p, o| {
+            ssim_plane(&x.data[p * hw..(p + 1) * hw], &y.data[p * hw..(p + 1) * hw], h, w, scratch, o);
+            Ok(())
+        },
+    )
 }
 
 /// Columns per strip: a plane is processed in vertical strips of at most this width, so that the
@@ -123,7 +130,8 @@ fn filter_row(xr: &[f32], yr: &[f32], w: usize, c0: usize, s: usize, prod: &mut 
         put(0, xr[left] as f64, yr[left] as f64);
         put(n - 1, xr[right] as f64, yr[right] as f64);
         let (xs, ys) = (&xr[c0..c0 + s], &yr[c0..c0 + s]);
-        let (px, py, pxx, pyy, pxy) = (&mut px[1..n - 1], &mut py[1..n - 1], &mut pxx[1..n - 1], &mut pyy[1..n - 1], &mut pxy[1..n - 1]);
+        let (px, py, pxx, pyy, pxy) =
+            (&mut px[1..n - 1], &mut py[1..n - 1], &mut pxx[1..n - 1], &mut pyy[1..n - 1], &mut pxy[1..n - 1]);
         for i in 0..s {
             let (a, b) = (xs[i] as f64, ys[i] as f64);
             px[i] = a;
@@ -179,7 +187,15 @@ fn ssim_strip(x: &[f32], y: &[f32], h: usize, w: usize, c0: usize, s: usize, scr
     for r in 0..h {
         if r >= 1 && r + 1 < h {
             let (q, slot) = (r + 1, (r + 1) % 3);
-            filter_row(&x[q * w..(q + 1) * w], &y[q * w..(q + 1) * w], w, c0, s, prod, &mut ring[slot * n..(slot + 1) * n]);
+            filter_row(
+                &x[q * w..(q + 1) * w],
+                &y[q * w..(q + 1) * w],
+                w,
+                c0,
+                s,
+                prod,
+                &mut ring[slot * n..(slot + 1) * n],
+            );
         }
         // Rows r − 1, r, r + 1 (reflected) occupy three distinct ring slots.
         let up = if r == 0 { 1 } else { r - 1 };

@@ -145,7 +145,8 @@ fn sample_row_body(
     let (wmax, hmax) = ((w - 1) as f64, (h - 1) as f64);
     let (ur, rest) = uvz.split_at(w);
     let (vr, zr) = rest.split_at(w);
-    let (wts, first, inner, okr) = (&mut rows.wts[..4 * w], &mut rows.first[..w], &mut rows.inner[..w], &mut ok[y * w..(y + 1) * w]);
+    let (wts, first, inner, okr) =
+        (&mut rows.wts[..4 * w], &mut rows.first[..w], &mut rows.inner[..w], &mut ok[y * w..(y + 1) * w]);
     for x in 0..w {
         let (u, v, z) = (ur[x], vr[x], zr[x]);
         okr[x] = MaybeUninit::new((z > Z_MIN) & (u >= 0.0) & (u <= wmax) & (v >= 0.0) & (v <= hmax));

@@ -92,8 +92,14 @@ fn tau_scales_the_point_before_the_motion() {
     tau[2 * h * w..].iter_mut().for_each(|t| *t = 1.0);
     let mut t = EYE4;
     t[3] = 1.0;
-    let p = project(view(&depth, &[h, w]), view(&t, &[4, 4]), view(&k, &[3, 3]), Some(view(&tau, &[3, h, w])), Exec::Serial)
-        .unwrap();
+    let p = project(
+        view(&depth, &[h, w]),
+        view(&t, &[4, 4]),
+        view(&k, &[3, 3]),
+        Some(view(&tau, &[3, h, w])),
+        Exec::Serial,
+    )
+    .unwrap();
     let centre = 2 * w + 2;
     assert!((p.u.data[centre] - (2.0 + 10.0 / 10.0)).abs() < 1e-6);
     assert!((p.z.data[centre] - 10.0).abs() < 1e-6);
@@ -105,9 +111,15 @@ fn identity_inverse_warp_returns_the_image_and_is_valid_everywhere() {
     let img = noise(c * h * w, 3, 0.0, 1.0);
     let depth = noise(h * w, 4, 1.0, 10.0);
     let k = k_for(w, h);
-    let (warped, valid) =
-        inverse_warp(view(&img, &[c, h, w]), view(&depth, &[h, w]), view(&EYE4, &[4, 4]), view(&k, &[3, 3]), None, Exec::Serial)
-            .unwrap();
+    let (warped, valid) = inverse_warp(
+        view(&img, &[c, h, w]),
+        view(&depth, &[h, w]),
+        view(&EYE4, &[4, 4]),
+        view(&k, &[3, 3]),
+        None,
+        Exec::Serial,
+    )
+    .unwrap();
     // Each pixel samples itself at u' = u exactly: weight 1 on it, 0 on the other taps.
     assert_eq!(warped.data, img);
     // Including the last column and row (u' = W−1, v' = H−1): the paper's sampler gets those wrong.
@@ -124,9 +136,15 @@ fn whole_pixel_translation_shifts_the_image() {
     let depth = vec![d; h * w];
     let mut t = EYE4;
     t[3] = shift as f32 * d / k[0];
-    let (warped, valid) =
-        inverse_warp(view(&img, &[c, h, w]), view(&depth, &[h, w]), view(&t, &[4, 4]), view(&k, &[3, 3]), None, Exec::Serial)
-            .unwrap();
+    let (warped, valid) = inverse_warp(
+        view(&img, &[c, h, w]),
+        view(&depth, &[h, w]),
+        view(&t, &[4, 4]),
+        view(&k, &[3, 3]),
+        None,
+        Exec::Serial,
+    )
+    .unwrap();
     for ch in 0..c {
         for y in 0..h {
             for x in 0..w {
@@ -153,9 +171,15 @@ fn points_behind_the_camera_are_invalid() {
     let depth = vec![5.0f32; h * w];
     let mut t = EYE4;
     t[11] = -10.0;
-    let (_, valid) =
-        inverse_warp(view(&img, &[1, h, w]), view(&depth, &[h, w]), view(&t, &[4, 4]), view(&k, &[3, 3]), None, Exec::Serial)
-            .unwrap();
+    let (_, valid) = inverse_warp(
+        view(&img, &[1, h, w]),
+        view(&depth, &[h, w]),
+        view(&t, &[4, 4]),
+        view(&k, &[3, 3]),
+        None,
+        Exec::Serial,
+    )
+    .unwrap();
     assert!(valid.data.iter().all(|&v| !v));
     let (_, weight) = forward_warp(
         view(&img, &[1, h, w]),
@@ -245,10 +269,18 @@ fn nearer_points_win_with_the_soft_z_buffer() {
     let depth = vec![0.0, 1.0, 4.0, 0.0];
     let img = vec![0.0, 1.0, 0.0, 0.0];
     let run = |zt| {
-        forward_warp(view(&img, &[1, h, w]), view(&depth, &[h, w]), view(&EYE4, &[4, 4]), view(&k, &[3, 3]), None, zt, Exec::Serial)
-            .unwrap()
-            .0
-            .data
+        forward_warp(
+            view(&img, &[1, h, w]),
+            view(&depth, &[h, w]),
+            view(&EYE4, &[4, 4]),
+            view(&k, &[3, 3]),
+            None,
+            zt,
+            Exec::Serial,
+        )
+        .unwrap()
+        .0
+        .data
     };
     // g = 1: destination 2 = (e^−0.5 · 1 + 1 · 0) / (e^−0.5 + 1).
     let e = (-0.5f64).exp();
@@ -263,8 +295,15 @@ fn bad_input_is_an_error_naming_the_shapes() {
     let k = k_for(4, 4);
     let img = vec![0.0f32; 3 * 4 * 4];
     let depth = vec![1.0f32; 4 * 5];
-    let err = inverse_warp(view(&img, &[3, 4, 4]), view(&depth, &[4, 5]), view(&EYE4, &[4, 4]), view(&k, &[3, 3]), None, Exec::Serial)
-        .unwrap_err();
+    let err = inverse_warp(
+        view(&img, &[3, 4, 4]),
+        view(&depth, &[4, 5]),
+        view(&EYE4, &[4, 4]),
+        view(&k, &[3, 3]),
+        None,
+        Exec::Serial,
+    )
+    .unwrap_err();
     let msg = err.to_string();
     assert!(matches!(err, Error::ShapeMismatch { .. }));
     assert!(msg.contains("(3, 4, 4)") && msg.contains("(4, 5)"), "{msg}");
@@ -274,8 +313,16 @@ fn bad_input_is_an_error_naming_the_shapes() {
     let err = project(view(&d, &[4, 4]), view(&EYE4, &[4, 4]), view(&zero_k, &[3, 3]), None, Exec::Serial).unwrap_err();
     assert!(matches!(err, Error::InvalidValue { .. }), "{err}");
     // Non-positive temperature.
-    let err = forward_warp(view(&img[..16], &[1, 4, 4]), view(&d, &[4, 4]), view(&EYE4, &[4, 4]), view(&k, &[3, 3]), None, Some(0.0), Exec::Serial)
-        .unwrap_err();
+    let err = forward_warp(
+        view(&img[..16], &[1, 4, 4]),
+        view(&d, &[4, 4]),
+        view(&EYE4, &[4, 4]),
+        view(&k, &[3, 3]),
+        None,
+        Some(0.0),
+        Exec::Serial,
+    )
+    .unwrap_err();
     assert!(err.to_string().contains("z_temperature"), "{err}");
     // Batch dims that disagree.
     let d2 = vec![1.0f32; 2 * 16];
@@ -301,7 +348,10 @@ fn warps_refuse_an_image_without_channels() {
     let k = k_for(w, h);
     let (img_shape, depth_shape) = ([0, h, w], [h, w]);
     let (img, d, t, kk) = (view(&[], &img_shape), view(&depth, &depth_shape), view(&EYE4, &[4, 4]), view(&k, &[3, 3]));
-    for err in [inverse_warp(img, d, t, kk, None, Exec::Serial).map(|_| ()), forward_warp(img, d, t, kk, None, None, Exec::Serial).map(|_| ())] {
+    for err in [
+        inverse_warp(img, d, t, kk, None, Exec::Serial).map(|_| ()),
+        forward_warp(img, d, t, kk, None, None, Exec::Serial).map(|_| ()),
+    ] {
         match err {
             Err(Error::TooSmall { what, got, .. }) => {
                 assert!(what == "img_src" || what == "img_tgt", "{what}");

@@ -97,7 +97,10 @@ fn photometric_error_of_constant_images_follows_the_formula() {
     // Identical images: SSIM = 1 and |x − y| = 0, so the error is exactly 0.
     let pe = photometric_error(view(&x, &[3, 4, 5]), view(&x, &[3, 4, 5]), 0.85, Exec::Serial).unwrap();
     assert!(pe.data.iter().all(|&v| v == 0.0));
-    assert!(matches!(photometric_error(view(&x, &[3, 4, 5]), view(&y, &[3, 4, 5]), 1.5, Exec::Serial), Err(Error::InvalidValue { .. })));
+    assert!(matches!(
+        photometric_error(view(&x, &[3, 4, 5]), view(&y, &[3, 4, 5]), 1.5, Exec::Serial),
+        Err(Error::InvalidValue { .. })
+    ));
 }
 
 #[test]
@@ -168,7 +171,14 @@ fn sample(seed: u64, same_frames: bool) -> Sample {
     Sample { h, w, tgt, srcs, disps, taus, poses, k: k_for(w, h) }
 }
 
-fn run(s: &Sample, poses: &[f32], disps: Option<&[Vec<f32>; 3]>, taus: bool, reduction: Reduction, forward: bool) -> Vec<(String, f64)> {
+fn run(
+    s: &Sample,
+    poses: &[f32],
+    disps: Option<&[Vec<f32>; 3]>,
+    taus: bool,
+    reduction: Reduction,
+    forward: bool,
+) -> Vec<(String, f64)> {
     run_with(s, poses, disps, taus, reduction, forward, false, 1.0)
 }
 

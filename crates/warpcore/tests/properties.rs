@@ -5,8 +5,8 @@ mod common;
 use common::{k_for, noise, view};
 use proptest::prelude::*;
 use warpcore::{
-    forward_warp, inverse_warp, mean_normalize, objective, photometric_error, pose_vec_to_mat, project, resize_bilinear,
-    smoothness, ssim, Exec, ObjectiveInput, Reduction,
+    forward_warp, inverse_warp, mean_normalize, objective, photometric_error, pose_vec_to_mat, project,
+    resize_bilinear, smoothness, ssim, Exec, ObjectiveInput, Reduction,
 };
 
 /// Random pose `T_src_tgt` (4×4) from a seed: small rotations, translations up to `t_max`.
@@ -101,17 +101,35 @@ fn all_ops(exec: Exec) -> Vec<Vec<u32>> {
     let (si, sd, st, sk, stau) = ([n, c, h, w], [n, h, w], [n, 4, 4], [3, 3], [n, 3, h, w]);
     let bits = |v: &[f32]| v.iter().map(|x| x.to_bits()).collect::<Vec<u32>>();
     let mut out = Vec::new();
-    let (s, wt) = forward_warp(view(&img, &si), view(&depth, &sd), view(&t, &st), view(&k, &sk), Some(view(&tau, &stau)), Some(4.0), exec).unwrap();
+    let (s, wt) = forward_warp(
+        view(&img, &si),
+        view(&depth, &sd),
+        view(&t, &st),
+        view(&k, &sk),
+        Some(view(&tau, &stau)),
+        Some(4.0),
+        exec,
+    )
+    .unwrap();
     out.push(bits(&s.data));
     out.push(bits(&wt.data));
-    let (wp, valid) = inverse_warp(view(&img, &si), view(&depth, &sd), view(&t, &st), view(&k, &sk), Some(view(&tau, &stau)), exec).unwrap();
+    let (wp, valid) =
+        inverse_warp(view(&img, &si), view(&depth, &sd), view(&t, &st), view(&k, &sk), Some(view(&tau, &stau)), exec)
+            .unwrap();
     out.push(bits(&wp.data));
     out.push(valid.data.iter().map(|&b| b as u32).collect());
     let p = project(view(&depth, &sd), view(&t, &st), view(&k, &sk), None, exec).unwrap();
     out.push(bits(&p.u.data));
     out.push(bits(&ssim(view(&img, &si), view(&img2, &si), exec).unwrap().data));
     out.push(bits(&photometric_error(view(&img, &si), view(&img2, &si), 0.85, exec).unwrap().data));
-    out.push(smoothness(view(&img, &si), 0.25, exec).unwrap().data.iter().map(|x| x.to_bits() as u32 ^ (x.to_bits() >> 32) as u32).collect());
+    out.push(
+        smoothness(view(&img, &si), 0.25, exec)
+            .unwrap()
+            .data
+            .iter()
+            .map(|x| x.to_bits() as u32 ^ (x.to_bits() >> 32) as u32)
+            .collect(),
+    );
     out.push(bits(&resize_bilinear(view(&depth, &sd), 7, 9, exec).unwrap().data));
     out.push(bits(&mean_normalize(view(&depth, &sd), exec).unwrap().data));
     out

@@ -23,6 +23,7 @@ Datasets: `KittiRawDataset` (KITTI raw + monodepth2 split files), `CityscapesSeq
 plus an intrinsics JSON). Bad data raise `DataError` (a `ValueError`) naming the file and line.
 `synth` writes synthetic drives in the KITTI raw layout; `prepare` caches resized frames.
 """
+
 from __future__ import annotations
 
 from .errors import DataError
@@ -50,16 +51,22 @@ def build_dataset(cfg):
     def kitti():
         if not cfg.data or not cfg.split:
             raise ValueError("--dataset kitti needs --data (KITTI raw root) and --split (split file)")
-        return KittiRawDataset(cfg.data, cfg.split, cfg.height, cfg.width, augment=cfg.augment, seed=cfg.seed,
-                               cache_dir=cfg.cache_dir or None)
+        return KittiRawDataset(
+            cfg.data,
+            cfg.split,
+            cfg.height,
+            cfg.width,
+            augment=cfg.augment,
+            seed=cfg.seed,
+            cache_dir=cfg.cache_dir or None,
+        )
 
     def cityscapes():
         from .cityscapes import CityscapesSequenceDataset
 
         if not cfg.cityscapes_data:
             raise ValueError(f"--dataset {cfg.dataset} needs --cityscapes-data (Cityscapes root)")
-        return CityscapesSequenceDataset(cfg.cityscapes_data, cfg.height, cfg.width, augment=cfg.augment,
-                                         seed=cfg.seed)
+        return CityscapesSequenceDataset(cfg.cityscapes_data, cfg.height, cfg.width, augment=cfg.augment, seed=cfg.seed)
 
     if cfg.dataset == "kitti":
         return kitti()

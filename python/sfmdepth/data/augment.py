@@ -9,6 +9,7 @@ relies on) is kept exactly, up to the final clamp. Draws come from ``rng_for(see
 the same (seed, epoch, index) always gives the same augmentation, whatever the worker or order,
 so a resumed run sees the same data.
 """
+
 from __future__ import annotations
 
 from dataclasses import dataclass

@@ -11,6 +11,7 @@ snippet. Each frame is cropped to its top 75 % (the bottom 25 % shows the car's 
 DESIGN.md "Training") and then resized; a bottom crop leaves fx, fy, cx, cy unchanged, the
 resize scales them by ``W / W0`` and ``H / (0.75 · H0)``.
 """
+
 from __future__ import annotations
 
 import json
@@ -45,8 +46,16 @@ class CityscapesSequenceDataset(Dataset):
         frame_gap: frames between t and its neighbours (1 = consecutive 17 Hz frames).
     """
 
-    def __init__(self, root, height: int, width: int, split: str = "train", augment: bool = False,
-                 seed: int = 0, frame_gap: int = 1) -> None:
+    def __init__(
+        self,
+        root,
+        height: int,
+        width: int,
+        split: str = "train",
+        augment: bool = False,
+        seed: int = 0,
+        frame_gap: int = 1,
+    ) -> None:
         if int(height) < 1 or int(width) < 1:
             raise ValueError(f"height and width must be positive, got {height}×{width}")
         if frame_gap < 1:

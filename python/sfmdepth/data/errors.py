@@ -3,6 +3,7 @@
 Every message names the offending file (and, for text files, the line), so a user can fix
 the data set without reading the code.
 """
+
 from __future__ import annotations
 
 __all__ = ["DataError"]

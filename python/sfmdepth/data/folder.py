@@ -17,6 +17,7 @@ The intrinsics JSON is one of::
 Normalised values are multiplied by the image size (``fx·W``, ``cx·W``, ``fy·H``, ``cy·H``, the
 convention of monodepth2-style JSON files).
 """
+
 from __future__ import annotations
 
 import json
@@ -183,4 +184,3 @@ class VideoFolderDataset(Dataset):
             raise IndexError(f"index {index} out of range for {len(self)} samples")
         frames = [self._frame(index + k) for k in range(3)]
         return build_sample(frames, self._K, index, self.augment, self.seed, self.epoch)
-

@@ -5,6 +5,7 @@ antialiased: 1242×375 → 416×128 averages about 3×3 source pixels per output
 sampling 2×2 and aliasing). The resized image stays uint8 (Pillow resizes 8-bit images in
 8 bits), so a cached frame (`sfmdepth prepare`) is bit-identical to a freshly decoded one.
 """
+
 from __future__ import annotations
 
 import os
@@ -88,13 +89,17 @@ def _to_rgb8(pil: "Image.Image", path: Path) -> "Image.Image":
         values = np.asarray(pil, dtype=np.float64)
         top = _HIGH_BIT_MODES.get(mode, 65535)
         if mode == "I" and (values.min() < 0 or values.max() > 65535):
-            raise DataError(f"image {path}: 32-bit integer pixels (range {values.min():.0f}..{values.max():.0f}) "
-                            f"have no agreed 8-bit range; convert it to 8 or 16 bits per channel")
+            raise DataError(
+                f"image {path}: 32-bit integer pixels (range {values.min():.0f}..{values.max():.0f}) "
+                f"have no agreed 8-bit range; convert it to 8 or 16 bits per channel"
+            )
         grey = np.clip(np.round(values * (255.0 / top)), 0, 255).astype(np.uint8)
         return Image.fromarray(grey, mode="L").convert("RGB")
     if mode == "F":
-        raise DataError(f"image {path}: floating-point pixels (Pillow mode F) have no agreed 8-bit range; "
-                        f"convert it to 8 or 16 bits per channel")
+        raise DataError(
+            f"image {path}: floating-point pixels (Pillow mode F) have no agreed 8-bit range; "
+            f"convert it to 8 or 16 bits per channel"
+        )
     return pil.convert("RGB")
 
 

@@ -10,6 +10,7 @@ Split files are monodepth2-style, one sample per line: ``<date>/<drive> <frame> 
 frame zero-padded or not (``2011_09_26/2011_09_26_drive_0013_sync 0000000005 l``). Blank lines
 carry no sample and are ignored; any other malformed line is an error naming file and line.
 """
+
 from __future__ import annotations
 
 import json
@@ -151,8 +152,10 @@ def read_calib(path: PathLike) -> Dict[str, Tuple[int, str]]:
         if not sep or not key:
             raise DataError(f"calibration file {path} line {line_no}: expected 'key: values', got {line!r}")
         if key in calib:
-            raise DataError(f"calibration file {path} line {line_no}: key {key!r} appears twice (first on line "
-                            f"{calib[key][0]}); which value is meant is ambiguous")
+            raise DataError(
+                f"calibration file {path} line {line_no}: key {key!r} appears twice (first on line "
+                f"{calib[key][0]}); which value is meant is ambiguous"
+            )
         calib[key] = (line_no, value.strip())
     return calib
 
@@ -212,7 +215,9 @@ def intrinsics_from_calib(
         raise DataError(f"calibration file {path} has no {key} line (needed for camera {cam})")
     K = P.reshape(3, 4)[:, :3].copy()
     if not (K[0, 0] > 0 and K[1, 1] > 0 and np.allclose(K[2], [0.0, 0.0, 1.0])):
-        raise DataError(f"calibration file {path} line {calib[key][0]}: {key} is not a pinhole projection: {K.tolist()}")
+        raise DataError(
+            f"calibration file {path} line {calib[key][0]}: {key} is not a pinhole projection: {K.tolist()}"
+        )
     size_key = f"S_rect_0{cam}"
     S = _calib_floats(calib, size_key, 2, path)
     if S is not None:
@@ -323,7 +328,9 @@ class KittiRawDataset(Dataset):
                 f"cached frame not found: {path}; run `sfmdepth prepare` for this split and size"
             )
         if offset == 0:
-            raise DataError(f"{entry.where()}: {entry.drive} frame {entry.frame} side {entry.side}: frame not found: {path}")
+            raise DataError(
+                f"{entry.where()}: {entry.drive} frame {entry.frame} side {entry.side}: frame not found: {path}"
+            )
         raise DataError(
             f"{entry.where()}: {entry.drive} frame {entry.frame} side {entry.side}: {name} "
             f"(frame {frame}) not found: {path}; a triplet (t-1, t, t+1) must lie within one drive"

@@ -11,6 +11,7 @@ Pixels are those of `sfmdepth.data.images.read_rgb_uint8` (Pillow bilinear, uint
 ``KittiRawDataset(..., cache_dir=out)`` yields the same samples bit for bit. Existing cache files
 are kept (a rerun resumes); every frame is checked against its calibration's image size.
 """
+
 from __future__ import annotations
 
 import argparse
@@ -41,7 +42,9 @@ def _cache_one(job: _Job) -> None:
     save_npy_atomic(dst, img)
 
 
-def prepare(root, split_file, height: int, width: int, out_dir, jobs: int = 1, progress: bool = False) -> Dict[str, int]:
+def prepare(
+    root, split_file, height: int, width: int, out_dir, jobs: int = 1, progress: bool = False
+) -> Dict[str, int]:
     """Cache the frames of a split at (height, width).
 
     Args:
@@ -84,7 +87,9 @@ def prepare(root, split_file, height: int, width: int, out_dir, jobs: int = 1, p
             frames += 1
             src = entry.image_path(root, frame)
             if not src.is_file():
-                raise DataError(f"{entry.where()}: frame {frame} of {entry.drive} (offset {offset:+d}) not found: {src}")
+                raise DataError(
+                    f"{entry.where()}: frame {frame} of {entry.drive} (offset {offset:+d}) not found: {src}"
+                )
             if dst.is_file():
                 existing += 1
                 continue
@@ -110,7 +115,9 @@ def prepare(root, split_file, height: int, width: int, out_dir, jobs: int = 1, p
     if progress:
         dt = time.perf_counter() - started
         rate = len(todo) / dt if dt > 0 else float("inf")
-        print(f"prepare: {frames} frames, {len(todo)} written ({rate:.0f}/s), {existing} already cached", file=sys.stderr)
+        print(
+            f"prepare: {frames} frames, {len(todo)} written ({rate:.0f}/s), {existing} already cached", file=sys.stderr
+        )
     return {"frames": frames, "written": len(todo), "existing": existing}
 
 

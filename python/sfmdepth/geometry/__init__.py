@@ -3,6 +3,7 @@
 All functions take batched tensors ``(B, …)``, run in float32 or float64 (never lower: autocast is
 disabled inside them) and are device-agnostic.
 """
+
 from .camera import Z_MIN, mean_normalize, points_from_depth, pose_vec_to_mat, project, resize_bilinear
 from .checks import check_tensor
 from .splat import forward_warp

@@ -3,6 +3,7 @@
 Pixel centres are at integer coordinates, ``u`` = column, ``v`` = row. ``T_src_tgt`` maps
 target-camera points to source-camera points, ``X_s = R X_t + t``.
 """
+
 from __future__ import annotations
 
 import math

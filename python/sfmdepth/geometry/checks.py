@@ -10,6 +10,7 @@ the expected and the actual shape.
 inside it autocast is off and half/bfloat16 inputs are promoted to float32, so those computations
 always run in (at least) float32, while float64 inputs (gradcheck) stay float64.
 """
+
 from __future__ import annotations
 
 import functools
@@ -76,10 +77,7 @@ def check_tensor(
             ok = True
         if not ok:
             bound = {k: v for k, v in dims.items() if k in [d for d in shape if isinstance(d, str)] and k != _FIRST}
-            raise ValueError(
-                f"{name}: expected shape {expected} with {bound}, got {tuple(value.shape)} "
-                f"(axis {axis})"
-            )
+            raise ValueError(f"{name}: expected shape {expected} with {bound}, got {tuple(value.shape)} (axis {axis})")
     return dims
 
 
@@ -103,11 +101,9 @@ def full_precision(fn: F) -> F:
 
     @functools.wraps(fn)
     def wrapper(*args: Any, **kwargs: Any) -> Any:
-        device_types = {
-            a.device.type
-            for a in list(args) + list(kwargs.values())
-            if isinstance(a, torch.Tensor)
-        } or {"cpu"}
+        device_types = {a.device.type for a in list(args) + list(kwargs.values()) if isinstance(a, torch.Tensor)} or {
+            "cpu"
+        }
         args = tuple(_promote_any(a) for a in args)
         kwargs = {k: _promote_any(v) for k, v in kwargs.items()}
         with _autocast_off(device_types):

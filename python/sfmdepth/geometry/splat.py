@@ -15,6 +15,7 @@ The accumulation is one ``scatter_add`` over the flattened ``(H·W)`` destinatio
 colours and depth, pose and ``tau`` through the weights (``⌊·⌋`` is piecewise constant). On
 CUDA ``scatter_add`` uses atomics: sums are not bitwise reproducible there.
 """
+
 from __future__ import annotations
 
 import math
@@ -62,8 +63,8 @@ def forward_warp(
     x0, y0 = torch.floor(u).detach(), torch.floor(v).detach()
     fx, fy = u - x0, v - y0  # offsets to the floor taps, in [0, 1); differentiable
     # The Gaussian factorises: exp(−(dx² + dy²)/2) = exp(−dx²/2) · exp(−dy²/2), dx ∈ {−fx, 1 − fx}.
-    gauss_x = torch.stack([torch.exp(-fx * fx / 2.0), torch.exp(-(1.0 - fx) ** 2 / 2.0)])  # (2, B, HW)
-    gauss_y = torch.stack([torch.exp(-fy * fy / 2.0), torch.exp(-(1.0 - fy) ** 2 / 2.0)])
+    gauss_x = torch.stack([torch.exp(-fx * fx / 2.0), torch.exp(-((1.0 - fx) ** 2) / 2.0)])  # (2, B, HW)
+    gauss_y = torch.stack([torch.exp(-fy * fy / 2.0), torch.exp(-((1.0 - fy) ** 2) / 2.0)])
     inside_x = torch.stack([(x0 >= 0) & (x0 <= w - 1), (x0 >= -1) & (x0 <= w - 2)])
     inside_y = torch.stack([(y0 >= 0) & (y0 <= h - 1), (y0 >= -1) & (y0 <= h - 2)])
     if z_temperature is None:

@@ -1,4 +1,5 @@
 """Inverse warp: sample the source image at the projected target pixels (DESIGN.md)."""
+
 from __future__ import annotations
 
 from typing import Optional
@@ -44,9 +45,7 @@ def inverse_warp(
     # Beyond ±(1 + 2/(W−1)) every bilinear neighbour is outside (sample 0, gradient 0); clamping to
     # ±3 changes nothing there and keeps grid_sample's integer indices far from overflow.
     grid = grid.clamp(-3.0, 3.0)
-    warped = F.grid_sample(
-        img_src, grid.to(img_src.dtype), mode="bilinear", padding_mode="zeros", align_corners=True
-    )
+    warped = F.grid_sample(img_src, grid.to(img_src.dtype), mode="bilinear", padding_mode="zeros", align_corners=True)
     warped = torch.where(valid_z, warped, torch.zeros_like(warped))
     valid = valid_z & (u >= 0) & (u <= w - 1) & (v >= 0) & (v <= h - 1)
     return warped, valid

@@ -1,4 +1,5 @@
 """Photometric and regularisation losses and the objective (DESIGN.md "Losses", "Objective")."""
+
 from .objective import objective
 from .photometric import photometric_error, ssim
 from .smoothness import smoothness

@@ -1,4 +1,5 @@
 """The training objective of DESIGN.md "Objective" (torch twin of ``warpcore.objective``)."""
+
 from __future__ import annotations
 
 import math
@@ -86,8 +87,10 @@ def objective(
     check_tensor("poses", poses, ("B", NUM_SOURCES, 6), dims)
     check_tensor("K", K, ("B", 3, 3), dims)
     if not isinstance(disps, (list, tuple)) or len(disps) != NUM_SCALES:
-        raise ValueError(f"objective: disps must be a list of {NUM_SCALES} tensors, got {type(disps).__name__}"
-                         f"{'' if not isinstance(disps, (list, tuple)) else f' of length {len(disps)}'}")
+        raise ValueError(
+            f"objective: disps must be a list of {NUM_SCALES} tensors, got {type(disps).__name__}"
+            f"{'' if not isinstance(disps, (list, tuple)) else f' of length {len(disps)}'}"
+        )
     if taus is not None and (not isinstance(taus, (list, tuple)) or len(taus) != NUM_SCALES):
         raise ValueError(f"objective: taus must be None or a list of {NUM_SCALES} tensors")
     b, _, h, w = img_tgt.shape

@@ -1,4 +1,5 @@
 """SSIM and the photometric error (DESIGN.md "Losses")."""
+
 from __future__ import annotations
 
 import torch

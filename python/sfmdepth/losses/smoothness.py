@@ -1,4 +1,5 @@
 """Second-order smoothness (DESIGN.md "Losses"; paper eq. 8, not edge-aware)."""
+
 from __future__ import annotations
 
 import torch

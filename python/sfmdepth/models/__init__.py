@@ -1,4 +1,5 @@
 """Networks of the paper: ``DepthNet`` (Table 1), ``PoseNet`` (Table 2) and the prediction fusion."""
+
 from .depth import DepthNet, load_encoder_weights
 from .fusion import depth_from_disps
 from .pose import PoseNet

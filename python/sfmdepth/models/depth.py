@@ -15,6 +15,7 @@ and (3, 6) at the two fine ones. Every conv has BN, then ELU unless Table 1 says
 heads ``disp2, disp3, disp4`` (1/4, 1/2, full) are ``10 · sigmoid(conv3×3) + 0.01`` without BN.
 Channel widths (1024, 512, 256, 128, 64, 32 for ResNet-50) scale with ``width``.
 """
+
 from __future__ import annotations
 
 from pathlib import Path
@@ -138,9 +139,7 @@ class Encoder(nn.Module):
         else:
             # BasicBlock 64 → 64 has no projection: add one so the residual can be strided.
             first.conv1.stride = (2, 2)
-            first.downsample = nn.Sequential(
-                nn.Conv2d(64, 64, 1, stride=2, bias=False), nn.BatchNorm2d(64)
-            )
+            first.downsample = nn.Sequential(nn.Conv2d(64, 64, 1, stride=2, bias=False), nn.BatchNorm2d(64))
             nn.init.kaiming_normal_(first.downsample[0].weight, mode="fan_out", nonlinearity="relu")
             first.stride = 2
 
@@ -169,7 +168,10 @@ class DepthNet(nn.Module):
     """
 
     def __init__(
-        self, encoder: str = "resnet50", width: float = 1.0, weights_path: Optional[Union[str, Path]] = None,
+        self,
+        encoder: str = "resnet50",
+        width: float = 1.0,
+        weights_path: Optional[Union[str, Path]] = None,
         head_init: str = "kaiming",
     ) -> None:
         super().__init__()
@@ -259,7 +261,11 @@ def load_encoder_weights(encoder: Encoder, weights_path: Union[str, Path]) -> No
     state = {k: v for k, v in state.items() if not k.startswith("fc.")}
     own = encoder.state_dict()
     # The strided projection added to resnet18's first block has no ImageNet counterpart.
-    optional = {k for k in own if k.startswith("layer1.0.downsample.")} if "layer1.0.downsample.0.weight" not in state else set()
+    optional = (
+        {k for k in own if k.startswith("layer1.0.downsample.")}
+        if "layer1.0.downsample.0.weight" not in state
+        else set()
+    )
     missing = sorted(set(own) - set(state) - optional)
     unexpected = sorted(set(state) - set(own))
     if missing or unexpected:
@@ -269,5 +275,7 @@ def load_encoder_weights(encoder: Encoder, weights_path: Union[str, Path]) -> No
         )
     for key, value in state.items():
         if own[key].shape != value.shape:
-            raise ValueError(f"DepthNet: {path}: {key} has shape {tuple(value.shape)}, expected {tuple(own[key].shape)}")
+            raise ValueError(
+                f"DepthNet: {path}: {key} has shape {tuple(value.shape)}, expected {tuple(own[key].shape)}"
+            )
     encoder.load_state_dict(state, strict=False)

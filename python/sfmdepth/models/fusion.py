@@ -1,4 +1,5 @@
 """Prediction fusion (DESIGN.md "Prediction"): mean over scales of upsampled normalised depth."""
+
 from __future__ import annotations
 
 from typing import Sequence

@@ -8,6 +8,7 @@ Translation decoder from ``cnv5`` (no encoder skips): bilinear ×2 then 3×3 con
 1/8 (128), 1/4 (64, head ``mask3``), 1/2 (32, ``mask2``), full (16, ``mask1``); heads are linear
 3×3 convs with 6 channels (3 per source) times 0.01. Widths scale with ``width``.
 """
+
 from __future__ import annotations
 
 import math

@@ -39,6 +39,7 @@ cy 59.0), so a model trained at 128×416 on KITTI sees the same camera. Defaults
 frames (300 frames, 196 train and 19 test lines); one core renders 5–7 frames/s (image, depth
 and scan), about 45–60 s for the defaults (``bench/bench_data.py`` prints the rate).
 """
+
 from __future__ import annotations
 
 from .rig import (  # noqa: F401 (the rig's constants, for tests and users)

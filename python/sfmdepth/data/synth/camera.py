@@ -1,4 +1,5 @@
 """Ray casting and shading of the camera images and true depth maps."""
+
 from __future__ import annotations
 
 from typing import Tuple
@@ -49,8 +50,7 @@ def _projected_bounds(corners_f: np.ndarray) -> Tuple[np.ndarray, np.ndarray]:
     return q_min, q_max
 
 
-def _cast(origin: np.ndarray, dirs: np.ndarray, R_w_f: np.ndarray, lo: np.ndarray, hi: np.ndarray,
-          mat: np.ndarray):
+def _cast(origin: np.ndarray, dirs: np.ndarray, R_w_f: np.ndarray, lo: np.ndarray, hi: np.ndarray, mat: np.ndarray):
     """Nearest hit of rays ``origin + t · dirs`` (t > 0) with the ground y = 0 and the boxes.
 
     Each box is tested only against the rays whose pinhole coordinates, in the frame `R_w_f`
@@ -110,8 +110,15 @@ def _cast(origin: np.ndarray, dirs: np.ndarray, R_w_f: np.ndarray, lo: np.ndarra
     return t_best, mat_best, axis_best
 
 
-def _shade(scene: _Scene, points: np.ndarray, dirs: np.ndarray, t: np.ndarray, mat: np.ndarray,
-           axis: np.ndarray, metres_per_px: np.ndarray) -> np.ndarray:
+def _shade(
+    scene: _Scene,
+    points: np.ndarray,
+    dirs: np.ndarray,
+    t: np.ndarray,
+    mat: np.ndarray,
+    axis: np.ndarray,
+    metres_per_px: np.ndarray,
+) -> np.ndarray:
     """Colour (N, 3) of the hits (procedural texture × Lambertian shading); sky where mat = _SKY."""
     n = points.shape[0]
     rgb = np.zeros((n, 3), np.float32)
@@ -157,8 +164,12 @@ def _shade(scene: _Scene, points: np.ndarray, dirs: np.ndarray, t: np.ndarray, m
         lum = np.where(road, asphalt, tiles)
         if scene.texture_grain:
             lum = lum + 0.4 * scene.texture_grain * _fbm(X, Z, g_fp, seed + 29, 1.5, 5)
-        centre_line = np.clip((0.08 - np.abs(lateral)) / np.maximum(g_fp, 1e-3) + 0.5, 0, 1) * _soft_pulse(Z, 6.0, 0.5, g_fp)
-        edge_line = np.clip((0.07 - np.abs(np.abs(lateral) - (ROAD_HALF_WIDTH_M - 0.3))) / np.maximum(g_fp, 1e-3) + 0.5, 0, 1)
+        centre_line = np.clip((0.08 - np.abs(lateral)) / np.maximum(g_fp, 1e-3) + 0.5, 0, 1) * _soft_pulse(
+            Z, 6.0, 0.5, g_fp
+        )
+        edge_line = np.clip(
+            (0.07 - np.abs(np.abs(lateral) - (ROAD_HALF_WIDTH_M - 0.3))) / np.maximum(g_fp, 1e-3) + 0.5, 0, 1
+        )
         paint = np.maximum(centre_line, edge_line) * _band(3.0, g_fp)
         lum = lum + (0.9 - lum) * paint
         tint = np.where(road[:, None], np.array([1.0, 1.0, 1.02], np.float32), np.array([1.02, 0.98, 0.9], np.float32))
@@ -188,7 +199,7 @@ def _shade(scene: _Scene, points: np.ndarray, dirs: np.ndarray, t: np.ndarray, m
             for p_a in np.unique(per[:, 0]):
                 sel = per[:, 0] == p_a
                 win[sel] = _soft_pulse(fa[sel], p_a, 0.5, ff[sel]) * _soft_pulse(fb[sel], per[sel, 1][0], 0.45, ff[sel])
-            win *= (fb > 1.0)  # no windows at street level
+            win *= fb > 1.0  # no windows at street level
             glass = np.array([0.18, 0.24, 0.32], np.float32) * (1 + 0.5 * noise[facade])[:, None]
             c[facade] = c[facade] * (1 - win[:, None]) + glass * win[:, None]
         car = (kind == _CAR) & (axb != 1)
@@ -200,15 +211,17 @@ def _shade(scene: _Scene, points: np.ndarray, dirs: np.ndarray, t: np.ndarray, m
         wall = kind == _WALL
         if wall.any():
             bricks = _soft_pulse(b[wall], 0.25, 0.85, fpb[wall]) * _soft_pulse(
-                a[wall] + 0.2 * (np.floor(b[wall] / 0.25) % 2), 0.5, 0.92, fpb[wall])
+                a[wall] + 0.2 * (np.floor(b[wall] / 0.25) % 2), 0.5, 0.92, fpb[wall]
+            )
             c[wall] = c[wall] * (0.7 + 0.3 * bricks[:, None])
         col[boxes] = c
     rgb[surface] = np.clip(col * shade[:, None], 0, 1)
     return rgb
 
 
-def _render_camera(scene: _Scene, K: np.ndarray, width: int, height: int, R_w_c: np.ndarray,
-                   p_w_c: np.ndarray, boxes) -> Tuple[np.ndarray, np.ndarray]:
+def _render_camera(
+    scene: _Scene, K: np.ndarray, width: int, height: int, R_w_c: np.ndarray, p_w_c: np.ndarray, boxes
+) -> Tuple[np.ndarray, np.ndarray]:
     """Image (uint8 (3, H, W)) and depth z (float32 (H, W), 0 = sky) of one camera."""
     u, v = np.meshgrid(np.arange(width, dtype=np.float64), np.arange(height, dtype=np.float64))
     rays_cam = np.stack([(u - K[0, 2]) / K[0, 0], (v - K[1, 2]) / K[1, 1], np.ones_like(u)], -1).reshape(-1, 3)

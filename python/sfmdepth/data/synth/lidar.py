@@ -1,4 +1,5 @@
 """The LiDAR scans, cast against the same scene at the same instant as the images."""
+
 from __future__ import annotations
 
 import math
@@ -10,8 +11,10 @@ from .rig import LIDAR_ELEVATIONS_DEG, LIDAR_MAX_RANGE_M, SynthRig, _rot_y
 from .textures import _hash01
 from .scene import _Scene
 
-def _render_lidar(scene: _Scene, rig: SynthRig, R_w_c0: np.ndarray, p_w_c0: np.ndarray, boxes,
-                  fov_deg: float, step_deg: float) -> np.ndarray:
+
+def _render_lidar(
+    scene: _Scene, rig: SynthRig, R_w_c0: np.ndarray, p_w_c0: np.ndarray, boxes, fov_deg: float, step_deg: float
+) -> np.ndarray:
     """One LiDAR scan: float32 (N, 4) x, y, z, reflectance in the LiDAR frame."""
     n_az = max(1, int(round(fov_deg / step_deg)))
     az = np.radians((np.arange(n_az) + 0.5) * (fov_deg / n_az) - fov_deg / 2)
@@ -37,9 +40,9 @@ def _render_lidar(scene: _Scene, rig: SynthRig, R_w_c0: np.ndarray, p_w_c0: np.n
     keep = np.isfinite(t) & (t < LIDAR_MAX_RANGE_M)
     t, m, ax, d_velo, dirs = t[keep], m[keep], ax[keep], d_velo[keep], dirs[keep]
     # Reflectance: the material's luminance with some speckle (in [0, 1] like KITTI's).
-    base = np.where(
-        (m >= 0)[:, None], scene.mat_colour[np.maximum(m, 0)], np.float32(0.3)
-    ) @ np.array([0.3, 0.6, 0.1], np.float32)
+    base = np.where((m >= 0)[:, None], scene.mat_colour[np.maximum(m, 0)], np.float32(0.3)) @ np.array(
+        [0.3, 0.6, 0.1], np.float32
+    )
     speckle = _hash01(np.arange(t.size, dtype=np.int64), np.full(t.size, 3, np.int64), int(m.sum()) & 0xFFFF)
     refl = np.clip(0.1 + 0.6 * base + 0.2 * (speckle - 0.5), 0.0, 1.0)
     xyz = d_velo * t[:, None]

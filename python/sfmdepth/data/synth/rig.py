@@ -1,4 +1,5 @@
 """The camera rig, calibration and LiDAR of the synthetic drives (KITTI's values, scaled)."""
+
 from __future__ import annotations
 
 import math
@@ -18,6 +19,8 @@ LIDAR_ELEVATIONS_DEG = np.concatenate(
     [np.linspace(2.0, -8.33, 32), np.linspace(-8.83, -24.33, 32)]
 )  # Velodyne HDL-64E: upper block 1/3° spacing, lower block 1/2°
 LIDAR_MAX_RANGE_M = 120.0
+
+
 def _rot_x(a: float) -> np.ndarray:
     c, s = math.cos(a), math.sin(a)
     return np.array([[1, 0, 0], [0, c, -s], [0, s, c]], dtype=np.float64)

@@ -1,4 +1,5 @@
 """The street: road, buildings, walls, poles, parked and moving cars, and the camera's path."""
+
 from __future__ import annotations
 
 import math
@@ -13,7 +14,6 @@ ROAD_HALF_WIDTH_M = 5.5  # two 3.5 m lanes plus shoulders
 LANE_OFFSET_M = 1.75  # the camera drives in the right lane
 _SKY = -1  # material id of "no surface"
 _GROUND = -2
-
 
 
 # Material kinds.

@@ -1,4 +1,5 @@
 """Procedural, band-limited textures: hashed value noise, fractal noise, soft periodic pulses."""
+
 from __future__ import annotations
 
 import numpy as np

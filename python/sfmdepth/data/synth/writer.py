@@ -1,4 +1,5 @@
 """The KITTI raw layout writer (`synthesize`) and the ``sfmdepth synth`` command."""
+
 from __future__ import annotations
 
 import argparse
@@ -180,9 +181,13 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--date", default="2000_01_01", help="date folder name YYYY_MM_DD")
     parser.add_argument("--lidar-fov", type=float, default=100.0, help="horizontal LiDAR field saved (degrees)")
     parser.add_argument("--lidar-step", type=float, default=0.2, help="LiDAR azimuth step (degrees)")
-    parser.add_argument("--texture-grain", type=float, default=0.0,
-                        help="amplitude of a fine texture grain on every surface (0 = the demo's world; "
-                             "docs/recipes.md has its image statistics against real KITTI)")
+    parser.add_argument(
+        "--texture-grain",
+        type=float,
+        default=0.0,
+        help="amplitude of a fine texture grain on every surface (0 = the demo's world; "
+        "docs/recipes.md has its image statistics against real KITTI)",
+    )
     parser.add_argument("--overwrite", action="store_true", help="write into a non-empty folder")
 
 
