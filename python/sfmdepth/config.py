@@ -147,6 +147,11 @@ class TrainConfig:
         "factor on the translation field's regularisers (1 = the paper's 0.01/2^s)",
         "beyond the paper (docs/recipes.md)",
     )
+    smooth_weight: float = _opt(
+        1.0,
+        "factor on the disparity smoothness (1 = the paper's 0.01/2^s)",
+        "beyond the paper (docs/recipes.md)",
+    )
     automask: bool = _opt(
         False,
         "monodepth2's auto-masking: the inverse term ignores pixels that the unwarped source explains better",
@@ -222,8 +227,9 @@ class TrainConfig:
             raise ValueError(f"pose_scale must be > 0; got {self.pose_scale}")
         if self.translation_warmup < 0:
             raise ValueError(f"translation_warmup must be >= 0; got {self.translation_warmup}")
-        if not self.tau_weight >= 0:
-            raise ValueError(f"tau_weight must be >= 0; got {self.tau_weight}")
+        for name in ("tau_weight", "smooth_weight"):
+            if not getattr(self, name) >= 0:
+                raise ValueError(f"{name} must be >= 0; got {getattr(self, name)}")
 
     def to_dict(self) -> dict[str, Any]:
         """JSON-ready dict (tuples become lists)."""

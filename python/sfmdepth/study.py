@@ -56,6 +56,7 @@ VARIANTS: dict[str, dict[str, Any]] = {
     "tau-warmup": {"translation_warmup": 100},
     "pose-width-1": {"pose_width": 1.0},
     "zero-head": {"disp_head_init": "zero"},
+    "smooth-10": {"smooth_weight": 10.0},
 }
 DEFAULT_VARIANTS = ("full", "no-forward", "no-translation", "avg")
 DEFAULT_SEEDS = (0, 1, 2)

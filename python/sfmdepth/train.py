@@ -237,6 +237,7 @@ class Trainer:
             z_temperature=self.cfg.z_temperature,
             automask=self.cfg.automask,
             tau_weight=self.cfg.tau_weight,
+            smooth_weight=self.cfg.smooth_weight,
         )
         values = {name: float(v.detach()) for name, v in losses.items()}
         # Per-scale terms first: the message should name the most specific culprit.

@@ -86,6 +86,7 @@ def objective(
     z_temperature: Optional[float] = None,
     automask: bool = False,
     tau_weight: float = 1.0,
+    smooth_weight: float = 1.0,
 ) -> dict[str, float]:
     """Per-sample objective: ``total, inverse, forward, smooth_disp, smooth_tau, sparse_tau`` and ``<term>/<s>``."""
 

@@ -392,22 +392,25 @@ def test_objective(scene, dtype, reduction, forward, with_tau, z_temperature):
 # is held to warpcore on the small scene, where no pixel is that close; the KITTI scene checks the
 # regulariser weight, which has no such threshold.
 OPTION_CASES = [
-    (scene, reduction, automask, tau_weight)
+    (scene, reduction, automask, tau_weight, smooth_weight)
     for reduction in ("min", "avg")
-    for scene, automask, tau_weight in (
-        ("small", True, 1.0),
-        ("small", True, 0.0),
-        ("small", False, 2.5),
-        ("kitti", False, 2.5),
-        ("kitti", False, 0.0),
+    for scene, automask, tau_weight, smooth_weight in (
+        ("small", True, 1.0, 1.0),
+        ("small", True, 0.0, 1.0),
+        ("small", False, 2.5, 1.0),
+        ("small", False, 1.0, 10.0),
+        ("kitti", False, 2.5, 1.0),
+        ("kitti", False, 0.0, 1.0),
+        ("kitti", False, 1.0, 10.0),
+        ("kitti", False, 1.0, 0.0),
     )
 ]
 
 
-@pytest.mark.parametrize("scene, reduction, automask, tau_weight", OPTION_CASES, indirect=["scene"])
-def test_objective_options_beyond_the_paper(scene, reduction, automask, tau_weight):
-    # The options of docs/recipes.md (auto-masking, the translation regulariser weight) are held
-    # to warpcore's twin like the paper's switches.
+@pytest.mark.parametrize("scene, reduction, automask, tau_weight, smooth_weight", OPTION_CASES, indirect=["scene"])
+def test_objective_options_beyond_the_paper(scene, reduction, automask, tau_weight, smooth_weight):
+    # The options of docs/recipes.md (auto-masking, the regulariser weights) are held to
+    # warpcore's twin like the paper's switches.
     _compare_objective(
         scene,
         F32,
@@ -417,6 +420,7 @@ def test_objective_options_beyond_the_paper(scene, reduction, automask, tau_weig
         z_temperature=None,
         automask=automask,
         tau_weight=tau_weight,
+        smooth_weight=smooth_weight,
     )
 
 

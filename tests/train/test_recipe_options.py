@@ -30,11 +30,12 @@ def test_paper_preset_keeps_the_papers_values():
         cfg.pose_scale,
         cfg.translation_warmup,
         cfg.tau_weight,
+        cfg.smooth_weight,
         cfg.automask,
         cfg.lr_schedule,
         cfg.pose_width,
         cfg.disp_head_init,
-    ) == (0.01, 0, 1.0, False, "constant", None, "kaiming")
+    ) == (0.01, 0, 1.0, 1.0, False, "constant", None, "kaiming")
     assert config.config_from_preset("cpu-small").pose_scale == 0.01
     # The recipe preset differs from cpu-small in the pose factor only.
     small, recipe = config.config_from_preset("cpu-small").to_dict(), config.config_from_preset("cpu-recipe").to_dict()
@@ -49,6 +50,7 @@ def test_paper_preset_keeps_the_papers_values():
         ("pose_scale", -1.0),
         ("translation_warmup", -1),
         ("tau_weight", -0.5),
+        ("smooth_weight", -0.5),
         ("pose_width", 0.0),
         ("lr_schedule", "linear"),
     ],

@@ -252,10 +252,12 @@ pub fn evaluate(
         (None, None) => None,
     };
     let n_gt = match (gt.n_frames(), &entries) {
-        (Some(n), Some(e)) if n != e.len() => return Err(Error::Mismatch(format!(
+        (Some(n), Some(e)) if n != e.len() => {
+            return Err(Error::Mismatch(format!(
             "{n} ground-truth maps vs {} split lines: the dense ground-truth folder must hold one map per split line",
             e.len()
-        ))),
+        )))
+        }
         (Some(n), _) => n,
         (None, Some(e)) => e.len(),
         (None, None) => return Err(Error::Invalid("ground truth from a KITTI raw root needs --split".into())),

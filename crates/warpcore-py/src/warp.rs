@@ -297,7 +297,7 @@ fn views3<'a>(inputs: &'a [Input<'_>]) -> PyResult<[View<'a>; 3]> {
 
 /// The per-sample objective of DESIGN.md: a dict of floats.
 #[pyfunction]
-#[pyo3(signature = (img_tgt, img_srcs, disps, poses, taus, K, reduction="min", forward=true, z_temperature=None, automask=false, tau_weight=1.0))]
+#[pyo3(signature = (img_tgt, img_srcs, disps, poses, taus, K, reduction="min", forward=true, z_temperature=None, automask=false, tau_weight=1.0, smooth_weight=1.0))]
 #[allow(non_snake_case, clippy::too_many_arguments)]
 fn objective<'py>(
     py: Python<'py>,
@@ -312,6 +312,7 @@ fn objective<'py>(
     z_temperature: Option<f32>,
     automask: bool,
     tau_weight: f64,
+    smooth_weight: f64,
 ) -> PyResult<Bound<'py, PyDict>> {
     let reduction = match reduction {
         "min" => warpcore::Reduction::Min,
@@ -339,6 +340,7 @@ fn objective<'py>(
         z_temperature,
         automask,
         tau_weight,
+        smooth_weight,
     };
     let ex = exec();
     let terms = compute(py, || warpcore::objective(&input, ex).map_err(WarpError))?;

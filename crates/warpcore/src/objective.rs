@@ -18,7 +18,8 @@
 //! * `automask` (monodepth2's auto-masking): with `id_i = photometric_error(I_i, I_t)` (the
 //!   source left unwarped), `"min"` keeps only the pixels where `min_i e_i < min_i id_i` and
 //!   `"avg"` only those where `e_i < id_i`, per source; the forward term is unchanged;
-//! * `tau_weight` multiplies `smooth_tau/s` and `sparse_tau/s` (1 = the paper).
+//! * `tau_weight` multiplies `smooth_tau/s` and `sparse_tau/s` (1 = the paper);
+//! * `smooth_weight` multiplies `smooth_disp/s` (1 = the paper).
 //!
 //! A mean over an empty pixel set is 0 (that term then contributes nothing).
 
@@ -74,6 +75,8 @@ pub struct ObjectiveInput<'a> {
     pub automask: bool,
     /// Factor on the translation regularisers (`1.0` = the paper).
     pub tau_weight: f64,
+    /// Factor on the disparity smoothness (`1.0` = the paper).
+    pub smooth_weight: f64,
 }
 
 /// The five weighted terms of one scale; `total` is their sum.
@@ -182,12 +185,14 @@ pub fn objective(inp: &ObjectiveInput<'_>, exec: Exec) -> Result<ObjectiveTerms>
             });
         }
     }
-    if !(inp.tau_weight.is_finite() && inp.tau_weight >= 0.0) {
-        return Err(Error::InvalidValue {
-            what: "tau_weight".to_string(),
-            value: inp.tau_weight.to_string(),
-            why: "must be a finite number >= 0".to_string(),
-        });
+    for (what, value) in [("tau_weight", inp.tau_weight), ("smooth_weight", inp.smooth_weight)] {
+        if !(value.is_finite() && value >= 0.0) {
+            return Err(Error::InvalidValue {
+                what: what.to_string(),
+                value: value.to_string(),
+                why: "must be a finite number >= 0".to_string(),
+            });
+        }
     }
     let poses: [[f32; 16]; 2] = [0, 1].map(|i| pose_mat_f64(&inp.poses.data[6 * i..6 * i + 6]).map(|x| x as f32));
     let run = |s: usize| scale_terms(inp, s, h, w, &poses);
@@ -307,7 +312,7 @@ fn scale_terms(inp: &ObjectiveInput<'_>, s: usize, h: usize, w: usize, poses: &[
             .sum(),
     };
     let beta = SMOOTH_BETA as f64;
-    let smooth_disp = weight_s * smoothness_sample(&disp_norm, 1, hs, ws, beta);
+    let smooth_disp = inp.smooth_weight * weight_s * smoothness_sample(&disp_norm, 1, hs, ws, beta);
     let (smooth_tau, sparse_tau) = match &inp.taus {
         Some(taus) => {
             let t = taus[s].data;

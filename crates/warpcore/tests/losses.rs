@@ -193,6 +193,22 @@ fn run_with(
     automask: bool,
     tau_weight: f64,
 ) -> Vec<(String, f64)> {
+    run_weighted(s, poses, disps, taus, reduction, forward, automask, tau_weight, 1.0)
+}
+
+/// [`run_with`] with the disparity-smoothness factor as well.
+#[allow(clippy::too_many_arguments)]
+fn run_weighted(
+    s: &Sample,
+    poses: &[f32],
+    disps: Option<&[Vec<f32>; 3]>,
+    taus: bool,
+    reduction: Reduction,
+    forward: bool,
+    automask: bool,
+    tau_weight: f64,
+    smooth_weight: f64,
+) -> Vec<(String, f64)> {
     let (h, w) = (s.h, s.w);
     let shapes = [[h, w], [h / 2, w / 2], [h / 4, w / 4]];
     let tshapes = [[6, h, w], [6, h / 2, w / 2], [6, h / 4, w / 4]];
@@ -210,6 +226,7 @@ fn run_with(
         z_temperature: None,
         automask,
         tau_weight,
+        smooth_weight,
     };
     objective(&inp, Exec::Serial).unwrap().entries()
 }
@@ -306,6 +323,21 @@ fn tau_weight_scales_only_the_translation_regularisers() {
 }
 
 #[test]
+fn smooth_weight_scales_only_the_disparity_smoothness() {
+    // smooth_disp/s = smooth_weight · w_s · smoothness(D_s): linear in the factor, nothing else moves.
+    let s = sample(18, false);
+    let one = run_weighted(&s, &s.poses, None, true, Reduction::Min, true, false, 1.0, 1.0);
+    let ten = run_weighted(&s, &s.poses, None, true, Reduction::Min, true, false, 1.0, 10.0);
+    assert!(get(&one, "smooth_disp") > 0.0);
+    assert!((get(&ten, "smooth_disp") - 10.0 * get(&one, "smooth_disp")).abs() < 1e-12);
+    for name in ["inverse", "forward", "smooth_tau", "sparse_tau"] {
+        assert_eq!(get(&ten, name), get(&one, name), "{name}");
+    }
+    let zero = run_weighted(&s, &s.poses, None, true, Reduction::Min, true, false, 1.0, 0.0);
+    assert_eq!(get(&zero, "smooth_disp"), 0.0);
+}
+
+#[test]
 fn objective_rejects_bad_shapes() {
     let s = sample(14, false);
     let (h, w) = (s.h, s.w);
@@ -323,6 +355,7 @@ fn objective_rejects_bad_shapes() {
         z_temperature: None,
         automask: false,
         tau_weight: 1.0,
+        smooth_weight: 1.0,
     };
     let err = objective(&inp, Exec::Serial).unwrap_err().to_string();
     assert!(err.contains("disps[2]") && err.contains("(4, 6)") && err.contains("(8, 12)"), "{err}");

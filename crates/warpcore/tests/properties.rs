@@ -79,6 +79,7 @@ proptest! {
             z_temperature,
             automask: false,
             tau_weight: 1.0,
+            smooth_weight: 1.0,
         };
         let terms = objective(&inp, Exec::Serial).unwrap();
         for (name, value) in terms.entries() {

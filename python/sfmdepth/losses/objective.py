@@ -40,6 +40,7 @@ def objective(
     z_temperature: Optional[float] = None,
     automask: bool = False,
     tau_weight: float = 1.0,
+    smooth_weight: float = 1.0,
 ) -> dict[str, torch.Tensor]:
     """Multi-scale photometric objective with forward warping and per-pixel translation.
 
@@ -74,6 +75,7 @@ def objective(
             ``id_i = photometric_error(I_i, I_t)``. Pixels that move with the camera (or a
             static camera) then carry no weight. The forward term is unchanged.
         tau_weight: factor on ``smooth_tau`` and ``sparse_tau`` (1 = the paper).
+        smooth_weight: factor on ``smooth_disp`` (1 = the paper).
 
     Returns:
         0-dim tensors, batch-averaged: ``total`` and the terms ``inverse``, ``forward``,
@@ -102,8 +104,9 @@ def objective(
         if taus is not None:
             check_tensor(f"taus[{s}]", taus[s], ("B", 3 * NUM_SOURCES, "Hs", "Ws"), scale_dims)
 
-    if not (math.isfinite(tau_weight) and tau_weight >= 0):
-        raise ValueError(f"objective: tau_weight must be a finite number >= 0, got {tau_weight}")
+    for name, value in (("tau_weight", tau_weight), ("smooth_weight", smooth_weight)):
+        if not (math.isfinite(value) and value >= 0):
+            raise ValueError(f"objective: {name} must be a finite number >= 0, got {value}")
     T_src_tgt = [pose_vec_to_mat(poses[:, i]) for i in range(NUM_SOURCES)]
     identity = None
     if automask:
@@ -138,7 +141,7 @@ def objective(
             inv = sum(_masked_mean(e, k) for e, k in zip(errors, keeps))
         per_scale["inverse"].append(inv)
         per_scale["forward"].append(fwd)
-        per_scale["smooth_disp"].append(weight_s * smoothness(disp_norm))
+        per_scale["smooth_disp"].append(smooth_weight * weight_s * smoothness(disp_norm))
         if taus is None:
             per_scale["smooth_tau"].append(zero)
             per_scale["sparse_tau"].append(zero)
