@@ -114,11 +114,32 @@ def _add_infer(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser(
         "infer",
         help="depth of your own image, image folder or video",
-        description="Writes <name>_disp.png (colour-mapped disparity) and <name>_depth.npy per image or video frame.",
+        description="Writes, per image or video frame <name>, the files of --format, and depth_scale.json saying "
+        "which scale they carry (relative, a factor, or median-scaled to ground truth).",
     )
+    from .predict import DEFAULT_INFER_FORMATS, INFER_FORMATS
+
     p.add_argument("input", help="image file, folder of images, or video file")
     p.add_argument("--checkpoint", required=True, help="checkpoint written by sfmdepth train")
     p.add_argument("--out", required=True, help="output folder")
+    p.add_argument(
+        "--format",
+        default=",".join(DEFAULT_INFER_FORMATS),
+        help="comma-separated outputs: " + "; ".join(f"{k} = {v}" for k, v in INFER_FORMATS.items()),
+    )
+    p.add_argument(
+        "--intrinsics",
+        help="intrinsics JSON (fx fy cx cy at the input resolution, as --dataset video takes) or a KITTI "
+        "calib_cam_to_cam.txt; needed for ply",
+    )
+    p.add_argument("--camera", type=int, default=2, choices=(0, 1, 2, 3), help="KITTI camera of a calib file")
+    p.add_argument("--depth-scale", type=float, help="multiply the depth by this factor (e.g. a known metric scale)")
+    p.add_argument(
+        "--scale-from-gt", help="folder of KITTI depth PNGs <name>.png: median-scale each frame to its ground truth"
+    )
+    p.add_argument("--every", type=int, default=1, help="keep every N-th image or video frame")
+    p.add_argument("--max-frames", type=int, help="stop after this many images or frames")
+    p.add_argument("--batch-size", type=int, default=4, help="images per forward pass")
     p.add_argument("--device", default="auto", choices=("auto", "cpu", "cuda"), help="compute device")
     _add_threads(p)
     p.set_defaults(func=_cmd_infer)
@@ -127,8 +148,23 @@ def _add_infer(sub: argparse._SubParsersAction) -> None:
 def _cmd_infer(args: argparse.Namespace) -> int:
     from .predict import infer
 
-    written = infer(args.checkpoint, args.input, args.out, device=args.device)
-    print(f"wrote {len(written)} disparity images (+ .npy depth) to {args.out}")
+    formats = [f.strip() for f in args.format.split(",") if f.strip()]
+    written = infer(
+        args.checkpoint,
+        args.input,
+        args.out,
+        device=args.device,
+        batch_size=args.batch_size,
+        formats=formats,
+        intrinsics=args.intrinsics,
+        camera=args.camera,
+        depth_scale=args.depth_scale,
+        scale_from_gt=args.scale_from_gt,
+        every=args.every,
+        max_frames=args.max_frames,
+        progress=True,
+    )
+    print(f"wrote {len(written) - 1} files ({', '.join(formats)}) and depth_scale.json to {args.out}")
     return 0
 
 

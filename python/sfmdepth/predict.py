@@ -135,28 +135,46 @@ def predict_split(
     return written
 
 
-def _iter_inputs(source: Path) -> Iterator[tuple[str, np.ndarray]]:
-    """(name, uint8 (3, H, W)) for an image file, a folder of images or a video file."""
+def _iter_inputs(source: Path, every: int = 1, max_frames: int | None = None) -> Iterator[tuple[str, np.ndarray]]:
+    """(name, uint8 (3, H, W)) for an image file, a folder of images or a video file, in order.
+
+    ``every`` keeps every N-th image or frame (the first, the N+1-th, …); ``max_frames`` stops
+    after that many kept ones.
+    """
     from .data.images import read_rgb_uint8
+
+    def keep(items: Iterator[tuple[str, np.ndarray]]) -> Iterator[tuple[str, np.ndarray]]:
+        kept = 0
+        for n, item in enumerate(items):
+            if max_frames is not None and kept >= max_frames:
+                return
+            if n % every == 0:
+                kept += 1
+                yield item
 
     if source.is_dir():
         files = sorted(p for p in source.iterdir() if p.suffix.lower() in IMAGE_SUFFIXES)
         if not files:
             raise ValueError(f"folder {source} contains no images ({', '.join(IMAGE_SUFFIXES)})")
-        for p in files:
-            yield p.stem, read_rgb_uint8(p)[0]
+        # Decode only the kept files.
+        for p in keep((p.stem, p) for p in files):  # type: ignore[misc]
+            yield p[0], read_rgb_uint8(p[1])[0]
     elif source.suffix.lower() in VIDEO_SUFFIXES:
         import imageio.v3 as iio
 
-        n = 0
-        try:
-            for n, frame in enumerate(iio.imiter(source)):
-                frame = np.asarray(frame)
-                if frame.ndim == 2:
-                    frame = np.repeat(frame[..., None], 3, axis=2)
-                yield f"frame_{n:06d}", np.ascontiguousarray(frame[..., :3].transpose(2, 0, 1).astype(np.uint8))
-        except (OSError, ValueError, RuntimeError) as exc:
-            raise ValueError(f"cannot read video {source} (frame {n}): {exc}") from exc
+        def frames() -> Iterator[tuple[str, np.ndarray]]:
+            n = 0
+            try:
+                for n, frame in enumerate(iio.imiter(source)):
+                    frame = np.asarray(frame)
+                    if frame.ndim == 2:
+                        frame = np.repeat(frame[..., None], 3, axis=2)
+                    rgb = np.ascontiguousarray(frame[..., :3].transpose(2, 0, 1).astype(np.uint8))
+                    yield f"frame_{n:06d}", rgb
+            except (OSError, ValueError, RuntimeError) as exc:
+                raise ValueError(f"cannot read video {source} (frame {n}): {exc}") from exc
+
+        yield from keep(frames())
     elif source.suffix.lower() in IMAGE_SUFFIXES:
         yield source.stem, read_rgb_uint8(source)[0]
     elif not source.exists():
@@ -168,49 +186,189 @@ def _iter_inputs(source: Path) -> Iterator[tuple[str, np.ndarray]]:
         )
 
 
+#: ``sfmdepth infer --format`` choices: what each writes per image or frame ``<name>``.
+INFER_FORMATS = {
+    "disp": "<name>_disp.png: colour-mapped disparity (near = bright)",
+    "npy": "<name>_depth.npy: float32 (H, W) depth",
+    "kitti": "<name>_depth.png: KITTI 16-bit depth PNG (uint16, depth x 256, 0 = none)",
+    "ply": "<name>.ply: coloured point cloud, binary little-endian, camera frame (needs --intrinsics)",
+}
+DEFAULT_INFER_FORMATS = ("disp", "npy")
+SCALE_FILE = "depth_scale.json"
+
+
+def _intrinsics_for(path: Path, size_wh: tuple[int, int], camera: int) -> np.ndarray:
+    """Pixel K at ``size_wh`` from an intrinsics JSON or a KITTI ``calib_cam_to_cam.txt``."""
+    from .data.folder import intrinsics_from_json
+    from .data.images import scale_intrinsics
+    from .data.kitti import intrinsics_from_calib
+
+    if path.suffix.lower() == ".txt":
+        K, calib_size = intrinsics_from_calib(path, cam=camera)
+        return scale_intrinsics(K, calib_size, size_wh)
+    return intrinsics_from_json(path, size_wh)
+
+
+def _gt_scale(gt_dir: Path, name: str, depth: np.ndarray) -> float:
+    """Median scale ``median(gt) / median(pred)`` over the pixels with ground truth (KITTI PNG)."""
+    import warpcore.kitti
+
+    path = gt_dir / f"{name}.png"
+    if not path.is_file():
+        raise FileNotFoundError(f"--scale-from-gt: no ground truth {path} for input {name!r}")
+    gt = warpcore.kitti.gt_depth_from_png(path)
+    if gt.shape != depth.shape:
+        raise ValueError(
+            f"--scale-from-gt: {path} is {gt.shape[1]}x{gt.shape[0]}, the input {name!r} is "
+            f"{depth.shape[1]}x{depth.shape[0]}"
+        )
+    valid = (gt > 0) & np.isfinite(depth) & (depth > 0)
+    if not valid.any():
+        raise ValueError(f"--scale-from-gt: {path} has no pixel with depth where the prediction has one")
+    return float(np.median(gt[valid]) / np.median(depth[valid]))
+
+
 def infer(
     checkpoint: str | os.PathLike,
     source: str | os.PathLike,
     out_dir: str | os.PathLike,
     device: str = "auto",
     batch_size: int = 4,
+    formats: Sequence[str] = DEFAULT_INFER_FORMATS,
+    intrinsics: str | os.PathLike | None = None,
+    camera: int = 2,
+    depth_scale: float | None = None,
+    scale_from_gt: str | os.PathLike | None = None,
+    every: int = 1,
+    max_frames: int | None = None,
+    progress: bool = False,
 ) -> list[Path]:
-    """Depth of a user's image, image folder or video.
+    """Depth of a user's image, image folder or video, in the chosen file formats.
 
-    Writes, per image or frame ``<name>``, ``<name>_disp.png`` (colour-mapped disparity, near =
-    bright) and ``<name>_depth.npy`` (float32 ``(H, W)`` depth up to scale), both at the input's
-    resolution (the net runs at its training size; depth is resized bilinearly).
+    Per image or frame ``<name>`` (video frames in order, ``frame_000000`` …) it writes the files of
+    :data:`INFER_FORMATS` at the input's resolution (the net runs at its training size; depth is
+    resized bilinearly), and ``depth_scale.json`` with the scale the files carry:
+
+    * ``relative`` — the net's depth, up to an unknown scale (the default);
+    * ``factor`` — times ``depth_scale``;
+    * ``median-gt`` — each frame median-scaled to its KITTI-format ground truth
+      ``<scale_from_gt>/<name>.png`` (the per-frame factors are listed).
+
+    Args:
+        checkpoint: A checkpoint of ``sfmdepth train`` (EMA weights are used).
+        source: Image file, folder of images, or video file.
+        out_dir: Output folder.
+        device: ``auto``, ``cpu`` or ``cuda``.
+        batch_size: Images per forward pass.
+        formats: Any of :data:`INFER_FORMATS`.
+        intrinsics: Intrinsics JSON (``fx fy cx cy`` at the input resolution, or normalised; the
+            file ``--dataset video`` takes) or a KITTI ``calib_cam_to_cam.txt``; required for ``ply``.
+        camera: KITTI camera (2 or 3) when ``intrinsics`` is a calibration file.
+        depth_scale: Factor on the depth (> 0), or None.
+        scale_from_gt: Folder of KITTI depth PNGs named like the inputs, or None.
+        every: Keep every N-th image or frame.
+        max_frames: Stop after this many kept images or frames.
+        progress: Show a progress bar over the frames.
 
     Returns:
-        The written PNG paths.
+        Every file written, in order (``depth_scale.json`` last).
     """
+    import json
+    import math
+
+    from tqdm import tqdm
+
     from .data.images import resize_rgb_uint8, save_png_atomic
+    from .depth_files import point_cloud, save_kitti_depth_png, save_ply
+    from .files import write_text_atomic
+
+    formats = tuple(dict.fromkeys(formats))
+    unknown = [f for f in formats if f not in INFER_FORMATS]
+    if unknown or not formats:
+        raise ValueError(f"--format: unknown {unknown or 'empty list'}; choose from {', '.join(INFER_FORMATS)}")
+    if "ply" in formats and intrinsics is None:
+        raise ValueError(
+            "--format ply needs the camera's intrinsics (--intrinsics: a JSON with fx, fy, cx, cy, or a KITTI "
+            "calib_cam_to_cam.txt); a point cloud with a made-up focal length would be silently wrong"
+        )
+    if intrinsics is not None and not Path(intrinsics).is_file():
+        raise FileNotFoundError(f"--intrinsics: {intrinsics} not found")
+    if depth_scale is not None and scale_from_gt is not None:
+        raise ValueError("--depth-scale and --scale-from-gt are two scales; give one")
+    if depth_scale is not None and not (math.isfinite(depth_scale) and depth_scale > 0):
+        raise ValueError(f"--depth-scale must be a finite number > 0, got {depth_scale}")
+    if scale_from_gt is not None and not Path(scale_from_gt).is_dir():
+        raise FileNotFoundError(f"--scale-from-gt: {scale_from_gt} is not a folder")
+    if every < 1:
+        raise ValueError(f"--every must be >= 1, got {every}")
+    if max_frames is not None and max_frames < 1:
+        raise ValueError(f"--max-frames must be >= 1, got {max_frames}")
 
     dev = resolve_device(device)
     net, cfg = load_depth_model(checkpoint, dev)
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     written: list[Path] = []
+    factors: dict[str, float] = {}
+    if scale_from_gt is not None:
+        scale_doc: dict = {"scale": "median-gt", "gt": str(Path(scale_from_gt).resolve())}
+        scale_note = f"median-scaled per frame to the ground truth in {Path(scale_from_gt).resolve()}"
+    elif depth_scale is not None:
+        scale_doc = {"scale": "factor", "depth_scale": depth_scale}
+        scale_note = f"the net's depth times {depth_scale} (metric only if that factor is)"
+    else:
+        scale_doc = {"scale": "relative"}
+        scale_note = "relative: the net's depth up to an unknown scale (not metres)"
+    Ks: dict[tuple[int, int], np.ndarray] = {}
+    bar = tqdm(desc="infer", unit="frame", disable=not progress, dynamic_ncols=True)
 
-    def flush(pending: list[tuple[str, tuple[int, int], np.ndarray]]) -> None:
+    def flush(pending: list[tuple[str, np.ndarray, np.ndarray]]) -> None:
         imgs = torch.from_numpy(np.stack([p[2] for p in pending]).astype(np.float32) / 255.0).to(dev)
         depth = depth_from_images(net, imgs)
-        for (name, size, _), d in zip(pending, depth):
+        for (name, rgb, _), d in zip(pending, depth):
+            size = rgb.shape[1:]
             d_full = torch.nn.functional.interpolate(d[None], size=size, mode="bilinear", align_corners=False)
             d_np = np.ascontiguousarray(d_full[0, 0].cpu().numpy(), dtype=np.float32)
-            save_npy_atomic(out / f"{name}_depth.npy", d_np)
-            png = out / f"{name}_disp.png"
-            save_png_atomic(png, np.ascontiguousarray(rgb_from_disp(1.0 / d_np).transpose(2, 0, 1)))
-            written.append(png)
+            if scale_from_gt is not None:
+                factors[name] = _gt_scale(Path(scale_from_gt), name, d_np)
+                d_np = d_np * np.float32(factors[name])
+            elif depth_scale is not None:
+                d_np = d_np * np.float32(depth_scale)
+            if "disp" in formats:
+                png = out / f"{name}_disp.png"
+                written.append(save_png_atomic(png, np.ascontiguousarray(rgb_from_disp(1.0 / d_np).transpose(2, 0, 1))))
+            if "npy" in formats:
+                written.append(save_npy_atomic(out / f"{name}_depth.npy", d_np))
+            if "kitti" in formats:
+                written.append(save_kitti_depth_png(out / f"{name}_depth.png", d_np))
+            if "ply" in formats:
+                key = (size[1], size[0])
+                if key not in Ks:
+                    Ks[key] = _intrinsics_for(Path(intrinsics), key, camera)  # type: ignore[arg-type]
+                points, colours = point_cloud(d_np, Ks[key], rgb)
+                comments = (
+                    f"sfmdepth infer of {name}",
+                    f"scale: {scale_note}",
+                    "frame: camera, x right, y down, z forward",
+                )
+                written.append(save_ply(out / f"{name}.ply", points, colours, comments))
+            bar.update(1)
 
-    pending: list[tuple[str, tuple[int, int], np.ndarray]] = []
-    for name, img in _iter_inputs(Path(source)):
-        pending.append((name, img.shape[1:], resize_rgb_uint8(img, cfg.height, cfg.width)))
-        if len(pending) == batch_size:
+    pending: list[tuple[str, np.ndarray, np.ndarray]] = []
+    try:
+        for name, img in _iter_inputs(Path(source), every, max_frames):
+            pending.append((name, img, resize_rgb_uint8(img, cfg.height, cfg.width)))
+            if len(pending) == batch_size:
+                flush(pending)
+                pending = []
+        if pending:
             flush(pending)
-            pending = []
-    if pending:
-        flush(pending)
+    finally:
+        bar.close()
     if not written:
         raise ValueError(f"input {source} yielded no frames")
+    if factors:
+        scale_doc["frames"] = factors
+    scale_doc.update(note=scale_note, formats=list(formats))
+    written.append(write_text_atomic(out / SCALE_FILE, json.dumps(scale_doc, indent=1, sort_keys=True) + "\n"))
     return written
