@@ -721,7 +721,9 @@ def run_study(
             data_id = {"kind": "synthetic", "synth": _json_ready(synth_args)}
             description = (
                 f"synthetic ({synth_args['num_drives']} drives × {synth_args['frames_per_drive']} frames, "
-                f"seed {synth_args['seed']}) in {data_root}"
+                f"seed {synth_args['seed']}"
+                + (f", texture grain {synth_args['texture_grain']}" if synth_args.get("texture_grain") else "")
+                + f") in {data_root}"
             )
         else:
             data_id = {
@@ -847,6 +849,11 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     g.add_argument("--synth-drives", type=int, help=f"synthetic drives, the last is test (default {DEFAULT_DRIVES})")
     g.add_argument("--synth-frames", type=int, help=f"frames per synthetic drive (default {DEFAULT_FRAMES})")
     g.add_argument("--synth-seed", type=int, help="seed of the synthetic set (default 0)")
+    g.add_argument(
+        "--synth-texture-grain",
+        type=float,
+        help="fine texture grain of the synthetic world (sfmdepth synth --texture-grain; default 0)",
+    )
     p.add_argument("--threads", type=int, default=0, help="torch CPU threads (0 = torch's default)")
     p.add_argument(
         "--set",
@@ -878,6 +885,7 @@ def run_from_args(args: argparse.Namespace) -> int:
             ("num_drives", args.synth_drives),
             ("frames_per_drive", args.synth_frames),
             ("seed", args.synth_seed),
+            ("texture_grain", args.synth_texture_grain),
         )
         if v is not None
     }
