@@ -86,7 +86,14 @@ def _add_predict(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--checkpoint", required=True, help="checkpoint written by sfmdepth train")
     p.add_argument("--data", required=True, help="KITTI raw root")
     p.add_argument("--split", required=True, help="split file, lines '<date>/<drive> <frame> l|r'")
-    p.add_argument("--out", required=True, help="output folder")
+    p.add_argument("--out", required=True, help="output folder (--format monodepth2: the .npy file)")
+    p.add_argument(
+        "--format",
+        default="folder",
+        choices=("folder", "monodepth2"),
+        help="folder: <out>/<index:06d>.npy depth per line; monodepth2: one (N, H, W) float32 disparity stack, "
+        "the pred_disps.npy of monodepth2's evaluate_depth.py --ext_disp_to_eval",
+    )
     p.add_argument("--batch-size", type=int, default=8, help="images per forward pass")
     p.add_argument("--device", default="auto", choices=("auto", "cpu", "cuda"), help="compute device")
     p.add_argument("--raw-weights", action="store_true", help="use the raw weights instead of the EMA")
@@ -105,8 +112,12 @@ def _cmd_predict(args: argparse.Namespace) -> int:
         batch_size=args.batch_size,
         device=args.device,
         use_ema=not args.raw_weights,
+        fmt=args.format,
     )
-    print(f"wrote {len(written)} depth maps to {args.out}")
+    if args.format == "monodepth2":
+        print(f"wrote the disparity stack {args.out} (monodepth2's pred_disps.npy layout)")
+    else:
+        print(f"wrote {len(written)} depth maps to {args.out}")
     return 0
 
 

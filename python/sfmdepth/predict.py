@@ -22,6 +22,8 @@ from .data.images import save_npy_atomic
 from .distributed import resolve_device
 from .viz import rgb_from_disp  # noqa: F401 (re-exported: predict.rgb_from_disp)
 
+#: ``sfmdepth predict --format``: a folder of per-line depth maps, or monodepth2's disparity stack.
+PREDICT_FORMATS = ("folder", "monodepth2")
 IMAGE_SUFFIXES = (".png", ".jpg", ".jpeg", ".bmp", ".ppm", ".tif", ".tiff", ".webp")
 VIDEO_SUFFIXES = (".mp4", ".avi", ".mov", ".mkv", ".webm", ".m4v", ".gif")
 
@@ -78,8 +80,15 @@ def predict_split(
     batch_size: int = 8,
     device: str = "auto",
     use_ema: bool = True,
+    fmt: str = "folder",
 ) -> list[Path]:
-    """Write ``<out_dir>/<index:06d>.npy`` (float32 ``(H, W)`` depth) for every split line, in order.
+    """Depth for every split line, in order, in one of two layouts.
+
+    * ``fmt="folder"``: ``<out_dir>/<index:06d>.npy``, float32 ``(H, W)`` depth (up to scale) per
+      line, for ``kitti-eval eval --pred-kind depth``;
+    * ``fmt="monodepth2"``: ``out_dir`` is a file, one float32 ``(N, H, W)`` stack of
+      *disparities* ``1 / depth`` — the ``pred_disps.npy`` that monodepth2's
+      ``evaluate_depth.py --ext_disp_to_eval`` takes (and ``kitti-eval eval --pred`` as well).
 
     Every image is checked to exist before the net runs, so a bad split fails before any work.
 
@@ -100,6 +109,11 @@ def predict_split(
 
     if batch_size < 1:
         raise ValueError(f"batch_size must be >= 1, got {batch_size}")
+    if fmt not in PREDICT_FORMATS:
+        raise ValueError(f"--format must be one of {', '.join(PREDICT_FORMATS)}, got {fmt!r}")
+    out = Path(out_dir)
+    if fmt == "monodepth2" and (out.suffix != ".npy" or out.is_dir()):
+        raise ValueError(f"--format monodepth2 writes one .npy file (e.g. pred_disps.npy); --out {out} is not one")
     entries = read_split(split_file)
     if not entries:
         raise ValueError(f"split file {split_file} has no entries")
@@ -109,7 +123,13 @@ def predict_split(
             raise FileNotFoundError(f"{split_file}:{e.line_no}: image {p} not found")
     dev = resolve_device(device)
     net, cfg = load_depth_model(checkpoint, dev, use_ema)
-    out = Path(out_dir)
+    if fmt == "monodepth2":
+        disps = []
+        for idx in _chunks(list(range(len(paths))), batch_size):
+            imgs = torch.from_numpy(np.stack([load_rgb(paths[i], cfg.height, cfg.width) for i in idx])).to(dev)
+            disps.append((1.0 / depth_from_images(net, imgs)).cpu().numpy()[:, 0])
+        out.parent.mkdir(parents=True, exist_ok=True)
+        return [save_npy_atomic(out, np.ascontiguousarray(np.concatenate(disps), dtype=np.float32))]
     out.mkdir(parents=True, exist_ok=True)
     # kitti-eval reads every NNNNNN.npy of the folder: files of an earlier, longer prediction
     # would be scored with this one, so the ones this run does not write are removed (and said).

@@ -227,3 +227,36 @@ def test_video_every_and_max_frames_keep_the_frames_in_order(tmp_path, tiny_chec
     assert rc == 0
     # Frames 0, 2, 4 (every 2nd, at most 3), named by their index in the video.
     assert sorted(p.name for p in out.glob("*.npy")) == [f"frame_{i:06d}_depth.npy" for i in (0, 2, 4)]
+
+
+def test_predict_monodepth2_stack_is_the_disparity_of_the_folder_and_evaluates(tmp_path, tiny_checkpoint, kitti_sample):
+    # monodepth2's evaluate_depth.py --ext_disp_to_eval loads one (N, H, W) array of disparities
+    # and takes depth = 1 / disp: the stack must be 1 / the per-line depth maps, in split order,
+    # and kitti-eval (which reads the same file with --pred) must score all N frames.
+    import warpcore.kitti
+
+    split = tmp_path / "split.txt"
+    split.write_text(
+        "2011_09_26/2011_09_26_drive_0013_sync 0000000005 l\n2011_09_26/2011_09_26_drive_0013_sync 0000000010 l\n"
+    )
+    folder = tmp_path / "pred"
+    stack = tmp_path / "pred_disps.npy"
+    base = ["predict", "--checkpoint", tiny_checkpoint, "--data", kitti_sample, "--split", split, "--device", "cpu"]
+    assert cli.main([*map(str, base), "--out", str(folder)]) == 0
+    assert cli.main([*map(str, base), "--out", str(stack), "--format", "monodepth2"]) == 0
+    disps = np.load(stack)
+    assert disps.dtype == np.float32 and disps.ndim == 3 and disps.shape[0] == 2
+    for i in range(2):
+        np.testing.assert_array_equal(disps[i], np.float32(1.0) / np.load(folder / f"{i:06d}.npy"))
+    report = warpcore.kitti.evaluate(stack, kitti_sample, split=split, pred_kind="disp")
+    assert report["n_frames"] == 2
+
+
+def test_predict_monodepth2_needs_a_npy_file(tmp_path, tiny_checkpoint, kitti_sample, capsys):
+    split = tmp_path / "split.txt"
+    split.write_text("2011_09_26/2011_09_26_drive_0013_sync 0000000005 l\n")
+    argv = ["predict", "--checkpoint", tiny_checkpoint, "--data", kitti_sample, "--split", split, "--device", "cpu"]
+    rc = cli.main([*map(str, argv), "--out", str(tmp_path / "pred_dir"), "--format", "monodepth2"])
+    assert rc == cli.EXIT_ERROR
+    assert "one .npy file" in capsys.readouterr().err
+    assert not (tmp_path / "pred_dir").exists()
