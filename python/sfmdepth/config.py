@@ -12,6 +12,8 @@ Presets:
   batch 4, lr 5e-4 (short runs).
 * ``cpu-recipe`` — ``cpu-small`` with the study's recipe (pose output factor 0.1, see
   ``docs/recipes.md``): what to train on a CPU.
+* ``cpu-real`` — ``cpu-recipe`` with the disparity heads starting at zero and without the
+  translation field: what the real-video study supports (README "Studies").
 * ``cpu-tiny`` — for tests and smoke runs: ResNet-18, width 0.125, 32×64, batch 2.
 """
 
@@ -296,6 +298,25 @@ PRESETS: dict[str, dict[str, Any]] = {
         num_workers=0,
         device="cpu",
         pose_scale=0.1,
+    ),
+    # Real video on a CPU (README "Studies", real drive 0013, 3 seeds): cpu-recipe with the
+    # disparity heads starting at zero (a flat map) and without the translation field, the two
+    # changes that each lowered AbsRel on real video.
+    "cpu-real": dict(
+        encoder="resnet18",
+        width_mult=0.25,
+        height=64,
+        width=224,
+        batch_size=4,
+        lr=5e-4,
+        checkpoint_every=500,
+        log_every=10,
+        image_every=100,
+        num_workers=0,
+        device="cpu",
+        pose_scale=0.1,
+        disp_head_init="zero",
+        translation=False,
     ),
     "cpu-tiny": dict(
         encoder="resnet18",
