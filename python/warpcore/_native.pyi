@@ -111,6 +111,8 @@ class kitti:
     @staticmethod
     def gt_depth_from_png(path: str) -> npt.NDArray[np.float32]: ...
     @staticmethod
+    def convert_gt(npz: str, out: str) -> Tuple[int, int]: ...
+    @staticmethod
     def frame_metrics(
         gt: npt.NDArray[np.float32],
         pred: npt.NDArray[np.float32],

@@ -11,10 +11,12 @@ Functions:
 * :func:`gt_depth_from_png` — depth of an annotated 16-bit map (value / 256, 0 = none).
 * :func:`frame_metrics` — the protocol on one frame (resize, mask, scale, median, clamp, metrics).
 * :func:`evaluate` — a whole split; returns the dict of ``kitti-eval eval --json``.
+* :func:`convert_gt` — monodepth2's ``gt_depths.npz`` as an ``export-gt`` folder.
 * :func:`main` — the command line (the ``kitti-eval`` console script).
 
 Errors: missing files raise ``FileNotFoundError``; corrupt or mismatched input (counts, shapes,
-NaN, a frame without ground truth, a pickled or boolean ``.npy``, a corrupt ``kitti_gt.json``, a
+NaN, a frame without ground truth, a pickled or boolean ``.npy``, a corrupt or unsafe
+``gt_depths.npz``, a corrupt ``kitti_gt.json``, a
 ground-truth option that contradicts the ground-truth folder, more than 1024 threads) raises
 :class:`KittiEvalError`, a ``ValueError``; other I/O failures (a full disk) raise ``OSError``;
 wrong argument types raise ``TypeError``. Messages name the file. A bug inside the native code
@@ -36,6 +38,14 @@ The ``export-gt`` folder format (readable with ``numpy.load``, no pickle)::
     GT/depth.npy       <f4 (total,) depth in metres
 
 :func:`load_exported_gt` turns it into dense maps.
+
+monodepth2's ``gt_depths.npz`` (``np.savez_compressed(path, data=gt_depths)``; a pickled object
+array when the maps differ in size) is read by Rust, not by ``numpy.load``: a restricted reader
+accepts only numpy arrays and dtypes of 2-D little-endian float maps and executes nothing, so a
+file whose pickle names any other Python object (``os.system``, ``eval``, …) raises
+:class:`KittiEvalError`. Pass it as ``evaluate(pred, gt="gt_depths.npz")``, or convert it once
+with :func:`convert_gt` (``source`` ``"npz"`` in ``kitti_gt.json``, frames in file order, no split
+recorded); both give exactly the same numbers.
 """
 
 from __future__ import annotations
@@ -56,6 +66,7 @@ PathLike = Union[str, "os.PathLike[str]"]
 
 __all__ = [
     "KittiEvalError",
+    "convert_gt",
     "evaluate",
     "frame_metrics",
     "gt_depth_from_png",
@@ -186,7 +197,8 @@ def evaluate(
     Args:
         pred: a ``.npy`` stack or a folder of ``000000.npy`` / ``000000.png`` (path), a stack
             ``(N, h, w)`` / ``(N, 1, h, w)``, or a list of ``(h, w)`` maps, in split order.
-        gt: an ``export-gt`` folder, a folder of dense maps named by index, a KITTI raw root
+        gt: an ``export-gt`` folder, monodepth2's ``gt_depths.npz`` (read without executing its
+            pickle; see the module docs), a folder of dense maps named by index, a KITTI raw root
             (with ``split``), or a list of dense ``(H, W)`` maps in metres (0 = none).
         split: split file (required for a raw root; checked against an ``export-gt`` folder).
         pred_kind: ``"disp"`` or ``"depth"`` (default: disp for monodepth2, depth for sfmlearner).
@@ -234,6 +246,24 @@ def evaluate(
         annotated_root=None if annotated_root is None else os.fspath(annotated_root),
     )
     return json.loads(doc)
+
+
+def convert_gt(npz: PathLike, out: PathLike) -> tuple[int, int]:
+    """Converts monodepth2's ``gt_depths.npz`` into an ``export-gt`` folder (``kitti-eval convert-gt``).
+
+    The npz is read by the restricted Rust reader (no pickle code runs); the folder is written
+    atomically, and nothing is written when the file is refused.
+
+    Args:
+        npz: ``gt_depths.npz`` (a zip holding ``data.npy``: an object array of 2-D float maps, or a
+            plain ``(N, H, W)`` float stack).
+        out: the output folder (created if needed).
+
+    Returns:
+        ``(n_frames, n_pixels)``: maps written and ground-truth pixels (depth > 0) in all.
+    """
+    n_frames, n_pixels = _kitti.convert_gt(os.fspath(npz), os.fspath(out))
+    return int(n_frames), int(n_pixels)
 
 
 def load_exported_gt(folder: PathLike) -> list[np.ndarray]:

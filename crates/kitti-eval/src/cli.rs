@@ -10,7 +10,7 @@ use clap::{Parser, Subcommand};
 
 use crate::error::{Error, Result};
 use crate::evaluate::{check_threads, evaluate, with_pool, worker_threads, EvalOptions, EvalSplit, Mode, Protocol};
-use crate::gt::{export_gt, GtRequest, GtSource, RawGtKind, RawGtOptions};
+use crate::gt::{convert_gt, export_gt, GtRequest, GtSource, RawGtKind, RawGtOptions};
 use crate::output;
 use crate::predictions::Predictions;
 use crate::protocol::{Crop, PredKind};
@@ -28,6 +28,13 @@ GROUND-TRUTH FOLDER (written by `export-gt`, format kitti-eval-gt v1; plain .npy
   pixels.npy     <u4 (total,) flat pixel index row*width+col
   depth.npy      <f4 (total,) depth in metres
   NumPy: gt = np.zeros(shapes[i], np.float32); gt.flat[pixels[o[i]:o[i+1]]] = depth[o[i]:o[i+1]]
+
+--gt also accepts monodepth2's gt_depths.npz (np.savez_compressed(path, data=gt_depths): a zip whose
+data.npy is a pickled object array of 2-D float maps, or a plain (N, H, W) float stack). It is read by
+a restricted reader that understands only numpy arrays and dtypes and executes nothing; any other
+Python object in the pickle (os.system, eval, ...) is an error. `convert-gt gt_depths.npz --out GT`
+writes the same maps as a ground-truth folder (source npz; no split recorded: pass --split to eval
+to name frames), which evaluates to exactly the same numbers.
 
 --gt also accepts a folder of dense maps named by split index (000000.npy float32 metres, or
 000000.png uint16 = depth*256, 0 = none), or a KITTI raw root together with --split (ground truth
@@ -63,6 +70,9 @@ enum Command {
     /// Generate ground truth for a split from KITTI raw and write a ground-truth folder.
     #[command(after_help = GT_HELP)]
     ExportGt(ExportArgs),
+    /// Convert monodepth2's gt_depths.npz into a ground-truth folder (no pickle code is executed).
+    #[command(after_help = GT_HELP)]
+    ConvertGt(ConvertArgs),
     /// Evaluate predictions against ground truth and print monodepth2's table.
     #[command(after_help = GT_HELP)]
     Eval(EvalArgs),
@@ -109,11 +119,22 @@ struct ExportArgs {
 }
 
 #[derive(clap::Args, Debug)]
+struct ConvertArgs {
+    /// monodepth2's gt_depths.npz (frames are kept in file order).
+    #[arg(value_name = "GT_DEPTHS.npz")]
+    npz: PathBuf,
+    /// Output folder (format kitti-eval-gt v1, like export-gt).
+    #[arg(long, short = 'o', value_name = "GT")]
+    out: PathBuf,
+}
+
+#[derive(clap::Args, Debug)]
 struct EvalArgs {
     /// Predictions: a .npy stack (N, h, w) in split order, or a folder of 000000.npy / 000000.png.
     #[arg(long, value_name = "PRED")]
     pred: PathBuf,
-    /// Ground truth: an export-gt folder, a folder of dense maps, or a KITTI raw root (with --split).
+    /// Ground truth: an export-gt folder, monodepth2's gt_depths.npz, a folder of dense maps, or a
+    /// KITTI raw root (with --split).
     #[arg(long, value_name = "GT")]
     gt: PathBuf,
     /// Split file; required for a KITTI raw root, checked against an export-gt folder.
@@ -199,6 +220,18 @@ fn run_export(a: &ExportArgs) -> Result<()> {
     Ok(())
 }
 
+fn run_convert(a: &ConvertArgs) -> Result<()> {
+    let summary = convert_gt(&a.npz, &a.out)?;
+    eprintln!(
+        "kitti-eval: converted {} frames ({} pixels) from {} to {}",
+        summary.n_frames,
+        summary.n_pixels,
+        a.npz.display(),
+        a.out.display()
+    );
+    Ok(())
+}
+
 fn run_eval(a: &EvalArgs, stdout: &mut dyn Write) -> Result<()> {
     check_threads(a.threads)?;
     let split = a.split.as_deref().map(read_split).transpose()?;
@@ -259,6 +292,7 @@ where
     };
     let res = match &cli.command {
         Command::ExportGt(a) => run_export(a),
+        Command::ConvertGt(a) => run_convert(a),
         Command::Eval(a) => run_eval(a, &mut std::io::stdout().lock()),
     };
     match res {

@@ -7,8 +7,8 @@
 //!
 //! ```text
 //! GT/kitti_gt.json   {"format": "kitti-eval-gt", "version": 1, "n_frames": N, "n_pixels": P,
-//!                     "source": "velodyne"|"annotated", "gt_depth": "lidar"|"camera"|null,
-//!                     "legacy_sub2ind": true|false}
+//!                     "source": "velodyne"|"annotated"|"npz", "gt_depth": "lidar"|"camera"|null,
+//!                     "legacy_sub2ind": true|false|null}
 //! GT/index.tsv       header + one line per frame: index, drive, frame, side, height, width, start, count
 //! GT/offsets.npy     <i8 (N+1,)   frame i owns entries offsets[i] .. offsets[i+1]
 //! GT/shapes.npy      <i8 (N, 2)   (height, width) of frame i
@@ -20,6 +20,10 @@
 //! `gt = np.zeros(shapes[i], np.float32); gt.flat[pixels[o[i]:o[i+1]]] = depth[o[i]:o[i+1]]`.
 //! Only pixels with depth > 0 are stored (LiDAR ground truth is about 5 % dense), so 697 frames
 //! take about 100 MB and load in a fraction of a second.
+//!
+//! `source` `"npz"` marks a folder written by `convert-gt` from monodepth2's `gt_depths.npz`: the
+//! maps record neither a split nor how they were made, so `drive`, `frame` and `side` are `-` in
+//! `index.tsv`, and `gt_depth` and `legacy_sub2ind` are `null` (unknown).
 //!
 //! `kitti_gt.json` is validated in full on load: every field present, once, with its type; no
 //! unknown field; the version this reader knows; counts equal to the folder's files. It records
@@ -38,7 +42,7 @@ use crate::evaluate::EvalSplit;
 use crate::protocol::{GtFrame, GtView};
 use crate::split::SplitEntry;
 use crate::velodyne::{GtDepth, GtScratch};
-use crate::{npy, output, png16};
+use crate::{npy, npz, output, png16};
 
 /// Where ground truth comes from when generated from KITTI raw.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
@@ -66,6 +70,29 @@ impl RawGtKind {
         }
     }
 }
+
+/// Where the ground truth of a folder or an evaluation comes from: `kitti_gt.json`'s `source`.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum GtOrigin {
+    /// Generated from KITTI raw (velodyne scans or annotated maps).
+    Raw(RawGtKind),
+    /// Read from monodepth2's `gt_depths.npz` (`--gt gt_depths.npz`, or a `convert-gt` folder):
+    /// the maps record no generation options.
+    Npz,
+}
+
+impl GtOrigin {
+    /// The name in `kitti_gt.json` and in reports: `velodyne`, `annotated` or `npz`.
+    pub fn name(self) -> &'static str {
+        match self {
+            GtOrigin::Raw(k) => k.name(),
+            GtOrigin::Npz => "npz",
+        }
+    }
+}
+
+const VELODYNE: GtOrigin = GtOrigin::Raw(RawGtKind::Velodyne);
+const ANNOTATED: GtOrigin = GtOrigin::Raw(RawGtKind::Annotated);
 
 fn gt_depth_name(d: GtDepth) -> &'static str {
     match d {
@@ -157,12 +184,12 @@ impl RawGtOptions {
 /// What the ground truth of an evaluation is and how it was made; every report records it.
 #[derive(Debug, Clone, PartialEq)]
 pub struct GtInfo {
-    /// `"export-gt"`, `"kitti-raw"`, `"dense-maps"` or `"in-memory"`.
+    /// `"export-gt"`, `"kitti-raw"`, `"npz"`, `"dense-maps"` or `"in-memory"`.
     pub kind: &'static str,
-    /// The folder, when there is one.
+    /// The folder (or `.npz` file), when there is one.
     pub path: Option<PathBuf>,
-    /// Velodyne scans or annotated maps; `None` when the source does not say (dense maps).
-    pub source: Option<RawGtKind>,
+    /// Velodyne scans, annotated maps or an npz; `None` when the source does not say (dense maps).
+    pub source: Option<GtOrigin>,
     /// LiDAR or camera depth (velodyne ground truth only).
     pub gt_depth: Option<GtDepth>,
     /// The legacy duplicate key (velodyne ground truth only).
@@ -173,8 +200,8 @@ impl GtInfo {
     /// `source=velodyne gt_depth=lidar legacy_sub2ind=false`, the form of the printed report.
     pub fn options_text(&self) -> String {
         let opt = |v: Option<&str>| v.unwrap_or("unknown").to_string();
-        let mut s = format!("source={}", opt(self.source.map(RawGtKind::name)));
-        if self.source != Some(RawGtKind::Annotated) {
+        let mut s = format!("source={}", opt(self.source.map(GtOrigin::name)));
+        if self.source != Some(ANNOTATED) {
             s.push_str(&format!(
                 " gt_depth={} legacy_sub2ind={}",
                 opt(self.gt_depth.map(gt_depth_name)),
@@ -211,6 +238,13 @@ pub enum GtSource {
         /// Calibration per (date, camera).
         calibs: HashMap<(String, u8), CameraCalib>,
     },
+    /// monodepth2's `gt_depths.npz`, read ([`npz`]).
+    Npz {
+        /// The file.
+        path: PathBuf,
+        /// Its maps, in file order.
+        frames: Vec<GtFrame>,
+    },
     /// Maps given by the caller.
     InMemory(Vec<GtFrame>),
 }
@@ -222,11 +256,11 @@ pub struct ExportMeta {
     pub n_frames: usize,
     /// Ground-truth pixels in all.
     pub n_pixels: usize,
-    /// Velodyne scans or annotated maps.
-    pub source: RawGtKind,
-    /// LiDAR or camera depth (`None` for annotated maps).
+    /// Velodyne scans, annotated maps, or converted from an npz.
+    pub source: GtOrigin,
+    /// LiDAR or camera depth (`None` for annotated maps and an npz).
     pub gt_depth: Option<GtDepth>,
-    /// The legacy duplicate key (always false for annotated maps).
+    /// The legacy duplicate key (always false for annotated maps; false, written `null` = unknown, for an npz).
     pub legacy_sub2ind: bool,
 }
 
@@ -237,8 +271,8 @@ pub struct ExportedGt {
     pub dir: PathBuf,
     /// How the ground truth was made (`kitti_gt.json`).
     pub meta: ExportMeta,
-    /// Split entries recorded in `index.tsv`.
-    pub entries: Vec<SplitEntry>,
+    /// Split entries recorded in `index.tsv` (`None` for a folder converted from an npz).
+    pub entries: Option<Vec<SplitEntry>>,
     offsets: Vec<i64>,
     shapes: Vec<(usize, usize)>,
     pixels: Vec<u32>,
@@ -467,27 +501,34 @@ pub fn parse_export_meta(path: &Path, text: &str) -> Result<ExportMeta> {
     let n_frames = count("n_frames")?;
     let n_pixels = count("n_pixels")?;
     let source = match field("source")? {
-        JsonValue::Str(s) if s == "velodyne" => RawGtKind::Velodyne,
-        JsonValue::Str(s) if s == "annotated" => RawGtKind::Annotated,
-        v => return Err(bad(format!("field \"source\" is {v}; expected \"velodyne\" or \"annotated\""))),
+        JsonValue::Str(s) if s == "velodyne" => VELODYNE,
+        JsonValue::Str(s) if s == "annotated" => ANNOTATED,
+        JsonValue::Str(s) if s == "npz" => GtOrigin::Npz,
+        v => return Err(bad(format!("field \"source\" is {v}; expected \"velodyne\", \"annotated\" or \"npz\""))),
     };
     let gt_depth = match (source, field("gt_depth")?) {
-        (RawGtKind::Velodyne, JsonValue::Str(s)) if s == "lidar" => Some(GtDepth::Lidar),
-        (RawGtKind::Velodyne, JsonValue::Str(s)) if s == "camera" => Some(GtDepth::Camera),
-        (RawGtKind::Annotated, JsonValue::Null) => None,
+        (VELODYNE, JsonValue::Str(s)) if s == "lidar" => Some(GtDepth::Lidar),
+        (VELODYNE, JsonValue::Str(s)) if s == "camera" => Some(GtDepth::Camera),
+        (ANNOTATED | GtOrigin::Npz, JsonValue::Null) => None,
         (_, v) => {
             return Err(bad(format!(
-                "field \"gt_depth\" is {v}; expected \"lidar\" or \"camera\" (velodyne) or null (annotated), source is {:?}",
+                "field \"gt_depth\" is {v}; expected \"lidar\" or \"camera\" (velodyne) or null (annotated, npz), source is {:?}",
                 source.name()
             )))
         }
     };
-    let legacy_sub2ind = match field("legacy_sub2ind")? {
-        JsonValue::Bool(true) if source == RawGtKind::Annotated => {
+    let legacy_sub2ind = match (source, field("legacy_sub2ind")?) {
+        (GtOrigin::Npz, JsonValue::Null) => false,
+        (GtOrigin::Npz, v) => {
+            return Err(bad(format!(
+                "field \"legacy_sub2ind\" is {v}, but a folder converted from an npz records null (unknown)"
+            )))
+        }
+        (ANNOTATED, JsonValue::Bool(true)) => {
             return Err(bad("field \"legacy_sub2ind\" is true, but annotated maps have no duplicate key".into()))
         }
-        JsonValue::Bool(b) => *b,
-        v => return Err(bad(format!("field \"legacy_sub2ind\" must be true or false, got {v}"))),
+        (_, JsonValue::Bool(b)) => *b,
+        (_, v) => return Err(bad(format!("field \"legacy_sub2ind\" must be true or false, got {v}"))),
     };
     Ok(ExportMeta { n_frames, n_pixels, source, gt_depth, legacy_sub2ind })
 }
@@ -495,12 +536,12 @@ pub fn parse_export_meta(path: &Path, text: &str) -> Result<ExportMeta> {
 /// The text of `kitti_gt.json` for `meta` (read back by [`parse_export_meta`]).
 pub fn export_meta_json(meta: &ExportMeta) -> String {
     let gt_depth = meta.gt_depth.map(|d| format!("\"{}\"", gt_depth_name(d))).unwrap_or_else(|| "null".into());
+    let legacy = if meta.source == GtOrigin::Npz { "null".to_string() } else { meta.legacy_sub2ind.to_string() };
     format!(
-        "{{\"format\": \"{EXPORT_FORMAT}\", \"version\": {EXPORT_VERSION}, \"n_frames\": {}, \"n_pixels\": {}, \"source\": \"{}\", \"gt_depth\": {gt_depth}, \"legacy_sub2ind\": {}}}\n",
+        "{{\"format\": \"{EXPORT_FORMAT}\", \"version\": {EXPORT_VERSION}, \"n_frames\": {}, \"n_pixels\": {}, \"source\": \"{}\", \"gt_depth\": {gt_depth}, \"legacy_sub2ind\": {legacy}}}\n",
         meta.n_frames,
         meta.n_pixels,
         meta.source.name(),
-        meta.legacy_sub2ind
     )
 }
 
@@ -518,7 +559,9 @@ impl ExportedGt {
         let index_path = dir.join("index.tsv");
         let bytes = std::fs::read(&index_path).map_err(|e| Error::io(&index_path, e))?;
         let text = std::str::from_utf8(&bytes).map_err(|_| Error::format(&index_path, "not UTF-8 text"))?;
+        let from_npz = meta.source == GtOrigin::Npz;
         let mut entries = Vec::new();
+        let mut n = 0;
         for (i, line) in text.lines().enumerate().skip(1) {
             if line.trim().is_empty() {
                 continue;
@@ -533,6 +576,14 @@ impl ExportedGt {
             if cols.len() < 4 {
                 return Err(bad());
             }
+            n += 1;
+            if from_npz {
+                // No split is known: the row names no frame.
+                if cols[1..4] != ["-", "-", "-"] {
+                    return Err(bad());
+                }
+                continue;
+            }
             let frame: u32 = cols[2].parse().map_err(|_| bad())?;
             let side = match cols[3] {
                 "l" => 'l',
@@ -541,7 +592,6 @@ impl ExportedGt {
             };
             entries.push(SplitEntry { drive: cols[1].to_string(), frame, side, line_no: entries.len() + 1 });
         }
-        let n = entries.len();
         if meta.n_frames != n {
             return Err(Error::format(
                 &marker,
@@ -590,6 +640,7 @@ impl ExportedGt {
             }
             shapes.push((h, w));
         }
+        let entries = (!from_npz).then_some(entries);
         Ok(ExportedGt { dir: dir.to_path_buf(), meta, entries, offsets, shapes, pixels, depth: depth_arr.data })
     }
 
@@ -607,9 +658,9 @@ impl ExportedGt {
         let conflict = |what: String, remedy: &str| {
             Error::Mismatch(format!("{}: {what}; drop the option to use the folder's, or {remedy}", marker.display()))
         };
-        if let Some(split) = request.eval_split {
+        if let (Some(split), GtOrigin::Raw(source)) = (request.eval_split, m.source) {
             let wants = RawGtKind::of_eval_split(split);
-            if wants != m.source {
+            if wants != source {
                 return Err(conflict(
                     format!(
                         "the ground truth was exported from {} data (source '{}'), but --eval-split {} (eval_split) evaluates {} ground truth",
@@ -629,7 +680,7 @@ impl ExportedGt {
             )));
         }
         match m.source {
-            RawGtKind::Velodyne => {
+            VELODYNE => {
                 if let (Some(want), Some(have)) = (request.gt_depth, m.gt_depth) {
                     if want != have {
                         return Err(conflict(
@@ -655,7 +706,11 @@ impl ExportedGt {
                     }
                 }
             }
-            RawGtKind::Annotated => {
+            GtOrigin::Npz => refuse_options_for_maps(
+                request,
+                &format!("{} was converted from an npz (kitti_gt.json source 'npz')", self.dir.display()),
+            )?,
+            ANNOTATED => {
                 let why =
                     format!("{} holds annotated ground truth (kitti_gt.json source 'annotated')", self.dir.display());
                 RawGtOptions::from_request(
@@ -776,16 +831,16 @@ impl GtSource {
     /// or that contradict an `export-gt` folder's `kitti_gt.json`, are errors.
     pub fn open(path: &Path, split: Option<&[SplitEntry]>, request: &GtRequest) -> Result<GtSource> {
         if !path.is_dir() {
+            if path.is_file() && path.extension().and_then(|e| e.to_str()) == Some("npz") {
+                // Options are refused before the (large) file is read.
+                refuse_options_for_maps(request, &format!("{} is monodepth2's gt_depths.npz", path.display()))?;
+                return Ok(GtSource::Npz { path: path.to_path_buf(), frames: npz::read_gt_npz(path)? });
+            }
             if path.exists() {
-                let hint = if path.extension().and_then(|e| e.to_str()) == Some("npz") {
-                    " (monodepth2's gt_depths.npz holds pickled object arrays, which kitti-eval never loads: \
-                     run `kitti-eval export-gt --raw KITTI_RAW --split FILE --out GT` instead)"
-                } else {
-                    ""
-                };
                 return Err(Error::format(
                     path,
-                    format!("--gt must be a folder (export-gt output, dense maps 000000.npy/png, or a KITTI raw root){hint}"),
+                    "--gt must be a folder (export-gt output, dense maps 000000.npy/png, or a KITTI raw root) \
+                     or monodepth2's gt_depths.npz (a file named *.npz)",
                 ));
             }
             return Err(Error::io(path, std::io::Error::from(std::io::ErrorKind::NotFound)));
@@ -837,7 +892,7 @@ impl GtSource {
     pub fn eval_split(&self, requested: Option<EvalSplit>) -> EvalSplit {
         match (requested, self) {
             (Some(s), _) => s,
-            (None, GtSource::Exported(e)) if e.meta.source == RawGtKind::Annotated => EvalSplit::EigenBenchmark,
+            (None, GtSource::Exported(e)) if e.meta.source == ANNOTATED => EvalSplit::EigenBenchmark,
             (None, _) => EvalSplit::default(),
         }
     }
@@ -850,14 +905,14 @@ impl GtSource {
                 path: Some(e.dir.clone()),
                 source: Some(e.meta.source),
                 gt_depth: e.meta.gt_depth,
-                legacy_sub2ind: (e.meta.source == RawGtKind::Velodyne).then_some(e.meta.legacy_sub2ind),
+                legacy_sub2ind: (e.meta.source == VELODYNE).then_some(e.meta.legacy_sub2ind),
             },
             GtSource::Raw { root, options, .. } => {
                 let velodyne = options.kind == RawGtKind::Velodyne;
                 GtInfo {
                     kind: "kitti-raw",
                     path: Some(root.clone()),
-                    source: Some(options.kind),
+                    source: Some(GtOrigin::Raw(options.kind)),
                     gt_depth: velodyne.then_some(options.gt_depth),
                     legacy_sub2ind: velodyne.then_some(options.legacy_sub2ind),
                 }
@@ -866,6 +921,13 @@ impl GtSource {
                 kind: "dense-maps",
                 path: Some(dir.clone()),
                 source: None,
+                gt_depth: None,
+                legacy_sub2ind: None,
+            },
+            GtSource::Npz { path, .. } => GtInfo {
+                kind: "npz",
+                path: Some(path.clone()),
+                source: Some(GtOrigin::Npz),
                 gt_depth: None,
                 legacy_sub2ind: None,
             },
@@ -878,7 +940,8 @@ impl GtSource {
     /// Number of frames, when the source knows it (a raw root follows the split).
     pub fn n_frames(&self) -> Option<usize> {
         match self {
-            GtSource::Exported(e) => Some(e.entries.len()),
+            GtSource::Exported(e) => Some(e.meta.n_frames),
+            GtSource::Npz { frames, .. } => Some(frames.len()),
             GtSource::Dense { n, .. } => Some(*n),
             GtSource::Raw { .. } => None,
             GtSource::InMemory(v) => Some(v.len()),
@@ -888,7 +951,7 @@ impl GtSource {
     /// Split entries recorded with the ground truth (an `export-gt` folder).
     pub fn entries(&self) -> Option<&[SplitEntry]> {
         match self {
-            GtSource::Exported(e) => Some(&e.entries),
+            GtSource::Exported(e) => e.entries.as_deref(),
             _ => None,
         }
     }
@@ -897,7 +960,7 @@ impl GtSource {
     pub fn frame(&self, i: usize, entry: Option<&SplitEntry>) -> Result<GtRef<'_>> {
         let owned = match self {
             GtSource::Exported(e) => return Ok(GtRef::Borrowed(e.frame(i))),
-            GtSource::InMemory(v) => return Ok(GtRef::Borrowed(v[i].view())),
+            GtSource::InMemory(v) | GtSource::Npz { frames: v, .. } => return Ok(GtRef::Borrowed(v[i].view())),
             GtSource::Dense { dir, .. } => {
                 let path = dense_file(dir, i)
                     .ok_or_else(|| Error::NotFound { path: dir.join(format!("{i:06}.npy")), hint: String::new() })?;
@@ -953,21 +1016,50 @@ pub fn export_gt(root: &Path, split: &[SplitEntry], options: &RawGtOptions, out:
             f
         })
         .collect();
-    let mut gts = Vec::with_capacity(split.len());
+    let gts = frames.into_iter().collect::<Result<Vec<_>>>()?;
+    let origin = GtOrigin::Raw(options.kind);
+    let velodyne = options.kind == RawGtKind::Velodyne;
+    let gt_depth = velodyne.then_some(options.gt_depth);
+    write_gt_folder(out, &gts, Some(split), origin, gt_depth, options.legacy_sub2ind && velodyne)
+}
+
+/// Converts monodepth2's `gt_depths.npz` ([`npz`]) into an `export-gt` folder (`source` `"npz"`,
+/// frames in file order, no split recorded), written like [`export_gt`]: nothing is written
+/// unless the whole file was read.
+pub fn convert_gt(npz_path: &Path, out: &Path) -> Result<ExportSummary> {
+    let gts = npz::read_gt_npz(npz_path)?;
+    write_gt_folder(out, &gts, None, GtOrigin::Npz, None, false).map_err(|e| match e {
+        Error::Invalid(m) => Error::Invalid(format!("{}: {m}", npz_path.display())),
+        e => e,
+    })
+}
+
+/// Writes the frames `gts` (of the split `entries`, when known) as an `export-gt` folder.
+fn write_gt_folder(
+    out: &Path,
+    gts: &[GtFrame],
+    entries: Option<&[SplitEntry]>,
+    source: GtOrigin,
+    gt_depth: Option<GtDepth>,
+    legacy_sub2ind: bool,
+) -> Result<ExportSummary> {
+    let n = gts.len();
     let mut offsets = vec![0i64];
-    let mut shapes = Vec::with_capacity(split.len() * 2);
+    let mut shapes = Vec::with_capacity(n * 2);
     let mut index = String::from("index\tdrive\tframe\tside\theight\twidth\tstart\tcount\n");
-    for (i, (f, e)) in frames.into_iter().zip(split).enumerate() {
-        let f = f?;
+    for (i, f) in gts.iter().enumerate() {
+        let entry = entries.map(|e| &e[i]);
         if f.pixels.is_empty() {
-            return Err(Error::Invalid(format!("{}: frame {i} has no ground-truth pixel", e.label())));
+            let label = entry.map(|e| format!("{}: ", e.label())).unwrap_or_default();
+            return Err(Error::Invalid(format!("{label}frame {i} has no ground-truth pixel")));
         }
         let start = *offsets.last().expect("starts with 0");
+        let (drive, frame, side) = match entry {
+            Some(e) => (e.drive.clone(), e.frame.to_string(), e.side.to_string()),
+            None => ("-".into(), "-".into(), "-".into()),
+        };
         index.push_str(&format!(
-            "{i}\t{}\t{}\t{}\t{}\t{}\t{}\t{}\n",
-            e.drive,
-            e.frame,
-            e.side,
+            "{i}\t{drive}\t{frame}\t{side}\t{}\t{}\t{}\t{}\n",
             f.height,
             f.width,
             start,
@@ -976,35 +1068,45 @@ pub fn export_gt(root: &Path, split: &[SplitEntry], options: &RawGtOptions, out:
         shapes.push(f.height as i64);
         shapes.push(f.width as i64);
         offsets.push(start + f.pixels.len() as i64);
-        gts.push(f);
     }
     let n_pixels = *offsets.last().expect("starts with 0") as usize;
+    let meta = ExportMeta { n_frames: n, n_pixels, source, gt_depth, legacy_sub2ind };
+    let created = !out.exists();
     std::fs::create_dir_all(out).map_err(|e| Error::io(out, e))?;
-    let n = split.len();
-    let meta = ExportMeta {
-        n_frames: n,
-        n_pixels,
-        source: options.kind,
-        gt_depth: (options.kind == RawGtKind::Velodyne).then_some(options.gt_depth),
-        legacy_sub2ind: options.legacy_sub2ind && options.kind == RawGtKind::Velodyne,
-    };
+    let res = write_gt_files(out, gts, &offsets, &shapes, &index, &meta);
+    if res.is_err() && created {
+        // A folder this call created and could not fill goes again (it is empty: staged files
+        // are removed on error); a folder that was already there is left as it was.
+        let _ = std::fs::remove_dir(out);
+    }
+    res.map(|()| ExportSummary { n_frames: n, n_pixels })
+}
+
+fn write_gt_files(
+    out: &Path,
+    gts: &[GtFrame],
+    offsets: &[i64],
+    shapes: &[i64],
+    index: &str,
+    meta: &ExportMeta,
+) -> Result<()> {
+    let (n, n_pixels) = (meta.n_frames, meta.n_pixels);
     // Every file is staged (written to a temporary and fsynced) before any is put in place, so a
     // failed export leaves the previous folder as it was. Then the old marker goes (a folder being
     // rewritten is not a valid export), the arrays are renamed into place, and the marker last.
     let staged = [
-        npy::stage_parts(&out.join("offsets.npy"), &[n + 1], [&offsets[..]])?,
-        npy::stage_parts(&out.join("shapes.npy"), &[n, 2], [&shapes[..]])?,
+        npy::stage_parts(&out.join("offsets.npy"), &[n + 1], [offsets])?,
+        npy::stage_parts(&out.join("shapes.npy"), &[n, 2], [shapes])?,
         // Streamed from the per-frame arrays (no concatenated copy).
         npy::stage_parts(&out.join("pixels.npy"), &[n_pixels], gts.iter().map(|f| &f.pixels[..]))?,
         npy::stage_parts(&out.join("depth.npy"), &[n_pixels], gts.iter().map(|f| &f.depth[..]))?,
         output::stage(&out.join("index.tsv"), |w| w.write_all(index.as_bytes()))?,
     ];
-    let marker = output::stage(&out.join(EXPORT_MARKER), |w| w.write_all(export_meta_json(&meta).as_bytes()))?;
+    let marker = output::stage(&out.join(EXPORT_MARKER), |w| w.write_all(export_meta_json(meta).as_bytes()))?;
     let old_marker = out.join(EXPORT_MARKER);
     // (A symlinked marker is kept: its target is replaced last, like every output.)
     if std::fs::symlink_metadata(&old_marker).is_ok_and(|m| m.is_file()) {
         std::fs::remove_file(&old_marker).map_err(|e| Error::io(&old_marker, e))?;
     }
-    output::commit_all(staged.into_iter().chain([marker]))?;
-    Ok(ExportSummary { n_frames: n, n_pixels })
+    output::commit_all(staged.into_iter().chain([marker]))
 }

@@ -1,7 +1,8 @@
 //! `kitti-eval`: the KITTI Eigen-split monocular depth evaluator (spec: `shared/specs/kitti-eval.md`).
 //!
 //! Ground truth from velodyne scans ([`velodyne`], spec §4.1) or annotated 16-bit maps
-//! ([`png16`], §4.2); split files ([`split`]); prediction readers ([`predictions`], [`npy`]);
+//! ([`png16`], §4.2) or monodepth2's `gt_depths.npz` ([`npz`], §4.3, through the restricted
+//! [`pickle`] reader); split files ([`split`]); prediction readers ([`predictions`], [`npy`]);
 //! the per-frame protocol ([`protocol`]: OpenCV-style resize, crops, masks, median scaling,
 //! clamp) and metrics ([`metrics`], [`devkit`]); whole-split evaluation ([`evaluate`]); output
 //! ([`report`], [`output`]: atomic, symlink- and device-safe files); and the command line
@@ -16,7 +17,9 @@ pub mod evaluate;
 pub mod gt;
 pub mod metrics;
 pub mod npy;
+pub mod npz;
 pub mod output;
+pub mod pickle;
 pub mod png16;
 pub mod predictions;
 pub mod protocol;

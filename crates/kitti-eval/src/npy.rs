@@ -213,7 +213,7 @@ impl DictParser<'_> {
 /// `'fortran_order'` and `'shape'`, each once (NumPy's `literal_eval` would silently keep the last
 /// of a duplicated key; a duplicate is refused here as ambiguous), `fortran_order` a bool and
 /// `shape` a tuple of integers; nothing but whitespace after the closing brace.
-fn parse_header_dict(path: &Path, dict: &str, data_offset: usize, allow_long: bool) -> Result<NpyHeader> {
+fn parse_header_dict(path: &Path, dict: &str, data_offset: usize, allow_long: bool) -> Result<AnyHeader> {
     let bad = |m: String| Error::format(path, format!("not a valid .npy header: {m}: {:?}", clip_dict(dict)));
     let mut p = DictParser { chars: dict.chars().peekable() };
     let (mut descr, mut fortran_order, mut shape): (Option<String>, Option<bool>, Option<Vec<usize>>) =
@@ -280,11 +280,10 @@ fn parse_header_dict(path: &Path, dict: &str, data_offset: usize, allow_long: bo
     let fortran_order = fortran_order.ok_or_else(|| bad("no 'fortran_order'".into()))?;
     let shape = shape.ok_or_else(|| bad("no 'shape'".into()))?;
     if descr.contains('O') {
-        return Err(Error::format(
-            path,
-            "object array (dtype |O): its data is a Python pickle, which kitti-eval never loads. \
-             Re-save it as plain numeric arrays (for monodepth2's gt_depths.npz, run `kitti-eval export-gt` instead)",
-        ));
+        if descr == "|O" && shape.len() == 1 {
+            return Ok(AnyHeader::Object { shape, fortran_order, data_offset });
+        }
+        return Err(object_refused(path));
     }
     let dtype = DType::parse(&descr).ok_or_else(|| {
         Error::format(path, format!("unsupported dtype {descr:?} (expected e.g. '<f4', '<f8', '<u2')"))
@@ -294,11 +293,45 @@ fn parse_header_dict(path: &Path, dict: &str, data_offset: usize, allow_long: bo
         .try_fold(1usize, |acc, &d| acc.checked_mul(d))
         .and_then(|n| n.checked_mul(dtype.size()))
         .ok_or_else(|| bad(format!("shape {shape:?} is too large")))?;
-    Ok(NpyHeader { dtype, fortran_order, shape, data_offset })
+    Ok(AnyHeader::Numeric(NpyHeader { dtype, fortran_order, shape, data_offset }))
 }
 
-/// Reads and parses the header of an open `.npy` stream.
+fn object_refused(path: &Path) -> Error {
+    Error::format(
+        path,
+        "object array (dtype |O): its data is a Python pickle, which kitti-eval never loads as an array. \
+         Re-save it as plain numeric arrays (monodepth2's gt_depths.npz itself is read by `kitti-eval eval --gt \
+         gt_depths.npz` and `kitti-eval convert-gt`, with a restricted reader that executes nothing)",
+    )
+}
+
+/// A `.npy` header of either kind: numeric data, or a 1-D object array (`|O`) whose data is a
+/// Python pickle (read only by [`crate::pickle`], never executed).
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub enum AnyHeader {
+    /// Plain numeric data.
+    Numeric(NpyHeader),
+    /// A 1-D object array.
+    Object {
+        /// Array shape (one dimension).
+        shape: Vec<usize>,
+        /// Fortran element order (meaningless for 1-D, recorded as stored).
+        fortran_order: bool,
+        /// Byte offset of the pickle from the start of the file.
+        data_offset: usize,
+    },
+}
+
+/// Reads and parses the header of an open `.npy` stream; object arrays are refused by name.
 pub fn read_header(path: &Path, reader: &mut impl Read) -> Result<NpyHeader> {
+    match read_any_header(path, reader)? {
+        AnyHeader::Numeric(h) => Ok(h),
+        AnyHeader::Object { .. } => Err(object_refused(path)),
+    }
+}
+
+/// Reads and parses the header of an open `.npy` stream, numeric or a 1-D object array.
+pub fn read_any_header(path: &Path, reader: &mut impl Read) -> Result<AnyHeader> {
     let io = |e: std::io::Error| {
         if e.kind() == std::io::ErrorKind::UnexpectedEof {
             Error::format(path, "truncated .npy file (header cut short)")
@@ -352,6 +385,19 @@ pub struct ArrayF32 {
     pub shape: Vec<usize>,
     /// Elements in C (row-major) order.
     pub data: Vec<f32>,
+}
+
+/// Raw little-endian IEEE floats of `bytes_per_element` 2, 4 or 8 (`<f2`, `<f4`, `<f8`) as `f32` in
+/// C order; `fortran_order` data of `shape` is transposed. `bytes` must hold whole elements.
+pub fn f32_from_le_floats(bytes_per_element: usize, bytes: &[u8], shape: &[usize], fortran_order: bool) -> Vec<f32> {
+    assert!(matches!(bytes_per_element, 2 | 4 | 8), "float element size {bytes_per_element}");
+    let mut data = vec![0f32; bytes.len() / bytes_per_element];
+    convert_chunk(DType::Float { bytes: bytes_per_element, little: true }, bytes, &mut data);
+    if fortran_order {
+        transpose_fortran(shape, data)
+    } else {
+        data
+    }
 }
 
 /// Converts `bytes` (whole elements of `dtype`) into `out` (one f32 per element).

@@ -261,12 +261,12 @@ fn truncated_npy_and_pickled_object_npy() {
 }
 
 #[test]
-fn gt_npz_is_refused_with_the_remedy() {
+fn gt_npz_that_is_not_a_zip_is_named() {
     let f = Fixture::new(2.0);
     let npz = f.p("gt_depths.npz");
     std::fs::write(&npz, b"PK\x03\x04 not really").unwrap();
     let o = run(&["eval"], &[("--pred", &f.p("pred")), ("--gt", &npz)]);
-    fails_with(&o, &["gt_depths.npz", "pickle", "export-gt"]);
+    fails_with(&o, &["gt_depths.npz", "not a valid .npz"]);
 }
 
 #[test]

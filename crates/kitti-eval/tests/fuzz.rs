@@ -233,7 +233,7 @@ proptest! {
             std::fs::write(tmp.path().join(name), if i == k { &bytes } else { good }).unwrap();
         }
         named(tmp.path(), ExportedGt::load(tmp.path()).map(|gt| {
-            for i in 0..gt.entries.len() {
+            for i in 0..gt.meta.n_frames {
                 let f = gt.frame(i);
                 assert!(f.pixels.iter().all(|&p| (p as usize) < f.height * f.width));
             }
@@ -270,7 +270,7 @@ fn valid_inputs_round_trip() {
         std::fs::write(tmp.path().join(name), bytes).unwrap();
     }
     let gt = ExportedGt::load(tmp.path()).unwrap();
-    assert_eq!((gt.entries.len(), gt.meta.n_frames), (2, 2));
+    assert_eq!((gt.entries.as_ref().map(Vec::len), gt.meta.n_frames), (Some(2), 2));
 }
 
 /// CRC-32 (PNG's, polynomial 0xEDB88320), to build chunks the decoder accepts.

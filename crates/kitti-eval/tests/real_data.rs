@@ -118,12 +118,13 @@ fn export_then_eval_on_the_three_eigen_frames() {
         .unwrap();
     assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
     let gt = kitti_eval::gt::ExportedGt::load(&gt_dir).unwrap();
-    assert_eq!(gt.entries.len(), 3);
+    let entries = gt.entries.as_ref().expect("an export-gt folder records its split");
+    assert_eq!(entries.len(), 3);
     // Each frame equals the direct projection of its scan.
     let calib = camera_calib(&root.join("2011_09_26"), 2).unwrap();
     let pred_dir = tmp.path().join("pred");
     std::fs::create_dir(&pred_dir).unwrap();
-    for (i, e) in gt.entries.iter().enumerate() {
+    for (i, e) in entries.iter().enumerate() {
         let scan = read_scan(&e.velodyne_path(&root)).unwrap();
         let dense = depth_map_from_scan(&scan, &calib, GtDepth::Lidar, false);
         assert_eq!(gt.frame(i).to_dense(), dense, "frame {i}");

@@ -27,6 +27,7 @@ pub fn register(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add_function(wrap_pyfunction!(gt_depth_from_png, m)?)?;
     m.add_function(wrap_pyfunction!(frame_metrics, m)?)?;
     m.add_function(wrap_pyfunction!(evaluate, m)?)?;
+    m.add_function(wrap_pyfunction!(convert_gt, m)?)?;
     m.add("KittiEvalError", m.py().get_type::<KittiEvalError>())?;
     Ok(())
 }
@@ -82,6 +83,15 @@ fn options(
 #[pyfunction]
 fn run_cli(py: Python<'_>, argv: Vec<String>) -> PyResult<i32> {
     compute(py, || Ok::<_, PyErr>(kitti_eval::cli::run(argv)))
+}
+
+/// Converts monodepth2's `gt_depths.npz` into an `export-gt` folder; returns `(n_frames, n_pixels)`.
+#[pyfunction]
+fn convert_gt(py: Python<'_>, npz: PathBuf, out: PathBuf) -> PyResult<(usize, usize)> {
+    compute(py, || -> Result<_, KittiError> {
+        let s = kitti_eval::gt::convert_gt(&npz, &out)?;
+        Ok((s.n_frames, s.n_pixels))
+    })
 }
 
 /// Ground truth `(H, W)` float32 of one velodyne scan (spec §4.1).
