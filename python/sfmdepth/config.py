@@ -265,59 +265,35 @@ class TrainConfig:
         return cls.from_dict(d)
 
 
+# cpu-small: the paper's objective on a CPU budget.
+# 64x224, not 64x208: the width must divide by 32 (aspect 3.5 vs KITTI's 3.3).
+# lr 5e-4, not the paper's 1e-4: a CPU run has hundreds of steps, not 10^5. Measured on the
+# synthetic set (AbsRel after 100/200/300 steps): 1e-4 -> 0.78/0.96/0.83, 5e-4 -> 0.95/0.68/0.52.
+_CPU_SMALL: dict[str, Any] = dict(
+    encoder="resnet18",
+    width_mult=0.25,
+    height=64,
+    width=224,
+    batch_size=4,
+    lr=5e-4,
+    checkpoint_every=500,
+    log_every=10,
+    image_every=100,
+    num_workers=0,
+    device="cpu",
+)
+# cpu-small with the pose head's output factor 0.1 instead of the paper's 0.01 (docs/recipes.md;
+# the study behind it: README "Studies").
+_CPU_RECIPE: dict[str, Any] = {**_CPU_SMALL, "pose_scale": 0.1}
+
 PRESETS: dict[str, dict[str, Any]] = {
     "paper": {},
-    "cpu-small": dict(
-        # 64x224, not 64x208: the width must divide by 32 (aspect 3.5 vs KITTI's 3.3).
-        # lr 5e-4, not the paper's 1e-4: a CPU run has hundreds of steps, not 10^5. Measured on the
-        # synthetic set (AbsRel after 100/200/300 steps): 1e-4 -> 0.78/0.96/0.83, 5e-4 -> 0.95/0.68/0.52.
-        encoder="resnet18",
-        width_mult=0.25,
-        height=64,
-        width=224,
-        batch_size=4,
-        lr=5e-4,
-        checkpoint_every=500,
-        log_every=10,
-        image_every=100,
-        num_workers=0,
-        device="cpu",
-    ),
-    # cpu-small with the pose head's output factor 0.1 instead of the paper's 0.01 (docs/recipes.md;
-    # the study behind it: README "Which preset").
-    "cpu-recipe": dict(
-        encoder="resnet18",
-        width_mult=0.25,
-        height=64,
-        width=224,
-        batch_size=4,
-        lr=5e-4,
-        checkpoint_every=500,
-        log_every=10,
-        image_every=100,
-        num_workers=0,
-        device="cpu",
-        pose_scale=0.1,
-    ),
+    "cpu-small": _CPU_SMALL,
+    "cpu-recipe": _CPU_RECIPE,
     # Real video on a CPU (README "Studies", real drive 0013, 3 seeds): cpu-recipe with the
     # disparity heads starting at zero (a flat map) and without the translation field, the two
     # changes that each lowered AbsRel on real video.
-    "cpu-real": dict(
-        encoder="resnet18",
-        width_mult=0.25,
-        height=64,
-        width=224,
-        batch_size=4,
-        lr=5e-4,
-        checkpoint_every=500,
-        log_every=10,
-        image_every=100,
-        num_workers=0,
-        device="cpu",
-        pose_scale=0.1,
-        disp_head_init="zero",
-        translation=False,
-    ),
+    "cpu-real": {**_CPU_RECIPE, "disp_head_init": "zero", "translation": False},
     "cpu-tiny": dict(
         encoder="resnet18",
         width_mult=0.125,
