@@ -1,4 +1,4 @@
-"""``sfmdepth`` command line: synth, prepare, train, predict, infer, export, eval, study.
+"""``sfmdepth`` command line: synth, prepare, train, predict, infer, poses, export, eval, study.
 
 Every subcommand returns an exit code; bad input prints ``sfmdepth <cmd>: error: <message>`` on
 stderr and returns 2 (usage/data) — never a bare traceback.
@@ -179,6 +179,62 @@ def _cmd_infer(args: argparse.Namespace) -> int:
     return 0
 
 
+def _add_poses(sub: argparse._SubParsersAction) -> None:
+    from .poses import DEFAULT_FPS, POSE_FORMATS
+
+    p = sub.add_parser(
+        "poses",
+        help="camera trajectory of a video, image folder or KITTI split (pose net)",
+        description="Runs the pose net (EMA weights) on every triplet of consecutive frames at the training size "
+        "and chains the motions into camera-to-world poses, the first being the identity. Translations are up to "
+        "an unknown scale; evaluate with `kitti-eval pose`.",
+    )
+    p.add_argument("input", nargs="?", help="video file or folder of images (name order); or give --data and --split")
+    p.add_argument("--checkpoint", required=True, help="checkpoint written by sfmdepth train")
+    p.add_argument("--data", help="KITTI raw root (with --split)")
+    p.add_argument("--split", help="split file listing consecutive frames of one drive, in order")
+    p.add_argument("--out", required=True, help="trajectory file, e.g. traj.txt")
+    p.add_argument(
+        "--format",
+        default="kitti",
+        choices=POSE_FORMATS,
+        help="kitti: 12 numbers a line (3x4 camera-to-world, row-major) + <out>.json with the scale note, fps and "
+        "frame names; tum: 'timestamp tx ty tz qx qy qz qw' lines after # comments",
+    )
+    p.add_argument("--fps", type=float, default=DEFAULT_FPS, help="frame rate for TUM timestamps (index / fps)")
+    p.add_argument("--every", type=int, default=1, help="keep every N-th image or video frame")
+    p.add_argument("--max-frames", type=int, help="stop after this many images or frames")
+    p.add_argument("--batch-size", type=int, default=8, help="triplets per forward pass")
+    p.add_argument("--device", default="auto", choices=("auto", "cpu", "cuda"), help="compute device")
+    p.add_argument("--raw-weights", action="store_true", help="use the raw weights instead of the EMA")
+    _add_threads(p)
+    p.set_defaults(func=_cmd_poses)
+
+
+def _cmd_poses(args: argparse.Namespace) -> int:
+    from .poses import poses
+
+    written = poses(
+        args.checkpoint,
+        args.out,
+        source=args.input,
+        data_root=args.data,
+        split_file=args.split,
+        fmt=args.format,
+        fps=args.fps,
+        device=args.device,
+        batch_size=args.batch_size,
+        use_ema=not args.raw_weights,
+        every=args.every,
+        max_frames=args.max_frames,
+    )
+    print(
+        f"wrote the trajectory {written[0]} ({args.format}, up to scale)"
+        + (f" and {written[1]}" if len(written) > 1 else "")
+    )
+    return 0
+
+
 def _add_export(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser(
         "export",
@@ -254,6 +310,7 @@ def build_parser() -> argparse.ArgumentParser:
     _add_train(sub)
     _add_predict(sub)
     _add_infer(sub)
+    _add_poses(sub)
     _add_export(sub)
     _add_study(sub)
     p = sub.add_parser("eval", help="evaluate predictions with kitti-eval (same options)", add_help=False)
@@ -274,7 +331,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     args = parser.parse_args(argv)
     args.argv = argv  # the command line as given, for reports (sfmdepth study)
     try:
-        if args.command in ("train", "predict", "infer"):
+        if args.command in ("train", "predict", "infer", "poses"):
             _apply_threads(args)
         return int(args.func(args))
     except KeyboardInterrupt:

@@ -12,6 +12,8 @@ Functions:
 * :func:`frame_metrics` — the protocol on one frame (resize, mask, scale, median, clamp, metrics).
 * :func:`evaluate` — a whole split; returns the dict of ``kitti-eval eval --json``.
 * :func:`convert_gt` — monodepth2's ``gt_depths.npz`` as an ``export-gt`` folder.
+* :func:`evaluate_pose` — a camera trajectory's snippet ATE and Sim(3) ATE (``kitti-eval pose``).
+* :func:`poses_from_oxts` — camera-2 poses of a KITTI raw drive from its OXTS records.
 * :func:`main` — the command line (the ``kitti-eval`` console script).
 
 Errors: missing files raise ``FileNotFoundError``; corrupt or mismatched input (counts, shapes,
@@ -68,11 +70,13 @@ __all__ = [
     "KittiEvalError",
     "convert_gt",
     "evaluate",
+    "evaluate_pose",
     "frame_metrics",
     "gt_depth_from_png",
     "gt_depth_from_velodyne",
     "load_exported_gt",
     "main",
+    "poses_from_oxts",
 ]
 
 
@@ -264,6 +268,41 @@ def convert_gt(npz: PathLike, out: PathLike) -> tuple[int, int]:
     """
     n_frames, n_pixels = _kitti.convert_gt(os.fspath(npz), os.fspath(out))
     return int(n_frames), int(n_pixels)
+
+
+def evaluate_pose(
+    pred: PathLike, gt: PathLike, gt_format: str = "kitti", calib: Optional[PathLike] = None
+) -> dict[str, Any]:
+    """Scores a camera trajectory (``kitti-eval pose``): SfMLearner's snippet ATE and the Sim(3) ATE.
+
+    Args:
+        pred: predicted trajectory, KITTI pose format (12 numbers a line: the first 3 rows of the
+            4x4 camera-to-world matrix, row-major), one line per frame.
+        gt: a KITTI pose file, or with ``gt_format="oxts"`` a KITTI raw drive folder
+            (``<drive>/oxts/data/*.txt``).
+        gt_format: ``"kitti"`` or ``"oxts"``.
+        calib: the date folder of the calibration files (``"oxts"`` only; default the drive's parent).
+
+    Returns:
+        The JSON document of ``kitti-eval pose --json``: ``n_frames``, ``n_snippets``,
+        ``snippet_ate_mean``, ``snippet_ate_std`` (population), ``snippet_ate`` (per snippet),
+        ``ate_rmse`` and ``sim3_scale``; lengths in ground-truth units (metres).
+    """
+    doc = _kitti.evaluate_pose(os.fspath(pred), os.fspath(gt), gt_format, None if calib is None else os.fspath(calib))
+    return json.loads(doc)
+
+
+def poses_from_oxts(drive: PathLike, calib: Optional[PathLike] = None) -> np.ndarray:
+    """Camera-2 camera-to-world poses of a KITTI raw drive from its OXTS records.
+
+    The chain is IMU -> velodyne -> camera 0 -> rectified -> camera 2 (see
+    ``kitti_eval::pose::cam2_from_imu``), with the devkit's Mercator projection; the first pose
+    is the identity.
+
+    Returns:
+        ``(N, 4, 4)`` float64, one pose per ``oxts/data/*.txt`` file in frame order.
+    """
+    return _kitti.poses_from_oxts(os.fspath(drive), None if calib is None else os.fspath(calib))
 
 
 def load_exported_gt(folder: PathLike) -> list[np.ndarray]:

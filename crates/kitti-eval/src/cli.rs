@@ -12,6 +12,7 @@ use crate::error::{Error, Result};
 use crate::evaluate::{check_threads, evaluate, with_pool, worker_threads, EvalOptions, EvalSplit, Mode, Protocol};
 use crate::gt::{convert_gt, export_gt, GtRequest, GtSource, RawGtKind, RawGtOptions};
 use crate::output;
+use crate::pose::{evaluate_pose, pose_json, pose_text, read_gt_poses, read_kitti_poses, GtFormat};
 use crate::predictions::Predictions;
 use crate::protocol::{Crop, PredKind};
 use crate::report::{json, per_image_csv, text_block};
@@ -76,7 +77,24 @@ enum Command {
     /// Evaluate predictions against ground truth and print monodepth2's table.
     #[command(after_help = GT_HELP)]
     Eval(EvalArgs),
+    /// Score a camera trajectory: SfMLearner's 5-frame snippet ATE and the Sim(3)-aligned ATE.
+    #[command(after_help = POSE_HELP)]
+    Pose(PoseArgs),
 }
+
+const POSE_HELP: &str = "\
+TRAJECTORIES: one camera-to-world pose per frame, in frame order. KITTI pose format: 12 numbers a
+line, the first 3 rows of the 4x4 matrix, row-major (what `sfmdepth poses --format kitti` writes).
+--gt-format oxts: --gt is a KITTI raw drive folder; its oxts/data/*.txt (lat lon alt roll pitch yaw)
+become camera-2 poses through IMU -> velodyne (calib_imu_to_velo.txt) -> camera 0
+(calib_velo_to_cam.txt) -> rectified (R_rect_00) -> camera 2 (P_rect_02's baseline), with the
+devkit's Mercator projection (scale from the first latitude); the first pose is the identity.
+
+METRICS (both align scale, so a monocular trajectory known up to scale is scored fairly):
+  snippet ATE     every 5-frame window expressed relative to its first frame, predicted positions
+                  scaled by s = sum(g.p)/sum(p.p), ATE = sqrt(mean |g - s p|^2); mean and population
+                  std over windows (SfMLearner's script reports sqrt(sum)/5, i.e. ours / sqrt(5))
+  trajectory ATE  position RMSE after the best similarity (rotation, translation, scale; Umeyama)";
 
 #[derive(clap::Args, Debug)]
 struct RawGtArgs {
@@ -188,6 +206,26 @@ struct EvalArgs {
     threads: usize,
 }
 
+#[derive(clap::Args, Debug)]
+struct PoseArgs {
+    /// Predicted trajectory, KITTI pose format (12 numbers a line).
+    #[arg(long, value_name = "TRAJ.txt")]
+    pred: PathBuf,
+    /// Ground truth: a KITTI pose file, or with --gt-format oxts a KITTI raw drive folder.
+    #[arg(long, value_name = "GT")]
+    gt: PathBuf,
+    /// Format of --gt.
+    #[arg(long, value_enum, default_value = "kitti")]
+    gt_format: GtFormat,
+    /// Date folder with calib_{imu_to_velo,velo_to_cam,cam_to_cam}.txt (--gt-format oxts)
+    /// [default: the drive folder's parent].
+    #[arg(long, value_name = "DATE_DIR")]
+    calib: Option<PathBuf>,
+    /// Write the results as JSON (both metrics and the ATE of every snippet).
+    #[arg(long, value_name = "FILE")]
+    json: Option<PathBuf>,
+}
+
 impl RawGtArgs {
     /// The options as given (`None` = not given).
     fn request(&self, eval_split: Option<EvalSplit>) -> GtRequest {
@@ -274,6 +312,21 @@ fn run_eval(a: &EvalArgs, stdout: &mut dyn Write) -> Result<()> {
     Ok(())
 }
 
+fn run_pose(a: &PoseArgs, stdout: &mut dyn Write) -> Result<()> {
+    let gt = read_gt_poses(&a.gt, a.gt_format, a.calib.as_deref())?;
+    let pred = read_kitti_poses(&a.pred)?;
+    let metrics = evaluate_pose(&gt, &pred)?;
+    if let Some(path) = &a.json {
+        let doc = pose_json(&metrics, a.gt_format);
+        output::write_file(path, doc.as_bytes())?;
+    }
+    stdout
+        .write_all(pose_text(&metrics).as_bytes())
+        .and_then(|_| stdout.flush())
+        .map_err(|e| Error::io(Path::new("<stdout>"), e))?;
+    Ok(())
+}
+
 /// Runs the command line `args` (the first item is the program name) and returns the exit code:
 /// 0 on success, 1 on an evaluation error, 2 on a usage error. Errors go to stderr as
 /// `kitti-eval: error: <message>`.
@@ -294,6 +347,7 @@ where
         Command::ExportGt(a) => run_export(a),
         Command::ConvertGt(a) => run_convert(a),
         Command::Eval(a) => run_eval(a, &mut std::io::stdout().lock()),
+        Command::Pose(a) => run_pose(a, &mut std::io::stdout().lock()),
     };
     match res {
         Ok(()) => 0,

@@ -5,8 +5,9 @@
 //! [`pickle`] reader); split files ([`split`]); prediction readers ([`predictions`], [`npy`]);
 //! the per-frame protocol ([`protocol`]: OpenCV-style resize, crops, masks, median scaling,
 //! clamp) and metrics ([`metrics`], [`devkit`]); whole-split evaluation ([`evaluate`]); output
-//! ([`report`], [`output`]: atomic, symlink- and device-safe files); and the command line
-//! ([`cli`]), shared by the binary and the Python module.
+//! ([`report`], [`output`]: atomic, symlink- and device-safe files); camera trajectories
+//! ([`pose`]: KITTI pose files, OXTS, snippet and Sim(3) ATE); and the command line ([`cli`]),
+//! shared by the binary and the Python module.
 #![deny(missing_docs)]
 
 pub mod calib;
@@ -21,6 +22,7 @@ pub mod npz;
 pub mod output;
 pub mod pickle;
 pub mod png16;
+pub mod pose;
 pub mod predictions;
 pub mod protocol;
 pub mod report;

@@ -13,6 +13,7 @@ use pyo3::types::PyDict;
 use kitti_eval::cli::{parse_choice, ValueEnum};
 use kitti_eval::evaluate::{EvalOptions, EvalSplit, Mode, Protocol};
 use kitti_eval::gt::{GtRequest, GtSource};
+use kitti_eval::pose::{pose_json, read_gt_poses, read_kitti_poses, GtFormat};
 use kitti_eval::predictions::{PredFrame, Predictions};
 use kitti_eval::protocol::{evaluate_frame, Crop, GtFrame, PredKind};
 use kitti_eval::resize::Coords;
@@ -28,6 +29,8 @@ pub fn register(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add_function(wrap_pyfunction!(frame_metrics, m)?)?;
     m.add_function(wrap_pyfunction!(evaluate, m)?)?;
     m.add_function(wrap_pyfunction!(convert_gt, m)?)?;
+    m.add_function(wrap_pyfunction!(evaluate_pose, m)?)?;
+    m.add_function(wrap_pyfunction!(poses_from_oxts, m)?)?;
     m.add("KittiEvalError", m.py().get_type::<KittiEvalError>())?;
     Ok(())
 }
@@ -92,6 +95,36 @@ fn convert_gt(py: Python<'_>, npz: PathBuf, out: PathBuf) -> PyResult<(usize, us
         let s = kitti_eval::gt::convert_gt(&npz, &out)?;
         Ok((s.n_frames, s.n_pixels))
     })
+}
+
+/// Scores a KITTI-format trajectory file against ground truth; returns the JSON of `kitti-eval pose --json`.
+#[pyfunction]
+#[pyo3(signature = (pred, gt, gt_format="kitti", calib=None))]
+fn evaluate_pose(
+    py: Python<'_>,
+    pred: PathBuf,
+    gt: PathBuf,
+    gt_format: &str,
+    calib: Option<PathBuf>,
+) -> PyResult<String> {
+    let format: GtFormat = choice("gt_format", gt_format)?;
+    compute(py, move || -> Result<String, KittiError> {
+        let gt_poses = read_gt_poses(&gt, format, calib.as_deref())?;
+        let pred_poses = read_kitti_poses(&pred)?;
+        let metrics = kitti_eval::pose::evaluate_pose(&gt_poses, &pred_poses)?;
+        Ok(pose_json(&metrics, format))
+    })
+}
+
+/// Camera-2 camera-to-world poses `(N, 4, 4)` float64 of a KITTI raw drive's OXTS, first = identity.
+#[pyfunction]
+#[pyo3(signature = (drive, calib=None))]
+fn poses_from_oxts<'py>(py: Python<'py>, drive: PathBuf, calib: Option<PathBuf>) -> PyResult<Bound<'py, PyAny>> {
+    let poses =
+        compute(py, move || -> Result<_, KittiError> { Ok(read_gt_poses(&drive, GtFormat::Oxts, calib.as_deref())?) })?;
+    let n = poses.len();
+    let flat: Vec<f64> = poses.iter().flatten().flatten().copied().collect();
+    Ok(PyArray1::from_vec(py, flat).reshape([n, 4, 4])?.into_any())
 }
 
 /// Ground truth `(H, W)` float32 of one velodyne scan (spec §4.1).

@@ -1,0 +1,377 @@
+"""Camera trajectory of a video with the pose net: ``sfmdepth poses``.
+
+Which transform is which
+------------------------
+For a target frame ``t`` the pose net predicts ``T_src_tgt`` for the sources ``[t−1, t+1]``
+(DESIGN.md): the rigid motion mapping points of the *target* camera into the *source* camera,
+``X_src = R X_tgt + t``. Write ``T_{a←b}`` for the motion mapping camera-``b`` points to camera
+``a``; the triplet centred at ``k`` gives ``T_{k−1←k}`` (output 0) and ``T_{k+1←k}`` (output 1).
+
+The trajectory is **camera-to-world**, ``C_k`` with ``X_world = C_k X_k``, the world being the
+first camera: ``C_0 = I``. From ``C_k X_k = C_{k+1} X_{k+1}`` and ``X_{k+1} = T_{k+1←k} X_k``:
+
+    C_{k+1} = C_k · T_{k+1←k}⁻¹
+
+Each consecutive pair ``(k, k+1)`` has two estimates of ``T_{k+1←k}``: output 1 of the triplet
+centred at ``k``, and the inverse of output 0 of the triplet centred at ``k+1``. **Both are
+averaged** where both exist (translations averaged; rotation the nearest rotation to the mean of
+the two matrices, which for two rotations is their geodesic midpoint): the net sees every pair
+twice, in both directions, and the mean cancels part of its forward/backward disagreement.
+
+Ends: frame 0 and frame ``N−1`` are the centre of no full triplet. The pair ``(0, 1)`` therefore
+uses only the triplet centred at 1 (its inverted output 0), and the pair ``(N−2, N−1)`` only the
+triplet centred at ``N−2`` (its output 1). No frame is padded or duplicated; ``N ≥ 3`` frames
+are needed, and every frame gets a pose.
+
+Scale: the net is trained with mean-normalised depth, so translations are **up to an unknown
+scale** (constant over a video only as far as the net is consistent). The files say so: a ``#``
+header in TUM files, and a sidecar ``<out>.json`` for the KITTI format, which has no comments.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+from pathlib import Path
+from typing import Iterator, Sequence
+
+import numpy as np
+import torch
+
+from .checkpoint import load_checkpoint_file
+from .config import TrainConfig
+from .distributed import resolve_device
+
+#: ``sfmdepth poses --format``.
+POSE_FORMATS = ("kitti", "tum")
+#: Frame rate of KITTI raw (and the default of ``--fps``), frames per second.
+DEFAULT_FPS = 10.0
+#: A trajectory needs at least one full triplet.
+MIN_FRAMES = 3
+SCALE_NOTE = (
+    "translations are up to an unknown scale: the pose net is trained with mean-normalised depth "
+    "(align scale before comparing with metric ground truth, e.g. kitti-eval pose)"
+)
+CONVENTION_NOTE = "camera-to-world poses C_k (X_world = C_k X_cam), world = first camera; x right, y down, z forward"
+PAIR_NOTE = (
+    "T_{k+1<-k} = mean of the t+1 output of the triplet centred at k and the inverted t-1 output of the "
+    "triplet centred at k+1 (one of them for the first and last pair)"
+)
+
+
+def load_pose_model(
+    checkpoint: str | os.PathLike, device: torch.device | str = "cpu", use_ema: bool = True
+) -> tuple[torch.nn.Module, TrainConfig]:
+    """The pose net of a checkpoint, in eval mode (the twin of ``predict.load_depth_model``).
+
+    Args:
+        checkpoint: A file written by ``sfmdepth train``.
+        device: Where to put the net.
+        use_ema: Load the EMA weights (default) instead of the raw ones.
+
+    Returns:
+        ``(pose_net, config)``.
+    """
+    from .models import PoseNet
+
+    ckpt = load_checkpoint_file(checkpoint, map_location="cpu")
+    cfg = TrainConfig.from_dict(ckpt["config"])
+    width = cfg.width_mult if cfg.pose_width is None else cfg.pose_width
+    net = PoseNet(width=width, output_scale=cfg.pose_scale)
+    net.load_state_dict(ckpt["ema_pose" if use_ema else "pose_net"])
+    return net.to(device).eval(), cfg
+
+
+def _rigid_inverse(T: np.ndarray) -> np.ndarray:
+    """Inverse of rigid ``(..., 4, 4)`` transforms: ``[Rᵀ | −Rᵀ t]``."""
+    inv = np.zeros_like(T)
+    Rt = np.swapaxes(T[..., :3, :3], -1, -2)
+    inv[..., :3, :3] = Rt
+    inv[..., :3, 3] = -(Rt @ T[..., :3, 3:4])[..., 0]
+    inv[..., 3, 3] = 1.0
+    return inv
+
+
+def _nearest_rotation(M: np.ndarray) -> np.ndarray:
+    """The rotation closest to ``M`` (3×3) in the Frobenius norm (SVD, determinant kept at +1)."""
+    U, _, Vt = np.linalg.svd(M)
+    D = np.diag([1.0, 1.0, np.sign(np.linalg.det(U @ Vt))])
+    return U @ D @ Vt
+
+
+def motions_from_triplets(T_prev_tgt: np.ndarray, T_next_tgt: np.ndarray) -> np.ndarray:
+    """``T_{k+1←k}`` for every consecutive pair from the triplet outputs (see the module docs).
+
+    Args:
+        T_prev_tgt: ``(N−2, 4, 4)``; row ``j`` is ``T_{k−1←k}`` of the triplet centred at ``k = j+1``.
+        T_next_tgt: ``(N−2, 4, 4)``; row ``j`` is ``T_{k+1←k}`` of the same triplet.
+
+    Returns:
+        ``(N−1, 4, 4)`` float64; row ``k`` maps camera-``k`` points to camera ``k+1``.
+    """
+    if T_prev_tgt.shape != T_next_tgt.shape or T_prev_tgt.ndim != 3 or T_prev_tgt.shape[1:] != (4, 4):
+        raise ValueError(f"expected two (N-2, 4, 4) stacks, got {T_prev_tgt.shape} and {T_next_tgt.shape}")
+    m = T_prev_tgt.shape[0]
+    if m < 1:
+        raise ValueError(f"a trajectory needs at least {MIN_FRAMES} frames (one triplet)")
+    fwd = T_next_tgt.astype(np.float64)  # pair (k, k+1) for k = 1 … N−2
+    bwd = _rigid_inverse(T_prev_tgt.astype(np.float64))  # pair (k−1, k) for k = 1 … N−2
+    out = np.zeros((m + 1, 4, 4))
+    out[0] = bwd[0]  # pair (0, 1): no triplet is centred at 0
+    out[m] = fwd[m - 1]  # pair (N−2, N−1): none is centred at N−1
+    for k in range(1, m):  # pair (k, k+1): triplets centred at k (fwd[k−1]) and k+1 (bwd[k])
+        a, b = fwd[k - 1], bwd[k]
+        out[k] = np.eye(4)
+        out[k, :3, :3] = _nearest_rotation(0.5 * (a[:3, :3] + b[:3, :3]))
+        out[k, :3, 3] = 0.5 * (a[:3, 3] + b[:3, 3])
+    return out
+
+
+def trajectory_from_motions(T_next_prev: np.ndarray) -> np.ndarray:
+    """Chain ``T_{k+1←k}`` into camera-to-world poses: ``C_0 = I``, ``C_{k+1} = C_k · T_{k+1←k}⁻¹``.
+
+    Args:
+        T_next_prev: ``(N−1, 4, 4)`` rigid motions.
+
+    Returns:
+        ``(N, 4, 4)`` float64.
+    """
+    traj = np.zeros((len(T_next_prev) + 1, 4, 4))
+    traj[0] = np.eye(4)
+    for k, T in enumerate(_rigid_inverse(np.asarray(T_next_prev, dtype=np.float64))):
+        traj[k + 1] = traj[k] @ T
+    return traj
+
+
+def quaternion_from_rotation(R: np.ndarray) -> np.ndarray:
+    """Unit quaternion ``(qx, qy, qz, qw)`` of a rotation matrix, ``qw ≥ 0`` (Shepperd's method)."""
+    tr = np.trace(R)
+    diag = np.diag(R)
+    # Branch on the largest of (qw, qx, qy, qz)² · 4 to keep the square root away from 0.
+    i = int(np.argmax([tr, *diag]))
+    if i == 0:
+        w = math.sqrt(max(1.0 + tr, 0.0)) / 2
+        q = np.array([(R[2, 1] - R[1, 2]) / (4 * w), (R[0, 2] - R[2, 0]) / (4 * w), (R[1, 0] - R[0, 1]) / (4 * w), w])
+    else:
+        a = i - 1
+        b, c = (a + 1) % 3, (a + 2) % 3
+        s = math.sqrt(max(1.0 + R[a, a] - R[b, b] - R[c, c], 0.0)) * 2  # s = 4 |q_a|
+        q = np.zeros(4)
+        q[a] = s / 4
+        q[b] = (R[b, a] + R[a, b]) / s
+        q[c] = (R[c, a] + R[a, c]) / s
+        q[3] = (R[c, b] - R[b, c]) / s
+    q /= np.linalg.norm(q)
+    return -q if q[3] < 0 else q
+
+
+def format_kitti(traj: np.ndarray) -> str:
+    """KITTI odometry lines: the first 3 rows of each 4×4 pose, row-major, 12 numbers a line."""
+    return "".join(" ".join(f"{v:.9e}" for v in T[:3].reshape(-1)) + "\n" for T in traj)
+
+
+def format_tum(traj: np.ndarray, fps: float, comments: Sequence[str]) -> str:
+    """TUM lines ``timestamp tx ty tz qx qy qz qw`` (timestamp = frame index / fps) after ``#`` comments."""
+    lines = [f"# {c}\n" for c in comments]
+    for k, T in enumerate(traj):
+        q = quaternion_from_rotation(T[:3, :3])
+        lines.append(" ".join(f"{v:.9f}" for v in (k / fps, *T[:3, 3], *q)) + "\n")
+    return "".join(lines)
+
+
+def frames_from_split(data_root: str | os.PathLike, split_file: str | os.PathLike) -> list[tuple[str, Path]]:
+    """``(name, image path)`` of a split that lists consecutive frames of one drive and camera.
+
+    Raises:
+        ValueError: the split mixes drives or cameras, or its frames are not consecutive in
+            split order (the pose net and the chaining assume neighbouring frames).
+        FileNotFoundError: an image is missing.
+    """
+    from .data.kitti import read_split
+
+    entries = read_split(split_file)
+    first = entries[0]
+    for prev, e in zip(entries, entries[1:]):
+        if (e.drive, e.side) != (first.drive, first.side):
+            raise ValueError(
+                f"{e.where()}: {e.drive} {e.side} differs from line {first.line_no} ({first.drive} {first.side}); "
+                "a trajectory is one drive seen by one camera"
+            )
+        if e.frame != prev.frame + 1:
+            raise ValueError(
+                f"{e.where()}: frame {e.frame} does not follow frame {prev.frame}; list consecutive frames "
+                "of the drive in order"
+            )
+    out = []
+    for e in entries:
+        path = e.image_path(data_root)
+        if not path.is_file():
+            raise FileNotFoundError(f"{e.where()}: image {path} not found")
+        out.append((f"{e.frame:010d}", path))
+    return out
+
+
+def _iter_frames(
+    source: str | os.PathLike | None,
+    split_frames: list[tuple[str, Path]] | None,
+    every: int,
+    max_frames: int | None,
+) -> Iterator[tuple[str, np.ndarray]]:
+    from .data.images import read_rgb_uint8
+    from .predict import _iter_inputs
+
+    if split_frames is not None:
+        for name, path in split_frames:
+            yield name, read_rgb_uint8(path)[0]
+    else:
+        yield from _iter_inputs(Path(source), every, max_frames)  # type: ignore[arg-type]
+
+
+@torch.no_grad()
+def predict_trajectory(
+    checkpoint: str | os.PathLike,
+    source: str | os.PathLike | None = None,
+    data_root: str | os.PathLike | None = None,
+    split_file: str | os.PathLike | None = None,
+    device: str = "auto",
+    batch_size: int = 8,
+    use_ema: bool = True,
+    every: int = 1,
+    max_frames: int | None = None,
+) -> tuple[list[str], np.ndarray]:
+    """Camera-to-world trajectory of a video, an image folder or a KITTI split (module docs).
+
+    Give either ``source`` (video file or folder of images, in name order) or ``data_root`` and
+    ``split_file`` (consecutive frames of one drive). Frames are resized to the training size and
+    streamed: only ``batch_size`` triplets are held at a time.
+
+    Returns:
+        ``(names, traj)``: a name per frame and ``(N, 4, 4)`` float64 poses, ``traj[0] = I``.
+    """
+    from .data.images import resize_rgb_uint8
+    from .geometry import pose_vec_to_mat
+
+    if (source is None) == (split_file is None) or (split_file is None) != (data_root is None):
+        raise ValueError("give an input (video or image folder), or --data and --split; not both")
+    if batch_size < 1:
+        raise ValueError(f"--batch-size must be >= 1, got {batch_size}")
+    if every < 1:
+        raise ValueError(f"--every must be >= 1, got {every}")
+    if split_file is not None and (every != 1 or max_frames is not None):
+        raise ValueError("--every and --max-frames are for a video or folder; a split lists its frames itself")
+    if max_frames is not None and max_frames < MIN_FRAMES:
+        raise ValueError(f"--max-frames must be >= {MIN_FRAMES} (one triplet), got {max_frames}")
+    # Inputs are checked before the checkpoint is read: a bad split fails before any work.
+    split_frames = frames_from_split(data_root, split_file) if split_file is not None else None  # type: ignore[arg-type]
+    if source is not None and not Path(source).exists():
+        raise FileNotFoundError(f"input {source} not found")
+    dev = resolve_device(device)
+    net, cfg = load_pose_model(checkpoint, dev, use_ema)
+
+    names: list[str] = []
+    window: list[np.ndarray] = []
+    pending: list[np.ndarray] = []  # (3, 3, H, W) uint8 triplets [t−1, t, t+1]
+    prev_mats: list[np.ndarray] = []
+    next_mats: list[np.ndarray] = []
+
+    def flush() -> None:
+        x = torch.from_numpy(np.stack(pending).astype(np.float32) / 255.0).to(dev)
+        vec, _ = net(x[:, 1], x[:, [0, 2]])
+        mats = pose_vec_to_mat(vec.reshape(-1, 6).double()).reshape(-1, 2, 4, 4).cpu().numpy()
+        prev_mats.extend(mats[:, 0])
+        next_mats.extend(mats[:, 1])
+        pending.clear()
+
+    for name, img in _iter_frames(source, split_frames, every, max_frames):
+        names.append(name)
+        window = [*window[-2:], resize_rgb_uint8(img, cfg.height, cfg.width)]
+        if len(window) == 3:
+            pending.append(np.stack(window))
+            if len(pending) == batch_size:
+                flush()
+    if len(names) < MIN_FRAMES:
+        what = source if source is not None else split_file
+        raise ValueError(f"{what} gave {len(names)} frame(s); a trajectory needs at least {MIN_FRAMES} (one triplet)")
+    if pending:
+        flush()
+    traj = trajectory_from_motions(motions_from_triplets(np.stack(prev_mats), np.stack(next_mats)))
+    return names, traj
+
+
+def write_trajectory(
+    out: str | os.PathLike,
+    traj: np.ndarray,
+    names: Sequence[str],
+    fmt: str = "kitti",
+    fps: float = DEFAULT_FPS,
+    meta: dict | None = None,
+) -> list[Path]:
+    """Write a trajectory atomically as KITTI (plus the sidecar ``<out>.json``) or TUM.
+
+    Returns:
+        The files written (the trajectory first).
+    """
+    from .files import write_text_atomic
+
+    if fmt not in POSE_FORMATS:
+        raise ValueError(f"--format must be one of {', '.join(POSE_FORMATS)}, got {fmt!r}")
+    if not (math.isfinite(fps) and fps > 0):
+        raise ValueError(f"--fps must be a finite number > 0, got {fps}")
+    if len(names) != len(traj):
+        raise ValueError(f"{len(names)} frame names for {len(traj)} poses")
+    out = Path(out)
+    if out.is_dir():
+        raise IsADirectoryError(f"--out {out} is a folder; give a file name such as traj.txt")
+    out.parent.mkdir(parents=True, exist_ok=True)
+    doc = {
+        "format": fmt,
+        "convention": CONVENTION_NOTE,
+        "scale": SCALE_NOTE,
+        "pairs": PAIR_NOTE,
+        "fps": fps,
+        "frames": list(names),
+        **(meta or {}),
+    }
+    if fmt == "tum":
+        comments = [
+            f"sfmdepth poses: {CONVENTION_NOTE}",
+            f"scale: {SCALE_NOTE}",
+            f"pairs: {PAIR_NOTE}",
+            f"timestamp = frame index / fps, fps = {fps:g}; {len(names)} frames, first {names[0]}, last {names[-1]}",
+            *(f"{k}: {v}" for k, v in (meta or {}).items()),
+            "timestamp tx ty tz qx qy qz qw",
+        ]
+        return [write_text_atomic(out, format_tum(traj, fps, comments))]
+    sidecar = out.with_name(out.name + ".json")
+    return [
+        write_text_atomic(out, format_kitti(traj)),
+        write_text_atomic(sidecar, json.dumps(doc, indent=1) + "\n"),
+    ]
+
+
+def poses(
+    checkpoint: str | os.PathLike,
+    out: str | os.PathLike,
+    source: str | os.PathLike | None = None,
+    data_root: str | os.PathLike | None = None,
+    split_file: str | os.PathLike | None = None,
+    fmt: str = "kitti",
+    fps: float = DEFAULT_FPS,
+    device: str = "auto",
+    batch_size: int = 8,
+    use_ema: bool = True,
+    every: int = 1,
+    max_frames: int | None = None,
+) -> list[Path]:
+    """``sfmdepth poses``: predict a trajectory and write it (see :func:`predict_trajectory`)."""
+    # Format and fps are checked before the net runs.
+    if fmt not in POSE_FORMATS:
+        raise ValueError(f"--format must be one of {', '.join(POSE_FORMATS)}, got {fmt!r}")
+    if not (math.isfinite(fps) and fps > 0):
+        raise ValueError(f"--fps must be a finite number > 0, got {fps}")
+    names, traj = predict_trajectory(
+        checkpoint, source, data_root, split_file, device, batch_size, use_ema, every, max_frames
+    )
+    meta = {"checkpoint": str(Path(checkpoint).resolve()), "weights": "ema" if use_ema else "raw"}
+    return write_trajectory(out, traj, names, fmt, fps, meta)
