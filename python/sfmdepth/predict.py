@@ -185,12 +185,15 @@ def _iter_inputs(source: Path, every: int = 1, max_frames: int | None = None) ->
         def frames() -> Iterator[tuple[str, np.ndarray]]:
             n = 0
             try:
-                for n, frame in enumerate(iio.imiter(source)):
-                    frame = np.asarray(frame)
-                    if frame.ndim == 2:
-                        frame = np.repeat(frame[..., None], 3, axis=2)
-                    rgb = np.ascontiguousarray(frame[..., :3].transpose(2, 0, 1).astype(np.uint8))
-                    yield f"frame_{n:06d}", rgb
+                # imopen as a context manager: the reader (and ffmpeg's pipes) is closed even when
+                # a frame fails to decode or the caller stops early.
+                with iio.imopen(source, "r") as reader:
+                    for n, frame in enumerate(reader.iter()):
+                        frame = np.asarray(frame)
+                        if frame.ndim == 2:
+                            frame = np.repeat(frame[..., None], 3, axis=2)
+                        rgb = np.ascontiguousarray(frame[..., :3].transpose(2, 0, 1).astype(np.uint8))
+                        yield f"frame_{n:06d}", rgb
             except (OSError, ValueError, RuntimeError) as exc:
                 raise ValueError(f"cannot read video {source} (frame {n}): {exc}") from exc
 

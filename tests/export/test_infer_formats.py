@@ -260,3 +260,26 @@ def test_predict_monodepth2_needs_a_npy_file(tmp_path, tiny_checkpoint, kitti_sa
     assert rc == cli.EXIT_ERROR
     assert "one .npy file" in capsys.readouterr().err
     assert not (tmp_path / "pred_dir").exists()
+
+
+# imageio-ffmpeg leaves its pipes to the ffmpeg process unclosed when ffmpeg refuses the file at
+# open (inside the library, before a reader exists to close): a ResourceWarning at garbage
+# collection, harmless for a CLI that exits, not ours to fix here.
+@pytest.mark.filterwarnings("ignore::pytest.PytestUnraisableExceptionWarning")
+def test_undecodable_video_and_wrong_checkpoint_are_named_errors(tmp_path, tiny_checkpoint, capsys):
+    # A file that claims to be a video but holds no decodable frame, and a checkpoint that is not
+    # one: each is refused by name with a non-zero exit, and nothing is left that looks like output.
+    broken = tmp_path / "broken.mp4"
+    broken.write_bytes(b"\x00\x00\x00\x18ftypmp42" + bytes(range(256)) * 4)
+    out = tmp_path / "o"
+    assert _infer(broken, "--checkpoint", tiny_checkpoint, "--out", out, "--format", "npy,kitti") == cli.EXIT_ERROR
+    err = capsys.readouterr().err
+    assert "cannot read video" in err and "broken.mp4" in err
+    assert not out.exists() or not list(out.glob("*"))
+    frames = _frames(tmp_path, n=1)
+    fake = tmp_path / "fake.pt"
+    fake.write_bytes(b"not a checkpoint at all")
+    out2 = tmp_path / "o2"
+    assert _infer(frames, "--checkpoint", fake, "--out", out2) == cli.EXIT_ERROR
+    assert "fake.pt" in capsys.readouterr().err
+    assert not out2.exists() or not list(out2.glob("*"))
