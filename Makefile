@@ -30,7 +30,7 @@ dev: $(STAMP) ## create .venv, install dependencies, build the extension (editab
 test-rust: ## cargo test of the pure crates
 	cargo test --quiet
 
-test-python: $(STAMP) ## pytest, every test (about 2 minutes on 2 cores)
+test-python: $(STAMP) ## pytest, every test (about 5.5 minutes on 2 cores)
 	$(PY) -m pytest $(PYTEST_ARGS)
 
 test: test-rust test-python ## everything CI runs: cargo test, then pytest
