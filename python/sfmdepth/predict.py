@@ -11,7 +11,7 @@ from __future__ import annotations
 import os
 import sys
 from pathlib import Path
-from typing import Iterator, Sequence
+from typing import Iterator, Sequence, TypeVar
 
 import numpy as np
 import torch
@@ -21,6 +21,8 @@ from .config import TrainConfig
 from .data.images import save_npy_atomic
 from .distributed import resolve_device
 from .viz import rgb_from_disp  # noqa: F401 (re-exported: predict.rgb_from_disp)
+
+_T = TypeVar("_T")
 
 #: ``sfmdepth predict --format``: a folder of per-line depth maps, or monodepth2's disparity stack.
 PREDICT_FORMATS = ("folder", "monodepth2")
@@ -123,11 +125,15 @@ def predict_split(
             raise FileNotFoundError(f"{split_file}:{e.line_no}: image {p} not found")
     dev = resolve_device(device)
     net, cfg = load_depth_model(checkpoint, dev, use_ema)
-    if fmt == "monodepth2":
-        disps = []
+
+    def depths() -> Iterator[tuple[Sequence[int], np.ndarray]]:
+        """(split indices, depth (n, H, W)) batch by batch, in split order."""
         for idx in _chunks(list(range(len(paths))), batch_size):
             imgs = torch.from_numpy(np.stack([load_rgb(paths[i], cfg.height, cfg.width) for i in idx])).to(dev)
-            disps.append((1.0 / depth_from_images(net, imgs)).cpu().numpy()[:, 0])
+            yield idx, depth_from_images(net, imgs).cpu().numpy()[:, 0]
+
+    if fmt == "monodepth2":
+        disps = [np.float32(1.0) / d for _, d in depths()]
         out.parent.mkdir(parents=True, exist_ok=True)
         return [save_npy_atomic(out, np.ascontiguousarray(np.concatenate(disps), dtype=np.float32))]
     out.mkdir(parents=True, exist_ok=True)
@@ -145,13 +151,9 @@ def predict_split(
             file=sys.stderr,
         )
     written = []
-    for idx in _chunks(list(range(len(paths))), batch_size):
-        imgs = torch.from_numpy(np.stack([load_rgb(paths[i], cfg.height, cfg.width) for i in idx])).to(dev)
-        depth = depth_from_images(net, imgs).cpu().numpy()
+    for idx, depth in depths():
         for i, d in zip(idx, depth):
-            target = out / f"{i:06d}.npy"
-            save_npy_atomic(target, np.ascontiguousarray(d[0], dtype=np.float32))
-            written.append(target)
+            written.append(save_npy_atomic(out / f"{i:06d}.npy", np.ascontiguousarray(d, dtype=np.float32)))
     return written
 
 
@@ -163,7 +165,7 @@ def _iter_inputs(source: Path, every: int = 1, max_frames: int | None = None) ->
     """
     from .data.images import read_rgb_uint8
 
-    def keep(items: Iterator[tuple[str, np.ndarray]]) -> Iterator[tuple[str, np.ndarray]]:
+    def keep(items: Iterator[_T]) -> Iterator[_T]:
         kept = 0
         for n, item in enumerate(items):
             if max_frames is not None and kept >= max_frames:
@@ -177,8 +179,8 @@ def _iter_inputs(source: Path, every: int = 1, max_frames: int | None = None) ->
         if not files:
             raise ValueError(f"folder {source} contains no images ({', '.join(IMAGE_SUFFIXES)})")
         # Decode only the kept files.
-        for p in keep((p.stem, p) for p in files):  # type: ignore[misc]
-            yield p[0], read_rgb_uint8(p[1])[0]
+        for p in keep(iter(files)):
+            yield p.stem, read_rgb_uint8(p)[0]
     elif source.suffix.lower() in VIDEO_SUFFIXES:
         import imageio.v3 as iio
 
