@@ -14,8 +14,6 @@ import io
 import json
 import os
 import pickle
-import subprocess
-import sys
 import zipfile
 from pathlib import Path
 from typing import Any
@@ -24,28 +22,9 @@ import numpy as np
 import pytest
 
 import warpcore.kitti as kitti
+from kitti_eval_cli import fails_with, run
 
 METRICS = ("abs_rel", "sq_rel", "rmse", "rmse_log", "a1", "a2", "a3")
-
-
-def kitti_eval_cmd() -> list[str]:
-    """The command under test (see the module docstring)."""
-    if os.environ.get("KITTI_EVAL_BIN"):
-        return [os.environ["KITTI_EVAL_BIN"]]
-    script = Path(sys.executable).with_name("kitti-eval")
-    return [str(script)] if script.is_file() else [sys.executable, "-m", "warpcore.kitti"]
-
-
-def run(*args: object) -> subprocess.CompletedProcess[str]:
-    return subprocess.run([*kitti_eval_cmd(), *map(str, args)], capture_output=True, text=True, timeout=120)
-
-
-def fails_with(res: subprocess.CompletedProcess[str], *needles: str) -> None:
-    assert res.returncode == 1, (res.returncode, res.stderr)
-    assert res.stderr.startswith("kitti-eval: error: "), res.stderr
-    assert "panicked" not in res.stderr, res.stderr
-    for n in needles:
-        assert n in res.stderr, (n, res.stderr)
 
 
 def gt_map(rng: np.random.Generator, h: int, w: int) -> np.ndarray:

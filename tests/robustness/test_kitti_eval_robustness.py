@@ -25,6 +25,7 @@ import pytest
 
 import warpcore
 import warpcore.kitti as kitti
+from kitti_eval_cli import fails_with, run
 
 DRIVE = "2011_09_26/2011_09_26_drive_0001_sync"
 # Spec §12.4, calibration A: W = 1200, H = 360; points 11 and 6 land at (179, 599) and (59, 0).
@@ -36,26 +37,6 @@ CAM_TO_CAM = (
 )
 VELO_TO_CAM = "R: 0 -1 0 0 0 -1 1 0 0\nT: 0 -0.08 -0.27\n"
 POINTS = np.array([[50.2669983, 0.0617142841, -0.0804857165, 0.5], [30.2670002, 25.7331429, 5.06237125, 0.5]], "<f4")
-
-
-def kitti_eval_cmd() -> list[str]:
-    """The command under test (see the module docstring)."""
-    if os.environ.get("KITTI_EVAL_BIN"):
-        return [os.environ["KITTI_EVAL_BIN"]]
-    script = Path(sys.executable).with_name("kitti-eval")
-    return [str(script)] if script.is_file() else [sys.executable, "-m", "warpcore.kitti"]
-
-
-def run(*args: object) -> subprocess.CompletedProcess[str]:
-    return subprocess.run([*kitti_eval_cmd(), *map(str, args)], capture_output=True, text=True, timeout=120)
-
-
-def fails_with(res: subprocess.CompletedProcess[str], *needles: str) -> None:
-    assert res.returncode == 1, (res.returncode, res.stderr)
-    assert res.stderr.startswith("kitti-eval: error: "), res.stderr
-    assert "panicked" not in res.stderr, res.stderr
-    for n in needles:
-        assert n in res.stderr, (n, res.stderr)
 
 
 def succeeds(res: subprocess.CompletedProcess[str]) -> str:
