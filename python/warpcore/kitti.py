@@ -14,6 +14,8 @@ Functions:
 * :func:`convert_gt` — monodepth2's ``gt_depths.npz`` as an ``export-gt`` folder.
 * :func:`evaluate_pose` — a camera trajectory's snippet ATE and Sim(3) ATE (``kitti-eval pose``).
 * :func:`poses_from_oxts` — camera-2 poses of a KITTI raw drive from its OXTS records.
+* :func:`read_split` — a split file's lines, by the rule every part of the project uses.
+* :func:`rect_intrinsics` — ``K`` and the image size of a rectified camera from its calibration.
 * :func:`main` — the command line (the ``kitti-eval`` console script).
 
 Errors: missing files raise ``FileNotFoundError``; corrupt or mismatched input (counts, shapes,
@@ -77,6 +79,8 @@ __all__ = [
     "load_exported_gt",
     "main",
     "poses_from_oxts",
+    "read_split",
+    "rect_intrinsics",
 ]
 
 
@@ -303,6 +307,31 @@ def poses_from_oxts(drive: PathLike, calib: Optional[PathLike] = None) -> np.nda
         ``(N, 4, 4)`` float64, one pose per ``oxts/data/*.txt`` file in frame order.
     """
     return _kitti.poses_from_oxts(os.fspath(drive), None if calib is None else os.fspath(calib))
+
+
+def read_split(path: PathLike) -> list[tuple[str, int, str, int]]:
+    """The entries of a split file as ``(drive, frame, side, line_no)``, in file order.
+
+    Lines are monodepth2's ``<date>/<drive> <frame> l|r`` (frame padded or not) or SfMLearner's
+    ``<date>/<drive>/image_02/data/<frame>.png``; blank lines are skipped, a leading byte-order
+    mark is dropped. A malformed line (an invisible character, a drive that is not two folder
+    names, a frame that is not digits, a side other than ``l``/``r``) or a file without entries
+    raises :class:`KittiEvalError` naming the file and line; a missing file ``FileNotFoundError``.
+    This is the parser of evaluation, training and prediction alike.
+    """
+    return _kitti.read_split(os.fspath(path))
+
+
+def rect_intrinsics(path: PathLike, cam: int = 2) -> tuple[np.ndarray, Optional[tuple[int, int]]]:
+    """``(K (3, 3) float64, (width, height) or None)`` of camera `cam` (0–3) from
+    ``calib_cam_to_cam.txt``: ``K`` is the left 3×3 block of ``P_rect_0<cam>``, which must be a
+    pinhole projection; the size is ``S_rect_0<cam>`` (``None`` without that line).
+
+    Raises :class:`KittiEvalError` naming file, line and key (a key given twice, a token that is
+    not a finite number, a wrong count); ``FileNotFoundError`` for a missing file.
+    """
+    k, size = _kitti.rect_intrinsics(os.fspath(path), cam)
+    return np.asarray(k, dtype=np.float64).reshape(3, 3), size
 
 
 def load_exported_gt(folder: PathLike) -> list[np.ndarray]:

@@ -74,8 +74,29 @@ def test_read_split_real_eigen(kitti_sample):
 )
 def test_read_split_bad_line_names_file_and_line(tmp_path, bad):
     split = write_split(tmp_path / "bad_split.txt", [f"{DRIVE} 5 l", bad])
-    with pytest.raises(DataError, match=r"bad_split\.txt line 2"):
+    # kitti-eval's parser (through warpcore.kitti), the rule of evaluation too: file and line named.
+    with pytest.raises(DataError, match=r"split file .*bad_split\.txt: line 2: "):
         read_split(split)
+
+
+def test_read_split_takes_both_line_forms_like_the_evaluator(tmp_path):
+    # One parser (kitti-eval's, spec §3.2): SfMLearner's path form is the same entry as
+    # monodepth2's, for training as for evaluation, and what one refuses the other refuses.
+    import warpcore.kitti as kitti
+
+    lines = [f"{DRIVE} 5 l", f"{DRIVE}/image_03/data/0000000006.png", f"/{DRIVE}/ 7 l"]
+    entries = read_split(write_split(tmp_path / "forms.txt", lines))
+    assert [(e.drive, e.frame, e.side, e.line_no) for e in entries] == [
+        (DRIVE, 5, "l", 1),
+        (DRIVE, 6, "r", 2),
+        (DRIVE, 7, "l", 3),
+    ]
+    assert [(e.drive, e.frame, e.side, e.line_no) for e in entries] == kitti.read_split(tmp_path / "forms.txt")
+    bad = write_split(tmp_path / "plus.txt", [f"{DRIVE} +5 l"])
+    with pytest.raises(kitti.KittiEvalError, match="line 1: frame is not a non-negative integer"):
+        kitti.read_split(bad)
+    with pytest.raises(DataError, match="line 1: frame is not a non-negative integer"):
+        read_split(bad)
 
 
 def test_read_split_empty_and_missing(tmp_path):
@@ -182,7 +203,7 @@ def test_calibration_without_p_rect(kitti_sample, tmp_path):
 
     root = make_tree(kitti_sample, tmp_path, [4, 5, 6], drop)
     split = write_split(tmp_path / "s.txt", [f"{DRIVE} 5 l"])
-    with pytest.raises(DataError, match=r"line 1: calibration file .*calib_cam_to_cam\.txt has no P_rect_02"):
+    with pytest.raises(DataError, match=r"line 1: calibration file .*calib_cam_to_cam\.txt: no entry `P_rect_02`"):
         KittiRawDataset(root, split, 128, 416)
 
 
@@ -196,7 +217,9 @@ def test_calibration_malformed_p_rect(kitti_sample, tmp_path):
         ln.split(":")[0] for ln in cut((kitti_sample / "2011_09_26" / "calib_cam_to_cam.txt").read_text()).splitlines()
     ].index("P_rect_02")
     split = write_split(tmp_path / "s.txt", [f"{DRIVE} 5 l"])
-    with pytest.raises(DataError, match=rf"calib_cam_to_cam\.txt line {line_no}: P_rect_02 must be 12"):
+    with pytest.raises(
+        DataError, match=rf"calib_cam_to_cam\.txt: line {line_no}: `P_rect_02` has 11 numbers, expected 12"
+    ):
         KittiRawDataset(root, split, 128, 416)
 
 

@@ -15,7 +15,6 @@ from PIL import Image
 
 from sfmdepth.data import KittiRawDataset, intrinsics_from_calib, read_split
 from sfmdepth.data import synth
-from sfmdepth.data.kitti import read_calib
 
 DATE = "2000_01_01"
 
@@ -94,7 +93,7 @@ def test_layout(synth_root, synth_kw):
 
 def test_calibration_files(synth_root):
     calib = synth_root / DATE / "calib_cam_to_cam.txt"
-    keys = read_calib(calib)
+    keys = parse_calib(calib)
     for cam in range(4):
         for key in ("S", "K", "D", "R", "T", "S_rect", "R_rect", "P_rect"):
             assert f"{key}_0{cam}" in keys

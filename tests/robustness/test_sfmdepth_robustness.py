@@ -256,7 +256,7 @@ def test_duplicate_calibration_key_is_an_error(tmp_path):
     path = tmp_path / "calib_cam_to_cam.txt"
     p = "P_rect_02: 721.5 0 609.5 44.8 0 721.5 172.8 0.2 0 0 1 0.003\n"
     path.write_text("S_rect_02: 1242 375\n" + p + p.replace("721.5", "700.0"))
-    with pytest.raises(DataError, match=r"line 3: key 'P_rect_02' appears twice \(first on line 2\)"):
+    with pytest.raises(DataError, match=r"line 3: key `P_rect_02` appears twice \(first on line 2\)"):
         intrinsics_from_calib(path, 2)
 
 
@@ -266,7 +266,7 @@ def test_calibration_value_that_is_not_a_number_is_named(tmp_path):
 
     path = tmp_path / "calib_cam_to_cam.txt"
     path.write_text("S_rect_02: 1242 375\nP_rect_02: 721.5 0 609.5 44.8 0 721.5 17x2.8 0.2 0 0 1 0.003\n")
-    with pytest.raises(DataError, match=r"line 2: P_rect_02 must be 12 numbers; '17x2.8' is not a number"):
+    with pytest.raises(DataError, match=r"line 2: `P_rect_02` has \"17x2.8\", which is not a number"):
         intrinsics_from_calib(path, 2)
 
 

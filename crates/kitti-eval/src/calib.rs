@@ -75,6 +75,11 @@ impl CalibFile {
         Self::parse(path, text)
     }
 
+    /// Whether the file has an entry `key`.
+    pub fn has(&self, key: &str) -> bool {
+        self.values.contains_key(key)
+    }
+
     /// The values of `key` as numbers; there must be exactly `n`, each a finite number.
     pub fn get(&self, path: &Path, key: &str, n: usize) -> Result<Vec<f64>> {
         let Some(entry) = self.values.get(key) else {
@@ -138,6 +143,38 @@ pub fn image_size(cam_file: &Path, cam_calib: &CalibFile, cam: u8) -> Result<(us
     Ok((s[0] as usize, s[1] as usize))
 }
 
+/// The pinhole intrinsics of a rectified camera, what training and prediction need.
+#[derive(Debug, Clone, PartialEq)]
+pub struct RectIntrinsics {
+    /// `K` (3×3, row-major): the left 3×3 block of `P_rect_0c`.
+    pub k: [f64; 9],
+    /// `(width, height)` from `S_rect_0c`, `None` when the file has no such line.
+    pub size: Option<(usize, usize)>,
+}
+
+/// Reads the intrinsics of camera `cam` (0–3) from `calib_cam_to_cam.txt`: `K` from
+/// `P_rect_0c`, which must be a pinhole projection (`fx, fy > 0`, last row `0 0 1`), and the size
+/// from `S_rect_0c` when present. The one reader of these for `sfmdepth` (through `warpcore.kitti`)
+/// and for ground truth, so a file is accepted or refused by the same rule everywhere.
+pub fn rect_intrinsics(cam_file: &Path, cam: u8) -> Result<RectIntrinsics> {
+    if cam > 3 {
+        return Err(Error::Invalid(format!("camera must be 0, 1, 2 or 3, got {cam}")));
+    }
+    let calib = CalibFile::read(cam_file)?;
+    let key = format!("P_rect_0{cam}");
+    let p = calib.get(cam_file, &key, 12)?;
+    let k = [p[0], p[1], p[2], p[4], p[5], p[6], p[8], p[9], p[10]];
+    if !(k[0] > 0.0 && k[4] > 0.0 && k[6] == 0.0 && k[7] == 0.0 && k[8] == 1.0) {
+        let line = calib.values.get(&key).map_or(0, |e| e.line);
+        return Err(Error::format(
+            cam_file,
+            format!("line {line}: `{key}` is not a pinhole projection (fx, fy > 0, last row 0 0 1): K = {k:?}"),
+        ));
+    }
+    let size = if calib.has(&format!("S_rect_0{cam}")) { Some(image_size(cam_file, &calib, cam)?) } else { None };
+    Ok(RectIntrinsics { k, size })
+}
+
 /// Loads `calib_cam_to_cam.txt` and `calib_velo_to_cam.txt` from `calib_dir` (a date folder) and
 /// composes the velodyne → image matrix of camera `cam` (2 = left colour, 3 = right colour).
 pub fn camera_calib(calib_dir: &Path, cam: u8) -> Result<CameraCalib> {
@@ -187,6 +224,38 @@ pub fn camera_calib(calib_dir: &Path, cam: u8) -> Result<CameraCalib> {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    const P2: &str = "P_rect_02: 7.215377e+02 0 6.095593e+02 4.485728e+01 0 7.215377e+02 1.728540e+02 2.163791e-01 0 0 1 2.745884e-03\n";
+
+    fn write(dir: &Path, text: &str) -> std::path::PathBuf {
+        let path = dir.join("calib_cam_to_cam.txt");
+        std::fs::write(&path, text).unwrap();
+        path
+    }
+
+    #[test]
+    fn rect_intrinsics_reads_k_from_p_rect_and_the_size_when_given() {
+        // KITTI 2011_09_26's camera 2 (the values of the sample's calibration file): K is the left
+        // 3x3 block of P_rect_02, the size is S_rect_02.
+        let dir = tempfile::tempdir().unwrap();
+        let path = write(dir.path(), &format!("S_rect_02: 1.242000e+03 3.750000e+02\n{P2}"));
+        let r = rect_intrinsics(&path, 2).unwrap();
+        assert_eq!(r.k, [721.5377, 0.0, 609.5593, 0.0, 721.5377, 172.854, 0.0, 0.0, 1.0]);
+        assert_eq!(r.size, Some((1242, 375)));
+        let no_size = write(dir.path(), P2);
+        assert_eq!(rect_intrinsics(&no_size, 2).unwrap().size, None);
+    }
+
+    #[test]
+    fn rect_intrinsics_refuses_what_is_not_a_pinhole_camera() {
+        let dir = tempfile::tempdir().unwrap();
+        let path = write(dir.path(), &P2.replace("0 0 1 2.745884e-03", "0 1 1 2.745884e-03"));
+        let err = rect_intrinsics(&path, 2).unwrap_err().to_string();
+        assert!(err.contains("line 1") && err.contains("not a pinhole"), "{err}");
+        let missing = rect_intrinsics(&path, 3).unwrap_err().to_string();
+        assert!(missing.contains("P_rect_03"), "{missing}");
+        assert!(rect_intrinsics(&path, 4).is_err());
+    }
 
     #[test]
     fn image_size_rejects_sizes_beyond_32_bit_pixel_indices() {

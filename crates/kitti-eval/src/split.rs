@@ -83,16 +83,22 @@ fn parse_line(path: &Path, line_no: usize, line: &str) -> Result<SplitEntry> {
     let parts: Vec<&str> = line.split_whitespace().collect();
     match parts.as_slice() {
         [drive, frame, side] => {
-            let frame: u32 = frame.parse().map_err(|_| bad("frame is not an integer"))?;
+            // Digits only: `u32::from_str` would also take `+5`.
+            if !frame.bytes().all(|b| b.is_ascii_digit()) {
+                return Err(bad("frame is not a non-negative integer"));
+            }
+            let frame: u32 = frame.parse().map_err(|_| bad("frame number is too large"))?;
             let side = match *side {
                 "l" => 'l',
                 "r" => 'r',
                 _ => return Err(bad("side must be `l` or `r`")),
             };
-            if drive.split('/').count() != 2 {
-                return Err(bad("expected `<date>/<drive> <frame> <side>`"));
+            // `<date>/<drive>`, both parts present; slashes around it are not part of the name.
+            let parts: Vec<&str> = drive.trim_matches('/').split('/').collect();
+            if parts.len() != 2 || parts.iter().any(|p| p.is_empty()) {
+                return Err(bad("the drive must be `<date>/<date>_drive_NNNN_sync`"));
             }
-            Ok(SplitEntry { drive: drive.to_string(), frame, side, line_no })
+            Ok(SplitEntry { drive: parts.join("/"), frame, side, line_no })
         }
         [single] => {
             // SfMLearner: <date>/<drive>/image_0c/data/<frame>.<ext>
@@ -107,8 +113,14 @@ fn parse_line(path: &Path, line_no: usize, line: &str) -> Result<SplitEntry> {
                 "image_03" => 'r',
                 _ => return Err(bad("camera folder must be image_02 or image_03")),
             };
+            if segs[0].is_empty() || segs[1].is_empty() {
+                return Err(bad("the drive must be `<date>/<date>_drive_NNNN_sync`"));
+            }
             let stem = segs[4].split('.').next().unwrap_or("");
-            let frame: u32 = stem.parse().map_err(|_| bad("frame is not an integer"))?;
+            if stem.is_empty() || !stem.bytes().all(|b| b.is_ascii_digit()) {
+                return Err(bad("frame is not a non-negative integer"));
+            }
+            let frame: u32 = stem.parse().map_err(|_| bad("frame number is too large"))?;
             Ok(SplitEntry { drive: format!("{}/{}", segs[0], segs[1]), frame, side, line_no })
         }
         _ => Err(bad("expected `<date>/<drive> <frame> <side>`")),
@@ -126,7 +138,7 @@ pub fn parse_split(path: &Path, text: &str) -> Result<Vec<SplitEntry>> {
         out.push(parse_line(path, i + 1, line)?);
     }
     if out.is_empty() {
-        return Err(Error::format(path, "split file has no lines"));
+        return Err(Error::format(path, "no entries (the split file is empty or blank)"));
     }
     Ok(out)
 }
@@ -179,6 +191,27 @@ mod tests {
         assert_eq!(a, b);
         assert_eq!(a, c);
         assert_eq!(a[0].frame, 69);
+    }
+
+    #[test]
+    fn drive_and_frame_are_checked_by_one_rule() {
+        // The rule sfmdepth's training and prediction use too (through warpcore.kitti): a drive is
+        // two non-empty folder names (slashes around it dropped), a frame is digits only.
+        let p = Path::new("s.txt");
+        let e = parse_split(p, "/2011_09_26/2011_09_26_drive_0002_sync/ 5 r\n").unwrap();
+        assert_eq!((e[0].drive.as_str(), e[0].frame, e[0].side), ("2011_09_26/2011_09_26_drive_0002_sync", 5, 'r'));
+        for (line, why) in [
+            ("2011_09_26/ 5 l", "the drive must be"),
+            ("a/b/c 5 l", "the drive must be"),
+            ("a/b +5 l", "frame is not a non-negative integer"),
+            ("a/b -5 l", "frame is not a non-negative integer"),
+            ("a/b 99999999999 l", "frame number is too large"),
+            ("a/b 5 x", "side must be"),
+            ("a/b/image_02/data/x5.png", "frame is not a non-negative integer"),
+        ] {
+            let err = parse_split(p, line).unwrap_err().to_string();
+            assert!(err.contains("line 1") && err.contains(why), "{line}: {err}");
+        }
     }
 
     #[test]

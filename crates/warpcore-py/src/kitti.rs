@@ -31,6 +31,8 @@ pub fn register(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add_function(wrap_pyfunction!(convert_gt, m)?)?;
     m.add_function(wrap_pyfunction!(evaluate_pose, m)?)?;
     m.add_function(wrap_pyfunction!(poses_from_oxts, m)?)?;
+    m.add_function(wrap_pyfunction!(read_split, m)?)?;
+    m.add_function(wrap_pyfunction!(rect_intrinsics, m)?)?;
     m.add("KittiEvalError", m.py().get_type::<KittiEvalError>())?;
     Ok(())
 }
@@ -302,5 +304,29 @@ fn evaluate(
         };
         let report = kitti_eval::evaluate::evaluate(&preds, &gt, split.as_deref(), &opts)?;
         Ok(kitti_eval::report::json(&report))
+    })
+}
+
+/// One split line as Python sees it: `(drive, frame, side, line_no)`.
+type SplitRow = (String, u32, char, usize);
+
+/// A split file's entries as `(drive, frame, side, line_no)`: the parser `kitti-eval` uses, so
+/// training, prediction and evaluation accept and refuse the same lines.
+#[pyfunction]
+fn read_split(py: Python<'_>, path: PathBuf) -> PyResult<Vec<SplitRow>> {
+    compute(py, move || -> Result<_, KittiError> {
+        let entries = kitti_eval::split::read_split(&path)?;
+        Ok(entries.into_iter().map(|e| (e.drive, e.frame, e.side, e.line_no)).collect())
+    })
+}
+
+/// `(K as 9 row-major floats, (width, height) or None)` of camera `cam` from
+/// `calib_cam_to_cam.txt` (`P_rect_0c`, `S_rect_0c`).
+#[pyfunction]
+#[pyo3(signature = (path, cam=2))]
+fn rect_intrinsics(py: Python<'_>, path: PathBuf, cam: u8) -> PyResult<(Vec<f64>, Option<(usize, usize)>)> {
+    compute(py, move || -> Result<_, KittiError> {
+        let r = kitti_eval::calib::rect_intrinsics(&path, cam)?;
+        Ok((r.k.to_vec(), r.size))
     })
 }

@@ -7,8 +7,10 @@ Layout read (KITTI raw, ``*_sync`` drives)::
     <root>/<date>/<date>_drive_NNNN_sync/image_03/data/%010d.png      side "r" (camera 3)
 
 Split files are monodepth2-style, one sample per line: ``<date>/<drive> <frame> l|r`` with the
-frame zero-padded or not (``2011_09_26/2011_09_26_drive_0013_sync 0000000005 l``). Blank lines
-carry no sample and are ignored; any other malformed line is an error naming file and line.
+frame zero-padded or not (``2011_09_26/2011_09_26_drive_0013_sync 0000000005 l``), or
+SfMLearner's ``<date>/<drive>/image_02/data/<frame>.png``. Blank lines carry no sample and are
+ignored; any other malformed line is an error naming file and line. Split and calibration files
+are parsed by kitti-eval (``warpcore.kitti``): one rule for training, prediction and evaluation.
 """
 
 from __future__ import annotations
@@ -22,6 +24,8 @@ from typing import Dict, List, Optional, Tuple, Union
 import numpy as np
 from torch.utils.data import Dataset
 
+import warpcore.kitti as kitti
+
 from .augment import build_sample
 from .errors import DataError
 from .images import read_rgb_uint8, scale_intrinsics
@@ -30,7 +34,6 @@ __all__ = [
     "SIDE_TO_CAMERA",
     "SplitEntry",
     "read_split",
-    "read_calib",
     "intrinsics_from_calib",
     "cache_root",
     "cache_frame_path",
@@ -45,7 +48,6 @@ SIDE_TO_CAMERA = {"l": 2, "r": 3}
 SOURCE_OFFSETS = (-1, 1)
 #: Version of the frame-cache layout written by `sfmdepth prepare` (see `cache_root`).
 CACHE_FORMAT = 1
-_FLOAT_CHARS = set("0123456789.e+- ")
 
 
 @dataclass(frozen=True)
@@ -95,105 +97,32 @@ class SplitEntry:
 
 
 def read_split(path: PathLike) -> List[SplitEntry]:
-    """Parse a monodepth2-style split file.
+    """Parse a split file with kitti-eval's parser (``warpcore.kitti.read_split``), so that a line
+    is accepted or refused by the same rule for training, prediction and evaluation.
 
     Args:
-        path: text file of ``<date>/<drive> <frame> l|r`` lines.
+        path: text file of ``<date>/<drive> <frame> l|r`` lines (or SfMLearner's
+            ``<date>/<drive>/image_02/data/<frame>.png``).
 
     Returns:
         The entries in file order.
 
     Raises:
-        DataError: missing file, malformed line (file and line named), or no entry at all.
+        DataError: missing or unreadable file, malformed line (file and line named), or no entry.
     """
     path = Path(path)
-    text = _read_text(path, "split file")
-    entries: List[SplitEntry] = []
-    for line_no, line in enumerate(text.splitlines(), start=1):
-        fields = line.split()
-        if not fields:
-            continue
-        where = f"split file {path} line {line_no}"
-        if len(fields) != 3:
-            raise DataError(f"{where}: expected '<date>/<drive> <frame> l|r', got {line!r}")
-        drive, frame_text, side = fields
-        if not drive.isprintable():
-            raise DataError(f"{where}: the drive name {drive!r} contains an invisible character")
-        parts = drive.strip("/").split("/")
-        if len(parts) != 2 or not all(parts):
-            raise DataError(f"{where}: drive must be '<date>/<date>_drive_NNNN_sync', got {drive!r}")
-        if not frame_text.isdigit():
-            raise DataError(f"{where}: frame must be a non-negative integer, got {frame_text!r}")
-        if side not in SIDE_TO_CAMERA:
-            raise DataError(f"{where}: side must be 'l' or 'r', got {side!r}")
-        entries.append(SplitEntry("/".join(parts), int(frame_text), side, line_no, path))
-    if not entries:
-        raise DataError(f"split file {path} has no entries")
-    return entries
-
-
-def read_calib(path: PathLike) -> Dict[str, Tuple[int, str]]:
-    """Read a KITTI calibration file into ``key -> (line_no, raw value text)``.
-
-    Each line is ``key: values``, split at the first colon (``calib_time: 09-Jan-2012 13:57:47``
-    keeps its colons in the value).
-
-    Raises:
-        DataError: missing file or a non-blank line without a colon.
-    """
-    path = Path(path)
-    text = _read_text(path, "calibration file")
-    calib: Dict[str, Tuple[int, str]] = {}
-    for line_no, line in enumerate(text.splitlines(), start=1):
-        if not line.strip():
-            continue
-        key, sep, value = line.partition(":")
-        key = key.strip()
-        if not sep or not key:
-            raise DataError(f"calibration file {path} line {line_no}: expected 'key: values', got {line!r}")
-        if key in calib:
-            raise DataError(
-                f"calibration file {path} line {line_no}: key {key!r} appears twice (first on line "
-                f"{calib[key][0]}); which value is meant is ambiguous"
-            )
-        calib[key] = (line_no, value.strip())
-    return calib
-
-
-def _read_text(path: Path, what: str) -> str:
-    """UTF-8 text of a split or calibration file; a leading byte-order mark is dropped (an editor
-    wrote it, it is not part of the first path), any other undecodable byte is an error."""
     try:
-        return path.read_bytes().decode("utf-8-sig")
-    except OSError as exc:
-        raise DataError(f"cannot read {what} {path}: {exc}") from None
-    except UnicodeDecodeError as exc:
-        raise DataError(f"{what} {path} is not UTF-8 text (byte {exc.start}: {exc.reason})") from None
-
-
-def _calib_floats(calib: Dict[str, Tuple[int, str]], key: str, count: int, path: Path) -> Optional[np.ndarray]:
-    if key not in calib:
-        return None
-    line_no, value = calib[key]
-    where = f"calibration file {path} line {line_no}"
-    tokens = value.split()
-    for token in tokens:
-        try:
-            float(token)
-        except ValueError:
-            raise DataError(f"{where}: {key} must be {count} numbers; {token!r} is not a number") from None
-    if not tokens or not set(value) <= _FLOAT_CHARS:
-        raise DataError(f"{where}: {key} must be {count} numbers, got {value!r}")
-    numbers = np.array([float(x) for x in tokens], dtype=np.float64)
-    if numbers.size != count or not np.all(np.isfinite(numbers)):
-        raise DataError(f"{where}: {key} must be {count} finite numbers, got {numbers.size}: {value!r}")
-    return numbers
+        rows = kitti.read_split(path)
+    except (kitti.KittiEvalError, OSError) as exc:
+        raise DataError(f"split file {exc}") from None
+    return [SplitEntry(drive, frame, side, line_no, path) for drive, frame, side, line_no in rows]
 
 
 def intrinsics_from_calib(
     calib_cam_to_cam_path: PathLike, cam: int = 2, image_size: Optional[Tuple[int, int]] = None
 ) -> Tuple[np.ndarray, Tuple[int, int]]:
-    """Full-size pinhole K of a rectified KITTI camera, from ``P_rect_0<cam>``.
+    """Full-size pinhole K of a rectified KITTI camera, from ``P_rect_0<cam>``, read by kitti-eval's
+    calibration parser (``warpcore.kitti.rect_intrinsics``; the rule ground truth is read by).
 
     Args:
         calib_cam_to_cam_path: ``<date>/calib_cam_to_cam.txt``.
@@ -205,29 +134,20 @@ def intrinsics_from_calib(
         comes from ``S_rect_0<cam>`` (``width height``), else from `image_size`.
 
     Raises:
-        DataError: missing file, no or malformed ``P_rect_0<cam>``, no size available.
+        DataError: missing file, no or malformed ``P_rect_0<cam>`` or ``S_rect_0<cam>`` (file,
+            line and key named), no size available.
     """
     path = Path(calib_cam_to_cam_path)
-    calib = read_calib(path)
-    key = f"P_rect_0{cam}"
-    P = _calib_floats(calib, key, 12, path)
-    if P is None:
-        raise DataError(f"calibration file {path} has no {key} line (needed for camera {cam})")
-    K = P.reshape(3, 4)[:, :3].copy()
-    if not (K[0, 0] > 0 and K[1, 1] > 0 and np.allclose(K[2], [0.0, 0.0, 1.0])):
-        raise DataError(
-            f"calibration file {path} line {calib[key][0]}: {key} is not a pinhole projection: {K.tolist()}"
-        )
-    size_key = f"S_rect_0{cam}"
-    S = _calib_floats(calib, size_key, 2, path)
-    if S is not None:
-        size = (int(round(S[0])), int(round(S[1])))
-    elif image_size is not None:
+    try:
+        K, size = kitti.rect_intrinsics(path, cam)
+    except (kitti.KittiEvalError, OSError) as exc:
+        raise DataError(f"calibration file {exc}") from None
+    if size is None:
+        if image_size is None:
+            raise DataError(f"calibration file {path} has no S_rect_0{cam} line and no image size was given")
         size = (int(image_size[0]), int(image_size[1]))
-    else:
-        raise DataError(f"calibration file {path} has no {size_key} line and no image size was given")
-    if size[0] < 1 or size[1] < 1:
-        raise DataError(f"calibration file {path}: {size_key} gives a bad image size {size}")
+        if size[0] < 1 or size[1] < 1:
+            raise DataError(f"image size {size} for {path} is not a size")
     return K, size
 
 
