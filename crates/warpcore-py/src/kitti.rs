@@ -307,6 +307,9 @@ fn evaluate(
     })
 }
 
+/// `(width, height)` in pixels.
+type ImageSize = (usize, usize);
+
 /// One split line as Python sees it: `(drive, frame, side, line_no)`.
 type SplitRow = (String, u32, char, usize);
 
@@ -324,7 +327,7 @@ fn read_split(py: Python<'_>, path: PathBuf) -> PyResult<Vec<SplitRow>> {
 /// `calib_cam_to_cam.txt` (`P_rect_0c`, `S_rect_0c`).
 #[pyfunction]
 #[pyo3(signature = (path, cam=2))]
-fn rect_intrinsics(py: Python<'_>, path: PathBuf, cam: u8) -> PyResult<(Vec<f64>, Option<(usize, usize)>)> {
+fn rect_intrinsics(py: Python<'_>, path: PathBuf, cam: u8) -> PyResult<(Vec<f64>, Option<ImageSize>)> {
     compute(py, move || -> Result<_, KittiError> {
         let r = kitti_eval::calib::rect_intrinsics(&path, cam)?;
         Ok((r.k.to_vec(), r.size))
