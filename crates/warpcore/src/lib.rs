@@ -33,6 +33,8 @@ mod simd;
 mod smooth;
 mod splat;
 mod ssim;
+#[cfg(test)]
+mod testing;
 mod warp;
 
 pub use batch::Exec;
