@@ -11,10 +11,15 @@
 //! thread count, and a torch `index_add_`/`scatter_add_` in the same order matches it to float
 //! rounding.
 //!
-//! `exp` is warpcore's own (`expm.rs`: within 1 ulp of libm on the splat's arguments, the same
-//! bits on every instruction set), so each row's weights are computed in one vectorised pass
-//! before that row is scattered. An interior pixel of an identity warp still weighs exactly
-//! `exp(0) = 1`.
+//! Read [`reference`] first: the formula, one source pixel at a time, with libm's `exp`. The
+//! public functions run the fast kernel below it: `exp` is warpcore's own (`expm.rs`: within
+//! 2 ulp of libm, the same bits on every instruction set), so each row's weights are computed
+//! in one vectorised pass before that row is scattered; the accumulators are interleaved
+//! (`C + 1` per pixel, one cache line per tap) and reused across samples, AVX2 is used when the
+//! CPU has it, and outputs stay uninitialised until written. An interior pixel of an identity
+//! warp still weighs exactly `exp(0) = 1`. The tests at the end of this file hold the fast
+//! kernel to the reference: bit for bit when the reference is given warpcore's `exp`, and
+//! within 1 `f32` ulp with libm's (see there why).
 
 use crate::batch::{each2_with, Exec};
 use crate::camera::{check_warp_args, floor_in_range, GeomArgs, Projector};
@@ -24,6 +29,77 @@ use crate::shape::{as_uninit, check_out, concat, new_arrays, Arg, Array, View};
 use crate::simd::with_avx2;
 use crate::Z_MIN;
 use std::mem::MaybeUninit;
+
+/// The reference kernel: DESIGN.md's forward warp written as the formula, one source pixel at a
+/// time in raster order, `f64` throughout, rounded to `f32` once. No SIMD, no scratch reuse, no
+/// uninitialised memory. Only the tests call it (it is the specification they hold the fast kernel
+/// to).
+#[cfg_attr(not(test), allow(dead_code))]
+pub(crate) mod reference {
+    use super::Z_TEMPERATURE_CLAMP;
+    use crate::camera::{GeomArgs, Projector};
+    use crate::Z_MIN;
+
+    /// One sample: `img_tgt (C, H, W)`, `depth_tgt (H, W)`, optional `tau (3, H, W)`, the
+    /// projector `p` of `K` and `T_src_tgt`, optional `z_temperature` →
+    /// `(splat (C, H, W), weight (H, W))`. `exp` is the exponential used for the weights
+    /// (`f64::exp` is the formula; the tests also pass warpcore's own to tie the fast kernel
+    /// to the bit).
+    pub(crate) fn forward_warp_sample(
+        p: &Projector,
+        depth_tgt: &[f32],
+        tau: Option<&[f32]>,
+        img_tgt: &[f32],
+        (c, h, w): (usize, usize, usize),
+        z_temperature: Option<f64>,
+        exp: fn(f64) -> f64,
+    ) -> (Vec<f32>, Vec<f32>) {
+        let hw = h * w;
+        let mut num = vec![0.0f64; c * hw]; // Σ w · colour
+        let mut den = vec![0.0f64; hw]; // Σ w
+        for y in 0..h {
+            for x in 0..w {
+                let i = y * w + x;
+                let [u, v, z] = p.project(x as f64, y as f64, depth_tgt[i] as f64, GeomArgs::tau_at(tau, i, hw));
+                let valid = z > Z_MIN; // false for NaN z too
+                if !valid {
+                    continue; // an invalid pixel scatters nothing
+                }
+                // g(z) = 1, or the soft z-buffer exp(−clamp(z / z_temperature, 0, 10)).
+                let g = match z_temperature {
+                    None => 1.0,
+                    Some(t) => exp(-(z / t).clamp(0.0, Z_TEMPERATURE_CLAMP)),
+                };
+                let (x0, y0) = (u.floor(), v.floor());
+                for (xn, yn) in [(x0, y0), (x0 + 1.0, y0), (x0, y0 + 1.0), (x0 + 1.0, y0 + 1.0)] {
+                    // Compared as f64, so NaN and ±inf coordinates find no neighbour.
+                    let inside = 0.0 <= xn && xn < w as f64 && 0.0 <= yn && yn < h as f64;
+                    if !inside {
+                        continue; // out-of-image neighbours are dropped
+                    }
+                    let j = yn as usize * w + xn as usize;
+                    let (dx, dy) = (xn - u, yn - v);
+                    let wt = exp(-(dx * dx + dy * dy) / 2.0) * g;
+                    den[j] += wt;
+                    for ch in 0..c {
+                        num[ch * hw + j] += wt * img_tgt[ch * hw + i] as f64;
+                    }
+                }
+            }
+        }
+        let mut splat = vec![0.0f32; c * hw];
+        for j in 0..hw {
+            for ch in 0..c {
+                if den[j] > 0.0 {
+                    splat[ch * hw + j] = (num[ch * hw + j] / den[j]) as f32;
+                }
+            }
+        }
+        (splat, den.iter().map(|&d| d as f32).collect())
+    }
+}
+
+// ---- The fast kernel ----
 
 /// Upper clamp of `z / z_temperature` in the soft z-buffer `g(z)` (the paper's code).
 pub const Z_TEMPERATURE_CLAMP: f64 = 10.0;
@@ -435,5 +511,108 @@ mod tests {
             assert_eq!(bits32(&w1), bits32(&w2));
             assert_eq!(bits32(&w1), bits32(&w3));
         }
+    }
+}
+
+/// The fast kernel held to [`reference`], for every thread count.
+///
+/// * Given warpcore's `exp` (`expm::exp_nonpositive`), the reference performs the fast kernel's
+///   `f64` operations in the same order (same taps, same weights, accumulators in source raster
+///   order, the same division), so every output bit must agree.
+/// * With libm's `exp` (the formula as written), each weight differs by at most 2 ulp per `exp`
+///   (the bound `expm.rs` tests), a few `2⁻⁵³` relative in all, and the sums of non-negative
+///   terms and their ratio keep that relative bound up to the sums' own roundings: about 1e-14
+///   relative, far below half an `f32` ulp (3e-8). Rounding to `f32` can then differ by at most
+///   1 ulp (where the `f64` value sits that close to a rounding boundary), so the bound is
+///   1 `f32` ulp for `weight` and, colours being in `[0, 1]`, for `splat`; holes (`weight = 0`)
+///   are the same pixels exactly (the taps do not depend on `exp`).
+#[cfg(test)]
+mod fast_vs_reference {
+    use super::*;
+    use crate::expm::exp_nonpositive;
+    use crate::testing::{for_each_exec, same_f32, ulps_f32, Scene};
+    use proptest::prelude::*;
+
+    /// The public entry points (fast kernel), allocating and into NaN-filled caller buffers,
+    /// against the reference with warpcore's `exp` (bit for bit) and with libm's (1 `f32` ulp),
+    /// sample by sample, under every execution mode.
+    fn assert_fast_is_reference(scene: &Scene, z_temperature: Option<f32>) {
+        let ((c, h, w), n) = (scene.chw, scene.n);
+        let hw = h * w;
+        let z_temp = z_temperature.map(|t| t as f64);
+        let reference_with = |exp: fn(f64) -> f64| -> Vec<(Vec<f32>, Vec<f32>)> {
+            (0..n)
+                .map(|b| {
+                    let (p, depth, tau, img) = scene.sample(b);
+                    reference::forward_warp_sample(&p, depth, tau, img, scene.chw, z_temp, exp)
+                })
+                .collect()
+        };
+        let (same_exp, libm_exp) = (reference_with(exp_nonpositive), reference_with(f64::exp));
+        for_each_exec(|exec| {
+            let (i, d, t, k, tau) = scene.views();
+            let (splat, weight) = forward_warp(i, d, t, k, tau, z_temperature, exec).unwrap();
+            let (mut splat_into, mut weight_into) = (vec![f32::NAN; n * c * hw], vec![f32::NAN; n * hw]);
+            forward_warp_into(i, d, t, k, tau, z_temperature, &mut splat_into, &mut weight_into, exec).unwrap();
+            for b in 0..n {
+                let (cs, ws) = (c * hw * b..c * hw * (b + 1), hw * b..hw * (b + 1));
+                for (got_s, got_w) in [(&splat.data, &weight.data), (&splat_into, &weight_into)] {
+                    let pairs =
+                        [(&got_s[cs.clone()], &same_exp[b].0, "splat"), (&got_w[ws.clone()], &same_exp[b].1, "weight")];
+                    for (got, want, what) in pairs {
+                        let bad = got.iter().zip(want).position(|(g, r)| !same_f32(*g, *r));
+                        assert!(bad.is_none(), "{exec:?}, sample {b}, {what} {bad:?}: fast ≠ reference (same exp)");
+                    }
+                    let pairs =
+                        [(&got_s[cs.clone()], &libm_exp[b].0, "splat"), (&got_w[ws.clone()], &libm_exp[b].1, "weight")];
+                    for (got, want, what) in pairs {
+                        let worst = got.iter().zip(want).map(|(g, r)| ulps_f32(*g, *r)).max().unwrap_or(0);
+                        assert!(worst <= 1, "{exec:?}, sample {b}: {what} {worst} ulp from the reference (libm exp)");
+                    }
+                    let holes = |v: &[f32]| v.iter().map(|&x| x == 0.0).collect::<Vec<_>>();
+                    assert_eq!(holes(&got_w[ws.clone()]), holes(&libm_exp[b].1), "{exec:?}, sample {b}: holes");
+                }
+            }
+        });
+    }
+
+    proptest! {
+        #![proptest_config(ProptestConfig { cases: 48, ..ProptestConfig::default() })]
+
+        /// Random sizes (down to 1 pixel), channel counts (the `C = 3` specialisation and the
+        /// run-time width), batches, poses from gentle to far off-image, with and without tau
+        /// and the soft z-buffer, with invalid depths mixed in.
+        #[test]
+        fn fast_kernel_is_the_reference(
+            n in 1usize..4, c in 1usize..5, h in 1usize..20, w in 1usize..24, seed in 0u64..1_000_000,
+            t_max in prop_oneof![Just(0.05f32), Just(0.5), Just(5.0)], with_tau in any::<bool>(),
+            invalid in any::<bool>(), z_temperature in proptest::option::of(0.5f32..8.0),
+        ) {
+            assert_fast_is_reference(&Scene::random(n, (c, h, w), seed, t_max, with_tau, invalid), z_temperature);
+        }
+    }
+
+    /// Exact borders and holes: the identity motion (every pixel onto itself, weight exactly
+    /// `exp(0) = 1`), and pure translations of exactly ±1, ±½ and −2 pixels (`f · tx / d` with
+    /// `f = 4`, `d = 2`), which put points exactly on `u' = −1`, `0`, `W − 1`, `W` and leave
+    /// columns of holes; the soft z-buffer on and off.
+    #[test]
+    fn fast_kernel_is_the_reference_on_exact_borders_and_holes() {
+        let (c, h, w) = (3usize, 5usize, 7usize);
+        let mut scene = Scene::random(1, (c, h, w), 7, 0.0, false, false);
+        scene.k = [4.0, 0.0, 3.0, 0.0, 4.0, 2.0, 0.0, 0.0, 1.0];
+        scene.depth = vec![2.0; h * w];
+        for z_temperature in [None, Some(4.0)] {
+            for (tx, ty) in [(0.0f32, 0.0f32), (0.5, 0.0), (-0.5, 0.25), (0.25, -0.5), (-1.0, 0.5), (0.125, 0.125)] {
+                scene.translate(tx, ty);
+                assert_fast_is_reference(&scene, z_temperature);
+            }
+        }
+        // A shift of exactly one pixel to the right leaves column 0 a hole; column 1 receives
+        // its left neighbour's centre tap (weight 1) and more.
+        scene.translate(0.5, 0.0);
+        let (p, depth, _, img) = scene.sample(0);
+        let (_, weight) = reference::forward_warp_sample(&p, depth, None, img, (c, h, w), None, f64::exp);
+        assert!((0..h).all(|y| weight[y * w] == 0.0 && weight[y * w + 1] >= 1.0));
     }
 }
