@@ -1,12 +1,49 @@
 //! Photometric error (DESIGN.md "Losses"): mean over channels of
 //! `α · clamp((1 − SSIM)/2, 0, 1) + (1 − α) · |x − y|`, `α = 0.85` (the paper's code, like
 //! Monodepth).
+//!
+//! Read [`reference`] first: the formula over the reference SSIM. The public functions run the
+//! fast kernel (the fast SSIM with reused scratch, AVX2 when the CPU has it), held to the
+//! reference bit for bit by the tests at the end of this file.
 
 use crate::batch::{each1_with, Exec};
 use crate::error::{Error, Result};
 use crate::shape::{check_out, Array, View};
 use crate::simd::with_avx2;
 use crate::ssim::{check as ssim_check, ssim_plane_body, Scratch};
+
+/// The reference kernel: the photometric error written as the formula, over
+/// [`ssim::reference`](crate::ssim::reference): per pixel, `d = clamp((1 − SSIM)/2, 0, 1)` and
+/// `|x − y|` in `f32` (from the `f32` SSIM map and inputs), the weighted channel terms summed in
+/// `f64` in channel order, divided by `C`, rounded to `f32` once. Only the tests call it.
+#[cfg_attr(not(test), allow(dead_code))]
+pub(crate) mod reference {
+    use crate::ssim::reference::ssim_plane;
+
+    /// One sample `x, y (C, H, W)` → error map `(H, W)`.
+    pub(crate) fn photometric_error_sample(
+        x: &[f32],
+        y: &[f32],
+        (c, h, w): (usize, usize, usize),
+        ssim_weight: f32,
+    ) -> Vec<f32> {
+        let hw = h * w;
+        let alpha = ssim_weight as f64;
+        let mut sum = vec![0.0f64; hw];
+        for ch in 0..c {
+            let (xc, yc) = (&x[ch * hw..(ch + 1) * hw], &y[ch * hw..(ch + 1) * hw]);
+            let ssim = ssim_plane(xc, yc, h, w);
+            for i in 0..hw {
+                let dssim = ((1.0 - ssim[i]) / 2.0).clamp(0.0, 1.0) as f64;
+                let l1 = (xc[i] - yc[i]).abs() as f64;
+                sum[i] += alpha * dssim + (1.0 - alpha) * l1;
+            }
+        }
+        sum.iter().map(|&s| (s / c as f64) as f32).collect()
+    }
+}
+
+// ---- The fast kernel ----
 
 /// Default weight `α` of the SSIM term.
 pub const SSIM_WEIGHT: f32 = 0.85;
@@ -147,6 +184,44 @@ mod tests {
             let bits = |v: &[f32]| v.iter().map(|f| f.to_bits()).collect::<Vec<_>>();
             assert_eq!(bits(&a), bits(&b), "c = {c}, h = {h}, w = {w}");
             assert!(a[h * w - 1].is_nan());
+        }
+    }
+}
+
+/// The fast kernel held to [`reference`] bit for bit (the same operations in the same order,
+/// over SSIM kernels that agree bit for bit, see `ssim.rs`), for every thread count.
+#[cfg(test)]
+mod fast_vs_reference {
+    use super::*;
+    use crate::ssim::tests::plane;
+    use crate::testing::{for_each_exec, same_f32};
+    use proptest::prelude::*;
+
+    proptest! {
+        #![proptest_config(ProptestConfig { cases: 24, ..ProptestConfig::default() })]
+
+        #[test]
+        fn fast_kernel_is_the_reference_bit_for_bit(
+            n in 1usize..3, c in 1usize..4, h in 2usize..10, w in 2usize..200, seed in 0u64..1_000_000,
+            ssim_weight in prop_oneof![Just(0.0f32), Just(SSIM_WEIGHT), Just(1.0), 0.0f32..1.0],
+        ) {
+            let (chw, hw) = ((c, h, w), h * w);
+            let x: Vec<f32> = (0..n * c).flat_map(|p| plane(h, w, seed + 2 * p as u64)).collect();
+            let y: Vec<f32> = (0..n * c).flat_map(|p| plane(h, w, seed + 2 * p as u64 + 1)).collect();
+            let want: Vec<f32> = (0..n)
+                .flat_map(|b| reference::photometric_error_sample(&x[b * c * hw..(b + 1) * c * hw], &y[b * c * hw..(b + 1) * c * hw], chw, ssim_weight))
+                .collect();
+            let shape = [n, c, h, w];
+            let (vx, vy) = (View { data: &x, shape: &shape }, View { data: &y, shape: &shape });
+            for_each_exec(|exec| {
+                let got = photometric_error(vx, vy, ssim_weight, exec).unwrap();
+                let mut got_into = vec![f32::NAN; n * hw];
+                photometric_error_into(vx, vy, ssim_weight, &mut got_into, exec).unwrap();
+                for got in [&got.data, &got_into] {
+                    let bad = got.iter().zip(&want).position(|(g, r)| !same_f32(*g, *r));
+                    assert!(bad.is_none(), "{exec:?}, {n}×{c}×{h}×{w}, element {bad:?}: fast ≠ reference");
+                }
+            });
         }
     }
 }

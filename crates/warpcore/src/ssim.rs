@@ -1,12 +1,16 @@
 //! SSIM map (DESIGN.md "Losses"): 3×3 Gaussian window (σ = 1.5, normalised), reflect padding by
 //! one pixel, `C1 = 0.01²`, `C2 = 0.03²`, per channel.
 //!
-//! The window is separable (`g gᵀ`), so each local mean is a horizontal then a vertical 3-tap
-//! filter; `σ² = E[x²] − μ²` as in the usual conv2d formulation. Computed in `f64` (`E[x²] − μ²`
-//! cancels badly in `f32` on flat patches, up to 1e-5 in the error map), rounded to `f32` once;
-//! each plane serially, in vertical strips that keep the scratch in L1, each in one pass over its
-//! rows (a ring of three filtered rows), the loops written over fixed-length slices so they
-//! vectorise (with AVX2 when the CPU has it).
+//! Read [`reference`] first: the formula, one pixel at a time. The window is separable (`g gᵀ`),
+//! so each local mean is a weighted sum of three row sums; `σ² = E[x²] − μ²` as in the usual
+//! conv2d formulation. Computed in `f64` (`E[x²] − μ²` cancels badly in `f32` on flat patches,
+//! up to 1e-5 in the error map), rounded to `f32` once.
+//!
+//! The public functions run the fast kernel below it, which performs the same operations in the
+//! same order: each plane serially, in vertical strips that keep the scratch in L1, each in one
+//! pass over its rows (a ring of three horizontally filtered rows), the loops written over
+//! fixed-length slices so they vectorise (with AVX2 when the CPU has it). The tests at the end of
+//! this file hold it to the reference bit for bit.
 
 use crate::batch::{each1_with, Exec};
 use crate::error::{Error, Result};
@@ -27,6 +31,61 @@ pub const SSIM_WINDOW_1D: [f64; 3] = {
     let s = 1.0 + 2.0 * e;
     [e / s, 1.0 / s, e / s]
 };
+
+/// The reference kernel: DESIGN.md's SSIM written as the formula, pixel by pixel, in `f64`,
+/// rounded to `f32` once. No SIMD, no scratch, no strips. Only the tests call it (it is the
+/// specification they hold the fast kernel to).
+#[cfg_attr(not(test), allow(dead_code))]
+pub(crate) mod reference {
+    use super::{SSIM_C1, SSIM_C2, SSIM_WINDOW_1D};
+
+    /// Reflect padding by one pixel (torch `"reflect"`): index −1 is 1, index `n` is `n − 2`.
+    fn reflect(i: isize, n: usize) -> usize {
+        if i < 0 {
+            1
+        } else if i as usize >= n {
+            n - 2
+        } else {
+            i as usize
+        }
+    }
+
+    /// `g₀ q₀ + g₁ q₁ + g₂ q₂`, left to right: one row (or column) of the window.
+    fn window3(q: [f64; 3]) -> f64 {
+        let g = SSIM_WINDOW_1D;
+        g[0] * q[0] + g[1] * q[1] + g[2] * q[2]
+    }
+
+    /// SSIM of one plane `h × w` (`h, w ≥ 2`). The local mean of a quantity `q` (x, y, x², y²,
+    /// xy, each formed in `f64`) is `Σᵢ gᵢ (Σⱼ gⱼ q[r + i − 1, c + j − 1])`: the 3×3 window
+    /// `g gᵀ`, summed row by row.
+    pub(crate) fn ssim_plane(x: &[f32], y: &[f32], h: usize, w: usize) -> Vec<f32> {
+        let mut out = vec![0.0f32; h * w];
+        for r in 0..h {
+            for c in 0..w {
+                let mean = |q: &dyn Fn(f64, f64) -> f64| {
+                    window3([-1isize, 0, 1].map(|di| {
+                        let rr = reflect(r as isize + di, h);
+                        window3([-1isize, 0, 1].map(|dj| {
+                            let j = rr * w + reflect(c as isize + dj, w);
+                            q(x[j] as f64, y[j] as f64)
+                        }))
+                    }))
+                };
+                let (mu_x, mu_y) = (mean(&|a, _| a), mean(&|_, b| b));
+                let var_x = mean(&|a, _| a * a) - mu_x * mu_x;
+                let var_y = mean(&|_, b| b * b) - mu_y * mu_y;
+                let cov = mean(&|a, b| a * b) - mu_x * mu_y;
+                let num = (2.0 * (mu_x * mu_y) + SSIM_C1) * (2.0 * cov + SSIM_C2);
+                let den = (mu_x * mu_x + mu_y * mu_y + SSIM_C1) * (var_x + var_y + SSIM_C2);
+                out[r * w + c] = (num / den) as f32;
+            }
+        }
+        out
+    }
+}
+
+// ---- The fast kernel ----
 
 /// SSIM map of `x` and `y`, both `(…, C, H, W)` with the same shape; `H, W ≥ 2`.
 pub fn ssim(x: View<'_>, y: View<'_>, exec: Exec) -> Result<Array<f32>> {
@@ -264,6 +323,65 @@ pub(crate) mod tests {
             if h >= 5 && w >= 5 {
                 assert_eq!(a[0], 1.0);
             }
+        }
+    }
+}
+
+/// The fast kernel held to [`reference`]: the same `f64` operations in the same order (the
+/// horizontal 3-tap sums, then the vertical ones, then the formula), so the tolerance is zero:
+/// every output bit must agree (NaN against NaN), for every thread count, whatever the strip
+/// cut (`W` past [`STRIP`] columns).
+#[cfg(test)]
+mod fast_vs_reference {
+    use super::*;
+    use crate::testing::{for_each_exec, same_f32};
+    use proptest::prelude::*;
+    use tests::plane;
+
+    /// `n × c` planes of `h × w` (noise, a flat 3×3 corner, a NaN in the last pixel; `y` is `x`
+    /// itself in some planes), through `ssim` and `ssim_into`, against the reference.
+    fn assert_fast_is_reference(n: usize, c: usize, h: usize, w: usize, seed: u64) {
+        let hw = h * w;
+        let x: Vec<f32> = (0..n * c).flat_map(|p| plane(h, w, seed + 2 * p as u64)).collect();
+        let y: Vec<f32> = (0..n * c)
+            .flat_map(
+                |p| if p % 3 == 2 { plane(h, w, seed + 2 * p as u64) } else { plane(h, w, seed + 2 * p as u64 + 1) },
+            )
+            .collect();
+        let want: Vec<f32> = (0..n * c)
+            .flat_map(|p| reference::ssim_plane(&x[p * hw..(p + 1) * hw], &y[p * hw..(p + 1) * hw], h, w))
+            .collect();
+        let shape = [n, c, h, w];
+        let (vx, vy) = (View { data: &x, shape: &shape }, View { data: &y, shape: &shape });
+        for_each_exec(|exec| {
+            let got = ssim(vx, vy, exec).unwrap();
+            let mut got_into = vec![f32::NAN; n * c * hw];
+            ssim_into(vx, vy, &mut got_into, exec).unwrap();
+            for got in [&got.data, &got_into] {
+                let bad = got.iter().zip(&want).position(|(g, r)| !same_f32(*g, *r));
+                assert!(bad.is_none(), "{exec:?}, {n}×{c}×{h}×{w}, element {bad:?}: fast ≠ reference");
+            }
+        });
+    }
+
+    proptest! {
+        #![proptest_config(ProptestConfig { cases: 32, ..ProptestConfig::default() })]
+
+        /// Random sizes from the 2×2 minimum (every pixel a border) to three column strips.
+        #[test]
+        fn fast_kernel_is_the_reference_bit_for_bit(
+            n in 1usize..3, c in 1usize..4, h in 2usize..12, w in 2usize..300, seed in 0u64..1_000_000,
+        ) {
+            assert_fast_is_reference(n, c, h, w, seed);
+        }
+    }
+
+    /// The edges of the strip cut and of the vector loops: exactly one and two strips, one
+    /// column past, and the training width.
+    #[test]
+    fn fast_kernel_is_the_reference_at_strip_edges() {
+        for (k, w) in [2, 3, 4, 5, STRIP - 1, STRIP, STRIP + 1, 2 * STRIP, 2 * STRIP + 1, 416].into_iter().enumerate() {
+            assert_fast_is_reference(1, 1, 5, w, 100 + k as u64);
         }
     }
 }
