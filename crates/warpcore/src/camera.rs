@@ -3,54 +3,68 @@
 //! For a target pixel `p = (u, v)` with depth `d` and optional translation `tau`:
 //! `X = d · K⁻¹ (u, v, 1)ᵀ`, `X = (1 + tau) ⊙ X`, `X' = R X + t`, `(a, b, z) = K X'`,
 //! `u' = a / z`, `v' = b / z`. All of it in `f64`, per pixel.
+//!
+//! [`reference`] is that formula as written. The kernels use [`Projector::project`], the same
+//! algebra arranged as a displacement from the pixel so that the identity motion is exact (see
+//! there), and its row form [`RigidRow`] with `K (R − I) K⁻¹` folded per sample; the tests at
+//! the end of this file bound how far each arrangement is from the formula. The 3×3 and 4×4
+//! algebra is nalgebra's fixed-size types (its products sum in the order these loops did, so
+//! every result is bit for bit what the hand-written products gave); the inverse of `K` is our
+//! own ([`mat3_inverse`] says why).
 
 use crate::batch::{each1, Exec};
 use crate::error::{Error, Result};
 use crate::expm::ROUND_MAGIC;
 use crate::shape::{batch_shape, check_out, check_same, concat, fmt_shape, Arg, Array, View};
+use nalgebra::{Matrix3, Matrix4, Vector3};
 
-/// `R = Rx(rx) · Ry(ry) · Rz(rz)`, angles clamped to `[−π, π]`; the 4×4 `[R | t; 0 0 0 1]`
-/// (row-major) of one pose vector `(tx, ty, tz, rx, ry, rz)`.
-pub(crate) fn pose_mat_f64(vec: &[f32]) -> [f64; 16] {
-    let pi = std::f64::consts::PI;
-    let ang = |x: f32| (x as f64).clamp(-pi, pi);
-    let (rx, ry, rz) = (ang(vec[3]), ang(vec[4]), ang(vec[5]));
+/// The projection of DESIGN.md "Image formation" written as the formula, in `f64`. The kernels
+/// do not call it (they use [`Projector::project`]); the tests bound the distance.
+#[cfg_attr(not(test), allow(dead_code))]
+pub(crate) mod reference {
+    use nalgebra::{Matrix3, Vector3};
+
+    /// `(u', v', z)` of target pixel `(u, v)` with depth `d`: `X = d K⁻¹ (u, v, 1)ᵀ`,
+    /// `X = (1 + tau) ⊙ X`, `X' = R X + t`, `(a, b, z) = K X'`, `u' = a / z`, `v' = b / z`.
+    pub(crate) fn project_pixel(
+        k: &Matrix3<f64>,
+        r: &Matrix3<f64>,
+        t: &Vector3<f64>,
+        (u, v, d): (f64, f64, f64),
+        tau: Option<[f64; 3]>,
+    ) -> [f64; 3] {
+        let k_inv = k.try_inverse().expect("an invertible K");
+        let mut x = k_inv * Vector3::new(u, v, 1.0) * d;
+        if let Some(tau) = tau {
+            x = (Vector3::repeat(1.0) + Vector3::from(tau)).component_mul(&x);
+        }
+        let abz = k * (r * x + t);
+        [abz[0] / abz[2], abz[1] / abz[2], abz[2]]
+    }
+}
+
+/// `R = Rx(rx) · Ry(ry) · Rz(rz)` (applies `Rz` first), angles in radians.
+pub(crate) fn rotation(rx: f64, ry: f64, rz: f64) -> Matrix3<f64> {
     let (sx, cx) = rx.sin_cos();
     let (sy, cy) = ry.sin_cos();
     let (sz, cz) = rz.sin_cos();
-    let m_x = [1.0, 0.0, 0.0, 0.0, cx, -sx, 0.0, sx, cx];
-    let m_y = [cy, 0.0, sy, 0.0, 1.0, 0.0, -sy, 0.0, cy];
-    let m_z = [cz, -sz, 0.0, sz, cz, 0.0, 0.0, 0.0, 1.0];
-    // `Rx · Ry · Rz` applies Rz first.
-    let r = mat3_mul(&mat3_mul(&m_x, &m_y), &m_z);
-    [
-        r[0],
-        r[1],
-        r[2],
-        vec[0] as f64, //
-        r[3],
-        r[4],
-        r[5],
-        vec[1] as f64, //
-        r[6],
-        r[7],
-        r[8],
-        vec[2] as f64, //
-        0.0,
-        0.0,
-        0.0,
-        1.0,
-    ]
+    // `Matrix3::new` takes its entries row by row.
+    let m_x = Matrix3::new(1.0, 0.0, 0.0, 0.0, cx, -sx, 0.0, sx, cx);
+    let m_y = Matrix3::new(cy, 0.0, sy, 0.0, 1.0, 0.0, -sy, 0.0, cy);
+    let m_z = Matrix3::new(cz, -sz, 0.0, sz, cz, 0.0, 0.0, 0.0, 1.0);
+    m_x * m_y * m_z
 }
 
-pub(crate) fn mat3_mul(a: &[f64; 9], b: &[f64; 9]) -> [f64; 9] {
-    let mut out = [0.0; 9];
-    for i in 0..3 {
-        for j in 0..3 {
-            out[3 * i + j] = (0..3).map(|k| a[3 * i + k] * b[3 * k + j]).sum();
-        }
-    }
-    out
+/// The 4×4 `T = [R | t; 0 0 0 1]` of one pose vector `(tx, ty, tz, rx, ry, rz)`, angles clamped
+/// to `[−π, π]` ([`rotation`]), as a row-major array.
+pub(crate) fn pose_mat_f64(vec: &[f32]) -> [f64; 16] {
+    let pi = std::f64::consts::PI;
+    let ang = |x: f32| (x as f64).clamp(-pi, pi);
+    let mut m = Matrix4::identity();
+    m.fixed_view_mut::<3, 3>(0, 0).copy_from(&rotation(ang(vec[3]), ang(vec[4]), ang(vec[5])));
+    m.fixed_view_mut::<3, 1>(0, 3).copy_from(&Vector3::new(vec[0] as f64, vec[1] as f64, vec[2] as f64));
+    // nalgebra stores columns: the transpose's storage is `m` row by row.
+    m.transpose().as_slice().try_into().expect("16 entries")
 }
 
 /// Pose vectors `(…, 6)` → matrices `(…, 4, 4)` (`T_src_tgt`, row-major).
@@ -71,15 +85,15 @@ pub fn pose_vec_to_mat(vec: View<'_>) -> Result<Array<f32>> {
 /// Intrinsics, their inverse and a rigid motion, in `f64`.
 #[derive(Debug, Clone, Copy)]
 pub(crate) struct Projector {
-    k: [f64; 9],
-    k_inv: [f64; 9],
+    k: Matrix3<f64>,
+    k_inv: Matrix3<f64>,
     /// `R − I`, exactly 0 for the identity rotation.
-    r_minus_i: [f64; 9],
-    t: [f64; 3],
+    r_minus_i: Matrix3<f64>,
+    t: Vector3<f64>,
     /// `K (R − I) K⁻¹` (exactly 0 for the identity rotation) and `K t`: without `tau`,
     /// `q = K δ = d · A p̃ + b`.
-    a: [f64; 9],
-    b: [f64; 3],
+    a: Matrix3<f64>,
+    b: Vector3<f64>,
 }
 
 /// The rigid (no `tau`) projection along one image row `v`: `A p̃ = u · A[:, 0] + (v · A[:, 1] + A[:, 2])`.
@@ -152,36 +166,32 @@ pub(crate) fn floor_in_range(x: f64) -> f64 {
 impl Projector {
     /// From a row-major 3×3 `K` and a 4×4 `T_src_tgt` (only its top 3×4 rows are used).
     pub fn new(k: &[f32], t_src_tgt: Option<&[f32]>) -> Result<Self> {
-        let k: [f64; 9] = std::array::from_fn(|i| k[i] as f64);
+        let k = Matrix3::from_fn(|i, j| k[3 * i + j] as f64);
         let k_inv = mat3_inverse(&k)?;
         let (r, t) = match t_src_tgt {
-            Some(m) => (
-                [m[0], m[1], m[2], m[4], m[5], m[6], m[8], m[9], m[10]].map(|x| x as f64),
-                [m[3], m[7], m[11]].map(|x| x as f64),
-            ),
-            None => ([1.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 1.0], [0.0; 3]),
+            Some(m) => (Matrix3::from_fn(|i, j| m[4 * i + j] as f64), Vector3::from_fn(|i, _| m[4 * i + 3] as f64)),
+            None => (Matrix3::identity(), Vector3::zeros()),
         };
-        let mut r_minus_i = r;
-        for i in 0..3 {
-            r_minus_i[4 * i] -= 1.0;
-        }
-        let a = mat3_mul(&mat3_mul(&k, &r_minus_i), &k_inv);
-        let b = [0, 1, 2].map(|i| k[3 * i] * t[0] + k[3 * i + 1] * t[1] + k[3 * i + 2] * t[2]);
-        Ok(Projector { k, k_inv, r_minus_i, t, a, b })
+        let r_minus_i = r - Matrix3::identity();
+        Ok(Projector { k, k_inv, r_minus_i, t, a: k * r_minus_i * k_inv, b: k * t })
     }
 
     /// The rigid projection of row `v` (see [`RigidRow`]).
     #[inline(always)]
     pub fn rigid_row(&self, v: f64) -> RigidRow {
         let a = &self.a;
-        RigidRow { v, col: [a[0], a[3], a[6]], base: [v * a[1] + a[2], v * a[4] + a[5], v * a[7] + a[8]], b: self.b }
+        RigidRow {
+            v,
+            col: [a[(0, 0)], a[(1, 0)], a[(2, 0)]],
+            base: [0, 1, 2].map(|i| v * a[(i, 1)] + a[(i, 2)]),
+            b: self.b.into(),
+        }
     }
 
     /// `d · K⁻¹ (u, v, 1)ᵀ`.
     #[inline(always)]
-    pub fn back_project(&self, u: f64, v: f64, d: f64) -> [f64; 3] {
-        let ki = &self.k_inv;
-        [d * (ki[0] * u + ki[1] * v + ki[2]), d * (ki[3] * u + ki[4] * v + ki[5]), d * (ki[6] * u + ki[7] * v + ki[8])]
+    pub fn back_project(&self, u: f64, v: f64, d: f64) -> Vector3<f64> {
+        self.k_inv * Vector3::new(u, v, 1.0) * d
     }
 
     /// `(u', v', z)` of target pixel `(u, v)` with depth `d` and optional `tau`.
@@ -200,51 +210,44 @@ impl Projector {
             return self.rigid_row(v).project(u, d);
         };
         let x0 = self.back_project(u, v, d);
-        let mut delta = self.t;
-        let mut x = x0;
-        for i in 0..3 {
-            let e = tau[i] * x0[i];
-            delta[i] += e;
-            x[i] += e;
-        }
-        let rm = &self.r_minus_i;
-        delta[0] += rm[0] * x[0] + rm[1] * x[1] + rm[2] * x[2];
-        delta[1] += rm[3] * x[0] + rm[4] * x[1] + rm[5] * x[2];
-        delta[2] += rm[6] * x[0] + rm[7] * x[1] + rm[8] * x[2];
-        let k = &self.k;
-        let q0 = k[0] * delta[0] + k[1] * delta[1] + k[2] * delta[2];
-        let q1 = k[3] * delta[0] + k[4] * delta[1] + k[5] * delta[2];
-        let q2 = k[6] * delta[0] + k[7] * delta[1] + k[8] * delta[2];
-        let z = d + q2;
-        [u + (q0 - u * q2) / z, v + (q1 - v * q2) / z, z]
+        let moved = Vector3::from(tau).component_mul(&x0); // tau ⊙ X0
+        let delta = self.t + moved + self.r_minus_i * (x0 + moved);
+        let q = self.k * delta;
+        let z = d + q[2];
+        [u + (q[0] - u * q[2]) / z, v + (q[1] - v * q[2]) / z, z]
     }
 }
 
-/// Inverse of a 3×3 matrix; fails when it is singular (NaN entries pass through as NaN).
-fn mat3_inverse(m: &[f64; 9]) -> Result<[f64; 9]> {
-    let c00 = m[4] * m[8] - m[5] * m[7];
-    let c01 = m[5] * m[6] - m[3] * m[8];
-    let c02 = m[3] * m[7] - m[4] * m[6];
-    let det = m[0] * c00 + m[1] * c01 + m[2] * c02;
+/// Inverse of a 3×3 matrix by cofactors times `1 / det`; fails when it is singular (NaN entries
+/// pass through as NaN). Not nalgebra's `try_inverse`, which divides each cofactor by `det`:
+/// that differs in the last bit for about half of all `K` (measured on 200 000 random
+/// intrinsics), and warpcore's results would change with it.
+fn mat3_inverse(m: &Matrix3<f64>) -> Result<Matrix3<f64>> {
+    let c00 = m[(1, 1)] * m[(2, 2)] - m[(1, 2)] * m[(2, 1)];
+    let c01 = m[(1, 2)] * m[(2, 0)] - m[(1, 0)] * m[(2, 2)];
+    let c02 = m[(1, 0)] * m[(2, 1)] - m[(1, 1)] * m[(2, 0)];
+    let det = m[(0, 0)] * c00 + m[(0, 1)] * c01 + m[(0, 2)] * c02;
     if det == 0.0 {
         return Err(Error::InvalidValue {
             what: "K".to_string(),
-            value: format!("{:?}", m.map(|x| x as f32)),
+            value: format!("{:?}", m.transpose().as_slice().iter().map(|&x| x as f32).collect::<Vec<_>>()),
             why: "K must be invertible (determinant is 0)".to_string(),
         });
     }
     let inv_det = 1.0 / det;
-    Ok([
-        c00 * inv_det,
-        (m[2] * m[7] - m[1] * m[8]) * inv_det,
-        (m[1] * m[5] - m[2] * m[4]) * inv_det,
-        c01 * inv_det,
-        (m[0] * m[8] - m[2] * m[6]) * inv_det,
-        (m[2] * m[3] - m[0] * m[5]) * inv_det,
-        c02 * inv_det,
-        (m[1] * m[6] - m[0] * m[7]) * inv_det,
-        (m[0] * m[4] - m[1] * m[3]) * inv_det,
-    ])
+    // The adjugate (transposed cofactors), row by row.
+    let adj = Matrix3::new(
+        c00,
+        m[(0, 2)] * m[(2, 1)] - m[(0, 1)] * m[(2, 2)],
+        m[(0, 1)] * m[(1, 2)] - m[(0, 2)] * m[(1, 1)],
+        c01,
+        m[(0, 0)] * m[(2, 2)] - m[(0, 2)] * m[(2, 0)],
+        m[(0, 2)] * m[(1, 0)] - m[(0, 0)] * m[(1, 2)],
+        c02,
+        m[(0, 1)] * m[(2, 0)] - m[(0, 0)] * m[(2, 1)],
+        m[(0, 0)] * m[(1, 1)] - m[(0, 1)] * m[(1, 0)],
+    );
+    Ok(adj * inv_det)
 }
 
 /// The shape check of both warps: image `img (…, C, H, W)` (named `img_name` in messages) and
@@ -426,4 +429,86 @@ pub fn project(
         v: Array { data: v, shape: shape.clone() },
         z: Array { data: z, shape },
     })
+}
+
+/// The kernels' arrangements of the projection against [`reference`], and the vectorisable
+/// floor against `f64::floor`.
+#[cfg(test)]
+mod arrangements_vs_reference {
+    use super::*;
+    use crate::testing::{k_for, noise, random_pose};
+
+    /// `floor_in_range` is `f64::floor`, bit for bit, on the range the kernels call it with
+    /// (`[−1, W)`): integers, half-integers and their neighbouring doubles, random values. The
+    /// one exception is `−0.0`, whose floor comes out `+0.0`: equal as a value, and the kernels
+    /// only use the floor as an index and in `u − ⌊u⌋` (then `±0`, a zero weight either way).
+    #[test]
+    fn floor_in_range_is_floor() {
+        assert_eq!(floor_in_range(-0.0).to_bits(), 0.0f64.to_bits());
+        let mut xs: Vec<f64> = vec![-1.0, 0.0, f64::from_bits(4096.0f64.to_bits() - 1)];
+        for k in -1..2000 {
+            for base in [k as f64, k as f64 + 0.5] {
+                let next = |x: f64, up: bool| {
+                    if (x > 0.0) == up {
+                        f64::from_bits(x.to_bits() + 1)
+                    } else {
+                        f64::from_bits(x.to_bits() - 1)
+                    }
+                };
+                if base != 0.0 {
+                    xs.extend([base, next(base, false), next(base, true)]);
+                }
+            }
+        }
+        xs.extend(noise(100_000, 3, -1.0, 4096.0).iter().map(|&x| x as f64 * 1.000_000_1));
+        for x in xs.into_iter().filter(|x| (-1.0..4096.0).contains(x)) {
+            assert_eq!(floor_in_range(x).to_bits(), x.floor().to_bits(), "floor({x:e})");
+        }
+    }
+
+    /// How far `Projector::project` (the displacement form, with and without tau) and its row
+    /// form are from the formula as written, over random scenes at the training size.
+    ///
+    /// Not bit-exact, by design: the arrangements differ from the formula in the order of
+    /// about 30 `f64` roundings (relative 2⁻⁵³ each) and the formula goes through `K⁻¹ · K`,
+    /// which multiplies each rounding by up to ‖K‖‖K⁻¹‖ ≈ f ≈ 330 here. So the bound is
+    /// `2⁻⁵³ · 30 · 330 · (1 + |u'|) ≈ 1.1e-12 · (1 + |u'|)` px for `u', v'` and the same relative
+    /// to `z`; rounding to `f32` (ulp ≥ 6e-8 at 1 px) hides it except where a value sits that
+    /// close to an `f32` rounding boundary or to an integer (a floor flip), which is why the
+    /// displacement form, exact for the identity motion, is the one the oracle uses.
+    #[test]
+    fn displacement_and_row_forms_are_the_formula_to_rounding() {
+        let (h, w) = (128usize, 416usize);
+        let kf = k_for(w, h);
+        let k = Matrix3::from_fn(|i, j| kf[3 * i + j] as f64);
+        let bound = 30.0 * 330.0 * f64::EPSILON / 2.0;
+        let mut worst = 0.0f64;
+        for seed in 0..40u64 {
+            let t = random_pose(seed, 0.5, 0.1);
+            let p = Projector::new(&kf, Some(&t)).unwrap();
+            let r = Matrix3::from_fn(|i, j| t[4 * i + j] as f64);
+            let tv = Vector3::from_fn(|i, _| t[4 * i + 3] as f64);
+            let (us, vs) = (noise(500, seed + 1, 0.0, w as f32), noise(500, seed + 2, 0.0, h as f32));
+            let (ds, taus) = (noise(500, seed + 3, 0.5, 80.0), noise(1500, seed + 4, -0.2, 0.2));
+            for i in 0..500 {
+                let (u, v, d) = (us[i].floor() as f64, vs[i].floor() as f64, ds[i] as f64);
+                let tau = [0, 1, 2].map(|c| taus[3 * i + c] as f64);
+                for tau in [None, Some(tau), Some([0.0; 3])] {
+                    let want = reference::project_pixel(&k, &r, &tv, (u, v, d), tau);
+                    let got = p.project(u, v, d, tau);
+                    for c in 0..3 {
+                        let err = (got[c] - want[c]).abs() / (1.0 + want[c].abs());
+                        worst = worst.max(err);
+                        assert!(err <= bound, "seed {seed}, pixel {i}, coordinate {c}: {got:?} vs {want:?}");
+                    }
+                }
+            }
+        }
+        assert!(worst > 0.0, "the forms agreed exactly everywhere: the bound is not exercised");
+        // The identity motion: the displacement form is exact, the formula is not.
+        let p = Projector::new(&kf, None).unwrap();
+        for (u, v) in [(0.0, 0.0), (415.0, 127.0), (207.0, 64.0)] {
+            assert_eq!(p.project(u, v, 7.3, None), [u, v, 7.3]);
+        }
+    }
 }
