@@ -10,6 +10,33 @@
 //! * leading batch dimensions are processed in parallel with rayon, one sample per task, each
 //!   sample serially, so results are bit-identical for any thread count.
 //!
+//! # How to read this crate
+//!
+//! Each operation with a fast path has two kernels in its file. The **reference kernel** comes
+//! first, in a `reference` module: DESIGN.md's formula as plain scalar loops, one pixel at a
+//! time, `f64` where the contract says so, libm's `exp`, fresh zeroed buffers
+//! (`warp::reference`, `splat::reference`, `ssim::reference`, `photometric::reference`, and
+//! `camera::reference` for the projection). The **fast kernel** follows: what the public
+//! functions run, with the tricks (row passes that vectorise, AVX2 copies chosen at run time
+//! (`simd.rs`), warpcore's own `exp` (`expm.rs`), the vectorisable floor, the folded rigid
+//! projection, uninitialised outputs, reused and interleaved scratch, column strips). A
+//! `fast_vs_reference` test module at the end of each file holds the fast kernel to the
+//! reference through the public functions (in `camera.rs`, `arrangements_vs_reference`; in
+//! `expm.rs`, the own `exp` against libm's, ≤ 2 ulp), on proptest inputs and on edge cases
+//! (exact borders, invalid depths, NaN, holes), serially and on rayon pools of 1, 2 and 8
+//! threads: **bit for bit** where the arithmetic is the same (inverse warp, SSIM, photometric
+//! error, and the splat given warpcore's `exp`), and within a stated bound where it is not (the
+//! splat with libm's `exp`: 1 `f32` ulp; the projection's arrangements against the formula as
+//! written: `1.1e-12 · (1 + |u'|)`); each test says why its bound is what it is. Resizing, mean
+//! normalisation, smoothness and the objective have no fast path: their kernels are already the
+//! plain loops.
+//!
+//! The 3×3 / 4×4 camera algebra (K, K⁻¹, poses, the pose-vector map) uses nalgebra's
+//! fixed-size types, whose products sum in the order of the loops they replaced, so results are
+//! bit for bit unchanged; the inverse of `K` stays warpcore's own (cofactors times `1 / det`),
+//! because nalgebra's `try_inverse` divides by `det` and differs in the last bit for about half
+//! of all `K`. The row kernel of the rigid projection keeps plain arrays (it vectorises).
+//!
 //! Arrays are flat, C-contiguous (row-major) `f32` slices with an explicit shape ([`View`]);
 //! images are planar `(…, C, H, W)`, maps `(…, H, W)`. Pixel centres sit at integers.
 //!
