@@ -4,12 +4,12 @@ use std::ffi::OsString;
 use std::io::Write;
 use std::path::{Path, PathBuf};
 
-/// The trait of the choice enums (`Protocol`, `Crop`, …), for [`parse_choice`].
-pub use clap::ValueEnum;
-use clap::{Parser, Subcommand};
+use clap::builder::PossibleValue;
+use clap::{Parser, Subcommand, ValueEnum};
 
+use crate::choice::Choice;
 use crate::error::{Error, Result};
-use crate::evaluate::{check_threads, evaluate, with_pool, worker_threads, EvalOptions, EvalSplit, Mode, Protocol};
+use crate::evaluate::{check_threads, evaluate, with_pool, worker_threads, EvalOptions, Mode, Protocol};
 use crate::gt::{convert_gt, export_gt, GtRequest, GtSource, RawGtKind, RawGtOptions};
 use crate::output;
 use crate::pose::{evaluate_pose, pose_json, pose_text, read_gt_poses, read_kitti_poses, GtFormat};
@@ -17,7 +17,7 @@ use crate::predictions::Predictions;
 use crate::protocol::{Crop, PredKind};
 use crate::report::{json, per_image_csv, text_block};
 use crate::resize::Coords;
-use crate::split::read_split;
+use crate::split::{read_split, EvalSplit};
 use crate::velodyne::GtDepth;
 
 const GT_HELP: &str = "\
@@ -358,19 +358,29 @@ where
     }
 }
 
-/// The command-line name of a choice (`Protocol::Monodepth2` → `"monodepth2"`), as reports print it.
-pub fn choice_name<T: ValueEnum>(v: &T) -> String {
-    v.to_possible_value().map(|p| p.get_name().to_string()).unwrap_or_default()
+/// A choice's value for clap: its name, aliases and, as help, its doc comment the way clap's
+/// derive writes one (lines joined, the final period dropped).
+fn possible_value<T: Choice>(v: T) -> PossibleValue {
+    let mut help = v.doc().iter().map(|l| l.trim()).collect::<Vec<_>>().join(" ");
+    if help.ends_with('.') && !help.ends_with("..") {
+        help.pop();
+    }
+    PossibleValue::new(v.name()).aliases(v.aliases().iter().copied()).help(help)
 }
 
-/// Parses one of a choice enum's command-line names (`"monodepth2"`, `"eigen_benchmark"`, …): the
-/// same names and aliases the command line accepts, for the Python bindings.
-pub fn parse_choice<T: ValueEnum>(what: &str, value: &str) -> std::result::Result<T, String> {
-    T::from_str(value, false).map_err(|_| {
-        let names: Vec<String> = T::value_variants()
-            .iter()
-            .filter_map(|v| v.to_possible_value().map(|p| format!("'{}'", p.get_name())))
-            .collect();
-        format!("{what} must be one of {}, got '{value}'", names.join(", "))
-    })
+/// `clap::ValueEnum` of the choice enums, from their [`Choice`] table (the names live there once).
+macro_rules! value_enum {
+    ($($t:ty),+ $(,)?) => {$(
+        impl ValueEnum for $t {
+            fn value_variants<'a>() -> &'a [Self] {
+                <$t as Choice>::ALL
+            }
+
+            fn to_possible_value(&self) -> Option<PossibleValue> {
+                Some(possible_value(*self))
+            }
+        }
+    )+};
 }
+
+value_enum!(Protocol, EvalSplit, Mode, PredKind, Crop, Coords, GtDepth, RawGtKind, GtFormat);

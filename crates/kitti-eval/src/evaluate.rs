@@ -1,47 +1,36 @@
 //! Evaluation of a whole split: presets, pairing by index, parallel frames, summary.
 
-use std::io::{IsTerminal, Write};
-use std::sync::atomic::{AtomicUsize, Ordering};
-
 use rayon::prelude::*;
 
 use crate::error::{Error, Result};
 use crate::gt::{GtInfo, GtSource};
 use crate::metrics::{mean_metrics, median, std_population, Metrics};
 use crate::predictions::Predictions;
+use crate::progress::Progress;
 use crate::protocol::{evaluate_frame, Crop, FrameProtocol, FrameResult, GtMask, PredKind};
 use crate::resize::Coords;
-use crate::split::{eigen_to_benchmark_ids, SplitEntry, EIGEN_BENCHMARK_LEN, EIGEN_LEN};
+use crate::split::{eigen_to_benchmark_ids, EvalSplit, SplitEntry, EIGEN_BENCHMARK_LEN, EIGEN_LEN};
 
-/// Reference evaluator whose defaults apply.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, clap::ValueEnum)]
-pub enum Protocol {
-    /// monodepth2 `evaluate_depth.py` (disparity input, resized as disparity).
-    #[default]
-    Monodepth2,
-    /// SfMLearner `kitti_eval/eval_depth.py` (depth input, resized as depth); the paper's evaluator.
-    Sfmlearner,
+crate::choice::choice_enum! {
+    /// Reference evaluator whose defaults apply.
+    #[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+    pub enum Protocol {
+        /// monodepth2 `evaluate_depth.py` (disparity input, resized as disparity).
+        Monodepth2 = "monodepth2" [default],
+        /// SfMLearner `kitti_eval/eval_depth.py` (depth input, resized as depth); the paper's evaluator.
+        Sfmlearner = "sfmlearner",
+    }
 }
 
-/// Which split's masks apply (spec §6.1).
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, clap::ValueEnum)]
-pub enum EvalSplit {
-    /// LiDAR ground truth: `min < g < max` and the Garg crop.
-    #[default]
-    Eigen,
-    /// Annotated ground truth: monodepth2 uses `g > 0`, no crop.
-    #[value(name = "eigen_benchmark", alias = "eigen-benchmark")]
-    EigenBenchmark,
-}
-
-/// Mono (median scaling) or stereo (×5.4, no median).
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, clap::ValueEnum)]
-pub enum Mode {
-    /// Per-image median scaling.
-    #[default]
-    Mono,
-    /// monodepth2's stereo factor 5.4, no median scaling.
-    Stereo,
+crate::choice::choice_enum! {
+    /// Mono (median scaling) or stereo (×5.4, no median).
+    #[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+    pub enum Mode {
+        /// Per-image median scaling.
+        Mono = "mono" [default],
+        /// monodepth2's stereo factor 5.4, no median scaling.
+        Stereo = "stereo",
+    }
 }
 
 /// monodepth2's `STEREO_SCALE_FACTOR`: its stereo models train with a 0.1 baseline against KITTI's 0.54 m.
@@ -144,36 +133,6 @@ impl EvalOptions {
             clamp_max: max,
             coords: self.coords,
         })
-    }
-}
-
-/// A frame counter drawn on stderr (`\rkitti-eval: k/n frames`), only when stderr is a terminal
-/// and the run is long enough to need it. Safe to tick from several threads.
-pub struct Progress {
-    done: AtomicUsize,
-    total: usize,
-    draw: bool,
-}
-
-impl Progress {
-    /// A counter for `total` frames; drawn only if `enabled`, stderr is a TTY and `total >= 50`.
-    pub fn new(total: usize, enabled: bool) -> Progress {
-        Progress { done: AtomicUsize::new(0), total, draw: enabled && total >= 50 && std::io::stderr().is_terminal() }
-    }
-
-    /// Counts one finished frame.
-    pub fn tick(&self) {
-        if !self.draw {
-            return;
-        }
-        let k = self.done.fetch_add(1, Ordering::Relaxed) + 1;
-        if k % 25 == 0 || k == self.total {
-            let mut err = std::io::stderr().lock();
-            let _ = write!(err, "\rkitti-eval: {k}/{} frames", self.total);
-            if k == self.total {
-                let _ = writeln!(err);
-            }
-        }
     }
 }
 

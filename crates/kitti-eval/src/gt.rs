@@ -37,31 +37,26 @@ use std::path::{Path, PathBuf};
 use rayon::prelude::*;
 
 use crate::calib::{camera_calib, CameraCalib};
+use crate::choice::Choice;
 use crate::error::{Error, Result};
-use crate::evaluate::EvalSplit;
+use crate::progress::Progress;
 use crate::protocol::{GtFrame, GtView};
-use crate::split::SplitEntry;
+use crate::split::{EvalSplit, SplitEntry};
 use crate::velodyne::{GtDepth, GtScratch};
 use crate::{npy, npz, output, png16};
 
-/// Where ground truth comes from when generated from KITTI raw.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
-pub enum RawGtKind {
-    /// Projected velodyne scans (the `eigen` split).
-    Velodyne,
-    /// Annotated 16-bit PNG maps (the `eigen_benchmark` split).
-    Annotated,
+crate::choice::choice_enum! {
+    /// Where ground truth comes from when generated from KITTI raw.
+    #[derive(Debug, Clone, Copy, PartialEq, Eq)]
+    pub enum RawGtKind {
+        /// Projected velodyne scans (the `eigen` split).
+        Velodyne = "velodyne",
+        /// Annotated 16-bit PNG maps (the `eigen_benchmark` split).
+        Annotated = "annotated",
+    }
 }
 
 impl RawGtKind {
-    /// The name used on the command line and in `kitti_gt.json`.
-    pub fn name(self) -> &'static str {
-        match self {
-            RawGtKind::Velodyne => "velodyne",
-            RawGtKind::Annotated => "annotated",
-        }
-    }
-
     /// The ground truth an evaluation split reads from a KITTI raw root.
     pub fn of_eval_split(split: EvalSplit) -> RawGtKind {
         match split {
@@ -93,20 +88,6 @@ impl GtOrigin {
 
 const VELODYNE: GtOrigin = GtOrigin::Raw(RawGtKind::Velodyne);
 const ANNOTATED: GtOrigin = GtOrigin::Raw(RawGtKind::Annotated);
-
-fn gt_depth_name(d: GtDepth) -> &'static str {
-    match d {
-        GtDepth::Lidar => "lidar",
-        GtDepth::Camera => "camera",
-    }
-}
-
-fn eval_split_name(s: EvalSplit) -> &'static str {
-    match s {
-        EvalSplit::Eigen => "eigen",
-        EvalSplit::EigenBenchmark => "eigen_benchmark",
-    }
-}
 
 /// Options of ground-truth generation from KITTI raw.
 #[derive(Debug, Clone, PartialEq)]
@@ -154,7 +135,7 @@ impl RawGtOptions {
                 if let Some(d) = request.gt_depth {
                     return Err(Error::Invalid(format!(
                         "--gt-depth {} (gt_depth) applies only to velodyne ground truth, but {why}",
-                        gt_depth_name(d)
+                        d.name()
                     )));
                 }
                 if let Some(v) = request.legacy_sub2ind {
@@ -204,7 +185,7 @@ impl GtInfo {
         if self.source != Some(ANNOTATED) {
             s.push_str(&format!(
                 " gt_depth={} legacy_sub2ind={}",
-                opt(self.gt_depth.map(gt_depth_name)),
+                opt(self.gt_depth.map(GtDepth::name)),
                 opt(self.legacy_sub2ind.map(|b| if b { "true" } else { "false" }))
             ));
         }
@@ -213,7 +194,7 @@ impl GtInfo {
 
     /// The `gt_depth` name, when known.
     pub fn gt_depth_name(&self) -> Option<&'static str> {
-        self.gt_depth.map(gt_depth_name)
+        self.gt_depth.map(GtDepth::name)
     }
 }
 
@@ -535,7 +516,7 @@ pub fn parse_export_meta(path: &Path, text: &str) -> Result<ExportMeta> {
 
 /// The text of `kitti_gt.json` for `meta` (read back by [`parse_export_meta`]).
 pub fn export_meta_json(meta: &ExportMeta) -> String {
-    let gt_depth = meta.gt_depth.map(|d| format!("\"{}\"", gt_depth_name(d))).unwrap_or_else(|| "null".into());
+    let gt_depth = meta.gt_depth.map(|d| format!("\"{}\"", d.name())).unwrap_or_else(|| "null".into());
     let legacy = if meta.source == GtOrigin::Npz { "null".to_string() } else { meta.legacy_sub2ind.to_string() };
     format!(
         "{{\"format\": \"{EXPORT_FORMAT}\", \"version\": {EXPORT_VERSION}, \"n_frames\": {}, \"n_pixels\": {}, \"source\": \"{}\", \"gt_depth\": {gt_depth}, \"legacy_sub2ind\": {legacy}}}\n",
@@ -666,7 +647,7 @@ impl ExportedGt {
                         "the ground truth was exported from {} data (source '{}'), but --eval-split {} (eval_split) evaluates {} ground truth",
                         m.source.name(),
                         m.source.name(),
-                        eval_split_name(split),
+                        split.name(),
                         wants.name()
                     ),
                     "evaluate a folder exported with the matching --source",
@@ -686,10 +667,10 @@ impl ExportedGt {
                         return Err(conflict(
                             format!(
                                 "the ground truth was exported with gt_depth '{}', but --gt-depth '{}' was requested",
-                                gt_depth_name(have),
-                                gt_depth_name(want)
+                                have.name(),
+                                want.name()
                             ),
-                            &format!("export the ground truth again with --gt-depth {}", gt_depth_name(want)),
+                            &format!("export the ground truth again with --gt-depth {}", want.name()),
                         ));
                     }
                 }
@@ -812,7 +793,7 @@ fn calibs_for(root: &Path, split: &[SplitEntry]) -> Result<HashMap<(String, u8),
 /// none: a requested `gt_depth` could not be honoured.
 fn refuse_options_for_maps(request: &GtRequest, what: &str) -> Result<()> {
     let given = [
-        request.gt_depth.map(|d| format!("--gt-depth {} (gt_depth)", gt_depth_name(d))),
+        request.gt_depth.map(|d| format!("--gt-depth {} (gt_depth)", d.name())),
         request.legacy_sub2ind.map(|v| format!("{} (legacy_sub2ind)", legacy_flag(v))),
         request.annotated_root.as_ref().map(|_| "--annotated-root (annotated_root)".to_string()),
     ];
@@ -858,7 +839,7 @@ impl GtSource {
             let kind = RawGtKind::of_eval_split(eval_split);
             let why = format!(
                 "--eval-split {} reads {} ground truth from the KITTI raw root",
-                eval_split_name(eval_split),
+                eval_split.name(),
                 kind.name()
             );
             let options = RawGtOptions::from_request(kind, request, &why)?;
@@ -1007,7 +988,7 @@ pub struct ExportSummary {
 /// module docs). Every file is written atomically ([`crate::output`]); `kitti_gt.json` last.
 pub fn export_gt(root: &Path, split: &[SplitEntry], options: &RawGtOptions, out: &Path) -> Result<ExportSummary> {
     let calibs = if options.kind == RawGtKind::Velodyne { calibs_for(root, split)? } else { HashMap::new() };
-    let progress = crate::evaluate::Progress::new(split.len(), true);
+    let progress = Progress::new(split.len(), true);
     let frames: Vec<Result<GtFrame>> = split
         .par_iter()
         .map(|e| {

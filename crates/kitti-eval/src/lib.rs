@@ -11,6 +11,8 @@
 #![deny(missing_docs)]
 
 pub mod calib;
+pub mod choice;
+#[cfg(feature = "cli")]
 pub mod cli;
 pub mod devkit;
 pub mod error;
@@ -24,6 +26,7 @@ pub mod pickle;
 pub mod png16;
 pub mod pose;
 pub mod predictions;
+mod progress;
 pub mod protocol;
 pub mod report;
 pub mod resize;

@@ -27,6 +27,7 @@
 use std::path::{Path, PathBuf};
 
 use crate::calib::CalibFile;
+use crate::choice::Choice;
 use crate::error::{Error, Result};
 
 /// A 4×4 rigid transform, row-major (`m[row][col]`).
@@ -42,13 +43,15 @@ pub const ROTATION_TOLERANCE: f64 = 1e-3;
 /// How many numbers of an OXTS line are read: lat (deg), lon (deg), alt (m), roll, pitch, yaw (rad).
 const OXTS_FIELDS: usize = 6;
 
-/// Where ground-truth poses come from (`--gt-format`).
-#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
-pub enum GtFormat {
-    /// KITTI odometry pose file: 12 numbers per line, the first 3 rows of camera-to-world.
-    Kitti,
-    /// A KITTI raw drive folder: `<drive>/oxts/data/*.txt` with the date folder's calibration.
-    Oxts,
+crate::choice::choice_enum! {
+    /// Where ground-truth poses come from (`--gt-format`).
+    #[derive(Debug, Clone, Copy, PartialEq, Eq)]
+    pub enum GtFormat {
+        /// KITTI odometry pose file: 12 numbers per line, the first 3 rows of camera-to-world.
+        Kitti = "kitti",
+        /// A KITTI raw drive folder: `<drive>/oxts/data/*.txt` with the date folder's calibration.
+        Oxts = "oxts",
+    }
 }
 
 /// The identity transform.
@@ -562,7 +565,7 @@ pub fn pose_json(m: &PoseMetrics, gt_format: GtFormat) -> String {
         "{{\n  \"format\": \"kitti-eval-pose v1\",\n  \"gt_format\": \"{}\",\n  \"n_frames\": {},\n  \
          \"snippet_len\": {SNIPPET_LEN},\n  \"n_snippets\": {},\n  \"snippet_ate_mean\": {:e},\n  \
          \"snippet_ate_std\": {:e},\n  \"ate_rmse\": {:e},\n  \"sim3_scale\": {:e},\n  \"snippet_ate\": [{}]\n}}\n",
-        crate::cli::choice_name(&gt_format),
+        gt_format.name(),
         m.n_frames,
         m.snippet_ate.len(),
         m.snippet_ate_mean,

@@ -3,24 +3,28 @@
 use crate::metrics::{compute_errors, median, Metrics};
 use crate::resize::{Coords, Resizer};
 
-/// What the prediction maps hold.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
-pub enum PredKind {
-    /// Disparity (monodepth2's `pred_disps.npy`): resized as disparity, depth = 1/disp.
-    Disp,
-    /// Depth (SfMLearner): resized as depth.
-    Depth,
+crate::choice::choice_enum! {
+    /// What the prediction maps hold.
+    #[derive(Debug, Clone, Copy, PartialEq, Eq)]
+    pub enum PredKind {
+        /// Disparity (monodepth2's `pred_disps.npy`): resized as disparity, depth = 1/disp.
+        Disp = "disp",
+        /// Depth (SfMLearner): resized as depth.
+        Depth = "depth",
+    }
 }
 
-/// Image crop applied to the ground truth.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
-pub enum Crop {
-    /// Garg et al. (ECCV 2016), used by monodepth2 and SfMLearner.
-    Garg,
-    /// Eigen et al. (monodepth v1 `--eigen_crop`).
-    Eigen,
-    /// The whole image.
-    None,
+crate::choice::choice_enum! {
+    /// Image crop applied to the ground truth.
+    #[derive(Debug, Clone, Copy, PartialEq, Eq)]
+    pub enum Crop {
+        /// Garg et al. (ECCV 2016), used by monodepth2 and SfMLearner.
+        Garg = "garg",
+        /// Eigen et al. (monodepth v1 `--eigen_crop`).
+        Eigen = "eigen",
+        /// The whole image.
+        None = "none",
+    }
 }
 
 /// Garg crop fractions `[r0, r1, c0, c1]` (truncated decimals of the references; do not "fix").

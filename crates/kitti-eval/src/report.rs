@@ -4,7 +4,7 @@
 //! `"protocol"`, the printed report in two `kitti-eval protocol:` / `kitti-eval ground truth:`
 //! lines after the reference block (which stays first and byte-exact, for diffing).
 
-use crate::cli::choice_name;
+use crate::choice::Choice;
 use crate::evaluate::{EvalReport, Mode, Protocol};
 use crate::metrics::METRIC_NAMES;
 use crate::protocol::GtMask;
@@ -71,17 +71,17 @@ pub fn protocol_lines(report: &EvalReport) -> String {
     let (o, p, g) = (&report.options, &report.protocol, &report.ground_truth);
     let mut out = format!(
         "kitti-eval protocol: preset={} eval_split={} pred_kind={} mode={} crop={} mask={} median_scaling={} scale={} clamp=[{}, {}] resize_coords={} eigen_to_benchmark={}\n",
-        choice_name(&o.protocol),
-        choice_name(&o.eval_split),
-        choice_name(&p.pred_kind),
-        choice_name(&o.mode),
-        choice_name(&p.crop),
+        o.protocol.name(),
+        o.eval_split.name(),
+        p.pred_kind.name(),
+        o.mode.name(),
+        p.crop.name(),
         mask_text(p.gt_mask),
         p.median_scaling,
         p.scale,
         p.clamp_min,
         p.clamp_max,
-        choice_name(&p.coords),
+        p.coords.name(),
         o.eigen_to_benchmark,
     );
     out.push_str(&format!("kitti-eval ground truth: type={} {}", g.kind, g.options_text()));
@@ -134,7 +134,7 @@ pub fn json(report: &EvalReport) -> String {
     out.push_str(&format!("  \"ratio_std\": {},\n", json_opt(report.ratio_std)));
     out.push_str(&format!("  \"n_frames\": {},\n", report.frames.len()));
     let (p, o, g) = (&report.protocol, &report.options, &report.ground_truth);
-    let name = |s: String| json_str(&s);
+    let name = json_str;
     let null_or = |v: Option<String>| v.unwrap_or_else(|| "null".into());
     let (mask, mask_min, mask_max) = match p.gt_mask {
         GtMask::Range { min, max } => ("range", json_f64(min), json_f64(max)),
@@ -152,16 +152,16 @@ pub fn json(report: &EvalReport) -> String {
         "  \"protocol\": {{\"preset\": {}, \"eval_split\": {}, \"pred_kind\": {}, \"crop\": {}, \"median_scaling\": {}, \"scale\": {}, \
          \"min_depth\": {}, \"max_depth\": {}, \"mode\": {}, \"mask\": \"{mask}\", \"mask_min\": {mask_min}, \"mask_max\": {mask_max}, \
          \"resize_coords\": {}, \"eigen_to_benchmark\": {}, \"ground_truth\": {ground_truth}}},\n",
-        name(choice_name(&o.protocol)),
-        name(choice_name(&o.eval_split)),
-        name(choice_name(&p.pred_kind)),
-        name(choice_name(&p.crop)),
+        name(o.protocol.name()),
+        name(o.eval_split.name()),
+        name(p.pred_kind.name()),
+        name(p.crop.name()),
         p.median_scaling,
         json_f64(p.scale),
         json_f64(p.clamp_min),
         json_f64(p.clamp_max),
-        name(choice_name(&o.mode)),
-        name(choice_name(&p.coords)),
+        name(o.mode.name()),
+        name(p.coords.name()),
         o.eigen_to_benchmark,
     ));
     out.push_str("  \"per_image\": [");

@@ -7,14 +7,15 @@
 //! first and both passes run in f32, so evaluating one pixel gives the same bits as resizing the
 //! whole map.
 
-/// How source coordinates are computed.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, clap::ValueEnum)]
-pub enum Coords {
-    /// OpenCV's generic path: coordinates rounded to f32 before the floor (the default).
-    #[default]
-    F32,
-    /// Coordinates kept in f64, only the fraction cast to f32 (close to the IPP-enabled wheels).
-    F64,
+crate::choice::choice_enum! {
+    /// How source coordinates are computed.
+    #[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+    pub enum Coords {
+        /// OpenCV's generic path: coordinates rounded to f32 before the floor (the default).
+        F32 = "f32" [default],
+        /// Coordinates kept in f64, only the fraction cast to f32 (close to the IPP-enabled wheels).
+        F64 = "f64",
+    }
 }
 
 /// Interpolation taps of one axis: for each destination index, two source indices and weights.

@@ -155,6 +155,17 @@ pub fn eigen_to_benchmark_ids() -> Vec<usize> {
     (0..EIGEN_LEN).filter(|i| EIGEN_DROPPED_FOR_BENCHMARK.binary_search(i).is_err()).collect()
 }
 
+crate::choice::choice_enum! {
+    /// Which split's masks apply (spec §6.1).
+    #[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+    pub enum EvalSplit {
+        /// LiDAR ground truth: `min < g < max` and the Garg crop.
+        Eigen = "eigen" [default],
+        /// Annotated ground truth: monodepth2 uses `g > 0`, no crop.
+        EigenBenchmark = "eigen_benchmark" | "eigen-benchmark",
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;

@@ -16,14 +16,16 @@ use crate::calib::CameraCalib;
 use crate::error::{Error, Result};
 use crate::protocol::GtFrame;
 
-/// Which depth a LiDAR ground-truth pixel stores.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
-pub enum GtDepth {
-    /// The raw LiDAR forward coordinate `x_velo` (the legacy `vel_depth=True` of every
-    /// reference evaluator; about 0.27 m too deep).
-    Lidar,
-    /// The camera depth `w = z_rect + P[2,3]` (corrected).
-    Camera,
+crate::choice::choice_enum! {
+    /// Which depth a LiDAR ground-truth pixel stores.
+    #[derive(Debug, Clone, Copy, PartialEq, Eq)]
+    pub enum GtDepth {
+        /// The raw LiDAR forward coordinate `x_velo` (the legacy `vel_depth=True` of every
+        /// reference evaluator; about 0.27 m too deep).
+        Lidar = "lidar",
+        /// The camera depth `w = z_rect + P[2,3]` (corrected).
+        Camera = "camera",
+    }
 }
 
 /// Reads a velodyne `.bin` scan: little-endian f32 rows (x, y, z, reflectance).

@@ -10,13 +10,14 @@ use pyo3::exceptions::PyValueError;
 use pyo3::prelude::*;
 use pyo3::types::PyDict;
 
-use kitti_eval::cli::{parse_choice, ValueEnum};
-use kitti_eval::evaluate::{EvalOptions, EvalSplit, Mode, Protocol};
+use kitti_eval::choice::{parse_choice, Choice};
+use kitti_eval::evaluate::{EvalOptions, Mode, Protocol};
 use kitti_eval::gt::{GtRequest, GtSource};
 use kitti_eval::pose::{pose_json, read_gt_poses, read_kitti_poses, GtFormat};
 use kitti_eval::predictions::{PredFrame, Predictions};
 use kitti_eval::protocol::{evaluate_frame, Crop, GtFrame, PredKind};
 use kitti_eval::resize::Coords;
+use kitti_eval::split::EvalSplit;
 use kitti_eval::velodyne::GtDepth;
 
 use crate::errors::{compute, is_serial, KittiError, KittiEvalError};
@@ -40,7 +41,7 @@ fn bad(msg: String) -> PyErr {
 }
 
 /// A choice argument (`protocol`, `crop`, …) by the command line's names, or a `ValueError` listing them.
-fn choice<T: ValueEnum>(what: &str, s: &str) -> PyResult<T> {
+fn choice<T: Choice>(what: &str, s: &str) -> PyResult<T> {
     parse_choice(what, s).map_err(bad)
 }
 
