@@ -117,7 +117,7 @@ pub struct CameraCalib {
 }
 
 /// Image size `(width, height)` of camera `cam` from `calib_cam_to_cam.txt` (`S_rect_0c`).
-pub fn image_size(cam_file: &Path, cam_calib: &CalibFile, cam: u8) -> Result<(usize, usize)> {
+pub(crate) fn image_size(cam_file: &Path, cam_calib: &CalibFile, cam: u8) -> Result<(usize, usize)> {
     let s = cam_calib.get(cam_file, &format!("S_rect_0{cam}"), 2)?;
     let ok = |v: f64| (1.0..=100_000.0).contains(&v) && v.fract() == 0.0;
     if !ok(s[0]) || !ok(s[1]) {

@@ -30,7 +30,7 @@ pub struct DevkitMetrics {
 /// Per row, each interior run of invalid pixels with a valid neighbour on both sides (not touching
 /// the row ends) takes the smaller neighbour; then extrapolation left of the first and right of the
 /// last valid pixel. Then per column, extrapolation above the first and below the last valid pixel.
-pub fn interpolate_background(depth: &mut [f64], w: usize, h: usize) {
+pub(crate) fn interpolate_background(depth: &mut [f64], w: usize, h: usize) {
     let valid = |d: f64| d >= 0.0;
     for v in 0..h {
         let row = &mut depth[v * w..(v + 1) * w];

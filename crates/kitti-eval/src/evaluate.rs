@@ -34,11 +34,11 @@ crate::choice::choice_enum! {
 }
 
 /// monodepth2's `STEREO_SCALE_FACTOR`: its stereo models train with a 0.1 baseline against KITTI's 0.54 m.
-pub const STEREO_SCALE_FACTOR: f64 = 5.4;
+pub(crate) const STEREO_SCALE_FACTOR: f64 = 5.4;
 /// Default lower depth bound, metres (monodepth2 `MIN_DEPTH`).
-pub const MIN_DEPTH: f64 = 1e-3;
+pub(crate) const MIN_DEPTH: f64 = 1e-3;
 /// Default upper depth bound, metres (monodepth2 `MAX_DEPTH`).
-pub const MAX_DEPTH: f64 = 80.0;
+pub(crate) const MAX_DEPTH: f64 = 80.0;
 /// Most worker threads `--threads` may ask for. Frames are independent and a few hundred at most,
 /// so more threads than this is a typo (`--threads 100000` used to spawn them all).
 pub const MAX_THREADS: usize = 1024;
@@ -55,14 +55,14 @@ pub fn check_threads(requested: usize) -> Result<()> {
 
 /// The worker threads for `n_items` independent items: `requested` (0 = one per core), never
 /// more than there are items; an error above [`MAX_THREADS`].
-pub fn worker_threads(requested: usize, n_items: usize) -> Result<usize> {
+pub(crate) fn worker_threads(requested: usize, n_items: usize) -> Result<usize> {
     check_threads(requested)?;
     let base = if requested == 0 { std::thread::available_parallelism().map_or(1, |n| n.get()) } else { requested };
     Ok(base.min(n_items).max(1))
 }
 
 /// Runs `f` on a pool of `threads` workers (its parallel iterators use exactly those).
-pub fn with_pool<T: Send>(threads: usize, f: impl FnOnce() -> T + Send) -> Result<T> {
+pub(crate) fn with_pool<T: Send>(threads: usize, f: impl FnOnce() -> T + Send) -> Result<T> {
     let pool = rayon::ThreadPoolBuilder::new()
         .num_threads(threads)
         .build()

@@ -58,7 +58,7 @@ crate::choice::choice_enum! {
 
 impl RawGtKind {
     /// The ground truth an evaluation split reads from a KITTI raw root.
-    pub fn of_eval_split(split: EvalSplit) -> RawGtKind {
+    pub(crate) fn of_eval_split(split: EvalSplit) -> RawGtKind {
         match split {
             EvalSplit::Eigen => RawGtKind::Velodyne,
             EvalSplit::EigenBenchmark => RawGtKind::Annotated,
@@ -179,7 +179,7 @@ pub struct GtInfo {
 
 impl GtInfo {
     /// `source=velodyne gt_depth=lidar legacy_sub2ind=false`, the form of the printed report.
-    pub fn options_text(&self) -> String {
+    pub(crate) fn options_text(&self) -> String {
         let opt = |v: Option<&str>| v.unwrap_or("unknown").to_string();
         let mut s = format!("source={}", opt(self.source.map(GtOrigin::name)));
         if self.source != Some(ANNOTATED) {
@@ -193,7 +193,7 @@ impl GtInfo {
     }
 
     /// The `gt_depth` name, when known.
-    pub fn gt_depth_name(&self) -> Option<&'static str> {
+    pub(crate) fn gt_depth_name(&self) -> Option<&'static str> {
         self.gt_depth.map(GtDepth::name)
     }
 }
@@ -261,9 +261,9 @@ pub struct ExportedGt {
 }
 
 /// The marker file of an `export-gt` folder.
-pub const EXPORT_MARKER: &str = "kitti_gt.json";
+pub(crate) const EXPORT_MARKER: &str = "kitti_gt.json";
 /// The `format` of `kitti_gt.json`.
-pub const EXPORT_FORMAT: &str = "kitti-eval-gt";
+pub(crate) const EXPORT_FORMAT: &str = "kitti-eval-gt";
 /// The one `version` of `kitti_gt.json` this crate reads and writes.
 pub const EXPORT_VERSION: u64 = 1;
 
@@ -515,7 +515,7 @@ pub fn parse_export_meta(path: &Path, text: &str) -> Result<ExportMeta> {
 }
 
 /// The text of `kitti_gt.json` for `meta` (read back by [`parse_export_meta`]).
-pub fn export_meta_json(meta: &ExportMeta) -> String {
+pub(crate) fn export_meta_json(meta: &ExportMeta) -> String {
     let gt_depth = meta.gt_depth.map(|d| format!("\"{}\"", d.name())).unwrap_or_else(|| "null".into());
     let legacy = if meta.source == GtOrigin::Npz { "null".to_string() } else { meta.legacy_sub2ind.to_string() };
     format!(
@@ -730,7 +730,7 @@ fn dense_file(dir: &Path, i: usize) -> Option<PathBuf> {
 }
 
 /// Generates the ground truth of one split entry from KITTI raw.
-pub fn raw_gt_frame(
+pub(crate) fn raw_gt_frame(
     root: &Path,
     entry: &SplitEntry,
     options: &RawGtOptions,
@@ -879,7 +879,7 @@ impl GtSource {
     }
 
     /// What the ground truth is and how it was made, for the report.
-    pub fn info(&self) -> GtInfo {
+    pub(crate) fn info(&self) -> GtInfo {
         match self {
             GtSource::Exported(e) => GtInfo {
                 kind: "export-gt",
@@ -985,7 +985,7 @@ pub struct ExportSummary {
 }
 
 /// Generates ground truth for every split line and writes an `export-gt` folder (format in the
-/// module docs). Every file is written atomically ([`crate::output`]); `kitti_gt.json` last.
+/// module docs). Every file is written atomically (`crate::output`); `kitti_gt.json` last.
 pub fn export_gt(root: &Path, split: &[SplitEntry], options: &RawGtOptions, out: &Path) -> Result<ExportSummary> {
     let calibs = if options.kind == RawGtKind::Velodyne { calibs_for(root, split)? } else { HashMap::new() };
     let progress = Progress::new(split.len(), true);

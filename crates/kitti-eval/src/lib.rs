@@ -2,12 +2,16 @@
 //!
 //! Ground truth from velodyne scans ([`velodyne`], spec §4.1) or annotated 16-bit maps
 //! ([`png16`], §4.2) or monodepth2's `gt_depths.npz` ([`npz`], §4.3, through the restricted
-//! [`pickle`] reader); split files ([`split`]); prediction readers ([`predictions`], [`npy`]);
+//! `pickle` reader); split files ([`split`]); prediction readers ([`predictions`], [`npy`]);
 //! the per-frame protocol ([`protocol`]: OpenCV-style resize, crops, masks, median scaling,
-//! clamp) and metrics ([`metrics`], [`devkit`]); whole-split evaluation ([`evaluate`]); output
-//! ([`report`], [`output`]: atomic, symlink- and device-safe files); camera trajectories
-//! ([`pose`]: KITTI pose files, OXTS, snippet and Sim(3) ATE); and the command line ([`cli`]),
+//! clamp) and metrics ([`metrics`], [`devkit`]); whole-split evaluation ([`mod@evaluate`]); output
+//! ([`report`]; files are written atomically and symlink- and device-safe by the private `output`
+//! module); camera trajectories ([`pose`]: KITTI pose files, OXTS, snippet and Sim(3) ATE); the
+//! option names ([`choice`]); and, with the default feature `cli`, the command line (`cli`),
 //! shared by the binary and the Python module.
+//!
+//! The public surface is what the binary, the Python bindings (`crates/warpcore-py`) and the
+//! integration tests use; everything else is `pub(crate)`.
 #![deny(missing_docs)]
 
 pub mod calib;
@@ -15,14 +19,14 @@ pub mod choice;
 #[cfg(feature = "cli")]
 pub mod cli;
 pub mod devkit;
-pub mod error;
+mod error;
 pub mod evaluate;
 pub mod gt;
 pub mod metrics;
 pub mod npy;
 pub mod npz;
-pub mod output;
-pub mod pickle;
+mod output;
+mod pickle;
 pub mod png16;
 pub mod pose;
 pub mod predictions;
@@ -33,4 +37,12 @@ pub mod resize;
 pub mod split;
 pub mod velodyne;
 
+pub use choice::{parse_choice, Choice};
 pub use error::{Error, Result};
+pub use evaluate::{evaluate, EvalOptions, EvalReport, Mode, Protocol};
+pub use gt::{ExportedGt, GtSource};
+pub use predictions::Predictions;
+pub use protocol::{Crop, PredKind};
+pub use resize::Coords;
+pub use split::{read_split, EvalSplit};
+pub use velodyne::GtDepth;

@@ -29,13 +29,13 @@ impl Metrics {
     }
 
     /// Builds from values in [`METRIC_NAMES`] order.
-    pub fn from_array(v: [f64; 7]) -> Metrics {
+    pub(crate) fn from_array(v: [f64; 7]) -> Metrics {
         Metrics { abs_rel: v[0], sq_rel: v[1], rmse: v[2], rmse_log: v[3], a1: v[4], a2: v[5], a3: v[6] }
     }
 }
 
 /// The metrics over paired ground truth `gt` and prediction `pred` (metres, both > 0, same length ≥ 1).
-pub fn compute_errors(gt: &[f64], pred: &[f64]) -> Metrics {
+pub(crate) fn compute_errors(gt: &[f64], pred: &[f64]) -> Metrics {
     assert_eq!(gt.len(), pred.len(), "compute_errors: paired slices");
     let n = gt.len() as f64;
     let (mut abs_rel, mut sq_rel, mut sq, mut sq_log) = (0f64, 0f64, 0f64, 0f64);
@@ -89,14 +89,14 @@ pub fn median(values: &mut [f64]) -> f64 {
 }
 
 /// Population standard deviation (NumPy `std`, ddof = 0).
-pub fn std_population(values: &[f64]) -> f64 {
+pub(crate) fn std_population(values: &[f64]) -> f64 {
     let n = values.len() as f64;
     let mean = values.iter().sum::<f64>() / n;
     (values.iter().map(|v| (v - mean) * (v - mean)).sum::<f64>() / n).sqrt()
 }
 
 /// Mean over images of per-image metrics, summed in the given (split) order.
-pub fn mean_metrics(per_image: &[Metrics]) -> Metrics {
+pub(crate) fn mean_metrics(per_image: &[Metrics]) -> Metrics {
     let mut acc = [0f64; 7];
     for m in per_image {
         for (a, v) in acc.iter_mut().zip(m.to_array()) {

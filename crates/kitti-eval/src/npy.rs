@@ -308,7 +308,7 @@ fn object_refused(path: &Path) -> Error {
 /// A `.npy` header of either kind: numeric data, or a 1-D object array (`|O`) whose data is a
 /// Python pickle (read only by [`crate::pickle`], never executed).
 #[derive(Debug, Clone, PartialEq, Eq)]
-pub enum AnyHeader {
+pub(crate) enum AnyHeader {
     /// Plain numeric data.
     Numeric(NpyHeader),
     /// A 1-D object array.
@@ -331,7 +331,7 @@ pub fn read_header(path: &Path, reader: &mut impl Read) -> Result<NpyHeader> {
 }
 
 /// Reads and parses the header of an open `.npy` stream, numeric or a 1-D object array.
-pub fn read_any_header(path: &Path, reader: &mut impl Read) -> Result<AnyHeader> {
+pub(crate) fn read_any_header(path: &Path, reader: &mut impl Read) -> Result<AnyHeader> {
     let io = |e: std::io::Error| {
         if e.kind() == std::io::ErrorKind::UnexpectedEof {
             Error::format(path, "truncated .npy file (header cut short)")
@@ -389,7 +389,12 @@ pub struct ArrayF32 {
 
 /// Raw little-endian IEEE floats of `bytes_per_element` 2, 4 or 8 (`<f2`, `<f4`, `<f8`) as `f32` in
 /// C order; `fortran_order` data of `shape` is transposed. `bytes` must hold whole elements.
-pub fn f32_from_le_floats(bytes_per_element: usize, bytes: &[u8], shape: &[usize], fortran_order: bool) -> Vec<f32> {
+pub(crate) fn f32_from_le_floats(
+    bytes_per_element: usize,
+    bytes: &[u8],
+    shape: &[usize],
+    fortran_order: bool,
+) -> Vec<f32> {
     assert!(matches!(bytes_per_element, 2 | 4 | 8), "float element size {bytes_per_element}");
     let mut data = vec![0f32; bytes.len() / bytes_per_element];
     convert_chunk(DType::Float { bytes: bytes_per_element, little: true }, bytes, &mut data);
@@ -485,7 +490,7 @@ fn transpose_fortran(shape: &[usize], data: Vec<f32>) -> Vec<f32> {
 }
 
 /// Reads a whole `.npy` file as `f32` (C order). Integer and half/double types are converted.
-pub fn read_f32(path: &Path) -> Result<ArrayF32> {
+pub(crate) fn read_f32(path: &Path) -> Result<ArrayF32> {
     let file = File::open(path).map_err(|e| Error::io(path, e))?;
     let file_len = file.metadata().map_err(|e| Error::io(path, e))?.len();
     let mut reader = std::io::BufReader::with_capacity(1 << 16, file);
@@ -498,7 +503,7 @@ pub fn parse_f32(path: &Path, bytes: &[u8]) -> Result<ArrayF32> {
 }
 
 /// Reads an `.npy` stream of `total_len` bytes as `f32`, converting in 1 MiB chunks.
-pub fn read_f32_from(path: &Path, reader: &mut impl Read, total_len: u64) -> Result<ArrayF32> {
+pub(crate) fn read_f32_from(path: &Path, reader: &mut impl Read, total_len: u64) -> Result<ArrayF32> {
     let header = read_header(path, reader)?;
     if header.dtype == DType::Bool {
         return Err(Error::format(
@@ -546,18 +551,18 @@ pub fn read_f32_from(path: &Path, reader: &mut impl Read, total_len: u64) -> Res
 }
 
 /// Reads a 1-D or n-D `.npy` of integers as `i64` (for index arrays).
-pub fn read_i64(path: &Path) -> Result<(Vec<usize>, Vec<i64>)> {
+pub(crate) fn read_i64(path: &Path) -> Result<(Vec<usize>, Vec<i64>)> {
     let bytes = std::fs::read(path).map_err(|e| Error::io(path, e))?;
     parse_i64(path, &bytes)
 }
 
 /// Reads a 1-D `<u4` `.npy` (the flat pixel indices of an `export-gt` folder).
-pub fn read_u32(path: &Path) -> Result<Vec<u32>> {
+pub(crate) fn read_u32(path: &Path) -> Result<Vec<u32>> {
     let bytes = std::fs::read(path).map_err(|e| Error::io(path, e))?;
     parse_u32(path, &bytes)
 }
 
-/// [`read_u32`] of bytes in memory; `path` only names the source in errors.
+/// `read_u32` of bytes in memory; `path` only names the source in errors.
 pub fn parse_u32(path: &Path, bytes: &[u8]) -> Result<Vec<u32>> {
     let h = read_header(path, &mut &bytes[..])?;
     if h.dtype != (DType::UInt { bytes: 4, little: true }) || h.shape.len() != 1 {
@@ -570,7 +575,7 @@ pub fn parse_u32(path: &Path, bytes: &[u8]) -> Result<Vec<u32>> {
     Ok(body[..h.len() * 4].chunks_exact(4).map(|c| u32::from_le_bytes([c[0], c[1], c[2], c[3]])).collect())
 }
 
-/// [`read_i64`] of bytes in memory; `path` only names the source in errors.
+/// `read_i64` of bytes in memory; `path` only names the source in errors.
 pub fn parse_i64(path: &Path, bytes: &[u8]) -> Result<(Vec<usize>, Vec<i64>)> {
     let mut cur = std::io::Cursor::new(bytes);
     let header = read_header(path, &mut cur)?;
@@ -688,14 +693,14 @@ fn write_npy_parts<'a, T: NpyElement + 'a>(
     Ok(())
 }
 
-/// Writes an array as a `.npy` file (atomically, see [`crate::output`]).
+/// Writes an array as a `.npy` file (atomically, see `crate::output`).
 pub fn write<T: NpyElement>(path: &Path, shape: &[usize], data: &[T]) -> Result<()> {
     write_parts(path, shape, [data])
 }
 
 /// Writes the concatenation of `parts` as one `.npy` array of `shape` (atomically, see
 /// [`crate::output`]), streaming: no concatenated copy in memory.
-pub fn write_parts<'a, T: NpyElement + 'a>(
+pub(crate) fn write_parts<'a, T: NpyElement + 'a>(
     path: &Path,
     shape: &[usize],
     parts: impl IntoIterator<Item = &'a [T]>,
@@ -705,7 +710,7 @@ pub fn write_parts<'a, T: NpyElement + 'a>(
 
 /// [`write_parts`] staged, not yet in place ([`crate::output::stage`]): `export-gt` stages every
 /// file of its folder before committing any.
-pub fn stage_parts<'a, T: NpyElement + 'a>(
+pub(crate) fn stage_parts<'a, T: NpyElement + 'a>(
     path: &Path,
     shape: &[usize],
     parts: impl IntoIterator<Item = &'a [T]>,

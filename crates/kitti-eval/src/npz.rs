@@ -5,7 +5,7 @@
 //!
 //! * an object array `|O` of shape `(N,)` when the maps differ in size (KITTI frames are
 //!   1242×375, 1241×376, 1224×370, …): its data is a Python pickle, read here by the restricted
-//!   interpreter of [`crate::pickle`], which accepts only numpy arrays and dtypes; or
+//!   interpreter of `crate::pickle`, which accepts only numpy arrays and dtypes; or
 //! * a plain float array `(N, H, W)` when every map has the same size (no pickle), read with
 //!   [`crate::npy`].
 //!
@@ -22,7 +22,7 @@ use crate::pickle::{self, RawArray};
 use crate::protocol::GtFrame;
 
 /// The one member of monodepth2's `gt_depths.npz` (`np.savez_compressed(path, data=...)`).
-pub const NPZ_MEMBER: &str = "data.npy";
+pub(crate) const NPZ_MEMBER: &str = "data.npy";
 /// Largest image side of a map (as for the other ground-truth readers).
 const MAX_SIDE: usize = 100_000;
 

@@ -39,7 +39,7 @@ pub const SNIPPET_LEN: usize = 5;
 pub const EARTH_RADIUS_M: f64 = 6_378_137.0;
 /// Largest entry of `|RᵀR − I|` accepted in a pose file: KITTI's own files carry ~7 significant
 /// digits (≈1e-6); anything far beyond is not a rotation.
-pub const ROTATION_TOLERANCE: f64 = 1e-3;
+pub(crate) const ROTATION_TOLERANCE: f64 = 1e-3;
 /// How many numbers of an OXTS line are read: lat (deg), lon (deg), alt (m), roll, pitch, yaw (rad).
 const OXTS_FIELDS: usize = 6;
 
@@ -202,7 +202,7 @@ pub fn read_kitti_poses(path: &Path) -> Result<Vec<Mat4>> {
 /// `T_world_imu` of one OXTS record, after the KITTI devkit's `convertOxtsToPose`: Mercator
 /// position with `scale = cos(lat₀)` of the drive's first latitude (x east, y north, z up, metres)
 /// and orientation `Rz(yaw) · Ry(pitch) · Rx(roll)`.
-pub fn world_from_oxts(lat_deg: f64, lon_deg: f64, alt_m: f64, rpy: [f64; 3], mercator_scale: f64) -> Mat4 {
+pub(crate) fn world_from_oxts(lat_deg: f64, lon_deg: f64, alt_m: f64, rpy: [f64; 3], mercator_scale: f64) -> Mat4 {
     let pi = std::f64::consts::PI;
     let tx = mercator_scale * lon_deg * pi * EARTH_RADIUS_M / 180.0;
     let ty = mercator_scale * EARTH_RADIUS_M * ((90.0 + lat_deg) * pi / 360.0).tan().ln();
@@ -227,7 +227,7 @@ pub fn world_from_oxts(lat_deg: f64, lon_deg: f64, alt_m: f64, rpy: [f64; 3], me
 /// `calib_velo_to_cam.txt`, `R_rect_00` of `calib_cam_to_cam.txt` (unrectified camera 0 →
 /// rectified frame), and `T_cam2_rect = [I | b]`, `b = K⁻¹ · P_rect_02[:, 3]` with `K` the left
 /// 3×3 block of `P_rect_02` — the offset of camera 2 from the rectified camera 0 (≈ 6 cm along x).
-pub fn cam2_from_imu(calib_dir: &Path) -> Result<Mat4> {
+pub(crate) fn cam2_from_imu(calib_dir: &Path) -> Result<Mat4> {
     let imu_path = calib_dir.join("calib_imu_to_velo.txt");
     let velo_path = calib_dir.join("calib_velo_to_cam.txt");
     let cam_path = calib_dir.join("calib_cam_to_cam.txt");
@@ -276,7 +276,7 @@ fn read_oxts_record(path: &Path) -> Result<([f64; 3], [f64; 3])> {
 
 /// The OXTS files of a drive, `<drive>/oxts/data/NNNNNNNNNN.txt`, in frame order; the frame
 /// numbers must be consecutive (each pose pairs with one prediction line).
-pub fn oxts_files(drive: &Path) -> Result<Vec<PathBuf>> {
+pub(crate) fn oxts_files(drive: &Path) -> Result<Vec<PathBuf>> {
     let dir = drive.join("oxts").join("data");
     let entries = std::fs::read_dir(&dir).map_err(|e| match Error::io(&dir, e) {
         Error::NotFound { path, .. } => Error::NotFound {
@@ -317,8 +317,8 @@ pub fn oxts_files(drive: &Path) -> Result<Vec<PathBuf>> {
 ///
 /// `C_k = T_cam2_imu · T_world_imu(0)⁻¹ · T_world_imu(k) · T_cam2_imu⁻¹`
 ///
-/// with `T_world_imu` of [`world_from_oxts`] (Mercator scale from frame 0's latitude) and
-/// `T_cam2_imu` of [`cam2_from_imu`] read from `calib_dir` (the date folder).
+/// with `T_world_imu` of `world_from_oxts` (Mercator scale from frame 0's latitude) and
+/// `T_cam2_imu` of `cam2_from_imu` read from `calib_dir` (the date folder).
 pub fn poses_from_oxts(drive: &Path, calib_dir: &Path) -> Result<Vec<Mat4>> {
     let files = oxts_files(drive)?;
     let cam2_imu = cam2_from_imu(calib_dir)?;
@@ -577,7 +577,7 @@ pub fn pose_json(m: &PoseMetrics, gt_format: GtFormat) -> String {
 }
 
 /// The text block `kitti-eval pose` prints.
-pub fn pose_text(m: &PoseMetrics) -> String {
+pub(crate) fn pose_text(m: &PoseMetrics) -> String {
     format!(
         "frames: {}\n\
          snippet ATE ({SNIPPET_LEN}-frame, {} snippets, scale per snippet): {:.4} ± {:.4} m\n\

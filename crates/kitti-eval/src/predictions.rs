@@ -194,17 +194,6 @@ impl Predictions {
         Predictions::stack_from(Some(path.to_path_buf()), n, height, width, data)
     }
 
-    /// An in-memory stack `(n, height, width)`.
-    pub fn from_stack(
-        path: Option<PathBuf>,
-        n: usize,
-        height: usize,
-        width: usize,
-        data: Vec<f32>,
-    ) -> Result<Predictions> {
-        Self::stack_from(path, n, height, width, StackData::Owned(data))
-    }
-
     fn stack_from(
         path: Option<PathBuf>,
         n: usize,
@@ -242,7 +231,7 @@ impl Predictions {
     }
 
     /// Where the predictions come from, for messages.
-    pub fn describe(&self) -> String {
+    pub(crate) fn describe(&self) -> String {
         match self {
             Predictions::Stack { path: Some(p), .. } => p.display().to_string(),
             Predictions::Stack { path: None, .. } | Predictions::Frames(_) => "predictions".into(),

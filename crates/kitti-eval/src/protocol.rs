@@ -28,13 +28,13 @@ crate::choice::choice_enum! {
 }
 
 /// Garg crop fractions `[r0, r1, c0, c1]` (truncated decimals of the references; do not "fix").
-pub const GARG_CROP: [f64; 4] = [0.40810811, 0.99189189, 0.03594771, 0.96405229];
+pub(crate) const GARG_CROP: [f64; 4] = [0.40810811, 0.99189189, 0.03594771, 0.96405229];
 /// Eigen crop fractions `[r0, r1, c0, c1]`.
-pub const EIGEN_CROP: [f64; 4] = [0.3324324, 0.91351351, 0.0359477, 0.96405229];
+pub(crate) const EIGEN_CROP: [f64; 4] = [0.3324324, 0.91351351, 0.0359477, 0.96405229];
 
 /// Half-open crop bounds `(r0, r1, c0, c1)` for an `h × w` image: `fraction · size` in f64,
 /// truncated (NumPy `astype(np.int32)`), as spec §7.
-pub fn crop_bounds(crop: Crop, h: usize, w: usize) -> (usize, usize, usize, usize) {
+pub(crate) fn crop_bounds(crop: Crop, h: usize, w: usize) -> (usize, usize, usize, usize) {
     let f = match crop {
         Crop::Garg => GARG_CROP,
         Crop::Eigen => EIGEN_CROP,

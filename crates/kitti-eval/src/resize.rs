@@ -20,7 +20,7 @@ crate::choice::choice_enum! {
 
 /// Interpolation taps of one axis: for each destination index, two source indices and weights.
 #[derive(Debug, Clone)]
-pub struct Taps {
+pub(crate) struct Taps {
     /// First source index.
     pub i0: Vec<u32>,
     /// Second source index.

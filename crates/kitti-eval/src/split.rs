@@ -30,7 +30,7 @@ impl SplitEntry {
     }
 
     /// The drive folder name (`2011_09_26_drive_0013_sync`).
-    pub fn drive_name(&self) -> &str {
+    pub(crate) fn drive_name(&self) -> &str {
         self.drive.rsplit('/').next().unwrap_or(&self.drive)
     }
 
@@ -50,7 +50,7 @@ impl SplitEntry {
 
     /// Candidate paths of the annotated depth map: merged into the raw tree (monodepth2's layout)
     /// or in the KITTI depth layout `<ann>/{train,val}/<drive>/proj_depth/groundtruth/image_0c/`.
-    pub fn annotated_candidates(&self, raw: &Path, annotated_root: Option<&Path>) -> Vec<PathBuf> {
+    pub(crate) fn annotated_candidates(&self, raw: &Path, annotated_root: Option<&Path>) -> Vec<PathBuf> {
         let rel = format!("proj_depth/groundtruth/image_0{}/{:010}.png", self.cam(), self.frame);
         let mut out = vec![raw.join(&self.drive).join(&rel)];
         let default_ann = raw.join("data_depth_annotated");
@@ -63,7 +63,7 @@ impl SplitEntry {
     }
 
     /// `date/drive frame side`, the identity printed in messages.
-    pub fn label(&self) -> String {
+    pub(crate) fn label(&self) -> String {
         format!("{} {:010} {}", self.drive, self.frame, self.side)
     }
 }
@@ -139,9 +139,9 @@ pub fn read_split(path: &Path) -> Result<Vec<SplitEntry>> {
 }
 
 /// Number of lines of the Eigen test split.
-pub const EIGEN_LEN: usize = 697;
+pub(crate) const EIGEN_LEN: usize = 697;
 /// Number of lines of monodepth2's `eigen_benchmark` split.
-pub const EIGEN_BENCHMARK_LEN: usize = 652;
+pub(crate) const EIGEN_BENCHMARK_LEN: usize = 652;
 
 /// The 45 Eigen indices (0-based) without annotated ground truth (spec §3.2). Dropping them from
 /// the 697-line Eigen split gives the 652-line `eigen_benchmark` split.

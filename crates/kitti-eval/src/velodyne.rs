@@ -59,7 +59,7 @@ pub fn scan_from_bytes(path: &Path, bytes: &[u8]) -> Result<Vec<[f32; 4]>> {
 }
 
 /// Projects velodyne points into a dense depth map `(H, W)` row-major, exactly as spec §4.1
-/// (see [`gt_frame_from_scan`]; 0 where no point lands).
+/// (see `gt_frame_from_scan`; 0 where no point lands).
 pub fn depth_map_from_scan(
     points: &[[f32; 4]],
     calib: &CameraCalib,
@@ -76,7 +76,7 @@ pub fn depth_map_from_scan(
 /// key is `row·W + col` (per-pixel minimum) or, with `legacy_sub2ind`, the reference code's
 /// `row·(W−1) + col − 1`, which also joins pixel (r, 0) with (r−1, W−1). Negative depths become 0
 /// (absent). Allocates its buffers; [`GtScratch::gt_frame_from_points`] reuses them.
-pub fn gt_frame_from_scan(
+pub(crate) fn gt_frame_from_scan(
     points: &[[f32; 4]],
     calib: &CameraCalib,
     gt_depth: GtDepth,
@@ -249,8 +249,8 @@ impl GtScratch {
         GtScratch::default()
     }
 
-    /// Reads the scan at `path` and projects it ([`gt_frame_from_scan`]), reusing the buffers.
-    /// The file is streamed in chunks of [`READ_CHUNK`] bytes (they stay in L2 between the
+    /// Reads the scan at `path` and projects it (`gt_frame_from_scan`), reusing the buffers.
+    /// The file is streamed in chunks of `READ_CHUNK` bytes (they stay in L2 between the
     /// kernel's copy and the projection), read straight into the scratch points (no parsing
     /// copy) and put in host byte order in place.
     pub fn read_gt_frame(
@@ -313,7 +313,7 @@ impl GtScratch {
     }
 
     /// Projects parsed points ([`gt_frame_from_scan`]), reusing the buffers.
-    pub fn gt_frame_from_points(
+    pub(crate) fn gt_frame_from_points(
         &mut self,
         points: &[[f32; 4]],
         calib: &CameraCalib,
