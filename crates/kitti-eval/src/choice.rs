@@ -56,6 +56,13 @@ macro_rules! choice_enum {
                 match self { $($name::$variant => &[$($doc),*],)+ }
             }
         }
+
+        /// Written as its name (the reports' JSON).
+        impl serde::Serialize for $name {
+            fn serialize<S: serde::Serializer>(&self, s: S) -> std::result::Result<S::Ok, S::Error> {
+                s.serialize_str($crate::choice::Choice::name(*self))
+            }
+        }
     };
 }
 pub(crate) use choice_enum;

@@ -35,6 +35,7 @@ use std::collections::HashMap;
 use std::path::{Path, PathBuf};
 
 use rayon::prelude::*;
+use serde_json::Value;
 
 use crate::calib::{camera_calib, CameraCalib};
 use crate::choice::Choice;
@@ -191,11 +192,6 @@ impl GtInfo {
         }
         s
     }
-
-    /// The `gt_depth` name, when known.
-    pub(crate) fn gt_depth_name(&self) -> Option<&'static str> {
-        self.gt_depth.map(GtDepth::name)
-    }
 }
 
 /// Ground truth for a split, frame by frame.
@@ -267,182 +263,12 @@ pub(crate) const EXPORT_FORMAT: &str = "kitti-eval-gt";
 /// The one `version` of `kitti_gt.json` this crate reads and writes.
 pub const EXPORT_VERSION: u64 = 1;
 
-/// A value of the flat JSON object of `kitti_gt.json`.
-#[derive(Debug, Clone, PartialEq)]
-enum JsonValue {
-    Null,
-    Bool(bool),
-    /// The number as written (JSON grammar checked).
-    Number(String),
-    Str(String),
-}
-
-impl std::fmt::Display for JsonValue {
-    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
-        match self {
-            JsonValue::Null => write!(f, "null"),
-            JsonValue::Bool(b) => write!(f, "{b}"),
-            JsonValue::Number(n) => write!(f, "{n}"),
-            JsonValue::Str(s) => write!(f, "{s:?}"),
-        }
-    }
-}
-
-/// A strict parser of one JSON object whose values are scalars (all `kitti_gt.json` holds).
-struct JsonParser<'a> {
-    s: &'a [u8],
-    i: usize,
-}
-
-impl JsonParser<'_> {
-    fn err<T>(&self, m: &str) -> std::result::Result<T, String> {
-        Err(format!("not valid JSON (byte {}: {m})", self.i))
-    }
-
-    fn ws(&mut self) {
-        while self.i < self.s.len() && matches!(self.s[self.i], b' ' | b'\t' | b'\n' | b'\r') {
-            self.i += 1;
-        }
-    }
-
-    fn eat(&mut self, b: u8) -> bool {
-        if self.s.get(self.i) == Some(&b) {
-            self.i += 1;
-            true
-        } else {
-            false
-        }
-    }
-
-    fn string(&mut self) -> std::result::Result<String, String> {
-        if !self.eat(b'"') {
-            return self.err("expected a string");
-        }
-        let mut out: Vec<u8> = Vec::new();
-        loop {
-            let Some(&b) = self.s.get(self.i) else { return self.err("unterminated string") };
-            self.i += 1;
-            match b {
-                b'"' => break,
-                b'\\' => {
-                    let Some(&e) = self.s.get(self.i) else { return self.err("unterminated escape") };
-                    self.i += 1;
-                    let c = match e {
-                        b'"' => '"',
-                        b'\\' => '\\',
-                        b'/' => '/',
-                        b'b' => '\u{8}',
-                        b'f' => '\u{c}',
-                        b'n' => '\n',
-                        b'r' => '\r',
-                        b't' => '\t',
-                        b'u' => {
-                            let hex = self.s.get(self.i..self.i + 4).and_then(|h| std::str::from_utf8(h).ok());
-                            let Some(code) = hex.and_then(|h| u32::from_str_radix(h, 16).ok()) else {
-                                return self.err("bad \\u escape");
-                            };
-                            self.i += 4;
-                            // Surrogates (pairs included) never occur in our fields: a replacement
-                            // character keeps the value wrong, and so refused, without failing here.
-                            char::from_u32(code).unwrap_or('\u{fffd}')
-                        }
-                        _ => return self.err("bad escape"),
-                    };
-                    let mut buf = [0u8; 4];
-                    out.extend_from_slice(c.encode_utf8(&mut buf).as_bytes());
-                }
-                0x00..=0x1f => return self.err("control character in a string"),
-                _ => out.push(b),
-            }
-        }
-        String::from_utf8(out).or_else(|_| self.err("string is not UTF-8"))
-    }
-
-    fn number(&mut self) -> std::result::Result<String, String> {
-        let start = self.i;
-        self.eat(b'-');
-        let digits = |p: &mut Self| {
-            let s = p.i;
-            while p.i < p.s.len() && p.s[p.i].is_ascii_digit() {
-                p.i += 1;
-            }
-            p.i - s
-        };
-        let int_start = self.i;
-        let n = digits(self);
-        if n == 0 || (n > 1 && self.s[int_start] == b'0') {
-            return self.err("bad number");
-        }
-        if self.eat(b'.') && digits(self) == 0 {
-            return self.err("bad number");
-        }
-        if self.eat(b'e') || self.eat(b'E') {
-            let _ = self.eat(b'+') || self.eat(b'-');
-            if digits(self) == 0 {
-                return self.err("bad number");
-            }
-        }
-        Ok(String::from_utf8_lossy(&self.s[start..self.i]).into_owned())
-    }
-
-    fn value(&mut self) -> std::result::Result<JsonValue, String> {
-        let rest = &self.s[self.i..];
-        for (word, v) in [("null", JsonValue::Null), ("true", JsonValue::Bool(true)), ("false", JsonValue::Bool(false))]
-        {
-            if rest.starts_with(word.as_bytes()) {
-                self.i += word.len();
-                return Ok(v);
-            }
-        }
-        match rest.first() {
-            Some(b'"') => Ok(JsonValue::Str(self.string()?)),
-            Some(b'-' | b'0'..=b'9') => Ok(JsonValue::Number(self.number()?)),
-            Some(b'[' | b'{') => self.err("nested arrays and objects are not part of this format"),
-            _ => self.err("expected a value"),
-        }
-    }
-
-    /// The object's fields in file order (duplicates kept, for the caller to refuse).
-    fn object(mut self) -> std::result::Result<Vec<(String, JsonValue)>, String> {
-        self.ws();
-        if !self.eat(b'{') {
-            return self.err("expected '{'");
-        }
-        let mut fields = Vec::new();
-        self.ws();
-        if !self.eat(b'}') {
-            loop {
-                self.ws();
-                let key = self.string()?;
-                self.ws();
-                if !self.eat(b':') {
-                    return self.err("expected ':'");
-                }
-                self.ws();
-                fields.push((key, self.value()?));
-                self.ws();
-                if self.eat(b'}') {
-                    break;
-                }
-                if !self.eat(b',') {
-                    return self.err("expected ',' or '}'");
-                }
-            }
-        }
-        self.ws();
-        if self.i != self.s.len() {
-            return self.err("unexpected text after the object");
-        }
-        Ok(fields)
-    }
-}
-
 /// Parses and validates the text of `kitti_gt.json` (`path` names it in errors).
 pub fn parse_export_meta(path: &Path, text: &str) -> Result<ExportMeta> {
     let bad = |m: String| Error::format(path, m);
-    let fields = JsonParser { s: text.as_bytes(), i: 0 }.object().map_err(bad)?;
+    let fields = crate::json::object_fields(text).map_err(|e| bad(format!("not valid JSON ({e})")))?;
     const KNOWN: [&str; 7] = ["format", "version", "n_frames", "n_pixels", "source", "gt_depth", "legacy_sub2ind"];
-    let mut map: HashMap<&str, &JsonValue> = HashMap::new();
+    let mut map: HashMap<&str, &Value> = HashMap::new();
     for (k, v) in &fields {
         if !KNOWN.contains(&k.as_str()) {
             return Err(bad(format!(
@@ -456,22 +282,20 @@ pub fn parse_export_meta(path: &Path, text: &str) -> Result<ExportMeta> {
     }
     let field = |k: &str| map.get(k).copied().ok_or_else(|| bad(format!("missing field {k:?}")));
     let count = |k: &str| -> Result<usize> {
-        match field(k)? {
-            JsonValue::Number(n) => {
-                n.parse::<usize>().map_err(|_| bad(format!("field {k:?} must be a non-negative integer, got {n}")))
-            }
-            v => Err(bad(format!("field {k:?} must be a non-negative integer, got {v}"))),
-        }
+        let v = field(k)?;
+        v.as_u64()
+            .and_then(|n| usize::try_from(n).ok())
+            .ok_or_else(|| bad(format!("field {k:?} must be a non-negative integer, got {v}")))
     };
     match field("format")? {
-        JsonValue::Str(f) if f == EXPORT_FORMAT => {}
+        Value::String(f) if f == EXPORT_FORMAT => {}
         v => {
             return Err(bad(format!("field \"format\" is {v}, not {EXPORT_FORMAT:?}: not an export-gt folder marker")))
         }
     }
     match field("version")? {
-        JsonValue::Number(n) if n.parse::<u64>() == Ok(EXPORT_VERSION) => {}
-        JsonValue::Number(n) => {
+        Value::Number(n) if n.as_u64() == Some(EXPORT_VERSION) => {}
+        Value::Number(n) => {
             return Err(bad(format!(
                 "format version {n} is not supported: this kitti-eval reads version {EXPORT_VERSION} \
                  (export the ground truth again with this kitti-eval)"
@@ -482,15 +306,15 @@ pub fn parse_export_meta(path: &Path, text: &str) -> Result<ExportMeta> {
     let n_frames = count("n_frames")?;
     let n_pixels = count("n_pixels")?;
     let source = match field("source")? {
-        JsonValue::Str(s) if s == "velodyne" => VELODYNE,
-        JsonValue::Str(s) if s == "annotated" => ANNOTATED,
-        JsonValue::Str(s) if s == "npz" => GtOrigin::Npz,
+        Value::String(s) if s == "velodyne" => VELODYNE,
+        Value::String(s) if s == "annotated" => ANNOTATED,
+        Value::String(s) if s == "npz" => GtOrigin::Npz,
         v => return Err(bad(format!("field \"source\" is {v}; expected \"velodyne\", \"annotated\" or \"npz\""))),
     };
     let gt_depth = match (source, field("gt_depth")?) {
-        (VELODYNE, JsonValue::Str(s)) if s == "lidar" => Some(GtDepth::Lidar),
-        (VELODYNE, JsonValue::Str(s)) if s == "camera" => Some(GtDepth::Camera),
-        (ANNOTATED | GtOrigin::Npz, JsonValue::Null) => None,
+        (VELODYNE, Value::String(s)) if s == "lidar" => Some(GtDepth::Lidar),
+        (VELODYNE, Value::String(s)) if s == "camera" => Some(GtDepth::Camera),
+        (ANNOTATED | GtOrigin::Npz, Value::Null) => None,
         (_, v) => {
             return Err(bad(format!(
                 "field \"gt_depth\" is {v}; expected \"lidar\" or \"camera\" (velodyne) or null (annotated, npz), source is {:?}",
@@ -499,30 +323,46 @@ pub fn parse_export_meta(path: &Path, text: &str) -> Result<ExportMeta> {
         }
     };
     let legacy_sub2ind = match (source, field("legacy_sub2ind")?) {
-        (GtOrigin::Npz, JsonValue::Null) => false,
+        (GtOrigin::Npz, Value::Null) => false,
         (GtOrigin::Npz, v) => {
             return Err(bad(format!(
                 "field \"legacy_sub2ind\" is {v}, but a folder converted from an npz records null (unknown)"
             )))
         }
-        (ANNOTATED, JsonValue::Bool(true)) => {
+        (ANNOTATED, Value::Bool(true)) => {
             return Err(bad("field \"legacy_sub2ind\" is true, but annotated maps have no duplicate key".into()))
         }
-        (_, JsonValue::Bool(b)) => *b,
+        (_, Value::Bool(b)) => *b,
         (_, v) => return Err(bad(format!("field \"legacy_sub2ind\" must be true or false, got {v}"))),
     };
     Ok(ExportMeta { n_frames, n_pixels, source, gt_depth, legacy_sub2ind })
 }
 
-/// The text of `kitti_gt.json` for `meta` (read back by [`parse_export_meta`]).
+/// The text of `kitti_gt.json` for `meta` (read back by [`parse_export_meta`]), on one line.
 pub(crate) fn export_meta_json(meta: &ExportMeta) -> String {
-    let gt_depth = meta.gt_depth.map(|d| format!("\"{}\"", d.name())).unwrap_or_else(|| "null".into());
-    let legacy = if meta.source == GtOrigin::Npz { "null".to_string() } else { meta.legacy_sub2ind.to_string() };
-    format!(
-        "{{\"format\": \"{EXPORT_FORMAT}\", \"version\": {EXPORT_VERSION}, \"n_frames\": {}, \"n_pixels\": {}, \"source\": \"{}\", \"gt_depth\": {gt_depth}, \"legacy_sub2ind\": {legacy}}}\n",
-        meta.n_frames,
-        meta.n_pixels,
-        meta.source.name(),
+    /// The marker's fields, in file order.
+    #[derive(serde::Serialize)]
+    struct MetaDoc {
+        format: &'static str,
+        version: u64,
+        n_frames: usize,
+        n_pixels: usize,
+        source: &'static str,
+        gt_depth: Option<GtDepth>,
+        /// `null` (unknown) for a folder converted from an npz.
+        legacy_sub2ind: Option<bool>,
+    }
+    crate::json::to_text(
+        &MetaDoc {
+            format: EXPORT_FORMAT,
+            version: EXPORT_VERSION,
+            n_frames: meta.n_frames,
+            n_pixels: meta.n_pixels,
+            source: meta.source.name(),
+            gt_depth: meta.gt_depth,
+            legacy_sub2ind: (meta.source != GtOrigin::Npz).then_some(meta.legacy_sub2ind),
+        },
+        false,
     )
 }
 

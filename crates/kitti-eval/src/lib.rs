@@ -22,6 +22,7 @@ pub mod devkit;
 mod error;
 pub mod evaluate;
 pub mod gt;
+mod json;
 pub mod metrics;
 pub mod npy;
 pub mod npz;

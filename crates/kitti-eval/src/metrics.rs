@@ -1,7 +1,8 @@
 //! Eigen et al. depth metrics (spec §8), NumPy's median, and the mean over images.
 
-/// The seven Eigen metrics of one image (or their mean over images).
-#[derive(Debug, Clone, Copy, PartialEq, Default)]
+/// The seven Eigen metrics of one image (or their mean over images). Serialized as its fields, in
+/// [`METRIC_NAMES`] order (the reports' JSON).
+#[derive(Debug, Clone, Copy, PartialEq, Default, serde::Serialize)]
 pub struct Metrics {
     /// mean(|g − p| / g)
     pub abs_rel: f64,

@@ -27,7 +27,6 @@
 use std::path::{Path, PathBuf};
 
 use crate::calib::CalibFile;
-use crate::choice::Choice;
 use crate::error::{Error, Result};
 
 /// A 4×4 rigid transform, row-major (`m[row][col]`).
@@ -560,19 +559,34 @@ pub fn evaluate_pose(gt: &[Mat4], pred: &[Mat4]) -> Result<PoseMetrics> {
 
 /// The JSON document of `kitti-eval pose --json` (and `warpcore.kitti.evaluate_pose`).
 pub fn pose_json(m: &PoseMetrics, gt_format: GtFormat) -> String {
-    let list: Vec<String> = m.snippet_ate.iter().map(|v| format!("{v:e}")).collect();
-    format!(
-        "{{\n  \"format\": \"kitti-eval-pose v1\",\n  \"gt_format\": \"{}\",\n  \"n_frames\": {},\n  \
-         \"snippet_len\": {SNIPPET_LEN},\n  \"n_snippets\": {},\n  \"snippet_ate_mean\": {:e},\n  \
-         \"snippet_ate_std\": {:e},\n  \"ate_rmse\": {:e},\n  \"sim3_scale\": {:e},\n  \"snippet_ate\": [{}]\n}}\n",
-        gt_format.name(),
-        m.n_frames,
-        m.snippet_ate.len(),
-        m.snippet_ate_mean,
-        m.snippet_ate_std,
-        m.ate_rmse,
-        m.sim3_scale,
-        list.join(", ")
+    /// The document's fields, in file order.
+    #[derive(serde::Serialize)]
+    struct PoseDoc<'a> {
+        format: &'static str,
+        gt_format: GtFormat,
+        n_frames: usize,
+        snippet_len: usize,
+        n_snippets: usize,
+        snippet_ate_mean: f64,
+        snippet_ate_std: f64,
+        ate_rmse: f64,
+        sim3_scale: f64,
+        snippet_ate: &'a [f64],
+    }
+    crate::json::to_text(
+        &PoseDoc {
+            format: "kitti-eval-pose v1",
+            gt_format,
+            n_frames: m.n_frames,
+            snippet_len: SNIPPET_LEN,
+            n_snippets: m.snippet_ate.len(),
+            snippet_ate_mean: m.snippet_ate_mean,
+            snippet_ate_std: m.snippet_ate_std,
+            ate_rmse: m.ate_rmse,
+            sim3_scale: m.sim3_scale,
+            snippet_ate: &m.snippet_ate,
+        },
+        true,
     )
 }
 

@@ -5,9 +5,14 @@
 //! lines after the reference block (which stays first and byte-exact, for diffing).
 
 use crate::choice::Choice;
+use serde::Serialize;
+
 use crate::evaluate::{EvalReport, Mode, Protocol};
-use crate::metrics::METRIC_NAMES;
-use crate::protocol::GtMask;
+use crate::metrics::{Metrics, METRIC_NAMES};
+use crate::protocol::{Crop, GtMask, PredKind};
+use crate::resize::Coords;
+use crate::split::EvalSplit;
+use crate::velodyne::GtDepth;
 
 /// Python's `"{: W.Pf}".format(x)`: a space where the sign would be, right-aligned to `width`.
 fn py_space_float(x: f64, width: usize, prec: usize) -> String {
@@ -92,97 +97,120 @@ pub(crate) fn protocol_lines(report: &EvalReport) -> String {
     out
 }
 
-fn json_f64(v: f64) -> String {
-    if v.is_finite() {
-        let s = format!("{v}");
-        // JSON numbers: `1` is fine, but keep floats recognisable as floats.
-        if s.contains('.') || s.contains('e') || s.contains("inf") {
-            s
-        } else {
-            format!("{s}.0")
-        }
-    } else {
-        "null".into()
-    }
+/// The `--json` document (the binding's `evaluate` returns it parsed): its fields, in file order.
+#[derive(Serialize)]
+struct ReportDoc<'a> {
+    /// The mean metrics, as top-level fields.
+    #[serde(flatten)]
+    mean: &'a Metrics,
+    ratio_median: Option<f64>,
+    ratio_std: Option<f64>,
+    n_frames: usize,
+    protocol: ProtocolDoc<'a>,
+    per_image: Vec<FrameDoc<'a>>,
 }
 
-fn json_opt(v: Option<f64>) -> String {
-    v.map(json_f64).unwrap_or_else(|| "null".into())
+/// `"protocol"`: the resolved protocol and the ground truth's options.
+#[derive(Serialize)]
+struct ProtocolDoc<'a> {
+    preset: Protocol,
+    eval_split: EvalSplit,
+    pred_kind: PredKind,
+    crop: Crop,
+    median_scaling: bool,
+    scale: f64,
+    min_depth: f64,
+    max_depth: f64,
+    mode: Mode,
+    mask: &'static str,
+    mask_min: Option<f64>,
+    mask_max: Option<f64>,
+    resize_coords: Coords,
+    eigen_to_benchmark: bool,
+    ground_truth: GroundTruthDoc<'a>,
 }
 
-fn json_str(s: &str) -> String {
-    let mut out = String::from("\"");
-    for c in s.chars() {
-        match c {
-            '"' => out.push_str("\\\""),
-            '\\' => out.push_str("\\\\"),
-            c if (c as u32) < 0x20 => out.push_str(&format!("\\u{:04x}", c as u32)),
-            c => out.push(c),
-        }
-    }
-    out.push('"');
-    out
+/// `"ground_truth"`: what [`crate::gt::GtInfo`] records.
+#[derive(Serialize)]
+struct GroundTruthDoc<'a> {
+    #[serde(rename = "type")]
+    kind: &'a str,
+    /// Lossy for a path that is not UTF-8 (JSON strings are).
+    path: Option<String>,
+    source: Option<&'static str>,
+    gt_depth: Option<GtDepth>,
+    legacy_sub2ind: Option<bool>,
 }
 
-/// The JSON document: mean metrics, ratio summary, `n_frames`, options, and `per_image`.
+/// One `"per_image"` entry; `drive`, `frame` and `side` only when the split is known.
+#[derive(Serialize)]
+struct FrameDoc<'a> {
+    index: usize,
+    #[serde(flatten)]
+    entry: Option<EntryDoc<'a>>,
+    #[serde(flatten)]
+    metrics: &'a Metrics,
+    n_valid: usize,
+    ratio: Option<f64>,
+}
+
+/// The split line of a frame.
+#[derive(Serialize)]
+struct EntryDoc<'a> {
+    drive: &'a str,
+    frame: u32,
+    side: char,
+}
+
+/// The JSON document: mean metrics, ratio summary, `n_frames`, options, and `per_image`
+/// (non-finite values are `null`).
 pub fn json(report: &EvalReport) -> String {
-    let mut out = String::from("{\n");
-    for (name, v) in METRIC_NAMES.iter().zip(report.mean.to_array()) {
-        out.push_str(&format!("  \"{name}\": {},\n", json_f64(v)));
-    }
-    out.push_str(&format!("  \"ratio_median\": {},\n", json_opt(report.ratio_median)));
-    out.push_str(&format!("  \"ratio_std\": {},\n", json_opt(report.ratio_std)));
-    out.push_str(&format!("  \"n_frames\": {},\n", report.frames.len()));
     let (p, o, g) = (&report.protocol, &report.options, &report.ground_truth);
-    let name = json_str;
-    let null_or = |v: Option<String>| v.unwrap_or_else(|| "null".into());
     let (mask, mask_min, mask_max) = match p.gt_mask {
-        GtMask::Range { min, max } => ("range", json_f64(min), json_f64(max)),
-        GtMask::Positive => ("positive", "null".into(), "null".into()),
+        GtMask::Range { min, max } => ("range", Some(min), Some(max)),
+        GtMask::Positive => ("positive", None, None),
     };
-    let ground_truth = format!(
-        "{{\"type\": {}, \"path\": {}, \"source\": {}, \"gt_depth\": {}, \"legacy_sub2ind\": {}}}",
-        json_str(g.kind),
-        null_or(g.path.as_ref().map(|p| json_str(&p.to_string_lossy()))),
-        null_or(g.source.map(|s| json_str(s.name()))),
-        null_or(g.gt_depth_name().map(json_str)),
-        null_or(g.legacy_sub2ind.map(|b| b.to_string())),
-    );
-    out.push_str(&format!(
-        "  \"protocol\": {{\"preset\": {}, \"eval_split\": {}, \"pred_kind\": {}, \"crop\": {}, \"median_scaling\": {}, \"scale\": {}, \
-         \"min_depth\": {}, \"max_depth\": {}, \"mode\": {}, \"mask\": \"{mask}\", \"mask_min\": {mask_min}, \"mask_max\": {mask_max}, \
-         \"resize_coords\": {}, \"eigen_to_benchmark\": {}, \"ground_truth\": {ground_truth}}},\n",
-        name(o.protocol.name()),
-        name(o.eval_split.name()),
-        name(p.pred_kind.name()),
-        name(p.crop.name()),
-        p.median_scaling,
-        json_f64(p.scale),
-        json_f64(p.clamp_min),
-        json_f64(p.clamp_max),
-        name(o.mode.name()),
-        name(p.coords.name()),
-        o.eigen_to_benchmark,
-    ));
-    out.push_str("  \"per_image\": [");
-    for (k, f) in report.frames.iter().enumerate() {
-        out.push_str(if k == 0 { "\n    {" } else { ",\n    {" });
-        out.push_str(&format!("\"index\": {}", f.index));
-        if let Some(e) = &f.entry {
-            out.push_str(&format!(
-                ", \"drive\": {}, \"frame\": {}, \"side\": \"{}\"",
-                json_str(&e.drive),
-                e.frame,
-                e.side
-            ));
-        }
-        for (name, v) in METRIC_NAMES.iter().zip(f.result.metrics.to_array()) {
-            out.push_str(&format!(", \"{name}\": {}", json_f64(v)));
-        }
-        out.push_str(&format!(", \"n_valid\": {}, \"ratio\": {}}}", f.result.n_valid, json_opt(f.result.ratio)));
-    }
-    out.push_str(if report.frames.is_empty() { "]\n}\n" } else { "\n  ]\n}\n" });
-    out
+    let doc = ReportDoc {
+        mean: &report.mean,
+        ratio_median: report.ratio_median,
+        ratio_std: report.ratio_std,
+        n_frames: report.frames.len(),
+        protocol: ProtocolDoc {
+            preset: o.protocol,
+            eval_split: o.eval_split,
+            pred_kind: p.pred_kind,
+            crop: p.crop,
+            median_scaling: p.median_scaling,
+            scale: p.scale,
+            min_depth: p.clamp_min,
+            max_depth: p.clamp_max,
+            mode: o.mode,
+            mask,
+            mask_min,
+            mask_max,
+            resize_coords: p.coords,
+            eigen_to_benchmark: o.eigen_to_benchmark,
+            ground_truth: GroundTruthDoc {
+                kind: g.kind,
+                path: g.path.as_ref().map(|p| p.to_string_lossy().into_owned()),
+                source: g.source.map(|s| s.name()),
+                gt_depth: g.gt_depth,
+                legacy_sub2ind: g.legacy_sub2ind,
+            },
+        },
+        per_image: report
+            .frames
+            .iter()
+            .map(|f| FrameDoc {
+                index: f.index,
+                entry: f.entry.as_ref().map(|e| EntryDoc { drive: &e.drive, frame: e.frame, side: e.side }),
+                metrics: &f.result.metrics,
+                n_valid: f.result.n_valid,
+                ratio: f.result.ratio,
+            })
+            .collect(),
+    };
+    crate::json::to_text(&doc, true)
 }
 
 /// Per-image CSV: `index,drive,frame,side,n_valid,ratio,abs_rel,…,a3` (full precision).
