@@ -76,13 +76,10 @@ impl StackData {
     pub fn as_slice(&self) -> &[f32] {
         match self {
             StackData::Owned(v) => v,
-            StackData::Mapped { map, offset, len } => {
-                let bytes = &map[*offset..*offset + *len * 4];
-                // SAFETY: `map_stack` checked that `bytes` is 4-byte aligned and holds `len`
-                // little-endian f32 on a little-endian target; every bit pattern is a valid f32,
-                // and the slice borrows the mapping, which lives as long as `self`.
-                unsafe { std::slice::from_raw_parts(bytes.as_ptr().cast::<f32>(), *len) }
-            }
+            // `map_stack` checked that the bytes are 4-byte aligned (the mapping is page-aligned,
+            // the offset a multiple of 4) and hold `len` little-endian f32 on a little-endian
+            // target, so the cast cannot fail.
+            StackData::Mapped { map, offset, len } => bytemuck::cast_slice(&map[*offset..*offset + *len * 4]),
         }
     }
 }

@@ -102,9 +102,7 @@ fn round_ties_even(x: f64) -> f64 {
 
 /// The bytes of a point buffer, for reading a file straight into it.
 fn as_bytes_mut(points: &mut [[f32; 4]]) -> &mut [u8] {
-    // SAFETY: `[f32; 4]` is 16 bytes without padding, every bit pattern is a valid f32, and `u8`
-    // has alignment 1; the view borrows `points` mutably for its lifetime.
-    unsafe { std::slice::from_raw_parts_mut(points.as_mut_ptr().cast::<u8>(), points.len() * 16) }
+    bytemuck::cast_slice_mut(points)
 }
 
 /// Bytes read at a time by [`GtScratch::read_gt_frame`] (4096 points).
