@@ -5,6 +5,30 @@
 //! `{'descr': '<f4', 'fortran_order': False, 'shape': (697, 192, 640), }` padded with spaces and
 //! a final `\n`. Object arrays (`|O`) hold Python pickles and are refused: this crate never
 //! executes pickled data.
+//!
+//! # Why not `ndarray-npy` or `npyz` (issue 11)
+//!
+//! This reader stays hand-written; a library was weighed against what it does, and did not fit:
+//!
+//! * **Header checks.** `ndarray-npy` (0.9, `npy/header.rs`) parses the dict with `py_literal`
+//!   and takes the *last* of duplicated keys silently, and it refuses a header without the final
+//!   `\n`. This reader refuses `'descr'`/`'shape'` given twice, accepts the spacing and quoting
+//!   variants NumPy reads (`tests/robustness.rs`, `npy_headers_follow_numpy_exactly`), and says
+//!   which key is wrong, missing or unknown; the library's errors name neither the file nor, for
+//!   duplicates, the problem. Keeping these checks means parsing the header here anyway.
+//! * **Conversion without a second copy.** Predictions may be `<f8`, `<f2`, big-endian, integer
+//!   or Fortran-order; they are converted to `f32` in 1 MiB chunks as they are read
+//!   (`read_f32_from`, also on a zip member stream of `gt_depths.npz`, whose length comes from
+//!   the zip). `ndarray-npy` reads an array of exactly the file's element type (so an `<f8` Eigen
+//!   stack would be held once as f64 and again as f32) and has no `f16`.
+//! * **The mapped stack** (343 MB, `predictions.rs`) needs only the header and the data offset;
+//!   the view itself is one `bytemuck::cast_slice`. A library would save no code there.
+//! * **Object arrays** (`|O`, monodepth2's pickled `gt_depths.npz`) must reach `crate::pickle`'s
+//!   restricted reader with the header already parsed (`AnyHeader`); libraries refuse them.
+//! * **Cost.** `ndarray-npy` brings `ndarray` and `py_literal` (with `pest`/`pest_derive` and
+//!   `num-bigint`) to replace the part of this file that is least code: the header writer and the
+//!   three plain readers. `npyz` was not adopted for the same header and conversion reasons (not
+//!   checked in the same detail).
 
 use std::fs::File;
 use std::io::{Read, Write};
