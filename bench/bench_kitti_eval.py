@@ -18,6 +18,7 @@ the time to read the scans' bytes at all. Run on synthetic scans (random point o
 
 from __future__ import annotations
 
+import json
 import os
 import resource
 from collections import Counter
@@ -31,7 +32,7 @@ import numpy as np
 
 REPO = Path(__file__).resolve().parents[1]
 BIN = REPO / "target" / "release" / "kitti-eval"
-CACHE = Path(tempfile.gettempdir()) / "sfmdepth_bench_kitti_v1"
+CACHE = Path(tempfile.gettempdir()) / "sfmdepth_bench_kitti_v2"
 # (height, width, frames) of the Eigen test split per date (spec §2).
 SIZES = [(375, 1242, 522), (370, 1224, 25), (374, 1238, 25), (370, 1226, 75), (376, 1241, 50)]
 N_SCANS = 40
@@ -65,7 +66,17 @@ def make_eval_data() -> tuple[Path, Path]:
     np.save(tmp / "pixels.npy", np.concatenate(pixels))
     np.save(tmp / "depth.npy", np.concatenate(depth))
     (tmp / "index.tsv").write_text("\n".join(rows) + "\n")
-    (tmp / "kitti_gt.json").write_text('{"format": "kitti-eval-gt", "version": 1}\n')
+    # The complete marker: kitti-eval validates every field (an incomplete one is refused).
+    marker = {
+        "format": "kitti-eval-gt",
+        "version": 1,
+        "n_frames": len(shapes),
+        "n_pixels": offsets[-1],
+        "source": "velodyne",
+        "gt_depth": "lidar",
+        "legacy_sub2ind": False,
+    }
+    (tmp / "kitti_gt.json").write_text(json.dumps(marker) + "\n")
     os.replace(tmp, gt_dir)
     disp = (1.0 / rng.uniform(3.0, 60.0, size=(697, 192, 640))).astype(np.float32)
     np.save(CACHE / "pred.tmp.npy", disp)
