@@ -158,7 +158,8 @@ pub fn stage(path: &Path, fill: impl FnOnce(&mut dyn Write) -> std::io::Result<(
     }
 }
 
-/// Writes `bytes` to `path` ([`stage`] then [`Staged::commit`]).
+/// Writes `bytes` to `path` ([`stage`] then [`Staged::commit`]); the command line's single outputs.
+#[cfg(feature = "cli")]
 pub fn write_file(path: &Path, bytes: &[u8]) -> Result<()> {
     stage(path, |w| w.write_all(bytes))?.commit()
 }

@@ -591,7 +591,7 @@ pub fn pose_json(m: &PoseMetrics, gt_format: GtFormat) -> String {
 }
 
 /// The text block `kitti-eval pose` prints.
-pub(crate) fn pose_text(m: &PoseMetrics) -> String {
+pub fn pose_text(m: &PoseMetrics) -> String {
     format!(
         "frames: {}\n\
          snippet ATE ({SNIPPET_LEN}-frame, {} snippets, scale per snippet): {:.4} ± {:.4} m\n\

@@ -21,7 +21,7 @@ fn py_space_float(x: f64, width: usize, prec: usize) -> String {
 }
 
 /// The text the reference evaluator prints: monodepth2's block (or SfMLearner's table for that preset).
-pub(crate) fn text_block(report: &EvalReport) -> String {
+pub fn text_block(report: &EvalReport) -> String {
     let m = report.mean.to_array();
     let mut out = String::new();
     match report.options.protocol {
@@ -72,7 +72,7 @@ fn mask_text(mask: GtMask) -> String {
 
 /// The protocol and ground truth of `report`, two lines of `key=value` pairs (the end of
 /// [`text_block`]).
-pub(crate) fn protocol_lines(report: &EvalReport) -> String {
+pub fn protocol_lines(report: &EvalReport) -> String {
     let (o, p, g) = (&report.options, &report.protocol, &report.ground_truth);
     let mut out = format!(
         "kitti-eval protocol: preset={} eval_split={} pred_kind={} mode={} crop={} mask={} median_scaling={} scale={} clamp=[{}, {}] resize_coords={} eigen_to_benchmark={}\n",
@@ -214,7 +214,7 @@ pub fn json(report: &EvalReport) -> String {
 }
 
 /// Per-image CSV: `index,drive,frame,side,n_valid,ratio,abs_rel,…,a3` (full precision).
-pub(crate) fn per_image_csv(report: &EvalReport) -> String {
+pub fn per_image_csv(report: &EvalReport) -> String {
     let mut out = String::from("index,drive,frame,side,n_valid,ratio");
     for name in METRIC_NAMES {
         out.push(',');
