@@ -1,55 +1,44 @@
 //! Evaluation of a whole split: presets, pairing by index, parallel frames, summary.
 
-use std::io::{IsTerminal, Write};
-use std::sync::atomic::{AtomicUsize, Ordering};
-
 use rayon::prelude::*;
 
 use crate::error::{Error, Result};
 use crate::gt::{GtInfo, GtSource};
 use crate::metrics::{mean_metrics, median, std_population, Metrics};
 use crate::predictions::Predictions;
+use crate::progress::Progress;
 use crate::protocol::{evaluate_frame, Crop, FrameProtocol, FrameResult, GtMask, PredKind};
 use crate::resize::Coords;
-use crate::split::{eigen_to_benchmark_ids, SplitEntry, EIGEN_BENCHMARK_LEN, EIGEN_LEN};
+use crate::split::{eigen_to_benchmark_ids, EvalSplit, SplitEntry, EIGEN_BENCHMARK_LEN, EIGEN_LEN};
 
-/// Reference evaluator whose defaults apply.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, clap::ValueEnum)]
-pub enum Protocol {
-    /// monodepth2 `evaluate_depth.py` (disparity input, resized as disparity).
-    #[default]
-    Monodepth2,
-    /// SfMLearner `kitti_eval/eval_depth.py` (depth input, resized as depth); the paper's evaluator.
-    Sfmlearner,
+crate::choice::choice_enum! {
+    /// Reference evaluator whose defaults apply.
+    #[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+    pub enum Protocol {
+        /// monodepth2 `evaluate_depth.py` (disparity input, resized as disparity).
+        Monodepth2 = "monodepth2" [default],
+        /// SfMLearner `kitti_eval/eval_depth.py` (depth input, resized as depth); the paper's evaluator.
+        Sfmlearner = "sfmlearner",
+    }
 }
 
-/// Which split's masks apply (spec §6.1).
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, clap::ValueEnum)]
-pub enum EvalSplit {
-    /// LiDAR ground truth: `min < g < max` and the Garg crop.
-    #[default]
-    Eigen,
-    /// Annotated ground truth: monodepth2 uses `g > 0`, no crop.
-    #[value(name = "eigen_benchmark", alias = "eigen-benchmark")]
-    EigenBenchmark,
-}
-
-/// Mono (median scaling) or stereo (×5.4, no median).
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, clap::ValueEnum)]
-pub enum Mode {
-    /// Per-image median scaling.
-    #[default]
-    Mono,
-    /// monodepth2's stereo factor 5.4, no median scaling.
-    Stereo,
+crate::choice::choice_enum! {
+    /// Mono (median scaling) or stereo (×5.4, no median).
+    #[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+    pub enum Mode {
+        /// Per-image median scaling.
+        Mono = "mono" [default],
+        /// monodepth2's stereo factor 5.4, no median scaling.
+        Stereo = "stereo",
+    }
 }
 
 /// monodepth2's `STEREO_SCALE_FACTOR`: its stereo models train with a 0.1 baseline against KITTI's 0.54 m.
-pub const STEREO_SCALE_FACTOR: f64 = 5.4;
+pub(crate) const STEREO_SCALE_FACTOR: f64 = 5.4;
 /// Default lower depth bound, metres (monodepth2 `MIN_DEPTH`).
-pub const MIN_DEPTH: f64 = 1e-3;
+pub(crate) const MIN_DEPTH: f64 = 1e-3;
 /// Default upper depth bound, metres (monodepth2 `MAX_DEPTH`).
-pub const MAX_DEPTH: f64 = 80.0;
+pub(crate) const MAX_DEPTH: f64 = 80.0;
 /// Most worker threads `--threads` may ask for. Frames are independent and a few hundred at most,
 /// so more threads than this is a typo (`--threads 100000` used to spawn them all).
 pub const MAX_THREADS: usize = 1024;
@@ -66,14 +55,14 @@ pub fn check_threads(requested: usize) -> Result<()> {
 
 /// The worker threads for `n_items` independent items: `requested` (0 = one per core), never
 /// more than there are items; an error above [`MAX_THREADS`].
-pub fn worker_threads(requested: usize, n_items: usize) -> Result<usize> {
+pub(crate) fn worker_threads(requested: usize, n_items: usize) -> Result<usize> {
     check_threads(requested)?;
     let base = if requested == 0 { std::thread::available_parallelism().map_or(1, |n| n.get()) } else { requested };
     Ok(base.min(n_items).max(1))
 }
 
 /// Runs `f` on a pool of `threads` workers (its parallel iterators use exactly those).
-pub fn with_pool<T: Send>(threads: usize, f: impl FnOnce() -> T + Send) -> Result<T> {
+pub(crate) fn with_pool<T: Send>(threads: usize, f: impl FnOnce() -> T + Send) -> Result<T> {
     let pool = rayon::ThreadPoolBuilder::new()
         .num_threads(threads)
         .build()
@@ -144,36 +133,6 @@ impl EvalOptions {
             clamp_max: max,
             coords: self.coords,
         })
-    }
-}
-
-/// A frame counter drawn on stderr (`\rkitti-eval: k/n frames`), only when stderr is a terminal
-/// and the run is long enough to need it. Safe to tick from several threads.
-pub struct Progress {
-    done: AtomicUsize,
-    total: usize,
-    draw: bool,
-}
-
-impl Progress {
-    /// A counter for `total` frames; drawn only if `enabled`, stderr is a TTY and `total >= 50`.
-    pub fn new(total: usize, enabled: bool) -> Progress {
-        Progress { done: AtomicUsize::new(0), total, draw: enabled && total >= 50 && std::io::stderr().is_terminal() }
-    }
-
-    /// Counts one finished frame.
-    pub fn tick(&self) {
-        if !self.draw {
-            return;
-        }
-        let k = self.done.fetch_add(1, Ordering::Relaxed) + 1;
-        if k % 25 == 0 || k == self.total {
-            let mut err = std::io::stderr().lock();
-            let _ = write!(err, "\rkitti-eval: {k}/{} frames", self.total);
-            if k == self.total {
-                let _ = writeln!(err);
-            }
-        }
     }
 }
 

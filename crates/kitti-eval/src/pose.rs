@@ -38,17 +38,19 @@ pub const SNIPPET_LEN: usize = 5;
 pub const EARTH_RADIUS_M: f64 = 6_378_137.0;
 /// Largest entry of `|RᵀR − I|` accepted in a pose file: KITTI's own files carry ~7 significant
 /// digits (≈1e-6); anything far beyond is not a rotation.
-pub const ROTATION_TOLERANCE: f64 = 1e-3;
+pub(crate) const ROTATION_TOLERANCE: f64 = 1e-3;
 /// How many numbers of an OXTS line are read: lat (deg), lon (deg), alt (m), roll, pitch, yaw (rad).
 const OXTS_FIELDS: usize = 6;
 
-/// Where ground-truth poses come from (`--gt-format`).
-#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
-pub enum GtFormat {
-    /// KITTI odometry pose file: 12 numbers per line, the first 3 rows of camera-to-world.
-    Kitti,
-    /// A KITTI raw drive folder: `<drive>/oxts/data/*.txt` with the date folder's calibration.
-    Oxts,
+crate::choice::choice_enum! {
+    /// Where ground-truth poses come from (`--gt-format`).
+    #[derive(Debug, Clone, Copy, PartialEq, Eq)]
+    pub enum GtFormat {
+        /// KITTI odometry pose file: 12 numbers per line, the first 3 rows of camera-to-world.
+        Kitti = "kitti",
+        /// A KITTI raw drive folder: `<drive>/oxts/data/*.txt` with the date folder's calibration.
+        Oxts = "oxts",
+    }
 }
 
 /// The identity transform.
@@ -199,7 +201,7 @@ pub fn read_kitti_poses(path: &Path) -> Result<Vec<Mat4>> {
 /// `T_world_imu` of one OXTS record, after the KITTI devkit's `convertOxtsToPose`: Mercator
 /// position with `scale = cos(lat₀)` of the drive's first latitude (x east, y north, z up, metres)
 /// and orientation `Rz(yaw) · Ry(pitch) · Rx(roll)`.
-pub fn world_from_oxts(lat_deg: f64, lon_deg: f64, alt_m: f64, rpy: [f64; 3], mercator_scale: f64) -> Mat4 {
+pub(crate) fn world_from_oxts(lat_deg: f64, lon_deg: f64, alt_m: f64, rpy: [f64; 3], mercator_scale: f64) -> Mat4 {
     let pi = std::f64::consts::PI;
     let tx = mercator_scale * lon_deg * pi * EARTH_RADIUS_M / 180.0;
     let ty = mercator_scale * EARTH_RADIUS_M * ((90.0 + lat_deg) * pi / 360.0).tan().ln();
@@ -224,7 +226,7 @@ pub fn world_from_oxts(lat_deg: f64, lon_deg: f64, alt_m: f64, rpy: [f64; 3], me
 /// `calib_velo_to_cam.txt`, `R_rect_00` of `calib_cam_to_cam.txt` (unrectified camera 0 →
 /// rectified frame), and `T_cam2_rect = [I | b]`, `b = K⁻¹ · P_rect_02[:, 3]` with `K` the left
 /// 3×3 block of `P_rect_02` — the offset of camera 2 from the rectified camera 0 (≈ 6 cm along x).
-pub fn cam2_from_imu(calib_dir: &Path) -> Result<Mat4> {
+pub(crate) fn cam2_from_imu(calib_dir: &Path) -> Result<Mat4> {
     let imu_path = calib_dir.join("calib_imu_to_velo.txt");
     let velo_path = calib_dir.join("calib_velo_to_cam.txt");
     let cam_path = calib_dir.join("calib_cam_to_cam.txt");
@@ -273,7 +275,7 @@ fn read_oxts_record(path: &Path) -> Result<([f64; 3], [f64; 3])> {
 
 /// The OXTS files of a drive, `<drive>/oxts/data/NNNNNNNNNN.txt`, in frame order; the frame
 /// numbers must be consecutive (each pose pairs with one prediction line).
-pub fn oxts_files(drive: &Path) -> Result<Vec<PathBuf>> {
+pub(crate) fn oxts_files(drive: &Path) -> Result<Vec<PathBuf>> {
     let dir = drive.join("oxts").join("data");
     let entries = std::fs::read_dir(&dir).map_err(|e| match Error::io(&dir, e) {
         Error::NotFound { path, .. } => Error::NotFound {
@@ -314,8 +316,8 @@ pub fn oxts_files(drive: &Path) -> Result<Vec<PathBuf>> {
 ///
 /// `C_k = T_cam2_imu · T_world_imu(0)⁻¹ · T_world_imu(k) · T_cam2_imu⁻¹`
 ///
-/// with `T_world_imu` of [`world_from_oxts`] (Mercator scale from frame 0's latitude) and
-/// `T_cam2_imu` of [`cam2_from_imu`] read from `calib_dir` (the date folder).
+/// with `T_world_imu` of `world_from_oxts` (Mercator scale from frame 0's latitude) and
+/// `T_cam2_imu` of `cam2_from_imu` read from `calib_dir` (the date folder).
 pub fn poses_from_oxts(drive: &Path, calib_dir: &Path) -> Result<Vec<Mat4>> {
     let files = oxts_files(drive)?;
     let cam2_imu = cam2_from_imu(calib_dir)?;
@@ -557,19 +559,34 @@ pub fn evaluate_pose(gt: &[Mat4], pred: &[Mat4]) -> Result<PoseMetrics> {
 
 /// The JSON document of `kitti-eval pose --json` (and `warpcore.kitti.evaluate_pose`).
 pub fn pose_json(m: &PoseMetrics, gt_format: GtFormat) -> String {
-    let list: Vec<String> = m.snippet_ate.iter().map(|v| format!("{v:e}")).collect();
-    format!(
-        "{{\n  \"format\": \"kitti-eval-pose v1\",\n  \"gt_format\": \"{}\",\n  \"n_frames\": {},\n  \
-         \"snippet_len\": {SNIPPET_LEN},\n  \"n_snippets\": {},\n  \"snippet_ate_mean\": {:e},\n  \
-         \"snippet_ate_std\": {:e},\n  \"ate_rmse\": {:e},\n  \"sim3_scale\": {:e},\n  \"snippet_ate\": [{}]\n}}\n",
-        crate::cli::choice_name(&gt_format),
-        m.n_frames,
-        m.snippet_ate.len(),
-        m.snippet_ate_mean,
-        m.snippet_ate_std,
-        m.ate_rmse,
-        m.sim3_scale,
-        list.join(", ")
+    /// The document's fields, in file order.
+    #[derive(serde::Serialize)]
+    struct PoseDoc<'a> {
+        format: &'static str,
+        gt_format: GtFormat,
+        n_frames: usize,
+        snippet_len: usize,
+        n_snippets: usize,
+        snippet_ate_mean: f64,
+        snippet_ate_std: f64,
+        ate_rmse: f64,
+        sim3_scale: f64,
+        snippet_ate: &'a [f64],
+    }
+    crate::json::to_text(
+        &PoseDoc {
+            format: "kitti-eval-pose v1",
+            gt_format,
+            n_frames: m.n_frames,
+            snippet_len: SNIPPET_LEN,
+            n_snippets: m.snippet_ate.len(),
+            snippet_ate_mean: m.snippet_ate_mean,
+            snippet_ate_std: m.snippet_ate_std,
+            ate_rmse: m.ate_rmse,
+            sim3_scale: m.sim3_scale,
+            snippet_ate: &m.snippet_ate,
+        },
+        true,
     )
 }
 

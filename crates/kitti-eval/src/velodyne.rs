@@ -16,14 +16,16 @@ use crate::calib::CameraCalib;
 use crate::error::{Error, Result};
 use crate::protocol::GtFrame;
 
-/// Which depth a LiDAR ground-truth pixel stores.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
-pub enum GtDepth {
-    /// The raw LiDAR forward coordinate `x_velo` (the legacy `vel_depth=True` of every
-    /// reference evaluator; about 0.27 m too deep).
-    Lidar,
-    /// The camera depth `w = z_rect + P[2,3]` (corrected).
-    Camera,
+crate::choice::choice_enum! {
+    /// Which depth a LiDAR ground-truth pixel stores.
+    #[derive(Debug, Clone, Copy, PartialEq, Eq)]
+    pub enum GtDepth {
+        /// The raw LiDAR forward coordinate `x_velo` (the legacy `vel_depth=True` of every
+        /// reference evaluator; about 0.27 m too deep).
+        Lidar = "lidar",
+        /// The camera depth `w = z_rect + P[2,3]` (corrected).
+        Camera = "camera",
+    }
 }
 
 /// Reads a velodyne `.bin` scan: little-endian f32 rows (x, y, z, reflectance).
@@ -57,7 +59,7 @@ pub fn scan_from_bytes(path: &Path, bytes: &[u8]) -> Result<Vec<[f32; 4]>> {
 }
 
 /// Projects velodyne points into a dense depth map `(H, W)` row-major, exactly as spec §4.1
-/// (see [`gt_frame_from_scan`]; 0 where no point lands).
+/// (see `gt_frame_from_scan`; 0 where no point lands).
 pub fn depth_map_from_scan(
     points: &[[f32; 4]],
     calib: &CameraCalib,
@@ -74,7 +76,7 @@ pub fn depth_map_from_scan(
 /// key is `row·W + col` (per-pixel minimum) or, with `legacy_sub2ind`, the reference code's
 /// `row·(W−1) + col − 1`, which also joins pixel (r, 0) with (r−1, W−1). Negative depths become 0
 /// (absent). Allocates its buffers; [`GtScratch::gt_frame_from_points`] reuses them.
-pub fn gt_frame_from_scan(
+pub(crate) fn gt_frame_from_scan(
     points: &[[f32; 4]],
     calib: &CameraCalib,
     gt_depth: GtDepth,
@@ -100,9 +102,7 @@ fn round_ties_even(x: f64) -> f64 {
 
 /// The bytes of a point buffer, for reading a file straight into it.
 fn as_bytes_mut(points: &mut [[f32; 4]]) -> &mut [u8] {
-    // SAFETY: `[f32; 4]` is 16 bytes without padding, every bit pattern is a valid f32, and `u8`
-    // has alignment 1; the view borrows `points` mutably for its lifetime.
-    unsafe { std::slice::from_raw_parts_mut(points.as_mut_ptr().cast::<u8>(), points.len() * 16) }
+    bytemuck::cast_slice_mut(points)
 }
 
 /// Bytes read at a time by [`GtScratch::read_gt_frame`] (4096 points).
@@ -247,8 +247,8 @@ impl GtScratch {
         GtScratch::default()
     }
 
-    /// Reads the scan at `path` and projects it ([`gt_frame_from_scan`]), reusing the buffers.
-    /// The file is streamed in chunks of [`READ_CHUNK`] bytes (they stay in L2 between the
+    /// Reads the scan at `path` and projects it (`gt_frame_from_scan`), reusing the buffers.
+    /// The file is streamed in chunks of `READ_CHUNK` bytes (they stay in L2 between the
     /// kernel's copy and the projection), read straight into the scratch points (no parsing
     /// copy) and put in host byte order in place.
     pub fn read_gt_frame(
@@ -311,7 +311,7 @@ impl GtScratch {
     }
 
     /// Projects parsed points ([`gt_frame_from_scan`]), reusing the buffers.
-    pub fn gt_frame_from_points(
+    pub(crate) fn gt_frame_from_points(
         &mut self,
         points: &[[f32; 4]],
         calib: &CameraCalib,
