@@ -12,6 +12,18 @@
 //!
 //! The public surface is what the binary, the Python bindings (`crates/warpcore-py`) and the
 //! integration tests use; everything else is `pub(crate)`.
+//!
+//! Libraries: `serde_json` for every JSON file, `tempfile` for atomic writes, `zip` for `.npz`,
+//! `memmap2` + `bytemuck` for mapped prediction stacks, `thiserror` for [`Error`]. Two of the
+//! field's crates are not used, on purpose:
+//!
+//! * `image` for PNG: it decodes PNG with the `png` crate, which [`png16`] calls directly, so it
+//!   would add a layer, not a decoder. Reading the header first lets an 8-bit, RGB or palette
+//!   file be refused by name (annotated depth must be 16-bit grey) before a pixel is decoded.
+//! * `ndarray` (and `ndarray-npy` for `.npy`): maps are flat row-major `Vec<f32>` with their
+//!   `(height, width)`, read row by row; why the `.npy` reader stays our own (duplicate header
+//!   keys, f16 and f64 stacks without a second copy, pickled object arrays, messages that name
+//!   the file) is at the top of [`npy`].
 #![deny(missing_docs)]
 
 pub mod calib;

@@ -38,7 +38,10 @@
 //! of all `K`. The row kernel of the rigid projection keeps plain arrays (it vectorises).
 //!
 //! Arrays are flat, C-contiguous (row-major) `f32` slices with an explicit shape ([`View`]);
-//! images are planar `(…, C, H, W)`, maps `(…, H, W)`. Pixel centres sit at integers.
+//! images are planar `(…, C, H, W)`, maps `(…, H, W)`. Pixel centres sit at integers. Not
+//! `ndarray`: every kernel walks whole rows of one plane, which a slice and its shape say as
+//! plainly, and the binding hands numpy's buffers over without a copy either way; `ndarray`
+//! lives at that boundary (the binding's `numpy` crate).
 //!
 //! NaN handling (documented once here, tested in the bindings): NaN in a depth, pose, `K` or `tau`
 //! makes the projected coordinates NaN; the inverse warp then returns NaN colours and
