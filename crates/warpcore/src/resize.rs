@@ -52,7 +52,7 @@ fn try_taps(n_in: usize, n_out: usize) -> Result<Vec<Tap>> {
 }
 
 /// Resizes `x (…, H, W)` to `(…, height, width)`. Outputs of more than
-/// [`MAX_RESIZE_ELEMENTS`] are refused ([`Error::InvalidValue`]).
+/// `MAX_RESIZE_ELEMENTS` are refused ([`Error::InvalidValue`]).
 pub fn resize_bilinear(x: View<'_>, height: usize, width: usize, exec: Exec) -> Result<Array<f32>> {
     let batch = check(x, height, width)?;
     let shape = concat(&batch, &[height, width]);
