@@ -13,8 +13,8 @@ Presets:
 * ``cpu-recipe`` — ``cpu-small`` with the study's recipe (pose output factor 0.1, see
   ``docs/recipes.md``): what to train on a CPU.
 * ``cpu-real`` — ``cpu-recipe`` with the disparity heads starting at zero, without the
-  translation field, with ten times the paper's disparity smoothness and with monodepth2's
-  auto-masking: what the real-video studies support (README "Studies").
+  translation field and with monodepth2's auto-masking: what the real-video studies support
+  (README "Studies").
 * ``cpu-tiny`` — for tests and smoke runs: ResNet-18, width 0.125, 32×64, batch 2.
 """
 
@@ -292,16 +292,11 @@ PRESETS: dict[str, dict[str, Any]] = {
     "cpu-small": _CPU_SMALL,
     "cpu-recipe": _CPU_RECIPE,
     # Real video on a CPU (README "Studies", real drive 0013, 3 seeds each): cpu-recipe with the
-    # disparity heads starting at zero (a flat map), without the translation field, with the
-    # disparity smoothness ×10 and with auto-masking: four changes, each of which lowered AbsRel
-    # on real video against the same seeds without it.
-    "cpu-real": {
-        **_CPU_RECIPE,
-        "disp_head_init": "zero",
-        "translation": False,
-        "smooth_weight": 10.0,
-        "automask": True,
-    },
+    # disparity heads starting at zero (a flat map), without the translation field and with
+    # auto-masking: three changes, each of which lowered AbsRel on real video against the same
+    # seeds without it. (Smoothness x10 on top lowers the training drive's AbsRel by < 0.01 and
+    # raises a held-out frame's by 0.03, so the paper's smoothness stays.)
+    "cpu-real": {**_CPU_RECIPE, "disp_head_init": "zero", "translation": False, "automask": True},
     "cpu-tiny": dict(
         encoder="resnet18",
         width_mult=0.125,

@@ -41,21 +41,10 @@ def test_paper_preset_keeps_the_papers_values():
     small, recipe = config.config_from_preset("cpu-small").to_dict(), config.config_from_preset("cpu-recipe").to_dict()
     assert {k for k in small if small[k] != recipe[k]} == {"preset", "pose_scale"}
     assert recipe["pose_scale"] == 0.1
-    # The real-video preset differs from cpu-recipe in the four options of the real-video studies.
+    # The real-video preset differs from cpu-recipe in the three options of the real-video studies.
     real = config.config_from_preset("cpu-real").to_dict()
-    assert {k for k in recipe if recipe[k] != real[k]} == {
-        "preset",
-        "disp_head_init",
-        "translation",
-        "smooth_weight",
-        "automask",
-    }
-    assert (real["disp_head_init"], real["translation"], real["smooth_weight"], real["automask"]) == (
-        "zero",
-        False,
-        10.0,
-        True,
-    )
+    assert {k for k in recipe if recipe[k] != real[k]} == {"preset", "disp_head_init", "translation", "automask"}
+    assert (real["disp_head_init"], real["translation"], real["automask"]) == ("zero", False, True)
 
 
 @pytest.mark.parametrize(
