@@ -10,6 +10,10 @@ step 0 (the untrained net), ``eval_every``, 2·``eval_every``, …, ``steps`` wi
                                     unless keep_checkpoints)
     DIR/baselines.json              constant depth and true depth (when the data has it), once
     DIR/study.json|csv|md|png       the report, refreshed after every finished run
+    DIR/runs/<variant>/seed<s>/heldout.json, DIR/heldout_baselines.json
+                                    with a held-out split: the final checkpoint of every run and
+                                    the constant depth scored on frames the study neither trains
+                                    nor tunes on (e.g. another drive); added to finished runs too
 
 Everything resumes: a finished run (its ``metrics.json`` holds the final step and the same
 config) is skipped, a partly trained run continues from ``checkpoints/last.pt``, and a run folder
@@ -405,6 +409,63 @@ def _prune_checkpoints(run: _Run, steps: int) -> None:
             p.unlink()
 
 
+# --------------------------------------------------------------------------------- held-out split
+def _heldout_id(heldout: tuple[Path, Path]) -> dict[str, str]:
+    return {"root": str(heldout[0]), "split": str(heldout[1])}
+
+
+def _evaluate_heldout(run: _Run, steps: int, heldout: tuple[Path, Path]) -> dict[str, Any]:
+    """The run's final checkpoint on the held-out split, cached in ``heldout.json`` (per split)."""
+    from .train import CHECKPOINT_DIR
+
+    path, want = run.run_dir / "heldout.json", _heldout_id(heldout)
+    if path.is_file():
+        saved = _read_json(path)
+        if saved.get("split") == want and saved.get("step") == steps:
+            return saved["report"]
+    ckpt = run.run_dir / CHECKPOINT_DIR / f"step_{steps:07d}.pt"
+    if not ckpt.is_file():
+        raise FileNotFoundError(
+            f"{run.run_dir}: the final checkpoint {ckpt.name}, needed for the held-out split, is missing"
+        )
+    with tempfile.TemporaryDirectory(prefix=".heldout-", dir=run.run_dir) as scratch:
+        report = _eval_checkpoint(ckpt, heldout[0], heldout[1], Path(scratch))
+    _write_json(path, {"split": want, "step": steps, "report": report})
+    return report
+
+
+def _heldout_baselines(out: Path, heldout: tuple[Path, Path], pred_like_ckpt: Path) -> dict[str, Any]:
+    """The constant depth on the held-out split, cached in ``heldout_baselines.json``."""
+    from .predict import predict_split
+
+    path, want = out / "heldout_baselines.json", _heldout_id(heldout)
+    if path.is_file():
+        saved = _read_json(path)
+        if saved.get("split") == want:
+            return saved["baselines"]
+    with tempfile.TemporaryDirectory(prefix=".heldout-baselines-", dir=out) as scratch:
+        s = Path(scratch)
+        predict_split(pred_like_ckpt, heldout[0], heldout[1], s / "pred", device="cpu")
+        _write_constant(s / "pred", s / "constant")
+        result = {BASELINE_CONSTANT: _evaluate(s / "constant", heldout[0], heldout[1])}
+    _write_json(path, {"split": want, "baselines": result})
+    return result
+
+
+def _heldout_summary(reports: dict[str, list[tuple[int, dict[str, Any]]]]) -> dict[str, Any]:
+    """Per variant: seeds and the mean/std/min/max over seeds of every metric on the held-out split."""
+    out: dict[str, Any] = {}
+    for variant, runs in reports.items():
+        if runs:
+            runs = sorted(runs, key=lambda r: r[0])
+            out[variant] = {
+                "n_seeds": len(runs),
+                "seeds": [seed for seed, _ in runs],
+                "metrics": {k: _stats([rep[k] for _, rep in runs]) for k in METRICS},
+            }
+    return out
+
+
 # --------------------------------------------------------------------------------- baselines
 def _baselines(
     out: Path, data_root: Path, test_split: Path, data_id: dict[str, Any], pred_like_ckpt: Path | None
@@ -513,6 +574,22 @@ def _markdown(doc: dict[str, Any]) -> str:
     ]
     for name, v in doc["variants"].items():
         lines.append(f"| {name} | " + " | ".join(_fmt(v["steps"][s]["abs_rel"]) for s in eval_steps) + " |")
+    ho = doc.get("heldout")
+    if ho:
+        lines += [
+            "",
+            f"## Held-out split: the final checkpoint (step {steps}) on frames outside training and tuning",
+            "",
+            "| " + " | ".join(cols) + " |",
+            "|" + "---|" * len(cols),
+        ]
+        for name, v in ho["variants"].items():
+            cells = [name, str(v["n_seeds"])] + [_fmt(v["metrics"][k]) for k in METRICS]
+            lines.append("| " + " | ".join(cells) + " |")
+        for name, rep in (ho.get("baselines") or {}).items():
+            cells = [f"_{name}_", "–"] + [f"{rep[k]:.4f}" for k in METRICS]
+            lines.append("| " + " | ".join(cells) + " |")
+        lines += ["", f"{ho['n_test']} frames: split `{ho['split']}` of `{ho['root']}`."]
     lines += ["", "## Variants", ""]
     for name, v in doc["variants"].items():
         sps = v.get("seconds_per_step")
@@ -618,6 +695,8 @@ def run_study(
     progress: bool = True,
     command: str | None = None,
     keep_checkpoints: bool = False,
+    heldout_split: str | os.PathLike | None = None,
+    heldout_data: str | os.PathLike | None = None,
 ) -> dict[str, Any]:
     """Train and evaluate every (variant, seed); returns the content of ``study.json``.
 
@@ -642,6 +721,10 @@ def run_study(
         keep_checkpoints: Keep every numbered checkpoint of an evaluated run. By default only
             ``last.pt`` and the final ``step_<steps>.pt`` stay (a checkpoint holds the full-width
             ResNet encoder, its EMA and NAdam state: ~190 MB even for ``cpu-tiny``).
+        heldout_split: A split scored with every run's final checkpoint and reported apart from
+            the test split: frames the study neither trains on nor is tuned on (another drive).
+            Added to finished runs without retraining.
+        heldout_data: KITTI-layout root of ``heldout_split`` (default: the study's data root).
     """
     import torch
     from tqdm import tqdm
@@ -685,6 +768,18 @@ def run_study(
         for p in (train_path, test_path):
             if not p.is_file():
                 raise FileNotFoundError(f"split file {p} not found")
+
+    heldout: tuple[Path, Path] | None = None
+    if heldout_split is not None:
+        ho_root = Path(heldout_data).resolve() if heldout_data is not None else data_root
+        ho_split = Path(heldout_split).resolve()
+        if not ho_split.is_file():
+            raise FileNotFoundError(f"held-out split file {ho_split} not found")
+        if heldout_data is not None and not ho_root.is_dir():
+            raise FileNotFoundError(f"held-out data root {ho_root} is not a folder")
+        heldout = (ho_root, ho_split)
+    elif heldout_data is not None:
+        raise ValueError("heldout_data needs heldout_split")
 
     # Every config is built (and validated) before any work.
     runs: list[_Run] = []
@@ -747,6 +842,16 @@ def run_study(
 
         metrics: dict[str, list[dict[str, Any]]] = {name: [] for name in chosen}
         baselines = _baselines(out, data_root, test_path, data_id, None)
+        heldout_reports: dict[str, list[tuple[int, dict[str, Any]]]] = {name: [] for name in chosen}
+        heldout_base: dict[str, Any] | None = None
+
+        def add_heldout(run: _Run) -> None:
+            nonlocal heldout_base
+            if heldout is None:
+                return
+            heldout_reports[run.variant].append((run.seed, _evaluate_heldout(run, steps, heldout)))
+            if heldout_base is None:
+                heldout_base = _heldout_baselines(out, heldout, run.run_dir / "checkpoints" / f"step_{steps:07d}.pt")
 
         def report() -> dict[str, Any]:
             summary = summarize(metrics, steps, eval_every, chosen)
@@ -767,6 +872,14 @@ def run_study(
                 "variants": summary,
                 "baselines": baselines,
                 "data": data_doc,
+                "heldout": None
+                if heldout is None
+                else {
+                    **_heldout_id(heldout),
+                    "n_test": _n_lines(heldout[1]),
+                    "variants": _heldout_summary(heldout_reports),
+                    "baselines": heldout_base,
+                },
                 "command": command
                 or f"run_study({str(out)!r}, variants={list(chosen)}, seeds={seeds}, "
                 f"steps={steps}, eval_every={eval_every}, preset={preset!r})",
@@ -790,6 +903,7 @@ def run_study(
             for run, (state, done) in zip(runs, states):
                 if state == "done":
                     metrics[run.variant].append(_read_json(run.metrics_path))
+                    add_heldout(run)
                     continue
                 bar.set_postfix_str(f"{run.variant} seed {run.seed}", refresh=False)
                 timing = _train_run(run, steps, eval_every, bar, done)
@@ -798,6 +912,7 @@ def run_study(
                 )
                 if not keep_checkpoints:
                     _prune_checkpoints(run, steps)
+                add_heldout(run)
                 if baselines is None:
                     baselines = _baselines(
                         out, data_root, test_path, data_id, run.run_dir / "checkpoints" / f"step_{steps:07d}.pt"
@@ -854,6 +969,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
         type=float,
         help="fine texture grain of the synthetic world (sfmdepth synth --texture-grain; default 0)",
     )
+    h = p.add_argument_group("held-out split (scored apart: frames the study neither trains nor is tuned on)")
+    h.add_argument("--heldout-split", help="split file scored with every run's final checkpoint")
+    h.add_argument("--heldout-data", help="KITTI-layout root of --heldout-split (default: the study's data)")
     p.add_argument("--threads", type=int, default=0, help="torch CPU threads (0 = torch's default)")
     p.add_argument(
         "--set",
@@ -893,6 +1011,8 @@ def run_from_args(args: argparse.Namespace) -> int:
         raise ValueError("--train-split / --test-split need --data")
     if args.data is not None and synth:
         raise ValueError("--synth-* options cannot be combined with --data")
+    if args.heldout_data is not None and args.heldout_split is None:
+        raise ValueError("--heldout-data needs --heldout-split")
     if args.data is not None and not (args.train_split and args.test_split):
         raise ValueError("--data needs both --train-split and --test-split")
     argv = getattr(args, "argv", None)
@@ -914,6 +1034,8 @@ def run_from_args(args: argparse.Namespace) -> int:
             progress=not args.no_progress,
             command=command,
             keep_checkpoints=args.keep_checkpoints,
+            heldout_split=args.heldout_split,
+            heldout_data=args.heldout_data,
         )
     except StudyStopped as exc:
         print(f"sfmdepth study: {exc}", file=sys.stderr)

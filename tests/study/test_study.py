@@ -13,6 +13,7 @@ import shutil
 import time
 from pathlib import Path
 
+import numpy as np
 import pytest
 import torch
 
@@ -169,6 +170,53 @@ def test_second_invocation_does_not_retrain(study_dir, monkeypatch):
 
 
 @pytest.mark.slow
+def test_heldout_split_scores_finished_runs_without_retraining(study_dir, tmp_path, monkeypatch):
+    # A held-out split added to the finished study: two frames of training drive 1 (a split the
+    # study does not test on). Each run's report must be kitti-eval's report of its final
+    # checkpoint on those frames, computed here independently, and no run is retrained.
+    data = study_dir / "data"
+    drive = next(line.split()[0] for line in (data / "train_files.txt").read_text().splitlines())
+    split = tmp_path / "heldout.txt"
+    split.write_text(f"{drive} 0000000004 l\n{drive} 0000000007 l\n")
+    before = _mtimes(study_dir)
+
+    def no_trainer(*a, **k):
+        raise AssertionError("a finished run was retrained")
+
+    monkeypatch.setattr(train, "Trainer", no_trainer)
+    assert cli.main(_argv(study_dir, "--heldout-split", str(split))) == 0
+    assert _mtimes(study_dir) == before
+    doc = json.loads((study_dir / "study.json").read_text())
+    ho = doc["heldout"]
+    assert ho["split"] == str(split.resolve()) and ho["root"] == str(data.resolve()) and ho["n_test"] == 2
+    for variant in VARIANTS:
+        run = study_dir / "runs" / variant / "seed0"
+        pred = tmp_path / variant
+        predict.predict_split(run / "checkpoints" / "step_0000004.pt", data, split, pred, device="cpu")
+        report = warpcore_kitti.evaluate(pred, data, split=split, pred_kind="depth")
+        assert json.loads((run / "heldout.json").read_text())["report"] == report
+        for k in study.METRICS:
+            assert ho["variants"][variant]["metrics"][k]["values"] == [report[k]]
+        # The test split's numbers are untouched by the held-out split.
+        assert doc["variants"][variant]["steps"]["4"]["abs_rel"]["values"] == [
+            json.loads((run / "metrics.json").read_text())["steps"]["4"]["abs_rel"]
+        ]
+    # The constant depth: ones of the prediction's shape, median-scaled by kitti-eval.
+    const = tmp_path / "const"
+    const.mkdir()
+    for f in sorted((tmp_path / VARIANTS[0]).glob("*.npy")):
+        np.save(const / f.name, np.ones_like(np.load(f)))
+    want = warpcore_kitti.evaluate(const, data, split=split, pred_kind="depth")
+    assert ho["baselines"][study.BASELINE_CONSTANT] == want
+    md = (study_dir / "study.md").read_text()
+    assert "## Held-out split" in md and f"{ho['variants'][VARIANTS[0]]['metrics']['abs_rel']['mean']:.4f}" in md
+    # Asked again, the cached reports are reused.
+    stamps = {v: (study_dir / "runs" / v / "seed0" / "heldout.json").stat().st_mtime_ns for v in VARIANTS}
+    assert cli.main(_argv(study_dir, "--heldout-split", str(split))) == 0
+    assert {v: (study_dir / "runs" / v / "seed0" / "heldout.json").stat().st_mtime_ns for v in VARIANTS} == stamps
+
+
+@pytest.mark.slow
 def test_changed_config_is_an_error_naming_the_run(study_dir, capsys):
     assert cli.main(_argv(study_dir, "--set", "lr=0.001")) == 2
     err = capsys.readouterr().err
@@ -245,6 +293,8 @@ def test_unknown_variant_names_the_known_ones(tmp_path, capsys):
         (["--data", "somewhere"], "--data needs both --train-split and --test-split"),
         (["--train-split", "a.txt"], "need --data"),
         (["--variants", "x:reduction=median"], "reduction must be one of"),
+        (["--heldout-data", "somewhere"], "--heldout-data needs --heldout-split"),
+        (["--heldout-split", "no/such/split.txt"], "held-out split file"),
     ],
 )
 def test_bad_arguments_exit_2(tmp_path, capsys, argv, message):
