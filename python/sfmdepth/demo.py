@@ -1,7 +1,7 @@
 """``python -m sfmdepth.demo`` (``make demo``): synthetic video in, evaluated depth model out, on CPU.
 
 1. render a small synthetic KITTI-format dataset (``sfmdepth.data.synth``);
-2. train the ``cpu-small`` preset on its training split (the untrained net is kept as step 0);
+2. train the ``cpu-synth`` preset on its training split (the untrained net is kept as step 0);
 3. predict the test split with the EMA model, the untrained net, and a constant depth;
 4. evaluate all of them with ``kitti-eval`` (LiDAR ground truth of the synthetic scans) and print
    the metric table side by side, with the true depth as the ceiling.
@@ -27,6 +27,11 @@ DEFAULT_STEPS = 300
 # A small dataset renders in well under a minute: 2 training drives + 1 test drive of 50 frames.
 DEFAULT_DRIVES = 3
 DEFAULT_FRAMES = 50
+# The fine texture grain of the synthetic world (``sfmdepth synth --texture-grain``). At 4 the
+# image gradients come close to real KITTI's (docs/recipes.md: median |grad I| 0.036 vs 0.046,
+# nearly flat pixels 21 % vs 19 %; without the grain 0.0075 and 63 %), so the demo's road and
+# walls carry texture as real ones do.
+DEFAULT_TEXTURE_GRAIN = 4.0
 
 
 def _kitti_eval(pred_dir: Path, data_root: Path, split: Path, out_json: Path) -> dict:
@@ -81,10 +86,16 @@ def main(argv: Sequence[str] | None = None) -> int:
     parser = argparse.ArgumentParser(prog="python -m sfmdepth.demo", description=__doc__.split("\n")[0])
     parser.add_argument("--out", default="demo_out", help="work folder (recreated)")
     parser.add_argument("--steps", type=int, default=DEFAULT_STEPS, help="training steps")
-    parser.add_argument("--preset", default="cpu-small", choices=sorted(config.PRESETS), help="training preset")
+    parser.add_argument("--preset", default="cpu-synth", choices=sorted(config.PRESETS), help="training preset")
     parser.add_argument("--seed", type=int, default=0, help="seed of the data and the run")
     parser.add_argument("--drives", type=int, default=DEFAULT_DRIVES, help="synthetic drives (the last one is test)")
     parser.add_argument("--frames", type=int, default=DEFAULT_FRAMES, help="frames per synthetic drive")
+    parser.add_argument(
+        "--texture-grain",
+        type=float,
+        default=DEFAULT_TEXTURE_GRAIN,
+        help="fine texture grain of the synthetic world (sfmdepth synth --texture-grain; default %(default)s)",
+    )
     parser.add_argument("--threads", type=int, default=0, help="torch CPU threads (0 = torch's default)")
     args = parser.parse_args(argv)
 
@@ -100,7 +111,13 @@ def main(argv: Sequence[str] | None = None) -> int:
 
     print(f"[1/4] synthesising a KITTI-format dataset in {out / 'data'}", flush=True)
     data_root = Path(
-        synth.synthesize(out / "data", seed=args.seed, num_drives=args.drives, frames_per_drive=args.frames)
+        synth.synthesize(
+            out / "data",
+            seed=args.seed,
+            num_drives=args.drives,
+            frames_per_drive=args.frames,
+            texture_grain=args.texture_grain,
+        )
     )
     train_split, test_split = data_root / "train_files.txt", data_root / "test_files.txt"
     n_train, n_test = (len(p.read_text().splitlines()) for p in (train_split, test_split))

@@ -42,7 +42,15 @@ from typing import Any, Iterable, Sequence
 
 import numpy as np
 
-from .demo import DEFAULT_DRIVES, DEFAULT_FRAMES, DEFAULT_STEPS, METRICS, _write_constant, _write_true_depth
+from .demo import (
+    DEFAULT_DRIVES,
+    DEFAULT_FRAMES,
+    DEFAULT_STEPS,
+    DEFAULT_TEXTURE_GRAIN,
+    METRICS,
+    _write_constant,
+    _write_true_depth,
+)
 from .files import write_text_atomic
 
 # name -> TrainConfig overrides. Add a variant per new config option, e.g.
@@ -64,8 +72,13 @@ VARIANTS: dict[str, dict[str, Any]] = {
 }
 DEFAULT_VARIANTS = ("full", "no-forward", "no-translation", "avg")
 DEFAULT_SEEDS = (0, 1, 2)
-# The demo's synthetic set: 2 training drives + 1 test drive of 50 frames, seed 0.
-DEFAULT_SYNTH: dict[str, Any] = {"seed": 0, "num_drives": DEFAULT_DRIVES, "frames_per_drive": DEFAULT_FRAMES}
+# The demo's synthetic set: 2 training drives + 1 test drive of 50 frames, seed 0, texture grain 4.
+DEFAULT_SYNTH: dict[str, Any] = {
+    "seed": 0,
+    "num_drives": DEFAULT_DRIVES,
+    "frames_per_drive": DEFAULT_FRAMES,
+    "texture_grain": DEFAULT_TEXTURE_GRAIN,
+}
 # Config fields the study sets itself: a variant or --set must not change them.
 RESERVED_KEYS = ("dataset", "data", "split", "steps", "seed", "checkpoint_every", "preset")
 LABELS = {
@@ -967,7 +980,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     g.add_argument(
         "--synth-texture-grain",
         type=float,
-        help="fine texture grain of the synthetic world (sfmdepth synth --texture-grain; default 0)",
+        help=f"fine texture grain of the synthetic world (sfmdepth synth --texture-grain; default {DEFAULT_TEXTURE_GRAIN})",
     )
     h = p.add_argument_group("held-out split (scored apart: frames the study neither trains nor is tuned on)")
     h.add_argument("--heldout-split", help="split file scored with every run's final checkpoint")

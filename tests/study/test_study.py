@@ -96,7 +96,7 @@ def test_report_files(study_dir):
     assert doc["eval_steps"] == [0, 2, 4]
     assert doc["command"].startswith("sfmdepth study --out ")
     assert doc["git_commit"]
-    assert doc["data"]["n_test"] == 2 and doc["data"]["synth"] == SYNTH
+    assert doc["data"]["n_test"] == 2 and doc["data"]["synth"] == {**study.DEFAULT_SYNTH, **SYNTH}
     assert set(doc["baselines"]) == {study.BASELINE_CONSTANT, study.BASELINE_TRUE}
     assert doc["baselines"][study.BASELINE_TRUE]["abs_rel"] < 0.05
     for v in doc["variants"].values():
