@@ -15,8 +15,8 @@ Presets:
 * ``cpu-real`` — ``cpu-recipe`` with the disparity heads starting at zero, without the
   translation field and with monodepth2's auto-masking: what the real-video studies support
   (README "Studies").
-* ``cpu-synth`` — ``cpu-real`` without auto-masking: what the synthetic-world studies support
-  (the demo's preset; README "Studies").
+* ``cpu-synth`` — ``cpu-real`` without auto-masking and with the avg reduction: what the
+  synthetic-world studies support (the demo's preset; README "Studies").
 * ``cpu-tiny`` — for tests and smoke runs: ResNet-18, width 0.125, 32×64, batch 2.
 """
 
@@ -299,10 +299,11 @@ PRESETS: dict[str, dict[str, Any]] = {
     # seeds without it. (Smoothness x10 on top lowers the training drive's AbsRel by < 0.01 and
     # raises a held-out frame's by 0.03, so the paper's smoothness stays.)
     "cpu-real": {**_CPU_RECIPE, "disp_head_init": "zero", "translation": False, "automask": True},
-    # The synthetic world (the demo; README "Studies", fourth round, 3 seeds): cpu-real without
-    # auto-masking. There, auto-masking let one seed of three settle on a sideways camera motion
-    # (the side it cannot explain is masked away): AbsRel 0.683 against 0.206 without it.
-    "cpu-synth": {**_CPU_RECIPE, "disp_head_init": "zero", "translation": False},
+    # The synthetic world (the demo; README "Studies", fourth round, 3 seeds each): cpu-real
+    # without auto-masking, which let one seed of three settle on a sideways camera motion (the
+    # side it cannot explain is masked away: AbsRel 0.683 against 0.206 without it), and with the
+    # avg reduction (0.213 +- 0.005 against 0.232 +- 0.029 for min).
+    "cpu-synth": {**_CPU_RECIPE, "disp_head_init": "zero", "translation": False, "reduction": "avg"},
     "cpu-tiny": dict(
         encoder="resnet18",
         width_mult=0.125,

@@ -45,9 +45,10 @@ def test_paper_preset_keeps_the_papers_values():
     real = config.config_from_preset("cpu-real").to_dict()
     assert {k for k in recipe if recipe[k] != real[k]} == {"preset", "disp_head_init", "translation", "automask"}
     assert (real["disp_head_init"], real["translation"], real["automask"]) == ("zero", False, True)
-    # The synthetic-world preset is the real-video one without auto-masking.
+    # The synthetic-world preset is the real-video one without auto-masking, with the avg reduction.
     synth = config.config_from_preset("cpu-synth").to_dict()
-    assert {k for k in real if real[k] != synth[k]} == {"preset", "automask"} and synth["automask"] is False
+    assert {k for k in real if real[k] != synth[k]} == {"preset", "automask", "reduction"}
+    assert (synth["automask"], synth["reduction"]) == (False, "avg")
 
 
 @pytest.mark.parametrize(
