@@ -317,6 +317,12 @@ class _Run:
     def metrics_path(self) -> Path:
         return self.run_dir / "metrics.json"
 
+    def checkpoint(self, step: int) -> Path:
+        """The numbered checkpoint of ``step`` (step 0 is the untrained net)."""
+        from .train import CHECKPOINT_DIR
+
+        return self.run_dir / CHECKPOINT_DIR / f"step_{step:07d}.pt"
+
 
 def _expected_steps(steps: int, eval_every: int) -> list[int]:
     return list(range(0, steps + 1, eval_every))
@@ -386,12 +392,10 @@ def _train_run(run: _Run, steps: int, eval_every: int, bar: Any, done: int) -> d
 def _evaluate_run(
     run: _Run, steps: int, eval_every: int, data_root: Path, test_split: Path, timing: dict[str, Any], threads: int
 ) -> dict[str, Any]:
-    from .train import CHECKPOINT_DIR
-
     reports: dict[str, Any] = {}
     with tempfile.TemporaryDirectory(prefix=".eval-", dir=run.run_dir) as scratch:
         for step in _expected_steps(steps, eval_every):
-            ckpt = run.run_dir / CHECKPOINT_DIR / f"step_{step:07d}.pt"
+            ckpt = run.checkpoint(step)
             if not ckpt.is_file():
                 raise FileNotFoundError(
                     f"{run.run_dir}: checkpoint {ckpt.name} is missing; delete the run folder to retrain it"
@@ -429,14 +433,12 @@ def _heldout_id(heldout: tuple[Path, Path]) -> dict[str, str]:
 
 def _evaluate_heldout(run: _Run, steps: int, heldout: tuple[Path, Path]) -> dict[str, Any]:
     """The run's final checkpoint on the held-out split, cached in ``heldout.json`` (per split)."""
-    from .train import CHECKPOINT_DIR
-
     path, want = run.run_dir / "heldout.json", _heldout_id(heldout)
     if path.is_file():
         saved = _read_json(path)
         if saved.get("split") == want and saved.get("step") == steps:
             return saved["report"]
-    ckpt = run.run_dir / CHECKPOINT_DIR / f"step_{steps:07d}.pt"
+    ckpt = run.checkpoint(steps)
     if not ckpt.is_file():
         raise FileNotFoundError(
             f"{run.run_dir}: the final checkpoint {ckpt.name}, needed for the held-out split, is missing"
@@ -449,18 +451,12 @@ def _evaluate_heldout(run: _Run, steps: int, heldout: tuple[Path, Path]) -> dict
 
 def _heldout_baselines(out: Path, heldout: tuple[Path, Path], pred_like_ckpt: Path) -> dict[str, Any]:
     """The constant depth on the held-out split, cached in ``heldout_baselines.json``."""
-    from .predict import predict_split
-
     path, want = out / "heldout_baselines.json", _heldout_id(heldout)
     if path.is_file():
         saved = _read_json(path)
         if saved.get("split") == want:
             return saved["baselines"]
-    with tempfile.TemporaryDirectory(prefix=".heldout-baselines-", dir=out) as scratch:
-        s = Path(scratch)
-        predict_split(pred_like_ckpt, heldout[0], heldout[1], s / "pred", device="cpu")
-        _write_constant(s / "pred", s / "constant")
-        result = {BASELINE_CONSTANT: _evaluate(s / "constant", heldout[0], heldout[1])}
+    result = _baseline_reports(out, heldout[0], heldout[1], pred_like_ckpt, true_depth=False)
     _write_json(path, {"split": want, "baselines": result})
     return result
 
@@ -480,6 +476,23 @@ def _heldout_summary(reports: dict[str, list[tuple[int, dict[str, Any]]]]) -> di
 
 
 # --------------------------------------------------------------------------------- baselines
+def _baseline_reports(
+    out: Path, data_root: Path, split: Path, pred_like_ckpt: Path, true_depth: bool
+) -> dict[str, Any]:
+    """kitti-eval of a constant depth (of the predictions' shape) and, if asked and present, the true depth."""
+    from .predict import predict_split
+
+    result: dict[str, Any] = {}
+    with tempfile.TemporaryDirectory(prefix=".baselines-", dir=out) as scratch:
+        s = Path(scratch)
+        predict_split(pred_like_ckpt, data_root, split, s / "pred", device="cpu")
+        _write_constant(s / "pred", s / "constant")
+        result[BASELINE_CONSTANT] = _evaluate(s / "constant", data_root, split)
+        if true_depth and _write_true_depth(data_root, split, s / "true"):
+            result[BASELINE_TRUE] = _evaluate(s / "true", data_root, split)
+    return result
+
+
 def _baselines(
     out: Path, data_root: Path, test_split: Path, data_id: dict[str, Any], pred_like_ckpt: Path | None
 ) -> dict[str, Any] | None:
@@ -491,16 +504,7 @@ def _baselines(
             return saved["baselines"]
     if pred_like_ckpt is None:
         return None
-    from .predict import predict_split
-
-    result: dict[str, Any] = {}
-    with tempfile.TemporaryDirectory(prefix=".baselines-", dir=out) as scratch:
-        s = Path(scratch)
-        predict_split(pred_like_ckpt, data_root, test_split, s / "pred", device="cpu")
-        _write_constant(s / "pred", s / "constant")
-        result[BASELINE_CONSTANT] = _evaluate(s / "constant", data_root, test_split)
-        if _write_true_depth(data_root, test_split, s / "true"):
-            result[BASELINE_TRUE] = _evaluate(s / "true", data_root, test_split)
+    result = _baseline_reports(out, data_root, test_split, pred_like_ckpt, true_depth=True)
     _write_json(path, {"data": data_id, "baselines": result})
     return result
 
@@ -864,7 +868,7 @@ def run_study(
                 return
             heldout_reports[run.variant].append((run.seed, _evaluate_heldout(run, steps, heldout)))
             if heldout_base is None:
-                heldout_base = _heldout_baselines(out, heldout, run.run_dir / "checkpoints" / f"step_{steps:07d}.pt")
+                heldout_base = _heldout_baselines(out, heldout, run.checkpoint(steps))
 
         def report() -> dict[str, Any]:
             summary = summarize(metrics, steps, eval_every, chosen)
@@ -927,16 +931,12 @@ def run_study(
                     _prune_checkpoints(run, steps)
                 add_heldout(run)
                 if baselines is None:
-                    baselines = _baselines(
-                        out, data_root, test_path, data_id, run.run_dir / "checkpoints" / f"step_{steps:07d}.pt"
-                    )
+                    baselines = _baselines(out, data_root, test_path, data_id, run.checkpoint(steps))
                 report()
         finally:
             bar.close()
         if baselines is None:
-            baselines = _baselines(
-                out, data_root, test_path, data_id, runs[0].run_dir / "checkpoints" / f"step_{steps:07d}.pt"
-            )
+            baselines = _baselines(out, data_root, test_path, data_id, runs[0].checkpoint(steps))
         return report()
     finally:
         torch.set_num_threads(old_threads)
