@@ -20,7 +20,7 @@ from typing import Union
 
 import numpy as np
 
-from .data.images import check_shape
+from .data.images import check_shape, save_png16_atomic
 from .files import write_atomic
 
 PathLike = Union[str, "os.PathLike[str]"]
@@ -44,12 +44,7 @@ def kitti_depth_png_values(depth: np.ndarray) -> np.ndarray:
 
 def save_kitti_depth_png(path: PathLike, depth: np.ndarray) -> Path:
     """Write ``depth (H, W)`` as a KITTI 16-bit depth PNG, atomically (readable by kitti-eval)."""
-    from PIL import Image
-
-    values = kitti_depth_png_values(depth)
-    # Pillow writes a 2-D uint16 array as a 16-bit greyscale PNG ("I;16").
-    pil = Image.fromarray(values)
-    return write_atomic(path, lambda f: pil.save(f, format="PNG"))
+    return save_png16_atomic(path, kitti_depth_png_values(depth))
 
 
 def point_cloud(depth: np.ndarray, K: np.ndarray, rgb: np.ndarray) -> tuple[np.ndarray, np.ndarray]:

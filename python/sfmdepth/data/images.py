@@ -26,6 +26,7 @@ __all__ = [
     "write_atomic",
     "save_npy_atomic",
     "save_png_atomic",
+    "save_png16_atomic",
     "scale_intrinsics",
 ]
 
@@ -166,6 +167,16 @@ def save_png_atomic(path: PathLike, img: np.ndarray) -> Path:
         raise TypeError(f"img must be uint8, got {img.dtype}")
     pil = Image.fromarray(np.ascontiguousarray(img.transpose(1, 2, 0)))
     return write_atomic(path, lambda f: pil.save(f, format="PNG", compress_level=1))
+
+
+def save_png16_atomic(path: PathLike, values: np.ndarray) -> Path:
+    """Write a uint16 map ``(H, W)`` as a 16-bit greyscale PNG (lossless), atomically."""
+    check_shape(values, (None, None), "values")
+    if values.dtype != np.uint16:
+        raise TypeError(f"values must be uint16, got {values.dtype}")
+    # Pillow writes a 2-D uint16 array as a 16-bit greyscale PNG ("I;16").
+    pil = Image.fromarray(np.ascontiguousarray(values))
+    return write_atomic(path, lambda f: pil.save(f, format="PNG"))
 
 
 def scale_intrinsics(K: np.ndarray, size_from: Tuple[int, int], size_to: Tuple[int, int]) -> np.ndarray:

@@ -16,6 +16,10 @@ Written (the KITTI raw layout; ``<date>`` defaults to ``2000_01_01``)::
         image_02/data/%010d.png                left colour camera (image_03 with stereo=True)
         velodyne_points/data/%010d.bin         float32 x, y, z, reflectance in the LiDAR frame
         depth_02/data/%010d.npy                true camera-2 depth z, float32 metres, 0 = sky (depth_03 too)
+        moving_02/data/%010d.png               moving-object ids, 16-bit greyscale PNG: k = the pixel sees
+                                               moving car k (1, 2, …), 0 = static (moving_03 too)
+        moving_objects.json                    every moving car: id, kind (oncoming/ahead), size, speed, and
+                                               per frame its true world position and velocity (m, m/s)
         poses_02.txt                           per frame T_world_cam2, 12 numbers (3×4 row-major), not KITTI raw
     <out>/train_files.txt, <out>/test_files.txt   monodepth2 format ``<date>/<drive> <frame> l|r``
 

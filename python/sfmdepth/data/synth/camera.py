@@ -221,8 +221,12 @@ def _shade(
 
 def _render_camera(
     scene: _Scene, K: np.ndarray, width: int, height: int, R_w_c: np.ndarray, p_w_c: np.ndarray, boxes
-) -> Tuple[np.ndarray, np.ndarray]:
-    """Image (uint8 (3, H, W)) and depth z (float32 (H, W), 0 = sky) of one camera."""
+) -> Tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Image (uint8 (3, H, W)), depth z (float32 (H, W), 0 = sky) and moving-object ids of one camera.
+
+    The ids are uint16 ``(H, W)``: ``k + 1`` where the pixel sees moving car ``k`` of the scene
+    (``scene.mover_mat[k]``: every mover has a material of its own), 0 elsewhere.
+    """
     u, v = np.meshgrid(np.arange(width, dtype=np.float64), np.arange(height, dtype=np.float64))
     rays_cam = np.stack([(u - K[0, 2]) / K[0, 0], (v - K[1, 2]) / K[1, 1], np.ones_like(u)], -1).reshape(-1, 3)
     dirs = rays_cam @ R_w_c.T  # world directions with camera-z component 1: t is the depth z
@@ -240,4 +244,12 @@ def _render_camera(
     rgb = _shade(scene, points, dirs, t_safe, m, ax, m_per_px)
     img = np.round(rgb.reshape(height, width, 3) * 255).astype(np.uint8).transpose(2, 0, 1)
     depth = t_safe.reshape(height, width).astype(np.float32)
-    return np.ascontiguousarray(img), depth
+    return np.ascontiguousarray(img), depth, _mover_ids(scene, m).reshape(height, width)
+
+
+def _mover_ids(scene: _Scene, mat: np.ndarray) -> np.ndarray:
+    """uint16 instance ids (moving car ``k`` → ``k + 1``, anything else 0) of hit materials `mat`."""
+    ids = np.zeros(mat.shape, np.uint16)
+    for k, m in enumerate(scene.mover_mat):
+        ids[mat == m] = k + 1
+    return ids

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+import json
 import math
 import sys
 import time
@@ -11,7 +12,7 @@ from typing import List
 
 import numpy as np
 
-from ..images import save_npy_atomic, save_png_atomic, write_atomic
+from ..images import save_npy_atomic, save_png16_atomic, save_png_atomic, write_atomic
 from .camera import _render_camera
 from .lidar import _render_lidar
 from .rig import FRAME_RATE_HZ, T_C0_C2, T_C0_C3, SynthRig, rig_calibration
@@ -49,6 +50,40 @@ def _calib_velo_to_cam_text(rig: SynthRig) -> str:
         "delta_f: 0.000000e+00 0.000000e+00\n"
         "delta_c: 0.000000e+00 0.000000e+00\n"
     )
+
+
+#: Per drive: every moving car's id (the value of its pixels in ``moving_0X``), size and true motion.
+MOVING_OBJECTS_FILE = "moving_objects.json"
+
+
+def _moving_objects(scene, frames: int) -> dict:
+    """The drive's moving cars and their true world positions and velocities per frame.
+
+    World frame as ``poses_02.txt`` (x right, y down, z forward, ground y = 0); a car's position
+    is its box centre, its velocity the derivative of that centre (m/s) along the road.
+    """
+    objects = []
+    for k in range(len(scene.mover_speed)):
+        rows = []
+        for f in range(frames):
+            t = f / FRAME_RATE_HZ
+            z = float(scene.mover_z0[k] + scene.mover_speed[k] * t)
+            x = float(scene.centre(np.array(z))) + float(scene.mover_lane[k])
+            y = float(-scene.mover_size[k, 1] / 2 - 0.25)
+            vz = float(scene.mover_speed[k])
+            rows.append([f, x, y, z, scene.centre_slope(z) * vz, 0.0, vz])
+        objects.append(
+            {
+                "id": k + 1,
+                "kind": "oncoming" if scene.mover_speed[k] < 0 else "ahead",
+                "size_m": [float(v) for v in scene.mover_size[k]],
+                "speed_mps": float(scene.mover_speed[k]),
+                "camera_speed_mps": float(scene.cam_speed),
+                "columns": ["frame", "x_m", "y_m", "z_m", "vx_mps", "vy_mps", "vz_mps"],
+                "frames": rows,
+            }
+        )
+    return {"format": "sfmdepth-moving-objects v1", "frame_rate_hz": FRAME_RATE_HZ, "objects": objects}
 
 
 def _write_text(path: Path, text: str) -> None:
@@ -141,14 +176,16 @@ def synthesize(
             for cam in cams:
                 t_cam = T_C0_C2 if cam == 2 else T_C0_C3
                 centre = p - R @ t_cam  # X_c = X_c0 + t_cam  ⇒  camera centre at X_c0 = −t_cam
-                img, depth = _render_camera(scene, rig.K, width, height, R, centre, boxes)
+                img, depth, movers = _render_camera(scene, rig.K, width, height, R, centre, boxes)
                 save_png_atomic(folder / f"image_0{cam}" / "data" / f"{f:010d}.png", img)
                 save_npy_atomic(folder / f"depth_0{cam}" / "data" / f"{f:010d}.npy", depth)
+                save_png16_atomic(folder / f"moving_0{cam}" / "data" / f"{f:010d}.png", movers)
                 if cam == 2:
                     poses.append(np.hstack([R, centre[:, None]]).ravel())
             scan = _render_lidar(scene, rig, R, p, boxes, lidar_fov_deg, lidar_azimuth_step_deg)
             write_atomic(folder / "velodyne_points" / "data" / f"{f:010d}.bin", lambda fh: fh.write(scan.tobytes()))
         _write_text(folder / "poses_02.txt", "".join(_fmt(row) + "\n" for row in poses))
+        _write_text(folder / MOVING_OBJECTS_FILE, json.dumps(_moving_objects(scene, frames_per_drive), indent=1) + "\n")
         inner = range(1, frames_per_drive - 1)
         is_test_drive = d >= num_drives - num_test_drives
         test_frames = [f for f in inner if f % test_every == 0] if is_test_drive else []
