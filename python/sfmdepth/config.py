@@ -152,6 +152,31 @@ class TrainConfig:
         "factor on the translation field's regularisers (1 = the paper's 0.01/2^s)",
         "beyond the paper (docs/recipes.md)",
     )
+    tau_form: str = _opt(
+        "multiplicative",
+        "how the translation field moves a point: multiplicative (1+tau)*X (the paper) or additive X+tau",
+        "beyond the paper (docs/recipes.md)",
+        choices=("multiplicative", "additive"),
+    )
+    tau_sparsity: str = _opt(
+        "l1",
+        "sparsity penalty of the translation field: l1 mean|tau| (the paper) or sqrt (Li et al. 2020's L1/2-like)",
+        "beyond the paper (docs/recipes.md)",
+        choices=("l1", "sqrt"),
+    )
+    tau_smoothness: str = _opt(
+        "paper",
+        "smoothness penalty of the translation field: paper (second order) or group "
+        "(total variation of each 3-vector: piecewise constant, one motion per object, Li et al. 2020)",
+        "beyond the paper (docs/recipes.md)",
+        choices=("paper", "group"),
+    )
+    tau_gate: bool = _opt(
+        False,
+        "use the translation field only where the rigid warp explains a pixel worse than no motion",
+        "beyond the paper (docs/recipes.md)",
+        action="store_true",
+    )
     smooth_weight: float = _opt(
         1.0,
         "factor on the disparity smoothness (1 = the paper's 0.01/2^s)",

@@ -238,6 +238,10 @@ class Trainer:
             automask=self.cfg.automask,
             tau_weight=self.cfg.tau_weight,
             smooth_weight=self.cfg.smooth_weight,
+            tau_form=self.cfg.tau_form,
+            tau_sparsity=self.cfg.tau_sparsity,
+            tau_smoothness=self.cfg.tau_smoothness,
+            tau_gate=self.cfg.tau_gate,
         )
         values = {name: float(v.detach()) for name, v in losses.items()}
         # Per-scale terms first: the message should name the most specific culprit.
@@ -290,8 +294,8 @@ class Trainer:
         T_src_tgt = pose_vec_to_mat(poses[:1, 0].float())
         tau = taus[0][:1, 0:3].float() if taus is not None else None
         img_tgt, img_src, K = batch["img_tgt"][:1], batch["img_srcs"][:1, 0], batch["K"][:1]
-        warped, valid = inverse_warp(img_src, depth_tgt, T_src_tgt, K, tau)
-        splat, weight = forward_warp(img_tgt, depth_tgt, T_src_tgt, K, tau, self.cfg.z_temperature)
+        warped, valid = inverse_warp(img_src, depth_tgt, T_src_tgt, K, tau, self.cfg.tau_form)
+        splat, weight = forward_warp(img_tgt, depth_tgt, T_src_tgt, K, tau, self.cfg.z_temperature, self.cfg.tau_form)
         w.add_image("img/tgt", img_tgt[0].clamp(0, 1), self.step)
         w.add_image("img/src_prev", img_src[0].clamp(0, 1), self.step)
         w.add_image("img/inverse_warped_prev", (warped[0] * valid[0]).clamp(0, 1), self.step)

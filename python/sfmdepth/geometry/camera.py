@@ -16,6 +16,16 @@ from .checks import check_tensor, full_precision
 
 #: A projected point with source depth ``z <= Z_MIN`` is invalid (DESIGN.md, unit: depth units).
 Z_MIN = 1e-3
+#: How the per-pixel translation ``tau`` moves a back-projected point ``X`` (docs/design.md
+#: "Image formation"): ``"multiplicative"`` ``(1 + tau) ⊙ X`` (the paper), ``"additive"``
+#: ``X + tau`` (a displacement in depth units, whose size does not grow with the depth).
+TAU_FORMS = ("multiplicative", "additive")
+
+
+def check_tau_form(tau_form: str) -> None:
+    """Refuse a ``tau_form`` that is not one of :data:`TAU_FORMS`, naming it."""
+    if tau_form not in TAU_FORMS:
+        raise ValueError(f"tau_form must be one of {TAU_FORMS}, got {tau_form!r}")
 
 
 @full_precision
@@ -81,8 +91,10 @@ def _project_coords(
     tau: Optional[torch.Tensor],
     names: tuple[str, str, str, str] = ("depth_tgt", "T_src_tgt", "K", "tau"),
     dims: Optional[dict[str, int]] = None,
+    tau_form: str = "multiplicative",
 ) -> tuple[torch.Tensor, torch.Tensor]:
-    """Source-camera homogeneous image coordinates ``(a, b, z) = K (R (1+tau)⊙X + t)``.
+    """Source-camera homogeneous image coordinates ``(a, b, z) = K (R X_tau + t)``, with
+    ``X_tau = (1+tau)⊙X`` (multiplicative) or ``X + tau`` (additive).
 
     Returns:
         ``abz`` ``(B, 3, H, W)`` and the validity of the depth, ``z > Z_MIN``, ``(B, 1, H, W)``.
@@ -93,7 +105,8 @@ def _project_coords(
     points = points_from_depth(depth_tgt, K)
     if tau is not None:
         check_tensor(names[3], tau, ("B", 3, "H", "W"), dims)
-        points = points * (1.0 + tau)
+        check_tau_form(tau_form)
+        points = points * (1.0 + tau) if tau_form == "multiplicative" else points + tau
     b, _, h, w = points.shape
     flat = points.reshape(b, 3, h * w)
     moved = T_src_tgt[:, :3, :3] @ flat + T_src_tgt[:, :3, 3:]
@@ -107,6 +120,7 @@ def project(
     T_src_tgt: torch.Tensor,
     K: torch.Tensor,
     tau: Optional[torch.Tensor] = None,
+    tau_form: str = "multiplicative",
 ) -> torch.Tensor:
     """Project target pixels into the source camera: ``u' = a/z``, ``v' = b/z``.
 
@@ -115,14 +129,15 @@ def project(
         T_src_tgt: ``(B, 4, 4)`` target → source transform.
         K: ``(B, 3, 3)`` intrinsics.
         tau: optional ``(B, 3, H, W)`` per-pixel relative translation; the point becomes
-            ``(1 + tau) ⊙ X`` before the rigid motion.
+            ``(1 + tau) ⊙ X`` (or ``X + tau``, see `tau_form`) before the rigid motion.
+        tau_form: one of :data:`TAU_FORMS`.
 
     Returns:
         ``(B, 3, H, W)``: rows ``u'``, ``v'`` (pixels) and ``z`` (source-camera depth). Where
         ``z <= Z_MIN`` the point is invalid and ``u'``, ``v'`` are the plain quotient (they may be
         huge, infinite or NaN there).
     """
-    abz, _ = _project_coords(depth, T_src_tgt, K, tau, names=("depth", "T_src_tgt", "K", "tau"))
+    abz, _ = _project_coords(depth, T_src_tgt, K, tau, names=("depth", "T_src_tgt", "K", "tau"), tau_form=tau_form)
     z = abz[:, 2:3]
     return torch.cat([abz[:, :2] / z, z], 1)
 
@@ -133,13 +148,14 @@ def project_safe(
     K: torch.Tensor,
     tau: Optional[torch.Tensor],
     dims: Optional[dict[str, int]] = None,
+    tau_form: str = "multiplicative",
 ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor]:
     """``project`` for the warps: ``(u', v', z, valid_z)``, each ``(B, 1, H, W)``.
 
     Where ``z <= Z_MIN`` the division uses ``z = 1`` instead, so that neither the values nor the
     gradients become infinite/NaN; the callers mask those pixels with ``valid_z``.
     """
-    abz, valid_z = _project_coords(depth_tgt, T_src_tgt, K, tau, dims=dims)
+    abz, valid_z = _project_coords(depth_tgt, T_src_tgt, K, tau, dims=dims, tau_form=tau_form)
     z = abz[:, 2:3]
     z_safe = torch.where(valid_z, z, torch.ones_like(z))
     return abz[:, 0:1] / z_safe, abz[:, 1:2] / z_safe, z, valid_z

@@ -38,6 +38,7 @@ def forward_warp(
     K: torch.Tensor,
     tau: Optional[torch.Tensor] = None,
     z_temperature: Optional[float] = None,
+    tau_form: str = "multiplicative",
 ) -> tuple[torch.Tensor, torch.Tensor]:
     """Splat the target image into the source view.
 
@@ -47,6 +48,7 @@ def forward_warp(
         T_src_tgt: ``(B, 4, 4)`` target → source transform.
         K: ``(B, 3, 3)`` intrinsics at this size.
         tau: optional ``(B, 3, H, W)`` per-pixel relative translation of the target points.
+        tau_form: how `tau` moves a point (``geometry.camera.TAU_FORMS``).
         z_temperature: ``None`` (``g = 1``, the paper) or a positive temperature of the soft
             z-buffer ``g(z) = exp(−clamp(z / z_temperature, 0, 10))`` (nearer points win).
 
@@ -58,7 +60,7 @@ def forward_warp(
     if z_temperature is not None and not (math.isfinite(z_temperature) and z_temperature > 0):
         raise ValueError(f"forward_warp: z_temperature must be a finite number > 0 or None, got {z_temperature}")
     b, c, h, w = img_tgt.shape
-    u, v, z, valid_z = project_safe(depth_tgt, T_src_tgt, K, tau, dims=dims)
+    u, v, z, valid_z = project_safe(depth_tgt, T_src_tgt, K, tau, dims=dims, tau_form=tau_form)
     u, v, z, valid_z = u.reshape(b, -1), v.reshape(b, -1), z.reshape(b, -1), valid_z.reshape(b, -1)
     x0, y0 = torch.floor(u).detach(), torch.floor(v).detach()
     fx, fy = u - x0, v - y0  # offsets to the floor taps, in [0, 1); differentiable

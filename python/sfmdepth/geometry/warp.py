@@ -18,6 +18,7 @@ def inverse_warp(
     T_src_tgt: torch.Tensor,
     K: torch.Tensor,
     tau: Optional[torch.Tensor] = None,
+    tau_form: str = "multiplicative",
 ) -> tuple[torch.Tensor, torch.Tensor]:
     """Synthesise the target view from the source image.
 
@@ -31,6 +32,7 @@ def inverse_warp(
         T_src_tgt: ``(B, 4, 4)`` target → source transform.
         K: ``(B, 3, 3)`` intrinsics at this size.
         tau: optional ``(B, 3, H, W)`` per-pixel relative translation of the target points.
+        tau_form: how `tau` moves a point (``geometry.camera.TAU_FORMS``).
 
     Returns:
         ``warped`` ``(B, C, H, W)`` and ``valid`` ``(B, 1, H, W)`` bool:
@@ -40,7 +42,7 @@ def inverse_warp(
     _, _, h, w = img_src.shape
     if h < 2 or w < 2:
         raise ValueError(f"inverse_warp: image must be at least 2×2, got {h}×{w}")
-    u, v, _, valid_z = project_safe(depth_tgt, T_src_tgt, K, tau, dims=dims)
+    u, v, _, valid_z = project_safe(depth_tgt, T_src_tgt, K, tau, dims=dims, tau_form=tau_form)
     grid = torch.cat([2.0 * u / (w - 1) - 1.0, 2.0 * v / (h - 1) - 1.0], 1).permute(0, 2, 3, 1)
     # Beyond ±(1 + 2/(W−1)) every bilinear neighbour is outside (sample 0, gradient 0); clamping to
     # ±3 changes nothing there and keeps grid_sample's integer indices far from overflow.

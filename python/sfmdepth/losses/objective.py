@@ -8,9 +8,10 @@ from typing import Optional, Sequence
 import torch
 
 from ..geometry import forward_warp, inverse_warp, mean_normalize, pose_vec_to_mat, resize_bilinear
+from ..geometry.camera import check_tau_form
 from ..geometry.checks import check_tensor, full_precision
 from .photometric import photometric_error
-from .smoothness import smoothness
+from .smoothness import group_smoothness, smoothness, sqrt_sparsity
 
 #: Number of scales (full, 1/2, 1/4) and sources ([t−1, t+1]).
 NUM_SCALES = 3
@@ -18,6 +19,13 @@ NUM_SOURCES = 2
 #: Regulariser weight at scale s: ``REG_WEIGHT / 2**s`` (smooth_weight = explain_reg_weight = 0.01).
 REG_WEIGHT = 0.01
 TERMS = ("inverse", "forward", "smooth_disp", "smooth_tau", "sparse_tau")
+#: Sparsity penalties of the translation field: the paper's ``mean|tau|`` and Li et al. (2020)'s
+#: L1/2-like :func:`~sfmdepth.losses.smoothness.sqrt_sparsity`.
+TAU_SPARSITIES = ("l1", "sqrt")
+#: Smoothness penalties of the translation field: the paper's second-order
+#: :func:`~sfmdepth.losses.smoothness.smoothness` and the grouped total variation
+#: :func:`~sfmdepth.losses.smoothness.group_smoothness` (piecewise-constant, one motion per object).
+TAU_SMOOTHNESSES = ("paper", "group")
 
 
 def _masked_mean(values: torch.Tensor, mask: torch.Tensor) -> torch.Tensor:
@@ -25,6 +33,22 @@ def _masked_mean(values: torch.Tensor, mask: torch.Tensor) -> torch.Tensor:
     total = torch.where(mask, values, torch.zeros_like(values)).sum(dim=(1, 2, 3))
     count = mask.sum(dim=(1, 2, 3))
     return torch.where(count > 0, total / count.clamp(min=1).to(values.dtype), torch.zeros_like(total))
+
+
+def _rigid_gate(
+    img_src: torch.Tensor,
+    img_tgt: torch.Tensor,
+    depth_tgt: torch.Tensor,
+    T_src_tgt: torch.Tensor,
+    K: torch.Tensor,
+    identity: torch.Tensor,
+) -> torch.Tensor:
+    """``(B, 1, H, W)`` 0/1 gate of ``objective(tau_gate=True)``: where the rigid warp (no ``tau``)
+    is valid and explains the target worse than the unwarped source. No gradient."""
+    with torch.no_grad():
+        warped, valid = inverse_warp(img_src, depth_tgt, T_src_tgt, K)
+        rigid = photometric_error(warped, img_tgt)
+        return (valid & (rigid > identity)).to(depth_tgt.dtype)
 
 
 @full_precision
@@ -41,6 +65,10 @@ def objective(
     automask: bool = False,
     tau_weight: float = 1.0,
     smooth_weight: float = 1.0,
+    tau_form: str = "multiplicative",
+    tau_sparsity: str = "l1",
+    tau_smoothness: str = "paper",
+    tau_gate: bool = False,
 ) -> dict[str, torch.Tensor]:
     """Multi-scale photometric objective with forward warping and per-pixel translation.
 
@@ -76,6 +104,17 @@ def objective(
             static camera) then carry no weight. The forward term is unchanged.
         tau_weight: factor on ``smooth_tau`` and ``sparse_tau`` (1 = the paper).
         smooth_weight: factor on ``smooth_disp`` (1 = the paper).
+        tau_form: how ``tau`` moves a point: ``"multiplicative"`` ``(1 + tau) ⊙ X`` (the paper) or
+            ``"additive"`` ``X + tau`` (``geometry.camera.TAU_FORMS``).
+        tau_sparsity: ``sparse_tau`` as ``"l1"`` ``mean|tau_s|`` (the paper) or ``"sqrt"``
+            (``sqrt_sparsity``, Li et al. 2020).
+        tau_smoothness: ``smooth_tau`` as ``"paper"`` (``smoothness``) or ``"group"``
+            (``group_smoothness`` over each source's 3-vector).
+        tau_gate: use the field only where the rigid motion explains a pixel worse than no motion:
+            per scale and source, ``tau_i`` is multiplied by the gate
+            ``valid_rigid_i & (e_rigid_i > id_i)``, with ``e_rigid_i`` the photometric error of the
+            inverse warp without ``tau`` and ``id_i = photometric_error(I_i, I_t)`` (auto-masking's
+            test inverted; the gate carries no gradient). The regularisers see the ungated field.
 
     Returns:
         0-dim tensors, batch-averaged: ``total`` and the terms ``inverse``, ``forward``,
@@ -107,9 +146,14 @@ def objective(
     for name, value in (("tau_weight", tau_weight), ("smooth_weight", smooth_weight)):
         if not (math.isfinite(value) and value >= 0):
             raise ValueError(f"objective: {name} must be a finite number >= 0, got {value}")
+    check_tau_form(tau_form)
+    if tau_sparsity not in TAU_SPARSITIES:
+        raise ValueError(f"objective: tau_sparsity must be one of {TAU_SPARSITIES}, got {tau_sparsity!r}")
+    if tau_smoothness not in TAU_SMOOTHNESSES:
+        raise ValueError(f"objective: tau_smoothness must be one of {TAU_SMOOTHNESSES}, got {tau_smoothness!r}")
     T_src_tgt = [pose_vec_to_mat(poses[:, i]) for i in range(NUM_SOURCES)]
     identity = None
-    if automask:
+    if automask or (tau_gate and taus is not None):
         identity = [photometric_error(img_srcs[:, i], img_tgt) for i in range(NUM_SOURCES)]
     zero = img_tgt.new_zeros(b)
     per_scale: dict[str, list[torch.Tensor]] = {t: [] for t in TERMS}
@@ -122,11 +166,13 @@ def objective(
         errors, fwd = [], zero
         for i in range(NUM_SOURCES):
             tau_i = None if tau_full is None else tau_full[:, 3 * i : 3 * i + 3]
-            warped, valid = inverse_warp(img_srcs[:, i], depth_tgt, T_src_tgt[i], K, tau_i)
+            if tau_i is not None and tau_gate:
+                tau_i = tau_i * _rigid_gate(img_srcs[:, i], img_tgt, depth_tgt, T_src_tgt[i], K, identity[i])
+            warped, valid = inverse_warp(img_srcs[:, i], depth_tgt, T_src_tgt[i], K, tau_i, tau_form)
             error = photometric_error(warped, img_tgt)
             errors.append(torch.where(valid, error, torch.full_like(error, math.inf)))
             if forward:
-                splat, weight = forward_warp(img_tgt, depth_tgt, T_src_tgt[i], K, tau_i, z_temperature)
+                splat, weight = forward_warp(img_tgt, depth_tgt, T_src_tgt[i], K, tau_i, z_temperature, tau_form)
                 fwd = fwd + _masked_mean(photometric_error(splat, img_srcs[:, i]), weight > 0)
         if reduction == "min":
             best = torch.minimum(errors[0], errors[1])
@@ -146,8 +192,10 @@ def objective(
             per_scale["smooth_tau"].append(zero)
             per_scale["sparse_tau"].append(zero)
         else:
-            per_scale["smooth_tau"].append(tau_weight * weight_s * smoothness(taus[s]))
-            per_scale["sparse_tau"].append(tau_weight * weight_s * taus[s].abs().mean(dim=(1, 2, 3)))
+            smooth = group_smoothness(taus[s]) if tau_smoothness == "group" else smoothness(taus[s])
+            sparse = sqrt_sparsity(taus[s]) if tau_sparsity == "sqrt" else taus[s].abs().mean(dim=(1, 2, 3))
+            per_scale["smooth_tau"].append(tau_weight * weight_s * smooth)
+            per_scale["sparse_tau"].append(tau_weight * weight_s * sparse)
 
     out: dict[str, torch.Tensor] = {}
     total = zero
