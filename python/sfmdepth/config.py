@@ -177,6 +177,13 @@ class TrainConfig:
         "beyond the paper (docs/recipes.md)",
         action="store_true",
     )
+    tau_gate_detach: bool = _opt(
+        False,
+        "with --tau-gate: no photometric gradient reaches the depth of gated pixels "
+        "(a mover's depth is learned from appearance, not from its ambiguous motion)",
+        "beyond the paper (docs/recipes.md)",
+        action="store_true",
+    )
     smooth_weight: float = _opt(
         1.0,
         "factor on the disparity smoothness (1 = the paper's 0.01/2^s)",
@@ -257,6 +264,8 @@ class TrainConfig:
             raise ValueError(f"pose_scale must be > 0; got {self.pose_scale}")
         if self.translation_warmup < 0:
             raise ValueError(f"translation_warmup must be >= 0; got {self.translation_warmup}")
+        if self.tau_gate_detach and not self.tau_gate:
+            raise ValueError("tau_gate_detach needs tau_gate")
         for name in ("tau_weight", "smooth_weight"):
             if not getattr(self, name) >= 0:
                 raise ValueError(f"{name} must be >= 0; got {getattr(self, name)}")

@@ -69,6 +69,16 @@ VARIANTS: dict[str, dict[str, Any]] = {
     "pose-width-1": {"pose_width": 1.0},
     "zero-head": {"disp_head_init": "zero"},
     "smooth-10": {"smooth_weight": 10.0},
+    # Translation-field forms (docs/recipes.md "Moving objects"); on top of a preset without the
+    # field (cpu-synth, cpu-real), each switches the field on in one form.
+    "no-field": {"translation": False},
+    "field-paper": {"translation": True},
+    "field-additive": {"translation": True, "tau_form": "additive"},
+    "field-sqrt": {"translation": True, "tau_sparsity": "sqrt"},
+    "field-group": {"translation": True, "tau_smoothness": "group"},
+    "field-gate": {"translation": True, "tau_gate": True},
+    "field-gate-detach": {"translation": True, "tau_gate": True, "tau_gate_detach": True},
+    "field-li2020": {"translation": True, "tau_form": "additive", "tau_sparsity": "sqrt", "tau_smoothness": "group"},
 }
 DEFAULT_VARIANTS = ("full", "no-forward", "no-translation", "avg")
 DEFAULT_SEEDS = (0, 1, 2)

@@ -242,6 +242,7 @@ class Trainer:
             tau_sparsity=self.cfg.tau_sparsity,
             tau_smoothness=self.cfg.tau_smoothness,
             tau_gate=self.cfg.tau_gate,
+            tau_gate_detach=self.cfg.tau_gate_detach,
         )
         values = {name: float(v.detach()) for name, v in losses.items()}
         # Per-scale terms first: the message should name the most specific culprit.

@@ -69,6 +69,7 @@ def objective(
     tau_sparsity: str = "l1",
     tau_smoothness: str = "paper",
     tau_gate: bool = False,
+    tau_gate_detach: bool = False,
 ) -> dict[str, torch.Tensor]:
     """Multi-scale photometric objective with forward warping and per-pixel translation.
 
@@ -115,6 +116,11 @@ def objective(
             ``valid_rigid_i & (e_rigid_i > id_i)``, with ``e_rigid_i`` the photometric error of the
             inverse warp without ``tau`` and ``id_i = photometric_error(I_i, I_t)`` (auto-masking's
             test inverted; the gate carries no gradient). The regularisers see the ungated field.
+        tau_gate_detach: with ``tau_gate``, no gradient of the warps reaches the depth on gated
+            pixels (the values are unchanged). A moving object's depth and its motion can be
+            traded against each other without changing any image (docs/recipes.md "Moving
+            objects"), so there the photometric loss only drifts the depth; the depth net learns
+            such pixels from appearance instead (static objects that look alike).
 
     Returns:
         0-dim tensors, batch-averaged: ``total`` and the terms ``inverse``, ``forward``,
@@ -151,6 +157,8 @@ def objective(
         raise ValueError(f"objective: tau_sparsity must be one of {TAU_SPARSITIES}, got {tau_sparsity!r}")
     if tau_smoothness not in TAU_SMOOTHNESSES:
         raise ValueError(f"objective: tau_smoothness must be one of {TAU_SMOOTHNESSES}, got {tau_smoothness!r}")
+    if tau_gate_detach and not tau_gate:
+        raise ValueError("objective: tau_gate_detach needs tau_gate")
     T_src_tgt = [pose_vec_to_mat(poses[:, i]) for i in range(NUM_SOURCES)]
     identity = None
     if automask or (tau_gate and taus is not None):
@@ -166,13 +174,17 @@ def objective(
         errors, fwd = [], zero
         for i in range(NUM_SOURCES):
             tau_i = None if tau_full is None else tau_full[:, 3 * i : 3 * i + 3]
+            depth_i = depth_tgt
             if tau_i is not None and tau_gate:
-                tau_i = tau_i * _rigid_gate(img_srcs[:, i], img_tgt, depth_tgt, T_src_tgt[i], K, identity[i])
-            warped, valid = inverse_warp(img_srcs[:, i], depth_tgt, T_src_tgt[i], K, tau_i, tau_form)
+                gate = _rigid_gate(img_srcs[:, i], img_tgt, depth_tgt, T_src_tgt[i], K, identity[i])
+                tau_i = tau_i * gate
+                if tau_gate_detach:
+                    depth_i = torch.where(gate > 0, depth_tgt.detach(), depth_tgt)
+            warped, valid = inverse_warp(img_srcs[:, i], depth_i, T_src_tgt[i], K, tau_i, tau_form)
             error = photometric_error(warped, img_tgt)
             errors.append(torch.where(valid, error, torch.full_like(error, math.inf)))
             if forward:
-                splat, weight = forward_warp(img_tgt, depth_tgt, T_src_tgt[i], K, tau_i, z_temperature, tau_form)
+                splat, weight = forward_warp(img_tgt, depth_i, T_src_tgt[i], K, tau_i, z_temperature, tau_form)
                 fwd = fwd + _masked_mean(photometric_error(splat, img_srcs[:, i]), weight > 0)
         if reduction == "min":
             best = torch.minimum(errors[0], errors[1])
