@@ -19,10 +19,11 @@ import time
 from pathlib import Path
 from typing import Sequence
 
-import numpy as np
+from . import config, predict, train
+from .data import synth
+from .evaluation import format_table, kitti_eval, regions_root, write_constant, write_true_depth
+from .files import write_text_atomic
 
-METRICS = ("abs_rel", "sq_rel", "rmse", "rmse_log", "a1", "a2", "a3")
-HEADERS = ("AbsRel", "SqRel", "RMSE", "RMSElog", "d<1.25", "d<1.25^2", "d<1.25^3")
 DEFAULT_STEPS = 300
 # A small dataset renders in well under a minute: 2 training drives + 1 test drive of 50 frames.
 DEFAULT_DRIVES = 3
@@ -34,55 +35,8 @@ DEFAULT_FRAMES = 50
 DEFAULT_TEXTURE_GRAIN = 4.0
 
 
-def _kitti_eval(pred_dir: Path, data_root: Path, split: Path, out_json: Path) -> dict:
-    """Evaluate with kitti-eval (the single source of the protocol); keep its JSON report."""
-    import warpcore.kitti
-
-    from .files import write_text_atomic
-
-    report = warpcore.kitti.evaluate(pred_dir, data_root, split=split, pred_kind="depth")
-    write_text_atomic(out_json, json.dumps(report, indent=1))
-    return report
-
-
-def _write_constant(pred_like: Path, out_dir: Path) -> None:
-    # A constant map: after median scaling it predicts the median GT depth everywhere.
-    out_dir.mkdir(parents=True, exist_ok=True)
-    from .data.images import save_npy_atomic
-
-    for p in sorted(pred_like.glob("*.npy")):
-        save_npy_atomic(out_dir / p.name, np.ones_like(np.load(p)))
-
-
-def _write_true_depth(data_root: Path, split: Path, out_dir: Path) -> bool:
-    """The generator's true dense depth (``depth_02/data/*.npy``) as predictions; False if absent."""
-    from .data.images import save_npy_atomic
-    from .data.kitti import read_split
-
-    out_dir.mkdir(parents=True, exist_ok=True)
-    for i, e in enumerate(read_split(split)):
-        cam = "02" if e.side == "l" else "03"
-        p = data_root / e.drive / f"depth_{cam}" / "data" / f"{e.frame:010d}.npy"
-        if not p.is_file():
-            return False
-        save_npy_atomic(out_dir / f"{i:06d}.npy", np.load(p).astype(np.float32))
-    return True
-
-
-def format_table(rows: list[tuple[str, dict]]) -> str:
-    """Rows of the monodepth2-style metric table, one per model."""
-    width = max(len(name) for name, _ in rows) + 2
-    lines = [" " * width + "".join(f"{h:>10}" for h in HEADERS)]
-    for name, m in rows:
-        lines.append(f"{name:<{width}}" + "".join(f"{m[k]:>10.4f}" for k in METRICS))
-    return "\n".join(lines)
-
-
 def main(argv: Sequence[str] | None = None) -> int:
     """Run the demo; returns 0 when the trained model beats the untrained net and a constant depth on AbsRel."""
-    from . import config, predict, train
-    from .data import synth
-
     parser = argparse.ArgumentParser(prog="python -m sfmdepth.demo", description=__doc__.split("\n")[0])
     parser.add_argument("--out", default="demo_out", help="work folder (recreated)")
     parser.add_argument("--steps", type=int, default=DEFAULT_STEPS, help="training steps")
@@ -150,16 +104,24 @@ def main(argv: Sequence[str] | None = None) -> int:
     predict.predict_split(trained, data_root, test_split, preds["trained (EMA)"], device="cpu")
     predict.predict_split(untrained, data_root, test_split, preds["untrained"], device="cpu")
     preds["constant depth"] = out / "pred_constant"
-    _write_constant(preds["trained (EMA)"], preds["constant depth"])
-    if _write_true_depth(data_root, test_split, out / "pred_true"):
+    write_constant(preds["trained (EMA)"], preds["constant depth"])
+    if write_true_depth(data_root, test_split, out / "pred_true"):
         preds["true depth (ceiling)"] = out / "pred_true"
 
     print("[4/4] kitti-eval (median scaling, Garg crop, cap 80 m, LiDAR ground truth)", flush=True)
+    regions = regions_root(data_root, test_split)
     rows = []
     for name, d in preds.items():
-        rows.append((name, _kitti_eval(d, data_root, test_split, out / f"metrics_{d.name}.json")))
+        report = kitti_eval(d, data_root, test_split, regions)
+        write_text_atomic(out / f"metrics_{d.name}.json", json.dumps(report, indent=1))
+        rows.append((name, report))
     print()
     print(format_table(rows))
+    if regions is not None:
+        print(
+            "(moving / static: LiDAR pixels on / off the moving cars, each frame's median scale taken on all "
+            "its pixels; pred/true > 1 means too far)"
+        )
     metrics = dict(rows)
     trained, untrained, constant = (metrics[k]["abs_rel"] for k in ("trained (EMA)", "untrained", "constant depth"))
     print(

@@ -42,14 +42,18 @@ from typing import Any, Iterable, Sequence
 
 import numpy as np
 
-from .demo import (
-    DEFAULT_DRIVES,
-    DEFAULT_FRAMES,
-    DEFAULT_STEPS,
-    DEFAULT_TEXTURE_GRAIN,
+from .demo import DEFAULT_DRIVES, DEFAULT_FRAMES, DEFAULT_STEPS, DEFAULT_TEXTURE_GRAIN
+from .evaluation import (
+    LABELS,
     METRICS,
-    _write_constant,
-    _write_true_depth,
+    RATIO,
+    REGION_KEYS,
+    flat_metrics,
+    kitti_eval,
+    region_key,
+    regions_root,
+    write_constant,
+    write_true_depth,
 )
 from .files import write_text_atomic
 
@@ -91,15 +95,6 @@ DEFAULT_SYNTH: dict[str, Any] = {
 }
 # Config fields the study sets itself: a variant or --set must not change them.
 RESERVED_KEYS = ("dataset", "data", "split", "steps", "seed", "checkpoint_every", "preset")
-LABELS = {
-    "abs_rel": "AbsRel",
-    "sq_rel": "SqRel",
-    "rmse": "RMSE",
-    "rmse_log": "RMSElog",
-    "a1": "δ<1.25",
-    "a2": "δ<1.25²",
-    "a3": "δ<1.25³",
-}
 BASELINE_CONSTANT = "constant depth"
 BASELINE_TRUE = "true depth (ceiling)"
 STD_NOTE = "mean ± std over seeds; std is the sample standard deviation (ddof = 1), shown as n/a for a single seed"
@@ -277,9 +272,8 @@ def _n_lines(path: Path) -> int:
 
 
 def _evaluate(pred_dir: Path, data_root: Path, test_split: Path) -> dict[str, Any]:
-    import warpcore.kitti
-
-    return warpcore.kitti.evaluate(pred_dir, data_root, split=test_split, pred_kind="depth")
+    """kitti-eval, with the moving/static rows wherever the data has moving-object masks."""
+    return kitti_eval(pred_dir, data_root, test_split, regions_root(data_root, test_split))
 
 
 def _eval_checkpoint(ckpt: Path, data_root: Path, test_split: Path, scratch: Path) -> dict[str, Any]:
@@ -338,8 +332,12 @@ def _expected_steps(steps: int, eval_every: int) -> list[int]:
     return list(range(0, steps + 1, eval_every))
 
 
-def _run_state(run: _Run, out: Path, steps: int, eval_every: int) -> tuple[str, int]:
-    """``("done" | "partial" | "new", steps already trained)``; raises when the folder holds another config."""
+def _run_state(run: _Run, out: Path, steps: int, eval_every: int, with_regions: bool) -> tuple[str, int]:
+    """``("done" | "partial" | "new", steps already trained)``; raises when the folder holds another config.
+
+    A run evaluated without region rows counts as trained but not evaluated when the study's test
+    data has moving-object masks (``with_regions``).
+    """
     from .train import CHECKPOINT_DIR, LAST_CHECKPOINT, load_checkpoint_file
 
     want = _comparable(run.cfg.to_dict(), out)
@@ -359,7 +357,11 @@ def _run_state(run: _Run, out: Path, steps: int, eval_every: int) -> tuple[str, 
         m = _read_json(run.metrics_path)
         check(m.get("config", {}), "metrics.json")
         if all(str(s) in m.get("steps", {}) for s in _expected_steps(steps, eval_every)):
-            return "done", steps
+            if m.get("regions", False) or not with_regions:
+                return "done", steps
+            # Evaluated before the data had moving-object masks (or before kitti-eval had
+            # regions): trained, to be evaluated again from its checkpoints.
+            return "partial", steps
     saved = run.run_dir / "config.json"
     if saved.is_file():
         check(_read_json(saved), "training run (config.json)")
@@ -412,12 +414,14 @@ def _evaluate_run(
                 )
             reports[str(step)] = _eval_checkpoint(ckpt, data_root, test_split, Path(scratch))
     n = timing.get("steps_timed", 0)
+    with_regions = all("regions" in r for r in reports.values())
     metrics = {
         "variant": run.variant,
         "seed": run.seed,
         "config": run.cfg.to_dict(),
         "git_commit": git_commit(),
         "steps": reports,
+        "regions": with_regions,
         "train_seconds": timing.get("train_seconds", 0.0),
         "seconds_per_step": timing["train_seconds"] / n if n else None,
         "torch_threads": threads,
@@ -437,8 +441,10 @@ def _prune_checkpoints(run: _Run, steps: int) -> None:
 
 
 # --------------------------------------------------------------------------------- held-out split
-def _heldout_id(heldout: tuple[Path, Path]) -> dict[str, str]:
-    return {"root": str(heldout[0]), "split": str(heldout[1])}
+def _heldout_id(heldout: tuple[Path, Path]) -> dict[str, Any]:
+    """What a cached held-out report was made from (a report without region rows is stale once
+    the held-out data has moving-object masks)."""
+    return {"root": str(heldout[0]), "split": str(heldout[1]), "regions": regions_root(*heldout) is not None}
 
 
 def _evaluate_heldout(run: _Run, steps: int, heldout: tuple[Path, Path]) -> dict[str, Any]:
@@ -480,7 +486,7 @@ def _heldout_summary(reports: dict[str, list[tuple[int, dict[str, Any]]]]) -> di
             out[variant] = {
                 "n_seeds": len(runs),
                 "seeds": [seed for seed, _ in runs],
-                "metrics": {k: _stats([rep[k] for _, rep in runs]) for k in METRICS},
+                "metrics": _stats_of_reports([rep for _, rep in runs]),
             }
     return out
 
@@ -496,9 +502,9 @@ def _baseline_reports(
     with tempfile.TemporaryDirectory(prefix=".baselines-", dir=out) as scratch:
         s = Path(scratch)
         predict_split(pred_like_ckpt, data_root, split, s / "pred", device="cpu")
-        _write_constant(s / "pred", s / "constant")
+        write_constant(s / "pred", s / "constant")
         result[BASELINE_CONSTANT] = _evaluate(s / "constant", data_root, split)
-        if true_depth and _write_true_depth(data_root, split, s / "true"):
+        if true_depth and write_true_depth(data_root, split, s / "true"):
             result[BASELINE_TRUE] = _evaluate(s / "true", data_root, split)
     return result
 
@@ -531,6 +537,14 @@ def _stats(values: list[float]) -> dict[str, Any]:
     }
 
 
+def _stats_of_reports(reports: list[dict[str, Any]]) -> dict[str, Any]:
+    """mean/std/min/max over ``reports`` of the seven metrics and of every region metric that
+    each report has (``evaluation.flat_metrics``)."""
+    flats = [flat_metrics(r) for r in reports]
+    keys = [k for k in (*METRICS, *REGION_KEYS) if all(k in f for f in flats)]
+    return {k: _stats([f[k] for f in flats]) for k in keys}
+
+
 def summarize(
     metrics: dict[str, list[dict[str, Any]]],
     steps: int,
@@ -553,7 +567,7 @@ def summarize(
         per_step = {}
         for step in _expected_steps(steps, eval_every):
             key = str(step)
-            per_step[key] = {k: _stats([m["steps"][key][k] for m in runs]) for k in METRICS}
+            per_step[key] = _stats_of_reports([m["steps"][key] for m in runs])
         sps = [m["seconds_per_step"] for m in runs if m.get("seconds_per_step") is not None]
         out[variant] = {
             "n_seeds": len(runs),
@@ -570,6 +584,56 @@ def _fmt(stat: dict[str, Any] | None, digits: int = 4) -> str:
         return "–"
     s = f"{stat['mean']:.{digits}f}"
     return s + (f" ± {stat['std']:.{digits}f}" if stat["std"] is not None else " ± n/a")
+
+
+#: The columns of the study's moving-objects table.
+_REGION_COLUMNS = (
+    ("AbsRel", "abs_rel"),
+    ("moving AbsRel", region_key("moving", "abs_rel")),
+    ("static AbsRel", region_key("static", "abs_rel")),
+    ("moving δ<1.25", region_key("moving", "a1")),
+    ("static δ<1.25", region_key("static", "a1")),
+    ("moving pred/true", region_key("moving", RATIO)),
+)
+
+
+def _region_markdown(doc: dict[str, Any], final: str) -> list[str]:
+    """The moving-objects table (final step), when the reports have region rows."""
+    key = region_key("moving", "abs_rel")
+    if not any(key in v["steps"][final] for v in doc["variants"].values()):
+        return []
+    cols = ["variant", "seeds"] + [label for label, _ in _REGION_COLUMNS]
+    lines = [
+        "## Moving objects: the same checkpoints on the moving and on the static pixels",
+        "",
+        "| " + " | ".join(cols) + " |",
+        "|" + "---|" * len(cols),
+    ]
+    for name, v in doc["variants"].items():
+        stats = v["steps"][final]
+        lines.append(
+            "| " + " | ".join([name, str(v["n_seeds"])] + [_fmt(stats.get(k)) for _, k in _REGION_COLUMNS]) + " |"
+        )
+    for name, rep in (doc.get("baselines") or {}).items():
+        flat = flat_metrics(rep)
+        cells = [f"_{name}_", "–"] + [f"{flat[k]:.4f}" if k in flat else "–" for _, k in _REGION_COLUMNS]
+        lines.append("| " + " | ".join(cells) + " |")
+    any_report = next(iter((doc.get("baselines") or {}).values()), None)
+    moving = (any_report or {}).get("regions", {}).get("moving", {})
+    counted = (
+        f" Moving pixels are in {moving['frames']} of {moving['frames'] + moving['frames_skipped']} test frames "
+        f"({moving['pixels']} LiDAR pixels); a region's mean is over the frames that have it."
+        if moving.get("frames") is not None
+        else ""
+    )
+    lines += [
+        "",
+        "kitti-eval `--regions`: the per-frame median scale is taken once on all valid pixels and applied "
+        "to both regions, so the rows compare with the whole-image table. pred/true: the mean over frames "
+        "of the median of scaled prediction / truth on the moving pixels (> 1: too far, < 1: too near)." + counted,
+        "",
+    ]
+    return lines
 
 
 def _markdown(doc: dict[str, Any]) -> str:
@@ -592,6 +656,7 @@ def _markdown(doc: dict[str, Any]) -> str:
         f"frames; baselines (italic) are evaluated once on the same split.",
         "",
     ]
+    lines += _region_markdown(doc, final)
     eval_steps = [str(s) for s in doc["eval_steps"]]
     lines += [
         "## AbsRel at every evaluated step",
@@ -639,18 +704,22 @@ def _markdown(doc: dict[str, Any]) -> str:
 def _csv(metrics: dict[str, list[dict[str, Any]]], steps: int, eval_every: int) -> str:
     buf = io.StringIO()
     w = csv.writer(buf, lineterminator="\n")
-    w.writerow(["variant", "seed", "step", *METRICS, "n_frames", "seconds_per_step"])
+    reports = [rep for runs in metrics.values() for m in runs for rep in m["steps"].values()]
+    region_cols = [k for k in REGION_KEYS if any(k in flat_metrics(r) for r in reports)]
+    w.writerow(["variant", "seed", "step", *METRICS, *region_cols, "n_frames", "seconds_per_step"])
     for variant, runs in metrics.items():
         for m in sorted(runs, key=lambda m: m["seed"]):
             for step in _expected_steps(steps, eval_every):
                 rep = m["steps"][str(step)]
+                flat = flat_metrics(rep)
                 sps = m.get("seconds_per_step")
                 w.writerow(
                     [
                         variant,
                         m["seed"],
                         step,
-                        *(repr(float(rep[k])) for k in METRICS),
+                        *(repr(flat[k]) for k in METRICS),
+                        *(repr(flat[k]) if k in flat else "" for k in region_cols),
                         rep.get("n_frames", ""),
                         "" if sps is None else repr(float(sps)),
                     ]
@@ -668,23 +737,30 @@ def _plot(doc: dict[str, Any], path: Path) -> bool:
     except ImportError as exc:
         print(f"sfmdepth study: no plot ({exc}); install matplotlib", file=sys.stderr)
         return False
-    fig, ax = plt.subplots(figsize=(7, 4.5), dpi=120)
     xs = doc["eval_steps"]
-    for name, v in doc["variants"].items():
-        stats = [v["steps"][str(s)]["abs_rel"] for s in xs]
-        mean = [s["mean"] for s in stats]
-        (line,) = ax.plot(xs, mean, marker="o", ms=3, label=f"{name} (n={v['n_seeds']})")
-        if v["n_seeds"] > 1:
-            ax.fill_between(
-                xs, [s["min"] for s in stats], [s["max"] for s in stats], color=line.get_color(), alpha=0.2, lw=0
-            )
-    for i, (name, rep) in enumerate((doc.get("baselines") or {}).items()):
-        ax.axhline(rep["abs_rel"], ls="--", lw=1, color=f"C{7 + i}", label=name)
-    ax.set_xlabel("training step")
-    ax.set_ylabel("AbsRel (kitti-eval, lower is better)")
-    ax.set_title("mean over seeds; band: min–max over seeds", fontsize=9)
-    ax.grid(alpha=0.3)
-    ax.legend(fontsize=8)
+    moving = region_key("moving", "abs_rel")
+    panels = [("abs_rel", "AbsRel (kitti-eval, lower is better)")]
+    if all(moving in v["steps"][str(s)] for v in doc["variants"].values() for s in xs):
+        panels.append((moving, "moving-pixel AbsRel"))
+    fig, axes = plt.subplots(1, len(panels), figsize=(7 * len(panels), 4.5), dpi=120, squeeze=False)
+    for ax, (key, ylabel) in zip(axes[0], panels):
+        for name, v in doc["variants"].items():
+            stats = [v["steps"][str(s)][key] for s in xs]
+            mean = [s["mean"] for s in stats]
+            (line,) = ax.plot(xs, mean, marker="o", ms=3, label=f"{name} (n={v['n_seeds']})")
+            if v["n_seeds"] > 1:
+                ax.fill_between(
+                    xs, [s["min"] for s in stats], [s["max"] for s in stats], color=line.get_color(), alpha=0.2, lw=0
+                )
+        for i, (name, rep) in enumerate((doc.get("baselines") or {}).items()):
+            flat = flat_metrics(rep)
+            if key in flat:
+                ax.axhline(flat[key], ls="--", lw=1, color=f"C{7 + i}", label=name)
+        ax.set_xlabel("training step")
+        ax.set_ylabel(ylabel)
+        ax.set_title("mean over seeds; band: min–max over seeds", fontsize=9)
+        ax.grid(alpha=0.3)
+        ax.legend(fontsize=8)
     fig.tight_layout()
     buf = io.BytesIO()
     fig.savefig(buf, format="png")
@@ -832,7 +908,9 @@ def run_study(
                 raise ValueError(f"variant {name!r}: {exc}") from exc
             runs.append(_Run(name, seed, cfg, out / "runs" / name / f"seed{seed}"))
     out.mkdir(parents=True, exist_ok=True)
-    states = [_run_state(r, out, steps, eval_every) for r in runs]
+    # A synthetic set not rendered yet has no finished runs either: nothing to re-evaluate.
+    with_regions = test_path.is_file() and regions_root(data_root, test_path) is not None
+    states = [_run_state(r, out, steps, eval_every, with_regions) for r in runs]
 
     old_threads = torch.get_num_threads()
     if threads:
@@ -855,6 +933,8 @@ def run_study(
                 "test_split": str(test_path),
             }
             description = f"{data_root}, train {train_path}, test {test_path}"
+        # Baselines evaluated before the data had moving-object masks are evaluated again.
+        data_id["regions"] = regions_root(data_root, test_path) is not None
         n_train, n_test = _n_lines(train_path), _n_lines(test_path)
         data_doc = {
             **data_id,

@@ -225,3 +225,119 @@ def test_cli_run(tmp_path, capsys):
     bad = parser.parse_args(["--out", str(tmp_path / "t"), "--frames", "2"])
     assert synth.run(bad) == 2
     assert "frames_per_drive must be ≥ 3" in capsys.readouterr().err
+
+
+def _mask(folder: Path, cam: int, f: int) -> np.ndarray:
+    with Image.open(folder / f"moving_0{cam}" / "data" / f"{f:010d}.png") as img:
+        assert img.mode.startswith("I;16"), img.mode  # 16-bit greyscale, lossless
+        return np.asarray(img).astype(np.int64)
+
+
+def test_moving_masks_layout_and_ids(synth_root, synth_kw):
+    import json
+
+    for d in (1, 2):
+        folder = drive_dir(synth_root, d)
+        doc = json.loads((folder / synth.MOVING_OBJECTS_FILE).read_text())
+        ids = {o["id"] for o in doc["objects"]}
+        assert ids == set(range(1, len(doc["objects"]) + 1))
+        assert {o["kind"] for o in doc["objects"]} <= {"oncoming", "ahead"}
+        for o in doc["objects"]:
+            assert len(o["frames"]) == synth_kw["frames_per_drive"]
+        for cam in (2, 3):
+            for f in range(synth_kw["frames_per_drive"]):
+                m = _mask(folder, cam, f)
+                assert m.shape == (128, 416)
+                assert set(np.unique(m)) <= ids | {0}
+                # Some mover is in view on these drives (about 500 pixels a frame), never most of the image.
+                assert 0 < (m > 0).sum() < 0.2 * m.size
+
+
+def test_moving_masks_lie_on_the_objects_boxes(synth_root):
+    # Independent of the renderer: project each mover's box (moving_objects.json: centre and size,
+    # axis-aligned in the world) with poses_02.txt and K; every pixel of id k lies inside the
+    # projected box of object k and its true depth between the box's nearest and farthest corner.
+    import json
+
+    folder = drive_dir(synth_root, 1)
+    K, _ = intrinsics_from_calib(synth_root / DATE / "calib_cam_to_cam.txt")
+    poses = np.loadtxt(folder / "poses_02.txt").reshape(-1, 3, 4)
+    doc = json.loads((folder / synth.MOVING_OBJECTS_FILE).read_text())
+    checked = 0
+    for f in (0, 4, 7):
+        R, c = poses[f][:, :3], poses[f][:, 3]
+        m = _mask(folder, 2, f)
+        depth = np.load(folder / "depth_02" / "data" / f"{f:010d}.npy")
+        for o in doc["objects"]:
+            rows, cols = np.nonzero(m == o["id"])
+            if rows.size == 0:
+                continue
+            _, x, y, z = o["frames"][f][:4]
+            half = np.asarray(o["size_m"]) / 2
+            corners = np.array(
+                [
+                    [x + sx * half[0], y + sy * half[1], z + sz * half[2]]
+                    for sx in (-1, 1)
+                    for sy in (-1, 1)
+                    for sz in (-1, 1)
+                ]
+            )
+            cam = (corners - c) @ R  # X_c = Rᵀ (X_w − c)
+            assert np.all(cam[:, 2] > 0.1)
+            u = K[0, 0] * cam[:, 0] / cam[:, 2] + K[0, 2]
+            v = K[1, 1] * cam[:, 1] / cam[:, 2] + K[1, 2]
+            assert cols.min() >= u.min() - 1 and cols.max() <= u.max() + 1
+            assert rows.min() >= v.min() - 1 and rows.max() <= v.max() + 1
+            d = depth[rows, cols]
+            assert d.min() >= cam[:, 2].min() - 1e-3 and d.max() <= cam[:, 2].max() + 1e-3
+            checked += rows.size
+    assert checked > 500
+
+
+def test_moving_masks_and_velocities_explain_the_next_frame(synth_root):
+    # Warp frame 5 into frame 3 with the true depth and camera poses, once rigidly and once moving
+    # each masked pixel with its object's true displacement (moving_objects.json, frame 3 → 5).
+    # Inside the objects (masks eroded by a pixel: no occlusion borders) the object's motion must
+    # explain the image about as well as the rigid warp explains the static scene (within 1.5x:
+    # resampling, and textures band-limited by distance), and clearly better
+    # than the rigid warp explains the objects; that ties masks, ids and positions to the
+    # rendered motion.
+    import json
+
+    from scipy.ndimage import binary_erosion
+
+    folder = drive_dir(synth_root, 1)
+    K, _ = intrinsics_from_calib(synth_root / DATE / "calib_cam_to_cam.txt")
+    poses = np.loadtxt(folder / "poses_02.txt").reshape(-1, 3, 4)
+    doc = json.loads((folder / synth.MOVING_OBJECTS_FILE).read_text())
+    img = [read_png(folder / "image_02" / "data" / f"{i:010d}.png") for i in (3, 5)]
+    depth = np.load(folder / "depth_02" / "data" / "0000000003.npy").astype(np.float64)
+    ids = _mask(folder, 2, 3)
+    v, u = np.mgrid[0:128, 0:416].astype(np.float64)
+    X = depth[..., None] * np.stack([(u - K[0, 2]) / K[0, 0], (v - K[1, 2]) / K[1, 1], np.ones_like(u)], -1)
+    X_world = X @ poses[3][:, :3].T + poses[3][:, 3]
+    shift = np.zeros_like(X_world)
+    for o in doc["objects"]:
+        shift[ids == o["id"]] = np.subtract(o["frames"][5][1:4], o["frames"][3][1:4])
+
+    def warp_error(points_world):
+        Xs = (points_world - poses[5][:, 3]) @ poses[5][:, :3]
+        us, vs = K[0, 0] * Xs[..., 0] / Xs[..., 2] + K[0, 2], K[1, 1] * Xs[..., 1] / Xs[..., 2] + K[1, 2]
+        valid = (depth > 0) & (Xs[..., 2] > 0.1) & (us >= 0) & (us <= 415) & (vs >= 0) & (vs <= 127)
+        grid = torch.from_numpy(np.stack([2 * us / 415 - 1, 2 * vs / 127 - 1], -1)[None]).float()
+        src = torch.from_numpy(img[1].transpose(2, 0, 1)[None].copy())
+        warped = F.grid_sample(src, grid, mode="bilinear", padding_mode="zeros", align_corners=True)[0].numpy()
+        return np.abs(warped.transpose(1, 2, 0) - img[0]).mean(-1), valid
+
+    rigid, valid_r = warp_error(X_world)
+    moved, valid_m = warp_error(X_world + shift)
+    interior = np.zeros_like(ids, dtype=bool)
+    for k in np.unique(ids[ids > 0]):
+        interior |= binary_erosion(ids == k)
+    on = interior & valid_r & valid_m
+    off = (ids == 0) & valid_r
+    assert on.sum() > 100
+    static = np.median(rigid[off])
+    assert np.median(moved[on]) < 1.5 * static, (np.median(moved[on]), static, np.median(rigid[on]))
+    assert np.median(rigid[on]) > 2 * np.median(moved[on]), (np.median(rigid[on]), np.median(moved[on]))
+    assert np.array_equal(moved[ids == 0], rigid[ids == 0])

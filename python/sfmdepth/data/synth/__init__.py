@@ -58,6 +58,6 @@ from .rig import (  # noqa: F401 (the rig's constants, for tests and users)
     rig_calibration,
 )
 from .scene import LANE_OFFSET_M, ROAD_HALF_WIDTH_M, _make_scene  # noqa: F401
-from .writer import add_arguments, run, synthesize
+from .writer import MOVING_OBJECTS_FILE, add_arguments, run, synthesize
 
-__all__ = ["synthesize", "add_arguments", "run", "rig_calibration", "SynthRig"]
+__all__ = ["MOVING_OBJECTS_FILE", "synthesize", "add_arguments", "run", "rig_calibration", "SynthRig"]
