@@ -295,6 +295,36 @@ def _add_forwarded(
     p.set_defaults(func=run)
 
 
+def _add_figure(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser(
+        "figure",
+        help="one synthetic frame through several checkpoints: depth, error, field, residual (PNG)",
+        description="The moving-objects diagnosis picture (docs/recipes.md): the frame with its moving "
+        "cars outlined and its true depth, then per checkpoint the depth, its error, |tau| and the "
+        "photometric residual.",
+    )
+    p.add_argument(
+        "--checkpoint",
+        action="append",
+        required=True,
+        metavar="NAME=PATH",
+        help="a checkpoint and its row label (repeatable, one row each)",
+    )
+    p.add_argument("--data", required=True, type=Path, help="KITTI-layout root made by sfmdepth synth")
+    p.add_argument("--split", required=True, type=Path, help="split file of the frame")
+    p.add_argument("--line", type=int, default=0, help="0-based split line to show (default: %(default)s)")
+    p.add_argument("--out", required=True, type=Path, help="output PNG")
+    _add_threads(p)
+    p.set_defaults(func=_cmd_figure)
+
+
+def _cmd_figure(args: argparse.Namespace) -> int:
+    # figures imports torch and matplotlib: only when the command runs (the CLI starts fast).
+    from . import figures
+
+    return figures.run(args)
+
+
 def _add_data_commands(sub: argparse._SubParsersAction) -> None:
     from .data import prepare, synth
 
@@ -313,6 +343,7 @@ def build_parser() -> argparse.ArgumentParser:
     _add_poses(sub)
     _add_export(sub)
     _add_study(sub)
+    _add_figure(sub)
     p = sub.add_parser("eval", help="evaluate predictions with kitti-eval (same options)", add_help=False)
     p.add_argument("rest", nargs=argparse.REMAINDER)
     p.set_defaults(func=None)
@@ -331,7 +362,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     args = parser.parse_args(argv)
     args.argv = argv  # the command line as given, for reports (sfmdepth study)
     try:
-        if args.command in ("train", "predict", "infer", "poses"):
+        if args.command in ("train", "predict", "infer", "poses", "figure"):
             _apply_threads(args)
         return int(args.func(args))
     except KeyboardInterrupt:

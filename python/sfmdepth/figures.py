@@ -1,0 +1,173 @@
+"""``sfmdepth figure``: one frame of a KITTI-layout data set seen by several checkpoints, as a PNG
+for the moving-objects diagnosis (docs/recipes.md "Moving objects").
+
+Rows: the target image with the moving-object mask outlined and its ground truth; then one row
+per checkpoint: the predicted depth (as disparity), its relative error ``|s·pred − gt| / gt``
+(``s`` = the median ratio over all valid pixels, as the evaluation scales), the translation
+field's magnitude ``|τ|`` towards frame t+1 (blank without a field) and the photometric residual
+of the t+1 warp with the model's depth, pose and field. The row's title gives the frame's AbsRel
+on moving and on static pixels.
+
+Ground truth: the generator's dense true depth (``depth_0X/data/<frame>.npy``, synthetic data)
+where it exists, else the frame's LiDAR scan projected by kitti-eval (real KITTI: sparse, so
+the error map shows dots). Without a moving-object mask (real video) nothing is outlined and
+every pixel counts as static.
+"""
+
+from __future__ import annotations
+
+import argparse
+import io
+import sys
+from pathlib import Path
+from typing import Sequence
+
+import numpy as np
+import torch
+import warpcore.kitti
+
+from .checkpoint import load_checkpoint_file
+from .config import TrainConfig
+from .data.kitti import KittiRawDataset, read_split
+from .evaluation import mask_path
+from .files import write_atomic
+from .geometry import inverse_warp, mean_normalize, pose_vec_to_mat, resize_bilinear
+from .losses import photometric_error
+from .models import depth_from_disps
+from .train import build_nets
+from .viz import rgb_from_disp
+
+#: The evaluation's depth range (kitti-eval: 1e-3 < gt < 80 m).
+MIN_DEPTH_M, MAX_DEPTH_M = 1e-3, 80.0
+
+
+def _load(checkpoint: Path) -> tuple[torch.nn.Module, torch.nn.Module, TrainConfig]:
+    ckpt = load_checkpoint_file(checkpoint, map_location="cpu")
+    cfg = TrainConfig.from_dict(ckpt["config"])
+    depth_net, pose_net = build_nets(cfg)
+    depth_net.load_state_dict(ckpt["ema_depth"])
+    pose_net.load_state_dict(ckpt["ema_pose"])
+    return depth_net.eval(), pose_net.eval(), cfg
+
+
+@torch.no_grad()
+def _model_maps(checkpoint: Path, data_root: Path, split: Path, index: int, size: tuple[int, int]) -> dict:
+    """Depth (at ``size`` = (H, W) of the true depth), |τ| and the t+1 residual of one split line."""
+    depth_net, pose_net, cfg = _load(checkpoint)
+    sample = KittiRawDataset(data_root, split, cfg.height, cfg.width, augment=False)[index]
+    img_tgt, img_srcs, K = sample["img_tgt"][None], sample["img_srcs"][None], sample["K"][None]
+    disps = depth_net(img_tgt)
+    depth = depth_from_disps(disps, *size)[0, 0].numpy()
+    poses, taus = pose_net(img_tgt, img_srcs)
+    tau = taus[0][:, 3:6] if cfg.translation else None
+    depth0 = resize_bilinear(1.0 / mean_normalize(disps[0]), cfg.height, cfg.width)
+    warped, valid = inverse_warp(img_srcs[:, 1], depth0, pose_vec_to_mat(poses[:, 1]), K, tau, cfg.tau_form)
+    residual = torch.where(valid, photometric_error(warped, img_tgt), torch.zeros_like(depth0))[0, 0].numpy()
+    tau_norm = None if tau is None else tau[0].norm(dim=0).numpy()
+    return {"depth": depth, "tau": tau_norm, "residual": residual, "config": cfg}
+
+
+def _abs_rel(pred: np.ndarray, gt: np.ndarray, where: np.ndarray) -> float:
+    return float(np.mean(np.abs(pred[where] - gt[where]) / gt[where])) if where.any() else float("nan")
+
+
+def moving_objects_figure(
+    checkpoints: Sequence[tuple[str, Path]], data_root: Path, split: Path, line: int, out: Path
+) -> Path:
+    """Write the figure (see module docstring) of split line ``line`` (0-based) to ``out`` (PNG).
+
+    Raises:
+        ValueError: a line out of range, or data without true depth or masks for it.
+    """
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    from PIL import Image
+
+    entries = read_split(split)
+    if not 0 <= line < len(entries):
+        raise ValueError(f"--line {line}: {split} has {len(entries)} lines (0-based)")
+    e = entries[line]
+    cam = "02" if e.side == "l" else "03"
+    gt_path = Path(data_root) / e.drive / f"depth_{cam}" / "data" / f"{e.frame:010d}.npy"
+    m_path = mask_path(data_root, e.drive, e.frame, e.side)
+    velo = Path(data_root) / e.drive / "velodyne_points" / "data" / f"{e.frame:010d}.bin"
+    if gt_path.is_file():
+        gt, gt_name = np.load(gt_path).astype(np.float64), "true depth"
+    elif velo.is_file():
+        gt = warpcore.kitti.gt_depth_from_velodyne(velo, Path(data_root) / e.date, int(cam)).astype(np.float64)
+        gt_name = "LiDAR depth"
+    else:
+        raise ValueError(f"{split} line {line + 1}: no ground truth ({gt_path} or {velo})")
+    if m_path.is_file():
+        with Image.open(m_path) as im:
+            moving = np.asarray(im).astype(np.int64) > 0
+    else:
+        moving = np.zeros(gt.shape, bool)
+    if moving.shape != gt.shape:
+        raise ValueError(
+            f"{m_path}: mask of {moving.shape[1]}x{moving.shape[0]}, ground truth {gt.shape[1]}x{gt.shape[0]}"
+        )
+    with Image.open(e.image_path(data_root)) as im:
+        rgb = np.asarray(im.convert("RGB"))
+    valid = (gt > MIN_DEPTH_M) & (gt < MAX_DEPTH_M)
+    maps = [(name, _model_maps(Path(ckpt), Path(data_root), split, line, gt.shape)) for name, ckpt in checkpoints]
+
+    fig, axes = plt.subplots(1 + len(maps), 4, figsize=(16, 1.6 * (1 + len(maps)) + 0.4), dpi=110, squeeze=False)
+    for ax in axes.ravel():
+        ax.set_axis_off()
+
+    def outline(ax):
+        ax.contour(moving, levels=[0.5], colors="cyan", linewidths=0.6)
+
+    axes[0, 0].imshow(rgb)
+    outline(axes[0, 0])
+    axes[0, 0].set_title(f"{e.drive.split('/')[-1]} frame {e.frame}: moving cars outlined", fontsize=8)
+    axes[0, 1].imshow(rgb_from_disp(np.where(gt > 0, 1.0 / np.maximum(gt, MIN_DEPTH_M), 0.0)))
+    axes[0, 1].set_title(f"{gt_name} (as disparity)", fontsize=8)
+    for row, (name, m) in enumerate(maps, start=1):
+        scale = np.median(gt[valid] / m["depth"][valid])
+        pred = np.clip(scale * m["depth"], MIN_DEPTH_M, MAX_DEPTH_M)
+        err = np.where(valid, np.abs(pred - gt) / np.where(valid, gt, 1.0), 0.0)
+        ratio = np.median(pred[valid & moving] / gt[valid & moving]) if (valid & moving).any() else float("nan")
+        title = (
+            f"{name}: AbsRel moving {_abs_rel(pred, gt, valid & moving):.3f}, "
+            f"static {_abs_rel(pred, gt, valid & ~moving):.3f}, moving pred/true {ratio:.2f}"
+        )
+        axes[row, 0].imshow(rgb_from_disp(1.0 / pred))
+        axes[row, 0].set_title(title, fontsize=8, loc="left")
+        axes[row, 1].imshow(err, cmap="inferno", vmin=0, vmax=1)
+        outline(axes[row, 1])
+        axes[row, 1].set_title("|s·pred − gt| / gt (0 … 1)", fontsize=8)
+        if m["tau"] is not None:
+            axes[row, 2].imshow(m["tau"], cmap="viridis")
+            axes[row, 2].set_title(f"|τ| to t+1 ({m['config'].tau_form}), max {m['tau'].max():.3g}", fontsize=8)
+        axes[row, 3].imshow(m["residual"], cmap="magma", vmin=0, vmax=0.3)
+        axes[row, 3].set_title("photometric residual of the t+1 warp (0 … 0.3)", fontsize=8)
+    fig.tight_layout()
+    buf = io.BytesIO()
+    fig.savefig(buf, format="png")
+    plt.close(fig)
+    return write_atomic(out, lambda f: f.write(buf.getvalue()))
+
+
+def run(args: argparse.Namespace) -> int:
+    """The body of ``sfmdepth figure``."""
+    checkpoints = []
+    for item in args.checkpoint:
+        name, sep, path = item.partition("=")
+        if not sep or not name or not path:
+            print(f"sfmdepth figure: error: --checkpoint {item!r}: expected NAME=PATH", file=sys.stderr)
+            return 2
+        if not Path(path).is_file():
+            print(f"sfmdepth figure: error: --checkpoint {name}: {path} is not a file", file=sys.stderr)
+            return 2
+        checkpoints.append((name, Path(path)))
+    try:
+        out = moving_objects_figure(checkpoints, args.data, args.split, args.line, args.out)
+    except (ValueError, OSError) as exc:
+        print(f"sfmdepth figure: error: {exc}", file=sys.stderr)
+        return 2
+    print(f"wrote {out}")
+    return 0
