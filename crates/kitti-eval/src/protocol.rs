@@ -179,6 +179,20 @@ impl std::fmt::Display for FrameError {
     }
 }
 
+/// The scored pixels of one frame: those inside the crop and the mask, with the prediction
+/// scaled (fixed factor, then the median ratio of all of them) and clamped.
+#[derive(Debug, Clone, PartialEq)]
+pub(crate) struct ScaledFrame {
+    /// Flat pixel indices `row·width + col` of the ground-truth map, ascending.
+    pub(crate) pixels: Vec<u32>,
+    /// Ground truth at those pixels, metres.
+    pub(crate) gt: Vec<f64>,
+    /// Scaled and clamped predicted depth at those pixels, metres.
+    pub(crate) pred: Vec<f64>,
+    /// `median(g) / median(p)` when median scaling is on.
+    pub(crate) ratio: Option<f64>,
+}
+
 /// Evaluates one frame: `pred` is row-major `pred_h × pred_w` (finite), `gt` its ground truth.
 pub fn evaluate_frame(
     gt: GtView<'_>,
@@ -187,9 +201,28 @@ pub fn evaluate_frame(
     pred_w: usize,
     proto: &FrameProtocol,
 ) -> Result<FrameResult, FrameError> {
+    scaled_frame(gt, pred, pred_h, pred_w, proto).map(|s| s.result())
+}
+
+impl ScaledFrame {
+    /// The metrics over all the scored pixels.
+    pub(crate) fn result(&self) -> FrameResult {
+        FrameResult { metrics: compute_errors(&self.gt, &self.pred), n_valid: self.gt.len(), ratio: self.ratio }
+    }
+}
+
+/// The protocol of [`evaluate_frame`] up to the metrics: resize, crop, mask, scale, median, clamp.
+pub(crate) fn scaled_frame(
+    gt: GtView<'_>,
+    pred: &[f32],
+    pred_h: usize,
+    pred_w: usize,
+    proto: &FrameProtocol,
+) -> Result<ScaledFrame, FrameError> {
     let (h, w) = (gt.height, gt.width);
     let resizer = Resizer::new(pred_h, pred_w, h, w, proto.coords);
     let (r0, r1, c0, c1) = crop_bounds(proto.crop, h, w);
+    let mut pixels = Vec::with_capacity(gt.pixels.len());
     let mut g = Vec::with_capacity(gt.pixels.len());
     let mut p = Vec::with_capacity(gt.pixels.len());
     for (&pix, &d) in gt.pixels.iter().zip(gt.depth) {
@@ -209,6 +242,7 @@ pub fn evaluate_frame(
             PredKind::Disp => 1.0 / x,
             PredKind::Depth => x,
         };
+        pixels.push(pix);
         g.push(d as f64);
         p.push(depth * proto.scale);
     }
@@ -233,7 +267,7 @@ pub fn evaluate_frame(
         // NaN cannot occur: predictions are checked finite and ≥ 0 before this point.
         *v = v.clamp(proto.clamp_min, proto.clamp_max);
     }
-    Ok(FrameResult { metrics: compute_errors(&g, &p), n_valid: g.len(), ratio })
+    Ok(ScaledFrame { pixels, gt: g, pred: p, ratio })
 }
 
 #[cfg(test)]
