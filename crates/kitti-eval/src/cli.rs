@@ -201,6 +201,23 @@ struct EvalArgs {
     /// Write per-image metrics as CSV.
     #[arg(long, value_name = "FILE.csv")]
     per_image: Option<PathBuf>,
+    /// Also report the metrics over moving and static pixels, from the masks under ROOT (needs --split).
+    ///
+    /// Masks: for the split line `<date>/<drive> <frame> l|r`, a 16-bit (or 8-bit) grayscale PNG at
+    /// ROOT/<date>/<drive>/moving_02/data/<frame:010>.png (moving_03 for `r`), the size of the
+    /// ground-truth map; value = moving-object instance id, 0 = static (`sfmdepth synth` writes them
+    /// beside image_02/). A missing mask, or one of another size, is an error.
+    ///
+    /// Rows: `all` (every valid pixel, exactly as without --regions), `moving` (valid pixels with
+    /// mask > 0) and `static` (mask = 0). Each frame's median-scaling ratio is computed once, on all
+    /// its valid pixels, and every row scores that same scaled and clamped prediction, so `all`
+    /// stays comparable with published tables. A region's means are over the frames with at least
+    /// one valid pixel in it (the others are counted as skipped); `pred/gt` (`pred_over_gt`) is the
+    /// mean over those frames of the per-frame median of scaled prediction / ground truth: above 1
+    /// the region is predicted too far, below 1 too near. In the JSON: `"regions"` (and a
+    /// `"regions"` entry per image); in the CSV: `moving_*` and `static_*` columns.
+    #[arg(long, value_name = "ROOT", verbatim_doc_comment)]
+    regions: Option<PathBuf>,
     /// Worker threads (0 = all cores; at most 1024, never more than frames); results do not depend on it.
     #[arg(long, default_value_t = 0)]
     threads: usize,
@@ -287,6 +304,7 @@ fn run_eval(a: &EvalArgs, stdout: &mut dyn Write) -> Result<()> {
         eigen_to_benchmark: a.eigen_to_benchmark,
         threads: a.threads,
         progress: true,
+        regions: a.regions.clone(),
     };
     // Bad numbers fail before any file is read.
     options.resolve()?;

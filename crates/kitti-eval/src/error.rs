@@ -36,6 +36,37 @@ pub enum Error {
     /// A value that makes the evaluation meaningless (NaN, empty frame, bad option).
     #[error("{0}")]
     Invalid(String),
+    /// A moving-object mask (`--regions`) whose size is not its ground-truth map's.
+    #[error(
+        "{path}: the moving-object mask of {frame} is {height_px}x{width_px} (HxW) but its ground truth is \
+         {expected_height_px}x{expected_width_px}; a mask must have the size of the ground-truth map"
+    )]
+    MaskSize {
+        /// The mask file.
+        path: PathBuf,
+        /// The split line it belongs to (`split line N (<drive> <frame> <side>)`).
+        frame: String,
+        /// Height of the ground-truth map, pixels.
+        expected_height_px: usize,
+        /// Width of the ground-truth map, pixels.
+        expected_width_px: usize,
+        /// Height of the mask, pixels.
+        height_px: usize,
+        /// Width of the mask, pixels.
+        width_px: usize,
+    },
+    /// `--regions` with ground truth whose frames have no split line to find their masks by.
+    #[error(
+        "--regions {} needs --split: masks are found by split line \
+         (<date>/<drive>/moving_0{{2|3}}/data/<frame:010>.png), and the ground truth ({gt_kind}) names no frames",
+        regions_root.display()
+    )]
+    RegionsNeedSplit {
+        /// The `--regions` root.
+        regions_root: PathBuf,
+        /// What the ground truth is (`npz`, `dense-maps`, …).
+        gt_kind: &'static str,
+    },
 }
 
 /// Result alias of the crate.

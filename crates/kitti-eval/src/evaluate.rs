@@ -1,5 +1,7 @@
 //! Evaluation of a whole split: presets, pairing by index, parallel frames, summary.
 
+use std::path::PathBuf;
+
 use rayon::prelude::*;
 
 use crate::error::{Error, Result};
@@ -7,7 +9,8 @@ use crate::gt::{GtInfo, GtSource};
 use crate::metrics::{mean_metrics, median, std_population, Metrics};
 use crate::predictions::Predictions;
 use crate::progress::Progress;
-use crate::protocol::{evaluate_frame, Crop, FrameProtocol, FrameResult, GtMask, PredKind};
+use crate::protocol::{scaled_frame, Crop, FrameProtocol, FrameResult, GtMask, PredKind};
+use crate::regions::{frame_regions, read_mask, summarize, FrameRegions, RegionReport};
 use crate::resize::Coords;
 use crate::split::{eigen_to_benchmark_ids, EvalSplit, SplitEntry, EIGEN_BENCHMARK_LEN, EIGEN_LEN};
 
@@ -99,6 +102,9 @@ pub struct EvalOptions {
     pub threads: usize,
     /// Progress on stderr (only drawn when stderr is a terminal).
     pub progress: bool,
+    /// Root of the moving-object masks: also report the metrics over moving and static pixels
+    /// ([`crate::regions`]; needs split lines).
+    pub regions: Option<PathBuf>,
 }
 
 impl EvalOptions {
@@ -145,6 +151,8 @@ pub struct FrameRecord {
     pub entry: Option<SplitEntry>,
     /// Metrics, pixel count, ratio.
     pub result: FrameResult,
+    /// The frame's moving and static pixels (with `regions` only).
+    pub regions: Option<FrameRegions>,
 }
 
 /// The result of an evaluation.
@@ -164,6 +172,8 @@ pub struct EvalReport {
     pub frames: Vec<FrameRecord>,
     /// The ground truth and the options it was made with.
     pub ground_truth: GtInfo,
+    /// The moving and static rows (with `regions` only).
+    pub regions: Option<RegionReport>,
 }
 
 fn label_of(i: usize, entry: Option<&SplitEntry>) -> String {
@@ -221,6 +231,17 @@ pub fn evaluate(
         (None, Some(e)) => e.len(),
         (None, None) => return Err(Error::Invalid("ground truth from a KITTI raw root needs --split".into())),
     };
+    if let Some(root) = &options.regions {
+        if entries.is_none() {
+            return Err(Error::RegionsNeedSplit { regions_root: root.clone(), gt_kind: gt.info().kind });
+        }
+        if !root.is_dir() {
+            return Err(Error::NotFound {
+                path: root.clone(),
+                hint: " (--regions must be the folder holding <date>/<drive>/moving_0{2|3}/data/)".into(),
+            });
+        }
+    }
     let n_pred = preds.len();
     if let (Predictions::Folder { dir, files }, false) = (preds, options.eigen_to_benchmark) {
         // Name the first split line without a file before talking about counts.
@@ -279,10 +300,18 @@ pub fn evaluate(
         let label = label_of(i, entry);
         let gt_frame = gt.frame(i, entry)?;
         let (pred, source) = preds.frame(pred_index[i], &label)?;
-        let result = evaluate_frame(gt_frame.view(), &pred.data, pred.height, pred.width, &protocol)
+        let gt_view = gt_frame.view();
+        // The mask is read (and its size checked) before the frame is scored.
+        let mask = match (&options.regions, entry) {
+            (Some(root), Some(e)) => Some(read_mask(root, e, gt_view.height, gt_view.width)?),
+            _ => None,
+        };
+        let scaled = scaled_frame(gt_view, &pred.data, pred.height, pred.width, &protocol)
             .map_err(|e| Error::Invalid(format!("{source}: {label}: {e}")))?;
+        // One scaled prediction per frame (median ratio of all its valid pixels) for every row.
+        let regions = mask.map(|m| frame_regions(&scaled, &m));
         progress.tick();
-        Ok(FrameRecord { index: i, entry: entry.cloned(), result })
+        Ok(FrameRecord { index: i, entry: entry.cloned(), result: scaled.result(), regions })
     };
     let threads = worker_threads(options.threads, n_gt)?;
     let results: Vec<Result<FrameRecord>> = if threads == 1 {
@@ -301,6 +330,8 @@ pub fn evaluate(
     } else {
         (None, None)
     };
+    let regions =
+        options.regions.as_deref().map(|root| summarize(root, frames.iter().filter_map(|f| f.regions.as_ref())));
     Ok(EvalReport {
         options: options.clone(),
         protocol,
@@ -309,5 +340,6 @@ pub fn evaluate(
         ratio_std,
         frames,
         ground_truth: gt.info(),
+        regions,
     })
 }

@@ -4,7 +4,8 @@
 //! ([`png16`], §4.2) or monodepth2's `gt_depths.npz` ([`npz`], §4.3, through the restricted
 //! `pickle` reader); split files ([`split`]); prediction readers ([`predictions`], [`npy`]);
 //! the per-frame protocol ([`protocol`]: OpenCV-style resize, crops, masks, median scaling,
-//! clamp) and metrics ([`metrics`], [`devkit`]); whole-split evaluation ([`mod@evaluate`]); output
+//! clamp) and metrics ([`metrics`], [`devkit`]); whole-split evaluation ([`mod@evaluate`]), with
+//! metrics over moving and static pixels from moving-object masks ([`regions`]); output
 //! ([`report`]; files are written atomically and symlink- and device-safe by the private `output`
 //! module); camera trajectories ([`pose`]: KITTI pose files, OXTS, snippet and Sim(3) ATE); the
 //! option names ([`choice`]); and, with the default feature `cli`, the command line (`cli`),
@@ -45,6 +46,7 @@ pub mod pose;
 pub mod predictions;
 mod progress;
 pub mod protocol;
+pub mod regions;
 pub mod report;
 pub mod resize;
 pub mod split;

@@ -3,6 +3,11 @@
 //! Every report records the protocol it used, ground-truth options included: the JSON under
 //! `"protocol"`, the printed report in two `kitti-eval protocol:` / `kitti-eval ground truth:`
 //! lines after the reference block (which stays first and byte-exact, for diffing).
+//!
+//! With region metrics (`--regions`, [`crate::regions`]) each output gains them and loses nothing:
+//! the JSON a top-level `"regions"` object and a `"regions"` entry in each `"per_image"` object,
+//! the printed report a region table between the reference block and the protocol lines, the CSV
+//! per-region columns after the existing ones. Without `--regions` every output is what it was.
 
 use crate::choice::Choice;
 use serde::Serialize;
@@ -10,6 +15,7 @@ use serde::Serialize;
 use crate::evaluate::{EvalReport, Mode, Protocol};
 use crate::metrics::{Metrics, METRIC_NAMES};
 use crate::protocol::{Crop, GtMask, PredKind};
+use crate::regions::{FrameRegions, Region, RegionFrame, RegionReport, RegionSummary};
 use crate::resize::Coords;
 use crate::split::EvalSplit;
 use crate::velodyne::GtDepth;
@@ -59,7 +65,49 @@ pub fn text_block(report: &EvalReport) -> String {
             out.push('\n');
         }
     }
+    if let Some(regions) = &report.regions {
+        out.push_str(&region_table(report, regions));
+    }
     out.push_str(&protocol_lines(report));
+    out
+}
+
+/// A metric cell of the region table: monodepth2's `{: 8.3f}`, or `-` where undefined.
+fn region_cell(v: f64) -> String {
+    if v.is_finite() {
+        py_space_float(v, 8, 3)
+    } else {
+        format!("{:>8}", "-")
+    }
+}
+
+/// The region table of [`text_block`]: a line saying where the masks are and the median-once
+/// rule, a header, then the all-pixel row and one row per region.
+fn region_table(report: &EvalReport, regions: &RegionReport) -> String {
+    let mut out = format!(
+        "\nkitti-eval regions: masks={} (each frame's prediction is scaled once, on all its valid pixels; \
+         every row scores that same prediction)\n",
+        regions.root.display()
+    );
+    out.push_str("  region |");
+    for name in METRIC_NAMES {
+        out.push_str(&format!(" {name:>8} |"));
+    }
+    out.push_str("   frames |  skipped |     pixels |  pred/gt\n");
+    let row = |name: &str, mean: &Metrics, frames: usize, skipped: usize, pixels: usize, pred_over_gt: f64| {
+        let mut line = format!("{name:>8} |");
+        for v in mean.to_array() {
+            line.push_str(&format!(" {} |", region_cell(v)));
+        }
+        line.push_str(&format!(" {frames:>8} | {skipped:>8} | {pixels:>10} | {}\n", region_cell(pred_over_gt)));
+        line
+    };
+    let pixels_all = report.frames.iter().map(|f| f.result.n_valid).sum();
+    out.push_str(&row("all", &report.mean, report.frames.len(), 0, pixels_all, f64::NAN));
+    for region in Region::ALL {
+        let s = regions.get(region);
+        out.push_str(&row(region.name(), &s.mean, s.frames, s.frames_skipped, s.pixels, s.pred_over_gt));
+    }
     out
 }
 
@@ -106,8 +154,74 @@ struct ReportDoc<'a> {
     ratio_median: Option<f64>,
     ratio_std: Option<f64>,
     n_frames: usize,
+    /// Only with `--regions` (the document without it is unchanged).
+    #[serde(skip_serializing_if = "Option::is_none")]
+    regions: Option<RegionsDoc<'a>>,
     protocol: ProtocolDoc<'a>,
     per_image: Vec<FrameDoc<'a>>,
+}
+
+/// `"regions"`: one summary per region, then the masks' root.
+#[derive(Serialize)]
+struct RegionsDoc<'a> {
+    moving: RegionSummaryDoc<'a>,
+    #[serde(rename = "static")]
+    still: RegionSummaryDoc<'a>,
+    /// Lossy for a path that is not UTF-8 (JSON strings are).
+    root: String,
+}
+
+/// One region of `"regions"` (means are `null` when no frame has a pixel of the region).
+#[derive(Serialize)]
+struct RegionSummaryDoc<'a> {
+    #[serde(flatten)]
+    mean: &'a Metrics,
+    frames: usize,
+    frames_skipped: usize,
+    pixels: usize,
+    pred_over_gt: f64,
+}
+
+impl<'a> From<&'a RegionSummary> for RegionSummaryDoc<'a> {
+    fn from(s: &'a RegionSummary) -> Self {
+        RegionSummaryDoc {
+            mean: &s.mean,
+            frames: s.frames,
+            frames_skipped: s.frames_skipped,
+            pixels: s.pixels,
+            pred_over_gt: s.pred_over_gt,
+        }
+    }
+}
+
+/// A `"per_image"` entry's `"regions"`: each region's result, `null` where the frame has no
+/// valid pixel of it.
+#[derive(Serialize)]
+struct FrameRegionsDoc<'a> {
+    moving: Option<RegionFrameDoc<'a>>,
+    #[serde(rename = "static")]
+    still: Option<RegionFrameDoc<'a>>,
+}
+
+/// One region of one frame.
+#[derive(Serialize)]
+struct RegionFrameDoc<'a> {
+    #[serde(flatten)]
+    metrics: &'a Metrics,
+    pixels: usize,
+    pred_over_gt: f64,
+}
+
+impl<'a> From<&'a RegionFrame> for RegionFrameDoc<'a> {
+    fn from(r: &'a RegionFrame) -> Self {
+        RegionFrameDoc { metrics: &r.metrics, pixels: r.pixels, pred_over_gt: r.pred_over_gt }
+    }
+}
+
+impl<'a> From<&'a FrameRegions> for FrameRegionsDoc<'a> {
+    fn from(r: &'a FrameRegions) -> Self {
+        FrameRegionsDoc { moving: r.get(Region::Moving).map(Into::into), still: r.get(Region::Static).map(Into::into) }
+    }
 }
 
 /// `"protocol"`: the resolved protocol and the ground truth's options.
@@ -152,6 +266,9 @@ struct FrameDoc<'a> {
     metrics: &'a Metrics,
     n_valid: usize,
     ratio: Option<f64>,
+    /// Only with `--regions`.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    regions: Option<FrameRegionsDoc<'a>>,
 }
 
 /// The split line of a frame.
@@ -175,6 +292,11 @@ pub fn json(report: &EvalReport) -> String {
         ratio_median: report.ratio_median,
         ratio_std: report.ratio_std,
         n_frames: report.frames.len(),
+        regions: report.regions.as_ref().map(|r| RegionsDoc {
+            moving: r.get(Region::Moving).into(),
+            still: r.get(Region::Static).into(),
+            root: r.root.to_string_lossy().into_owned(),
+        }),
         protocol: ProtocolDoc {
             preset: o.protocol,
             eval_split: o.eval_split,
@@ -207,18 +329,31 @@ pub fn json(report: &EvalReport) -> String {
                 metrics: &f.result.metrics,
                 n_valid: f.result.n_valid,
                 ratio: f.result.ratio,
+                regions: f.regions.as_ref().map(Into::into),
             })
             .collect(),
     };
     crate::json::to_text(&doc, true)
 }
 
-/// Per-image CSV: `index,drive,frame,side,n_valid,ratio,abs_rel,…,a3` (full precision).
+/// Per-image CSV: `index,drive,frame,side,n_valid,ratio,abs_rel,…,a3` (full precision); with
+/// regions then, per region (`moving`, `static`), `<region>_pixels,<region>_pred_over_gt,
+/// <region>_abs_rel,…,<region>_a3`: the pixel count (0 when the frame has no valid pixel of the
+/// region) and the rest empty for such a frame.
 pub fn per_image_csv(report: &EvalReport) -> String {
     let mut out = String::from("index,drive,frame,side,n_valid,ratio");
     for name in METRIC_NAMES {
         out.push(',');
         out.push_str(name);
+    }
+    if report.regions.is_some() {
+        for region in Region::ALL {
+            let r = region.name();
+            out.push_str(&format!(",{r}_pixels,{r}_pred_over_gt"));
+            for name in METRIC_NAMES {
+                out.push_str(&format!(",{r}_{name}"));
+            }
+        }
     }
     out.push('\n');
     for f in &report.frames {
@@ -234,6 +369,20 @@ pub fn per_image_csv(report: &EvalReport) -> String {
         ));
         for v in f.result.metrics.to_array() {
             out.push_str(&format!(",{v}"));
+        }
+        if let Some(regions) = &f.regions {
+            for region in Region::ALL {
+                match regions.get(region) {
+                    Some(r) => {
+                        out.push_str(&format!(",{},{}", r.pixels, r.pred_over_gt));
+                        for v in r.metrics.to_array() {
+                            out.push_str(&format!(",{v}"));
+                        }
+                    }
+                    // No valid pixel of the region: 0 pixels, nothing to report.
+                    None => out.push_str(&format!(",0{}", ",".repeat(1 + METRIC_NAMES.len()))),
+                }
+            }
         }
         out.push('\n');
     }
