@@ -149,6 +149,7 @@ class kitti:
         gt_depth: Optional[str] = None,
         legacy_sub2ind: Optional[bool] = None,
         annotated_root: Optional[str] = None,
+        regions: Optional[str] = None,
     ) -> str: ...
     @staticmethod
     def evaluate_pose(pred: str, gt: str, gt_format: str = "kitti", calib: Optional[str] = None) -> str: ...

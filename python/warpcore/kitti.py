@@ -50,6 +50,27 @@ file whose pickle names any other Python object (``os.system``, ``eval``, …) r
 :class:`KittiEvalError`. Pass it as ``evaluate(pred, gt="gt_depths.npz")``, or convert it once
 with :func:`convert_gt` (``source`` ``"npz"`` in ``kitti_gt.json``, frames in file order, no split
 recorded); both give exactly the same numbers.
+
+Region metrics (``evaluate(..., regions=ROOT)``, ``kitti-eval eval --regions ROOT``): the seven
+metrics also over the moving and the static pixels, from moving-object masks. For the split line
+``<date>/<drive> <frame> l|r`` the mask is a 16-bit (or 8-bit) grayscale PNG at
+``ROOT/<date>/<drive>/moving_02/data/<frame:010d>.png`` (``moving_03`` for ``r``; ``sfmdepth
+synth`` writes them beside ``image_02/``), the size of the ground-truth map: value = moving-object
+instance id, 0 = static. It needs split lines (``split=``, or an ``export-gt`` folder that records
+them). The rows:
+
+* all pixels — the top-level metrics, exactly as without ``regions``;
+* ``moving`` — valid ground-truth pixels (inside the crop and the depth range) with mask > 0;
+* ``static`` — valid ground-truth pixels with mask == 0.
+
+Each frame's median-scaling ratio is computed **once**, on all its valid pixels, and every row
+scores that same scaled and clamped prediction, so the all-pixel row stays comparable with
+published tables. A region's means are over the frames with at least one valid pixel in it;
+the others are skipped and counted (``frames_skipped``). ``pred_over_gt`` is the mean over those
+frames of the per-frame median of scaled prediction / ground truth over the region: above 1 the
+region is predicted too far, below 1 too near. A missing mask raises ``FileNotFoundError`` (naming
+the path and the split line); a mask of another size, a colour PNG, or ``regions`` without split
+lines raises :class:`KittiEvalError`.
 """
 
 from __future__ import annotations
@@ -199,6 +220,7 @@ def evaluate(
     gt_depth: Optional[str] = None,
     legacy_sub2ind: Optional[bool] = None,
     annotated_root: Optional[PathLike] = None,
+    regions: Optional[PathLike] = None,
 ) -> dict[str, Any]:
     """Evaluates a split, exactly as ``kitti-eval eval``.
 
@@ -217,13 +239,21 @@ def evaluate(
             threads, gt_depth, legacy_sub2ind, annotated_root: as the command-line options
             (``threads`` at most 1024; ``gt_depth``, ``legacy_sub2ind``: ``None`` = the
             ground-truth folder's, else ``"lidar"`` / ``False``).
+        regions: root of the moving-object masks (``--regions``; see the module docs), or
+            ``None``. Needs split lines.
 
     Returns:
         The JSON document as a dict: ``abs_rel, sq_rel, rmse, rmse_log, a1, a2, a3`` (means over
         images), ``ratio_median``, ``ratio_std`` (``None`` without median scaling), ``n_frames``,
         ``protocol`` (the resolved protocol and, under ``ground_truth``, the ground truth's
         ``type``, ``path``, ``source``, ``gt_depth`` and ``legacy_sub2ind``) and ``per_image`` (a
-        list of dicts with the metrics, ``n_valid``, ``ratio``).
+        list of dicts with the metrics, ``n_valid``, ``ratio``). With ``regions``, also
+        ``regions``: ``{"moving": {...}, "static": {...}, "root": str}``, each region with the
+        seven metrics (means over the frames that have a pixel of it; ``None`` when none has),
+        ``frames``, ``frames_skipped``, ``pixels`` and ``pred_over_gt``; and each ``per_image``
+        entry a ``regions`` dict ``{"moving": ..., "static": ...}`` of the seven metrics,
+        ``pixels`` and ``pred_over_gt`` (``None`` for a region without a valid pixel in the frame).
+        Without ``regions`` the document has no such key.
     """
     kw: dict[str, Any] = {}
     if isinstance(pred, (str, os.PathLike)):
@@ -252,6 +282,7 @@ def evaluate(
         gt_depth=gt_depth,
         legacy_sub2ind=legacy_sub2ind,
         annotated_root=None if annotated_root is None else os.fspath(annotated_root),
+        regions=None if regions is None else os.fspath(regions),
     )
     return json.loads(doc)
 

@@ -132,7 +132,9 @@ impl From<KittiError> for PyErr {
         match e.0 {
             E::NotFound { .. } => pyo3::exceptions::PyFileNotFoundError::new_err(msg),
             E::Io { .. } => pyo3::exceptions::PyOSError::new_err(msg),
-            E::Format { .. } | E::Mismatch(_) | E::Invalid(_) => KittiEvalError::new_err(msg),
+            E::Format { .. } | E::Mismatch(_) | E::Invalid(_) | E::MaskSize { .. } | E::RegionsNeedSplit { .. } => {
+                KittiEvalError::new_err(msg)
+            }
         }
     }
 }

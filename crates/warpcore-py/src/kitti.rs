@@ -226,12 +226,12 @@ fn frames_from_list(name: &str, list: Vec<PyReadonlyArray2<'_, f32>>) -> PyResul
 /// Evaluates a split; returns the JSON document of `kitti-eval eval --json`.
 ///
 /// `pred_path` / `gt_path` name files or folders as on the command line; `pred_frames` /
-/// `gt_frames` give the maps directly (lists of 2-D float32 arrays).
+/// `gt_frames` give the maps directly (lists of 2-D float32 arrays); `regions` is `--regions`.
 #[pyfunction]
 #[pyo3(signature = (pred_path=None, pred_frames=None, gt_path=None, gt_frames=None, split=None, protocol="monodepth2",
                     eval_split=None, pred_kind=None, mode="mono", scale=None, median=None, crop=None,
                     min_depth=None, max_depth=None, resize_coords="f32", eigen_to_benchmark=false, threads=0,
-                    gt_depth=None, legacy_sub2ind=None, annotated_root=None))]
+                    gt_depth=None, legacy_sub2ind=None, annotated_root=None, regions=None))]
 #[allow(clippy::too_many_arguments)]
 fn evaluate(
     py: Python<'_>,
@@ -255,6 +255,7 @@ fn evaluate(
     gt_depth: Option<&str>,
     legacy_sub2ind: Option<bool>,
     annotated_root: Option<PathBuf>,
+    regions: Option<PathBuf>,
 ) -> PyResult<String> {
     let explicit_split: Option<EvalSplit> = eval_split.map(|s| choice("eval_split", s)).transpose()?;
     let mut opts = options(
@@ -270,6 +271,7 @@ fn evaluate(
         resize_coords,
     )?;
     opts.eigen_to_benchmark = eigen_to_benchmark;
+    opts.regions = regions;
     kitti_eval::evaluate::check_threads(threads).map_err(KittiError)?;
     // rayon's threads do not survive fork: a forked child evaluates serially.
     opts.threads = if is_serial() { 1 } else { threads };
