@@ -6,7 +6,7 @@ the network from the checkpoint alone.
 
 Presets:
 
-* ``paper`` — DESIGN.md "Training" / Luo (2019) §4: ResNet-50 encoder, 128×416, batch 8, NAdam
+* ``paper`` — docs/design.md "Training" / Luo (2019) §4: ResNet-50 encoder, 128×416, batch 8, NAdam
   lr 1e-4, betas (0.9, 0.999), eps 1e-8, EMA 0.9997, three scales, a checkpoint every 5100 steps.
 * ``cpu-small`` — the same objective on a CPU budget: ResNet-18, decoder width 0.25, 64×224,
   batch 4, lr 5e-4 (short runs).
@@ -33,7 +33,7 @@ from typing import Any
 
 from .files import write_text_atomic
 
-# The depth net's encoder downsamples by 32 (DESIGN.md "Networks"), so sizes must divide by it.
+# The depth net's encoder downsamples by 32 (docs/design.md "Networks"), so sizes must divide by it.
 SIZE_MULTIPLE = 32
 
 

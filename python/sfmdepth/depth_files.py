@@ -4,7 +4,7 @@
   kitti-eval's ``--gt`` folders: ``uint16``, ``value = round(depth_m · 256)``, ``0`` = no depth.
   Depths beyond 65535/256 ≈ 256 m are clipped to 65535 (the format's largest value).
 * **PLY** — binary little-endian, one vertex per pixel with a depth: ``float x y z`` (metres, or
-  the prediction's units, in the camera frame: x right, y down, z forward — DESIGN.md
+  the prediction's units, in the camera frame: x right, y down, z forward — docs/design.md
   "Conventions") and ``uchar red green blue``. The points are ``d · K⁻¹ (u, v, 1)ᵀ``, computed by
   warpcore's ``points_from_depth`` (the one implementation of the back-projection).
 

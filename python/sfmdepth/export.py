@@ -2,7 +2,7 @@
 
 The exported model takes an RGB batch ``(B, 3, H, W)``, float32 in [0, 1], and returns
 ``(depth, disparity)``, each ``(B, 1, H, W)``: ``depth`` is the prediction fusion of
-``sfmdepth predict`` (the mean over scales of the upsampled normalised depths, DESIGN.md
+``sfmdepth predict`` (the mean over scales of the upsampled normalised depths, docs/design.md
 "Prediction"), up to an unknown scale; ``disparity = 1 / depth``. The weights are the EMA weights
 (``--raw-weights`` for the raw ones). The batch dimension is dynamic; height and width are fixed
 at the export size (default: the training size; multiples of 32), recorded in the file with the

@@ -3,7 +3,7 @@
 Which transform is which
 ------------------------
 For a target frame ``t`` the pose net predicts ``T_src_tgt`` for the sources ``[t−1, t+1]``
-(DESIGN.md): the rigid motion mapping points of the *target* camera into the *source* camera,
+(docs/design.md): the rigid motion mapping points of the *target* camera into the *source* camera,
 ``X_src = R X_tgt + t``. Write ``T_{a←b}`` for the motion mapping camera-``b`` points to camera
 ``a``; the triplet centred at ``k`` gives ``T_{k−1←k}`` (output 0) and ``T_{k+1←k}`` (output 1).
 

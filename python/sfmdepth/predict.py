@@ -1,6 +1,6 @@
 """Prediction with a trained model: split predictions for ``kitti-eval`` and ``infer`` on user footage.
 
-The exported model is the EMA depth net of a checkpoint (DESIGN.md "Training"). Depth is the
+The exported model is the EMA depth net of a checkpoint (docs/design.md "Training"). Depth is the
 paper's fusion (``sfmdepth.models.depth_from_disps``): the mean over scales of the upsampled
 normalised depths ``1 / D_s`` — metres up to an unknown scale, which ``kitti-eval`` fixes by
 per-image median scaling (``--pred-kind depth``).

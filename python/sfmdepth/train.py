@@ -144,7 +144,7 @@ def _set_rng_state(state: dict[str, Any]) -> None:
 
 
 class Trainer:
-    """Self-supervised training of DepthNet + PoseNet with the objective of DESIGN.md.
+    """Self-supervised training of DepthNet + PoseNet with the objective of docs/design.md.
 
     Args:
         cfg: The run's configuration (validated here).
@@ -222,7 +222,7 @@ class Trainer:
         poses: torch.Tensor,
         taus: list[torch.Tensor] | None,
     ) -> dict[str, torch.Tensor]:
-        """The objective of DESIGN.md with the run's switches; raises on a non-finite term."""
+        """The objective of docs/design.md with the run's switches; raises on a non-finite term."""
         from .losses import objective
 
         losses = objective(

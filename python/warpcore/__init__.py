@@ -2,7 +2,7 @@
 
 The functions are implemented in Rust (``crates/warpcore``) and exposed by the private extension
 ``warpcore._native``; this module is their public face. Formulas and conventions are those of
-``DESIGN.md`` ("Conventions", "Image formation", "Losses", "Interfaces").
+``docs/design.md`` ("Conventions", "Image formation", "Losses", "Interfaces").
 
 Arrays: ``numpy.ndarray`` of dtype float32, C-contiguous (non-contiguous input is rejected with
 a ``ValueError`` telling you to use ``np.ascontiguousarray``; nothing is copied behind your

@@ -1,7 +1,7 @@
 """KITTI Eigen-split depth evaluation, backed by the Rust crate ``kitti-eval``.
 
 The same code as the ``kitti-eval`` binary (``cargo build --release -p kitti-eval``); the
-protocol is ``shared/specs/kitti-eval.md``. Presets: ``monodepth2`` (default; disparity
+protocol is ``docs/design.md`` "Evaluation". Presets: ``monodepth2`` (default; disparity
 predictions, resized as disparity) and ``sfmlearner`` (the paper's evaluator; depth predictions,
 resized as depth).
 

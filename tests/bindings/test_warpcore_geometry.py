@@ -27,7 +27,7 @@ def random_pose_vec(n: int, t_max: float = 0.3, r_max: float = 0.1) -> np.ndarra
 
 
 def np_project(depth, T, K, tau=None):
-    """DESIGN.md "Image formation" in float64 numpy: X = d K⁻¹ p, (1+tau)⊙X, R X + t, K X'."""
+    """docs/design.md "Image formation" in float64 numpy: X = d K⁻¹ p, (1+tau)⊙X, R X + t, K X'."""
     h, w = depth.shape
     v, u = np.mgrid[0:h, 0:w].astype(np.float64)
     pix = np.stack([u, v, np.ones_like(u)]).reshape(3, -1)
@@ -112,7 +112,7 @@ def test_inverse_warp_matches_grid_sample_align_corners_true(with_tau):
 
 
 def numpy_splat(img, u, v, z, z_temperature=None):
-    """DESIGN.md "Forward warp" as a numpy scatter (np.add.at), float64."""
+    """docs/design.md "Forward warp" as a numpy scatter (np.add.at), float64."""
     c, h, w = img.shape
     ok = (z > wc.Z_MIN) & np.isfinite(u) & np.isfinite(v)
     src = np.flatnonzero(ok)

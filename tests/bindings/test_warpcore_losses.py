@@ -13,7 +13,7 @@ from scipy.ndimage import correlate
 import warpcore as wc
 
 RNG = np.random.default_rng(7)
-# 3×3 Gaussian, σ = 1.5, normalised (DESIGN.md: centre 0.1478, edge 0.1183, corner 0.0947).
+# 3×3 Gaussian, σ = 1.5, normalised (docs/design.md: centre 0.1478, edge 0.1183, corner 0.0947).
 _g = np.exp(-np.array([1.0, 0.0, 1.0]) / (2 * 1.5**2))
 WINDOW = np.outer(_g, _g) / np.outer(_g, _g).sum()
 C1, C2 = 0.01**2, 0.03**2
@@ -111,7 +111,7 @@ def torch_resize(x, h, w):
 
 
 def numpy_objective(img_tgt, img_srcs, disps, poses, taus, K, reduction="min", forward=True, z_temperature=None):
-    """DESIGN.md "Objective", line by line; warps from warpcore, everything else numpy/torch."""
+    """docs/design.md "Objective", line by line; warps from warpcore, everything else numpy/torch."""
     _, h, w = img_tgt.shape
     T = [wc.pose_vec_to_mat(poses[i]) for i in range(2)]
     out = {}

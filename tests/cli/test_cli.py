@@ -217,7 +217,7 @@ def test_paper_switches_reach_the_config():
 
 
 def test_paper_preset_is_design_md():
-    # DESIGN.md "Training": ResNet-50, 128×416, batch 8, NAdam 1e-4 (0.9, 0.999) 1e-8, EMA 0.9997,
+    # docs/design.md "Training": ResNet-50, 128×416, batch 8, NAdam 1e-4 (0.9, 0.999) 1e-8, EMA 0.9997,
     # checkpoints every 5100 steps; Luo (2019) trained from scratch.
     cfg = config.config_from_preset("paper")
     assert (cfg.encoder, cfg.height, cfg.width, cfg.batch_size) == ("resnet50", 128, 416, 8)

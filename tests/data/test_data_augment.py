@@ -55,7 +55,7 @@ def test_flipped_K_projects_onto_the_mirrored_pixels(kitti_sample):
 
 
 def test_flip_intrinsics_formula():
-    # DESIGN.md: a horizontal flip maps cx → W − 1 − cx; fx, fy, cy unchanged.
+    # docs/design.md: a horizontal flip maps cx → W − 1 − cx; fx, fy, cy unchanged.
     K_f = flip_intrinsics(K_TRAIN, 416)
     np.testing.assert_allclose(K_f, [[241.67, 0, 415 - 204.17], [0, 246.28, 59.0], [0, 0, 1]])
 
@@ -100,7 +100,7 @@ def test_draws_deterministic_and_in_range():
     g = np.array([d.gains for d in draws])
     c = np.array([d.contrast for d in draws])
     flips = np.mean([d.flip for d in draws])
-    # DESIGN.md ranges; 2000 uniform draws come within 1 % of both ends.
+    # docs/design.md ranges; 2000 uniform draws come within 1 % of both ends.
     for x, (lo, hi) in [(b, BRIGHTNESS_RANGE), (g, GAIN_RANGE), (c, CONTRAST_RANGE)]:
         assert x.min() >= lo and x.max() <= hi
         assert x.min() < lo + 0.01 * (hi - lo) and x.max() > hi - 0.01 * (hi - lo)

@@ -213,7 +213,7 @@ def _vec_between(C: np.ndarray, a: int, b: int) -> list[float]:
 def test_predict_trajectory_feeds_the_net_target_and_sources_in_order(tmp_path, monkeypatch):
     # Frame k is a flat grey image of value 10k; a fake pose net reads k from its target image and
     # returns the exact T_src_tgt for the sources [k-1, k+1] of a known trajectory — provided it
-    # was given (target, [previous, next]) as DESIGN.md says. The trajectory that comes out must
+    # was given (target, [previous, next]) as docs/design.md says. The trajectory that comes out must
     # be the known one: any mix-up of the order, the direction or the chaining would move it.
     n = 6
     C = _known_trajectory(n)

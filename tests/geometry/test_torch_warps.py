@@ -1,4 +1,4 @@
-"""sfmdepth.geometry inverse_warp and forward_warp against the formulas of DESIGN.md.
+"""sfmdepth.geometry inverse_warp and forward_warp against the formulas of docs/design.md.
 
 The forward warp (the paper's eq. 6) is the piece no other implementation has, so it is checked
 from every side: an independent per-pixel loop implementation (numpy, float64) on random scenes;
@@ -54,7 +54,7 @@ def np_project(depth, T, K, tau=None):
 
 
 def np_splat(img, u, v, z, z_temperature=None):
-    """Eq. 6 as DESIGN.md states it, one source pixel at a time (no vectorisation)."""
+    """Eq. 6 as docs/design.md states it, one source pixel at a time (no vectorisation)."""
     c, h, w = img.shape
     num = np.zeros((c, h, w))
     den = np.zeros((h, w))
@@ -102,7 +102,7 @@ def random_scene(seed: int, h: int, w: int, c: int = 3, motion: float = 0.05, ta
 
 def test_inverse_warp_identity_returns_the_image_including_the_last_row_and_column():
     # u' = u exactly: bilinear sampling at integer centres is the pixel itself, also at u' = W−1
-    # (the paper's sampler returns 0 there; DESIGN.md calls that a bug).
+    # (the paper's sampler returns 0 there; docs/design.md calls that a bug).
     img = torch.rand(2, 3, 5, 7, dtype=F64)
     depth = torch.rand(2, 1, 5, 7, dtype=F64) + 1
     depth = torch.full((2, 1, 5, 7), 2.0, dtype=F64)
@@ -139,7 +139,7 @@ def test_inverse_warp_matches_independent_bilinear_sampler(seed):
 
 
 def test_inverse_warp_is_grid_sample_with_align_corners_true():
-    # DESIGN.md: identical to grid_sample(zeros, align_corners=True) at x = 2u'/(W−1) − 1.
+    # docs/design.md: identical to grid_sample(zeros, align_corners=True) at x = 2u'/(W−1) − 1.
     img, depth, T, K, tau = random_scene(3, 8, 10, motion=0.4)
     warped, _ = inverse_warp(img, depth, T, K, tau)
     u, v, _ = np_project(depth[0, 0].numpy(), T[0].numpy(), K[0].numpy(), tau[0].numpy())

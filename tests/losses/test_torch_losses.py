@@ -1,6 +1,6 @@
 """sfmdepth.losses: SSIM, photometric error, smoothness and the objective's own behaviour.
 
-Numbers are checked against independent numpy implementations written here from DESIGN.md
+Numbers are checked against independent numpy implementations written here from docs/design.md
 ("Losses"); the objective is held to warpcore in tests/parity.
 """
 
@@ -47,7 +47,7 @@ def np_smoothness(f: np.ndarray, beta: float = 0.25) -> float:
 
 
 def test_ssim_window_values_of_design():
-    # DESIGN.md: centre 0.1478, edge 0.1183, corner 0.0947 (normalised 3×3 Gaussian, σ = 1.5).
+    # docs/design.md: centre 0.1478, edge 0.1183, corner 0.0947 (normalised 3×3 Gaussian, σ = 1.5).
     win = _gaussian_window(F64, torch.device("cpu"))
     assert math.isclose(win.sum().item(), 1.0, abs_tol=1e-15)
     np.testing.assert_allclose(

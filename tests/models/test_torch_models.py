@@ -1,4 +1,4 @@
-"""sfmdepth.models: network shapes and activations (DESIGN.md "Networks"), width multiplier,
+"""sfmdepth.models: network shapes and activations (docs/design.md "Networks"), width multiplier,
 local weights loader and the prediction fusion."""
 
 from __future__ import annotations

@@ -117,7 +117,7 @@ def load_frame(path: Path, h: int, w: int) -> torch.Tensor:
 
 
 def kitti_intrinsics(calib: Path, h: int, w: int) -> torch.Tensor:
-    """P_rect_02[:3, :3] scaled from the raw size S_rect_02 to w×h (DESIGN.md "Conventions")."""
+    """P_rect_02[:3, :3] scaled from the raw size S_rect_02 to w×h (docs/design.md "Conventions")."""
     rows = dict(line.split(":", 1) for line in calib.read_text().splitlines() if ":" in line)
     P = np.array(rows["P_rect_02"].split(), dtype=np.float64).reshape(3, 4)
     w0, h0 = np.array(rows["S_rect_02"].split(), dtype=np.float64)

@@ -23,7 +23,7 @@ def _tiny(**overrides) -> config.TrainConfig:
 
 
 def test_paper_preset_keeps_the_papers_values():
-    # DESIGN.md "Networks"/"Objective": pose factor 0.01, the field from the start, weights 1,
+    # docs/design.md "Networks"/"Objective": pose factor 0.01, the field from the start, weights 1,
     # no auto-masking, a constant learning rate. Any departure must be an explicit option.
     cfg = config.config_from_preset("paper")
     assert (

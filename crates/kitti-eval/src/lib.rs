@@ -1,4 +1,4 @@
-//! `kitti-eval`: the KITTI Eigen-split monocular depth evaluator (spec: `shared/specs/kitti-eval.md`).
+//! `kitti-eval`: the KITTI Eigen-split monocular depth evaluator (protocol: `docs/design.md` "Evaluation").
 //!
 //! Ground truth from velodyne scans ([`velodyne`], spec §4.1) or annotated 16-bit maps
 //! ([`png16`], §4.2) or monodepth2's `gt_depths.npz` ([`npz`], §4.3, through the restricted

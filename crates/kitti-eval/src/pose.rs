@@ -2,7 +2,7 @@
 //! and the two trajectory metrics of `kitti-eval pose`.
 //!
 //! A trajectory is a list of 4×4 **camera-to-world** matrices `C_k` (`X_world = C_k · X_cam_k`),
-//! one per frame, in the camera frame of DESIGN.md (x right, y down, z forward). The world is
+//! one per frame, in the camera frame of docs/design.md (x right, y down, z forward). The world is
 //! arbitrary; every metric here is invariant to it.
 //!
 //! Metrics ([`evaluate_pose`]):

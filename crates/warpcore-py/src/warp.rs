@@ -295,7 +295,7 @@ fn views3<'a>(inputs: &'a [Input<'_>]) -> PyResult<[View<'a>; 3]> {
     Ok([inputs[0].view()?, inputs[1].view()?, inputs[2].view()?])
 }
 
-/// The per-sample objective of DESIGN.md: a dict of floats.
+/// The per-sample objective of docs/design.md: a dict of floats.
 #[pyfunction]
 #[pyo3(signature = (img_tgt, img_srcs, disps, poses, taus, K, reduction="min", forward=true, z_temperature=None, automask=false, tau_weight=1.0, smooth_weight=1.0))]
 #[allow(non_snake_case, clippy::too_many_arguments)]

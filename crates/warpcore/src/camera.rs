@@ -1,4 +1,4 @@
-//! Pose vectors, back-projection and projection (DESIGN.md "Conventions", "Image formation").
+//! Pose vectors, back-projection and projection (docs/design.md "Conventions", "Image formation").
 //!
 //! For a target pixel `p = (u, v)` with depth `d` and optional translation `tau`:
 //! `X = d · K⁻¹ (u, v, 1)ᵀ`, `X = (1 + tau) ⊙ X`, `X' = R X + t`, `(a, b, z) = K X'`,
@@ -18,7 +18,7 @@ use crate::expm::ROUND_MAGIC;
 use crate::shape::{batch_shape, check_out, check_same, concat, fmt_shape, Arg, Array, View};
 use nalgebra::{Matrix3, Matrix4, Vector3};
 
-/// The projection of DESIGN.md "Image formation" written as the formula, in `f64`. The kernels
+/// The projection of docs/design.md "Image formation" written as the formula, in `f64`. The kernels
 /// do not call it (they use [`Projector::project`]); the tests bound the distance.
 #[cfg_attr(not(test), allow(dead_code))]
 pub(crate) mod reference {

@@ -1,6 +1,6 @@
 //! warpcore: the deterministic CPU reference of sfmdepth's image formation and losses.
 //!
-//! Every formula here is the one of `DESIGN.md` ("Conventions", "Image formation", "Losses");
+//! Every formula here is the one of `docs/design.md` ("Conventions", "Image formation", "Losses");
 //! the torch code in `sfmdepth` is tested against it. Exactness comes first:
 //!
 //! * geometry (back-projection, rigid motion, projection, bilinear and splat weights) is computed
@@ -13,7 +13,7 @@
 //! # How to read this crate
 //!
 //! Each operation with a fast path has two kernels in its file. The **reference kernel** comes
-//! first, in a `reference` module: DESIGN.md's formula as plain scalar loops, one pixel at a
+//! first, in a `reference` module: docs/design.md's formula as plain scalar loops, one pixel at a
 //! time, `f64` where the contract says so, libm's `exp`, fresh zeroed buffers
 //! (`warp::reference`, `splat::reference`, `ssim::reference`, `photometric::reference`, and
 //! `camera::reference` for the projection). The **fast kernel** follows: what the public

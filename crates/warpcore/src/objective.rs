@@ -1,4 +1,4 @@
-//! The per-sample training objective of DESIGN.md "Objective", with every switch.
+//! The per-sample training objective of docs/design.md "Objective", with every switch.
 //!
 //! For each scale `s ∈ {0, 1, 2}`: `D_s = disp_s / mean(disp_s)`, `Z_s = upsample(1 / D_s)`,
 //! `tau_s,i = upsample(trans_s[3i..3i+3])` (bilinear, `align_corners=False`, to full size), and
@@ -50,7 +50,7 @@ pub enum Reduction {
     Avg,
 }
 
-/// One sample's inputs (shapes as in DESIGN.md "Interfaces").
+/// One sample's inputs (shapes as in docs/design.md "Interfaces").
 #[derive(Debug, Clone, Copy)]
 pub struct ObjectiveInput<'a> {
     /// Target frame `(3, H, W)`, H and W divisible by 4.

@@ -1,4 +1,4 @@
-//! Photometric error (DESIGN.md "Losses"): mean over channels of
+//! Photometric error (docs/design.md "Losses"): mean over channels of
 //! `α · clamp((1 − SSIM)/2, 0, 1) + (1 − α) · |x − y|`, `α = 0.85` (the paper's code, like
 //! Monodepth).
 //!

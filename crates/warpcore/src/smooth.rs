@@ -1,4 +1,4 @@
-//! Second-order smoothness (DESIGN.md "Losses"), forward differences, not edge-aware:
+//! Second-order smoothness (docs/design.md "Losses"), forward differences, not edge-aware:
 //! `β (mean|∂x f| + mean|∂y f|) + (1 − β)(mean|∂xx f| + mean|∂xy f| + mean|∂yx f| + mean|∂yy f|)`,
 //! each mean over its own elements and over channels.
 //!

@@ -1,4 +1,4 @@
-//! Forward warping (splatting), the paper's eq. 6 (DESIGN.md "Forward warp").
+//! Forward warping (splatting), the paper's eq. 6 (docs/design.md "Forward warp").
 //!
 //! Every valid target pixel (`z > Z_MIN`) scatters its colour to the up-to-four integer pixels
 //! `(⌊u'⌋ + i, ⌊v'⌋ + j)` inside the image with weight
@@ -30,7 +30,7 @@ use crate::simd::with_avx2;
 use crate::Z_MIN;
 use std::mem::MaybeUninit;
 
-/// The reference kernel: DESIGN.md's forward warp written as the formula, one source pixel at a
+/// The reference kernel: docs/design.md's forward warp written as the formula, one source pixel at a
 /// time in raster order, `f64` throughout, rounded to `f32` once. No SIMD, no scratch reuse, no
 /// uninitialised memory. Only the tests call it (it is the specification they hold the fast kernel
 /// to).

@@ -1,4 +1,4 @@
-//! SSIM map (DESIGN.md "Losses"): 3×3 Gaussian window (σ = 1.5, normalised), reflect padding by
+//! SSIM map (docs/design.md "Losses"): 3×3 Gaussian window (σ = 1.5, normalised), reflect padding by
 //! one pixel, `C1 = 0.01²`, `C2 = 0.03²`, per channel.
 //!
 //! Read [`reference`] first: the formula, one pixel at a time. The window is separable (`g gᵀ`),
@@ -32,7 +32,7 @@ pub const SSIM_WINDOW_1D: [f64; 3] = {
     [e / s, 1.0 / s, e / s]
 };
 
-/// The reference kernel: DESIGN.md's SSIM written as the formula, pixel by pixel, in `f64`,
+/// The reference kernel: docs/design.md's SSIM written as the formula, pixel by pixel, in `f64`,
 /// rounded to `f32` once. No SIMD, no scratch, no strips. Only the tests call it (it is the
 /// specification they hold the fast kernel to).
 #[cfg_attr(not(test), allow(dead_code))]

@@ -1,5 +1,5 @@
 //! Inverse warping: bilinear sampling of the source image at the projected coordinates
-//! (DESIGN.md "Inverse warp"; equal to `grid_sample(bilinear, zeros, align_corners=True)`).
+//! (docs/design.md "Inverse warp"; equal to `grid_sample(bilinear, zeros, align_corners=True)`).
 //!
 //! Read [`reference`] first: the formula, one pixel at a time. The public functions run the fast
 //! kernel below it (a vectorisable projection per row, a branch-free first pass over the row,
@@ -14,7 +14,7 @@ use crate::simd::with_avx2;
 use crate::Z_MIN;
 use std::mem::MaybeUninit;
 
-/// The reference kernel: DESIGN.md's inverse warp written as the formula, pixel by pixel, in
+/// The reference kernel: docs/design.md's inverse warp written as the formula, pixel by pixel, in
 /// `f64`, rounded to `f32` once. No SIMD, no scratch, no uninitialised memory. Only the tests
 /// call it (it is the specification they hold the fast kernel to).
 #[cfg_attr(not(test), allow(dead_code))]

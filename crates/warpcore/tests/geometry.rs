@@ -36,7 +36,7 @@ fn rotation_order_is_rx_ry_rz() {
 
 #[test]
 fn angles_are_clamped_to_pi() {
-    // DESIGN.md: angles clamped to [−π, π], so 4 rad and 100 rad both act as π.
+    // docs/design.md: angles clamped to [−π, π], so 4 rad and 100 rad both act as π.
     assert_eq!(pose([0.0, 0.0, 0.0, 4.0, 0.0, 0.0]), pose([0.0, 0.0, 0.0, 100.0, 0.0, 0.0]));
     assert_eq!(pose([0.0, 0.0, 0.0, 0.0, -5.0, 0.0]), pose([0.0, 0.0, 0.0, 0.0, -std::f32::consts::PI, 0.0]));
 }

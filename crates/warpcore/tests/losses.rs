@@ -10,7 +10,7 @@ use warpcore::{
 
 #[test]
 fn the_window_is_the_normalised_gaussian_of_sigma_one_and_a_half() {
-    // 1-D taps exp(−k²/(2·1.5²)) for k = −1, 0, 1, normalised; DESIGN.md gives the 2-D values
+    // 1-D taps exp(−k²/(2·1.5²)) for k = −1, 0, 1, normalised; docs/design.md gives the 2-D values
     // to four decimals: centre 0.1478, edge 0.1183, corner 0.0947.
     let e = (-1.0f64 / 4.5).exp();
     let s = 1.0 + 2.0 * e;

@@ -13,7 +13,7 @@ key            type, shape                         meaning
 ``index``      int                                 position of the sample in its split / dataset
 =============  ==================================  ===================================================
 
-Pixel centres are at integers (DESIGN.md). Augmentation (`augment.py`) is identical across the
+Pixel centres are at integers (docs/design.md). Augmentation (`augment.py`) is identical across the
 three frames of a sample and deterministic from (seed, epoch, index): call
 ``dataset.set_epoch(e)`` before each epoch (DataLoader workers pick it up when they start, i.e.
 with ``persistent_workers=False``); without it every epoch repeats epoch 0's draws.

@@ -1,4 +1,4 @@
-"""Training augmentation (DESIGN.md "Training"), one draw per sample shared by its three frames.
+"""Training augmentation (docs/design.md "Training"), one draw per sample shared by its three frames.
 
 Order: brightness ×U(5/6, 1.2), per-channel gain ×U(0.8, 1.2), contrast ×U(0.5, 1.5) about the
 per-channel mean, horizontal flip with p = 0.5 (K corrected: ``cx → W − 1 − cx``), clamp to [0, 1].
@@ -32,7 +32,7 @@ __all__ = [
     "augment_sample",
 ]
 
-# DESIGN.md "Training" (after the paper's code, which draws brightness from U(1/1.2, 1/0.8)).
+# docs/design.md "Training" (after the paper's code, which draws brightness from U(1/1.2, 1/0.8)).
 BRIGHTNESS_RANGE = (5.0 / 6.0, 1.2)
 GAIN_RANGE = (0.8, 1.2)
 CONTRAST_RANGE = (0.5, 1.5)

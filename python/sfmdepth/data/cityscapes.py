@@ -8,7 +8,7 @@ Layout read (the official archives unpacked under one root)::
 Each 30-frame snippet ``(city, seq)`` has one camera file (that of its annotated frame); it
 gives the intrinsics of the whole snippet. Sample: frames ``(t − gap, t, t + gap)`` of one
 snippet. Each frame is cropped to its top 75 % (the bottom 25 % shows the car's bonnet and logo;
-DESIGN.md "Training") and then resized; a bottom crop leaves fx, fy, cx, cy unchanged, the
+docs/design.md "Training") and then resized; a bottom crop leaves fx, fy, cx, cy unchanged, the
 resize scales them by ``W / W0`` and ``H / (0.75 · H0)``.
 """
 
@@ -28,7 +28,7 @@ from .images import read_rgb_uint8, resize_rgb_uint8, scale_intrinsics
 
 __all__ = ["KEEP_TOP_FRACTION", "CityscapesSequenceDataset"]
 
-#: Fraction of the rows kept, from the top (DESIGN.md: crop the bottom 25 %).
+#: Fraction of the rows kept, from the top (docs/design.md: crop the bottom 25 %).
 KEEP_TOP_FRACTION = 0.75
 _FRAME_RE = re.compile(r"^(?P<city>.+)_(?P<seq>\d+)_(?P<frame>\d+)_leftImg8bit\.png$")
 

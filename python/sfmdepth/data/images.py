@@ -180,7 +180,7 @@ def save_png16_atomic(path: PathLike, values: np.ndarray) -> Path:
 
 
 def scale_intrinsics(K: np.ndarray, size_from: Tuple[int, int], size_to: Tuple[int, int]) -> np.ndarray:
-    """K for a resized image: ``fx, cx (and skew) × W/W0``, ``fy, cy × H/H0`` (DESIGN.md conventions).
+    """K for a resized image: ``fx, cx (and skew) × W/W0``, ``fy, cy × H/H0`` (docs/design.md conventions).
 
     Args:
         K: ``(3, 3)`` for images of size `size_from`.

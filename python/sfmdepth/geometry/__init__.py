@@ -1,4 +1,4 @@
-"""Differentiable image formation (torch twins of ``warpcore``; DESIGN.md "Image formation").
+"""Differentiable image formation (torch twins of ``warpcore``; docs/design.md "Image formation").
 
 All functions take batched tensors ``(B, …)``, run in float32 or float64 (never lower: autocast is
 disabled inside them) and are device-agnostic.

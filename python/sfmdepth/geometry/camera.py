@@ -1,4 +1,4 @@
-"""Pinhole camera, pose vectors and projection (DESIGN.md "Conventions", "Image formation").
+"""Pinhole camera, pose vectors and projection (docs/design.md "Conventions", "Image formation").
 
 Pixel centres are at integer coordinates, ``u`` = column, ``v`` = row. ``T_src_tgt`` maps
 target-camera points to source-camera points, ``X_s = R X_t + t``.
@@ -14,7 +14,7 @@ import torch.nn.functional as F
 
 from .checks import check_tensor, full_precision
 
-#: A projected point with source depth ``z <= Z_MIN`` is invalid (DESIGN.md, unit: depth units).
+#: A projected point with source depth ``z <= Z_MIN`` is invalid (docs/design.md, unit: depth units).
 Z_MIN = 1e-3
 #: How the per-pixel translation ``tau`` moves a back-projected point ``X`` (docs/design.md
 #: "Image formation"): ``"multiplicative"`` ``(1 + tau) ⊙ X`` (the paper), ``"additive"``

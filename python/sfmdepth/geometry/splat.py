@@ -1,4 +1,4 @@
-"""Forward warp (splatting), the paper's eq. 6 as DESIGN.md fixes it.
+"""Forward warp (splatting), the paper's eq. 6 as docs/design.md fixes it.
 
 Every valid target pixel ``p`` (source depth ``z > Z_MIN``) is projected to ``(u', v')`` in the
 source camera and scatters its colour to the 2×2 integer pixels ``(⌊u'⌋ + i, ⌊v'⌋ + j)``,

@@ -1,4 +1,4 @@
-"""Inverse warp: sample the source image at the projected target pixels (DESIGN.md)."""
+"""Inverse warp: sample the source image at the projected target pixels (docs/design.md)."""
 
 from __future__ import annotations
 

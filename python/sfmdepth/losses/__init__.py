@@ -1,4 +1,4 @@
-"""Photometric and regularisation losses and the objective (DESIGN.md "Losses", "Objective")."""
+"""Photometric and regularisation losses and the objective (docs/design.md "Losses", "Objective")."""
 
 from .objective import objective
 from .photometric import photometric_error, ssim

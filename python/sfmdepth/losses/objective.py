@@ -1,4 +1,4 @@
-"""The training objective of DESIGN.md "Objective" (torch twin of ``warpcore.objective``)."""
+"""The training objective of docs/design.md "Objective" (torch twin of ``warpcore.objective``)."""
 
 from __future__ import annotations
 

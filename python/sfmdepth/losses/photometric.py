@@ -1,4 +1,4 @@
-"""SSIM and the photometric error (DESIGN.md "Losses")."""
+"""SSIM and the photometric error (docs/design.md "Losses")."""
 
 from __future__ import annotations
 

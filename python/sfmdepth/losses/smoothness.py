@@ -1,4 +1,4 @@
-"""Second-order smoothness (DESIGN.md "Losses"; paper eq. 8, not edge-aware)."""
+"""Second-order smoothness (docs/design.md "Losses"; paper eq. 8, not edge-aware)."""
 
 from __future__ import annotations
 

@@ -1,4 +1,4 @@
-"""Prediction fusion (DESIGN.md "Prediction"): mean over scales of upsampled normalised depth."""
+"""Prediction fusion (docs/design.md "Prediction"): mean over scales of upsampled normalised depth."""
 
 from __future__ import annotations
 
