@@ -29,6 +29,8 @@ import os
 
 from . import _native
 from ._native import (
+    GT_MAX_DEPTH,
+    GT_MIN_DEPTH,
     InvalidValueError,
     ShapeError,
     Z_MIN,
@@ -41,11 +43,15 @@ from ._native import (
     pose_vec_to_mat,
     project,
     resize_bilinear,
+    scale_invariant_log_loss,
     smoothness,
     ssim,
+    supervised_objective,
 )
 
 __all__ = [
+    "GT_MAX_DEPTH",
+    "GT_MIN_DEPTH",
     "InvalidValueError",
     "ShapeError",
     "Z_MIN",
@@ -58,8 +64,10 @@ __all__ = [
     "pose_vec_to_mat",
     "project",
     "resize_bilinear",
+    "scale_invariant_log_loss",
     "smoothness",
     "ssim",
+    "supervised_objective",
 ]
 
 

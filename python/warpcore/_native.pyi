@@ -22,15 +22,21 @@ __all__ = [
     "resize_bilinear",
     "mean_normalize",
     "objective",
+    "scale_invariant_log_loss",
+    "supervised_objective",
     "_set_serial",
     "_is_serial",
     "Z_MIN",
+    "GT_MIN_DEPTH",
+    "GT_MAX_DEPTH",
     "kitti",
     "ShapeError",
     "InvalidValueError",
 ]
 
 Z_MIN: float
+GT_MIN_DEPTH: float
+GT_MAX_DEPTH: float
 
 class ShapeError(ValueError): ...
 class InvalidValueError(ValueError): ...
@@ -89,6 +95,13 @@ def objective(
     smooth_weight: float = 1.0,
 ) -> dict[str, float]:
     """Per-sample objective: ``total, inverse, forward, smooth_disp, smooth_tau, sparse_tau`` and ``<term>/<s>``."""
+
+def scale_invariant_log_loss(depth_pred: _F32, depth_gt: _F32) -> Union[float, npt.NDArray[np.float64]]:
+    """``(…, H, W)`` ×2 → float, or float64 ``(…)``: the variance of ``ln pred − ln gt`` over
+    ``GT_MIN_DEPTH < gt < GT_MAX_DEPTH`` (0 where no pixel is valid)."""
+
+def supervised_objective(disps: Sequence[_F32], depth_gt: _F32) -> dict[str, float]:
+    """Per-sample supervised objective: ``total, silog`` and ``<term>/<s>``."""
 
 def _set_serial(serial: bool) -> None: ...
 def _is_serial() -> bool: ...

@@ -31,9 +31,13 @@ pub fn register(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add_function(wrap_pyfunction!(resize_bilinear, m)?)?;
     m.add_function(wrap_pyfunction!(mean_normalize, m)?)?;
     m.add_function(wrap_pyfunction!(objective, m)?)?;
+    m.add_function(wrap_pyfunction!(scale_invariant_log_loss, m)?)?;
+    m.add_function(wrap_pyfunction!(supervised_objective, m)?)?;
     m.add_function(wrap_pyfunction!(_set_serial, m)?)?;
     m.add_function(wrap_pyfunction!(_is_serial, m)?)?;
     m.add("Z_MIN", warpcore::Z_MIN)?;
+    m.add("GT_MIN_DEPTH", warpcore::GT_MIN_DEPTH)?;
+    m.add("GT_MAX_DEPTH", warpcore::GT_MAX_DEPTH)?;
     Ok(())
 }
 
@@ -344,6 +348,44 @@ fn objective<'py>(
     };
     let ex = exec();
     let terms = compute(py, || warpcore::objective(&input, ex).map_err(WarpError))?;
+    let out = PyDict::new(py);
+    for (name, value) in terms.entries() {
+        out.set_item(name, value)?;
+    }
+    Ok(out)
+}
+
+/// Scale-invariant log loss of `depth_pred` against `depth_gt` `(…, H, W)`: a float, or a float64
+/// array `(…)` with batch dims.
+#[pyfunction]
+fn scale_invariant_log_loss<'py>(
+    py: Python<'py>,
+    depth_pred: &Bound<'py, PyAny>,
+    depth_gt: &Bound<'py, PyAny>,
+) -> PyResult<Bound<'py, PyAny>> {
+    let (depth_pred, depth_gt) = (Input::new("depth_pred", depth_pred)?, Input::new("depth_gt", depth_gt)?);
+    let (depth_pred, depth_gt) = (depth_pred.view()?, depth_gt.view()?);
+    let ex = exec();
+    let out = compute(py, || warpcore::scale_invariant_log_loss(depth_pred, depth_gt, ex).map_err(WarpError))?;
+    if out.shape.is_empty() {
+        Ok(out.data[0].into_pyobject(py)?.into_any())
+    } else {
+        Ok(to_numpy(py, out)?.into_any())
+    }
+}
+
+/// The per-sample supervised objective (the ceiling): a dict of floats.
+#[pyfunction]
+fn supervised_objective<'py>(
+    py: Python<'py>,
+    disps: &Bound<'py, PyAny>,
+    depth_gt: &Bound<'py, PyAny>,
+) -> PyResult<Bound<'py, PyDict>> {
+    let disps = three("disps", disps)?;
+    let depth_gt = Input::new("depth_gt", depth_gt)?;
+    let (disps, depth_gt) = (views3(&disps)?, depth_gt.view()?);
+    let ex = exec();
+    let terms = compute(py, || warpcore::supervised_objective(disps, depth_gt, ex).map_err(WarpError))?;
     let out = PyDict::new(py);
     for (name, value) in terms.entries() {
         out.set_item(name, value)?;

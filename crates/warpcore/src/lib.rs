@@ -29,7 +29,8 @@
 //! splat with libm's `exp`: 1 `f32` ulp; the projection's arrangements against the formula as
 //! written: `1.1e-12 · (1 + |u'|)`); each test says why its bound is what it is. Resizing, mean
 //! normalisation, smoothness and the objective have no fast path: their kernels are already the
-//! plain loops.
+//! plain loops, and so is the scale-invariant log loss of the supervised ceiling
+//! (`supervised.rs`, beyond the paper).
 //!
 //! The 3×3 / 4×4 camera algebra (K, K⁻¹, poses, the pose-vector map) uses nalgebra's
 //! fixed-size types, whose products sum in the order of the loops they replaced, so results are
@@ -63,6 +64,7 @@ mod simd;
 mod smooth;
 mod splat;
 mod ssim;
+mod supervised;
 #[cfg(test)]
 mod testing;
 mod warp;
@@ -79,6 +81,9 @@ pub use shape::{Array, View};
 pub use smooth::{smoothness, SMOOTH_BETA};
 pub use splat::{forward_warp, forward_warp_into, Z_TEMPERATURE_CLAMP};
 pub use ssim::{ssim, ssim_into, SSIM_C1, SSIM_C2, SSIM_WINDOW_1D};
+pub use supervised::{
+    scale_invariant_log_loss, supervised_objective, SupervisedTerms, GT_MAX_DEPTH, GT_MIN_DEPTH, SUPERVISED_TERMS,
+};
 pub use warp::{inverse_warp, inverse_warp_into};
 
 /// Smallest valid source depth (scene units): a projected point with `z <= Z_MIN` is invalid.
