@@ -1,7 +1,16 @@
-"""Photometric and regularisation losses and the objective (DESIGN.md "Losses", "Objective")."""
+"""Photometric and regularisation losses and the objective (DESIGN.md "Losses", "Objective"), and
+the supervised ceiling's scale-invariant log loss (docs/recipes.md "Supervised ceiling")."""
 
 from .objective import objective
 from .photometric import photometric_error, ssim
 from .smoothness import smoothness
+from .supervised import scale_invariant_log_loss, supervised_objective
 
-__all__ = ["objective", "photometric_error", "smoothness", "ssim"]
+__all__ = [
+    "objective",
+    "photometric_error",
+    "scale_invariant_log_loss",
+    "smoothness",
+    "ssim",
+    "supervised_objective",
+]
