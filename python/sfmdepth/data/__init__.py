@@ -11,6 +11,9 @@ key            type, shape                         meaning
 ``K``          torch.float32 ``(3, 3)``            pinhole intrinsics of all three frames at (H, W),
                                                    after augmentation (a flip maps cx → W − 1 − cx)
 ``index``      int                                 position of the sample in its split / dataset
+``depth_gt``   torch.float32 ``(1, H, W)``         only with ``supervision=depth`` (KITTI): the target
+                                                   frame's true depth in metres, 0 = none, flipped
+                                                   with the frames
 =============  ==================================  ===================================================
 
 Pixel centres are at integers (DESIGN.md). Augmentation (`augment.py`) is identical across the
@@ -59,6 +62,7 @@ def build_dataset(cfg):
             augment=cfg.augment,
             seed=cfg.seed,
             cache_dir=cfg.cache_dir or None,
+            depth_gt=cfg.supervision == "depth",
         )
 
     def cityscapes():

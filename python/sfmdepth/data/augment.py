@@ -134,7 +134,9 @@ def augment_sample(
     return np.ascontiguousarray(frames[0]), np.ascontiguousarray(frames[1:]), K_out
 
 
-def build_sample(frames_uint8, K: np.ndarray, index: int, augment: bool, seed: int, epoch: int) -> dict:
+def build_sample(
+    frames_uint8, K: np.ndarray, index: int, augment: bool, seed: int, epoch: int, depth_gt: np.ndarray | None = None
+) -> dict:
     """One training sample in the schema of `sfmdepth.data` (the one place every loader builds it).
 
     Args:
@@ -144,20 +146,33 @@ def build_sample(frames_uint8, K: np.ndarray, index: int, augment: bool, seed: i
         augment: apply `augment_sample` with parameters drawn from ``(seed, index, epoch)``.
         seed: augmentation seed.
         epoch: current epoch (``set_epoch``).
+        depth_gt: the target frame's true depth ``(H, W)`` float32 (``supervision=depth``), or
+            None. It is mirrored with the frames when the draw flips; colour changes do not touch
+            it.
 
     Returns:
-        ``{"img_tgt", "img_srcs", "K", "index"}`` as documented in `sfmdepth.data`.
+        ``{"img_tgt", "img_srcs", "K", "index"}`` as documented in `sfmdepth.data`, plus
+        ``"depth_gt"`` ``(1, H, W)`` when `depth_gt` is given.
     """
     import torch
 
     prev, tgt, nxt = (f.astype(np.float32) / np.float32(255.0) for f in frames_uint8)
     img_srcs = np.stack([prev, nxt])
     K = np.array(K, copy=True)
+    if depth_gt is not None:
+        check_shape(depth_gt, tgt.shape[1:], "depth_gt")
     if augment:
-        tgt, img_srcs, K = augment_sample(tgt, img_srcs, K, draw_params(rng_for(seed, index, epoch)))
-    return {
+        params = draw_params(rng_for(seed, index, epoch))
+        tgt, img_srcs, K = augment_sample(tgt, img_srcs, K, params)
+        if depth_gt is not None and params.flip:
+            depth_gt = depth_gt[:, ::-1]
+    sample = {
         "img_tgt": torch.from_numpy(np.ascontiguousarray(tgt)),
         "img_srcs": torch.from_numpy(np.ascontiguousarray(img_srcs)),
         "K": torch.from_numpy(np.ascontiguousarray(K, dtype=np.float32)),
         "index": int(index),
     }
+    if depth_gt is not None:
+        # A copy: the loader's map may be the read-only one it keeps in memory.
+        sample["depth_gt"] = torch.from_numpy(np.array(depth_gt[None], dtype=np.float32, order="C"))
+    return sample

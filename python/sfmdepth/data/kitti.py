@@ -6,6 +6,13 @@ Layout read (KITTI raw, ``*_sync`` drives)::
     <root>/<date>/<date>_drive_NNNN_sync/image_02/data/%010d.png      side "l" (camera 2)
     <root>/<date>/<date>_drive_NNNN_sync/image_03/data/%010d.png      side "r" (camera 3)
 
+and, for ``supervision=depth`` only (the supervised ceiling), the target frame's true depth::
+
+    <root>/<date>/<date>_drive_NNNN_sync/depth_0{2|3}/data/%010d.npy     dense, float32 metres, 0 = none
+                                                                        (the synthetic generator's)
+    <root>/<date>/<date>_drive_NNNN_sync/velodyne_points/data/%010d.bin  else: the LiDAR scan, projected
+    <root>/<date>/calib_velo_to_cam.txt                                  by kitti-eval (real KITTI)
+
 Split files are monodepth2-style, one sample per line: ``<date>/<drive> <frame> l|r`` with the
 frame zero-padded or not (``2011_09_26/2011_09_26_drive_0013_sync 0000000005 l``), or
 SfMLearner's ``<date>/<drive>/image_02/data/<frame>.png``. Blank lines carry no sample and are
@@ -28,7 +35,7 @@ import warpcore.kitti as kitti
 
 from .augment import build_sample
 from .errors import DataError
-from .images import read_rgb_uint8, scale_intrinsics
+from .images import check_shape, read_rgb_uint8, scale_intrinsics
 
 __all__ = [
     "SIDE_TO_CAMERA",
@@ -38,6 +45,7 @@ __all__ = [
     "cache_root",
     "cache_frame_path",
     "KittiRawDataset",
+    "resize_depth_nearest",
 ]
 
 PathLike = Union[str, "os.PathLike[str]"]
@@ -83,6 +91,10 @@ class SplitEntry:
         frame = self.frame if frame is None else frame
         return Path(root) / self.drive / f"image_0{self.camera}" / "data" / f"{frame:010d}.png"
 
+    def depth_path(self, root: PathLike) -> Path:
+        """The synthetic generator's true depth of this entry's frame and camera (``.npy``)."""
+        return Path(root) / self.drive / f"depth_0{self.camera}" / "data" / f"{self.frame:010d}.npy"
+
     def velodyne_path(self, root: PathLike) -> Path:
         """The LiDAR scan of this entry's frame."""
         return Path(root) / self.drive / "velodyne_points" / "data" / f"{self.frame:010d}.bin"
@@ -90,6 +102,10 @@ class SplitEntry:
     def calib_path(self, root: PathLike) -> Path:
         """``<root>/<date>/calib_cam_to_cam.txt``."""
         return Path(root) / self.date / "calib_cam_to_cam.txt"
+
+    def velo_calib_path(self, root: PathLike) -> Path:
+        """``<root>/<date>/calib_velo_to_cam.txt`` (needed to project a velodyne scan)."""
+        return Path(root) / self.date / "calib_velo_to_cam.txt"
 
     def where(self) -> str:
         """``split file X line N`` for error messages."""
@@ -151,6 +167,35 @@ def intrinsics_from_calib(
     return K, size
 
 
+def resize_depth_nearest(depth: np.ndarray, height: int, width: int) -> np.ndarray:
+    """Bring a true-depth map to ``height × width`` so that sparse stays sparse.
+
+    Each output pixel takes the value of the input pixel nearest to its centre: with pixel
+    centres at integers and the image extents matched (``align_corners=False``), output pixel
+    ``i`` has its centre at input coordinate ``(i + 0.5)·n_in/n_out − 0.5``, whose nearest pixel
+    is ``⌊(i + 0.5)·n_in/n_out⌋``, computed exactly in integers. No value is ever averaged: a
+    LiDAR point is kept or dropped as a whole, never blended with the 0 ("no data") around it
+    into a depth that no surface has, and a pixel without data stays without data. Downsampling
+    keeps each point with probability about ``n_out/n_in`` per axis, so the density of valid
+    pixels stays what it was (a 5 % LiDAR map gives a 5 % training map).
+
+    Args:
+        depth: ``(H0, W0)`` depth, 0 (or any invalid value) where there is none.
+        height: output height.
+        width: output width.
+
+    Returns:
+        ``(height, width)`` float32.
+    """
+    check_shape(depth, (None, None), "depth")
+    h0, w0 = depth.shape
+    if min(h0, w0, int(height), int(width)) < 1:
+        raise ValueError(f"resize_depth_nearest: sizes must be positive, got {h0}x{w0} -> {height}x{width}")
+    rows = ((2 * np.arange(int(height)) + 1) * h0) // (2 * int(height))
+    cols = ((2 * np.arange(int(width)) + 1) * w0) // (2 * int(width))
+    return np.ascontiguousarray(depth[rows[:, None], cols[None, :]], dtype=np.float32)
+
+
 def cache_root(cache_dir: PathLike, height: int, width: int) -> Path:
     """Folder of the frames cached at ``height × width``: ``<cache_dir>/<H>x<W>``."""
     return Path(cache_dir) / f"{int(height)}x{int(width)}"
@@ -170,6 +215,13 @@ class KittiRawDataset(Dataset):
     to (height, width) per sample, or read from a ``sfmdepth prepare`` cache (`cache_dir`),
     which gives the same pixels bit for bit. The sample schema is in `sfmdepth.data`.
 
+    With `depth_gt`, samples also carry the target frame's true depth ``depth_gt (1, H, W)``
+    (0 = none), mirrored with the frames when augmentation flips. Source per line, first found:
+    the dense map ``depth_0<cam>/data/<frame>.npy`` (the synthetic generator's), else the
+    velodyne scan projected by kitti-eval (``warpcore.kitti.gt_depth_from_velodyne``, its default
+    ``lidar`` depth, the one the evaluation scores); neither is an error naming the line and
+    both paths, raised here. Either is brought to (height, width) by `resize_depth_nearest`.
+
     Args:
         root: KITTI raw root (holding the ``<date>`` folders).
         split_file: monodepth2-style split file.
@@ -178,6 +230,9 @@ class KittiRawDataset(Dataset):
         augment: apply `sfmdepth.data.augment` (deterministic from seed, epoch, index).
         seed: augmentation seed (≥ 0).
         cache_dir: folder given to ``sfmdepth prepare --out``; None decodes the PNGs.
+        memory_cache_mb: budget of the decoded frames (and true-depth maps) kept in memory.
+        depth_gt: also return the target frame's true depth (``supervision=depth``); it is
+            read from `root` even with a `cache_dir`.
     """
 
     def __init__(
@@ -190,6 +245,7 @@ class KittiRawDataset(Dataset):
         seed: int = 0,
         cache_dir: Optional[PathLike] = None,
         memory_cache_mb: float = 1024.0,
+        depth_gt: bool = False,
     ) -> None:
         if int(height) < 1 or int(width) < 1:
             raise ValueError(f"height and width must be positive, got {height}×{width}")
@@ -204,6 +260,8 @@ class KittiRawDataset(Dataset):
         # Decoded, resized frames kept in memory (each frame serves three samples and every
         # epoch); read-only arrays, filled until the budget is spent.
         self._memory: Dict[Tuple[str, int, int], np.ndarray] = {}
+        self._gt_memory: Dict[int, np.ndarray] = {}
+        self.depth_gt = bool(depth_gt)
         self._memory_left = int(max(0.0, float(memory_cache_mb)) * 2**20)
         self.entries = read_split(self.split_file)
         if self.cache_dir is not None:
@@ -212,6 +270,10 @@ class KittiRawDataset(Dataset):
         for entry in self.entries:
             for offset in (0,) + SOURCE_OFFSETS:
                 self._check_exists(entry, offset)
+        # Per entry: ("npy" | "velodyne", path) of its true depth.
+        self._gt_sources: List[Tuple[str, Path]] = (
+            [self._find_gt(entry) for entry in self.entries] if self.depth_gt else []
+        )
         # Full-size K and size per (date, camera), and the K at training size.
         self._calib: Dict[Tuple[str, int], Tuple[np.ndarray, Tuple[int, int]]] = {}
         for entry in self.entries:
@@ -233,13 +295,7 @@ class KittiRawDataset(Dataset):
     def _check_exists(self, entry: SplitEntry, offset: int) -> None:
         frame = entry.frame + offset
         path = self._frame_path(entry, frame)
-        folder = path.parent
-        if folder not in self._listing:
-            try:
-                self._listing[folder] = frozenset(os.listdir(folder))
-            except OSError:
-                self._listing[folder] = frozenset()
-        if path.name in self._listing[folder]:
+        if self._listed(path):
             return
         name = "target" if offset == 0 else ("neighbour t-1" if offset < 0 else "neighbour t+1")
         if self.cache_dir is not None:
@@ -254,6 +310,33 @@ class KittiRawDataset(Dataset):
         raise DataError(
             f"{entry.where()}: {entry.drive} frame {entry.frame} side {entry.side}: {name} "
             f"(frame {frame}) not found: {path}; a triplet (t-1, t, t+1) must lie within one drive"
+        )
+
+    def _listed(self, path: Path) -> bool:
+        """Whether `path` exists, from one listing per folder (a split has thousands of lines)."""
+        folder = path.parent
+        if folder not in self._listing:
+            try:
+                self._listing[folder] = frozenset(os.listdir(folder))
+            except OSError:
+                self._listing[folder] = frozenset()
+        return path.name in self._listing[folder]
+
+    def _find_gt(self, entry: SplitEntry) -> Tuple[str, Path]:
+        npy, velo = entry.depth_path(self.root), entry.velodyne_path(self.root)
+        if self._listed(npy):
+            return "npy", npy
+        if self._listed(velo):
+            calib = entry.velo_calib_path(self.root)
+            if not self._listed(calib):
+                raise DataError(
+                    f"{entry.where()}: {entry.drive} frame {entry.frame} side {entry.side}: true depth "
+                    f"(supervision=depth): velodyne scan {velo} needs {calib}, which is missing"
+                )
+            return "velodyne", velo
+        raise DataError(
+            f"{entry.where()}: {entry.drive} frame {entry.frame} side {entry.side}: no true depth for "
+            f"supervision=depth: neither {npy} (dense map) nor {velo} (velodyne scan) exists"
         )
 
     def _read_calib(self, entry: SplitEntry) -> Tuple[np.ndarray, Tuple[int, int]]:
@@ -340,9 +423,43 @@ class KittiRawDataset(Dataset):
             )
         return img
 
+    def load_depth_gt(self, index: int) -> np.ndarray:
+        """The true depth of sample `index`'s target frame at the training size, float32
+        ``(H, W)``, 0 where there is none, before any flip (read-only: it may be the copy kept in
+        memory). Needs ``depth_gt=True``."""
+        if not self.depth_gt:
+            raise ValueError("this dataset was built without depth_gt=True (supervision=depth)")
+        depth = self._gt_memory.get(index)
+        if depth is None:
+            depth = self._load_depth_gt(index)
+            depth.setflags(write=False)
+            if depth.nbytes <= self._memory_left:
+                self._gt_memory[index] = depth
+                self._memory_left -= depth.nbytes
+        return depth
+
+    def _load_depth_gt(self, index: int) -> np.ndarray:
+        entry = self.entries[index]
+        kind, path = self._gt_sources[index]
+        try:
+            if kind == "npy":
+                depth = np.load(path, allow_pickle=False)
+            else:
+                depth = kitti.gt_depth_from_velodyne(path, self.root / entry.date, entry.camera)
+        except (OSError, ValueError) as exc:  # KittiEvalError is a ValueError
+            raise DataError(f"{entry.where()}: cannot read the true depth {path}: {exc}") from None
+        full = self._calib[(entry.date, entry.camera)][1]
+        if depth.ndim != 2 or depth.dtype.kind != "f" or depth.shape != (full[1], full[0]):
+            raise DataError(
+                f"{entry.where()}: true depth {path} is {depth.dtype} {depth.shape}, expected a float "
+                f"map of the image size ({full[1]}, {full[0]})"
+            )
+        return resize_depth_nearest(depth, self.height, self.width)
+
     def __getitem__(self, index: int) -> dict:
         if not 0 <= index < len(self.entries):
             raise IndexError(f"index {index} out of range for {len(self.entries)} samples")
         entry = self.entries[index]
         frames = [self.load_frame_uint8(entry, entry.frame + o) for o in (SOURCE_OFFSETS[0], 0, SOURCE_OFFSETS[1])]
-        return build_sample(frames, self.intrinsics(index), index, self.augment, self.seed, self.epoch)
+        depth_gt = self.load_depth_gt(index) if self.depth_gt else None
+        return build_sample(frames, self.intrinsics(index), index, self.augment, self.seed, self.epoch, depth_gt)
