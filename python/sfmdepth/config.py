@@ -169,6 +169,14 @@ class TrainConfig:
         "beyond the paper (docs/recipes.md)",
         choices=("constant", "cosine"),
     )
+    supervision: str = _opt(
+        "photometric",
+        "what trains the depth net: photometric (self-supervised, the paper) or depth = the true "
+        "depth of each target frame with the scale-invariant log loss (a ceiling, not "
+        "self-supervised; KITTI layout only; the pose net is not run)",
+        "beyond the paper (docs/recipes.md)",
+        choices=("photometric", "depth"),
+    )
     steps: int = _opt(200_000, "total optimiser steps", "optimisation")
     batch_size: int = _opt(8, "samples per step per process", "optimisation")
     lr: float = _opt(1e-4, "NAdam learning rate", "optimisation")
@@ -235,6 +243,11 @@ class TrainConfig:
         for name in ("tau_weight", "smooth_weight"):
             if not getattr(self, name) >= 0:
                 raise ValueError(f"{name} must be >= 0; got {getattr(self, name)}")
+        if self.supervision == "depth" and self.dataset != "kitti":
+            raise ValueError(
+                f"supervision='depth' needs dataset 'kitti' (the true depth is read from the KITTI "
+                f"layout: depth_0x/ maps or velodyne scans); got dataset {self.dataset!r}"
+            )
 
     def to_dict(self) -> dict[str, Any]:
         """JSON-ready dict (tuples become lists)."""

@@ -1,5 +1,9 @@
 """Training: the :class:`Trainer` (one step = predict_depth -> predict_poses -> compute_losses -> log).
 
+With ``supervision="depth"`` (the supervised ceiling, docs/recipes.md) a step is predict_depth ->
+compute_supervised_losses -> log: the pose net is neither run nor trained (it stays in the
+checkpoint, so prediction and export work unchanged) and no photometric term is computed.
+
 The maths lives elsewhere (``sfmdepth.losses.objective``, ``sfmdepth.models``); this module owns the
 loop around it: data order, NAdam, the EMA of the weights (what is evaluated and exported),
 atomic checkpoints with everything needed to resume exactly, TensorBoard, signals and
@@ -144,13 +148,15 @@ def _set_rng_state(state: dict[str, Any]) -> None:
 
 
 class Trainer:
-    """Self-supervised training of DepthNet + PoseNet with the objective of DESIGN.md.
+    """Self-supervised training of DepthNet + PoseNet with the objective of DESIGN.md (or, with
+    ``cfg.supervision == "depth"``, of DepthNet alone on the true depth: the supervised ceiling).
 
     Args:
         cfg: The run's configuration (validated here).
         run_dir: Folder for ``config.json``, ``checkpoints/`` and ``tb/`` (TensorBoard).
         dataset: Training set; built from ``cfg`` when None. Its samples follow the schema of
-            ``sfmdepth.data`` (``img_tgt (3, H, W)``, ``img_srcs (2, 3, H, W)``, ``K (3, 3)``).
+            ``sfmdepth.data`` (``img_tgt (3, H, W)``, ``img_srcs (2, 3, H, W)``, ``K (3, 3)``;
+            ``depth_gt (1, H, W)`` too for ``supervision="depth"``).
         progress: Show a tqdm bar (main process only).
     """
 
@@ -239,22 +245,42 @@ class Trainer:
             tau_weight=self.cfg.tau_weight,
             smooth_weight=self.cfg.smooth_weight,
         )
+        self._check_finite(losses)
+        return losses
+
+    def compute_supervised_losses(
+        self, batch: dict[str, torch.Tensor], disps: list[torch.Tensor]
+    ) -> dict[str, torch.Tensor]:
+        """The supervised ceiling: ``supervised_objective`` (scale-invariant log loss of every
+        scale's depth against ``batch["depth_gt"]``); raises on a non-finite term."""
+        from .losses import supervised_objective
+
+        if "depth_gt" not in batch:
+            raise ValueError(
+                "supervision='depth' needs batches with 'depth_gt' (the true depth of each target "
+                "frame: KittiRawDataset(..., depth_gt=True), which build_dataset makes for it)"
+            )
+        losses = supervised_objective(disps, batch["depth_gt"])
+        self._check_finite(losses)
+        return losses
+
+    def _check_finite(self, losses: dict[str, torch.Tensor]) -> None:
         values = {name: float(v.detach()) for name, v in losses.items()}
         # Per-scale terms first: the message should name the most specific culprit.
         for name in sorted(values, key=lambda n: ("/" not in n, n)):
             if not math.isfinite(values[name]):
                 raise NonFiniteLossError(self.step + 1, name, values[name])
-        return losses
 
     def log(
         self,
         losses: dict[str, torch.Tensor],
         batch: dict[str, torch.Tensor],
         disps: list[torch.Tensor],
-        poses: torch.Tensor,
+        poses: torch.Tensor | None,
         taus: list[torch.Tensor] | None,
     ) -> None:
-        """TensorBoard: every loss term; every ``image_every`` steps disparity and warped/splatted images."""
+        """TensorBoard: every loss term; every ``image_every`` steps disparity and warped/splatted
+        images (disparity only without poses: the supervised ceiling)."""
         if not self.info.is_main:
             return
         if self._writer is None:
@@ -272,7 +298,7 @@ class Trainer:
         self,
         batch: dict[str, torch.Tensor],
         disps: list[torch.Tensor],
-        poses: torch.Tensor,
+        poses: torch.Tensor | None,
         taus: list[torch.Tensor] | None,
     ) -> None:
         from .geometry import forward_warp, inverse_warp, pose_vec_to_mat
@@ -280,10 +306,12 @@ class Trainer:
 
         w = self._writer
         disps = [d.detach() for d in disps]
-        poses = poses.detach()
-        taus = [t.detach() for t in taus] if taus is not None else None
         for s, disp in enumerate(disps):
             w.add_image(f"disp/{s}", colormap_disparity(disp[0, 0]), self.step)
+        if poses is None:
+            return
+        poses = poses.detach()
+        taus = [t.detach() for t in taus] if taus is not None else None
         # Scale 0, source t-1, first sample: the images the inverse and forward terms compare.
         disp0 = disps[0][:1].float()
         depth_tgt = 1.0 / (disp0 / disp0.mean(dim=(2, 3), keepdim=True))
@@ -304,8 +332,12 @@ class Trainer:
         self.pose_net.train()
         batch = {k: v.to(self.device, non_blocking=True) if torch.is_tensor(v) else v for k, v in batch.items()}
         disps = self.predict_depth(batch)
-        poses, taus = self.predict_poses(batch)
-        losses = self.compute_losses(batch, disps, poses, taus)
+        if self.cfg.supervision == "depth":
+            poses, taus = None, None
+            losses = self.compute_supervised_losses(batch, disps)
+        else:
+            poses, taus = self.predict_poses(batch)
+            losses = self.compute_losses(batch, disps, poses, taus)
         self.optimizer.zero_grad(set_to_none=True)
         for group in self.optimizer.param_groups:
             group["lr"] = learning_rate(self.cfg, self.step)
@@ -348,7 +380,7 @@ class Trainer:
     def load_state_dict(self, ckpt: dict[str, Any]) -> None:
         """Restore a :meth:`state_dict` (the run's shape must match: model, batch, world size)."""
         saved = TrainConfig.from_dict(ckpt["config"])
-        for name in ("encoder", "width_mult", "height", "width", "batch_size", "seed", "translation"):
+        for name in ("encoder", "width_mult", "height", "width", "batch_size", "seed", "translation", "supervision"):
             if getattr(saved, name) != getattr(self.cfg, name):
                 raise ValueError(
                     f"cannot resume: checkpoint has {name}={getattr(saved, name)!r}, "
