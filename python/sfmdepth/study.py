@@ -69,6 +69,13 @@ VARIANTS: dict[str, dict[str, Any]] = {
     "pose-width-1": {"pose_width": 1.0},
     "zero-head": {"disp_head_init": "zero"},
     "smooth-10": {"smooth_weight": 10.0},
+    # Not an ablation: the same depth net trained on the true depth (docs/recipes.md "Supervised
+    # ceiling"), what the data can teach at this budget.
+    "supervised": {"supervision": "depth"},
+}
+# What a variant is, where its name does not say it (shown in study.md's variant list).
+VARIANT_LABELS: dict[str, str] = {
+    "supervised": "supervised ceiling (true depth, scale-invariant log loss)",
 }
 DEFAULT_VARIANTS = ("full", "no-forward", "no-translation", "avg")
 DEFAULT_SEEDS = (0, 1, 2)
@@ -610,8 +617,9 @@ def _markdown(doc: dict[str, Any]) -> str:
     lines += ["", "## Variants", ""]
     for name, v in doc["variants"].items():
         sps = v.get("seconds_per_step")
+        label = f" ({VARIANT_LABELS[name]})" if name in VARIANT_LABELS else ""
         lines.append(
-            f"- `{name}`: overrides `{json.dumps(v['overrides'])}`, seeds {v['seeds']}"
+            f"- `{name}`{label}: overrides `{json.dumps(v['overrides'])}`, seeds {v['seeds']}"
             + (f", {sps['mean']:.3f} s/step" if sps else "")
         )
     lines += [
