@@ -86,7 +86,11 @@ def test_supervised_objective(size, sparse, dtype):
     gt, disps, _ = case(2, b, h, w, sparse)
     out = supervised_objective([d.to(dtype) for d in disps], gt.to(dtype))
     per_sample = [wc.supervised_objective([npy(d[i, 0]) for d in disps], npy(gt[i, 0])) for i in range(b)]
-    assert set(out) == set(per_sample[0]) == {"total", "silog"} | {f"{t}/{s}" for t in ("total", "silog") for s in range(3)}
+    assert (
+        set(out)
+        == set(per_sample[0])
+        == {"total", "silog"} | {f"{t}/{s}" for t in ("total", "silog") for s in range(3)}
+    )
     tol = TOL  # f32 depths on warpcore's side whatever torch's dtype (module docstring)
     for key, value in out.items():  # torch averages over the batch; warpcore is per sample
         ref = float(np.mean([r[key] for r in per_sample]))

@@ -63,7 +63,9 @@ def test_every_preset_is_photometric_and_depth_needs_the_kitti_layout(tmp_path, 
     # The true depth is read from the KITTI layout only (depth_0x/ or velodyne_points/): any other
     # dataset is refused by the config, before data or nets are touched.
     for dataset in ("video", "cityscapes", "cityscapes+kitti"):
-        with pytest.raises(ValueError, match="supervision='depth' needs dataset 'kitti'.*" + dataset.replace("+", r"\+")):
+        with pytest.raises(
+            ValueError, match="supervision='depth' needs dataset 'kitti'.*" + dataset.replace("+", r"\+")
+        ):
             config_from_preset("cpu-tiny", dataset=dataset, supervision="depth")
     argv = ["train", "--preset", "cpu-tiny", "--run-dir", str(tmp_path / "run"), "--dataset", "video"]
     assert cli.main([*argv, "--supervision", "depth"]) == cli.EXIT_ERROR
