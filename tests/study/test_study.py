@@ -115,8 +115,16 @@ def test_report_files(study_dir):
     ]
     assert all(float(r["seconds_per_step"]) > 0 for r in rows)
 
+    # Region rows: the synthetic set has moving-object masks (sfmdepth synth), so every report
+    # carries the moving/static metrics and the table, CSV and JSON show them.
+    for v in doc["variants"].values():
+        for k in ("moving/abs_rel", "static/abs_rel", "moving/pred_over_gt"):
+            assert k in v["steps"]["4"], k
+    assert "moving/abs_rel" in rows[0] and all(float(r["moving/abs_rel"]) > 0 for r in rows)
+
     md = (study_dir / "study.md").read_text()
     assert "| variant | seeds | AbsRel |" in md and "AbsRel at every evaluated step" in md
+    assert "## Moving objects" in md and "moving pred/true" in md
     for name in (*VARIANTS, study.BASELINE_CONSTANT, study.BASELINE_TRUE):
         assert name in md
     assert "sample standard deviation" in md and doc["command"] in md and doc["git_commit"] in md
@@ -143,8 +151,10 @@ def test_runs_match_independent_evaluation(study_dir, tmp_path):
         predict.predict_split(
             run / "checkpoints" / "step_0000004.pt", data, data / "test_files.txt", pred, device="cpu"
         )
-        report = warpcore_kitti.evaluate(pred, data, split=data / "test_files.txt", pred_kind="depth")
+        # The synthetic data has moving-object masks: the study scores moving/static pixels too.
+        report = warpcore_kitti.evaluate(pred, data, split=data / "test_files.txt", pred_kind="depth", regions=data)
         assert m["steps"]["4"] == report  # the whole kitti-eval report is kept
+        assert m["regions"] is True
         row = next(r for r in rows if r["variant"] == variant and r["step"] == "4")
         for k in study.METRICS:
             assert doc["variants"][variant]["steps"]["4"][k]["values"] == [report[k]]
