@@ -33,12 +33,15 @@ from .evaluation import mask_path
 from .files import write_atomic
 from .geometry import inverse_warp, mean_normalize, pose_vec_to_mat, resize_bilinear
 from .losses import photometric_error
+from .losses.objective import rigid_gate
 from .models import depth_from_disps
 from .train import build_nets
 from .viz import rgb_from_disp
 
 #: The evaluation's depth range (kitti-eval: 1e-3 < gt < 80 m).
 MIN_DEPTH_M, MAX_DEPTH_M = 1e-3, 80.0
+#: Top of the residual's colour scale (photometric error, 0.85·SSIM term + 0.15·L1).
+RESIDUAL_MAX = 0.2
 
 
 def _load(checkpoint: Path) -> tuple[torch.nn.Module, torch.nn.Module, TrainConfig]:
@@ -61,7 +64,12 @@ def _model_maps(checkpoint: Path, data_root: Path, split: Path, index: int, size
     poses, taus = pose_net(img_tgt, img_srcs)
     tau = taus[0][:, 3:6] if cfg.translation else None
     depth0 = resize_bilinear(1.0 / mean_normalize(disps[0]), cfg.height, cfg.width)
-    warped, valid = inverse_warp(img_srcs[:, 1], depth0, pose_vec_to_mat(poses[:, 1]), K, tau, cfg.tau_form)
+    T_src_tgt = pose_vec_to_mat(poses[:, 1])
+    if tau is not None and cfg.tau_gate:  # the field as the warp uses it (objective(tau_gate=True))
+        tau = tau * rigid_gate(
+            img_srcs[:, 1], img_tgt, depth0, T_src_tgt, K, photometric_error(img_srcs[:, 1], img_tgt)
+        )
+    warped, valid = inverse_warp(img_srcs[:, 1], depth0, T_src_tgt, K, tau, cfg.tau_form)
     residual = torch.where(valid, photometric_error(warped, img_tgt), torch.zeros_like(depth0))[0, 0].numpy()
     tau_norm = None if tau is None else tau[0].norm(dim=0).numpy()
     return {"depth": depth, "tau": tau_norm, "residual": residual, "config": cfg}
@@ -142,9 +150,10 @@ def moving_objects_figure(
         axes[row, 1].set_title("|s·pred − gt| / gt (0 … 1)", fontsize=8)
         if m["tau"] is not None:
             axes[row, 2].imshow(m["tau"], cmap="viridis")
-            axes[row, 2].set_title(f"|τ| to t+1 ({m['config'].tau_form}), max {m['tau'].max():.3g}", fontsize=8)
-        axes[row, 3].imshow(m["residual"], cmap="magma", vmin=0, vmax=0.3)
-        axes[row, 3].set_title("photometric residual of the t+1 warp (0 … 0.3)", fontsize=8)
+            gated = ", gated" if m["config"].tau_gate else ""
+            axes[row, 2].set_title(f"|τ| to t+1 ({m['config'].tau_form}{gated}), max {m['tau'].max():.3g}", fontsize=8)
+        axes[row, 3].imshow(m["residual"], cmap="magma", vmin=0, vmax=RESIDUAL_MAX)
+        axes[row, 3].set_title(f"photometric residual of the t+1 warp (0 … {RESIDUAL_MAX})", fontsize=8)
     fig.tight_layout()
     buf = io.BytesIO()
     fig.savefig(buf, format="png")

@@ -203,7 +203,8 @@ def test_heldout_split_scores_finished_runs_without_retraining(study_dir, tmp_pa
         run = study_dir / "runs" / variant / "seed0"
         pred = tmp_path / variant
         predict.predict_split(run / "checkpoints" / "step_0000004.pt", data, split, pred, device="cpu")
-        report = warpcore_kitti.evaluate(pred, data, split=split, pred_kind="depth")
+        # The held-out frames have moving-object masks too: region rows as on the test split.
+        report = warpcore_kitti.evaluate(pred, data, split=split, pred_kind="depth", regions=data)
         assert json.loads((run / "heldout.json").read_text())["report"] == report
         for k in study.METRICS:
             assert ho["variants"][variant]["metrics"][k]["values"] == [report[k]]
@@ -216,7 +217,7 @@ def test_heldout_split_scores_finished_runs_without_retraining(study_dir, tmp_pa
     const.mkdir()
     for f in sorted((tmp_path / VARIANTS[0]).glob("*.npy")):
         np.save(const / f.name, np.ones_like(np.load(f)))
-    want = warpcore_kitti.evaluate(const, data, split=split, pred_kind="depth")
+    want = warpcore_kitti.evaluate(const, data, split=split, pred_kind="depth", regions=data)
     assert ho["baselines"][study.BASELINE_CONSTANT] == want
     md = (study_dir / "study.md").read_text()
     assert "## Held-out split" in md and f"{ho['variants'][VARIANTS[0]]['metrics']['abs_rel']['mean']:.4f}" in md

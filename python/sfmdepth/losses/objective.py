@@ -35,7 +35,7 @@ def _masked_mean(values: torch.Tensor, mask: torch.Tensor) -> torch.Tensor:
     return torch.where(count > 0, total / count.clamp(min=1).to(values.dtype), torch.zeros_like(total))
 
 
-def _rigid_gate(
+def rigid_gate(
     img_src: torch.Tensor,
     img_tgt: torch.Tensor,
     depth_tgt: torch.Tensor,
@@ -176,7 +176,7 @@ def objective(
             tau_i = None if tau_full is None else tau_full[:, 3 * i : 3 * i + 3]
             depth_i = depth_tgt
             if tau_i is not None and tau_gate:
-                gate = _rigid_gate(img_srcs[:, i], img_tgt, depth_tgt, T_src_tgt[i], K, identity[i])
+                gate = rigid_gate(img_srcs[:, i], img_tgt, depth_tgt, T_src_tgt[i], K, identity[i])
                 tau_i = tau_i * gate
                 if tau_gate_detach:
                     depth_i = torch.where(gate > 0, depth_tgt.detach(), depth_tgt)
