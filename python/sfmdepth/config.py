@@ -14,9 +14,9 @@ Presets:
   ``docs/recipes.md``): what to train on a CPU.
 * ``cpu-real`` — ``cpu-recipe`` with the disparity heads starting at zero, without the
   translation field and with monodepth2's auto-masking: what the real-video studies support
-  (README "Studies").
+  (docs/studies.md).
 * ``cpu-synth`` — ``cpu-real`` without auto-masking and with the avg reduction: what the
-  synthetic-world studies support (the demo's preset; README "Studies").
+  synthetic-world studies support (the demo's preset; docs/studies.md).
 * ``cpu-tiny`` — for tests and smoke runs: ResNet-18, width 0.125, 32×64, batch 2.
 """
 
@@ -333,20 +333,20 @@ _CPU_SMALL: dict[str, Any] = dict(
     device="cpu",
 )
 # cpu-small with the pose head's output factor 0.1 instead of the paper's 0.01 (docs/recipes.md;
-# the study behind it: README "Studies").
+# the study behind it: docs/studies.md).
 _CPU_RECIPE: dict[str, Any] = {**_CPU_SMALL, "pose_scale": 0.1}
 
 PRESETS: dict[str, dict[str, Any]] = {
     "paper": {},
     "cpu-small": _CPU_SMALL,
     "cpu-recipe": _CPU_RECIPE,
-    # Real video on a CPU (README "Studies", real drive 0013, 3 seeds each): cpu-recipe with the
+    # Real video on a CPU (docs/studies.md, real drive 0013, 3 seeds each): cpu-recipe with the
     # disparity heads starting at zero (a flat map), without the translation field and with
     # auto-masking: three changes, each of which lowered AbsRel on real video against the same
     # seeds without it. (Smoothness x10 on top lowers the training drive's AbsRel by < 0.01 and
     # raises a held-out frame's by 0.03, so the paper's smoothness stays.)
     "cpu-real": {**_CPU_RECIPE, "disp_head_init": "zero", "translation": False, "automask": True},
-    # The synthetic world (the demo; README "Studies", fourth round, 3 seeds each): cpu-real
+    # The synthetic world (the demo; docs/studies.md, fourth round, 3 seeds each): cpu-real
     # without auto-masking, which let one seed of three settle on a sideways camera motion (the
     # side it cannot explain is masked away: AbsRel 0.683 against 0.206 without it), and with the
     # avg reduction (0.213 +- 0.005 against 0.232 +- 0.029 for min).

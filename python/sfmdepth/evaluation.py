@@ -1,4 +1,4 @@
-"""Scoring predictions for the demo, the studies and ``fit``: the kitti-eval call, metric names,
+"""Scoring predictions for the demo and the studies: the kitti-eval call, metric names,
 region rows, and the two reference predictions (constant depth, true depth).
 
 ``kitti-eval`` (``warpcore.kitti.evaluate``) is the single source of the protocol (docs/design.md

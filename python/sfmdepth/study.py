@@ -65,7 +65,7 @@ VARIANTS: dict[str, dict[str, Any]] = {
     "no-translation": {"translation": False},
     "avg": {"reduction": "avg"},
     "no-forward-no-translation": {"forward": False, "translation": False},
-    # Options beyond the paper (README "Recipes"); each one changes one thing.
+    # Options beyond the paper (docs/recipes.md); each one changes one thing.
     "pose-scale-paper": {"pose_scale": 0.01},
     "pose-scale-0.1": {"pose_scale": 0.1},
     "automask": {"automask": True},
@@ -411,17 +411,27 @@ def _train_run(run: _Run, steps: int, eval_every: int, bar: Any, done: int) -> d
 def _evaluate_run(
     run: _Run, steps: int, eval_every: int, data_root: Path, test_split: Path, timing: dict[str, Any], threads: int
 ) -> dict[str, Any]:
+    """Score every evaluated step's checkpoint; write and return ``metrics.json``.
+
+    A run evaluated before (without region rows) keeps its earlier report for the steps whose
+    checkpoint was pruned after that evaluation; the kept checkpoints (the final one always) are
+    scored again. ``regions`` records whether the final step has region rows.
+    """
+    previous = _read_json(run.metrics_path).get("steps", {}) if run.metrics_path.is_file() else {}
     reports: dict[str, Any] = {}
     with tempfile.TemporaryDirectory(prefix=".eval-", dir=run.run_dir) as scratch:
         for step in _expected_steps(steps, eval_every):
             ckpt = run.checkpoint(step)
-            if not ckpt.is_file():
+            if ckpt.is_file():
+                reports[str(step)] = _eval_checkpoint(ckpt, data_root, test_split, Path(scratch))
+            elif str(step) in previous:
+                reports[str(step)] = previous[str(step)]
+            else:
                 raise FileNotFoundError(
                     f"{run.run_dir}: checkpoint {ckpt.name} is missing; delete the run folder to retrain it"
                 )
-            reports[str(step)] = _eval_checkpoint(ckpt, data_root, test_split, Path(scratch))
     n = timing.get("steps_timed", 0)
-    with_regions = all("regions" in r for r in reports.values())
+    with_regions = "regions" in reports[str(steps)]
     metrics = {
         "variant": run.variant,
         "seed": run.seed,

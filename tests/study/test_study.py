@@ -336,3 +336,34 @@ def test_ad_hoc_variants_parse():
         assert study.resolve_variants(["tmp-test", "y:lr=0.1"]) == {"tmp-test": {"lr": 0.01}, "y": {"lr": 0.1}}
     finally:
         del study.VARIANTS["tmp-test"]
+
+
+@pytest.mark.slow
+def test_runs_scored_without_regions_are_scored_again_not_retrained(study_dir, tmp_path, monkeypatch):
+    # A study evaluated before its data had moving-object masks (or before kitti-eval had
+    # regions): strip the region rows from one run's metrics.json. The next invocation scores the
+    # kept checkpoint (the final one) again with regions, keeps the earlier report of the steps
+    # whose checkpoints were pruned, and retrains nothing.
+    out = tmp_path / "s"
+    shutil.copytree(study_dir, out, symlinks=True)
+    path = out / "runs" / VARIANTS[0] / "seed0" / "metrics.json"
+    m = json.loads(path.read_text())
+    for rep in m["steps"].values():
+        rep.pop("regions")
+    m["regions"] = False
+    path.write_text(json.dumps(m))
+    before = _mtimes(out)
+
+    def no_trainer(*a, **k):
+        raise AssertionError("a finished run was retrained")
+
+    monkeypatch.setattr(train, "Trainer", no_trainer)
+    assert cli.main(_argv(out)) == 0
+    assert _mtimes(out) == before
+    again = json.loads(path.read_text())
+    assert again["regions"] is True and "regions" in again["steps"][str(STEPS)]
+    assert all("regions" not in again["steps"][s] for s in ("0", "2"))  # pruned: the old reports stay
+    assert again["steps"]["0"] == m["steps"]["0"]
+    doc = json.loads((out / "study.json").read_text())
+    assert "moving/abs_rel" in doc["variants"][VARIANTS[0]]["steps"][str(STEPS)]
+    assert "moving/abs_rel" not in doc["variants"][VARIANTS[0]]["steps"]["0"]

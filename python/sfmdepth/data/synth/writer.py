@@ -222,7 +222,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         "--texture-grain",
         type=float,
         default=0.0,
-        help="amplitude of a fine texture grain on every surface (0 = the demo's world; "
+        help="amplitude of a fine texture grain on every surface (0 = none; the demo renders 4; "
         "docs/recipes.md has its image statistics against real KITTI)",
     )
     parser.add_argument("--overwrite", action="store_true", help="write into a non-empty folder")
