@@ -102,10 +102,12 @@ def _project_coords(
     dims = check_tensor(names[0], depth_tgt, ("B", 1, "H", "W"), dims)
     check_tensor(names[1], T_src_tgt, ("B", 4, 4), dims)
     check_tensor(names[2], K, ("B", 3, 3), dims)
+    # Also without tau: a misspelt option must not pass silently until a field is given (warpcore
+    # refuses it either way).
+    check_tau_form(tau_form)
     points = points_from_depth(depth_tgt, K)
     if tau is not None:
         check_tensor(names[3], tau, ("B", 3, "H", "W"), dims)
-        check_tau_form(tau_form)
         points = points * (1.0 + tau) if tau_form == "multiplicative" else points + tau
     b, _, h, w = points.shape
     flat = points.reshape(b, 3, h * w)

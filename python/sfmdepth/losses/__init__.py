@@ -2,6 +2,6 @@
 
 from .objective import objective
 from .photometric import photometric_error, ssim
-from .smoothness import smoothness
+from .smoothness import group_smoothness, smoothness, sqrt_sparsity
 
-__all__ = ["objective", "photometric_error", "smoothness", "ssim"]
+__all__ = ["group_smoothness", "objective", "photometric_error", "smoothness", "sqrt_sparsity", "ssim"]

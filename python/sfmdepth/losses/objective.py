@@ -177,12 +177,13 @@ def objective(
         if reduction == "min":
             best = torch.minimum(errors[0], errors[1])
             keep = torch.isfinite(best)
-            if identity is not None:
+            # `identity` also exists for the gate alone (tau_gate): mask only when asked.
+            if automask:
                 keep = keep & (best < torch.minimum(identity[0], identity[1]))
             inv = 2.0 * _masked_mean(best, keep)
         else:
             keeps = [torch.isfinite(e) for e in errors]
-            if identity is not None:
+            if automask:
                 keeps = [k & (e < ident) for k, e, ident in zip(keeps, errors, identity)]
             inv = sum(_masked_mean(e, k) for e, k in zip(errors, keeps))
         per_scale["inverse"].append(inv)

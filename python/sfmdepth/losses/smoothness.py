@@ -67,8 +67,11 @@ def group_smoothness(f: torch.Tensor, group: int = 3) -> torch.Tensor:
     """
     check_tensor("f", f, ("B", "C", "H", "W"))
     b, c, h, w = f.shape
-    if c % group or h < 2 or w < 2:
-        raise ValueError(f"group_smoothness: need C divisible by {group} and H, W ≥ 2, got {tuple(f.shape)}")
+    if group < 1 or c == 0 or c % group or h < 2 or w < 2:
+        raise ValueError(
+            f"group_smoothness: need group ≥ 1, C a positive multiple of group and H, W ≥ 2, "
+            f"got group = {group} and f of shape {tuple(f.shape)}"
+        )
     dx = (f[..., :-1, 1:] - f[..., :-1, :-1]).reshape(b, c // group, group, h - 1, w - 1)
     dy = (f[..., 1:, :-1] - f[..., :-1, :-1]).reshape(b, c // group, group, h - 1, w - 1)
     norm = torch.sqrt((dx * dx + dy * dy).sum(dim=2) + SQRT_EPS)
