@@ -33,6 +33,7 @@ from ._native import (
     ShapeError,
     Z_MIN,
     forward_warp,
+    group_smoothness,
     inverse_warp,
     mean_normalize,
     objective,
@@ -42,6 +43,7 @@ from ._native import (
     project,
     resize_bilinear,
     smoothness,
+    sqrt_sparsity,
     ssim,
 )
 
@@ -50,6 +52,7 @@ __all__ = [
     "ShapeError",
     "Z_MIN",
     "forward_warp",
+    "group_smoothness",
     "inverse_warp",
     "mean_normalize",
     "objective",
@@ -59,6 +62,7 @@ __all__ = [
     "project",
     "resize_bilinear",
     "smoothness",
+    "sqrt_sparsity",
     "ssim",
 ]
 

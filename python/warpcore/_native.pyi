@@ -19,6 +19,8 @@ __all__ = [
     "ssim",
     "photometric_error",
     "smoothness",
+    "group_smoothness",
+    "sqrt_sparsity",
     "resize_bilinear",
     "mean_normalize",
     "objective",
@@ -67,6 +69,14 @@ def photometric_error(x: _F32, y: _F32, ssim_weight: float = ...) -> _F32:
 
 def smoothness(f: _F32, beta: float = ...) -> Union[float, npt.NDArray[np.float64]]:
     """``(C, H, W)`` → float; ``(…, C, H, W)`` → float64 array ``(…)``; ``beta`` defaults to 0.25."""
+
+def group_smoothness(f: _F32, group: int = 3) -> Union[float, npt.NDArray[np.float64]]:
+    """``(C, H, W)`` → float; ``(…, C, H, W)`` → float64 ``(…)``: mean over groups of ``group``
+    channels and the ``(H−1)×(W−1)`` pixels of ``sqrt(Σ_c (∂x f_c)² + (∂y f_c)² + 1e-24)``."""
+
+def sqrt_sparsity(f: _F32) -> Union[float, npt.NDArray[np.float64]]:
+    """``(C, H, W)`` → float; ``(…, C, H, W)`` → float64 ``(…)``: mean over channels and pixels of
+    ``2 m_c sqrt(|f_c| / (m_c + 1e-24) + 1)``, ``m_c`` the channel's mean ``|f_c|``."""
 
 def resize_bilinear(x: _F32, height: int, width: int) -> _F32:
     """``(…, H, W)`` → ``(…, height, width)``, torch bilinear ``align_corners=False``."""

@@ -29,6 +29,8 @@ CALLS = {
     "ssim": (wc.ssim, [IMG, IMG]),
     "photometric_error": (wc.photometric_error, [IMG, IMG]),
     "smoothness": (wc.smoothness, [IMG]),
+    "group_smoothness": (wc.group_smoothness, [IMG]),
+    "sqrt_sparsity": (wc.sqrt_sparsity, [IMG]),
     "resize_bilinear": (wc.resize_bilinear, [DEPTH, 4, 6]),
     "mean_normalize": (wc.mean_normalize, [DEPTH]),
     "objective": (wc.objective, [IMG, np.stack([IMG, IMG]), DISPS, POSES, None, K]),
@@ -86,7 +88,8 @@ def test_wrong_rank_is_a_shape_error_naming_the_shape(name, i):
 AGREEING = [
     (n, i)
     for n, i in ARRAY_ARGS
-    if n not in ("smoothness", "mean_normalize", "resize_bilinear") and (n, i) != ("points_from_depth", 0)
+    if n not in ("smoothness", "group_smoothness", "sqrt_sparsity", "mean_normalize", "resize_bilinear")
+    and (n, i) != ("points_from_depth", 0)
 ]
 
 
@@ -130,6 +133,10 @@ def test_bad_values_are_invalid_value_errors():
         wc.resize_bilinear(DEPTH, -3, 4)
     with pytest.raises(ValueError, match="reduction must be 'min' or 'avg'"):
         wc.objective(*CALLS["objective"][1], reduction="max")
+    with pytest.raises(ValueError, match="group must be a positive integer"):
+        wc.group_smoothness(IMG, group=0)
+    with pytest.raises(wc.ShapeError, match=r"divisible by group = 2.*\(3, 12, 16\)"):
+        wc.group_smoothness(IMG, group=2)
     with pytest.raises(ValueError, match="disps must be a list of 3"):
         wc.objective(IMG, np.stack([IMG, IMG]), DISPS[:2], POSES, None, K)
     with pytest.raises(wc.ShapeError, match="H and W must be divisible by 4"):

@@ -28,6 +28,8 @@ pub fn register(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add_function(wrap_pyfunction!(ssim, m)?)?;
     m.add_function(wrap_pyfunction!(photometric_error, m)?)?;
     m.add_function(wrap_pyfunction!(smoothness, m)?)?;
+    m.add_function(wrap_pyfunction!(group_smoothness, m)?)?;
+    m.add_function(wrap_pyfunction!(sqrt_sparsity, m)?)?;
     m.add_function(wrap_pyfunction!(resize_bilinear, m)?)?;
     m.add_function(wrap_pyfunction!(mean_normalize, m)?)?;
     m.add_function(wrap_pyfunction!(objective, m)?)?;
@@ -231,11 +233,39 @@ fn smoothness<'py>(py: Python<'py>, f: &Bound<'py, PyAny>, beta: f32) -> PyResul
     let f = f.view()?;
     let ex = exec();
     let out = compute(py, || warpcore::smoothness(f, beta, ex).map_err(WarpError))?;
+    per_sample(py, out)
+}
+
+/// One value per sample: a float for a single sample, else a float64 array of the batch shape.
+fn per_sample<'py>(py: Python<'py>, out: warpcore::Array<f64>) -> PyResult<Bound<'py, PyAny>> {
     if out.shape.is_empty() {
         Ok(out.data[0].into_pyobject(py)?.into_any())
     } else {
         Ok(to_numpy(py, out)?.into_any())
     }
+}
+
+/// Total variation of the vector fields of `f (…, C, H, W)`, channels in groups of `group`:
+/// a float, or a float64 array `(…)` with batch dims.
+#[pyfunction]
+#[pyo3(signature = (f, group=3))]
+fn group_smoothness<'py>(py: Python<'py>, f: &Bound<'py, PyAny>, group: i64) -> PyResult<Bound<'py, PyAny>> {
+    let group = positive("group", group)?;
+    let f = Input::new("f", f)?;
+    let f = f.view()?;
+    let ex = exec();
+    let out = compute(py, || warpcore::group_smoothness(f, group, ex).map_err(WarpError))?;
+    per_sample(py, out)
+}
+
+/// Li et al. (2020)'s sqrt sparsity of `f (…, C, H, W)`: a float, or a float64 array `(…)`.
+#[pyfunction]
+fn sqrt_sparsity<'py>(py: Python<'py>, f: &Bound<'py, PyAny>) -> PyResult<Bound<'py, PyAny>> {
+    let f = Input::new("f", f)?;
+    let f = f.view()?;
+    let ex = exec();
+    let out = compute(py, || warpcore::sqrt_sparsity(f, ex).map_err(WarpError))?;
+    per_sample(py, out)
 }
 
 fn positive(name: &str, v: i64) -> PyResult<usize> {

@@ -28,8 +28,8 @@
 //! error, and the splat given warpcore's `exp`), and within a stated bound where it is not (the
 //! splat with libm's `exp`: 1 `f32` ulp; the projection's arrangements against the formula as
 //! written: `1.1e-12 · (1 + |u'|)`); each test says why its bound is what it is. Resizing, mean
-//! normalisation, smoothness and the objective have no fast path: their kernels are already the
-//! plain loops.
+//! normalisation, the regularisers (smoothness, group smoothness, sqrt sparsity) and the objective
+//! have no fast path: their kernels are already the plain loops.
 //!
 //! The 3×3 / 4×4 camera algebra (K, K⁻¹, poses, the pose-vector map) uses nalgebra's
 //! fixed-size types, whose products sum in the order of the loops they replaced, so results are
@@ -76,7 +76,7 @@ pub use objective::{
 pub use photometric::{photometric_error, photometric_error_into, SSIM_WEIGHT};
 pub use resize::{mean_normalize, mean_normalize_into, resize_bilinear, resize_bilinear_into};
 pub use shape::{Array, View};
-pub use smooth::{smoothness, SMOOTH_BETA};
+pub use smooth::{group_smoothness, smoothness, sqrt_sparsity, SMOOTH_BETA, SQRT_EPS};
 pub use splat::{forward_warp, forward_warp_into, Z_TEMPERATURE_CLAMP};
 pub use ssim::{ssim, ssim_into, SSIM_C1, SSIM_C2, SSIM_WINDOW_1D};
 pub use warp::{inverse_warp, inverse_warp_into};

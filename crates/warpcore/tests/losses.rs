@@ -4,8 +4,8 @@
 mod common;
 use common::{k_for, noise, view};
 use warpcore::{
-    mean_normalize, objective, photometric_error, resize_bilinear, smoothness, ssim, Error, Exec, ObjectiveInput,
-    Reduction, SSIM_C1, SSIM_C2, SSIM_WINDOW_1D,
+    group_smoothness, mean_normalize, objective, photometric_error, resize_bilinear, smoothness, sqrt_sparsity, ssim,
+    Error, Exec, ObjectiveInput, Reduction, SSIM_C1, SSIM_C2, SSIM_WINDOW_1D,
 };
 
 #[test]
@@ -359,4 +359,41 @@ fn objective_rejects_bad_shapes() {
     };
     let err = objective(&inp, Exec::Serial).unwrap_err().to_string();
     assert!(err.contains("disps[2]") && err.contains("(4, 6)") && err.contains("(8, 12)"), "{err}");
+}
+
+#[test]
+fn group_smoothness_and_sqrt_sparsity_follow_their_formulas_per_sample() {
+    // Batched: one value per sample, each the value of that sample alone (a shared helper must
+    // not pool the samples' pixels).
+    let (n, c, h, w) = (3usize, 6usize, 5usize, 7usize);
+    let f = noise(n * c * h * w, 40, -0.1, 0.1);
+    let g = group_smoothness(view(&f, &[n, c, h, w]), 3, Exec::Serial).unwrap();
+    let q = sqrt_sparsity(view(&f, &[n, c, h, w]), Exec::Serial).unwrap();
+    assert_eq!((g.shape.clone(), q.shape.clone()), (vec![n], vec![n]));
+    for b in 0..n {
+        let one = &f[b * c * h * w..(b + 1) * c * h * w];
+        let gb = group_smoothness(view(one, &[c, h, w]), 3, Exec::Serial).unwrap();
+        let qb = sqrt_sparsity(view(one, &[c, h, w]), Exec::Serial).unwrap();
+        assert_eq!((gb.data[0], qb.data[0]), (g.data[b], q.data[b]));
+        // sqrt_sparsity restated directly: per channel m, then the mean of 2 m sqrt(|f|/m + 1).
+        let mut want = 0.0;
+        for plane in one.chunks(h * w) {
+            let m = plane.iter().map(|x| x.abs() as f64).sum::<f64>() / (h * w) as f64;
+            want += plane.iter().map(|x| 2.0 * m * (x.abs() as f64 / m + 1.0).sqrt()).sum::<f64>();
+        }
+        assert!((q.data[b] - want / (c * h * w) as f64).abs() < 1e-15, "{} vs {}", q.data[b], want);
+    }
+    // Channels not in whole groups, a group of 0, too small a field, no channel: errors that
+    // name the argument.
+    assert!(matches!(
+        group_smoothness(view(&f[..5 * h * w], &[5, h, w]), 3, Exec::Serial),
+        Err(Error::ShapeMismatch { .. })
+    ));
+    assert!(matches!(
+        group_smoothness(view(&f[..c * h * w], &[c, h, w]), 0, Exec::Serial),
+        Err(Error::InvalidValue { .. })
+    ));
+    let err = group_smoothness(view(&f[..3 * w], &[3, 1, w]), 3, Exec::Serial).unwrap_err();
+    assert!(matches!(err, Error::TooSmall { .. }) && err.to_string().starts_with("f:"), "{err}");
+    assert!(matches!(sqrt_sparsity(view(&[], &[0, h, w]), Exec::Serial), Err(Error::TooSmall { .. })));
 }

@@ -5,8 +5,8 @@ mod common;
 use common::{k_for, noise, view};
 use proptest::prelude::*;
 use warpcore::{
-    forward_warp, inverse_warp, mean_normalize, objective, photometric_error, pose_vec_to_mat, project,
-    resize_bilinear, smoothness, ssim, Exec, ObjectiveInput, Reduction,
+    forward_warp, group_smoothness, inverse_warp, mean_normalize, objective, photometric_error, pose_vec_to_mat,
+    project, resize_bilinear, smoothness, sqrt_sparsity, ssim, Exec, ObjectiveInput, Reduction,
 };
 
 /// Random pose `T_src_tgt` (4×4) from a seed: small rotations, translations up to `t_max`.
@@ -121,6 +121,9 @@ fn all_ops(exec: Exec) -> Vec<Vec<u32>> {
     out.push(valid.data.iter().map(|&b| b as u32).collect());
     let p = project(view(&depth, &sd), view(&t, &st), view(&k, &sk), None, exec).unwrap();
     out.push(bits(&p.u.data));
+    let bits64 = |v: &[f64]| v.iter().flat_map(|x| [x.to_bits() as u32, (x.to_bits() >> 32) as u32]).collect();
+    out.push(bits64(&group_smoothness(view(&img, &si), 3, exec).unwrap().data));
+    out.push(bits64(&sqrt_sparsity(view(&tau, &stau), exec).unwrap().data));
     out.push(bits(&ssim(view(&img, &si), view(&img2, &si), exec).unwrap().data));
     out.push(bits(&photometric_error(view(&img, &si), view(&img2, &si), 0.85, exec).unwrap().data));
     out.push(
