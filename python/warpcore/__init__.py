@@ -19,6 +19,10 @@ NaN colours with ``valid = False`` and ``forward_warp`` drops the pixel. NaN col
 to every output that reads them (also through bilinear taps of weight 0, like ``grid_sample``);
 SSIM, photometric error, smoothness and resizing follow IEEE arithmetic.
 
+Options beyond the paper (their defaults are the paper): ``tau_form="multiplicative"`` (the
+point ``(1 + tau) ⊙ X``) or ``"additive"`` (``X + tau``) on ``project``, ``inverse_warp`` and
+``forward_warp``. An unknown option name is an :class:`InvalidValueError` naming the option.
+
 Forked processes (torch ``DataLoader`` workers): rayon's thread pool does not survive ``fork``,
 so a child switches the native side to serial execution (``os.register_at_fork`` below).
 """

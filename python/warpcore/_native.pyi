@@ -43,13 +43,21 @@ def pose_vec_to_mat(vec: _F32) -> _F32:
 def points_from_depth(depth: _F32, K: _F32) -> _F32:
     """``(…, H, W)``, ``(…, 3, 3)`` → ``(…, 3, H, W)`` camera points."""
 
-def project(depth: _F32, T_src_tgt: _F32, K: _F32, tau: Optional[_F32] = None) -> Tuple[_F32, _F32, _F32]:
-    """→ ``(u, v, z)``, each ``(…, H, W)``."""
+def project(
+    depth: _F32, T_src_tgt: _F32, K: _F32, tau: Optional[_F32] = None, tau_form: str = "multiplicative"
+) -> Tuple[_F32, _F32, _F32]:
+    """→ ``(u, v, z)``, each ``(…, H, W)``; ``tau`` moves the point by ``(1 + tau) ⊙ X``
+    (``tau_form="multiplicative"``) or ``X + tau`` (``"additive"``)."""
 
 def inverse_warp(
-    img_src: _F32, depth_tgt: _F32, T_src_tgt: _F32, K: _F32, tau: Optional[_F32] = None
+    img_src: _F32,
+    depth_tgt: _F32,
+    T_src_tgt: _F32,
+    K: _F32,
+    tau: Optional[_F32] = None,
+    tau_form: str = "multiplicative",
 ) -> Tuple[_F32, npt.NDArray[np.bool_]]:
-    """→ ``(warped (…, C, H, W), valid (…, H, W) bool)``."""
+    """→ ``(warped (…, C, H, W), valid (…, H, W) bool)``; ``tau_form`` as in ``project``."""
 
 def forward_warp(
     img_tgt: _F32,
@@ -58,8 +66,9 @@ def forward_warp(
     K: _F32,
     tau: Optional[_F32] = None,
     z_temperature: Optional[float] = None,
+    tau_form: str = "multiplicative",
 ) -> Tuple[_F32, _F32]:
-    """→ ``(splat (…, C, H, W), weight (…, H, W))``."""
+    """→ ``(splat (…, C, H, W), weight (…, H, W))``; ``tau_form`` as in ``project``."""
 
 def ssim(x: _F32, y: _F32) -> _F32:
     """``(…, C, H, W)`` ×2 → SSIM map ``(…, C, H, W)``."""

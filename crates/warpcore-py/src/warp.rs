@@ -128,9 +128,15 @@ fn points_from_depth<'py>(
     to_numpy(py, out)
 }
 
+/// A string switch (`tau_form`, `tau_sparsity`, …) parsed by the core crate: a bad name is its
+/// `InvalidValue` error (→ `InvalidValueError`), naming the switch and the allowed names.
+fn option<T: std::str::FromStr<Err = warpcore::Error>>(s: &str) -> PyResult<T> {
+    s.parse().map_err(|e| WarpError(e).into())
+}
+
 /// Projects every target pixel: `→ (u, v, z)`, each `(…, H, W)`.
 #[pyfunction]
-#[pyo3(signature = (depth, T_src_tgt, K, tau=None))]
+#[pyo3(signature = (depth, T_src_tgt, K, tau=None, tau_form="multiplicative"))]
 #[allow(non_snake_case)]
 fn project<'py>(
     py: Python<'py>,
@@ -138,18 +144,20 @@ fn project<'py>(
     T_src_tgt: &Bound<'py, PyAny>,
     K: &Bound<'py, PyAny>,
     tau: Option<&Bound<'py, PyAny>>,
+    tau_form: &str,
 ) -> PyResult<Bound<'py, PyTuple>> {
+    let tau_form: warpcore::TauForm = option(tau_form)?;
     let (depth, T_src_tgt, K) = (Input::new("depth", depth)?, Input::new("T_src_tgt", T_src_tgt)?, Input::new("K", K)?);
     let tau = Input::opt("tau", tau)?;
     let (depth, T_src_tgt, K, tau) = (depth.view()?, T_src_tgt.view()?, K.view()?, opt_view(&tau)?);
     let ex = exec();
-    let p = compute(py, || warpcore::project(depth, T_src_tgt, K, tau, ex).map_err(WarpError))?;
+    let p = compute(py, || warpcore::project(depth, T_src_tgt, K, tau, tau_form, ex).map_err(WarpError))?;
     PyTuple::new(py, [to_numpy(py, p.u)?, to_numpy(py, p.v)?, to_numpy(py, p.z)?])
 }
 
 /// Inverse warp: `→ (warped (…, C, H, W), valid (…, H, W) bool)`.
 #[pyfunction]
-#[pyo3(signature = (img_src, depth_tgt, T_src_tgt, K, tau=None))]
+#[pyo3(signature = (img_src, depth_tgt, T_src_tgt, K, tau=None, tau_form="multiplicative"))]
 #[allow(non_snake_case)]
 fn inverse_warp<'py>(
     py: Python<'py>,
@@ -158,7 +166,9 @@ fn inverse_warp<'py>(
     T_src_tgt: &Bound<'py, PyAny>,
     K: &Bound<'py, PyAny>,
     tau: Option<&Bound<'py, PyAny>>,
+    tau_form: &str,
 ) -> PyResult<Bound<'py, PyTuple>> {
+    let tau_form: warpcore::TauForm = option(tau_form)?;
     let img_src = Input::new("img_src", img_src)?;
     let (depth_tgt, T_src_tgt, K) =
         (Input::new("depth_tgt", depth_tgt)?, Input::new("T_src_tgt", T_src_tgt)?, Input::new("K", K)?);
@@ -167,7 +177,7 @@ fn inverse_warp<'py>(
     let (depth_tgt, T_src_tgt, K, tau) = (depth_tgt.view()?, T_src_tgt.view()?, K.view()?, opt_view(&tau)?);
     let ex = exec();
     let (warped, valid) =
-        compute(py, || warpcore::inverse_warp(img_src, depth_tgt, T_src_tgt, K, tau, ex).map_err(WarpError))?;
+        compute(py, || warpcore::inverse_warp(img_src, depth_tgt, T_src_tgt, K, tau, tau_form, ex).map_err(WarpError))?;
     let w = to_numpy(py, warped)?.into_any();
     let v = to_numpy(py, valid)?.into_any();
     PyTuple::new(py, [w, v])
@@ -175,8 +185,8 @@ fn inverse_warp<'py>(
 
 /// Forward warp (splat): `→ (splat (…, C, H, W), weight (…, H, W))`.
 #[pyfunction]
-#[pyo3(signature = (img_tgt, depth_tgt, T_src_tgt, K, tau=None, z_temperature=None))]
-#[allow(non_snake_case)]
+#[pyo3(signature = (img_tgt, depth_tgt, T_src_tgt, K, tau=None, z_temperature=None, tau_form="multiplicative"))]
+#[allow(non_snake_case, clippy::too_many_arguments)]
 fn forward_warp<'py>(
     py: Python<'py>,
     img_tgt: &Bound<'py, PyAny>,
@@ -185,7 +195,9 @@ fn forward_warp<'py>(
     K: &Bound<'py, PyAny>,
     tau: Option<&Bound<'py, PyAny>>,
     z_temperature: Option<f32>,
+    tau_form: &str,
 ) -> PyResult<Bound<'py, PyTuple>> {
+    let tau_form: warpcore::TauForm = option(tau_form)?;
     let img_tgt = Input::new("img_tgt", img_tgt)?;
     let (depth_tgt, T_src_tgt, K) =
         (Input::new("depth_tgt", depth_tgt)?, Input::new("T_src_tgt", T_src_tgt)?, Input::new("K", K)?);
@@ -194,7 +206,7 @@ fn forward_warp<'py>(
     let (depth_tgt, T_src_tgt, K, tau) = (depth_tgt.view()?, T_src_tgt.view()?, K.view()?, opt_view(&tau)?);
     let ex = exec();
     let (splat, weight) = compute(py, || {
-        warpcore::forward_warp(img_tgt, depth_tgt, T_src_tgt, K, tau, z_temperature, ex).map_err(WarpError)
+        warpcore::forward_warp(img_tgt, depth_tgt, T_src_tgt, K, tau, tau_form, z_temperature, ex).map_err(WarpError)
     })?;
     PyTuple::new(py, [to_numpy(py, splat)?, to_numpy(py, weight)?])
 }

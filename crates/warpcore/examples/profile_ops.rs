@@ -3,7 +3,7 @@
 //! `perf stat -e task-clock target/release/examples/profile_ops ssim|photometric|project|inverse|splat|none`
 //! (`none` = input setup only). The benchmark of record is `bench/bench_warpcore.py`.
 use std::time::Instant;
-use warpcore::{forward_warp, inverse_warp, photometric_error, pose_vec_to_mat, project, ssim, Exec, View};
+use warpcore::{forward_warp, inverse_warp, photometric_error, pose_vec_to_mat, project, ssim, Exec, TauForm, View};
 
 fn main() {
     let (b, c, h, w) = (8usize, 3usize, 128usize, 416usize);
@@ -44,6 +44,7 @@ fn main() {
                     View { data: &t, shape: &st },
                     View { data: &k, shape: &sk },
                     None,
+                    TauForm::Multiplicative,
                     Exec::Serial,
                 )
                 .unwrap(),
@@ -56,6 +57,7 @@ fn main() {
                     View { data: &t, shape: &st },
                     View { data: &k, shape: &sk },
                     None,
+                    TauForm::Multiplicative,
                     Exec::Serial,
                 )
                 .unwrap(),
@@ -67,6 +69,7 @@ fn main() {
                     View { data: &t, shape: &st },
                     View { data: &k, shape: &sk },
                     None,
+                    TauForm::Multiplicative,
                     None,
                     Exec::Serial,
                 )

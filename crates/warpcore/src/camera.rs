@@ -1,8 +1,10 @@
 //! Pose vectors, back-projection and projection (DESIGN.md "Conventions", "Image formation").
 //!
 //! For a target pixel `p = (u, v)` with depth `d` and optional translation `tau`:
-//! `X = d · K⁻¹ (u, v, 1)ᵀ`, `X = (1 + tau) ⊙ X`, `X' = R X + t`, `(a, b, z) = K X'`,
-//! `u' = a / z`, `v' = b / z`. All of it in `f64`, per pixel.
+//! `X = d · K⁻¹ (u, v, 1)ᵀ`, then the object motion `X = (1 + tau) ⊙ X` ([`TauForm::Multiplicative`],
+//! the paper) or `X = X + tau` ([`TauForm::Additive`], beyond the paper: a displacement in scene
+//! units), then `X' = R X + t`, `(a, b, z) = K X'`, `u' = a / z`, `v' = b / z`. All of it in `f64`,
+//! per pixel. Without `tau` the two forms are the same rigid projection.
 //!
 //! [`reference`] is that formula as written. The kernels use [`Projector::project`], the same
 //! algebra arranged as a displacement from the pixel so that the identity motion is exact (see
@@ -13,30 +15,65 @@
 //! own ([`mat3_inverse`] says why).
 
 use crate::batch::{each1, Exec};
-use crate::error::{Error, Result};
+use crate::error::{parse_option, Error, Result};
 use crate::expm::ROUND_MAGIC;
 use crate::shape::{batch_shape, check_out, check_same, concat, fmt_shape, Arg, Array, View};
 use nalgebra::{Matrix3, Matrix4, Vector3};
+
+/// How the per-pixel translation `tau` moves a back-projected target point `X` before the rigid
+/// motion (DESIGN.md "Image formation"; Python's `tau_form`, torch's `geometry.camera.TAU_FORMS`).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub enum TauForm {
+    /// `X ← (1 + tau) ⊙ X`: `tau` is relative, so the displacement grows with the depth (the
+    /// paper; `"multiplicative"`).
+    #[default]
+    Multiplicative,
+    /// `X ← X + tau`: `tau` is a displacement in scene (depth) units, whatever the depth
+    /// (`"additive"`; beyond the paper).
+    Additive,
+}
+
+impl TauForm {
+    /// The forms by their Python names, in the order of torch's `TAU_FORMS`.
+    pub const NAMES: [(&'static str, TauForm); 2] =
+        [("multiplicative", TauForm::Multiplicative), ("additive", TauForm::Additive)];
+}
+
+impl std::str::FromStr for TauForm {
+    type Err = Error;
+
+    /// `"multiplicative"` or `"additive"`; anything else is [`Error::InvalidValue`] naming
+    /// `tau_form`.
+    fn from_str(s: &str) -> Result<Self> {
+        parse_option("tau_form", s, &Self::NAMES)
+    }
+}
 
 /// The projection of DESIGN.md "Image formation" written as the formula, in `f64`. The kernels
 /// do not call it (they use [`Projector::project`]); the tests bound the distance.
 #[cfg_attr(not(test), allow(dead_code))]
 pub(crate) mod reference {
+    use super::TauForm;
     use nalgebra::{Matrix3, Vector3};
 
     /// `(u', v', z)` of target pixel `(u, v)` with depth `d`: `X = d K⁻¹ (u, v, 1)ᵀ`,
-    /// `X = (1 + tau) ⊙ X`, `X' = R X + t`, `(a, b, z) = K X'`, `u' = a / z`, `v' = b / z`.
+    /// `X = (1 + tau) ⊙ X` or `X = X + tau` (`form`), `X' = R X + t`, `(a, b, z) = K X'`,
+    /// `u' = a / z`, `v' = b / z`.
     pub(crate) fn project_pixel(
         k: &Matrix3<f64>,
         r: &Matrix3<f64>,
         t: &Vector3<f64>,
         (u, v, d): (f64, f64, f64),
         tau: Option<[f64; 3]>,
+        form: TauForm,
     ) -> [f64; 3] {
         let k_inv = k.try_inverse().expect("an invertible K");
         let mut x = k_inv * Vector3::new(u, v, 1.0) * d;
         if let Some(tau) = tau {
-            x = (Vector3::repeat(1.0) + Vector3::from(tau)).component_mul(&x);
+            x = match form {
+                TauForm::Multiplicative => (Vector3::repeat(1.0) + Vector3::from(tau)).component_mul(&x),
+                TauForm::Additive => x + Vector3::from(tau),
+            };
         }
         let abz = k * (r * x + t);
         [abz[0] / abz[2], abz[1] / abz[2], abz[2]]
@@ -82,9 +119,10 @@ pub fn pose_vec_to_mat(vec: View<'_>) -> Result<Array<f32>> {
     Ok(out)
 }
 
-/// Intrinsics, their inverse and a rigid motion, in `f64`.
+/// Intrinsics, their inverse, a rigid motion in `f64`, and how `tau` moves a point.
 #[derive(Debug, Clone, Copy)]
 pub(crate) struct Projector {
+    tau_form: TauForm,
     k: Matrix3<f64>,
     k_inv: Matrix3<f64>,
     /// `R − I`, exactly 0 for the identity rotation.
@@ -164,7 +202,8 @@ pub(crate) fn floor_in_range(x: f64) -> f64 {
 }
 
 impl Projector {
-    /// From a row-major 3×3 `K` and a 4×4 `T_src_tgt` (only its top 3×4 rows are used).
+    /// From a row-major 3×3 `K` and a 4×4 `T_src_tgt` (only its top 3×4 rows are used), with
+    /// the paper's [`TauForm::Multiplicative`] (see [`Projector::with_tau_form`]).
     pub fn new(k: &[f32], t_src_tgt: Option<&[f32]>) -> Result<Self> {
         let k = Matrix3::from_fn(|i, j| k[3 * i + j] as f64);
         let k_inv = mat3_inverse(&k)?;
@@ -173,7 +212,12 @@ impl Projector {
             None => (Matrix3::identity(), Vector3::zeros()),
         };
         let r_minus_i = r - Matrix3::identity();
-        Ok(Projector { k, k_inv, r_minus_i, t, a: k * r_minus_i * k_inv, b: k * t })
+        Ok(Projector { tau_form: TauForm::Multiplicative, k, k_inv, r_minus_i, t, a: k * r_minus_i * k_inv, b: k * t })
+    }
+
+    /// The same projector with `tau` applied in `form` (no effect on the rigid projection).
+    pub fn with_tau_form(self, tau_form: TauForm) -> Self {
+        Projector { tau_form, ..self }
     }
 
     /// The rigid projection of row `v` (see [`RigidRow`]).
@@ -197,8 +241,9 @@ impl Projector {
     /// `(u', v', z)` of target pixel `(u, v)` with depth `d` and optional `tau`.
     ///
     /// Computed as a displacement from the pixel, which is mathematically the formula of the
-    /// module doc but exact where it should be: with `X0 = d K⁻¹ p̃`, `p̃ = (u, v, 1)`, we have
-    /// `K X' = d p̃ + K δ` with `δ = tau ⊙ X0 + (R − I)(X0 + tau ⊙ X0) + t`, so
+    /// module doc but exact where it should be: with `X0 = d K⁻¹ p̃`, `p̃ = (u, v, 1)`, and the
+    /// object motion `m = tau ⊙ X0` (multiplicative: `(1 + tau) ⊙ X0 = X0 + m`) or `m = tau`
+    /// (additive), we have `K X' = d p̃ + K δ` with `δ = m + (R − I)(X0 + m) + t`, so
     /// `z = d + q₂`, `u' = u + (q₀ − u q₂) / z`, `v' = v + (q₁ − v q₂) / z` for `q = K δ`.
     /// The identity motion gives `δ = 0` and so `u' = u`, `z = d` bit for bit (a plain
     /// `K K⁻¹` round trip lands 1e-13 off, which flips `floor` and the border tests).
@@ -210,7 +255,10 @@ impl Projector {
             return self.rigid_row(v).project(u, d);
         };
         let x0 = self.back_project(u, v, d);
-        let moved = Vector3::from(tau).component_mul(&x0); // tau ⊙ X0
+        let moved = match self.tau_form {
+            TauForm::Multiplicative => Vector3::from(tau).component_mul(&x0), // tau ⊙ X0
+            TauForm::Additive => Vector3::from(tau),
+        };
         let delta = self.t + moved + self.r_minus_i * (x0 + moved);
         let q = self.k * delta;
         let z = d + q[2];
@@ -261,7 +309,7 @@ pub(crate) fn check_warp_args(
     k: View<'_>,
     tau: Option<View<'_>>,
 ) -> Result<(Vec<usize>, usize, usize, usize)> {
-    let g = GeomArgs::new("depth_tgt", depth_tgt, Some(t_src_tgt), k, tau);
+    let g = GeomArgs::new("depth_tgt", depth_tgt, Some(t_src_tgt), k, tau, TauForm::default());
     let img = Arg::new(img_name, img, vec![None, None, None], "C, H, W");
     let (batch, h, w) = g.check(&[&img])?;
     check_same(&img, 1, &[h, w], &g.depth, "(H, W)")?;
@@ -279,12 +327,13 @@ pub(crate) fn check_warp_args(
 }
 
 /// The arguments shared by project / warps: depth `(…, H, W)`, `T (…, 4, 4)`, `K (…, 3, 3)`,
-/// `tau (…, 3, H, W)`. Returns (batch, H, W) after checking every shape.
+/// `tau (…, 3, H, W)` and its form. Returns (batch, H, W) after checking every shape.
 pub(crate) struct GeomArgs<'a> {
     pub depth: Arg<'a>,
     pub t: Option<Arg<'a>>,
     pub k: Arg<'a>,
     pub tau: Option<Arg<'a>>,
+    pub tau_form: TauForm,
 }
 
 impl<'a> GeomArgs<'a> {
@@ -294,12 +343,14 @@ impl<'a> GeomArgs<'a> {
         t: Option<View<'a>>,
         k: View<'a>,
         tau: Option<View<'a>>,
+        tau_form: TauForm,
     ) -> Self {
         GeomArgs {
             depth: Arg::new(depth_name, depth, vec![None, None], "H, W"),
             t: t.map(|t| Arg::new("T_src_tgt", t, vec![Some(4), Some(4)], "4, 4")),
             k: Arg::new("K", k, vec![Some(3), Some(3)], "3, 3"),
             tau: tau.map(|t| Arg::new("tau", t, vec![Some(3), None, None], "3, H, W")),
+            tau_form,
         }
     }
 
@@ -329,9 +380,9 @@ impl<'a> GeomArgs<'a> {
         Ok((batch, h, w))
     }
 
-    /// The projector of sample `b`.
+    /// The projector of sample `b` (with the arguments' `tau` form).
     pub fn projector(&self, b: usize) -> Result<Projector> {
-        Projector::new(self.k.sample(b), self.t.as_ref().map(|t| t.sample(b)))
+        Ok(Projector::new(self.k.sample(b), self.t.as_ref().map(|t| t.sample(b)))?.with_tau_form(self.tau_form))
     }
 
     /// `tau` of sample `b` at pixel index `i` (plane size `hw`).
@@ -344,7 +395,7 @@ impl<'a> GeomArgs<'a> {
 /// Back-projects every pixel: depth `(…, H, W)`, `K (…, 3, 3)` → points `(…, 3, H, W)`
 /// (camera frame, rows X, Y, Z).
 pub fn points_from_depth(depth: View<'_>, k: View<'_>, exec: Exec) -> Result<Array<f32>> {
-    let g = GeomArgs::new("depth", depth, None, k, None);
+    let g = GeomArgs::new("depth", depth, None, k, None, TauForm::default());
     let (batch, h, w) = g.check(&[])?;
     let mut out = Array::filled(concat(&batch, &[3, h, w]), 0.0f32);
     points_from_depth_into(depth, k, &mut out.data, exec)?;
@@ -353,7 +404,7 @@ pub fn points_from_depth(depth: View<'_>, k: View<'_>, exec: Exec) -> Result<Arr
 
 /// [`points_from_depth`] into a caller buffer of `(…, 3, H, W)` elements.
 pub fn points_from_depth_into(depth: View<'_>, k: View<'_>, out: &mut [f32], exec: Exec) -> Result<()> {
-    let g = GeomArgs::new("depth", depth, None, k, None);
+    let g = GeomArgs::new("depth", depth, None, k, None, TauForm::default());
     let (batch, h, w) = g.check(&[])?;
     check_out("points", out, &concat(&batch, &[3, h, w]))?;
     let n = batch.iter().product();
@@ -386,15 +437,16 @@ pub struct Projection {
 }
 
 /// Projects every target pixel into the source view: depth `(…, H, W)`, `T_src_tgt (…, 4, 4)`,
-/// `K (…, 3, 3)`, optional `tau (…, 3, H, W)`.
+/// `K (…, 3, 3)`, optional `tau (…, 3, H, W)` applied in `tau_form` (ignored without `tau`).
 pub fn project(
     depth: View<'_>,
     t_src_tgt: View<'_>,
     k: View<'_>,
     tau: Option<View<'_>>,
+    tau_form: TauForm,
     exec: Exec,
 ) -> Result<Projection> {
-    let g = GeomArgs::new("depth", depth, Some(t_src_tgt), k, tau);
+    let g = GeomArgs::new("depth", depth, Some(t_src_tgt), k, tau, tau_form);
     let (batch, h, w) = g.check(&[])?;
     let shape = concat(&batch, &[h, w]);
     let n: usize = batch.iter().product();
@@ -466,8 +518,9 @@ mod arrangements_vs_reference {
         }
     }
 
-    /// How far `Projector::project` (the displacement form, with and without tau) and its row
-    /// form are from the formula as written, over random scenes at the training size.
+    /// How far `Projector::project` (the displacement form, without tau and with tau in both
+    /// forms) and its row form are from the formula as written, over random scenes at the
+    /// training size.
     ///
     /// Not bit-exact, by design: the arrangements differ from the formula in the order of
     /// about 30 `f64` roundings (relative 2⁻⁵³ each) and the formula goes through `K⁻¹ · K`,
@@ -483,9 +536,9 @@ mod arrangements_vs_reference {
         let k = Matrix3::from_fn(|i, j| kf[3 * i + j] as f64);
         let bound = 30.0 * 330.0 * f64::EPSILON / 2.0;
         let mut worst = 0.0f64;
-        for seed in 0..40u64 {
+        for (seed, form) in (0..40u64).flat_map(|s| [(s, TauForm::Multiplicative), (s, TauForm::Additive)]) {
             let t = random_pose(seed, 0.5, 0.1);
-            let p = Projector::new(&kf, Some(&t)).unwrap();
+            let p = Projector::new(&kf, Some(&t)).unwrap().with_tau_form(form);
             let r = Matrix3::from_fn(|i, j| t[4 * i + j] as f64);
             let tv = Vector3::from_fn(|i, _| t[4 * i + 3] as f64);
             let (us, vs) = (noise(500, seed + 1, 0.0, w as f32), noise(500, seed + 2, 0.0, h as f32));
@@ -494,12 +547,12 @@ mod arrangements_vs_reference {
                 let (u, v, d) = (us[i].floor() as f64, vs[i].floor() as f64, ds[i] as f64);
                 let tau = [0, 1, 2].map(|c| taus[3 * i + c] as f64);
                 for tau in [None, Some(tau), Some([0.0; 3])] {
-                    let want = reference::project_pixel(&k, &r, &tv, (u, v, d), tau);
+                    let want = reference::project_pixel(&k, &r, &tv, (u, v, d), tau, form);
                     let got = p.project(u, v, d, tau);
                     for c in 0..3 {
                         let err = (got[c] - want[c]).abs() / (1.0 + want[c].abs());
                         worst = worst.max(err);
-                        assert!(err <= bound, "seed {seed}, pixel {i}, coordinate {c}: {got:?} vs {want:?}");
+                        assert!(err <= bound, "{form:?}, seed {seed}, pixel {i}, coordinate {c}: {got:?} vs {want:?}");
                     }
                 }
             }
@@ -510,5 +563,55 @@ mod arrangements_vs_reference {
         for (u, v) in [(0.0, 0.0), (415.0, 127.0), (207.0, 64.0)] {
             assert_eq!(p.project(u, v, 7.3, None), [u, v, 7.3]);
         }
+    }
+
+    /// `tau = 0` moves no point in either form: the object motion `m` of the displacement form
+    /// is `0 ⊙ X0 = ±0` or `0`, and `t + (±0) = t`, `X0 + (±0) = X0` exactly, so both forms give
+    /// the same coordinates (as values: a `−0` may differ in sign only). And an additive tau
+    /// that is the same at every pixel is a rigid motion: `R (X + tau) + t = R X + (t + R tau)`,
+    /// so it projects like the pose `[R | t + R tau]` without tau, to the rounding of the two
+    /// arrangements (the bound of the test above).
+    #[test]
+    fn tau_zero_is_the_same_in_both_forms_and_constant_additive_tau_is_a_translation() {
+        let (h, w) = (128usize, 416usize);
+        let kf = k_for(w, h);
+        let bound = 30.0 * 330.0 * f64::EPSILON / 2.0;
+        for seed in 0..10u64 {
+            let t = random_pose(seed, 0.5, 0.1);
+            let mult = Projector::new(&kf, Some(&t)).unwrap();
+            let add = mult.with_tau_form(TauForm::Additive);
+            let tau = [0, 1, 2].map(|c| noise(3, seed + 7, -0.3, 0.3)[c] as f64);
+            let r = Matrix3::from_fn(|i, j| t[4 * i + j] as f64);
+            let moved_t = Vector3::from_fn(|i, _| t[4 * i + 3] as f64) + r * Vector3::from(tau);
+            let mut shifted = t.clone();
+            for i in 0..3 {
+                shifted[4 * i + 3] = moved_t[i] as f32;
+            }
+            // `shifted` holds t + R tau rounded to f32: compare against the exact f64 translation.
+            let rigid = Projector { t: moved_t, b: mult.k * moved_t, ..Projector::new(&kf, Some(&shifted)).unwrap() };
+            let (us, vs, ds) = (
+                noise(300, seed + 1, 0.0, w as f32),
+                noise(300, seed + 2, 0.0, h as f32),
+                noise(300, seed + 3, 0.5, 80.0),
+            );
+            for i in 0..300 {
+                let (u, v, d) = (us[i].floor() as f64, vs[i].floor() as f64, ds[i] as f64);
+                assert_eq!(mult.project(u, v, d, Some([0.0; 3])), add.project(u, v, d, Some([0.0; 3])));
+                let (got, want) = (add.project(u, v, d, Some(tau)), rigid.project(u, v, d, None));
+                for c in 0..3 {
+                    assert!((got[c] - want[c]).abs() <= bound * (1.0 + want[c].abs()), "{got:?} vs {want:?}");
+                }
+            }
+        }
+    }
+
+    /// The Python names of the forms (torch's `TAU_FORMS`), and the error naming the switch.
+    #[test]
+    fn tau_forms_parse_from_their_names() {
+        assert_eq!("multiplicative".parse::<TauForm>(), Ok(TauForm::Multiplicative));
+        assert_eq!("additive".parse::<TauForm>(), Ok(TauForm::Additive));
+        assert_eq!(TauForm::default(), TauForm::Multiplicative);
+        let err = "Additive".parse::<TauForm>().unwrap_err().to_string();
+        assert_eq!(err, r#"tau_form: invalid value "Additive": must be one of "multiplicative", "additive""#);
     }
 }

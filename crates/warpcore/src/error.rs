@@ -48,3 +48,13 @@ pub enum Error {
 
 /// `Result` with warpcore's [`Error`].
 pub type Result<T> = std::result::Result<T, Error>;
+
+/// The option of `table` named `s` (a string switch from Python such as `tau_form`), or
+/// [`Error::InvalidValue`] naming the switch `what`, the string received and every allowed name.
+pub(crate) fn parse_option<T: Copy>(what: &str, s: &str, table: &[(&str, T)]) -> Result<T> {
+    table.iter().find(|(name, _)| *name == s).map(|&(_, value)| value).ok_or_else(|| Error::InvalidValue {
+        what: what.to_string(),
+        value: format!("{s:?}"),
+        why: format!("must be one of {}", table.iter().map(|(n, _)| format!("{n:?}")).collect::<Vec<_>>().join(", ")),
+    })
+}

@@ -1,7 +1,8 @@
 //! warpcore: the deterministic CPU reference of sfmdepth's image formation and losses.
 //!
-//! Every formula here is the one of `DESIGN.md` ("Conventions", "Image formation", "Losses");
-//! the torch code in `sfmdepth` is tested against it. Exactness comes first:
+//! Every formula here is the one of `DESIGN.md` ("Conventions", "Image formation", "Losses"),
+//! or of an option beyond the paper that the torch code in `sfmdepth` offers (the translation
+//! field's [`TauForm`]); the torch code is tested against it. Exactness comes first:
 //!
 //! * geometry (back-projection, rigid motion, projection, bilinear and splat weights) is computed
 //!   per pixel in `f64` and rounded to `f32` once, at the output;
@@ -68,7 +69,7 @@ mod testing;
 mod warp;
 
 pub use batch::Exec;
-pub use camera::{points_from_depth, points_from_depth_into, pose_vec_to_mat, project, Projection};
+pub use camera::{points_from_depth, points_from_depth_into, pose_vec_to_mat, project, Projection, TauForm};
 pub use error::{Error, Result};
 pub use objective::{
     objective, ObjectiveInput, ObjectiveTerms, Reduction, ScaleTerms, NUM_SCALES, OBJECTIVE_TERMS, REG_WEIGHT,

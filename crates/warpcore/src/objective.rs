@@ -24,7 +24,7 @@
 //! A mean over an empty pixel set is 0 (that term then contributes nothing).
 
 use crate::batch::Exec;
-use crate::camera::pose_mat_f64;
+use crate::camera::{pose_mat_f64, TauForm};
 use crate::error::{Error, Result};
 use crate::photometric::Photometric;
 use crate::resize::{normalize_one, resize_one};
@@ -258,7 +258,17 @@ fn scale_terms(inp: &ObjectiveInput<'_>, s: usize, h: usize, w: usize, poses: &[
         let src_v = View { data: src, shape: &img_shape };
         let t_v = View { data: &poses[i], shape: &k4 };
         let tau_v = tau_full.as_ref().map(|t| View { data: &t[3 * i * hw..3 * (i + 1) * hw], shape: &tau_shape });
-        inverse_warp_into(src_v, depth_v, t_v, inp.k, tau_v, &mut warped, &mut valid, Exec::Serial)?;
+        inverse_warp_into(
+            src_v,
+            depth_v,
+            t_v,
+            inp.k,
+            tau_v,
+            TauForm::Multiplicative,
+            &mut warped,
+            &mut valid,
+            Exec::Serial,
+        )?;
         pe.error(&warped, tgt.data, SSIM_WEIGHT, &mut errors[i]);
         for (e, &ok) in errors[i].iter_mut().zip(&valid) {
             if !ok {
@@ -272,6 +282,7 @@ fn scale_terms(inp: &ObjectiveInput<'_>, s: usize, h: usize, w: usize, poses: &[
                 t_v,
                 inp.k,
                 tau_v,
+                TauForm::Multiplicative,
                 inp.z_temperature,
                 &mut warped,
                 &mut weight,

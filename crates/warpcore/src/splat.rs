@@ -22,7 +22,7 @@
 //! within 1 `f32` ulp with libm's (see there why).
 
 use crate::batch::{each2_with, Exec};
-use crate::camera::{check_warp_args, floor_in_range, GeomArgs, Projector};
+use crate::camera::{check_warp_args, floor_in_range, GeomArgs, Projector, TauForm};
 use crate::error::{Error, Result};
 use crate::expm::exp_nonpositive_in_place;
 use crate::shape::{as_uninit, check_out, concat, new_arrays, Arg, Array, View};
@@ -105,19 +105,22 @@ pub(crate) mod reference {
 pub const Z_TEMPERATURE_CLAMP: f64 = 10.0;
 
 /// Splats the target image into the source view: `img_tgt (…, C, H, W)`, `depth_tgt (…, H, W)`,
-/// `T_src_tgt (…, 4, 4)`, `K (…, 3, 3)`, optional `tau (…, 3, H, W)`, optional soft z-buffer
-/// temperature (> 0) → `(splat (…, C, H, W), weight (…, H, W))`.
+/// `T_src_tgt (…, 4, 4)`, `K (…, 3, 3)`, optional `tau (…, 3, H, W)` applied in `tau_form`
+/// (ignored without `tau`), optional soft z-buffer temperature (> 0) →
+/// `(splat (…, C, H, W), weight (…, H, W))`.
+#[allow(clippy::too_many_arguments)]
 pub fn forward_warp(
     img_tgt: View<'_>,
     depth_tgt: View<'_>,
     t_src_tgt: View<'_>,
     k: View<'_>,
     tau: Option<View<'_>>,
+    tau_form: TauForm,
     z_temperature: Option<f32>,
     exec: Exec,
 ) -> Result<(Array<f32>, Array<f32>)> {
     let (batch, c, h, w) = check(img_tgt, depth_tgt, t_src_tgt, k, tau, z_temperature)?;
-    let args = (img_tgt, depth_tgt, t_src_tgt, k, tau, z_temperature);
+    let args = (img_tgt, depth_tgt, t_src_tgt, k, tau, tau_form, z_temperature);
     // SAFETY: on `Ok`, `run` has written every element of both buffers (its contract).
     unsafe {
         new_arrays(concat(&batch, &[c, h, w]), concat(&batch, &[h, w]), |splat, weight| {
@@ -155,6 +158,7 @@ pub fn forward_warp_into(
     t_src_tgt: View<'_>,
     k: View<'_>,
     tau: Option<View<'_>>,
+    tau_form: TauForm,
     z_temperature: Option<f32>,
     splat: &mut [f32],
     weight: &mut [f32],
@@ -163,28 +167,28 @@ pub fn forward_warp_into(
     let (batch, c, h, w) = check(img_tgt, depth_tgt, t_src_tgt, k, tau, z_temperature)?;
     check_out("splat", splat, &concat(&batch, &[c, h, w]))?;
     check_out("weight", weight, &concat(&batch, &[h, w]))?;
-    let args = (img_tgt, depth_tgt, t_src_tgt, k, tau, z_temperature);
+    let args = (img_tgt, depth_tgt, t_src_tgt, k, tau, tau_form, z_temperature);
     // SAFETY: the kernels only store initialised values (`MaybeUninit::new`).
     let (splat, weight) = unsafe { (as_uninit(splat), as_uninit(weight)) };
     run(args, (&batch, c, h, w), splat, weight, exec)
 }
 
 /// The arguments of [`forward_warp`], in its order.
-type SplatArgs<'a> = (View<'a>, View<'a>, View<'a>, View<'a>, Option<View<'a>>, Option<f32>);
+type SplatArgs<'a> = (View<'a>, View<'a>, View<'a>, View<'a>, Option<View<'a>>, TauForm, Option<f32>);
 
 /// The splat of checked arguments with batch shape `batch` and `(C ≥ 1, H, W)` into
 /// `splat (…, C, H, W)` and `weight (…, H, W)`. Contract: on `Ok`, every element of both
 /// buffers has been written (each sample's finaliser writes all of its `C·H·W` and `H·W`
 /// outputs, and the samples tile the buffers exactly).
 fn run(
-    (img_tgt, depth_tgt, t_src_tgt, k, tau, z_temperature): SplatArgs<'_>,
+    (img_tgt, depth_tgt, t_src_tgt, k, tau, tau_form, z_temperature): SplatArgs<'_>,
     (batch, c, h, w): (&[usize], usize, usize, usize),
     splat: &mut [MaybeUninit<f32>],
     weight: &mut [MaybeUninit<f32>],
     exec: Exec,
 ) -> Result<()> {
     assert!(c >= 1 && splat.len() == batch.iter().product::<usize>() * c * h * w && weight.len() * c == splat.len());
-    let g = GeomArgs::new("depth_tgt", depth_tgt, Some(t_src_tgt), k, tau);
+    let g = GeomArgs::new("depth_tgt", depth_tgt, Some(t_src_tgt), k, tau, tau_form);
     let img = Arg::new("img_tgt", img_tgt, vec![None, None, None], "C, H, W");
     let n: usize = batch.iter().product();
     let hw = h * w;
@@ -551,9 +555,10 @@ mod fast_vs_reference {
         let (same_exp, libm_exp) = (reference_with(exp_nonpositive), reference_with(f64::exp));
         for_each_exec(|exec| {
             let (i, d, t, k, tau) = scene.views();
-            let (splat, weight) = forward_warp(i, d, t, k, tau, z_temperature, exec).unwrap();
+            let (splat, weight) = forward_warp(i, d, t, k, tau, scene.tau_form, z_temperature, exec).unwrap();
             let (mut splat_into, mut weight_into) = (vec![f32::NAN; n * c * hw], vec![f32::NAN; n * hw]);
-            forward_warp_into(i, d, t, k, tau, z_temperature, &mut splat_into, &mut weight_into, exec).unwrap();
+            let form = scene.tau_form;
+            forward_warp_into(i, d, t, k, tau, form, z_temperature, &mut splat_into, &mut weight_into, exec).unwrap();
             for b in 0..n {
                 let (cs, ws) = (c * hw * b..c * hw * (b + 1), hw * b..hw * (b + 1));
                 for (got_s, got_w) in [(&splat.data, &weight.data), (&splat_into, &weight_into)] {
@@ -581,14 +586,18 @@ mod fast_vs_reference {
 
         /// Random sizes (down to 1 pixel), channel counts (the `C = 3` specialisation and the
         /// run-time width), batches, poses from gentle to far off-image, with and without tau
-        /// and the soft z-buffer, with invalid depths mixed in.
+        /// (in either form) and the soft z-buffer, with invalid depths mixed in.
         #[test]
         fn fast_kernel_is_the_reference(
             n in 1usize..4, c in 1usize..5, h in 1usize..20, w in 1usize..24, seed in 0u64..1_000_000,
             t_max in prop_oneof![Just(0.05f32), Just(0.5), Just(5.0)], with_tau in any::<bool>(),
-            invalid in any::<bool>(), z_temperature in proptest::option::of(0.5f32..8.0),
+            additive in any::<bool>(), invalid in any::<bool>(), z_temperature in proptest::option::of(0.5f32..8.0),
         ) {
-            assert_fast_is_reference(&Scene::random(n, (c, h, w), seed, t_max, with_tau, invalid), z_temperature);
+            let mut scene = Scene::random(n, (c, h, w), seed, t_max, with_tau, invalid);
+            if additive {
+                scene.tau_form = TauForm::Additive;
+            }
+            assert_fast_is_reference(&scene, z_temperature);
         }
     }
 

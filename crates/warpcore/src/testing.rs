@@ -2,7 +2,7 @@
 //! kernel (`warp.rs`, `splat.rs`, `ssim.rs`, `photometric.rs`).
 
 use crate::batch::Exec;
-use crate::camera::{pose_mat_f64, Projector};
+use crate::camera::{pose_mat_f64, Projector, TauForm};
 use crate::shape::View;
 use std::sync::OnceLock;
 
@@ -72,7 +72,7 @@ pub(crate) fn ulps_f32(a: f32, b: f32) -> u32 {
 }
 
 /// A batch of warp inputs: `n` samples of `(C, H, W)` images, depths, poses, one shared `K`
-/// and an optional `tau`.
+/// and an optional `tau`, applied in `tau_form`.
 pub(crate) struct Scene {
     pub chw: (usize, usize, usize),
     pub n: usize,
@@ -81,6 +81,7 @@ pub(crate) struct Scene {
     pub t: Vec<f32>,
     pub k: [f32; 9],
     pub tau: Option<Vec<f32>>,
+    pub tau_form: TauForm,
     shapes: [Vec<usize>; 5],
 }
 
@@ -89,7 +90,8 @@ pub(crate) type SceneViews<'a> = (View<'a>, View<'a>, View<'a>, View<'a>, Option
 
 impl Scene {
     /// Noise images in `[0, 1)`, depths in `[0.5, 20)` (with invalid ones when `invalid`),
-    /// translations up to `t_max` and rotations up to 0.1 rad, tau in `[−0.2, 0.2)`.
+    /// translations up to `t_max` and rotations up to 0.1 rad, tau in `[−0.2, 0.2)`, the
+    /// multiplicative form (set `tau_form` for the other).
     pub fn random(n: usize, chw: (usize, usize, usize), seed: u64, t_max: f32, with_tau: bool, invalid: bool) -> Self {
         let (c, h, w) = chw;
         let hw = h * w;
@@ -101,6 +103,7 @@ impl Scene {
             t: (0..n).flat_map(|b| random_pose(seed + 2 + b as u64, t_max, 0.1)).collect(),
             k: k_for(w, h),
             tau: with_tau.then(|| noise(n * 3 * hw, seed + 99, -0.2, 0.2)),
+            tau_form: TauForm::Multiplicative,
             shapes: [vec![n, c, h, w], vec![n, h, w], vec![n, 4, 4], vec![3, 3], vec![n, 3, h, w]],
         }
     }
@@ -117,11 +120,13 @@ impl Scene {
         )
     }
 
-    /// Sample `b`: its projector, depth `(H, W)`, tau `(3, H, W)` and image `(C, H, W)`.
+    /// Sample `b`: its projector (with `tau_form`), depth `(H, W)`, tau `(3, H, W)` and image
+    /// `(C, H, W)`.
     pub fn sample(&self, b: usize) -> (Projector, &[f32], Option<&[f32]>, &[f32]) {
         let (c, h, w) = self.chw;
         let hw = h * w;
         let p = Projector::new(&self.k, Some(&self.t[16 * b..16 * (b + 1)])).expect("an invertible K");
+        let p = p.with_tau_form(self.tau_form);
         let tau = self.tau.as_ref().map(|t| &t[3 * hw * b..3 * hw * (b + 1)]);
         (p, &self.depth[hw * b..hw * (b + 1)], tau, &self.img[c * hw * b..c * hw * (b + 1)])
     }

@@ -7,7 +7,7 @@
 //! end of this file hold it to the reference bit for bit, for every thread count.
 
 use crate::batch::{each2_with, Exec};
-use crate::camera::{check_warp_args, floor_in_range, GeomArgs};
+use crate::camera::{check_warp_args, floor_in_range, GeomArgs, TauForm};
 use crate::error::Result;
 use crate::shape::{as_uninit, check_out, concat, new_arrays, Arg, Array, View};
 use crate::simd::with_avx2;
@@ -105,8 +105,8 @@ fn bilinear_taps(u: f64, v: f64, h: usize, w: usize, taps: &mut [(usize, f64); 4
 }
 
 /// Warps the source image into the target view: `img_src (…, C, H, W)`, `depth_tgt (…, H, W)`,
-/// `T_src_tgt (…, 4, 4)`, `K (…, 3, 3)`, optional `tau (…, 3, H, W)` →
-/// `(warped (…, C, H, W), valid (…, H, W))`.
+/// `T_src_tgt (…, 4, 4)`, `K (…, 3, 3)`, optional `tau (…, 3, H, W)` applied in `tau_form`
+/// (ignored without `tau`) → `(warped (…, C, H, W), valid (…, H, W))`.
 ///
 /// `warped` is the bilinear sample wherever the point projects (also where it is invalid);
 /// `valid = z > Z_MIN and 0 ≤ u' ≤ W−1 and 0 ≤ v' ≤ H−1`.
@@ -116,10 +116,11 @@ pub fn inverse_warp(
     t_src_tgt: View<'_>,
     k: View<'_>,
     tau: Option<View<'_>>,
+    tau_form: TauForm,
     exec: Exec,
 ) -> Result<(Array<f32>, Array<bool>)> {
     let (batch, c, h, w) = check_warp_args("img_src", img_src, depth_tgt, t_src_tgt, k, tau)?;
-    let args = (img_src, depth_tgt, t_src_tgt, k, tau);
+    let args = (img_src, depth_tgt, t_src_tgt, k, tau, tau_form);
     // SAFETY: on `Ok`, `run` has written every element of both buffers (its contract).
     unsafe {
         new_arrays(concat(&batch, &[c, h, w]), concat(&batch, &[h, w]), |warped, valid| {
@@ -136,6 +137,7 @@ pub fn inverse_warp_into(
     t_src_tgt: View<'_>,
     k: View<'_>,
     tau: Option<View<'_>>,
+    tau_form: TauForm,
     warped: &mut [f32],
     valid: &mut [bool],
     exec: Exec,
@@ -145,24 +147,24 @@ pub fn inverse_warp_into(
     check_out("valid", valid, &concat(&batch, &[h, w]))?;
     // SAFETY: the kernel only stores initialised values (`MaybeUninit::new`).
     let (warped, valid) = unsafe { (as_uninit(warped), as_uninit(valid)) };
-    run((img_src, depth_tgt, t_src_tgt, k, tau), (&batch, c, h, w), warped, valid, exec)
+    run((img_src, depth_tgt, t_src_tgt, k, tau, tau_form), (&batch, c, h, w), warped, valid, exec)
 }
 
 /// The arguments of [`inverse_warp`], in its order.
-type WarpArgs<'a> = (View<'a>, View<'a>, View<'a>, View<'a>, Option<View<'a>>);
+type WarpArgs<'a> = (View<'a>, View<'a>, View<'a>, View<'a>, Option<View<'a>>, TauForm);
 
 /// The warp of checked arguments (batch shape `batch`, `(C ≥ 1, H, W)`) into `warped` and
 /// `valid`. Contract: on `Ok`, every element of both buffers has been written (each row of each
 /// sample writes all of its `C·W` samples and `W` flags, and the samples tile the buffers).
 fn run(
-    (img_src, depth_tgt, t_src_tgt, k, tau): WarpArgs<'_>,
+    (img_src, depth_tgt, t_src_tgt, k, tau, tau_form): WarpArgs<'_>,
     (batch, c, h, w): (&[usize], usize, usize, usize),
     warped: &mut [MaybeUninit<f32>],
     valid: &mut [MaybeUninit<bool>],
     exec: Exec,
 ) -> Result<()> {
     assert!(c >= 1 && warped.len() == batch.iter().product::<usize>() * c * h * w && valid.len() * c == warped.len());
-    let g = GeomArgs::new("depth_tgt", depth_tgt, Some(t_src_tgt), k, tau);
+    let g = GeomArgs::new("depth_tgt", depth_tgt, Some(t_src_tgt), k, tau, tau_form);
     let img = Arg::new("img_src", img_src, vec![None, None, None], "C, H, W");
     let n: usize = batch.iter().product();
     let hw = h * w;
@@ -290,7 +292,8 @@ mod fast_vs_reference {
     use proptest::prelude::*;
 
     /// The public entry points (fast kernel), allocating and into NaN-filled caller buffers,
-    /// against the reference, sample by sample, under every execution mode.
+    /// against the reference, sample by sample, under every execution mode (the scene's
+    /// `tau_form` reaches both through their projector).
     fn assert_fast_is_reference(scene: &Scene) {
         let ((c, h, w), n) = (scene.chw, scene.n);
         let hw = h * w;
@@ -302,9 +305,9 @@ mod fast_vs_reference {
             .collect();
         for_each_exec(|exec| {
             let (i, d, t, k, tau) = scene.views();
-            let (warped, valid) = inverse_warp(i, d, t, k, tau, exec).unwrap();
+            let (warped, valid) = inverse_warp(i, d, t, k, tau, scene.tau_form, exec).unwrap();
             let (mut warped_into, mut valid_into) = (vec![f32::NAN; n * c * hw], vec![true; n * hw]);
-            inverse_warp_into(i, d, t, k, tau, &mut warped_into, &mut valid_into, exec).unwrap();
+            inverse_warp_into(i, d, t, k, tau, scene.tau_form, &mut warped_into, &mut valid_into, exec).unwrap();
             for (b, (want_w, want_v)) in want.iter().enumerate() {
                 for got in [&warped.data, &warped_into] {
                     let got = &got[c * hw * b..c * hw * (b + 1)];
@@ -321,14 +324,18 @@ mod fast_vs_reference {
         #![proptest_config(ProptestConfig { cases: 48, ..ProptestConfig::default() })]
 
         /// Random sizes (down to 1 pixel wide), channel counts, batches, poses from gentle to
-        /// far off-image, with and without tau, with invalid depths mixed in.
+        /// far off-image, with and without tau (in either form), with invalid depths mixed in.
         #[test]
         fn fast_kernel_is_the_reference_bit_for_bit(
             n in 1usize..4, c in 1usize..5, h in 1usize..20, w in 1usize..24, seed in 0u64..1_000_000,
             t_max in prop_oneof![Just(0.05f32), Just(0.5), Just(5.0)], with_tau in any::<bool>(),
-            invalid in any::<bool>(),
+            additive in any::<bool>(), invalid in any::<bool>(),
         ) {
-            assert_fast_is_reference(&Scene::random(n, (c, h, w), seed, t_max, with_tau, invalid));
+            let mut scene = Scene::random(n, (c, h, w), seed, t_max, with_tau, invalid);
+            if additive {
+                scene.tau_form = TauForm::Additive;
+            }
+            assert_fast_is_reference(&scene);
         }
     }
 

@@ -2,7 +2,7 @@
 
 mod common;
 use common::{k_for, noise, view, EYE4};
-use warpcore::{forward_warp, inverse_warp, points_from_depth, pose_vec_to_mat, project, Error, Exec};
+use warpcore::{forward_warp, inverse_warp, points_from_depth, pose_vec_to_mat, project, Error, Exec, TauForm};
 
 fn pose(v: [f32; 6]) -> Vec<f32> {
     pose_vec_to_mat(view(&v, &[6])).unwrap().data
@@ -70,7 +70,15 @@ fn identity_projection_returns_the_pixel_grid_and_depth() {
     let (h, w) = (7usize, 9usize);
     let k = k_for(w, h);
     let depth = noise(h * w, 2, 0.5, 20.0);
-    let p = project(view(&depth, &[h, w]), view(&EYE4, &[4, 4]), view(&k, &[3, 3]), None, Exec::Serial).unwrap();
+    let p = project(
+        view(&depth, &[h, w]),
+        view(&EYE4, &[4, 4]),
+        view(&k, &[3, 3]),
+        None,
+        TauForm::Multiplicative,
+        Exec::Serial,
+    )
+    .unwrap();
     for y in 0..h {
         for x in 0..w {
             let i = y * w + x;
@@ -97,12 +105,51 @@ fn tau_scales_the_point_before_the_motion() {
         view(&t, &[4, 4]),
         view(&k, &[3, 3]),
         Some(view(&tau, &[3, h, w])),
+        TauForm::Multiplicative,
         Exec::Serial,
     )
     .unwrap();
     let centre = 2 * w + 2;
     assert!((p.u.data[centre] - (2.0 + 10.0 / 10.0)).abs() < 1e-6);
     assert!((p.z.data[centre] - 10.0).abs() < 1e-6);
+}
+
+#[test]
+fn additive_tau_adds_to_the_point_before_the_motion() {
+    // The scene of the test above: at the principal point X = (0, 0, 5). Additive tau = (0, 0, 5)
+    // gives X + tau = (0, 0, 10), the same point as multiplicative tau = (0, 0, 1) (2 · X), so with
+    // t = (1, 0, 0) it lands at u' = cx + fx · 1 / 10 = 3, z = 10. Off the principal point the
+    // forms differ: at pixel (0, 2), X = (−1, 0, 5); additive tau = (0.5, 0, 0) gives
+    // (−0.5, 0, 5) + t = (0.5, 0, 5) → u' = 2 + 10 · 0.5 / 5 = 3, while multiplicative 0.5 would
+    // give (−1.5, 0, 5) + t = (−0.5, 0, 5) → u' = 1.
+    let (h, w) = (5usize, 5usize);
+    let k = [10.0f32, 0.0, 2.0, 0.0, 10.0, 2.0, 0.0, 0.0, 1.0];
+    let depth = vec![5.0f32; h * w];
+    let centre = 2 * w + 2;
+    let left = 2 * w;
+    let mut tau = vec![0.0f32; 3 * h * w];
+    tau[2 * h * w + centre] = 5.0;
+    tau[left] = 0.5;
+    let mut t = EYE4;
+    t[3] = 1.0;
+    let run = |form| {
+        project(
+            view(&depth, &[h, w]),
+            view(&t, &[4, 4]),
+            view(&k, &[3, 3]),
+            Some(view(&tau, &[3, h, w])),
+            form,
+            Exec::Serial,
+        )
+        .unwrap()
+    };
+    let (add, mul) = (run(TauForm::Additive), run(TauForm::Multiplicative));
+    assert!((add.u.data[centre] - 3.0).abs() < 1e-6 && (add.z.data[centre] - 10.0).abs() < 1e-6);
+    assert!((add.u.data[left] - 3.0).abs() < 1e-6 && (mul.u.data[left] - 1.0).abs() < 1e-6);
+    // Where tau = 0 both forms are the rigid motion: X + t = (x + 1, y, 5) → u' = u + 2.
+    for i in [0, 7, 24] {
+        assert!((add.u.data[i] - ((i % w) as f32 + 2.0)).abs() < 1e-5 && add.u.data[i] == mul.u.data[i]);
+    }
 }
 
 #[test]
@@ -117,6 +164,7 @@ fn identity_inverse_warp_returns_the_image_and_is_valid_everywhere() {
         view(&EYE4, &[4, 4]),
         view(&k, &[3, 3]),
         None,
+        TauForm::Multiplicative,
         Exec::Serial,
     )
     .unwrap();
@@ -142,6 +190,7 @@ fn whole_pixel_translation_shifts_the_image() {
         view(&t, &[4, 4]),
         view(&k, &[3, 3]),
         None,
+        TauForm::Multiplicative,
         Exec::Serial,
     )
     .unwrap();
@@ -177,6 +226,7 @@ fn points_behind_the_camera_are_invalid() {
         view(&t, &[4, 4]),
         view(&k, &[3, 3]),
         None,
+        TauForm::Multiplicative,
         Exec::Serial,
     )
     .unwrap();
@@ -187,6 +237,7 @@ fn points_behind_the_camera_are_invalid() {
         view(&t, &[4, 4]),
         view(&k, &[3, 3]),
         None,
+        TauForm::Multiplicative,
         None,
         Exec::Serial,
     )
@@ -208,6 +259,7 @@ fn single_pixel_splat(px: usize, py: usize, depth_value: f32, z_temperature: Opt
         view(&EYE4, &[4, 4]),
         view(&k, &[3, 3]),
         None,
+        TauForm::Multiplicative,
         z_temperature,
         Exec::Serial,
     )
@@ -275,6 +327,7 @@ fn nearer_points_win_with_the_soft_z_buffer() {
             view(&EYE4, &[4, 4]),
             view(&k, &[3, 3]),
             None,
+            TauForm::Multiplicative,
             zt,
             Exec::Serial,
         )
@@ -301,6 +354,7 @@ fn bad_input_is_an_error_naming_the_shapes() {
         view(&EYE4, &[4, 4]),
         view(&k, &[3, 3]),
         None,
+        TauForm::Multiplicative,
         Exec::Serial,
     )
     .unwrap_err();
@@ -310,7 +364,15 @@ fn bad_input_is_an_error_naming_the_shapes() {
     // Singular K.
     let zero_k = [0.0f32; 9];
     let d = vec![1.0f32; 16];
-    let err = project(view(&d, &[4, 4]), view(&EYE4, &[4, 4]), view(&zero_k, &[3, 3]), None, Exec::Serial).unwrap_err();
+    let err = project(
+        view(&d, &[4, 4]),
+        view(&EYE4, &[4, 4]),
+        view(&zero_k, &[3, 3]),
+        None,
+        TauForm::Multiplicative,
+        Exec::Serial,
+    )
+    .unwrap_err();
     assert!(matches!(err, Error::InvalidValue { .. }), "{err}");
     // Non-positive temperature.
     let err = forward_warp(
@@ -319,6 +381,7 @@ fn bad_input_is_an_error_naming_the_shapes() {
         view(&EYE4, &[4, 4]),
         view(&k, &[3, 3]),
         None,
+        TauForm::Multiplicative,
         Some(0.0),
         Exec::Serial,
     )
@@ -327,13 +390,22 @@ fn bad_input_is_an_error_naming_the_shapes() {
     // Batch dims that disagree.
     let d2 = vec![1.0f32; 2 * 16];
     let t3 = [EYE4; 3].concat();
-    let err = project(view(&d2, &[2, 4, 4]), view(&t3, &[3, 4, 4]), view(&k, &[3, 3]), None, Exec::Serial).unwrap_err();
+    let err = project(
+        view(&d2, &[2, 4, 4]),
+        view(&t3, &[3, 4, 4]),
+        view(&k, &[3, 3]),
+        None,
+        TauForm::Multiplicative,
+        Exec::Serial,
+    )
+    .unwrap_err();
     assert!(err.to_string().contains("(3, 4, 4)") && err.to_string().contains("(2, 4, 4)"), "{err}");
     // A buffer that does not match its shape: refused by `View::new`, and by every function
     // when the view was built field by field (no panic on a short buffer).
     assert!(matches!(warpcore::View::new("x", &d, &[3, 3]), Err(Error::BufferLength { .. })));
     let short = warpcore::View { data: &d[..10], shape: &[4, 4] };
-    let err = project(short, view(&EYE4, &[4, 4]), view(&k, &[3, 3]), None, Exec::Serial).unwrap_err();
+    let err = project(short, view(&EYE4, &[4, 4]), view(&k, &[3, 3]), None, TauForm::Multiplicative, Exec::Serial)
+        .unwrap_err();
     assert!(matches!(err, Error::BufferLength { len: 10, .. }), "{err}");
     assert!(matches!(warpcore::ssim(short, short, Exec::Serial), Err(Error::BufferLength { .. })));
 }
@@ -349,8 +421,8 @@ fn warps_refuse_an_image_without_channels() {
     let (img_shape, depth_shape) = ([0, h, w], [h, w]);
     let (img, d, t, kk) = (view(&[], &img_shape), view(&depth, &depth_shape), view(&EYE4, &[4, 4]), view(&k, &[3, 3]));
     for err in [
-        inverse_warp(img, d, t, kk, None, Exec::Serial).map(|_| ()),
-        forward_warp(img, d, t, kk, None, None, Exec::Serial).map(|_| ()),
+        inverse_warp(img, d, t, kk, None, TauForm::Multiplicative, Exec::Serial).map(|_| ()),
+        forward_warp(img, d, t, kk, None, TauForm::Multiplicative, None, Exec::Serial).map(|_| ()),
     ] {
         match err {
             Err(Error::TooSmall { what, got, .. }) => {

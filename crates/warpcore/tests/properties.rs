@@ -6,7 +6,7 @@ use common::{k_for, noise, view};
 use proptest::prelude::*;
 use warpcore::{
     forward_warp, group_smoothness, inverse_warp, mean_normalize, objective, photometric_error, pose_vec_to_mat,
-    project, resize_bilinear, smoothness, sqrt_sparsity, ssim, Exec, ObjectiveInput, Reduction,
+    project, resize_bilinear, smoothness, sqrt_sparsity, ssim, Exec, ObjectiveInput, Reduction, TauForm,
 };
 
 /// Random pose `T_src_tgt` (4×4) from a seed: small rotations, translations up to `t_max`.
@@ -36,7 +36,7 @@ proptest! {
         let tau_shape = [3, h, w];
         let (splat, weight) = forward_warp(
             view(&img, &[2, h, w]), view(&depth, &[h, w]), view(&t, &[4, 4]), view(&k, &[3, 3]),
-            with_tau.then(|| view(&tau, &tau_shape)), z_temperature, Exec::Serial,
+            with_tau.then(|| view(&tau, &tau_shape)), TauForm::Multiplicative, z_temperature, Exec::Serial,
         ).unwrap();
         for ch in 0..2 {
             for j in 0..h * w {
@@ -108,19 +108,37 @@ fn all_ops(exec: Exec) -> Vec<Vec<u32>> {
         view(&t, &st),
         view(&k, &sk),
         Some(view(&tau, &stau)),
+        TauForm::Multiplicative,
         Some(4.0),
         exec,
     )
     .unwrap();
     out.push(bits(&s.data));
     out.push(bits(&wt.data));
-    let (wp, valid) =
-        inverse_warp(view(&img, &si), view(&depth, &sd), view(&t, &st), view(&k, &sk), Some(view(&tau, &stau)), exec)
-            .unwrap();
+    let (wp, valid) = inverse_warp(
+        view(&img, &si),
+        view(&depth, &sd),
+        view(&t, &st),
+        view(&k, &sk),
+        Some(view(&tau, &stau)),
+        TauForm::Multiplicative,
+        exec,
+    )
+    .unwrap();
     out.push(bits(&wp.data));
     out.push(valid.data.iter().map(|&b| b as u32).collect());
-    let p = project(view(&depth, &sd), view(&t, &st), view(&k, &sk), None, exec).unwrap();
+    let p = project(view(&depth, &sd), view(&t, &st), view(&k, &sk), None, TauForm::Multiplicative, exec).unwrap();
     out.push(bits(&p.u.data));
+    // The additive form, through the projection and both warps.
+    let tau_v = Some(view(&tau, &stau));
+    let p = project(view(&depth, &sd), view(&t, &st), view(&k, &sk), tau_v, TauForm::Additive, exec).unwrap();
+    out.push(bits(&p.u.data));
+    let (g, v, kk) = (view(&depth, &sd), view(&t, &st), view(&k, &sk));
+    let (wp, _) = inverse_warp(view(&img, &si), g, v, kk, tau_v, TauForm::Additive, exec).unwrap();
+    out.push(bits(&wp.data));
+    let (s, wt) = forward_warp(view(&img, &si), g, v, kk, tau_v, TauForm::Additive, None, exec).unwrap();
+    out.push(bits(&s.data));
+    out.push(bits(&wt.data));
     let bits64 = |v: &[f64]| v.iter().flat_map(|x| [x.to_bits() as u32, (x.to_bits() >> 32) as u32]).collect();
     out.push(bits64(&group_smoothness(view(&img, &si), 3, exec).unwrap().data));
     out.push(bits64(&sqrt_sparsity(view(&tau, &stau), exec).unwrap().data));
