@@ -20,8 +20,11 @@ to every output that reads them (also through bilinear taps of weight 0, like ``
 SSIM, photometric error, smoothness and resizing follow IEEE arithmetic.
 
 Options beyond the paper (their defaults are the paper): ``tau_form="multiplicative"`` (the
-point ``(1 + tau) ⊙ X``) or ``"additive"`` (``X + tau``) on ``project``, ``inverse_warp`` and
-``forward_warp``. An unknown option name is an :class:`InvalidValueError` naming the option.
+point ``(1 + tau) ⊙ X``) or ``"additive"`` (``X + tau``) on ``project``, ``inverse_warp``,
+``forward_warp`` and ``objective``; ``objective``'s ``tau_sparsity="l1" | "sqrt"``
+(:func:`sqrt_sparsity`), ``tau_smoothness="paper" | "group"`` (:func:`group_smoothness`) and
+``tau_gate`` (the field only where the rigid warp explains a pixel worse than no motion). An
+unknown option name is an :class:`InvalidValueError` naming the option.
 
 Forked processes (torch ``DataLoader`` workers): rayon's thread pool does not survive ``fork``,
 so a child switches the native side to serial execution (``os.register_at_fork`` below).

@@ -106,8 +106,17 @@ def objective(
     automask: bool = False,
     tau_weight: float = 1.0,
     smooth_weight: float = 1.0,
+    tau_form: str = "multiplicative",
+    tau_sparsity: str = "l1",
+    tau_smoothness: str = "paper",
+    tau_gate: bool = False,
 ) -> dict[str, float]:
-    """Per-sample objective: ``total, inverse, forward, smooth_disp, smooth_tau, sparse_tau`` and ``<term>/<s>``."""
+    """Per-sample objective: ``total, inverse, forward, smooth_disp, smooth_tau, sparse_tau`` and ``<term>/<s>``.
+
+    ``tau_sparsity``: ``"l1"`` (``mean|tau|``) or ``"sqrt"`` (``sqrt_sparsity``); ``tau_smoothness``:
+    ``"paper"`` (``smoothness``) or ``"group"`` (``group_smoothness``, groups of 3); ``tau_gate``:
+    each source's tau times ``valid_rigid & (e_rigid > id)`` (the regularisers see it ungated).
+    """
 
 def _set_serial(serial: bool) -> None: ...
 def _is_serial() -> bool: ...

@@ -136,12 +136,16 @@ def test_bad_values_are_invalid_value_errors():
     # String options: an InvalidValueError naming the option, the string and every choice, also
     # where no field is given (the option is checked before anything else).
     forms = 'tau_form: invalid value "Additive": must be one of "multiplicative", "additive"'
-    for name in ("project", "inverse_warp", "forward_warp"):
+    for name in ("project", "inverse_warp", "forward_warp", "objective"):
         fn, args = CALLS[name]
         for tau in (TAU, None):
             spoilt = [tau if a is TAU else a for a in args]
             with pytest.raises(wc.InvalidValueError, match=forms):
                 fn(*spoilt, tau_form="Additive")
+    with pytest.raises(wc.InvalidValueError, match='tau_sparsity: invalid value "L1": must be one of "l1", "sqrt"'):
+        wc.objective(*CALLS["objective"][1], tau_sparsity="L1")
+    with pytest.raises(wc.InvalidValueError, match='tau_smoothness: .*"tv".*"paper", "group"'):
+        wc.objective(*CALLS["objective"][1], tau_smoothness="tv")
     with pytest.raises(ValueError, match="group must be a positive integer"):
         wc.group_smoothness(IMG, group=0)
     with pytest.raises(wc.ShapeError, match=r"divisible by group = 2.*\(3, 12, 16\)"):

@@ -339,7 +339,7 @@ fn views3<'a>(inputs: &'a [Input<'_>]) -> PyResult<[View<'a>; 3]> {
 
 /// The per-sample objective of DESIGN.md: a dict of floats.
 #[pyfunction]
-#[pyo3(signature = (img_tgt, img_srcs, disps, poses, taus, K, reduction="min", forward=true, z_temperature=None, automask=false, tau_weight=1.0, smooth_weight=1.0))]
+#[pyo3(signature = (img_tgt, img_srcs, disps, poses, taus, K, reduction="min", forward=true, z_temperature=None, automask=false, tau_weight=1.0, smooth_weight=1.0, tau_form="multiplicative", tau_sparsity="l1", tau_smoothness="paper", tau_gate=false))]
 #[allow(non_snake_case, clippy::too_many_arguments)]
 fn objective<'py>(
     py: Python<'py>,
@@ -355,12 +355,17 @@ fn objective<'py>(
     automask: bool,
     tau_weight: f64,
     smooth_weight: f64,
+    tau_form: &str,
+    tau_sparsity: &str,
+    tau_smoothness: &str,
+    tau_gate: bool,
 ) -> PyResult<Bound<'py, PyDict>> {
     let reduction = match reduction {
         "min" => warpcore::Reduction::Min,
         "avg" => warpcore::Reduction::Avg,
         other => return Err(PyValueError::new_err(format!("reduction must be 'min' or 'avg', got {other:?}"))),
     };
+    let (tau_form, tau_sparsity, tau_smoothness) = (option(tau_form)?, option(tau_sparsity)?, option(tau_smoothness)?);
     let img_tgt = Input::new("img_tgt", img_tgt)?;
     let img_srcs = Input::new("img_srcs", img_srcs)?;
     let poses = Input::new("poses", poses)?;
@@ -383,6 +388,10 @@ fn objective<'py>(
         automask,
         tau_weight,
         smooth_weight,
+        tau_form,
+        tau_sparsity,
+        tau_smoothness,
+        tau_gate,
     };
     let ex = exec();
     let terms = compute(py, || warpcore::objective(&input, ex).map_err(WarpError))?;

@@ -2,7 +2,8 @@
 //!
 //! Every formula here is the one of `DESIGN.md` ("Conventions", "Image formation", "Losses"),
 //! or of an option beyond the paper that the torch code in `sfmdepth` offers (the translation
-//! field's [`TauForm`]); the torch code is tested against it. Exactness comes first:
+//! field's [`TauForm`], [`TauSparsity`], [`TauSmoothness`] and gate); the torch code is tested
+//! against it. Exactness comes first:
 //!
 //! * geometry (back-projection, rigid motion, projection, bilinear and splat weights) is computed
 //!   per pixel in `f64` and rounded to `f32` once, at the output;
@@ -72,7 +73,8 @@ pub use batch::Exec;
 pub use camera::{points_from_depth, points_from_depth_into, pose_vec_to_mat, project, Projection, TauForm};
 pub use error::{Error, Result};
 pub use objective::{
-    objective, ObjectiveInput, ObjectiveTerms, Reduction, ScaleTerms, NUM_SCALES, OBJECTIVE_TERMS, REG_WEIGHT,
+    objective, ObjectiveInput, ObjectiveTerms, Reduction, ScaleTerms, TauSmoothness, TauSparsity, NUM_SCALES,
+    OBJECTIVE_TERMS, REG_WEIGHT, TAU_GROUP,
 };
 pub use photometric::{photometric_error, photometric_error_into, SSIM_WEIGHT};
 pub use resize::{mean_normalize, mean_normalize_into, resize_bilinear, resize_bilinear_into};

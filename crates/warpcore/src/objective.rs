@@ -13,23 +13,35 @@
 //!   `sparse_tau/s = w_s · mean|trans_s|` (both 0 without `taus`), `w_s = 0.01 / 2^s`;
 //! * `total/s` is the sum of those five; the unsuffixed keys sum over scales.
 //!
-//! Two options beyond the paper (off = the paper):
+//! Options beyond the paper (the defaults are the paper):
 //!
 //! * `automask` (monodepth2's auto-masking): with `id_i = photometric_error(I_i, I_t)` (the
 //!   source left unwarped), `"min"` keeps only the pixels where `min_i e_i < min_i id_i` and
 //!   `"avg"` only those where `e_i < id_i`, per source; the forward term is unchanged;
 //! * `tau_weight` multiplies `smooth_tau/s` and `sparse_tau/s` (1 = the paper);
-//! * `smooth_weight` multiplies `smooth_disp/s` (1 = the paper).
+//! * `smooth_weight` multiplies `smooth_disp/s` (1 = the paper);
+//! * `tau_form` ([`TauForm`]): the warps move a point by `(1 + tau) ⊙ X` (the paper) or
+//!   `X + tau`;
+//! * `tau_sparsity` ([`TauSparsity`]): `sparse_tau/s = w_s · mean|trans_s|` (the paper) or
+//!   `w_s · sqrt_sparsity(trans_s)` (Li et al. 2020: mean of `2 m_c sqrt(|f_c| / m_c + 1)`);
+//! * `tau_smoothness` ([`TauSmoothness`]): `smooth_tau/s = w_s · smoothness(trans_s)` (the
+//!   paper) or `w_s · group_smoothness(trans_s, 3)` (the total variation of each source's
+//!   3-vector, [`TAU_GROUP`]);
+//! * `tau_gate`: the field acts only where the rigid motion explains a pixel worse than no
+//!   motion: per scale and source the warps use `tau_s,i · g_i`, with the 0/1 gate
+//!   `g_i = valid_rigid_i ∧ (e_rigid_i > id_i)`, `e_rigid_i` the photometric error of
+//!   `inverse_warp(I_i, Z_s, T_i, K)` without tau (valid where `valid_rigid_i`) and `id_i` as
+//!   for `automask` (which it does not switch on). The regularisers see the ungated `trans_s`.
 //!
 //! A mean over an empty pixel set is 0 (that term then contributes nothing).
 
 use crate::batch::Exec;
 use crate::camera::{pose_mat_f64, TauForm};
-use crate::error::{Error, Result};
+use crate::error::{parse_option, Error, Result};
 use crate::photometric::Photometric;
 use crate::resize::{normalize_one, resize_one};
 use crate::shape::{fmt_shape, View};
-use crate::smooth::{smoothness_sample, SMOOTH_BETA};
+use crate::smooth::{group_smoothness_sample, smoothness_sample, sqrt_sparsity_sample, SMOOTH_BETA};
 use crate::splat::forward_warp_into;
 use crate::warp::inverse_warp_into;
 use crate::SSIM_WEIGHT;
@@ -40,6 +52,58 @@ pub const NUM_SCALES: usize = 3;
 pub const REG_WEIGHT: f64 = 0.01;
 /// Names of the terms, in the order of [`ObjectiveTerms::entries`].
 pub const OBJECTIVE_TERMS: [&str; 6] = ["total", "inverse", "forward", "smooth_disp", "smooth_tau", "sparse_tau"];
+/// Channels of one source's translation vector: the group of [`TauSmoothness::Group`].
+pub const TAU_GROUP: usize = 3;
+
+/// The sparsity penalty `sparse_tau` of the translation field (torch's `TAU_SPARSITIES`).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub enum TauSparsity {
+    /// `mean|trans_s|` (the paper; `"l1"`).
+    #[default]
+    L1,
+    /// [`sqrt_sparsity`](crate::sqrt_sparsity) of `trans_s` (Li et al. 2020; `"sqrt"`).
+    Sqrt,
+}
+
+impl TauSparsity {
+    /// The penalties by their Python names, in the order of torch's `TAU_SPARSITIES`.
+    pub const NAMES: [(&'static str, TauSparsity); 2] = [("l1", TauSparsity::L1), ("sqrt", TauSparsity::Sqrt)];
+}
+
+impl std::str::FromStr for TauSparsity {
+    type Err = Error;
+
+    /// `"l1"` or `"sqrt"`; anything else is [`Error::InvalidValue`] naming `tau_sparsity`.
+    fn from_str(s: &str) -> Result<Self> {
+        parse_option("tau_sparsity", s, &Self::NAMES)
+    }
+}
+
+/// The smoothness penalty `smooth_tau` of the translation field (torch's `TAU_SMOOTHNESSES`).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub enum TauSmoothness {
+    /// [`smoothness`](crate::smoothness) of `trans_s`, second order (the paper; `"paper"`).
+    #[default]
+    Paper,
+    /// [`group_smoothness`](crate::group_smoothness) of `trans_s` with groups of
+    /// [`TAU_GROUP`] channels: one norm per source's 3-vector (Li et al. 2020; `"group"`).
+    Group,
+}
+
+impl TauSmoothness {
+    /// The penalties by their Python names, in the order of torch's `TAU_SMOOTHNESSES`.
+    pub const NAMES: [(&'static str, TauSmoothness); 2] =
+        [("paper", TauSmoothness::Paper), ("group", TauSmoothness::Group)];
+}
+
+impl std::str::FromStr for TauSmoothness {
+    type Err = Error;
+
+    /// `"paper"` or `"group"`; anything else is [`Error::InvalidValue`] naming `tau_smoothness`.
+    fn from_str(s: &str) -> Result<Self> {
+        parse_option("tau_smoothness", s, &Self::NAMES)
+    }
+}
 
 /// How the inverse-warp errors of the two sources are combined.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -77,6 +141,14 @@ pub struct ObjectiveInput<'a> {
     pub tau_weight: f64,
     /// Factor on the disparity smoothness (`1.0` = the paper).
     pub smooth_weight: f64,
+    /// How `tau` moves a point in the warps (the paper: [`TauForm::Multiplicative`]).
+    pub tau_form: TauForm,
+    /// `sparse_tau`'s penalty (the paper: [`TauSparsity::L1`]).
+    pub tau_sparsity: TauSparsity,
+    /// `smooth_tau`'s penalty (the paper: [`TauSmoothness::Paper`]).
+    pub tau_smoothness: TauSmoothness,
+    /// Gate the field by the rigid residual (module doc; `false` = the paper).
+    pub tau_gate: bool,
 }
 
 /// The five weighted terms of one scale; `total` is their sum.
@@ -88,9 +160,9 @@ pub struct ScaleTerms {
     pub forward: f64,
     /// `w_s · smoothness(D_s)`.
     pub smooth_disp: f64,
-    /// `w_s · smoothness(trans_s)`.
+    /// `w_s · smoothness(trans_s)` (or its [`TauSmoothness`]).
     pub smooth_tau: f64,
-    /// `w_s · mean|trans_s|`.
+    /// `w_s · mean|trans_s|` (or its [`TauSparsity`]).
     pub sparse_tau: f64,
 }
 
@@ -248,27 +320,42 @@ fn scale_terms(inp: &ObjectiveInput<'_>, s: usize, h: usize, w: usize, poses: &[
     let depth_v = View { data: &depth, shape: &depth_shape };
     let tgt = inp.img_tgt;
     let mut pe = Photometric::new(3, h, w);
+    // The error of each source left where it is (no warp at all): auto-masking's reference, and
+    // the gate's.
+    let gate = inp.tau_gate && tau_full.is_some();
+    let identity: Option<[Vec<f32>; 2]> = (inp.automask || gate).then(|| {
+        [0, 1].map(|i| {
+            let mut id = vec![0.0f32; hw];
+            pe.error(&inp.img_srcs.data[i * 3 * hw..(i + 1) * 3 * hw], tgt.data, SSIM_WEIGHT, &mut id);
+            id
+        })
+    });
     let mut errors = [vec![0.0f32; hw], vec![0.0f32; hw]];
     let mut forward = 0.0f64;
     let mut warped = vec![0.0f32; 3 * hw];
     let mut valid = vec![false; hw];
     let mut weight = vec![0.0f32; hw];
+    let mut gated = if gate { vec![0.0f32; 3 * hw] } else { Vec::new() };
     for i in 0..2 {
         let src = &inp.img_srcs.data[i * 3 * hw..(i + 1) * 3 * hw];
         let src_v = View { data: src, shape: &img_shape };
         let t_v = View { data: &poses[i], shape: &k4 };
-        let tau_v = tau_full.as_ref().map(|t| View { data: &t[3 * i * hw..3 * (i + 1) * hw], shape: &tau_shape });
-        inverse_warp_into(
-            src_v,
-            depth_v,
-            t_v,
-            inp.k,
-            tau_v,
-            TauForm::Multiplicative,
-            &mut warped,
-            &mut valid,
-            Exec::Serial,
-        )?;
+        let mut tau_i = tau_full.as_ref().map(|t| &t[3 * i * hw..3 * (i + 1) * hw]);
+        if let (Some(tau), Some(id)) = (tau_i.filter(|_| gate), &identity) {
+            // The rigid warp (no tau) and its error; tau · g with g = 1.0 or 0.0, as torch's
+            // `tau * gate` (so a NaN tau stays NaN even where the gate is off).
+            inverse_warp_into(src_v, depth_v, t_v, inp.k, None, inp.tau_form, &mut warped, &mut valid, Exec::Serial)?;
+            pe.error(&warped, tgt.data, SSIM_WEIGHT, &mut errors[i]);
+            for j in 0..hw {
+                let g = if valid[j] && errors[i][j] > id[i][j] { 1.0f32 } else { 0.0 };
+                for ch in 0..3 {
+                    gated[ch * hw + j] = tau[ch * hw + j] * g;
+                }
+            }
+            tau_i = Some(&gated);
+        }
+        let tau_v = tau_i.map(|t| View { data: t, shape: &tau_shape });
+        inverse_warp_into(src_v, depth_v, t_v, inp.k, tau_v, inp.tau_form, &mut warped, &mut valid, Exec::Serial)?;
         pe.error(&warped, tgt.data, SSIM_WEIGHT, &mut errors[i]);
         for (e, &ok) in errors[i].iter_mut().zip(&valid) {
             if !ok {
@@ -282,7 +369,7 @@ fn scale_terms(inp: &ObjectiveInput<'_>, s: usize, h: usize, w: usize, poses: &[
                 t_v,
                 inp.k,
                 tau_v,
-                TauForm::Multiplicative,
+                inp.tau_form,
                 inp.z_temperature,
                 &mut warped,
                 &mut weight,
@@ -293,14 +380,8 @@ fn scale_terms(inp: &ObjectiveInput<'_>, s: usize, h: usize, w: usize, poses: &[
             forward += masked_mean(&fe, |j| weight[j] > 0.0);
         }
     }
-    // Auto-masking: the error of each source left where it is (no warp at all).
-    let identity: Option<[Vec<f32>; 2]> = inp.automask.then(|| {
-        [0, 1].map(|i| {
-            let mut id = vec![0.0f32; hw];
-            pe.error(&inp.img_srcs.data[i * 3 * hw..(i + 1) * 3 * hw], tgt.data, SSIM_WEIGHT, &mut id);
-            id
-        })
-    });
+    // Auto-masking compares with the unwarped error only when asked (the gate needs it too).
+    let identity = identity.filter(|_| inp.automask);
     let inverse = match inp.reduction {
         Reduction::Min => {
             let best: Vec<f32> = errors[0]
@@ -327,9 +408,16 @@ fn scale_terms(inp: &ObjectiveInput<'_>, s: usize, h: usize, w: usize, poses: &[
     let (smooth_tau, sparse_tau) = match &inp.taus {
         Some(taus) => {
             let t = taus[s].data;
-            let mean_abs = t.iter().map(|&x| (x as f64).abs()).sum::<f64>() / t.len() as f64;
+            let smooth = match inp.tau_smoothness {
+                TauSmoothness::Paper => smoothness_sample(t, 6, hs, ws, beta),
+                TauSmoothness::Group => group_smoothness_sample(t, 6 / TAU_GROUP, TAU_GROUP, hs, ws),
+            };
+            let sparse = match inp.tau_sparsity {
+                TauSparsity::L1 => t.iter().map(|&x| (x as f64).abs()).sum::<f64>() / t.len() as f64,
+                TauSparsity::Sqrt => sqrt_sparsity_sample(t, 6, hs * ws),
+            };
             let w = inp.tau_weight * weight_s;
-            (w * smoothness_sample(t, 6, hs, ws, beta), w * mean_abs)
+            (w * smooth, w * sparse)
         }
         None => (0.0, 0.0),
     };

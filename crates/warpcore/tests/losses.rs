@@ -5,7 +5,7 @@ mod common;
 use common::{k_for, noise, view};
 use warpcore::{
     group_smoothness, mean_normalize, objective, photometric_error, resize_bilinear, smoothness, sqrt_sparsity, ssim,
-    Error, Exec, ObjectiveInput, Reduction, SSIM_C1, SSIM_C2, SSIM_WINDOW_1D,
+    Error, Exec, ObjectiveInput, Reduction, TauForm, TauSmoothness, TauSparsity, SSIM_C1, SSIM_C2, SSIM_WINDOW_1D,
 };
 
 #[test]
@@ -209,25 +209,47 @@ fn run_weighted(
     tau_weight: f64,
     smooth_weight: f64,
 ) -> Vec<(String, f64)> {
+    run_custom(s, poses, disps, taus, |inp| {
+        inp.reduction = reduction;
+        inp.forward = forward;
+        inp.automask = automask;
+        inp.tau_weight = tau_weight;
+        inp.smooth_weight = smooth_weight;
+    })
+}
+
+/// The objective of `s` with the paper's settings (min, forward on), changed by `tweak`.
+fn run_custom(
+    s: &Sample,
+    poses: &[f32],
+    disps: Option<&[Vec<f32>; 3]>,
+    taus: bool,
+    tweak: impl FnOnce(&mut ObjectiveInput<'_>),
+) -> Vec<(String, f64)> {
     let (h, w) = (s.h, s.w);
     let shapes = [[h, w], [h / 2, w / 2], [h / 4, w / 4]];
     let tshapes = [[6, h, w], [6, h / 2, w / 2], [6, h / 4, w / 4]];
     let disps = disps.unwrap_or(&s.disps);
     let (st, ss) = ([3, h, w], [2, 3, h, w]);
-    let inp = ObjectiveInput {
+    let mut inp = ObjectiveInput {
         img_tgt: view(&s.tgt, &st),
         img_srcs: view(&s.srcs, &ss),
         disps: [0, 1, 2].map(|i| view(&disps[i], &shapes[i])),
         poses: view(poses, &[2, 6]),
         taus: if taus { Some([0, 1, 2].map(|i| view(&s.taus[i], &tshapes[i]))) } else { None },
         k: view(&s.k, &[3, 3]),
-        reduction,
-        forward,
+        reduction: Reduction::Min,
+        forward: true,
         z_temperature: None,
-        automask,
-        tau_weight,
-        smooth_weight,
+        automask: false,
+        tau_weight: 1.0,
+        smooth_weight: 1.0,
+        tau_form: TauForm::Multiplicative,
+        tau_sparsity: TauSparsity::L1,
+        tau_smoothness: TauSmoothness::Paper,
+        tau_gate: false,
     };
+    tweak(&mut inp);
     objective(&inp, Exec::Serial).unwrap().entries()
 }
 
@@ -356,6 +378,10 @@ fn objective_rejects_bad_shapes() {
         automask: false,
         tau_weight: 1.0,
         smooth_weight: 1.0,
+        tau_form: TauForm::Multiplicative,
+        tau_sparsity: TauSparsity::L1,
+        tau_smoothness: TauSmoothness::Paper,
+        tau_gate: false,
     };
     let err = objective(&inp, Exec::Serial).unwrap_err().to_string();
     assert!(err.contains("disps[2]") && err.contains("(4, 6)") && err.contains("(8, 12)"), "{err}");
@@ -396,4 +422,91 @@ fn group_smoothness_and_sqrt_sparsity_follow_their_formulas_per_sample() {
     let err = group_smoothness(view(&f[..3 * w], &[3, 1, w]), 3, Exec::Serial).unwrap_err();
     assert!(matches!(err, Error::TooSmall { .. }) && err.to_string().starts_with("f:"), "{err}");
     assert!(matches!(sqrt_sparsity(view(&[], &[0, h, w]), Exec::Serial), Err(Error::TooSmall { .. })));
+}
+
+/// `tau_sparsity`, `tau_smoothness`: only the regulariser they name changes, and it is the
+/// function of the crate applied to `trans_s` (restated here as `w_s ·` that value).
+#[test]
+fn tau_regulariser_options_change_only_their_term() {
+    let s = sample(19, false);
+    let paper = run_custom(&s, &s.poses, None, true, |_| {});
+    let sqrt = run_custom(&s, &s.poses, None, true, |inp| inp.tau_sparsity = TauSparsity::Sqrt);
+    let group = run_custom(&s, &s.poses, None, true, |inp| inp.tau_smoothness = TauSmoothness::Group);
+    for sc in 0..3 {
+        let (hs, ws) = (s.h >> sc, s.w >> sc);
+        let w_s = 0.01 / (1 << sc) as f64;
+        let shape = [6, hs, ws];
+        let field = view(&s.taus[sc], &shape);
+        let want_sqrt = w_s * sqrt_sparsity(field, Exec::Serial).unwrap().data[0];
+        let want_group = w_s * group_smoothness(field, 3, Exec::Serial).unwrap().data[0];
+        assert_eq!(get(&sqrt, &format!("sparse_tau/{sc}")), want_sqrt);
+        assert_eq!(get(&group, &format!("smooth_tau/{sc}")), want_group);
+        assert!(want_sqrt != get(&paper, &format!("sparse_tau/{sc}")));
+        assert!(want_group != get(&paper, &format!("smooth_tau/{sc}")));
+    }
+    for name in ["inverse", "forward", "smooth_disp", "smooth_tau"] {
+        assert_eq!(get(&sqrt, name), get(&paper, name), "{name}");
+    }
+    for name in ["inverse", "forward", "smooth_disp", "sparse_tau"] {
+        assert_eq!(get(&group, name), get(&paper, name), "{name}");
+    }
+}
+
+/// `tau_form` changes the warps only; with every field zero the two forms are the same warp.
+#[test]
+fn tau_form_changes_only_the_photometric_terms() {
+    let s = sample(20, false);
+    let mult = run_custom(&s, &s.poses, None, true, |_| {});
+    let add = run_custom(&s, &s.poses, None, true, |inp| inp.tau_form = TauForm::Additive);
+    for name in ["inverse", "forward"] {
+        assert!(get(&add, name) != get(&mult, name), "{name}");
+    }
+    for name in ["smooth_disp", "smooth_tau", "sparse_tau"] {
+        assert_eq!(get(&add, name), get(&mult, name), "{name}");
+    }
+    let mut zero = sample(20, false);
+    zero.taus = [0, 1, 2].map(|sc| vec![0.0f32; 6 * (zero.h >> sc) * (zero.w >> sc)]);
+    let mult = run_custom(&zero, &zero.poses, None, true, |_| {});
+    let add = run_custom(&zero, &zero.poses, None, true, |inp| inp.tau_form = TauForm::Additive);
+    assert_eq!(mult, add);
+}
+
+/// The gate `valid_rigid ∧ (e_rigid > id)`, at both ends. Identical frames make the unwarped
+/// error `id = 0` everywhere; a pure forward translation `t_z > 0` of the source camera pulls
+/// every point towards the principal point (`u' − cx = fx X / (Z + t_z)`), so the rigid warp is
+/// valid everywhere, and since `(cx, cy)` is no pixel centre no pixel stays put: `e_rigid > 0`
+/// everywhere, the gate is on everywhere and the result is the ungated one. With zero poses the
+/// rigid warp is the identity, `e_rigid = id` bit for bit, the gate is off everywhere and the
+/// photometric terms are those without any field. And the gate does not switch auto-masking on.
+#[test]
+fn tau_gate_is_the_rigid_residual_test_and_leaves_automask_off() {
+    let s = sample(21, true);
+    let forward = [0.0, 0.0, 0.05, 0.0, 0.0, 0.0, 0.0, 0.0, 0.08, 0.0, 0.0, 0.0];
+    let plain = run_custom(&s, &forward, None, true, |_| {});
+    let gated = run_custom(&s, &forward, None, true, |inp| inp.tau_gate = true);
+    assert_eq!(gated, plain);
+    let zero = [0.0f32; 12];
+    let no_tau = run_custom(&s, &zero, None, false, |_| {});
+    let gated = run_custom(&s, &zero, None, true, |inp| inp.tau_gate = true);
+    let plain = run_custom(&s, &zero, None, true, |_| {});
+    for name in ["inverse", "forward"] {
+        assert_eq!(get(&gated, name), get(&no_tau, name), "{name}: gate off everywhere = no field");
+        assert!(get(&plain, name) != get(&no_tau, name), "{name}: the field must matter ungated");
+    }
+    for name in ["smooth_tau", "sparse_tau"] {
+        assert!(get(&gated, name) > 0.0);
+        assert_eq!(get(&gated, name), get(&plain, name), "{name}: the regularisers see the ungated field");
+    }
+    // Different frames: auto-masking drops pixels (its inverse term differs); the gate must not.
+    let s = sample(22, false);
+    let plain = run_custom(&s, &s.poses, None, false, |_| {});
+    let masked = run_custom(&s, &s.poses, None, false, |inp| inp.automask = true);
+    assert!(get(&masked, "inverse") != get(&plain, "inverse"));
+    assert_eq!(run_custom(&s, &s.poses, None, false, |inp| inp.tau_gate = true), plain, "no field: nothing to gate");
+    let gated = run_custom(&s, &s.poses, None, true, |inp| inp.tau_gate = true);
+    let gated_masked = run_custom(&s, &s.poses, None, true, |inp| {
+        inp.tau_gate = true;
+        inp.automask = true;
+    });
+    assert!(get(&gated, "inverse") != get(&gated_masked, "inverse"), "tau_gate must not imply automask");
 }

@@ -6,7 +6,8 @@ use common::{k_for, noise, view};
 use proptest::prelude::*;
 use warpcore::{
     forward_warp, group_smoothness, inverse_warp, mean_normalize, objective, photometric_error, pose_vec_to_mat,
-    project, resize_bilinear, smoothness, sqrt_sparsity, ssim, Exec, ObjectiveInput, Reduction, TauForm,
+    project, resize_bilinear, smoothness, sqrt_sparsity, ssim, Exec, ObjectiveInput, Reduction, TauForm, TauSmoothness,
+    TauSparsity,
 };
 
 /// Random pose `T_src_tgt` (4×4) from a seed: small rotations, translations up to `t_max`.
@@ -50,12 +51,14 @@ proptest! {
         }
     }
 
-    /// Every term is a mean of non-negative errors or a weighted mean of absolute values, so it
-    /// is finite and ≥ 0 for any valid input.
+    /// Every term is a mean of non-negative errors, a weighted mean of absolute values or of
+    /// square roots, so it is finite and ≥ 0 for any valid input and any option.
     #[test]
     fn objective_terms_are_finite_and_non_negative(
         hq in 3usize..6, wq in 3usize..7, seed in 0u64..1_000_000, with_tau in any::<bool>(),
         avg in any::<bool>(), forward in any::<bool>(), z_temperature in proptest::option::of(0.5f32..8.0),
+        automask in any::<bool>(), additive in any::<bool>(), sqrt in any::<bool>(), group in any::<bool>(),
+        tau_gate in any::<bool>(),
     ) {
         let (h, w) = (4 * hq, 4 * wq);
         let tgt = noise(3 * h * w, seed, 0.0, 1.0);
@@ -77,9 +80,13 @@ proptest! {
             reduction: if avg { Reduction::Avg } else { Reduction::Min },
             forward,
             z_temperature,
-            automask: false,
+            automask,
             tau_weight: 1.0,
             smooth_weight: 1.0,
+            tau_form: if additive { TauForm::Additive } else { TauForm::Multiplicative },
+            tau_sparsity: if sqrt { TauSparsity::Sqrt } else { TauSparsity::L1 },
+            tau_smoothness: if group { TauSmoothness::Group } else { TauSmoothness::Paper },
+            tau_gate,
         };
         let terms = objective(&inp, Exec::Serial).unwrap();
         for (name, value) in terms.entries() {
