@@ -1,4 +1,5 @@
-"""sfmdepth.geometry inverse_warp and forward_warp against the formulas of DESIGN.md.
+"""sfmdepth.geometry inverse_warp and forward_warp against the formulas of DESIGN.md, with the
+translation field in both forms (``tau_form``: ``(1 + tau) ⊙ X``, the paper, or ``X + tau``).
 
 The forward warp (the paper's eq. 6) is the piece no other implementation has, so it is checked
 from every side: an independent per-pixel loop implementation (numpy, float64) on random scenes;
@@ -15,7 +16,7 @@ import pytest
 import torch
 import torch.nn.functional as F
 
-from sfmdepth.geometry import Z_MIN, forward_warp, inverse_warp, pose_vec_to_mat
+from sfmdepth.geometry import TAU_FORMS, Z_MIN, forward_warp, inverse_warp, pose_vec_to_mat, project
 
 F64 = torch.float64
 
@@ -40,14 +41,14 @@ def shift_pose(tx: float, ty: float = 0.0) -> torch.Tensor:
     return T
 
 
-def np_project(depth, T, K, tau=None):
+def np_project(depth, T, K, tau=None, tau_form="multiplicative"):
     """Independent numpy projection: (u', v', z), each (H, W), float64."""
     h, w = depth.shape
     v, u = np.mgrid[0:h, 0:w].astype(np.float64)
     rays = np.linalg.solve(K, np.stack([u.ravel(), v.ravel(), np.ones(h * w)]))
     X = rays * depth.ravel()
     if tau is not None:
-        X = X * (1.0 + tau.reshape(3, -1))
+        X = X * (1.0 + tau.reshape(3, -1)) if tau_form == "multiplicative" else X + tau.reshape(3, -1)
     Xs = T[:3, :3] @ X + T[:3, 3:]
     a, b, z = K @ Xs
     return (a / z).reshape(h, w), (b / z).reshape(h, w), z.reshape(h, w)
@@ -124,12 +125,13 @@ def test_inverse_warp_one_pixel_shift_and_border_validity():
     assert valid[..., :-1].all() and not valid[..., -1].any()
 
 
+@pytest.mark.parametrize("tau_form", TAU_FORMS)
 @pytest.mark.parametrize("seed", [0, 1, 2])
-def test_inverse_warp_matches_independent_bilinear_sampler(seed):
+def test_inverse_warp_matches_independent_bilinear_sampler(seed, tau_form):
     # Large motion so that many points fall partly or wholly outside the image.
     img, depth, T, K, tau = random_scene(seed, 6, 9, motion=0.6, tau_scale=0.3)
-    warped, valid = inverse_warp(img, depth, T, K, tau)
-    u, v, z = np_project(depth[0, 0].numpy(), T[0].numpy(), K[0].numpy(), tau[0].numpy())
+    warped, valid = inverse_warp(img, depth, T, K, tau, tau_form)
+    u, v, z = np_project(depth[0, 0].numpy(), T[0].numpy(), K[0].numpy(), tau[0].numpy(), tau_form)
     ref = np_bilinear_zeros(img[0].numpy(), u, v)
     ok = z > Z_MIN
     np.testing.assert_allclose(warped[0].numpy()[:, ok], ref[:, ok], atol=1e-10)
@@ -158,16 +160,17 @@ def test_inverse_warp_points_behind_the_camera_are_invalid_and_zero():
     assert warped[0, :, 1, 2].abs().max() == 0 and warped[0, :, 0, 0].abs().max() == 0
 
 
-def test_inverse_warp_gradcheck():
+@pytest.mark.parametrize("tau_form", TAU_FORMS)
+def test_inverse_warp_gradcheck(tau_form):
     # Smooth in every argument except where a coordinate crosses an integer (bilinear kinks)
     # or the border: the scene is drawn until every u', v' is ≥ 0.02 px from an integer.
-    img, depth, T, K, tau = scene_away_from_kinks(h=4, w=5, motion=0.4)
+    img, depth, T, K, tau = scene_away_from_kinks(h=4, w=5, motion=0.4, tau_form=tau_form)
     vec = torch.tensor([[0.02, -0.01, 0.03, 0.01, -0.02, 0.015]], dtype=F64, requires_grad=True)
     for x in (img, depth, tau):
         x.requires_grad_(True)
 
     def fn(img, depth, vec, tau):
-        return inverse_warp(img, depth, pose_vec_to_mat(vec), K, tau)[0]
+        return inverse_warp(img, depth, pose_vec_to_mat(vec), K, tau, tau_form)[0]
 
     assert torch.autograd.gradcheck(fn, (img, depth, vec, tau), eps=1e-6, atol=1e-6)
 
@@ -175,13 +178,14 @@ def test_inverse_warp_gradcheck():
 # ----------------------------------------------------------------------------- forward warp
 
 
+@pytest.mark.parametrize("tau_form", TAU_FORMS)
 @pytest.mark.parametrize("z_temperature", [None, 4.0, 0.5])
 @pytest.mark.parametrize("seed", [0, 1, 2, 3])
-def test_forward_warp_matches_per_pixel_reference(seed, z_temperature):
+def test_forward_warp_matches_per_pixel_reference(seed, z_temperature, tau_form):
     # Big motion + tau: overlapping landings (normaliser), holes and out-of-image taps all occur.
     img, depth, T, K, tau = random_scene(seed, 7, 9, motion=0.5, tau_scale=0.4)
-    splat, weight = forward_warp(img, depth, T, K, tau, z_temperature)
-    u, v, z = np_project(depth[0, 0].numpy(), T[0].numpy(), K[0].numpy(), tau[0].numpy())
+    splat, weight = forward_warp(img, depth, T, K, tau, z_temperature, tau_form)
+    u, v, z = np_project(depth[0, 0].numpy(), T[0].numpy(), K[0].numpy(), tau[0].numpy(), tau_form)
     ref_splat, ref_weight = np_splat(img[0].numpy(), u, v, z, z_temperature)
     np.testing.assert_allclose(weight[0, 0].numpy(), ref_weight, atol=1e-12)
     np.testing.assert_allclose(splat[0].numpy(), ref_splat, atol=1e-12)
@@ -331,31 +335,33 @@ def test_forward_warp_batches_are_independent():
         torch.testing.assert_close(weight[b : b + 1], w1, atol=1e-12, rtol=0)
 
 
-def scene_away_from_kinks(h: int, w: int, motion: float, margin: float = 0.02):
+def scene_away_from_kinks(h: int, w: int, motion: float, margin: float = 0.02, tau_form: str = "multiplicative"):
     """First random scene whose projected u', v' are all ≥ margin px from an integer (so no floor
     or border is crossed by gradcheck's 1e-6 perturbations, whose coordinate effect is < 1e-4 px),
     and whose z / 4 stays inside the (0, 10) z-buffer clamp."""
     for seed in range(1000):
         img, depth, T, K, tau = random_scene(100 + seed, h, w, motion=motion, tau_scale=0.2)
         vec = torch.tensor([[0.02, -0.01, 0.03, 0.01, -0.02, 0.015]], dtype=F64)
-        u, v, z = np_project(depth[0, 0].numpy(), pose_vec_to_mat(vec)[0].numpy(), K[0].numpy(), tau[0].numpy())
+        T = pose_vec_to_mat(vec)
+        u, v, z = np_project(depth[0, 0].numpy(), T[0].numpy(), K[0].numpy(), tau[0].numpy(), tau_form)
         frac = np.concatenate([u.ravel(), v.ravel()]) % 1.0
         if np.all((frac > margin) & (frac < 1 - margin)) and np.all((z > 0.1) & (z < 39)):
             return img, depth, T, K, tau
     raise AssertionError("no scene away from the floor discontinuities found")
 
 
+@pytest.mark.parametrize("tau_form", TAU_FORMS)
 @pytest.mark.parametrize("z_temperature", [None, 4.0])
-def test_forward_warp_gradcheck(z_temperature):
+def test_forward_warp_gradcheck(z_temperature, tau_form):
     # Gradients w.r.t. image, depth, pose vector and tau (through the weights); points chosen
     # away from the floor/border discontinuities (scene_away_from_kinks).
-    img, depth, _, K, tau = scene_away_from_kinks(h=4, w=5, motion=0.4)
+    img, depth, _, K, tau = scene_away_from_kinks(h=4, w=5, motion=0.4, tau_form=tau_form)
     vec = torch.tensor([[0.02, -0.01, 0.03, 0.01, -0.02, 0.015]], dtype=F64, requires_grad=True)
     for x in (img, depth, tau):
         x.requires_grad_(True)
 
     def fn(img, depth, vec, tau):
-        splat, weight = forward_warp(img, depth, pose_vec_to_mat(vec), K, tau, z_temperature)
+        splat, weight = forward_warp(img, depth, pose_vec_to_mat(vec), K, tau, z_temperature, tau_form)
         return splat, weight
 
     assert torch.autograd.gradcheck(fn, (img, depth, vec, tau), eps=1e-6, atol=1e-6)
@@ -409,3 +415,66 @@ def test_extreme_coordinates_give_finite_values_and_gradients():
     torch.testing.assert_close(weight[0, 0].detach(), ref_w, atol=1e-8, rtol=0)  # t/d = 1e-10 px off
     (warped.sum() + splat.sum()).backward()
     assert torch.isfinite(warped).all() and torch.isfinite(depth.grad).all()
+
+
+# ----------------------------------------------------------------------------- translation forms
+
+
+def test_tau_zero_is_the_same_warp_in_both_forms():
+    # (1 + 0) ⊙ X = X + 0 = X exactly (a product by 1 and a sum with 0 round nothing), so both
+    # warps agree bit for bit, and with the warp without any field.
+    img, depth, T, K, tau = random_scene(4, 6, 9, motion=0.5)
+    zero = torch.zeros_like(tau)
+    for form in TAU_FORMS:
+        torch.testing.assert_close(
+            inverse_warp(img, depth, T, K, zero, form), inverse_warp(img, depth, T, K), atol=0, rtol=0
+        )
+        torch.testing.assert_close(
+            forward_warp(img, depth, T, K, zero, 4.0, form), forward_warp(img, depth, T, K, None, 4.0), atol=0, rtol=0
+        )
+    # A nonzero field tells the forms apart (so the test above is not about a switch that does nothing).
+    assert (
+        inverse_warp(img, depth, T, K, tau, "additive")[0] - inverse_warp(img, depth, T, K, tau)[0]
+    ).abs().max() > 1e-3
+
+
+@pytest.mark.parametrize("seed", [0, 1])
+def test_constant_additive_tau_is_a_rigid_translation(seed):
+    # With the same tau at every pixel, X' = R (X + tau) + t = R X + (t + R tau): the rigid warp of
+    # the pose [R | t + R tau]. Seen from the scene, adding tau to every target point is moving the
+    # target camera by −tau (X is in target-camera coordinates: the camera at −tau sees X + tau);
+    # expressed in the source frame, that shifts the translation by R tau, not by tau (only for R = I
+    # would it be t + tau). Both sides are the same float64 arithmetic up to the order of the
+    # additions: 1e-12.
+    img, depth, T, K, _ = random_scene(seed, 6, 9, motion=0.5)
+    tau_vec = torch.tensor([0.07, -0.04, 0.1], dtype=F64)
+    tau = tau_vec[None, :, None, None].expand(1, 3, 6, 9)
+    T_moved = T.clone()
+    T_moved[0, :3, 3] = T[0, :3, 3] + T[0, :3, :3] @ tau_vec
+    torch.testing.assert_close(project(depth, T, K, tau, "additive"), project(depth, T_moved, K), atol=1e-12, rtol=0)
+    warped, valid = inverse_warp(img, depth, T, K, tau, "additive")
+    warped_rigid, valid_rigid = inverse_warp(img, depth, T_moved, K)
+    torch.testing.assert_close(warped, warped_rigid, atol=1e-12, rtol=0)
+    assert torch.equal(valid, valid_rigid) and 0 < valid.double().mean() < 1
+    splat, weight = forward_warp(img, depth, T, K, tau, 4.0, "additive")
+    splat_rigid, weight_rigid = forward_warp(img, depth, T_moved, K, None, 4.0)
+    torch.testing.assert_close(splat, splat_rigid, atol=1e-12, rtol=0)
+    torch.testing.assert_close(weight, weight_rigid, atol=1e-12, rtol=0)
+    # R ≠ I in these scenes: t + tau would be another warp.
+    T_naive = T.clone()
+    T_naive[0, :3, 3] = T[0, :3, 3] + tau_vec
+    assert (project(depth, T_naive, K) - project(depth, T_moved, K)).abs().max() > 1e-3
+
+
+def test_a_bad_tau_form_is_refused_by_name_with_or_without_tau():
+    img, depth, T, K, tau = random_scene(0, 4, 5)
+    for field in (tau, None):
+        for call in (
+            lambda: project(depth, T, K, field, "Additive"),
+            lambda: inverse_warp(img, depth, T, K, field, "Additive"),
+            lambda: forward_warp(img, depth, T, K, field, None, "Additive"),
+        ):
+            with pytest.raises(
+                ValueError, match=r"tau_form must be one of \('multiplicative', 'additive'\), got 'Additive'"
+            ):
+                call()

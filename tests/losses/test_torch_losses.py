@@ -13,7 +13,7 @@ import pytest
 import torch
 
 from sfmdepth.geometry import pose_vec_to_mat
-from sfmdepth.losses import objective, photometric_error, smoothness, ssim
+from sfmdepth.losses import group_smoothness, objective, photometric_error, smoothness, sqrt_sparsity, ssim
 from sfmdepth.losses.photometric import _gaussian_window
 
 F64 = torch.float64
@@ -120,6 +120,80 @@ def test_gradcheck_ssim_and_smoothness():
     assert torch.autograd.gradcheck(smoothness, (f,), eps=1e-6, atol=1e-6)
 
 
+def np_group_smoothness(f: np.ndarray, group: int = 3) -> float:
+    """One sample ``(C, H, W)``: loops over groups and the (H−1)×(W−1) pixels, the norm written
+    out as a sum over the group's channels of both forward differences."""
+    c, h, w = f.shape
+    total = 0.0
+    for g in range(c // group):
+        for y in range(h - 1):
+            for x in range(w - 1):
+                sq = sum(
+                    (f[ch, y, x + 1] - f[ch, y, x]) ** 2 + (f[ch, y + 1, x] - f[ch, y, x]) ** 2
+                    for ch in range(g * group, (g + 1) * group)
+                )
+                total += math.sqrt(sq + 1e-24)
+    return total / ((c // group) * (h - 1) * (w - 1))
+
+
+def np_sqrt_sparsity(f: np.ndarray) -> float:
+    """One sample ``(C, H, W)``: ``2 m sqrt(|f| / (m + 1e-24) + 1)`` per channel, mean over all."""
+    m = np.abs(f).mean(axis=(1, 2), keepdims=True)
+    return float((2 * m * np.sqrt(np.abs(f) / (m + 1e-24) + 1)).mean())
+
+
+def test_group_smoothness_and_sqrt_sparsity_match_numpy_per_sample():
+    gen = torch.Generator().manual_seed(7)
+    f = (torch.rand(3, 6, 5, 7, generator=gen, dtype=F64) - 0.5) * 0.1
+    f[1, :3] = 0.0  # a sample with one all-zero vector field: group norms sqrt(ε), m_c = 0
+    gs, sp = group_smoothness(f), sqrt_sparsity(f)
+    assert gs.shape == sp.shape == (3,)
+    for b in range(3):
+        assert math.isclose(gs[b].item(), np_group_smoothness(f[b].numpy()), rel_tol=1e-12)
+        assert math.isclose(group_smoothness(f, group=1)[b].item(), np_group_smoothness(f[b].numpy(), 1), rel_tol=1e-12)
+        assert math.isclose(sp[b].item(), np_sqrt_sparsity(f[b].numpy()), rel_tol=1e-12)
+    # A piecewise-constant 3-vector (0 left of column 3, (3, 4, 0) from it on) costs its border
+    # once per vector: 5 on the H−1 pixels of column 2, so 5/(W−1) (+ sqrt(ε) elsewhere), where
+    # the per-component first-order smoothness would see |3| + |4|.
+    step = torch.zeros(1, 3, 4, 6, dtype=F64)
+    step[0, :, :, 3:] = torch.tensor([3.0, 4.0, 0.0], dtype=F64)[:, None, None]
+    assert math.isclose(group_smoothness(step).item(), 5 / 5, rel_tol=1e-11)
+    with pytest.raises(ValueError, match="group_smoothness"):
+        group_smoothness(f[:, :5])
+    with pytest.raises(ValueError, match="group_smoothness"):
+        group_smoothness(f, group=0)
+
+
+def test_sqrt_sparsity_of_zero_is_zero_and_its_gradient_holds_m_constant():
+    # All zero: m = 0 and 2·0·sqrt(0/ε + 1) = 0, with a finite gradient.
+    zero = torch.zeros(2, 3, 4, 5, dtype=F64, requires_grad=True)
+    out = sqrt_sparsity(zero)
+    assert torch.equal(out, torch.zeros(2, dtype=F64))
+    out.sum().backward()
+    assert torch.isfinite(zero.grad).all()
+    # Nonzero: with m detached, d/df [2 m sqrt(|f|/m + 1)] = 2m · sign(f)/m / (2 sqrt(|f|/m + 1))
+    # = sign(f) / sqrt(|f|/m + 1), and the mean over the N = C·H·W elements of a sample divides by N.
+    gen = torch.Generator().manual_seed(8)
+    f = ((torch.rand(2, 3, 4, 5, generator=gen, dtype=F64) - 0.5) * 0.2).requires_grad_(True)
+    sqrt_sparsity(f).sum().backward()
+    d = f.detach()
+    m = d.abs().mean(dim=(2, 3), keepdim=True)
+    want = torch.sign(d) / torch.sqrt(d.abs() / m + 1) / (3 * 4 * 5)
+    torch.testing.assert_close(f.grad, want, atol=1e-15, rtol=1e-12)
+
+
+def test_gradcheck_group_smoothness():
+    # sqrt(Σ + ε) is smooth wherever the group norm is not ~0 (random data: ≥ 1e-3, asserted), and
+    # the field sizes are those of the objective's smallest scale.
+    gen = torch.Generator().manual_seed(9)
+    f = torch.rand(2, 6, 4, 5, generator=gen, dtype=F64, requires_grad=True)
+    d = f.detach()
+    dx, dy = d[..., :-1, 1:] - d[..., :-1, :-1], d[..., 1:, :-1] - d[..., :-1, :-1]
+    assert (dx**2 + dy**2).reshape(2, 2, 3, 3, 4).sum(2).sqrt().min() > 1e-3
+    assert torch.autograd.gradcheck(group_smoothness, (f,), eps=1e-6, atol=1e-6)
+    assert torch.autograd.gradcheck(lambda t: group_smoothness(t, 1), (f,), eps=1e-6, atol=1e-6)
+
+
 # ----------------------------------------------------------------------------- objective
 
 H, W = 16, 24
@@ -202,6 +276,64 @@ def test_objective_min_is_twice_the_mean_of_the_pixelwise_minimum():
     assert out_min["inverse/0"] < out_avg["inverse/0"]  # 2·min ≤ sum, strictly for random data
 
 
+def test_objective_translation_regularisers_follow_their_options():
+    # tau_sparsity="sqrt" / tau_smoothness="group": w_s times the numpy formulas above on trans_s
+    # (the ungated field even with the gate on); the other terms do not move.
+    img_tgt, img_srcs, disps, poses, taus, K = make_batch(dtype=F64)
+    base = objective(img_tgt, img_srcs, disps, poses, taus, K)
+    out = objective(
+        img_tgt, img_srcs, disps, poses, taus, K, tau_sparsity="sqrt", tau_smoothness="group", tau_gate=True
+    )
+    for s in range(3):
+        w = 0.01 / 2**s
+        ref_sp = np.mean([np_sqrt_sparsity(taus[s][b].numpy()) for b in range(2)]) * w
+        ref_gs = np.mean([np_group_smoothness(taus[s][b].numpy()) for b in range(2)]) * w
+        assert math.isclose(out[f"sparse_tau/{s}"].item(), ref_sp, rel_tol=1e-12)
+        assert math.isclose(out[f"smooth_tau/{s}"].item(), ref_gs, rel_tol=1e-12)
+    only = objective(img_tgt, img_srcs, disps, poses, taus, K, tau_sparsity="sqrt")
+    torch.testing.assert_close(only["smooth_tau"], base["smooth_tau"], atol=0, rtol=0)
+    for term in ("inverse", "forward", "smooth_disp"):
+        torch.testing.assert_close(only[term], base[term], atol=0, rtol=0)
+
+
+def test_objective_gate_multiplies_tau_by_the_rigid_residual_test_and_leaves_automask_off():
+    # Scale 0 restated with the public pieces: tau_i · (valid_rigid & (e_rigid > id_i)) in both
+    # warps, for each form and reduction; the gate is neither all on nor all off (asserted). The
+    # restatement masks no pixel: the gate needs id_i too, but must not switch auto-masking on
+    # (which would keep only e < id, a different value here: asserted).
+    from sfmdepth.geometry import forward_warp, inverse_warp, mean_normalize
+
+    img_tgt, img_srcs, disps, poses, taus, K = make_batch(b=1, seed=3, dtype=F64)
+    poses = poses * 5  # motion the rigid warp does not explain everywhere
+    depth = 1.0 / mean_normalize(disps[0])
+    identity = [photometric_error(img_srcs[:, i], img_tgt) for i in range(2)]
+    for tau_form in ("multiplicative", "additive"):
+        errors, fwd = [], 0.0
+        for i in range(2):
+            T = pose_vec_to_mat(poses[:, i])
+            rigid, valid = inverse_warp(img_srcs[:, i], depth, T, K)
+            gate = valid & (photometric_error(rigid, img_tgt) > identity[i])
+            assert 0.05 < gate.double().mean() < 0.95
+            tau = taus[0][:, 3 * i : 3 * i + 3] * gate
+            warped, ok = inverse_warp(img_srcs[:, i], depth, T, K, tau, tau_form)
+            errors.append(torch.where(ok, photometric_error(warped, img_tgt), torch.inf))
+            splat, weight = forward_warp(img_tgt, depth, T, K, tau, None, tau_form)
+            fwd = fwd + photometric_error(splat, img_srcs[:, i])[weight > 0].mean()
+        best = torch.minimum(*errors)
+        want = {
+            "min": 2 * best[torch.isfinite(best)].mean(),
+            "avg": sum(e[torch.isfinite(e)].mean() for e in errors),
+        }
+        keep = torch.isfinite(best) & (best < torch.minimum(*identity))  # an empty mean is 0
+        masked_min = 2 * torch.where(keep, best, 0.0).sum() / keep.sum().clamp(min=1)
+        assert abs(masked_min - want["min"]) > 1e-4
+        for reduction in ("min", "avg"):
+            kw = dict(reduction=reduction, tau_gate=True, tau_form=tau_form)
+            out = objective(img_tgt, img_srcs, disps, poses, taus, K, **kw)
+            torch.testing.assert_close(out["inverse/0"], want[reduction], atol=1e-12, rtol=0)
+            torch.testing.assert_close(out["forward/0"], fwd, atol=1e-12, rtol=0)
+
+
 def test_objective_is_per_sample_then_batch_mean():
     # Two samples with very different valid-pixel counts: the batch value is the mean of the two
     # single-sample values (per-sample means), not a pooled mean over all pixels.
@@ -273,3 +405,12 @@ def test_objective_bad_input():
         objective(img_tgt, img_srcs, disps[:2], poses, taus, K)
     with pytest.raises(TypeError, match=r"disps\[0\]: dtype torch.float64.*img_tgt"):
         objective(img_tgt, img_srcs, [disps[0].double()] + disps[1:], poses, taus, K)
+    # The string options name themselves and their choices, with or without a field.
+    for option, choices in (
+        ("tau_form", "multiplicative"),
+        ("tau_sparsity", "l1"),
+        ("tau_smoothness", "paper"),
+    ):
+        for field in (taus, None):
+            with pytest.raises(ValueError, match=f"{option} must be one of .*{choices}.*'bogus'"):
+                objective(img_tgt, img_srcs, disps, poses, field, K, **{option: "bogus"})

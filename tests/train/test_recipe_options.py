@@ -51,6 +51,31 @@ def test_paper_preset_keeps_the_papers_values():
     assert (synth["automask"], synth["reduction"]) == (False, "avg")
 
 
+def test_translation_field_choices_are_the_torch_constants():
+    # sfmdepth.config does not import torch (a config is read and written without it), so it
+    # spells the choices out; they must be the tuples the torch code checks against, in the same
+    # order, with the paper's first (the default, kept by the paper preset). The gate is a switch.
+    import dataclasses
+    import subprocess
+    import sys
+
+    from sfmdepth.geometry.camera import TAU_FORMS
+    from sfmdepth.losses.objective import TAU_SMOOTHNESSES, TAU_SPARSITIES
+
+    fields = {f.name: f for f in dataclasses.fields(config.TrainConfig)}
+    paper = config.config_from_preset("paper")
+    for name, torch_choices in (
+        ("tau_form", TAU_FORMS),
+        ("tau_sparsity", TAU_SPARSITIES),
+        ("tau_smoothness", TAU_SMOOTHNESSES),
+    ):
+        assert fields[name].metadata["choices"] == torch_choices, name
+        assert fields[name].default == getattr(paper, name) == torch_choices[0], name
+    assert fields["tau_gate"].default is False and paper.tau_gate is False
+    code = "import sys, sfmdepth.config; assert 'torch' not in sys.modules, 'sfmdepth.config imported torch'"
+    subprocess.run([sys.executable, "-c", code], check=True, timeout=60)
+
+
 @pytest.mark.parametrize(
     "field, value",
     [
