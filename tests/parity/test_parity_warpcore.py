@@ -30,6 +30,14 @@ Two precisions of the torch side, on the same float32 inputs:
     except ``forward`` and ``total`` at 128×416, where the float32 floor flips of the splat move
     the masked means: ``FORWARD32_TOL`` = 5e-5 (observed 1.1e-5; float64 torch: 2e-7).
 
+The translation-field options (``tau_form``, ``tau_sparsity``, ``tau_smoothness``,
+``tau_gate``) are held to the same bounds: the additive form goes through the same projection
+chain (one addition instead of a product: the same coordinate errors, observed), the group
+smoothness and the sqrt sparsity are means of O(0.01–1) square roots (1e-5). The gate is a
+per-pixel comparison of two errors, like auto-masking: held on the random scenes, where no pixel
+ties, not on KITTI, where flat patches tie at ``id = 0`` (``_tau_option_cases`` says which
+combination runs where, and why the small scene's float32 cases leave the splat out).
+
 Inputs: random scenes (noise images, random depth, small poses, random tau) and real frames
 4, 5, 6 of KITTI drive 0013 (``kitti_sample`` fixture) at 128×416 with random depth and tau.
 """
@@ -45,6 +53,7 @@ import torch
 
 from sfmdepth import geometry as G
 from sfmdepth import losses as L
+from sfmdepth.losses.objective import TAU_SMOOTHNESSES, TAU_SPARSITIES, _rigid_gate
 from sfmdepth.models import depth_from_disps
 
 wc = pytest.importorskip("warpcore")
@@ -58,6 +67,16 @@ FORWARD32_TOL = 5e-5
 SLOW = pytest.mark.slow
 DTYPES = [pytest.param(F64, id="torch64"), pytest.param(F32, id="torch32")]
 DEVICES = ["cpu"] + (["cuda"] if torch.cuda.is_available() else [])
+#: The translation field of a warp: none, or ``scene.tau`` in one of the forms.
+TAU_CASES = [None, *G.TAU_FORMS]
+TAU_IDS = ["no_tau", *G.TAU_FORMS]
+
+
+def tau_args(scene, tau_form):
+    """``(torch tau, numpy tau, tau_form)`` of a warp case (``tau_form=None``: no field)."""
+    if tau_form is None:
+        return None, None, "multiplicative"
+    return scene.tau, npy(scene.tau), tau_form
 
 
 def coord_tol(h: int, w: int) -> float:
@@ -210,26 +229,34 @@ def test_points_from_depth_and_project(scene, dtype, device):
     # coordinate (3.05e-5 px for u' ≥ 256), not to 1e-5 (observed: bit-identical almost always).
     ulp = float(np.spacing(np.float32(max(scene.h, scene.w))))
     ctol = max(TOL, ulp) if dtype == F64 else coord_tol(scene.h, scene.w)
-    for with_tau in (False, True):
-        uvz = G.project(depth, T, K, tau if with_tau else None)
-        u, v, z = wc.project(npy(scene.depth[:, 0]), npy(scene.T), npy(scene.K), npy(scene.tau) if with_tau else None)
-        assert_close("project u", uvz[:, 0], u, ctol)
-        assert_close("project v", uvz[:, 1], v, ctol)
-        assert_close("project z", uvz[:, 2], z, TOL)
+    for tau_form in TAU_CASES:
+        _, tau_np, form = tau_args(scene, tau_form)
+        uvz = G.project(depth, T, K, None if tau_form is None else tau, form)
+        u, v, z = wc.project(npy(scene.depth[:, 0]), npy(scene.T), npy(scene.K), tau_np, tau_form=form)
+        assert_close(f"project u ({tau_form})", uvz[:, 0], u, ctol)
+        assert_close(f"project v ({tau_form})", uvz[:, 1], v, ctol)
+        assert_close(f"project z ({tau_form})", uvz[:, 2], z, TOL)
+    # The forms differ (tau ±0.02: the additive one moves points by 0.02 depth units, the other by
+    # 2 % of their depth), so the loop above compared two different projections.
+    u_mul = wc.project(npy(scene.depth[:, 0]), npy(scene.T), npy(scene.K), npy(scene.tau))[0]
+    u_add = wc.project(npy(scene.depth[:, 0]), npy(scene.T), npy(scene.K), npy(scene.tau), tau_form="additive")[0]
+    assert np.abs(u_mul - u_add).max() > 0.05
 
 
 @pytest.mark.parametrize("scene", scene_params(), indirect=True)
 @pytest.mark.parametrize("dtype", DTYPES)
 @pytest.mark.parametrize("device", DEVICES)
-@pytest.mark.parametrize("with_tau", [False, True], ids=["no_tau", "tau"])
-def test_inverse_warp(scene, dtype, device, with_tau):
+@pytest.mark.parametrize("tau_form", TAU_CASES, ids=TAU_IDS)
+def test_inverse_warp(scene, dtype, device, tau_form):
     img_src = scene.img_srcs[:, 0]
-    tau = scene.tau if with_tau else None
-    warped, valid = G.inverse_warp(*(to(x, dtype, device) for x in (img_src, scene.depth, scene.T, scene.K, tau)))
-    ref_w, ref_valid = wc.inverse_warp(
-        npy(img_src), npy(scene.depth[:, 0]), npy(scene.T), npy(scene.K), None if tau is None else npy(tau)
+    tau, tau_np, form = tau_args(scene, tau_form)
+    warped, valid = G.inverse_warp(
+        *(to(x, dtype, device) for x in (img_src, scene.depth, scene.T, scene.K, tau)), tau_form=form
     )
-    u, v, z = wc.project(npy(scene.depth[:, 0]), npy(scene.T), npy(scene.K), None if tau is None else npy(tau))
+    ref_w, ref_valid = wc.inverse_warp(
+        npy(img_src), npy(scene.depth[:, 0]), npy(scene.T), npy(scene.K), tau_np, tau_form=form
+    )
+    u, v, z = wc.project(npy(scene.depth[:, 0]), npy(scene.T), npy(scene.K), tau_np, tau_form=form)
     ok_z = z > wc.Z_MIN  # where z ≤ Z_MIN torch returns 0 and warpcore samples anyway: both invalid
     ctol = coord_tol(scene.h, scene.w) if dtype == F32 else 0.0
     tol = TOL + 2 * ctol * lipschitz(img_src)
@@ -254,29 +281,25 @@ FW_GRID = grid(
         "scene": list(SCENE_IDS),
         "dtype": [F32, F64],
         "device": DEVICES,
-        "with_tau": [False, True],
+        "tau_form": TAU_CASES,
         "z_temperature": [None, 4.0, 0.5],
     },
-    # All switches on the small scene; at 128×416 float32 (what trains) with two switch pairs, float64 one.
-    fast=lambda scene, dtype, device, with_tau, z_temperature: scene == "small"
-    or (with_tau, z_temperature) in ((True, 4.0), (False, None))
-    and (dtype == F32 or with_tau),
+    # All switches on the small scene; at 128×416 float32 (what trains) with three switch pairs
+    # (either form), float64 two.
+    fast=lambda scene, dtype, device, tau_form, z_temperature: scene == "small"
+    or (tau_form, z_temperature) in (("multiplicative", 4.0), ("additive", None), (None, None))
+    and (dtype == F32 or tau_form is not None),
 )
 
 
-@pytest.mark.parametrize("scene, dtype, device, with_tau, z_temperature", FW_GRID, indirect=["scene"])
-def test_forward_warp(scene, dtype, device, with_tau, z_temperature):
-    tau = scene.tau if with_tau else None
+@pytest.mark.parametrize("scene, dtype, device, tau_form, z_temperature", FW_GRID, indirect=["scene"])
+def test_forward_warp(scene, dtype, device, tau_form, z_temperature):
+    tau, tau_np, form = tau_args(scene, tau_form)
     splat, weight = G.forward_warp(
-        *(to(x, dtype, device) for x in (scene.img_tgt, scene.depth, scene.T, scene.K, tau)), z_temperature
+        *(to(x, dtype, device) for x in (scene.img_tgt, scene.depth, scene.T, scene.K, tau)), z_temperature, form
     )
     ref_s, ref_w = wc.forward_warp(
-        npy(scene.img_tgt),
-        npy(scene.depth[:, 0]),
-        npy(scene.T),
-        npy(scene.K),
-        None if tau is None else npy(tau),
-        z_temperature,
+        npy(scene.img_tgt), npy(scene.depth[:, 0]), npy(scene.T), npy(scene.K), tau_np, z_temperature, form
     )
     assert (ref_w == 0).any() and (ref_w > 0).mean() > 0.5  # holes and covered pixels both occur
     if dtype == F64:
@@ -284,8 +307,8 @@ def test_forward_warp(scene, dtype, device, with_tau, z_temperature):
         assert_close("weight", weight[:, 0], ref_w, TOL)
         return
     ctol = coord_tol(scene.h, scene.w)
-    u, v, _ = wc.project(npy(scene.depth[:, 0]), npy(scene.T), npy(scene.K), None if tau is None else npy(tau))
-    uvz = G.project(*(to(x, dtype, device) for x in (scene.depth, scene.T, scene.K, tau))).cpu().numpy()
+    u, v, _ = wc.project(npy(scene.depth[:, 0]), npy(scene.T), npy(scene.K), tau_np, form)
+    uvz = G.project(*(to(x, dtype, device) for x in (scene.depth, scene.T, scene.K, tau)), form).cpu().numpy()
     # Source pixels whose floor differs between the two sides (torch's float32 ⌊u'⌋ vs warpcore's,
     # whose returned u' is the f32 rounding of its f64 value: within one ulp of an integer it is
     # ambiguous too), and every destination pixel they reach under either floor.
@@ -329,6 +352,33 @@ def test_ssim_photometric_smoothness(scene, dtype, device):
     for f in (x, scene.taus[1], scene.disps[0]):
         for beta in (0.25, 0.7):
             assert_close("smoothness", L.smoothness(to(f, dtype, device), beta), wc.smoothness(npy(f), beta), TOL)
+
+
+@pytest.mark.parametrize("scene", scene_params(), indirect=True)
+@pytest.mark.parametrize("dtype", DTYPES)
+@pytest.mark.parametrize("device", DEVICES)
+def test_group_smoothness_and_sqrt_sparsity(scene, dtype, device):
+    # Means of O(0.01–1) square roots: float32 torch rounds each to ~6e-8 relative, so 1e-5 holds
+    # with room (as for smoothness). The fields: every scale of the translation field (the
+    # objective's inputs, ±0.02), the images (O(1) differences, 3 channels = one group), and a
+    # field that is zero but on a block (sqrt_sparsity's m_c ≪ the block's |f|; group norms of
+    # exactly 0, i.e. sqrt(ε), away from the block).
+    block = torch.zeros(scene.b, 6, scene.h, scene.w)
+    block[:, :, 3:9, 4:12] = torch.linspace(-0.5, 0.5, 6)[:, None, None]
+    fields = [*scene.taus, scene.img_tgt, block]
+    for f in fields:
+        ft = to(f, dtype, device)
+        for group in (3, 1):
+            assert_close(
+                f"group_smoothness (group {group})",
+                L.group_smoothness(ft, group),
+                wc.group_smoothness(npy(f), group),
+                TOL,
+            )
+        assert_close("sqrt_sparsity", L.sqrt_sparsity(ft), wc.sqrt_sparsity(npy(f)), TOL)
+    # Single samples give a float, the batch a float64 array of one value per sample.
+    assert isinstance(wc.group_smoothness(npy(scene.taus[0][0])), float)
+    assert wc.sqrt_sparsity(npy(scene.taus[0])).shape == (scene.b,)
 
 
 @pytest.mark.parametrize("dtype", DTYPES)
@@ -422,6 +472,90 @@ def test_objective_options_beyond_the_paper(scene, reduction, automask, tau_weig
         tau_weight=tau_weight,
         smooth_weight=smooth_weight,
     )
+
+
+def _tau_option_cases():
+    """The translation-field options with the reduction, the forward term and auto-masking.
+
+    * Small scene, float64 torch: every combination (128), all terms to ``TOL`` (observed ≤ 2e-8);
+      the quarter with auto-masking and the avg reduction is marked slow.
+    * Small scene, float32 torch (what trains): every combination without the forward term. The
+      splat's float32 floor flips (see the module doc) are averaged over only 24×36 pixels here:
+      one flip (the additive form has one at scale 1) moves ``forward/1`` by 4e-5, so the
+      forward term in float32 is held at 128×416 only, where ``FORWARD32_TOL`` covers it.
+    * Random 128×416 scene, float32: four combinations that toggle every option, the gate included.
+    * KITTI, float32: four combinations that toggle every option but the gate, without
+      auto-masking. Real frames have flat and saturated patches where the source and the target
+      agree exactly (``id = 0``) and so does the rigid warp up to rounding: the gate's
+      ``e_rigid > id`` is decided by rounding there (40 of 53 248 pixels differ between float32
+      and float64 torch), the same near-ties as auto-masking's (see OPTION_CASES); float64 one
+      combination (slow).
+    """
+    names = ("tau_form", "tau_sparsity", "tau_smoothness", "tau_gate", "reduction", "forward", "automask")
+    values = (
+        G.TAU_FORMS,
+        TAU_SPARSITIES,
+        TAU_SMOOTHNESSES,
+        (False, True),
+        ("min", "avg"),
+        (True, False),
+        (False, True),
+    )
+
+    def label(kw):
+        words = [kw["tau_form"][:4], kw["tau_sparsity"], kw["tau_smoothness"], "gate" if kw["tau_gate"] else "nogate"]
+        words += [kw["reduction"], "fwd" if kw["forward"] else "nofwd"] + (["automask"] if kw["automask"] else [])
+        return "-".join(words)
+
+    cases = []
+    for combo in itertools.product(*values):
+        kw = dict(zip(names, combo))
+        slow = (SLOW,) if kw["automask"] and kw["reduction"] == "avg" else ()
+        cases.append(pytest.param("small", F64, kw, id=f"random24x36-torch64-{label(kw)}", marks=slow))
+        if not kw["forward"]:
+            cases.append(pytest.param("small", F32, kw, id=f"random24x36-torch32-{label(kw)}"))
+    toggles = [
+        ("additive", "sqrt", "group", True, "min", True, False),
+        ("additive", "l1", "paper", False, "avg", False, False),
+        ("multiplicative", "sqrt", "paper", True, "avg", True, False),
+        ("multiplicative", "l1", "group", True, "min", True, True),
+    ]
+    for scene, gate_ok in (("train", True), ("kitti", False)):
+        for combo in toggles:
+            kw = dict(zip(names, combo))
+            if not gate_ok:
+                kw["tau_gate"] = kw["automask"] = False
+            cases.append(pytest.param(scene, F32, kw, id=f"{SCENE_IDS[scene]}-torch32-{label(kw)}"))
+    kw = dict(zip(names, ("additive", "sqrt", "group", False, "min", True, False)))
+    cases.append(pytest.param("kitti", F64, kw, id=f"kitti128x416-torch64-{label(kw)}", marks=(SLOW,)))
+    return cases
+
+
+def _gate_fractions(scene) -> list[float]:
+    """Fraction of the pixels where ``objective(tau_gate=True)`` keeps the field, per scale and
+    source (torch's own gate, float64)."""
+    img_tgt, img_srcs, K = scene.img_tgt.double(), scene.img_srcs.double(), scene.K.double()
+    fractions = []
+    for disp in scene.disps:
+        depth = G.resize_bilinear(1.0 / G.mean_normalize(disp.double()), scene.h, scene.w)
+        for i in range(2):
+            T = G.pose_vec_to_mat(scene.poses[:, i].double())
+            identity = L.photometric_error(img_srcs[:, i], img_tgt)
+            fractions.append(_rigid_gate(img_srcs[:, i], img_tgt, depth, T, K, identity).mean().item())
+    return fractions
+
+
+@pytest.mark.parametrize("scene, dtype, options", _tau_option_cases(), indirect=["scene"])
+def test_objective_translation_field_options(scene, dtype, options):
+    # The options of the translation field (tau_form, tau_sparsity, tau_smoothness, tau_gate), on
+    # their own and with the paper's switches and auto-masking, held to warpcore's twin.
+    if options["tau_gate"]:
+        # A gate that is on (or off) everywhere would test the ungated field (or no field): the
+        # scenes must gate some pixels and not others (at least 1 % each way), at every scale and
+        # for both sources (observed: 0.90–0.93 on at 24×36, 0.92–0.98 at 128×416).
+        fractions = _gate_fractions(scene)
+        assert all(0.01 < f < 0.99 for f in fractions), fractions
+    _compare_objective(scene, dtype, True, z_temperature=None, **options)
 
 
 def _compare_objective(scene, dtype, with_tau, **kw):
