@@ -6,7 +6,7 @@ the network from the checkpoint alone.
 
 Presets:
 
-* ``paper`` — DESIGN.md "Training" / Luo (2019) §4: ResNet-50 encoder, 128×416, batch 8, NAdam
+* ``paper`` — docs/design.md "Training" / Luo (2019) §4: ResNet-50 encoder, 128×416, batch 8, NAdam
   lr 1e-4, betas (0.9, 0.999), eps 1e-8, EMA 0.9997, three scales, a checkpoint every 5100 steps.
 * ``cpu-small`` — the same objective on a CPU budget: ResNet-18, decoder width 0.25, 64×224,
   batch 4, lr 5e-4 (short runs).
@@ -33,7 +33,7 @@ from typing import Any
 
 from .files import write_text_atomic
 
-# The depth net's encoder downsamples by 32 (DESIGN.md "Networks"), so sizes must divide by it.
+# The depth net's encoder downsamples by 32 (docs/design.md "Networks"), so sizes must divide by it.
 SIZE_MULTIPLE = 32
 
 
@@ -177,6 +177,13 @@ class TrainConfig:
         "beyond the paper (docs/recipes.md)",
         action="store_true",
     )
+    tau_gate_detach: bool = _opt(
+        False,
+        "with --tau-gate: no photometric gradient reaches the depth of gated pixels "
+        "(a mover's depth is learned from appearance, not from its ambiguous motion)",
+        "beyond the paper (docs/recipes.md)",
+        action="store_true",
+    )
     smooth_weight: float = _opt(
         1.0,
         "factor on the disparity smoothness (1 = the paper's 0.01/2^s)",
@@ -193,6 +200,14 @@ class TrainConfig:
         "learning-rate schedule: constant (the paper) or cosine (from --lr down to lr/10 at the last step)",
         "beyond the paper (docs/recipes.md)",
         choices=("constant", "cosine"),
+    )
+    supervision: str = _opt(
+        "photometric",
+        "what trains the depth net: photometric (self-supervised, the paper) or depth = the true "
+        "depth of each target frame with the scale-invariant log loss (a ceiling, not "
+        "self-supervised; KITTI layout only; the pose net is not run)",
+        "beyond the paper (docs/recipes.md)",
+        choices=("photometric", "depth"),
     )
     steps: int = _opt(200_000, "total optimiser steps", "optimisation")
     batch_size: int = _opt(8, "samples per step per process", "optimisation")
@@ -257,9 +272,16 @@ class TrainConfig:
             raise ValueError(f"pose_scale must be > 0; got {self.pose_scale}")
         if self.translation_warmup < 0:
             raise ValueError(f"translation_warmup must be >= 0; got {self.translation_warmup}")
+        if self.tau_gate_detach and not self.tau_gate:
+            raise ValueError("tau_gate_detach needs tau_gate")
         for name in ("tau_weight", "smooth_weight"):
             if not getattr(self, name) >= 0:
                 raise ValueError(f"{name} must be >= 0; got {getattr(self, name)}")
+        if self.supervision == "depth" and self.dataset != "kitti":
+            raise ValueError(
+                f"supervision='depth' needs dataset 'kitti' (the true depth is read from the KITTI "
+                f"layout: depth_0x/ maps or velodyne scans); got dataset {self.dataset!r}"
+            )
 
     def to_dict(self) -> dict[str, Any]:
         """JSON-ready dict (tuples become lists)."""

@@ -2,7 +2,7 @@
 
 The functions are implemented in Rust (``crates/warpcore``) and exposed by the private extension
 ``warpcore._native``; this module is their public face. Formulas and conventions are those of
-``DESIGN.md`` ("Conventions", "Image formation", "Losses", "Interfaces").
+``docs/design.md`` ("Conventions", "Image formation", "Losses", "Interfaces").
 
 Arrays: ``numpy.ndarray`` of dtype float32, C-contiguous (non-contiguous input is rejected with
 a ``ValueError`` telling you to use ``np.ascontiguousarray``; nothing is copied behind your
@@ -36,6 +36,8 @@ import os
 
 from . import _native
 from ._native import (
+    GT_MAX_DEPTH,
+    GT_MIN_DEPTH,
     InvalidValueError,
     ShapeError,
     Z_MIN,
@@ -49,12 +51,16 @@ from ._native import (
     pose_vec_to_mat,
     project,
     resize_bilinear,
+    scale_invariant_log_loss,
     smoothness,
     sqrt_sparsity,
     ssim,
+    supervised_objective,
 )
 
 __all__ = [
+    "GT_MAX_DEPTH",
+    "GT_MIN_DEPTH",
     "InvalidValueError",
     "ShapeError",
     "Z_MIN",
@@ -68,9 +74,11 @@ __all__ = [
     "pose_vec_to_mat",
     "project",
     "resize_bilinear",
+    "scale_invariant_log_loss",
     "smoothness",
     "sqrt_sparsity",
     "ssim",
+    "supervised_objective",
 ]
 
 

@@ -24,15 +24,21 @@ __all__ = [
     "resize_bilinear",
     "mean_normalize",
     "objective",
+    "scale_invariant_log_loss",
+    "supervised_objective",
     "_set_serial",
     "_is_serial",
     "Z_MIN",
+    "GT_MIN_DEPTH",
+    "GT_MAX_DEPTH",
     "kitti",
     "ShapeError",
     "InvalidValueError",
 ]
 
 Z_MIN: float
+GT_MIN_DEPTH: float
+GT_MAX_DEPTH: float
 
 class ShapeError(ValueError): ...
 class InvalidValueError(ValueError): ...
@@ -118,6 +124,13 @@ def objective(
     each source's tau times ``valid_rigid & (e_rigid > id)`` (the regularisers see it ungated).
     """
 
+def scale_invariant_log_loss(depth_pred: _F32, depth_gt: _F32) -> Union[float, npt.NDArray[np.float64]]:
+    """``(…, H, W)`` ×2 → float, or float64 ``(…)``: the variance of ``ln pred − ln gt`` over
+    ``GT_MIN_DEPTH < gt < GT_MAX_DEPTH`` (0 where no pixel is valid)."""
+
+def supervised_objective(disps: Sequence[_F32], depth_gt: _F32) -> dict[str, float]:
+    """Per-sample supervised objective: ``total, silog`` and ``<term>/<s>``."""
+
 def _set_serial(serial: bool) -> None: ...
 def _is_serial() -> bool: ...
 
@@ -177,6 +190,7 @@ class kitti:
         gt_depth: Optional[str] = None,
         legacy_sub2ind: Optional[bool] = None,
         annotated_root: Optional[str] = None,
+        regions: Optional[str] = None,
     ) -> str: ...
     @staticmethod
     def evaluate_pose(pred: str, gt: str, gt_format: str = "kitti", calib: Optional[str] = None) -> str: ...

@@ -1,10 +1,11 @@
-//! `kitti-eval`: the KITTI Eigen-split monocular depth evaluator (spec: `shared/specs/kitti-eval.md`).
+//! `kitti-eval`: the KITTI Eigen-split monocular depth evaluator (protocol: `docs/design.md` "Evaluation").
 //!
 //! Ground truth from velodyne scans ([`velodyne`], spec §4.1) or annotated 16-bit maps
 //! ([`png16`], §4.2) or monodepth2's `gt_depths.npz` ([`npz`], §4.3, through the restricted
 //! `pickle` reader); split files ([`split`]); prediction readers ([`predictions`], [`npy`]);
 //! the per-frame protocol ([`protocol`]: OpenCV-style resize, crops, masks, median scaling,
-//! clamp) and metrics ([`metrics`], [`devkit`]); whole-split evaluation ([`mod@evaluate`]); output
+//! clamp) and metrics ([`metrics`], [`devkit`]); whole-split evaluation ([`mod@evaluate`]), with
+//! metrics over moving and static pixels from moving-object masks ([`regions`]); output
 //! ([`report`]; files are written atomically and symlink- and device-safe by the private `output`
 //! module); camera trajectories ([`pose`]: KITTI pose files, OXTS, snippet and Sim(3) ATE); the
 //! option names ([`choice`]); and, with the default feature `cli`, the command line (`cli`),
@@ -45,6 +46,7 @@ pub mod pose;
 pub mod predictions;
 mod progress;
 pub mod protocol;
+pub mod regions;
 pub mod report;
 pub mod resize;
 pub mod split;

@@ -1,4 +1,4 @@
-//! Pose vectors, back-projection and projection (DESIGN.md "Conventions", "Image formation").
+//! Pose vectors, back-projection and projection (docs/design.md "Conventions", "Image formation").
 //!
 //! For a target pixel `p = (u, v)` with depth `d` and optional translation `tau`:
 //! `X = d · K⁻¹ (u, v, 1)ᵀ`, then the object motion `X = (1 + tau) ⊙ X` ([`TauForm::Multiplicative`],
@@ -21,7 +21,7 @@ use crate::shape::{batch_shape, check_out, check_same, concat, fmt_shape, Arg, A
 use nalgebra::{Matrix3, Matrix4, Vector3};
 
 /// How the per-pixel translation `tau` moves a back-projected target point `X` before the rigid
-/// motion (DESIGN.md "Image formation"; Python's `tau_form`, torch's `geometry.camera.TAU_FORMS`).
+/// motion (docs/design.md "Image formation"; Python's `tau_form`, torch's `geometry.camera.TAU_FORMS`).
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
 pub enum TauForm {
     /// `X ← (1 + tau) ⊙ X`: `tau` is relative, so the displacement grows with the depth (the
@@ -49,7 +49,7 @@ impl std::str::FromStr for TauForm {
     }
 }
 
-/// The projection of DESIGN.md "Image formation" written as the formula, in `f64`. The kernels
+/// The projection of docs/design.md "Image formation" written as the formula, in `f64`. The kernels
 /// do not call it (they use [`Projector::project`]); the tests bound the distance.
 #[cfg_attr(not(test), allow(dead_code))]
 pub(crate) mod reference {

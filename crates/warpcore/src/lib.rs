@@ -1,6 +1,6 @@
 //! warpcore: the deterministic CPU reference of sfmdepth's image formation and losses.
 //!
-//! Every formula here is the one of `DESIGN.md` ("Conventions", "Image formation", "Losses"),
+//! Every formula here is the one of `docs/design.md` ("Conventions", "Image formation", "Losses"),
 //! or of an option beyond the paper that the torch code in `sfmdepth` offers (the translation
 //! field's [`TauForm`], [`TauSparsity`], [`TauSmoothness`] and gate); the torch code is tested
 //! against it. Exactness comes first:
@@ -15,7 +15,7 @@
 //! # How to read this crate
 //!
 //! Each operation with a fast path has two kernels in its file. The **reference kernel** comes
-//! first, in a `reference` module: DESIGN.md's formula as plain scalar loops, one pixel at a
+//! first, in a `reference` module: docs/design.md's formula as plain scalar loops, one pixel at a
 //! time, `f64` where the contract says so, libm's `exp`, fresh zeroed buffers
 //! (`warp::reference`, `splat::reference`, `ssim::reference`, `photometric::reference`, and
 //! `camera::reference` for the projection). The **fast kernel** follows: what the public
@@ -31,7 +31,8 @@
 //! splat with libm's `exp`: 1 `f32` ulp; the projection's arrangements against the formula as
 //! written: `1.1e-12 · (1 + |u'|)`); each test says why its bound is what it is. Resizing, mean
 //! normalisation, the regularisers (smoothness, group smoothness, sqrt sparsity) and the objective
-//! have no fast path: their kernels are already the plain loops.
+//! have no fast path: their kernels are already the plain loops, and so is the scale-invariant log
+//! loss of the supervised ceiling (`supervised.rs`, beyond the paper).
 //!
 //! The 3×3 / 4×4 camera algebra (K, K⁻¹, poses, the pose-vector map) uses nalgebra's
 //! fixed-size types, whose products sum in the order of the loops they replaced, so results are
@@ -65,6 +66,7 @@ mod simd;
 mod smooth;
 mod splat;
 mod ssim;
+mod supervised;
 #[cfg(test)]
 mod testing;
 mod warp;
@@ -82,6 +84,9 @@ pub use shape::{Array, View};
 pub use smooth::{group_smoothness, smoothness, sqrt_sparsity, SMOOTH_BETA, SQRT_EPS};
 pub use splat::{forward_warp, forward_warp_into, Z_TEMPERATURE_CLAMP};
 pub use ssim::{ssim, ssim_into, SSIM_C1, SSIM_C2, SSIM_WINDOW_1D};
+pub use supervised::{
+    scale_invariant_log_loss, supervised_objective, SupervisedTerms, GT_MAX_DEPTH, GT_MIN_DEPTH, SUPERVISED_TERMS,
+};
 pub use warp::{inverse_warp, inverse_warp_into};
 
 /// Smallest valid source depth (scene units): a projected point with `z <= Z_MIN` is invalid.

@@ -1,6 +1,6 @@
 //! Regularisers of the disparity and of the translation field.
 //!
-//! * [`smoothness`], second order (DESIGN.md "Losses"), forward differences, not edge-aware:
+//! * [`smoothness`], second order (docs/design.md "Losses"), forward differences, not edge-aware:
 //!   `β (mean|∂x f| + mean|∂y f|) + (1 − β)(mean|∂xx f| + mean|∂xy f| + mean|∂yx f| + mean|∂yy f|)`,
 //!   each mean over its own elements and over channels.
 //! * [`group_smoothness`] (beyond the paper, Li et al. 2020): the total variation of vector

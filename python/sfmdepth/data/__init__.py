@@ -11,9 +11,12 @@ key            type, shape                         meaning
 ``K``          torch.float32 ``(3, 3)``            pinhole intrinsics of all three frames at (H, W),
                                                    after augmentation (a flip maps cx → W − 1 − cx)
 ``index``      int                                 position of the sample in its split / dataset
+``depth_gt``   torch.float32 ``(1, H, W)``         only with ``supervision=depth`` (KITTI): the target
+                                                   frame's true depth in metres, 0 = none, flipped
+                                                   with the frames
 =============  ==================================  ===================================================
 
-Pixel centres are at integers (DESIGN.md). Augmentation (`augment.py`) is identical across the
+Pixel centres are at integers (docs/design.md). Augmentation (`augment.py`) is identical across the
 three frames of a sample and deterministic from (seed, epoch, index): call
 ``dataset.set_epoch(e)`` before each epoch (DataLoader workers pick it up when they start, i.e.
 with ``persistent_workers=False``); without it every epoch repeats epoch 0's draws.
@@ -59,6 +62,7 @@ def build_dataset(cfg):
             augment=cfg.augment,
             seed=cfg.seed,
             cache_dir=cfg.cache_dir or None,
+            depth_gt=cfg.supervision == "depth",
         )
 
     def cityscapes():
