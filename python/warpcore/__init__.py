@@ -19,6 +19,13 @@ NaN colours with ``valid = False`` and ``forward_warp`` drops the pixel. NaN col
 to every output that reads them (also through bilinear taps of weight 0, like ``grid_sample``);
 SSIM, photometric error, smoothness and resizing follow IEEE arithmetic.
 
+Options beyond the paper (their defaults are the paper): ``tau_form="multiplicative"`` (the
+point ``(1 + tau) ⊙ X``) or ``"additive"`` (``X + tau``) on ``project``, ``inverse_warp``,
+``forward_warp`` and ``objective``; ``objective``'s ``tau_sparsity="l1" | "sqrt"``
+(:func:`sqrt_sparsity`), ``tau_smoothness="paper" | "group"`` (:func:`group_smoothness`) and
+``tau_gate`` (the field only where the rigid warp explains a pixel worse than no motion). An
+unknown option name is an :class:`InvalidValueError` naming the option.
+
 Forked processes (torch ``DataLoader`` workers): rayon's thread pool does not survive ``fork``,
 so a child switches the native side to serial execution (``os.register_at_fork`` below).
 """
@@ -35,6 +42,7 @@ from ._native import (
     ShapeError,
     Z_MIN,
     forward_warp,
+    group_smoothness,
     inverse_warp,
     mean_normalize,
     objective,
@@ -45,6 +53,7 @@ from ._native import (
     resize_bilinear,
     scale_invariant_log_loss,
     smoothness,
+    sqrt_sparsity,
     ssim,
     supervised_objective,
 )
@@ -56,6 +65,7 @@ __all__ = [
     "ShapeError",
     "Z_MIN",
     "forward_warp",
+    "group_smoothness",
     "inverse_warp",
     "mean_normalize",
     "objective",
@@ -66,6 +76,7 @@ __all__ = [
     "resize_bilinear",
     "scale_invariant_log_loss",
     "smoothness",
+    "sqrt_sparsity",
     "ssim",
     "supervised_objective",
 ]

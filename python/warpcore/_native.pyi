@@ -19,6 +19,8 @@ __all__ = [
     "ssim",
     "photometric_error",
     "smoothness",
+    "group_smoothness",
+    "sqrt_sparsity",
     "resize_bilinear",
     "mean_normalize",
     "objective",
@@ -47,13 +49,21 @@ def pose_vec_to_mat(vec: _F32) -> _F32:
 def points_from_depth(depth: _F32, K: _F32) -> _F32:
     """``(…, H, W)``, ``(…, 3, 3)`` → ``(…, 3, H, W)`` camera points."""
 
-def project(depth: _F32, T_src_tgt: _F32, K: _F32, tau: Optional[_F32] = None) -> Tuple[_F32, _F32, _F32]:
-    """→ ``(u, v, z)``, each ``(…, H, W)``."""
+def project(
+    depth: _F32, T_src_tgt: _F32, K: _F32, tau: Optional[_F32] = None, tau_form: str = "multiplicative"
+) -> Tuple[_F32, _F32, _F32]:
+    """→ ``(u, v, z)``, each ``(…, H, W)``; ``tau`` moves the point by ``(1 + tau) ⊙ X``
+    (``tau_form="multiplicative"``) or ``X + tau`` (``"additive"``)."""
 
 def inverse_warp(
-    img_src: _F32, depth_tgt: _F32, T_src_tgt: _F32, K: _F32, tau: Optional[_F32] = None
+    img_src: _F32,
+    depth_tgt: _F32,
+    T_src_tgt: _F32,
+    K: _F32,
+    tau: Optional[_F32] = None,
+    tau_form: str = "multiplicative",
 ) -> Tuple[_F32, npt.NDArray[np.bool_]]:
-    """→ ``(warped (…, C, H, W), valid (…, H, W) bool)``."""
+    """→ ``(warped (…, C, H, W), valid (…, H, W) bool)``; ``tau_form`` as in ``project``."""
 
 def forward_warp(
     img_tgt: _F32,
@@ -62,8 +72,9 @@ def forward_warp(
     K: _F32,
     tau: Optional[_F32] = None,
     z_temperature: Optional[float] = None,
+    tau_form: str = "multiplicative",
 ) -> Tuple[_F32, _F32]:
-    """→ ``(splat (…, C, H, W), weight (…, H, W))``."""
+    """→ ``(splat (…, C, H, W), weight (…, H, W))``; ``tau_form`` as in ``project``."""
 
 def ssim(x: _F32, y: _F32) -> _F32:
     """``(…, C, H, W)`` ×2 → SSIM map ``(…, C, H, W)``."""
@@ -73,6 +84,14 @@ def photometric_error(x: _F32, y: _F32, ssim_weight: float = ...) -> _F32:
 
 def smoothness(f: _F32, beta: float = ...) -> Union[float, npt.NDArray[np.float64]]:
     """``(C, H, W)`` → float; ``(…, C, H, W)`` → float64 array ``(…)``; ``beta`` defaults to 0.25."""
+
+def group_smoothness(f: _F32, group: int = 3) -> Union[float, npt.NDArray[np.float64]]:
+    """``(C, H, W)`` → float; ``(…, C, H, W)`` → float64 ``(…)``: mean over groups of ``group``
+    channels and the ``(H−1)×(W−1)`` pixels of ``sqrt(Σ_c (∂x f_c)² + (∂y f_c)² + 1e-24)``."""
+
+def sqrt_sparsity(f: _F32) -> Union[float, npt.NDArray[np.float64]]:
+    """``(C, H, W)`` → float; ``(…, C, H, W)`` → float64 ``(…)``: mean over channels and pixels of
+    ``2 m_c sqrt(|f_c| / (m_c + 1e-24) + 1)``, ``m_c`` the channel's mean ``|f_c|``."""
 
 def resize_bilinear(x: _F32, height: int, width: int) -> _F32:
     """``(…, H, W)`` → ``(…, height, width)``, torch bilinear ``align_corners=False``."""
@@ -93,8 +112,17 @@ def objective(
     automask: bool = False,
     tau_weight: float = 1.0,
     smooth_weight: float = 1.0,
+    tau_form: str = "multiplicative",
+    tau_sparsity: str = "l1",
+    tau_smoothness: str = "paper",
+    tau_gate: bool = False,
 ) -> dict[str, float]:
-    """Per-sample objective: ``total, inverse, forward, smooth_disp, smooth_tau, sparse_tau`` and ``<term>/<s>``."""
+    """Per-sample objective: ``total, inverse, forward, smooth_disp, smooth_tau, sparse_tau`` and ``<term>/<s>``.
+
+    ``tau_sparsity``: ``"l1"`` (``mean|tau|``) or ``"sqrt"`` (``sqrt_sparsity``); ``tau_smoothness``:
+    ``"paper"`` (``smoothness``) or ``"group"`` (``group_smoothness``, groups of 3); ``tau_gate``:
+    each source's tau times ``valid_rigid & (e_rigid > id)`` (the regularisers see it ungated).
+    """
 
 def scale_invariant_log_loss(depth_pred: _F32, depth_gt: _F32) -> Union[float, npt.NDArray[np.float64]]:
     """``(…, H, W)`` ×2 → float, or float64 ``(…)``: the variance of ``ln pred − ln gt`` over

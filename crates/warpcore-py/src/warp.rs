@@ -28,6 +28,8 @@ pub fn register(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add_function(wrap_pyfunction!(ssim, m)?)?;
     m.add_function(wrap_pyfunction!(photometric_error, m)?)?;
     m.add_function(wrap_pyfunction!(smoothness, m)?)?;
+    m.add_function(wrap_pyfunction!(group_smoothness, m)?)?;
+    m.add_function(wrap_pyfunction!(sqrt_sparsity, m)?)?;
     m.add_function(wrap_pyfunction!(resize_bilinear, m)?)?;
     m.add_function(wrap_pyfunction!(mean_normalize, m)?)?;
     m.add_function(wrap_pyfunction!(objective, m)?)?;
@@ -130,9 +132,15 @@ fn points_from_depth<'py>(
     to_numpy(py, out)
 }
 
+/// A string switch (`tau_form`, `tau_sparsity`, …) parsed by the core crate: a bad name is its
+/// `InvalidValue` error (→ `InvalidValueError`), naming the switch and the allowed names.
+fn option<T: std::str::FromStr<Err = warpcore::Error>>(s: &str) -> PyResult<T> {
+    s.parse().map_err(|e| WarpError(e).into())
+}
+
 /// Projects every target pixel: `→ (u, v, z)`, each `(…, H, W)`.
 #[pyfunction]
-#[pyo3(signature = (depth, T_src_tgt, K, tau=None))]
+#[pyo3(signature = (depth, T_src_tgt, K, tau=None, tau_form="multiplicative"))]
 #[allow(non_snake_case)]
 fn project<'py>(
     py: Python<'py>,
@@ -140,18 +148,20 @@ fn project<'py>(
     T_src_tgt: &Bound<'py, PyAny>,
     K: &Bound<'py, PyAny>,
     tau: Option<&Bound<'py, PyAny>>,
+    tau_form: &str,
 ) -> PyResult<Bound<'py, PyTuple>> {
+    let tau_form: warpcore::TauForm = option(tau_form)?;
     let (depth, T_src_tgt, K) = (Input::new("depth", depth)?, Input::new("T_src_tgt", T_src_tgt)?, Input::new("K", K)?);
     let tau = Input::opt("tau", tau)?;
     let (depth, T_src_tgt, K, tau) = (depth.view()?, T_src_tgt.view()?, K.view()?, opt_view(&tau)?);
     let ex = exec();
-    let p = compute(py, || warpcore::project(depth, T_src_tgt, K, tau, ex).map_err(WarpError))?;
+    let p = compute(py, || warpcore::project(depth, T_src_tgt, K, tau, tau_form, ex).map_err(WarpError))?;
     PyTuple::new(py, [to_numpy(py, p.u)?, to_numpy(py, p.v)?, to_numpy(py, p.z)?])
 }
 
 /// Inverse warp: `→ (warped (…, C, H, W), valid (…, H, W) bool)`.
 #[pyfunction]
-#[pyo3(signature = (img_src, depth_tgt, T_src_tgt, K, tau=None))]
+#[pyo3(signature = (img_src, depth_tgt, T_src_tgt, K, tau=None, tau_form="multiplicative"))]
 #[allow(non_snake_case)]
 fn inverse_warp<'py>(
     py: Python<'py>,
@@ -160,7 +170,9 @@ fn inverse_warp<'py>(
     T_src_tgt: &Bound<'py, PyAny>,
     K: &Bound<'py, PyAny>,
     tau: Option<&Bound<'py, PyAny>>,
+    tau_form: &str,
 ) -> PyResult<Bound<'py, PyTuple>> {
+    let tau_form: warpcore::TauForm = option(tau_form)?;
     let img_src = Input::new("img_src", img_src)?;
     let (depth_tgt, T_src_tgt, K) =
         (Input::new("depth_tgt", depth_tgt)?, Input::new("T_src_tgt", T_src_tgt)?, Input::new("K", K)?);
@@ -169,7 +181,7 @@ fn inverse_warp<'py>(
     let (depth_tgt, T_src_tgt, K, tau) = (depth_tgt.view()?, T_src_tgt.view()?, K.view()?, opt_view(&tau)?);
     let ex = exec();
     let (warped, valid) =
-        compute(py, || warpcore::inverse_warp(img_src, depth_tgt, T_src_tgt, K, tau, ex).map_err(WarpError))?;
+        compute(py, || warpcore::inverse_warp(img_src, depth_tgt, T_src_tgt, K, tau, tau_form, ex).map_err(WarpError))?;
     let w = to_numpy(py, warped)?.into_any();
     let v = to_numpy(py, valid)?.into_any();
     PyTuple::new(py, [w, v])
@@ -177,8 +189,8 @@ fn inverse_warp<'py>(
 
 /// Forward warp (splat): `→ (splat (…, C, H, W), weight (…, H, W))`.
 #[pyfunction]
-#[pyo3(signature = (img_tgt, depth_tgt, T_src_tgt, K, tau=None, z_temperature=None))]
-#[allow(non_snake_case)]
+#[pyo3(signature = (img_tgt, depth_tgt, T_src_tgt, K, tau=None, z_temperature=None, tau_form="multiplicative"))]
+#[allow(non_snake_case, clippy::too_many_arguments)]
 fn forward_warp<'py>(
     py: Python<'py>,
     img_tgt: &Bound<'py, PyAny>,
@@ -187,7 +199,9 @@ fn forward_warp<'py>(
     K: &Bound<'py, PyAny>,
     tau: Option<&Bound<'py, PyAny>>,
     z_temperature: Option<f32>,
+    tau_form: &str,
 ) -> PyResult<Bound<'py, PyTuple>> {
+    let tau_form: warpcore::TauForm = option(tau_form)?;
     let img_tgt = Input::new("img_tgt", img_tgt)?;
     let (depth_tgt, T_src_tgt, K) =
         (Input::new("depth_tgt", depth_tgt)?, Input::new("T_src_tgt", T_src_tgt)?, Input::new("K", K)?);
@@ -196,7 +210,7 @@ fn forward_warp<'py>(
     let (depth_tgt, T_src_tgt, K, tau) = (depth_tgt.view()?, T_src_tgt.view()?, K.view()?, opt_view(&tau)?);
     let ex = exec();
     let (splat, weight) = compute(py, || {
-        warpcore::forward_warp(img_tgt, depth_tgt, T_src_tgt, K, tau, z_temperature, ex).map_err(WarpError)
+        warpcore::forward_warp(img_tgt, depth_tgt, T_src_tgt, K, tau, tau_form, z_temperature, ex).map_err(WarpError)
     })?;
     PyTuple::new(py, [to_numpy(py, splat)?, to_numpy(py, weight)?])
 }
@@ -235,11 +249,39 @@ fn smoothness<'py>(py: Python<'py>, f: &Bound<'py, PyAny>, beta: f32) -> PyResul
     let f = f.view()?;
     let ex = exec();
     let out = compute(py, || warpcore::smoothness(f, beta, ex).map_err(WarpError))?;
+    per_sample(py, out)
+}
+
+/// One value per sample: a float for a single sample, else a float64 array of the batch shape.
+fn per_sample<'py>(py: Python<'py>, out: warpcore::Array<f64>) -> PyResult<Bound<'py, PyAny>> {
     if out.shape.is_empty() {
         Ok(out.data[0].into_pyobject(py)?.into_any())
     } else {
         Ok(to_numpy(py, out)?.into_any())
     }
+}
+
+/// Total variation of the vector fields of `f (…, C, H, W)`, channels in groups of `group`:
+/// a float, or a float64 array `(…)` with batch dims.
+#[pyfunction]
+#[pyo3(signature = (f, group=3))]
+fn group_smoothness<'py>(py: Python<'py>, f: &Bound<'py, PyAny>, group: i64) -> PyResult<Bound<'py, PyAny>> {
+    let group = positive("group", group)?;
+    let f = Input::new("f", f)?;
+    let f = f.view()?;
+    let ex = exec();
+    let out = compute(py, || warpcore::group_smoothness(f, group, ex).map_err(WarpError))?;
+    per_sample(py, out)
+}
+
+/// Li et al. (2020)'s sqrt sparsity of `f (…, C, H, W)`: a float, or a float64 array `(…)`.
+#[pyfunction]
+fn sqrt_sparsity<'py>(py: Python<'py>, f: &Bound<'py, PyAny>) -> PyResult<Bound<'py, PyAny>> {
+    let f = Input::new("f", f)?;
+    let f = f.view()?;
+    let ex = exec();
+    let out = compute(py, || warpcore::sqrt_sparsity(f, ex).map_err(WarpError))?;
+    per_sample(py, out)
 }
 
 fn positive(name: &str, v: i64) -> PyResult<usize> {
@@ -301,7 +343,7 @@ fn views3<'a>(inputs: &'a [Input<'_>]) -> PyResult<[View<'a>; 3]> {
 
 /// The per-sample objective of docs/design.md: a dict of floats.
 #[pyfunction]
-#[pyo3(signature = (img_tgt, img_srcs, disps, poses, taus, K, reduction="min", forward=true, z_temperature=None, automask=false, tau_weight=1.0, smooth_weight=1.0))]
+#[pyo3(signature = (img_tgt, img_srcs, disps, poses, taus, K, reduction="min", forward=true, z_temperature=None, automask=false, tau_weight=1.0, smooth_weight=1.0, tau_form="multiplicative", tau_sparsity="l1", tau_smoothness="paper", tau_gate=false))]
 #[allow(non_snake_case, clippy::too_many_arguments)]
 fn objective<'py>(
     py: Python<'py>,
@@ -317,12 +359,17 @@ fn objective<'py>(
     automask: bool,
     tau_weight: f64,
     smooth_weight: f64,
+    tau_form: &str,
+    tau_sparsity: &str,
+    tau_smoothness: &str,
+    tau_gate: bool,
 ) -> PyResult<Bound<'py, PyDict>> {
     let reduction = match reduction {
         "min" => warpcore::Reduction::Min,
         "avg" => warpcore::Reduction::Avg,
         other => return Err(PyValueError::new_err(format!("reduction must be 'min' or 'avg', got {other:?}"))),
     };
+    let (tau_form, tau_sparsity, tau_smoothness) = (option(tau_form)?, option(tau_sparsity)?, option(tau_smoothness)?);
     let img_tgt = Input::new("img_tgt", img_tgt)?;
     let img_srcs = Input::new("img_srcs", img_srcs)?;
     let poses = Input::new("poses", poses)?;
@@ -345,6 +392,10 @@ fn objective<'py>(
         automask,
         tau_weight,
         smooth_weight,
+        tau_form,
+        tau_sparsity,
+        tau_smoothness,
+        tau_gate,
     };
     let ex = exec();
     let terms = compute(py, || warpcore::objective(&input, ex).map_err(WarpError))?;

@@ -1,7 +1,9 @@
 //! warpcore: the deterministic CPU reference of sfmdepth's image formation and losses.
 //!
-//! Every formula here is the one of `docs/design.md` ("Conventions", "Image formation", "Losses");
-//! the torch code in `sfmdepth` is tested against it. Exactness comes first:
+//! Every formula here is the one of `docs/design.md` ("Conventions", "Image formation", "Losses"),
+//! or of an option beyond the paper that the torch code in `sfmdepth` offers (the translation
+//! field's [`TauForm`], [`TauSparsity`], [`TauSmoothness`] and gate); the torch code is tested
+//! against it. Exactness comes first:
 //!
 //! * geometry (back-projection, rigid motion, projection, bilinear and splat weights) is computed
 //!   per pixel in `f64` and rounded to `f32` once, at the output;
@@ -28,9 +30,9 @@
 //! error, and the splat given warpcore's `exp`), and within a stated bound where it is not (the
 //! splat with libm's `exp`: 1 `f32` ulp; the projection's arrangements against the formula as
 //! written: `1.1e-12 · (1 + |u'|)`); each test says why its bound is what it is. Resizing, mean
-//! normalisation, smoothness and the objective have no fast path: their kernels are already the
-//! plain loops, and so is the scale-invariant log loss of the supervised ceiling
-//! (`supervised.rs`, beyond the paper).
+//! normalisation, the regularisers (smoothness, group smoothness, sqrt sparsity) and the objective
+//! have no fast path: their kernels are already the plain loops, and so is the scale-invariant log
+//! loss of the supervised ceiling (`supervised.rs`, beyond the paper).
 //!
 //! The 3×3 / 4×4 camera algebra (K, K⁻¹, poses, the pose-vector map) uses nalgebra's
 //! fixed-size types, whose products sum in the order of the loops they replaced, so results are
@@ -70,15 +72,16 @@ mod testing;
 mod warp;
 
 pub use batch::Exec;
-pub use camera::{points_from_depth, points_from_depth_into, pose_vec_to_mat, project, Projection};
+pub use camera::{points_from_depth, points_from_depth_into, pose_vec_to_mat, project, Projection, TauForm};
 pub use error::{Error, Result};
 pub use objective::{
-    objective, ObjectiveInput, ObjectiveTerms, Reduction, ScaleTerms, NUM_SCALES, OBJECTIVE_TERMS, REG_WEIGHT,
+    objective, ObjectiveInput, ObjectiveTerms, Reduction, ScaleTerms, TauSmoothness, TauSparsity, NUM_SCALES,
+    OBJECTIVE_TERMS, REG_WEIGHT, TAU_GROUP,
 };
 pub use photometric::{photometric_error, photometric_error_into, SSIM_WEIGHT};
 pub use resize::{mean_normalize, mean_normalize_into, resize_bilinear, resize_bilinear_into};
 pub use shape::{Array, View};
-pub use smooth::{smoothness, SMOOTH_BETA};
+pub use smooth::{group_smoothness, smoothness, sqrt_sparsity, SMOOTH_BETA, SQRT_EPS};
 pub use splat::{forward_warp, forward_warp_into, Z_TEMPERATURE_CLAMP};
 pub use ssim::{ssim, ssim_into, SSIM_C1, SSIM_C2, SSIM_WINDOW_1D};
 pub use supervised::{

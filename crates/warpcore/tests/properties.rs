@@ -5,8 +5,9 @@ mod common;
 use common::{k_for, noise, view};
 use proptest::prelude::*;
 use warpcore::{
-    forward_warp, inverse_warp, mean_normalize, objective, photometric_error, pose_vec_to_mat, project,
-    resize_bilinear, smoothness, ssim, Exec, ObjectiveInput, Reduction,
+    forward_warp, group_smoothness, inverse_warp, mean_normalize, objective, photometric_error, pose_vec_to_mat,
+    project, resize_bilinear, smoothness, sqrt_sparsity, ssim, Exec, ObjectiveInput, Reduction, TauForm, TauSmoothness,
+    TauSparsity,
 };
 
 /// Random pose `T_src_tgt` (4×4) from a seed: small rotations, translations up to `t_max`.
@@ -36,7 +37,7 @@ proptest! {
         let tau_shape = [3, h, w];
         let (splat, weight) = forward_warp(
             view(&img, &[2, h, w]), view(&depth, &[h, w]), view(&t, &[4, 4]), view(&k, &[3, 3]),
-            with_tau.then(|| view(&tau, &tau_shape)), z_temperature, Exec::Serial,
+            with_tau.then(|| view(&tau, &tau_shape)), TauForm::Multiplicative, z_temperature, Exec::Serial,
         ).unwrap();
         for ch in 0..2 {
             for j in 0..h * w {
@@ -50,12 +51,14 @@ proptest! {
         }
     }
 
-    /// Every term is a mean of non-negative errors or a weighted mean of absolute values, so it
-    /// is finite and ≥ 0 for any valid input.
+    /// Every term is a mean of non-negative errors, a weighted mean of absolute values or of
+    /// square roots, so it is finite and ≥ 0 for any valid input and any option.
     #[test]
     fn objective_terms_are_finite_and_non_negative(
         hq in 3usize..6, wq in 3usize..7, seed in 0u64..1_000_000, with_tau in any::<bool>(),
         avg in any::<bool>(), forward in any::<bool>(), z_temperature in proptest::option::of(0.5f32..8.0),
+        automask in any::<bool>(), additive in any::<bool>(), sqrt in any::<bool>(), group in any::<bool>(),
+        tau_gate in any::<bool>(),
     ) {
         let (h, w) = (4 * hq, 4 * wq);
         let tgt = noise(3 * h * w, seed, 0.0, 1.0);
@@ -77,9 +80,13 @@ proptest! {
             reduction: if avg { Reduction::Avg } else { Reduction::Min },
             forward,
             z_temperature,
-            automask: false,
+            automask,
             tau_weight: 1.0,
             smooth_weight: 1.0,
+            tau_form: if additive { TauForm::Additive } else { TauForm::Multiplicative },
+            tau_sparsity: if sqrt { TauSparsity::Sqrt } else { TauSparsity::L1 },
+            tau_smoothness: if group { TauSmoothness::Group } else { TauSmoothness::Paper },
+            tau_gate,
         };
         let terms = objective(&inp, Exec::Serial).unwrap();
         for (name, value) in terms.entries() {
@@ -108,19 +115,40 @@ fn all_ops(exec: Exec) -> Vec<Vec<u32>> {
         view(&t, &st),
         view(&k, &sk),
         Some(view(&tau, &stau)),
+        TauForm::Multiplicative,
         Some(4.0),
         exec,
     )
     .unwrap();
     out.push(bits(&s.data));
     out.push(bits(&wt.data));
-    let (wp, valid) =
-        inverse_warp(view(&img, &si), view(&depth, &sd), view(&t, &st), view(&k, &sk), Some(view(&tau, &stau)), exec)
-            .unwrap();
+    let (wp, valid) = inverse_warp(
+        view(&img, &si),
+        view(&depth, &sd),
+        view(&t, &st),
+        view(&k, &sk),
+        Some(view(&tau, &stau)),
+        TauForm::Multiplicative,
+        exec,
+    )
+    .unwrap();
     out.push(bits(&wp.data));
     out.push(valid.data.iter().map(|&b| b as u32).collect());
-    let p = project(view(&depth, &sd), view(&t, &st), view(&k, &sk), None, exec).unwrap();
+    let p = project(view(&depth, &sd), view(&t, &st), view(&k, &sk), None, TauForm::Multiplicative, exec).unwrap();
     out.push(bits(&p.u.data));
+    // The additive form, through the projection and both warps.
+    let tau_v = Some(view(&tau, &stau));
+    let p = project(view(&depth, &sd), view(&t, &st), view(&k, &sk), tau_v, TauForm::Additive, exec).unwrap();
+    out.push(bits(&p.u.data));
+    let (g, v, kk) = (view(&depth, &sd), view(&t, &st), view(&k, &sk));
+    let (wp, _) = inverse_warp(view(&img, &si), g, v, kk, tau_v, TauForm::Additive, exec).unwrap();
+    out.push(bits(&wp.data));
+    let (s, wt) = forward_warp(view(&img, &si), g, v, kk, tau_v, TauForm::Additive, None, exec).unwrap();
+    out.push(bits(&s.data));
+    out.push(bits(&wt.data));
+    let bits64 = |v: &[f64]| v.iter().flat_map(|x| [x.to_bits() as u32, (x.to_bits() >> 32) as u32]).collect();
+    out.push(bits64(&group_smoothness(view(&img, &si), 3, exec).unwrap().data));
+    out.push(bits64(&sqrt_sparsity(view(&tau, &stau), exec).unwrap().data));
     out.push(bits(&ssim(view(&img, &si), view(&img2, &si), exec).unwrap().data));
     out.push(bits(&photometric_error(view(&img, &si), view(&img2, &si), 0.85, exec).unwrap().data));
     out.push(
