@@ -339,13 +339,13 @@ def test_ad_hoc_variants_parse():
 
 
 @pytest.mark.slow
-def test_runs_scored_without_regions_are_scored_again_not_retrained(study_dir, tmp_path, monkeypatch):
+def test_runs_scored_without_regions_are_scored_again_not_retrained(study_dir, monkeypatch):
     # A study evaluated before its data had moving-object masks (or before kitti-eval had
     # regions): strip the region rows from one run's metrics.json. The next invocation scores the
     # kept checkpoint (the final one) again with regions, keeps the earlier report of the steps
-    # whose checkpoints were pruned, and retrains nothing.
-    out = tmp_path / "s"
-    shutil.copytree(study_dir, out, symlinks=True)
+    # whose checkpoints were pruned, and retrains nothing. (On the shared study itself: a study
+    # folder cannot be copied, its configs name its own path; this leaves it as it found it.)
+    out = study_dir
     path = out / "runs" / VARIANTS[0] / "seed0" / "metrics.json"
     m = json.loads(path.read_text())
     for rep in m["steps"].values():
