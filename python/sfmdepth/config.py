@@ -17,6 +17,8 @@ Presets:
   (docs/studies.md).
 * ``cpu-synth`` — ``cpu-real`` without auto-masking and with the avg reduction: what the
   synthetic-world studies support (the demo's preset; docs/studies.md).
+* ``cpu-synth-field`` — ``cpu-synth`` with the translation field on, in the additive form
+  ``X + tau``: what the moving-objects study supports (docs/studies.md, fifth round).
 * ``cpu-tiny`` — for tests and smoke runs: ResNet-18, width 0.125, 32×64, batch 2.
 """
 
@@ -351,6 +353,17 @@ PRESETS: dict[str, dict[str, Any]] = {
     # side it cannot explain is masked away: AbsRel 0.683 against 0.206 without it), and with the
     # avg reduction (0.213 +- 0.005 against 0.232 +- 0.029 for min).
     "cpu-synth": {**_CPU_RECIPE, "disp_head_init": "zero", "translation": False, "reduction": "avg"},
+    # Moving objects on the synthetic world (docs/studies.md, fifth round, 3 seeds each): cpu-synth
+    # with the paper's translation field switched on in the additive form X + tau, the one form
+    # whose penalty pulls a mover nearer instead of towards the hole (docs/recipes.md "Moving
+    # objects"); the paper's multiplicative form made the moving cars worse.
+    "cpu-synth-field": {
+        **_CPU_RECIPE,
+        "disp_head_init": "zero",
+        "translation": True,
+        "tau_form": "additive",
+        "reduction": "avg",
+    },
     "cpu-tiny": dict(
         encoder="resnet18",
         width_mult=0.125,
