@@ -12,7 +12,6 @@
 //! Each map must be 2-D little-endian float (`<f4`, or `<f8` / `<f2`, converted to f32), metres,
 //! 0 = no depth; anything else is a named error.
 
-use std::fs::File;
 use std::io::{BufReader, Read};
 use std::path::{Path, PathBuf};
 
@@ -25,6 +24,14 @@ use crate::protocol::GtFrame;
 pub(crate) const NPZ_MEMBER: &str = "data.npy";
 /// Largest image side of a map (as for the other ground-truth readers).
 const MAX_SIDE: usize = 100_000;
+/// Largest map, pixels: 2^24 (4096 x 4096), 36 times a KITTI frame (1242 x 375). With it the
+/// header's shape bounds what the member may inflate to before any of it is inflated.
+pub const MAX_MAP_PIXELS: usize = 1 << 24;
+/// Largest element of a map, bytes (`<f8`).
+const MAX_ITEM_BYTES: u64 = 8;
+/// Pickle bytes besides the maps' data, per map (dtype codes, `b'b'` of `_reconstruct`) and in all.
+const PICKLE_OVERHEAD_PER_MAP: u64 = 256;
+const PICKLE_OVERHEAD: u64 = 1 << 16;
 
 fn describe_descr(descr: &str) -> &'static str {
     match (descr.as_bytes().first(), descr.as_bytes().get(1)) {
@@ -50,6 +57,12 @@ fn frame_from_dense(member: &Path, i: usize, h: usize, w: usize, data: &[f32]) -
 
 fn check_side(member: &Path, i: usize, shape: &[usize]) -> Result<(usize, usize)> {
     match shape {
+        [h, w] if (1..=MAX_SIDE).contains(h) && (1..=MAX_SIDE).contains(w) && h * w > MAX_MAP_PIXELS => {
+            Err(Error::format(
+                member,
+                format!("map {i} has shape ({h}, {w}): beyond the largest depth map read ({MAX_MAP_PIXELS} pixels)"),
+            ))
+        }
         [h, w] if (1..=MAX_SIDE).contains(h) && (1..=MAX_SIDE).contains(w) => Ok((*h, *w)),
         [h, w] => Err(Error::format(member, format!("map {i} has shape ({h}, {w}), not an image size"))),
         s => Err(Error::format(
@@ -92,7 +105,7 @@ fn read_rest(path: &Path, r: &mut impl Read, out: &mut Vec<u8>) -> Result<()> {
 
 /// Reads monodepth2's `gt_depths.npz` as ground-truth frames, in file order (module docs).
 pub fn read_gt_npz(path: &Path) -> Result<Vec<GtFrame>> {
-    let file = File::open(path).map_err(|e| Error::io(path, e))?;
+    let file = crate::input::open(path)?;
     let mut archive = zip::ZipArchive::new(BufReader::new(file)).map_err(|e| zip_error(path, e))?;
     let names: Vec<String> = archive.file_names().map(str::to_string).collect();
     if names != [NPZ_MEMBER] {
@@ -114,7 +127,22 @@ pub fn read_gt_npz(path: &Path) -> Result<Vec<GtFrame>> {
     })?;
     let frames = match header {
         AnyHeader::Object { shape, .. } => {
-            let frames = match pickle::read_object_array(&member, &mut r, |i, a| frame_from_raw(&member, i, a)) {
+            // What N maps can hold at most: a larger string in the pickle is refused before it is
+            // inflated, and a map beyond the header's count as soon as it is built.
+            let n = shape[0] as u64;
+            let bound = n
+                .saturating_mul(MAX_MAP_PIXELS as u64 * MAX_ITEM_BYTES + PICKLE_OVERHEAD_PER_MAP)
+                .saturating_add(PICKLE_OVERHEAD);
+            let convert = |i: usize, a: RawArray| {
+                if i >= shape[0] {
+                    return Err(Error::format(
+                        &member,
+                        format!("the header says {} maps, the pickle holds more", shape[0]),
+                    ));
+                }
+                frame_from_raw(&member, i, a)
+            };
+            let frames = match pickle::read_object_array(&member, &mut r, bound, convert) {
                 Ok(f) => f,
                 Err(e) => {
                     // Damaged compressed data can decode to nonsense before the CRC-32 at the end

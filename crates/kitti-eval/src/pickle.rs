@@ -12,10 +12,15 @@
 //! Any other global (`os.system`, `builtins.eval`, …), any other opcode, a structured or flexible
 //! dtype, or data whose length does not match its shape is a named [`Error::Format`]: the reader
 //! refuses rather than skips. Lengths are checked against the bytes actually read (a length
-//! prefix never allocates by itself), and each numeric array is handed to the caller's
-//! converter as soon as it is built, so its raw bytes are freed before the next one is read.
+//! prefix never allocates by itself) and against the caller's byte budget, and each numeric array
+//! is handed to the caller's converter as soon as it is built, so its raw bytes are freed before
+//! the next one is read.
+//!
+//! Nothing recurses on the pickle's structure: containers nest at most [`MAX_NESTING`] levels,
+//! and values are dropped by an explicit work list ([`Value`]'s `Drop`), so a 1 KB pickle of a
+//! million nested tuples is a named error, not a stack overflow.
 
-use std::cell::RefCell;
+use std::cell::{Cell, RefCell};
 use std::collections::HashMap;
 use std::io::Read;
 use std::path::Path;
@@ -27,6 +32,10 @@ use crate::error::{Error, Result};
 const MAX_GLOBAL_LINE: usize = 256;
 /// Largest dimension count of an array in the pickle (NumPy's own limit is 64).
 const MAX_DIMS: usize = 64;
+/// Deepest nesting of tuples, lists and object arrays accepted. A numpy object array of maps
+/// nests 4 levels (the array, its list of elements, each element's state tuple, its shape
+/// tuple); 32 leaves room for any numpy writer and none for a pickle built to exhaust the stack.
+pub(crate) const MAX_NESTING: usize = 32;
 
 /// A numeric array found in the pickle, as stored: `descr` is NumPy's type string (`"<f4"`).
 #[derive(Debug, Clone, PartialEq)]
@@ -75,11 +84,19 @@ enum Array {
     Unbuilt,
     /// A numeric array, converted: its index among the converter's results.
     Converted(usize),
-    /// An object array: its shape and elements.
+    /// An object array: its shape, elements and nesting depth.
     Objects {
         shape: Vec<usize>,
         items: Vec<Value>,
+        depth: usize,
     },
+}
+
+/// A list's elements and its nesting depth (1 + the deepest element's).
+#[derive(Debug, Default)]
+struct List {
+    items: RefCell<Vec<Value>>,
+    depth: Cell<usize>,
 }
 
 /// A raw-data buffer; `None` once an array has taken it (using it again is refused).
@@ -92,8 +109,9 @@ enum Value {
     Int(i64),
     Bytes(Rc<BytesCell>),
     Str(Rc<str>),
-    Tuple(Rc<[Value]>),
-    List(Rc<RefCell<Vec<Value>>>),
+    /// Elements and nesting depth.
+    Tuple(Rc<[Value]>, usize),
+    List(Rc<List>),
     Global(Global),
     Dtype(Rc<RefCell<Dtype>>),
     Array(Rc<RefCell<Array>>),
@@ -107,11 +125,49 @@ impl Value {
             Value::Int(_) => "an int",
             Value::Bytes(_) => "bytes",
             Value::Str(_) => "a str",
-            Value::Tuple(_) => "a tuple",
+            Value::Tuple(..) => "a tuple",
             Value::List(_) => "a list",
             Value::Global(_) => "a numpy callable",
             Value::Dtype(_) => "a dtype",
             Value::Array(_) => "an ndarray",
+        }
+    }
+
+    /// Nesting depth: 0 for a scalar, 1 + the deepest element's for a container.
+    fn depth(&self) -> usize {
+        match self {
+            Value::Tuple(_, d) => *d,
+            Value::List(l) => l.depth.get(),
+            Value::Array(a) => match a.try_borrow().as_deref() {
+                Ok(Array::Objects { depth, .. }) => *depth,
+                Ok(_) => 0,
+                Err(_) => usize::MAX,
+            },
+            _ => 0,
+        }
+    }
+
+    /// Moves the elements of a container that nothing else references into `out`.
+    fn take_children(&mut self, out: &mut Vec<Value>) {
+        match self {
+            Value::Tuple(items, _) => {
+                if let Some(items) = Rc::get_mut(items) {
+                    out.extend(items.iter_mut().map(|v| std::mem::replace(v, Value::None)));
+                }
+            }
+            Value::List(l) => {
+                if let Some(l) = Rc::get_mut(l) {
+                    out.append(l.items.get_mut());
+                }
+            }
+            Value::Array(a) => {
+                if let Some(a) = Rc::get_mut(a) {
+                    if let Array::Objects { items, .. } = a.get_mut() {
+                        out.append(items);
+                    }
+                }
+            }
+            _ => {}
         }
     }
 
@@ -127,6 +183,18 @@ impl Value {
                 b.borrow().as_ref().filter(|b| b.is_ascii()).map(|b| b.iter().map(|&c| c as char).collect())
             }
             _ => None,
+        }
+    }
+}
+
+impl Drop for Value {
+    /// Drops nested containers from a work list instead of the recursive drop glue, whose depth
+    /// would be the pickle's (a container is emptied here before it is freed).
+    fn drop(&mut self) {
+        let mut work = Vec::new();
+        self.take_children(&mut work);
+        while let Some(mut v) = work.pop() {
+            v.take_children(&mut work);
         }
     }
 }
@@ -217,6 +285,8 @@ struct Unpickler<'p, R, T, F> {
     memo: HashMap<u32, Value>,
     convert: F,
     results: Vec<T>,
+    /// Bytes that string payloads may still take (the caller's bound for the whole pickle).
+    budget: u64,
 }
 
 impl<'p, R: Read, T, F: FnMut(usize, RawArray) -> Result<T>> Unpickler<'p, R, T, F> {
@@ -250,8 +320,17 @@ impl<'p, R: Read, T, F: FnMut(usize, RawArray) -> Result<T>> Unpickler<'p, R, T,
         Ok(b)
     }
 
-    /// `n` bytes, read as they arrive: a length prefix larger than the data allocates nothing.
+    /// `n` bytes, read as they arrive: a length prefix larger than the data allocates nothing, and
+    /// one beyond the remaining byte budget is refused before anything is read.
     fn payload(&mut self, n: u64) -> Result<Vec<u8>> {
+        if n > self.budget {
+            return Err(self.err(format!(
+                "a {n}-byte string is beyond what the array's header allows ({} bytes left of the bound); \
+                 refused before inflating it",
+                self.budget
+            )));
+        }
+        self.budget -= n;
         let mut out = Vec::new();
         let got = (&mut self.reader).take(n).read_to_end(&mut out).map_err(|e| self.io_err(e))?;
         self.pos += got as u64;
@@ -324,10 +403,33 @@ impl<'p, R: Read, T, F: FnMut(usize, RawArray) -> Result<T>> Unpickler<'p, R, T,
         Ok(())
     }
 
+    /// `1 + ` the deepest of `items`, refused beyond [`MAX_NESTING`].
+    fn nest(&self, items: &[Value]) -> Result<usize> {
+        let depth = items.iter().map(Value::depth).max().unwrap_or(0).saturating_add(1);
+        if depth > MAX_NESTING {
+            return Err(
+                self.err(format!("containers nested deeper than {MAX_NESTING} levels; a numpy array pickle nests 4"))
+            );
+        }
+        Ok(depth)
+    }
+
+    fn tuple(&self, items: Vec<Value>) -> Result<Value> {
+        let depth = self.nest(&items)?;
+        Ok(Value::Tuple(items.into(), depth))
+    }
+
+    fn list(&self, items: Vec<Value>) -> Result<Value> {
+        let depth = self.nest(&items)?;
+        Ok(Value::List(Rc::new(List { items: RefCell::new(items), depth: Cell::new(depth) })))
+    }
+
     fn list_extend(&mut self, items: Vec<Value>) -> Result<()> {
+        let depth = self.nest(&items)?;
         match self.top()? {
             Value::List(l) => {
-                l.borrow_mut().extend(items);
+                l.items.borrow_mut().extend(items);
+                l.depth.set(l.depth.get().max(depth));
                 Ok(())
             }
             v => Err(self.err(format!("APPEND to {}, not a list", v.kind()))),
@@ -335,7 +437,7 @@ impl<'p, R: Read, T, F: FnMut(usize, RawArray) -> Result<T>> Unpickler<'p, R, T,
     }
 
     fn dims(&self, v: &Value, what: &str) -> Result<Vec<usize>> {
-        let Value::Tuple(t) = v else { return Err(self.err(format!("{what} is {}, not a tuple", v.kind()))) };
+        let Value::Tuple(t, _) = v else { return Err(self.err(format!("{what} is {}, not a tuple", v.kind()))) };
         if t.len() > MAX_DIMS {
             return Err(self.err(format!("{what} has {} dimensions", t.len())));
         }
@@ -353,7 +455,7 @@ impl<'p, R: Read, T, F: FnMut(usize, RawArray) -> Result<T>> Unpickler<'p, R, T,
         let Value::Global(g) = func else {
             return Err(self.err(format!("REDUCE calls {}, not a numpy callable", func.kind())));
         };
-        let Value::Tuple(args) = args else { return Err(self.err("REDUCE arguments are not a tuple")) };
+        let Value::Tuple(args, _) = &args else { return Err(self.err("REDUCE arguments are not a tuple")) };
         match (g, &args[..]) {
             (Global::Reconstruct, [Value::Global(Global::Ndarray), shape, typecode]) => {
                 self.dims(shape, "the _reconstruct shape")?;
@@ -388,7 +490,7 @@ impl<'p, R: Read, T, F: FnMut(usize, RawArray) -> Result<T>> Unpickler<'p, R, T,
     }
 
     fn build_dtype(&self, dt: &RefCell<Dtype>, state: &Value) -> Result<()> {
-        let Value::Tuple(t) = state else { return Err(self.err("dtype state is not a tuple")) };
+        let Value::Tuple(t, _) = state else { return Err(self.err("dtype state is not a tuple")) };
         // (version, byteorder, subarray, names, fields, elsize, alignment, flags[, metadata])
         let plain = matches!(t.len(), 8 | 9)
             && matches!(t[0], Value::Int(3 | 4))
@@ -411,7 +513,7 @@ impl<'p, R: Read, T, F: FnMut(usize, RawArray) -> Result<T>> Unpickler<'p, R, T,
         if !matches!(*arr.borrow(), Array::Unbuilt) {
             return Err(self.err("an ndarray is BUILT twice"));
         }
-        let Value::Tuple(t) = state else { return Err(self.err("ndarray state is not a tuple")) };
+        let Value::Tuple(t, _) = state else { return Err(self.err("ndarray state is not a tuple")) };
         let [Value::Int(1), shape, Value::Dtype(dt), Value::Bool(fortran_order), data] = &t[..] else {
             return Err(self.err(format!(
                 "ndarray state is ({}), not (1, shape, dtype, is_fortran, data)",
@@ -427,12 +529,13 @@ impl<'p, R: Read, T, F: FnMut(usize, RawArray) -> Result<T>> Unpickler<'p, R, T,
         let n = shape.iter().try_fold(1usize, |a, &d| a.checked_mul(d));
         let Some(n) = n else { return Err(self.err(format!("shape {shape:?} is too large"))) };
         if code.starts_with('O') {
-            let Value::List(items) = data else { return Err(self.err("object array data is not a list")) };
-            let items = items.borrow().clone();
+            let Value::List(list) = data else { return Err(self.err("object array data is not a list")) };
+            let items = list.items.borrow().clone();
             if items.len() != n {
                 return Err(self.err(format!("object array of shape {shape:?} holds {} elements", items.len())));
             }
-            *arr.borrow_mut() = Array::Objects { shape, items };
+            let depth = self.nest(&items)?;
+            *arr.borrow_mut() = Array::Objects { shape, items, depth };
             return Ok(());
         }
         let itemsize = code
@@ -522,9 +625,10 @@ impl<'p, R: Read, T, F: FnMut(usize, RawArray) -> Result<T>> Unpickler<'p, R, T,
                 b'(' => self.marks.push(self.stack.len()),
                 b't' => {
                     let items = self.pop_mark()?;
-                    self.stack.push(Value::Tuple(items.into()));
+                    let v = self.tuple(items)?;
+                    self.stack.push(v);
                 }
-                b')' => self.stack.push(Value::Tuple(Rc::from(Vec::new()))),
+                b')' => self.stack.push(Value::Tuple(Rc::from(Vec::new()), 1)),
                 0x85..=0x87 => {
                     let n = (op - 0x84) as usize;
                     let mut items = Vec::with_capacity(n);
@@ -532,12 +636,17 @@ impl<'p, R: Read, T, F: FnMut(usize, RawArray) -> Result<T>> Unpickler<'p, R, T,
                         items.push(self.pop()?);
                     }
                     items.reverse();
-                    self.stack.push(Value::Tuple(items.into()));
+                    let v = self.tuple(items)?;
+                    self.stack.push(v);
                 }
-                b']' => self.stack.push(Value::List(Rc::new(RefCell::new(Vec::new())))),
+                b']' => {
+                    let v = self.list(Vec::new())?;
+                    self.stack.push(v);
+                }
                 b'l' => {
                     let items = self.pop_mark()?;
-                    self.stack.push(Value::List(Rc::new(RefCell::new(items))));
+                    let v = self.list(items)?;
+                    self.stack.push(v);
                 }
                 b'a' => {
                     let v = self.pop()?;
@@ -618,9 +727,10 @@ impl<'p, R: Read, T, F: FnMut(usize, RawArray) -> Result<T>> Unpickler<'p, R, T,
                 }
                 b'b' => {
                     let state = self.pop()?;
-                    match self.top()?.clone() {
-                        Value::Dtype(d) => self.build_dtype(&d, &state)?,
-                        Value::Array(a) => self.build_array(&a, &state)?,
+                    let target = self.top()?.clone();
+                    match &target {
+                        Value::Dtype(d) => self.build_dtype(d, &state)?,
+                        Value::Array(a) => self.build_array(a, &state)?,
                         v => return Err(self.err(format!("BUILD of {}, not an ndarray or dtype", v.kind()))),
                     }
                 }
@@ -638,11 +748,14 @@ impl<'p, R: Read, T, F: FnMut(usize, RawArray) -> Result<T>> Unpickler<'p, R, T,
 
 /// Reads a pickled 1-D NumPy object array of numeric ndarrays from `reader` (the payload of an
 /// `|O` `.npy`, up to and including `STOP`), converting each numeric array with `convert(i, array)`
-/// as it is read (`i` counts arrays in pickle order, which for numpy's pickles is element order). Returns the converted elements in the object array's order. `path` names the file
-/// in errors.
+/// as it is read (`i` counts arrays in pickle order, which for numpy's pickles is element order).
+/// Returns the converted elements in the object array's order. `path` names the file in errors.
+/// `max_bytes` bounds the strings the pickle may hold in all (the raw data of its arrays): a
+/// larger length is refused before its bytes are inflated.
 pub fn read_object_array<T: Clone>(
     path: &Path,
     reader: impl Read,
+    max_bytes: u64,
     convert: impl FnMut(usize, RawArray) -> Result<T>,
 ) -> Result<Vec<T>> {
     let mut u = Unpickler {
@@ -654,14 +767,15 @@ pub fn read_object_array<T: Clone>(
         memo: HashMap::new(),
         convert,
         results: Vec::new(),
+        budget: max_bytes,
     };
     let top = u.run()?;
-    let Value::Array(arr) = top else {
+    let Value::Array(arr) = &top else {
         return Err(u.err(format!("the pickle holds {}, not an ndarray", top.kind())));
     };
     let arr = arr.borrow();
     let items = match &*arr {
-        Array::Objects { shape, items } if shape.len() == 1 => items,
+        Array::Objects { shape, items, .. } if shape.len() == 1 => items,
         Array::Objects { shape, .. } => {
             return Err(u.err(format!("object array of shape {shape:?}; expected one dimension (a list of maps)")))
         }

@@ -294,9 +294,11 @@ fn wrong_dtype_and_wrong_rank_are_named() {
 
 #[test]
 fn length_prefix_larger_than_the_data_is_truncation() {
-    // BINBYTES claiming 4 GiB − 1 with 3 bytes behind it: read as it arrives, then refused.
+    // BINBYTES claiming 1 MiB (within what one map may hold) with 3 bytes behind it: read as it
+    // arrives, then refused. (A claim beyond the header's bound is refused before any read: the
+    // robustness tests.)
     let mut p = Pickle::object_head(1);
-    p.op(b"B\xff\xff\xff\xffabc");
+    p.op(b"B").op(&(1u32 << 20).to_le_bytes()).op(b"abc");
     let dir = tempfile::tempdir().unwrap();
     let msg = read_err(&npz_with_pickle(dir.path(), &p.b, 1));
     assert!(msg.contains("truncated") && msg.contains("only 3 bytes"), "{msg}");

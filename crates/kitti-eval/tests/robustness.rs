@@ -537,3 +537,85 @@ fn a_byte_order_mark_at_the_start_of_a_split_is_stripped() {
     std::fs::write(raw.p("split.txt"), format!("\u{feff}{text}")).unwrap();
     succeeds(&raw.eval(&raw.p("raw"), &[]));
 }
+
+// ---------------------------------------------------------------- second probe (issue: 13 BAD, 25 WEAK)
+
+/// A zip holding `data.npy` = `bytes`, stored (no compression), as `np.savez` writes it.
+fn npz_of(path: &Path, bytes: &[u8]) {
+    use std::io::Write;
+    let mut z = zip::ZipWriter::new(std::fs::File::create(path).unwrap());
+    let opts = zip::write::SimpleFileOptions::default().compression_method(zip::CompressionMethod::Stored);
+    z.start_file("data.npy", opts).unwrap();
+    z.write_all(bytes).unwrap();
+    z.finish().unwrap();
+}
+
+/// `data.npy` of an object array `(n,)`: the `|O` header, then `pickle`.
+fn object_npy(n: usize, pickle: &[u8]) -> Vec<u8> {
+    let mut out = npy::header_bytes("|O", &[n]);
+    out.extend_from_slice(pickle);
+    out
+}
+
+#[test]
+fn a_deeply_nested_pickle_is_a_named_error_not_a_crash() {
+    // BAD 1: 1.2 KB compressed, a million nested 1-tuples around None. The recursive drop of the
+    // nested values overflowed the stack (SIGSEGV, exit 139) in kitti-eval and in Python.
+    let raw = Raw::new();
+    let mut pickle = b"\x80\x02N".to_vec();
+    pickle.extend(std::iter::repeat_n(0x85u8, 1_000_000));
+    pickle.push(b'.');
+    let deep = raw.p("deep.npz");
+    npz_of(&deep, &object_npy(1, &pickle));
+    let o = run(&["eval"], &[("--pred", &raw.p("pred.npy")), ("--gt", &deep)]);
+    fails_with(&o, &["deep.npz", "nested deeper than 32 levels"]);
+    let o = run(&["convert-gt", deep.to_str().unwrap()], &[("--out", &raw.p("gt"))]);
+    fails_with(&o, &["nested deeper than 32 levels"]);
+    assert!(!raw.p("gt").exists());
+}
+
+#[test]
+fn nesting_that_dodges_the_depth_count_still_drops_without_recursion() {
+    // Lists appended into each other after they were made (memo, then APPEND top-down) are not
+    // re-measured; their drop must still not recurse. 200 000 empty lists are memoized, then
+    // list k is appended into list k-1 (each check sees an empty list): one chain 200 000 deep,
+    // then a STOP with values left on the stack.
+    let raw = Raw::new();
+    let n: u32 = 200_000;
+    let mut p = b"\x80\x04".to_vec();
+    for k in 0..n {
+        p.push(b']');
+        p.push(b'r');
+        p.extend_from_slice(&k.to_le_bytes());
+    }
+    for k in 1..n {
+        p.push(b'j');
+        p.extend_from_slice(&(k - 1).to_le_bytes());
+        p.push(b'j');
+        p.extend_from_slice(&k.to_le_bytes());
+        p.push(b'a');
+    }
+    p.push(b'.');
+    let chain = raw.p("chain.npz");
+    npz_of(&chain, &object_npy(1, &p));
+    let o = run(&["eval"], &[("--pred", &raw.p("pred.npy")), ("--gt", &chain)]);
+    // Refused by name (values left on the stack), not by a crash.
+    let e = stderr(&o);
+    assert_eq!(o.status.code(), Some(1), "{e}");
+    assert!(e.starts_with("kitti-eval: error: ") && e.contains("chain.npz"), "{e}");
+}
+
+#[test]
+fn a_pickle_string_beyond_the_headers_bound_is_refused_before_it_is_inflated() {
+    // WEAK: a 1.45 MB npz inflating to 1.49 GB peaked at 2.9 GB before its count error. The header
+    // says one map; a BINBYTES8 of 2 GiB cannot be one map (at most 2^24 px of f8 = 128 MiB), so
+    // it is refused from its length prefix, with no byte of it read.
+    let raw = Raw::new();
+    let mut p = b"\x80\x04\x8e".to_vec();
+    p.extend_from_slice(&(2u64 << 30).to_le_bytes());
+    p.extend_from_slice(b"only a few bytes");
+    let big = raw.p("big.npz");
+    npz_of(&big, &object_npy(1, &p));
+    let o = run(&["eval"], &[("--pred", &raw.p("pred.npy")), ("--gt", &big)]);
+    fails_with(&o, &["big.npz", "beyond what the array's header allows", "before inflating"]);
+}
