@@ -69,7 +69,7 @@ impl CalibFile {
 
     /// Reads and parses a calibration file.
     pub fn read(path: &Path) -> Result<CalibFile> {
-        let bytes = std::fs::read(path).map_err(|e| Error::io(path, e))?;
+        let bytes = crate::input::read(path)?;
         let text =
             std::str::from_utf8(&bytes).map_err(|_| Error::format(path, "calibration file is not UTF-8 text"))?;
         Self::parse(path, text)

@@ -373,12 +373,12 @@ impl ExportedGt {
     /// Loads an `export-gt` folder, validating `kitti_gt.json` and every array against it.
     pub fn load(dir: &Path) -> Result<ExportedGt> {
         let marker = dir.join(EXPORT_MARKER);
-        let bytes = std::fs::read(&marker).map_err(|e| Error::io(&marker, e))?;
+        let bytes = crate::input::read(&marker)?;
         let text =
             std::str::from_utf8(&bytes).map_err(|_| Error::format(&marker, "not valid JSON (not UTF-8 text)"))?;
         let meta = parse_export_meta(&marker, text)?;
         let index_path = dir.join("index.tsv");
-        let bytes = std::fs::read(&index_path).map_err(|e| Error::io(&index_path, e))?;
+        let bytes = crate::input::read(&index_path)?;
         let text = std::str::from_utf8(&bytes).map_err(|_| Error::format(&index_path, "not UTF-8 text"))?;
         let from_npz = meta.source == GtOrigin::Npz;
         let mut entries = Vec::new();

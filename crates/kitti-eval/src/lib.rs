@@ -35,6 +35,7 @@ pub mod devkit;
 mod error;
 pub mod evaluate;
 pub mod gt;
+mod input;
 mod json;
 pub mod metrics;
 pub mod npy;

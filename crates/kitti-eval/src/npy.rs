@@ -30,7 +30,6 @@
 //!   three plain readers. `npyz` was not adopted for the same header and conversion reasons (not
 //!   checked in the same detail).
 
-use std::fs::File;
 use std::io::{Read, Write};
 use std::path::Path;
 
@@ -515,7 +514,7 @@ fn transpose_fortran(shape: &[usize], data: Vec<f32>) -> Vec<f32> {
 
 /// Reads a whole `.npy` file as `f32` (C order). Integer and half/double types are converted.
 pub(crate) fn read_f32(path: &Path) -> Result<ArrayF32> {
-    let file = File::open(path).map_err(|e| Error::io(path, e))?;
+    let file = crate::input::open(path)?;
     let file_len = file.metadata().map_err(|e| Error::io(path, e))?.len();
     let mut reader = std::io::BufReader::with_capacity(1 << 16, file);
     read_f32_from(path, &mut reader, file_len)
@@ -576,13 +575,13 @@ pub(crate) fn read_f32_from(path: &Path, reader: &mut impl Read, total_len: u64)
 
 /// Reads a 1-D or n-D `.npy` of integers as `i64` (for index arrays).
 pub(crate) fn read_i64(path: &Path) -> Result<(Vec<usize>, Vec<i64>)> {
-    let bytes = std::fs::read(path).map_err(|e| Error::io(path, e))?;
+    let bytes = crate::input::read(path)?;
     parse_i64(path, &bytes)
 }
 
 /// Reads a 1-D `<u4` `.npy` (the flat pixel indices of an `export-gt` folder).
 pub(crate) fn read_u32(path: &Path) -> Result<Vec<u32>> {
-    let bytes = std::fs::read(path).map_err(|e| Error::io(path, e))?;
+    let bytes = crate::input::read(path)?;
     parse_u32(path, &bytes)
 }
 

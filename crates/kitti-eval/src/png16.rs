@@ -56,7 +56,7 @@ fn decode_grey(path: &Path, bytes: &[u8], accept_8bit: bool, what: &str) -> Resu
 
 /// Reads a 16-bit grayscale PNG file.
 pub fn read(path: &Path) -> Result<Png16> {
-    let bytes = std::fs::read(path).map_err(|e| Error::io(path, e))?;
+    let bytes = crate::input::read(path)?;
     decode(path, &bytes)
 }
 

@@ -89,7 +89,7 @@ fn map_stack(path: &Path) -> Result<Option<(Vec<usize>, StackData)>> {
     if cfg!(target_endian = "big") {
         return Ok(None);
     }
-    let file = std::fs::File::open(path).map_err(|e| Error::io(path, e))?;
+    let file = crate::input::open(path)?;
     let header = npy::read_header(path, &mut std::io::BufReader::new(&file))?;
     if header.dtype != (npy::DType::Float { bytes: 4, little: true }) || header.fortran_order {
         return Ok(None);

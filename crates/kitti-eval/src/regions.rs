@@ -85,17 +85,17 @@ pub fn read_mask(
     expected_width_px: usize,
 ) -> Result<MovingMask> {
     let path = mask_path(root, entry);
-    let bytes = std::fs::read(&path).map_err(|e| match e.kind() {
-        std::io::ErrorKind::NotFound => Error::NotFound {
+    let bytes = crate::input::read(&path).map_err(|e| match e {
+        Error::NotFound { path, .. } => Error::NotFound {
             hint: format!(
                 "; no moving-object mask for split line {} ({}); --regions ROOT reads \
                  ROOT/<date>/<drive>/moving_0{{2|3}}/data/<frame:010>.png for every split line",
                 entry.line_no,
                 entry.label()
             ),
-            path: path.clone(),
+            path,
         },
-        _ => Error::io(&path, e),
+        e => e,
     })?;
     let img = crate::png16::decode_grey_8_or_16(
         &path,

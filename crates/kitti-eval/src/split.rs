@@ -145,7 +145,7 @@ pub fn parse_split(path: &Path, text: &str) -> Result<Vec<SplitEntry>> {
 
 /// Reads a split file.
 pub fn read_split(path: &Path) -> Result<Vec<SplitEntry>> {
-    let bytes = std::fs::read(path).map_err(|e| Error::io(path, e))?;
+    let bytes = crate::input::read(path)?;
     let text = std::str::from_utf8(&bytes).map_err(|_| Error::format(path, "split file is not UTF-8 text"))?;
     parse_split(path, text)
 }

@@ -30,7 +30,7 @@ crate::choice::choice_enum! {
 
 /// Reads a velodyne `.bin` scan: little-endian f32 rows (x, y, z, reflectance).
 pub fn read_scan(path: &Path) -> Result<Vec<[f32; 4]>> {
-    let bytes = std::fs::read(path).map_err(|e| Error::io(path, e))?;
+    let bytes = crate::input::read(path)?;
     scan_from_bytes(path, &bytes)
 }
 
@@ -258,7 +258,7 @@ impl GtScratch {
         gt_depth: GtDepth,
         legacy_sub2ind: bool,
     ) -> Result<GtFrame> {
-        let mut file = std::fs::File::open(path).map_err(|e| Error::io(path, e))?;
+        let mut file = crate::input::open(path)?;
         self.kept.clear();
         let mut buf = std::mem::take(&mut self.chunk);
         buf.resize(READ_CHUNK / 16, [0.0; 4]);

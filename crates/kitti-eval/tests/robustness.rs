@@ -619,3 +619,33 @@ fn a_pickle_string_beyond_the_headers_bound_is_refused_before_it_is_inflated() {
     let o = run(&["eval"], &[("--pred", &raw.p("pred.npy")), ("--gt", &big)]);
     fails_with(&o, &["big.npz", "beyond what the array's header allows", "before inflating"]);
 }
+
+#[test]
+fn a_fifo_as_a_prediction_file_is_refused_not_waited_on() {
+    // BAD 12: a FIFO named 000000.npy in the prediction folder hung kitti-eval forever.
+    let raw = Raw::new();
+    let pred = raw.p("pc");
+    std::fs::create_dir(&pred).unwrap();
+    npy::write(&pred.join("000001.npy"), &[8, 16], &[0.05f32; 128]).unwrap();
+    assert!(Command::new("mkfifo").arg(pred.join("000000.npy")).status().unwrap().success());
+    let mut child = Command::new(env!("CARGO_BIN_EXE_kitti-eval"))
+        .args(["eval", "--pred"])
+        .arg(&pred)
+        .arg("--gt")
+        .arg(raw.p("raw"))
+        .arg("--split")
+        .arg(raw.p("split.txt"))
+        .stdout(std::process::Stdio::piped())
+        .stderr(std::process::Stdio::piped())
+        .spawn()
+        .unwrap();
+    let start = std::time::Instant::now();
+    while child.try_wait().unwrap().is_none() {
+        if start.elapsed() > std::time::Duration::from_secs(60) {
+            child.kill().unwrap();
+            panic!("kitti-eval waited on the FIFO");
+        }
+        std::thread::sleep(std::time::Duration::from_millis(20));
+    }
+    fails_with(&child.wait_with_output().unwrap(), &["000000.npy", "not a regular file"]);
+}
