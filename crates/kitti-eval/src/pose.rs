@@ -193,7 +193,7 @@ pub fn parse_kitti_poses(path: &Path, text: &str) -> Result<Vec<Mat4>> {
 
 /// Reads a KITTI odometry pose file (see [`parse_kitti_poses`]).
 pub fn read_kitti_poses(path: &Path) -> Result<Vec<Mat4>> {
-    let bytes = std::fs::read(path).map_err(|e| Error::io(path, e))?;
+    let bytes = crate::input::read(path)?;
     let text = std::str::from_utf8(&bytes).map_err(|_| Error::format(path, "pose file is not UTF-8 text"))?;
     parse_kitti_poses(path, text)
 }
@@ -257,7 +257,8 @@ pub(crate) fn cam2_from_imu(calib_dir: &Path) -> Result<Mat4> {
 }
 
 fn read_oxts_record(path: &Path) -> Result<([f64; 3], [f64; 3])> {
-    let text = std::fs::read_to_string(path).map_err(|e| Error::io(path, e))?;
+    let text = String::from_utf8(crate::input::read(path)?)
+        .map_err(|_| Error::format(path, "an OXTS record is not UTF-8 text"))?;
     let mut v = [0.0; OXTS_FIELDS];
     let mut toks = text.split_whitespace();
     for (i, slot) in v.iter_mut().enumerate() {
@@ -269,6 +270,13 @@ fn read_oxts_record(path: &Path) -> Result<([f64; 3], [f64; 3])> {
             .ok()
             .filter(|x| x.is_finite())
             .ok_or_else(|| Error::format(path, format!("field {}: {tok:?} is not a finite number", i + 1)))?;
+    }
+    // The Mercator projection of `world_from_oxts` is finite only strictly inside the poles.
+    if !(v[0] > -90.0 && v[0] < 90.0) {
+        return Err(Error::format(path, format!("latitude {} (field 1) is outside (-90, 90) degrees", v[0])));
+    }
+    if !(-180.0..=180.0).contains(&v[1]) {
+        return Err(Error::format(path, format!("longitude {} (field 2) is outside [-180, 180] degrees", v[1])));
     }
     Ok(([v[0], v[1], v[2]], [v[3], v[4], v[5]]))
 }
@@ -535,8 +543,35 @@ pub fn sim3_ate(gt: &[[f64; 3]], pred: &[[f64; 3]]) -> Result<(f64, f64)> {
     Ok(((sse / n).sqrt(), scale))
 }
 
+/// `pred` with its translations divided by a power of two that brings the largest to [0.5, 1)
+/// (exact in floating point), and that factor. Both metrics align scale, so they are the same for
+/// the rescaled trajectory; without it, translations near 1e300 overflow `Σ p·p` and a moving
+/// camera would be scored as standing still.
+fn with_unit_translations(pred: &[Mat4]) -> (Vec<Mat4>, f64) {
+    let largest = pred.iter().flat_map(|m| (0..3).map(move |i| m[i][3].abs())).fold(0.0f64, f64::max);
+    if !(largest > 0.0 && largest.is_finite()) {
+        return (pred.to_vec(), 1.0);
+    }
+    // largest = f · 2^e with f in [0.5, 1): divide by 2^e.
+    let e = largest.log2().floor() as i32 + 1;
+    let factor = 2f64.powi(-e.clamp(-1000, 1000));
+    let scaled = pred
+        .iter()
+        .map(|m| {
+            let mut m = *m;
+            for row in m.iter_mut().take(3) {
+                row[3] *= factor;
+            }
+            m
+        })
+        .collect();
+    (scaled, factor)
+}
+
 /// Both metrics of the module docs for two trajectories of the same frames.
 pub fn evaluate_pose(gt: &[Mat4], pred: &[Mat4]) -> Result<PoseMetrics> {
+    let (pred, factor) = with_unit_translations(pred);
+    let pred = &pred[..];
     let snippets = snippet_ate(gt, pred)?;
     let k = snippets.len() as f64;
     let mean = snippets.iter().sum::<f64>() / k;
@@ -544,8 +579,14 @@ pub fn evaluate_pose(gt: &[Mat4], pred: &[Mat4]) -> Result<PoseMetrics> {
     let gt_xyz: Vec<[f64; 3]> = gt.iter().map(translation).collect();
     let pred_xyz: Vec<[f64; 3]> = pred.iter().map(translation).collect();
     let (ate_rmse, sim3_scale) = sim3_ate(&gt_xyz, &pred_xyz)?;
+    // The scale found for the rescaled prediction, in units of the prediction as given.
+    let sim3_scale = sim3_scale * factor;
     if !(mean.is_finite() && std.is_finite() && ate_rmse.is_finite()) {
-        return Err(Error::Invalid("the trajectory metrics are not finite (overflowing coordinates?)".into()));
+        let largest = gt.iter().flat_map(|m| (0..3).map(move |i| m[i][3].abs())).fold(0.0f64, f64::max);
+        return Err(Error::Invalid(format!(
+            "the trajectory metrics are not finite (snippet ATE {mean}, trajectory ATE {ate_rmse}): the ground \
+             truth's largest translation is {largest:e}, too large to square"
+        )));
     }
     Ok(PoseMetrics {
         n_frames: gt.len(),

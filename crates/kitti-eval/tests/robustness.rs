@@ -649,3 +649,67 @@ fn a_fifo_as_a_prediction_file_is_refused_not_waited_on() {
     }
     fails_with(&child.wait_with_output().unwrap(), &["000000.npy", "not a regular file"]);
 }
+
+#[test]
+fn an_oxts_latitude_beyond_the_poles_is_named() {
+    // WEAK: latitude 95 gave "metrics are not finite", naming no file or value.
+    let tmp = tempfile::tempdir().unwrap();
+    let date = tmp.path().join("2011_01_01");
+    let write = |p: PathBuf, t: &str| {
+        std::fs::create_dir_all(p.parent().unwrap()).unwrap();
+        std::fs::write(p, t).unwrap();
+    };
+    write(date.join("calib_imu_to_velo.txt"), "R: 1 0 0 0 1 0 0 0 1\nT: 0 0 0\n");
+    write(date.join("calib_velo_to_cam.txt"), "R: 0 -1 0 0 0 -1 1 0 0\nT: 0 0 0\n");
+    write(
+        date.join("calib_cam_to_cam.txt"),
+        "R_rect_00: 1 0 0 0 1 0 0 0 1\nP_rect_02: 700 0 600 0 0 700 180 0 0 0 1 0\n",
+    );
+    let drive = date.join("2011_01_01_drive_0001_sync");
+    for i in 0..6 {
+        let lat = if i == 3 { 95.0 } else { 49.0 };
+        write(drive.join(format!("oxts/data/{i:010}.txt")), &format!("{lat} 8.4 100 0 0 0"));
+    }
+    let traj = tmp.path().join("traj.txt");
+    std::fs::write(&traj, "1 0 0 0 0 1 0 0 0 0 1 0\n".repeat(6)).unwrap();
+    let o = run(&["pose", "--gt-format", "oxts"], &[("--pred", &traj), ("--gt", &drive)]);
+    fails_with(&o, &["0000000003.txt", "latitude 95", "(-90, 90)"]);
+}
+
+#[test]
+fn a_trajectory_scaled_by_1e300_scores_like_the_original() {
+    // WEAK: translations x 1e300 overflowed sum(p.p) and were scored as a camera standing still.
+    use kitti_eval::pose::evaluate_pose;
+    let gt: Vec<[[f64; 4]; 4]> = (0..8)
+        .map(|k| {
+            let (s, c) = (0.1 * k as f64).sin_cos();
+            [[c, 0.0, s, 2.0 * s], [0.0, 1.0, 0.0, 0.1 * k as f64], [-s, 0.0, c, 3.0 * k as f64], [0.0, 0.0, 0.0, 1.0]]
+        })
+        .collect();
+    // A prediction that is off (so the metrics are not zero), then the same scaled by 1e300.
+    let pred: Vec<[[f64; 4]; 4]> = gt
+        .iter()
+        .enumerate()
+        .map(|(k, m)| {
+            let mut m = *m;
+            m[0][3] += 0.05 * (k % 3) as f64;
+            m
+        })
+        .collect();
+    let huge: Vec<[[f64; 4]; 4]> = pred
+        .iter()
+        .map(|m| {
+            let mut m = *m;
+            for row in m.iter_mut().take(3) {
+                row[3] *= 1e300;
+            }
+            m
+        })
+        .collect();
+    let a = evaluate_pose(&gt, &pred).unwrap();
+    let b = evaluate_pose(&gt, &huge).unwrap();
+    assert!(a.snippet_ate_mean > 1e-3 && a.ate_rmse > 1e-3, "{a:?}");
+    let close = |x: f64, y: f64| (x - y).abs() <= 1e-9 * x.abs().max(1e-12);
+    assert!(close(a.snippet_ate_mean, b.snippet_ate_mean) && close(a.ate_rmse, b.ate_rmse), "{a:?}\n{b:?}");
+    assert!(close(a.sim3_scale * 1e-300, b.sim3_scale), "{} vs {}", a.sim3_scale, b.sim3_scale);
+}
