@@ -52,7 +52,12 @@ protocol and the ground truth's options it used.
 
 OUTPUTS (--json, --per-image, export-gt files): written atomically (a temporary in the same
 folder, fsynced, renamed); a symlink's target is written and the link kept; a device or FIFO
-(/dev/stdout, a pipe) is written through; a directory is refused. Nothing is left on error.";
+(/dev/stdout, a pipe) is written through; a directory is refused. Nothing is left on error.
+An output that is an input (--pred, --gt, --split), lies inside a prediction or ground-truth
+folder, or is the other output's file is refused before anything is read.
+
+INPUTS: every file read must be a regular file (or a symlink to one); a FIFO, device or socket is
+refused by name rather than waited on.";
 
 #[derive(Parser, Debug)]
 #[command(
@@ -308,7 +313,20 @@ fn run_eval(a: &EvalArgs, stdout: &mut dyn Write) -> Result<()> {
     };
     // Bad numbers fail before any file is read.
     options.resolve()?;
+    let outputs: Vec<(&str, &Path)> = [("--json", &a.json), ("--per-image", &a.per_image)]
+        .into_iter()
+        .filter_map(|(flag, p)| p.as_deref().map(|p| (flag, p)))
+        .collect();
+    // Outputs that would replace an input or each other are refused before any work.
+    let mut files: Vec<(&str, &Path)> = vec![("--pred", &a.pred), ("--gt", &a.gt)];
+    files.extend(a.split.as_deref().map(|s| ("--split", s)));
+    let pred_folder = a.pred.is_dir().then_some(("--pred", a.pred.as_path()));
+    output::check_outputs(&outputs, &files, &pred_folder.into_iter().collect::<Vec<_>>())?;
     let gt = GtSource::open(&a.gt, split.as_deref(), &a.raw_gt.request(a.eval_split))?;
+    // A folder of ground-truth maps is read as a whole (a KITTI raw root is not: only its scans).
+    if matches!(gt, GtSource::Exported(_) | GtSource::Dense { .. }) {
+        output::check_outputs(&outputs, &[], &[("--gt", &a.gt)])?;
+    }
     options.eval_split = gt.eval_split(a.eval_split);
     let preds = Predictions::open(&a.pred)?;
     let report = evaluate(&preds, &gt, split.as_deref(), &options)?;
@@ -331,6 +349,13 @@ fn run_eval(a: &EvalArgs, stdout: &mut dyn Write) -> Result<()> {
 }
 
 fn run_pose(a: &PoseArgs, stdout: &mut dyn Write) -> Result<()> {
+    if let Some(json) = &a.json {
+        let folders: Vec<(&str, &Path)> = match a.gt_format {
+            GtFormat::Oxts => vec![("--gt", &a.gt)],
+            GtFormat::Kitti => Vec::new(),
+        };
+        output::check_outputs(&[("--json", json)], &[("--pred", &a.pred), ("--gt", &a.gt)], &folders)?;
+    }
     let gt = read_gt_poses(&a.gt, a.gt_format, a.calib.as_deref())?;
     let pred = read_kitti_poses(&a.pred)?;
     let metrics = evaluate_pose(&gt, &pred)?;

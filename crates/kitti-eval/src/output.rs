@@ -168,3 +168,91 @@ pub fn write_file(path: &Path, bytes: &[u8]) -> Result<()> {
 pub fn commit_all(staged: impl IntoIterator<Item = Staged>) -> Result<()> {
     staged.into_iter().try_for_each(Staged::commit)
 }
+
+/// Where an output lands, for comparing it with the inputs and the other outputs: `None` for a
+/// device or FIFO (written through, so two outputs or an input may share it), else the absolute
+/// path of the regular file after symlinks, with its (device, inode) when it exists.
+fn landing(path: &Path) -> Result<Option<Landing>> {
+    use std::os::unix::fs::MetadataExt;
+
+    let target = follow_links(path)?;
+    match std::fs::metadata(&target) {
+        Ok(m) if !m.is_file() && !m.is_dir() => Ok(None),
+        Ok(m) => Ok(Some(Landing { path: absolute(&target), id: Some((m.dev(), m.ino())) })),
+        Err(_) => Ok(Some(Landing { path: absolute(&target), id: None })),
+    }
+}
+
+/// A file's identity: (device, inode).
+type FileId = (u64, u64);
+
+/// Where an output lands: the absolute path of the regular file after symlinks, with its
+/// identity when it exists.
+struct Landing {
+    path: PathBuf,
+    id: Option<FileId>,
+}
+
+/// `path` made absolute with its folder's symlinks resolved (the folder may not exist yet).
+fn absolute(path: &Path) -> PathBuf {
+    let dir = folder_of(path).unwrap_or(Path::new("."));
+    match (std::fs::canonicalize(dir), path.file_name()) {
+        (Ok(d), Some(name)) => d.join(name),
+        _ => std::path::absolute(path).unwrap_or_else(|_| path.to_path_buf()),
+    }
+}
+
+/// Refuses, before anything is computed or written, outputs that would destroy an input or each
+/// other: two outputs on one file (the second would replace the first), an output that is one of
+/// `input_files`, or one inside one of `input_folders` (folders read as a whole: a prediction
+/// folder, a ground-truth folder). Devices and FIFOs are exempt (they are written through).
+pub fn check_outputs(
+    outputs: &[(&str, &Path)],
+    input_files: &[(&str, &Path)],
+    input_folders: &[(&str, &Path)],
+) -> Result<()> {
+    use std::os::unix::fs::MetadataExt;
+
+    let mut seen: Vec<(&str, &Path, Landing)> = Vec::new();
+    for &(flag, path) in outputs {
+        let Some(here) = landing(path)? else { continue };
+        let (abs, id) = (&here.path, here.id);
+        if let Some((other, other_path, _)) =
+            seen.iter().find(|(_, _, l)| l.path == *abs || (id.is_some() && l.id == id))
+        {
+            return Err(Error::Invalid(format!(
+                "{flag} {} and {other} {} are the same file: the second output would replace the first; \
+                 give each its own path",
+                path.display(),
+                other_path.display()
+            )));
+        }
+        if let Some(id) = id {
+            for &(iflag, input) in input_files {
+                let same = std::fs::metadata(input).is_ok_and(|m| (m.dev(), m.ino()) == id);
+                if same {
+                    return Err(Error::Invalid(format!(
+                        "{flag} {} is the input {iflag} {}: writing it would destroy the input; write the output \
+                         elsewhere",
+                        path.display(),
+                        input.display()
+                    )));
+                }
+            }
+        }
+        for &(iflag, folder) in input_folders {
+            if let Ok(dir) = std::fs::canonicalize(folder) {
+                if abs.starts_with(&dir) {
+                    return Err(Error::Invalid(format!(
+                        "{flag} {} is inside the input folder {iflag} {}: it could replace a file the evaluation \
+                         reads; write the output outside it",
+                        path.display(),
+                        folder.display()
+                    )));
+                }
+            }
+        }
+        seen.push((flag, path, here));
+    }
+    Ok(())
+}

@@ -713,3 +713,64 @@ fn a_trajectory_scaled_by_1e300_scores_like_the_original() {
     assert!(close(a.snippet_ate_mean, b.snippet_ate_mean) && close(a.ate_rmse, b.ate_rmse), "{a:?}\n{b:?}");
     assert!(close(a.sim3_scale * 1e-300, b.sim3_scale), "{} vs {}", a.sim3_scale, b.sim3_scale);
 }
+
+#[test]
+fn json_onto_an_input_is_refused_and_the_input_kept() {
+    // BAD 11: --json pc/000000.npy destroyed the prediction it was scoring, exit 0.
+    let raw = Raw::new();
+    let pred = raw.p("pc");
+    std::fs::create_dir(&pred).unwrap();
+    for i in 0..2 {
+        npy::write(&pred.join(format!("{i:06}.npy")), &[8, 16], &[0.05f32; 128]).unwrap();
+    }
+    let victim = pred.join("000000.npy");
+    let before = std::fs::read(&victim).unwrap();
+    let paths = |json: &Path| {
+        run(
+            &["eval"],
+            &[("--pred", &pred), ("--gt", &raw.p("raw")), ("--split", &raw.p("split.txt")), ("--json", json)],
+        )
+    };
+    fails_with(&paths(&victim), &["--json", "000000.npy", "input"]);
+    assert_eq!(std::fs::read(&victim).unwrap(), before);
+    // Onto the split file, or onto the stack given as --pred, as well.
+    fails_with(&paths(&raw.p("split.txt")), &["--json", "split.txt", "destroy the input"]);
+    fails_with(&raw.eval(&raw.p("raw"), &["--json", raw.p("pred.npy").to_str().unwrap()]), &["--pred"]);
+    // A new file inside the prediction folder could shadow a prediction: refused too.
+    fails_with(&paths(&pred.join("000002.npy")), &["inside the input folder"]);
+    assert_eq!(listing(&pred), vec!["000000.npy", "000001.npy"]);
+    // Into an export-gt folder as well.
+    let gt = raw.export("gt", &[]);
+    let before = listing(&gt);
+    let o = run(&["eval"], &[("--pred", &raw.p("pred.npy")), ("--gt", &gt), ("--json", &gt.join("depth.npy"))]);
+    fails_with(&o, &["inside the input folder", "--gt"]);
+    assert_eq!(listing(&gt), before);
+    // kitti-eval pose: --json onto --pred.
+    let traj = raw.p("traj.txt");
+    let line = "1 0 0 0 0 1 0 0 0 0 1 0\n";
+    std::fs::write(&traj, line.repeat(6)).unwrap();
+    let o = run(&["pose"], &[("--pred", &traj), ("--gt", &traj), ("--json", &traj)]);
+    fails_with(&o, &["--json", "traj.txt", "destroy the input"]);
+    assert_eq!(std::fs::read_to_string(&traj).unwrap(), line.repeat(6));
+}
+
+#[test]
+fn one_path_for_two_outputs_is_refused() {
+    // WEAK: --json same.out --per-image same.out kept only the CSV.
+    let raw = Raw::new();
+    let same = raw.p("same.out");
+    fails_with(
+        &raw.eval(&raw.p("raw"), &["--json", same.to_str().unwrap(), "--per-image", same.to_str().unwrap()]),
+        &["--per-image", "--json", "same file"],
+    );
+    assert!(!same.exists());
+    // A symlink to the other output is the same file.
+    let link = raw.p("link.out");
+    std::os::unix::fs::symlink("same.out", &link).unwrap();
+    fails_with(
+        &raw.eval(&raw.p("raw"), &["--json", same.to_str().unwrap(), "--per-image", link.to_str().unwrap()]),
+        &["same file"],
+    );
+    // Devices are written through: /dev/null twice is fine.
+    succeeds(&raw.eval(&raw.p("raw"), &["--json", "/dev/null", "--per-image", "/dev/null"]));
+}
