@@ -12,11 +12,14 @@ from __future__ import annotations
 import os
 import zipfile
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import torch
 
 from .files import write_atomic
+
+if TYPE_CHECKING:
+    from .config import TrainConfig
 
 #: Version of the checkpoint layout (``Trainer.state_dict``).
 CHECKPOINT_FORMAT = 1
@@ -92,3 +95,53 @@ def existing_checkpoints(run_dir: str | os.PathLike) -> list[Path]:
     numbered = sorted(folder.glob("step_*.pt"))
     last = folder / LAST_CHECKPOINT
     return numbered + ([last] if last.is_file() else [])
+
+
+def config_of(ckpt: dict[str, Any], path: str | os.PathLike) -> "TrainConfig":
+    """The validated training config a checkpoint carries (types, ranges and the size cap of
+    ``TrainConfig.validate``): a config asking for a 131072² input is refused by name here, before
+    anything is allocated for it.
+
+    Raises:
+        CheckpointError: no config, or one that is not a valid :class:`TrainConfig`.
+    """
+    from .config import TrainConfig
+
+    try:
+        cfg = TrainConfig.from_dict(ckpt["config"])
+        cfg.validate()
+    except KeyError:
+        raise CheckpointError(f"checkpoint {path} has no config") from None
+    except (TypeError, ValueError) as exc:
+        raise CheckpointError(f"checkpoint {path}: its config is not usable: {exc}") from None
+    return cfg
+
+
+def load_weights(net: torch.nn.Module, ckpt: dict[str, Any], key: str, path: str | os.PathLike) -> None:
+    """``net.load_state_dict(ckpt[key])``, with a one-line refusal when the weights do not fit the
+    network the checkpoint's config describes (a config saying resnet50 beside resnet18 weights).
+
+    Raises:
+        CheckpointError: the entry is missing, or its keys or shapes differ from the network's.
+    """
+    if key not in ckpt or not isinstance(ckpt[key], dict):
+        raise CheckpointError(f"checkpoint {path} has no {key!r} weights")
+    state, own = ckpt[key], net.state_dict()
+    missing = [k for k in own if k not in state]
+    unexpected = [k for k in state if k not in own]
+    resized = [k for k in own if k in state and tuple(state[k].shape) != tuple(own[k].shape)]
+    if missing or unexpected or resized:
+        cfg = ckpt.get("config", {})
+        first = (
+            f"first: {resized[0]} is {tuple(state[resized[0]].shape)} in the file, "
+            f"{tuple(own[resized[0]].shape)} in the network"
+            if resized
+            else f"first: {(missing or unexpected)[0]}"
+        )
+        raise CheckpointError(
+            f"checkpoint {path}: its {key!r} weights do not fit the network its config describes "
+            f"(encoder {cfg.get('encoder')!r}, width_mult {cfg.get('width_mult')!r}): {len(missing)} missing, "
+            f"{len(unexpected)} unexpected and {len(resized)} differently shaped tensors ({first}); the config "
+            "and the weights come from different runs"
+        )
+    net.load_state_dict(state)

@@ -7,7 +7,6 @@ stderr and returns 2 (usage/data) — never a bare traceback.
 from __future__ import annotations
 
 import argparse
-import dataclasses
 import sys
 from pathlib import Path
 from typing import Callable, Sequence
@@ -57,18 +56,12 @@ def _cmd_train(args: argparse.Namespace) -> int:
     from . import config, train
 
     run_dir = Path(args.run_dir)
-    if args.resume:
-        saved = run_dir / "config.json"
-        if not saved.is_file():
-            raise FileNotFoundError(f"--resume: {saved} not found (is {run_dir} a run folder?)")
-        cfg = config.TrainConfig.load_json(saved)
-        given = {k: getattr(args, k) for k in config._OVERRIDE_KEYS if getattr(args, k, None) is not None}
-        cfg = dataclasses.replace(cfg, **given)
-        cfg.validate()
-    else:
-        cfg = config.config_from_args(args)
     try:
-        return train.run(cfg, run_dir, resume=args.resume, progress=not args.no_progress)
+        if args.resume:
+            given = {k: getattr(args, k) for k in config._OVERRIDE_KEYS if getattr(args, k, None) is not None}
+            return train.resume_run(run_dir, given, progress=not args.no_progress)
+        cfg = config.config_from_args(args)
+        return train.run(cfg, run_dir, progress=not args.no_progress)
     except train.NonFiniteLossError as exc:
         saved = train.existing_checkpoints(run_dir)
         where = f"last checkpoint written before it: {saved[-1]}" if saved else "no checkpoint had been written yet"

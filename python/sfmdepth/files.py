@@ -1,6 +1,7 @@
-"""The one atomic file writer: every file sfmdepth writes goes through a temporary sibling,
-``fsync`` and ``os.replace``, so an interrupted run never leaves a torn checkpoint, config or
-prediction.
+"""Files and folders: the one atomic file writer and the folder lock.
+
+Every file sfmdepth writes goes through a temporary sibling, ``fsync`` and ``os.replace``, so an
+interrupted run never leaves a torn checkpoint, config or prediction:
 
 - A symlink is followed: its target is replaced, the link stays a link.
 - Something that is not a regular file (a device such as ``/dev/null``, a fifo) is never renamed
@@ -10,11 +11,12 @@ prediction.
 
 from __future__ import annotations
 
+import contextlib
 import os
 import stat
 import tempfile
 from pathlib import Path
-from typing import BinaryIO, Callable, Union
+from typing import BinaryIO, Callable, Iterator, Union
 
 PathLike = Union[str, "os.PathLike[str]"]
 #: Suffix of the temporary siblings (``.<name>.<random>.tmp``); see :func:`remove_stale_temps`.
@@ -86,3 +88,92 @@ def remove_stale_temps(folder: PathLike) -> list[Path]:
                 p.unlink(missing_ok=True)
                 removed.append(p)
     return removed
+
+
+# --------------------------------------------------------------------------------- folder locks
+#: The lock file of a folder a command owns while it runs (a run, a study, an output folder).
+LOCK_NAME = ".lock"
+
+
+class FolderInUseError(OSError):
+    """Another process holds the folder's lock; the message names the folder and its pid."""
+
+
+#: Locks this process holds: real path -> [open lock file, depth]. A command that takes a lock
+#: its caller already holds (``sfmdepth train`` → ``train.run``) shares it.
+_HELD: dict[str, list] = {}
+
+
+def _holder(lock_path: Path) -> str:
+    try:
+        pid = lock_path.read_text().strip()
+    except OSError:
+        pid = ""
+    return f"pid {pid}" if pid.isdigit() else "another process"
+
+
+@contextlib.contextmanager
+def lock_folder(folder: PathLike, what: str) -> Iterator[Path]:
+    """Hold an exclusive lock on ``folder`` (created) for the ``with`` block.
+
+    The lock is an ``fcntl.flock`` on ``<folder>/.lock`` (which holds the holder's pid), taken
+    without waiting: a second command on the same folder is refused at once instead of mixing its
+    files with the first one's. The file is removed when the block ends; the kernel drops the lock
+    when the holder exits however it exits, so a killed run leaves at most a ``.lock`` file that
+    locks nothing. Re-entrant within one process.
+
+    Args:
+        folder: the folder the command writes (a run folder, a study folder, an output folder).
+        what: the command, for the refusal (``"sfmdepth train"``).
+
+    Raises:
+        FolderInUseError: another process holds the lock (its pid is named).
+    """
+    folder = Path(folder)
+    folder.mkdir(parents=True, exist_ok=True)
+    key = os.path.realpath(folder)
+    if key in _HELD:
+        _HELD[key][1] += 1
+        try:
+            yield folder
+        finally:
+            _HELD[key][1] -= 1
+        return
+    lock_path = folder / LOCK_NAME
+    f = _acquire(lock_path, what, folder)
+    try:
+        f.seek(0)
+        f.truncate()
+        f.write(f"{os.getpid()}\n")
+        f.flush()
+        _HELD[key] = [f, 1]
+        yield folder
+    finally:
+        _HELD.pop(key, None)
+        # Unlinked while still held, then closed (which releases it): a process that opened the
+        # old file meanwhile finds it gone once it gets the lock and starts again (_acquire).
+        lock_path.unlink(missing_ok=True)
+        f.close()
+
+
+def _acquire(lock_path: Path, what: str, folder: Path):  # -> TextIO
+    import fcntl
+
+    for _ in range(100):
+        f = open(lock_path, "a+")  # noqa: SIM115 (held open by the caller)
+        try:
+            fcntl.flock(f.fileno(), fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except BlockingIOError:
+            f.close()
+            raise FolderInUseError(
+                f"{what}: {folder} is in use by another sfmdepth process ({_holder(lock_path)}); wait for it to "
+                f"finish or choose another folder"
+            ) from None
+        try:
+            same = os.stat(lock_path).st_ino == os.fstat(f.fileno()).st_ino
+        except FileNotFoundError:
+            same = False
+        if same:
+            return f
+        f.close()  # the holder released and removed it between our open and our lock: again
+    raise FolderInUseError(f"{what}: cannot lock {folder}: its lock file keeps being replaced")

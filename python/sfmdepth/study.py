@@ -26,6 +26,7 @@ the command line as ``name:key=value;key=value`` (values parsed as JSON, else ke
 from __future__ import annotations
 
 import argparse
+import contextlib
 import csv
 import dataclasses
 import io
@@ -55,7 +56,7 @@ from .evaluation import (
     write_constant,
     write_true_depth,
 )
-from .files import write_text_atomic
+from .files import lock_folder, write_text_atomic
 
 # name -> TrainConfig overrides. Add a variant per new config option, e.g.
 #     "tau-warmup": {"translation_warmup": 100},
@@ -274,6 +275,38 @@ def _read_json(path: Path) -> Any:
         raise ValueError(f"cannot read {path}: {exc}") from exc
 
 
+def _test_set_id(data_root: Path, test_split: Path) -> dict[str, Any] | None:
+    """What a run is scored on: part of the study's identity (a re-run with another test split
+    must not put runs and baselines scored on different frames in one table). None while the
+    split does not exist (a synthetic set not rendered yet)."""
+    import hashlib
+
+    if not test_split.is_file():
+        return None
+    sha = hashlib.sha256(test_split.read_bytes()).hexdigest()
+    return {"root": str(data_root), "split": str(test_split), "sha256": sha}
+
+
+def _check_test_set(out: Path, runs: Sequence["_Run"], test_set: dict[str, Any] | None) -> None:
+    """Refuse a study folder whose report or runs were scored on another test set."""
+    if test_set is None:
+        return
+    saved: list[tuple[Path, Any]] = []
+    if (out / "study.json").is_file():
+        data = _read_json(out / "study.json").get("data") or {}
+        have = data.get("test_set") or {"root": data.get("root"), "split": data.get("test_split")}
+        saved.append((out / "study.json", have))
+    saved += [(r.metrics_path, _read_json(r.metrics_path).get("test_set")) for r in runs if r.metrics_path.is_file()]
+    for path, have in saved:
+        keys = [k for k in ("root", "split", "sha256") if have and k in have and have[k] is not None]
+        if keys and any(have[k] != test_set[k] for k in keys):
+            raise ValueError(
+                f"{out} was scored on another test set ({path.name}: {have.get('split')} of {have.get('root')}); "
+                f"this study asks for {test_set['split']} of {test_set['root']}. The test set is part of a study: "
+                "use another --out"
+            )
+
+
 def _n_lines(path: Path) -> int:
     return sum(1 for line in path.read_text().splitlines() if line.strip())
 
@@ -411,7 +444,8 @@ def _train_run(run: _Run, steps: int, eval_every: int, bar: Any, done: int) -> d
 def _evaluate_run(
     run: _Run, steps: int, eval_every: int, data_root: Path, test_split: Path, timing: dict[str, Any], threads: int
 ) -> dict[str, Any]:
-    """Score every evaluated step's checkpoint; write and return ``metrics.json``.
+    """Score every evaluated step's checkpoint; write and return ``metrics.json`` (with the test set it
+    was scored on, ``_test_set_id``).
 
     A run evaluated before (without region rows) keeps its earlier report for the steps whose
     checkpoint was pruned after that evaluation; the kept checkpoints (the final one always) are
@@ -442,6 +476,7 @@ def _evaluate_run(
         "train_seconds": timing.get("train_seconds", 0.0),
         "seconds_per_step": timing["train_seconds"] / n if n else None,
         "torch_threads": threads,
+        "test_set": _test_set_id(data_root, test_split),
     }
     _write_json(run.metrics_path, metrics)
     return metrics
@@ -926,9 +961,18 @@ def run_study(
                 raise ValueError(f"variant {name!r}: {exc}") from exc
             runs.append(_Run(name, seed, cfg, out / "runs" / name / f"seed{seed}"))
     out.mkdir(parents=True, exist_ok=True)
-    # A synthetic set not rendered yet has no finished runs either: nothing to re-evaluate.
-    with_regions = test_path.is_file() and regions_root(data_root, test_path) is not None
-    states = [_run_state(r, out, steps, eval_every, with_regions) for r in runs]
+    # The study folder is locked for the whole study: a second study on it (the same command
+    # twice) would train the same runs and delete the other's checkpoint temporaries.
+    held = contextlib.ExitStack()
+    held.enter_context(lock_folder(out, "sfmdepth study"))
+    try:
+        _check_test_set(out, runs, _test_set_id(data_root, test_path))
+        # A synthetic set not rendered yet has no finished runs either: nothing to re-evaluate.
+        with_regions = test_path.is_file() and regions_root(data_root, test_path) is not None
+        states = [_run_state(r, out, steps, eval_every, with_regions) for r in runs]
+    except BaseException:
+        held.close()
+        raise
 
     old_threads = torch.get_num_threads()
     if threads:
@@ -956,6 +1000,7 @@ def run_study(
         n_train, n_test = _n_lines(train_path), _n_lines(test_path)
         data_doc = {
             **data_id,
+            "test_set": _test_set_id(data_root, test_path),
             "root": str(data_root),
             "train_split": str(train_path),
             "test_split": str(test_path),
@@ -1048,6 +1093,7 @@ def run_study(
         return report()
     finally:
         torch.set_num_threads(old_threads)
+        held.close()
 
 
 # --------------------------------------------------------------------------------- command line

@@ -530,6 +530,19 @@ def threading_is_main() -> bool:
     return threading.current_thread() is threading.main_thread()
 
 
+def _run_lock(run_dir: Path) -> Any:
+    """The run folder's lock (``files.lock_folder``), held by the main process of the run: two
+    ``train`` on one ``--run-dir`` would otherwise both write its config and checkpoints. The
+    other processes of a ``torchrun`` job share the folder with their rank 0."""
+    import contextlib
+
+    from .files import lock_folder
+
+    if int(os.environ.get("RANK", "0")) != 0:
+        return contextlib.nullcontext(run_dir)
+    return lock_folder(run_dir, "sfmdepth train")
+
+
 def run(
     cfg: TrainConfig,
     run_dir: str | os.PathLike,
@@ -537,17 +550,77 @@ def run(
     dataset: Dataset | None = None,
     progress: bool = True,
 ) -> int:
-    """Build a :class:`Trainer`, optionally resume, train; the body of ``sfmdepth train``."""
+    """Build a :class:`Trainer`, optionally resume, train; the body of ``sfmdepth train``.
+
+    The run folder is locked for the call: a second run on it is refused, naming the holder's pid.
+    """
     run_dir = Path(run_dir)
-    last = run_dir / CHECKPOINT_DIR / LAST_CHECKPOINT
-    if not resume and last.exists():
+    with _run_lock(run_dir):
+        last = run_dir / CHECKPOINT_DIR / LAST_CHECKPOINT
+        if not resume and last.exists():
+            raise ValueError(
+                f"{run_dir} already holds a run ({last}); pass --resume to continue it or choose a new --run-dir"
+            )
+        ckpt = load_checkpoint_file(last, "cpu") if resume else None
+        return _train(cfg, run_dir, ckpt, dataset, progress)
+
+
+def resume_run(
+    run_dir: str | os.PathLike, overrides: dict[str, Any], dataset: Dataset | None = None, progress: bool = True
+) -> int:
+    """``sfmdepth train --resume``: continue ``run_dir`` from ``last.pt`` with ``overrides`` (the
+    options given on the command line) applied to its config.
+
+    The run's ``config.json`` must agree with the config inside ``last.pt`` on every field not
+    overridden: a hand-edited ``config.json`` is refused rather than half applied (the checkpoint's
+    weights, optimiser state and data position belong to its own config).
+
+    Raises:
+        FileNotFoundError: not a run folder.
+        ValueError: ``config.json`` and the checkpoint disagree, or ``--steps`` is below the step
+            the run has reached.
+    """
+    from dataclasses import fields, replace
+
+    from .checkpoint import config_of
+
+    run_dir = Path(run_dir)
+    saved = run_dir / "config.json"
+    if not saved.is_file():
+        raise FileNotFoundError(f"--resume: {saved} not found (is {run_dir} a run folder?)")
+    with _run_lock(run_dir):
+        on_disk = TrainConfig.load_json(saved)
+        last = run_dir / CHECKPOINT_DIR / LAST_CHECKPOINT
+        ckpt = load_checkpoint_file(last, "cpu")
+        in_ckpt = config_of(ckpt, last)
+        differ = [
+            f.name
+            for f in fields(TrainConfig)
+            if f.name not in overrides and getattr(on_disk, f.name) != getattr(in_ckpt, f.name)
+        ]
+        if differ:
+            shown = ", ".join(f"{k}: {getattr(on_disk, k)!r} vs {getattr(in_ckpt, k)!r}" for k in differ[:4])
+            raise ValueError(
+                f"--resume: {saved} differs from the config inside {last} ({shown}); the run continues the "
+                "checkpoint's config: give a change as an option (e.g. --steps) or restore config.json"
+            )
+        cfg = replace(in_ckpt, **overrides)
+        cfg.validate()
+        return _train(cfg, run_dir, ckpt, dataset, progress)
+
+
+def _train(
+    cfg: TrainConfig, run_dir: Path, ckpt: dict[str, Any] | None, dataset: Dataset | None, progress: bool
+) -> int:
+    if ckpt is not None and cfg.steps < int(ckpt["step"]):
         raise ValueError(
-            f"{run_dir} already holds a run ({last}); pass --resume to continue it or choose a new --run-dir"
+            f"--steps {cfg.steps} is below the step the run in {run_dir} has reached ({ckpt['step']}); "
+            "a resumed run only goes forward: give a larger --steps"
         )
     trainer = Trainer(cfg, run_dir, dataset=dataset, progress=progress)
-    if resume:
-        trainer.resume()
     try:
+        if ckpt is not None:
+            trainer.load_state_dict(ckpt)
         return trainer.train()
     finally:
         teardown_distributed(trainer.info)

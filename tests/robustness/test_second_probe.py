@@ -1,0 +1,195 @@
+"""The second hostile probe (13 BAD, 25 WEAK), sfmdepth side: each case as the probe ran it, now a
+named error before anything is written, or the right result. The shared mechanisms under test:
+the folder lock (``files.lock_folder``), the output-folder policy (``files.prepare_output_folder``,
+``--overwrite``), the typed intrinsics reader (``data.folder.read_intrinsics_json``), the checks
+``infer`` makes before its first write, the size cap (``config.check_image_size``), natural name
+order (``files.natural_key``) and the typed config (``TrainConfig.validate``)."""
+
+from __future__ import annotations
+
+import json
+import os
+import struct
+import subprocess
+import sys
+import textwrap
+import zlib
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+from PIL import Image
+
+from sfmdepth import checkpoint, cli, config, files, predict, study, train
+from sfmdepth.data.errors import DataError
+from sfmdepth.data.folder import VideoFolderDataset, intrinsics_from_json
+from sfmdepth.data.images import read_rgb_uint8, save_png_atomic
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "train"))
+from tinydata import TinyDataset, tiny_config  # noqa: E402
+
+PYTHON_SRC = Path(__file__).resolve().parents[2] / "python"
+
+
+@pytest.fixture(autouse=True)
+def _one_thread(one_torch_thread):
+    yield
+
+
+def _frames(folder: Path, names, size=(64, 32), seed=0) -> Path:
+    folder.mkdir(parents=True, exist_ok=True)
+    rng = np.random.default_rng(seed)
+    for name in names:
+        w, h = size
+        save_png_atomic(folder / name, rng.integers(0, 255, (3, h, w), dtype=np.uint8))
+    return folder
+
+
+def _infer(*args) -> int:
+    return cli.main(["infer", *map(str, args), "--device", "cpu"])
+
+
+def _listing(folder: Path) -> list[str]:
+    return sorted(p.name for p in folder.iterdir()) if folder.exists() else []
+
+
+def _json(tmp_path: Path, doc, name="cam.json") -> Path:
+    path = tmp_path / name
+    path.write_text(json.dumps(doc))
+    return path
+
+
+class _Holder:
+    """Another process holding ``files.lock_folder(folder)`` until stopped."""
+
+    def __init__(self, folder: Path) -> None:
+        code = textwrap.dedent(
+            f"""
+            import sys, time
+            from sfmdepth.files import lock_folder
+            with lock_folder({str(folder)!r}, "holder"):
+                print("held", flush=True)
+                sys.stdin.read()
+            """
+        )
+        env = {**os.environ, "PYTHONPATH": str(PYTHON_SRC)}
+        self.proc = subprocess.Popen(
+            [sys.executable, "-c", code], stdin=subprocess.PIPE, stdout=subprocess.PIPE, text=True, env=env
+        )
+        assert self.proc.stdout.readline().strip() == "held"
+
+    def stop(self) -> None:
+        self.proc.communicate(timeout=30)  # closes its stdin (it exits, releasing the lock) and stdout
+
+
+# ------------------------------------------------------------------------------ BAD 2, WEAK: locks
+def test_a_second_train_on_a_locked_run_dir_is_refused_naming_the_pid(tmp_path, capsys, monkeypatch):
+    # BAD 2: two trains on one --run-dir both exited 0 and left config of B beside last.pt of A.
+    monkeypatch.setattr(train, "build_dataset", lambda cfg: TinyDataset(2))
+    run = tmp_path / "run"
+    holder = _Holder(run)
+    try:
+        argv = ["train", "--preset", "cpu-tiny", "--run-dir", str(run), "--height", "32", "--width", "64"]
+        rc = cli.main([*argv, "--steps", "1"])
+        err = capsys.readouterr().err
+    finally:
+        holder.stop()
+    assert rc == cli.EXIT_ERROR, err
+    assert str(run) in err and f"pid {holder.proc.pid}" in err and "in use" in err
+    assert _listing(run) == []  # nothing of the refused run; the holder's lock file is gone
+    # Once the holder is gone the folder is free again.
+    assert cli.main([*argv, "--steps", "1"]) == 0
+
+
+def test_a_second_study_on_a_locked_folder_is_refused(tmp_path, monkeypatch):
+    # WEAK: two identical studies at once: one died with a raw [Errno 2] when the other's
+    # stale-temp cleanup deleted its in-flight checkpoint temporary.
+    def no_training(*a, **k):
+        raise AssertionError("the study trained although its folder is locked")
+
+    monkeypatch.setattr(train, "Trainer", no_training)
+    out = tmp_path / "study"
+    holder = _Holder(out)
+    try:
+        with pytest.raises(files.FolderInUseError, match=f"pid {holder.proc.pid}"):
+            study.run_study(out, ["full"], [0], steps=1, preset="cpu-tiny", progress=False)
+    finally:
+        holder.stop()
+
+
+def test_the_lock_is_released_and_reentrant(tmp_path):
+    folder = tmp_path / "f"
+    with files.lock_folder(folder, "a"):
+        assert (folder / files.LOCK_NAME).read_text().strip() == str(os.getpid())
+        with files.lock_folder(folder, "b"):  # the same process (cli -> train.run) shares it
+            pass
+        assert (folder / files.LOCK_NAME).is_file()
+    assert _listing(folder) == []
+
+
+# ------------------------------------------------------------------------------ BAD 3: study test set
+def test_a_finished_study_rerun_with_another_test_split_is_refused(tmp_path, kitti_sample, monkeypatch):
+    # BAD 3: runs scored on 3 frames, baselines on 10, in one table.
+    drive = "2011_09_26/2011_09_26_drive_0013_sync"
+    train_split, first, second = (tmp_path / n for n in ("train.txt", "test_a.txt", "test_b.txt"))
+    train_split.write_text("".join(f"{drive} {i} l\n" for i in range(1, 6)))
+    first.write_text("".join(f"{drive} {i} l\n" for i in (5, 10, 15)))
+    second.write_text("".join(f"{drive} {i} l\n" for i in range(1, 11)))
+    out = tmp_path / "study"
+    out.mkdir()
+    # What a study scored on `first` leaves: its report's data block records the test set.
+    scored = {"data": {"root": str(kitti_sample.resolve()), "test_split": str(first.resolve())}}
+    (out / "study.json").write_text(json.dumps(scored))
+
+    def no_training(*a, **k):
+        raise AssertionError("trained on a study folder of another test set")
+
+    monkeypatch.setattr(train, "Trainer", no_training)
+    args = dict(steps=1, preset="cpu-tiny", data=kitti_sample, train_split=train_split, progress=False)
+    with pytest.raises(ValueError, match="another test set") as exc:
+        study.run_study(out, ["full"], [0], test_split=second, **args)
+    assert str(second.resolve()) in str(exc.value) and "another --out" in str(exc.value)
+    # A run's metrics.json records the test set too (with the split's hash): an edited split file
+    # under the same name is another test set.
+    run = out / "runs" / "full" / "seed0"
+    run.mkdir(parents=True)
+    (out / "study.json").unlink()
+    recorded = study._test_set_id(kitti_sample.resolve(), first.resolve())
+    (run / "metrics.json").write_text(json.dumps({"test_set": recorded}))
+    first.write_text(f"{drive} 5 l\n")
+    with pytest.raises(ValueError, match="another test set"):
+        study.run_study(out, ["full"], [0], test_split=first, **args)
+
+
+# ------------------------------------------------------------------------------ WEAK: resume
+@pytest.fixture()
+def run_at_step_3(tmp_path, monkeypatch) -> Path:
+    monkeypatch.setattr(train, "build_dataset", lambda cfg: TinyDataset(2))
+    run = tmp_path / "run"
+    argv = ["train", "--preset", "cpu-tiny", "--run-dir", str(run), "--height", "32", "--width", "64"]
+    assert cli.main([*argv, "--steps", "3", "--no-progress"]) == 0
+    return run
+
+
+def test_resume_with_fewer_steps_than_done_is_refused(run_at_step_3, capsys):
+    # WEAK: --resume --steps 2 on a run at step 3 exited 0 and rewrote config.json.
+    before = (run_at_step_3 / "config.json").read_text()
+    rc = cli.main(["train", "--run-dir", str(run_at_step_3), "--resume", "--steps", "2", "--no-progress"])
+    assert rc == cli.EXIT_ERROR and "below the step" in capsys.readouterr().err
+    assert (run_at_step_3 / "config.json").read_text() == before
+
+
+def test_resume_compares_config_json_with_the_checkpoint(run_at_step_3, capsys):
+    # WEAK: a hand-edited config.json was resumed without comparing it to the checkpoint's config.
+    saved = run_at_step_3 / "config.json"
+    doc = json.loads(saved.read_text())
+    saved.write_text(json.dumps({**doc, "lr": 0.5}))
+    rc = cli.main(["train", "--run-dir", str(run_at_step_3), "--resume", "--steps", "4", "--no-progress"])
+    err = capsys.readouterr().err
+    assert rc == cli.EXIT_ERROR and "lr: 0.5 vs" in err and "config.json" in err
+    # The same change given as an option is what --resume is for.
+    saved.write_text(json.dumps(doc))
+    args = ["--resume", "--steps", "4", "--lr", "0.0002", "--no-progress"]
+    assert cli.main(["train", "--run-dir", str(run_at_step_3), *args]) == 0
+    assert json.loads(saved.read_text())["lr"] == 0.0002
