@@ -37,6 +37,64 @@ from .files import write_text_atomic
 
 # The depth net's encoder downsamples by 32 (docs/design.md "Networks"), so sizes must divide by it.
 SIZE_MULTIPLE = 32
+#: The one size cap of sfmdepth, pixels: decoded images and video frames, --height/--width of
+#: train and export, and the size a checkpoint's config asks for. 16384 px a side and 2^26 px
+#: (64 Mpx, 8192 x 8192) in all are far beyond any camera's frames that are trained on (KITTI:
+#: 1242 x 375) and below what exhausts memory before a message could say why (a 32768^2 export
+#: input alone is 12.9 GB of float32).
+MAX_IMAGE_SIDE = 16384
+MAX_IMAGE_PIXELS = 1 << 26
+#: Upper bound of --num-workers: more DataLoader processes than this is a typo, not a machine.
+MAX_NUM_WORKERS = 256
+#: Seeds are numpy's and torch's: integers in [0, 2^32).
+MAX_SEED = 2**32 - 1
+
+
+def check_image_size(width: int, height: int, what: str) -> None:
+    """Refuse an image size beyond the cap (:data:`MAX_IMAGE_SIDE`, :data:`MAX_IMAGE_PIXELS`).
+
+    Args:
+        width: pixels.
+        height: pixels.
+        what: what has that size, for the message (a file, an option, a checkpoint).
+
+    Raises:
+        ValueError: a side or the pixel count beyond the cap.
+    """
+    if width > MAX_IMAGE_SIDE or height > MAX_IMAGE_SIDE or width * height > MAX_IMAGE_PIXELS:
+        raise ValueError(
+            f"{what}: {width}x{height} (width x height) is beyond sfmdepth's size cap ({MAX_IMAGE_SIDE} px a side, "
+            f"{MAX_IMAGE_PIXELS // (1 << 20)} Mpx in all); resize it first"
+        )
+
+
+def _check_types(cfg: Any) -> None:
+    """Each field holds a value of its declared type (a config from JSON, a study variant, a
+    hand-edited config.json): a string where a number belongs is named here, not by a comparison."""
+    for f in dataclasses.fields(cfg):
+        value = getattr(cfg, f.name)
+        kind = str(f.type)
+        if kind.endswith(" | None"):
+            if value is None:
+                continue
+            kind = kind[: -len(" | None")]
+        ok = {
+            "int": isinstance(value, int) and not isinstance(value, bool),
+            "float": isinstance(value, (int, float)) and not isinstance(value, bool),
+            "bool": isinstance(value, bool),
+            "str": isinstance(value, str),
+        }.get(kind)
+        if kind.startswith("tuple"):
+            ok = isinstance(value, (tuple, list)) and all(
+                isinstance(v, (int, float)) and not isinstance(v, bool) for v in value
+            )
+        elif kind.startswith("dict"):
+            ok = isinstance(value, dict)
+        if ok is False:
+            want = {"int": "an integer", "float": "a number", "bool": "true or false", "str": "a string"}.get(
+                kind, kind
+            )
+            raise ValueError(f"{f.name} must be {want}; got {value!r}")
 
 
 GROUPS = (
@@ -234,6 +292,7 @@ class TrainConfig:
 
     def validate(self) -> None:
         """Raise ``ValueError`` naming the first inconsistent field."""
+        _check_types(self)
         for f in dataclasses.fields(self):
             value = getattr(self, f.name)
             values = value if isinstance(value, (tuple, list)) else (value,)
@@ -245,8 +304,10 @@ class TrainConfig:
             raise ValueError(f"betas must lie in [0, 1) and eps be > 0; got betas {self.betas}, eps {self.eps}")
         if self.autosave_minutes < 0:
             raise ValueError(f"autosave_minutes must be >= 0 (0 = off); got {self.autosave_minutes}")
-        if self.num_workers < 0:
-            raise ValueError(f"num_workers must be >= 0; got {self.num_workers}")
+        if not 0 <= self.num_workers <= MAX_NUM_WORKERS:
+            raise ValueError(f"num_workers must be between 0 and {MAX_NUM_WORKERS}; got {self.num_workers}")
+        if not 0 <= self.seed <= MAX_SEED:
+            raise ValueError(f"seed must be between 0 and {MAX_SEED} (numpy's and torch's seeds); got {self.seed}")
         if self.image_every < 0:
             raise ValueError(f"image_every must be >= 0 (0 = never); got {self.image_every}")
         if self.height % SIZE_MULTIPLE or self.width % SIZE_MULTIPLE or self.height <= 0 or self.width <= 0:
@@ -254,6 +315,7 @@ class TrainConfig:
                 f"height and width must be positive multiples of {SIZE_MULTIPLE} (the depth net "
                 f"downsamples by {SIZE_MULTIPLE}); got {self.height}x{self.width}"
             )
+        check_image_size(self.width, self.height, "the training size (--width, --height)")
         for f in dataclasses.fields(self):
             allowed = f.metadata.get("choices")
             if allowed and getattr(self, f.name) not in allowed:

@@ -74,6 +74,7 @@ def export_model(
     Raises:
         FileNotFoundError, ValueError: a missing or bad checkpoint, format or size (nothing written).
     """
+    from .config import check_image_size
     from .models.depth import STRIDE
     from .predict import load_depth_model
 
@@ -86,6 +87,7 @@ def export_model(
         raise ValueError(
             f"export size must be positive multiples of {STRIDE} (the depth net downsamples by {STRIDE}); got {h}x{w}"
         )
+    check_image_size(w, h, "export size (--width, --height)")
     model = ExportedDepth(net).eval().requires_grad_(False)
     meta = {
         "format": fmt,

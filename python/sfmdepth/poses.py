@@ -39,7 +39,7 @@ from typing import Iterator, Sequence
 import numpy as np
 import torch
 
-from .checkpoint import load_checkpoint_file
+from .checkpoint import config_of, load_checkpoint_file, load_weights
 from .config import TrainConfig
 from .distributed import resolve_device
 
@@ -76,10 +76,10 @@ def load_pose_model(
     from .models import PoseNet
 
     ckpt = load_checkpoint_file(checkpoint, map_location="cpu")
-    cfg = TrainConfig.from_dict(ckpt["config"])
+    cfg = config_of(ckpt, checkpoint)
     width = cfg.width_mult if cfg.pose_width is None else cfg.pose_width
     net = PoseNet(width=width, output_scale=cfg.pose_scale)
-    net.load_state_dict(ckpt["ema_pose" if use_ema else "pose_net"])
+    load_weights(net, ckpt, "ema_pose" if use_ema else "pose_net", checkpoint)
     return net.to(device).eval(), cfg
 
 

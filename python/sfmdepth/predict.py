@@ -16,7 +16,7 @@ from typing import Iterator, Sequence, TypeVar
 import numpy as np
 import torch
 
-from .checkpoint import load_checkpoint_file
+from .checkpoint import config_of, load_checkpoint_file, load_weights
 from .config import TrainConfig
 from .data.images import save_npy_atomic
 from .distributed import resolve_device
@@ -46,9 +46,9 @@ def load_depth_model(
     from .models import DepthNet
 
     ckpt = load_checkpoint_file(checkpoint, map_location="cpu")
-    cfg = TrainConfig.from_dict(ckpt["config"])
+    cfg = config_of(ckpt, checkpoint)
     net = DepthNet(encoder=cfg.encoder, width=cfg.width_mult)
-    net.load_state_dict(ckpt["ema_depth" if use_ema else "depth_net"])
+    load_weights(net, ckpt, "ema_depth" if use_ema else "depth_net", checkpoint)
     return net.to(device).eval(), cfg
 
 

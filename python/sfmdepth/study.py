@@ -150,6 +150,8 @@ def parse_overrides(items: Iterable[str], what: str = "--set") -> dict[str, Any]
                 f"{what}: {key!r} is set by the study itself (one of {list(RESERVED_KEYS)}); "
                 f"use the study's own option instead"
             )
+        if key in out:
+            raise ValueError(f"{what}: {key!r} is given twice ({item!r} after {key}={json.dumps(out[key])})")
         out[key] = parse_value(value.strip())
     return out
 

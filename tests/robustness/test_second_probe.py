@@ -162,6 +162,97 @@ def test_a_finished_study_rerun_with_another_test_split_is_refused(tmp_path, kit
         study.run_study(out, ["full"], [0], test_split=first, **args)
 
 
+# ------------------------------------------------------------------------------ WEAK: the size cap
+def _png_header_only(path: Path, width: int, height: int) -> Path:
+    """A PNG whose header claims width x height (grey, 1 bit) with almost no pixel data."""
+
+    def chunk(kind: bytes, data: bytes) -> bytes:
+        return struct.pack(">I", len(data)) + kind + data + struct.pack(">I", zlib.crc32(kind + data))
+
+    ihdr = struct.pack(">IIBBBBB", width, height, 1, 0, 0, 0, 0)
+    path.write_bytes(
+        b"\x89PNG\r\n\x1a\n" + chunk(b"IHDR", ihdr) + chunk(b"IDAT", zlib.compress(b"\0" * 64)) + chunk(b"IEND", b"")
+    )
+    return path
+
+
+@pytest.mark.parametrize("size", [(14000, 13000), (9000, 9000)])
+def test_an_image_beyond_the_size_cap_is_a_named_error(tmp_path, size):
+    # WEAK: a 14000x13000 PNG raised Pillow's DecompressionBombError (a traceback); 9000x9000 is
+    # under Pillow's own limit but over the cap: refused from the header, before decoding.
+    path = _png_header_only(tmp_path / "big.png", *size)
+    with pytest.raises(DataError, match="size cap") as exc:
+        read_rgb_uint8(path)
+    assert str(path) in str(exc.value)
+
+
+def test_export_and_train_sizes_beyond_the_cap_are_named(tmp_path, tiny_checkpoint, capsys):
+    # WEAK: export --height 32768 --width 32768 and train --height 32000 ended in MemoryError.
+    out = tmp_path / "m.pt"
+    argv = ["export", "--checkpoint", str(tiny_checkpoint), "--format", "torchscript", "--out", str(out)]
+    assert cli.main([*argv, "--height", "32768", "--width", "32768"]) == cli.EXIT_ERROR
+    assert "size cap" in capsys.readouterr().err and not out.exists()
+    rc = cli.main(["train", "--preset", "cpu-tiny", "--run-dir", str(tmp_path / "r"), "--height", "32000"])
+    assert rc == cli.EXIT_ERROR and "size cap" in capsys.readouterr().err and not (tmp_path / "r").exists()
+
+
+def _edited_checkpoint(src: Path, dst: Path, **config_changes) -> Path:
+    ckpt = torch.load(src, map_location="cpu", weights_only=True)
+    ckpt["config"] = {**ckpt["config"], **config_changes}
+    checkpoint.save_checkpoint_file(ckpt, dst)
+    return dst
+
+
+def test_a_checkpoint_whose_config_is_beyond_the_cap_is_refused(tmp_path, tiny_checkpoint):
+    # WEAK: a config saying 131072^2 reached a MemoryError.
+    bad = _edited_checkpoint(tiny_checkpoint, tmp_path / "big.pt", height=131072, width=131072)
+    with pytest.raises(checkpoint.CheckpointError, match="size cap") as exc:
+        predict.load_depth_model(bad)
+    assert str(bad) in str(exc.value)
+
+
+def test_weights_that_do_not_fit_the_config_are_one_named_error(tmp_path, tiny_checkpoint):
+    # WEAK: a config saying resnet50 beside resnet18 weights gave a 67-line RuntimeError.
+    bad = _edited_checkpoint(tiny_checkpoint, tmp_path / "r50.pt", encoder="resnet50")
+    with pytest.raises(checkpoint.CheckpointError) as exc:
+        predict.load_depth_model(bad)
+    msg = str(exc.value)
+    assert "\n" not in msg and "do not fit" in msg and "'resnet50'" in msg and str(bad) in msg
+
+
+# ------------------------------------------------------------------------------ BAD 10 + WEAK: the typed config
+def test_num_workers_has_an_upper_bound(tmp_path, capsys):
+    # BAD 10: --num-workers had no upper bound (the --threads bug's twin).
+    rc = cli.main(["train", "--preset", "cpu-tiny", "--run-dir", str(tmp_path / "r"), "--num-workers", "100000"])
+    assert rc == cli.EXIT_ERROR and f"between 0 and {config.MAX_NUM_WORKERS}" in capsys.readouterr().err
+    assert not (tmp_path / "r").exists()
+
+
+def test_a_variant_value_of_the_wrong_type_is_named(tmp_path):
+    # WEAK: 'v:lr=fast' gave "'>' not supported between 'str' and 'int'".
+    with pytest.raises(ValueError, match="lr must be a number; got 'fast'"):
+        study.run_study(tmp_path / "s", ["v:lr=fast"], [0], steps=1, preset="cpu-tiny", progress=False)
+    assert not (tmp_path / "s").exists()
+
+
+def test_a_variant_key_given_twice_is_refused():
+    # WEAK: 'v:lr=0.001;lr=0.002' kept the last.
+    with pytest.raises(ValueError, match="'lr' is given twice"):
+        study.parse_variant("v:lr=0.001;lr=0.002")
+
+
+def test_a_negative_seed_is_refused_before_the_study_starts(tmp_path):
+    # WEAK: --seeds -1 failed after the run started, leaving seed-1/config.json and a checkpoint.
+    with pytest.raises(ValueError, match="seed must be between 0"):
+        study.run_study(tmp_path / "s", ["full"], [-1], steps=1, preset="cpu-tiny", progress=False)
+    assert not (tmp_path / "s").exists()
+
+
+def test_a_hand_edited_config_is_type_checked():
+    with pytest.raises(ValueError, match="batch_size must be an integer; got '2'"):
+        config.TrainConfig.from_dict({**tiny_config().to_dict(), "batch_size": "2"}).validate()
+
+
 # ------------------------------------------------------------------------------ WEAK: resume
 @pytest.fixture()
 def run_at_step_3(tmp_path, monkeypatch) -> Path:

@@ -29,6 +29,7 @@ from typing import List, Optional, Tuple
 import numpy as np
 from torch.utils.data import Dataset
 
+from ..config import check_image_size
 from .augment import build_sample
 from .errors import DataError
 from .images import read_rgb_uint8, resize_rgb_uint8, scale_intrinsics
@@ -142,6 +143,7 @@ class VideoFolderDataset(Dataset):
             tail = probe.stderr.strip().splitlines()[-1:] or ["no video stream"]
             raise DataError(f"cannot decode video {self.path}: {tail[0]}")
         w0, h0 = int(match[1]), int(match[2])
+        check_image_size(w0, h0, f"video {self.path}")
         cmd = [exe, "-v", "error", "-i", str(self.path), "-f", "rawvideo", "-pix_fmt", "rgb24", "-"]
         frames: List[np.ndarray] = []
         frame_bytes = w0 * h0 * 3

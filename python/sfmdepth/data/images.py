@@ -9,12 +9,14 @@ sampling 2×2 and aliasing). The resized image stays uint8 (Pillow resizes 8-bit
 from __future__ import annotations
 
 import os
+import warnings
 from pathlib import Path
 from typing import Optional, Sequence, Tuple, Union
 
 import numpy as np
 from PIL import Image
 
+from ..config import check_image_size
 from ..files import write_atomic
 from .errors import DataError
 
@@ -123,13 +125,21 @@ def read_rgb_uint8(
     _check_size(height, width)
     path = Path(path)
     try:
-        with Image.open(path) as pil:
-            pil.load()  # decode now: a truncated file fails here, not later
-            size0 = pil.size
-            rgb = _to_rgb8(pil, path)
+        with warnings.catch_warnings():
+            # Pillow's own bomb guard warns (or raises) at other sizes; the cap below is the one rule.
+            warnings.simplefilter("ignore", Image.DecompressionBombWarning)
+            with Image.open(path) as pil:
+                check_image_size(pil.size[0], pil.size[1], f"image {path}")  # from the header, before decoding
+                pil.load()  # decode now: a truncated file fails here, not later
+                size0 = pil.size
+                rgb = _to_rgb8(pil, path)
     except FileNotFoundError:
         raise DataError(f"image file not found: {path}") from None
+    except Image.DecompressionBombError as exc:
+        raise DataError(f"image {path} is beyond sfmdepth's size cap: {exc}") from None
     except (OSError, SyntaxError, ValueError) as exc:
+        if isinstance(exc, ValueError) and "size cap" in str(exc):
+            raise DataError(str(exc)) from None
         raise DataError(f"cannot decode image {path}: {exc}") from None
     if height is not None and rgb.size != (width, height):
         rgb = rgb.resize((int(width), int(height)), Image.Resampling.BILINEAR)
