@@ -92,7 +92,7 @@ def test_folder_bad_data(tmp_path):
     folder = write_frames(tmp_path / "frames", frames(4))
     with pytest.raises(DataError, match=r"k2\.json lacks cy"):
         VideoFolderDataset(folder, write_json(tmp_path / "k2.json", {"fx": 1, "fy": 1, "cx": 1}), 32, 48)
-    with pytest.raises(DataError, match=r"k3\.json: fx, fy must be positive"):
+    with pytest.raises(DataError, match=r"k3\.json: fx must be a finite number > 0"):
         VideoFolderDataset(folder, write_json(tmp_path / "k3.json", {"fx": -1, "fy": 1, "cx": 1, "cy": 1}), 32, 48)
     (tmp_path / "k4.json").write_text("{fx: 1")
     with pytest.raises(DataError, match=r"k4\.json is not valid JSON"):

@@ -162,6 +162,64 @@ def test_a_finished_study_rerun_with_another_test_split_is_refused(tmp_path, kit
         study.run_study(out, ["full"], [0], test_split=first, **args)
 
 
+# ------------------------------------------------------------------------------ BAD 7, 8, 13 + WEAK: intrinsics
+@pytest.mark.parametrize(
+    "doc, needle",
+    [
+        ({"fx": 0.5, "fy": 0.5, "cx": 0.5, "cy": 0.5, "normalized": "false"}, "normalized must be true or false"),
+        ({"fx": True, "fy": 700, "cx": 600, "cy": 180}, "fx must be a number"),
+        ({"fx": 700, "fy": 700, "cx": 600, "cy": 180, "width": 0, "height": 375}, "width must be a positive integer"),
+        ({"fx": 700, "fy": 700, "cx": 600, "cy": 180, "width": 1242.5, "height": 375}, "width must be a positive"),
+        ({"fx": 700, "fy": 700, "cx": 600, "cy": 180, "fx_typo": 1}, "unknown keys ['fx_typo']"),
+        ({"fx": 700, "fy": 700, "cx": -1, "cy": 180}, "cx must be a finite number > 0"),
+        ([[700, 0, 600], [0, 700, 180], [9, 9, 9]], "bottom row [0, 0, 1]"),
+        ([[700, 0, 600], [0, 700, 180], [0, 0, True]], "must be a number"),
+        ({"fx": 1e308, "fy": 0.5, "cx": 0.5, "cy": 0.5, "normalized": True}, "not finite"),
+    ],
+)
+def test_intrinsics_json_is_parsed_with_types(tmp_path, doc, needle):
+    # BAD 7 ("normalized": "false" counted as true: fx -> fx x W), BAD 13 (fx = 1e308 normalised
+    # overflowed to an all-NaN cloud), WEAK (width 0: ZeroDivisionError; {"fx": true} -> 1.0;
+    # a bottom row [9, 9, 9] accepted).
+    path = _json(tmp_path, doc)
+    with pytest.raises(DataError) as exc:
+        intrinsics_from_json(path, (1242, 375))
+    assert needle in str(exc.value) and str(path) in str(exc.value)
+
+
+def test_valid_intrinsics_forms_give_the_same_pixel_K(tmp_path):
+    # The four documented forms of one camera: pixels of the frames, pixels of a double-size
+    # frame (scaled by 1/2), fractions of W and H, a 3x3 matrix.
+    W, H = 1242, 375
+    fx, fy, cx, cy = 721.5, 721.5, 609.6, 172.9
+    want = np.array([[fx, 0, cx], [0, fy, cy], [0, 0, 1]])
+    forms = [
+        {"fx": fx, "fy": fy, "cx": cx, "cy": cy},
+        {"fx": 2 * fx, "fy": 2 * fy, "cx": 2 * cx, "cy": 2 * cy, "width": 2 * W, "height": 2 * H},
+        {"fx": fx / W, "fy": fy / H, "cx": cx / W, "cy": cy / H, "normalized": True},
+        want.tolist(),
+    ]
+    for k, doc in enumerate(forms):
+        np.testing.assert_allclose(intrinsics_from_json(_json(tmp_path, doc, f"{k}.json"), (W, H)), want, rtol=1e-12)
+
+
+def test_train_video_refuses_a_string_boolean(tmp_path):
+    # BAD 8: the same JSON trained --dataset video with fx = 896103.
+    frames = _frames(tmp_path / "frames", [f"f{k}.png" for k in range(3)], size=(1242 // 8, 375 // 8))
+    intr = _json(tmp_path, {"fx": 721.5, "fy": 721.5, "cx": 609.6, "cy": 172.9, "normalized": "false"})
+    with pytest.raises(DataError, match="normalized must be true or false"):
+        VideoFolderDataset(frames, intr, 32, 64)
+
+
+def test_points_from_depth_refuses_a_nan_focal_length():
+    # WEAK: a zero K was refused, fx = NaN gave NaN points silently.
+    import warpcore
+
+    K = np.array([[np.nan, 0, 2], [0, 5, 2], [0, 0, 1]], np.float32)
+    with pytest.raises(ValueError, match="invertible and finite"):
+        warpcore.points_from_depth(np.ones((4, 4), np.float32), K)
+
+
 # ------------------------------------------------------------------------------ WEAK: the size cap
 def _png_header_only(path: Path, width: int, height: int) -> Path:
     """A PNG whose header claims width x height (grey, 1 bit) with almost no pixel data."""

@@ -266,8 +266,8 @@ impl Projector {
     }
 }
 
-/// Inverse of a 3×3 matrix by cofactors times `1 / det`; fails when it is singular (NaN entries
-/// pass through as NaN). Not nalgebra's `try_inverse`, which divides each cofactor by `det`:
+/// Inverse of a 3×3 matrix by cofactors times `1 / det`; fails when it is singular or not finite
+/// (a NaN or infinite entry would turn every back-projected point into NaN). Not nalgebra's `try_inverse`, which divides each cofactor by `det`:
 /// that differs in the last bit for about half of all `K` (measured on 200 000 random
 /// intrinsics), and warpcore's results would change with it.
 fn mat3_inverse(m: &Matrix3<f64>) -> Result<Matrix3<f64>> {
@@ -275,11 +275,11 @@ fn mat3_inverse(m: &Matrix3<f64>) -> Result<Matrix3<f64>> {
     let c01 = m[(1, 2)] * m[(2, 0)] - m[(1, 0)] * m[(2, 2)];
     let c02 = m[(1, 0)] * m[(2, 1)] - m[(1, 1)] * m[(2, 0)];
     let det = m[(0, 0)] * c00 + m[(0, 1)] * c01 + m[(0, 2)] * c02;
-    if det == 0.0 {
+    if det == 0.0 || !det.is_finite() {
         return Err(Error::InvalidValue {
             what: "K".to_string(),
             value: format!("{:?}", m.transpose().as_slice().iter().map(|&x| x as f32).collect::<Vec<_>>()),
-            why: "K must be invertible (determinant is 0)".to_string(),
+            why: format!("K must be invertible and finite (determinant is {det})"),
         });
     }
     let inv_det = 1.0 / det;
