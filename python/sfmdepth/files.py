@@ -1,4 +1,5 @@
-"""Files and folders: the one atomic file writer and the folder lock.
+"""Files and folders: the one atomic file writer, the folder lock and the name order of folder
+readers.
 
 Every file sfmdepth writes goes through a temporary sibling, ``fsync`` and ``os.replace``, so an
 interrupted run never leaves a torn checkpoint, config or prediction:
@@ -13,6 +14,7 @@ from __future__ import annotations
 
 import contextlib
 import os
+import re
 import stat
 import tempfile
 from pathlib import Path
@@ -177,3 +179,11 @@ def _acquire(lock_path: Path, what: str, folder: Path):  # -> TextIO
             return f
         f.close()  # the holder released and removed it between our open and our lock: again
     raise FolderInUseError(f"{what}: cannot lock {folder}: its lock file keeps being replaced")
+
+
+# --------------------------------------------------------------------------------- name order
+def natural_key(path: PathLike) -> list:
+    """Sort key of the one ordering rule of every folder reader: natural name order, digits as
+    numbers (``f2`` before ``f10``), so frames named without zero padding stay in time order."""
+    name = Path(path).name
+    return [(0, int(t), t) if t.isdigit() else (1, 0, t) for t in re.split(r"(\d+)", name) if t]

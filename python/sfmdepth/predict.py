@@ -163,7 +163,7 @@ def _iter_inputs(source: Path, every: int = 1, max_frames: int | None = None) ->
     ``every`` keeps every N-th image or frame (the first, the N+1-th, …); ``max_frames`` stops
     after that many kept ones.
     """
-    from .data.images import read_rgb_uint8
+    from .data.images import image_files, read_rgb_uint8
 
     def keep(items: Iterator[_T]) -> Iterator[_T]:
         kept = 0
@@ -175,7 +175,7 @@ def _iter_inputs(source: Path, every: int = 1, max_frames: int | None = None) ->
                 yield item
 
     if source.is_dir():
-        files = sorted(p for p in source.iterdir() if p.suffix.lower() in IMAGE_SUFFIXES)
+        files = image_files(source, "sfmdepth")
         if not files:
             raise ValueError(f"folder {source} contains no images ({', '.join(IMAGE_SUFFIXES)})")
         # Decode only the kept files.

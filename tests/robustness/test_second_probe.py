@@ -162,6 +162,22 @@ def test_a_finished_study_rerun_with_another_test_split_is_refused(tmp_path, kit
         study.run_study(out, ["full"], [0], test_split=first, **args)
 
 
+# ------------------------------------------------------------------------------ BAD 6: natural order
+def test_poses_reads_a_folder_in_natural_order(tmp_path, tiny_checkpoint):
+    # BAD 6: f0, f1, f10, f11, f2 … — the trajectory was silently wrong.
+    names = [f"f{k}.png" for k in range(12)]
+    frames = _frames(tmp_path / "frames", names)
+    out = tmp_path / "traj.txt"
+    argv = ["poses", str(frames), "--checkpoint", str(tiny_checkpoint), "--out", str(out), "--device", "cpu"]
+    assert cli.main(argv) == 0
+    assert json.loads((tmp_path / "traj.txt.json").read_text())["frames"] == [f"f{k}" for k in range(12)]
+
+
+def test_natural_key_orders_digits_as_numbers_and_never_compares_int_with_str():
+    names = ["f10.png", "f2.png", "1a.png", "a1.png", "f02.png", "f1.png"]
+    assert sorted(names, key=files.natural_key) == ["1a.png", "a1.png", "f1.png", "f02.png", "f2.png", "f10.png"]
+
+
 # ------------------------------------------------------------------------------ BAD 7, 8, 13 + WEAK: intrinsics
 @pytest.mark.parametrize(
     "doc, needle",
@@ -218,6 +234,16 @@ def test_points_from_depth_refuses_a_nan_focal_length():
     K = np.array([[np.nan, 0, 2], [0, 5, 2], [0, 0, 1]], np.float32)
     with pytest.raises(ValueError, match="invertible and finite"):
         warpcore.points_from_depth(np.ones((4, 4), np.float32), K)
+
+
+# ------------------------------------------------------------------------------ WEAK: inputs before the first write
+def test_a_sub_folder_named_like_an_image_is_skipped_with_a_note(tmp_path, tiny_checkpoint, capsys):
+    # WEAK: a sub-folder named x.png failed the whole run.
+    frames = _frames(tmp_path / "frames", ["a.png"])
+    (frames / "x.png").mkdir()
+    out = tmp_path / "out"
+    assert _infer(frames, "--checkpoint", tiny_checkpoint, "--out", out, "--format", "npy") == 0
+    assert "skipped 1 entries" in capsys.readouterr().err and "x.png" not in " ".join(_listing(out))
 
 
 # ------------------------------------------------------------------------------ WEAK: the size cap

@@ -1,7 +1,7 @@
 """Your own camera: a folder of frames, or a video file, plus an intrinsics JSON.
 
-Frames are the image files of the folder (``.png``, ``.jpg``, ``.jpeg``, ``.bmp``), in natural
-name order (``f9.png`` before ``f10.png``); a video file is decoded with imageio-ffmpeg (imageio's ffmpeg
+Frames are the image files of the folder (``sfmdepth.data.images.image_files``: the suffixes of
+``IMAGE_SUFFIXES``), in natural name order (``f9.png`` before ``f10.png``); a video file is decoded with imageio-ffmpeg (imageio's ffmpeg
 backend) once, at construction, and kept in memory at the training size (H·W·3 bytes a frame).
 Sample ``i`` is the triplet of frames ``(i, i+1, i+2)`` with target ``i+1``; all frames must
 have one size.
@@ -37,15 +37,9 @@ from torch.utils.data import Dataset
 from ..config import check_image_size
 from .augment import build_sample
 from .errors import DataError
-from .images import read_rgb_uint8, resize_rgb_uint8, scale_intrinsics
+from .images import IMAGE_SUFFIXES, image_files, read_rgb_uint8, resize_rgb_uint8, scale_intrinsics
 
 __all__ = ["IMAGE_SUFFIXES", "Intrinsics", "intrinsics_from_json", "read_intrinsics_json", "VideoFolderDataset"]
-
-IMAGE_SUFFIXES = (".png", ".jpg", ".jpeg", ".bmp")
-
-
-def _natural_key(path: Path):
-    return [int(t) if t.isdigit() else t for t in re.split(r"(\d+)", path.name)]
 
 
 #: Keys of an intrinsics JSON object; any other key is refused (a typo must not pass silently).
@@ -205,9 +199,7 @@ class VideoFolderDataset(Dataset):
         self._frames: Optional[List[np.ndarray]] = None
         self._files: List[Path] = []
         if self.path.is_dir():
-            self._files = sorted(
-                (p for p in self.path.iterdir() if p.suffix.lower() in IMAGE_SUFFIXES and p.is_file()), key=_natural_key
-            )
+            self._files = image_files(self.path, "sfmdepth train")
             if len(self._files) < 3:
                 raise DataError(f"frame folder {self.path} has {len(self._files)} image files, a triplet needs 3")
             _, self.full_size = read_rgb_uint8(self._files[0])

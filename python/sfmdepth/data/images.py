@@ -9,18 +9,21 @@ sampling 2×2 and aliasing). The resized image stays uint8 (Pillow resizes 8-bit
 from __future__ import annotations
 
 import os
+import sys
 import warnings
 from pathlib import Path
-from typing import Optional, Sequence, Tuple, Union
+from typing import List, Optional, Sequence, Tuple, Union
 
 import numpy as np
 from PIL import Image
 
 from ..config import check_image_size
-from ..files import write_atomic
+from ..files import natural_key, write_atomic
 from .errors import DataError
 
 __all__ = [
+    "IMAGE_SUFFIXES",
+    "image_files",
     "check_shape",
     "load_rgb",
     "read_rgb_uint8",
@@ -33,6 +36,25 @@ __all__ = [
 ]
 
 PathLike = Union[str, "os.PathLike[str]"]
+
+#: The image files a folder reader takes (``infer``, ``poses``, ``--dataset video``).
+IMAGE_SUFFIXES = (".png", ".jpg", ".jpeg", ".bmp", ".ppm", ".tif", ".tiff", ".webp")
+
+
+def image_files(folder: PathLike, what: str = "sfmdepth") -> List[Path]:
+    """The image files of ``folder`` in natural name order (``sfmdepth.files.natural_key``): the one
+    listing of every folder reader. An entry with an image suffix that is not a regular file (a
+    sub-folder named ``x.png``) is skipped with a note on stderr.
+    """
+    folder = Path(folder)
+    files, skipped = [], []
+    for p in folder.iterdir():
+        if p.suffix.lower() in IMAGE_SUFFIXES:
+            (files if p.is_file() else skipped).append(p)
+    if skipped:
+        names = ", ".join(p.name for p in sorted(skipped, key=natural_key)[:3])
+        print(f"{what}: skipped {len(skipped)} entries of {folder} that are not files ({names})", file=sys.stderr)
+    return sorted(files, key=natural_key)
 
 
 def check_shape(x: np.ndarray, shape: Sequence[Optional[int]], name: str) -> None:
