@@ -277,35 +277,44 @@ def _read_json(path: Path) -> Any:
         raise ValueError(f"cannot read {path}: {exc}") from exc
 
 
-def _test_set_id(data_root: Path, test_split: Path) -> dict[str, Any] | None:
+def _test_set_id(out: Path, data_root: Path, test_split: Path) -> dict[str, Any] | None:
     """What a run is scored on: part of the study's identity (a re-run with another test split
-    must not put runs and baselines scored on different frames in one table). None while the
-    split does not exist (a synthetic set not rendered yet)."""
+    must not put runs and baselines scored on different frames in one table). Paths inside the
+    study folder are kept relative to it (a moved study is the same study); None while the split
+    does not exist (a synthetic set not rendered yet)."""
     import hashlib
 
     if not test_split.is_file():
         return None
+
+    def where(path: Path) -> str:
+        try:
+            return f"{_STUDY_TOKEN}/{path.resolve().relative_to(out).as_posix()}"
+        except ValueError:
+            return str(path)
+
     sha = hashlib.sha256(test_split.read_bytes()).hexdigest()
-    return {"root": str(data_root), "split": str(test_split), "sha256": sha}
+    return {"root": where(data_root), "split": where(test_split), "sha256": sha, "n_test": _n_lines(test_split)}
 
 
 def _check_test_set(out: Path, runs: Sequence["_Run"], test_set: dict[str, Any] | None) -> None:
-    """Refuse a study folder whose report or runs were scored on another test set."""
+    """Refuse a study folder whose report or runs were scored on another test set (a report
+    written before the identity was recorded is compared by its number of test lines)."""
     if test_set is None:
         return
     saved: list[tuple[Path, Any]] = []
     if (out / "study.json").is_file():
         data = _read_json(out / "study.json").get("data") or {}
-        have = data.get("test_set") or {"root": data.get("root"), "split": data.get("test_split")}
+        have = data.get("test_set") or {"split": data.get("test_split"), "n_test": data.get("n_test")}
         saved.append((out / "study.json", have))
     saved += [(r.metrics_path, _read_json(r.metrics_path).get("test_set")) for r in runs if r.metrics_path.is_file()]
     for path, have in saved:
-        keys = [k for k in ("root", "split", "sha256") if have and k in have and have[k] is not None]
-        if keys and any(have[k] != test_set[k] for k in keys):
+        keys = ("root", "split", "sha256") if have and "sha256" in have else ("n_test",)
+        if have and any(have.get(k) is not None and have[k] != test_set[k] for k in keys):
             raise ValueError(
-                f"{out} was scored on another test set ({path.name}: {have.get('split')} of {have.get('root')}); "
-                f"this study asks for {test_set['split']} of {test_set['root']}. The test set is part of a study: "
-                "use another --out"
+                f"{out} was scored on another test set ({path.name}: {have.get('split')}, "
+                f"{have.get('n_test')} lines); this study asks for {test_set['split']} of {test_set['root']} "
+                f"({test_set['n_test']} lines). The test set is part of a study: use another --out"
             )
 
 
@@ -478,7 +487,8 @@ def _evaluate_run(
         "train_seconds": timing.get("train_seconds", 0.0),
         "seconds_per_step": timing["train_seconds"] / n if n else None,
         "torch_threads": threads,
-        "test_set": _test_set_id(data_root, test_split),
+        # The study folder holds runs/<variant>/seed<N>.
+        "test_set": _test_set_id(run.run_dir.parents[2], data_root, test_split),
     }
     _write_json(run.metrics_path, metrics)
     return metrics
@@ -968,7 +978,7 @@ def run_study(
     held = contextlib.ExitStack()
     held.enter_context(lock_folder(out, "sfmdepth study"))
     try:
-        _check_test_set(out, runs, _test_set_id(data_root, test_path))
+        _check_test_set(out, runs, _test_set_id(out, data_root, test_path))
         # A synthetic set not rendered yet has no finished runs either: nothing to re-evaluate.
         with_regions = test_path.is_file() and regions_root(data_root, test_path) is not None
         states = [_run_state(r, out, steps, eval_every, with_regions) for r in runs]
@@ -1002,7 +1012,7 @@ def run_study(
         n_train, n_test = _n_lines(train_path), _n_lines(test_path)
         data_doc = {
             **data_id,
-            "test_set": _test_set_id(data_root, test_path),
+            "test_set": _test_set_id(out, data_root, test_path),
             "root": str(data_root),
             "train_split": str(train_path),
             "test_split": str(test_path),

@@ -138,8 +138,9 @@ def test_a_finished_study_rerun_with_another_test_split_is_refused(tmp_path, kit
     second.write_text("".join(f"{drive} {i} l\n" for i in range(1, 11)))
     out = tmp_path / "study"
     out.mkdir()
-    # What a study scored on `first` leaves: its report's data block records the test set.
-    scored = {"data": {"root": str(kitti_sample.resolve()), "test_split": str(first.resolve())}}
+    # What a study scored on `first` before the identity was recorded leaves: its report's data
+    # block with the split and its number of lines.
+    scored = {"data": {"root": str(kitti_sample.resolve()), "test_split": str(first.resolve()), "n_test": 3}}
     (out / "study.json").write_text(json.dumps(scored))
 
     def no_training(*a, **k):
@@ -155,7 +156,7 @@ def test_a_finished_study_rerun_with_another_test_split_is_refused(tmp_path, kit
     run = out / "runs" / "full" / "seed0"
     run.mkdir(parents=True)
     (out / "study.json").unlink()
-    recorded = study._test_set_id(kitti_sample.resolve(), first.resolve())
+    recorded = study._test_set_id(out.resolve(), kitti_sample.resolve(), first.resolve())
     (run / "metrics.json").write_text(json.dumps({"test_set": recorded}))
     first.write_text(f"{drive} 5 l\n")
     with pytest.raises(ValueError, match="another test set"):
