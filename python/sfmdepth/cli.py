@@ -37,6 +37,12 @@ def _apply_threads(args: argparse.Namespace) -> None:
         torch.set_num_threads(n)
 
 
+def _add_overwrite(p: argparse.ArgumentParser) -> None:
+    from .files import OVERWRITE_HELP
+
+    p.add_argument("--overwrite", action="store_true", help=OVERWRITE_HELP)
+
+
 def _add_train(sub: argparse._SubParsersAction) -> None:
     from . import config
 
@@ -74,7 +80,8 @@ def _add_predict(sub: argparse._SubParsersAction) -> None:
         "predict",
         help="depth for every line of a KITTI split, for kitti-eval",
         description="Writes <out>/<index:06d>.npy (float32 depth up to scale) per split line, in "
-        "split order; evaluate with `kitti-eval eval --pred-kind depth`.",
+        "split order; evaluate with `kitti-eval eval --pred-kind depth`. A non-empty output folder is "
+        "refused unless --overwrite.",
     )
     p.add_argument("--checkpoint", required=True, help="checkpoint written by sfmdepth train")
     p.add_argument("--data", required=True, help="KITTI raw root")
@@ -90,6 +97,7 @@ def _add_predict(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--batch-size", type=int, default=8, help="images per forward pass")
     p.add_argument("--device", default="auto", choices=("auto", "cpu", "cuda"), help="compute device")
     p.add_argument("--raw-weights", action="store_true", help="use the raw weights instead of the EMA")
+    _add_overwrite(p)
     _add_threads(p)
     p.set_defaults(func=_cmd_predict)
 
@@ -106,6 +114,7 @@ def _cmd_predict(args: argparse.Namespace) -> int:
         device=args.device,
         use_ema=not args.raw_weights,
         fmt=args.format,
+        overwrite=args.overwrite,
     )
     if args.format == "monodepth2":
         print(f"wrote the disparity stack {args.out} (monodepth2's pred_disps.npy layout)")
@@ -119,7 +128,8 @@ def _add_infer(sub: argparse._SubParsersAction) -> None:
         "infer",
         help="depth of your own image, image folder or video",
         description="Writes, per image or video frame <name>, the files of --format, and depth_scale.json saying "
-        "which scale they carry (relative, a factor, or median-scaled to ground truth).",
+        "which scale they carry (relative, a factor, or median-scaled to ground truth). Every input is checked "
+        "before the first file is written; a non-empty output folder is refused unless --overwrite.",
     )
     from .predict import DEFAULT_INFER_FORMATS, INFER_FORMATS
 
@@ -145,6 +155,7 @@ def _add_infer(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--max-frames", type=int, help="stop after this many images or frames")
     p.add_argument("--batch-size", type=int, default=4, help="images per forward pass")
     p.add_argument("--device", default="auto", choices=("auto", "cpu", "cuda"), help="compute device")
+    _add_overwrite(p)
     _add_threads(p)
     p.set_defaults(func=_cmd_infer)
 
@@ -167,6 +178,7 @@ def _cmd_infer(args: argparse.Namespace) -> int:
         every=args.every,
         max_frames=args.max_frames,
         progress=True,
+        overwrite=args.overwrite,
     )
     print(f"wrote {len(written) - 1} files ({', '.join(formats)}) and depth_scale.json to {args.out}")
     return 0

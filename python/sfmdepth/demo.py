@@ -101,8 +101,9 @@ def main(argv: Sequence[str] | None = None) -> int:
     print("[3/4] predicting the test split", flush=True)
     trained = out / "run" / train.CHECKPOINT_DIR / train.LAST_CHECKPOINT
     preds = {"trained (EMA)": out / "pred_trained", "untrained": out / "pred_untrained"}
-    predict.predict_split(trained, data_root, test_split, preds["trained (EMA)"], device="cpu")
-    predict.predict_split(untrained, data_root, test_split, preds["untrained"], device="cpu")
+    # The demo owns its --out folder: a second demo replaces the first one's predictions.
+    predict.predict_split(trained, data_root, test_split, preds["trained (EMA)"], device="cpu", overwrite=True)
+    predict.predict_split(untrained, data_root, test_split, preds["untrained"], device="cpu", overwrite=True)
     preds["constant depth"] = out / "pred_constant"
     write_constant(preds["trained (EMA)"], preds["constant depth"])
     if write_true_depth(data_root, test_split, out / "pred_true"):

@@ -1,5 +1,5 @@
-"""Files and folders: the one atomic file writer, the folder lock and the name order of folder
-readers.
+"""Files and folders: the one atomic file writer, the folder lock, the output-folder policy and
+the name order of folder readers.
 
 Every file sfmdepth writes goes through a temporary sibling, ``fsync`` and ``os.replace``, so an
 interrupted run never leaves a torn checkpoint, config or prediction:
@@ -179,6 +179,57 @@ def _acquire(lock_path: Path, what: str, folder: Path):  # -> TextIO
             return f
         f.close()  # the holder released and removed it between our open and our lock: again
     raise FolderInUseError(f"{what}: cannot lock {folder}: its lock file keeps being replaced")
+
+
+# --------------------------------------------------------------------------------- output folders
+#: The output-folder policy of every command that writes a folder of results (``predict``,
+#: ``infer``, ``synth``): a folder that already holds files is refused unless the user passes
+#: ``--overwrite``; with it, the files of the kinds the command writes are removed first, so no
+#: file of an earlier run survives beside the new ones (other files are left alone).
+OVERWRITE_HELP = (
+    "write into a non-empty output folder: the files of the kinds this command writes are removed "
+    "first, other files are kept (without it a non-empty folder is refused)"
+)
+
+
+def _visible_entries(folder: Path) -> list[Path]:
+    return sorted((p for p in folder.iterdir() if p.name != LOCK_NAME), key=natural_key)
+
+
+def prepare_output_folder(
+    folder: PathLike, overwrite: bool, owned: Callable[[Path], bool] | None = None, what: str = "--out"
+) -> list[Path]:
+    """Apply the output-folder policy (:data:`OVERWRITE_HELP`) to ``folder``, creating it.
+
+    Args:
+        folder: the output folder.
+        overwrite: the user's ``--overwrite``.
+        owned: which existing entries the command owns (removed with ``overwrite``); None: none.
+        what: the option naming the folder, for messages.
+
+    Returns:
+        The entries removed.
+
+    Raises:
+        FileExistsError: the folder holds files and ``overwrite`` is off, or ``folder`` is a file.
+    """
+    folder = Path(folder)
+    if folder.exists() and not folder.is_dir():
+        raise FileExistsError(f"{what} {folder} is a file, not a folder")
+    if folder.is_dir():
+        entries = _visible_entries(folder)
+        if entries and not overwrite:
+            shown = ", ".join(p.name for p in entries[:3]) + (" …" if len(entries) > 3 else "")
+            raise FileExistsError(
+                f"{what} {folder} is not empty ({len(entries)} entries: {shown}); choose an empty folder or pass "
+                "--overwrite (it removes the files this command writes, keeps the others)"
+            )
+        removed = [p for p in entries if owned is not None and p.is_file() and owned(p)]
+        for p in removed:
+            p.unlink()
+        return removed
+    folder.mkdir(parents=True, exist_ok=True)
+    return []
 
 
 # --------------------------------------------------------------------------------- name order

@@ -283,7 +283,18 @@ def predict_trajectory(
         next_mats.extend(mats[:, 1])
         pending.clear()
 
+    first_size: tuple[int, int] | None = None
     for name, img in _iter_frames(source, split_frames, every, max_frames):
+        # One camera, one size: a frame of another size is another camera (or a thumbnail), and
+        # resizing it to the training size would silently bend the trajectory.
+        size = (img.shape[2], img.shape[1])
+        if first_size is None:
+            first_size = size
+        elif size != first_size:
+            raise ValueError(
+                f"frame {name} is {size[0]}x{size[1]}, the first frame {names[0]} is {first_size[0]}x{first_size[1]}; "
+                "a trajectory is one camera's frames, of one size"
+            )
         names.append(name)
         window = [*window[-2:], resize_rgb_uint8(img, cfg.height, cfg.width)]
         if len(window) == 3:

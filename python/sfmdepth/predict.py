@@ -8,10 +8,11 @@ per-image median scaling (``--pred-kind depth``).
 
 from __future__ import annotations
 
+import contextlib
 import os
 import sys
 from pathlib import Path
-from typing import Iterator, Sequence, TypeVar
+from typing import Callable, Iterator, Sequence, TypeVar
 
 import numpy as np
 import torch
@@ -83,6 +84,7 @@ def predict_split(
     device: str = "auto",
     use_ema: bool = True,
     fmt: str = "folder",
+    overwrite: bool = False,
 ) -> list[Path]:
     """Depth for every split line, in order, in one of two layouts.
 
@@ -102,6 +104,10 @@ def predict_split(
         batch_size: Images per forward pass.
         device: ``auto``, ``cpu`` or ``cuda``.
         use_ema: Predict with the EMA weights (default).
+        fmt: ``folder`` or ``monodepth2`` (above).
+        overwrite: Write into a non-empty ``out_dir`` (``fmt="folder"``), removing its
+            ``NNNNNN.npy`` files first (``sfmdepth.files.prepare_output_folder``); without it a
+            non-empty folder is refused, so no prediction of an earlier split is scored with this one.
 
     Returns:
         The written paths, in split order.
@@ -123,92 +129,118 @@ def predict_split(
     for e, p in zip(entries, paths):
         if not Path(p).is_file():
             raise FileNotFoundError(f"{split_file}:{e.line_no}: image {p} not found")
-    dev = resolve_device(device)
-    net, cfg = load_depth_model(checkpoint, dev, use_ema)
+    with contextlib.ExitStack() as held:
+        if fmt == "folder":  # the folder is checked (and locked) before the checkpoint is read
+            held.enter_context(output_folder(out, overwrite, _is_prediction_file, "sfmdepth predict"))
+        dev = resolve_device(device)
+        net, cfg = load_depth_model(checkpoint, dev, use_ema)
 
-    def depths() -> Iterator[tuple[Sequence[int], np.ndarray]]:
-        """(split indices, depth (n, H, W)) batch by batch, in split order."""
-        for idx in _chunks(list(range(len(paths))), batch_size):
-            imgs = torch.from_numpy(np.stack([load_rgb(paths[i], cfg.height, cfg.width) for i in idx])).to(dev)
-            yield idx, depth_from_images(net, imgs).cpu().numpy()[:, 0]
+        def depths() -> Iterator[tuple[Sequence[int], np.ndarray]]:
+            """(split indices, depth (n, H, W)) batch by batch, in split order."""
+            for idx in _chunks(list(range(len(paths))), batch_size):
+                imgs = torch.from_numpy(np.stack([load_rgb(paths[i], cfg.height, cfg.width) for i in idx])).to(dev)
+                yield idx, depth_from_images(net, imgs).cpu().numpy()[:, 0]
 
-    if fmt == "monodepth2":
-        disps = [np.float32(1.0) / d for _, d in depths()]
-        out.parent.mkdir(parents=True, exist_ok=True)
-        return [save_npy_atomic(out, np.ascontiguousarray(np.concatenate(disps), dtype=np.float32))]
-    out.mkdir(parents=True, exist_ok=True)
-    # kitti-eval reads every NNNNNN.npy of the folder: files of an earlier, longer prediction
-    # would be scored with this one, so the ones this run does not write are removed (and said).
-    stale = sorted(
-        p for p in out.glob("[0-9][0-9][0-9][0-9][0-9][0-9].npy") if not p.stem.isdigit() or int(p.stem) >= len(paths)
+        if fmt == "monodepth2":
+            disps = [np.float32(1.0) / d for _, d in depths()]
+            out.parent.mkdir(parents=True, exist_ok=True)
+            return [save_npy_atomic(out, np.ascontiguousarray(np.concatenate(disps), dtype=np.float32))]
+        written = []
+        for idx, depth in depths():
+            for i, d in zip(idx, depth):
+                written.append(save_npy_atomic(out / f"{i:06d}.npy", np.ascontiguousarray(d, dtype=np.float32)))
+        return written
+
+
+def _is_prediction_file(p: Path) -> bool:
+    """A file of ``predict``'s folder layout (what kitti-eval reads: ``NNNNNN.npy``)."""
+    return p.suffix == ".npy" and len(p.stem) == 6 and p.stem.isdigit()
+
+
+@contextlib.contextmanager
+def output_folder(out: Path, overwrite: bool, owned: Callable[[Path], bool], what: str) -> Iterator[Path]:
+    """The output folder of ``predict`` and ``infer``, held for the block: locked against a second
+    command (``files.lock_folder``), then the output-folder policy (``files.prepare_output_folder``)."""
+    from .files import lock_folder, prepare_output_folder
+
+    if out.exists() and not out.is_dir():
+        raise FileExistsError(f"--out {out} is a file, not a folder")
+    with lock_folder(out, what):
+        removed = prepare_output_folder(out, overwrite, owned)
+        if removed:
+            print(
+                f"{what}: --overwrite removed {len(removed)} files of an earlier run from {out} ({removed[0].name} …)",
+                file=sys.stderr,
+            )
+        yield out
+
+
+def _image_inputs(source: Path, every: int = 1, max_frames: int | None = None) -> list[tuple[str, Path]] | None:
+    """``(name, file)`` of the kept images of an image file or folder (natural name order,
+    ``every`` / ``max_frames`` applied); None for a video. Nothing is decoded.
+
+    Raises:
+        FileNotFoundError: no such input.
+        ValueError: a folder without images, or an input that is no image, video or folder.
+    """
+    from .data.images import image_files
+
+    if source.is_dir():
+        files = image_files(source, "sfmdepth")
+        if not files:
+            raise ValueError(f"folder {source} contains no images ({', '.join(IMAGE_SUFFIXES)})")
+        kept = files[::every][:max_frames]
+        return [(p.stem, p) for p in kept]
+    if source.suffix.lower() in VIDEO_SUFFIXES and source.is_file():
+        return None
+    if source.suffix.lower() in IMAGE_SUFFIXES and source.is_file():
+        return [(source.stem, source)]
+    if not source.exists():
+        raise FileNotFoundError(f"input {source} not found")
+    raise ValueError(
+        f"input {source}: not an image ({', '.join(IMAGE_SUFFIXES)}), a video ({', '.join(VIDEO_SUFFIXES)}) or a folder"
     )
-    for p in stale:
-        p.unlink()
-    if stale:
-        print(
-            f"predict: removed {len(stale)} older prediction files from {out} ({stale[0].name} …) that this "
-            f"split of {len(paths)} lines does not write",
-            file=sys.stderr,
-        )
-    written = []
-    for idx, depth in depths():
-        for i, d in zip(idx, depth):
-            written.append(save_npy_atomic(out / f"{i:06d}.npy", np.ascontiguousarray(d, dtype=np.float32)))
-    return written
 
 
 def _iter_inputs(source: Path, every: int = 1, max_frames: int | None = None) -> Iterator[tuple[str, np.ndarray]]:
     """(name, uint8 (3, H, W)) for an image file, a folder of images or a video file, in order.
 
     ``every`` keeps every N-th image or frame (the first, the N+1-th, …); ``max_frames`` stops
-    after that many kept ones.
+    after that many kept ones. Images and frames beyond the size cap (``config.MAX_IMAGE_PIXELS``)
+    are refused before they are decoded.
     """
-    from .data.images import image_files, read_rgb_uint8
+    from .config import check_image_size
+    from .data.images import read_rgb_uint8
 
-    def keep(items: Iterator[_T]) -> Iterator[_T]:
-        kept = 0
-        for n, item in enumerate(items):
-            if max_frames is not None and kept >= max_frames:
-                return
-            if n % every == 0:
+    images = _image_inputs(source, every, max_frames)
+    if images is not None:
+        for name, p in images:  # only the kept files are decoded
+            yield name, read_rgb_uint8(p)[0]
+        return
+    import imageio.v3 as iio
+
+    n = kept = 0
+    try:
+        # imopen as a context manager: the reader (and ffmpeg's pipes) is closed even when a
+        # frame fails to decode or the caller stops early.
+        with iio.imopen(source, "r") as reader:
+            for n, frame in enumerate(reader.iter()):
+                if max_frames is not None and kept >= max_frames:
+                    return
+                if n % every:
+                    continue
                 kept += 1
-                yield item
-
-    if source.is_dir():
-        files = image_files(source, "sfmdepth")
-        if not files:
-            raise ValueError(f"folder {source} contains no images ({', '.join(IMAGE_SUFFIXES)})")
-        # Decode only the kept files.
-        for p in keep(iter(files)):
-            yield p.stem, read_rgb_uint8(p)[0]
-    elif source.suffix.lower() in VIDEO_SUFFIXES:
-        import imageio.v3 as iio
-
-        def frames() -> Iterator[tuple[str, np.ndarray]]:
-            n = 0
-            try:
-                # imopen as a context manager: the reader (and ffmpeg's pipes) is closed even when
-                # a frame fails to decode or the caller stops early.
-                with iio.imopen(source, "r") as reader:
-                    for n, frame in enumerate(reader.iter()):
-                        frame = np.asarray(frame)
-                        if frame.ndim == 2:
-                            frame = np.repeat(frame[..., None], 3, axis=2)
-                        rgb = np.ascontiguousarray(frame[..., :3].transpose(2, 0, 1).astype(np.uint8))
-                        yield f"frame_{n:06d}", rgb
-            except (OSError, ValueError, RuntimeError) as exc:
-                raise ValueError(f"cannot read video {source} (frame {n}): {exc}") from exc
-
-        yield from keep(frames())
-    elif source.suffix.lower() in IMAGE_SUFFIXES:
-        yield source.stem, read_rgb_uint8(source)[0]
-    elif not source.exists():
-        raise FileNotFoundError(f"input {source} not found")
-    else:
-        raise ValueError(
-            f"input {source}: not an image ({', '.join(IMAGE_SUFFIXES)}), a video "
-            f"({', '.join(VIDEO_SUFFIXES)}) or a folder"
-        )
+                frame = np.asarray(frame)
+                check_image_size(frame.shape[1], frame.shape[0], f"video {source} (frame {n})")
+                if frame.ndim == 2:
+                    frame = np.repeat(frame[..., None], 3, axis=2)
+                yield f"frame_{n:06d}", np.ascontiguousarray(frame[..., :3].transpose(2, 0, 1).astype(np.uint8))
+    except (OSError, RuntimeError) as exc:
+        raise ValueError(f"cannot read video {source} (frame {n}): {exc}") from exc
+    except ValueError as exc:
+        if "size cap" in str(exc):
+            raise
+        raise ValueError(f"cannot read video {source} (frame {n}): {exc}") from exc
 
 
 #: ``sfmdepth infer --format`` choices: what each writes per image or frame ``<name>``.
@@ -220,27 +252,64 @@ INFER_FORMATS = {
 }
 DEFAULT_INFER_FORMATS = ("disp", "npy")
 SCALE_FILE = "depth_scale.json"
+#: Name endings of the files ``infer`` writes (what ``--overwrite`` removes).
+_INFER_OUTPUTS = ("_disp.png", "_depth.npy", "_depth.png", ".ply")
+
+
+def _is_infer_output(p: Path) -> bool:
+    return p.name == SCALE_FILE or p.name.endswith(_INFER_OUTPUTS)
+
+
+def _read_intrinsics(path: Path, camera: int) -> Callable[[tuple[int, int]], np.ndarray]:
+    """The pixel K of each frame size from an intrinsics JSON (the typed reader of ``--dataset
+    video``) or a KITTI ``calib_cam_to_cam.txt``; the file is read and checked here, once."""
+    from .data.folder import read_intrinsics_json
+    from .data.images import scale_intrinsics
+    from .data.kitti import intrinsics_from_calib
+
+    if not path.is_file():
+        raise FileNotFoundError(f"--intrinsics: {path} not found")
+    if path.suffix.lower() == ".txt":
+        K, calib_size = intrinsics_from_calib(path, cam=camera)
+        return lambda size_wh: scale_intrinsics(K, calib_size, size_wh)
+    return read_intrinsics_json(path).K_for
 
 
 def _intrinsics_for(path: Path, size_wh: tuple[int, int], camera: int) -> np.ndarray:
     """Pixel K at ``size_wh`` from an intrinsics JSON or a KITTI ``calib_cam_to_cam.txt``."""
-    from .data.folder import intrinsics_from_json
-    from .data.images import scale_intrinsics
-    from .data.kitti import intrinsics_from_calib
+    return _read_intrinsics(Path(path), camera)(size_wh)
 
-    if path.suffix.lower() == ".txt":
-        K, calib_size = intrinsics_from_calib(path, cam=camera)
-        return scale_intrinsics(K, calib_size, size_wh)
-    return intrinsics_from_json(path, size_wh)
+
+def _image_size(path: Path) -> tuple[int, int]:
+    """``(W, H)`` from an image file's header (nothing is decoded), within the size cap."""
+    from PIL import Image
+
+    from .config import check_image_size
+    from .data.errors import DataError
+
+    try:
+        with Image.open(path) as pil:
+            size = (int(pil.size[0]), int(pil.size[1]))
+    except Image.DecompressionBombError as exc:
+        raise DataError(f"image {path} is beyond sfmdepth's size cap: {exc}") from None
+    except (OSError, SyntaxError, ValueError) as exc:
+        raise DataError(f"cannot decode image {path}: {exc}") from None
+    check_image_size(*size, f"image {path}")
+    return size
+
+
+def _gt_path(gt_dir: Path, name: str) -> Path:
+    path = gt_dir / f"{name}.png"
+    if not path.is_file():
+        raise FileNotFoundError(f"--scale-from-gt: no ground truth {path} for input {name!r}")
+    return path
 
 
 def _gt_scale(gt_dir: Path, name: str, depth: np.ndarray) -> float:
     """Median scale ``median(gt) / median(pred)`` over the pixels with ground truth (KITTI PNG)."""
     import warpcore.kitti
 
-    path = gt_dir / f"{name}.png"
-    if not path.is_file():
-        raise FileNotFoundError(f"--scale-from-gt: no ground truth {path} for input {name!r}")
+    path = _gt_path(gt_dir, name)
     gt = warpcore.kitti.gt_depth_from_png(path)
     if gt.shape != depth.shape:
         raise ValueError(
@@ -251,6 +320,37 @@ def _gt_scale(gt_dir: Path, name: str, depth: np.ndarray) -> float:
     if not valid.any():
         raise ValueError(f"--scale-from-gt: {path} has no pixel with depth where the prediction has one")
     return float(np.median(gt[valid]) / np.median(depth[valid]))
+
+
+def _check_infer_inputs(
+    images: list[tuple[str, Path]],
+    K_for: Callable[[tuple[int, int]], np.ndarray] | None,
+    scale_from_gt: Path | None,
+) -> None:
+    """Every check ``infer`` can make before its first write, for image inputs (a video's frames
+    are checked batch by batch, before each batch is written): one output name per input, each
+    image's size within the cap, the intrinsics at each size, each frame's ground truth present
+    and of its image's size."""
+    by_name: dict[str, Path] = {}
+    for name, p in images:
+        if name in by_name:
+            raise ValueError(
+                f"inputs {by_name[name].name} and {p.name} of {p.parent} share the name {name!r}: their outputs "
+                f"({name}_depth.npy, …) would overwrite each other; rename one"
+            )
+        by_name[name] = p
+    sizes = {name: _image_size(p) for name, p in images}
+    if K_for is not None:
+        for size in sorted(set(sizes.values())):
+            K_for(size)
+    if scale_from_gt is not None:
+        for name, size in sizes.items():
+            gt_size = _image_size(_gt_path(scale_from_gt, name))
+            if gt_size != size:
+                raise ValueError(
+                    f"--scale-from-gt: {scale_from_gt / (name + '.png')} is {gt_size[0]}x{gt_size[1]}, the input "
+                    f"{name!r} is {size[0]}x{size[1]}"
+                )
 
 
 def infer(
@@ -267,6 +367,7 @@ def infer(
     every: int = 1,
     max_frames: int | None = None,
     progress: bool = False,
+    overwrite: bool = False,
 ) -> list[Path]:
     """Depth of a user's image, image folder or video, in the chosen file formats.
 
@@ -279,21 +380,28 @@ def infer(
     * ``median-gt`` — each frame median-scaled to its KITTI-format ground truth
       ``<scale_from_gt>/<name>.png`` (the per-frame factors are listed).
 
+    Every input is checked before the first file is written (options, intrinsics, image names and
+    sizes, ground truth; a video's frames batch by batch). The output folder follows the policy of
+    ``sfmdepth.files.prepare_output_folder``: a non-empty folder is refused unless ``overwrite``,
+    which removes the files ``infer`` writes (any format) and keeps the others.
+
     Args:
         checkpoint: A checkpoint of ``sfmdepth train`` (EMA weights are used).
         source: Image file, folder of images, or video file.
         out_dir: Output folder.
         device: ``auto``, ``cpu`` or ``cuda``.
-        batch_size: Images per forward pass.
+        batch_size: Images per forward pass (≥ 1).
         formats: Any of :data:`INFER_FORMATS`.
         intrinsics: Intrinsics JSON (``fx fy cx cy`` at the input resolution, or normalised; the
-            file ``--dataset video`` takes) or a KITTI ``calib_cam_to_cam.txt``; required for ``ply``.
+            file ``--dataset video`` takes) or a KITTI ``calib_cam_to_cam.txt``; required for ``ply``,
+            checked whenever given.
         camera: KITTI camera (2 or 3) when ``intrinsics`` is a calibration file.
         depth_scale: Factor on the depth (> 0), or None.
         scale_from_gt: Folder of KITTI depth PNGs named like the inputs, or None.
         every: Keep every N-th image or frame.
         max_frames: Stop after this many kept images or frames.
         progress: Show a progress bar over the frames.
+        overwrite: Write into a non-empty ``out_dir`` (above).
 
     Returns:
         Every file written, in order (``depth_scale.json`` last).
@@ -316,84 +424,99 @@ def infer(
             "--format ply needs the camera's intrinsics (--intrinsics: a JSON with fx, fy, cx, cy, or a KITTI "
             "calib_cam_to_cam.txt); a point cloud with a made-up focal length would be silently wrong"
         )
-    if intrinsics is not None and not Path(intrinsics).is_file():
-        raise FileNotFoundError(f"--intrinsics: {intrinsics} not found")
     if depth_scale is not None and scale_from_gt is not None:
         raise ValueError("--depth-scale and --scale-from-gt are two scales; give one")
     if depth_scale is not None and not (math.isfinite(depth_scale) and depth_scale > 0):
         raise ValueError(f"--depth-scale must be a finite number > 0, got {depth_scale}")
     if scale_from_gt is not None and not Path(scale_from_gt).is_dir():
         raise FileNotFoundError(f"--scale-from-gt: {scale_from_gt} is not a folder")
+    if batch_size < 1:
+        raise ValueError(f"--batch-size must be >= 1, got {batch_size}")
     if every < 1:
         raise ValueError(f"--every must be >= 1, got {every}")
     if max_frames is not None and max_frames < 1:
         raise ValueError(f"--max-frames must be >= 1, got {max_frames}")
+    source, out = Path(source), Path(out_dir)
+    gt_dir = None if scale_from_gt is None else Path(scale_from_gt)
+    for flag, folder in (("the input", source), ("--scale-from-gt", gt_dir)):
+        if folder is not None and folder.is_dir() and out.resolve() == folder.resolve():
+            raise ValueError(f"--out {out} is {flag} folder; write the results into another folder")
+    # Every input is checked before the first write (and before the checkpoint is read).
+    K_for = _read_intrinsics(Path(intrinsics), camera) if intrinsics is not None else None
+    images = _image_inputs(source, every, max_frames)
+    if images is not None:
+        _check_infer_inputs(images, K_for, gt_dir)
 
-    dev = resolve_device(device)
-    net, cfg = load_depth_model(checkpoint, dev)
-    out = Path(out_dir)
-    out.mkdir(parents=True, exist_ok=True)
-    written: list[Path] = []
     factors: dict[str, float] = {}
-    if scale_from_gt is not None:
-        scale_doc: dict = {"scale": "median-gt", "gt": str(Path(scale_from_gt).resolve())}
-        scale_note = f"median-scaled per frame to the ground truth in {Path(scale_from_gt).resolve()}"
+    if gt_dir is not None:
+        scale_doc: dict = {"scale": "median-gt", "gt": str(gt_dir.resolve())}
+        scale_note = f"median-scaled per frame to the ground truth in {gt_dir.resolve()}"
     elif depth_scale is not None:
         scale_doc = {"scale": "factor", "depth_scale": depth_scale}
         scale_note = f"the net's depth times {depth_scale} (metric only if that factor is)"
     else:
         scale_doc = {"scale": "relative"}
         scale_note = "relative: the net's depth up to an unknown scale (not metres)"
-    Ks: dict[tuple[int, int], np.ndarray] = {}
-    bar = tqdm(desc="infer", unit="frame", disable=not progress, dynamic_ncols=True)
 
-    def flush(pending: list[tuple[str, np.ndarray, np.ndarray]]) -> None:
-        imgs = torch.from_numpy(np.stack([p[2] for p in pending]).astype(np.float32) / 255.0).to(dev)
-        depth = depth_from_images(net, imgs)
-        for (name, rgb, _), d in zip(pending, depth):
-            size = rgb.shape[1:]
-            d_full = torch.nn.functional.interpolate(d[None], size=size, mode="bilinear", align_corners=False)
-            d_np = np.ascontiguousarray(d_full[0, 0].cpu().numpy(), dtype=np.float32)
-            if scale_from_gt is not None:
-                factors[name] = _gt_scale(Path(scale_from_gt), name, d_np)
-                d_np = d_np * np.float32(factors[name])
-            elif depth_scale is not None:
-                d_np = d_np * np.float32(depth_scale)
-            if "disp" in formats:
-                png = out / f"{name}_disp.png"
-                written.append(save_png_atomic(png, np.ascontiguousarray(rgb_from_disp(1.0 / d_np).transpose(2, 0, 1))))
-            if "npy" in formats:
-                written.append(save_npy_atomic(out / f"{name}_depth.npy", d_np))
-            if "kitti" in formats:
-                written.append(save_kitti_depth_png(out / f"{name}_depth.png", d_np))
-            if "ply" in formats:
+    with output_folder(out, overwrite, _is_infer_output, "sfmdepth infer"):
+        dev = resolve_device(device)
+        net, cfg = load_depth_model(checkpoint, dev)
+        written: list[Path] = []
+        Ks: dict[tuple[int, int], np.ndarray] = {}
+        bar = tqdm(desc="infer", unit="frame", disable=not progress, dynamic_ncols=True)
+
+        def flush(pending: list[tuple[str, np.ndarray, np.ndarray]]) -> None:
+            imgs = torch.from_numpy(np.stack([p[2] for p in pending]).astype(np.float32) / 255.0).to(dev)
+            depth = depth_from_images(net, imgs)
+            frames = []
+            # The whole batch is computed and checked (scale, intrinsics) before any of it is written.
+            for (name, rgb, _), d in zip(pending, depth):
+                size = rgb.shape[1:]
+                d_full = torch.nn.functional.interpolate(d[None], size=size, mode="bilinear", align_corners=False)
+                d_np = np.ascontiguousarray(d_full[0, 0].cpu().numpy(), dtype=np.float32)
+                if gt_dir is not None:
+                    factors[name] = _gt_scale(gt_dir, name, d_np)
+                    d_np = d_np * np.float32(factors[name])
+                elif depth_scale is not None:
+                    d_np = d_np * np.float32(depth_scale)
                 key = (size[1], size[0])
-                if key not in Ks:
-                    Ks[key] = _intrinsics_for(Path(intrinsics), key, camera)  # type: ignore[arg-type]
-                points, colours = point_cloud(d_np, Ks[key], rgb)
-                comments = (
-                    f"sfmdepth infer of {name}",
-                    f"scale: {scale_note}",
-                    "frame: camera, x right, y down, z forward",
-                )
-                written.append(save_ply(out / f"{name}.ply", points, colours, comments))
-            bar.update(1)
+                if K_for is not None and key not in Ks:
+                    Ks[key] = K_for(key)
+                frames.append((name, rgb, d_np, key))
+            for name, rgb, d_np, key in frames:
+                if "disp" in formats:
+                    disp_rgb = np.ascontiguousarray(rgb_from_disp(1.0 / d_np).transpose(2, 0, 1))
+                    written.append(save_png_atomic(out / f"{name}_disp.png", disp_rgb))
+                if "npy" in formats:
+                    written.append(save_npy_atomic(out / f"{name}_depth.npy", d_np))
+                if "kitti" in formats:
+                    written.append(save_kitti_depth_png(out / f"{name}_depth.png", d_np))
+                if "ply" in formats:
+                    points, colours = point_cloud(d_np, Ks[key], rgb)
+                    comments = (
+                        # A file name may hold a newline; the PLY header is line-based.
+                        f"sfmdepth infer of {json.dumps(name)}",
+                        f"scale: {scale_note}",
+                        "frame: camera, x right, y down, z forward",
+                    )
+                    written.append(save_ply(out / f"{name}.ply", points, colours, comments))
+                bar.update(1)
 
-    pending: list[tuple[str, np.ndarray, np.ndarray]] = []
-    try:
-        for name, img in _iter_inputs(Path(source), every, max_frames):
-            pending.append((name, img, resize_rgb_uint8(img, cfg.height, cfg.width)))
-            if len(pending) == batch_size:
+        pending: list[tuple[str, np.ndarray, np.ndarray]] = []
+        try:
+            for name, img in _iter_inputs(source, every, max_frames):
+                pending.append((name, img, resize_rgb_uint8(img, cfg.height, cfg.width)))
+                if len(pending) == batch_size:
+                    flush(pending)
+                    pending = []
+            if pending:
                 flush(pending)
-                pending = []
-        if pending:
-            flush(pending)
-    finally:
-        bar.close()
-    if not written:
-        raise ValueError(f"input {source} yielded no frames")
-    if factors:
-        scale_doc["frames"] = factors
-    scale_doc.update(note=scale_note, formats=list(formats))
-    written.append(write_text_atomic(out / SCALE_FILE, json.dumps(scale_doc, indent=1, sort_keys=True) + "\n"))
-    return written
+        finally:
+            bar.close()
+        if not written:
+            raise ValueError(f"input {source} yielded no frames")
+        if factors:
+            scale_doc["frames"] = factors
+        scale_doc.update(note=scale_note, formats=list(formats))
+        written.append(write_text_atomic(out / SCALE_FILE, json.dumps(scale_doc, indent=1, sort_keys=True) + "\n"))
+        return written

@@ -163,6 +163,63 @@ def test_a_finished_study_rerun_with_another_test_split_is_refused(tmp_path, kit
         study.run_study(out, ["full"], [0], test_split=first, **args)
 
 
+# ------------------------------------------------------------------------------ BAD 4, 5, 9: infer outputs
+def test_infer_into_a_used_folder_is_refused_unless_overwrite(tmp_path, tiny_checkpoint, capsys):
+    # BAD 4: a second infer kept the first one's files of another scale and rewrote depth_scale.json.
+    frames = _frames(tmp_path / "frames", ["a.png", "b.png"])
+    out = tmp_path / "out"
+    assert _infer(frames, "--checkpoint", tiny_checkpoint, "--out", out, "--format", "npy,kitti") == 0
+    first = _listing(out)
+    assert "a_depth.png" in first and "depth_scale.json" in first
+    (out / "notes.txt").write_text("mine")
+    rc = _infer(frames, "--checkpoint", tiny_checkpoint, "--out", out, "--format", "npy", "--depth-scale", 2)
+    err = capsys.readouterr().err
+    assert rc == cli.EXIT_ERROR and "not empty" in err and "--overwrite" in err
+    assert _listing(out) == sorted([*first, "notes.txt"])
+    scale = json.loads((out / "depth_scale.json").read_text())
+    assert scale["scale"] == "relative"  # untouched
+    args = ("--format", "npy", "--depth-scale", 2, "--overwrite")
+    assert _infer(frames, "--checkpoint", tiny_checkpoint, "--out", out, *args) == 0
+    # Every file infer writes is of this run: the kitti PNGs of the first run are gone; notes stay.
+    assert _listing(out) == ["a_depth.npy", "b_depth.npy", "depth_scale.json", "notes.txt"]
+    assert json.loads((out / "depth_scale.json").read_text())["scale"] == "factor"
+
+
+def test_predict_into_a_used_folder_is_refused_unless_overwrite(tmp_path, tiny_checkpoint, kitti_sample):
+    # The same policy for predict: an earlier, longer split's files would be scored with this one.
+    out = tmp_path / "pred"
+    out.mkdir()
+    for i in range(5):
+        np.save(out / f"{i:06d}.npy", np.ones((4, 4), np.float32))
+    split = tmp_path / "split.txt"
+    split.write_text("2011_09_26/2011_09_26_drive_0013_sync 0000000005 l\n")
+    with pytest.raises(FileExistsError, match="not empty"):
+        predict.predict_split(tiny_checkpoint, kitti_sample, split, out, device="cpu")
+    predict.predict_split(tiny_checkpoint, kitti_sample, split, out, device="cpu", overwrite=True)
+    assert _listing(out) == ["000000.npy"]
+
+
+def test_two_inputs_with_one_stem_are_refused_before_any_write(tmp_path, tiny_checkpoint, capsys):
+    # BAD 5: a.png and a.jpg overwrote each other's outputs; "wrote 2 files".
+    frames = _frames(tmp_path / "frames", ["a.png", "b.png"])
+    Image.fromarray(np.zeros((32, 64, 3), np.uint8)).save(frames / "a.jpg")
+    out = tmp_path / "out"
+    assert _infer(frames, "--checkpoint", tiny_checkpoint, "--out", out) == cli.EXIT_ERROR
+    err = capsys.readouterr().err
+    assert "a.jpg" in err and "a.png" in err and "share the name 'a'" in err
+    assert _listing(out) == []
+
+
+@pytest.mark.parametrize("batch", ["0", "-1"])
+def test_infer_batch_size_must_be_positive(tmp_path, tiny_checkpoint, capsys, batch):
+    # BAD 9: --batch-size 0 buffered the whole video (1.87 GB for 320 frames); predict and poses refuse it.
+    frames = _frames(tmp_path / "frames", ["a.png"])
+    out = tmp_path / "out"
+    assert _infer(frames, "--checkpoint", tiny_checkpoint, "--out", out, "--batch-size", batch) == cli.EXIT_ERROR
+    assert "--batch-size must be >= 1" in capsys.readouterr().err
+    assert _listing(out) == []
+
+
 # ------------------------------------------------------------------------------ BAD 6: natural order
 def test_poses_reads_a_folder_in_natural_order(tmp_path, tiny_checkpoint):
     # BAD 6: f0, f1, f10, f11, f2 … — the trajectory was silently wrong.
@@ -228,6 +285,26 @@ def test_train_video_refuses_a_string_boolean(tmp_path):
         VideoFolderDataset(frames, intr, 32, 64)
 
 
+def test_overflowing_intrinsics_write_no_point_cloud(tmp_path, tiny_checkpoint, capsys):
+    # BAD 13 through infer: exit 2, nothing written.
+    frames = _frames(tmp_path / "frames", ["a.png"])
+    intr = _json(tmp_path, {"fx": 1e308, "fy": 0.5, "cx": 0.5, "cy": 0.5, "normalized": True})
+    out = tmp_path / "out"
+    rc = _infer(frames, "--checkpoint", tiny_checkpoint, "--out", out, "--format", "npy,ply", "--intrinsics", intr)
+    assert rc == cli.EXIT_ERROR and "not finite" in capsys.readouterr().err
+    assert _listing(out) == []
+
+
+def test_a_malformed_intrinsics_file_is_read_even_without_ply(tmp_path, tiny_checkpoint, capsys):
+    # WEAK: --format npy with a malformed --intrinsics was ignored.
+    frames = _frames(tmp_path / "frames", ["a.png"])
+    intr = tmp_path / "cam.json"
+    intr.write_text("{fx: 1")
+    out = tmp_path / "out"
+    assert _infer(frames, "--checkpoint", tiny_checkpoint, "--out", out, "--format", "npy", "--intrinsics", intr) == 2
+    assert "not valid JSON" in capsys.readouterr().err and _listing(out) == []
+
+
 def test_points_from_depth_refuses_a_nan_focal_length():
     # WEAK: a zero K was refused, fx = NaN gave NaN points silently.
     import warpcore
@@ -238,6 +315,42 @@ def test_points_from_depth_refuses_a_nan_focal_length():
 
 
 # ------------------------------------------------------------------------------ WEAK: inputs before the first write
+def test_bad_intrinsics_with_npy_and_ply_write_nothing(tmp_path, tiny_checkpoint):
+    # WEAK: the intrinsics were read only when the first ply was due: the npy was left.
+    frames = _frames(tmp_path / "frames", ["a.png", "b.png"])
+    intr = _json(tmp_path, {"fx": 700, "fy": 700, "cx": 600})
+    out = tmp_path / "out"
+    rc = _infer(frames, "--checkpoint", tiny_checkpoint, "--out", out, "--format", "npy,ply", "--intrinsics", intr)
+    assert rc == cli.EXIT_ERROR and _listing(out) == []
+
+
+def test_a_missing_ground_truth_png_fails_before_any_frame_is_written(tmp_path, tiny_checkpoint, capsys):
+    # WEAK: --scale-from-gt with a missing PNG failed after frames were written.
+    import warpcore.kitti  # noqa: F401 (the reader of the PNGs)
+
+    from sfmdepth.depth_files import save_kitti_depth_png
+
+    frames = _frames(tmp_path / "frames", ["a.png", "b.png"])
+    gt = tmp_path / "gt"
+    gt.mkdir()
+    save_kitti_depth_png(gt / "a.png", np.full((32, 64), 10.0, np.float32))
+    out = tmp_path / "out"
+    rc = _infer(frames, "--checkpoint", tiny_checkpoint, "--out", out, "--batch-size", 1, "--scale-from-gt", gt)
+    assert rc == cli.EXIT_ERROR and "b.png" in capsys.readouterr().err
+    assert _listing(out) == []
+
+
+def test_an_image_name_with_a_newline_gets_its_point_cloud(tmp_path, tiny_checkpoint):
+    # WEAK: a newline in a name failed in the PLY header after the npy was written.
+    frames = _frames(tmp_path / "frames", ["a\nb.png"])
+    intr = _json(tmp_path, {"fx": 50.0, "fy": 50.0, "cx": 32.0, "cy": 16.0})
+    out = tmp_path / "out"
+    rc = _infer(frames, "--checkpoint", tiny_checkpoint, "--out", out, "--format", "npy,ply", "--intrinsics", intr)
+    assert rc == 0
+    header = (out / "a\nb.ply").read_bytes().split(b"end_header")[0].decode("ascii")
+    assert 'comment sfmdepth infer of "a\\nb"' in header
+
+
 def test_a_sub_folder_named_like_an_image_is_skipped_with_a_note(tmp_path, tiny_checkpoint, capsys):
     # WEAK: a sub-folder named x.png failed the whole run.
     frames = _frames(tmp_path / "frames", ["a.png"])
@@ -245,6 +358,17 @@ def test_a_sub_folder_named_like_an_image_is_skipped_with_a_note(tmp_path, tiny_
     out = tmp_path / "out"
     assert _infer(frames, "--checkpoint", tiny_checkpoint, "--out", out, "--format", "npy") == 0
     assert "skipped 1 entries" in capsys.readouterr().err and "x.png" not in " ".join(_listing(out))
+
+
+def test_poses_refuses_a_frame_of_another_size(tmp_path, tiny_checkpoint, capsys):
+    # WEAK: one 1x1 frame among 1242x375 ones was resized and chained into the trajectory.
+    frames = _frames(tmp_path / "frames", [f"f{k}.png" for k in range(4)], size=(124, 37))
+    Image.fromarray(np.zeros((1, 1, 3), np.uint8)).save(frames / "f2.png")
+    out = tmp_path / "traj.txt"
+    argv = ["poses", str(frames), "--checkpoint", str(tiny_checkpoint), "--out", str(out), "--device", "cpu"]
+    assert cli.main(argv) == cli.EXIT_ERROR
+    err = capsys.readouterr().err
+    assert "frame f2 is 1x1" in err and "124x37" in err and not out.exists()
 
 
 # ------------------------------------------------------------------------------ WEAK: the size cap
@@ -369,3 +493,33 @@ def test_resume_compares_config_json_with_the_checkpoint(run_at_step_3, capsys):
     args = ["--resume", "--steps", "4", "--lr", "0.0002", "--no-progress"]
     assert cli.main(["train", "--run-dir", str(run_at_step_3), *args]) == 0
     assert json.loads(saved.read_text())["lr"] == 0.0002
+
+
+# ------------------------------------------------------------------------------ BAD 1, Python side
+def test_a_deeply_nested_npz_is_a_named_error_in_python(tmp_path):
+    # BAD 1: warpcore.kitti.convert_gt died with SIGSEGV (run in a child: a crash must not take
+    # pytest down).
+    import io
+    import zipfile
+
+    header = b"{'descr': '|O', 'fortran_order': False, 'shape': (1,), }"
+    header += b" " * (63 - (10 + len(header)) % 64) + b"\n"
+    npy = b"\x93NUMPY\x01\x00" + struct.pack("<H", len(header)) + header
+    npy += b"\x80\x02N" + b"\x85" * 10**6 + b"."
+    buf = io.BytesIO()
+    with zipfile.ZipFile(buf, "w", zipfile.ZIP_DEFLATED) as z:
+        z.writestr("data.npy", npy)
+    deep = tmp_path / "deep.npz"
+    deep.write_bytes(buf.getvalue())
+    assert deep.stat().st_size < 5000
+    code = (
+        "import sys, warpcore.kitti\n"
+        "try:\n"
+        f"    warpcore.kitti.convert_gt({str(deep)!r}, {str(tmp_path / 'gt')!r})\n"
+        "except ValueError as exc:\n"
+        "    print(exc); sys.exit(3)\n"
+    )
+    env = {**os.environ, "PYTHONPATH": str(PYTHON_SRC)}
+    res = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120, env=env)
+    assert res.returncode == 3, (res.returncode, res.stderr)
+    assert "nested deeper than 32 levels" in res.stdout and "deep.npz" in res.stdout

@@ -220,9 +220,13 @@ def test_predict_removes_older_predictions(tiny_run, tmp_path, kitti_sample, cap
     split.write_text(
         "2011_09_26/2011_09_26_drive_0013_sync 0000000005 l\n2011_09_26/2011_09_26_drive_0013_sync 0000000010 l\n"
     )
-    predict.predict_split(tiny_run / "checkpoints" / "last.pt", kitti_sample, split, out, device="cpu")
+    # A used folder is refused unless --overwrite (files.prepare_output_folder), which removes every
+    # prediction file first: none of the earlier, longer split is scored with this one.
+    with pytest.raises(FileExistsError, match="not empty"):
+        predict.predict_split(tiny_run / "checkpoints" / "last.pt", kitti_sample, split, out, device="cpu")
+    predict.predict_split(tiny_run / "checkpoints" / "last.pt", kitti_sample, split, out, device="cpu", overwrite=True)
     assert sorted(p.name for p in out.iterdir()) == ["000000.npy", "000001.npy"]
-    assert "removed 3 older prediction files" in capsys.readouterr().err
+    assert "--overwrite removed 5 files" in capsys.readouterr().err
 
 
 def test_atomic_write_follows_symlinks_and_spares_devices(tmp_path):
