@@ -1,6 +1,8 @@
-"""The one atomic file writer: every file sfmdepth writes goes through a temporary sibling,
-``fsync`` and ``os.replace``, so an interrupted run never leaves a torn checkpoint, config or
-prediction.
+"""Files and folders: the one atomic file writer, the folder lock, the output-folder policy and
+the name order of folder readers.
+
+Every file sfmdepth writes goes through a temporary sibling, ``fsync`` and ``os.replace``, so an
+interrupted run never leaves a torn checkpoint, config or prediction:
 
 - A symlink is followed: its target is replaced, the link stays a link.
 - Something that is not a regular file (a device such as ``/dev/null``, a fifo) is never renamed
@@ -10,11 +12,13 @@ prediction.
 
 from __future__ import annotations
 
+import contextlib
 import os
+import re
 import stat
 import tempfile
 from pathlib import Path
-from typing import BinaryIO, Callable, Union
+from typing import BinaryIO, Callable, Iterator, Union
 
 PathLike = Union[str, "os.PathLike[str]"]
 #: Suffix of the temporary siblings (``.<name>.<random>.tmp``); see :func:`remove_stale_temps`.
@@ -86,3 +90,151 @@ def remove_stale_temps(folder: PathLike) -> list[Path]:
                 p.unlink(missing_ok=True)
                 removed.append(p)
     return removed
+
+
+# --------------------------------------------------------------------------------- folder locks
+#: The lock file of a folder a command owns while it runs (a run, a study, an output folder).
+LOCK_NAME = ".lock"
+
+
+class FolderInUseError(OSError):
+    """Another process holds the folder's lock; the message names the folder and its pid."""
+
+
+#: Locks this process holds: real path -> [open lock file, depth]. A command that takes a lock
+#: its caller already holds (``sfmdepth train`` → ``train.run``) shares it.
+_HELD: dict[str, list] = {}
+
+
+def _holder(lock_path: Path) -> str:
+    try:
+        pid = lock_path.read_text().strip()
+    except OSError:
+        pid = ""
+    return f"pid {pid}" if pid.isdigit() else "another process"
+
+
+@contextlib.contextmanager
+def lock_folder(folder: PathLike, what: str) -> Iterator[Path]:
+    """Hold an exclusive lock on ``folder`` (created) for the ``with`` block.
+
+    The lock is an ``fcntl.flock`` on ``<folder>/.lock`` (which holds the holder's pid), taken
+    without waiting: a second command on the same folder is refused at once instead of mixing its
+    files with the first one's. The file is removed when the block ends; the kernel drops the lock
+    when the holder exits however it exits, so a killed run leaves at most a ``.lock`` file that
+    locks nothing. Re-entrant within one process.
+
+    Args:
+        folder: the folder the command writes (a run folder, a study folder, an output folder).
+        what: the command, for the refusal (``"sfmdepth train"``).
+
+    Raises:
+        FolderInUseError: another process holds the lock (its pid is named).
+    """
+    folder = Path(folder)
+    folder.mkdir(parents=True, exist_ok=True)
+    key = os.path.realpath(folder)
+    if key in _HELD:
+        _HELD[key][1] += 1
+        try:
+            yield folder
+        finally:
+            _HELD[key][1] -= 1
+        return
+    lock_path = folder / LOCK_NAME
+    f = _acquire(lock_path, what, folder)
+    try:
+        f.seek(0)
+        f.truncate()
+        f.write(f"{os.getpid()}\n")
+        f.flush()
+        _HELD[key] = [f, 1]
+        yield folder
+    finally:
+        _HELD.pop(key, None)
+        # Unlinked while still held, then closed (which releases it): a process that opened the
+        # old file meanwhile finds it gone once it gets the lock and starts again (_acquire).
+        lock_path.unlink(missing_ok=True)
+        f.close()
+
+
+def _acquire(lock_path: Path, what: str, folder: Path):  # -> TextIO
+    import fcntl
+
+    for _ in range(100):
+        f = open(lock_path, "a+")  # noqa: SIM115 (held open by the caller)
+        try:
+            fcntl.flock(f.fileno(), fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except BlockingIOError:
+            f.close()
+            raise FolderInUseError(
+                f"{what}: {folder} is in use by another sfmdepth process ({_holder(lock_path)}); wait for it to "
+                f"finish or choose another folder"
+            ) from None
+        try:
+            same = os.stat(lock_path).st_ino == os.fstat(f.fileno()).st_ino
+        except FileNotFoundError:
+            same = False
+        if same:
+            return f
+        f.close()  # the holder released and removed it between our open and our lock: again
+    raise FolderInUseError(f"{what}: cannot lock {folder}: its lock file keeps being replaced")
+
+
+# --------------------------------------------------------------------------------- output folders
+#: The output-folder policy of every command that writes a folder of results (``predict``,
+#: ``infer``, ``synth``): a folder that already holds files is refused unless the user passes
+#: ``--overwrite``; with it, the files of the kinds the command writes are removed first, so no
+#: file of an earlier run survives beside the new ones (other files are left alone).
+OVERWRITE_HELP = (
+    "write into a non-empty output folder: the files of the kinds this command writes are removed "
+    "first, other files are kept (without it a non-empty folder is refused)"
+)
+
+
+def _visible_entries(folder: Path) -> list[Path]:
+    return sorted((p for p in folder.iterdir() if p.name != LOCK_NAME), key=natural_key)
+
+
+def prepare_output_folder(
+    folder: PathLike, overwrite: bool, owned: Callable[[Path], bool] | None = None, what: str = "--out"
+) -> list[Path]:
+    """Apply the output-folder policy (:data:`OVERWRITE_HELP`) to ``folder``, creating it.
+
+    Args:
+        folder: the output folder.
+        overwrite: the user's ``--overwrite``.
+        owned: which existing entries the command owns (removed with ``overwrite``); None: none.
+        what: the option naming the folder, for messages.
+
+    Returns:
+        The entries removed.
+
+    Raises:
+        FileExistsError: the folder holds files and ``overwrite`` is off, or ``folder`` is a file.
+    """
+    folder = Path(folder)
+    if folder.exists() and not folder.is_dir():
+        raise FileExistsError(f"{what} {folder} is a file, not a folder")
+    if folder.is_dir():
+        entries = _visible_entries(folder)
+        if entries and not overwrite:
+            shown = ", ".join(p.name for p in entries[:3]) + (" …" if len(entries) > 3 else "")
+            raise FileExistsError(
+                f"{what} {folder} is not empty ({len(entries)} entries: {shown}); choose an empty folder or pass "
+                "--overwrite (it removes the files this command writes, keeps the others)"
+            )
+        removed = [p for p in entries if owned is not None and p.is_file() and owned(p)]
+        for p in removed:
+            p.unlink()
+        return removed
+    folder.mkdir(parents=True, exist_ok=True)
+    return []
+
+
+# --------------------------------------------------------------------------------- name order
+def natural_key(path: PathLike) -> list:
+    """Sort key of the one ordering rule of every folder reader: natural name order, digits as
+    numbers (``f2`` before ``f10``), so frames named without zero padding stay in time order."""
+    name = Path(path).name
+    return [(0, int(t), t) if t.isdigit() else (1, 0, t) for t in re.split(r"(\d+)", name) if t]

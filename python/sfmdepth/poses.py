@@ -39,7 +39,7 @@ from typing import Iterator, Sequence
 import numpy as np
 import torch
 
-from .checkpoint import load_checkpoint_file
+from .checkpoint import config_of, load_checkpoint_file, load_weights
 from .config import TrainConfig
 from .distributed import resolve_device
 
@@ -76,10 +76,10 @@ def load_pose_model(
     from .models import PoseNet
 
     ckpt = load_checkpoint_file(checkpoint, map_location="cpu")
-    cfg = TrainConfig.from_dict(ckpt["config"])
+    cfg = config_of(ckpt, checkpoint)
     width = cfg.width_mult if cfg.pose_width is None else cfg.pose_width
     net = PoseNet(width=width, output_scale=cfg.pose_scale)
-    net.load_state_dict(ckpt["ema_pose" if use_ema else "pose_net"])
+    load_weights(net, ckpt, "ema_pose" if use_ema else "pose_net", checkpoint)
     return net.to(device).eval(), cfg
 
 
@@ -283,7 +283,18 @@ def predict_trajectory(
         next_mats.extend(mats[:, 1])
         pending.clear()
 
+    first_size: tuple[int, int] | None = None
     for name, img in _iter_frames(source, split_frames, every, max_frames):
+        # One camera, one size: a frame of another size is another camera (or a thumbnail), and
+        # resizing it to the training size would silently bend the trajectory.
+        size = (img.shape[2], img.shape[1])
+        if first_size is None:
+            first_size = size
+        elif size != first_size:
+            raise ValueError(
+                f"frame {name} is {size[0]}x{size[1]}, the first frame {names[0]} is {first_size[0]}x{first_size[1]}; "
+                "a trajectory is one camera's frames, of one size"
+            )
         names.append(name)
         window = [*window[-2:], resize_rgb_uint8(img, cfg.height, cfg.width)]
         if len(window) == 3:

@@ -537,3 +537,240 @@ fn a_byte_order_mark_at_the_start_of_a_split_is_stripped() {
     std::fs::write(raw.p("split.txt"), format!("\u{feff}{text}")).unwrap();
     succeeds(&raw.eval(&raw.p("raw"), &[]));
 }
+
+// ---------------------------------------------------------------- second probe (issue: 13 BAD, 25 WEAK)
+
+/// A zip holding `data.npy` = `bytes`, stored (no compression), as `np.savez` writes it.
+fn npz_of(path: &Path, bytes: &[u8]) {
+    use std::io::Write;
+    let mut z = zip::ZipWriter::new(std::fs::File::create(path).unwrap());
+    let opts = zip::write::SimpleFileOptions::default().compression_method(zip::CompressionMethod::Stored);
+    z.start_file("data.npy", opts).unwrap();
+    z.write_all(bytes).unwrap();
+    z.finish().unwrap();
+}
+
+/// `data.npy` of an object array `(n,)`: the `|O` header, then `pickle`.
+fn object_npy(n: usize, pickle: &[u8]) -> Vec<u8> {
+    let mut out = npy::header_bytes("|O", &[n]);
+    out.extend_from_slice(pickle);
+    out
+}
+
+#[test]
+fn a_deeply_nested_pickle_is_a_named_error_not_a_crash() {
+    // BAD 1: 1.2 KB compressed, a million nested 1-tuples around None. The recursive drop of the
+    // nested values overflowed the stack (SIGSEGV, exit 139) in kitti-eval and in Python.
+    let raw = Raw::new();
+    let mut pickle = b"\x80\x02N".to_vec();
+    pickle.extend(std::iter::repeat_n(0x85u8, 1_000_000));
+    pickle.push(b'.');
+    let deep = raw.p("deep.npz");
+    npz_of(&deep, &object_npy(1, &pickle));
+    let o = run(&["eval"], &[("--pred", &raw.p("pred.npy")), ("--gt", &deep)]);
+    fails_with(&o, &["deep.npz", "nested deeper than 32 levels"]);
+    let o = run(&["convert-gt", deep.to_str().unwrap()], &[("--out", &raw.p("gt"))]);
+    fails_with(&o, &["nested deeper than 32 levels"]);
+    assert!(!raw.p("gt").exists());
+}
+
+#[test]
+fn nesting_that_dodges_the_depth_count_still_drops_without_recursion() {
+    // Lists appended into each other after they were made (memo, then APPEND top-down) are not
+    // re-measured; their drop must still not recurse. 200 000 empty lists are memoized, then
+    // list k is appended into list k-1 (each check sees an empty list): one chain 200 000 deep,
+    // then a STOP with values left on the stack.
+    let raw = Raw::new();
+    let n: u32 = 200_000;
+    let mut p = b"\x80\x04".to_vec();
+    for k in 0..n {
+        p.push(b']');
+        p.push(b'r');
+        p.extend_from_slice(&k.to_le_bytes());
+    }
+    for k in 1..n {
+        p.push(b'j');
+        p.extend_from_slice(&(k - 1).to_le_bytes());
+        p.push(b'j');
+        p.extend_from_slice(&k.to_le_bytes());
+        p.push(b'a');
+    }
+    p.push(b'.');
+    let chain = raw.p("chain.npz");
+    npz_of(&chain, &object_npy(1, &p));
+    let o = run(&["eval"], &[("--pred", &raw.p("pred.npy")), ("--gt", &chain)]);
+    // Refused by name (values left on the stack), not by a crash.
+    let e = stderr(&o);
+    assert_eq!(o.status.code(), Some(1), "{e}");
+    assert!(e.starts_with("kitti-eval: error: ") && e.contains("chain.npz"), "{e}");
+}
+
+#[test]
+fn a_pickle_string_beyond_the_headers_bound_is_refused_before_it_is_inflated() {
+    // WEAK: a 1.45 MB npz inflating to 1.49 GB peaked at 2.9 GB before its count error. The header
+    // says one map; a BINBYTES8 of 2 GiB cannot be one map (at most 2^24 px of f8 = 128 MiB), so
+    // it is refused from its length prefix, with no byte of it read.
+    let raw = Raw::new();
+    let mut p = b"\x80\x04\x8e".to_vec();
+    p.extend_from_slice(&(2u64 << 30).to_le_bytes());
+    p.extend_from_slice(b"only a few bytes");
+    let big = raw.p("big.npz");
+    npz_of(&big, &object_npy(1, &p));
+    let o = run(&["eval"], &[("--pred", &raw.p("pred.npy")), ("--gt", &big)]);
+    fails_with(&o, &["big.npz", "beyond what the array's header allows", "before inflating"]);
+}
+
+#[test]
+fn a_fifo_as_a_prediction_file_is_refused_not_waited_on() {
+    // BAD 12: a FIFO named 000000.npy in the prediction folder hung kitti-eval forever.
+    let raw = Raw::new();
+    let pred = raw.p("pc");
+    std::fs::create_dir(&pred).unwrap();
+    npy::write(&pred.join("000001.npy"), &[8, 16], &[0.05f32; 128]).unwrap();
+    assert!(Command::new("mkfifo").arg(pred.join("000000.npy")).status().unwrap().success());
+    let mut child = Command::new(env!("CARGO_BIN_EXE_kitti-eval"))
+        .args(["eval", "--pred"])
+        .arg(&pred)
+        .arg("--gt")
+        .arg(raw.p("raw"))
+        .arg("--split")
+        .arg(raw.p("split.txt"))
+        .stdout(std::process::Stdio::piped())
+        .stderr(std::process::Stdio::piped())
+        .spawn()
+        .unwrap();
+    let start = std::time::Instant::now();
+    while child.try_wait().unwrap().is_none() {
+        if start.elapsed() > std::time::Duration::from_secs(60) {
+            child.kill().unwrap();
+            panic!("kitti-eval waited on the FIFO");
+        }
+        std::thread::sleep(std::time::Duration::from_millis(20));
+    }
+    fails_with(&child.wait_with_output().unwrap(), &["000000.npy", "not a regular file"]);
+}
+
+#[test]
+fn an_oxts_latitude_beyond_the_poles_is_named() {
+    // WEAK: latitude 95 gave "metrics are not finite", naming no file or value.
+    let tmp = tempfile::tempdir().unwrap();
+    let date = tmp.path().join("2011_01_01");
+    let write = |p: PathBuf, t: &str| {
+        std::fs::create_dir_all(p.parent().unwrap()).unwrap();
+        std::fs::write(p, t).unwrap();
+    };
+    write(date.join("calib_imu_to_velo.txt"), "R: 1 0 0 0 1 0 0 0 1\nT: 0 0 0\n");
+    write(date.join("calib_velo_to_cam.txt"), "R: 0 -1 0 0 0 -1 1 0 0\nT: 0 0 0\n");
+    write(
+        date.join("calib_cam_to_cam.txt"),
+        "R_rect_00: 1 0 0 0 1 0 0 0 1\nP_rect_02: 700 0 600 0 0 700 180 0 0 0 1 0\n",
+    );
+    let drive = date.join("2011_01_01_drive_0001_sync");
+    for i in 0..6 {
+        let lat = if i == 3 { 95.0 } else { 49.0 };
+        write(drive.join(format!("oxts/data/{i:010}.txt")), &format!("{lat} 8.4 100 0 0 0"));
+    }
+    let traj = tmp.path().join("traj.txt");
+    std::fs::write(&traj, "1 0 0 0 0 1 0 0 0 0 1 0\n".repeat(6)).unwrap();
+    let o = run(&["pose", "--gt-format", "oxts"], &[("--pred", &traj), ("--gt", &drive)]);
+    fails_with(&o, &["0000000003.txt", "latitude 95", "(-90, 90)"]);
+}
+
+#[test]
+fn a_trajectory_scaled_by_1e300_scores_like_the_original() {
+    // WEAK: translations x 1e300 overflowed sum(p.p) and were scored as a camera standing still.
+    use kitti_eval::pose::evaluate_pose;
+    let gt: Vec<[[f64; 4]; 4]> = (0..8)
+        .map(|k| {
+            let (s, c) = (0.1 * k as f64).sin_cos();
+            [[c, 0.0, s, 2.0 * s], [0.0, 1.0, 0.0, 0.1 * k as f64], [-s, 0.0, c, 3.0 * k as f64], [0.0, 0.0, 0.0, 1.0]]
+        })
+        .collect();
+    // A prediction that is off (so the metrics are not zero), then the same scaled by 1e300.
+    let pred: Vec<[[f64; 4]; 4]> = gt
+        .iter()
+        .enumerate()
+        .map(|(k, m)| {
+            let mut m = *m;
+            m[0][3] += 0.05 * (k % 3) as f64;
+            m
+        })
+        .collect();
+    let huge: Vec<[[f64; 4]; 4]> = pred
+        .iter()
+        .map(|m| {
+            let mut m = *m;
+            for row in m.iter_mut().take(3) {
+                row[3] *= 1e300;
+            }
+            m
+        })
+        .collect();
+    let a = evaluate_pose(&gt, &pred).unwrap();
+    let b = evaluate_pose(&gt, &huge).unwrap();
+    assert!(a.snippet_ate_mean > 1e-3 && a.ate_rmse > 1e-3, "{a:?}");
+    let close = |x: f64, y: f64| (x - y).abs() <= 1e-9 * x.abs().max(1e-12);
+    assert!(close(a.snippet_ate_mean, b.snippet_ate_mean) && close(a.ate_rmse, b.ate_rmse), "{a:?}\n{b:?}");
+    assert!(close(a.sim3_scale * 1e-300, b.sim3_scale), "{} vs {}", a.sim3_scale, b.sim3_scale);
+}
+
+#[test]
+fn json_onto_an_input_is_refused_and_the_input_kept() {
+    // BAD 11: --json pc/000000.npy destroyed the prediction it was scoring, exit 0.
+    let raw = Raw::new();
+    let pred = raw.p("pc");
+    std::fs::create_dir(&pred).unwrap();
+    for i in 0..2 {
+        npy::write(&pred.join(format!("{i:06}.npy")), &[8, 16], &[0.05f32; 128]).unwrap();
+    }
+    let victim = pred.join("000000.npy");
+    let before = std::fs::read(&victim).unwrap();
+    let paths = |json: &Path| {
+        run(
+            &["eval"],
+            &[("--pred", &pred), ("--gt", &raw.p("raw")), ("--split", &raw.p("split.txt")), ("--json", json)],
+        )
+    };
+    fails_with(&paths(&victim), &["--json", "000000.npy", "input"]);
+    assert_eq!(std::fs::read(&victim).unwrap(), before);
+    // Onto the split file, or onto the stack given as --pred, as well.
+    fails_with(&paths(&raw.p("split.txt")), &["--json", "split.txt", "destroy the input"]);
+    fails_with(&raw.eval(&raw.p("raw"), &["--json", raw.p("pred.npy").to_str().unwrap()]), &["--pred"]);
+    // A new file inside the prediction folder could shadow a prediction: refused too.
+    fails_with(&paths(&pred.join("000002.npy")), &["inside the input folder"]);
+    assert_eq!(listing(&pred), vec!["000000.npy", "000001.npy"]);
+    // Into an export-gt folder as well.
+    let gt = raw.export("gt", &[]);
+    let before = listing(&gt);
+    let o = run(&["eval"], &[("--pred", &raw.p("pred.npy")), ("--gt", &gt), ("--json", &gt.join("depth.npy"))]);
+    fails_with(&o, &["inside the input folder", "--gt"]);
+    assert_eq!(listing(&gt), before);
+    // kitti-eval pose: --json onto --pred.
+    let traj = raw.p("traj.txt");
+    let line = "1 0 0 0 0 1 0 0 0 0 1 0\n";
+    std::fs::write(&traj, line.repeat(6)).unwrap();
+    let o = run(&["pose"], &[("--pred", &traj), ("--gt", &traj), ("--json", &traj)]);
+    fails_with(&o, &["--json", "traj.txt", "destroy the input"]);
+    assert_eq!(std::fs::read_to_string(&traj).unwrap(), line.repeat(6));
+}
+
+#[test]
+fn one_path_for_two_outputs_is_refused() {
+    // WEAK: --json same.out --per-image same.out kept only the CSV.
+    let raw = Raw::new();
+    let same = raw.p("same.out");
+    fails_with(
+        &raw.eval(&raw.p("raw"), &["--json", same.to_str().unwrap(), "--per-image", same.to_str().unwrap()]),
+        &["--per-image", "--json", "same file"],
+    );
+    assert!(!same.exists());
+    // A symlink to the other output is the same file.
+    let link = raw.p("link.out");
+    std::os::unix::fs::symlink("same.out", &link).unwrap();
+    fails_with(
+        &raw.eval(&raw.p("raw"), &["--json", same.to_str().unwrap(), "--per-image", link.to_str().unwrap()]),
+        &["same file"],
+    );
+    // Devices are written through: /dev/null twice is fine.
+    succeeds(&raw.eval(&raw.p("raw"), &["--json", "/dev/null", "--per-image", "/dev/null"]));
+}
