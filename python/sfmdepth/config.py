@@ -17,8 +17,8 @@ Presets:
   (docs/studies.md).
 * ``cpu-synth`` — ``cpu-real`` without auto-masking and with the avg reduction: what the
   synthetic-world studies support (the demo's preset; docs/studies.md).
-* ``cpu-synth-field`` — ``cpu-synth`` with the translation field on, in the additive form
-  ``X + tau``: what the moving-objects study supports (docs/studies.md, fifth round).
+* ``cpu-synth-field`` — ``cpu-synth`` with the paper's translation field on, gated by the rigid
+  residual (``tau_gate``): what the moving-objects study supports (docs/studies.md, fifth round).
 * ``cpu-tiny`` — for tests and smoke runs: ResNet-18, width 0.125, 32×64, batch 2.
 """
 
@@ -416,14 +416,15 @@ PRESETS: dict[str, dict[str, Any]] = {
     # avg reduction (0.213 +- 0.005 against 0.232 +- 0.029 for min).
     "cpu-synth": {**_CPU_RECIPE, "disp_head_init": "zero", "translation": False, "reduction": "avg"},
     # Moving objects on the synthetic world (docs/studies.md, fifth round, 3 seeds each): cpu-synth
-    # with the paper's translation field switched on in the additive form X + tau, the one form
-    # whose penalty pulls a mover nearer instead of towards the hole (docs/recipes.md "Moving
-    # objects"); the paper's multiplicative form made the moving cars worse.
+    # with the paper's translation field switched on and gated by the rigid residual (the field only
+    # where the ego-motion warp explains a pixel worse than no motion): moving-car AbsRel 0.318 +-
+    # 0.080 against 0.540 +- 0.112 without the field, lower on every seed, static pixels 0.201 +-
+    # 0.008 against 0.210 +- 0.004. The ungated field made the moving cars worse (0.858 +- 0.264).
     "cpu-synth-field": {
         **_CPU_RECIPE,
         "disp_head_init": "zero",
         "translation": True,
-        "tau_form": "additive",
+        "tau_gate": True,
         "reduction": "avg",
     },
     "cpu-tiny": dict(

@@ -26,7 +26,7 @@ import numpy as np
 import torch
 import warpcore.kitti
 
-from .checkpoint import load_checkpoint_file
+from .checkpoint import config_of, load_checkpoint_file, load_weights
 from .config import TrainConfig
 from .data.kitti import KittiRawDataset, read_split
 from .evaluation import mask_path
@@ -46,10 +46,10 @@ RESIDUAL_MAX = 0.2
 
 def _load(checkpoint: Path) -> tuple[torch.nn.Module, torch.nn.Module, TrainConfig]:
     ckpt = load_checkpoint_file(checkpoint, map_location="cpu")
-    cfg = TrainConfig.from_dict(ckpt["config"])
+    cfg = config_of(ckpt, checkpoint)
     depth_net, pose_net = build_nets(cfg)
-    depth_net.load_state_dict(ckpt["ema_depth"])
-    pose_net.load_state_dict(ckpt["ema_pose"])
+    load_weights(depth_net, ckpt, "ema_depth", checkpoint)
+    load_weights(pose_net, ckpt, "ema_pose", checkpoint)
     return depth_net.eval(), pose_net.eval(), cfg
 
 
