@@ -18,7 +18,8 @@ Presets:
 * ``cpu-synth`` — ``cpu-real`` without auto-masking and with the avg reduction: what the
   synthetic-world studies support (the demo's preset; docs/studies.md).
 * ``cpu-synth-field`` — ``cpu-synth`` with the paper's translation field on, gated by the rigid
-  residual (``tau_gate``): what the moving-objects study supports (docs/studies.md, fifth round).
+  residual (``tau_gate``): experimental; three seeds favour it on the moving cars, the two-thread
+  demo pair does not (docs/studies.md, fifth round).
 * ``cpu-tiny`` — for tests and smoke runs: ResNet-18, width 0.125, 32×64, batch 2.
 """
 
@@ -420,6 +421,7 @@ PRESETS: dict[str, dict[str, Any]] = {
     # where the ego-motion warp explains a pixel worse than no motion): moving-car AbsRel 0.318 +-
     # 0.080 against 0.540 +- 0.112 without the field, lower on every seed, static pixels 0.201 +-
     # 0.008 against 0.210 +- 0.004. The ungated field made the moving cars worse (0.858 +- 0.264).
+    # Experimental: the two-thread demo pair went the other way (moving 0.515 against 0.379).
     "cpu-synth-field": {
         **_CPU_RECIPE,
         "disp_head_init": "zero",
