@@ -53,7 +53,7 @@ import torch
 
 from sfmdepth import geometry as G
 from sfmdepth import losses as L
-from sfmdepth.losses.objective import TAU_SMOOTHNESSES, TAU_SPARSITIES, _rigid_gate
+from sfmdepth.losses.objective import TAU_SMOOTHNESSES, TAU_SPARSITIES, rigid_gate
 from sfmdepth.models import depth_from_disps
 
 wc = pytest.importorskip("warpcore")
@@ -541,7 +541,7 @@ def _gate_fractions(scene) -> list[float]:
         for i in range(2):
             T = G.pose_vec_to_mat(scene.poses[:, i].double())
             identity = L.photometric_error(img_srcs[:, i], img_tgt)
-            fractions.append(_rigid_gate(img_srcs[:, i], img_tgt, depth, T, K, identity).mean().item())
+            fractions.append(rigid_gate(img_srcs[:, i], img_tgt, depth, T, K, identity).mean().item())
     return fractions
 
 
