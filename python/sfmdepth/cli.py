@@ -1,4 +1,4 @@
-"""``sfmdepth`` command line: synth, prepare, train, predict, infer, poses, export, eval, study.
+"""``sfmdepth`` command line: synth, prepare, fit, train, predict, infer, poses, export, eval, study, figure.
 
 Every subcommand returns an exit code; bad input prints ``sfmdepth <cmd>: error: <message>`` on
 stderr and returns 2 (usage/data) — never a bare traceback.
@@ -268,6 +268,28 @@ def _cmd_export(args: argparse.Namespace) -> int:
     return 0
 
 
+def _add_fit(sub: argparse._SubParsersAction) -> None:
+    from . import fit
+
+    p = sub.add_parser(
+        "fit",
+        help="depth for every frame of your video, by training on the video itself",
+        description="Trains self-supervised on the clip's own frames for --minutes (default 15, the whole job) or "
+        "--steps, then writes depth for every frame (infer's formats) into <out>/depth/, the run into <out>/run/ "
+        "and a record into <out>/fit.json. Interrupted: --resume continues. The depth fits this clip; it is not "
+        "a model for other footage (README 'Depth for your video').",
+    )
+    fit.add_arguments(p)
+    _add_threads(p)
+    p.set_defaults(func=_cmd_fit)
+
+
+def _cmd_fit(args: argparse.Namespace) -> int:
+    from . import fit
+
+    return fit.run_from_args(args)
+
+
 def _add_study(sub: argparse._SubParsersAction) -> None:
     from . import study
 
@@ -342,6 +364,7 @@ def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="sfmdepth", description="Self-supervised monocular depth (Luo 2019).")
     sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
     _add_data_commands(sub)
+    _add_fit(sub)
     _add_train(sub)
     _add_predict(sub)
     _add_infer(sub)
@@ -367,7 +390,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     args = parser.parse_args(argv)
     args.argv = argv  # the command line as given, for reports (sfmdepth study)
     try:
-        if args.command in ("train", "predict", "infer", "poses", "figure"):
+        if args.command in ("fit", "train", "predict", "infer", "poses", "figure"):
             _apply_threads(args)
         return int(args.func(args))
     except KeyboardInterrupt:

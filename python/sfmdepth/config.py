@@ -32,7 +32,7 @@ import math
 import os
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import Any, Iterable
 
 from .files import write_text_atomic
 
@@ -159,6 +159,12 @@ class TrainConfig:
         1.0, "channel multiplier of the depth decoder (and of the pose net unless --pose-width)", "model"
     )
     weights_path: str = _opt("", "local encoder weights file (nothing is downloaded)", "model")
+    init: str = _opt(
+        "",
+        "start from this checkpoint's weights (its EMA depth and pose nets; new optimiser, step 0); "
+        "its encoder and widths must be this run's",
+        "model",
+    )
     disp_head_init: str = _opt(
         "kaiming",
         "initial weights of the disparity heads: kaiming (like every decoder conv) "
@@ -490,3 +496,39 @@ def config_from_args(args: argparse.Namespace) -> TrainConfig:
     """Preset + the options given on the command line (``None`` = not given)."""
     overrides = {k: getattr(args, k) for k in _OVERRIDE_KEYS if getattr(args, k, None) is not None}
     return config_from_preset(args.preset, **overrides)
+
+
+def parse_value(text: str) -> Any:
+    """A ``--set`` value: JSON (``false``, ``0.003``, ``null``, ``[0.9, 0.99]``), else the string."""
+    try:
+        return json.loads(text)
+    except json.JSONDecodeError:
+        return text
+
+
+def parse_overrides(items: Iterable[str], what: str = "--set", reserved: Iterable[str] = ()) -> dict[str, Any]:
+    """``["lr=0.001", "forward=false"]`` -> ``{"lr": 0.001, "forward": False}``: keys are
+    :class:`TrainConfig` fields (``-`` read as ``_``), each given once, none of ``reserved`` (the
+    fields the calling command sets itself, e.g. the study's steps and seeds).
+
+    Raises:
+        ValueError: a malformed item, an unknown, reserved or repeated key (named).
+    """
+    known = {f.name for f in dataclasses.fields(TrainConfig)}
+    reserved = tuple(reserved)
+    out: dict[str, Any] = {}
+    for item in items:
+        key, sep, value = item.partition("=")
+        key = key.strip().replace("-", "_")
+        if not sep or not key:
+            raise ValueError(f"{what}: expected key=value, got {item!r}")
+        if key not in known:
+            raise ValueError(f"{what}: unknown config key {key!r}; known: {sorted(known)}")
+        if key in reserved:
+            raise ValueError(
+                f"{what}: {key!r} is set by the command itself (one of {list(reserved)}); use its own option instead"
+            )
+        if key in out:
+            raise ValueError(f"{what}: {key!r} is given twice ({item!r} after {key}={json.dumps(out[key])})")
+        out[key] = parse_value(value.strip())
+    return out

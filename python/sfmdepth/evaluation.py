@@ -84,6 +84,24 @@ def kitti_eval(pred_dir: Path, data_root: Path, split: Path, regions: Optional[P
     return warpcore.kitti.evaluate(pred_dir, data_root, **kwargs)
 
 
+def frames_as_predictions(depth_dir: Path, split: Path, out_dir: Path) -> int:
+    """The depth files of ``sfmdepth infer`` / ``fit`` (``<frame:010d>_depth.npy``, KITTI frame
+    names) of the frames a split lists, as kitti-eval's prediction folder (``000000.npy`` … in
+    split order); returns the number of lines.
+
+    Raises:
+        FileNotFoundError: a split line whose frame has no depth file (named).
+    """
+    out_dir.mkdir(parents=True, exist_ok=True)
+    entries = read_split(split)
+    for i, e in enumerate(entries):
+        src = Path(depth_dir) / f"{e.frame:010d}_depth.npy"
+        if not src.is_file():
+            raise FileNotFoundError(f"{split} line {e.line_no} ({e.drive} {e.frame}): no depth file {src}")
+        save_npy_atomic(out_dir / f"{i:06d}.npy", np.load(src))
+    return len(entries)
+
+
 def flat_metrics(report: dict[str, Any]) -> dict[str, float]:
     """The seven metrics of a report and, when it has regions, :data:`REGION_KEYS`.
 

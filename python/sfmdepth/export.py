@@ -19,13 +19,13 @@ from __future__ import annotations
 import io
 import json
 import os
-import subprocess
 from pathlib import Path
 from typing import Any, Optional
 
 import torch
 
 from .files import write_atomic
+from .version import git_commit
 
 FORMATS = ("onnx", "torchscript")
 #: ONNX opset of the export (onnxruntime ≥ 1.16 runs it).
@@ -47,15 +47,6 @@ class ExportedDepth(torch.nn.Module):
         disps = self.depth_net(rgb)
         depth = torch.stack([resize_bilinear(1.0 / mean_normalize(d), h, w) for d in disps], 0).mean(0)
         return depth, 1.0 / depth
-
-
-def _commit() -> str:
-    try:
-        here = Path(__file__).resolve().parent
-        out = subprocess.run(["git", "rev-parse", "HEAD"], cwd=here, capture_output=True, text=True, timeout=10)
-        return out.stdout.strip() if out.returncode == 0 else "unknown"
-    except (OSError, subprocess.SubprocessError):
-        return "unknown"
 
 
 def export_model(
@@ -104,7 +95,7 @@ def export_model(
         "width_mult": cfg.width_mult,
         "weights": "raw" if raw_weights else "ema",
         "checkpoint": str(Path(checkpoint).name),
-        "commit": _commit(),
+        "commit": git_commit(),
     }
     example = torch.rand(1, 3, h, w, generator=torch.Generator().manual_seed(0))
     buf = io.BytesIO()

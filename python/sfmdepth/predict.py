@@ -12,7 +12,7 @@ import contextlib
 import os
 import sys
 from pathlib import Path
-from typing import Callable, Iterator, Sequence, TypeVar
+from typing import Any, Callable, Iterator, Sequence, TypeVar
 
 import numpy as np
 import torch
@@ -368,6 +368,7 @@ def infer(
     max_frames: int | None = None,
     progress: bool = False,
     overwrite: bool = False,
+    bar: Any = None,
 ) -> list[Path]:
     """Depth of a user's image, image folder or video, in the chosen file formats.
 
@@ -402,6 +403,8 @@ def infer(
         max_frames: Stop after this many kept images or frames.
         progress: Show a progress bar over the frames.
         overwrite: Write into a non-empty ``out_dir`` (above).
+        bar: A tqdm bar of a larger job (``sfmdepth fit``) to advance by one per frame instead
+            of an own one (``progress`` is then ignored).
 
     Returns:
         Every file written, in order (``depth_scale.json`` last).
@@ -463,7 +466,8 @@ def infer(
         net, cfg = load_depth_model(checkpoint, dev)
         written: list[Path] = []
         Ks: dict[tuple[int, int], np.ndarray] = {}
-        bar = tqdm(desc="infer", unit="frame", disable=not progress, dynamic_ncols=True)
+        own_bar = bar is None
+        bar = bar or tqdm(desc="infer", unit="frame", disable=not progress, dynamic_ncols=True)
 
         def flush(pending: list[tuple[str, np.ndarray, np.ndarray]]) -> None:
             imgs = torch.from_numpy(np.stack([p[2] for p in pending]).astype(np.float32) / 255.0).to(dev)
@@ -512,7 +516,8 @@ def infer(
             if pending:
                 flush(pending)
         finally:
-            bar.close()
+            if own_bar:
+                bar.close()
         if not written:
             raise ValueError(f"input {source} yielded no frames")
         if factors:

@@ -34,15 +34,15 @@ import json
 import os
 import shlex
 import shutil
-import subprocess
 import sys
 import tempfile
 import time
 from pathlib import Path
-from typing import Any, Iterable, Sequence
+from typing import Any, Sequence
 
 import numpy as np
 
+from .config import parse_overrides
 from .demo import DEFAULT_DRIVES, DEFAULT_FRAMES, DEFAULT_STEPS, DEFAULT_TEXTURE_GRAIN
 from .evaluation import (
     LABELS,
@@ -57,6 +57,7 @@ from .evaluation import (
     write_true_depth,
 )
 from .files import lock_folder, write_text_atomic
+from .version import git_commit
 
 # name -> TrainConfig overrides. Add a variant per new config option, e.g.
 #     "tau-warmup": {"translation_warmup": 100},
@@ -83,6 +84,7 @@ VARIANTS: dict[str, dict[str, Any]] = {
     "field-group": {"translation": True, "tau_smoothness": "group"},
     "field-gate": {"translation": True, "tau_gate": True},
     "field-gate-detach": {"translation": True, "tau_gate": True, "tau_gate_detach": True},
+    "field-gate-additive": {"translation": True, "tau_gate": True, "tau_form": "additive"},
     "field-li2020": {"translation": True, "tau_form": "additive", "tau_sparsity": "sqrt", "tau_smoothness": "group"},
     # Not an ablation: the same depth net trained on the true depth (docs/recipes.md "Supervised
     # ceiling"), what the data can teach at this budget.
@@ -120,42 +122,6 @@ class StudyStopped(Exception):
 
 
 # --------------------------------------------------------------------------------- arguments
-def parse_value(text: str) -> Any:
-    """A ``--set`` / ad-hoc value: JSON (``false``, ``0.003``, ``null``, ``[0.9, 0.99]``), else the string."""
-    try:
-        return json.loads(text)
-    except json.JSONDecodeError:
-        return text
-
-
-def _config_keys() -> set[str]:
-    from .config import TrainConfig
-
-    return {f.name for f in dataclasses.fields(TrainConfig)}
-
-
-def parse_overrides(items: Iterable[str], what: str = "--set") -> dict[str, Any]:
-    """``["lr=0.001", "forward=false"]`` -> ``{"lr": 0.001, "forward": False}``, keys checked."""
-    known = _config_keys()
-    out: dict[str, Any] = {}
-    for item in items:
-        key, sep, value = item.partition("=")
-        key = key.strip().replace("-", "_")
-        if not sep or not key:
-            raise ValueError(f"{what}: expected key=value, got {item!r}")
-        if key not in known:
-            raise ValueError(f"{what}: unknown config key {key!r}; known: {sorted(known)}")
-        if key in RESERVED_KEYS:
-            raise ValueError(
-                f"{what}: {key!r} is set by the study itself (one of {list(RESERVED_KEYS)}); "
-                f"use the study's own option instead"
-            )
-        if key in out:
-            raise ValueError(f"{what}: {key!r} is given twice ({item!r} after {key}={json.dumps(out[key])})")
-        out[key] = parse_value(value.strip())
-    return out
-
-
 def parse_variant(spec: str) -> tuple[str, dict[str, Any]]:
     """A variant name from :data:`VARIANTS`, or an ad-hoc ``name:key=value;key=value``.
 
@@ -181,7 +147,7 @@ def parse_variant(spec: str) -> tuple[str, dict[str, Any]]:
     items = [s for s in rest.split(";") if s.strip()]
     if not items:
         raise ValueError(f"ad-hoc variant {spec!r} has no key=value overrides")
-    return name, parse_overrides(items, what=f"variant {name!r}")
+    return name, parse_overrides(items, what=f"variant {name!r}", reserved=RESERVED_KEYS)
 
 
 def split_list(text: str) -> list[str]:
@@ -224,22 +190,6 @@ def resolve_variants(specs: Sequence[str | tuple[str, dict[str, Any]]]) -> dict[
 
 
 # --------------------------------------------------------------------------------- helpers
-def git_commit() -> str:
-    """``git rev-parse HEAD`` of the checkout holding the sfmdepth package (+ ``-dirty``), or ``unknown``."""
-    where = Path(__file__).resolve().parent
-    try:
-        head = subprocess.run(
-            ["git", "-C", str(where), "rev-parse", "HEAD"], capture_output=True, text=True, timeout=30
-        )
-        if head.returncode != 0:
-            return "unknown"
-        status = subprocess.run(
-            ["git", "-C", str(where), "status", "--porcelain"], capture_output=True, text=True, timeout=60
-        )
-    except (OSError, subprocess.SubprocessError):
-        return "unknown"
-    commit = head.stdout.strip()
-    return commit + ("-dirty" if status.returncode != 0 or status.stdout.strip() else "")
 
 
 def _json_ready(d: Any) -> Any:
@@ -1208,7 +1158,7 @@ def run_from_args(args: argparse.Namespace) -> int:
             train_split=args.train_split,
             test_split=args.test_split,
             synth=synth or None,
-            overrides=parse_overrides(args.overrides),
+            overrides=parse_overrides(args.overrides, reserved=RESERVED_KEYS),
             threads=args.threads,
             progress=not args.no_progress,
             command=command,

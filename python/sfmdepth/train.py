@@ -430,6 +430,41 @@ class Trainer:
         """Load ``<run_dir>/checkpoints/last.pt``."""
         self.load_state_dict(load_checkpoint_file(self.run_dir / CHECKPOINT_DIR / LAST_CHECKPOINT, "cpu"))
 
+    def init_from(self, path: str | os.PathLike) -> None:
+        """Start from another run's weights (``--init``): its EMA depth and pose nets (the exported
+        model) become this run's live and EMA weights; the optimiser, step and data position stay
+        fresh. The two runs must have one architecture (encoder, decoder and pose widths).
+
+        Raises:
+            FileNotFoundError: no such checkpoint.
+            CheckpointError: a damaged or foreign file, or a checkpoint of another architecture
+                (the differing option is named).
+        """
+        from .checkpoint import CheckpointError, config_of, load_weights
+
+        ckpt = load_checkpoint_file(path, "cpu")
+        src = config_of(ckpt, path)
+
+        def pose_width(c: TrainConfig) -> float:
+            return c.width_mult if c.pose_width is None else c.pose_width
+
+        for option, theirs, ours in (
+            ("encoder", src.encoder, self.cfg.encoder),
+            ("width_mult", src.width_mult, self.cfg.width_mult),
+            ("pose width", pose_width(src), pose_width(self.cfg)),
+        ):
+            if theirs != ours:
+                raise CheckpointError(
+                    f"--init {path}: its {option} is {theirs!r}, this run's is {ours!r}; weights of one "
+                    "architecture cannot start another (choose a checkpoint of this preset's architecture)"
+                )
+        for live, ema, key in (
+            (self.depth_net, self.ema_depth, "ema_depth"),
+            (self.pose_net, self.ema_pose, "ema_pose"),
+        ):
+            load_weights(_unwrap(live), ckpt, key, path)
+            ema.load_state_dict(_unwrap(live).state_dict())
+
     # ----------------------------------------------------------------- the loop
     def _batches(self) -> Iterator[dict[str, torch.Tensor]]:
         while True:
@@ -464,11 +499,12 @@ class Trainer:
     def _on_signal(self, signum: int, frame: Any) -> None:
         self._stop_signal = signum
 
-    def train(self, steps: int | None = None) -> int:
+    def train(self, steps: int | None = None, bar: Any = None) -> int:
         """Train until ``cfg.steps`` (or ``steps`` more steps); returns a process exit code.
 
         0 when done; ``128 + signum`` when SIGINT/SIGTERM stopped the run (after writing
-        ``last.pt``). A non-finite loss raises :class:`NonFiniteLossError`.
+        ``last.pt``). A non-finite loss raises :class:`NonFiniteLossError`. ``bar``: a tqdm bar
+        of a larger job (``sfmdepth fit``) to advance by one per step instead of the run's own.
         """
         from tqdm import tqdm
 
@@ -480,7 +516,8 @@ class Trainer:
         if threading_is_main():
             for sig in (signal.SIGINT, signal.SIGTERM):
                 handlers[sig] = signal.signal(sig, self._on_signal)
-        bar = tqdm(
+        own_bar = bar is None
+        bar = bar or tqdm(
             total=target,
             initial=self.step,
             desc="train",
@@ -515,7 +552,8 @@ class Trainer:
                 return EXIT_SIGNAL_BASE + self._stop_signal
             return 0
         finally:
-            bar.close()
+            if own_bar:
+                bar.close()
             for sig, old in handlers.items():
                 signal.signal(sig, old)
             if self._writer is not None:
@@ -530,7 +568,7 @@ def threading_is_main() -> bool:
     return threading.current_thread() is threading.main_thread()
 
 
-def _run_lock(run_dir: Path) -> Any:
+def run_lock(run_dir: Path) -> Any:
     """The run folder's lock (``files.lock_folder``), held by the main process of the run: two
     ``train`` on one ``--run-dir`` would otherwise both write its config and checkpoints. The
     other processes of a ``torchrun`` job share the folder with their rank 0."""
@@ -555,7 +593,7 @@ def run(
     The run folder is locked for the call: a second run on it is refused, naming the holder's pid.
     """
     run_dir = Path(run_dir)
-    with _run_lock(run_dir):
+    with run_lock(run_dir):
         last = run_dir / CHECKPOINT_DIR / LAST_CHECKPOINT
         if not resume and last.exists():
             raise ValueError(
@@ -588,7 +626,7 @@ def resume_run(
     saved = run_dir / "config.json"
     if not saved.is_file():
         raise FileNotFoundError(f"--resume: {saved} not found (is {run_dir} a run folder?)")
-    with _run_lock(run_dir):
+    with run_lock(run_dir):
         on_disk = TrainConfig.load_json(saved)
         last = run_dir / CHECKPOINT_DIR / LAST_CHECKPOINT
         ckpt = load_checkpoint_file(last, "cpu")
@@ -621,6 +659,8 @@ def _train(
     try:
         if ckpt is not None:
             trainer.load_state_dict(ckpt)
+        elif cfg.init:
+            trainer.init_from(cfg.init)
         return trainer.train()
     finally:
         teardown_distributed(trainer.info)

@@ -2,7 +2,8 @@
 
 Frames are the image files of the folder (``sfmdepth.data.images.image_files``: the suffixes of
 ``IMAGE_SUFFIXES``), in natural name order (``f9.png`` before ``f10.png``); a video file is decoded with imageio-ffmpeg (imageio's ffmpeg
-backend) once, at construction, and kept in memory at the training size (H·W·3 bytes a frame).
+backend) once, at construction, and kept in memory at the training size (H·W·3 bytes a frame);
+a folder's frames are decoded on first use and kept too (up to :data:`FRAME_CACHE_BYTES`).
 Sample ``i`` is the triplet of frames ``(i, i+1, i+2)`` with target ``i+1``; all frames must
 have one size.
 
@@ -39,9 +40,19 @@ from .augment import build_sample
 from .errors import DataError
 from .images import IMAGE_SUFFIXES, image_files, read_rgb_uint8, resize_rgb_uint8, scale_intrinsics
 
-__all__ = ["IMAGE_SUFFIXES", "Intrinsics", "intrinsics_from_json", "read_intrinsics_json", "VideoFolderDataset"]
+__all__ = [
+    "IMAGE_SUFFIXES",
+    "Intrinsics",
+    "intrinsics_from_json",
+    "read_intrinsics_json",
+    "video_size",
+    "VideoFolderDataset",
+]
 
 
+#: Memory for a frame folder's decoded, resized frames (a video's are all kept anyway): 1 GiB
+#: holds 7000 frames at 128x416, 22000 at 64x224.
+FRAME_CACHE_BYTES = 1 << 30
 #: Keys of an intrinsics JSON object; any other key is refused (a typo must not pass silently).
 INTRINSICS_KEYS = ("fx", "fy", "cx", "cy", "normalized", "width", "height")
 
@@ -178,6 +189,28 @@ def intrinsics_from_json(path, image_size: Tuple[int, int]) -> np.ndarray:
     return read_intrinsics_json(path).K_for(image_size)
 
 
+def video_size(path) -> Tuple[int, int]:
+    """``(W, H)`` of a video file's frames, from ffmpeg's description of its video stream (nothing
+    is decoded), within the size cap.
+
+    Raises:
+        DataError: no video stream (ffmpeg's last line is quoted), or frames beyond the cap.
+    """
+    # The ffmpeg binary of imageio-ffmpeg, driven here: imageio's readers leak their pipes
+    # (ResourceWarning) on exit or on a bad file.
+    import imageio_ffmpeg
+
+    exe = imageio_ffmpeg.get_ffmpeg_exe()
+    probe = subprocess.run([exe, "-hide_banner", "-i", str(path)], capture_output=True, text=True)
+    match = re.search(r"Stream #\S+.*Video: .*?(\d{2,5})x(\d{2,5})", probe.stderr)
+    if match is None:
+        tail = probe.stderr.strip().splitlines()[-1:] or ["no video stream"]
+        raise DataError(f"cannot decode video {path}: {tail[0]}")
+    w0, h0 = int(match[1]), int(match[2])
+    check_image_size(w0, h0, f"video {path}")
+    return w0, h0
+
+
 class VideoFolderDataset(Dataset):
     """Triplets from a folder of frames or a video file (see module docstring).
 
@@ -198,6 +231,10 @@ class VideoFolderDataset(Dataset):
         self.augment, self.seed, self.epoch = bool(augment), int(seed), 0
         self._frames: Optional[List[np.ndarray]] = None
         self._files: List[Path] = []
+        # Frames of a folder, decoded and resized once (each frame is read by three triplets and
+        # again every epoch), up to FRAME_CACHE_BYTES; the same pixels as decoding again.
+        self._cache: dict = {}
+        self._cache_bytes = 0
         if self.path.is_dir():
             self._files = image_files(self.path, "sfmdepth train")
             if len(self._files) < 3:
@@ -213,18 +250,10 @@ class VideoFolderDataset(Dataset):
         self._K = scale_intrinsics(K, self.full_size, (self.width, self.height)).astype(np.float32)
 
     def _decode_video(self) -> Tuple[List[np.ndarray], Tuple[int, int]]:
-        # The ffmpeg binary of imageio-ffmpeg, driven here: imageio's readers leak their pipes
-        # (ResourceWarning) on exit or on a bad file.
         import imageio_ffmpeg
 
         exe = imageio_ffmpeg.get_ffmpeg_exe()
-        probe = subprocess.run([exe, "-hide_banner", "-i", str(self.path)], capture_output=True, text=True)
-        match = re.search(r"Stream #\S+.*Video: .*?(\d{2,5})x(\d{2,5})", probe.stderr)
-        if match is None:
-            tail = probe.stderr.strip().splitlines()[-1:] or ["no video stream"]
-            raise DataError(f"cannot decode video {self.path}: {tail[0]}")
-        w0, h0 = int(match[1]), int(match[2])
-        check_image_size(w0, h0, f"video {self.path}")
+        w0, h0 = video_size(self.path)
         cmd = [exe, "-v", "error", "-i", str(self.path), "-f", "rawvideo", "-pix_fmt", "rgb24", "-"]
         frames: List[np.ndarray] = []
         frame_bytes = w0 * h0 * 3
@@ -254,12 +283,18 @@ class VideoFolderDataset(Dataset):
     def _frame(self, i: int) -> np.ndarray:
         if self._frames is not None:
             return self._frames[i]
+        if i in self._cache:
+            return self._cache[i]
         img, size = read_rgb_uint8(self._files[i], self.height, self.width)
         if size != self.full_size:
             raise DataError(
                 f"frame {self._files[i]} is {size[0]}x{size[1]}, the first frame {self._files[0].name} "
                 f"is {self.full_size[0]}x{self.full_size[1]}"
             )
+        if self._cache_bytes + img.nbytes <= FRAME_CACHE_BYTES:
+            img.setflags(write=False)  # shared by every later read: nobody may change it in place
+            self._cache[i] = img
+            self._cache_bytes += img.nbytes
         return img
 
     def __getitem__(self, index: int) -> dict:

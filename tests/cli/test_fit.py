@@ -1,0 +1,229 @@
+"""``sfmdepth fit``: one clip in, depth for every frame out (python/sfmdepth/fit.py).
+
+The fits here are ``cpu-tiny`` runs of a few steps on small noise frames: they check the job
+(inputs, budget, files, resume, refusals), not what it learns — bench/fit_kitti.py measures that
+on the real KITTI clip.
+"""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+from PIL import Image
+
+from sfmdepth import cli, fit, train
+from sfmdepth.checkpoint import load_checkpoint_file
+
+INTRINSICS = {"fx": 50.0, "fy": 48.0, "cx": 35.0, "cy": 20.0}
+
+
+@pytest.fixture
+def clip(tmp_path):
+    """A folder of 8 frames (40x70) and its intrinsics JSON."""
+    rng = np.random.default_rng(0)
+    folder = tmp_path / "clip"
+    folder.mkdir()
+    base = (rng.random((40, 90, 3)) * 255).astype(np.uint8)
+    for i in range(8):  # a texture sliding sideways: consecutive frames are related
+        Image.fromarray(np.ascontiguousarray(base[:, i : i + 70])).save(folder / f"f{i}.png")
+    intr = tmp_path / "intr.json"
+    intr.write_text(json.dumps(INTRINSICS))
+    return folder, intr
+
+
+def _fit(folder, intr, out, *extra):
+    args = ["fit", str(folder), "--intrinsics", str(intr), "--out", str(out), "--preset", "cpu-tiny"]
+    return cli.main([*args, "--threads", "1", "--no-progress", *extra])
+
+
+def _depths(out):
+    return {p.name: np.load(p) for p in sorted((out / "depth").glob("*_depth.npy"))}
+
+
+def test_fit_folder_writes_every_frame_in_every_format(clip, tmp_path, one_torch_thread):
+    folder, intr = clip
+    out = tmp_path / "fit"
+    assert _fit(folder, intr, out, "--steps", "3", "--format", "npy,kitti,disp,ply") == 0
+    record = json.loads((out / fit.FIT_FILE).read_text())
+    assert record["status"] == "done" and record["steps"] == 3 and record["frames"] == 8 and record["samples"] == 6
+    assert json.loads((out / fit.INTRINSICS_FILE).read_text()) == INTRINSICS
+    ckpt = load_checkpoint_file(out / "run" / "checkpoints" / "last.pt")
+    assert ckpt["step"] == 3 and ckpt["config"]["dataset"] == "video"
+    for i in range(8):
+        for suffix in ("_depth.npy", "_depth.png", "_disp.png", ".ply"):
+            assert (out / "depth" / f"f{i}{suffix}").is_file(), f"f{i}{suffix}"
+    assert np.load(out / "depth" / "f0_depth.npy").shape == (40, 70)
+    # The depth files are the fitted checkpoint's prediction: infer of last.pt writes the same maps.
+    again = tmp_path / "infer"
+    assert (
+        cli.main(["infer", str(folder), "--checkpoint", str(out / "run/checkpoints/last.pt"), "--out", str(again)]) == 0
+    )
+    for name, depth in _depths(out).items():
+        np.testing.assert_array_equal(np.load(again / name), depth)
+
+
+def test_fit_video(clip, tmp_path, one_torch_thread):
+    import imageio.v3 as iio
+
+    folder, intr = clip
+    video = tmp_path / "clip.gif"
+    iio.imwrite(video, np.stack([np.asarray(Image.open(p)) for p in sorted(folder.glob("*.png"))]), duration=100)
+    out = tmp_path / "fit"
+    assert _fit(video, intr, out, "--steps", "2") == 0
+    assert sorted(_depths(out)) == [f"frame_{i:06d}_depth.npy" for i in range(8)]
+
+
+def test_minutes_budget_is_a_step_count_that_steps_repeats(clip, tmp_path, one_torch_thread):
+    # --minutes measures the step time on a throwaway probe, then trains N steps from scratch:
+    # fit.json records N, and --steps N is the same run (the probe leaves no trace in it).
+    folder, intr = clip
+    timed, counted = tmp_path / "timed", tmp_path / "counted"
+    assert _fit(folder, intr, timed, "--minutes", "0.4") == 0
+    record = json.loads((timed / fit.FIT_FILE).read_text())
+    assert record["steps"] >= 1 and record["budget"] == {"minutes": 0.4} and record["step_seconds_probe"] > 0
+    assert not (timed / ".probe").exists()
+    assert _fit(folder, intr, counted, "--steps", str(record["steps"])) == 0
+    a, b = _depths(timed), _depths(counted)
+    assert sorted(a) == sorted(b)
+    for name in a:
+        np.testing.assert_array_equal(a[name], b[name])
+
+
+def test_killed_fit_resumes_to_the_uninterrupted_result(clip, tmp_path, one_torch_thread, monkeypatch):
+    # A kill leaves fit.json at "training" and the run's last.pt (written here every step); --resume
+    # continues from the newest checkpoint and ends with exactly the depth of an uninterrupted fit.
+    folder, intr = clip
+    whole, killed = tmp_path / "whole", tmp_path / "killed"
+    extra = ("--steps", "6", "--set", "autosave_minutes=1e-6")
+    assert _fit(folder, intr, whole, *extra) == 0
+
+    real_step = train.Trainer.train_step
+
+    def dying_step(self, batch):
+        if self.step == 4:
+            raise SystemExit(137)  # as abrupt as a kill: no handler, no final checkpoint
+        return real_step(self, batch)
+
+    monkeypatch.setattr(train.Trainer, "train_step", dying_step)
+    with pytest.raises(SystemExit):
+        _fit(folder, intr, killed, *extra)
+    monkeypatch.setattr(train.Trainer, "train_step", real_step)
+    assert json.loads((killed / fit.FIT_FILE).read_text())["status"] == "training"
+    assert load_checkpoint_file(killed / "run/checkpoints/last.pt")["step"] == 4
+    # Without --resume the folder is refused, naming the way on.
+    assert _fit(folder, intr, killed, *extra) == cli.EXIT_ERROR
+    assert cli.main(["fit", "--resume", "--out", str(killed), "--no-progress", "--threads", "1"]) == 0
+    a, b = _depths(whole), _depths(killed)
+    assert sorted(a) == sorted(b) and len(a) == 8
+    for name in a:
+        np.testing.assert_array_equal(a[name], b[name])
+
+
+def test_fit_folder_policy_and_bad_inputs(clip, tmp_path, one_torch_thread, capsys):
+    folder, intr = clip
+    out = tmp_path / "fit"
+    assert _fit(folder, intr, out, "--steps", "1") == 0
+    capsys.readouterr()
+    assert _fit(folder, intr, out, "--steps", "1") == cli.EXIT_ERROR
+    assert "already holds a finished fit" in capsys.readouterr().err
+    (out / "depth" / "f0_depth.npy").unlink()
+    assert _fit(folder, intr, out, "--steps", "2", "--force") == 0
+    assert json.loads((out / fit.FIT_FILE).read_text())["steps"] == 2 and (out / "depth" / "f0_depth.npy").is_file()
+    # --resume of a finished fit does nothing and says so.
+    assert cli.main(["fit", "--resume", "--out", str(out), "--no-progress"]) == 0
+    assert "already finished" in capsys.readouterr().err
+
+    foreign = tmp_path / "foreign"
+    foreign.mkdir()
+    (foreign / "notes.txt").write_text("mine")
+    for flags in ((), ("--force",)):
+        assert _fit(folder, intr, foreign, "--steps", "1", *flags) == cli.EXIT_ERROR
+        assert "notes.txt" in capsys.readouterr().err
+    assert (foreign / "notes.txt").read_text() == "mine"
+
+    assert cli.main(["fit", str(folder), "--out", str(tmp_path / "a"), "--steps", "1"]) == cli.EXIT_ERROR
+    assert "--intrinsics" in capsys.readouterr().err
+    assert cli.main(["fit", "--resume", "--out", str(tmp_path / "nothing")]) == cli.EXIT_ERROR
+    assert "fit.json" in capsys.readouterr().err
+    assert _fit(folder, intr, tmp_path / "b", "--steps", "1", "--set", "steps=5") == cli.EXIT_ERROR
+    assert "'steps'" in capsys.readouterr().err
+    with pytest.raises(SystemExit):  # argparse: the two budgets exclude each other
+        _fit(folder, intr, tmp_path / "c", "--steps", "1", "--minutes", "1")
+    assert _fit(folder, intr, tmp_path / "d", "--minutes", "0.001") == cli.EXIT_ERROR
+    assert "no step fits" in capsys.readouterr().err
+
+
+def test_init_starts_from_the_checkpoint_and_refuses_another_architecture(clip, tmp_path, tiny_checkpoint, capsys):
+    import sys
+    from pathlib import Path
+
+    sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "train"))
+    from tinydata import TinyDataset, tiny_config
+
+    ckpt = load_checkpoint_file(tiny_checkpoint)
+    trainer = train.Trainer(tiny_config(steps=1, seed=11), tmp_path / "run", dataset=TinyDataset(2), progress=False)
+    trainer.init_from(tiny_checkpoint)
+    # Live and EMA weights both start as the checkpoint's EMA (the exported model); step 0.
+    for name, value in ckpt["ema_depth"].items():
+        assert torch_equal(trainer.depth_net.state_dict()[name], value), name
+        assert torch_equal(trainer.ema_depth.state_dict()[name], value), name
+    assert trainer.step == 0
+
+    folder, intr = clip
+    # cpu-real's decoder is twice as wide as the cpu-tiny checkpoint's: refused by name, nothing trained.
+    out = tmp_path / "fit"
+    args = ["fit", str(folder), "--intrinsics", str(intr), "--out", str(out), "--preset", "cpu-real", "--steps", "1"]
+    assert cli.main([*args, "--init", str(tiny_checkpoint), "--no-progress"]) == cli.EXIT_ERROR
+    err = capsys.readouterr().err
+    assert "--init" in err and "width_mult is 0.125" in err and "0.25" in err
+    assert not (out / "depth").exists()
+
+
+def torch_equal(a, b) -> bool:
+    import torch
+
+    return bool(torch.equal(a, b))
+
+
+def test_kitti_drive_folder_reads_its_own_calibration(kitti_sample):
+    from sfmdepth.data.kitti import intrinsics_from_calib
+
+    drive = kitti_sample / "2011_09_26" / "2011_09_26_drive_0013_sync"
+    frames, intr = fit.resolve_input(drive, None, camera=2)
+    assert frames == drive / "image_02" / "data" and intr == kitti_sample / "2011_09_26" / "calib_cam_to_cam.txt"
+    doc = fit.intrinsics_json(intr, camera=2)
+    K, size = intrinsics_from_calib(intr, cam=2)
+    assert (doc["width"], doc["height"]) == size
+    np.testing.assert_array_equal([doc["fx"], doc["fy"], doc["cx"], doc["cy"]], [K[0, 0], K[1, 1], K[0, 2], K[1, 2]])
+
+
+def test_frame_cache_gives_the_decoded_frames(clip, monkeypatch):
+    # The in-memory cache of a frame folder returns the pixels a fresh decode gives, read-only.
+    from sfmdepth.data import folder as folder_mod
+
+    frames_dir, intr = clip
+    cached = folder_mod.VideoFolderDataset(frames_dir, intr, 32, 64)
+    first = [cached[i]["img_tgt"] for i in range(len(cached))]
+    again = [cached[i]["img_tgt"] for i in range(len(cached))]
+    monkeypatch.setattr(folder_mod, "FRAME_CACHE_BYTES", 0)
+    fresh = folder_mod.VideoFolderDataset(frames_dir, intr, 32, 64)
+    assert len(cached._cache) == 8
+    for a, b, c in zip(first, again, (fresh[i]["img_tgt"] for i in range(len(fresh)))):
+        np.testing.assert_array_equal(np.asarray(a), np.asarray(c))
+        np.testing.assert_array_equal(np.asarray(b), np.asarray(c))
+    assert fresh._cache == {}
+    assert not cached._frame(0).flags.writeable
+
+
+def test_training_size_keeps_the_aspect_ratio():
+    # KITTI's frames keep the measured presets' 64x224 (aspect 3.5 for 3.31: the nearest multiple of
+    # 32 at that pixel count); other footage keeps its own aspect instead of being squeezed to 3.5:1.
+    assert fit.training_size((1242, 375), (64, 224)) == (64, 224)
+    assert fit.training_size((1920, 1080), (64, 224)) == (96, 160)
+    assert fit.training_size((640, 480), (64, 224)) == (96, 128)
+    assert fit.training_size((1080, 1920), (64, 224)) == (160, 96)
+    for wh in ((1242, 375), (1920, 1080), (500, 500), (4000, 300)):
+        h, w = fit.training_size(wh, (64, 224))
+        assert h % 32 == 0 and w % 32 == 0 and h * w <= 1.1 * 64 * 224
