@@ -8,9 +8,14 @@ Cases (``--case``):
   on. This is what ``fit`` is for (depth of the clip itself), not generalisation.
 * ``unseen``: fit the frames up to ``--train-last`` only, score the Eigen frames after it —
   frames of the same drive the fit never saw.
+* Both also score each fit's model on the one frame of another drive that the sample has LiDAR
+  for (drive 0001, frame 5): another drive, one frame.
+* ``ceiling``: not a fit — the same net trained on the LiDAR depth (``--supervision depth``) of
+  the frames that the ``--ceiling-of`` case (fitted or unseen) trains on and that have a scan,
+  for ``--steps``; scored like that case. What the clip could teach with labels.
 
 Each seed is one fit in ``<out>/<case>/seed<N>/``; a finished fit is scored again, not refitted.
-Prints one row per seed, the mean ± sample std, and a constant-depth row (the floor), and writes
+Prints one row per seed, the mean ± sample std and a constant-depth row (the floor), and writes
 ``<out>/<case>/fit_kitti.json``. Run one at a time on an otherwise idle machine: the budget is
 wall-clock minutes.
 
@@ -25,37 +30,63 @@ import statistics
 import subprocess
 import sys
 import tempfile
+import time
 from pathlib import Path
 
 REPO = Path(__file__).resolve().parents[1]
 SAMPLE = REPO.parent / "shared" / "data" / "kitti_sample"
 DRIVE = "2011_09_26/2011_09_26_drive_0013_sync"
+OTHER_LINE = "2011_09_26/2011_09_26_drive_0001_sync 0000000005 l"
 
 
 def eigen_lines(sample: Path, drive: str, first: int, last: int) -> list[str]:
     """The Eigen test lines of ``drive`` whose frame is in ``[first, last]``."""
     lines = (sample / "splits" / "eigen" / "test_files.txt").read_text().splitlines()
-    out = []
-    for line in lines:
-        parts = line.split()
-        if len(parts) == 3 and parts[0] == drive and first <= int(parts[1]) <= last:
-            out.append(line)
-    return out
+    return [
+        ln for ln in lines if len(ln.split()) == 3 and ln.split()[0] == drive and first <= int(ln.split()[1]) <= last
+    ]
 
 
 def frame_folder(sample: Path, drive: str, last: int, out: Path) -> Path:
     """A folder of links to the drive's frames 0..last (the clip a user would have)."""
-    src = sample / drive / "image_02" / "data"
     out.mkdir(parents=True, exist_ok=True)
-    for p in sorted(src.glob("*.png")):
+    for p in sorted((sample / drive / "image_02" / "data").glob("*.png")):
         if int(p.stem) <= last and not (out / p.name).exists():
             (out / p.name).symlink_to(p.resolve())
     return out
 
 
+def sfmdepth(argv: list[str], quiet: bool = False) -> None:
+    if not quiet:
+        print("$ sfmdepth", " ".join(argv), flush=True)
+    subprocess.run([sys.executable, "-m", "sfmdepth", *argv], check=True, capture_output=quiet)
+
+
+def ceiling(sample: Path, out: Path, seed: int, last_trained: int, args: argparse.Namespace) -> None:
+    """The supervised ceiling in ``out/run`` and its depth of every frame in ``out/depth``, with a
+    ``fit.json``-like record, so that it is scored like a fit."""
+    if (out / "fit.json").is_file():
+        return
+    scans = sorted(int(p.stem) for p in (sample / DRIVE / "velodyne_points" / "data").glob("*.bin"))
+    last_frame = max(int(p.stem) for p in (sample / DRIVE / "image_02" / "data").glob("*.png"))
+    train_lines = [f"{DRIVE} {f:010d} l" for f in scans if 1 <= f <= min(last_trained, last_frame - 1)]
+    out.mkdir(parents=True, exist_ok=True)
+    (out / "train_files.txt").write_text("\n".join(train_lines) + "\n")
+    started = time.monotonic()
+    argv = ["train", "--preset", "cpu-real", "--supervision", "depth", "--dataset", "kitti", "--data", str(sample)]
+    argv += ["--split", str(out / "train_files.txt"), "--steps", str(args.steps), "--seed", str(seed)]
+    sfmdepth([*argv, "--run-dir", str(out / "run"), "--no-progress", "--threads", str(args.threads)])
+    frames = sample / DRIVE / "image_02" / "data"
+    sfmdepth(["infer", str(frames), "--checkpoint", str(out / "run/checkpoints/last.pt"), "--out", str(out / "depth")])
+    doc = {"status": "done", "steps": args.steps, "seconds_total": round(time.monotonic() - started, 1)}
+    (out / "fit.json").write_text(json.dumps({**doc, "trained_on": train_lines}, indent=1) + "\n")
+
+
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    ap.add_argument("--case", choices=("fitted", "unseen"), default="fitted")
+    ap.add_argument("--case", choices=("fitted", "unseen", "ceiling"), default="fitted")
+    ap.add_argument("--ceiling-of", choices=("fitted", "unseen"), default="fitted")
+    ap.add_argument("--steps", type=int, default=1000, help="ceiling: training steps")
     ap.add_argument("--sample", type=Path, default=SAMPLE, help="the kitti_sample folder")
     ap.add_argument("--out", type=Path, required=True)
     ap.add_argument("--seeds", type=int, nargs="+", default=[0, 1, 2])
@@ -70,73 +101,77 @@ def main() -> int:
 
     from sfmdepth.evaluation import frames_as_predictions, write_constant
 
+    def score(pred: Path, split: Path) -> dict:
+        return warpcore.kitti.evaluate(pred, sample, split=split, pred_kind="depth")
+
     sample = args.sample.resolve()
-    frames = sorted((sample / DRIVE / "image_02" / "data").glob("*.png"))
-    last_frame = int(frames[-1].stem)
-    case_dir = args.out / args.case
+    last_frame = max(int(p.stem) for p in (sample / DRIVE / "image_02" / "data").glob("*.png"))
+    scored = args.ceiling_of if args.case == "ceiling" else args.case
+    case_dir = args.out / (f"ceiling-{scored}" if args.case == "ceiling" else scored)
     case_dir.mkdir(parents=True, exist_ok=True)
-    if args.case == "fitted":
-        clip = sample / DRIVE / "image_02" / "data"
+    if scored == "fitted":
+        clip, last_trained = sample / DRIVE / "image_02" / "data", last_frame
         lines = eigen_lines(sample, DRIVE, 0, last_frame)
     else:
-        clip = frame_folder(sample, DRIVE, args.train_last, case_dir / "clip")
+        clip, last_trained = frame_folder(sample, DRIVE, args.train_last, case_dir / "clip"), args.train_last
         lines = eigen_lines(sample, DRIVE, args.train_last + 1, last_frame)
-    split = case_dir / "split.txt"
+    split, other_split = case_dir / "split.txt", case_dir / "other_drive.txt"
     split.write_text("\n".join(lines) + "\n")
-    rows = []
+    other_split.write_text(OTHER_LINE + "\n")
+    other_frames = sample / OTHER_LINE.split()[0] / "image_02" / "data"
+    rows, constant, other_constant = [], None, None
     for seed in args.seeds:
         out = case_dir / f"seed{seed}"
         record = out / "fit.json"
-        done = record.is_file() and json.loads(record.read_text()).get("status") == "done"
-        if not done:
-            cmd = [sys.executable, "-m", "sfmdepth", "fit", str(clip), "--out", str(out), "--no-progress"]
-            cmd += ["--intrinsics", str(sample / "2011_09_26" / "calib_cam_to_cam.txt"), "--seed", str(seed)]
-            cmd += ["--minutes", str(args.minutes), "--threads", str(args.threads), *args.fit_args.split()]
-            if record.is_file():
-                cmd = [sys.executable, "-m", "sfmdepth", "fit", "--resume", "--out", str(out), "--no-progress"]
-            print("$", " ".join(cmd), flush=True)
-            subprocess.run(cmd, check=True)
+        if args.case == "ceiling":
+            ceiling(sample, out, seed, last_trained, args)
+        elif not (record.is_file() and json.loads(record.read_text()).get("status") == "done"):
+            argv = ["fit", str(clip), "--out", str(out), "--no-progress", "--seed", str(seed)]
+            argv += [
+                "--intrinsics",
+                str(sample / "2011_09_26" / "calib_cam_to_cam.txt"),
+                "--minutes",
+                str(args.minutes),
+            ]
+            argv += ["--threads", str(args.threads), *args.fit_args.split()]
+            sfmdepth(["fit", "--resume", "--out", str(out), "--no-progress"] if record.is_file() else argv)
         fit = json.loads(record.read_text())
         with tempfile.TemporaryDirectory() as tmp:
-            pred = Path(tmp) / "pred"
-            frames_as_predictions(out / "depth", split, pred)
-            report = warpcore.kitti.evaluate(pred, sample, split=split, pred_kind="depth")
-            if not rows:
-                const = Path(tmp) / "const"
-                write_constant(pred, const)
-                constant = warpcore.kitti.evaluate(const, sample, split=split, pred_kind="depth")
-        rows.append(
-            {
-                "seed": seed,
-                "abs_rel": report["abs_rel"],
-                "a1": report["a1"],
-                "steps": fit["steps"],
-                "seconds_total": fit.get("seconds_total"),
-            }
-        )
-        r = rows[-1]
+            t = Path(tmp)
+            frames_as_predictions(out / "depth", split, t / "pred")
+            ckpt = out / "run" / "checkpoints" / "last.pt"
+            sfmdepth(
+                ["infer", str(other_frames), "--checkpoint", str(ckpt), "--out", str(t / "o"), "--format", "npy"], True
+            )
+            frames_as_predictions(t / "o", other_split, t / "other")
+            report, other = score(t / "pred", split), score(t / "other", other_split)
+            if constant is None:
+                write_constant(t / "pred", t / "const")
+                write_constant(t / "other", t / "other_const")
+                constant, other_constant = score(t / "const", split), score(t / "other_const", other_split)
+        r = {"seed": seed, "abs_rel": report["abs_rel"], "a1": report["a1"], "other_drive_abs_rel": other["abs_rel"]}
+        r.update(steps=fit["steps"], seconds_total=fit.get("seconds_total"))
+        rows.append(r)
         print(
-            f"seed {seed}: AbsRel {r['abs_rel']:.4f}  d<1.25 {r['a1']:.4f}  {r['steps']} steps  {r['seconds_total']} s"
+            f"seed {seed}: AbsRel {r['abs_rel']:.4f}  d<1.25 {r['a1']:.4f}  other drive {r['other_drive_abs_rel']:.4f}  "
+            f"{r['steps']} steps  {r['seconds_total']} s",
+            flush=True,
         )
-    absrel = [r["abs_rel"] for r in rows]
-    a1 = [r["a1"] for r in rows]
-    std = statistics.stdev if len(rows) > 1 else (lambda _: float("nan"))
-    summary = {
-        "case": args.case,
-        "split_lines": len(lines),
-        "minutes": args.minutes,
-        "fit_args": args.fit_args,
-        "seeds": rows,
-        "abs_rel_mean": float(np.mean(absrel)),
-        "abs_rel_std": std(absrel),
-        "a1_mean": float(np.mean(a1)),
-        "a1_std": std(a1),
-        "constant": {"abs_rel": constant["abs_rel"], "a1": constant["a1"]},
-    }
+
+    def mean_std(key: str) -> tuple[float, float]:
+        values = [r[key] for r in rows]
+        return float(np.mean(values)), (statistics.stdev(values) if len(values) > 1 else float("nan"))
+
+    summary = {"case": case_dir.name, "split_lines": len(lines), "minutes": args.minutes, "fit_args": args.fit_args}
+    summary.update(seeds=rows, constant={"abs_rel": constant["abs_rel"], "a1": constant["a1"]})
+    summary.update(other_drive_constant={"abs_rel": other_constant["abs_rel"]})
+    for key in ("abs_rel", "a1", "other_drive_abs_rel"):
+        summary[key + "_mean"], summary[key + "_std"] = mean_std(key)
     print(
-        f"{args.case} ({len(lines)} Eigen frames, {len(rows)} seeds, {args.minutes:g} min): AbsRel "
-        f"{summary['abs_rel_mean']:.3f} ± {summary['abs_rel_std']:.3f}, d<1.25 {summary['a1_mean']:.3f} ± "
-        f"{summary['a1_std']:.3f}; constant depth {constant['abs_rel']:.3f} / {constant['a1']:.3f}"
+        f"{case_dir.name} ({len(lines)} Eigen frames, {len(rows)} seeds): AbsRel {summary['abs_rel_mean']:.3f} ± "
+        f"{summary['abs_rel_std']:.3f}, d<1.25 {summary['a1_mean']:.3f} ± {summary['a1_std']:.3f} (constant "
+        f"{constant['abs_rel']:.3f} / {constant['a1']:.3f}); other drive {summary['other_drive_abs_rel_mean']:.3f} ± "
+        f"{summary['other_drive_abs_rel_std']:.3f} (constant {other_constant['abs_rel']:.3f})"
     )
     (case_dir / "fit_kitti.json").write_text(json.dumps(summary, indent=1) + "\n")
     return 0
