@@ -40,8 +40,17 @@ import time
 from pathlib import Path
 from typing import Any, Optional
 
-from .config import PRESETS, TrainConfig, config_from_preset, parse_overrides
+from tqdm import tqdm
+
+from .checkpoint import CHECKPOINT_DIR, LAST_CHECKPOINT, config_of, existing_checkpoints, load_checkpoint_file
+from .config import PRESETS, SIZE_MULTIPLE, TrainConfig, config_from_preset, parse_overrides
+from .data.folder import VideoFolderDataset, read_intrinsics_json
+from .data.footage import image_size, video_size
+from .data.images import image_files
+from .data.kitti import intrinsics_from_calib
 from .files import lock_folder, write_text_atomic
+from .predict import INFER_FORMATS, infer
+from .train import Trainer, run_lock
 from .version import git_commit
 
 FIT_FILE = "fit.json"
@@ -105,8 +114,6 @@ def intrinsics_json(path: Path, camera: int) -> dict[str, Any]:
     """The intrinsics of ``path`` (JSON or KITTI calibration) as the JSON object that
     ``--dataset video`` reads, checked: a JSON is kept as it is, a calibration becomes
     ``fx fy cx cy`` in pixels of its ``S_rect`` size."""
-    from .data.folder import read_intrinsics_json
-    from .data.kitti import intrinsics_from_calib
 
     if path.suffix.lower() == ".txt":
         K, (width, height) = intrinsics_from_calib(path, cam=camera)
@@ -120,15 +127,12 @@ def intrinsics_json(path: Path, camera: int) -> dict[str, Any]:
 
 def frame_size(frames: Path) -> tuple[int, int]:
     """``(W, H)`` of the clip's frames: the first image of a folder, or a video's stream."""
-    from .data.folder import video_size
-    from .data.images import image_files
-    from .predict import _image_size
 
     if frames.is_dir():
         files = image_files(frames, "sfmdepth fit")
         if len(files) < 3:
             raise ValueError(f"frame folder {frames} has {len(files)} images; fitting needs at least 3 (one triplet)")
-        return _image_size(files[0])
+        return image_size(files[0])
     return video_size(frames)
 
 
@@ -137,7 +141,6 @@ def training_size(frame_wh: tuple[int, int], preset_hw: tuple[int, int]) -> tupl
     pixel count (at most 10 % more) and the frames' aspect ratio — the score is the aspect error
     plus half the pixel-count change, both as |log| ratios. KITTI's 1242x375 keeps the presets'
     64x224; 16:9 footage trains at 96x160, 4:3 at 96x128 (instead of being squeezed to 3.5:1)."""
-    from .config import SIZE_MULTIPLE
 
     aspect = frame_wh[0] / frame_wh[1]
     pixels = preset_hw[0] * preset_hw[1]
@@ -223,7 +226,6 @@ def _check_folder(out: Path, resume: bool, force: bool) -> Optional[dict[str, An
 def _probe_step_seconds(cfg: TrainConfig, dataset: Any, probe_dir: Path) -> float:
     """Seconds per training step of ``cfg`` on this machine, measured on a throwaway trainer
     (its weights are discarded; the real run starts from the same seed as if it had not run)."""
-    from .train import Trainer
 
     trainer = Trainer(dataclasses.replace(cfg, steps=PROBE_STEPS, init=""), probe_dir, dataset=dataset, progress=False)
     batches = trainer._batches()
@@ -259,7 +261,6 @@ def _depth_reserve_s(frames: int, formats: tuple[str, ...]) -> float:
 def _newest_checkpoint(run_dir: Path) -> Optional[Path]:
     """The checkpoint of ``run_dir`` with the highest step (``last.pt`` or a numbered one: a kill
     may come after a numbered checkpoint and before the next ``last.pt``)."""
-    from .checkpoint import existing_checkpoints, load_checkpoint_file
 
     found = existing_checkpoints(run_dir)
     if not found:
@@ -304,7 +305,6 @@ def fit(
         force: Replace a fit already in ``out_dir``.
         progress: One progress bar over training and depth writing.
     """
-    from .predict import INFER_FORMATS
 
     started = time.monotonic()
     out = Path(out_dir)
@@ -382,12 +382,6 @@ def fit(
 def _run(out: Path, record: dict[str, Any], progress: bool, started: float, probe: Optional[TrainConfig]) -> int:
     """Train (fresh when ``probe`` is the config to start, else from the newest checkpoint), then
     write the depth files; keeps ``fit.json`` up to date at each stage."""
-    from tqdm import tqdm
-
-    from .checkpoint import CHECKPOINT_DIR, LAST_CHECKPOINT, config_of, load_checkpoint_file
-    from .data.folder import VideoFolderDataset
-    from .predict import infer
-    from .train import Trainer, run_lock
 
     run_dir = out / RUN_DIR
     formats = tuple(record["formats"])
@@ -479,7 +473,6 @@ def _run(out: Path, record: dict[str, Any], progress: bool, started: float, prob
 # --------------------------------------------------------------------------------- the command
 def add_arguments(p: argparse.ArgumentParser) -> None:
     """The options of ``sfmdepth fit``."""
-    from .predict import INFER_FORMATS
 
     p.add_argument("input", nargs="?", help="video file, folder of frames, or KITTI drive folder (…_drive_NNNN_sync)")
     p.add_argument("--out", required=True, help="fit folder: fit.json, intrinsics.json, run/, depth/")

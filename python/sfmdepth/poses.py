@@ -219,13 +219,13 @@ def _iter_frames(
     max_frames: int | None,
 ) -> Iterator[tuple[str, np.ndarray]]:
     from .data.images import read_rgb_uint8
-    from .predict import _iter_inputs
+    from .data.footage import iter_inputs
 
     if split_frames is not None:
         for name, path in split_frames:
             yield name, read_rgb_uint8(path)[0]
     else:
-        yield from _iter_inputs(Path(source), every, max_frames)  # type: ignore[arg-type]
+        yield from iter_inputs(Path(source), every, max_frames)  # type: ignore[arg-type]
 
 
 @torch.no_grad()

@@ -19,6 +19,7 @@ import torch
 
 from .checkpoint import config_of, load_checkpoint_file, load_weights
 from .config import TrainConfig
+from .data.footage import image_inputs, image_size, iter_inputs, read_intrinsics
 from .data.images import save_npy_atomic
 from .distributed import resolve_device
 from .viz import rgb_from_disp  # noqa: F401 (re-exported: predict.rgb_from_disp)
@@ -27,8 +28,6 @@ _T = TypeVar("_T")
 
 #: ``sfmdepth predict --format``: a folder of per-line depth maps, or monodepth2's disparity stack.
 PREDICT_FORMATS = ("folder", "monodepth2")
-IMAGE_SUFFIXES = (".png", ".jpg", ".jpeg", ".bmp", ".ppm", ".tif", ".tiff", ".webp")
-VIDEO_SUFFIXES = (".mp4", ".avi", ".mov", ".mkv", ".webm", ".m4v", ".gif")
 
 
 def load_depth_model(
@@ -175,74 +174,6 @@ def output_folder(out: Path, overwrite: bool, owned: Callable[[Path], bool], wha
         yield out
 
 
-def _image_inputs(source: Path, every: int = 1, max_frames: int | None = None) -> list[tuple[str, Path]] | None:
-    """``(name, file)`` of the kept images of an image file or folder (natural name order,
-    ``every`` / ``max_frames`` applied); None for a video. Nothing is decoded.
-
-    Raises:
-        FileNotFoundError: no such input.
-        ValueError: a folder without images, or an input that is no image, video or folder.
-    """
-    from .data.images import image_files
-
-    if source.is_dir():
-        files = image_files(source, "sfmdepth")
-        if not files:
-            raise ValueError(f"folder {source} contains no images ({', '.join(IMAGE_SUFFIXES)})")
-        kept = files[::every][:max_frames]
-        return [(p.stem, p) for p in kept]
-    if source.suffix.lower() in VIDEO_SUFFIXES and source.is_file():
-        return None
-    if source.suffix.lower() in IMAGE_SUFFIXES and source.is_file():
-        return [(source.stem, source)]
-    if not source.exists():
-        raise FileNotFoundError(f"input {source} not found")
-    raise ValueError(
-        f"input {source}: not an image ({', '.join(IMAGE_SUFFIXES)}), a video ({', '.join(VIDEO_SUFFIXES)}) or a folder"
-    )
-
-
-def _iter_inputs(source: Path, every: int = 1, max_frames: int | None = None) -> Iterator[tuple[str, np.ndarray]]:
-    """(name, uint8 (3, H, W)) for an image file, a folder of images or a video file, in order.
-
-    ``every`` keeps every N-th image or frame (the first, the N+1-th, …); ``max_frames`` stops
-    after that many kept ones. Images and frames beyond the size cap (``config.MAX_IMAGE_PIXELS``)
-    are refused before they are decoded.
-    """
-    from .config import check_image_size
-    from .data.images import read_rgb_uint8
-
-    images = _image_inputs(source, every, max_frames)
-    if images is not None:
-        for name, p in images:  # only the kept files are decoded
-            yield name, read_rgb_uint8(p)[0]
-        return
-    import imageio.v3 as iio
-
-    n = kept = 0
-    try:
-        # imopen as a context manager: the reader (and ffmpeg's pipes) is closed even when a
-        # frame fails to decode or the caller stops early.
-        with iio.imopen(source, "r") as reader:
-            for n, frame in enumerate(reader.iter()):
-                if max_frames is not None and kept >= max_frames:
-                    return
-                if n % every:
-                    continue
-                kept += 1
-                frame = np.asarray(frame)
-                check_image_size(frame.shape[1], frame.shape[0], f"video {source} (frame {n})")
-                if frame.ndim == 2:
-                    frame = np.repeat(frame[..., None], 3, axis=2)
-                yield f"frame_{n:06d}", np.ascontiguousarray(frame[..., :3].transpose(2, 0, 1).astype(np.uint8))
-    except (OSError, RuntimeError) as exc:
-        raise ValueError(f"cannot read video {source} (frame {n}): {exc}") from exc
-    except ValueError as exc:
-        if "size cap" in str(exc):
-            raise
-        raise ValueError(f"cannot read video {source} (frame {n}): {exc}") from exc
-
-
 #: ``sfmdepth infer --format`` choices: what each writes per image or frame ``<name>``.
 INFER_FORMATS = {
     "disp": "<name>_disp.png: colour-mapped disparity (near = bright)",
@@ -258,44 +189,6 @@ _INFER_OUTPUTS = ("_disp.png", "_depth.npy", "_depth.png", ".ply")
 
 def _is_infer_output(p: Path) -> bool:
     return p.name == SCALE_FILE or p.name.endswith(_INFER_OUTPUTS)
-
-
-def _read_intrinsics(path: Path, camera: int) -> Callable[[tuple[int, int]], np.ndarray]:
-    """The pixel K of each frame size from an intrinsics JSON (the typed reader of ``--dataset
-    video``) or a KITTI ``calib_cam_to_cam.txt``; the file is read and checked here, once."""
-    from .data.folder import read_intrinsics_json
-    from .data.images import scale_intrinsics
-    from .data.kitti import intrinsics_from_calib
-
-    if not path.is_file():
-        raise FileNotFoundError(f"--intrinsics: {path} not found")
-    if path.suffix.lower() == ".txt":
-        K, calib_size = intrinsics_from_calib(path, cam=camera)
-        return lambda size_wh: scale_intrinsics(K, calib_size, size_wh)
-    return read_intrinsics_json(path).K_for
-
-
-def _intrinsics_for(path: Path, size_wh: tuple[int, int], camera: int) -> np.ndarray:
-    """Pixel K at ``size_wh`` from an intrinsics JSON or a KITTI ``calib_cam_to_cam.txt``."""
-    return _read_intrinsics(Path(path), camera)(size_wh)
-
-
-def _image_size(path: Path) -> tuple[int, int]:
-    """``(W, H)`` from an image file's header (nothing is decoded), within the size cap."""
-    from PIL import Image
-
-    from .config import check_image_size
-    from .data.errors import DataError
-
-    try:
-        with Image.open(path) as pil:
-            size = (int(pil.size[0]), int(pil.size[1]))
-    except Image.DecompressionBombError as exc:
-        raise DataError(f"image {path} is beyond sfmdepth's size cap: {exc}") from None
-    except (OSError, SyntaxError, ValueError) as exc:
-        raise DataError(f"cannot decode image {path}: {exc}") from None
-    check_image_size(*size, f"image {path}")
-    return size
 
 
 def _gt_path(gt_dir: Path, name: str) -> Path:
@@ -339,13 +232,13 @@ def _check_infer_inputs(
                 f"({name}_depth.npy, …) would overwrite each other; rename one"
             )
         by_name[name] = p
-    sizes = {name: _image_size(p) for name, p in images}
+    sizes = {name: image_size(p) for name, p in images}
     if K_for is not None:
         for size in sorted(set(sizes.values())):
             K_for(size)
     if scale_from_gt is not None:
         for name, size in sizes.items():
-            gt_size = _image_size(_gt_path(scale_from_gt, name))
+            gt_size = image_size(_gt_path(scale_from_gt, name))
             if gt_size != size:
                 raise ValueError(
                     f"--scale-from-gt: {scale_from_gt / (name + '.png')} is {gt_size[0]}x{gt_size[1]}, the input "
@@ -445,8 +338,8 @@ def infer(
         if folder is not None and folder.is_dir() and out.resolve() == folder.resolve():
             raise ValueError(f"--out {out} is {flag} folder; write the results into another folder")
     # Every input is checked before the first write (and before the checkpoint is read).
-    K_for = _read_intrinsics(Path(intrinsics), camera) if intrinsics is not None else None
-    images = _image_inputs(source, every, max_frames)
+    K_for = read_intrinsics(Path(intrinsics), camera) if intrinsics is not None else None
+    images = image_inputs(source, every, max_frames)
     if images is not None:
         _check_infer_inputs(images, K_for, gt_dir)
 
@@ -508,7 +401,7 @@ def infer(
 
         pending: list[tuple[str, np.ndarray, np.ndarray]] = []
         try:
-            for name, img in _iter_inputs(source, every, max_frames):
+            for name, img in iter_inputs(source, every, max_frames):
                 pending.append((name, img, resize_rgb_uint8(img, cfg.height, cfg.width)))
                 if len(pending) == batch_size:
                     flush(pending)

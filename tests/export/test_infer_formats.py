@@ -76,7 +76,7 @@ def test_ply_of_true_synthetic_depth_lands_on_the_worlds_points(tmp_path):
 
     from sfmdepth.data.kitti import intrinsics_from_calib
     from sfmdepth.data.synth import synthesize
-    from sfmdepth.predict import _intrinsics_for
+    from sfmdepth.data.footage import intrinsics_for
 
     root = synthesize(tmp_path / "kitti", seed=4, num_drives=1, frames_per_drive=3, width=208, height=64)
     drive = next(root.glob("*/*_sync"))
@@ -84,7 +84,7 @@ def test_ply_of_true_synthetic_depth_lands_on_the_worlds_points(tmp_path):
     rgb = np.asarray(Image.open(drive / "image_02" / "data" / "0000000001.png").convert("RGB")).transpose(2, 0, 1)
     h, w = depth.shape
     calib = drive.parent / "calib_cam_to_cam.txt"
-    K = _intrinsics_for(calib, (w, h), camera=2)
+    K = intrinsics_for(calib, (w, h), camera=2)
     K_file, size = intrinsics_from_calib(calib, cam=2)
     assert size == (w, h)
     np.testing.assert_allclose(K, K_file)
@@ -181,11 +181,11 @@ def test_infer_writes_every_format_and_says_the_scale(tmp_path, tiny_checkpoint)
 def test_intrinsics_from_a_kitti_calibration_are_scaled_to_the_input(tmp_path, tiny_checkpoint, kitti_sample):
     # A real KITTI calibration (1242x375) used for a 621x188 input: fx, cx scale by 1/2, fy, cy by 188/375.
     from sfmdepth.data.kitti import intrinsics_from_calib
-    from sfmdepth.predict import _intrinsics_for
+    from sfmdepth.data.footage import intrinsics_for
 
     calib = kitti_sample / "2011_09_26" / "calib_cam_to_cam.txt"
     K, (w0, h0) = intrinsics_from_calib(calib, cam=2)
-    K_small = _intrinsics_for(calib, (621, 188), camera=2)
+    K_small = intrinsics_for(calib, (621, 188), camera=2)
     assert K_small[0, 0] == pytest.approx(K[0, 0] * 621 / w0)
     assert K_small[1, 2] == pytest.approx(K[1, 2] * 188 / h0)
     src = kitti_sample / "2011_09_26" / "2011_09_26_drive_0013_sync" / "image_02" / "data" / "0000000005.png"

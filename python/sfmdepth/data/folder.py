@@ -26,7 +26,6 @@ from __future__ import annotations
 
 import json
 import math
-import re
 import subprocess
 from dataclasses import dataclass
 from pathlib import Path
@@ -35,9 +34,9 @@ from typing import Any, List, Optional, Tuple
 import numpy as np
 from torch.utils.data import Dataset
 
-from ..config import check_image_size
 from .augment import build_sample
 from .errors import DataError
+from .footage import video_size
 from .images import IMAGE_SUFFIXES, image_files, read_rgb_uint8, resize_rgb_uint8, scale_intrinsics
 
 __all__ = [
@@ -45,7 +44,6 @@ __all__ = [
     "Intrinsics",
     "intrinsics_from_json",
     "read_intrinsics_json",
-    "video_size",
     "VideoFolderDataset",
 ]
 
@@ -187,28 +185,6 @@ def intrinsics_from_json(path, image_size: Tuple[int, int]) -> np.ndarray:
         DataError: unreadable file, values of the wrong type or range (the file is named).
     """
     return read_intrinsics_json(path).K_for(image_size)
-
-
-def video_size(path) -> Tuple[int, int]:
-    """``(W, H)`` of a video file's frames, from ffmpeg's description of its video stream (nothing
-    is decoded), within the size cap.
-
-    Raises:
-        DataError: no video stream (ffmpeg's last line is quoted), or frames beyond the cap.
-    """
-    # The ffmpeg binary of imageio-ffmpeg, driven here: imageio's readers leak their pipes
-    # (ResourceWarning) on exit or on a bad file.
-    import imageio_ffmpeg
-
-    exe = imageio_ffmpeg.get_ffmpeg_exe()
-    probe = subprocess.run([exe, "-hide_banner", "-i", str(path)], capture_output=True, text=True)
-    match = re.search(r"Stream #\S+.*Video: .*?(\d{2,5})x(\d{2,5})", probe.stderr)
-    if match is None:
-        tail = probe.stderr.strip().splitlines()[-1:] or ["no video stream"]
-        raise DataError(f"cannot decode video {path}: {tail[0]}")
-    w0, h0 = int(match[1]), int(match[2])
-    check_image_size(w0, h0, f"video {path}")
-    return w0, h0
 
 
 class VideoFolderDataset(Dataset):
