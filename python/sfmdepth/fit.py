@@ -401,6 +401,7 @@ def _run(out: Path, record: dict[str, Any], progress: bool, started: float, prob
         )
     dataset = VideoFolderDataset(cfg.data, cfg.intrinsics, cfg.height, cfg.width, augment=cfg.augment, seed=cfg.seed)
     frames = dataset.num_frames
+    dataset.preload()  # every frame decoded once: the probe times steady steps, training skips the decoding
     if probe is not None:
         if "minutes" in record["budget"]:
             budget_s = 60.0 * record["budget"]["minutes"]

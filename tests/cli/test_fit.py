@@ -214,6 +214,10 @@ def test_frame_cache_gives_the_decoded_frames(clip, monkeypatch):
         np.testing.assert_array_equal(np.asarray(a), np.asarray(c))
         np.testing.assert_array_equal(np.asarray(b), np.asarray(c))
     assert fresh._cache == {}
+    monkeypatch.setattr(folder_mod, "FRAME_CACHE_BYTES", 1 << 30)
+    preloaded = folder_mod.VideoFolderDataset(frames_dir, intr, 32, 64)
+    preloaded.preload()
+    assert sorted(preloaded._cache) == list(range(8))
     assert not cached._frame(0).flags.writeable
 
 

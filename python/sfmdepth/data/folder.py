@@ -256,6 +256,12 @@ class VideoFolderDataset(Dataset):
             raise ValueError(f"epoch must be ≥ 0, got {epoch}")
         self.epoch = int(epoch)
 
+    def preload(self) -> None:
+        """Decode every frame of a folder into the cache now (up to :data:`FRAME_CACHE_BYTES`), so
+        that training steps are timed at their steady speed (``sfmdepth fit``'s budget)."""
+        for i in range(self.num_frames):
+            self._frame(i)
+
     def _frame(self, i: int) -> np.ndarray:
         if self._frames is not None:
             return self._frames[i]
