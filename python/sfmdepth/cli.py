@@ -43,6 +43,16 @@ def _add_overwrite(p: argparse.ArgumentParser) -> None:
     p.add_argument("--overwrite", action="store_true", help=OVERWRITE_HELP)
 
 
+def _add_model_options(p: argparse.ArgumentParser, batch: int | None, unit: str = "images") -> None:
+    """The options of every command that runs a trained checkpoint (one definition):
+    ``--checkpoint``, ``--raw-weights``, and unless ``batch`` is None ``--batch-size`` and ``--device``."""
+    p.add_argument("--checkpoint", required=True, help="checkpoint written by sfmdepth train")
+    p.add_argument("--raw-weights", action="store_true", help="use the raw weights instead of the EMA")
+    if batch is not None:
+        p.add_argument("--batch-size", type=int, default=batch, help=f"{unit} per forward pass")
+        p.add_argument("--device", default="auto", choices=("auto", "cpu", "cuda"), help="compute device")
+
+
 def _add_train(sub: argparse._SubParsersAction) -> None:
     from . import config
 
@@ -64,7 +74,7 @@ def _cmd_train(args: argparse.Namespace) -> int:
     run_dir = Path(args.run_dir)
     try:
         if args.resume:
-            given = {k: getattr(args, k) for k in config._OVERRIDE_KEYS if getattr(args, k, None) is not None}
+            given = config.overrides_from_args(args)
             return train.resume_run(run_dir, given, progress=not args.no_progress)
         cfg = config.config_from_args(args)
         return train.run(cfg, run_dir, progress=not args.no_progress)
@@ -83,7 +93,7 @@ def _add_predict(sub: argparse._SubParsersAction) -> None:
         "split order; evaluate with `kitti-eval eval --pred-kind depth`. A non-empty output folder is "
         "refused unless --overwrite.",
     )
-    p.add_argument("--checkpoint", required=True, help="checkpoint written by sfmdepth train")
+    _add_model_options(p, batch=8)
     p.add_argument("--data", required=True, help="KITTI raw root")
     p.add_argument("--split", required=True, help="split file, lines '<date>/<drive> <frame> l|r'")
     p.add_argument("--out", required=True, help="output folder (--format monodepth2: the .npy file)")
@@ -94,9 +104,6 @@ def _add_predict(sub: argparse._SubParsersAction) -> None:
         help="folder: <out>/<index:06d>.npy depth per line; monodepth2: one (N, H, W) float32 disparity stack, "
         "the pred_disps.npy of monodepth2's evaluate_depth.py --ext_disp_to_eval",
     )
-    p.add_argument("--batch-size", type=int, default=8, help="images per forward pass")
-    p.add_argument("--device", default="auto", choices=("auto", "cpu", "cuda"), help="compute device")
-    p.add_argument("--raw-weights", action="store_true", help="use the raw weights instead of the EMA")
     _add_overwrite(p)
     _add_threads(p)
     p.set_defaults(func=_cmd_predict)
@@ -134,7 +141,7 @@ def _add_infer(sub: argparse._SubParsersAction) -> None:
     from .predict import DEFAULT_INFER_FORMATS, INFER_FORMATS
 
     p.add_argument("input", help="image file, folder of images, or video file")
-    p.add_argument("--checkpoint", required=True, help="checkpoint written by sfmdepth train")
+    _add_model_options(p, batch=4)
     p.add_argument("--out", required=True, help="output folder")
     p.add_argument(
         "--format",
@@ -153,8 +160,6 @@ def _add_infer(sub: argparse._SubParsersAction) -> None:
     )
     p.add_argument("--every", type=int, default=1, help="keep every N-th image or video frame")
     p.add_argument("--max-frames", type=int, help="stop after this many images or frames")
-    p.add_argument("--batch-size", type=int, default=4, help="images per forward pass")
-    p.add_argument("--device", default="auto", choices=("auto", "cpu", "cuda"), help="compute device")
     _add_overwrite(p)
     _add_threads(p)
     p.set_defaults(func=_cmd_infer)
@@ -179,6 +184,7 @@ def _cmd_infer(args: argparse.Namespace) -> int:
         max_frames=args.max_frames,
         progress=True,
         overwrite=args.overwrite,
+        use_ema=not args.raw_weights,
     )
     print(f"wrote {len(written) - 1} files ({', '.join(formats)}) and depth_scale.json to {args.out}")
     return 0
@@ -195,7 +201,7 @@ def _add_poses(sub: argparse._SubParsersAction) -> None:
         "an unknown scale; evaluate with `kitti-eval pose`.",
     )
     p.add_argument("input", nargs="?", help="video file or folder of images (name order); or give --data and --split")
-    p.add_argument("--checkpoint", required=True, help="checkpoint written by sfmdepth train")
+    _add_model_options(p, batch=8, unit="triplets")
     p.add_argument("--data", help="KITTI raw root (with --split)")
     p.add_argument("--split", help="split file listing consecutive frames of one drive, in order")
     p.add_argument("--out", required=True, help="trajectory file, e.g. traj.txt")
@@ -209,9 +215,6 @@ def _add_poses(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--fps", type=float, default=DEFAULT_FPS, help="frame rate for TUM timestamps (index / fps)")
     p.add_argument("--every", type=int, default=1, help="keep every N-th image or video frame")
     p.add_argument("--max-frames", type=int, help="stop after this many images or frames")
-    p.add_argument("--batch-size", type=int, default=8, help="triplets per forward pass")
-    p.add_argument("--device", default="auto", choices=("auto", "cpu", "cuda"), help="compute device")
-    p.add_argument("--raw-weights", action="store_true", help="use the raw weights instead of the EMA")
     _add_threads(p)
     p.set_defaults(func=_cmd_poses)
 
@@ -248,12 +251,11 @@ def _add_export(sub: argparse._SubParsersAction) -> None:
         "scale, disparity), batch dynamic, H x W fixed (default: the training size) and "
         "recorded in the file with the preset and commit.",
     )
-    p.add_argument("--checkpoint", required=True, help="checkpoint written by sfmdepth train")
+    _add_model_options(p, batch=None)
     p.add_argument("--format", required=True, choices=("onnx", "torchscript"), help="file format")
     p.add_argument("--out", required=True, help="output file (.onnx / .pt)")
     p.add_argument("--height", type=int, help="input height (multiple of 32; default: the training height)")
     p.add_argument("--width", type=int, help="input width (multiple of 32; default: the training width)")
-    p.add_argument("--raw-weights", action="store_true", help="export the raw weights instead of the EMA")
     p.set_defaults(func=_cmd_export)
 
 

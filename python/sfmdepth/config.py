@@ -489,13 +489,17 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 #: Config fields settable from the command line (derived from the fields' metadata).
-_OVERRIDE_KEYS = tuple(f.name for f in option_fields())
+OVERRIDE_KEYS = tuple(f.name for f in option_fields())
+
+
+def overrides_from_args(args: argparse.Namespace) -> dict[str, Any]:
+    """The training options given on the command line (``None`` = not given)."""
+    return {k: getattr(args, k) for k in OVERRIDE_KEYS if getattr(args, k, None) is not None}
 
 
 def config_from_args(args: argparse.Namespace) -> TrainConfig:
-    """Preset + the options given on the command line (``None`` = not given)."""
-    overrides = {k: getattr(args, k) for k in _OVERRIDE_KEYS if getattr(args, k, None) is not None}
-    return config_from_preset(args.preset, **overrides)
+    """Preset + the options given on the command line."""
+    return config_from_preset(args.preset, **overrides_from_args(args))
 
 
 def parse_value(text: str) -> Any:
@@ -506,7 +510,9 @@ def parse_value(text: str) -> Any:
         return text
 
 
-def parse_overrides(items: Iterable[str], what: str = "--set", reserved: Iterable[str] = ()) -> dict[str, Any]:
+def parse_overrides(
+    items: Iterable[str], what: str = "--set", reserved: Iterable[str] = (), owner: str = "the command"
+) -> dict[str, Any]:
     """``["lr=0.001", "forward=false"]`` -> ``{"lr": 0.001, "forward": False}``: keys are
     :class:`TrainConfig` fields (``-`` read as ``_``), each given once, none of ``reserved`` (the
     fields the calling command sets itself, e.g. the study's steps and seeds).
@@ -526,7 +532,7 @@ def parse_overrides(items: Iterable[str], what: str = "--set", reserved: Iterabl
             raise ValueError(f"{what}: unknown config key {key!r}; known: {sorted(known)}")
         if key in reserved:
             raise ValueError(
-                f"{what}: {key!r} is set by the command itself (one of {list(reserved)}); use its own option instead"
+                f"{what}: {key!r} is set by {owner} itself (one of {list(reserved)}); use its own option instead"
             )
         if key in out:
             raise ValueError(f"{what}: {key!r} is given twice ({item!r} after {key}={json.dumps(out[key])})")

@@ -41,11 +41,9 @@ class ExportedDepth(torch.nn.Module):
         self.depth_net = depth_net
 
     def forward(self, rgb: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
-        from .geometry import mean_normalize, resize_bilinear
+        from .models.fusion import fuse
 
-        h, w = rgb.shape[-2], rgb.shape[-1]
-        disps = self.depth_net(rgb)
-        depth = torch.stack([resize_bilinear(1.0 / mean_normalize(d), h, w) for d in disps], 0).mean(0)
+        depth = fuse(self.depth_net(rgb), rgb.shape[-2], rgb.shape[-1])
         return depth, 1.0 / depth
 
 

@@ -66,9 +66,11 @@ DEFAULT_MINUTES = 15.0
 DEFAULT_FORMATS = ("npy", "disp")
 #: Steps of the throwaway probe that measures the step time for --minutes (the first is
 #: warm-up and not timed).
-PROBE_STEPS = 6
-#: Fraction of the measured step time budgeted on top of it (checkpoints, TensorBoard logs, noise).
-STEP_MARGIN = 0.05
+PROBE_STEPS = 10
+#: Fraction of the measured step time budgeted on top of it. Measured on the KITTI clip (cpu-real,
+#: two threads, the 2-core VM): the probe's 0.55 s/step became 0.73 s/step over a 15-minute run
+#: (checkpoints, logs, steps that cost more once the depth is no longer flat), +33 %.
+STEP_MARGIN = 0.40
 #: Seconds budgeted per frame for writing the depth (decode, forward, resize, files) and per ply.
 DEPTH_SECONDS_PER_FRAME = 0.25
 PLY_SECONDS_PER_FRAME = 0.5
@@ -402,13 +404,18 @@ def _run(out: Path, record: dict[str, Any], progress: bool, started: float, prob
     dataset = VideoFolderDataset(cfg.data, cfg.intrinsics, cfg.height, cfg.width, augment=cfg.augment, seed=cfg.seed)
     frames = dataset.num_frames
     dataset.preload()  # every frame decoded once: the probe times steady steps, training skips the decoding
+    deadline = None
     if probe is not None:
         if "minutes" in record["budget"]:
             budget_s = 60.0 * record["budget"]["minutes"]
             print("sfmdepth fit: measuring the step time …", file=sys.stderr)
             step_s = _probe_step_seconds(cfg, dataset, out / ".probe")
             left = budget_s - (time.monotonic() - started)
-            n = steps_for_budget(left, step_s, _depth_reserve_s(frames, formats))
+            reserve_s = _depth_reserve_s(frames, formats)
+            n = steps_for_budget(left, step_s, reserve_s)
+            # The budget holds even when the steps turn out slower than measured: no step starts
+            # after the deadline (the run then ends short of n, and fit.json says so).
+            deadline = started + budget_s - reserve_s
             record["step_seconds_probe"] = round(step_s, 4)
         else:
             n = record["budget"]["steps"]
@@ -435,7 +442,14 @@ def _run(out: Path, record: dict[str, Any], progress: bool, started: float, prob
                 elif cfg.init:
                     trainer.init_from(cfg.init)
                 bar.update(trainer.step)
-                rc = trainer.train(bar=bar)
+                rc = trainer.train(bar=bar, deadline=deadline)
+            if rc == 0 and trainer.step < cfg.steps:
+                record["stopped_at_deadline"] = trainer.step
+                print(
+                    f"sfmdepth fit: the budget ran out after {trainer.step} of {cfg.steps} steps (the steps were slower "
+                    "than measured); the depth is written from there",
+                    file=sys.stderr,
+                )
             record["seconds_train"] = round(record.get("seconds_train", 0.0) + time.monotonic() - t0, 1)
             if rc != 0:
                 _write_record(out, record)
@@ -445,6 +459,7 @@ def _run(out: Path, record: dict[str, Any], progress: bool, started: float, prob
             _write_record(out, record)
         else:
             bar.update(cfg.steps)
+        bar.total = bar.n + frames  # a run stopped at its deadline has fewer steps to show
         t0 = time.monotonic()
         infer(
             run_dir / CHECKPOINT_DIR / LAST_CHECKPOINT,
@@ -516,7 +531,7 @@ def run_from_args(args: argparse.Namespace) -> int:
         intrinsics=args.intrinsics,
         camera=args.camera,
         preset=args.preset,
-        overrides=parse_overrides(args.overrides, reserved=RESERVED),
+        overrides=parse_overrides(args.overrides, reserved=RESERVED, owner="fit"),
         steps=args.steps,
         minutes=args.minutes,
         seed=args.seed,

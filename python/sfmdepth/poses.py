@@ -73,12 +73,11 @@ def load_pose_model(
     Returns:
         ``(pose_net, config)``.
     """
-    from .models import PoseNet
+    from .models import pose_net_for
 
     ckpt = load_checkpoint_file(checkpoint, map_location="cpu")
     cfg = config_of(ckpt, checkpoint)
-    width = cfg.width_mult if cfg.pose_width is None else cfg.pose_width
-    net = PoseNet(width=width, output_scale=cfg.pose_scale)
+    net = pose_net_for(cfg)
     load_weights(net, ckpt, "ema_pose" if use_ema else "pose_net", checkpoint)
     return net.to(device).eval(), cfg
 

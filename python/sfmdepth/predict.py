@@ -43,11 +43,11 @@ def load_depth_model(
     Returns:
         ``(depth_net, config)``.
     """
-    from .models import DepthNet
+    from .models import depth_net_for
 
     ckpt = load_checkpoint_file(checkpoint, map_location="cpu")
     cfg = config_of(ckpt, checkpoint)
-    net = DepthNet(encoder=cfg.encoder, width=cfg.width_mult)
+    net = depth_net_for(cfg)
     load_weights(net, ckpt, "ema_depth" if use_ema else "depth_net", checkpoint)
     return net.to(device).eval(), cfg
 
@@ -262,6 +262,7 @@ def infer(
     progress: bool = False,
     overwrite: bool = False,
     bar: Any = None,
+    use_ema: bool = True,
 ) -> list[Path]:
     """Depth of a user's image, image folder or video, in the chosen file formats.
 
@@ -296,6 +297,7 @@ def infer(
         max_frames: Stop after this many kept images or frames.
         progress: Show a progress bar over the frames.
         overwrite: Write into a non-empty ``out_dir`` (above).
+        use_ema: The checkpoint's EMA weights (the exported model; default) or its raw ones.
         bar: A tqdm bar of a larger job (``sfmdepth fit``) to advance by one per frame instead
             of an own one (``progress`` is then ignored).
 
@@ -356,7 +358,7 @@ def infer(
 
     with output_folder(out, overwrite, _is_infer_output, "sfmdepth infer"):
         dev = resolve_device(device)
-        net, cfg = load_depth_model(checkpoint, dev)
+        net, cfg = load_depth_model(checkpoint, dev, use_ema=use_ema)
         written: list[Path] = []
         Ks: dict[tuple[int, int], np.ndarray] = {}
         own_bar = bar is None

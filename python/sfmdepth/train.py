@@ -96,15 +96,11 @@ class ResumableSampler(DistributedSampler):
 
 def build_nets(cfg: TrainConfig) -> tuple[torch.nn.Module, torch.nn.Module]:
     """Fresh (DepthNet, PoseNet) for ``cfg``; the weights depend only on ``cfg.seed``."""
-    from .models import DepthNet, PoseNet
+    from .models import depth_net_for, pose_net_for
 
     torch.manual_seed(cfg.seed)
-    depth_net = DepthNet(
-        encoder=cfg.encoder, width=cfg.width_mult, weights_path=cfg.weights_path or None, head_init=cfg.disp_head_init
-    )
-    pose_width = cfg.width_mult if cfg.pose_width is None else cfg.pose_width
-    pose_net = PoseNet(width=pose_width, output_scale=cfg.pose_scale)
-    return depth_net, pose_net
+    depth_net = depth_net_for(cfg, encoder_weights=True)
+    return depth_net, pose_net_for(cfg)
 
 
 def learning_rate(cfg: TrainConfig, step: int) -> float:
@@ -306,7 +302,7 @@ class Trainer:
         poses: torch.Tensor | None,
         taus: list[torch.Tensor] | None,
     ) -> None:
-        from .geometry import forward_warp, inverse_warp, pose_vec_to_mat
+        from .geometry import forward_warp, inverse_warp, mean_normalize, pose_vec_to_mat
         from .viz import colormap_disparity
 
         w = self._writer
@@ -319,7 +315,7 @@ class Trainer:
         taus = [t.detach() for t in taus] if taus is not None else None
         # Scale 0, source t-1, first sample: the images the inverse and forward terms compare.
         disp0 = disps[0][:1].float()
-        depth_tgt = 1.0 / (disp0 / disp0.mean(dim=(2, 3), keepdim=True))
+        depth_tgt = 1.0 / mean_normalize(disp0)
         T_src_tgt = pose_vec_to_mat(poses[:1, 0].float())
         tau = taus[0][:1, 0:3].float() if taus is not None else None
         img_tgt, img_src, K = batch["img_tgt"][:1], batch["img_srcs"][:1, 0], batch["K"][:1]
@@ -441,12 +437,10 @@ class Trainer:
                 (the differing option is named).
         """
         from .checkpoint import CheckpointError, config_of, load_weights
+        from .models import pose_width
 
         ckpt = load_checkpoint_file(path, "cpu")
         src = config_of(ckpt, path)
-
-        def pose_width(c: TrainConfig) -> float:
-            return c.width_mult if c.pose_width is None else c.pose_width
 
         for option, theirs, ours in (
             ("encoder", src.encoder, self.cfg.encoder),
@@ -499,12 +493,14 @@ class Trainer:
     def _on_signal(self, signum: int, frame: Any) -> None:
         self._stop_signal = signum
 
-    def train(self, steps: int | None = None, bar: Any = None) -> int:
+    def train(self, steps: int | None = None, bar: Any = None, deadline: float | None = None) -> int:
         """Train until ``cfg.steps`` (or ``steps`` more steps); returns a process exit code.
 
         0 when done; ``128 + signum`` when SIGINT/SIGTERM stopped the run (after writing
         ``last.pt``). A non-finite loss raises :class:`NonFiniteLossError`. ``bar``: a tqdm bar
         of a larger job (``sfmdepth fit``) to advance by one per step instead of the run's own.
+        ``deadline``: a ``time.monotonic()`` value after which no step starts (``fit --minutes``);
+        the run then ends as if done, ``last.pt`` written, with ``self.step`` short of the target.
         """
         from tqdm import tqdm
 
@@ -532,6 +528,8 @@ class Trainer:
         try:
             batches = self._batches()
             while self.step < target and self._stop_signal is None:
+                if deadline is not None and time.monotonic() >= deadline:
+                    break
                 losses = self.train_step(next(batches))
                 bar.update(1)
                 bar.set_postfix(loss=f"{float(losses['total']):.4f}", refresh=False)

@@ -30,5 +30,11 @@ def depth_from_disps(disps: Sequence[torch.Tensor], height: int, width: int) -> 
     dims: dict[str, int] = {}
     for s, disp in enumerate(disps):
         check_tensor(f"disps[{s}]", disp, ("B", 1, f"H{s}", f"W{s}"), dims)
+    return fuse(disps, height, width)
+
+
+def fuse(disps: Sequence[torch.Tensor], height: int, width: int) -> torch.Tensor:
+    """The fusion formula of :func:`depth_from_disps` without its input checks: the one place of
+    the formula, also traced by ``sfmdepth export`` (ONNX / TorchScript have no Python checks)."""
     depths = [resize_bilinear(1.0 / mean_normalize(disp), height, width) for disp in disps]
     return torch.stack(depths, 0).mean(0)

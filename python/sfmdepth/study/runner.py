@@ -25,14 +25,10 @@ the command line as ``name:key=value;key=value`` (values parsed as JSON, else ke
 
 from __future__ import annotations
 
-import argparse
 import contextlib
-import csv
 import dataclasses
-import io
 import json
 import os
-import shlex
 import shutil
 import sys
 import tempfile
@@ -40,74 +36,29 @@ import time
 from pathlib import Path
 from typing import Any, Sequence
 
-import numpy as np
 
-from .config import parse_overrides
-from .demo import DEFAULT_DRIVES, DEFAULT_FRAMES, DEFAULT_STEPS, DEFAULT_TEXTURE_GRAIN
-from .evaluation import (
-    LABELS,
+from ..demo import DEFAULT_STEPS
+from ..evaluation import (
     METRICS,
-    RATIO,
-    REGION_KEYS,
-    flat_metrics,
     kitti_eval,
-    region_key,
     regions_root,
     write_constant,
     write_true_depth,
 )
-from .files import lock_folder, write_text_atomic
-from .version import git_commit
+from ..files import lock_folder
+from ..version import git_commit
+from .report import (
+    BASELINE_CONSTANT,
+    BASELINE_TRUE,
+    STD_NOTE,
+    _expected_steps,
+    _stats_of_reports,
+    _write_json,
+    _write_report,
+    summarize,
+)
+from .variants import DEFAULT_SEEDS, DEFAULT_SYNTH, DEFAULT_VARIANTS, RESERVED_KEYS, resolve_variants
 
-# name -> TrainConfig overrides. Add a variant per new config option, e.g.
-#     "tau-warmup": {"translation_warmup": 100},
-VARIANTS: dict[str, dict[str, Any]] = {
-    "full": {},
-    "no-forward": {"forward": False},
-    "no-translation": {"translation": False},
-    "avg": {"reduction": "avg"},
-    "no-forward-no-translation": {"forward": False, "translation": False},
-    # Options beyond the paper (docs/recipes.md); each one changes one thing.
-    "pose-scale-paper": {"pose_scale": 0.01},
-    "pose-scale-0.1": {"pose_scale": 0.1},
-    "automask": {"automask": True},
-    "tau-warmup": {"translation_warmup": 100},
-    "pose-width-1": {"pose_width": 1.0},
-    "zero-head": {"disp_head_init": "zero"},
-    "smooth-10": {"smooth_weight": 10.0},
-    # Translation-field forms (docs/recipes.md "Moving objects"); on top of a preset without the
-    # field (cpu-synth, cpu-real), each switches the field on in one form.
-    "no-field": {"translation": False},
-    "field-paper": {"translation": True},
-    "field-additive": {"translation": True, "tau_form": "additive"},
-    "field-sqrt": {"translation": True, "tau_sparsity": "sqrt"},
-    "field-group": {"translation": True, "tau_smoothness": "group"},
-    "field-gate": {"translation": True, "tau_gate": True},
-    "field-gate-detach": {"translation": True, "tau_gate": True, "tau_gate_detach": True},
-    "field-gate-additive": {"translation": True, "tau_gate": True, "tau_form": "additive"},
-    "field-li2020": {"translation": True, "tau_form": "additive", "tau_sparsity": "sqrt", "tau_smoothness": "group"},
-    # Not an ablation: the same depth net trained on the true depth (docs/recipes.md "Supervised
-    # ceiling"), what the data can teach at this budget.
-    "supervised": {"supervision": "depth"},
-}
-# What a variant is, where its name does not say it (shown in study.md's variant list).
-VARIANT_LABELS: dict[str, str] = {
-    "supervised": "supervised ceiling (true depth, scale-invariant log loss)",
-}
-DEFAULT_VARIANTS = ("full", "no-forward", "no-translation", "avg")
-DEFAULT_SEEDS = (0, 1, 2)
-# The demo's synthetic set: 2 training drives + 1 test drive of 50 frames, seed 0, texture grain 4.
-DEFAULT_SYNTH: dict[str, Any] = {
-    "seed": 0,
-    "num_drives": DEFAULT_DRIVES,
-    "frames_per_drive": DEFAULT_FRAMES,
-    "texture_grain": DEFAULT_TEXTURE_GRAIN,
-}
-# Config fields the study sets itself: a variant or --set must not change them.
-RESERVED_KEYS = ("dataset", "data", "split", "steps", "seed", "checkpoint_every", "preset")
-BASELINE_CONSTANT = "constant depth"
-BASELINE_TRUE = "true depth (ceiling)"
-STD_NOTE = "mean ± std over seeds; std is the sample standard deviation (ddof = 1), shown as n/a for a single seed"
 _SYNTH_MARKER = ".sfmdepth-study-synth.json"
 _STUDY_TOKEN = "$STUDY"
 
@@ -121,74 +72,6 @@ class StudyStopped(Exception):
         self.run_dir = run_dir
 
 
-# --------------------------------------------------------------------------------- arguments
-def parse_variant(spec: str) -> tuple[str, dict[str, Any]]:
-    """A variant name from :data:`VARIANTS`, or an ad-hoc ``name:key=value;key=value``.
-
-    Returns:
-        ``(name, overrides)``.
-    """
-    spec = spec.strip()
-    name, sep, rest = spec.partition(":")
-    name = name.strip()
-    if not sep:
-        if name not in VARIANTS:
-            raise ValueError(
-                f"unknown variant {name!r}; known variants: {', '.join(VARIANTS)} "
-                f"(or define one ad hoc as name:key=value;key=value)"
-            )
-        return name, dict(VARIANTS[name])
-    if not name or "/" in name or name.startswith("."):
-        raise ValueError(f"bad ad-hoc variant name {name!r} in {spec!r} (it becomes a folder name)")
-    if name in VARIANTS:
-        raise ValueError(
-            f"ad-hoc variant {spec!r} reuses the name of the built-in variant {name!r}; choose another name"
-        )
-    items = [s for s in rest.split(";") if s.strip()]
-    if not items:
-        raise ValueError(f"ad-hoc variant {spec!r} has no key=value overrides")
-    return name, parse_overrides(items, what=f"variant {name!r}", reserved=RESERVED_KEYS)
-
-
-def split_list(text: str) -> list[str]:
-    """Split a comma-separated list, leaving commas inside brackets/braces/quotes alone."""
-    parts: list[str] = []
-    cur: list[str] = []
-    depth, quote = 0, ""
-    for ch in text:
-        if quote:
-            quote = "" if ch == quote else quote
-        elif ch in "\"'":
-            quote = ch
-        elif ch in "[{(":
-            depth += 1
-        elif ch in "]})":
-            depth -= 1
-        elif ch == "," and depth == 0:
-            parts.append("".join(cur))
-            cur = []
-            continue
-        cur.append(ch)
-    parts.append("".join(cur))
-    return [p.strip() for p in parts if p.strip()]
-
-
-def resolve_variants(specs: Sequence[str | tuple[str, dict[str, Any]]]) -> dict[str, dict[str, Any]]:
-    """Names / ad-hoc specs / ``(name, overrides)`` pairs -> ordered ``{name: overrides}``."""
-    out: dict[str, dict[str, Any]] = {}
-    for spec in specs:
-        name, overrides = (spec[0], dict(spec[1])) if isinstance(spec, tuple) else parse_variant(spec)
-        if name in out:
-            raise ValueError(f"variant {name!r} is given twice")
-        bad = sorted(set(overrides) & set(RESERVED_KEYS))
-        if bad:
-            raise ValueError(f"variant {name!r} overrides {bad}, which the study sets itself")
-        out[name] = overrides
-    if not out:
-        raise ValueError("no variants given")
-    return out
-
-
 # --------------------------------------------------------------------------------- helpers
 
 
@@ -199,7 +82,7 @@ def _json_ready(d: Any) -> Any:
 def _comparable(cfg: dict[str, Any], out: Path) -> dict[str, Any]:
     """A config dict for comparison: keys missing from an older file at their defaults (as
     ``TrainConfig.from_dict`` reads it), paths inside the study folder relative (a moved study still matches)."""
-    from .config import TrainConfig
+    from ..config import TrainConfig
 
     cfg = _json_ready(TrainConfig.from_dict(cfg).to_dict())
     for key in ("data", "split"):
@@ -214,10 +97,6 @@ def _comparable(cfg: dict[str, Any], out: Path) -> dict[str, Any]:
 
 def _config_difference(a: dict[str, Any], b: dict[str, Any]) -> list[str]:
     return sorted(k for k in set(a) | set(b) if a.get(k, "<absent>") != b.get(k, "<absent>"))
-
-
-def _write_json(path: Path, obj: Any) -> None:
-    write_text_atomic(path, json.dumps(obj, indent=1) + "\n")
 
 
 def _read_json(path: Path) -> Any:
@@ -278,7 +157,7 @@ def _evaluate(pred_dir: Path, data_root: Path, test_split: Path) -> dict[str, An
 
 
 def _eval_checkpoint(ckpt: Path, data_root: Path, test_split: Path, scratch: Path) -> dict[str, Any]:
-    from .predict import predict_split
+    from ..predict import predict_split
 
     pred = scratch / "pred"
     if pred.exists():
@@ -290,7 +169,7 @@ def _eval_checkpoint(ckpt: Path, data_root: Path, test_split: Path, scratch: Pat
 # --------------------------------------------------------------------------------- data
 def _prepare_synth(out: Path, synth: dict[str, Any]) -> Path:
     """Render the synthetic set into ``out/data`` once; reuse a complete one with the same arguments."""
-    from .data import synth as synth_mod
+    from ..data import synth as synth_mod
 
     root = out / "data"
     marker = root / _SYNTH_MARKER
@@ -324,13 +203,9 @@ class _Run:
 
     def checkpoint(self, step: int) -> Path:
         """The numbered checkpoint of ``step`` (step 0 is the untrained net)."""
-        from .train import CHECKPOINT_DIR
+        from ..train import CHECKPOINT_DIR
 
         return self.run_dir / CHECKPOINT_DIR / f"step_{step:07d}.pt"
-
-
-def _expected_steps(steps: int, eval_every: int) -> list[int]:
-    return list(range(0, steps + 1, eval_every))
 
 
 def _run_state(run: _Run, out: Path, steps: int, eval_every: int, with_regions: bool) -> tuple[str, int]:
@@ -339,7 +214,7 @@ def _run_state(run: _Run, out: Path, steps: int, eval_every: int, with_regions: 
     A run evaluated without region rows counts as trained but not evaluated when the study's test
     data has moving-object masks (``with_regions``).
     """
-    from .train import CHECKPOINT_DIR, LAST_CHECKPOINT, load_checkpoint_file
+    from ..train import CHECKPOINT_DIR, LAST_CHECKPOINT, load_checkpoint_file
 
     want = _comparable(run.cfg.to_dict(), out)
 
@@ -374,7 +249,7 @@ def _run_state(run: _Run, out: Path, steps: int, eval_every: int, with_regions: 
 
 def _train_run(run: _Run, steps: int, eval_every: int, bar: Any, done: int) -> dict[str, Any]:
     """Train (or continue from ``done`` steps) one run to ``steps``, updating ``bar`` per chunk; returns its timing."""
-    from . import train
+    from .. import train
 
     timing_path = run.run_dir / "timing.json"
     timing = _read_json(timing_path) if timing_path.is_file() else {"train_seconds": 0.0, "steps_timed": 0}
@@ -446,7 +321,7 @@ def _evaluate_run(
 
 def _prune_checkpoints(run: _Run, steps: int) -> None:
     """Delete the numbered checkpoints of an evaluated run except the final one (``last.pt`` stays)."""
-    from .train import CHECKPOINT_DIR
+    from ..train import CHECKPOINT_DIR
 
     final = f"step_{steps:07d}.pt"
     for p in (run.run_dir / CHECKPOINT_DIR).glob("step_*.pt"):
@@ -510,7 +385,7 @@ def _baseline_reports(
     out: Path, data_root: Path, split: Path, pred_like_ckpt: Path, true_depth: bool
 ) -> dict[str, Any]:
     """kitti-eval of a constant depth (of the predictions' shape) and, if asked and present, the true depth."""
-    from .predict import predict_split
+    from ..predict import predict_split
 
     result: dict[str, Any] = {}
     with tempfile.TemporaryDirectory(prefix=".baselines-", dir=out) as scratch:
@@ -537,263 +412,6 @@ def _baselines(
     result = _baseline_reports(out, data_root, test_split, pred_like_ckpt, true_depth=True)
     _write_json(path, {"data": data_id, "baselines": result})
     return result
-
-
-# --------------------------------------------------------------------------------- report
-def _stats(values: list[float]) -> dict[str, Any]:
-    a = np.asarray(values, dtype=np.float64)
-    return {
-        "mean": float(a.mean()),
-        "std": float(a.std(ddof=1)) if a.size >= 2 else None,
-        "min": float(a.min()),
-        "max": float(a.max()),
-        "values": [float(v) for v in a],
-    }
-
-
-def _stats_of_reports(reports: list[dict[str, Any]]) -> dict[str, Any]:
-    """mean/std/min/max over ``reports`` of the seven metrics and of every region metric that
-    each report has (``evaluation.flat_metrics``)."""
-    flats = [flat_metrics(r) for r in reports]
-    keys = [k for k in (*METRICS, *REGION_KEYS) if all(k in f for f in flats)]
-    return {k: _stats([f[k] for f in flats]) for k in keys}
-
-
-def summarize(
-    metrics: dict[str, list[dict[str, Any]]],
-    steps: int,
-    eval_every: int,
-    overrides: dict[str, dict[str, Any]] | None = None,
-) -> dict[str, Any]:
-    """Per variant: seeds, and per step the mean/std/min/max and per-seed values of every metric.
-
-    Args:
-        metrics: variant -> the ``metrics.json`` documents of its finished runs.
-        steps: Training steps of the runs.
-        eval_every: Steps between evaluated checkpoints.
-        overrides: variant -> its config overrides (recorded as given).
-    """
-    out: dict[str, Any] = {}
-    for variant, runs in metrics.items():
-        if not runs:
-            continue
-        runs = sorted(runs, key=lambda m: m["seed"])
-        per_step = {}
-        for step in _expected_steps(steps, eval_every):
-            key = str(step)
-            per_step[key] = _stats_of_reports([m["steps"][key] for m in runs])
-        sps = [m["seconds_per_step"] for m in runs if m.get("seconds_per_step") is not None]
-        out[variant] = {
-            "n_seeds": len(runs),
-            "seeds": [m["seed"] for m in runs],
-            "overrides": (overrides or {}).get(variant),
-            "seconds_per_step": _stats(sps) if sps else None,
-            "steps": per_step,
-        }
-    return out
-
-
-def _fmt(stat: dict[str, Any] | None, digits: int = 4) -> str:
-    if stat is None:
-        return "–"
-    s = f"{stat['mean']:.{digits}f}"
-    return s + (f" ± {stat['std']:.{digits}f}" if stat["std"] is not None else " ± n/a")
-
-
-#: The columns of the study's moving-objects table.
-_REGION_COLUMNS = (
-    ("AbsRel", "abs_rel"),
-    ("moving AbsRel", region_key("moving", "abs_rel")),
-    ("static AbsRel", region_key("static", "abs_rel")),
-    ("moving δ<1.25", region_key("moving", "a1")),
-    ("static δ<1.25", region_key("static", "a1")),
-    ("moving pred/true", region_key("moving", RATIO)),
-)
-
-
-def _region_markdown(doc: dict[str, Any], final: str) -> list[str]:
-    """The moving-objects table (final step), when the reports have region rows."""
-    key = region_key("moving", "abs_rel")
-    if not any(key in v["steps"][final] for v in doc["variants"].values()):
-        return []
-    cols = ["variant", "seeds"] + [label for label, _ in _REGION_COLUMNS]
-    lines = [
-        "## Moving objects: the same checkpoints on the moving and on the static pixels",
-        "",
-        "| " + " | ".join(cols) + " |",
-        "|" + "---|" * len(cols),
-    ]
-    for name, v in doc["variants"].items():
-        stats = v["steps"][final]
-        lines.append(
-            "| " + " | ".join([name, str(v["n_seeds"])] + [_fmt(stats.get(k)) for _, k in _REGION_COLUMNS]) + " |"
-        )
-    for name, rep in (doc.get("baselines") or {}).items():
-        flat = flat_metrics(rep)
-        cells = [f"_{name}_", "–"] + [f"{flat[k]:.4f}" if k in flat else "–" for _, k in _REGION_COLUMNS]
-        lines.append("| " + " | ".join(cells) + " |")
-    any_report = next(iter((doc.get("baselines") or {}).values()), None)
-    moving = (any_report or {}).get("regions", {}).get("moving", {})
-    counted = (
-        f" Moving pixels are in {moving['frames']} of {moving['frames'] + moving['frames_skipped']} test frames "
-        f"({moving['pixels']} LiDAR pixels); a region's mean is over the frames that have it."
-        if moving.get("frames") is not None
-        else ""
-    )
-    lines += [
-        "",
-        "kitti-eval `--regions`: the per-frame median scale is taken once on all valid pixels and applied "
-        "to both regions, so the rows compare with the whole-image table. pred/true: the mean over frames "
-        "of the median of scaled prediction / truth on the moving pixels (> 1: too far, < 1: too near)." + counted,
-        "",
-    ]
-    return lines
-
-
-def _markdown(doc: dict[str, Any]) -> str:
-    steps, final = doc["steps"], str(doc["steps"])
-    cols = ["variant", "seeds"] + [LABELS[k] for k in METRICS]
-    lines = [f"# sfmdepth study — kitti-eval after {steps} steps", ""]
-    if not doc["complete"]:
-        lines += [f"_In progress: {doc['runs_done']} of {doc['runs_total']} runs finished._", ""]
-    lines += ["| " + " | ".join(cols) + " |", "|" + "---|" * len(cols)]
-    for name, v in doc["variants"].items():
-        cells = [name, str(v["n_seeds"])] + [_fmt(v["steps"][final][k]) for k in METRICS]
-        lines.append("| " + " | ".join(cells) + " |")
-    for name, rep in (doc.get("baselines") or {}).items():
-        cells = [f"_{name}_", "–"] + [f"{rep[k]:.4f}" for k in METRICS]
-        lines.append("| " + " | ".join(cells) + " |")
-    lines += [
-        "",
-        f"Values are {STD_NOTE}. AbsRel, SqRel, RMSE, RMSElog: lower is better; δ: higher is "
-        f"better. kitti-eval with median scaling (`pred_kind=depth`) on {doc['data']['n_test']} test "
-        f"frames; baselines (italic) are evaluated once on the same split.",
-        "",
-    ]
-    lines += _region_markdown(doc, final)
-    eval_steps = [str(s) for s in doc["eval_steps"]]
-    lines += [
-        "## AbsRel at every evaluated step",
-        "",
-        "| variant | " + " | ".join(f"step {s}" for s in eval_steps) + " |",
-        "|" + "---|" * (len(eval_steps) + 1),
-    ]
-    for name, v in doc["variants"].items():
-        lines.append(f"| {name} | " + " | ".join(_fmt(v["steps"][s]["abs_rel"]) for s in eval_steps) + " |")
-    ho = doc.get("heldout")
-    if ho:
-        lines += [
-            "",
-            f"## Held-out split: the final checkpoint (step {steps}) on frames outside training and tuning",
-            "",
-            "| " + " | ".join(cols) + " |",
-            "|" + "---|" * len(cols),
-        ]
-        for name, v in ho["variants"].items():
-            cells = [name, str(v["n_seeds"])] + [_fmt(v["metrics"][k]) for k in METRICS]
-            lines.append("| " + " | ".join(cells) + " |")
-        for name, rep in (ho.get("baselines") or {}).items():
-            cells = [f"_{name}_", "–"] + [f"{rep[k]:.4f}" for k in METRICS]
-            lines.append("| " + " | ".join(cells) + " |")
-        lines += ["", f"{ho['n_test']} frames: split `{ho['split']}` of `{ho['root']}`."]
-    lines += ["", "## Variants", ""]
-    for name, v in doc["variants"].items():
-        sps = v.get("seconds_per_step")
-        label = f" ({VARIANT_LABELS[name]})" if name in VARIANT_LABELS else ""
-        lines.append(
-            f"- `{name}`{label}: overrides `{json.dumps(v['overrides'])}`, seeds {v['seeds']}"
-            + (f", {sps['mean']:.3f} s/step" if sps else "")
-        )
-    lines += [
-        "",
-        f"- preset `{doc['preset']}`, common overrides `{json.dumps(doc['overrides'])}`, "
-        f"torch threads {doc['torch_threads']}",
-        f"- data: {doc['data']['description']}",
-        f"- command: `{doc['command']}`",
-        f"- commit: `{doc['git_commit']}`",
-        "",
-    ]
-    return "\n".join(lines)
-
-
-def _csv(metrics: dict[str, list[dict[str, Any]]], steps: int, eval_every: int) -> str:
-    buf = io.StringIO()
-    w = csv.writer(buf, lineterminator="\n")
-    reports = [rep for runs in metrics.values() for m in runs for rep in m["steps"].values()]
-    region_cols = [k for k in REGION_KEYS if any(k in flat_metrics(r) for r in reports)]
-    w.writerow(["variant", "seed", "step", *METRICS, *region_cols, "n_frames", "seconds_per_step"])
-    for variant, runs in metrics.items():
-        for m in sorted(runs, key=lambda m: m["seed"]):
-            for step in _expected_steps(steps, eval_every):
-                rep = m["steps"][str(step)]
-                flat = flat_metrics(rep)
-                sps = m.get("seconds_per_step")
-                w.writerow(
-                    [
-                        variant,
-                        m["seed"],
-                        step,
-                        *(repr(flat[k]) for k in METRICS),
-                        *(repr(flat[k]) if k in flat else "" for k in region_cols),
-                        rep.get("n_frames", ""),
-                        "" if sps is None else repr(float(sps)),
-                    ]
-                )
-    return buf.getvalue()
-
-
-def _plot(doc: dict[str, Any], path: Path) -> bool:
-    """AbsRel vs step per variant (mean, min–max band over seeds), baselines dashed; False without matplotlib."""
-    try:
-        import matplotlib
-
-        matplotlib.use("Agg")
-        import matplotlib.pyplot as plt
-    except ImportError as exc:
-        print(f"sfmdepth study: no plot ({exc}); install matplotlib", file=sys.stderr)
-        return False
-    xs = doc["eval_steps"]
-    moving = region_key("moving", "abs_rel")
-    panels = [("abs_rel", "AbsRel (kitti-eval, lower is better)")]
-    if all(moving in v["steps"][str(s)] for v in doc["variants"].values() for s in xs):
-        panels.append((moving, "moving-pixel AbsRel"))
-    fig, axes = plt.subplots(1, len(panels), figsize=(7 * len(panels), 4.5), dpi=120, squeeze=False)
-    for ax, (key, ylabel) in zip(axes[0], panels):
-        for name, v in doc["variants"].items():
-            stats = [v["steps"][str(s)][key] for s in xs]
-            mean = [s["mean"] for s in stats]
-            (line,) = ax.plot(xs, mean, marker="o", ms=3, label=f"{name} (n={v['n_seeds']})")
-            if v["n_seeds"] > 1:
-                ax.fill_between(
-                    xs, [s["min"] for s in stats], [s["max"] for s in stats], color=line.get_color(), alpha=0.2, lw=0
-                )
-        for i, (name, rep) in enumerate((doc.get("baselines") or {}).items()):
-            flat = flat_metrics(rep)
-            if key in flat:
-                ax.axhline(flat[key], ls="--", lw=1, color=f"C{7 + i}", label=name)
-        ax.set_xlabel("training step")
-        ax.set_ylabel(ylabel)
-        ax.set_title("mean over seeds; band: min–max over seeds", fontsize=9)
-        ax.grid(alpha=0.3)
-        ax.legend(fontsize=8)
-    fig.tight_layout()
-    buf = io.BytesIO()
-    fig.savefig(buf, format="png")
-    plt.close(fig)
-    from .files import write_atomic
-
-    write_atomic(path, lambda f: f.write(buf.getvalue()))
-    return True
-
-
-def _write_report(
-    out: Path, doc: dict[str, Any], metrics: dict[str, list[dict[str, Any]]], steps: int, eval_every: int
-) -> None:
-    _write_json(out / "study.json", doc)
-    write_text_atomic(out / "study.csv", _csv(metrics, steps, eval_every))
-    write_text_atomic(out / "study.md", _markdown(doc))
-    if doc["variants"]:
-        _plot(doc, out / "study.png")
 
 
 # --------------------------------------------------------------------------------- the study
@@ -847,7 +465,7 @@ def run_study(
     import torch
     from tqdm import tqdm
 
-    from . import config
+    from .. import config
 
     out = Path(out_dir).resolve()
     chosen = resolve_variants(variants)
@@ -1056,120 +674,3 @@ def run_study(
     finally:
         torch.set_num_threads(old_threads)
         held.close()
-
-
-# --------------------------------------------------------------------------------- command line
-def add_arguments(p: argparse.ArgumentParser) -> None:
-    """The ``sfmdepth study`` options."""
-    from . import config
-
-    p.add_argument("--out", required=True, help="study folder (an existing one is resumed)")
-    p.add_argument(
-        "--variants",
-        action="append",
-        default=None,
-        metavar="LIST",
-        help=f"comma-separated variants (repeatable): {', '.join(VARIANTS)}, or ad hoc "
-        f"'name:key=value;key=value' (default: {','.join(DEFAULT_VARIANTS)})",
-    )
-    p.add_argument(
-        "--seeds",
-        default=",".join(map(str, DEFAULT_SEEDS)),
-        help="comma-separated training seeds (default: %(default)s)",
-    )
-    p.add_argument("--steps", type=int, default=DEFAULT_STEPS, help="training steps per run (default: %(default)s)")
-    p.add_argument(
-        "--eval-every",
-        type=int,
-        default=None,
-        help="steps between evaluated checkpoints, a divisor of --steps (default: steps/4 when "
-        "4 divides steps, else steps); step 0 (untrained) is always evaluated",
-    )
-    p.add_argument("--preset", default="cpu-small", choices=sorted(config.PRESETS), help="training preset")
-    g = p.add_argument_group("data (default: a synthetic set rendered into <out>/data)")
-    g.add_argument("--data", help="KITTI-layout root (e.g. KITTI raw)")
-    g.add_argument("--train-split", help="training split file (with --data)")
-    g.add_argument("--test-split", help="test split file (with --data)")
-    g.add_argument("--synth-drives", type=int, help=f"synthetic drives, the last is test (default {DEFAULT_DRIVES})")
-    g.add_argument("--synth-frames", type=int, help=f"frames per synthetic drive (default {DEFAULT_FRAMES})")
-    g.add_argument("--synth-seed", type=int, help="seed of the synthetic set (default 0)")
-    g.add_argument(
-        "--synth-texture-grain",
-        type=float,
-        help=f"fine texture grain of the synthetic world (sfmdepth synth --texture-grain; default {DEFAULT_TEXTURE_GRAIN})",
-    )
-    h = p.add_argument_group("held-out split (scored apart: frames the study neither trains nor is tuned on)")
-    h.add_argument("--heldout-split", help="split file scored with every run's final checkpoint")
-    h.add_argument("--heldout-data", help="KITTI-layout root of --heldout-split (default: the study's data)")
-    p.add_argument("--threads", type=int, default=0, help="torch CPU threads (0 = torch's default)")
-    p.add_argument(
-        "--set",
-        dest="overrides",
-        action="append",
-        default=[],
-        metavar="KEY=VALUE",
-        help="config override for every variant (repeatable; value parsed as JSON, else a string)",
-    )
-    p.add_argument(
-        "--keep-checkpoints",
-        action="store_true",
-        help="keep every numbered checkpoint (default: after evaluation only last.pt and the final "
-        "step_<steps>.pt stay; each is ~190 MB)",
-    )
-    p.add_argument("--no-progress", action="store_true", help="no tqdm bar")
-
-
-def run_from_args(args: argparse.Namespace) -> int:
-    """The body of ``sfmdepth study``."""
-    specs = [s for item in (args.variants or [",".join(DEFAULT_VARIANTS)]) for s in split_list(item)]
-    try:
-        seeds = [int(s) for s in split_list(args.seeds)]
-    except ValueError as exc:
-        raise ValueError(f"--seeds must be comma-separated integers; got {args.seeds!r}") from exc
-    synth = {
-        k: v
-        for k, v in (
-            ("num_drives", args.synth_drives),
-            ("frames_per_drive", args.synth_frames),
-            ("seed", args.synth_seed),
-            ("texture_grain", args.synth_texture_grain),
-        )
-        if v is not None
-    }
-    if args.data is None and (args.train_split or args.test_split):
-        raise ValueError("--train-split / --test-split need --data")
-    if args.data is not None and synth:
-        raise ValueError("--synth-* options cannot be combined with --data")
-    if args.heldout_data is not None and args.heldout_split is None:
-        raise ValueError("--heldout-data needs --heldout-split")
-    if args.data is not None and not (args.train_split and args.test_split):
-        raise ValueError("--data needs both --train-split and --test-split")
-    argv = getattr(args, "argv", None)
-    command = "sfmdepth " + shlex.join(argv) if argv is not None else None
-    try:
-        doc = run_study(
-            args.out,
-            specs,
-            seeds,
-            args.steps,
-            args.eval_every,
-            preset=args.preset,
-            data=args.data,
-            train_split=args.train_split,
-            test_split=args.test_split,
-            synth=synth or None,
-            overrides=parse_overrides(args.overrides, reserved=RESERVED_KEYS),
-            threads=args.threads,
-            progress=not args.no_progress,
-            command=command,
-            keep_checkpoints=args.keep_checkpoints,
-            heldout_split=args.heldout_split,
-            heldout_data=args.heldout_data,
-        )
-    except StudyStopped as exc:
-        print(f"sfmdepth study: {exc}", file=sys.stderr)
-        return exc.rc
-    out = Path(args.out)
-    print((out / "study.md").read_text())
-    print(f"wrote {out / 'study.md'}, study.json, study.csv" + (", study.png" if (out / "study.png").exists() else ""))
-    return 0 if doc["complete"] else 1

@@ -1,0 +1,293 @@
+"""The study's report: statistics over seeds, ``study.md``, ``study.csv`` and ``study.png`` (written
+by :func:`sfmdepth.study.runner.run_study` after every finished run)."""
+
+from __future__ import annotations
+
+import csv
+import io
+import json
+import sys
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from ..evaluation import (
+    LABELS,
+    METRICS,
+    RATIO,
+    REGION_KEYS,
+    flat_metrics,
+    region_key,
+)
+from ..files import write_text_atomic
+from .variants import VARIANT_LABELS
+
+BASELINE_CONSTANT = "constant depth"
+BASELINE_TRUE = "true depth (ceiling)"
+STD_NOTE = "mean ± std over seeds; std is the sample standard deviation (ddof = 1), shown as n/a for a single seed"
+
+
+def _expected_steps(steps: int, eval_every: int) -> list[int]:
+    return list(range(0, steps + 1, eval_every))
+
+
+def _write_json(path: Path, obj: Any) -> None:
+    write_text_atomic(path, json.dumps(obj, indent=1) + "\n")
+
+
+# --------------------------------------------------------------------------------- report
+def _stats(values: list[float]) -> dict[str, Any]:
+    a = np.asarray(values, dtype=np.float64)
+    return {
+        "mean": float(a.mean()),
+        "std": float(a.std(ddof=1)) if a.size >= 2 else None,
+        "min": float(a.min()),
+        "max": float(a.max()),
+        "values": [float(v) for v in a],
+    }
+
+
+def _stats_of_reports(reports: list[dict[str, Any]]) -> dict[str, Any]:
+    """mean/std/min/max over ``reports`` of the seven metrics and of every region metric that
+    each report has (``evaluation.flat_metrics``)."""
+    flats = [flat_metrics(r) for r in reports]
+    keys = [k for k in (*METRICS, *REGION_KEYS) if all(k in f for f in flats)]
+    return {k: _stats([f[k] for f in flats]) for k in keys}
+
+
+def summarize(
+    metrics: dict[str, list[dict[str, Any]]],
+    steps: int,
+    eval_every: int,
+    overrides: dict[str, dict[str, Any]] | None = None,
+) -> dict[str, Any]:
+    """Per variant: seeds, and per step the mean/std/min/max and per-seed values of every metric.
+
+    Args:
+        metrics: variant -> the ``metrics.json`` documents of its finished runs.
+        steps: Training steps of the runs.
+        eval_every: Steps between evaluated checkpoints.
+        overrides: variant -> its config overrides (recorded as given).
+    """
+    out: dict[str, Any] = {}
+    for variant, runs in metrics.items():
+        if not runs:
+            continue
+        runs = sorted(runs, key=lambda m: m["seed"])
+        per_step = {}
+        for step in _expected_steps(steps, eval_every):
+            key = str(step)
+            per_step[key] = _stats_of_reports([m["steps"][key] for m in runs])
+        sps = [m["seconds_per_step"] for m in runs if m.get("seconds_per_step") is not None]
+        out[variant] = {
+            "n_seeds": len(runs),
+            "seeds": [m["seed"] for m in runs],
+            "overrides": (overrides or {}).get(variant),
+            "seconds_per_step": _stats(sps) if sps else None,
+            "steps": per_step,
+        }
+    return out
+
+
+def _fmt(stat: dict[str, Any] | None, digits: int = 4) -> str:
+    if stat is None:
+        return "–"
+    s = f"{stat['mean']:.{digits}f}"
+    return s + (f" ± {stat['std']:.{digits}f}" if stat["std"] is not None else " ± n/a")
+
+
+#: The columns of the study's moving-objects table.
+_REGION_COLUMNS = (
+    ("AbsRel", "abs_rel"),
+    ("moving AbsRel", region_key("moving", "abs_rel")),
+    ("static AbsRel", region_key("static", "abs_rel")),
+    ("moving δ<1.25", region_key("moving", "a1")),
+    ("static δ<1.25", region_key("static", "a1")),
+    ("moving pred/true", region_key("moving", RATIO)),
+)
+
+
+def _region_markdown(doc: dict[str, Any], final: str) -> list[str]:
+    """The moving-objects table (final step), when the reports have region rows."""
+    key = region_key("moving", "abs_rel")
+    if not any(key in v["steps"][final] for v in doc["variants"].values()):
+        return []
+    cols = ["variant", "seeds"] + [label for label, _ in _REGION_COLUMNS]
+    lines = [
+        "## Moving objects: the same checkpoints on the moving and on the static pixels",
+        "",
+        "| " + " | ".join(cols) + " |",
+        "|" + "---|" * len(cols),
+    ]
+    for name, v in doc["variants"].items():
+        stats = v["steps"][final]
+        lines.append(
+            "| " + " | ".join([name, str(v["n_seeds"])] + [_fmt(stats.get(k)) for _, k in _REGION_COLUMNS]) + " |"
+        )
+    for name, rep in (doc.get("baselines") or {}).items():
+        flat = flat_metrics(rep)
+        cells = [f"_{name}_", "–"] + [f"{flat[k]:.4f}" if k in flat else "–" for _, k in _REGION_COLUMNS]
+        lines.append("| " + " | ".join(cells) + " |")
+    any_report = next(iter((doc.get("baselines") or {}).values()), None)
+    moving = (any_report or {}).get("regions", {}).get("moving", {})
+    counted = (
+        f" Moving pixels are in {moving['frames']} of {moving['frames'] + moving['frames_skipped']} test frames "
+        f"({moving['pixels']} LiDAR pixels); a region's mean is over the frames that have it."
+        if moving.get("frames") is not None
+        else ""
+    )
+    lines += [
+        "",
+        "kitti-eval `--regions`: the per-frame median scale is taken once on all valid pixels and applied "
+        "to both regions, so the rows compare with the whole-image table. pred/true: the mean over frames "
+        "of the median of scaled prediction / truth on the moving pixels (> 1: too far, < 1: too near)." + counted,
+        "",
+    ]
+    return lines
+
+
+def _markdown(doc: dict[str, Any]) -> str:
+    steps, final = doc["steps"], str(doc["steps"])
+    cols = ["variant", "seeds"] + [LABELS[k] for k in METRICS]
+    lines = [f"# sfmdepth study — kitti-eval after {steps} steps", ""]
+    if not doc["complete"]:
+        lines += [f"_In progress: {doc['runs_done']} of {doc['runs_total']} runs finished._", ""]
+    lines += ["| " + " | ".join(cols) + " |", "|" + "---|" * len(cols)]
+    for name, v in doc["variants"].items():
+        cells = [name, str(v["n_seeds"])] + [_fmt(v["steps"][final][k]) for k in METRICS]
+        lines.append("| " + " | ".join(cells) + " |")
+    for name, rep in (doc.get("baselines") or {}).items():
+        cells = [f"_{name}_", "–"] + [f"{rep[k]:.4f}" for k in METRICS]
+        lines.append("| " + " | ".join(cells) + " |")
+    lines += [
+        "",
+        f"Values are {STD_NOTE}. AbsRel, SqRel, RMSE, RMSElog: lower is better; δ: higher is "
+        f"better. kitti-eval with median scaling (`pred_kind=depth`) on {doc['data']['n_test']} test "
+        f"frames; baselines (italic) are evaluated once on the same split.",
+        "",
+    ]
+    lines += _region_markdown(doc, final)
+    eval_steps = [str(s) for s in doc["eval_steps"]]
+    lines += [
+        "## AbsRel at every evaluated step",
+        "",
+        "| variant | " + " | ".join(f"step {s}" for s in eval_steps) + " |",
+        "|" + "---|" * (len(eval_steps) + 1),
+    ]
+    for name, v in doc["variants"].items():
+        lines.append(f"| {name} | " + " | ".join(_fmt(v["steps"][s]["abs_rel"]) for s in eval_steps) + " |")
+    ho = doc.get("heldout")
+    if ho:
+        lines += [
+            "",
+            f"## Held-out split: the final checkpoint (step {steps}) on frames outside training and tuning",
+            "",
+            "| " + " | ".join(cols) + " |",
+            "|" + "---|" * len(cols),
+        ]
+        for name, v in ho["variants"].items():
+            cells = [name, str(v["n_seeds"])] + [_fmt(v["metrics"][k]) for k in METRICS]
+            lines.append("| " + " | ".join(cells) + " |")
+        for name, rep in (ho.get("baselines") or {}).items():
+            cells = [f"_{name}_", "–"] + [f"{rep[k]:.4f}" for k in METRICS]
+            lines.append("| " + " | ".join(cells) + " |")
+        lines += ["", f"{ho['n_test']} frames: split `{ho['split']}` of `{ho['root']}`."]
+    lines += ["", "## Variants", ""]
+    for name, v in doc["variants"].items():
+        sps = v.get("seconds_per_step")
+        label = f" ({VARIANT_LABELS[name]})" if name in VARIANT_LABELS else ""
+        lines.append(
+            f"- `{name}`{label}: overrides `{json.dumps(v['overrides'])}`, seeds {v['seeds']}"
+            + (f", {sps['mean']:.3f} s/step" if sps else "")
+        )
+    lines += [
+        "",
+        f"- preset `{doc['preset']}`, common overrides `{json.dumps(doc['overrides'])}`, "
+        f"torch threads {doc['torch_threads']}",
+        f"- data: {doc['data']['description']}",
+        f"- command: `{doc['command']}`",
+        f"- commit: `{doc['git_commit']}`",
+        "",
+    ]
+    return "\n".join(lines)
+
+
+def _csv(metrics: dict[str, list[dict[str, Any]]], steps: int, eval_every: int) -> str:
+    buf = io.StringIO()
+    w = csv.writer(buf, lineterminator="\n")
+    reports = [rep for runs in metrics.values() for m in runs for rep in m["steps"].values()]
+    region_cols = [k for k in REGION_KEYS if any(k in flat_metrics(r) for r in reports)]
+    w.writerow(["variant", "seed", "step", *METRICS, *region_cols, "n_frames", "seconds_per_step"])
+    for variant, runs in metrics.items():
+        for m in sorted(runs, key=lambda m: m["seed"]):
+            for step in _expected_steps(steps, eval_every):
+                rep = m["steps"][str(step)]
+                flat = flat_metrics(rep)
+                sps = m.get("seconds_per_step")
+                w.writerow(
+                    [
+                        variant,
+                        m["seed"],
+                        step,
+                        *(repr(flat[k]) for k in METRICS),
+                        *(repr(flat[k]) if k in flat else "" for k in region_cols),
+                        rep.get("n_frames", ""),
+                        "" if sps is None else repr(float(sps)),
+                    ]
+                )
+    return buf.getvalue()
+
+
+def _plot(doc: dict[str, Any], path: Path) -> bool:
+    """AbsRel vs step per variant (mean, min–max band over seeds), baselines dashed; False without matplotlib."""
+    try:
+        import matplotlib
+
+        matplotlib.use("Agg")
+        import matplotlib.pyplot as plt
+    except ImportError as exc:
+        print(f"sfmdepth study: no plot ({exc}); install matplotlib", file=sys.stderr)
+        return False
+    xs = doc["eval_steps"]
+    moving = region_key("moving", "abs_rel")
+    panels = [("abs_rel", "AbsRel (kitti-eval, lower is better)")]
+    if all(moving in v["steps"][str(s)] for v in doc["variants"].values() for s in xs):
+        panels.append((moving, "moving-pixel AbsRel"))
+    fig, axes = plt.subplots(1, len(panels), figsize=(7 * len(panels), 4.5), dpi=120, squeeze=False)
+    for ax, (key, ylabel) in zip(axes[0], panels):
+        for name, v in doc["variants"].items():
+            stats = [v["steps"][str(s)][key] for s in xs]
+            mean = [s["mean"] for s in stats]
+            (line,) = ax.plot(xs, mean, marker="o", ms=3, label=f"{name} (n={v['n_seeds']})")
+            if v["n_seeds"] > 1:
+                ax.fill_between(
+                    xs, [s["min"] for s in stats], [s["max"] for s in stats], color=line.get_color(), alpha=0.2, lw=0
+                )
+        for i, (name, rep) in enumerate((doc.get("baselines") or {}).items()):
+            flat = flat_metrics(rep)
+            if key in flat:
+                ax.axhline(flat[key], ls="--", lw=1, color=f"C{7 + i}", label=name)
+        ax.set_xlabel("training step")
+        ax.set_ylabel(ylabel)
+        ax.set_title("mean over seeds; band: min–max over seeds", fontsize=9)
+        ax.grid(alpha=0.3)
+        ax.legend(fontsize=8)
+    fig.tight_layout()
+    buf = io.BytesIO()
+    fig.savefig(buf, format="png")
+    plt.close(fig)
+    from ..files import write_atomic
+
+    write_atomic(path, lambda f: f.write(buf.getvalue()))
+    return True
+
+
+def _write_report(
+    out: Path, doc: dict[str, Any], metrics: dict[str, list[dict[str, Any]]], steps: int, eval_every: int
+) -> None:
+    _write_json(out / "study.json", doc)
+    write_text_atomic(out / "study.csv", _csv(metrics, steps, eval_every))
+    write_text_atomic(out / "study.md", _markdown(doc))
+    if doc["variants"]:
+        _plot(doc, out / "study.png")
