@@ -11,11 +11,14 @@ command (docs/design.md "Fitting a clip"):
    unless ``--intrinsics`` is given). The intrinsics (a JSON as ``--dataset video`` takes it, or a
    KITTI calibration) are checked and written to ``<out>/intrinsics.json``.
 2. It trains self-supervised (``sfmdepth train --dataset video``: every triplet of consecutive
-   frames, every frame but the first and last a target) in ``<out>/run/`` — for ``--steps N``,
-   or for the ``N`` steps that fit in ``--minutes M``: a short probe on a throwaway copy of the
-   nets measures the step time first, so the schedule (``--lr-schedule cosine`` by default: the
-   rate falls to a tenth over the budget) knows the run's length from its first step, and
-   ``fit.json`` records ``N`` — ``--steps N`` repeats the run bit for bit at the same thread count.
+   frames, every frame but the first and last a target) in ``<out>/run/`` — for ``--steps N``
+   (reproducible bit for bit at the same thread count), or for as many steps as fit in
+   ``--minutes M``: a probe on a throwaway copy of the nets gives the first plan, and the run
+   re-plans its length from its own recent step time (:class:`Planner`; on the 2-core VM the
+   step time moved by 1.5x between runs and within one), so that the schedule (``--lr-schedule
+   cosine`` by default: the rate falls to a tenth) ends with the budget; no step starts after
+   the deadline. ``fit.json`` records the steps run; a ``--minutes`` fit is not bit-reproducible
+   (its length follows the clock).
    The training size keeps the frames' aspect ratio at about the preset's pixel count
    (:func:`training_size`) unless ``--set height=… --set width=…`` is given.
 3. It writes depth for every frame into ``<out>/depth/`` in ``sfmdepth infer``'s formats
@@ -71,6 +74,13 @@ PROBE_STEPS = 10
 #: two threads, the 2-core VM): the probe's 0.55 s/step became 0.73 s/step over a 15-minute run
 #: (checkpoints, logs, steps that cost more once the depth is no longer flat), +33 %.
 STEP_MARGIN = 0.40
+#: A --minutes fit re-plans its length 40 times over its first plan, from the step time of the
+#: last 5 intervals, keeping 5 % in hand (the deadline stops it in any case).
+REPLAN_EVERY = 40
+REPLAN_WINDOW = 5
+REPLAN_MARGIN = 0.05
+#: checkpoint_every of a --minutes fit: its length moves, so only last.pt is written.
+NO_NUMBERED_CHECKPOINTS = 10**9
 #: Seconds budgeted per frame for writing the depth (decode, forward, resize, files) and per ply.
 DEPTH_SECONDS_PER_FRAME = 0.25
 PLY_SECONDS_PER_FRAME = 0.5
@@ -236,6 +246,7 @@ def _probe_step_seconds(cfg: TrainConfig, dataset: Any, probe_dir: Path) -> floa
     for _ in range(PROBE_STEPS - 1):
         trainer.train_step(next(batches))
     seconds = (time.perf_counter() - start) / (PROBE_STEPS - 1)
+    trainer.close()  # its TensorBoard thread must not write into the folder removed next
     shutil.rmtree(probe_dir, ignore_errors=True)
     return seconds
 
@@ -254,6 +265,30 @@ def steps_for_budget(budget_s: float, step_s: float, reserve_s: float) -> int:
             f"step {step_s:.2f} s here, so no step fits; give more minutes or --steps"
         )
     return steps
+
+
+class Planner:
+    """The length of a ``--minutes`` fit, re-planned from its own steps: every :data:`REPLAN_EVERY`-th
+    of the first plan, the steps left to the deadline at the mean step time of the last
+    :data:`REPLAN_WINDOW` such intervals, with a :data:`REPLAN_MARGIN` margin. The cosine schedule
+    follows the plan (its ``cfg.steps``), so it ends near lr/10 when the budget ends."""
+
+    def __init__(self, deadline: float, first_plan: int) -> None:
+        self.deadline = deadline
+        self.steps = first_plan
+        self.every = max(5, first_plan // REPLAN_EVERY)
+        self.marks: list[tuple[int, float]] = []
+
+    def __call__(self, step: int) -> int:
+        if step == 1 or step % self.every == 0:  # step 1: after the warm-up step
+            now = time.monotonic()
+            self.marks.append((step, now))
+            self.marks = self.marks[-(REPLAN_WINDOW + 1) :]
+            (s0, t0), (s1, t1) = self.marks[0], self.marks[-1]
+            if s1 > s0:
+                step_s = (t1 - t0) / (s1 - s0)
+                self.steps = step + max(0, math.floor((self.deadline - now) / (step_s * (1.0 + REPLAN_MARGIN))))
+        return self.steps
 
 
 def _depth_reserve_s(frames: int, formats: tuple[str, ...]) -> float:
@@ -404,7 +439,7 @@ def _run(out: Path, record: dict[str, Any], progress: bool, started: float, prob
     dataset = VideoFolderDataset(cfg.data, cfg.intrinsics, cfg.height, cfg.width, augment=cfg.augment, seed=cfg.seed)
     frames = dataset.num_frames
     dataset.preload()  # every frame decoded once: the probe times steady steps, training skips the decoding
-    deadline = None
+    deadline, planner = None, None
     if probe is not None:
         if "minutes" in record["budget"]:
             budget_s = 60.0 * record["budget"]["minutes"]
@@ -413,13 +448,16 @@ def _run(out: Path, record: dict[str, Any], progress: bool, started: float, prob
             left = budget_s - (time.monotonic() - started)
             reserve_s = _depth_reserve_s(frames, formats)
             n = steps_for_budget(left, step_s, reserve_s)
-            # The budget holds even when the steps turn out slower than measured: no step starts
-            # after the deadline (the run then ends short of n, and fit.json says so).
+            # The step time drifts (on the 2-core VM by 1.5x between runs and within one): the run
+            # re-plans its length from its own recent steps, and no step starts after the deadline.
             deadline = started + budget_s - reserve_s
+            planner = Planner(deadline, n)
             record["step_seconds_probe"] = round(step_s, 4)
+            record["steps_planned_first"] = n
         else:
             n = record["budget"]["steps"]
-        cfg = dataclasses.replace(cfg, steps=n, checkpoint_every=n)
+        # --steps: a numbered checkpoint at the end; --minutes: the length moves, last.pt only.
+        cfg = dataclasses.replace(cfg, steps=n, checkpoint_every=n if planner is None else NO_NUMBERED_CHECKPOINTS)
         cfg.validate()
         record.update(steps=n, frames=frames, samples=len(dataset), config=cfg.to_dict())
         _write_record(out, record)
@@ -442,12 +480,15 @@ def _run(out: Path, record: dict[str, Any], progress: bool, started: float, prob
                 elif cfg.init:
                     trainer.init_from(cfg.init)
                 bar.update(trainer.step)
-                rc = trainer.train(bar=bar, deadline=deadline)
-            if rc == 0 and trainer.step < cfg.steps:
+                rc = trainer.train(bar=bar, deadline=deadline, replan=planner)
+            if planner is not None:
+                record["steps"] = trainer.step if rc == 0 else trainer.cfg.steps
+                record["config"] = trainer.cfg.to_dict()
+            if rc == 0 and trainer.step < trainer.cfg.steps:
                 record["stopped_at_deadline"] = trainer.step
                 print(
-                    f"sfmdepth fit: the budget ran out after {trainer.step} of {cfg.steps} steps (the steps were slower "
-                    "than measured); the depth is written from there",
+                    f"sfmdepth fit: the budget ran out after {trainer.step} of {trainer.cfg.steps} planned steps; the "
+                    "depth is written from there",
                     file=sys.stderr,
                 )
             record["seconds_train"] = round(record.get("seconds_train", 0.0) + time.monotonic() - t0, 1)

@@ -27,6 +27,7 @@ the live model (they are statistics, not weights).
 from __future__ import annotations
 
 import copy
+import dataclasses
 import math
 import os
 import random
@@ -34,7 +35,7 @@ import signal
 import sys
 import time
 from pathlib import Path
-from typing import Any, Iterator
+from typing import Any, Callable, Iterator
 
 import numpy as np
 import torch
@@ -490,10 +491,23 @@ class Trainer:
                 if end_of_epoch:
                     break
 
+    def close(self) -> None:
+        """Flush and close the TensorBoard writer (``train`` does at its end; a caller that only
+        runs ``train_step``, such as ``fit``'s probe, calls this before removing the folder)."""
+        if self._writer is not None:
+            self._writer.close()
+            self._writer = None
+
     def _on_signal(self, signum: int, frame: Any) -> None:
         self._stop_signal = signum
 
-    def train(self, steps: int | None = None, bar: Any = None, deadline: float | None = None) -> int:
+    def train(
+        self,
+        steps: int | None = None,
+        bar: Any = None,
+        deadline: float | None = None,
+        replan: Callable[[int], int] | None = None,
+    ) -> int:
         """Train until ``cfg.steps`` (or ``steps`` more steps); returns a process exit code.
 
         0 when done; ``128 + signum`` when SIGINT/SIGTERM stopped the run (after writing
@@ -501,6 +515,9 @@ class Trainer:
         of a larger job (``sfmdepth fit``) to advance by one per step instead of the run's own.
         ``deadline``: a ``time.monotonic()`` value after which no step starts (``fit --minutes``);
         the run then ends as if done, ``last.pt`` written, with ``self.step`` short of the target.
+        ``replan``: called after every step with the step reached; returns the run's new total
+        (``cfg.steps``, which the learning-rate schedule and the checkpoints follow; ``fit
+        --minutes`` re-plans from the measured step time). Only with ``steps=None``.
         """
         from tqdm import tqdm
 
@@ -533,6 +550,13 @@ class Trainer:
                 losses = self.train_step(next(batches))
                 bar.update(1)
                 bar.set_postfix(loss=f"{float(losses['total']):.4f}", refresh=False)
+                if replan is not None:
+                    planned = max(self.step, int(replan(self.step)))
+                    if planned != target:
+                        if bar.total is not None:
+                            bar.total += planned - target  # the bar may count more than the steps (fit)
+                        target = planned
+                        self.cfg = dataclasses.replace(self.cfg, steps=target)
                 if self.step % self.cfg.checkpoint_every == 0:
                     self.save_checkpoint()
                 if autosave_s and time.monotonic() - self._last_save >= autosave_s:

@@ -75,36 +75,36 @@ def test_fit_video(clip, tmp_path, one_torch_thread):
     assert sorted(_depths(out)) == [f"frame_{i:06d}_depth.npy" for i in range(8)]
 
 
-def test_minutes_budget_is_a_step_count_that_steps_repeats(clip, tmp_path, one_torch_thread, monkeypatch):
-    # --minutes measures the step time on a throwaway probe, then trains N steps from scratch:
-    # fit.json records N, and --steps N is the same run (the probe leaves no trace in it). A wide
-    # margin keeps the run clear of its deadline on a loaded machine (the deadline has its own test).
-    monkeypatch.setattr(fit, "STEP_MARGIN", 2.0)
-    folder, intr = clip
-    timed, counted = tmp_path / "timed", tmp_path / "counted"
-    assert _fit(folder, intr, timed, "--minutes", "0.4") == 0
-    record = json.loads((timed / fit.FIT_FILE).read_text())
-    assert record["steps"] >= 1 and record["budget"] == {"minutes": 0.4} and record["step_seconds_probe"] > 0
-    assert not (timed / ".probe").exists() and "stopped_at_deadline" not in record
-    assert _fit(folder, intr, counted, "--steps", str(record["steps"])) == 0
-    a, b = _depths(timed), _depths(counted)
-    assert sorted(a) == sorted(b)
-    for name in a:
-        np.testing.assert_array_equal(a[name], b[name])
-
-
-def test_minutes_budget_holds_when_the_steps_are_slower_than_measured(clip, tmp_path, one_torch_thread, monkeypatch):
-    # A margin of -90 % plans ten times the steps that fit: the deadline ends the training in time
-    # and the depth is still written for every frame.
+def test_minutes_budget_ends_in_time_and_records_the_steps_it_ran(clip, tmp_path, one_torch_thread, monkeypatch):
+    # The first plan is ten times too long (a -90 % margin): the run re-plans from its own step time,
+    # ends within the budget, and records the steps it ran; the depth is written for every frame.
     monkeypatch.setattr(fit, "STEP_MARGIN", -0.9)
     folder, intr = clip
     out = tmp_path / "fit"
     assert _fit(folder, intr, out, "--minutes", "0.3") == 0
     record = json.loads((out / fit.FIT_FILE).read_text())
-    assert record["status"] == "done" and 0 <= record["stopped_at_deadline"] < record["steps"]
-    assert record["seconds_total"] <= 0.3 * 60 + 10  # the budget, plus at most one step and the slack of the reserve
-    assert load_checkpoint_file(out / "run/checkpoints/last.pt")["step"] == record["stopped_at_deadline"]
-    assert len(_depths(out)) == 8
+    assert record["status"] == "done" and record["budget"] == {"minutes": 0.3}
+    assert record["step_seconds_probe"] > 0 and record["steps"] < record["steps_planned_first"]
+    assert record["seconds_total"] <= 0.3 * 60 + 10  # the budget, plus at most one step and the reserve's slack
+    assert load_checkpoint_file(out / "run/checkpoints/last.pt")["step"] == record["steps"]
+    assert not (out / ".probe").exists() and len(_depths(out)) == 8
+
+
+def test_planner_follows_the_step_time(monkeypatch):
+    # 0.5 s a step for 100 steps, then 1.0 s: the plan is the steps left to the deadline at the
+    # recent rate, with the 5 % margin (floor((deadline - now) / (rate * 1.05)) more steps).
+    clock = {"t": 0.0}
+    monkeypatch.setattr(fit.time, "monotonic", lambda: clock["t"])
+    planner = fit.Planner(deadline=200.0, first_plan=400)  # re-plans every 10 steps
+    plans = {}
+    for step in range(1, 201):
+        clock["t"] += 0.5 if step <= 100 else 1.0
+        plans[step] = planner(step)
+    # step 10: marks at steps 1 and 10, 0.5 s a step, 195 s left -> 10 + floor(195 / 0.525) = 381
+    assert plans[10] == 10 + int(195.0 / 0.525)
+    assert plans[9] == 400  # between re-plans the plan stands
+    # step 200: the window holds steps 150..200 at 1.0 s; 50 s left -> 200 + floor(50 / 1.05) = 247
+    assert plans[200] == 200 + int(50.0 / 1.05)
 
 
 def test_killed_fit_resumes_to_the_uninterrupted_result(clip, tmp_path, one_torch_thread, monkeypatch):
