@@ -91,6 +91,7 @@ def main() -> int:
     ap.add_argument("--out", type=Path, required=True)
     ap.add_argument("--seeds", type=int, nargs="+", default=[0, 1, 2])
     ap.add_argument("--minutes", type=float, default=15.0)
+    ap.add_argument("--fit-steps", type=int, help="fit for this many steps instead of --minutes (reproducible)")
     ap.add_argument("--train-last", type=int, default=45, help="unseen: last frame the fit trains on")
     ap.add_argument("--threads", type=int, default=0)
     ap.add_argument("--fit-args", default="", help="more options of sfmdepth fit, e.g. '--set lr=0.001'")
@@ -127,12 +128,8 @@ def main() -> int:
             ceiling(sample, out, seed, last_trained, args)
         elif not (record.is_file() and json.loads(record.read_text()).get("status") == "done"):
             argv = ["fit", str(clip), "--out", str(out), "--no-progress", "--seed", str(seed)]
-            argv += [
-                "--intrinsics",
-                str(sample / "2011_09_26" / "calib_cam_to_cam.txt"),
-                "--minutes",
-                str(args.minutes),
-            ]
+            argv += ["--intrinsics", str(sample / "2011_09_26" / "calib_cam_to_cam.txt")]
+            argv += ["--steps", str(args.fit_steps)] if args.fit_steps else ["--minutes", str(args.minutes)]
             argv += ["--threads", str(args.threads), *args.fit_args.split()]
             sfmdepth(["fit", "--resume", "--out", str(out), "--no-progress"] if record.is_file() else argv)
         fit = json.loads(record.read_text())

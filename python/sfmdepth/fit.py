@@ -47,7 +47,8 @@ from tqdm import tqdm
 
 from .checkpoint import CHECKPOINT_DIR, LAST_CHECKPOINT, config_of, existing_checkpoints, load_checkpoint_file
 from .config import PRESETS, SIZE_MULTIPLE, TrainConfig, config_from_preset, parse_overrides
-from .data.folder import VideoFolderDataset, read_intrinsics_json
+from .data.folder import VideoFolderDataset
+from .data.intrinsics import read_intrinsics_json
 from .data.footage import image_size, video_size
 from .data.images import image_files
 from .data.kitti import intrinsics_from_calib

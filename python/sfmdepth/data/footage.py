@@ -94,7 +94,7 @@ def iter_inputs(source: Path, every: int = 1, max_frames: int | None = None) -> 
 def read_intrinsics(path: Path, camera: int) -> Callable[[tuple[int, int]], np.ndarray]:
     """The pixel K of each frame size from an intrinsics JSON (the typed reader of ``--dataset
     video``) or a KITTI ``calib_cam_to_cam.txt``; the file is read and checked here, once."""
-    from .folder import read_intrinsics_json
+    from .intrinsics import read_intrinsics_json
     from .images import scale_intrinsics
     from .kitti import intrinsics_from_calib
 
