@@ -135,8 +135,16 @@ def main() -> int:
         fit = json.loads(record.read_text())
         with tempfile.TemporaryDirectory() as tmp:
             t = Path(tmp)
-            frames_as_predictions(out / "depth", split, t / "pred")
             ckpt = out / "run" / "checkpoints" / "last.pt"
+            depth_dir = out / "depth"
+            if scored == "unseen" and args.case != "ceiling":  # the scored frames are not in the fitted clip
+                depth_dir = t / "drive"
+                drive_frames = sample / DRIVE / "image_02" / "data"
+                sfmdepth(
+                    ["infer", str(drive_frames), "--checkpoint", str(ckpt), "--out", str(depth_dir), "--format", "npy"],
+                    True,
+                )
+            frames_as_predictions(depth_dir, split, t / "pred")
             sfmdepth(
                 ["infer", str(other_frames), "--checkpoint", str(ckpt), "--out", str(t / "o"), "--format", "npy"], True
             )
