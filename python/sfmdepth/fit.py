@@ -296,15 +296,17 @@ def _depth_reserve_s(frames: int, formats: tuple[str, ...]) -> float:
     return frames * (DEPTH_SECONDS_PER_FRAME + (PLY_SECONDS_PER_FRAME if "ply" in formats else 0.0)) + 5.0
 
 
-def _newest_checkpoint(run_dir: Path) -> Optional[Path]:
-    """The checkpoint of ``run_dir`` with the highest step (``last.pt`` or a numbered one: a kill
-    may come after a numbered checkpoint and before the next ``last.pt``)."""
-
+def _newest_checkpoint(run_dir: Path) -> tuple[Optional[Path], Optional[dict[str, Any]]]:
+    """The checkpoint of ``run_dir`` with the highest step, loaded (``last.pt`` or a numbered one: a
+    kill may come after a numbered checkpoint and before the next ``last.pt``); a numbered file's
+    step is in its name, so each file is read at most once."""
     found = existing_checkpoints(run_dir)
-    if not found:
-        return None
-    steps = {p: int(load_checkpoint_file(p)["step"]) for p in found}
-    return max(found, key=lambda p: (steps[p], p.name == "last.pt"))
+    last = next((p for p in found if p.name == LAST_CHECKPOINT), None)
+    numbered = [p for p in found if p is not last]
+    ckpt = load_checkpoint_file(last) if last is not None else None
+    if numbered and (ckpt is None or int(numbered[-1].stem.split("_")[1]) > int(ckpt["step"])):
+        return numbered[-1], load_checkpoint_file(numbered[-1])
+    return last, ckpt
 
 
 # --------------------------------------------------------------------------------- the job
@@ -423,8 +425,7 @@ def _run(out: Path, record: dict[str, Any], progress: bool, started: float, prob
 
     run_dir = out / RUN_DIR
     formats = tuple(record["formats"])
-    ckpt_path = _newest_checkpoint(run_dir) if probe is None else None
-    ckpt = load_checkpoint_file(ckpt_path) if ckpt_path is not None else None
+    ckpt_path, ckpt = _newest_checkpoint(run_dir) if probe is None else (None, None)
     if probe is not None:
         cfg = probe
     elif ckpt is not None:
