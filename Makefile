@@ -8,7 +8,7 @@ RUST_SRC := $(shell find crates -name '*.rs' -o -name Cargo.toml 2>/dev/null) Ca
 STAMP := $(VENV)/.sfmdepth-installed
 PYTEST_ARGS ?=
 
-.PHONY: help dev test test-rust test-python test-fast bench demo lint clean fuzz
+.PHONY: help dev test test-rust test-python test-fast test-heavy bench demo lint clean fuzz
 
 help: ## list the targets
 	@grep -E '^[a-z-]+:.*## ' $(MAKEFILE_LIST) | sed -E 's/:.*## /\t/' | column -t -s $$'\t'
@@ -30,13 +30,16 @@ dev: $(STAMP) ## create .venv, install dependencies, build the extension (editab
 test-rust: ## cargo test of the pure crates
 	cargo test --quiet
 
-test-python: $(STAMP) ## pytest, every test (about 5.5 minutes on 2 cores)
-	$(PY) -m pytest $(PYTEST_ARGS)
+test-python: $(STAMP) ## pytest, every test but the heavy ones (about 5.5 minutes on 2 cores)
+	$(PY) -m pytest -m "not heavy" $(PYTEST_ARGS)
 
 test: test-rust test-python ## everything CI runs: cargo test, then pytest
 
 test-fast: $(STAMP) ## quick loop while developing: pytest without the tests marked slow
-	$(PY) -m pytest -m "not slow" $(PYTEST_ARGS)
+	$(PY) -m pytest -m "not slow and not heavy" $(PYTEST_ARGS)
+
+test-heavy: $(STAMP) ## the tests too heavy for CI: torch.compile on CPU (about 8 minutes on 2 cores)
+	$(PY) -m pytest -m heavy $(PYTEST_ARGS)
 
 bench: $(STAMP) ## side-by-side benchmarks, printed as ms and ratios
 	cargo build --release --quiet -p kitti-eval

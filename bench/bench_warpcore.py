@@ -111,6 +111,21 @@ def torch_splat(img, depth, T, K):
     return splat.reshape(B, C, H, W), den.reshape(B, 1, H, W)
 
 
+#: Per op: floating-point operations per pixel of B×H×W (all channels; counted from the formulas
+#: in docs/design.md, not measured) and why the op sits where it does against memory bandwidth.
+#: Issue 22 asked for ≥ 25 % of memory-copy bandwidth "where the arithmetic allows": these ops
+#: are not streaming copies, so the table prints the arithmetic rate next to the bandwidth.
+OP_NOTES = {
+    "ssim": (225, "5 moments × 2 separable passes × 3 taps + the SSIM ratio, per channel: arithmetic, not bytes"),
+    "inverse_warp": (70, "projection (~30) + bilinear gather (4 taps × 3 channels); data-dependent reads"),
+    "  vs grid_sample alone": (40, "the gather alone, given the grid (what grid_sample does)"),
+    "forward_warp (splat)": (150, "projection + 4 Gaussian taps (exp) + 16 scattered read-modify-writes"),
+    "photometric_error": (240, "SSIM + L1 + the channel mean"),
+    "smoothness": (20, "six differences, abs and sums: the one op that should stream at bandwidth"),
+    "resize_bilinear ×4": (10, "per output pixel: 4 reads, 3 lerps; output-bound"),
+}
+
+
 def main() -> None:
     rng = np.random.default_rng(0)
     img = rng.uniform(0, 1, (B, C, H, W)).astype(np.float32)
@@ -199,15 +214,20 @@ def main() -> None:
     print(f"load average (1, 5, 15 min): {os.getloadavg()}")
     print(
         f"{'op':24s} {'warpcore ms':>11s} {'torch×2 ms':>10s} {'torch×1 ms':>10s} {'best/wc':>8s} "
-        f"{'MB moved':>8s} {'wc GB/s':>7s} {'% copy':>6s}  torch version of the op"
+        f"{'MB moved':>8s} {'wc GB/s':>7s} {'% copy':>6s} {'flop/px':>7s} {'GFLOP/s':>7s}  torch version of the op"
     )
     for name, ms_wc, ms_t2, ms_t1, nbytes, torch_name in rows:
         ratio = min(ms_t2, ms_t1) / ms_wc
         gbs = nbytes / (ms_wc * 1e-3) / 1e9
+        flops = OP_NOTES[name][0]
+        gflops = flops * B * H * W / (ms_wc * 1e-3) / 1e9
         print(
             f"{name:24s} {ms_wc:11.2f} {ms_t2:10.2f} {ms_t1:10.2f} {ratio:8.2f} {nbytes / 1e6:8.2f} "
-            f"{gbs:7.2f} {100 * gbs / bw:5.1f}%  {torch_name}"
+            f"{gbs:7.2f} {100 * gbs / bw:5.1f}% {flops:7d} {gflops:7.2f}  {torch_name}"
         )
+    print("\nwhy each op sits where it does (flop/px counted from the formulas, not measured):")
+    for name, (flops, why) in OP_NOTES.items():
+        print(f"  {name.strip():22s} {why}")
     # The per-sample objective (no torch twin here: that comparison lives in tests/parity).
     sample = dict(
         img_tgt=img[0],

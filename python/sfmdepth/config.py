@@ -98,12 +98,15 @@ def _check_types(cfg: Any) -> None:
             raise ValueError(f"{f.name} must be {want}; got {value!r}")
 
 
+#: Options that change how fast a step runs, not what it computes (beyond float rounding; bf16 aside).
+SPEED_GROUP = 'speed (docs/design.md "Speed")'
 GROUPS = (
     "data",
     "model",
     "objective (the paper's switches)",
     "beyond the paper (docs/recipes.md)",
     "optimisation",
+    SPEED_GROUP,
     "logging",
 )
 
@@ -285,6 +288,32 @@ class TrainConfig:
     seed: int = _opt(8964, "seed of weights, data order and augmentation", "optimisation")
     device: str = _opt(
         "auto", "compute device (auto = CUDA when available)", "optimisation", choices=("auto", "cpu", "cuda")
+    )
+    channels_last: bool = _opt(
+        False,
+        "run the nets in channels-last memory layout (oneDNN/cuDNN's preferred layout; the same "
+        "numbers within float rounding)",
+        SPEED_GROUP,
+        action="store_true",
+    )
+    amp: str = _opt(
+        "off",
+        "mixed precision of the nets: off (float32) or bf16 autocast around the depth and pose "
+        "nets (CPU and CUDA); the objective's geometry and losses always run in float32",
+        SPEED_GROUP,
+        choices=("off", "bf16"),
+    )
+    compile: bool = _opt(
+        False,
+        "torch.compile the depth and pose nets (inductor; minutes of compilation before the first step)",
+        SPEED_GROUP,
+        action="store_true",
+    )
+    cudnn_benchmark: bool = _opt(
+        False,
+        "let cuDNN time its convolution algorithms at the first step (CUDA only; faster, not bitwise reproducible)",
+        SPEED_GROUP,
+        action="store_true",
     )
     checkpoint_every: int = _opt(5100, "steps between numbered checkpoints (last.pt is kept as well)", "logging")
     autosave_minutes: float = _opt(

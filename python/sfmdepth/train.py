@@ -175,8 +175,14 @@ class Trainer:
         self.pose_net = pose_net.to(self.device)
         self.ema_depth = copy.deepcopy(self.depth_net).requires_grad_(False).eval()
         self.ema_pose = copy.deepcopy(self.pose_net).requires_grad_(False).eval()
+        if cfg.channels_last:
+            self.depth_net.to(memory_format=torch.channels_last)
+            self.pose_net.to(memory_format=torch.channels_last)
+        if self.device.type == "cuda":
+            torch.backends.cudnn.benchmark = cfg.cudnn_benchmark
         params = list(self.depth_net.parameters()) + list(self.pose_net.parameters())
-        self.optimizer = torch.optim.NAdam(params, lr=cfg.lr, betas=tuple(cfg.betas), eps=cfg.eps)
+        # foreach: one fused update over all tensors instead of a Python loop (same arithmetic).
+        self.optimizer = torch.optim.NAdam(params, lr=cfg.lr, betas=tuple(cfg.betas), eps=cfg.eps, foreach=True)
         if self.info.world_size > 1:
             ids = [self.device.index] if self.device.type == "cuda" else None
             if self.device.type == "cuda":
@@ -188,6 +194,11 @@ class Trainer:
             self.pose_net = DistributedDataParallel(
                 self.pose_net, device_ids=ids, find_unused_parameters=not cfg.translation
             )
+
+        # The callables that run the nets (compiled when asked); the modules themselves stay as
+        # they are, so state dicts, the EMA and DDP see the same parameters and key names.
+        self._run_depth_net = torch.compile(self.depth_net) if cfg.compile else self.depth_net
+        self._run_pose_net = torch.compile(self.pose_net) if cfg.compile else self.pose_net
 
         self.sampler = ResumableSampler(self.dataset, self.info.world_size, self.info.rank, cfg.seed)
         self.batches_per_epoch = len(self.sampler) // cfg.batch_size
@@ -205,11 +216,13 @@ class Trainer:
     # ----------------------------------------------------------------- pipeline stages
     def predict_depth(self, batch: dict[str, torch.Tensor]) -> list[torch.Tensor]:
         """Disparities ``[(B, 1, H, W), (B, 1, H/2, W/2), (B, 1, H/4, W/4)]`` of the target frames."""
-        return self.depth_net(batch["img_tgt"])
+        with self._autocast():
+            return self._run_depth_net(self._layout(batch["img_tgt"]))
 
     def predict_poses(self, batch: dict[str, torch.Tensor]) -> tuple[torch.Tensor, list[torch.Tensor] | None]:
         """Pose vectors ``(B, 2, 6)`` (``T_src_tgt`` for [t-1, t+1]) and translation fields or None."""
-        poses, taus = self.pose_net(batch["img_tgt"], batch["img_srcs"])
+        with self._autocast():
+            poses, taus = self._run_pose_net(batch["img_tgt"], batch["img_srcs"])
         if not self.cfg.translation:
             return poses, None
         if self.step < self.cfg.translation_warmup:
@@ -327,6 +340,14 @@ class Trainer:
         w.add_image("img/inverse_warped_prev", (warped[0] * valid[0]).clamp(0, 1), self.step)
         w.add_image("img/forward_splatted_tgt_into_prev", splat[0].clamp(0, 1), self.step)
 
+    def _autocast(self) -> torch.autocast:
+        """bf16 autocast around the nets when ``cfg.amp == "bf16"`` (the objective disables it
+        again for its geometry and losses: ``geometry.checks.full_precision``)."""
+        return torch.autocast(self.device.type, dtype=torch.bfloat16, enabled=self.cfg.amp == "bf16")
+
+    def _layout(self, img: torch.Tensor) -> torch.Tensor:
+        return img.contiguous(memory_format=torch.channels_last) if self.cfg.channels_last else img
+
     # ----------------------------------------------------------------- one step
     def train_step(self, batch: dict[str, torch.Tensor]) -> dict[str, torch.Tensor]:
         """One optimiser step on ``batch`` followed by the EMA update; returns the loss terms."""
@@ -356,10 +377,12 @@ class Trainer:
         """``ema = d·ema + (1 − d)·w`` with TF's warm-up ``d = min(decay, (1 + n) / (10 + n))``."""
         decay = min(self.cfg.ema_decay, (1.0 + self.step) / (10.0 + self.step))
         for live, ema in ((_unwrap(self.depth_net), self.ema_depth), (_unwrap(self.pose_net), self.ema_pose)):
-            for p_ema, p in zip(ema.parameters(), live.parameters()):
-                p_ema.mul_(decay).add_(p.detach(), alpha=1.0 - decay)
-            for b_ema, b in zip(ema.buffers(), live.buffers()):
-                b_ema.copy_(b)
+            ema_params = list(ema.parameters())
+            torch._foreach_mul_(ema_params, decay)
+            torch._foreach_add_(ema_params, [p.detach() for p in live.parameters()], alpha=1.0 - decay)
+            ema_buffers = list(ema.buffers())
+            if ema_buffers:  # the pose net has no BN
+                torch._foreach_copy_(ema_buffers, list(live.buffers()))
 
     # ----------------------------------------------------------------- checkpoints
     def state_dict(self) -> dict[str, Any]:

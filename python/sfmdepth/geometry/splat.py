@@ -57,10 +57,31 @@ def forward_warp(
         destination pixel; a destination pixel is valid where ``weight > 0``.
     """
     dims = check_tensor("img_tgt", img_tgt, ("B", "C", "H", "W"))
+    u, v, z, valid_z = project_safe(depth_tgt, T_src_tgt, K, tau, dims=dims, tau_form=tau_form)
+    return splat_projected(img_tgt, u, v, z, valid_z, z_temperature)
+
+
+def splat_projected(
+    img_tgt: torch.Tensor,
+    u: torch.Tensor,
+    v: torch.Tensor,
+    z: torch.Tensor,
+    valid_z: torch.Tensor,
+    z_temperature: Optional[float] = None,
+) -> tuple[torch.Tensor, torch.Tensor]:
+    """The splatting half of :func:`forward_warp`, for a projection ``project_safe`` already made.
+
+    Args:
+        img_tgt: ``(B, C, H, W)`` target image.
+        u, v, z, valid_z: ``(B, 1, H, W)`` from ``geometry.camera.project_safe``.
+        z_temperature: as in :func:`forward_warp`.
+
+    Returns:
+        ``splat`` and ``weight`` as :func:`forward_warp` returns them.
+    """
     if z_temperature is not None and not (math.isfinite(z_temperature) and z_temperature > 0):
         raise ValueError(f"forward_warp: z_temperature must be a finite number > 0 or None, got {z_temperature}")
     b, c, h, w = img_tgt.shape
-    u, v, z, valid_z = project_safe(depth_tgt, T_src_tgt, K, tau, dims=dims, tau_form=tau_form)
     u, v, z, valid_z = u.reshape(b, -1), v.reshape(b, -1), z.reshape(b, -1), valid_z.reshape(b, -1)
     x0, y0 = torch.floor(u).detach(), torch.floor(v).detach()
     fx, fy = u - x0, v - y0  # offsets to the floor taps, in [0, 1); differentiable

@@ -43,6 +43,23 @@ def inverse_warp(
     if h < 2 or w < 2:
         raise ValueError(f"inverse_warp: image must be at least 2×2, got {h}×{w}")
     u, v, _, valid_z = project_safe(depth_tgt, T_src_tgt, K, tau, dims=dims, tau_form=tau_form)
+    return sample_projected(img_src, u, v, valid_z)
+
+
+def sample_projected(
+    img_src: torch.Tensor, u: torch.Tensor, v: torch.Tensor, valid_z: torch.Tensor
+) -> tuple[torch.Tensor, torch.Tensor]:
+    """The sampling half of :func:`inverse_warp`, for a projection ``project_safe`` already made
+    (the objective shares one projection between the inverse and the forward warp).
+
+    Args:
+        img_src: ``(B, C, H, W)`` source image.
+        u, v, valid_z: ``(B, 1, H, W)`` from ``geometry.camera.project_safe``.
+
+    Returns:
+        ``warped`` and ``valid`` as :func:`inverse_warp` returns them.
+    """
+    _, _, h, w = img_src.shape
     grid = torch.cat([2.0 * u / (w - 1) - 1.0, 2.0 * v / (h - 1) - 1.0], 1).permute(0, 2, 3, 1)
     # Beyond ±(1 + 2/(W−1)) every bilinear neighbour is outside (sample 0, gradient 0); clamping to
     # ±3 changes nothing there and keeps grid_sample's integer indices far from overflow.

@@ -7,10 +7,12 @@ from typing import Optional, Sequence
 
 import torch
 
-from ..geometry import forward_warp, inverse_warp, mean_normalize, pose_vec_to_mat, resize_bilinear
-from ..geometry.camera import check_tau_form
+from ..geometry import mean_normalize, pose_vec_to_mat, resize_bilinear
+from ..geometry.camera import check_tau_form, project_safe
 from ..geometry.checks import check_tensor, full_precision
-from .photometric import photometric_error
+from ..geometry.splat import splat_projected
+from ..geometry.warp import sample_projected
+from .photometric import photometric_error, ssim_reference
 from .smoothness import group_smoothness, smoothness, sqrt_sparsity
 
 #: Number of scales (full, 1/2, 1/4) and sources ([t−1, t+1]).
@@ -45,9 +47,22 @@ def rigid_gate(
 ) -> torch.Tensor:
     """``(B, 1, H, W)`` 0/1 gate of ``objective(tau_gate=True)``: where the rigid warp (no ``tau``)
     is valid and explains the target worse than the unwarped source. No gradient."""
+    return _rigid_gate_projected(img_src, img_tgt, None, depth_tgt, T_src_tgt, K, identity)
+
+
+def _rigid_gate_projected(
+    img_src: torch.Tensor,
+    img_tgt: torch.Tensor,
+    tgt_reference: Optional[tuple[torch.Tensor, torch.Tensor, torch.Tensor]],
+    depth_tgt: torch.Tensor,
+    T_src_tgt: torch.Tensor,
+    K: torch.Tensor,
+    identity: torch.Tensor,
+) -> torch.Tensor:
     with torch.no_grad():
-        warped, valid = inverse_warp(img_src, depth_tgt, T_src_tgt, K)
-        rigid = photometric_error(warped, img_tgt)
+        u, v, _, valid_z = project_safe(depth_tgt, T_src_tgt, K, None)
+        warped, valid = sample_projected(img_src, u, v, valid_z)
+        rigid = photometric_error(warped, img_tgt, y_reference=tgt_reference)
         return (valid & (rigid > identity)).to(depth_tgt.dtype)
 
 
@@ -159,45 +174,57 @@ def objective(
         raise ValueError(f"objective: tau_smoothness must be one of {TAU_SMOOTHNESSES}, got {tau_smoothness!r}")
     if tau_gate_detach and not tau_gate:
         raise ValueError("objective: tau_gate_detach needs tau_gate")
-    T_src_tgt = [pose_vec_to_mat(poses[:, i]) for i in range(NUM_SOURCES)]
+    # Both sources run as one batch of 2B, source-major (row i·B + b is source i of sample b): one
+    # projection per scale serves the inverse and the forward warp, and the fixed images' SSIM
+    # moments are blurred once per step (docs/design.md "Objective", "Speed").
+    n = NUM_SOURCES * b
+    T_src_tgt = pose_vec_to_mat(poses.transpose(0, 1).reshape(n, 6))
+    K_n = K.repeat(NUM_SOURCES, 1, 1)
+    srcs = img_srcs.transpose(0, 1).reshape(n, 3, h, w)
+    tgts = img_tgt.repeat(NUM_SOURCES, 1, 1, 1)
+    with torch.no_grad():
+        tgt_ref = tuple(t.repeat(NUM_SOURCES, 1, 1, 1) for t in ssim_reference(img_tgt))
+        src_ref = ssim_reference(srcs) if forward else None
     identity = None
     if automask or (tau_gate and taus is not None):
-        identity = [photometric_error(img_srcs[:, i], img_tgt) for i in range(NUM_SOURCES)]
+        identity = photometric_error(srcs, tgts, y_reference=tgt_ref)
     zero = img_tgt.new_zeros(b)
     per_scale: dict[str, list[torch.Tensor]] = {t: [] for t in TERMS}
     for s in range(NUM_SCALES):
         weight_s = REG_WEIGHT / 2**s
         disp_norm = mean_normalize(disps[s])
-        depth_tgt = resize_bilinear(1.0 / disp_norm, h, w)
-        tau_full = None if taus is None else resize_bilinear(taus[s], h, w)
-
-        errors, fwd = [], zero
-        for i in range(NUM_SOURCES):
-            tau_i = None if tau_full is None else tau_full[:, 3 * i : 3 * i + 3]
-            depth_i = depth_tgt
-            if tau_i is not None and tau_gate:
-                gate = rigid_gate(img_srcs[:, i], img_tgt, depth_tgt, T_src_tgt[i], K, identity[i])
-                tau_i = tau_i * gate
+        depth = resize_bilinear(1.0 / disp_norm, h, w).repeat(NUM_SOURCES, 1, 1, 1)
+        tau = None
+        if taus is not None:
+            # (B, 6, H, W) → (2B, 3, H, W): channels 3i..3i+2 are source i's field.
+            tau = resize_bilinear(taus[s], h, w).view(b, NUM_SOURCES, 3, h, w).transpose(0, 1).reshape(n, 3, h, w)
+            if tau_gate:
+                gate = _rigid_gate_projected(srcs, tgts, tgt_ref, depth, T_src_tgt, K_n, identity)
+                tau = tau * gate
                 if tau_gate_detach:
-                    depth_i = torch.where(gate > 0, depth_tgt.detach(), depth_tgt)
-            warped, valid = inverse_warp(img_srcs[:, i], depth_i, T_src_tgt[i], K, tau_i, tau_form)
-            error = photometric_error(warped, img_tgt)
-            errors.append(torch.where(valid, error, torch.full_like(error, math.inf)))
-            if forward:
-                splat, weight = forward_warp(img_tgt, depth_i, T_src_tgt[i], K, tau_i, z_temperature, tau_form)
-                fwd = fwd + _masked_mean(photometric_error(splat, img_srcs[:, i]), weight > 0)
+                    depth = torch.where(gate > 0, depth.detach(), depth)
+        u, v, z, valid_z = project_safe(depth, T_src_tgt, K_n, tau, tau_form=tau_form)
+        warped, valid = sample_projected(srcs, u, v, valid_z)
+        error = photometric_error(warped, tgts, y_reference=tgt_ref)
+        errors = torch.where(valid, error, torch.full_like(error, math.inf)).view(NUM_SOURCES, b, 1, h, w)
+        fwd = zero
+        if forward:
+            splat, weight = splat_projected(tgts, u, v, z, valid_z, z_temperature)
+            splat_error = photometric_error(splat, srcs, y_reference=src_ref)
+            fwd = _masked_mean(splat_error, weight > 0).view(NUM_SOURCES, b).sum(0)
+        ident = None if identity is None else identity.view(NUM_SOURCES, b, 1, h, w)
         if reduction == "min":
             best = torch.minimum(errors[0], errors[1])
             keep = torch.isfinite(best)
             # `identity` also exists for the gate alone (tau_gate): mask only when asked.
             if automask:
-                keep = keep & (best < torch.minimum(identity[0], identity[1]))
+                keep = keep & (best < torch.minimum(ident[0], ident[1]))
             inv = 2.0 * _masked_mean(best, keep)
         else:
-            keeps = [torch.isfinite(e) for e in errors]
+            keeps = torch.isfinite(errors)
             if automask:
-                keeps = [k & (e < ident) for k, e, ident in zip(keeps, errors, identity)]
-            inv = sum(_masked_mean(e, k) for e, k in zip(errors, keeps))
+                keeps = keeps & (errors < ident)
+            inv = _masked_mean(errors.view(n, 1, h, w), keeps.view(n, 1, h, w)).view(NUM_SOURCES, b).sum(0)
         per_scale["inverse"].append(inv)
         per_scale["forward"].append(fwd)
         per_scale["smooth_disp"].append(smooth_weight * weight_s * smoothness(disp_norm))
