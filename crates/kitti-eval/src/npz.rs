@@ -16,9 +16,9 @@ use std::io::{BufReader, Read};
 use std::path::{Path, PathBuf};
 
 use crate::error::{Error, Result};
+use crate::gt::GtFrame;
 use crate::npy::{self, AnyHeader, DType};
 use crate::pickle::{self, RawArray};
-use crate::protocol::GtFrame;
 
 /// The one member of monodepth2's `gt_depths.npz` (`np.savez_compressed(path, data=...)`).
 pub(crate) const NPZ_MEMBER: &str = "data.npy";

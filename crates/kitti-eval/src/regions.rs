@@ -214,7 +214,8 @@ pub(crate) fn summarize<'a>(root: &Path, frames: impl Iterator<Item = &'a FrameR
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::protocol::{scaled_frame, Crop, FrameProtocol, GtFrame, GtMask, PredKind};
+    use crate::gt::GtFrame;
+    use crate::protocol::{scaled_frame, Crop, FrameProtocol, GtMask, PredKind};
     use crate::resize::Coords;
 
     fn proto() -> FrameProtocol {

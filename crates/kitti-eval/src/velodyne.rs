@@ -14,7 +14,7 @@ use std::path::Path;
 
 use crate::calib::CameraCalib;
 use crate::error::{Error, Result};
-use crate::protocol::GtFrame;
+use crate::gt::GtFrame;
 
 crate::choice::choice_enum! {
     /// Which depth a LiDAR ground-truth pixel stores.

@@ -5,10 +5,9 @@ use std::io::Write;
 use std::path::{Path, PathBuf};
 use std::process::Command;
 
-use kitti_eval::gt::{convert_gt, ExportedGt, GtOrigin, GtRequest, GtSource};
+use kitti_eval::gt::{convert_gt, ExportedGt, GtFrame, GtOrigin, GtRequest, GtSource};
 use kitti_eval::npy;
 use kitti_eval::npz::read_gt_npz;
-use kitti_eval::protocol::GtFrame;
 
 /// A pickle written opcode by opcode.
 #[derive(Default)]

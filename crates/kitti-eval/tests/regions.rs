@@ -5,9 +5,9 @@ use std::path::{Path, PathBuf};
 use std::process::{Command, Output};
 
 use kitti_eval::evaluate::{evaluate, EvalOptions};
-use kitti_eval::gt::{GtRequest, GtSource};
+use kitti_eval::gt::{GtFrame, GtRequest, GtSource};
 use kitti_eval::predictions::{PredFrame, Predictions};
-use kitti_eval::protocol::{GtFrame, PredKind};
+use kitti_eval::protocol::PredKind;
 use kitti_eval::regions::Region;
 use kitti_eval::split::SplitEntry;
 use kitti_eval::{npy, png16, Crop, Error};
