@@ -11,12 +11,12 @@ use crate::choice::Choice;
 use crate::error::{Error, Result};
 use crate::evaluate::{check_threads, evaluate, with_pool, worker_threads, EvalOptions, Mode, Protocol};
 use crate::gt::{convert_gt, export_gt, GtRequest, GtSource, RawGtKind, RawGtOptions};
+use crate::opencv_resize::Coords;
 use crate::output;
 use crate::pose::{evaluate_pose, pose_json, pose_text, read_gt_poses, read_kitti_poses, GtFormat};
 use crate::predictions::Predictions;
 use crate::protocol::{Crop, PredKind};
 use crate::report::{json, per_image_csv, text_block};
-use crate::resize::Coords;
 use crate::split::{read_split, EvalSplit};
 use crate::velodyne::GtDepth;
 

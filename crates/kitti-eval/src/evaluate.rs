@@ -7,11 +7,11 @@ use rayon::prelude::*;
 use crate::error::{Error, Result};
 use crate::gt::{GtInfo, GtSource};
 use crate::metrics::{mean_metrics, median, std_population, Metrics};
+use crate::opencv_resize::Coords;
 use crate::predictions::Predictions;
 use crate::progress::Progress;
 use crate::protocol::{scaled_frame, Crop, FrameProtocol, FrameResult, GtMask, PredKind};
 use crate::regions::{frame_regions, read_mask, summarize, FrameRegions, RegionReport};
-use crate::resize::Coords;
 use crate::split::{eigen_to_benchmark_ids, EvalSplit, SplitEntry, EIGEN_BENCHMARK_LEN, EIGEN_LEN};
 
 crate::choice::choice_enum! {

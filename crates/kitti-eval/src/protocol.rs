@@ -2,7 +2,7 @@
 
 pub use crate::gt::{GtFrame, GtView};
 use crate::metrics::{compute_errors, median, Metrics};
-use crate::resize::{Coords, Resizer};
+use crate::opencv_resize::{Coords, Resizer};
 
 crate::choice::choice_enum! {
     /// What the prediction maps hold.

@@ -215,8 +215,8 @@ pub(crate) fn summarize<'a>(root: &Path, frames: impl Iterator<Item = &'a FrameR
 mod tests {
     use super::*;
     use crate::gt::GtFrame;
+    use crate::opencv_resize::Coords;
     use crate::protocol::{scaled_frame, Crop, FrameProtocol, GtMask, PredKind};
-    use crate::resize::Coords;
 
     fn proto() -> FrameProtocol {
         FrameProtocol {

@@ -14,9 +14,9 @@ use serde::Serialize;
 
 use crate::evaluate::{EvalReport, Mode, Protocol};
 use crate::metrics::{Metrics, METRIC_NAMES};
+use crate::opencv_resize::Coords;
 use crate::protocol::{Crop, GtMask, PredKind};
 use crate::regions::{FrameRegions, Region, RegionFrame, RegionReport, RegionSummary};
-use crate::resize::Coords;
 use crate::split::EvalSplit;
 use crate::velodyne::GtDepth;
 

@@ -3,9 +3,9 @@
 
 use kitti_eval::evaluate::{evaluate, EvalOptions};
 use kitti_eval::gt::{GtFrame, GtSource};
+use kitti_eval::opencv_resize::{Coords, Resizer};
 use kitti_eval::predictions::{PredFrame, Predictions};
 use kitti_eval::protocol::{evaluate_frame, Crop, FrameProtocol, GtMask, PredKind};
-use kitti_eval::resize::{Coords, Resizer};
 use kitti_eval::split::EvalSplit;
 use kitti_eval::split::{eigen_to_benchmark_ids, EIGEN_DROPPED_FOR_BENCHMARK};
 

@@ -13,10 +13,10 @@ use pyo3::types::PyDict;
 use kitti_eval::choice::{parse_choice, Choice};
 use kitti_eval::evaluate::{EvalOptions, Mode, Protocol};
 use kitti_eval::gt::{GtRequest, GtSource};
+use kitti_eval::opencv_resize::Coords;
 use kitti_eval::pose::{pose_json, read_gt_poses, read_kitti_poses, GtFormat};
 use kitti_eval::predictions::{PredFrame, Predictions};
 use kitti_eval::protocol::{evaluate_frame, Crop, GtFrame, PredKind};
-use kitti_eval::resize::Coords;
 use kitti_eval::split::EvalSplit;
 use kitti_eval::velodyne::GtDepth;
 
