@@ -60,7 +60,6 @@ mod error;
 mod expm;
 mod objective;
 mod photometric;
-mod resize;
 mod shape;
 mod simd;
 mod smooth;
@@ -69,6 +68,7 @@ mod ssim;
 mod supervised;
 #[cfg(test)]
 mod testing;
+mod torch_resize;
 mod warp;
 
 pub use batch::Exec;
@@ -79,7 +79,6 @@ pub use objective::{
     OBJECTIVE_TERMS, REG_WEIGHT, TAU_GROUP,
 };
 pub use photometric::{photometric_error, photometric_error_into, SSIM_WEIGHT};
-pub use resize::{mean_normalize, mean_normalize_into, resize_bilinear, resize_bilinear_into};
 pub use shape::{Array, View};
 pub use smooth::{group_smoothness, smoothness, sqrt_sparsity, SMOOTH_BETA, SQRT_EPS};
 pub use splat::{forward_warp, forward_warp_into, Z_TEMPERATURE_CLAMP};
@@ -87,6 +86,7 @@ pub use ssim::{ssim, ssim_into, SSIM_C1, SSIM_C2, SSIM_WINDOW_1D};
 pub use supervised::{
     scale_invariant_log_loss, supervised_objective, SupervisedTerms, GT_MAX_DEPTH, GT_MIN_DEPTH, SUPERVISED_TERMS,
 };
+pub use torch_resize::{mean_normalize, mean_normalize_into, resize_bilinear, resize_bilinear_into};
 pub use warp::{inverse_warp, inverse_warp_into};
 
 /// Smallest valid source depth (scene units): a projected point with `z <= Z_MIN` is invalid.

@@ -39,10 +39,10 @@ use crate::batch::Exec;
 use crate::camera::{pose_mat_f64, TauForm};
 use crate::error::{parse_option, Error, Result};
 use crate::photometric::Photometric;
-use crate::resize::{normalize_one, resize_one};
 use crate::shape::{fmt_shape, View};
 use crate::smooth::{group_smoothness_sample, smoothness_sample, sqrt_sparsity_sample, SMOOTH_BETA};
 use crate::splat::forward_warp_into;
+use crate::torch_resize::{normalize_one, resize_one};
 use crate::warp::inverse_warp_into;
 use crate::SSIM_WEIGHT;
 

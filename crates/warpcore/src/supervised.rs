@@ -21,8 +21,8 @@
 use crate::batch::{each1, Exec};
 use crate::error::{Error, Result};
 use crate::objective::NUM_SCALES;
-use crate::resize::{normalize_one, resize_one};
 use crate::shape::{batch_shape, check_same, fmt_shape, Arg, Array, View};
+use crate::torch_resize::{normalize_one, resize_one};
 
 /// Smallest valid true depth (metres, exclusive): the evaluation protocol's `1e-3 < gt`
 /// (`specs/kitti-eval.md`, Eigen split).
