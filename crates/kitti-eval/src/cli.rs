@@ -16,7 +16,7 @@ use crate::output;
 use crate::pose::{evaluate_pose, pose_json, pose_text, read_gt_poses, read_kitti_poses, GtFormat};
 use crate::predictions::Predictions;
 use crate::protocol::{Crop, PredKind};
-use crate::report::{json, per_image_csv, text_block};
+use crate::report_format::{json, per_image_csv, text_block};
 use crate::split::{read_split, EvalSplit};
 use crate::velodyne::GtDepth;
 

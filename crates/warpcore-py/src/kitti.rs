@@ -306,7 +306,7 @@ fn evaluate(
             _ => return Err(kitti_eval::Error::Invalid("give exactly one of pred_path, pred_frames".into()).into()),
         };
         let report = kitti_eval::evaluate::evaluate(&preds, &gt, split.as_deref(), &opts)?;
-        Ok(kitti_eval::report::json(&report))
+        Ok(kitti_eval::report_format::json(&report))
     })
 }
 
