@@ -36,7 +36,7 @@ mod error;
 pub mod evaluate;
 pub mod gt;
 mod input;
-mod json;
+mod json_layout;
 pub mod metrics;
 pub mod npy;
 pub mod npz;

@@ -614,7 +614,7 @@ pub fn pose_json(m: &PoseMetrics, gt_format: GtFormat) -> String {
         sim3_scale: f64,
         snippet_ate: &'a [f64],
     }
-    crate::json::to_text(
+    crate::json_layout::to_text(
         &PoseDoc {
             format: "kitti-eval-pose v1",
             gt_format,

@@ -333,7 +333,7 @@ pub fn json(report: &EvalReport) -> String {
             })
             .collect(),
     };
-    crate::json::to_text(&doc, true)
+    crate::json_layout::to_text(&doc, true)
 }
 
 /// Per-image CSV: `index,drive,frame,side,n_valid,ratio,abs_rel,…,a3` (full precision); with

@@ -52,7 +52,7 @@ pub const EXPORT_VERSION: u64 = 1;
 /// Parses and validates the text of `kitti_gt.json` (`path` names it in errors).
 pub fn parse_export_meta(path: &Path, text: &str) -> Result<ExportMeta> {
     let bad = |m: String| Error::format(path, m);
-    let fields = crate::json::object_fields(text).map_err(|e| bad(format!("not valid JSON ({e})")))?;
+    let fields = crate::json_layout::object_fields(text).map_err(|e| bad(format!("not valid JSON ({e})")))?;
     const KNOWN: [&str; 7] = ["format", "version", "n_frames", "n_pixels", "source", "gt_depth", "legacy_sub2ind"];
     let mut map: HashMap<&str, &Value> = HashMap::new();
     for (k, v) in &fields {
@@ -138,7 +138,7 @@ pub(crate) fn export_meta_json(meta: &ExportMeta) -> String {
         /// `null` (unknown) for a folder converted from an npz.
         legacy_sub2ind: Option<bool>,
     }
-    crate::json::to_text(
+    crate::json_layout::to_text(
         &MetaDoc {
             format: EXPORT_FORMAT,
             version: EXPORT_VERSION,
