@@ -12,7 +12,7 @@ use crate::error::{Error, Result};
 use crate::evaluate::{check_threads, evaluate, with_pool, worker_threads, EvalOptions, Mode, Protocol};
 use crate::gt::{convert_gt, export_gt, GtRequest, GtSource, RawGtKind, RawGtOptions};
 use crate::opencv_resize::Coords;
-use crate::output;
+use crate::output_files;
 use crate::pose::{evaluate_pose, pose_json, pose_text, read_gt_poses, read_kitti_poses, GtFormat};
 use crate::predictions::Predictions;
 use crate::protocol::{Crop, PredKind};
@@ -321,11 +321,11 @@ fn run_eval(a: &EvalArgs, stdout: &mut dyn Write) -> Result<()> {
     let mut files: Vec<(&str, &Path)> = vec![("--pred", &a.pred), ("--gt", &a.gt)];
     files.extend(a.split.as_deref().map(|s| ("--split", s)));
     let pred_folder = a.pred.is_dir().then_some(("--pred", a.pred.as_path()));
-    output::check_outputs(&outputs, &files, &pred_folder.into_iter().collect::<Vec<_>>())?;
+    output_files::check_outputs(&outputs, &files, &pred_folder.into_iter().collect::<Vec<_>>())?;
     let gt = GtSource::open(&a.gt, split.as_deref(), &a.raw_gt.request(a.eval_split))?;
     // A folder of ground-truth maps is read as a whole (a KITTI raw root is not: only its scans).
     if matches!(gt, GtSource::Exported(_) | GtSource::Dense { .. }) {
-        output::check_outputs(&outputs, &[], &[("--gt", &a.gt)])?;
+        output_files::check_outputs(&outputs, &[], &[("--gt", &a.gt)])?;
     }
     options.eval_split = gt.eval_split(a.eval_split);
     let preds = Predictions::open(&a.pred)?;
@@ -334,13 +334,13 @@ fn run_eval(a: &EvalArgs, stdout: &mut dyn Write) -> Result<()> {
     let mut staged = Vec::new();
     if let Some(path) = &a.json {
         let doc = json(&report);
-        staged.push(output::stage(path, |w| w.write_all(doc.as_bytes()))?);
+        staged.push(output_files::stage(path, |w| w.write_all(doc.as_bytes()))?);
     }
     if let Some(path) = &a.per_image {
         let csv = per_image_csv(&report);
-        staged.push(output::stage(path, |w| w.write_all(csv.as_bytes()))?);
+        staged.push(output_files::stage(path, |w| w.write_all(csv.as_bytes()))?);
     }
-    output::commit_all(staged)?;
+    output_files::commit_all(staged)?;
     stdout
         .write_all(text_block(&report).as_bytes())
         .and_then(|_| stdout.flush())
@@ -354,14 +354,14 @@ fn run_pose(a: &PoseArgs, stdout: &mut dyn Write) -> Result<()> {
             GtFormat::Oxts => vec![("--gt", &a.gt)],
             GtFormat::Kitti => Vec::new(),
         };
-        output::check_outputs(&[("--json", json)], &[("--pred", &a.pred), ("--gt", &a.gt)], &folders)?;
+        output_files::check_outputs(&[("--json", json)], &[("--pred", &a.pred), ("--gt", &a.gt)], &folders)?;
     }
     let gt = read_gt_poses(&a.gt, a.gt_format, a.calib.as_deref())?;
     let pred = read_kitti_poses(&a.pred)?;
     let metrics = evaluate_pose(&gt, &pred)?;
     if let Some(path) = &a.json {
         let doc = pose_json(&metrics, a.gt_format);
-        output::write_file(path, doc.as_bytes())?;
+        output_files::write_file(path, doc.as_bytes())?;
     }
     stdout
         .write_all(pose_text(&metrics).as_bytes())

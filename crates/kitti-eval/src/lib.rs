@@ -6,7 +6,7 @@
 //! the per-frame protocol ([`protocol`]: OpenCV-style resize, crops, masks, median scaling,
 //! clamp) and metrics ([`metrics`], [`devkit`]); whole-split evaluation ([`mod@evaluate`]), with
 //! metrics over moving and static pixels from moving-object masks ([`regions`]); output
-//! ([`report_format`]; files are written atomically and symlink- and device-safe by the private `output`
+//! ([`report_format`]; files are written atomically and symlink- and device-safe by the private `output_files`
 //! module); camera trajectories ([`pose`]: KITTI pose files, OXTS, snippet and Sim(3) ATE); the
 //! option names ([`choice`]); and, with the default feature `cli`, the command line (`cli`),
 //! shared by the binary and the Python module.
@@ -41,7 +41,7 @@ pub mod metrics;
 pub mod npy;
 pub mod npz;
 pub mod opencv_resize;
-mod output;
+mod output_files;
 mod pickle;
 pub mod png16;
 pub mod pose;

@@ -716,13 +716,13 @@ fn write_npy_parts<'a, T: NpyElement + 'a>(
     Ok(())
 }
 
-/// Writes an array as a `.npy` file (atomically, see `crate::output`).
+/// Writes an array as a `.npy` file (atomically, see `crate::output_files`).
 pub fn write<T: NpyElement>(path: &Path, shape: &[usize], data: &[T]) -> Result<()> {
     write_parts(path, shape, [data])
 }
 
 /// Writes the concatenation of `parts` as one `.npy` array of `shape` (atomically, see
-/// [`crate::output`]), streaming: no concatenated copy in memory.
+/// [`crate::output_files`]), streaming: no concatenated copy in memory.
 pub(crate) fn write_parts<'a, T: NpyElement + 'a>(
     path: &Path,
     shape: &[usize],
@@ -731,14 +731,14 @@ pub(crate) fn write_parts<'a, T: NpyElement + 'a>(
     stage_parts(path, shape, parts)?.commit()
 }
 
-/// [`write_parts`] staged, not yet in place ([`crate::output::stage`]): `export-gt` stages every
+/// [`write_parts`] staged, not yet in place ([`crate::output_files::stage`]): `export-gt` stages every
 /// file of its folder before committing any.
 pub(crate) fn stage_parts<'a, T: NpyElement + 'a>(
     path: &Path,
     shape: &[usize],
     parts: impl IntoIterator<Item = &'a [T]>,
-) -> Result<crate::output::Staged> {
-    crate::output::stage(path, |w| write_npy_parts(w, shape, parts))
+) -> Result<crate::output_files::Staged> {
+    crate::output_files::stage(path, |w| write_npy_parts(w, shape, parts))
 }
 
 #[cfg(test)]

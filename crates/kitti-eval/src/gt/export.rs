@@ -10,7 +10,7 @@ use super::{GtFrame, GtOrigin, GtView, ANNOTATED, VELODYNE};
 use crate::error::{Error, Result};
 use crate::split::SplitEntry;
 use crate::velodyne::GtDepth;
-use crate::{npy, output};
+use crate::{npy, output_files};
 
 /// What `kitti_gt.json` records (format `kitti-eval-gt`, version [`EXPORT_VERSION`]).
 #[derive(Debug, Clone, PartialEq)]
@@ -334,13 +334,13 @@ fn write_gt_files(
         // Streamed from the per-frame arrays (no concatenated copy).
         npy::stage_parts(&out.join("pixels.npy"), &[n_pixels], gts.iter().map(|f| &f.pixels[..]))?,
         npy::stage_parts(&out.join("depth.npy"), &[n_pixels], gts.iter().map(|f| &f.depth[..]))?,
-        output::stage(&out.join("index.tsv"), |w| w.write_all(index.as_bytes()))?,
+        output_files::stage(&out.join("index.tsv"), |w| w.write_all(index.as_bytes()))?,
     ];
-    let marker = output::stage(&out.join(EXPORT_MARKER), |w| w.write_all(export_meta_json(meta).as_bytes()))?;
+    let marker = output_files::stage(&out.join(EXPORT_MARKER), |w| w.write_all(export_meta_json(meta).as_bytes()))?;
     let old_marker = out.join(EXPORT_MARKER);
     // (A symlinked marker is kept: its target is replaced last, like every output.)
     if std::fs::symlink_metadata(&old_marker).is_ok_and(|m| m.is_file()) {
         std::fs::remove_file(&old_marker).map_err(|e| Error::io(&old_marker, e))?;
     }
-    output::commit_all(staged.into_iter().chain([marker]))
+    output_files::commit_all(staged.into_iter().chain([marker]))
 }

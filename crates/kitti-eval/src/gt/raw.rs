@@ -98,7 +98,7 @@ pub(super) fn calibs_for(root: &Path, split: &[SplitEntry]) -> Result<HashMap<(S
 }
 
 /// Generates ground truth for every split line and writes an `export-gt` folder (format in the
-/// module docs). Every file is written atomically (`crate::output`); `kitti_gt.json` last.
+/// module docs). Every file is written atomically (`crate::output_files`); `kitti_gt.json` last.
 pub fn export_gt(root: &Path, split: &[SplitEntry], options: &RawGtOptions, out: &Path) -> Result<ExportSummary> {
     let calibs = if options.kind == RawGtKind::Velodyne { calibs_for(root, split)? } else { HashMap::new() };
     let progress = Progress::new(split.len(), true);
