@@ -16,6 +16,7 @@ use std::collections::HashMap;
 use std::path::Path;
 
 use crate::error::{Error, Result};
+use crate::mat4;
 
 /// One `key: value` line.
 #[derive(Debug, Clone)]
@@ -191,29 +192,14 @@ pub fn camera_calib(calib_dir: &Path, cam: u8) -> Result<CameraCalib> {
     let p = cam_calib.get(&cam_path, &format!("P_rect_0{cam}"), 12)?;
     let (width, height) = image_size(&cam_path, &cam_calib, cam)?;
     // Tv = [R | T; 0 0 0 1], Rr = diag(R_rect_00, 1).
-    let mut tv = [[0f64; 4]; 4];
-    let mut rr = [[0f64; 4]; 4];
-    for i in 0..3 {
-        for j in 0..3 {
-            tv[i][j] = r[i * 3 + j];
-            rr[i][j] = r_rect[i * 3 + j];
-        }
-        tv[i][3] = t[i];
-    }
-    tv[3][3] = 1.0;
-    rr[3][3] = 1.0;
-    // (P · Rr) · Tv, the association order of the reference code.
-    let mut prr = [[0f64; 4]; 3];
-    for i in 0..3 {
-        for j in 0..4 {
-            prr[i][j] = (0..4).map(|k| p[i * 4 + k] * rr[k][j]).sum();
-        }
-    }
+    let tv = mat4::rigid(&r, &t);
+    let rr = mat4::rigid(&r_rect, &[0.0; 3]);
+    // (P · Rr) · Tv, the association order of the reference code (P padded to 4×4: its first
+    // three rows are the 3×4 products).
+    let prr_tv = mat4::mul(&mat4::mul(&mat4::from_3x4(&p), &rr), &tv);
     let mut m = [0f64; 12];
-    for i in 0..3 {
-        for j in 0..4 {
-            m[i * 4 + j] = (0..4).map(|k| prr[i][k] * tv[k][j]).sum();
-        }
+    for (i, row) in prr_tv.iter().take(3).enumerate() {
+        m[i * 4..i * 4 + 4].copy_from_slice(row);
     }
     if m.iter().any(|v| !v.is_finite()) {
         return Err(Error::format(&cam_path, "calibration gives a non-finite projection matrix"));

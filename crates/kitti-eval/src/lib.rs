@@ -4,7 +4,7 @@
 //! ([`png16`], §4.2) or monodepth2's `gt_depths.npz` ([`npz`], §4.3, through the restricted
 //! `pickle` reader); split files ([`split`]); prediction readers ([`predictions`], [`npy`]);
 //! the per-frame protocol ([`protocol`]: OpenCV-style resize, crops, masks, median scaling,
-//! clamp) and metrics ([`metrics`], [`devkit`]); whole-split evaluation ([`mod@evaluate`]), with
+//! clamp) and metrics ([`metrics`]); whole-split evaluation ([`mod@evaluate`]), with
 //! metrics over moving and static pixels from moving-object masks ([`regions`]); output
 //! ([`report_format`]; files are written atomically and symlink- and device-safe by the private `output_files`
 //! module); camera trajectories ([`pose`]: KITTI pose files, OXTS, snippet and Sim(3) ATE); the
@@ -31,12 +31,12 @@ pub mod calib;
 pub mod choice;
 #[cfg(feature = "cli")]
 pub mod cli;
-pub mod devkit;
 mod error;
 pub mod evaluate;
 pub mod gt;
 mod input;
 mod json_layout;
+mod mat4;
 pub mod metrics;
 pub mod npy;
 pub mod npz;

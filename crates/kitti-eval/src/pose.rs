@@ -28,9 +28,8 @@ use std::path::{Path, PathBuf};
 
 use crate::calib::CalibFile;
 use crate::error::{Error, Result};
-
-/// A 4×4 rigid transform, row-major (`m[row][col]`).
-pub type Mat4 = [[f64; 4]; 4];
+use crate::mat4::{affine_inverse, orthonormality_error, rigid, translation, with_translation};
+pub use crate::mat4::{identity, mul, rigid_inverse, Mat4};
 
 /// Frames per snippet of SfMLearner's odometry protocol.
 pub const SNIPPET_LEN: usize = 5;
@@ -51,96 +50,6 @@ crate::choice::choice_enum! {
         /// A KITTI raw drive folder: `<drive>/oxts/data/*.txt` with the date folder's calibration.
         Oxts = "oxts",
     }
-}
-
-/// The identity transform.
-pub fn identity() -> Mat4 {
-    let mut m = [[0.0; 4]; 4];
-    for (i, row) in m.iter_mut().enumerate() {
-        row[i] = 1.0;
-    }
-    m
-}
-
-/// `a · b` (applies `b` first).
-pub fn mul(a: &Mat4, b: &Mat4) -> Mat4 {
-    let mut m = [[0.0; 4]; 4];
-    for (i, row) in m.iter_mut().enumerate() {
-        for (j, v) in row.iter_mut().enumerate() {
-            *v = (0..4).map(|k| a[i][k] * b[k][j]).sum();
-        }
-    }
-    m
-}
-
-/// Inverse of a rigid transform `[R | t]`: `[Rᵀ | −Rᵀ t]`.
-pub fn rigid_inverse(m: &Mat4) -> Mat4 {
-    let mut inv = identity();
-    for i in 0..3 {
-        for j in 0..3 {
-            inv[i][j] = m[j][i];
-        }
-        inv[i][3] = -(0..3).map(|k| m[k][i] * m[k][3]).sum::<f64>();
-    }
-    inv
-}
-
-/// Inverse of an affine transform `[M | t]` (`M` invertible): `[M⁻¹ | −M⁻¹ t]`. The calibration
-/// rotations are orthonormal only to ~1e-7 (7 printed digits); inverting them exactly keeps the
-/// first OXTS pose the identity to rounding instead of to 1e-7.
-fn affine_inverse(m: &Mat4) -> Mat4 {
-    let a = |i: usize, j: usize| m[i][j];
-    let det = a(0, 0) * (a(1, 1) * a(2, 2) - a(1, 2) * a(2, 1)) - a(0, 1) * (a(1, 0) * a(2, 2) - a(1, 2) * a(2, 0))
-        + a(0, 2) * (a(1, 0) * a(2, 1) - a(1, 1) * a(2, 0));
-    let mut inv = identity();
-    for i in 0..3 {
-        for j in 0..3 {
-            // Cofactor of (j, i) over det: the adjugate's (i, j) entry.
-            let (r0, r1) = ((j + 1) % 3, (j + 2) % 3);
-            let (c0, c1) = ((i + 1) % 3, (i + 2) % 3);
-            inv[i][j] = (a(r0, c0) * a(r1, c1) - a(r0, c1) * a(r1, c0)) / det;
-        }
-    }
-    for i in 0..3 {
-        inv[i][3] = -(0..3).map(|k| inv[i][k] * m[k][3]).sum::<f64>();
-    }
-    inv
-}
-
-fn rigid(r: &[f64], t: &[f64]) -> Mat4 {
-    let mut m = identity();
-    for i in 0..3 {
-        for j in 0..3 {
-            m[i][j] = r[i * 3 + j];
-        }
-        m[i][3] = t[i];
-    }
-    m
-}
-
-fn with_translation(m: &Mat4, t: [f64; 3]) -> Mat4 {
-    let mut out = *m;
-    for (row, v) in out.iter_mut().zip(t) {
-        row[3] = v;
-    }
-    out
-}
-
-fn translation(m: &Mat4) -> [f64; 3] {
-    [m[0][3], m[1][3], m[2][3]]
-}
-
-/// Largest entry of `|RᵀR − I|` of the rotation block.
-fn orthonormality_error(m: &Mat4) -> f64 {
-    let mut worst = 0.0f64;
-    for i in 0..3 {
-        for j in 0..3 {
-            let dot: f64 = (0..3).map(|k| m[k][i] * m[k][j]).sum();
-            let want = if i == j { 1.0 } else { 0.0 };
-            worst = worst.max((dot - want).abs());
-        }
-    }
-    worst
 }
 
 /// Parses a KITTI odometry pose file: one pose per non-blank line, 12 finite numbers, the first

@@ -5,8 +5,12 @@
 use std::path::Path;
 
 use kitti_eval::calib::camera_calib;
-use kitti_eval::devkit::devkit_metrics;
 use kitti_eval::velodyne::{depth_map_from_scan, GtDepth};
+
+// The devkit metrics are a test reference, not part of the library.
+#[path = "support/devkit.rs"]
+mod devkit;
+use devkit::devkit_metrics;
 
 fn write_calib(dir: &Path, r: &str, t: &str, r_rect: &str, p: &str, size: &str) {
     std::fs::write(

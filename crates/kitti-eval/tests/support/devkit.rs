@@ -1,4 +1,6 @@
-//! The KITTI depth-prediction devkit's metrics (spec §6.4), in f64.
+//! The KITTI depth-prediction devkit's metrics (spec §6.4), in f64: a reference the golden tests
+//! (`tests/goldens.rs`) check, not part of the library (kitti-eval reports monodepth2's metrics,
+//! `src/metrics.rs`).
 
 /// The nine devkit metrics of one image, raw units (metres, 1/m).
 #[derive(Debug, Clone, Copy, PartialEq)]
