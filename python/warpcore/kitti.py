@@ -165,7 +165,8 @@ def frame_metrics(
             with OpenCV's bilinear algorithm.
         protocol, eval_split, pred_kind, mode, scale, crop, min_depth, max_depth, resize_coords:
             as the ``kitti-eval eval`` options (``None`` = the preset's default).
-        median: ``False`` disables per-image median scaling (``--no-median``).
+        median: ``False`` disables per-image median scaling (the command line's ``--no-median``);
+            ``None`` keeps the preset's; ``True`` with ``mode="stereo"`` is an error.
 
     Returns:
         ``abs_rel, sq_rel, rmse, rmse_log, a1, a2, a3`` (floats), ``n_valid`` (int) and
@@ -235,10 +236,13 @@ def evaluate(
         eval_split: ``"eigen"`` (1e-3 < gt < 80, Garg crop) or ``"eigen_benchmark"``; ``None``:
             an ``export-gt`` folder's (``eigen_benchmark`` for annotated maps), else ``"eigen"``.
         protocol: ``"monodepth2"`` or ``"sfmlearner"``.
-        mode, scale, median, crop, min_depth, max_depth, resize_coords, eigen_to_benchmark,
-            threads, gt_depth, legacy_sub2ind, annotated_root: as the command-line options
+        mode, scale, crop, min_depth, max_depth, resize_coords, eigen_to_benchmark, threads,
+            gt_depth, legacy_sub2ind, annotated_root: as the command-line options
             (``threads`` at most 1024; ``gt_depth``, ``legacy_sub2ind``: ``None`` = the
             ground-truth folder's, else ``"lidar"`` / ``False``).
+        median: ``False`` disables per-image median scaling (the command line's ``--no-median``);
+            ``None`` keeps the preset's (on in mono mode); ``True`` with ``mode="stereo"`` is an
+            error.
         regions: root of the moving-object masks (``--regions``; see the module docs), or
             ``None``. Needs split lines.
 

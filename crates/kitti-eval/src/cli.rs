@@ -9,14 +9,14 @@ use clap::{Parser, Subcommand, ValueEnum};
 
 use crate::choice::Choice;
 use crate::error::{Error, Result};
-use crate::evaluate::{check_threads, evaluate, with_pool, worker_threads, EvalOptions, Mode, Protocol};
-use crate::gt::{convert_gt, export_gt, GtRequest, GtSource, RawGtKind, RawGtOptions};
+use crate::evaluate::{check_threads, with_pool, worker_threads, EvalOptions, Mode, Protocol};
+use crate::gt::{convert_gt, export_gt, GtRequest, RawGtKind, RawGtOptions};
 use crate::opencv_resize::Coords;
 use crate::output_files;
 use crate::pose::{evaluate_pose, pose_json, pose_text, read_gt_poses, read_kitti_poses, GtFormat};
-use crate::predictions::Predictions;
 use crate::protocol::{Crop, PredKind};
 use crate::report_format::{json, per_image_csv, text_block};
+use crate::request::{EvalRequest, GtInput, PredInput};
 use crate::split::{read_split, EvalSplit};
 use crate::velodyne::GtDepth;
 
@@ -292,44 +292,42 @@ fn run_convert(a: &ConvertArgs) -> Result<()> {
     Ok(())
 }
 
-fn run_eval(a: &EvalArgs, stdout: &mut dyn Write) -> Result<()> {
-    check_threads(a.threads)?;
-    let split = a.split.as_deref().map(read_split).transpose()?;
-    let mut options = EvalOptions {
-        protocol: a.protocol,
-        eval_split: a.eval_split.unwrap_or_default(),
-        pred_kind: a.pred_kind,
-        mode: a.mode,
-        scale: a.scale,
-        no_median: a.no_median,
-        crop: a.crop,
-        min_depth: a.min_depth,
-        max_depth: a.max_depth,
-        coords: a.resize_coords,
-        eigen_to_benchmark: a.eigen_to_benchmark,
-        threads: a.threads,
-        progress: true,
-        regions: a.regions.clone(),
-    };
-    // Bad numbers fail before any file is read.
-    options.resolve()?;
-    let outputs: Vec<(&str, &Path)> = [("--json", &a.json), ("--per-image", &a.per_image)]
-        .into_iter()
-        .filter_map(|(flag, p)| p.as_deref().map(|p| (flag, p)))
-        .collect();
-    // Outputs that would replace an input or each other are refused before any work.
-    let mut files: Vec<(&str, &Path)> = vec![("--pred", &a.pred), ("--gt", &a.gt)];
-    files.extend(a.split.as_deref().map(|s| ("--split", s)));
-    let pred_folder = a.pred.is_dir().then_some(("--pred", a.pred.as_path()));
-    output_files::check_outputs(&outputs, &files, &pred_folder.into_iter().collect::<Vec<_>>())?;
-    let gt = GtSource::open(&a.gt, split.as_deref(), &a.raw_gt.request(a.eval_split))?;
-    // A folder of ground-truth maps is read as a whole (a KITTI raw root is not: only its scans).
-    if matches!(gt, GtSource::Exported(_) | GtSource::Dense { .. }) {
-        output_files::check_outputs(&outputs, &[], &[("--gt", &a.gt)])?;
+impl EvalArgs {
+    /// The evaluation run these arguments ask for.
+    fn request(&self) -> EvalRequest {
+        let outputs = [("--json", &self.json), ("--per-image", &self.per_image)]
+            .into_iter()
+            .filter_map(|(flag, p)| p.clone().map(|p| (flag, p)))
+            .collect();
+        EvalRequest {
+            pred: PredInput::Path(self.pred.clone()),
+            gt: GtInput::Path(self.gt.clone()),
+            split: self.split.clone(),
+            options: EvalOptions {
+                protocol: self.protocol,
+                // Set by the run: --eval-split, else the ground truth's.
+                eval_split: EvalSplit::default(),
+                pred_kind: self.pred_kind,
+                mode: self.mode,
+                scale: self.scale,
+                no_median: self.no_median,
+                crop: self.crop,
+                min_depth: self.min_depth,
+                max_depth: self.max_depth,
+                coords: self.resize_coords,
+                eigen_to_benchmark: self.eigen_to_benchmark,
+                threads: self.threads,
+                progress: true,
+                regions: self.regions.clone(),
+            },
+            ground_truth: self.raw_gt.request(self.eval_split),
+            outputs,
+        }
     }
-    options.eval_split = gt.eval_split(a.eval_split);
-    let preds = Predictions::open(&a.pred)?;
-    let report = evaluate(&preds, &gt, split.as_deref(), &options)?;
+}
+
+fn run_eval(a: &EvalArgs, stdout: &mut dyn Write) -> Result<()> {
+    let report = a.request().run()?;
     // Both outputs are staged before either is put in place: a failure leaves neither.
     let mut staged = Vec::new();
     if let Some(path) = &a.json {

@@ -4,7 +4,7 @@
 //! ([`png16`], §4.2) or monodepth2's `gt_depths.npz` ([`npz`], §4.3, through the restricted
 //! `pickle` reader); split files ([`split`]); prediction readers ([`predictions`], [`npy`]);
 //! the per-frame protocol ([`protocol`]: OpenCV-style resize, crops, masks, median scaling,
-//! clamp) and metrics ([`metrics`]); whole-split evaluation ([`mod@evaluate`]), with
+//! clamp) and metrics ([`metrics`]); whole-split evaluation ([`mod@evaluate`]; one run of it, as the command line and the Python module ask for it: [`request`]), with
 //! metrics over moving and static pixels from moving-object masks ([`regions`]); output
 //! ([`report_format`]; files are written atomically and symlink- and device-safe by the private `output_files`
 //! module); camera trajectories ([`pose`]: KITTI pose files, OXTS, snippet and Sim(3) ATE); the
@@ -50,6 +50,7 @@ mod progress;
 pub mod protocol;
 pub mod regions;
 pub mod report_format;
+pub mod request;
 pub mod split;
 pub mod velodyne;
 
@@ -60,5 +61,6 @@ pub use gt::{ExportedGt, GtSource};
 pub use opencv_resize::Coords;
 pub use predictions::Predictions;
 pub use protocol::{Crop, PredKind};
+pub use request::{EvalRequest, GtInput, PredInput};
 pub use split::{read_split, EvalSplit};
 pub use velodyne::GtDepth;

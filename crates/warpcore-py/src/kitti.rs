@@ -12,12 +12,12 @@ use pyo3::types::PyDict;
 
 use kitti_eval::choice::{parse_choice, Choice};
 use kitti_eval::evaluate::{EvalOptions, Mode, Protocol};
-use kitti_eval::gt::{GtRequest, GtSource};
+use kitti_eval::gt::{GtFrame, GtRequest};
 use kitti_eval::opencv_resize::Coords;
 use kitti_eval::pose::{pose_json, read_gt_poses, read_kitti_poses, GtFormat};
 use kitti_eval::predictions::{PredFrame, Predictions};
-use kitti_eval::protocol::{evaluate_frame, Crop, GtFrame, PredKind};
-use kitti_eval::split::EvalSplit;
+use kitti_eval::protocol::{evaluate_frame, Crop, PredKind};
+use kitti_eval::request::{EvalRequest, GtInput, PredInput};
 use kitti_eval::velodyne::GtDepth;
 
 use crate::errors::{compute, is_serial, KittiError, KittiEvalError};
@@ -47,11 +47,12 @@ fn choice<T: Choice>(what: &str, s: &str) -> PyResult<T> {
     parse_choice(what, s).map_err(bad)
 }
 
-/// Options shared by `frame_metrics` and `evaluate`, as strings from Python.
+/// The evaluation options shared by `frame_metrics` and `evaluate`, from Python's strings.
+/// `median` is Python's name for median scaling: `False` is the command line's `--no-median`,
+/// `None` the preset's default, `True` (asking for it) an error with `mode='stereo'`.
 #[allow(clippy::too_many_arguments)]
 fn options(
     protocol: &str,
-    eval_split: &str,
     pred_kind: Option<&str>,
     mode: &str,
     scale: Option<f64>,
@@ -62,7 +63,6 @@ fn options(
     resize_coords: &str,
 ) -> PyResult<EvalOptions> {
     let protocol: Protocol = choice("protocol", protocol)?;
-    let eval_split: EvalSplit = choice("eval_split", eval_split)?;
     let pred_kind: Option<PredKind> = pred_kind.map(|k| choice("pred_kind", k)).transpose()?;
     let mode: Mode = choice("mode", mode)?;
     let crop: Option<Crop> = crop.map(|c| choice("crop", c)).transpose()?;
@@ -72,7 +72,6 @@ fn options(
     }
     Ok(EvalOptions {
         protocol,
-        eval_split,
         pred_kind,
         mode,
         scale,
@@ -198,8 +197,10 @@ fn frame_metrics<'py>(
     max_depth: Option<f64>,
     resize_coords: &str,
 ) -> PyResult<Bound<'py, PyDict>> {
-    let opts =
-        options(protocol, eval_split, pred_kind, mode, scale, median, crop, min_depth, max_depth, resize_coords)?;
+    let opts = EvalOptions {
+        eval_split: choice("eval_split", eval_split)?,
+        ..options(protocol, pred_kind, mode, scale, median, crop, min_depth, max_depth, resize_coords)?
+    };
     let (gh, gw, gdata) = frame_of("gt", &gt)?;
     let (ph, pw, pdata) = frame_of("pred", &pred)?;
     let result = compute(py, || -> Result<_, KittiError> {
@@ -257,57 +258,37 @@ fn evaluate(
     annotated_root: Option<PathBuf>,
     regions: Option<PathBuf>,
 ) -> PyResult<String> {
-    let explicit_split: Option<EvalSplit> = eval_split.map(|s| choice("eval_split", s)).transpose()?;
-    let mut opts = options(
-        protocol,
-        eval_split.unwrap_or("eigen"),
-        pred_kind,
-        mode,
-        scale,
-        median,
-        crop,
-        min_depth,
-        max_depth,
-        resize_coords,
-    )?;
-    opts.eigen_to_benchmark = eigen_to_benchmark;
-    opts.regions = regions;
+    let mut options = options(protocol, pred_kind, mode, scale, median, crop, min_depth, max_depth, resize_coords)?;
+    options.eigen_to_benchmark = eigen_to_benchmark;
+    options.regions = regions;
     kitti_eval::evaluate::check_threads(threads).map_err(KittiError)?;
     // rayon's threads do not survive fork: a forked child evaluates serially.
-    opts.threads = if is_serial() { 1 } else { threads };
+    options.threads = if is_serial() { 1 } else { threads };
     // Options not given (None) are the ground-truth folder's, or the defaults.
-    let request = GtRequest {
-        eval_split: explicit_split,
+    let ground_truth = GtRequest {
+        eval_split: eval_split.map(|s| choice("eval_split", s)).transpose()?,
         gt_depth: gt_depth.map(|d| choice::<GtDepth>("gt_depth", d)).transpose()?,
         legacy_sub2ind,
         annotated_root,
     };
-    let pred_frames = pred_frames.map(|l| frames_from_list("pred", l)).transpose()?;
-    let gt_frames = match gt_frames {
-        Some(l) => Some(
-            frames_from_list("gt", l)?
-                .into_iter()
-                .map(|f| GtFrame::from_dense(f.height, f.width, &f.data))
-                .collect::<Vec<_>>(),
-        ),
-        None => None,
+    let pred = match (pred_path, pred_frames) {
+        (Some(p), None) => PredInput::Path(p),
+        (None, Some(l)) => PredInput::Frames(frames_from_list("pred", l)?),
+        _ => {
+            return Err(
+                KittiError(kitti_eval::Error::Invalid("give exactly one of pred_path, pred_frames".into())).into()
+            )
+        }
     };
-    compute(py, move || -> Result<String, KittiError> {
-        let split = split.as_deref().map(kitti_eval::split::read_split).transpose()?;
-        let gt = match (gt_path, gt_frames) {
-            (Some(p), None) => GtSource::open(&p, split.as_deref(), &request)?,
-            (None, Some(f)) => GtSource::in_memory(f, &request)?,
-            _ => return Err(kitti_eval::Error::Invalid("give exactly one of gt_path, gt_frames".into()).into()),
-        };
-        opts.eval_split = gt.eval_split(explicit_split);
-        let preds = match (pred_path, pred_frames) {
-            (Some(p), None) => Predictions::open(&p)?,
-            (None, Some(f)) => Predictions::Frames(f),
-            _ => return Err(kitti_eval::Error::Invalid("give exactly one of pred_path, pred_frames".into()).into()),
-        };
-        let report = kitti_eval::evaluate::evaluate(&preds, &gt, split.as_deref(), &opts)?;
-        Ok(kitti_eval::report_format::json(&report))
-    })
+    let gt = match (gt_path, gt_frames) {
+        (Some(p), None) => GtInput::Path(p),
+        (None, Some(l)) => GtInput::Frames(
+            frames_from_list("gt", l)?.into_iter().map(|f| GtFrame::from_dense(f.height, f.width, &f.data)).collect(),
+        ),
+        _ => return Err(KittiError(kitti_eval::Error::Invalid("give exactly one of gt_path, gt_frames".into())).into()),
+    };
+    let request = EvalRequest { pred, gt, split, options, ground_truth, outputs: Vec::new() };
+    compute(py, move || -> Result<String, KittiError> { Ok(kitti_eval::report_format::json(&request.run()?)) })
 }
 
 /// `(width, height)` in pixels.
