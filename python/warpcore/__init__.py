@@ -5,14 +5,15 @@ The functions are implemented in Rust (``crates/warpcore``) and exposed by the p
 ``docs/design.md`` ("Conventions", "Image formation", "Losses", "Interfaces").
 
 Arrays: ``numpy.ndarray`` of dtype float32, C-contiguous (non-contiguous input is rejected with
-a ``ValueError`` telling you to use ``np.ascontiguousarray``; nothing is copied behind your
+a :class:`ShapeError` telling you to use ``np.ascontiguousarray``; nothing is copied behind your
 back), with optional leading batch dimensions. Every argument's leading dimensions are either
 the call's batch shape or absent (the argument is then shared by every sample, e.g. one ``K``).
 Batches run in parallel (rayon); results are bit-identical for any thread count.
 
-Errors: wrong dtype → ``TypeError`` naming float32; wrong or mismatched shapes →
-:class:`ShapeError`; values outside their domain (singular ``K``, ``z_temperature <= 0``, …) →
-:class:`InvalidValueError`. Both subclass ``ValueError``.
+Errors: wrong dtype → ``TypeError`` naming float32; wrong or mismatched shapes, or a
+non-contiguous array → :class:`ShapeError`; values outside their domain (singular ``K``,
+``z_temperature <= 0``, ``height < 1``, an unknown ``reduction``, …) → :class:`InvalidValueError`.
+Both subclass ``ValueError``.
 
 NaN: NaN in depth, pose, ``K`` or ``tau`` gives NaN coordinates; ``inverse_warp`` then returns
 NaN colours with ``valid = False`` and ``forward_warp`` drops the pixel. NaN colours propagate

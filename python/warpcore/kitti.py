@@ -21,7 +21,8 @@ Functions:
 Errors: missing files raise ``FileNotFoundError``; corrupt or mismatched input (counts, shapes,
 NaN, a frame without ground truth, a pickled or boolean ``.npy``, a corrupt or unsafe
 ``gt_depths.npz``, a corrupt ``kitti_gt.json``, a
-ground-truth option that contradicts the ground-truth folder, more than 1024 threads) raises
+ground-truth option that contradicts the ground-truth folder, more than 1024 threads, an option
+name that does not exist such as ``crop="middle"``) raises
 :class:`KittiEvalError`, a ``ValueError``; other I/O failures (a full disk) raise ``OSError``;
 wrong argument types raise ``TypeError``. Messages name the file. A bug inside the native code
 raises ``RuntimeError`` (never a ``PanicException``).

@@ -1,5 +1,5 @@
 """The binding's contract on bad input, for every function: wrong dtype → TypeError naming
-float32; non-arrays → TypeError; non-contiguous → ValueError saying so; wrong or mismatched
+float32; non-arrays → TypeError; non-contiguous → ShapeError saying so; wrong or mismatched
 shapes → ShapeError (a ValueError) naming the shapes; bad values → InvalidValueError; NaN
 propagates as documented in ``warpcore.__doc__``."""
 
@@ -75,6 +75,22 @@ def test_non_contiguous_input_is_rejected_with_a_hint(name, i):
 
 
 @pytest.mark.parametrize("name,i", ARRAY_ARGS)
+def test_non_contiguous_input_is_a_shape_error(name, i):
+    # The layout is refused as a shape is (warpcore.ShapeError, a ValueError), for every array
+    # argument of every function, transposed views included.
+    fn, args = CALLS[name]
+    bad = list(args)
+    bad[i] = np.repeat(args[i], 2, axis=-1)[..., ::2]
+    with pytest.raises(wc.ShapeError, match="must be C-contiguous; use np.ascontiguousarray"):
+        fn(*bad)
+    if args[i].ndim >= 2:
+        bad[i] = np.ascontiguousarray(np.swapaxes(args[i], -1, -2)).swapaxes(-1, -2)
+        assert not bad[i].flags.c_contiguous and bad[i].shape == args[i].shape
+        with pytest.raises(wc.ShapeError, match="must be C-contiguous"):
+            fn(*bad)
+
+
+@pytest.mark.parametrize("name,i", ARRAY_ARGS)
 def test_wrong_rank_is_a_shape_error_naming_the_shape(name, i):
     fn, args = CALLS[name]
     bad = list(args)
@@ -129,9 +145,9 @@ def test_bad_values_are_invalid_value_errors():
         wc.smoothness(IMG, beta=-0.1)
     with pytest.raises(wc.InvalidValueError, match="mean disparity"):
         wc.mean_normalize(np.zeros((H, W), np.float32))
-    with pytest.raises(ValueError, match="height must be a positive integer"):
+    with pytest.raises(wc.InvalidValueError, match="height must be a positive integer"):
         wc.resize_bilinear(DEPTH, -3, 4)
-    with pytest.raises(ValueError, match="reduction must be 'min' or 'avg'"):
+    with pytest.raises(wc.InvalidValueError, match="reduction must be 'min' or 'avg'"):
         wc.objective(*CALLS["objective"][1], reduction="max")
     # String options: an InvalidValueError naming the option, the string and every choice, also
     # where no field is given (the option is checked before anything else).

@@ -159,7 +159,7 @@ pub struct RectIntrinsics {
 /// and for ground truth, so a file is accepted or refused by the same rule everywhere.
 pub fn rect_intrinsics(cam_file: &Path, cam: u8) -> Result<RectIntrinsics> {
     if cam > 3 {
-        return Err(Error::Invalid(format!("camera must be 0, 1, 2 or 3, got {cam}")));
+        return Err(Error::Invalid { what: format!("camera {cam}"), why: "must be 0, 1, 2 or 3".into() });
     }
     let calib = CalibFile::read(cam_file)?;
     let key = format!("P_rect_0{cam}");
@@ -180,7 +180,7 @@ pub fn rect_intrinsics(cam_file: &Path, cam: u8) -> Result<RectIntrinsics> {
 /// composes the velodyne → image matrix of camera `cam` (2 = left colour, 3 = right colour).
 pub fn camera_calib(calib_dir: &Path, cam: u8) -> Result<CameraCalib> {
     if cam != 2 && cam != 3 {
-        return Err(Error::Invalid(format!("camera must be 2 or 3, got {cam}")));
+        return Err(Error::Invalid { what: format!("camera {cam}"), why: "must be 2 or 3".into() });
     }
     let cam_path = calib_dir.join("calib_cam_to_cam.txt");
     let velo_path = calib_dir.join("calib_velo_to_cam.txt");

@@ -3,6 +3,8 @@
 //! reports and `kitti_gt.json` write, and the Python bindings parse. No clap here: the command
 //! line (feature `cli`) builds its `clap::ValueEnum` from the same table.
 
+use crate::error::Error;
+
 /// A choice enum: a fixed set of values, each with a name and other accepted spellings.
 pub trait Choice: Copy + Sized + 'static {
     /// Every value, in the order the command line lists them.
@@ -16,11 +18,12 @@ pub trait Choice: Copy + Sized + 'static {
 }
 
 /// Parses one of a choice enum's names or aliases (`"monodepth2"`, `"eigen-benchmark"`, …), exactly
-/// and case-sensitively, as the command line does; the error lists the names.
-pub fn parse_choice<T: Choice>(what: &str, value: &str) -> Result<T, String> {
+/// and case-sensitively, as the command line does; the error ([`Error::UnknownChoice`]) lists the
+/// names.
+pub fn parse_choice<T: Choice>(what: &str, value: &str) -> Result<T, Error> {
     T::ALL.iter().copied().find(|v| v.name() == value || v.aliases().contains(&value)).ok_or_else(|| {
         let names: Vec<String> = T::ALL.iter().map(|v| format!("'{}'", v.name())).collect();
-        format!("{what} must be one of {}, got '{value}'", names.join(", "))
+        Error::UnknownChoice { option: what.to_string(), value: value.to_string(), choices: names.join(", ") }
     })
 }
 
@@ -74,10 +77,10 @@ mod tests {
 
     #[test]
     fn names_and_aliases_parse_back_and_others_are_refused() {
-        assert_eq!(parse_choice::<EvalSplit>("eval_split", "eigen_benchmark"), Ok(EvalSplit::EigenBenchmark));
-        assert_eq!(parse_choice::<EvalSplit>("eval_split", "eigen-benchmark"), Ok(EvalSplit::EigenBenchmark));
+        assert_eq!(parse_choice::<EvalSplit>("eval_split", "eigen_benchmark").unwrap(), EvalSplit::EigenBenchmark);
+        assert_eq!(parse_choice::<EvalSplit>("eval_split", "eigen-benchmark").unwrap(), EvalSplit::EigenBenchmark);
         // Exact and case-sensitive, like the command line.
         let e = parse_choice::<EvalSplit>("eval_split", "Eigen").unwrap_err();
-        assert_eq!(e, "eval_split must be one of 'eigen', 'eigen_benchmark', got 'Eigen'");
+        assert_eq!(e.to_string(), "eval_split must be one of 'eigen', 'eigen_benchmark', got 'Eigen'");
     }
 }

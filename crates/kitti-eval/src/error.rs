@@ -30,12 +30,38 @@ pub enum Error {
         /// What is wrong with it.
         message: String,
     },
-    /// Inputs that are fine one by one but do not fit together (counts, shapes, options).
-    #[error("{0}")]
-    Mismatch(String),
-    /// A value that makes the evaluation meaningless (NaN, empty frame, bad option).
-    #[error("{0}")]
-    Invalid(String),
+    /// Inputs that are fine one by one but do not fit together: counts (predictions against
+    /// ground-truth frames, poses against poses), shapes, a split against the ground-truth folder
+    /// made for another, an option against what a ground-truth folder records.
+    #[error("{what}: {why}")]
+    Mismatch {
+        /// What disagrees: the inputs with what each holds (`697 predictions vs 652 ground-truth
+        /// frames (…)`), or the file whose content disagrees with another input.
+        what: String,
+        /// How they disagree, and what to do.
+        why: String,
+    },
+    /// A value refused on its own: an option out of its range (`--threads 2000`) or not
+    /// applicable to the input (`--gt-depth` with annotated maps), or one that makes the
+    /// evaluation meaningless (NaN, a frame without ground truth).
+    #[error("{what}: {why}")]
+    Invalid {
+        /// What is refused: the option with its value, the argument, the frame or the output.
+        what: String,
+        /// Why, and what to do instead.
+        why: String,
+    },
+    /// A named option (`protocol`, `crop`, …; the Python binding's strings) given a name it does
+    /// not have.
+    #[error("{option} must be one of {choices}, got '{value}'")]
+    UnknownChoice {
+        /// The option (its Python keyword: `eval_split`).
+        option: String,
+        /// The name given.
+        value: String,
+        /// The names it has, quoted and comma-separated.
+        choices: String,
+    },
     /// A moving-object mask (`--regions`) whose size is not its ground-truth map's.
     #[error(
         "{path}: the moving-object mask of {frame} is {height_px}x{width_px} (HxW) but its ground truth is \

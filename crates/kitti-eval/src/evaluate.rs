@@ -49,9 +49,10 @@ pub const MAX_THREADS: usize = 1024;
 /// Refuses `--threads` above [`MAX_THREADS`] (0 = one per core).
 pub fn check_threads(requested: usize) -> Result<()> {
     if requested > MAX_THREADS {
-        return Err(Error::Invalid(format!(
-            "--threads {requested}: more than the limit of {MAX_THREADS} worker threads (0 = one per core)"
-        )));
+        return Err(Error::Invalid {
+            what: format!("--threads {requested}"),
+            why: format!("more than the limit of {MAX_THREADS} worker threads (0 = one per core)"),
+        });
     }
     Ok(())
 }
@@ -69,7 +70,7 @@ pub(crate) fn with_pool<T: Send>(threads: usize, f: impl FnOnce() -> T + Send) -
     let pool = rayon::ThreadPoolBuilder::new()
         .num_threads(threads)
         .build()
-        .map_err(|e| Error::Invalid(format!("cannot start {threads} threads: {e}")))?;
+        .map_err(|e| Error::Invalid { what: format!("cannot start {threads} threads"), why: e.to_string() })?;
     Ok(pool.install(f))
 }
 
@@ -113,7 +114,10 @@ impl EvalOptions {
         let min = self.min_depth.unwrap_or(MIN_DEPTH);
         let max = self.max_depth.unwrap_or(MAX_DEPTH);
         if !(min.is_finite() && max.is_finite() && min > 0.0 && max > min) {
-            return Err(Error::Invalid(format!("--min-depth {min} / --max-depth {max}: need 0 < min < max")));
+            return Err(Error::Invalid {
+                what: format!("--min-depth {min} / --max-depth {max}"),
+                why: "need 0 < min < max".into(),
+            });
         }
         let scale = match (self.scale, self.mode) {
             (Some(s), _) => s,
@@ -121,7 +125,7 @@ impl EvalOptions {
             (None, Mode::Mono) => 1.0,
         };
         if !(scale.is_finite() && scale > 0.0) {
-            return Err(Error::Invalid(format!("--scale {scale}: must be a positive number")));
+            return Err(Error::Invalid { what: format!("--scale {scale}"), why: "must be a positive number".into() });
         }
         let median_scaling = !(self.no_median || self.mode == Mode::Stereo);
         let (pred_kind, crop, gt_mask) = match (self.protocol, self.eval_split) {
@@ -197,22 +201,28 @@ pub fn evaluate(
     let entries: Option<Vec<SplitEntry>> = match (split, gt.entries()) {
         (Some(s), Some(g)) => {
             if s.len() != g.len() {
-                return Err(Error::Mismatch(format!(
-                    "the split has {} lines but the ground-truth folder was exported for {} frames; \
-                     export it again with this split (kitti-eval export-gt) or pass the split it was made from",
-                    s.len(),
-                    g.len()
-                )));
+                return Err(Error::Mismatch {
+                    what: format!(
+                        "the split has {} lines but the ground-truth folder was exported for {} frames",
+                        s.len(),
+                        g.len()
+                    ),
+                    why: "export it again with this split (kitti-eval export-gt) or pass the split it was made from"
+                        .into(),
+                });
             }
             if let Some((a, b)) =
                 s.iter().zip(g).find(|(a, b)| a.drive != b.drive || a.frame != b.frame || a.side != b.side)
             {
-                return Err(Error::Mismatch(format!(
-                    "split line {} is {} but the ground-truth folder has {} at that index; it was exported for another split",
-                    a.line_no,
-                    a.label(),
-                    b.label()
-                )));
+                return Err(Error::Mismatch {
+                    what: format!(
+                        "split line {} is {} but the ground-truth folder has {} at that index",
+                        a.line_no,
+                        a.label(),
+                        b.label()
+                    ),
+                    why: "it was exported for another split".into(),
+                });
             }
             Some(s.to_vec())
         }
@@ -222,14 +232,19 @@ pub fn evaluate(
     };
     let n_gt = match (gt.n_frames(), &entries) {
         (Some(n), Some(e)) if n != e.len() => {
-            return Err(Error::Mismatch(format!(
-            "{n} ground-truth maps vs {} split lines: the dense ground-truth folder must hold one map per split line",
-            e.len()
-        )))
+            return Err(Error::Mismatch {
+                what: format!("{n} ground-truth maps vs {} split lines", e.len()),
+                why: "the dense ground-truth folder must hold one map per split line".into(),
+            })
         }
         (Some(n), _) => n,
         (None, Some(e)) => e.len(),
-        (None, None) => return Err(Error::Invalid("ground truth from a KITTI raw root needs --split".into())),
+        (None, None) => {
+            return Err(Error::Invalid {
+                what: "--gt".into(),
+                why: "ground truth from a KITTI raw root needs --split".into(),
+            })
+        }
     };
     if let Some(root) = &options.regions {
         if entries.is_none() {
@@ -259,10 +274,13 @@ pub fn evaluate(
     }
     let pred_index: Vec<usize> = if options.eigen_to_benchmark {
         if n_pred != EIGEN_LEN || n_gt != EIGEN_BENCHMARK_LEN {
-            return Err(Error::Mismatch(format!(
-                "--eigen-to-benchmark maps {EIGEN_LEN} Eigen predictions onto {EIGEN_BENCHMARK_LEN} eigen_benchmark frames, \
-                 but there are {n_pred} predictions and {n_gt} ground-truth frames"
-            )));
+            return Err(Error::Mismatch {
+                what: "--eigen-to-benchmark".into(),
+                why: format!(
+                    "maps {EIGEN_LEN} Eigen predictions onto {EIGEN_BENCHMARK_LEN} eigen_benchmark frames, \
+                     but there are {n_pred} predictions and {n_gt} ground-truth frames"
+                ),
+            });
         }
         eigen_to_benchmark_ids()
     } else {
@@ -278,19 +296,19 @@ pub fn evaluate(
             } else {
                 "give exactly one prediction per split line, in split order".to_string()
             };
-            return Err(Error::Mismatch(format!(
-                "{n_pred} predictions vs {n_gt} ground-truth frames ({}): {remedy}",
-                preds.describe()
-            )));
+            return Err(Error::Mismatch {
+                what: format!("{n_pred} predictions vs {n_gt} ground-truth frames ({})", preds.describe()),
+                why: remedy,
+            });
         }
         (0..n_gt).collect()
     };
     if let Predictions::Folder { dir, files } = preds {
         if let Some(extra) = files.keys().find(|&&k| k >= n_pred.max(n_gt)) {
-            return Err(Error::Mismatch(format!(
-                "{}: prediction file for index {extra} but the split has {n_gt} lines",
-                dir.display()
-            )));
+            return Err(Error::Mismatch {
+                what: dir.display().to_string(),
+                why: format!("prediction file for index {extra} but the split has {n_gt} lines"),
+            });
         }
     }
 
@@ -307,7 +325,7 @@ pub fn evaluate(
             _ => None,
         };
         let scaled = scaled_frame(gt_view, &pred.data, pred.height, pred.width, &protocol)
-            .map_err(|e| Error::Invalid(format!("{source}: {label}: {e}")))?;
+            .map_err(|e| Error::Invalid { what: format!("{source}: {label}"), why: e.to_string() })?;
         // One scaled prediction per frame (median ratio of all its valid pixels) for every row.
         let regions = mask.map(|m| frame_regions(&scaled, &m));
         progress.tick();

@@ -111,7 +111,7 @@ fn resolve(path: &Path) -> Result<Target> {
 /// and returns it staged; nothing is in place until [`Staged::commit`]. On error nothing is left.
 pub fn stage(path: &Path, fill: impl FnOnce(&mut dyn Write) -> std::io::Result<()>) -> Result<Staged> {
     if path.as_os_str().is_empty() {
-        return Err(Error::Invalid("an output path is empty".into()));
+        return Err(Error::Invalid { what: "an output path".into(), why: "empty".into() });
     }
     match resolve(path)? {
         Target::Special { append } => {
@@ -220,35 +220,33 @@ pub fn check_outputs(
         if let Some((other, other_path, _)) =
             seen.iter().find(|(_, _, l)| l.path == *abs || (id.is_some() && l.id == id))
         {
-            return Err(Error::Invalid(format!(
-                "{flag} {} and {other} {} are the same file: the second output would replace the first; \
-                 give each its own path",
-                path.display(),
-                other_path.display()
-            )));
+            return Err(Error::Invalid {
+                what: format!("{flag} {} and {other} {} are the same file", path.display(), other_path.display()),
+                why: "the second output would replace the first; give each its own path".into(),
+            });
         }
         if let Some(id) = id {
             for &(iflag, input) in input_files {
                 let same = std::fs::metadata(input).is_ok_and(|m| (m.dev(), m.ino()) == id);
                 if same {
-                    return Err(Error::Invalid(format!(
-                        "{flag} {} is the input {iflag} {}: writing it would destroy the input; write the output \
-                         elsewhere",
-                        path.display(),
-                        input.display()
-                    )));
+                    return Err(Error::Invalid {
+                        what: format!("{flag} {} is the input {iflag} {}", path.display(), input.display()),
+                        why: "writing it would destroy the input; write the output elsewhere".into(),
+                    });
                 }
             }
         }
         for &(iflag, folder) in input_folders {
             if let Ok(dir) = std::fs::canonicalize(folder) {
                 if abs.starts_with(&dir) {
-                    return Err(Error::Invalid(format!(
-                        "{flag} {} is inside the input folder {iflag} {}: it could replace a file the evaluation \
-                         reads; write the output outside it",
-                        path.display(),
-                        folder.display()
-                    )));
+                    return Err(Error::Invalid {
+                        what: format!(
+                            "{flag} {} is inside the input folder {iflag} {}",
+                            path.display(),
+                            folder.display()
+                        ),
+                        why: "it could replace a file the evaluation reads; write the output outside it".into(),
+                    });
                 }
             }
         }

@@ -267,7 +267,10 @@ pub fn read_gt_poses(gt: &Path, format: GtFormat, calib: Option<&Path>) -> Resul
     match format {
         GtFormat::Kitti => {
             if calib.is_some() {
-                return Err(Error::Invalid("--calib is for --gt-format oxts; a KITTI pose file needs none".into()));
+                return Err(Error::Invalid {
+                    what: "--calib".into(),
+                    why: "only for --gt-format oxts; a KITTI pose file needs none".into(),
+                });
             }
             read_kitti_poses(gt)
         }
@@ -317,14 +320,16 @@ fn dist2(a: &[f64; 3], b: &[f64; 3]) -> f64 {
 
 fn check_pair(gt: &[Mat4], pred: &[Mat4], min: usize) -> Result<()> {
     if gt.len() != pred.len() {
-        return Err(Error::Mismatch(format!(
-            "the prediction has {} poses, the ground truth {}: one pose per frame of the same frames is needed",
-            pred.len(),
-            gt.len()
-        )));
+        return Err(Error::Mismatch {
+            what: format!("the prediction has {} poses, the ground truth {}", pred.len(), gt.len()),
+            why: "one pose per frame of the same frames is needed".into(),
+        });
     }
     if gt.len() < min {
-        return Err(Error::Invalid(format!("{} poses; the snippet ATE needs at least {min}", gt.len())));
+        return Err(Error::Invalid {
+            what: format!("{} poses", gt.len()),
+            why: format!("the snippet ATE needs at least {min}"),
+        });
     }
     Ok(())
 }
@@ -397,11 +402,10 @@ fn largest_eigen_sym4(mut a: [[f64; 4]; 4]) -> (f64, [f64; 4]) {
 /// scale is 0 and `y` is fitted by its mean.
 pub fn sim3_ate(gt: &[[f64; 3]], pred: &[[f64; 3]]) -> Result<(f64, f64)> {
     if gt.len() != pred.len() || gt.is_empty() {
-        return Err(Error::Mismatch(format!(
-            "{} predicted and {} ground-truth positions; the alignment needs the same number, at least one",
-            pred.len(),
-            gt.len()
-        )));
+        return Err(Error::Mismatch {
+            what: format!("{} predicted and {} ground-truth positions", pred.len(), gt.len()),
+            why: "the alignment needs the same number, at least one".into(),
+        });
     }
     let n = gt.len() as f64;
     let mean = |ps: &[[f64; 3]]| -> [f64; 3] {
@@ -492,10 +496,10 @@ pub fn evaluate_pose(gt: &[Mat4], pred: &[Mat4]) -> Result<PoseMetrics> {
     let sim3_scale = sim3_scale * factor;
     if !(mean.is_finite() && std.is_finite() && ate_rmse.is_finite()) {
         let largest = gt.iter().flat_map(|m| (0..3).map(move |i| m[i][3].abs())).fold(0.0f64, f64::max);
-        return Err(Error::Invalid(format!(
-            "the trajectory metrics are not finite (snippet ATE {mean}, trajectory ATE {ate_rmse}): the ground \
-             truth's largest translation is {largest:e}, too large to square"
-        )));
+        return Err(Error::Invalid {
+            what: format!("the trajectory metrics are not finite (snippet ATE {mean}, trajectory ATE {ate_rmse})"),
+            why: format!("the ground truth's largest translation is {largest:e}, too large to square"),
+        });
     }
     Ok(PoseMetrics {
         n_frames: gt.len(),

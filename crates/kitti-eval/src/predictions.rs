@@ -150,11 +150,13 @@ impl Predictions {
                 let name = entry.file_name().to_string_lossy().into_owned();
                 if let Some((i, _)) = index_of(&name) {
                     if let Some(prev) = files.insert(i, entry.path()) {
-                        return Err(Error::Mismatch(format!(
-                            "{}: two prediction files for index {i}: {} and {name}",
-                            path.display(),
-                            prev.file_name().unwrap_or_default().to_string_lossy()
-                        )));
+                        return Err(Error::Mismatch {
+                            what: path.display().to_string(),
+                            why: format!(
+                                "two prediction files for index {i}: {} and {name}",
+                                prev.file_name().unwrap_or_default().to_string_lossy()
+                            ),
+                        });
                     }
                 }
             }
@@ -200,15 +202,16 @@ impl Predictions {
     ) -> Result<Predictions> {
         let name = path.as_ref().map(|p| p.display().to_string()).unwrap_or_else(|| "predictions".into());
         if n == 0 || height < 2 || width < 2 {
-            return Err(Error::Mismatch(format!(
-                "{name}: prediction stack of shape ({n}, {height}, {width}) is empty or degenerate"
-            )));
+            return Err(Error::Mismatch {
+                what: name,
+                why: format!("prediction stack of shape ({n}, {height}, {width}) is empty or degenerate"),
+            });
         }
         if data.as_slice().len() != n * height * width {
-            return Err(Error::Mismatch(format!(
-                "{name}: {} values for shape ({n}, {height}, {width})",
-                data.as_slice().len()
-            )));
+            return Err(Error::Mismatch {
+                what: name,
+                why: format!("{} values for shape ({n}, {height}, {width})", data.as_slice().len()),
+            });
         }
         Ok(Predictions::Stack { path, n, height, width, data })
     }
@@ -242,7 +245,10 @@ impl Predictions {
         let (frame, source) = match self {
             Predictions::Stack { n, height, width, data, .. } => {
                 if i >= *n {
-                    return Err(Error::Mismatch(format!("{}: no prediction {i} for {label}", self.describe())));
+                    return Err(Error::Mismatch {
+                        what: self.describe(),
+                        why: format!("no prediction {i} for {label}"),
+                    });
                 }
                 let sz = height * width;
                 (
@@ -255,7 +261,10 @@ impl Predictions {
                 )
             }
             Predictions::Frames(v) => {
-                let f = v.get(i).ok_or_else(|| Error::Mismatch(format!("no prediction {i} for {label}")))?;
+                let f = v.get(i).ok_or_else(|| Error::Mismatch {
+                    what: self.describe(),
+                    why: format!("no prediction {i} for {label}"),
+                })?;
                 (
                     PredRef { height: f.height, width: f.width, data: Cow::Borrowed(&f.data) },
                     format!("predictions[{i}]"),
@@ -333,11 +342,14 @@ fn check_values(frame: &PredRef<'_>, source: &str, label: &str) -> Result<()> {
             "a negative value"
         };
         let count = frame.data.iter().filter(|v| !v.is_finite() || **v < 0.0).count();
-        return Err(Error::Invalid(format!(
-            "{source}: prediction for {label} contains {what} at pixel (row {}, col {}) ({count} bad values in all)",
-            pos / frame.width,
-            pos % frame.width
-        )));
+        return Err(Error::Invalid {
+            what: source.to_string(),
+            why: format!(
+                "prediction for {label} contains {what} at pixel (row {}, col {}) ({count} bad values in all)",
+                pos / frame.width,
+                pos % frame.width
+            ),
+        });
     }
     Ok(())
 }

@@ -1,9 +1,14 @@
 //! The one place where Rust errors become Python exceptions, and the one GIL helper.
+//!
+//! `warp.rs` and `kitti.rs` build no exception themselves: a core crate's error goes through
+//! [`WarpError`] / [`KittiError`], and the binding's own refusals (an array that is not
+//! C-contiguous, an integer out of range, a switch with an unknown name) through the functions
+//! below, each of which names the exception class it raises.
 
 use std::sync::atomic::{AtomicBool, Ordering};
 
 use pyo3::create_exception;
-use pyo3::exceptions::{PyRuntimeError, PyValueError};
+use pyo3::exceptions::{PyRuntimeError, PyTypeError, PyValueError};
 use pyo3::prelude::*;
 
 /// Registers the exception types on the module.
@@ -86,6 +91,39 @@ create_exception!(
     "A scalar or matrix argument is outside its domain (e.g. a singular K)."
 );
 
+/// The message of an array argument `name` that is not C-contiguous.
+fn contiguous_message(name: &str) -> String {
+    format!("{name} must be C-contiguous; use np.ascontiguousarray({name})")
+}
+
+/// A warpcore array argument that is not C-contiguous: [`ShapeError`] (its layout is refused, as
+/// a shape is; nothing is copied behind the caller's back).
+pub fn not_contiguous(name: &str) -> PyErr {
+    ShapeError::new_err(contiguous_message(name))
+}
+
+/// A warpcore array argument of the wrong type (not an `ndarray`, not float32): a `TypeError`.
+pub fn wrong_type(message: String) -> PyErr {
+    PyTypeError::new_err(message)
+}
+
+/// A warpcore array argument that numpy will not lend (another borrow is writing it): a `ValueError`.
+pub fn not_borrowable(name: &str, why: impl std::fmt::Display) -> PyErr {
+    PyValueError::new_err(format!("{name} cannot be borrowed: {why}"))
+}
+
+/// A warpcore argument that is not the arrays the function takes (`disps` not a list of three
+/// arrays): [`ShapeError`].
+pub fn shape_error(message: String) -> PyErr {
+    ShapeError::new_err(message)
+}
+
+/// A warpcore scalar or switch argument outside its domain (`height` < 1, an unknown
+/// `reduction`): [`InvalidValueError`].
+pub fn invalid_value(message: String) -> PyErr {
+    InvalidValueError::new_err(message)
+}
+
 /// `warpcore::Error` → Python: every variant maps to a named `ValueError` subclass.
 pub struct WarpError(pub warpcore::Error);
 
@@ -115,6 +153,13 @@ create_exception!(
     "kitti-eval refused its input: a corrupt or mismatched file, a count or shape mismatch, NaN, or a frame without ground truth. The message names the file."
 );
 
+/// A kitti-eval array argument (a ground-truth or prediction map) that is not C-contiguous:
+/// [`KittiEvalError`] (the facade `warpcore.kitti` makes its maps contiguous; this is for direct
+/// calls of `warpcore._native.kitti`).
+pub fn kitti_not_contiguous(name: &str) -> PyErr {
+    KittiEvalError::new_err(contiguous_message(name))
+}
+
 /// `kitti_eval::Error` → Python: missing files are `FileNotFoundError`, other I/O failures
 /// `OSError`, everything else `KittiEvalError` (a `ValueError`).
 pub struct KittiError(pub kitti_eval::Error);
@@ -132,9 +177,12 @@ impl From<KittiError> for PyErr {
         match e.0 {
             E::NotFound { .. } => pyo3::exceptions::PyFileNotFoundError::new_err(msg),
             E::Io { .. } => pyo3::exceptions::PyOSError::new_err(msg),
-            E::Format { .. } | E::Mismatch(_) | E::Invalid(_) | E::MaskSize { .. } | E::RegionsNeedSplit { .. } => {
-                KittiEvalError::new_err(msg)
-            }
+            E::Format { .. }
+            | E::Mismatch { .. }
+            | E::Invalid { .. }
+            | E::UnknownChoice { .. }
+            | E::MaskSize { .. }
+            | E::RegionsNeedSplit { .. } => KittiEvalError::new_err(msg),
         }
     }
 }

@@ -1,12 +1,12 @@
 //! Bindings of the `kitti-eval` crate: the submodule `warpcore._native.kitti`.
 //!
 //! Glue only: argument parsing, numpy ↔ `Vec`, the GIL released around compute (`compute`), and
-//! `kitti_eval::Error` mapped in `errors.rs`. The Python facade is `python/warpcore/kitti.py`.
+//! `kitti_eval::Error` mapped in `errors.rs` (the binding's own refusals are `kitti_eval::Error`s
+//! too, so every exception is built there). The Python facade is `python/warpcore/kitti.py`.
 
 use std::path::PathBuf;
 
 use numpy::{PyArray1, PyArrayMethods, PyReadonlyArray2, PyUntypedArrayMethods};
-use pyo3::exceptions::PyValueError;
 use pyo3::prelude::*;
 use pyo3::types::PyDict;
 
@@ -20,7 +20,7 @@ use kitti_eval::protocol::{evaluate_frame, Crop, PredKind};
 use kitti_eval::request::{EvalRequest, GtInput, PredInput};
 use kitti_eval::velodyne::GtDepth;
 
-use crate::errors::{compute, is_serial, KittiError, KittiEvalError};
+use crate::errors::{compute, is_serial, kitti_not_contiguous, KittiError, KittiEvalError};
 
 /// Registers the evaluator functions on the `kitti` submodule.
 pub fn register(m: &Bound<'_, PyModule>) -> PyResult<()> {
@@ -38,13 +38,15 @@ pub fn register(m: &Bound<'_, PyModule>) -> PyResult<()> {
     Ok(())
 }
 
-fn bad(msg: String) -> PyErr {
-    PyValueError::new_err(msg)
+/// A refusal of the binding itself (`KittiEvalError`).
+fn invalid(what: &str, why: &str) -> PyErr {
+    KittiError(kitti_eval::Error::Invalid { what: what.into(), why: why.into() }).into()
 }
 
-/// A choice argument (`protocol`, `crop`, …) by the command line's names, or a `ValueError` listing them.
+/// A choice argument (`protocol`, `crop`, …) by the command line's names, or a `KittiEvalError`
+/// listing them.
 fn choice<T: Choice>(what: &str, s: &str) -> PyResult<T> {
-    parse_choice(what, s).map_err(bad)
+    Ok(parse_choice(what, s).map_err(KittiError)?)
 }
 
 /// The evaluation options shared by `frame_metrics` and `evaluate`, from Python's strings.
@@ -68,7 +70,7 @@ fn options(
     let crop: Option<Crop> = crop.map(|c| choice("crop", c)).transpose()?;
     let coords: Coords = choice("resize_coords", resize_coords)?;
     if median == Some(true) && mode == Mode::Stereo {
-        return Err(bad("median=True contradicts mode='stereo' (stereo disables median scaling)".into()));
+        return Err(invalid("median=True", "contradicts mode='stereo' (stereo disables median scaling)"));
     }
     Ok(EvalOptions {
         protocol,
@@ -160,10 +162,7 @@ fn gt_depth_from_png<'py>(py: Python<'py>, path: PathBuf) -> PyResult<Bound<'py,
 
 fn frame_of(name: &str, a: &PyReadonlyArray2<'_, f32>) -> PyResult<(usize, usize, Vec<f32>)> {
     let shape = a.shape();
-    let data = a
-        .as_slice()
-        .map_err(|_| bad(format!("{name} must be C-contiguous; use np.ascontiguousarray({name})")))?
-        .to_vec();
+    let data = a.as_slice().map_err(|_| kitti_not_contiguous(name))?.to_vec();
     Ok((shape[0], shape[1], data))
 }
 
@@ -209,7 +208,7 @@ fn frame_metrics<'py>(
         let (pf, _) = frames.frame(0, "pred")?;
         let gt = GtFrame::from_dense(gh, gw, &gdata);
         Ok(evaluate_frame(gt.view(), &pf.data, pf.height, pf.width, &proto)
-            .map_err(|e| kitti_eval::Error::Invalid(format!("frame: {e}")))?)
+            .map_err(|e| kitti_eval::Error::Invalid { what: "frame".into(), why: e.to_string() })?)
     })?;
     result_dict(py, &result)
 }
@@ -274,18 +273,14 @@ fn evaluate(
     let pred = match (pred_path, pred_frames) {
         (Some(p), None) => PredInput::Path(p),
         (None, Some(l)) => PredInput::Frames(frames_from_list("pred", l)?),
-        _ => {
-            return Err(
-                KittiError(kitti_eval::Error::Invalid("give exactly one of pred_path, pred_frames".into())).into()
-            )
-        }
+        _ => return Err(invalid("pred_path, pred_frames", "give exactly one")),
     };
     let gt = match (gt_path, gt_frames) {
         (Some(p), None) => GtInput::Path(p),
         (None, Some(l)) => GtInput::Frames(
             frames_from_list("gt", l)?.into_iter().map(|f| GtFrame::from_dense(f.height, f.width, &f.data)).collect(),
         ),
-        _ => return Err(KittiError(kitti_eval::Error::Invalid("give exactly one of gt_path, gt_frames".into())).into()),
+        _ => return Err(invalid("gt_path, gt_frames", "give exactly one")),
     };
     let request = EvalRequest { pred, gt, split, options, ground_truth, outputs: Vec::new() };
     compute(py, move || -> Result<String, KittiError> { Ok(kitti_eval::report_format::json(&request.run()?)) })

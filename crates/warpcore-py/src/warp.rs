@@ -1,22 +1,25 @@
 //! Bindings of the `warpcore` crate: the top-level functions of `warpcore._native`.
 //!
 //! Input arrays are borrowed zero-copy: they must be `numpy.ndarray` of dtype float32 and
-//! C-contiguous (a non-contiguous array is rejected with a message saying so, rather than copied
-//! behind the caller's back). Outputs are new float32 (bool for `valid`) C-contiguous arrays.
-//! Shapes are checked by the core crate; its errors become `ShapeError` / `InvalidValueError`
-//! (both `ValueError`s), a wrong dtype is a `TypeError` naming float32.
+//! C-contiguous (a non-contiguous array is a `ShapeError` saying so, rather than copied behind
+//! the caller's back). Outputs are new float32 (bool for `valid`) C-contiguous arrays. Shapes are
+//! checked by the core crate; its errors become `ShapeError` / `InvalidValueError` (both
+//! `ValueError`s), a wrong dtype is a `TypeError` naming float32. Every exception is built in
+//! `errors.rs`.
 
 use numpy::{
     dtype, PyArray1, PyArrayDescrMethods, PyArrayDyn, PyArrayMethods, PyReadonlyArrayDyn, PyUntypedArray,
     PyUntypedArrayMethods,
 };
-use pyo3::exceptions::{PyTypeError, PyValueError};
 use pyo3::prelude::*;
 use pyo3::types::{PyDict, PyList, PyTuple};
 
 use warpcore::View;
 
-use crate::errors::{compute, exec, is_serial, set_serial, WarpError};
+use crate::errors::{
+    compute, exec, invalid_value, is_serial, not_borrowable, not_contiguous, set_serial, shape_error, wrong_type,
+    WarpError,
+};
 
 /// Registers the warpcore functions at the top level of `m`.
 pub fn register(m: &Bound<'_, PyModule>) -> PyResult<()> {
@@ -48,20 +51,17 @@ fn borrow<'py>(name: &str, obj: &Bound<'py, PyAny>) -> PyResult<PyReadonlyArrayD
     let py = obj.py();
     let untyped = obj.downcast::<PyUntypedArray>().map_err(|_| {
         let ty = obj.get_type().name().map(|n| n.to_string()).unwrap_or_else(|_| "?".to_string());
-        PyTypeError::new_err(format!("{name} must be a numpy.ndarray of dtype float32, got {ty}"))
+        wrong_type(format!("{name} must be a numpy.ndarray of dtype float32, got {ty}"))
     })?;
     let dt = untyped.dtype();
     if !dt.is_equiv_to(&dtype::<f32>(py)) {
-        return Err(PyTypeError::new_err(format!(
-            "{name} must have dtype float32, got {} (use .astype(np.float32))",
-            dt.str()?
-        )));
+        return Err(wrong_type(format!("{name} must have dtype float32, got {} (use .astype(np.float32))", dt.str()?)));
     }
     if !untyped.is_c_contiguous() {
-        return Err(PyValueError::new_err(format!("{name} must be C-contiguous; use np.ascontiguousarray({name})")));
+        return Err(not_contiguous(name));
     }
     let arr = untyped.downcast::<PyArrayDyn<f32>>()?;
-    arr.try_readonly().map_err(|e| PyValueError::new_err(format!("{name} cannot be borrowed: {e}")))
+    arr.try_readonly().map_err(|e| not_borrowable(name, e))
 }
 
 /// A borrowed float32 input argument: the read-only array, its name (for messages) and shape.
@@ -90,10 +90,7 @@ impl<'py> Input<'py> {
 
     /// The data and shape (valid while the borrow lives).
     fn view(&self) -> PyResult<View<'_>> {
-        let data = self.array.as_slice().map_err(|_| {
-            let name = &self.name;
-            PyValueError::new_err(format!("{name} must be C-contiguous; use np.ascontiguousarray({name})"))
-        })?;
+        let data = self.array.as_slice().map_err(|_| not_contiguous(&self.name))?;
         Ok(View { data, shape: &self.shape })
     }
 }
@@ -286,7 +283,7 @@ fn sqrt_sparsity<'py>(py: Python<'py>, f: &Bound<'py, PyAny>) -> PyResult<Bound<
 
 fn positive(name: &str, v: i64) -> PyResult<usize> {
     if v < 1 {
-        return Err(PyValueError::new_err(format!("{name} must be a positive integer, got {v}")));
+        return Err(invalid_value(format!("{name} must be a positive integer, got {v}")));
     }
     Ok(v as usize)
 }
@@ -325,10 +322,10 @@ fn three<'py>(name: &str, obj: &Bound<'py, PyAny>) -> PyResult<Vec<Input<'py>>> 
         t.iter().collect()
     } else {
         let ty = obj.get_type().name().map(|n| n.to_string()).unwrap_or_default();
-        return Err(PyValueError::new_err(format!("{name} must be a list of 3 arrays (one per scale), got {ty}")));
+        return Err(shape_error(format!("{name} must be a list of 3 arrays (one per scale), got {ty}")));
     };
     if items.len() != 3 {
-        return Err(PyValueError::new_err(format!(
+        return Err(shape_error(format!(
             "{name} must be a list of 3 arrays (one per scale), got {} items",
             items.len()
         )));
@@ -367,7 +364,7 @@ fn objective<'py>(
     let reduction = match reduction {
         "min" => warpcore::Reduction::Min,
         "avg" => warpcore::Reduction::Avg,
-        other => return Err(PyValueError::new_err(format!("reduction must be 'min' or 'avg', got {other:?}"))),
+        other => return Err(invalid_value(format!("reduction must be 'min' or 'avg', got {other:?}"))),
     };
     let (tau_form, tau_sparsity, tau_smoothness) = (option(tau_form)?, option(tau_sparsity)?, option(tau_smoothness)?);
     let img_tgt = Input::new("img_tgt", img_tgt)?;

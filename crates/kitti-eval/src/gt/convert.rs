@@ -13,7 +13,7 @@ use crate::npz;
 pub fn convert_gt(npz_path: &Path, out: &Path) -> Result<ExportSummary> {
     let gts = npz::read_gt_npz(npz_path)?;
     write_gt_folder(out, &gts, None, GtOrigin::Npz, None, false).map_err(|e| match e {
-        Error::Invalid(m) => Error::Invalid(format!("{}: {m}", npz_path.display())),
+        Error::Invalid { what, why } => Error::Invalid { what: format!("{}: {what}", npz_path.display()), why },
         e => e,
     })
 }

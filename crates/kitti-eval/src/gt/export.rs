@@ -285,7 +285,7 @@ pub(super) fn write_gt_folder(
         let entry = entries.map(|e| &e[i]);
         if f.pixels.is_empty() {
             let label = entry.map(|e| format!("{}: ", e.label())).unwrap_or_default();
-            return Err(Error::Invalid(format!("{label}frame {i} has no ground-truth pixel")));
+            return Err(Error::Invalid { what: format!("{label}frame {i}"), why: "no ground-truth pixel".into() });
         }
         let start = *offsets.last().expect("starts with 0");
         let (drive, frame, side) = match entry {

@@ -58,23 +58,24 @@ impl RawGtOptions {
         match kind {
             RawGtKind::Annotated => {
                 if let Some(d) = request.gt_depth {
-                    return Err(Error::Invalid(format!(
-                        "--gt-depth {} (gt_depth) applies only to velodyne ground truth, but {why}",
-                        d.name()
-                    )));
+                    return Err(Error::Invalid {
+                        what: format!("--gt-depth {} (gt_depth)", d.name()),
+                        why: format!("applies only to velodyne ground truth, but {why}"),
+                    });
                 }
                 if let Some(v) = request.legacy_sub2ind {
-                    return Err(Error::Invalid(format!(
-                        "{} (legacy_sub2ind) applies only to velodyne ground truth, but {why}",
-                        legacy_flag(v)
-                    )));
+                    return Err(Error::Invalid {
+                        what: format!("{} (legacy_sub2ind)", legacy_flag(v)),
+                        why: format!("applies only to velodyne ground truth, but {why}"),
+                    });
                 }
             }
             RawGtKind::Velodyne => {
                 if request.annotated_root.is_some() {
-                    return Err(Error::Invalid(format!(
-                        "--annotated-root (annotated_root) applies only to annotated ground truth, but {why}"
-                    )));
+                    return Err(Error::Invalid {
+                        what: "--annotated-root (annotated_root)".into(),
+                        why: format!("applies only to annotated ground truth, but {why}"),
+                    });
                 }
             }
         }
@@ -124,8 +125,9 @@ impl ExportedGt {
     fn check_request(&self, request: &GtRequest) -> Result<()> {
         let marker = self.dir.join(EXPORT_MARKER);
         let m = &self.meta;
-        let conflict = |what: String, remedy: &str| {
-            Error::Mismatch(format!("{}: {what}; drop the option to use the folder's, or {remedy}", marker.display()))
+        let conflict = |what: String, remedy: &str| Error::Mismatch {
+            what: marker.display().to_string(),
+            why: format!("{what}; drop the option to use the folder's, or {remedy}"),
         };
         if let (Some(split), GtOrigin::Raw(source)) = (request.eval_split, m.source) {
             let wants = RawGtKind::of_eval_split(split);
@@ -143,10 +145,13 @@ impl ExportedGt {
             }
         }
         if request.annotated_root.is_some() {
-            return Err(Error::Invalid(format!(
-                "--annotated-root (annotated_root) applies only to a KITTI raw root; {} is an export-gt folder whose ground truth is already made",
-                self.dir.display()
-            )));
+            return Err(Error::Invalid {
+                what: "--annotated-root (annotated_root)".into(),
+                why: format!(
+                    "applies only to a KITTI raw root; {} is an export-gt folder whose ground truth is already made",
+                    self.dir.display()
+                ),
+            });
         }
         match m.source {
             VELODYNE => {
@@ -226,10 +231,13 @@ fn refuse_options_for_maps(request: &GtRequest, what: &str) -> Result<()> {
         request.annotated_root.as_ref().map(|_| "--annotated-root (annotated_root)".to_string()),
     ];
     if let Some(opt) = given.into_iter().flatten().next() {
-        return Err(Error::Invalid(format!(
-            "{opt} cannot be honoured: {what}, which records no ground-truth options; \
-             generate the ground truth with `kitti-eval export-gt` or evaluate against a KITTI raw root"
-        )));
+        return Err(Error::Invalid {
+            what: opt,
+            why: format!(
+                "cannot be honoured: {what}, which records no ground-truth options; \
+                 generate the ground truth with `kitti-eval export-gt` or evaluate against a KITTI raw root"
+            ),
+        });
     }
     Ok(())
 }
@@ -376,7 +384,10 @@ impl GtSource {
                 read_dense_gt(&path)
             }
             GtSource::Raw { root, options, calibs } => {
-                let entry = entry.ok_or_else(|| Error::Invalid("a KITTI raw root needs --split".into()))?;
+                let entry = entry.ok_or_else(|| Error::Invalid {
+                    what: "--gt".into(),
+                    why: "a KITTI raw root needs --split".into(),
+                })?;
                 raw_gt_frame(root, entry, options, calibs.get(&(entry.date().to_string(), entry.cam())))
             }
         };
