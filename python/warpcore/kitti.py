@@ -113,7 +113,7 @@ def gt_depth_from_velodyne(
     gt_depth: str = "lidar",
     legacy_sub2ind: bool = False,
 ) -> np.ndarray:
-    """Projects one velodyne scan into a depth map (spec §4.1).
+    """Projects one velodyne scan into a depth map (``docs/design.md`` "Evaluation"; spec §4.1).
 
     Args:
         velo_path: ``velodyne_points/data/<frame>.bin`` (float32 x, y, z, r rows).

@@ -2,14 +2,16 @@
 //!
 //! Ground truth from velodyne scans ([`velodyne`], spec §4.1) or annotated 16-bit maps
 //! ([`png16`], §4.2) or monodepth2's `gt_depths.npz` ([`npz`], §4.3, through the restricted
-//! `pickle` reader); split files ([`split`]); prediction readers ([`predictions`], [`npy`]);
-//! the per-frame protocol ([`protocol`]: OpenCV-style resize, crops, masks, median scaling,
-//! clamp) and metrics ([`metrics`]); whole-split evaluation ([`mod@evaluate`]; one run of it, as the command line and the Python module ask for it: [`request`]), with
-//! metrics over moving and static pixels from moving-object masks ([`regions`]); output
-//! ([`report_format`]; files are written atomically and symlink- and device-safe by the private `output_files`
-//! module); camera trajectories ([`pose`]: KITTI pose files, OXTS, snippet and Sim(3) ATE); the
-//! option names ([`choice`]); and, with the default feature `cli`, the command line (`cli`),
-//! shared by the binary and the Python module.
+//! `pickle` reader), and the ground-truth sources and folder format ([`gt`]); split files
+//! ([`split`]); prediction readers ([`predictions`], [`npy`]); the per-frame protocol
+//! ([`protocol`]: OpenCV-style resize ([`opencv_resize`]), crops, masks, median scaling, clamp)
+//! and metrics ([`metrics`]); whole-split evaluation ([`mod@evaluate`]), and one evaluation run as
+//! the command line and the Python module ask for it ([`request`]); metrics over moving and
+//! static pixels from moving-object masks ([`regions`]); output ([`report_format`]; files are
+//! written atomically and symlink- and device-safe by the private `output_files` module); camera
+//! trajectories ([`pose`]: KITTI pose files, OXTS, snippet and Sim(3) ATE); the option names
+//! ([`choice`]); and, with the default feature `cli`, the command line (`cli`), shared by the
+//! binary and the Python module.
 //!
 //! The public surface is what the binary, the Python bindings (`crates/warpcore-py`) and the
 //! integration tests use; everything else is `pub(crate)`.

@@ -1,4 +1,5 @@
-//! monodepth2's `gt_depths.npz` (spec §4.3), read without Python and without executing anything.
+//! monodepth2's `gt_depths.npz` (`docs/design.md` "File formats"; spec §4.3),
+//! read without Python and without executing anything.
 //!
 //! `np.savez_compressed(path, data=np.array(gt_depths))` writes a zip (deflate) whose one member
 //! `data.npy` is either

@@ -1,5 +1,5 @@
 //! Bilinear resize of a prediction to the ground-truth size, OpenCV's generic `INTER_LINEAR`
-//! algorithm (spec §9), evaluated only at the pixels the metrics need.
+//! algorithm (`docs/design.md` "Evaluation"; spec §9), evaluated only at the pixels the metrics need.
 //!
 //! Per destination column: `fx = (float)((dx + 0.5)·scale − 0.5)`, `sx = floor(fx)`, `fx −= sx`;
 //! `sx < 0 → (0, 0)`, `sx ≥ W−1 → (W−1, 0)`; weights `(1 − fx, fx)` in f32. Rows use the same

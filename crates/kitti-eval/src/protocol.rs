@@ -1,4 +1,5 @@
-//! The evaluation protocol of one frame (spec §6.1/§6.2): resize, mask, scale, median, clamp.
+//! The evaluation protocol of one frame (`docs/design.md` "Evaluation", "Per frame"; spec
+//! §6.1/§6.2): resize, mask, scale, median, clamp.
 
 pub use crate::gt::{GtFrame, GtView};
 use crate::metrics::{compute_errors, median, Metrics};

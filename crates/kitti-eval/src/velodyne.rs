@@ -1,4 +1,5 @@
-//! Ground truth from velodyne scans (spec §4.1): projection, the one-pixel shift, duplicates.
+//! Ground truth from velodyne scans (`docs/design.md` "Evaluation"; spec §4.1): projection,
+//! the one-pixel shift, duplicates.
 //!
 //! The projection is exactly spec §4.1 in f64. For speed (`export-gt` on 697 scans of ~120k
 //! points), a scan is streamed from its file in 64 KiB chunks read straight into point buffers; a

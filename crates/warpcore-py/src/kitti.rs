@@ -131,7 +131,7 @@ fn poses_from_oxts<'py>(py: Python<'py>, drive: PathBuf, calib: Option<PathBuf>)
     Ok(PyArray1::from_vec(py, flat).reshape([n, 4, 4])?.into_any())
 }
 
-/// Ground truth `(H, W)` float32 of one velodyne scan (spec §4.1).
+/// Ground truth `(H, W)` float32 of one velodyne scan (`docs/design.md` "Evaluation"; spec §4.1).
 #[pyfunction]
 #[pyo3(signature = (velo_path, calib_dir, cam=2, gt_depth="lidar", legacy_sub2ind=false))]
 fn gt_depth_from_velodyne<'py>(

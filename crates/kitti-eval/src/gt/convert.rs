@@ -8,7 +8,7 @@ use crate::error::{Error, Result};
 use crate::npz;
 
 /// Converts monodepth2's `gt_depths.npz` ([`npz`]) into an `export-gt` folder (`source` `"npz"`,
-/// frames in file order, no split recorded), written like [`export_gt`]: nothing is written
+/// frames in file order, no split recorded), written like [`super::export_gt`]: nothing is written
 /// unless the whole file was read.
 pub fn convert_gt(npz_path: &Path, out: &Path) -> Result<ExportSummary> {
     let gts = npz::read_gt_npz(npz_path)?;
