@@ -16,6 +16,7 @@ use std::collections::HashMap;
 use std::path::Path;
 
 use crate::error::{Error, Result};
+use crate::mat4;
 
 /// One `key: value` line.
 #[derive(Debug, Clone)]
@@ -158,7 +159,7 @@ pub struct RectIntrinsics {
 /// and for ground truth, so a file is accepted or refused by the same rule everywhere.
 pub fn rect_intrinsics(cam_file: &Path, cam: u8) -> Result<RectIntrinsics> {
     if cam > 3 {
-        return Err(Error::Invalid(format!("camera must be 0, 1, 2 or 3, got {cam}")));
+        return Err(Error::Invalid { what: format!("camera {cam}"), why: "must be 0, 1, 2 or 3".into() });
     }
     let calib = CalibFile::read(cam_file)?;
     let key = format!("P_rect_0{cam}");
@@ -179,7 +180,7 @@ pub fn rect_intrinsics(cam_file: &Path, cam: u8) -> Result<RectIntrinsics> {
 /// composes the velodyne → image matrix of camera `cam` (2 = left colour, 3 = right colour).
 pub fn camera_calib(calib_dir: &Path, cam: u8) -> Result<CameraCalib> {
     if cam != 2 && cam != 3 {
-        return Err(Error::Invalid(format!("camera must be 2 or 3, got {cam}")));
+        return Err(Error::Invalid { what: format!("camera {cam}"), why: "must be 2 or 3".into() });
     }
     let cam_path = calib_dir.join("calib_cam_to_cam.txt");
     let velo_path = calib_dir.join("calib_velo_to_cam.txt");
@@ -191,29 +192,14 @@ pub fn camera_calib(calib_dir: &Path, cam: u8) -> Result<CameraCalib> {
     let p = cam_calib.get(&cam_path, &format!("P_rect_0{cam}"), 12)?;
     let (width, height) = image_size(&cam_path, &cam_calib, cam)?;
     // Tv = [R | T; 0 0 0 1], Rr = diag(R_rect_00, 1).
-    let mut tv = [[0f64; 4]; 4];
-    let mut rr = [[0f64; 4]; 4];
-    for i in 0..3 {
-        for j in 0..3 {
-            tv[i][j] = r[i * 3 + j];
-            rr[i][j] = r_rect[i * 3 + j];
-        }
-        tv[i][3] = t[i];
-    }
-    tv[3][3] = 1.0;
-    rr[3][3] = 1.0;
-    // (P · Rr) · Tv, the association order of the reference code.
-    let mut prr = [[0f64; 4]; 3];
-    for i in 0..3 {
-        for j in 0..4 {
-            prr[i][j] = (0..4).map(|k| p[i * 4 + k] * rr[k][j]).sum();
-        }
-    }
+    let tv = mat4::rigid(&r, &t);
+    let rr = mat4::rigid(&r_rect, &[0.0; 3]);
+    // (P · Rr) · Tv, the association order of the reference code (P padded to 4×4: its first
+    // three rows are the 3×4 products).
+    let prr_tv = mat4::mul(&mat4::mul(&mat4::from_3x4(&p), &rr), &tv);
     let mut m = [0f64; 12];
-    for i in 0..3 {
-        for j in 0..4 {
-            m[i * 4 + j] = (0..4).map(|k| prr[i][k] * tv[k][j]).sum();
-        }
+    for (i, row) in prr_tv.iter().take(3).enumerate() {
+        m[i * 4..i * 4 + 4].copy_from_slice(row);
     }
     if m.iter().any(|v| !v.is_finite()) {
         return Err(Error::format(&cam_path, "calibration gives a non-finite projection matrix"));

@@ -2,14 +2,16 @@
 //!
 //! Ground truth from velodyne scans ([`velodyne`], spec §4.1) or annotated 16-bit maps
 //! ([`png16`], §4.2) or monodepth2's `gt_depths.npz` ([`npz`], §4.3, through the restricted
-//! `pickle` reader); split files ([`split`]); prediction readers ([`predictions`], [`npy`]);
-//! the per-frame protocol ([`protocol`]: OpenCV-style resize, crops, masks, median scaling,
-//! clamp) and metrics ([`metrics`], [`devkit`]); whole-split evaluation ([`mod@evaluate`]), with
-//! metrics over moving and static pixels from moving-object masks ([`regions`]); output
-//! ([`report`]; files are written atomically and symlink- and device-safe by the private `output`
-//! module); camera trajectories ([`pose`]: KITTI pose files, OXTS, snippet and Sim(3) ATE); the
-//! option names ([`choice`]); and, with the default feature `cli`, the command line (`cli`),
-//! shared by the binary and the Python module.
+//! `pickle` reader), and the ground-truth sources and folder format ([`gt`]); split files
+//! ([`split`]); prediction readers ([`predictions`], [`npy`]); the per-frame protocol
+//! ([`protocol`]: OpenCV-style resize ([`opencv_resize`]), crops, masks, median scaling, clamp)
+//! and metrics ([`metrics`]); whole-split evaluation ([`mod@evaluate`]), and one evaluation run as
+//! the command line and the Python module ask for it ([`request`]); metrics over moving and
+//! static pixels from moving-object masks ([`regions`]); output ([`report_format`]; files are
+//! written atomically and symlink- and device-safe by the private `output_files` module); camera
+//! trajectories ([`pose`]: KITTI pose files, OXTS, snippet and Sim(3) ATE); the option names
+//! ([`choice`]); and, with the default feature `cli`, the command line (`cli`), shared by the
+//! binary and the Python module.
 //!
 //! The public surface is what the binary, the Python bindings (`crates/warpcore-py`) and the
 //! integration tests use; everything else is `pub(crate)`.
@@ -31,16 +33,17 @@ pub mod calib;
 pub mod choice;
 #[cfg(feature = "cli")]
 pub mod cli;
-pub mod devkit;
 mod error;
 pub mod evaluate;
 pub mod gt;
 mod input;
-mod json;
+mod json_layout;
+mod mat4;
 pub mod metrics;
 pub mod npy;
 pub mod npz;
-mod output;
+pub mod opencv_resize;
+mod output_files;
 mod pickle;
 pub mod png16;
 pub mod pose;
@@ -48,8 +51,8 @@ pub mod predictions;
 mod progress;
 pub mod protocol;
 pub mod regions;
-pub mod report;
-pub mod resize;
+pub mod report_format;
+pub mod request;
 pub mod split;
 pub mod velodyne;
 
@@ -57,8 +60,9 @@ pub use choice::{parse_choice, Choice};
 pub use error::{Error, Result};
 pub use evaluate::{evaluate, EvalOptions, EvalReport, Mode, Protocol};
 pub use gt::{ExportedGt, GtSource};
+pub use opencv_resize::Coords;
 pub use predictions::Predictions;
 pub use protocol::{Crop, PredKind};
-pub use resize::Coords;
+pub use request::{EvalRequest, GtInput, PredInput};
 pub use split::{read_split, EvalSplit};
 pub use velodyne::GtDepth;

@@ -1,4 +1,5 @@
-//! monodepth2's `gt_depths.npz` (spec §4.3), read without Python and without executing anything.
+//! monodepth2's `gt_depths.npz` (`docs/design.md` "File formats"; spec §4.3),
+//! read without Python and without executing anything.
 //!
 //! `np.savez_compressed(path, data=np.array(gt_depths))` writes a zip (deflate) whose one member
 //! `data.npy` is either
@@ -16,9 +17,9 @@ use std::io::{BufReader, Read};
 use std::path::{Path, PathBuf};
 
 use crate::error::{Error, Result};
+use crate::gt::GtFrame;
 use crate::npy::{self, AnyHeader, DType};
 use crate::pickle::{self, RawArray};
-use crate::protocol::GtFrame;
 
 /// The one member of monodepth2's `gt_depths.npz` (`np.savez_compressed(path, data=...)`).
 pub(crate) const NPZ_MEMBER: &str = "data.npy";

@@ -28,9 +28,8 @@ use std::path::{Path, PathBuf};
 
 use crate::calib::CalibFile;
 use crate::error::{Error, Result};
-
-/// A 4×4 rigid transform, row-major (`m[row][col]`).
-pub type Mat4 = [[f64; 4]; 4];
+use crate::mat4::{affine_inverse, orthonormality_error, rigid, translation, with_translation};
+pub use crate::mat4::{identity, mul, rigid_inverse, Mat4};
 
 /// Frames per snippet of SfMLearner's odometry protocol.
 pub const SNIPPET_LEN: usize = 5;
@@ -51,96 +50,6 @@ crate::choice::choice_enum! {
         /// A KITTI raw drive folder: `<drive>/oxts/data/*.txt` with the date folder's calibration.
         Oxts = "oxts",
     }
-}
-
-/// The identity transform.
-pub fn identity() -> Mat4 {
-    let mut m = [[0.0; 4]; 4];
-    for (i, row) in m.iter_mut().enumerate() {
-        row[i] = 1.0;
-    }
-    m
-}
-
-/// `a · b` (applies `b` first).
-pub fn mul(a: &Mat4, b: &Mat4) -> Mat4 {
-    let mut m = [[0.0; 4]; 4];
-    for (i, row) in m.iter_mut().enumerate() {
-        for (j, v) in row.iter_mut().enumerate() {
-            *v = (0..4).map(|k| a[i][k] * b[k][j]).sum();
-        }
-    }
-    m
-}
-
-/// Inverse of a rigid transform `[R | t]`: `[Rᵀ | −Rᵀ t]`.
-pub fn rigid_inverse(m: &Mat4) -> Mat4 {
-    let mut inv = identity();
-    for i in 0..3 {
-        for j in 0..3 {
-            inv[i][j] = m[j][i];
-        }
-        inv[i][3] = -(0..3).map(|k| m[k][i] * m[k][3]).sum::<f64>();
-    }
-    inv
-}
-
-/// Inverse of an affine transform `[M | t]` (`M` invertible): `[M⁻¹ | −M⁻¹ t]`. The calibration
-/// rotations are orthonormal only to ~1e-7 (7 printed digits); inverting them exactly keeps the
-/// first OXTS pose the identity to rounding instead of to 1e-7.
-fn affine_inverse(m: &Mat4) -> Mat4 {
-    let a = |i: usize, j: usize| m[i][j];
-    let det = a(0, 0) * (a(1, 1) * a(2, 2) - a(1, 2) * a(2, 1)) - a(0, 1) * (a(1, 0) * a(2, 2) - a(1, 2) * a(2, 0))
-        + a(0, 2) * (a(1, 0) * a(2, 1) - a(1, 1) * a(2, 0));
-    let mut inv = identity();
-    for i in 0..3 {
-        for j in 0..3 {
-            // Cofactor of (j, i) over det: the adjugate's (i, j) entry.
-            let (r0, r1) = ((j + 1) % 3, (j + 2) % 3);
-            let (c0, c1) = ((i + 1) % 3, (i + 2) % 3);
-            inv[i][j] = (a(r0, c0) * a(r1, c1) - a(r0, c1) * a(r1, c0)) / det;
-        }
-    }
-    for i in 0..3 {
-        inv[i][3] = -(0..3).map(|k| inv[i][k] * m[k][3]).sum::<f64>();
-    }
-    inv
-}
-
-fn rigid(r: &[f64], t: &[f64]) -> Mat4 {
-    let mut m = identity();
-    for i in 0..3 {
-        for j in 0..3 {
-            m[i][j] = r[i * 3 + j];
-        }
-        m[i][3] = t[i];
-    }
-    m
-}
-
-fn with_translation(m: &Mat4, t: [f64; 3]) -> Mat4 {
-    let mut out = *m;
-    for (row, v) in out.iter_mut().zip(t) {
-        row[3] = v;
-    }
-    out
-}
-
-fn translation(m: &Mat4) -> [f64; 3] {
-    [m[0][3], m[1][3], m[2][3]]
-}
-
-/// Largest entry of `|RᵀR − I|` of the rotation block.
-fn orthonormality_error(m: &Mat4) -> f64 {
-    let mut worst = 0.0f64;
-    for i in 0..3 {
-        for j in 0..3 {
-            let dot: f64 = (0..3).map(|k| m[k][i] * m[k][j]).sum();
-            let want = if i == j { 1.0 } else { 0.0 };
-            worst = worst.max((dot - want).abs());
-        }
-    }
-    worst
 }
 
 /// Parses a KITTI odometry pose file: one pose per non-blank line, 12 finite numbers, the first
@@ -358,7 +267,10 @@ pub fn read_gt_poses(gt: &Path, format: GtFormat, calib: Option<&Path>) -> Resul
     match format {
         GtFormat::Kitti => {
             if calib.is_some() {
-                return Err(Error::Invalid("--calib is for --gt-format oxts; a KITTI pose file needs none".into()));
+                return Err(Error::Invalid {
+                    what: "--calib".into(),
+                    why: "only for --gt-format oxts; a KITTI pose file needs none".into(),
+                });
             }
             read_kitti_poses(gt)
         }
@@ -408,14 +320,16 @@ fn dist2(a: &[f64; 3], b: &[f64; 3]) -> f64 {
 
 fn check_pair(gt: &[Mat4], pred: &[Mat4], min: usize) -> Result<()> {
     if gt.len() != pred.len() {
-        return Err(Error::Mismatch(format!(
-            "the prediction has {} poses, the ground truth {}: one pose per frame of the same frames is needed",
-            pred.len(),
-            gt.len()
-        )));
+        return Err(Error::Mismatch {
+            what: format!("the prediction has {} poses, the ground truth {}", pred.len(), gt.len()),
+            why: "one pose per frame of the same frames is needed".into(),
+        });
     }
     if gt.len() < min {
-        return Err(Error::Invalid(format!("{} poses; the snippet ATE needs at least {min}", gt.len())));
+        return Err(Error::Invalid {
+            what: format!("{} poses", gt.len()),
+            why: format!("the snippet ATE needs at least {min}"),
+        });
     }
     Ok(())
 }
@@ -488,11 +402,10 @@ fn largest_eigen_sym4(mut a: [[f64; 4]; 4]) -> (f64, [f64; 4]) {
 /// scale is 0 and `y` is fitted by its mean.
 pub fn sim3_ate(gt: &[[f64; 3]], pred: &[[f64; 3]]) -> Result<(f64, f64)> {
     if gt.len() != pred.len() || gt.is_empty() {
-        return Err(Error::Mismatch(format!(
-            "{} predicted and {} ground-truth positions; the alignment needs the same number, at least one",
-            pred.len(),
-            gt.len()
-        )));
+        return Err(Error::Mismatch {
+            what: format!("{} predicted and {} ground-truth positions", pred.len(), gt.len()),
+            why: "the alignment needs the same number, at least one".into(),
+        });
     }
     let n = gt.len() as f64;
     let mean = |ps: &[[f64; 3]]| -> [f64; 3] {
@@ -583,10 +496,10 @@ pub fn evaluate_pose(gt: &[Mat4], pred: &[Mat4]) -> Result<PoseMetrics> {
     let sim3_scale = sim3_scale * factor;
     if !(mean.is_finite() && std.is_finite() && ate_rmse.is_finite()) {
         let largest = gt.iter().flat_map(|m| (0..3).map(move |i| m[i][3].abs())).fold(0.0f64, f64::max);
-        return Err(Error::Invalid(format!(
-            "the trajectory metrics are not finite (snippet ATE {mean}, trajectory ATE {ate_rmse}): the ground \
-             truth's largest translation is {largest:e}, too large to square"
-        )));
+        return Err(Error::Invalid {
+            what: format!("the trajectory metrics are not finite (snippet ATE {mean}, trajectory ATE {ate_rmse})"),
+            why: format!("the ground truth's largest translation is {largest:e}, too large to square"),
+        });
     }
     Ok(PoseMetrics {
         n_frames: gt.len(),
@@ -614,7 +527,7 @@ pub fn pose_json(m: &PoseMetrics, gt_format: GtFormat) -> String {
         sim3_scale: f64,
         snippet_ate: &'a [f64],
     }
-    crate::json::to_text(
+    crate::json_layout::to_text(
         &PoseDoc {
             format: "kitti-eval-pose v1",
             gt_format,

@@ -214,8 +214,9 @@ pub(crate) fn summarize<'a>(root: &Path, frames: impl Iterator<Item = &'a FrameR
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::protocol::{scaled_frame, Crop, FrameProtocol, GtFrame, GtMask, PredKind};
-    use crate::resize::Coords;
+    use crate::gt::GtFrame;
+    use crate::opencv_resize::Coords;
+    use crate::protocol::{scaled_frame, Crop, FrameProtocol, GtMask, PredKind};
 
     fn proto() -> FrameProtocol {
         FrameProtocol {

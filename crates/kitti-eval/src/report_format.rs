@@ -14,9 +14,9 @@ use serde::Serialize;
 
 use crate::evaluate::{EvalReport, Mode, Protocol};
 use crate::metrics::{Metrics, METRIC_NAMES};
+use crate::opencv_resize::Coords;
 use crate::protocol::{Crop, GtMask, PredKind};
 use crate::regions::{FrameRegions, Region, RegionFrame, RegionReport, RegionSummary};
-use crate::resize::Coords;
 use crate::split::EvalSplit;
 use crate::velodyne::GtDepth;
 
@@ -333,7 +333,7 @@ pub fn json(report: &EvalReport) -> String {
             })
             .collect(),
     };
-    crate::json::to_text(&doc, true)
+    crate::json_layout::to_text(&doc, true)
 }
 
 /// Per-image CSV: `index,drive,frame,side,n_valid,ratio,abs_rel,…,a3` (full precision); with
