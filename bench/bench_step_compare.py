@@ -220,16 +220,19 @@ def main() -> None:
     )
     for label, o in heads:
         print(f"  {label}: {', '.join(f'{k}={v}' for k, v in o.items()) or 'the preset as it is'}")
-    head = f"{'preset':<11}{'threads':>8}{'batch':>6}{'steps':>6}" + "".join(f"{k + ' ms':>16}" for k in labels)
-    head += "".join(f"{labels[0] + '/' + k:>18}" for k in labels[1:]) + f"{'samples/s':>11}"
+    widths = [max(12, len(k) + 5) for k in labels]
+    ratio_widths = [max(10, len(labels[0]) + len(k) + 3) for k in labels[1:]]
+    head = f"{'preset':<11}{'threads':>8}{'batch':>6}{'steps':>6}"
+    head += "".join(f"{k + ' ms':>{w}}" for k, w in zip(labels, widths))
+    head += "".join(f"{labels[0] + '/' + k:>{w}}" for k, w in zip(labels[1:], ratio_widths)) + f"{'samples/s':>11}"
     print(head)
     print("-" * len(head))
     for preset, n_threads, batch, steps, medians in rows:
         ms = [medians[k] for k in labels]
         print(
             f"{preset:<11}{n_threads if args.device == 'cpu' else '-':>8}{batch:>6}{steps:>6}"
-            + "".join(f"{v:>16.0f}" for v in ms)
-            + "".join(f"{ms[0] / v:>18.2f}" for v in ms[1:])
+            + "".join(f"{v:>{w}.0f}" for v, w in zip(ms, widths))
+            + "".join(f"{ms[0] / v:>{w}.2f}" for v, w in zip(ms[1:], ratio_widths))
             + f"{1e3 * batch / ms[-1]:>11.2f}"
         )
     print(f"(samples/s of the last column's side; total {time.perf_counter() - started:.0f} s)")

@@ -431,6 +431,10 @@ _CPU_SMALL: dict[str, Any] = dict(
     image_every=100,
     num_workers=0,
     device="cpu",
+    # Channels-last layout: the same numbers (to float rounding), a faster step on two cores
+    # (issue 22, bench/bench_step_compare.py on the 2-core VM: cpu-synth 736 against 839 ms,
+    # cpu-real 802 against 897 ms at two threads).
+    channels_last=True,
 )
 # cpu-small with the pose head's output factor 0.1 instead of the paper's 0.01 (docs/recipes.md;
 # the study behind it: docs/studies.md).

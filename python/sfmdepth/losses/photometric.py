@@ -38,26 +38,17 @@ def _gaussian_window(dtype: torch.dtype, device: torch.device) -> torch.Tensor:
     return torch.outer(g, g).to(dtype=dtype, device=device)
 
 
-def _blur_1d(x: torch.Tensor, dim: int) -> torch.Tensor:
-    """``(a, b, a)`` along ``dim`` with the border reflected (``x[-1] = x[1]``, ``x[n] = x[n−2]``)."""
+def _blur_1d(x: torch.Tensor, dim: int, adjoint: bool = False) -> torch.Tensor:
+    """``(a, b, a)`` along ``dim`` with the border reflected (``x[-1] = x[1]``, ``x[n] = x[n−2]``),
+    or its adjoint: the same taps with zeros outside, and the two reflected taps (``x[1]`` read
+    for ``y[0]``, ``x[n−2]`` for ``y[n−1]``) folded back onto ``x[1]`` and ``x[n−2]``."""
     n = x.shape[dim]
     out = _CENTRE * x
     out.narrow(dim, 1, n - 1).add_(x.narrow(dim, 0, n - 1), alpha=_EDGE)
     out.narrow(dim, 0, n - 1).add_(x.narrow(dim, 1, n - 1), alpha=_EDGE)
-    out.narrow(dim, 0, 1).add_(x.narrow(dim, 1, 1), alpha=_EDGE)
-    out.narrow(dim, n - 1, 1).add_(x.narrow(dim, n - 2, 1), alpha=_EDGE)
-    return out
-
-
-def _blur_1d_adjoint(g: torch.Tensor, dim: int) -> torch.Tensor:
-    """The adjoint of :func:`_blur_1d`: the same taps with zeros outside, and the two reflected
-    taps (``x[1]`` read for ``y[0]``, ``x[n−2]`` for ``y[n−1]``) folded back."""
-    n = g.shape[dim]
-    out = _CENTRE * g
-    out.narrow(dim, 1, n - 1).add_(g.narrow(dim, 0, n - 1), alpha=_EDGE)
-    out.narrow(dim, 0, n - 1).add_(g.narrow(dim, 1, n - 1), alpha=_EDGE)
-    out.narrow(dim, 1, 1).add_(g.narrow(dim, 0, 1), alpha=_EDGE)
-    out.narrow(dim, n - 2, 1).add_(g.narrow(dim, n - 1, 1), alpha=_EDGE)
+    first, last = (1, n - 2) if adjoint else (0, n - 1)
+    out.narrow(dim, first, 1).add_(x.narrow(dim, 1 - first, 1), alpha=_EDGE)
+    out.narrow(dim, last, 1).add_(x.narrow(dim, 2 * n - 3 - last, 1), alpha=_EDGE)
     return out
 
 
@@ -71,7 +62,7 @@ class _GaussianBlur(torch.autograd.Function):
     @staticmethod
     @torch.autograd.function.once_differentiable
     def backward(ctx, grad: torch.Tensor) -> torch.Tensor:  # noqa: D102
-        return _blur_1d_adjoint(_blur_1d_adjoint(grad, 2), 3)
+        return _blur_1d(_blur_1d(grad, 2, adjoint=True), 3, adjoint=True)
 
 
 def gaussian_blur(x: torch.Tensor) -> torch.Tensor:
