@@ -310,7 +310,7 @@ def infer(
     from tqdm import tqdm
 
     from .data.images import resize_rgb_uint8, save_png_atomic
-    from .depth_files import point_cloud, save_kitti_depth_png, save_ply
+    from .depth_formats import point_cloud, save_kitti_depth_png, save_ply
     from .files import write_text_atomic
 
     formats = tuple(dict.fromkeys(formats))

@@ -12,7 +12,7 @@ import pytest
 from PIL import Image
 
 from sfmdepth import cli
-from sfmdepth.depth_files import KITTI_DEPTH_MAX, kitti_depth_png_values, point_cloud, save_kitti_depth_png, save_ply
+from sfmdepth.depth_formats import KITTI_DEPTH_MAX, kitti_depth_png_values, point_cloud, save_kitti_depth_png, save_ply
 
 PLY_VERTEX = np.dtype([("x", "<f4"), ("y", "<f4"), ("z", "<f4"), ("r", "u1"), ("g", "u1"), ("b", "u1")])
 

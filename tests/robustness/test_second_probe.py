@@ -328,7 +328,7 @@ def test_a_missing_ground_truth_png_fails_before_any_frame_is_written(tmp_path, 
     # WEAK: --scale-from-gt with a missing PNG failed after frames were written.
     import warpcore.kitti  # noqa: F401 (the reader of the PNGs)
 
-    from sfmdepth.depth_files import save_kitti_depth_png
+    from sfmdepth.depth_formats import save_kitti_depth_png
 
     frames = _frames(tmp_path / "frames", ["a.png", "b.png"])
     gt = tmp_path / "gt"
