@@ -19,7 +19,7 @@ sys.path.insert(0, str(REPO / "tests"))
 from conftest import kitti_sample_root  # noqa: E402
 
 from sfmdepth.data import KittiRawDataset  # noqa: E402
-from sfmdepth.data.images import read_rgb_uint8  # noqa: E402
+from sfmdepth.data.image_io import read_rgb_uint8  # noqa: E402
 from sfmdepth.data.prepare import prepare  # noqa: E402
 from sfmdepth.data.synth import synthesize  # noqa: E402
 

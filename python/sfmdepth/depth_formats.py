@@ -20,7 +20,7 @@ from typing import Union
 
 import numpy as np
 
-from .data.images import check_shape, save_png16_atomic
+from .data.image_io import check_shape, save_png16_atomic
 from .files import write_atomic
 
 PathLike = Union[str, "os.PathLike[str]"]

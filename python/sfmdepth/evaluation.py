@@ -16,7 +16,7 @@ from typing import Any, Optional
 import numpy as np
 import warpcore.kitti
 
-from .data.images import save_npy_atomic
+from .data.image_io import save_npy_atomic
 from .data.kitti import read_split
 
 #: The seven metrics of every KITTI depth table, in the monodepth2 order.

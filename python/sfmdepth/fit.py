@@ -50,7 +50,7 @@ from .config import PRESETS, SIZE_MULTIPLE, TrainConfig, config_from_preset, par
 from .data.folder import VideoFolderDataset
 from .data.intrinsics import read_intrinsics_json
 from .data.footage import image_size, video_size
-from .data.images import image_files
+from .data.image_io import image_files
 from .data.kitti import intrinsics_from_calib
 from .files import lock_folder, write_text_atomic
 from .predict import INFER_FORMATS, infer

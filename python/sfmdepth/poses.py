@@ -217,7 +217,7 @@ def _iter_frames(
     every: int,
     max_frames: int | None,
 ) -> Iterator[tuple[str, np.ndarray]]:
-    from .data.images import read_rgb_uint8
+    from .data.image_io import read_rgb_uint8
     from .data.footage import iter_inputs
 
     if split_frames is not None:
@@ -248,7 +248,7 @@ def predict_trajectory(
     Returns:
         ``(names, traj)``: a name per frame and ``(N, 4, 4)`` float64 poses, ``traj[0] = I``.
     """
-    from .data.images import resize_rgb_uint8
+    from .data.image_io import resize_rgb_uint8
     from .geometry import pose_vec_to_mat
 
     if (source is None) == (split_file is None) or (split_file is None) != (data_root is None):

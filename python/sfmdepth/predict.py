@@ -20,7 +20,7 @@ import torch
 from .checkpoint import config_of, load_checkpoint_file, load_weights
 from .config import TrainConfig
 from .data.footage import image_inputs, image_size, iter_inputs, read_intrinsics
-from .data.images import save_npy_atomic
+from .data.image_io import save_npy_atomic
 from .distributed import resolve_device
 from .viz import rgb_from_disp  # noqa: F401 (re-exported: predict.rgb_from_disp)
 
@@ -111,7 +111,7 @@ def predict_split(
     Returns:
         The written paths, in split order.
     """
-    from .data.images import load_rgb
+    from .data.image_io import load_rgb
     from .data.kitti import read_split
 
     if batch_size < 1:
@@ -309,7 +309,7 @@ def infer(
 
     from tqdm import tqdm
 
-    from .data.images import resize_rgb_uint8, save_png_atomic
+    from .data.image_io import resize_rgb_uint8, save_png_atomic
     from .depth_formats import point_cloud, save_kitti_depth_png, save_ply
     from .files import write_text_atomic
 

@@ -83,7 +83,7 @@ def test_real_kitti_chain_train_predict_eval(tmp_path, kitti_sample, capsys):
     for d in depths:
         assert d.dtype == np.float32 and d.shape == (32, 64) and np.all(d > 0) and np.all(np.isfinite(d))
     # Prediction = the EMA net's fused depth of the resized image: recompute it independently.
-    from sfmdepth.data.images import load_rgb
+    from sfmdepth.data.image_io import load_rgb
     from sfmdepth.models import DepthNet, depth_from_disps
 
     ckpt = train.load_checkpoint_file(run / "checkpoints" / "last.pt")

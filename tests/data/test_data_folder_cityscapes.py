@@ -11,7 +11,7 @@ import pytest
 from PIL import Image
 
 from sfmdepth.data import CityscapesSequenceDataset, DataError, VideoFolderDataset
-from sfmdepth.data.images import resize_rgb_uint8
+from sfmdepth.data.image_io import resize_rgb_uint8
 
 W0, H0 = 96, 64
 

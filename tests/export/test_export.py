@@ -17,7 +17,7 @@ import pytest
 import torch
 
 from sfmdepth import cli, export, predict
-from sfmdepth.data.images import load_rgb
+from sfmdepth.data.image_io import load_rgb
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "train"))
 from tinydata import HEIGHT, WIDTH  # noqa: E402

@@ -17,7 +17,7 @@ import torch
 
 import warpcore.kitti
 from sfmdepth import cli, poses
-from sfmdepth.data.images import save_png_atomic
+from sfmdepth.data.image_io import save_png_atomic
 
 DRIVE = "2011_09_26/2011_09_26_drive_0013_sync"
 

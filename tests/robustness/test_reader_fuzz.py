@@ -18,7 +18,7 @@ from PIL import Image
 
 from sfmdepth import checkpoint
 from sfmdepth.data.errors import DataError
-from sfmdepth.data.images import read_rgb_uint8
+from sfmdepth.data.image_io import read_rgb_uint8
 from sfmdepth.data.kitti import intrinsics_from_calib, read_split
 
 EXAMPLES = int(os.environ.get("SFMDEPTH_FUZZ_EXAMPLES", "60"))

@@ -24,7 +24,7 @@ from PIL import Image
 from sfmdepth import checkpoint, cli, config, files, predict, study, train
 from sfmdepth.data.errors import DataError
 from sfmdepth.data.folder import VideoFolderDataset, intrinsics_from_json
-from sfmdepth.data.images import read_rgb_uint8, save_png_atomic
+from sfmdepth.data.image_io import read_rgb_uint8, save_png_atomic
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "train"))
 from tinydata import TinyDataset, tiny_config  # noqa: E402

@@ -14,7 +14,7 @@ import torch
 from PIL import Image
 
 from sfmdepth import checkpoint, cli, files, predict, train
-from sfmdepth.data.images import read_rgb_uint8
+from sfmdepth.data.image_io import read_rgb_uint8
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "train"))
 from tinydata import TinyDataset, tiny_config  # noqa: E402

@@ -30,7 +30,7 @@ plus an intrinsics JSON). Bad data raise `DataError` (a `ValueError`) naming the
 from __future__ import annotations
 
 from .errors import DataError
-from .images import load_rgb
+from .image_io import load_rgb
 from .kitti import KittiRawDataset, SplitEntry, intrinsics_from_calib, read_split
 
 __all__ = [

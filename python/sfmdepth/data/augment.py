@@ -17,7 +17,7 @@ from typing import Tuple
 
 import numpy as np
 
-from .images import check_shape
+from .image_io import check_shape
 
 __all__ = [
     "BRIGHTNESS_RANGE",

@@ -24,7 +24,7 @@ from torch.utils.data import Dataset
 
 from .augment import build_sample
 from .errors import DataError
-from .images import read_rgb_uint8, resize_rgb_uint8, scale_intrinsics
+from .image_io import read_rgb_uint8, resize_rgb_uint8, scale_intrinsics
 
 __all__ = ["KEEP_TOP_FRACTION", "CityscapesSequenceDataset"]
 

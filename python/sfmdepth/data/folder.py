@@ -1,6 +1,6 @@
 """Your own camera: a folder of frames, or a video file, plus an intrinsics JSON.
 
-Frames are the image files of the folder (``sfmdepth.data.images.image_files``: the suffixes of
+Frames are the image files of the folder (``sfmdepth.data.image_io.image_files``: the suffixes of
 ``IMAGE_SUFFIXES``), in natural name order (``f9.png`` before ``f10.png``); a video file is decoded with imageio-ffmpeg (imageio's ffmpeg
 backend) once, at construction, and kept in memory at the training size (H·W·3 bytes a frame);
 a folder's frames are decoded on first use and kept too (up to :data:`FRAME_CACHE_BYTES`).
@@ -24,7 +24,7 @@ from .augment import build_sample
 from .errors import DataError
 from .footage import video_size
 from .intrinsics import Intrinsics, intrinsics_from_json, read_intrinsics_json
-from .images import IMAGE_SUFFIXES, image_files, read_rgb_uint8, resize_rgb_uint8, scale_intrinsics
+from .image_io import IMAGE_SUFFIXES, image_files, read_rgb_uint8, resize_rgb_uint8, scale_intrinsics
 
 __all__ = [
     "IMAGE_SUFFIXES",

@@ -1,7 +1,7 @@
 """A user's footage as frames: one image file, a folder of images, or a video file.
 
 The one reader behind ``infer``, ``poses`` and ``fit``: names and order of the inputs (a folder's
-images in natural name order, ``sfmdepth.data.images.image_files``; a video's frames as
+images in natural name order, ``sfmdepth.data.image_io.image_files``; a video's frames as
 ``frame_000000`` …), the size cap of ``config.check_image_size`` before anything is decoded, and
 the camera's intrinsics from an intrinsics JSON or a KITTI calibration.
 """
@@ -17,7 +17,7 @@ import numpy as np
 
 from ..config import check_image_size
 from .errors import DataError
-from .images import IMAGE_SUFFIXES
+from .image_io import IMAGE_SUFFIXES
 
 #: Video files ``infer``, ``poses`` and ``fit`` accept (decoded with imageio-ffmpeg).
 VIDEO_SUFFIXES = (".mp4", ".avi", ".mov", ".mkv", ".webm", ".m4v", ".gif")
@@ -31,7 +31,7 @@ def image_inputs(source: Path, every: int = 1, max_frames: int | None = None) ->
         FileNotFoundError: no such input.
         ValueError: a folder without images, or an input that is no image, video or folder.
     """
-    from .images import image_files
+    from .image_io import image_files
 
     if source.is_dir():
         files = image_files(source, "sfmdepth")
@@ -58,7 +58,7 @@ def iter_inputs(source: Path, every: int = 1, max_frames: int | None = None) -> 
     are refused before they are decoded.
     """
     from ..config import check_image_size
-    from .images import read_rgb_uint8
+    from .image_io import read_rgb_uint8
 
     images = image_inputs(source, every, max_frames)
     if images is not None:
@@ -95,7 +95,7 @@ def read_intrinsics(path: Path, camera: int) -> Callable[[tuple[int, int]], np.n
     """The pixel K of each frame size from an intrinsics JSON (the typed reader of ``--dataset
     video``) or a KITTI ``calib_cam_to_cam.txt``; the file is read and checked here, once."""
     from .intrinsics import read_intrinsics_json
-    from .images import scale_intrinsics
+    from .image_io import scale_intrinsics
     from .kitti import intrinsics_from_calib
 
     if not path.is_file():

@@ -35,7 +35,7 @@ import warpcore.kitti as kitti
 
 from .augment import build_sample
 from .errors import DataError
-from .images import check_shape, read_rgb_uint8, scale_intrinsics
+from .image_io import check_shape, read_rgb_uint8, scale_intrinsics
 
 __all__ = [
     "SIDE_TO_CAMERA",

@@ -7,7 +7,7 @@ holds every frame a split needs (targets and both neighbours)::
     <out>/<H>x<W>/manifest.json                                 format, size, source root
     <out>/<H>x<W>/<date>/<drive>/image_0<cam>/data/%010d.npy    uint8 (3, H, W)
 
-Pixels are those of `sfmdepth.data.images.read_rgb_uint8` (Pillow bilinear, uint8), so
+Pixels are those of `sfmdepth.data.image_io.read_rgb_uint8` (Pillow bilinear, uint8), so
 ``KittiRawDataset(..., cache_dir=out)`` yields the same samples bit for bit. Existing cache files
 are kept (a rerun resumes); every frame is checked against its calibration's image size.
 """
@@ -23,7 +23,7 @@ from pathlib import Path
 from typing import Dict, Tuple
 
 from .errors import DataError
-from .images import read_rgb_uint8, save_npy_atomic, write_atomic
+from .image_io import read_rgb_uint8, save_npy_atomic, write_atomic
 from .kitti import CACHE_FORMAT, SOURCE_OFFSETS, cache_frame_path, cache_root, intrinsics_from_calib, read_split
 
 __all__ = ["prepare", "add_arguments", "run"]
