@@ -12,7 +12,7 @@ from typing import List
 
 import numpy as np
 
-from ..images import save_npy_atomic, save_png16_atomic, save_png_atomic, write_atomic
+from ..image_io import save_npy_atomic, save_png16_atomic, save_png_atomic, write_atomic
 from .camera import _render_camera
 from .lidar import _render_lidar
 from .rig import FRAME_RATE_HZ, T_C0_C2, T_C0_C3, SynthRig, rig_calibration
