@@ -41,7 +41,13 @@ import torch
 
 from .checkpoint import config_of, load_checkpoint_file, load_weights
 from .config import TrainConfig
+from .data.footage import iter_inputs
+from .data.image_io import read_rgb_uint8, resize_rgb_uint8
+from .data.kitti import read_split
 from .distributed import resolve_device
+from .files import write_text_atomic
+from .geometry import pose_vec_to_mat
+from .models import pose_net_for
 
 #: ``sfmdepth poses --format``.
 POSE_FORMATS = ("kitti", "tum")
@@ -73,7 +79,6 @@ def load_pose_model(
     Returns:
         ``(pose_net, config)``.
     """
-    from .models import pose_net_for
 
     ckpt = load_checkpoint_file(checkpoint, map_location="cpu")
     cfg = config_of(ckpt, checkpoint)
@@ -187,7 +192,6 @@ def frames_from_split(data_root: str | os.PathLike, split_file: str | os.PathLik
             split order (the pose net and the chaining assume neighbouring frames).
         FileNotFoundError: an image is missing.
     """
-    from .data.kitti import read_split
 
     entries = read_split(split_file)
     first = entries[0]
@@ -217,9 +221,6 @@ def _iter_frames(
     every: int,
     max_frames: int | None,
 ) -> Iterator[tuple[str, np.ndarray]]:
-    from .data.image_io import read_rgb_uint8
-    from .data.footage import iter_inputs
-
     if split_frames is not None:
         for name, path in split_frames:
             yield name, read_rgb_uint8(path)[0]
@@ -248,8 +249,6 @@ def predict_trajectory(
     Returns:
         ``(names, traj)``: a name per frame and ``(N, 4, 4)`` float64 poses, ``traj[0] = I``.
     """
-    from .data.image_io import resize_rgb_uint8
-    from .geometry import pose_vec_to_mat
 
     if (source is None) == (split_file is None) or (split_file is None) != (data_root is None):
         raise ValueError("give an input (video or image folder), or --data and --split; not both")
@@ -322,7 +321,6 @@ def write_trajectory(
     Returns:
         The files written (the trajectory first).
     """
-    from .files import write_text_atomic
 
     if fmt not in POSE_FORMATS:
         raise ValueError(f"--format must be one of {', '.join(POSE_FORMATS)}, got {fmt!r}")

@@ -9,6 +9,8 @@ per-image median scaling (``--pred-kind depth``).
 from __future__ import annotations
 
 import contextlib
+import json
+import math
 import os
 import sys
 from pathlib import Path
@@ -16,12 +18,18 @@ from typing import Any, Callable, Iterator, Sequence, TypeVar
 
 import numpy as np
 import torch
+import warpcore.kitti
+from tqdm import tqdm
 
 from .checkpoint import config_of, load_checkpoint_file, load_weights
 from .config import TrainConfig
 from .data.footage import image_inputs, image_size, iter_inputs, read_intrinsics
-from .data.image_io import save_npy_atomic
+from .data.image_io import load_rgb, resize_rgb_uint8, save_npy_atomic, save_png_atomic
+from .data.kitti import read_split
+from .depth_formats import point_cloud, save_kitti_depth_png, save_ply
 from .distributed import resolve_device
+from .files import lock_folder, prepare_output_folder, write_text_atomic
+from .models import depth_from_disps, depth_net_for
 from .viz import rgb_from_disp  # noqa: F401 (re-exported: predict.rgb_from_disp)
 
 _T = TypeVar("_T")
@@ -43,7 +51,6 @@ def load_depth_model(
     Returns:
         ``(depth_net, config)``.
     """
-    from .models import depth_net_for
 
     ckpt = load_checkpoint_file(checkpoint, map_location="cpu")
     cfg = config_of(ckpt, checkpoint)
@@ -63,7 +70,6 @@ def depth_from_images(net: torch.nn.Module, imgs: torch.Tensor) -> torch.Tensor:
     Returns:
         ``(B, 1, H, W)`` float32 depth.
     """
-    from .models import depth_from_disps
 
     disps = net(imgs)
     return depth_from_disps(disps, imgs.shape[-2], imgs.shape[-1]).float()
@@ -111,8 +117,6 @@ def predict_split(
     Returns:
         The written paths, in split order.
     """
-    from .data.image_io import load_rgb
-    from .data.kitti import read_split
 
     if batch_size < 1:
         raise ValueError(f"batch_size must be >= 1, got {batch_size}")
@@ -160,7 +164,6 @@ def _is_prediction_file(p: Path) -> bool:
 def output_folder(out: Path, overwrite: bool, owned: Callable[[Path], bool], what: str) -> Iterator[Path]:
     """The output folder of ``predict`` and ``infer``, held for the block: locked against a second
     command (``files.lock_folder``), then the output-folder policy (``files.prepare_output_folder``)."""
-    from .files import lock_folder, prepare_output_folder
 
     if out.exists() and not out.is_dir():
         raise FileExistsError(f"--out {out} is a file, not a folder")
@@ -200,8 +203,6 @@ def _gt_path(gt_dir: Path, name: str) -> Path:
 
 def _gt_scale(gt_dir: Path, name: str, depth: np.ndarray) -> float:
     """Median scale ``median(gt) / median(pred)`` over the pixels with ground truth (KITTI PNG)."""
-    import warpcore.kitti
-
     path = _gt_path(gt_dir, name)
     gt = warpcore.kitti.gt_depth_from_png(path)
     if gt.shape != depth.shape:
@@ -304,15 +305,6 @@ def infer(
     Returns:
         Every file written, in order (``depth_scale.json`` last).
     """
-    import json
-    import math
-
-    from tqdm import tqdm
-
-    from .data.image_io import resize_rgb_uint8, save_png_atomic
-    from .depth_formats import point_cloud, save_kitti_depth_png, save_ply
-    from .files import write_text_atomic
-
     formats = tuple(dict.fromkeys(formats))
     unknown = [f for f in formats if f not in INFER_FORMATS]
     if unknown or not formats:

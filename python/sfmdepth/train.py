@@ -26,6 +26,7 @@ the live model (they are statistics, not weights).
 
 from __future__ import annotations
 
+import contextlib
 import copy
 import dataclasses
 import math
@@ -33,6 +34,7 @@ import os
 import random
 import signal
 import sys
+import threading
 import time
 from pathlib import Path
 from typing import Any, Callable, Iterator
@@ -46,13 +48,21 @@ from .checkpoint import (  # noqa: F401 (re-exported: the run folder's names)
     CHECKPOINT_DIR,
     CHECKPOINT_FORMAT,
     LAST_CHECKPOINT,
+    CheckpointError,
+    config_of,
     existing_checkpoints,
     load_checkpoint_file,
+    load_weights,
     save_checkpoint_file,
 )
 from .config import TrainConfig
 from .data import build_dataset  # noqa: F401 (re-exported)
 from .distributed import DistInfo, resolve_device, setup_distributed, teardown_distributed  # noqa: F401 (DistInfo re-exported)
+from .files import lock_folder, remove_stale_temps
+from .geometry import forward_warp, inverse_warp, mean_normalize, pose_vec_to_mat
+from .losses import objective, supervised_objective
+from .models import depth_net_for, pose_net_for, pose_width
+from .viz import colormap_disparity
 
 # Exit codes of an interrupted run: the shell's 128 + signal number convention.
 EXIT_SIGNAL_BASE = 128
@@ -97,7 +107,6 @@ class ResumableSampler(DistributedSampler):
 
 def build_nets(cfg: TrainConfig) -> tuple[torch.nn.Module, torch.nn.Module]:
     """Fresh (DepthNet, PoseNet) for ``cfg``; the weights depend only on ``cfg.seed``."""
-    from .models import depth_net_for, pose_net_for
 
     torch.manual_seed(cfg.seed)
     depth_net = depth_net_for(cfg, encoder_weights=True)
@@ -239,7 +248,6 @@ class Trainer:
         taus: list[torch.Tensor] | None,
     ) -> dict[str, torch.Tensor]:
         """The objective of docs/design.md with the run's switches; raises on a non-finite term."""
-        from .losses import objective
 
         losses = objective(
             batch["img_tgt"],
@@ -268,7 +276,6 @@ class Trainer:
     ) -> dict[str, torch.Tensor]:
         """The supervised ceiling: ``supervised_objective`` (scale-invariant log loss of every
         scale's depth against ``batch["depth_gt"]``); raises on a non-finite term."""
-        from .losses import supervised_objective
 
         if "depth_gt" not in batch:
             raise ValueError(
@@ -299,6 +306,7 @@ class Trainer:
         if not self.info.is_main:
             return
         if self._writer is None:
+            # Here, not at the top: tensorboard's import costs a second and only a logging run needs it.
             from torch.utils.tensorboard import SummaryWriter
 
             self._writer = SummaryWriter(str(self.run_dir / "tb"))
@@ -316,9 +324,6 @@ class Trainer:
         poses: torch.Tensor | None,
         taus: list[torch.Tensor] | None,
     ) -> None:
-        from .geometry import forward_warp, inverse_warp, mean_normalize, pose_vec_to_mat
-        from .viz import colormap_disparity
-
         w = self._writer
         disps = [d.detach() for d in disps]
         for s, disp in enumerate(disps):
@@ -435,7 +440,6 @@ class Trainer:
 
     def remove_stale_temps(self) -> None:
         """Delete the temporary files that a killed run left in ``checkpoints/`` (main process)."""
-        from .files import remove_stale_temps
 
         if self.info.is_main:
             removed = remove_stale_temps(self.run_dir / CHECKPOINT_DIR)
@@ -460,8 +464,6 @@ class Trainer:
             CheckpointError: a damaged or foreign file, or a checkpoint of another architecture
                 (the differing option is named).
         """
-        from .checkpoint import CheckpointError, config_of, load_weights
-        from .models import pose_width
 
         ckpt = load_checkpoint_file(path, "cpu")
         src = config_of(ckpt, path)
@@ -542,7 +544,7 @@ class Trainer:
         (``cfg.steps``, which the learning-rate schedule and the checkpoints follow; ``fit
         --minutes`` re-plans from the measured step time). Only with ``steps=None``.
         """
-        from tqdm import tqdm
+        from tqdm import tqdm  # the progress bar only; keeps `import sfmdepth.train` light
 
         target = self.cfg.steps if steps is None else self.step + steps
         self.remove_stale_temps()
@@ -608,7 +610,6 @@ class Trainer:
 
 def threading_is_main() -> bool:
     """Signal handlers can only be installed from the main thread."""
-    import threading
 
     return threading.current_thread() is threading.main_thread()
 
@@ -617,9 +618,6 @@ def run_lock(run_dir: Path) -> Any:
     """The run folder's lock (``files.lock_folder``), held by the main process of the run: two
     ``train`` on one ``--run-dir`` would otherwise both write its config and checkpoints. The
     other processes of a ``torchrun`` job share the folder with their rank 0."""
-    import contextlib
-
-    from .files import lock_folder
 
     if int(os.environ.get("RANK", "0")) != 0:
         return contextlib.nullcontext(run_dir)
@@ -663,10 +661,6 @@ def resume_run(
         ValueError: ``config.json`` and the checkpoint disagree, or ``--steps`` is below the step
             the run has reached.
     """
-    from dataclasses import fields, replace
-
-    from .checkpoint import config_of
-
     run_dir = Path(run_dir)
     saved = run_dir / "config.json"
     if not saved.is_file():
@@ -678,7 +672,7 @@ def resume_run(
         in_ckpt = config_of(ckpt, last)
         differ = [
             f.name
-            for f in fields(TrainConfig)
+            for f in dataclasses.fields(TrainConfig)
             if f.name not in overrides and getattr(on_disk, f.name) != getattr(in_ckpt, f.name)
         ]
         if differ:
@@ -687,7 +681,7 @@ def resume_run(
                 f"--resume: {saved} differs from the config inside {last} ({shown}); the run continues the "
                 "checkpoint's config: give a change as an option (e.g. --steps) or restore config.json"
             )
-        cfg = replace(in_ckpt, **overrides)
+        cfg = dataclasses.replace(in_ckpt, **overrides)
         cfg.validate()
         return _train(cfg, run_dir, ckpt, dataset, progress)
 
