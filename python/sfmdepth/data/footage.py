@@ -14,10 +14,13 @@ from pathlib import Path
 from typing import Callable, Iterator
 
 import numpy as np
+from PIL import Image
 
 from ..config import check_image_size
 from .errors import DataError
-from .image_io import IMAGE_SUFFIXES
+from .image_io import IMAGE_SUFFIXES, image_files, read_rgb_uint8, scale_intrinsics
+from .intrinsics import read_intrinsics_json
+from .kitti import intrinsics_from_calib
 
 #: Video files ``infer``, ``poses`` and ``fit`` accept (decoded with imageio-ffmpeg).
 VIDEO_SUFFIXES = (".mp4", ".avi", ".mov", ".mkv", ".webm", ".m4v", ".gif")
@@ -31,7 +34,6 @@ def image_inputs(source: Path, every: int = 1, max_frames: int | None = None) ->
         FileNotFoundError: no such input.
         ValueError: a folder without images, or an input that is no image, video or folder.
     """
-    from .image_io import image_files
 
     if source.is_dir():
         files = image_files(source, "sfmdepth")
@@ -57,15 +59,13 @@ def iter_inputs(source: Path, every: int = 1, max_frames: int | None = None) -> 
     after that many kept ones. Images and frames beyond the size cap (``config.MAX_IMAGE_PIXELS``)
     are refused before they are decoded.
     """
-    from ..config import check_image_size
-    from .image_io import read_rgb_uint8
 
     images = image_inputs(source, every, max_frames)
     if images is not None:
         for name, p in images:  # only the kept files are decoded
             yield name, read_rgb_uint8(p)[0]
         return
-    import imageio.v3 as iio
+    import imageio.v3 as iio  # here: only video input needs imageio and its plugins
 
     n = kept = 0
     try:
@@ -94,9 +94,6 @@ def iter_inputs(source: Path, every: int = 1, max_frames: int | None = None) -> 
 def read_intrinsics(path: Path, camera: int) -> Callable[[tuple[int, int]], np.ndarray]:
     """The pixel K of each frame size from an intrinsics JSON (the typed reader of ``--dataset
     video``) or a KITTI ``calib_cam_to_cam.txt``; the file is read and checked here, once."""
-    from .intrinsics import read_intrinsics_json
-    from .image_io import scale_intrinsics
-    from .kitti import intrinsics_from_calib
 
     if not path.is_file():
         raise FileNotFoundError(f"--intrinsics: {path} not found")
@@ -113,10 +110,6 @@ def intrinsics_for(path: Path, size_wh: tuple[int, int], camera: int) -> np.ndar
 
 def image_size(path: Path) -> tuple[int, int]:
     """``(W, H)`` from an image file's header (nothing is decoded), within the size cap."""
-    from PIL import Image
-
-    from ..config import check_image_size
-    from .errors import DataError
 
     try:
         with Image.open(path) as pil:
