@@ -27,6 +27,7 @@ from __future__ import annotations
 
 import contextlib
 import dataclasses
+import hashlib
 import json
 import os
 import shutil
@@ -36,7 +37,13 @@ import time
 from pathlib import Path
 from typing import Any, Sequence
 
+import torch
+from tqdm import tqdm
 
+
+from .. import config, train
+from ..config import TrainConfig
+from ..data import synth as synth_mod
 from ..demo import DEFAULT_STEPS
 from ..evaluation import (
     METRICS,
@@ -46,6 +53,8 @@ from ..evaluation import (
     write_true_depth,
 )
 from ..files import lock_folder
+from ..predict import predict_split
+from ..train import CHECKPOINT_DIR, LAST_CHECKPOINT, load_checkpoint_file
 from ..version import git_commit
 from .report import (
     BASELINE_CONSTANT,
@@ -82,7 +91,6 @@ def _json_ready(d: Any) -> Any:
 def _comparable(cfg: dict[str, Any], out: Path) -> dict[str, Any]:
     """A config dict for comparison: keys missing from an older file at their defaults (as
     ``TrainConfig.from_dict`` reads it), paths inside the study folder relative (a moved study still matches)."""
-    from ..config import TrainConfig
 
     cfg = _json_ready(TrainConfig.from_dict(cfg).to_dict())
     for key in ("data", "split"):
@@ -111,7 +119,6 @@ def _test_set_id(out: Path, data_root: Path, test_split: Path) -> dict[str, Any]
     must not put runs and baselines scored on different frames in one table). Paths inside the
     study folder are kept relative to it (a moved study is the same study); None while the split
     does not exist (a synthetic set not rendered yet)."""
-    import hashlib
 
     if not test_split.is_file():
         return None
@@ -157,8 +164,6 @@ def _evaluate(pred_dir: Path, data_root: Path, test_split: Path) -> dict[str, An
 
 
 def _eval_checkpoint(ckpt: Path, data_root: Path, test_split: Path, scratch: Path) -> dict[str, Any]:
-    from ..predict import predict_split
-
     pred = scratch / "pred"
     if pred.exists():
         shutil.rmtree(pred)
@@ -169,7 +174,6 @@ def _eval_checkpoint(ckpt: Path, data_root: Path, test_split: Path, scratch: Pat
 # --------------------------------------------------------------------------------- data
 def _prepare_synth(out: Path, synth: dict[str, Any]) -> Path:
     """Render the synthetic set into ``out/data`` once; reuse a complete one with the same arguments."""
-    from ..data import synth as synth_mod
 
     root = out / "data"
     marker = root / _SYNTH_MARKER
@@ -203,7 +207,6 @@ class _Run:
 
     def checkpoint(self, step: int) -> Path:
         """The numbered checkpoint of ``step`` (step 0 is the untrained net)."""
-        from ..train import CHECKPOINT_DIR
 
         return self.run_dir / CHECKPOINT_DIR / f"step_{step:07d}.pt"
 
@@ -214,7 +217,6 @@ def _run_state(run: _Run, out: Path, steps: int, eval_every: int, with_regions: 
     A run evaluated without region rows counts as trained but not evaluated when the study's test
     data has moving-object masks (``with_regions``).
     """
-    from ..train import CHECKPOINT_DIR, LAST_CHECKPOINT, load_checkpoint_file
 
     want = _comparable(run.cfg.to_dict(), out)
 
@@ -249,7 +251,6 @@ def _run_state(run: _Run, out: Path, steps: int, eval_every: int, with_regions: 
 
 def _train_run(run: _Run, steps: int, eval_every: int, bar: Any, done: int) -> dict[str, Any]:
     """Train (or continue from ``done`` steps) one run to ``steps``, updating ``bar`` per chunk; returns its timing."""
-    from .. import train
 
     timing_path = run.run_dir / "timing.json"
     timing = _read_json(timing_path) if timing_path.is_file() else {"train_seconds": 0.0, "steps_timed": 0}
@@ -321,7 +322,6 @@ def _evaluate_run(
 
 def _prune_checkpoints(run: _Run, steps: int) -> None:
     """Delete the numbered checkpoints of an evaluated run except the final one (``last.pt`` stays)."""
-    from ..train import CHECKPOINT_DIR
 
     final = f"step_{steps:07d}.pt"
     for p in (run.run_dir / CHECKPOINT_DIR).glob("step_*.pt"):
@@ -385,7 +385,6 @@ def _baseline_reports(
     out: Path, data_root: Path, split: Path, pred_like_ckpt: Path, true_depth: bool
 ) -> dict[str, Any]:
     """kitti-eval of a constant depth (of the predictions' shape) and, if asked and present, the true depth."""
-    from ..predict import predict_split
 
     result: dict[str, Any] = {}
     with tempfile.TemporaryDirectory(prefix=".baselines-", dir=out) as scratch:
@@ -462,10 +461,6 @@ def run_study(
             Added to finished runs without retraining.
         heldout_data: KITTI-layout root of ``heldout_split`` (default: the study's data root).
     """
-    import torch
-    from tqdm import tqdm
-
-    from .. import config
 
     out = Path(out_dir).resolve()
     chosen = resolve_variants(variants)
