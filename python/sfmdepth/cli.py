@@ -11,30 +11,9 @@ import sys
 from pathlib import Path
 from typing import Callable, Sequence
 
+from .threads import add_threads_option, apply_threads
+
 EXIT_ERROR = 2
-#: Upper bound of --threads: more torch threads than this is a typo, not a machine.
-MAX_THREADS = 1024
-
-
-def _add_threads(p: argparse.ArgumentParser) -> None:
-    p.add_argument(
-        "--threads",
-        type=int,
-        default=0,
-        help="torch CPU threads (0 = torch's default, one per core). Use 1 when another "
-        "process shares the cores: 2-thread torch slows down by an order of magnitude "
-        "when it competes for a core",
-    )
-
-
-def _apply_threads(args: argparse.Namespace) -> None:
-    n = getattr(args, "threads", 0) or 0
-    if not 0 <= n <= MAX_THREADS:
-        raise ValueError(f"--threads must be between 0 (torch's default) and {MAX_THREADS}, got {n}")
-    if n:
-        import torch
-
-        torch.set_num_threads(n)
 
 
 def _add_overwrite(p: argparse.ArgumentParser) -> None:
@@ -64,7 +43,7 @@ def _add_train(sub: argparse._SubParsersAction) -> None:
     )
     config.add_arguments(p)
     p.add_argument("--no-progress", action="store_true", help="no tqdm bar")
-    _add_threads(p)
+    add_threads_option(p)
     p.set_defaults(func=_cmd_train)
 
 
@@ -105,7 +84,7 @@ def _add_predict(sub: argparse._SubParsersAction) -> None:
         "the pred_disps.npy of monodepth2's evaluate_depth.py --ext_disp_to_eval",
     )
     _add_overwrite(p)
-    _add_threads(p)
+    add_threads_option(p)
     p.set_defaults(func=_cmd_predict)
 
 
@@ -161,7 +140,7 @@ def _add_infer(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--every", type=int, default=1, help="keep every N-th image or video frame")
     p.add_argument("--max-frames", type=int, help="stop after this many images or frames")
     _add_overwrite(p)
-    _add_threads(p)
+    add_threads_option(p)
     p.set_defaults(func=_cmd_infer)
 
 
@@ -215,7 +194,7 @@ def _add_poses(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--fps", type=float, default=DEFAULT_FPS, help="frame rate for TUM timestamps (index / fps)")
     p.add_argument("--every", type=int, default=1, help="keep every N-th image or video frame")
     p.add_argument("--max-frames", type=int, help="stop after this many images or frames")
-    _add_threads(p)
+    add_threads_option(p)
     p.set_defaults(func=_cmd_poses)
 
 
@@ -282,7 +261,7 @@ def _add_fit(sub: argparse._SubParsersAction) -> None:
         "a model for other footage (README 'Depth for your video').",
     )
     fit.add_arguments(p)
-    _add_threads(p)
+    add_threads_option(p)
     p.set_defaults(func=_cmd_fit)
 
 
@@ -343,7 +322,7 @@ def _add_figure(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--split", required=True, type=Path, help="split file of the frame")
     p.add_argument("--line", type=int, default=0, help="0-based split line to show (default: %(default)s)")
     p.add_argument("--out", required=True, type=Path, help="output PNG")
-    _add_threads(p)
+    add_threads_option(p)
     p.set_defaults(func=_cmd_figure)
 
 
@@ -393,7 +372,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     args.argv = argv  # the command line as given, for reports (sfmdepth study)
     try:
         if args.command in ("fit", "train", "predict", "infer", "poses", "figure"):
-            _apply_threads(args)
+            apply_threads(getattr(args, "threads", 0) or 0)
         return int(args.func(args))
     except KeyboardInterrupt:
         print(f"sfmdepth {args.command}: interrupted", file=sys.stderr)

@@ -23,6 +23,7 @@ from . import config, predict, train
 from .data import synth
 from .evaluation import format_table, kitti_eval, regions_root, write_constant, write_true_depth
 from .files import write_text_atomic
+from .threads import add_threads_option, apply_threads
 
 DEFAULT_STEPS = 300
 # A small dataset renders in well under a minute: 2 training drives + 1 test drive of 50 frames.
@@ -50,13 +51,10 @@ def main(argv: Sequence[str] | None = None) -> int:
         default=DEFAULT_TEXTURE_GRAIN,
         help="fine texture grain of the synthetic world (sfmdepth synth --texture-grain; default %(default)s)",
     )
-    parser.add_argument("--threads", type=int, default=0, help="torch CPU threads (0 = torch's default)")
+    add_threads_option(parser)
     args = parser.parse_args(argv)
 
-    if args.threads:
-        import torch
-
-        torch.set_num_threads(args.threads)
+    apply_threads(args.threads)
     t0 = time.perf_counter()
     out = Path(args.out)
     if out.exists():

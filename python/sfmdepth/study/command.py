@@ -10,6 +10,7 @@ from pathlib import Path
 
 from ..config import parse_overrides
 from ..demo import DEFAULT_DRIVES, DEFAULT_FRAMES, DEFAULT_STEPS, DEFAULT_TEXTURE_GRAIN
+from ..threads import add_threads_option, check_threads
 from .runner import StudyStopped, run_study
 from .variants import DEFAULT_SEEDS, DEFAULT_VARIANTS, RESERVED_KEYS, VARIANTS, split_list
 
@@ -57,7 +58,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     h = p.add_argument_group("held-out split (scored apart: frames the study neither trains nor is tuned on)")
     h.add_argument("--heldout-split", help="split file scored with every run's final checkpoint")
     h.add_argument("--heldout-data", help="KITTI-layout root of --heldout-split (default: the study's data)")
-    p.add_argument("--threads", type=int, default=0, help="torch CPU threads (0 = torch's default)")
+    add_threads_option(p)
     p.add_argument(
         "--set",
         dest="overrides",
@@ -115,7 +116,7 @@ def run_from_args(args: argparse.Namespace) -> int:
             test_split=args.test_split,
             synth=synth or None,
             overrides=parse_overrides(args.overrides, reserved=RESERVED_KEYS, owner="the study"),
-            threads=args.threads,
+            threads=check_threads(args.threads),
             progress=not args.no_progress,
             command=command,
             keep_checkpoints=args.keep_checkpoints,
