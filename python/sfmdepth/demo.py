@@ -54,7 +54,10 @@ def main(argv: Sequence[str] | None = None) -> int:
     add_threads_option(parser)
     args = parser.parse_args(argv)
 
-    apply_threads(args.threads)
+    try:
+        apply_threads(args.threads)
+    except ValueError as exc:
+        parser.error(str(exc))
     t0 = time.perf_counter()
     out = Path(args.out)
     if out.exists():
