@@ -12,14 +12,12 @@ from __future__ import annotations
 import os
 import zipfile
 from pathlib import Path
-from typing import TYPE_CHECKING, Any
+from typing import Any
 
 import torch
 
+from .config import TrainConfig
 from .files import write_atomic
-
-if TYPE_CHECKING:
-    from .config import TrainConfig
 
 #: Version of the checkpoint layout (``Trainer.state_dict``).
 CHECKPOINT_FORMAT = 1
@@ -105,8 +103,6 @@ def config_of(ckpt: dict[str, Any], path: str | os.PathLike) -> "TrainConfig":
     Raises:
         CheckpointError: no config, or one that is not a valid :class:`TrainConfig`.
     """
-    from .config import TrainConfig
-
     try:
         cfg = TrainConfig.from_dict(ckpt["config"])
         cfg.validate()

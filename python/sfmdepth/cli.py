@@ -2,6 +2,9 @@
 
 Every subcommand returns an exit code; bad input prints ``sfmdepth <cmd>: error: <message>`` on
 stderr and returns 2 (usage/data) — never a bare traceback.
+
+The subcommands' modules are imported inside the functions that build and run them, not at the
+top: ``sfmdepth --help`` and ``sfmdepth eval`` must start without importing torch (seconds).
 """
 
 from __future__ import annotations
@@ -377,8 +380,10 @@ def main(argv: Sequence[str] | None = None) -> int:
     except KeyboardInterrupt:
         print(f"sfmdepth {args.command}: interrupted", file=sys.stderr)
         return 130
-    except (ValueError, TypeError, OSError) as exc:
-        # Data and usage errors from every layer carry a message naming the file/shape/value.
+    except (ValueError, OSError) as exc:
+        # Data and usage errors from every layer carry a message naming the file/shape/value. A
+        # TypeError is not among them: it is a bug (a wrong dtype or argument inside sfmdepth) and
+        # keeps its traceback.
         print(f"sfmdepth {args.command}: error: {exc}", file=sys.stderr)
         return EXIT_ERROR
 

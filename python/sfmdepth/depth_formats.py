@@ -19,6 +19,7 @@ from pathlib import Path
 from typing import Union
 
 import numpy as np
+import warpcore
 
 from .data.image_io import check_shape, save_png16_atomic
 from .files import write_atomic
@@ -58,8 +59,6 @@ def point_cloud(depth: np.ndarray, K: np.ndarray, rgb: np.ndarray) -> tuple[np.n
     Returns:
         ``(points (N, 3) float32, colours (N, 3) uint8)`` in row-major pixel order.
     """
-    import warpcore
-
     check_shape(depth, (None, None), "depth")
     h, w = depth.shape
     check_shape(K, (3, 3), "K")

@@ -19,12 +19,17 @@ from __future__ import annotations
 import io
 import json
 import os
+import warnings
 from pathlib import Path
 from typing import Any, Optional
 
 import torch
 
+from .config import check_image_size
 from .files import write_atomic
+from .models.depth import STRIDE
+from .models.fusion import fuse
+from .predict import load_depth_model
 from .version import git_commit
 
 FORMATS = ("onnx", "torchscript")
@@ -41,8 +46,6 @@ class ExportedDepth(torch.nn.Module):
         self.depth_net = depth_net
 
     def forward(self, rgb: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
-        from .models.fusion import fuse
-
         depth = fuse(self.depth_net(rgb), rgb.shape[-2], rgb.shape[-1])
         return depth, 1.0 / depth
 
@@ -63,10 +66,6 @@ def export_model(
     Raises:
         FileNotFoundError, ValueError: a missing or bad checkpoint, format or size (nothing written).
     """
-    from .config import check_image_size
-    from .models.depth import STRIDE
-    from .predict import load_depth_model
-
     if fmt not in FORMATS:
         raise ValueError(f"export format must be one of {FORMATS}, got {fmt!r}")
     net, cfg = load_depth_model(checkpoint, "cpu", use_ema=not raw_weights)
@@ -99,8 +98,6 @@ def export_model(
     buf = io.BytesIO()
     with torch.no_grad():
         if fmt == "torchscript":
-            import warnings
-
             with warnings.catch_warnings():
                 # torch marks TorchScript deprecated in favour of torch.export; it is still what
                 # C++ (libtorch) and mobile runtimes load, which is why users ask for it.
@@ -119,13 +116,11 @@ def export_model(
 
 def _export_onnx(model: torch.nn.Module, example: torch.Tensor, buf: io.BytesIO, meta: dict[str, Any]) -> None:
     try:
-        import onnx
+        import onnx  # the optional 'export' extra: only the ONNX format needs it
     except ImportError:
         raise ValueError(
             "ONNX export needs the optional dependencies: pip install '.[export]' (onnx and onnxruntime)"
         ) from None
-    import warnings
-
     raw = io.BytesIO()
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")  # the legacy exporter's deprecation notice
@@ -151,14 +146,12 @@ def read_metadata(path: str | os.PathLike) -> dict[str, Any]:
     """The metadata of an exported file (either format)."""
     path = Path(path)
     if path.suffix == ".onnx":
-        import onnx
+        import onnx  # the optional extra, as above
 
         props = {p.key: p.value for p in onnx.load(str(path), load_external_data=False).metadata_props}
         if METADATA_KEY not in props:
             raise ValueError(f"{path} has no {METADATA_KEY} metadata (not exported by sfmdepth)")
         return json.loads(props[METADATA_KEY])
-    import warnings
-
     extra = {"sfmdepth.json": ""}
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", FutureWarning)  # TorchScript's deprecation notice

@@ -23,6 +23,7 @@ from pathlib import Path
 from typing import Sequence
 
 import numpy as np
+from PIL import Image
 import torch
 import warpcore.kitti
 
@@ -87,11 +88,11 @@ def moving_objects_figure(
     Raises:
         ValueError: a line out of range, or data without true depth or masks for it.
     """
+    # matplotlib here, not at the top: its import costs a second and only the figure needs it.
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
-    from PIL import Image
 
     entries = read_split(split)
     if not 0 <= line < len(entries):

@@ -159,7 +159,7 @@ def lock_folder(folder: PathLike, what: str) -> Iterator[Path]:
 
 
 def _acquire(lock_path: Path, what: str, folder: Path):  # -> TextIO
-    import fcntl
+    import fcntl  # POSIX only: imported where the lock is taken, not when files.py is read
 
     for _ in range(100):
         f = open(lock_path, "a+")  # noqa: SIM115 (held open by the caller)

@@ -47,7 +47,7 @@ def rgb_from_disp(disp: np.ndarray) -> np.ndarray:
 
 def colormap_disparity(disp) -> "torch.Tensor":  # noqa: F821 (torch is imported lazily)
     """A torch disparity map ``(H, W)`` as a ``(3, H, W)`` float32 RGB tensor in [0, 1]."""
-    import torch
+    import torch  # here: the numpy helpers above serve callers that never load torch
 
     rgb = rgb_from_disp(disp.detach().float().cpu().numpy())
     return torch.from_numpy(rgb).permute(2, 0, 1).float() / 255.0

@@ -29,7 +29,11 @@ plus an intrinsics JSON). Bad data raise `DataError` (a `ValueError`) naming the
 
 from __future__ import annotations
 
+from torch.utils.data import ConcatDataset
+
+from .cityscapes import CityscapesSequenceDataset
 from .errors import DataError
+from .folder import VideoFolderDataset
 from .image_io import load_rgb
 from .kitti import KittiRawDataset, SplitEntry, intrinsics_from_calib, read_split
 
@@ -49,7 +53,6 @@ __all__ = [
 def build_dataset(cfg):
     """The training set that ``cfg.dataset`` of a ``TrainConfig`` names (``cityscapes+kitti``
     concatenates both, the paper's "CK")."""
-    from torch.utils.data import ConcatDataset
 
     def kitti():
         if not cfg.data or not cfg.split:
@@ -66,8 +69,6 @@ def build_dataset(cfg):
         )
 
     def cityscapes():
-        from .cityscapes import CityscapesSequenceDataset
-
         if not cfg.cityscapes_data:
             raise ValueError(f"--dataset {cfg.dataset} needs --cityscapes-data (Cityscapes root)")
         return CityscapesSequenceDataset(cfg.cityscapes_data, cfg.height, cfg.width, augment=cfg.augment, seed=cfg.seed)
@@ -78,21 +79,6 @@ def build_dataset(cfg):
         return cityscapes()
     if cfg.dataset == "cityscapes+kitti":
         return ConcatDataset([cityscapes(), kitti()])
-    from .folder import VideoFolderDataset
-
     if not cfg.data or not cfg.intrinsics:
         raise ValueError("--dataset video needs --data (video file or frame folder) and --intrinsics (JSON)")
     return VideoFolderDataset(cfg.data, cfg.intrinsics, cfg.height, cfg.width, augment=cfg.augment, seed=cfg.seed)
-
-
-def __getattr__(name: str):
-    # The two other loaders are imported on first use: most runs need only one dataset.
-    if name == "CityscapesSequenceDataset":
-        from .cityscapes import CityscapesSequenceDataset
-
-        return CityscapesSequenceDataset
-    if name == "VideoFolderDataset":
-        from .folder import VideoFolderDataset
-
-        return VideoFolderDataset
-    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")

@@ -16,6 +16,7 @@ from dataclasses import dataclass
 from typing import Tuple
 
 import numpy as np
+import torch
 
 from .image_io import check_shape
 
@@ -154,8 +155,6 @@ def build_sample(
         ``{"img_tgt", "img_srcs", "K", "index"}`` as documented in `sfmdepth.data`, plus
         ``"depth_gt"`` ``(1, H, W)`` when `depth_gt` is given.
     """
-    import torch
-
     prev, tgt, nxt = (f.astype(np.float32) / np.float32(255.0) for f in frames_uint8)
     img_srcs = np.stack([prev, nxt])
     K = np.array(K, copy=True)

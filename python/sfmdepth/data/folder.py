@@ -79,7 +79,7 @@ class VideoFolderDataset(Dataset):
         self._K = scale_intrinsics(K, self.full_size, (self.width, self.height)).astype(np.float32)
 
     def _decode_video(self) -> Tuple[List[np.ndarray], Tuple[int, int]]:
-        import imageio_ffmpeg
+        import imageio_ffmpeg  # only video input needs it
 
         exe = imageio_ffmpeg.get_ffmpeg_exe()
         w0, h0 = video_size(self.path)

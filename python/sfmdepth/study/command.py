@@ -9,6 +9,7 @@ from pathlib import Path
 
 
 from ..config import parse_overrides
+from .. import config
 from ..demo import DEFAULT_DRIVES, DEFAULT_FRAMES, DEFAULT_STEPS, DEFAULT_TEXTURE_GRAIN
 from ..threads import add_threads_option, check_threads
 from .runner import StudyStopped, run_study
@@ -18,8 +19,6 @@ from .variants import DEFAULT_SEEDS, DEFAULT_VARIANTS, RESERVED_KEYS, VARIANTS, 
 # --------------------------------------------------------------------------------- command line
 def add_arguments(p: argparse.ArgumentParser) -> None:
     """The ``sfmdepth study`` options."""
-    from .. import config
-
     p.add_argument("--out", required=True, help="study folder (an existing one is resumed)")
     p.add_argument(
         "--variants",

@@ -20,7 +20,7 @@ from ..evaluation import (
     flat_metrics,
     region_key,
 )
-from ..files import write_text_atomic
+from ..files import write_atomic, write_text_atomic
 from .variants import VARIANT_LABELS
 
 BASELINE_CONSTANT = "constant depth"
@@ -241,7 +241,7 @@ def _csv(metrics: dict[str, list[dict[str, Any]]], steps: int, eval_every: int) 
 
 def _plot(doc: dict[str, Any], path: Path) -> bool:
     """AbsRel vs step per variant (mean, min–max band over seeds), baselines dashed; False without matplotlib."""
-    try:
+    try:  # matplotlib is optional here: without it the study writes no plot
         import matplotlib
 
         matplotlib.use("Agg")
@@ -277,8 +277,6 @@ def _plot(doc: dict[str, Any], path: Path) -> bool:
     buf = io.BytesIO()
     fig.savefig(buf, format="png")
     plt.close(fig)
-    from ..files import write_atomic
-
     write_atomic(path, lambda f: f.write(buf.getvalue()))
     return True
 
