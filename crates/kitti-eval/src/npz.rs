@@ -17,7 +17,7 @@ use std::io::{BufReader, Read};
 use std::path::{Path, PathBuf};
 
 use crate::error::{Error, Result};
-use crate::gt::GtFrame;
+use crate::gt::frame::GtFrame;
 use crate::npy::{self, AnyHeader, DType};
 use crate::pickle::{self, RawArray};
 

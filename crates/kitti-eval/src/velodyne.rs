@@ -15,7 +15,7 @@ use std::path::Path;
 
 use crate::calib::CameraCalib;
 use crate::error::{Error, Result};
-use crate::gt::GtFrame;
+use crate::gt::frame::GtFrame;
 
 crate::choice::choice_enum! {
     /// Which depth a LiDAR ground-truth pixel stores.
