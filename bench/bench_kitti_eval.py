@@ -385,7 +385,7 @@ def export_rows(raw: Path, split: Path, what: str, kitti) -> None:
         np.savez_compressed(CACHE / "gt_depths.npz", data=np.array(maps))
 
     ms_md2_script = best_ms(monodepth2_script, repeat=1)
-    # Same maps? Ours rebuilt from the exported folder (module docs of kitti-eval's gt.rs) vs numpy.
+    # Same maps? Ours rebuilt from the exported folder (module docs of kitti-eval's gt/mod.rs) vs numpy.
     o, pix, dep = np.load(out / "offsets.npy"), np.load(out / "pixels.npy"), np.load(out / "depth.npy")
     maps_np = numpy_export(raw, split, "minimum.at")
     same = all(np.array_equal(ours(i, m), m.ravel()) for i, m in enumerate(maps_np))
