@@ -110,3 +110,14 @@ def test_reference_moments_give_the_same_error():
 def test_blur_refuses_images_smaller_than_2x2():
     with pytest.raises(ValueError, match="at least 2×2"):
         gaussian_blur(torch.zeros(1, 1, 1, 5, dtype=F64))
+
+
+def test_rewrite_keeps_the_gradient_with_respect_to_the_images():
+    # The fixed images' SSIM moments are computed once, but still inside the graph: an image that
+    # requires a gradient gets the same one as from the previous objective.
+    img_tgt, img_srcs, disps, poses, _, K = _scene(5, with_tau=False)
+    img_tgt, img_srcs = img_tgt.requires_grad_(), img_srcs.requires_grad_()
+    new = torch.autograd.grad(objective(img_tgt, img_srcs, disps, poses, None, K)["total"], (img_tgt, img_srcs))
+    old = torch.autograd.grad(objective_before(img_tgt, img_srcs, disps, poses, None, K)["total"], (img_tgt, img_srcs))
+    for gn, go in zip(new, old):
+        torch.testing.assert_close(gn, go, rtol=1e-9, atol=1e-12)

@@ -182,9 +182,10 @@ def objective(
     K_n = K.repeat(NUM_SOURCES, 1, 1)
     srcs = img_srcs.transpose(0, 1).reshape(n, 3, h, w)
     tgts = img_tgt.repeat(NUM_SOURCES, 1, 1, 1)
-    with torch.no_grad():
-        tgt_ref = tuple(t.repeat(NUM_SOURCES, 1, 1, 1) for t in ssim_reference(img_tgt))
-        src_ref = ssim_reference(srcs) if forward else None
+    # Not under no_grad: images that require a gradient keep it (training images do not, so no
+    # graph is built for these).
+    tgt_ref = tuple(t.repeat(NUM_SOURCES, 1, 1, 1) for t in ssim_reference(img_tgt))
+    src_ref = ssim_reference(srcs) if forward else None
     identity = None
     if automask or (tau_gate and taus is not None):
         identity = photometric_error(srcs, tgts, y_reference=tgt_ref)
