@@ -150,10 +150,8 @@ def test_ema_follows_the_tf_formula(tmp_path):
 
 def test_non_finite_loss_names_step_and_term(tmp_path, monkeypatch):
     # The objective returns NaN for one per-scale term at the third call: the run must stop at
-    # step 3 and name exactly that term.
-    import sfmdepth.losses
-
-    real = sfmdepth.losses.objective
+    # step 3 and name exactly that term. (Patched where the trainer looks it up: train.objective.)
+    real = train.objective
     calls = {"n": 0}
 
     def poisoned(*args, **kwargs):
@@ -163,7 +161,7 @@ def test_non_finite_loss_names_step_and_term(tmp_path, monkeypatch):
             out["smooth_disp/2"] = out["smooth_disp/2"] * float("nan")
         return out
 
-    monkeypatch.setattr(sfmdepth.losses, "objective", poisoned)
+    monkeypatch.setattr(train, "objective", poisoned)
     trainer = train.Trainer(tiny_config(steps=5), tmp_path / "run", dataset=TinyDataset(6), progress=False)
     with pytest.raises(train.NonFiniteLossError, match=r"step 3: term 'smooth_disp/2' = nan"):
         trainer.train()
