@@ -10,6 +10,7 @@ instead of resuming from silently damaged weights.
 from __future__ import annotations
 
 import os
+import shutil
 import zipfile
 from pathlib import Path
 from typing import Any
@@ -31,8 +32,26 @@ class CheckpointError(ValueError):
 
 
 def save_checkpoint_file(obj: Any, path: str | os.PathLike) -> Path:
-    """``torch.save`` atomically: never a torn checkpoint, whatever interrupts the write."""
-    return write_atomic(Path(path), lambda f: torch.save(obj, f))
+    """``torch.save`` atomically: never a torn checkpoint, whatever interrupts the write.
+
+    Raises:
+        OSError: the write failed; torch reports a full disk only as an ``iostream error``, so the
+            message names the file and the free space left on its disk.
+    """
+    path = Path(path)
+    try:
+        return write_atomic(path, lambda f: torch.save(obj, f))
+    except (RuntimeError, OSError) as exc:
+        errno = exc.errno if isinstance(exc, OSError) else None
+        raise OSError(errno, f"cannot write checkpoint {path}: {exc} ({_free_space(path.parent)})") from exc
+
+
+def _free_space(folder: Path) -> str:
+    try:
+        free = shutil.disk_usage(folder).free
+    except OSError as exc:
+        return f"free space unknown: {exc}"
+    return f"{free / 2**20:.0f} MiB free on its disk"
 
 
 def verify_checkpoint_file(path: str | os.PathLike) -> None:

@@ -63,6 +63,30 @@ def test_empty_checkpoint_says_so(tmp_path):
         checkpoint.load_checkpoint_file(empty)
 
 
+def test_full_disk_while_saving_a_checkpoint_names_the_file_and_leaves_nothing(tmp_path, monkeypatch):
+    # A full disk reaches torch.save as a failed write on its file object; torch reports it only as
+    # "iostream error" / "unexpected pos" (seen in CI), which names neither the file nor the cause.
+    class FullDisk:
+        def __init__(self, f):
+            self.f, self.left = f, 4096
+
+        def write(self, data):
+            if len(data) > self.left:
+                raise OSError(28, "No space left on device")
+            self.left -= len(data)
+            return self.f.write(data)
+
+        def flush(self):
+            self.f.flush()
+
+    real = checkpoint.write_atomic
+    monkeypatch.setattr(checkpoint, "write_atomic", lambda path, write: real(path, lambda f: write(FullDisk(f))))
+    path = tmp_path / "last.pt"
+    with pytest.raises(OSError, match=r"cannot write checkpoint .*last\.pt.*MiB free"):
+        checkpoint.save_checkpoint_file({"w": torch.zeros(100_000)}, path)
+    assert list(tmp_path.iterdir()) == []  # no torn file, no temp file
+
+
 def test_foreign_pickle_gets_no_weights_only_hint(tmp_path):
     import argparse
 
