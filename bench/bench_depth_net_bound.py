@@ -27,28 +27,16 @@ from __future__ import annotations
 
 import json
 import os
-import statistics
 import subprocess
 import sys
-import time
-from typing import Callable
+
+from benchtools import median_ms
 
 REPEATS = int(os.environ.get("SFMDEPTH_BENCH_REPEATS", "5"))
 THREAD_LIST = [int(t) for t in os.environ.get("SFMDEPTH_BENCH_THREAD_LIST", "1,2").split(",")]
 #: (preset, batch): the CPU presets share one depth net (cpu-synth = cpu-real's net); the paper's
 #: ResNet-50 at 128×416 is measured at batch 2, as issue 22's paper row.
 CASES = (("cpu-synth", None), ("paper", 2))
-
-
-def median_ms(fn: Callable[[], object], repeats: int = REPEATS, warmup: int = 2) -> float:
-    for _ in range(warmup):
-        fn()
-    times = []
-    for _ in range(repeats):
-        t0 = time.perf_counter()
-        fn()
-        times.append((time.perf_counter() - t0) * 1e3)
-    return statistics.median(times)
 
 
 def worker(threads: int) -> dict:
@@ -67,7 +55,7 @@ def worker(threads: int) -> dict:
     out: dict = {"threads": threads, "cases": []}
 
     a, b = torch.randn(1024, 1024), torch.randn(1024, 1024)
-    out["matmul_gflops"] = 2 * 1024**3 / median_ms(lambda: a @ b) / 1e6
+    out["matmul_gflops"] = 2 * 1024**3 / median_ms(lambda: a @ b, REPEATS, warmup=2) / 1e6
     x = torch.randn(4, 128, 8, 28, requires_grad=True)
     w = torch.randn(128, 128, 3, 3, requires_grad=True)
     conv_flop = 3 * 2 * x.numel() * 128 * 9  # forward, input gradient, weight gradient
@@ -76,7 +64,7 @@ def worker(threads: int) -> dict:
         y = F.conv2d(x, w, padding=1)
         y.backward(torch.ones_like(y))
 
-    out["conv_gflops"] = conv_flop / median_ms(conv_step) / 1e6
+    out["conv_gflops"] = conv_flop / median_ms(conv_step, REPEATS, warmup=2) / 1e6
 
     for preset, batch in CASES:
         cfg = config_from_preset(preset)
@@ -102,8 +90,8 @@ def worker(threads: int) -> dict:
             net(img)
         by_module = forward.get_flop_counts()
         enc = sum(by_module.get("DepthNet.encoder", {}).values())
-        fp32 = median_ms(lambda: step(False))
-        bf16 = median_ms(lambda: step(True))
+        fp32 = median_ms(lambda: step(False), REPEATS, warmup=2)
+        bf16 = median_ms(lambda: step(True), REPEATS, warmup=2)
         out["cases"].append(
             {
                 "preset": preset,

@@ -48,20 +48,11 @@ def worker(spec: dict) -> None:
 
     torch.set_num_threads(spec["threads"])
     import sfmdepth
+    from benchtools import timed_step_overrides
     from sfmdepth.config import config_from_preset
     from sfmdepth.train import Trainer
 
-    overrides = dict(
-        data=spec["data"],
-        split=str(Path(spec["data"]) / "train_files.txt"),
-        device=spec["device"],
-        num_workers=0,
-        image_every=0,
-        log_every=10**9,
-        checkpoint_every=10**9,
-    )
-    if spec["batch"]:
-        overrides["batch_size"] = spec["batch"]
+    overrides = timed_step_overrides(spec["data"], spec["device"], spec["batch"])
     overrides.update(spec.get("overrides", {}))
     cfg = config_from_preset(spec["preset"], **overrides)
     with tempfile.TemporaryDirectory(prefix="sfmdepth-compare-run-") as run_dir:

@@ -16,9 +16,6 @@ torch threads than free cores make torch's OpenMP kernels many times slower, hen
 from __future__ import annotations
 
 import os
-import statistics
-import time
-from typing import Callable
 
 THREADS = int(os.environ.get("SFMDEPTH_BENCH_THREADS", "1"))
 os.environ.setdefault("RAYON_NUM_THREADS", str(THREADS))  # before warpcore starts its pool
@@ -29,21 +26,12 @@ import torch  # noqa: E402
 from sfmdepth import geometry as G  # noqa: E402
 from sfmdepth import losses as L  # noqa: E402
 
+from benchtools import median_ms  # noqa: E402
+
 torch.set_num_threads(THREADS)
 
 REPEATS = int(os.environ.get("SFMDEPTH_BENCH_REPEATS", "5"))
 B, H, W = 8, 128, 416
-
-
-def median_ms(fn: Callable[[], object], repeats: int = REPEATS, warmup: int = 1) -> float:
-    for _ in range(warmup):
-        fn()
-    times = []
-    for _ in range(repeats):
-        t0 = time.perf_counter()
-        fn()
-        times.append((time.perf_counter() - t0) * 1e3)
-    return statistics.median(times)
 
 
 def inputs(b: int, h: int, w: int, seed: int = 0):
@@ -126,8 +114,8 @@ def op_table() -> None:
     print(f"{'op':<24}{'warpcore ms':>13}{'torch ms':>11}{'torch/warpcore':>16}")
     with torch.no_grad():
         for name, torch_fn, wc_fn in ops:
-            t_ms = median_ms(torch_fn)
-            w_ms = median_ms(wc_fn) if wc is not None else float("nan")
+            t_ms = median_ms(torch_fn, REPEATS)
+            w_ms = median_ms(wc_fn, REPEATS) if wc is not None else float("nan")
             print(f"{name:<24}{w_ms:>13.2f}{t_ms:>11.2f}{t_ms / w_ms:>16.2f}")
 
 
@@ -143,7 +131,7 @@ def objective_timing() -> None:
     def fwd_bwd():
         L.objective(img, img_srcs, leaves[:3], p, leaves[3:], K)["total"].backward()
 
-    f_ms, fb_ms = median_ms(fwd), median_ms(fwd_bwd)
+    f_ms, fb_ms = median_ms(fwd, REPEATS), median_ms(fwd_bwd, REPEATS)
     print(
         f"\ntorch objective at {B}×3×{H}×{W}: forward {f_ms:.1f} ms, forward+backward {fb_ms:.1f} ms "
         f"(backward/forward {fb_ms / f_ms - 1:.2f})"

@@ -68,23 +68,14 @@ def worker(spec: dict) -> dict:
 
     import torch
 
+    from benchtools import timed_step_overrides
     from sfmdepth.config import config_from_preset
     from sfmdepth.train import Trainer, learning_rate
 
     if spec["threads"]:
         torch.set_num_threads(spec["threads"])
     cuda = spec["device"] == "cuda"
-    overrides = dict(
-        data=spec["data"],
-        split=str(Path(spec["data"]) / "train_files.txt"),
-        device=spec["device"],
-        num_workers=0,
-        image_every=0,
-        log_every=10**9,
-        checkpoint_every=10**9,
-    )
-    if spec["batch"]:
-        overrides["batch_size"] = spec["batch"]
+    overrides = timed_step_overrides(spec["data"], spec["device"], spec["batch"])
     cfg = config_from_preset(spec["preset"], **overrides)
     with tempfile.TemporaryDirectory(prefix="sfmdepth-bench-run-") as run_dir:
         trainer = Trainer(cfg, run_dir, progress=False)

@@ -23,19 +23,10 @@ import torch.nn.functional as F
 
 import warpcore as wc
 
+from benchtools import min_ms
+
 B, C, H, W = 8, 3, 128, 416
 REPEATS = int(os.environ.get("BENCH_REPEATS", "7"))
-
-
-def median_ms(fn, repeats: int = REPEATS) -> float:
-    """Minimum wall time in ms over ``repeats`` runs after one warm-up (name kept for brevity)."""
-    fn()  # warm-up (allocations, thread pools)
-    times = []
-    for _ in range(repeats):
-        t0 = time.perf_counter()
-        fn()
-        times.append((time.perf_counter() - t0) * 1e3)
-    return min(times)
 
 
 def interleaved_ms(fn_wc, fn_torch, repeats: int = REPEATS) -> tuple[float, float, float]:
@@ -56,7 +47,7 @@ def interleaved_ms(fn_wc, fn_torch, repeats: int = REPEATS) -> tuple[float, floa
 def copy_bandwidth_gbs() -> float:
     src = np.ones(64 * 1024 * 1024, np.float32)  # 256 MiB
     dst = np.empty_like(src)
-    ms = median_ms(lambda: np.copyto(dst, src), repeats=5)
+    ms = min_ms(lambda: np.copyto(dst, src), repeats=5)
     return 2 * src.nbytes / (ms * 1e-3) / 1e9  # read + write
 
 
@@ -237,7 +228,7 @@ def main() -> None:
         taus=[rng.uniform(-0.05, 0.05, (6, H >> s, W >> s)).astype(np.float32) for s in range(3)],
         K=K,
     )
-    ms_obj = median_ms(lambda: wc.objective(**sample), repeats=3)
+    ms_obj = min_ms(lambda: wc.objective(**sample), repeats=3)
     print(f"objective (one sample, 3 scales × 2 sources, forward on): {ms_obj:.1f} ms")
 
 
