@@ -125,6 +125,12 @@ def test_report_files(study_dir):
     md = (study_dir / "study.md").read_text()
     assert "| variant | seeds | AbsRel |" in md and "AbsRel at every evaluated step" in md
     assert "## Moving objects" in md and "moving pred/true" in md
+    # Every evaluated step (a study's budgets) shows the regions too, from the same JSON values.
+    per_step = md.split("## Moving-pixel AbsRel at every evaluated step", 1)[1].split("## ", 1)[0]
+    first = doc["variants"][VARIANTS[0]]["steps"]
+    want = " | ".join(f"{first[s]['moving/abs_rel']['mean']:.4f} ± n/a" for s in ("0", "2", "4"))
+    assert f"| {VARIANTS[0]} | {want} |" in per_step
+    assert "## Static-pixel AbsRel at every evaluated step" in md
     for name in (*VARIANTS, study.BASELINE_CONSTANT, study.BASELINE_TRUE):
         assert name in md
     assert "sample standard deviation" in md and doc["command"] in md and doc["git_commit"] in md

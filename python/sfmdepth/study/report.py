@@ -147,6 +147,33 @@ def _region_markdown(doc: dict[str, Any], final: str) -> list[str]:
     return lines
 
 
+#: The per-step tables: whole image always, the regions when every report has them.
+_PER_STEP = (
+    ("AbsRel", "abs_rel"),
+    ("Moving-pixel AbsRel", region_key("moving", "abs_rel")),
+    ("Static-pixel AbsRel", region_key("static", "abs_rel")),
+)
+
+
+def _per_step_markdown(doc: dict[str, Any]) -> list[str]:
+    """One table per metric of ``_PER_STEP``: variants × evaluated steps (a study's budgets)."""
+    eval_steps = [str(s) for s in doc["eval_steps"]]
+    lines: list[str] = []
+    for title, key in _PER_STEP:
+        if not all(key in v["steps"][s] for v in doc["variants"].values() for s in eval_steps):
+            continue
+        lines += [
+            f"## {title} at every evaluated step",
+            "",
+            "| variant | " + " | ".join(f"step {s}" for s in eval_steps) + " |",
+            "|" + "---|" * (len(eval_steps) + 1),
+        ]
+        for name, v in doc["variants"].items():
+            lines.append(f"| {name} | " + " | ".join(_fmt(v["steps"][s][key]) for s in eval_steps) + " |")
+        lines.append("")
+    return lines[:-1]
+
+
 def _markdown(doc: dict[str, Any]) -> str:
     steps, final = doc["steps"], str(doc["steps"])
     cols = ["variant", "seeds"] + [LABELS[k] for k in METRICS]
@@ -168,15 +195,7 @@ def _markdown(doc: dict[str, Any]) -> str:
         "",
     ]
     lines += _region_markdown(doc, final)
-    eval_steps = [str(s) for s in doc["eval_steps"]]
-    lines += [
-        "## AbsRel at every evaluated step",
-        "",
-        "| variant | " + " | ".join(f"step {s}" for s in eval_steps) + " |",
-        "|" + "---|" * (len(eval_steps) + 1),
-    ]
-    for name, v in doc["variants"].items():
-        lines.append(f"| {name} | " + " | ".join(_fmt(v["steps"][s]["abs_rel"]) for s in eval_steps) + " |")
+    lines += _per_step_markdown(doc)
     ho = doc.get("heldout")
     if ho:
         lines += [
