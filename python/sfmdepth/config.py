@@ -460,7 +460,9 @@ PRESETS: dict[str, dict[str, Any]] = {
     # where the ego-motion warp explains a pixel worse than no motion): moving-car AbsRel 0.318 +-
     # 0.080 against 0.540 +- 0.112 without the field, lower on every seed, static pixels 0.201 +-
     # 0.008 against 0.210 +- 0.004. The ungated field made the moving cars worse (0.858 +- 0.264).
-    # Experimental: the two-thread demo pair went the other way (moving 0.515 against 0.379).
+    # Opt-in: after the objective rewrite (seventh round, 4 seeds) moving 0.329 +- 0.069 against 0.405
+    # +- 0.038 at 300 steps (lower on every seed, static unchanged), but 0.256 against 0.282 at 900
+    # steps, within the spread; one two-thread pair went the other way (0.515 against 0.379).
     "cpu-synth-field": {
         **_CPU_RECIPE,
         "disp_head_init": "zero",
