@@ -54,10 +54,13 @@ from .data.image_io import image_files
 from .data.kitti import intrinsics_from_calib
 from .files import lock_folder, write_text_atomic
 from .predict import INFER_FORMATS, infer
+from .synthetic_start import CACHE_ENV, StartInterrupted, synthetic_start
 from .train import Trainer, run_lock
 from .version import git_commit
 
 FIT_FILE = "fit.json"
+#: ``--init synthetic``: start from the synthetic world's model (sfmdepth.synthetic_start).
+SYNTHETIC = "synthetic"
 INTRINSICS_FILE = "intrinsics.json"
 RUN_DIR = "run"
 DEPTH_DIR = "depth"
@@ -325,6 +328,8 @@ def fit(
     resume: bool = False,
     force: bool = False,
     progress: bool = True,
+    cache: Optional[Path] = None,
+    synthetic: Optional[dict[str, Any]] = None,
 ) -> int:
     """The body of ``sfmdepth fit`` (module docstring); returns the exit code (0 done, 128 +
     signal when interrupted, after which ``resume=True`` continues).
@@ -339,7 +344,10 @@ def fit(
         steps: Training steps, or None for ``minutes``.
         minutes: Budget of the whole job in minutes (default :data:`DEFAULT_MINUTES`).
         seed: Seed of weights, data order and augmentation.
-        init: Checkpoint whose weights the nets start from (``--init``).
+        init: Checkpoint whose weights the nets start from (``--init``), or :data:`SYNTHETIC`: the
+            synthetic start (:mod:`sfmdepth.synthetic_start`), built into ``cache`` if it is not
+            there yet (its time counts against ``minutes``); ``synthetic``: keyword arguments of
+            :func:`~sfmdepth.synthetic_start.synthetic_start` (``steps``, ``world``, ``overrides``).
         formats: ``sfmdepth infer`` formats of the depth files.
         resume: Continue the fit recorded in ``out_dir``.
         force: Replace a fit already in ``out_dir``.
@@ -392,6 +400,20 @@ def fit(
             size_wh = frame_size(frames)
             base["height"], base["width"] = training_size(size_wh, (preset_cfg.height, preset_cfg.width))
         write_text_atomic(out / INTRINSICS_FILE, json.dumps(intrinsics_json(intr, camera), indent=1) + "\n")
+        start: Optional[dict[str, Any]] = None
+        if init == SYNTHETIC:
+            # Inside the budget: its minutes (when it is built now) are the fit's.
+            arch = config_from_preset(preset, **{**base, **given})
+            try:
+                start_path, start = synthetic_start(arch, cache, progress=progress, **(synthetic or {}))
+            except StartInterrupted as exc:
+                print(
+                    "sfmdepth fit: stopped while building the synthetic start; the same command continues it",
+                    file=sys.stderr,
+                )
+                return exc.code
+            init = str(start_path)
+            start = {**{k: v for k, v in start.items() if k != "config"}, "path": init}
         cfg = config_from_preset(
             preset,
             **{**base, **given},
@@ -412,6 +434,7 @@ def fit(
             "overrides": {**base, **given},
             "seed": seed,
             "init": cfg.init or None,
+            **({"synthetic_start": start} if start is not None else {}),
             "formats": list(formats),
             "budget": {"steps": steps} if steps is not None else {"minutes": minutes or DEFAULT_MINUTES},
             "commit": git_commit(),
@@ -555,7 +578,17 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE",
                    help="a training option on top of the preset, e.g. lr=0.001 (repeatable)")  # fmt: skip
     p.add_argument("--seed", type=int, default=0, help="seed of weights, data order and augmentation")
-    p.add_argument("--init", help="start from this checkpoint's weights (same architecture as the preset)")
+    p.add_argument(
+        "--init",
+        help=f"start from this checkpoint's weights (same architecture as the preset), or '{SYNTHETIC}': from nets "
+        "trained on the synthetic world, made on this machine the first time (about 4 minutes of the budget) and "
+        "kept in --cache",
+    )
+    p.add_argument(
+        "--cache",
+        type=Path,
+        help=f"folder of the synthetic start (default ${CACHE_ENV} or ~/.cache/sfmdepth)",
+    )
     p.add_argument(
         "--format",
         default=",".join(DEFAULT_FORMATS),
@@ -583,4 +616,5 @@ def run_from_args(args: argparse.Namespace) -> int:
         resume=args.resume,
         force=args.force,
         progress=not args.no_progress,
+        cache=args.cache,
     )

@@ -11,10 +11,13 @@ import json
 
 import numpy as np
 import pytest
+import torch
 from PIL import Image
 
 from sfmdepth import cli, fit, train
-from sfmdepth.checkpoint import load_checkpoint_file
+from sfmdepth.checkpoint import CheckpointError, load_checkpoint_file
+from sfmdepth.config import config_from_preset
+from sfmdepth.synthetic_start import RECORD_FILE, START_FILE, WORLD, start_config, start_key, synthetic_start
 
 INTRINSICS = {"fx": 50.0, "fy": 48.0, "cx": 35.0, "cy": 20.0}
 
@@ -247,3 +250,103 @@ def test_training_size_keeps_the_aspect_ratio():
     for wh in ((1242, 375), (1920, 1080), (500, 500), (4000, 300)):
         h, w = fit.training_size(wh, (64, 224))
         assert h % 32 == 0 and w % 32 == 0 and h * w <= 1.1 * 64 * 224
+
+
+# --------------------------------------------------------------------------------- --init synthetic
+# The start (python/sfmdepth/synthetic_start.py) on a tiny world (2 drives of 4 frames at 64x32)
+# with cpu-tiny's architecture and a few steps: the mechanics, not what the start is worth.
+
+TINY = {
+    "steps": 3,
+    "world": {"num_drives": 2, "frames_per_drive": 4, "width": 64, "height": 32},
+    "overrides": {"height": 32, "width": 64, "batch_size": 2, "num_workers": 0, "autosave_minutes": 1e-6},
+}
+
+
+def _fit_synthetic(folder, intr, out, cache):
+    return fit.fit(
+        str(folder), str(out), intrinsics=str(intr), preset="cpu-tiny", steps=2, init=fit.SYNTHETIC,
+        cache=cache, progress=False, synthetic=TINY,
+    )  # fmt: skip
+
+
+def test_the_start_is_built_once_and_a_cached_start_fits_alike(clip, tmp_path, one_torch_thread):
+    folder, intr = clip
+    cache = tmp_path / "cache"
+    assert _fit_synthetic(folder, intr, tmp_path / "a", cache) == 0
+    first = json.loads((tmp_path / "a" / fit.FIT_FILE).read_text())
+    start = first["synthetic_start"]
+    assert start["built_now"] is True and start["steps"] == 3 and first["init"] == start["path"]
+    built = sorted(p.name for p in (cache / "synthetic-start").iterdir())
+    assert len(built) == 1 and not built[0].endswith(".partial"), built  # the world and the run are gone
+    assert sorted(p.name for p in (cache / "synthetic-start" / built[0]).iterdir()) == [RECORD_FILE, START_FILE]
+    # Its weights are the start run's EMA nets at step 3, in the checkpoint format --init reads.
+    ckpt = load_checkpoint_file(start["path"])
+    assert ckpt["step"] == 3 and ckpt["config"]["preset"] == "cpu-synth" and ckpt["config"]["width_mult"] == 0.125
+
+    # A second fit finds it: nothing is built, and (same start, same seed, one thread) the depth of
+    # every frame is the same bit for bit as the first fit's.
+    assert _fit_synthetic(folder, intr, tmp_path / "b", cache) == 0
+    second = json.loads((tmp_path / "b" / fit.FIT_FILE).read_text())["synthetic_start"]
+    assert second["built_now"] is False and second["path"] == start["path"]
+    a, b = _depths(tmp_path / "a"), _depths(tmp_path / "b")
+    assert sorted(a) == sorted(b) and len(a) == 8
+    for name in a:
+        np.testing.assert_array_equal(a[name], b[name])
+    # ... and it differs from a fit from scratch (the start did reach the nets).
+    assert fit.fit(str(folder), str(tmp_path / "c"), intrinsics=str(intr), preset="cpu-tiny", steps=2,
+                   progress=False) == 0  # fmt: skip
+    c = _depths(tmp_path / "c")
+    assert any(not np.array_equal(a[n], c[n]) for n in a)
+
+
+def test_the_key_follows_what_makes_the_start(one_torch_thread):
+    # Architecture, world and thread count each make another start; the fit's own recipe
+    # (learning rate, auto-masking) does not — the start is trained with cpu-synth's recipe.
+    real, tiny = config_from_preset("cpu-real"), config_from_preset("cpu-tiny")
+    key = start_key(start_config(real, 300), WORLD)
+    assert key == start_key(start_config(config_from_preset("cpu-real", lr=1e-3, automask=False), 300), WORLD)
+    assert key == start_key(start_config(config_from_preset("cpu-synth"), 300), WORLD)
+    assert key != start_key(start_config(tiny, 300), WORLD)
+    assert key != start_key(start_config(real, 301), WORLD)
+    assert key != start_key(start_config(real, 300), {**WORLD, "seed": 1})
+    torch.set_num_threads(2)
+    try:
+        assert key != start_key(start_config(real, 300), WORLD)
+    finally:
+        torch.set_num_threads(1)
+
+
+def test_an_interrupted_build_continues_to_the_uninterrupted_start(tmp_path, one_torch_thread, monkeypatch):
+    cfg = config_from_preset("cpu-tiny")
+    whole, _ = synthetic_start(cfg, tmp_path / "whole", progress=False, **TINY)
+
+    real_step = train.Trainer.train_step
+
+    def dying_step(self, batch):
+        if self.step == 2:
+            raise SystemExit(137)  # a kill: no handler runs; last.pt of step 2 is on disk
+        return real_step(self, batch)
+
+    monkeypatch.setattr(train.Trainer, "train_step", dying_step)
+    with pytest.raises(SystemExit):
+        synthetic_start(cfg, tmp_path / "killed", progress=False, **TINY)
+    monkeypatch.setattr(train.Trainer, "train_step", real_step)
+    partial = next((tmp_path / "killed" / "synthetic-start").glob("*.partial"))
+    assert load_checkpoint_file(partial / "run/checkpoints/last.pt")["step"] == 2
+    resumed, record = synthetic_start(cfg, tmp_path / "killed", progress=False, **TINY)
+    assert record["built_now"] is True and not partial.exists()
+    a, b = load_checkpoint_file(whole), load_checkpoint_file(resumed)
+    for key in ("ema_depth", "ema_pose"):
+        for name, value in a[key].items():
+            assert torch.equal(value, b[key][name]), (key, name)
+
+
+def test_a_damaged_cached_start_is_refused_by_name(tmp_path, one_torch_thread):
+    cfg = config_from_preset("cpu-tiny")
+    path, _ = synthetic_start(cfg, tmp_path, progress=False, **TINY)
+    data = bytearray(path.read_bytes())
+    data[len(data) // 2] ^= 0xFF
+    path.write_bytes(bytes(data))
+    with pytest.raises(CheckpointError, match=str(path)):
+        synthetic_start(cfg, tmp_path, progress=False, **TINY)
