@@ -14,6 +14,11 @@ Cases (``--case``):
   the frames that the ``--ceiling-of`` case (fitted or unseen) trains on and that have a scan,
   for ``--steps``; scored like that case. What the clip could teach with labels.
 
+A fit starts from the synthetic start (``fit``'s default ``--init synthetic``), which ``fit`` builds
+into its cache the first time: pass ``--fit-args "--init synthetic --cache DIR"`` with an empty DIR
+for each seed to measure the whole job as a first fit on a machine pays it (docs/studies.md does),
+or ``--fit-args "--init none"`` for random weights.
+
 Each seed is one fit in ``<out>/<case>/seed<N>/``; a finished fit is scored again, not refitted.
 Prints one row per seed, the mean ± sample std and a constant-depth row (the floor), and writes
 ``<out>/<case>/fit_kitti.json``. Run one at a time on an otherwise idle machine: the budget is

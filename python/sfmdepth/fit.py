@@ -20,7 +20,10 @@ command (docs/design.md "Fitting a clip"):
    the deadline. ``fit.json`` records the steps run; a ``--minutes`` fit is not bit-reproducible
    (its length follows the clock).
    The training size keeps the frames' aspect ratio at about the preset's pixel count
-   (:func:`training_size`) unless ``--set height=… --set width=…`` is given.
+   (:func:`training_size`) unless ``--set height=… --set width=…`` is given. ``--init CKPT``
+   starts from a checkpoint's weights; ``--init synthetic`` from nets trained on the synthetic
+   world, made on this machine the first time (inside the budget) and cached
+   (:mod:`sfmdepth.synthetic_start`).
 3. It writes depth for every frame into ``<out>/depth/`` in ``sfmdepth infer``'s formats
    (``<name>_depth.npy``, ``_depth.png``, ``_disp.png``, ``.ply``, and ``depth_scale.json``).
 
@@ -59,8 +62,12 @@ from .train import Trainer, run_lock
 from .version import git_commit
 
 FIT_FILE = "fit.json"
-#: ``--init synthetic``: start from the synthetic world's model (sfmdepth.synthetic_start).
+#: ``--init synthetic``: start from the synthetic world's model (sfmdepth.synthetic_start); the
+#: default (docs/studies.md "Fitting a clip": lower AbsRel than random weights on every seed in the
+#: same 15 minutes, the start's own minutes included). ``--init none``: random weights.
 SYNTHETIC = "synthetic"
+SCRATCH = "none"
+DEFAULT_INIT = SYNTHETIC
 INTRINSICS_FILE = "intrinsics.json"
 RUN_DIR = "run"
 DEPTH_DIR = "depth"
@@ -344,8 +351,8 @@ def fit(
         steps: Training steps, or None for ``minutes``.
         minutes: Budget of the whole job in minutes (default :data:`DEFAULT_MINUTES`).
         seed: Seed of weights, data order and augmentation.
-        init: Checkpoint whose weights the nets start from (``--init``), or :data:`SYNTHETIC`: the
-            synthetic start (:mod:`sfmdepth.synthetic_start`), built into ``cache`` if it is not
+        init: Checkpoint whose weights the nets start from (``--init``), :data:`SCRATCH` for
+            random weights, or :data:`SYNTHETIC` (None: :data:`DEFAULT_INIT`): the synthetic start (:mod:`sfmdepth.synthetic_start`), built into ``cache`` if it is not
             there yet (its time counts against ``minutes``); ``synthetic``: keyword arguments of
             :func:`~sfmdepth.synthetic_start.synthetic_start` (``steps``, ``world``, ``overrides``).
         formats: ``sfmdepth infer`` formats of the depth files.
@@ -366,7 +373,7 @@ def fit(
     unknown = [f for f in formats if f not in INFER_FORMATS]
     if unknown or not formats:
         raise ValueError(f"--format: unknown {unknown or 'empty list'}; choose from {', '.join(INFER_FORMATS)}")
-    if resume and (force or steps is not None or minutes is not None or init or overrides):
+    if resume and (force or steps is not None or minutes is not None or init is not None or overrides):
         raise ValueError(
             "--resume continues the recorded fit as it was started; give no --force, budget, --init or --set"
         )
@@ -401,6 +408,7 @@ def fit(
             base["height"], base["width"] = training_size(size_wh, (preset_cfg.height, preset_cfg.width))
         write_text_atomic(out / INTRINSICS_FILE, json.dumps(intrinsics_json(intr, camera), indent=1) + "\n")
         start: Optional[dict[str, Any]] = None
+        init = DEFAULT_INIT if init is None else init
         if init == SYNTHETIC:
             # Inside the budget: its minutes (when it is built now) are the fit's.
             arch = config_from_preset(preset, **{**base, **given})
@@ -421,7 +429,7 @@ def fit(
             data=str(frames.resolve()),
             intrinsics=str((out / INTRINSICS_FILE).resolve()),
             seed=seed,
-            init=str(Path(init).resolve()) if init else "",
+            init="" if init == SCRATCH else str(Path(init).resolve()),
             steps=steps or 1,
         )
         record = {
@@ -580,9 +588,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--seed", type=int, default=0, help="seed of weights, data order and augmentation")
     p.add_argument(
         "--init",
-        help=f"start from this checkpoint's weights (same architecture as the preset), or '{SYNTHETIC}': from nets "
-        "trained on the synthetic world, made on this machine the first time (about 4 minutes of the budget) and "
-        "kept in --cache",
+        help=f"'{SYNTHETIC}' (the default): start from nets trained on the synthetic world, made on this machine "
+        f"the first time (about 5 minutes of the budget on 2 cores) and kept in --cache; '{SCRATCH}': random "
+        "weights; or a checkpoint of the preset's architecture (its weights)",
     )
     p.add_argument(
         "--cache",

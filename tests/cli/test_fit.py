@@ -37,8 +37,11 @@ def clip(tmp_path):
 
 
 def _fit(folder, intr, out, *extra):
+    """``sfmdepth fit`` of cpu-tiny, from random weights unless ``extra`` has an ``--init`` (the
+    default synthetic start would render and train a whole world first; tested below)."""
     args = ["fit", str(folder), "--intrinsics", str(intr), "--out", str(out), "--preset", "cpu-tiny"]
-    return cli.main([*args, "--threads", "1", "--no-progress", *extra])
+    init = [] if "--init" in extra or "--resume" in extra else ["--init", fit.SCRATCH]
+    return cli.main([*args, "--threads", "1", "--no-progress", *init, *extra])
 
 
 def _depths(out):
@@ -295,7 +298,7 @@ def test_the_start_is_built_once_and_a_cached_start_fits_alike(clip, tmp_path, o
         np.testing.assert_array_equal(a[name], b[name])
     # ... and it differs from a fit from scratch (the start did reach the nets).
     assert fit.fit(str(folder), str(tmp_path / "c"), intrinsics=str(intr), preset="cpu-tiny", steps=2,
-                   progress=False) == 0  # fmt: skip
+                   init=fit.SCRATCH, progress=False) == 0  # fmt: skip
     c = _depths(tmp_path / "c")
     assert any(not np.array_equal(a[n], c[n]) for n in a)
 
@@ -350,3 +353,18 @@ def test_a_damaged_cached_start_is_refused_by_name(tmp_path, one_torch_thread):
     path.write_bytes(bytes(data))
     with pytest.raises(CheckpointError, match=str(path)):
         synthetic_start(cfg, tmp_path, progress=False, **TINY)
+
+
+def test_the_cli_starts_from_the_synthetic_world_by_default(clip, tmp_path, one_torch_thread, monkeypatch):
+    # `sfmdepth fit` without --init builds (here: a tiny) synthetic start in --cache and starts from it.
+    real = fit.synthetic_start
+    monkeypatch.setattr(
+        fit, "synthetic_start", lambda cfg, cache, progress: real(cfg, cache, progress=progress, **TINY)
+    )
+    folder, intr = clip
+    out, cache = tmp_path / "fit", tmp_path / "cache"
+    args = ["fit", str(folder), "--intrinsics", str(intr), "--out", str(out), "--preset", "cpu-tiny", "--steps", "1"]
+    assert cli.main([*args, "--cache", str(cache), "--threads", "1", "--no-progress"]) == 0
+    record = json.loads((out / fit.FIT_FILE).read_text())
+    assert record["synthetic_start"]["built_now"] is True
+    assert record["init"] == record["synthetic_start"]["path"] and record["init"].startswith(str(cache))
