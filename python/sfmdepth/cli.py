@@ -259,7 +259,7 @@ def _add_fit(sub: argparse._SubParsersAction) -> None:
         "fit",
         help="depth for every frame of your video, by training on the video itself",
         description="Trains self-supervised on the clip's own frames for --minutes (default 15, the whole job) or "
-        "--steps, then writes depth for every frame (infer's formats) into <out>/depth/, the run into <out>/run/ "
+        "--steps, starting from nets trained on the synthetic world (made once on this machine, --init), then writes depth for every frame (infer's formats) into <out>/depth/, the run into <out>/run/ "
         "and a record into <out>/fit.json. Interrupted: --resume continues. The depth fits this clip; it is not "
         "a model for other footage (README 'Depth for your video').",
     )

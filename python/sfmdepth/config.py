@@ -18,8 +18,9 @@ Presets:
 * ``cpu-synth`` — ``cpu-real`` without auto-masking and with the avg reduction: what the
   synthetic-world studies support (the demo's preset; docs/studies.md).
 * ``cpu-synth-field`` — ``cpu-synth`` with the paper's translation field on, gated by the rigid
-  residual (``tau_gate``): experimental; three seeds favour it on the moving cars, the two-thread
-  demo pair does not (docs/studies.md, fifth round).
+  residual (``tau_gate``), and no photometric gradient into the depth of gated pixels
+  (``tau_gate_detach``): for clips with moving objects; moving-car AbsRel −44 % at the demo's
+  budget, static pixels unchanged (docs/studies.md, eighth round).
 * ``cpu-tiny`` — for tests and smoke runs: ResNet-18, width 0.125, 32×64, batch 2.
 """
 
@@ -460,14 +461,18 @@ PRESETS: dict[str, dict[str, Any]] = {
     # where the ego-motion warp explains a pixel worse than no motion): moving-car AbsRel 0.318 +-
     # 0.080 against 0.540 +- 0.112 without the field, lower on every seed, static pixels 0.201 +-
     # 0.008 against 0.210 +- 0.004. The ungated field made the moving cars worse (0.858 +- 0.264).
-    # Opt-in: after the objective rewrite (seventh round, 4 seeds) moving 0.329 +- 0.069 against 0.405
-    # +- 0.038 at 300 steps (lower on every seed, static unchanged), but 0.256 against 0.282 at 900
-    # steps, within the spread; one two-thread pair went the other way (0.515 against 0.379).
+    # After the objective rewrite (seventh round, 4 seeds) the gate alone gave moving 0.329 +- 0.069
+    # against 0.405 +- 0.038 at 300 steps, 0.256 against 0.282 at 900 (within the spread). With the
+    # depth gradient stopped on gated pixels (tau_gate_detach; eighth round, 4 seeds, 300 steps):
+    # moving 0.242 +- 0.014 against 0.434 +- 0.168 without the field (-44 %, lower on every seed, the
+    # ranges apart), static 0.207 +- 0.004 against 0.206 +- 0.005, whole image 0.217 against 0.220.
+    # Opt-in (not yet measured at 900 steps or on real video; 13 % slower a step).
     "cpu-synth-field": {
         **_CPU_RECIPE,
         "disp_head_init": "zero",
         "translation": True,
         "tau_gate": True,
+        "tau_gate_detach": True,
         "reduction": "avg",
     },
     "cpu-tiny": dict(
