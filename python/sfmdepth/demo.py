@@ -17,7 +17,7 @@ import shutil
 import sys
 import time
 from pathlib import Path
-from typing import Sequence
+from typing import Any, Sequence
 
 from . import config, predict, train
 from .data import synth
@@ -34,6 +34,14 @@ DEFAULT_FRAMES = 50
 # nearly flat pixels 21 % vs 19 %; without the grain 0.0075 and 63 %), so the demo's road and
 # walls carry texture as real ones do.
 DEFAULT_TEXTURE_GRAIN = 4.0
+#: The demo's world as ``synth.synthesize`` keywords (seed 0): also the study's default data set
+#: and the world of ``fit``'s synthetic start.
+DEMO_WORLD: dict[str, Any] = {
+    "seed": 0,
+    "num_drives": DEFAULT_DRIVES,
+    "frames_per_drive": DEFAULT_FRAMES,
+    "texture_grain": DEFAULT_TEXTURE_GRAIN,
+}
 
 
 def main(argv: Sequence[str] | None = None) -> int:

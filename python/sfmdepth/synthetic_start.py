@@ -41,7 +41,7 @@ import torch
 
 from .checkpoint import CHECKPOINT_DIR, CHECKPOINT_FORMAT, LAST_CHECKPOINT, load_checkpoint_file, save_checkpoint_file
 from .config import TrainConfig, config_from_preset
-from .demo import DEFAULT_DRIVES, DEFAULT_FRAMES, DEFAULT_TEXTURE_GRAIN
+from .demo import DEMO_WORLD
 from .files import lock_folder, write_text_atomic
 from .version import git_commit
 
@@ -51,12 +51,7 @@ START_PRESET = "cpu-synth"
 START_STEPS = 300
 #: The world: the demo's (2 training drives and 1 test drive of 50 frames, the texture grain that
 #: brings the image gradients close to KITTI's; sfmdepth.demo), seed 0.
-WORLD: dict[str, Any] = {
-    "seed": 0,
-    "num_drives": DEFAULT_DRIVES,
-    "frames_per_drive": DEFAULT_FRAMES,
-    "texture_grain": DEFAULT_TEXTURE_GRAIN,
-}
+WORLD: dict[str, Any] = dict(DEMO_WORLD)
 #: The fields of a fit's config that the start takes over: the ones that fix the weights' shapes
 #: (``Trainer.init_from`` checks them) and the pose net's output scale.
 ARCHITECTURE = ("encoder", "width_mult", "pose_width", "pose_scale")

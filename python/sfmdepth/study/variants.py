@@ -7,7 +7,7 @@ from typing import Any, Sequence
 
 
 from ..config import parse_overrides
-from ..demo import DEFAULT_DRIVES, DEFAULT_FRAMES, DEFAULT_TEXTURE_GRAIN
+from ..demo import DEMO_WORLD
 
 # name -> TrainConfig overrides. Add a variant per new config option, e.g.
 #     "tau-warmup": {"translation_warmup": 100},
@@ -47,12 +47,7 @@ VARIANT_LABELS: dict[str, str] = {
 DEFAULT_VARIANTS = ("full", "no-forward", "no-translation", "avg")
 DEFAULT_SEEDS = (0, 1, 2)
 # The demo's synthetic set: 2 training drives + 1 test drive of 50 frames, seed 0, texture grain 4.
-DEFAULT_SYNTH: dict[str, Any] = {
-    "seed": 0,
-    "num_drives": DEFAULT_DRIVES,
-    "frames_per_drive": DEFAULT_FRAMES,
-    "texture_grain": DEFAULT_TEXTURE_GRAIN,
-}
+DEFAULT_SYNTH: dict[str, Any] = dict(DEMO_WORLD)
 # Config fields the study sets itself: a variant or --set must not change them.
 RESERVED_KEYS = ("dataset", "data", "split", "steps", "seed", "checkpoint_every", "preset")
 
