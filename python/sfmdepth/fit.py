@@ -352,8 +352,9 @@ def fit(
         minutes: Budget of the whole job in minutes (default :data:`DEFAULT_MINUTES`).
         seed: Seed of weights, data order and augmentation.
         init: Checkpoint whose weights the nets start from (``--init``), :data:`SCRATCH` for
-            random weights, or :data:`SYNTHETIC` (None: :data:`DEFAULT_INIT`): the synthetic start (:mod:`sfmdepth.synthetic_start`), built into ``cache`` if it is not
-            there yet (its time counts against ``minutes``); ``synthetic``: keyword arguments of
+            random weights, or :data:`SYNTHETIC` (None: :data:`DEFAULT_INIT`): the synthetic
+            start (:mod:`sfmdepth.synthetic_start`), built into ``cache`` if it is not there yet
+            (its time counts against ``minutes``); ``synthetic``: keyword arguments of
             :func:`~sfmdepth.synthetic_start.synthetic_start` (``steps``, ``world``, ``overrides``).
         formats: ``sfmdepth infer`` formats of the depth files.
         resume: Continue the fit recorded in ``out_dir``.

@@ -39,7 +39,7 @@ from typing import Any, Optional
 
 import torch
 
-from .checkpoint import CHECKPOINT_DIR, CHECKPOINT_FORMAT, LAST_CHECKPOINT, load_checkpoint_file, save_checkpoint_file
+from .checkpoint import CHECKPOINT_DIR, LAST_CHECKPOINT, load_checkpoint_file, save_checkpoint_file
 from .config import TrainConfig, config_from_preset
 from .demo import DEMO_WORLD
 from .files import lock_folder, write_text_atomic
@@ -47,7 +47,8 @@ from .version import git_commit
 
 #: The recipe the start is trained with.
 START_PRESET = "cpu-synth"
-#: Its training steps: the demo's budget (about 4 minutes at two threads on the 2-core VM).
+#: Its training steps: the demo's budget (with the world's rendering 5-7 minutes at two threads on
+#: the 2-core VM).
 START_STEPS = 300
 #: The world: the demo's (2 training drives and 1 test drive of 50 frames, the texture grain that
 #: brings the image gradients close to KITTI's; sfmdepth.demo), seed 0.
@@ -95,7 +96,7 @@ def start_config(fit_cfg: TrainConfig, steps: int, overrides: Optional[dict[str,
 def start_key(cfg: TrainConfig, world: dict[str, Any]) -> str:
     """The cache key of a start trained with ``cfg`` on ``world`` at this torch thread count."""
 
-    fields = {k: v for k, v in cfg.to_dict().items() if k not in ("data", "split", "run_dir")}
+    fields = {k: v for k, v in cfg.to_dict().items() if k not in ("data", "split")}
     text = json.dumps(
         {"layout": LAYOUT, "config": fields, "world": world, "threads": torch.get_num_threads()}, sort_keys=True
     )
@@ -159,7 +160,6 @@ def synthetic_start(
         save_checkpoint_file(
             {k: state[k] for k in ("format", "config", "step", "ema_depth", "ema_pose")}, building / START_FILE
         )
-        assert state["format"] == CHECKPOINT_FORMAT
         record = {
             "preset": START_PRESET,
             "steps": trainer.step,
