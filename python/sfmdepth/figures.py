@@ -10,14 +10,20 @@ on moving and on static pixels.
 
 Ground truth: the generator's dense true depth (``depth_0X/data/<frame>.npy``, synthetic data)
 where it exists, else the frame's LiDAR scan projected by kitti-eval (real KITTI: sparse, so
-the error map shows dots). Without a moving-object mask (real video) nothing is outlined and
-every pixel counts as static.
+the error map shows dots; the points are drawn enlarged so that they survive the figure's
+downsampling). Without moving-object masks (real KITTI, real video) nothing is outlined, every
+pixel counts as static and the titles say "no masks" instead of a moving-pixel AbsRel.
+
+The output is a PNG (``--out`` must end in ``.png``) and is never one of the inputs: an ``--out``
+that is a checkpoint, the split file or lies inside ``--data`` is refused before anything is read
+(``files.check_outputs``).
 """
 
 from __future__ import annotations
 
 import argparse
 import io
+import math
 import sys
 from pathlib import Path
 from typing import Sequence
@@ -31,7 +37,7 @@ from .checkpoint import config_of, load_checkpoint_file, load_weights
 from .config import TrainConfig
 from .data.kitti import KittiRawDataset, read_split
 from .evaluation import mask_path
-from .files import write_atomic
+from .files import check_outputs, write_atomic
 from .geometry import inverse_warp, mean_normalize, pose_vec_to_mat, resize_bilinear
 from .losses import photometric_error
 from .losses.objective import rigid_gate
@@ -43,6 +49,37 @@ from .viz import rgb_from_disp
 MIN_DEPTH_M, MAX_DEPTH_M = 1e-3, 80.0
 #: Top of the residual's colour scale (photometric error, 0.85·SSIM term + 0.15·L1).
 RESIDUAL_MAX = 0.2
+#: Figure geometry: 4 panels a row, 16 inches wide at 110 dpi (about 440 px a panel).
+FIG_WIDTH_IN, FIG_DPI, PANELS = 16, 110, 4
+
+
+def _check_request(checkpoints: Sequence[tuple[str, Path]], data_root: Path, split: Path, out: Path) -> None:
+    """The refusals made before anything is read: a non-PNG name, a row label given twice, an
+    output that is an input."""
+    check_outputs(
+        [("--out", out)],
+        [*((f"--checkpoint {name}", path) for name, path in checkpoints), ("--split", split)],
+        [("--data", data_root)],
+    )
+    if Path(out).suffix.lower() != ".png":
+        raise ValueError(f"--out {out}: the figure is a PNG; give a name ending in .png")
+    names = [name for name, _ in checkpoints]
+    twice = sorted({n for n in names if names.count(n) > 1})
+    if twice:
+        raise ValueError(f"--checkpoint: the row label {twice[0]!r} is given twice; give each row its own NAME")
+
+
+def _sparse_disp_image(gt: np.ndarray) -> np.ndarray:
+    """The colour image of a sparse depth map (projected LiDAR): disparity coloured over its points
+    only, each point grown to a square of about one displayed pixel (the max over the square, so
+    near points win) so that the figure's downsampling does not average the dots away."""
+    disp = np.where(gt > 0, 1.0 / np.maximum(gt, MIN_DEPTH_M), 0.0)
+    k = max(1, math.ceil(gt.shape[1] / (FIG_WIDTH_IN * FIG_DPI / PANELS)))
+    if k > 1:
+        h, w = disp.shape
+        pad = np.pad(disp, ((0, k - 1), (0, k - 1)))
+        disp = np.max([pad[i : i + h, j : j + w] for i in range(k) for j in range(k)], axis=0)
+    return rgb_from_disp(disp, where=disp > 0)
 
 
 def _load(checkpoint: Path) -> tuple[torch.nn.Module, torch.nn.Module, TrainConfig]:
@@ -86,8 +123,11 @@ def moving_objects_figure(
     """Write the figure (see module docstring) of split line ``line`` (0-based) to ``out`` (PNG).
 
     Raises:
-        ValueError: a line out of range, or data without true depth or masks for it.
+        ValueError: a line out of range, data without ground truth for it, a row label given twice,
+            an ``out`` not ending in ``.png``.
+        files.OutputIsInputError: ``out`` is a checkpoint, the split or inside ``data_root``.
     """
+    _check_request(checkpoints, Path(data_root), Path(split), Path(out))
     # matplotlib here, not at the top: its import costs a second and only the figure needs it.
     import matplotlib
 
@@ -109,7 +149,8 @@ def moving_objects_figure(
         gt_name = "LiDAR depth"
     else:
         raise ValueError(f"{split} line {line + 1}: no ground truth ({gt_path} or {velo})")
-    if m_path.is_file():
+    has_masks = m_path.is_file()
+    if has_masks:
         with Image.open(m_path) as im:
             moving = np.asarray(im).astype(np.int64) > 0
     else:
@@ -123,27 +164,38 @@ def moving_objects_figure(
     valid = (gt > MIN_DEPTH_M) & (gt < MAX_DEPTH_M)
     maps = [(name, _model_maps(Path(ckpt), Path(data_root), split, line, gt.shape)) for name, ckpt in checkpoints]
 
-    fig, axes = plt.subplots(1 + len(maps), 4, figsize=(16, 1.6 * (1 + len(maps)) + 0.4), dpi=110, squeeze=False)
+    rows = 1 + len(maps)
+    fig, axes = plt.subplots(rows, PANELS, figsize=(FIG_WIDTH_IN, 1.6 * rows + 0.4), dpi=FIG_DPI, squeeze=False)
     for ax in axes.ravel():
         ax.set_axis_off()
 
     def outline(ax):
-        ax.contour(moving, levels=[0.5], colors="cyan", linewidths=0.6)
+        if has_masks and moving.any():
+            ax.contour(moving, levels=[0.5], colors="cyan", linewidths=0.6)
 
     axes[0, 0].imshow(rgb)
     outline(axes[0, 0])
-    axes[0, 0].set_title(f"{e.drive.split('/')[-1]} frame {e.frame}: moving cars outlined", fontsize=8)
-    axes[0, 1].imshow(rgb_from_disp(np.where(gt > 0, 1.0 / np.maximum(gt, MIN_DEPTH_M), 0.0)))
+    outlined = "moving cars outlined" if has_masks else "no masks"
+    axes[0, 0].set_title(f"{e.drive.split('/')[-1]} frame {e.frame}: {outlined}", fontsize=8)
+    if gt_path.is_file():
+        axes[0, 1].imshow(rgb_from_disp(np.where(gt > 0, 1.0 / np.maximum(gt, MIN_DEPTH_M), 0.0)))
+    else:
+        axes[0, 1].imshow(_sparse_disp_image(gt))
     axes[0, 1].set_title(f"{gt_name} (as disparity)", fontsize=8)
     for row, (name, m) in enumerate(maps, start=1):
         scale = np.median(gt[valid] / m["depth"][valid])
         pred = np.clip(scale * m["depth"], MIN_DEPTH_M, MAX_DEPTH_M)
         err = np.where(valid, np.abs(pred - gt) / np.where(valid, gt, 1.0), 0.0)
-        ratio = np.median(pred[valid & moving] / gt[valid & moving]) if (valid & moving).any() else float("nan")
-        title = (
-            f"{name}: AbsRel moving {_abs_rel(pred, gt, valid & moving):.3f}, "
-            f"static {_abs_rel(pred, gt, valid & ~moving):.3f}, moving pred/true {ratio:.2f}"
-        )
+        if not has_masks:
+            title = f"{name}: AbsRel {_abs_rel(pred, gt, valid):.3f} over all pixels with ground truth (no masks)"
+        elif not (valid & moving).any():
+            title = f"{name}: AbsRel static {_abs_rel(pred, gt, valid):.3f} (no moving pixel with ground truth)"
+        else:
+            ratio = np.median(pred[valid & moving] / gt[valid & moving])
+            title = (
+                f"{name}: AbsRel moving {_abs_rel(pred, gt, valid & moving):.3f}, "
+                f"static {_abs_rel(pred, gt, valid & ~moving):.3f}, moving pred/true {ratio:.2f}"
+            )
         axes[row, 0].imshow(rgb_from_disp(1.0 / pred))
         axes[row, 0].set_title(title, fontsize=8, loc="left")
         axes[row, 1].imshow(err, cmap="inferno", vmin=0, vmax=1)

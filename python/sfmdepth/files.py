@@ -1,5 +1,5 @@
-"""Files and folders: the one atomic file writer, the folder lock, the output-folder policy and
-the name order of folder readers.
+"""Files and folders: the one atomic file writer, the folder lock, the output-folder policy, the
+check that no output is an input, and the name order of folder readers.
 
 Every file sfmdepth writes goes through a temporary sibling, ``fsync`` and ``os.replace``, so an
 interrupted run never leaves a torn checkpoint, config or prediction:
@@ -18,7 +18,7 @@ import re
 import stat
 import tempfile
 from pathlib import Path
-from typing import BinaryIO, Callable, Iterator, Union
+from typing import BinaryIO, Callable, Iterator, Sequence, Union
 
 PathLike = Union[str, "os.PathLike[str]"]
 #: Suffix of the temporary siblings (``.<name>.<random>.tmp``); see :func:`remove_stale_temps`.
@@ -230,6 +230,68 @@ def prepare_output_folder(
         return removed
     folder.mkdir(parents=True, exist_ok=True)
     return []
+
+
+# --------------------------------------------------------------------------------- outputs vs inputs
+class OutputIsInputError(ValueError):
+    """An output path would replace one of the command's inputs (or another output)."""
+
+
+def _landing(path: Path) -> Path | None:
+    """Where writing ``path`` lands (symlinks followed, absolute), None for a device or fifo
+    (written through by :func:`write_atomic`, never replaced)."""
+    target = Path(os.path.realpath(path))
+    try:
+        mode = target.stat().st_mode
+    except OSError:
+        return target
+    return target if stat.S_ISREG(mode) or stat.S_ISDIR(mode) else None
+
+
+def check_outputs(
+    outputs: Sequence[tuple[str, PathLike]],
+    input_files: Sequence[tuple[str, PathLike]] = (),
+    input_folders: Sequence[tuple[str, PathLike]] = (),
+) -> None:
+    """Refuse, before anything is read or written, outputs that would destroy an input or each
+    other: two outputs on one file, an output that is one of ``input_files`` (same path after
+    symlinks, or the same inode: a hard link), or one inside one of ``input_folders`` (folders
+    read as a whole: a data root, a frame folder). Devices and fifos are exempt (written through).
+    The Python twin of kitti-eval's ``output_files::check_outputs``; every item is ``(flag, path)``.
+
+    Raises:
+        OutputIsInputError: naming both flags and paths.
+    """
+    seen: list[tuple[str, PathLike, Path]] = []
+    for flag, path in outputs:
+        here = _landing(Path(path))
+        if here is None:
+            continue
+        for other_flag, other_path, other in seen:
+            if other == here:
+                raise OutputIsInputError(
+                    f"{flag} {path} and {other_flag} {other_path} are the same file: the second output would "
+                    "replace the first; give each its own path"
+                )
+        for in_flag, in_path in input_files:
+            in_real = Path(os.path.realpath(in_path))
+            same = in_real == here
+            if not same and here.exists() and in_real.exists():
+                same = os.path.samefile(here, in_real)
+            if same:
+                raise OutputIsInputError(
+                    f"{flag} {path} is the input {in_flag} {in_path}: writing it would destroy the input; "
+                    "write the output elsewhere"
+                )
+        for in_flag, folder in input_folders:
+            if Path(folder).is_dir():
+                root = Path(os.path.realpath(folder))
+                if here == root or root in here.parents:
+                    raise OutputIsInputError(
+                        f"{flag} {path} is inside the input folder {in_flag} {folder}: it could replace a file "
+                        "the command reads; write the output outside it"
+                    )
+        seen.append((flag, path, here))
 
 
 # --------------------------------------------------------------------------------- name order

@@ -23,11 +23,14 @@ _CMAP_ANCHORS = np.array(
 _CMAP_PERCENTILE = 95.0
 
 
-def rgb_from_disp(disp: np.ndarray) -> np.ndarray:
+def rgb_from_disp(disp: np.ndarray, where: np.ndarray | None = None) -> np.ndarray:
     """Colour-map a disparity map (near = bright) for display.
 
     Args:
         disp: ``(H, W)`` disparity, any positive scale.
+        where: ``(H, W)`` bool, the pixels the percentile is taken over (default: all). A sparse
+            map (projected LiDAR, a few % of the pixels) passes its points: over all pixels the
+            95th percentile would be 0 and the whole map the darkest colour.
 
     Returns:
         ``(H, W, 3)`` uint8 RGB; 0 maps to the darkest colour, the 95th percentile and above to
@@ -36,7 +39,9 @@ def rgb_from_disp(disp: np.ndarray) -> np.ndarray:
     if disp.ndim != 2:
         raise ValueError(f"disp must have shape (H, W), got {disp.shape}")
     d = np.nan_to_num(disp.astype(np.float64), nan=0.0, posinf=0.0, neginf=0.0)
-    top = np.percentile(d, _CMAP_PERCENTILE)
+    if where is not None and where.shape != d.shape:
+        raise ValueError(f"where must have the shape of disp {d.shape}, got {where.shape}")
+    top = np.percentile(d[where] if where is not None and where.any() else d, _CMAP_PERCENTILE)
     t = np.clip(d / top, 0.0, 1.0) if top > 0 else np.zeros_like(d)
     pos = t * (len(_CMAP_ANCHORS) - 1)
     i0 = np.minimum(np.floor(pos).astype(np.int64), len(_CMAP_ANCHORS) - 2)

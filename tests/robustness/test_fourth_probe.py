@@ -1,0 +1,98 @@
+"""The fourth hostile probe (issue 32), sfmdepth side: each finding as the probe ran it, now a
+named error before anything is written, or the right result. The shared mechanisms under test:
+the output-is-an-input check (``files.check_outputs``, the twin of kitti-eval's), the output-folder
+policy with synth's ownership record (``data.synth.writer``), the size caps
+(``config.check_image_size``), the frame-by-frame video decoder (``data.footage``), the one
+frame-name filter (``data.image_io.image_files``), the one intrinsics-vs-frame check
+(``data.intrinsics``), the checkpoint writer and the synthetic-start cache."""
+
+from __future__ import annotations
+
+import shutil
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from sfmdepth import cli
+from sfmdepth.data.synth import synthesize
+
+
+@pytest.fixture(autouse=True)
+def _one_thread(one_torch_thread):
+    yield
+
+
+# ------------------------------------------------------------------------------ 1. figure
+@pytest.fixture(scope="module")
+def fig_root(tmp_path_factory) -> Path:
+    return synthesize(tmp_path_factory.mktemp("fig4") / "kitti", seed=1, num_drives=1, frames_per_drive=6, test_every=2)
+
+
+def _figure(root: Path, split: Path, out: Path, *checkpoints: str) -> int:
+    argv = ["figure", "--data", str(root), "--split", str(split), "--out", str(out)]
+    for c in checkpoints:
+        argv += ["--checkpoint", c]
+    return cli.main(argv)
+
+
+@pytest.mark.parametrize("target", ["checkpoint", "split", "frame"])
+def test_figure_out_onto_one_of_its_inputs_is_refused(fig_root, tiny_checkpoint, tmp_path, capsys, target):
+    # The probe wrote the PNG over the checkpoint it draws, the split it reads and a frame of
+    # --data, exit 0. Each is an input: refused by name, exit 2, the input's bytes unchanged.
+    # Copies: on the old code the probe destroys them.
+    root = shutil.copytree(fig_root, tmp_path / "kitti")
+    ckpt = shutil.copy(tiny_checkpoint, tmp_path / "model.pt")
+    split = shutil.copy(fig_root / "test_files.txt", tmp_path / "split.txt")
+    frame = next(root.rglob("image_02/data/*.png"))
+    out = {"checkpoint": Path(ckpt), "split": Path(split), "frame": frame}[target]
+    before = out.read_bytes()
+    assert _figure(root, Path(split), out, f"m={ckpt}") == cli.EXIT_ERROR
+    err = capsys.readouterr().err
+    flag = {"checkpoint": "--checkpoint m", "split": "--split", "frame": "--data"}[target]
+    assert flag in err and ("is the input" in err or "inside the input folder" in err)
+    assert out.read_bytes() == before
+
+
+def test_figure_out_with_a_jpeg_name_is_refused(fig_root, tiny_checkpoint, tmp_path, capsys):
+    # The figure is always PNG bytes: x.jpg would be a PNG under a JPEG name. Refused by name.
+    out = tmp_path / "x.jpg"
+    assert _figure(fig_root, fig_root / "test_files.txt", out, f"m={tiny_checkpoint}") == cli.EXIT_ERROR
+    assert ".png" in capsys.readouterr().err and not out.exists()
+
+
+def test_figure_duplicate_row_labels_are_refused(fig_root, tiny_checkpoint, tmp_path, capsys):
+    # Two rows titled "m" cannot be told apart in the picture.
+    out = tmp_path / "x.png"
+    rc = _figure(fig_root, fig_root / "test_files.txt", out, f"m={tiny_checkpoint}", f"m={tiny_checkpoint}")
+    assert rc == cli.EXIT_ERROR
+    assert "'m' is given twice" in capsys.readouterr().err and not out.exists()
+
+
+def test_figure_on_real_kitti_says_no_masks_and_shows_the_lidar(kitti_sample, tiny_checkpoint, tmp_path, monkeypatch):
+    # Real KITTI has LiDAR and no moving-object masks. Before: every row title said "moving nan"
+    # and the ground-truth panel was uniformly the darkest colour, because the 95th percentile
+    # over all pixels of a scan covering a few % of them is 0. Now the titles say "no masks" and
+    # the panel's lit pixels cover at least the projected points (each point is drawn as a square).
+    import matplotlib.axes
+    import warpcore.kitti
+
+    titles, images = [], []
+    set_title, imshow = matplotlib.axes.Axes.set_title, matplotlib.axes.Axes.imshow
+    monkeypatch.setattr(
+        matplotlib.axes.Axes, "set_title", lambda ax, t, *a, **k: (titles.append(t), set_title(ax, t, *a, **k))[1]
+    )
+    monkeypatch.setattr(
+        matplotlib.axes.Axes, "imshow", lambda ax, x, *a, **k: (images.append(np.asarray(x)), imshow(ax, x, *a, **k))[1]
+    )
+    split = tmp_path / "split.txt"
+    split.write_text("2011_09_26/2011_09_26_drive_0013_sync 0000000005 l\n")
+    assert _figure(kitti_sample, split, tmp_path / "real.png", f"tiny={tiny_checkpoint}") == 0
+    assert not any("nan" in t for t in titles)
+    assert any("no masks" in t for t in titles)
+    velo = kitti_sample / "2011_09_26/2011_09_26_drive_0013_sync/velodyne_points/data/0000000005.bin"
+    gt = warpcore.kitti.gt_depth_from_velodyne(velo, kitti_sample / "2011_09_26", 2)
+    panel = images[1]  # row 0: the frame, then the ground truth
+    assert panel.shape[:2] == gt.shape
+    darkest = np.all(panel == (0, 0, 4), axis=-1)
+    assert (~darkest).sum() >= (gt > 0).sum() > 0
