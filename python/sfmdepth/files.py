@@ -1,5 +1,6 @@
 """Files and folders: the one atomic file writer, the folder lock, the output-folder policy, the
-check that no output is an input, and the name order of folder readers.
+ownership record of an output folder, the check that no output is an input, and the name order of
+folder readers.
 
 Every file sfmdepth writes goes through a temporary sibling, ``fsync`` and ``os.replace``, so an
 interrupted run never leaves a torn checkpoint, config or prediction:
@@ -13,6 +14,7 @@ interrupted run never leaves a torn checkpoint, config or prediction:
 from __future__ import annotations
 
 import contextlib
+import json
 import os
 import re
 import stat
@@ -230,6 +232,89 @@ def prepare_output_folder(
         return removed
     folder.mkdir(parents=True, exist_ok=True)
     return []
+
+
+# --------------------------------------------------------------------------------- ownership records
+#: Format tag of an ownership record (:func:`write_owned_files`).
+OWNED_FILES_FORMAT = "sfmdepth-owned-files v1"
+
+
+def write_owned_files(record: PathLike, files: Sequence[PathLike], what: str) -> Path:
+    """Write the ownership record of an output folder: the files ``what`` writes into it.
+
+    ``--overwrite`` of the next run removes exactly these files (:func:`remove_owned_files`) and
+    nothing else, so a run that writes fewer files than the one before leaves none of the old ones
+    beside the new, and files of the user's are never touched. Write it before the first output
+    file: an interrupted run's files are then owned too.
+
+    Args:
+        record: the record's path (a JSON file in the output folder).
+        files: the files, absolute or relative to the record's folder; all inside it.
+        what: the command, recorded for a reader.
+    """
+    record = Path(record)
+    names = []
+    for f in files:
+        p = Path(f) if Path(f).is_absolute() else record.parent / f
+        rel = Path(os.path.abspath(p)).relative_to(os.path.abspath(record.parent))
+        names.append(rel.as_posix())
+    doc = {"format": OWNED_FILES_FORMAT, "written_by": what, "files": names}
+    return write_text_atomic(record, json.dumps(doc, indent=0) + "\n")
+
+
+def owned_files(record: PathLike) -> list[Path] | None:
+    """The files an ownership record lists (inside its folder), None where there is no record.
+
+    Raises:
+        ValueError: the record is not one (unreadable JSON, another format), or lists a path
+            outside its folder; the message names the record and the way out.
+    """
+    record = Path(record)
+    if not record.is_file():
+        return None
+    way_out = f"delete {record} and the folder's files by hand (or choose an empty folder)"
+    try:
+        doc = json.loads(record.read_text(encoding="utf-8"))
+    except (OSError, UnicodeDecodeError, json.JSONDecodeError) as exc:
+        raise ValueError(f"{record}: not a readable ownership record ({exc}); {way_out}") from None
+    if not isinstance(doc, dict) or doc.get("format") != OWNED_FILES_FORMAT or not isinstance(doc.get("files"), list):
+        raise ValueError(f"{record}: not an ownership record ({OWNED_FILES_FORMAT}); {way_out}")
+    out = []
+    for name in doc["files"]:
+        rel = Path(name) if isinstance(name, str) else None
+        if rel is None or not name or rel.is_absolute() or ".." in rel.parts:
+            raise ValueError(f"{record}: the entry {name!r} is not a path inside {record.parent}; {way_out}")
+        out.append(record.parent / rel)
+    return out
+
+
+def remove_owned_files(record: PathLike) -> list[Path]:
+    """Delete the files ``record`` lists (those already gone are skipped), the folders that leaves
+    empty, and the record itself. No record: nothing is removed.
+
+    Returns:
+        The files removed.
+    """
+    record = Path(record)
+    files = owned_files(record)
+    if files is None:
+        return []
+    removed = []
+    root = Path(os.path.abspath(record.parent))
+    for p in files:
+        if p.is_file() or p.is_symlink():
+            p.unlink()
+            removed.append(p)
+    for p in sorted({q.parent for q in files}, key=lambda q: len(q.parts), reverse=True):
+        d = Path(os.path.abspath(p))
+        while d != root and root in d.parents:
+            try:
+                d.rmdir()  # only an empty folder: a user's file keeps its folder
+            except OSError:
+                break
+            d = d.parent
+    record.unlink(missing_ok=True)
+    return removed
 
 
 # --------------------------------------------------------------------------------- outputs vs inputs

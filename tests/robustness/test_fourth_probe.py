@@ -96,3 +96,47 @@ def test_figure_on_real_kitti_says_no_masks_and_shows_the_lidar(kitti_sample, ti
     assert panel.shape[:2] == gt.shape
     darkest = np.all(panel == (0, 0, 4), axis=-1)
     assert (~darkest).sum() >= (gt > 0).sum() > 0
+
+
+# ------------------------------------------------------------------------------ 2. synth --overwrite
+def _files(root: Path) -> set[str]:
+    return {p.relative_to(root).as_posix() for p in root.rglob("*") if p.is_file()}
+
+
+def test_synth_overwrite_with_fewer_frames_leaves_no_old_frame(tmp_path):
+    # The probe rendered 5 frames, then --overwrite with 3: frames 3 and 4 stayed in image_02,
+    # depth_02, moving_02 and velodyne_points beside the new poses (3 rows). The first render's
+    # manifest lists its files, and --overwrite removes exactly those first: after it, the files
+    # are those of a fresh 3-frame render (same names), plus the user's own note, untouched.
+    root = tmp_path / "kitti"
+    kw = dict(seed=3, num_drives=1, width=64, height=32, test_every=1)
+    assert cli.main(["synth", "--out", str(root), "--frames", "5", "--stereo", "--seed", "3", "--width", "64",
+                     "--height", "32", "--drives", "1", "--test-every", "1"]) == 0  # fmt: skip
+    (root / "notes.txt").write_text("mine")
+    assert cli.main(["synth", "--out", str(root), "--frames", "3", "--seed", "3", "--width", "64", "--height",
+                     "32", "--drives", "1", "--test-every", "1", "--overwrite"]) == 0  # fmt: skip
+    fresh = synthesize(tmp_path / "fresh", frames_per_drive=3, **kw)
+    assert _files(root) == _files(fresh) | {"notes.txt"}
+    assert not [f for f in _files(root) if "0000000003" in f or "0000000004" in f or "image_03" in f]
+    assert (root / "notes.txt").read_text() == "mine"
+
+
+def test_synth_manifest_lists_exactly_the_files_written(tmp_path):
+    # The manifest is written before the first frame from the planned layout; it must be that
+    # layout's files exactly (a file written but not listed would survive an --overwrite).
+    from sfmdepth.files import owned_files
+
+    root = synthesize(tmp_path / "k", seed=0, num_drives=2, frames_per_drive=3, width=64, height=32, stereo=True)
+    listed = {p.relative_to(root).as_posix() for p in owned_files(root / "synth_manifest.json")}
+    assert listed == _files(root) - {"synth_manifest.json"}
+
+
+def test_synth_overwrite_with_a_corrupt_manifest_is_refused_by_name(tmp_path, capsys):
+    # A manifest that is not one cannot say which files are synth's: nothing is removed, the
+    # refusal names the manifest (not a JSON traceback).
+    root = synthesize(tmp_path / "k", seed=0, num_drives=1, frames_per_drive=3, width=64, height=32)
+    (root / "synth_manifest.json").write_text('{"format": "sfmdepth-owned-files v1", "files": ["../../etc/x"]}')
+    before = _files(root)
+    assert cli.main(["synth", "--out", str(root), "--frames", "3", "--overwrite"]) == cli.EXIT_ERROR
+    assert "synth_manifest.json" in capsys.readouterr().err
+    assert _files(root) == before

@@ -12,6 +12,7 @@ from typing import List
 
 import numpy as np
 
+from ...files import remove_owned_files, write_owned_files
 from ..image_io import save_npy_atomic, save_png16_atomic, save_png_atomic, write_atomic
 from .camera import _render_camera
 from .lidar import _render_lidar
@@ -90,6 +91,44 @@ def _write_text(path: Path, text: str) -> None:
     write_atomic(path, lambda f: f.write(text.encode()))
 
 
+#: The ownership record of a synth root: every file the render writes (``files.write_owned_files``).
+MANIFEST_FILE = "synth_manifest.json"
+
+
+def _planned_files(num_drives: int, frames: int, date: str, stereo: bool) -> List[str]:
+    """Every file :func:`synthesize` writes, relative to the root (its layout, in one list)."""
+    files = [f"{date}/calib_cam_to_cam.txt", f"{date}/calib_velo_to_cam.txt", "train_files.txt", "test_files.txt"]
+    for d in range(num_drives):
+        drive = f"{date}/{date}_drive_{d + 1:04d}_sync"
+        files += [f"{drive}/poses_02.txt", f"{drive}/{MOVING_OBJECTS_FILE}"]
+        for f in range(frames):
+            for cam in (2, 3) if stereo else (2,):
+                files += [
+                    f"{drive}/image_0{cam}/data/{f:010d}.png",
+                    f"{drive}/depth_0{cam}/data/{f:010d}.npy",
+                    f"{drive}/moving_0{cam}/data/{f:010d}.png",
+                ]
+            files.append(f"{drive}/velodyne_points/data/{f:010d}.bin")
+    return files
+
+
+def _claim_output(out: Path, overwrite: bool, planned: List[str]) -> None:
+    """The output-folder policy of ``synth``: a non-empty root needs ``overwrite``; with it the
+    files of the previous render (its :data:`MANIFEST_FILE`) are removed first, so a render of
+    fewer frames or drives leaves none of the old ones. A root without a manifest (a render of an
+    sfmdepth before manifests, or a folder of the user's) has its same-named files replaced and
+    nothing removed: which of its files are synth's is not known. Then the new manifest is written,
+    before the first frame, so that an interrupted render's files are owned too."""
+    if out.exists() and not out.is_dir():
+        raise ValueError(f"output folder {out} is a file")
+    if out.exists() and any(out.iterdir()):
+        if not overwrite:
+            raise ValueError(f"output folder {out} is not empty (pass overwrite=True / --overwrite)")
+        remove_owned_files(out / MANIFEST_FILE)
+    out.mkdir(parents=True, exist_ok=True)
+    write_owned_files(out / MANIFEST_FILE, planned, "sfmdepth synth")
+
+
 def synthesize(
     out_dir,
     seed: int = 0,
@@ -122,7 +161,8 @@ def synthesize(
         date: the date folder name, ``YYYY_MM_DD``.
         lidar_fov_deg: horizontal field of the saved scan, centred forward (360 for all).
         lidar_azimuth_step_deg: azimuth spacing of the LiDAR samples.
-        overwrite: allow a non-empty out_dir (files are replaced).
+        overwrite: allow a non-empty out_dir: the files of the previous render (its
+            ``synth_manifest.json``) are removed first, other files are kept.
         progress: print one line per drive to stderr.
         texture_grain: amplitude of a fine fractal grain added to every surface's brightness
             (0 = none, the demo's world; 2–4 bring the image-gradient statistics near real KITTI,
@@ -154,9 +194,7 @@ def synthesize(
         raise ValueError(f"seed must be ≥ 0, got {seed}")
     if not (math.isfinite(texture_grain) and texture_grain >= 0):
         raise ValueError(f"texture_grain must be a finite number ≥ 0, got {texture_grain}")
-    if out.exists() and any(out.iterdir()) and not overwrite:
-        raise ValueError(f"output folder {out} is not empty (pass overwrite=True / --overwrite)")
-    out.mkdir(parents=True, exist_ok=True)
+    _claim_output(out, overwrite, _planned_files(num_drives, frames_per_drive, date, stereo))
     rig = rig_calibration(width, height)
     _write_text(out / date / "calib_cam_to_cam.txt", _calib_cam_to_cam_text(rig))
     _write_text(out / date / "calib_velo_to_cam.txt", _calib_velo_to_cam_text(rig))
@@ -225,7 +263,12 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         help="amplitude of a fine texture grain on every surface (0 = none; the demo renders 4; "
         "docs/recipes.md has its image statistics against real KITTI)",
     )
-    parser.add_argument("--overwrite", action="store_true", help="write into a non-empty folder")
+    parser.add_argument(
+        "--overwrite",
+        action="store_true",
+        help=f"write into a non-empty folder: the files of the previous render (listed in {MANIFEST_FILE}) are "
+        "removed first, other files are kept",
+    )
 
 
 def run(args: argparse.Namespace) -> int:
