@@ -140,3 +140,26 @@ def test_synth_overwrite_with_a_corrupt_manifest_is_refused_by_name(tmp_path, ca
     assert cli.main(["synth", "--out", str(root), "--frames", "3", "--overwrite"]) == cli.EXIT_ERROR
     assert "synth_manifest.json" in capsys.readouterr().err
     assert _files(root) == before
+
+
+# ------------------------------------------------------------------------------ 3. synth size caps
+@pytest.mark.parametrize(
+    "options, message",
+    [
+        # One side beyond the loaders' cap of 16384 px (config.MAX_IMAGE_SIDE).
+        (["--width", "16385", "--height", "8"], "size cap"),
+        # 8192 x 8193 = 67.1 M px, over the loaders' 64 Mpx = 67,108,864 px by one row of 8192.
+        (["--width", "8192", "--height", "8193"], "size cap"),
+        # 64 beams x 360 / 0.005 = 4.6 M rays a scan, over the cap of 2^22 = 4,194,304.
+        (["--lidar-fov", "360", "--lidar-step", "0.005"], "--lidar-step"),
+        # 64 x 100 / 1e-300 is infinite: named too, not an OverflowError.
+        (["--lidar-step", "1e-300"], "--lidar-step"),
+    ],
+)
+def test_synth_beyond_the_size_caps_is_a_named_usage_error(tmp_path, capsys, options, message):
+    # The probe got MemoryError tracebacks. Refused before anything is written (no folder).
+    out = tmp_path / "k"
+    assert cli.main(["synth", "--out", str(out), "--frames", "3", "--drives", "1", *options]) == cli.EXIT_ERROR
+    err = capsys.readouterr().err
+    assert "sfmdepth synth: error:" in err and message in err
+    assert not out.exists()

@@ -12,6 +12,26 @@ from .textures import _hash01
 from .scene import _Scene
 
 
+#: Most rays a scan may cast (beams × azimuth steps): 32× a real HDL-64E 360° scan (~130 k), a
+#: 64 MiB file a frame; beyond it ``--lidar-step`` would run out of memory in the ray caster.
+MAX_LIDAR_RAYS = 1 << 22
+
+
+def check_lidar_sampling(fov_deg: float, step_deg: float) -> None:
+    """Refuse a LiDAR sampling of more than :data:`MAX_LIDAR_RAYS` rays a scan, naming the options.
+
+    Raises:
+        ValueError: beams × (fov / step) beyond the cap.
+    """
+    rays = len(LIDAR_ELEVATIONS_DEG) * (fov_deg / step_deg)
+    if not rays <= MAX_LIDAR_RAYS:
+        raise ValueError(
+            f"--lidar-step {step_deg:g}° over --lidar-fov {fov_deg:g}° casts {rays:.3g} rays a scan "
+            f"({len(LIDAR_ELEVATIONS_DEG)} beams), beyond synth's cap of {MAX_LIDAR_RAYS} "
+            f"(the smallest step over {fov_deg:g}° is {len(LIDAR_ELEVATIONS_DEG) * fov_deg / MAX_LIDAR_RAYS:.3g}°)"
+        )
+
+
 def _render_lidar(
     scene: _Scene, rig: SynthRig, R_w_c0: np.ndarray, p_w_c0: np.ndarray, boxes, fov_deg: float, step_deg: float
 ) -> np.ndarray:

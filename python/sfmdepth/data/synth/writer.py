@@ -12,10 +12,11 @@ from typing import List
 
 import numpy as np
 
+from ...config import check_image_size
 from ...files import remove_owned_files, write_owned_files
 from ..image_io import save_npy_atomic, save_png16_atomic, save_png_atomic, write_atomic
 from .camera import _render_camera
-from .lidar import _render_lidar
+from .lidar import _render_lidar, check_lidar_sampling
 from .rig import FRAME_RATE_HZ, T_C0_C2, T_C0_C3, SynthRig, rig_calibration
 from .scene import _make_scene
 
@@ -194,6 +195,8 @@ def synthesize(
         raise ValueError(f"seed must be ≥ 0, got {seed}")
     if not (math.isfinite(texture_grain) and texture_grain >= 0):
         raise ValueError(f"texture_grain must be a finite number ≥ 0, got {texture_grain}")
+    check_image_size(width, height, "synth --width/--height")  # the loaders' cap: beyond it, memory runs out
+    check_lidar_sampling(lidar_fov_deg, lidar_azimuth_step_deg)
     _claim_output(out, overwrite, _planned_files(num_drives, frames_per_drive, date, stereo))
     rig = rig_calibration(width, height)
     _write_text(out / date / "calib_cam_to_cam.txt", _calib_cam_to_cam_text(rig))
