@@ -180,7 +180,8 @@ struct EvalArgs {
     /// Fixed factor applied to the predicted depth (before any median scaling).
     #[arg(long, value_name = "F")]
     scale: Option<f64>,
-    /// Disable per-image median scaling.
+    /// Disable per-image median scaling; each frame's median(gt)/median(pred) is then reported
+    /// (the `kitti-eval scale:` line, JSON `scale_ratios`), not applied.
     #[arg(long)]
     no_median: bool,
     /// Crop of the ground truth [default: garg, none for monodepth2 eigen_benchmark].

@@ -157,6 +157,48 @@ pub struct FrameRecord {
     pub result: FrameResult,
     /// The frame's moving and static pixels (with `regions` only).
     pub regions: Option<FrameRegions>,
+    /// Without median scaling: `median(g) / median(p)` over the scored pixels, the prediction
+    /// taken after the fixed factor and before the clamp (1 = metric scale right); `None` with
+    /// median scaling, or where it is not a positive finite number.
+    pub scale_ratio: Option<f64>,
+}
+
+/// How far the metric scale of predictions scored without median scaling is off: the spread of
+/// the per-frame ratios `r = median(g) / median(p)` ([`FrameRecord::scale_ratio`]), as monodepth2
+/// prints its scaling ratios. 1 means the scale is right; above 1 the predictions are too near.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct ScaleRatios {
+    /// Median of r (NumPy's; NaN when no frame has a defined r).
+    pub median: f64,
+    /// Population std of r (NumPy `std`, ddof = 0).
+    pub std: f64,
+    /// Population std of r / median(r): monodepth2's printed `std`, and [`EvalReport::ratio_std`]'s
+    /// definition in mono mode.
+    pub std_over_median: f64,
+    /// Smallest r.
+    pub min: f64,
+    /// Largest r.
+    pub max: f64,
+    /// Frames with a defined r (a positive finite number); the others are left out.
+    pub n_frames: usize,
+}
+
+impl ScaleRatios {
+    /// The summary of the defined per-frame ratios `ratios` (NaN everywhere when empty: the
+    /// median and the std of nothing are NaN, and so are min and max here).
+    pub(crate) fn from_ratios(ratios: &[f64]) -> ScaleRatios {
+        let median = median(&mut ratios.to_vec());
+        let normed: Vec<f64> = ratios.iter().map(|r| r / median).collect();
+        let extreme = |pick: fn(f64, f64) -> f64| ratios.iter().copied().reduce(pick).unwrap_or(f64::NAN);
+        ScaleRatios {
+            median,
+            std: std_population(ratios),
+            std_over_median: std_population(&normed),
+            min: extreme(f64::min),
+            max: extreme(f64::max),
+            n_frames: ratios.len(),
+        }
+    }
 }
 
 /// The result of an evaluation.
@@ -172,6 +214,8 @@ pub struct EvalReport {
     pub ratio_median: Option<f64>,
     /// Population std of ratios / ratio_median.
     pub ratio_std: Option<f64>,
+    /// The per-frame scale ratios' summary when median scaling is off (`--no-median`, stereo).
+    pub scale_ratios: Option<ScaleRatios>,
     /// Per-image results in split order.
     pub frames: Vec<FrameRecord>,
     /// The ground truth and the options it was made with.
@@ -329,7 +373,13 @@ pub fn evaluate(
         // One scaled prediction per frame (median ratio of all its valid pixels) for every row.
         let regions = mask.map(|m| frame_regions(&scaled, &m));
         progress.tick();
-        Ok(FrameRecord { index: i, entry: entry.cloned(), result: scaled.result(), regions })
+        Ok(FrameRecord {
+            index: i,
+            entry: entry.cloned(),
+            result: scaled.result(),
+            regions,
+            scale_ratio: scaled.scale_ratio,
+        })
     };
     let threads = worker_threads(options.threads, n_gt)?;
     let results: Vec<Result<FrameRecord>> = if threads == 1 {
@@ -348,6 +398,8 @@ pub fn evaluate(
     } else {
         (None, None)
     };
+    let scale_ratios = (!protocol.median_scaling)
+        .then(|| ScaleRatios::from_ratios(&frames.iter().filter_map(|f| f.scale_ratio).collect::<Vec<_>>()));
     let regions =
         options.regions.as_deref().map(|root| summarize(root, frames.iter().filter_map(|f| f.regions.as_ref())));
     Ok(EvalReport {
@@ -356,8 +408,28 @@ pub fn evaluate(
         mean,
         ratio_median,
         ratio_std,
+        scale_ratios,
         frames,
         ground_truth: gt.info(),
         regions,
     })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn scale_ratios_of_no_frame_are_undefined() {
+        // Every frame's ratio undefined: nothing to summarise, NaN (JSON null, text "-"), not 0 or ±∞.
+        let s = ScaleRatios::from_ratios(&[]);
+        assert_eq!(s.n_frames, 0);
+        assert!([s.median, s.std, s.std_over_median, s.min, s.max].iter().all(|v| v.is_nan()), "{s:?}");
+        // Three ratios 1, 2, 4: median 2, min 1, max 4; mean 7/3, so the population std is
+        // sqrt(((5/3)² + (4/3)² + (1/3)²)/3) = sqrt(14/9); std/med is the std of (0.5, 1, 2).
+        let s = ScaleRatios::from_ratios(&[4.0, 1.0, 2.0]);
+        assert_eq!((s.median, s.min, s.max, s.n_frames), (2.0, 1.0, 4.0, 3));
+        assert!((s.std - (14.0f64 / 9.0).sqrt()).abs() < 1e-15, "{s:?}");
+        assert!((s.std_over_median - s.std / 2.0).abs() < 1e-15, "{s:?}");
+    }
 }

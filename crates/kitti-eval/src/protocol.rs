@@ -131,6 +131,11 @@ pub(crate) struct ScaledFrame {
     pub(crate) pred: Vec<f64>,
     /// `median(g) / median(p)` when median scaling is on.
     pub(crate) ratio: Option<f64>,
+    /// When median scaling is off: `median(g) / median(p)` of the prediction as scored (after the
+    /// fixed factor, before the clamp, where median scaling would have taken it), how far its
+    /// metric scale is off (1 = right); `None` with median scaling or where it is not a positive
+    /// finite number (a reported figure, never applied).
+    pub(crate) scale_ratio: Option<f64>,
 }
 
 /// Evaluates one frame: `pred` is row-major `pred_h × pred_w` (finite), `gt` its ground truth.
@@ -189,25 +194,27 @@ pub(crate) fn scaled_frame(
     if g.is_empty() {
         return Err(FrameError::NoValidGt);
     }
-    let ratio = if proto.median_scaling {
-        let median_gt = median(&mut g.clone());
-        let median_pred = median(&mut p.clone());
-        let ratio = median_gt / median_pred;
-        if !(ratio.is_finite() && ratio > 0.0) {
+    let median_gt = median(&mut g.clone());
+    let median_pred = median(&mut p.clone());
+    let ratio = median_gt / median_pred;
+    let defined = ratio.is_finite() && ratio > 0.0;
+    let (ratio, scale_ratio) = if proto.median_scaling {
+        if !defined {
             return Err(FrameError::BadRatio { median_gt, median_pred });
         }
         for v in &mut p {
             *v *= ratio;
         }
-        Some(ratio)
+        (Some(ratio), None)
     } else {
-        None
+        // Only reported: an undefined ratio is not an error of an evaluation that does not use it.
+        (None, defined.then_some(ratio))
     };
     for v in &mut p {
         // NaN cannot occur: predictions are checked finite and ≥ 0 before this point.
         *v = v.clamp(proto.clamp_min, proto.clamp_max);
     }
-    Ok(ScaledFrame { pixels, gt: g, pred: p, ratio })
+    Ok(ScaledFrame { pixels, gt: g, pred: p, ratio, scale_ratio })
 }
 
 #[cfg(test)]

@@ -8,11 +8,17 @@
 //! the JSON a top-level `"regions"` object and a `"regions"` entry in each `"per_image"` object,
 //! the printed report a region table between the reference block and the protocol lines, the CSV
 //! per-region columns after the existing ones. Without `--regions` every output is what it was.
+//!
+//! Without median scaling (`--no-median`, `--mode stereo`) each output also reports the scale of
+//! the predictions ([`crate::evaluate::ScaleRatios`]), again only adding: the JSON a top-level
+//! `"scale_ratios"` object and a `"scale_ratio"` in each `"per_image"` object, the printed report a
+//! `kitti-eval scale:` line right after the reference block, the CSV a last `scale_ratio` column.
+//! With median scaling (the default) every output is what it was.
 
 use crate::choice::Choice;
 use serde::Serialize;
 
-use crate::evaluate::{EvalReport, Mode, Protocol};
+use crate::evaluate::{EvalReport, Mode, Protocol, ScaleRatios};
 use crate::metrics::{Metrics, METRIC_NAMES};
 use crate::opencv_resize::Coords;
 use crate::protocol::{Crop, GtMask, PredKind};
@@ -65,11 +71,30 @@ pub fn text_block(report: &EvalReport) -> String {
             out.push('\n');
         }
     }
+    if let Some(s) = &report.scale_ratios {
+        out.push_str(&scale_line(s));
+    }
     if let Some(regions) = &report.regions {
         out.push_str(&region_table(report, regions));
     }
     out.push_str(&protocol_lines(report));
     out
+}
+
+/// The `kitti-eval scale:` line of [`text_block`] (without median scaling): the per-frame ratios
+/// `median(gt)/median(pred)` summarised with monodepth2's three decimals, `-` where undefined.
+fn scale_line(s: &ScaleRatios) -> String {
+    let f = |v: f64| if v.is_finite() { format!("{v:.3}") } else { "-".into() };
+    format!(
+        "kitti-eval scale: frames={} med={} std={} std/med={} min={} max={} \
+         (per frame median(gt)/median(pred), no median scaling; 1 = metric scale right)\n",
+        s.n_frames,
+        f(s.median),
+        f(s.std),
+        f(s.std_over_median),
+        f(s.min),
+        f(s.max)
+    )
 }
 
 /// A metric cell of the region table: monodepth2's `{: 8.3f}`, or `-` where undefined.
@@ -154,11 +179,38 @@ struct ReportDoc<'a> {
     ratio_median: Option<f64>,
     ratio_std: Option<f64>,
     n_frames: usize,
+    /// Only without median scaling (the document with it is unchanged).
+    #[serde(skip_serializing_if = "Option::is_none")]
+    scale_ratios: Option<ScaleRatiosDoc>,
     /// Only with `--regions` (the document without it is unchanged).
     #[serde(skip_serializing_if = "Option::is_none")]
     regions: Option<RegionsDoc<'a>>,
     protocol: ProtocolDoc<'a>,
     per_image: Vec<FrameDoc<'a>>,
+}
+
+/// `"scale_ratios"`: [`ScaleRatios`] (values `null` when no frame has a defined ratio).
+#[derive(Serialize)]
+struct ScaleRatiosDoc {
+    median: f64,
+    std: f64,
+    std_over_median: f64,
+    min: f64,
+    max: f64,
+    n_frames: usize,
+}
+
+impl From<&ScaleRatios> for ScaleRatiosDoc {
+    fn from(s: &ScaleRatios) -> Self {
+        ScaleRatiosDoc {
+            median: s.median,
+            std: s.std,
+            std_over_median: s.std_over_median,
+            min: s.min,
+            max: s.max,
+            n_frames: s.n_frames,
+        }
+    }
 }
 
 /// `"regions"`: one summary per region, then the masks' root.
@@ -266,6 +318,9 @@ struct FrameDoc<'a> {
     metrics: &'a Metrics,
     n_valid: usize,
     ratio: Option<f64>,
+    /// Only without median scaling; `null` where the frame's ratio is undefined.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    scale_ratio: Option<Option<f64>>,
     /// Only with `--regions`.
     #[serde(skip_serializing_if = "Option::is_none")]
     regions: Option<FrameRegionsDoc<'a>>,
@@ -292,6 +347,7 @@ pub fn json(report: &EvalReport) -> String {
         ratio_median: report.ratio_median,
         ratio_std: report.ratio_std,
         n_frames: report.frames.len(),
+        scale_ratios: report.scale_ratios.as_ref().map(Into::into),
         regions: report.regions.as_ref().map(|r| RegionsDoc {
             moving: r.get(Region::Moving).into(),
             still: r.get(Region::Static).into(),
@@ -329,6 +385,7 @@ pub fn json(report: &EvalReport) -> String {
                 metrics: &f.result.metrics,
                 n_valid: f.result.n_valid,
                 ratio: f.result.ratio,
+                scale_ratio: report.scale_ratios.map(|_| f.scale_ratio),
                 regions: f.regions.as_ref().map(Into::into),
             })
             .collect(),
@@ -339,7 +396,8 @@ pub fn json(report: &EvalReport) -> String {
 /// Per-image CSV: `index,drive,frame,side,n_valid,ratio,abs_rel,…,a3` (full precision); with
 /// regions then, per region (`moving`, `static`), `<region>_pixels,<region>_pred_over_gt,
 /// <region>_abs_rel,…,<region>_a3`: the pixel count (0 when the frame has no valid pixel of the
-/// region) and the rest empty for such a frame.
+/// region) and the rest empty for such a frame; without median scaling, last, `scale_ratio`
+/// (empty where undefined).
 pub fn per_image_csv(report: &EvalReport) -> String {
     let mut out = String::from("index,drive,frame,side,n_valid,ratio");
     for name in METRIC_NAMES {
@@ -354,6 +412,9 @@ pub fn per_image_csv(report: &EvalReport) -> String {
                 out.push_str(&format!(",{r}_{name}"));
             }
         }
+    }
+    if report.scale_ratios.is_some() {
+        out.push_str(",scale_ratio");
     }
     out.push('\n');
     for f in &report.frames {
@@ -383,6 +444,9 @@ pub fn per_image_csv(report: &EvalReport) -> String {
                     None => out.push_str(&format!(",0{}", ",".repeat(1 + METRIC_NAMES.len()))),
                 }
             }
+        }
+        if report.scale_ratios.is_some() {
+            out.push_str(&format!(",{}", f.scale_ratio.map(|r| r.to_string()).unwrap_or_default()));
         }
         out.push('\n');
     }

@@ -2,7 +2,10 @@
 //! golden files in `tests/data/report_goldens/`.
 //!
 //! The goldens were written by the binary *before* the `--regions` option existed, so this test
-//! holds every output of an evaluation without `--regions` to what it was. Regenerate them only
+//! holds every output of an evaluation without `--regions` to what it was. The `sfmlearner` ones
+//! (no median scaling) were blessed again for the scale report (issue 30), which only added to
+//! them: a `kitti-eval scale:` line, `"scale_ratios"` / `"scale_ratio"` fields and a last
+//! `scale_ratio` CSV column; the `monodepth2` ones (median scaling) are the originals. Regenerate them only
 //! for an intended change of the output: `KITTI_EVAL_BLESS=1 cargo test -p kitti-eval --test
 //! report_goldens` (and say why in the commit).
 
@@ -116,7 +119,7 @@ fn monodepth2_outputs_are_unchanged() {
 
 #[test]
 fn sfmlearner_outputs_are_unchanged() {
-    // SfMLearner's table (depth resized as depth), no median: a fixed factor.
+    // SfMLearner's table (depth resized as depth), no median: a fixed factor, and the scale report.
     check_against_goldens(
         "sfmlearner",
         &["--protocol", "sfmlearner", "--pred-kind", "disp", "--no-median", "--scale", "3"],
