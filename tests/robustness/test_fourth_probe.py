@@ -163,3 +163,61 @@ def test_synth_beyond_the_size_caps_is_a_named_usage_error(tmp_path, capsys, opt
     err = capsys.readouterr().err
     assert "sfmdepth synth: error:" in err and message in err
     assert not out.exists()
+
+
+# ------------------------------------------------------------------------------ 4. variable frame rate
+def _ffmpeg(*args) -> None:
+    import subprocess
+
+    import imageio_ffmpeg
+
+    subprocess.run([imageio_ffmpeg.get_ffmpeg_exe(), "-y", "-v", "error", *map(str, args)], check=True)
+
+
+#: Per-frame durations (s) of the VFR clip: 40 ms to 1 s, as a phone records a scene that stalls.
+VFR_DURATIONS_S = [0.04, 0.5, 0.04, 1.0, 0.04, 0.3, 0.04, 0.9, 0.2]
+
+
+def _vfr_video(folder: Path) -> tuple[Path, list[int]]:
+    """A 9-frame variable-frame-rate H.264 clip: frame i is a flat grey of level 20 + 25·i, shown
+    for VFR_DURATIONS_S[i] (concat demuxer with per-frame durations, timestamps kept)."""
+    from PIL import Image
+
+    folder.mkdir()
+    levels = [20 + 25 * i for i in range(len(VFR_DURATIONS_S))]
+    lines = []
+    for i, (level, d) in enumerate(zip(levels, VFR_DURATIONS_S)):
+        Image.fromarray(np.full((32, 64, 3), level, np.uint8)).save(folder / f"{i}.png")
+        lines += [f"file '{folder / f'{i}.png'}'", f"duration {d}"]
+    (folder / "list.txt").write_text("\n".join(lines) + "\n")
+    video = folder / "vfr.mp4"
+    _ffmpeg("-f", "concat", "-safe", "0", "-i", folder / "list.txt", "-fps_mode", "vfr", "-c:v", "libx264",
+            "-pix_fmt", "yuv420p", video)  # fmt: skip
+    return video, levels
+
+
+def test_vfr_video_is_decoded_frame_by_frame(tmp_path):
+    # The probe's 9-frame VFR clip became 40 frames: resampled to its nominal rate, long frames
+    # repeated and short ones dropped. Decoded as stored, the clip is its 9 frames, each once and
+    # in order: frame i's mean is its grey level (H.264 keeps a flat grey within a few levels),
+    # and the names count the decoded frames.
+    from sfmdepth.data.footage import iter_inputs
+
+    video, levels = _vfr_video(tmp_path / "clip")
+    frames = list(iter_inputs(video))
+    assert [name for name, _ in frames] == [f"frame_{i:06d}" for i in range(len(levels))]
+    means = [float(f.mean()) for _, f in frames]
+    assert np.allclose(means, levels, atol=4), means
+
+
+def test_header_only_video_is_named(tmp_path):
+    # An MP4 made of 0 frames holds a header and no video stream: ffmpeg's own last line was
+    # "At least one output file must be specified", which says nothing about the file.
+    from sfmdepth.data.errors import DataError
+    from sfmdepth.data.footage import iter_inputs
+
+    video = tmp_path / "empty.mp4"
+    _ffmpeg("-f", "lavfi", "-i", "color=c=red:s=64x32:r=10", "-frames:v", "0", "-c:v", "libx264", video)
+    with pytest.raises(DataError, match="has no video stream") as info:
+        list(iter_inputs(video))
+    assert "output file" not in str(info.value)
