@@ -221,3 +221,19 @@ def test_header_only_video_is_named(tmp_path):
     with pytest.raises(DataError, match="has no video stream") as info:
         list(iter_inputs(video))
     assert "output file" not in str(info.value)
+
+
+# ------------------------------------------------------------------------------ 5. hidden files
+def test_hidden_files_are_not_frames(tmp_path):
+    # macOS writes an AppleDouble "._<name>" (a few bytes of metadata, not an image) beside each
+    # file it copies to a foreign disk; ".x.png" is hidden by convention. Neither is a frame: the
+    # folder's frames are the 3 visible ones, in name order.
+    from sfmdepth.data.footage import image_inputs
+    from sfmdepth.data.image_io import image_files, save_png_atomic
+
+    rng = np.random.default_rng(0)
+    for name in ("0001.png", "0002.png", "0003.png", ".x.png"):
+        save_png_atomic(tmp_path / name, rng.integers(0, 255, (3, 32, 64), dtype=np.uint8))
+    (tmp_path / "._0001.png").write_bytes(b"\x00\x05\x16\x07\x00\x02\x00\x00Mac OS X        ")
+    assert [p.name for p in image_files(tmp_path)] == ["0001.png", "0002.png", "0003.png"]
+    assert [name for name, _ in image_inputs(tmp_path)] == ["0001", "0002", "0003"]

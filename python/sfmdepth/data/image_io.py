@@ -43,12 +43,16 @@ IMAGE_SUFFIXES = (".png", ".jpg", ".jpeg", ".bmp", ".ppm", ".tif", ".tiff", ".we
 
 def image_files(folder: PathLike, what: str = "sfmdepth") -> List[Path]:
     """The image files of ``folder`` in natural name order (``sfmdepth.files.natural_key``): the one
-    listing of every folder reader. An entry with an image suffix that is not a regular file (a
-    sub-folder named ``x.png``) is skipped with a note on stderr.
+    listing of every folder reader. Hidden names (``.x.png``, the ``._0001.png`` resource forks
+    macOS writes beside each file on a foreign disk) are not frames and are left out. An entry with
+    an image suffix that is not a regular file (a sub-folder named ``x.png``) is skipped with a
+    note on stderr.
     """
     folder = Path(folder)
     files, skipped = [], []
     for p in folder.iterdir():
+        if p.name.startswith("."):
+            continue
         if p.suffix.lower() in IMAGE_SUFFIXES:
             (files if p.is_file() else skipped).append(p)
     if skipped:
