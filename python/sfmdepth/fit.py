@@ -46,16 +46,21 @@ import time
 from pathlib import Path
 from typing import Any, Optional
 
+import numpy as np
+import torch
+from PIL import Image
 from tqdm import tqdm
 
 from .checkpoint import CHECKPOINT_DIR, LAST_CHECKPOINT, config_of, existing_checkpoints, load_checkpoint_file
-from .config import PRESETS, SIZE_MULTIPLE, TrainConfig, config_from_preset, parse_overrides
+from .config import PRESETS, TrainConfig, config_from_preset, parse_overrides
 from .data.folder import VideoFolderDataset
-from .data.intrinsics import read_intrinsics_json
-from .data.footage import image_size, video_size
-from .data.image_io import image_files
-from .data.kitti import intrinsics_from_calib
-from .files import lock_folder, write_text_atomic
+from .files import lock_folder, write_atomic, write_text_atomic
+from .fit_budget import NO_NUMBERED_CHECKPOINTS, Planner, depth_reserve_s, probe_step_seconds, steps_for_budget
+from .fit_confidence import frame_confidence
+from .fit_confidence import summary as confidence_summary
+from .fit_input import frame_size, intrinsics_json, resolve_input, training_size
+from .geometry import resize_bilinear
+from .frame_selection import MIN_MOTION_GREY, MIN_USABLE_FRAMES, FrameSelection, describe_unused, select_frames
 from .predict import INFER_FORMATS, infer
 from .synthetic_start import CACHE_ENV, StartInterrupted, synthetic_start
 from .train import Trainer, run_lock
@@ -78,105 +83,15 @@ DEFAULT_PRESET = "cpu-real"
 DEFAULT_OVERRIDES: dict[str, Any] = {"lr_schedule": "cosine"}
 DEFAULT_MINUTES = 15.0
 DEFAULT_FORMATS = ("npy", "disp")
-#: Steps of the throwaway probe that measures the step time for --minutes (the first is
-#: warm-up and not timed).
-PROBE_STEPS = 10
-#: Fraction of the measured step time budgeted on top of it. Measured on the KITTI clip (cpu-real,
-#: two threads, the 2-core VM): the probe's 0.55 s/step became 0.73 s/step over a 15-minute run
-#: (checkpoints, logs, steps that cost more once the depth is no longer flat), +33 %.
-STEP_MARGIN = 0.40
-#: A --minutes fit re-plans its length 40 times over its first plan, from the step time of the
-#: last 5 intervals, keeping 5 % in hand (the deadline stops it in any case).
-REPLAN_EVERY = 40
-REPLAN_WINDOW = 5
-REPLAN_MARGIN = 0.05
-#: checkpoint_every of a --minutes fit: its length moves, so only last.pt is written.
-NO_NUMBERED_CHECKPOINTS = 10**9
-#: Seconds budgeted per frame for writing the depth (decode, forward, resize, files) and per ply.
-DEPTH_SECONDS_PER_FRAME = 0.25
-PLY_SECONDS_PER_FRAME = 0.5
+#: ``--format conf``: fit's own output besides infer's, the per-pixel confidence (fit_confidence).
+CONF_FORMAT = "conf"
+CONF_SUFFIX = "_conf.png"
+FIT_FORMATS = {**INFER_FORMATS, CONF_FORMAT: f"<name>{CONF_SUFFIX}, the per-pixel confidence (8-bit, 255 = 1)"}
+#: A frame below this confidence is named in the output: on the real clips the confidence of
+#: well-fitted frames is (docs/studies.md "Fitting a clip") well above it.
+LOW_CONFIDENCE = 0.3
 #: Config fields ``fit`` sets itself (from the input and its own options).
 RESERVED = ("dataset", "data", "split", "intrinsics", "steps", "seed", "init", "preset", "checkpoint_every")
-
-
-# --------------------------------------------------------------------------------- the input
-def resolve_input(source: Path, intrinsics: Optional[Path], camera: int) -> tuple[Path, Path]:
-    """``(frames, intrinsics file)`` of a fit input: a video file or a frame folder with
-    ``--intrinsics``, or a KITTI drive folder (its ``image_0<camera>/data`` and, without
-    ``--intrinsics``, the date folder's ``calib_cam_to_cam.txt``).
-
-    Raises:
-        FileNotFoundError: the input or the intrinsics do not exist.
-        ValueError: no intrinsics for a plain folder or video (named).
-    """
-    if not source.exists():
-        raise FileNotFoundError(f"input {source} not found")
-    kitti_frames = source / f"image_{camera:02d}" / "data"
-    if source.is_dir() and kitti_frames.is_dir():
-        frames = kitti_frames
-        if intrinsics is None:
-            intrinsics = source.parent / "calib_cam_to_cam.txt"
-            if not intrinsics.is_file():
-                raise FileNotFoundError(
-                    f"input {source} is a KITTI drive folder, but {intrinsics} (its calibration) is missing; "
-                    "give --intrinsics"
-                )
-    else:
-        frames = source
-        if intrinsics is None:
-            raise ValueError(
-                f"input {source}: fitting needs the camera's intrinsics: --intrinsics FILE (a JSON with fx, fy, cx, "
-                "cy, or a KITTI calib_cam_to_cam.txt); a made-up focal length would make the geometry wrong"
-            )
-    if not intrinsics.is_file():
-        raise FileNotFoundError(f"--intrinsics: {intrinsics} not found")
-    return frames, intrinsics
-
-
-def intrinsics_json(path: Path, camera: int) -> dict[str, Any]:
-    """The intrinsics of ``path`` (JSON or KITTI calibration) as the JSON object that
-    ``--dataset video`` reads, checked: a JSON is kept as it is, a calibration becomes
-    ``fx fy cx cy`` in pixels of its ``S_rect`` size."""
-
-    if path.suffix.lower() == ".txt":
-        K, (width, height) = intrinsics_from_calib(path, cam=camera)
-        if K[0, 1] != 0.0:
-            raise ValueError(f"--intrinsics {path}: camera {camera} has a skew of {K[0, 1]}, which fit does not model")
-        return {"fx": float(K[0, 0]), "fy": float(K[1, 1]), "cx": float(K[0, 2]), "cy": float(K[1, 2]),
-                "width": int(width), "height": int(height)}  # fmt: skip
-    read_intrinsics_json(path)  # every check of --dataset video, before anything is written
-    return json.loads(path.read_text())
-
-
-def frame_size(frames: Path) -> tuple[int, int]:
-    """``(W, H)`` of the clip's frames: the first image of a folder, or a video's stream."""
-
-    if frames.is_dir():
-        files = image_files(frames, "sfmdepth fit")
-        if len(files) < 3:
-            raise ValueError(f"frame folder {frames} has {len(files)} images; fitting needs at least 3 (one triplet)")
-        return image_size(files[0])
-    return video_size(frames)
-
-
-def training_size(frame_wh: tuple[int, int], preset_hw: tuple[int, int]) -> tuple[int, int]:
-    """The training ``(H, W)`` for frames of ``frame_wh``: multiples of 32 with about the preset's
-    pixel count (at most 10 % more) and the frames' aspect ratio — the score is the aspect error
-    plus half the pixel-count change, both as |log| ratios. KITTI's 1242x375 keeps the presets'
-    64x224; 16:9 footage trains at 96x160, 4:3 at 96x128 (instead of being squeezed to 3.5:1)."""
-
-    aspect = frame_wh[0] / frame_wh[1]
-    pixels = preset_hw[0] * preset_hw[1]
-    best: tuple[float, int, int] | None = None
-    for h in range(SIZE_MULTIPLE, 8 * SIZE_MULTIPLE + 1, SIZE_MULTIPLE):
-        for w in range(SIZE_MULTIPLE, 32 * SIZE_MULTIPLE + 1, SIZE_MULTIPLE):
-            if h * w > 1.1 * pixels:
-                continue
-            score = abs(math.log((w / h) / aspect)) + 0.5 * abs(math.log(h * w / pixels))
-            if best is None or score < best[0]:
-                best = (score, h, w)
-    assert best is not None  # 32x32 always qualifies
-    return best[1], best[2]
 
 
 # --------------------------------------------------------------------------------- the folder
@@ -245,67 +160,6 @@ def _check_folder(out: Path, resume: bool, force: bool) -> Optional[dict[str, An
     return None
 
 
-# --------------------------------------------------------------------------------- the budget
-def _probe_step_seconds(cfg: TrainConfig, dataset: Any, probe_dir: Path) -> float:
-    """Seconds per training step of ``cfg`` on this machine, measured on a throwaway trainer
-    (its weights are discarded; the real run starts from the same seed as if it had not run)."""
-
-    trainer = Trainer(dataclasses.replace(cfg, steps=PROBE_STEPS, init=""), probe_dir, dataset=dataset, progress=False)
-    batches = trainer._batches()
-    trainer.train_step(next(batches))  # warm-up: allocations, the first frames decoded
-    start = time.perf_counter()
-    for _ in range(PROBE_STEPS - 1):
-        trainer.train_step(next(batches))
-    seconds = (time.perf_counter() - start) / (PROBE_STEPS - 1)
-    trainer.close()  # its TensorBoard thread must not write into the folder removed next
-    shutil.rmtree(probe_dir, ignore_errors=True)
-    return seconds
-
-
-def steps_for_budget(budget_s: float, step_s: float, reserve_s: float) -> int:
-    """The steps that fit in ``budget_s`` seconds after ``reserve_s`` (the depth files), with
-    :data:`STEP_MARGIN` on each step's measured ``step_s``; at least 1.
-
-    Raises:
-        ValueError: the budget leaves no time for a single step (the figures are named).
-    """
-    steps = math.floor((budget_s - reserve_s) / (step_s * (1.0 + STEP_MARGIN)))
-    if steps < 1:
-        raise ValueError(
-            f"--minutes leaves {budget_s:.0f} s: writing the depth needs about {reserve_s:.0f} s and one training "
-            f"step {step_s:.2f} s here, so no step fits; give more minutes or --steps"
-        )
-    return steps
-
-
-class Planner:
-    """The length of a ``--minutes`` fit, re-planned from its own steps: every :data:`REPLAN_EVERY`-th
-    of the first plan, the steps left to the deadline at the mean step time of the last
-    :data:`REPLAN_WINDOW` such intervals, with a :data:`REPLAN_MARGIN` margin. The cosine schedule
-    follows the plan (its ``cfg.steps``), so it ends near lr/10 when the budget ends."""
-
-    def __init__(self, deadline: float, first_plan: int) -> None:
-        self.deadline = deadline
-        self.steps = first_plan
-        self.every = max(5, first_plan // REPLAN_EVERY)
-        self.marks: list[tuple[int, float]] = []
-
-    def __call__(self, step: int) -> int:
-        if step == 1 or step % self.every == 0:  # step 1: after the warm-up step
-            now = time.monotonic()
-            self.marks.append((step, now))
-            self.marks = self.marks[-(REPLAN_WINDOW + 1) :]
-            (s0, t0), (s1, t1) = self.marks[0], self.marks[-1]
-            if s1 > s0:
-                step_s = (t1 - t0) / (s1 - s0)
-                self.steps = step + max(0, math.floor((self.deadline - now) / (step_s * (1.0 + REPLAN_MARGIN))))
-        return self.steps
-
-
-def _depth_reserve_s(frames: int, formats: tuple[str, ...]) -> float:
-    return frames * (DEPTH_SECONDS_PER_FRAME + (PLY_SECONDS_PER_FRAME if "ply" in formats else 0.0)) + 5.0
-
-
 def _newest_checkpoint(run_dir: Path) -> tuple[Optional[Path], Optional[dict[str, Any]]]:
     """The checkpoint of ``run_dir`` with the highest step, loaded (``last.pt`` or a numbered one: a
     kill may come after a numbered checkpoint and before the next ``last.pt``); a numbered file's
@@ -337,6 +191,7 @@ def fit(
     progress: bool = True,
     cache: Optional[Path] = None,
     synthetic: Optional[dict[str, Any]] = None,
+    min_motion: Optional[float] = None,
 ) -> int:
     """The body of ``sfmdepth fit`` (module docstring); returns the exit code (0 done, 128 +
     signal when interrupted, after which ``resume=True`` continues).
@@ -360,6 +215,8 @@ def fit(
         resume: Continue the fit recorded in ``out_dir``.
         force: Replace a fit already in ``out_dir``.
         progress: One progress bar over training and depth writing.
+        min_motion: The frame selection's threshold in grey levels (None:
+            :data:`~sfmdepth.frame_selection.MIN_MOTION_GREY`; 0 trains on every frame).
     """
 
     started = time.monotonic()
@@ -370,11 +227,17 @@ def fit(
         raise ValueError(f"--steps must be >= 1, got {steps}")
     if minutes is not None and not (math.isfinite(minutes) and minutes > 0):
         raise ValueError(f"--minutes must be a number > 0, got {minutes}")
+    if min_motion is not None and not (math.isfinite(min_motion) and min_motion >= 0):
+        raise ValueError(f"--min-motion must be a number of grey levels >= 0, got {min_motion}")
     formats = tuple(dict.fromkeys(formats))
-    unknown = [f for f in formats if f not in INFER_FORMATS]
+    unknown = [f for f in formats if f not in FIT_FORMATS]
     if unknown or not formats:
-        raise ValueError(f"--format: unknown {unknown or 'empty list'}; choose from {', '.join(INFER_FORMATS)}")
-    if resume and (force or steps is not None or minutes is not None or init is not None or overrides):
+        raise ValueError(f"--format: unknown {unknown or 'empty list'}; choose from {', '.join(FIT_FORMATS)}")
+    if formats == (CONF_FORMAT,):
+        raise ValueError(f"--format {CONF_FORMAT} alone writes no depth; add a depth format (e.g. npy,{CONF_FORMAT})")
+    if resume and (
+        force or steps is not None or minutes is not None or init is not None or overrides or min_motion is not None
+    ):
         raise ValueError(
             "--resume continues the recorded fit as it was started; give no --force, budget, --init or --set"
         )
@@ -445,10 +308,32 @@ def fit(
             "init": cfg.init or None,
             **({"synthetic_start": start} if start is not None else {}),
             "formats": list(formats),
+            "min_motion": MIN_MOTION_GREY if min_motion is None else float(min_motion),
             "budget": {"steps": steps} if steps is not None else {"minutes": minutes or DEFAULT_MINUTES},
             "commit": git_commit(),
         }
         return _run(out, record, progress, started, probe=cfg)
+
+
+def _frame_names(dataset: VideoFolderDataset) -> list[str]:
+    """The names ``infer`` gives the frames (a folder's file stems, a video's ``frame_NNNNNN``)."""
+    files = dataset.files
+    return [p.stem for p in files] if files else [f"frame_{i:06d}" for i in range(dataset.num_frames)]
+
+
+def _check_usable(selection: FrameSelection, cfg: TrainConfig, frames_path: Path) -> None:
+    """Refuse a clip whose camera moves in too few frames to fit (named, with the way out)."""
+    need = max(MIN_USABLE_FRAMES, cfg.batch_size + 2)
+    used = selection.used_frames
+    if len(used) >= need:
+        return
+    moves = [m for m in selection.motion_prev if m is not None]
+    raise ValueError(
+        f"{frames_path}: the camera barely moves: only {len(used)} of {len(selection.used)} frames differ by "
+        f">= {selection.threshold:g} grey levels from the frame used before them (largest change between two "
+        f"frames: {max(moves):.1f}), and fitting needs {need}: a standing camera sees no parallax, so the clip "
+        "cannot teach depth. Give a clip in which the camera moves, or --min-motion 0 to train on every frame anyway"
+    )
 
 
 def _run(out: Path, record: dict[str, Any], progress: bool, started: float, probe: Optional[TrainConfig]) -> int:
@@ -473,14 +358,29 @@ def _run(out: Path, record: dict[str, Any], progress: bool, started: float, prob
     dataset = VideoFolderDataset(cfg.data, cfg.intrinsics, cfg.height, cfg.width, augment=cfg.augment, seed=cfg.seed)
     frames = dataset.num_frames
     dataset.preload()  # every frame decoded once: the probe times steady steps, training skips the decoding
+    if probe is not None:
+        selection = select_frames([dataset.frame_uint8(i) for i in range(frames)], record["min_motion"])
+        _check_usable(selection, cfg, Path(cfg.data))
+        record["frame_selection"] = selection.record()
+    else:
+        selection = FrameSelection.from_record(record["frame_selection"]) if "frame_selection" in record else None
+    if selection is not None:
+        if len(selection.used) != frames:
+            raise ValueError(
+                f"--resume: {cfg.data} now has {frames} frames, the fit in {out} was started on {len(selection.used)}; "
+                "start it again with --force"
+            )
+        dataset.use_frames(selection.used_frames)
+        for line in describe_unused(selection, _frame_names(dataset)):
+            print(f"sfmdepth fit: warning: {line}", file=sys.stderr)
     deadline, planner = None, None
     if probe is not None:
         if "minutes" in record["budget"]:
             budget_s = 60.0 * record["budget"]["minutes"]
             print("sfmdepth fit: measuring the step time …", file=sys.stderr)
-            step_s = _probe_step_seconds(cfg, dataset, out / ".probe")
+            step_s = probe_step_seconds(cfg, dataset, out / ".probe")
             left = budget_s - (time.monotonic() - started)
-            reserve_s = _depth_reserve_s(frames, formats)
+            reserve_s = depth_reserve_s(frames, formats)
             n = steps_for_budget(left, step_s, reserve_s)
             # The step time drifts (on the 2-core VM by 1.5x between runs and within one): the run
             # re-plans its length from its own recent steps, and no step starts after the deadline.
@@ -534,20 +434,30 @@ def _run(out: Path, record: dict[str, Any], progress: bool, started: float, prob
             _write_record(out, record)
         else:
             bar.update(cfg.steps)
-        bar.total = bar.n + frames  # a run stopped at its deadline has fewer steps to show
+        bar.total = bar.n + 2 * frames  # a run stopped at its deadline has fewer steps to show
         t0 = time.monotonic()
+        last = run_dir / CHECKPOINT_DIR / LAST_CHECKPOINT
+        depth_formats = tuple(f for f in formats if f != CONF_FORMAT)
         infer(
-            run_dir / CHECKPOINT_DIR / LAST_CHECKPOINT,
+            last,
             cfg.data,
             out / DEPTH_DIR,
             device=cfg.device,
-            formats=formats,
+            formats=depth_formats,
             intrinsics=out / INTRINSICS_FILE,
             overwrite=True,
             bar=bar,
         )
+        used = selection.used if selection is not None else [True] * frames
+        rows, maps = frame_confidence(
+            last, [dataset.frame_uint8(i) for i in range(frames)], dataset.K, used, device=cfg.device, bar=bar
+        )
+        if CONF_FORMAT in formats:
+            _write_confidence_maps(out / DEPTH_DIR, _frame_names(dataset), maps, dataset)
     finally:
         bar.close()
+    record["confidence"] = {"method": "share of pixels the fitted geometry explains better than no motion",
+                            **confidence_summary(rows), "per_frame": rows}  # fmt: skip
     record["seconds_depth"] = round(time.monotonic() - t0, 1)
     if probe is not None:  # one uninterrupted job: its whole time (a resumed one has seconds_train)
         record["seconds_total"] = round(time.monotonic() - started, 1)
@@ -558,7 +468,40 @@ def _run(out: Path, record: dict[str, Any], progress: bool, started: float, prob
         f"({', '.join(formats)}); record in {out / FIT_FILE}",
         file=sys.stderr,
     )
+    _report_confidence(record, _frame_names(dataset))
     return 0
+
+
+def _report_confidence(record: dict[str, Any], names: list[str]) -> None:
+    """The fit's self-check in words: the median confidence, and the frames that fall well below it."""
+    conf = record["confidence"]
+    if conf["median"] is None:
+        return
+    low = [r for r in conf["per_frame"] if r["confidence"] is not None and r["confidence"] < LOW_CONFIDENCE]
+    print(
+        f"sfmdepth fit: confidence (share of pixels the fitted depth and motion explain better than no motion): "
+        f"median {conf['median']:.2f}, lowest {conf['min']:.2f} (frame {names[conf['frame_of_min']]})",
+        file=sys.stderr,
+    )
+    if low:
+        print(
+            f"sfmdepth fit: warning: {len(low)} of {len(names)} frames have a confidence below {LOW_CONFIDENCE:g} "
+            f"(e.g. {', '.join(names[r['frame']] for r in low[:5])}): their depth is not checked by the video "
+            "(a standing camera, traffic moving with the camera, little texture); treat it with care",
+            file=sys.stderr,
+        )
+
+
+def _write_confidence_maps(folder: Path, names: list[str], maps: list, dataset: VideoFolderDataset) -> None:
+    """``<name>_conf.png``: the per-pixel confidence (``fit_confidence``) as 8-bit grey (255 = 1) at the
+    frames' size; all black for a frame without two neighbours (no check)."""
+    w, h = dataset.full_size
+    for name, conf in zip(names, maps):
+        if conf is None:
+            conf = np.zeros((dataset.height, dataset.width), np.float32)
+        full = resize_bilinear(torch.from_numpy(conf)[None, None], h, w)[0, 0].clamp(0.0, 1.0).numpy()
+        grey = Image.fromarray(np.round(full * 255.0).astype(np.uint8))
+        write_atomic(folder / f"{name}{CONF_SUFFIX}", lambda f, grey=grey: grey.save(f, format="PNG"))
 
 
 # --------------------------------------------------------------------------------- the command
@@ -601,7 +544,14 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument(
         "--format",
         default=",".join(DEFAULT_FORMATS),
-        help="comma-separated depth outputs: " + "; ".join(f"{k} = {v}" for k, v in INFER_FORMATS.items()),
+        help="comma-separated outputs: " + "; ".join(f"{k} = {v}" for k, v in FIT_FORMATS.items()),
+    )
+    p.add_argument(
+        "--min-motion",
+        type=float,
+        help=f"frames whose image changes by less than this many grey levels (median, at the training size) from "
+        f"the last used frame are not trained on: a standing camera has no parallax (default {MIN_MOTION_GREY:g}; "
+        "0 trains on every frame)",
     )
     p.add_argument("--resume", action="store_true", help="continue the interrupted fit in --out")
     p.add_argument("--force", action="store_true", help="replace a fit already in --out")
@@ -626,4 +576,5 @@ def run_from_args(args: argparse.Namespace) -> int:
         force=args.force,
         progress=not args.no_progress,
         cache=args.cache,
+        min_motion=args.min_motion,
     )

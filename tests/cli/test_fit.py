@@ -14,7 +14,7 @@ import pytest
 import torch
 from PIL import Image
 
-from sfmdepth import cli, fit, train
+from sfmdepth import cli, fit, fit_budget, train
 from sfmdepth.checkpoint import CheckpointError, load_checkpoint_file
 from sfmdepth.config import config_from_preset
 from sfmdepth.synthetic_start import RECORD_FILE, START_FILE, WORLD, start_config, start_key, synthetic_start
@@ -84,7 +84,7 @@ def test_fit_video(clip, tmp_path, one_torch_thread):
 def test_minutes_budget_ends_in_time_and_records_the_steps_it_ran(clip, tmp_path, one_torch_thread, monkeypatch):
     # The first plan is ten times too long (a -90 % margin): the run re-plans from its own step time,
     # ends within the budget, and records the steps it ran; the depth is written for every frame.
-    monkeypatch.setattr(fit, "STEP_MARGIN", -0.9)
+    monkeypatch.setattr(fit_budget, "STEP_MARGIN", -0.9)
     folder, intr = clip
     out = tmp_path / "fit"
     assert _fit(folder, intr, out, "--minutes", "0.3") == 0
@@ -101,7 +101,7 @@ def test_planner_follows_the_step_time(monkeypatch):
     # recent rate, with the 5 % margin (floor((deadline - now) / (rate * 1.05)) more steps).
     clock = {"t": 0.0}
     monkeypatch.setattr(fit.time, "monotonic", lambda: clock["t"])
-    planner = fit.Planner(deadline=200.0, first_plan=400)  # re-plans every 10 steps
+    planner = fit_budget.Planner(deadline=200.0, first_plan=400)  # re-plans every 10 steps
     plans = {}
     for step in range(1, 201):
         clock["t"] += 0.5 if step <= 100 else 1.0

@@ -4,8 +4,9 @@ Frames are the image files of the folder (``sfmdepth.data.image_io.image_files``
 ``IMAGE_SUFFIXES``), in natural name order (``f9.png`` before ``f10.png``); a video file is decoded with imageio-ffmpeg (imageio's ffmpeg
 backend) once, at construction, and kept in memory at the training size (H·W·3 bytes a frame);
 a folder's frames are decoded on first use and kept too (up to :data:`FRAME_CACHE_BYTES`).
-Sample ``i`` is the triplet of frames ``(i, i+1, i+2)`` with target ``i+1``; all frames must
-have one size.
+Sample ``i`` is the triplet of frames ``(i, i+1, i+2)`` with target ``i+1`` — or, after
+:meth:`VideoFolderDataset.use_frames` (``sfmdepth fit``'s frame selection), of the ``i``-th,
+``i+1``-th and ``i+2``-th used frames; all frames must have one size.
 
 The intrinsics JSON (``fx fy cx cy`` in pixels or normalised, or a 3×3 matrix) is read by
 :mod:`sfmdepth.data.intrinsics`.
@@ -64,6 +65,8 @@ class VideoFolderDataset(Dataset):
         # again every epoch), up to FRAME_CACHE_BYTES; the same pixels as decoding again.
         self._cache: dict = {}
         self._cache_bytes = 0
+        # The frames the triplets are made of (None: every frame, in order).
+        self._used: Optional[List[int]] = None
         if self.path.is_dir():
             self._files = image_files(self.path, "sfmdepth train")
             if len(self._files) < 3:
@@ -101,7 +104,36 @@ class VideoFolderDataset(Dataset):
         return frames, (w0, h0)
 
     def __len__(self) -> int:
-        return self.num_frames - 2
+        return (self.num_frames if self._used is None else len(self._used)) - 2
+
+    def use_frames(self, frames: Optional[List[int]]) -> None:
+        """Make the triplets of consecutive entries of ``frames`` (increasing frame indices, at
+        least 3); None: every frame again. With every frame the samples are those of the plain clip."""
+        if frames is None:
+            self._used = None
+            return
+        frames = [int(f) for f in frames]
+        if len(frames) < 3:
+            raise DataError(f"{self.path}: {len(frames)} frames to train on, a triplet needs 3")
+        if any(b <= a for a, b in zip(frames, frames[1:])) or frames[0] < 0 or frames[-1] >= self.num_frames:
+            raise ValueError(f"used frames must increase within 0…{self.num_frames - 1}, got {frames[:5]} …")
+        self._used = frames
+
+    @property
+    def files(self) -> List[Path]:
+        """The frame files of a folder, in order (empty for a video)."""
+        return list(self._files)
+
+    @property
+    def K(self) -> np.ndarray:
+        """``(3, 3)`` float32 intrinsics at the training size."""
+        return self._K.copy()
+
+    def frame_uint8(self, i: int) -> np.ndarray:
+        """Frame ``i`` (of all frames) at the training size, ``(3, H, W)`` uint8 (read-only)."""
+        if not 0 <= i < self.num_frames:
+            raise IndexError(f"frame {i} out of range for {self.num_frames} frames")
+        return self._frame(i)
 
     def set_epoch(self, epoch: int) -> None:
         """Select the augmentation draws of `epoch`."""
@@ -135,5 +167,6 @@ class VideoFolderDataset(Dataset):
     def __getitem__(self, index: int) -> dict:
         if not 0 <= index < len(self):
             raise IndexError(f"index {index} out of range for {len(self)} samples")
-        frames = [self._frame(index + k) for k in range(3)]
+        which = range(index, index + 3) if self._used is None else self._used[index : index + 3]
+        frames = [self._frame(i) for i in which]
         return build_sample(frames, self._K, index, self.augment, self.seed, self.epoch)

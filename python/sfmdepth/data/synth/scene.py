@@ -42,6 +42,39 @@ class _Scene:
     cam_yaw_wobble: Tuple[float, float]
     cam_pitch_wobble: Tuple[float, float]
     texture_grain: float = 0.0  # amplitude of the fine-grain texture (see `synthesize`)
+    # Stop-and-go (`synthesize(stop_and_go=True)`): the ego speed follows `speed_factor` over a
+    # drive of `duration_s`, and the movers flagged in `mover_follows` keep their gap to the
+    # camera (traffic that moves with it); None / all False: constant speed, as before.
+    duration_s: float = 0.0
+    stop_and_go: bool = False
+    mover_follows: np.ndarray | None = None
+
+    def travel(self, time_s: float) -> float:
+        """Distance (m) the camera has driven at `time_s` (`cam_speed` × the integral of
+        :func:`stop_and_go_factor` with stop-and-go, else `cam_speed` × t)."""
+        if not self.stop_and_go:
+            return self.cam_speed * time_s
+        return self.cam_speed * stop_and_go_travel_s(time_s, self.duration_s)
+
+    def speed(self, time_s: float) -> float:
+        """The camera's speed (m/s) at `time_s`."""
+        if not self.stop_and_go:
+            return self.cam_speed
+        return self.cam_speed * stop_and_go_factor(time_s, self.duration_s)
+
+    def mover_z(self, time_s: float) -> np.ndarray:
+        """``(Q,)`` z of every mover at `time_s`: `z0 + speed·t`, or `z0 + travel(t)` for a follower."""
+        z = self.mover_z0 + self.mover_speed * time_s
+        if self.mover_follows is not None and self.mover_follows.any():
+            z = np.where(self.mover_follows, self.mover_z0 + self.travel(time_s), z)
+        return z
+
+    def mover_vz(self, time_s: float) -> np.ndarray:
+        """``(Q,)`` speed along the road (m/s) of every mover at `time_s`."""
+        vz = self.mover_speed.astype(np.float64)
+        if self.mover_follows is not None and self.mover_follows.any():
+            vz = np.where(self.mover_follows, self.speed(time_s), vz)
+        return vz
 
     def centre(self, z: np.ndarray) -> np.ndarray:
         """Lateral position x of the road centre line at depth z (world)."""
@@ -54,7 +87,7 @@ class _Scene:
 
     def boxes_at(self, time_s: float) -> Tuple[np.ndarray, np.ndarray, np.ndarray]:
         """All boxes (static and moving) at `time_s`."""
-        z = self.mover_z0 + self.mover_speed * time_s
+        z = self.mover_z(time_s)
         x = self.centre(z) + self.mover_lane
         centre = np.stack([x, -self.mover_size[:, 1] / 2 - 0.25, z], axis=1)  # 0.25 m ground clearance
         lo = centre - self.mover_size / 2
@@ -68,12 +101,93 @@ class _Scene:
     def camera_pose(self, frame: int) -> Tuple[np.ndarray, np.ndarray]:
         """``(R_w_c0 (3, 3), p_w_c0 (3,))`` of the rig at `frame`: ``X_w = R X_c0 + p``."""
         t = frame / FRAME_RATE_HZ
-        z = self.cam_speed * t
+        z = self.travel(t)
+        if self.stop_and_go:  # the wobble (steering, suspension) follows the driving, so it rests when the car does
+            t = stop_and_go_travel_s(t, self.duration_s)
         x = float(self.centre(np.array(z))) + LANE_OFFSET_M
         yaw = math.atan(self.centre_slope(z)) + self.cam_yaw_wobble[0] * math.sin(self.cam_yaw_wobble[1] * t)
         pitch = self.cam_pitch_wobble[0] * math.sin(self.cam_pitch_wobble[1] * t)
         R = _rot_y(yaw) @ _rot_x(pitch)
         return R, np.array([x, -CAMERA_HEIGHT_M, z])
+
+
+#: The stop-and-go profile, in fractions of the drive's duration: cruise, brake (a half-cosine
+#: ramp to standstill), stand still, pull away (the same ramp up), cruise. A car that queues at
+#: a light; the standstill is a third of the drive, as in the real clip where the camera barely
+#: moves for the second half.
+STOP_AND_GO_PHASES = (0.25, 0.15, 0.35, 0.15)
+
+
+def stop_and_go_factor(time_s: float, duration_s: float) -> float:
+    """The ego speed as a fraction of its cruise speed at `time_s` of a drive of `duration_s`
+    (:data:`STOP_AND_GO_PHASES`): 1, a half-cosine ramp down to 0, 0, a ramp up to 1, 1."""
+    cruise, brake, stand, pull = (f * duration_s for f in STOP_AND_GO_PHASES)
+    t = float(time_s)
+    if t < cruise:
+        return 1.0
+    if t < cruise + brake:
+        return 0.5 * (1.0 + math.cos(math.pi * (t - cruise) / brake))
+    if t < cruise + brake + stand:
+        return 0.0
+    if t < cruise + brake + stand + pull:
+        return 0.5 * (1.0 - math.cos(math.pi * (t - cruise - brake - stand) / pull))
+    return 1.0
+
+
+def stop_and_go_travel_s(time_s: float, duration_s: float) -> float:
+    """∫₀ᵗ :func:`stop_and_go_factor` dt in seconds (closed form: each half-cosine ramp of
+    length L covers L/2), so that travel / cruise speed is exact at every frame."""
+    cruise, brake, stand, pull = (f * duration_s for f in STOP_AND_GO_PHASES)
+    t = float(time_s)
+    if t <= cruise:
+        return t
+    done = cruise
+    if t <= cruise + brake:
+        u = t - cruise
+        return done + 0.5 * u + brake / (2.0 * math.pi) * math.sin(math.pi * u / brake)
+    done += 0.5 * brake
+    if t <= cruise + brake + stand:
+        return done
+    if t <= cruise + brake + stand + pull:
+        u = t - cruise - brake - stand
+        return done + 0.5 * u - pull / (2.0 * math.pi) * math.sin(math.pi * u / pull)
+    done += 0.5 * pull
+    return done + (t - cruise - brake - stand - pull)
+
+
+def _add_followers(scene: _Scene, rng: np.random.Generator) -> None:
+    """Stop-and-go traffic that moves with the camera: a car ahead in its lane (6–10 m gap) and a
+    truck beside it in the other lane (its rear 2–6 m ahead of the camera, 2.5 × 3.2 × 10 m), both
+    keeping their gap (they brake, stand and pull away with the camera). The street becomes one
+    way (the oncoming cars, which would drive through the truck, are removed) and the scene's cars
+    ahead start 15 m further on (they are faster than the camera, so they never reach the car in
+    front). Drawn from a generator of their own, so the street itself is the same world."""
+    keep = scene.mover_speed > 0
+    for name in ("mover_size", "mover_lane", "mover_z0", "mover_speed", "mover_mat"):
+        setattr(scene, name, getattr(scene, name)[keep])
+    scene.mover_z0 = scene.mover_z0 + 15.0
+    size, lane, z0, mats = [], [], [], []
+    for kind, lane_x, gap, dims in (
+        ("car", LANE_OFFSET_M, rng.uniform(6.0, 10.0), (1.8, rng.uniform(1.3, 1.6), rng.uniform(3.8, 4.6))),
+        ("truck", -LANE_OFFSET_M, rng.uniform(2.0, 6.0), (2.5, 3.2, 10.0)),
+    ):
+        size.append(dims)
+        lane.append(lane_x)
+        z0.append(gap + dims[2] / 2.0)  # the box centre; the gap is to its rear
+        mats.append(len(scene.mat_kind) + len(mats))
+    n = len(size)
+    scene.mover_size = np.concatenate([scene.mover_size, np.asarray(size, np.float64)])
+    scene.mover_lane = np.concatenate([scene.mover_lane, np.asarray(lane, np.float64)])
+    scene.mover_z0 = np.concatenate([scene.mover_z0, np.asarray(z0, np.float64)])
+    scene.mover_speed = np.concatenate([scene.mover_speed, np.full(n, scene.cam_speed)])
+    scene.mover_mat = np.concatenate([scene.mover_mat, np.asarray(mats, np.int64)])
+    follows = np.zeros(len(scene.mover_speed), bool)
+    follows[-n:] = True
+    scene.mover_follows = follows
+    scene.mat_kind = np.concatenate([scene.mat_kind, np.full(n, _CAR, np.int64)])
+    scene.mat_colour = np.concatenate([scene.mat_colour, rng.uniform(0.1, 0.95, size=(n, 3)).astype(np.float32)])
+    scene.mat_seed = np.concatenate([scene.mat_seed, rng.integers(1, 2**20, size=n)])
+    scene.mat_period = np.concatenate([scene.mat_period, np.full((n, 2), 3.0)])
 
 
 def _make_scene(rng: np.random.Generator, length_m: float) -> _Scene:

@@ -18,7 +18,7 @@ from ..image_io import save_npy_atomic, save_png16_atomic, save_png_atomic, writ
 from .camera import _render_camera
 from .lidar import _render_lidar, check_lidar_sampling
 from .rig import FRAME_RATE_HZ, T_C0_C2, T_C0_C3, SynthRig, rig_calibration
-from .scene import _make_scene
+from .scene import _add_followers, _make_scene
 
 
 def _fmt(values) -> str:
@@ -65,19 +65,21 @@ def _moving_objects(scene, frames: int) -> dict:
     is its box centre, its velocity the derivative of that centre (m/s) along the road.
     """
     objects = []
+    follows = scene.mover_follows if scene.mover_follows is not None else np.zeros(len(scene.mover_speed), bool)
     for k in range(len(scene.mover_speed)):
         rows = []
         for f in range(frames):
             t = f / FRAME_RATE_HZ
-            z = float(scene.mover_z0[k] + scene.mover_speed[k] * t)
+            z = float(scene.mover_z(t)[k])
             x = float(scene.centre(np.array(z))) + float(scene.mover_lane[k])
             y = float(-scene.mover_size[k, 1] / 2 - 0.25)
-            vz = float(scene.mover_speed[k])
+            vz = float(scene.mover_vz(t)[k])
             rows.append([f, x, y, z, scene.centre_slope(z) * vz, 0.0, vz])
+        kind = "with-camera" if follows[k] else "oncoming" if scene.mover_speed[k] < 0 else "ahead"
         objects.append(
             {
                 "id": k + 1,
-                "kind": "oncoming" if scene.mover_speed[k] < 0 else "ahead",
+                "kind": kind,
                 "size_m": [float(v) for v in scene.mover_size[k]],
                 "speed_mps": float(scene.mover_speed[k]),
                 "camera_speed_mps": float(scene.cam_speed),
@@ -85,7 +87,10 @@ def _moving_objects(scene, frames: int) -> dict:
                 "frames": rows,
             }
         )
-    return {"format": "sfmdepth-moving-objects v1", "frame_rate_hz": FRAME_RATE_HZ, "objects": objects}
+    doc = {"format": "sfmdepth-moving-objects v1", "frame_rate_hz": FRAME_RATE_HZ, "objects": objects}
+    if scene.stop_and_go:
+        doc["camera_speed_mps_per_frame"] = [scene.speed(f / FRAME_RATE_HZ) for f in range(frames)]
+    return doc
 
 
 def _write_text(path: Path, text: str) -> None:
@@ -146,6 +151,7 @@ def synthesize(
     overwrite: bool = False,
     progress: bool = False,
     texture_grain: float = 0.0,
+    stop_and_go: bool = False,
 ) -> Path:
     """Render synthetic drives in the KITTI raw layout (see module docstring).
 
@@ -168,6 +174,10 @@ def synthesize(
         texture_grain: amplitude of a fine fractal grain added to every surface's brightness
             (0 = none, the demo's world; 2–4 bring the image-gradient statistics near real KITTI,
             see docs/recipes.md).
+        stop_and_go: the camera brakes to a standstill, waits and pulls away again
+            (``scene.STOP_AND_GO_PHASES``), with a car ahead and a truck beside it that move with
+            it (kind ``with-camera`` in ``moving_objects.json``, which also gets the camera's
+            speed per frame); the street is one way. False: the constant-speed world as before.
 
     Returns:
         The output root.
@@ -210,6 +220,9 @@ def synthesize(
         folder = out / drive
         scene = _make_scene(np.random.default_rng([seed, d]), length_m=12.0 * frames_per_drive / FRAME_RATE_HZ)
         scene.texture_grain = float(texture_grain)
+        if stop_and_go:
+            scene.stop_and_go, scene.duration_s = True, frames_per_drive / FRAME_RATE_HZ
+            _add_followers(scene, np.random.default_rng([seed, d, 1]))
         poses = []
         for f in range(frames_per_drive):
             R, p = scene.camera_pose(f)
@@ -267,6 +280,12 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         "docs/recipes.md has its image statistics against real KITTI)",
     )
     parser.add_argument(
+        "--stop-and-go",
+        action="store_true",
+        help="the camera brakes to a halt, stands for a third of each drive and pulls away, with a car ahead "
+        "and a truck beside it moving with it (traffic in a queue)",
+    )
+    parser.add_argument(
         "--overwrite",
         action="store_true",
         help=f"write into a non-empty folder: the files of the previous render (listed in {MANIFEST_FILE}) are "
@@ -294,6 +313,7 @@ def run(args: argparse.Namespace) -> int:
             overwrite=args.overwrite,
             progress=True,
             texture_grain=args.texture_grain,
+            stop_and_go=args.stop_and_go,
         )
     except (ValueError, OSError) as exc:
         print(f"sfmdepth synth: error: {exc}", file=sys.stderr)
