@@ -39,11 +39,37 @@ def save_checkpoint_file(obj: Any, path: str | os.PathLike) -> Path:
             message names the file and the free space left on its disk.
     """
     path = Path(path)
+
+    def write(f) -> None:
+        # The free space is measured here, while the partial temporary file still holds its
+        # space: write_atomic removes it on the way out, and measured after that the disk would
+        # seem to have room for the checkpoint that did not fit.
+        try:
+            torch.save(obj, f)
+            f.flush()  # a full disk may show only when the buffered tail is written
+            os.fsync(f.fileno())
+        except (RuntimeError, OSError) as exc:
+            try:
+                written = f" after {f.tell() / 2**20:.0f} MiB of it"
+            except (AttributeError, OSError, ValueError):  # a closed or wrapped file
+                written = ""
+            raise _WriteFailed(exc, path, f"{_free_space(path.parent)} when the write failed{written}") from exc
+
     try:
-        return write_atomic(path, lambda f: torch.save(obj, f))
-    except (RuntimeError, OSError) as exc:
+        return write_atomic(path, write)
+    except _WriteFailed:
+        raise
+    except (RuntimeError, OSError) as exc:  # before or after torch.save: creating or renaming the file
+        raise _WriteFailed(exc, path, _free_space(path.parent)) from exc
+
+
+class _WriteFailed(OSError):
+    """A checkpoint write that failed: the file, the cause and the free space on its disk."""
+
+    def __init__(self, exc: BaseException, path: Path, free: str) -> None:
+        message = f"cannot write checkpoint {path}: {exc} ({free})"
         errno = exc.errno if isinstance(exc, OSError) else None
-        raise OSError(errno, f"cannot write checkpoint {path}: {exc} ({_free_space(path.parent)})") from exc
+        super().__init__(*((message,) if errno is None else (errno, message)))
 
 
 def _free_space(folder: Path) -> str:

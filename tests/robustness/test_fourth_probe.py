@@ -237,3 +237,80 @@ def test_hidden_files_are_not_frames(tmp_path):
     (tmp_path / "._0001.png").write_bytes(b"\x00\x05\x16\x07\x00\x02\x00\x00Mac OS X        ")
     assert [p.name for p in image_files(tmp_path)] == ["0001.png", "0002.png", "0003.png"]
     assert [name for name, _ in image_inputs(tmp_path)] == ["0001", "0002", "0003"]
+
+
+# ------------------------------------------------------------------------------ 6. intrinsics vs frames
+def _write_json(path: Path, doc) -> Path:
+    import json
+
+    path.write_text(json.dumps(doc))
+    return path
+
+
+def test_intrinsics_of_another_aspect_ratio_are_refused(tmp_path):
+    # 640x480 intrinsics for 1242x375 frames: scaled anisotropically, fx by 1.94 and fy by 0.78,
+    # a camera stretched by (1242/375)/(640/480) = 2.48 in silence. Refused naming both sizes.
+    from sfmdepth.data.errors import DataError
+    from sfmdepth.data.footage import read_intrinsics
+
+    cam = _write_json(tmp_path / "cam.json", {"fx": 500, "fy": 500, "cx": 320, "cy": 240, "width": 640, "height": 480})
+    with pytest.raises(DataError, match=r"640x480.*1242x375"):
+        read_intrinsics(cam, 2)((1242, 375))
+    # The same camera at half its size is the same aspect: K halves exactly.
+    K = read_intrinsics(cam, 2)((320, 240))
+    np.testing.assert_allclose(K[[0, 0, 1, 1], [0, 2, 1, 2]], [250, 160, 250, 120])
+
+
+def test_kitti_calibration_of_another_aspect_ratio_is_refused(tmp_path):
+    # A KITTI calibration (S_rect_02 = 1242x375) for frames of 640x480.
+    from sfmdepth.data.errors import DataError
+    from sfmdepth.data.footage import read_intrinsics
+    from sfmdepth.data.synth import synthesize
+
+    root = synthesize(tmp_path / "k", seed=0, num_drives=1, frames_per_drive=3, width=208, height=64)
+    calib = next(root.glob("*/calib_cam_to_cam.txt"))
+    with pytest.raises(DataError, match=r"calib_cam_to_cam\.txt.*208x64.*640x480"):
+        read_intrinsics(calib, 2)((640, 480))
+    # 416x128 is the calibration's 208x64 doubled: accepted.
+    assert read_intrinsics(calib, 2)((416, 128)).shape == (3, 3)
+
+
+@pytest.mark.parametrize("cx, cy, named", [(5000.0, 100.0, "5000"), (600.0, 400.0, "400")])
+def test_principal_point_outside_the_frame_is_refused(tmp_path, cx, cy, named):
+    # A 1242x375 frame spans x in [-0.5, 1241.5], y in [-0.5, 374.5] (pixel centres at integers):
+    # cx = 5000 px, or cy = 400 px below its bottom row, is no camera of these frames.
+    from sfmdepth.data.errors import DataError
+    from sfmdepth.data.footage import read_intrinsics
+
+    cam = _write_json(tmp_path / "cam.json", {"fx": 700, "fy": 700, "cx": cx, "cy": cy})
+    with pytest.raises(DataError, match="principal point") as info:
+        read_intrinsics(cam, 2)((1242, 375))
+    assert named in str(info.value)
+
+
+# ------------------------------------------------------------------------------ 7. full disk at a checkpoint
+def test_full_disk_reports_the_free_space_while_the_partial_file_holds_it(tmp_path, monkeypatch):
+    # A disk that the partial checkpoint filled: while its temporary file exists the disk has
+    # 0 bytes free; once it is removed, 1 GiB "free" again. The message must give the state the
+    # write failed in (0 MiB), not the 1024 MiB measured after the temp file was cleaned up,
+    # which told the user there was room.
+    import shutil as shutil_mod
+
+    import torch
+
+    from sfmdepth import checkpoint
+
+    def disk_usage(folder):
+        temp_exists = any(p.name.endswith(".tmp") for p in Path(folder).iterdir())
+        return shutil_mod._ntuple_diskusage(2**40, 2**40, 0 if temp_exists else 2**30)
+
+    def save(obj, f):
+        f.write(b"x" * 4096)
+        raise RuntimeError("[enforce fail at inline_container.cc:783] . PytorchStreamWriter failed writing file")
+
+    monkeypatch.setattr(checkpoint.shutil, "disk_usage", disk_usage)
+    monkeypatch.setattr(checkpoint.torch, "save", save)
+    with pytest.raises(OSError, match=r"cannot write checkpoint .*last\.pt.*\(0 MiB free") as info:
+        checkpoint.save_checkpoint_file({"w": torch.zeros(4)}, tmp_path / "last.pt")
+    assert "1024 MiB" not in str(info.value)
+    assert list(tmp_path.iterdir()) == []  # still no torn file, no temp file
