@@ -23,8 +23,8 @@ from PIL import Image
 
 from ..config import check_image_size
 from .errors import DataError
-from .image_io import IMAGE_SUFFIXES, image_files, read_rgb_uint8, scale_intrinsics
-from .intrinsics import read_intrinsics_json
+from .image_io import IMAGE_SUFFIXES, image_files, read_rgb_uint8
+from .intrinsics import intrinsics_at, read_intrinsics_json
 from .kitti import intrinsics_from_calib
 
 #: Video files ``infer``, ``poses`` and ``fit`` accept (decoded with imageio-ffmpeg).
@@ -185,7 +185,7 @@ def read_intrinsics(path: Path, camera: int) -> Callable[[tuple[int, int]], np.n
         raise FileNotFoundError(f"--intrinsics: {path} not found")
     if path.suffix.lower() == ".txt":
         K, calib_size = intrinsics_from_calib(path, cam=camera)
-        return lambda size_wh: scale_intrinsics(K, calib_size, size_wh)
+        return lambda size_wh: intrinsics_at(K, calib_size, size_wh, f"calibration file {path}")
     return read_intrinsics_json(path).K_for
 
 

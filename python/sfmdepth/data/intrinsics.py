@@ -13,6 +13,12 @@ convention of monodepth2-style JSON files). The file is parsed once, with types
 (:func:`read_intrinsics_json`): ``fx fy cx cy`` finite numbers > 0 (``true`` is not a number),
 ``normalized`` a JSON boolean, ``width``/``height`` positive integers given together, a matrix's
 bottom row ``[0, 0, 1]``, and no other key; the pixel ``K`` must be finite at the frames' size.
+
+Intrinsics meet the frames in one place, :func:`intrinsics_at` (a JSON's :meth:`Intrinsics.K_for`
+and a KITTI calibration alike): intrinsics stated for another size are scaled to the frames only
+when both have the same aspect ratio (within :data:`ASPECT_TOLERANCE`), since scaling a 640×480
+calibration to 1242×375 frames would stretch it by 2.5 in silence; and the principal point must
+lie inside the frame.
 """
 
 from __future__ import annotations
@@ -27,7 +33,73 @@ import numpy as np
 
 from .errors import DataError
 
-__all__ = ["INTRINSICS_KEYS", "Intrinsics", "intrinsics_from_json", "read_intrinsics_json"]
+__all__ = [
+    "ASPECT_TOLERANCE",
+    "INTRINSICS_KEYS",
+    "Intrinsics",
+    "intrinsics_at",
+    "intrinsics_from_json",
+    "read_intrinsics_json",
+]
+
+
+#: Largest relative difference of aspect ratio (W/H) between the size intrinsics are stated for and
+#: the frames they are scaled to. 1 %: KITTI's raw frame sizes (1242×375, 1241×376, 1238×374,
+#: 1226×370, 1224×370) differ from each other by up to 0.4 %, and a resize rounded to whole pixels
+#: (1242×375 → 621×188: 0.3 %) or monodepth2's 640×192 (0.6 %) stays within it; another camera or
+#: a crop does not (640×480 intrinsics for 1242×375 frames: a stretch by 2.5).
+ASPECT_TOLERANCE = 0.01
+
+
+def intrinsics_at(
+    K: np.ndarray, ref_size: Optional[Tuple[int, int]], frame_size: Tuple[int, int], source: str
+) -> np.ndarray:
+    """The pixel ``K`` at ``frame_size`` of intrinsics stated at ``ref_size``: the one check of
+    intrinsics against the frames they are used with (module docstring).
+
+    Args:
+        K: ``(3, 3)`` at ``ref_size`` (at ``frame_size`` when ``ref_size`` is None).
+        ref_size: ``(W0, H0)`` the intrinsics refer to; None: the frames' own size.
+        frame_size: ``(W, H)`` of the frames.
+        source: the file, for messages (``"intrinsics file cam.json"``).
+
+    Returns:
+        ``(3, 3)`` float64, row 0 scaled by ``W/W0``, row 1 by ``H/H0`` (docs/design.md "Conventions").
+
+    Raises:
+        DataError: aspect ratios that differ by more than :data:`ASPECT_TOLERANCE` (both sizes
+            named), a K that is not finite and positive at the frames' size, or a principal point
+            outside the frame (its value named).
+    """
+    width, height = frame_size
+    K = np.array(K, dtype=np.float64)
+    if ref_size is not None:
+        ref_w, ref_h = ref_size
+        stretch = (width / height) / (ref_w / ref_h)
+        if abs(stretch - 1.0) > ASPECT_TOLERANCE:
+            raise DataError(
+                f"{source}: the intrinsics are for {ref_w}x{ref_h} pixels (aspect {ref_w / ref_h:.3f}), the frames are "
+                f"{width}x{height} (aspect {width / height:.3f}); scaling one to the other would stretch the camera "
+                f"by {abs(stretch - 1.0):.1%}. Give the intrinsics of the camera that took these frames (at their size "
+                "or normalised)"
+            )
+        with np.errstate(over="ignore"):
+            K[0, :] *= width / ref_w
+            K[1, :] *= height / ref_h
+    if not np.all(np.isfinite(K)) or K[0, 0] <= 0 or K[1, 1] <= 0:
+        raise DataError(
+            f"{source}: at {width}x{height} pixels K is {K[:2].tolist()}, not finite and positive (the values "
+            "overflow once scaled to pixels)"
+        )
+    cx, cy = K[0, 2], K[1, 2]
+    # Pixel centres are at integers: the frame spans [-0.5, W - 0.5] x [-0.5, H - 0.5].
+    if not (-0.5 <= cx <= width - 0.5 and -0.5 <= cy <= height - 0.5):
+        raise DataError(
+            f"{source}: the principal point (cx, cy) = ({cx:.6g}, {cy:.6g}) px lies outside the {width}x{height} "
+            f"frame (cx in [-0.5, {width - 0.5}], cy in [-0.5, {height - 0.5}]): these are not the intrinsics of "
+            'these frames (another size, or normalised values without "normalized": true?)'
+        )
+    return K
 
 
 #: Keys of an intrinsics JSON object; any other key is refused (a typo must not pass silently).
@@ -64,26 +136,20 @@ class Intrinsics:
         """Pixel K ``(3, 3)`` float64 for frames of ``image_size`` ``(W, H)``.
 
         Raises:
-            DataError: a frame size that is not positive, or values that overflow at that size
-                (``fx = 1e308`` normalised times the width).
+            DataError: a frame size that is not positive, values that overflow at that size
+                (``fx = 1e308`` normalised times the width), a ``width``/``height`` of another
+                aspect ratio than the frames', a principal point outside the frame
+                (:func:`intrinsics_at`).
         """
         width, height = image_size
         if not (width >= 1 and height >= 1):
             raise DataError(f"intrinsics file {self.path}: frames of {width}x{height} pixels have no intrinsics")
-        if self.normalized:
-            sx, sy = float(width), float(height)
-        else:
-            ref_w, ref_h = self.size or (width, height)
-            sx, sy = width / ref_w, height / ref_h
-        with np.errstate(over="ignore"):
-            K = np.array(
-                [[self.fx * sx, self.skew * sx, self.cx * sx], [0.0, self.fy * sy, self.cy * sy], [0.0, 0.0, 1.0]]
-            )
-        if not np.all(np.isfinite(K)) or K[0, 0] <= 0 or K[1, 1] <= 0:
-            raise DataError(
-                f"intrinsics file {self.path}: at {width}x{height} pixels K is {K[:2].tolist()}, not finite and "
-                "positive (the values overflow once scaled to pixels)"
-            )
+        K = np.array([[self.fx, self.skew, self.cx], [0.0, self.fy, self.cy], [0.0, 0.0, 1.0]])
+        if self.normalized:  # fractions of W and H: a "1x1 frame", scaled whatever the aspect
+            with np.errstate(over="ignore"):
+                K[0, :] *= float(width)
+                K[1, :] *= float(height)
+        K = intrinsics_at(K, self.size, (width, height), f"intrinsics file {self.path}")
         return K
 
 
