@@ -8,6 +8,7 @@ frame-name filter (``data.image_io.image_files``), the one intrinsics-vs-frame c
 
 from __future__ import annotations
 
+import json
 import shutil
 from pathlib import Path
 
@@ -241,8 +242,6 @@ def test_hidden_files_are_not_frames(tmp_path):
 
 # ------------------------------------------------------------------------------ 6. intrinsics vs frames
 def _write_json(path: Path, doc) -> Path:
-    import json
-
     path.write_text(json.dumps(doc))
     return path
 
@@ -314,3 +313,24 @@ def test_full_disk_reports_the_free_space_while_the_partial_file_holds_it(tmp_pa
         checkpoint.save_checkpoint_file({"w": torch.zeros(4)}, tmp_path / "last.pt")
     assert "1024 MiB" not in str(info.value)
     assert list(tmp_path.iterdir()) == []  # still no torn file, no temp file
+
+
+# ------------------------------------------------------------------------------ 8. study --eval-every
+def test_study_rerun_with_another_eval_every_names_the_option(tmp_path):
+    # A study's run trained with --eval-every 2 (its config's checkpoint_every = 2), re-run with
+    # --eval-every 4: the refusal names the option the user typed and both values, not the
+    # internal field checkpoint_every.
+    import dataclasses
+
+    from sfmdepth import config
+    from sfmdepth.study import runner
+
+    cfg = config.config_from_preset("cpu-tiny", dataset="kitti", data=str(tmp_path / "data"), steps=4)
+    run_dir = tmp_path / "runs" / "full" / "seed0"
+    run_dir.mkdir(parents=True)
+    (run_dir / "config.json").write_text(json.dumps(dataclasses.replace(cfg, checkpoint_every=2).to_dict()))
+    run = runner._Run("full", 0, dataclasses.replace(cfg, checkpoint_every=4), run_dir)
+    with pytest.raises(ValueError) as info:
+        runner._run_state(run, tmp_path, 4, 4, False)
+    message = str(info.value)
+    assert "--eval-every 2 there, 4 now" in message and "checkpoint_every" not in message

@@ -103,8 +103,20 @@ def _comparable(cfg: dict[str, Any], out: Path) -> dict[str, Any]:
     return cfg
 
 
-def _config_difference(a: dict[str, Any], b: dict[str, Any]) -> list[str]:
-    return sorted(k for k in set(a) | set(b) if a.get(k, "<absent>") != b.get(k, "<absent>"))
+#: Config fields the study sets from its own options: a difference there is named by the option
+#: the user types, not by the internal field (``checkpoint_every`` is ``--eval-every``).
+_OPTION_OF_FIELD = {"checkpoint_every": "--eval-every", "steps": "--steps", "data": "--data", "split": "--train-split"}
+
+
+def _config_difference(saved: dict[str, Any], now: dict[str, Any]) -> str:
+    """Each field in which a saved config differs from this study's, as ``name <saved> there,
+    <now> now`` (``--eval-every 2 there, 4 now``), sorted by name."""
+    parts = []
+    for k in sorted(set(saved) | set(now)):
+        a, b = saved.get(k, "<absent>"), now.get(k, "<absent>")
+        if a != b:
+            parts.append(f"{_OPTION_OF_FIELD.get(k, k)} {json.dumps(a)} there, {json.dumps(b)} now")
+    return "; ".join(parts)
 
 
 def _read_json(path: Path) -> Any:
