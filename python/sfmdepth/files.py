@@ -183,6 +183,29 @@ def _acquire(lock_path: Path, what: str, folder: Path):  # -> TextIO
     raise FolderInUseError(f"{what}: cannot lock {folder}: its lock file keeps being replaced")
 
 
+@contextlib.contextmanager
+def new_folder_removed_if_left_empty(folder: PathLike) -> Iterator[Path]:
+    """For a command that creates ``folder`` (and its missing parents) as it starts: when the block
+    fails and has written nothing there, the folders it created are removed again, so a refused
+    command (a bad input found after the folder was made) leaves no empty folder behind. A folder
+    that existed before, or that holds a file, is never removed."""
+    folder = Path(os.path.abspath(folder))
+    missing = []
+    p = folder
+    while not p.exists() and p != p.parent:
+        missing.append(p)  # deepest first
+        p = p.parent
+    try:
+        yield folder
+    except BaseException:
+        for d in missing:
+            try:
+                d.rmdir()  # only an empty folder
+            except OSError:
+                break
+        raise
+
+
 # --------------------------------------------------------------------------------- output folders
 #: The output-folder policy of every command that writes a folder of results (``predict``,
 #: ``infer``, ``synth``): a folder that already holds files is refused unless the user passes

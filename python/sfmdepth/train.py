@@ -634,9 +634,13 @@ def run(
     """Build a :class:`Trainer`, optionally resume, train; the body of ``sfmdepth train``.
 
     The run folder is locked for the call: a second run on it is refused, naming the holder's pid.
+    A run folder this call creates is removed again when the run fails before writing anything
+    there (the data or the intrinsics refused as the trainer builds its dataset).
     """
+    from .files import new_folder_removed_if_left_empty
+
     run_dir = Path(run_dir)
-    with run_lock(run_dir):
+    with new_folder_removed_if_left_empty(run_dir), run_lock(run_dir):
         last = run_dir / CHECKPOINT_DIR / LAST_CHECKPOINT
         if not resume and last.exists():
             raise ValueError(

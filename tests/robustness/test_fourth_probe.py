@@ -334,3 +334,25 @@ def test_study_rerun_with_another_eval_every_names_the_option(tmp_path):
         runner._run_state(run, tmp_path, 4, 4, False)
     message = str(info.value)
     assert "--eval-every 2 there, 4 now" in message and "checkpoint_every" not in message
+
+
+# ------------------------------------------------------------------------------ 9. refused train
+def test_refused_train_leaves_no_empty_run_folder(tmp_path, capsys):
+    # A frame folder of 2 images is refused ("a triplet needs 3") as the trainer builds its data,
+    # after the run folder (and its missing parent) were made for the lock. Nothing was written
+    # there, so neither is left behind; a run folder that existed before stays.
+    from sfmdepth.data.image_io import save_png_atomic
+
+    frames = tmp_path / "frames"
+    for i in range(2):
+        save_png_atomic(frames / f"{i}.png", np.zeros((3, 32, 64), np.uint8))
+    cam = _write_json(tmp_path / "cam.json", {"fx": 50.0, "fy": 50.0, "cx": 31.5, "cy": 15.5})
+    argv = ["train", "--preset", "cpu-tiny", "--dataset", "video", "--data", str(frames), "--intrinsics", str(cam)]
+    new = tmp_path / "new" / "run"
+    assert cli.main([*argv, "--run-dir", str(new)]) == cli.EXIT_ERROR
+    assert "triplet needs 3" in capsys.readouterr().err
+    assert not (tmp_path / "new").exists()
+    old = tmp_path / "old"
+    old.mkdir()
+    assert cli.main([*argv, "--run-dir", str(old)]) == cli.EXIT_ERROR
+    assert old.is_dir()
