@@ -35,6 +35,17 @@ def _add_model_options(p: argparse.ArgumentParser, batch: int | None, unit: str 
         p.add_argument("--device", default="auto", choices=("auto", "cpu", "cuda"), help="compute device")
 
 
+def _add_camera_height(p: argparse.ArgumentParser, what: str) -> None:
+    """``--camera-height`` of ``infer`` and ``poses`` (one definition)."""
+    p.add_argument(
+        "--camera-height",
+        type=float,
+        metavar="H",
+        help=f"the camera's height above the road in metres (KITTI: 1.65): puts {what} in metres from the road "
+        "plane of the net's depth, one scale per clip (needs --intrinsics)",
+    )
+
+
 def _add_train(sub: argparse._SubParsersAction) -> None:
     from . import config
 
@@ -117,8 +128,9 @@ def _add_infer(sub: argparse._SubParsersAction) -> None:
         "infer",
         help="depth of your own image, image folder or video",
         description="Writes, per image or video frame <name>, the files of --format, and depth_scale.json saying "
-        "which scale they carry (relative, a factor, or median-scaled to ground truth). Every input is checked "
-        "before the first file is written; a non-empty output folder is refused unless --overwrite.",
+        "which scale they carry (relative, a factor, median-scaled to ground truth, or metres from --camera-height). "
+        "Every input is checked before the first file is written; a non-empty output folder is refused unless "
+        "--overwrite.",
     )
     from .predict import DEFAULT_INFER_FORMATS, INFER_FORMATS
 
@@ -139,6 +151,12 @@ def _add_infer(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--depth-scale", type=float, help="multiply the depth by this factor (e.g. a known metric scale)")
     p.add_argument(
         "--scale-from-gt", help="folder of KITTI depth PNGs <name>.png: median-scale each frame to its ground truth"
+    )
+    _add_camera_height(p, "the depth")
+    p.add_argument(
+        "--scale-per-image",
+        action="store_true",
+        help="with --camera-height: a scale per image (a folder of unrelated photos) instead of one per clip",
     )
     p.add_argument("--every", type=int, default=1, help="keep every N-th image or video frame")
     p.add_argument("--max-frames", type=int, help="stop after this many images or frames")
@@ -167,6 +185,8 @@ def _cmd_infer(args: argparse.Namespace) -> int:
         progress=True,
         overwrite=args.overwrite,
         use_ema=not args.raw_weights,
+        camera_height=args.camera_height,
+        scale_per_image=args.scale_per_image,
     )
     print(f"wrote {len(written) - 1} files ({', '.join(formats)}) and depth_scale.json to {args.out}")
     return 0
@@ -180,7 +200,8 @@ def _add_poses(sub: argparse._SubParsersAction) -> None:
         help="camera trajectory of a video, image folder or KITTI split (pose net)",
         description="Runs the pose net (EMA weights) on every triplet of consecutive frames at the training size "
         "and chains the motions into camera-to-world poses, the first being the identity. Translations are up to "
-        "an unknown scale; evaluate with `kitti-eval pose`.",
+        "an unknown scale (evaluate with `kitti-eval pose`), or in metres with --camera-height (the clip scale of "
+        "the depth net's road plane, as sfmdepth infer --camera-height finds it).",
     )
     p.add_argument("input", nargs="?", help="video file or folder of images (name order); or give --data and --split")
     _add_model_options(p, batch=8, unit="triplets")
@@ -197,6 +218,13 @@ def _add_poses(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--fps", type=float, default=DEFAULT_FPS, help="frame rate for TUM timestamps (index / fps)")
     p.add_argument("--every", type=int, default=1, help="keep every N-th image or video frame")
     p.add_argument("--max-frames", type=int, help="stop after this many images or frames")
+    _add_camera_height(p, "the translations")
+    p.add_argument(
+        "--intrinsics",
+        help="intrinsics JSON or KITTI calib_cam_to_cam.txt, for --camera-height (default with --data/--split: "
+        "the drive's calibration)",
+    )
+    p.add_argument("--camera", type=int, default=2, choices=(0, 1, 2, 3), help="KITTI camera of a calib file")
     add_threads_option(p)
     p.set_defaults(func=_cmd_poses)
 
@@ -217,9 +245,13 @@ def _cmd_poses(args: argparse.Namespace) -> int:
         use_ema=not args.raw_weights,
         every=args.every,
         max_frames=args.max_frames,
+        camera_height=args.camera_height,
+        intrinsics=args.intrinsics,
+        camera=args.camera,
     )
+    scale = "up to scale" if args.camera_height is None else f"metres from the camera height {args.camera_height:g} m"
     print(
-        f"wrote the trajectory {written[0]} ({args.format}, up to scale)"
+        f"wrote the trajectory {written[0]} ({args.format}, {scale})"
         + (f" and {written[1]}" if len(written) > 1 else "")
     )
     return 0

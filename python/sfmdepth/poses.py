@@ -26,6 +26,13 @@ are needed, and every frame gets a pose.
 Scale: the net is trained with mean-normalised depth, so translations are **up to an unknown
 scale** (constant over a video only as far as the net is consistent). The files say so: a ``#``
 header in TUM files, and a sidecar ``<out>.json`` for the KITTI format, which has no comments.
+
+With ``--camera-height H`` the translations are in metres: the checkpoint's depth net runs on
+the same frames at the same size, its road plane gives each frame's camera height in the net's
+units (``sfmdepth.geometry.ground``), and the translations are multiplied by the clip's scale, the
+median over the frames of ``H / h_f`` — the scale ``sfmdepth infer --camera-height`` puts on the
+depth of the same clip (``predict.metric_scale_doc``). The pose net and the depth net are trained
+together on one scale (the depth warps the frames with the poses), so one factor serves both.
 """
 
 from __future__ import annotations
@@ -34,19 +41,19 @@ import json
 import math
 import os
 from pathlib import Path
-from typing import Iterator, Sequence
+from typing import Callable, Iterator, Sequence
 
 import numpy as np
 import torch
 
 from .checkpoint import config_of, load_checkpoint_file, load_weights
 from .config import TrainConfig
-from .data.footage import iter_inputs
-from .data.image_io import read_rgb_uint8, resize_rgb_uint8
+from .data.footage import iter_inputs, read_intrinsics
+from .data.image_io import read_rgb_uint8, resize_rgb_uint8, scale_intrinsics
 from .data.kitti import read_split
 from .distributed import resolve_device
 from .files import write_text_atomic
-from .geometry import pose_vec_to_mat
+from .geometry import ground, pose_vec_to_mat
 from .models import pose_net_for
 
 #: ``sfmdepth poses --format``.
@@ -239,12 +246,15 @@ def predict_trajectory(
     use_ema: bool = True,
     every: int = 1,
     max_frames: int | None = None,
+    on_frame: Callable[[str, np.ndarray, tuple[int, int]], None] | None = None,
 ) -> tuple[list[str], np.ndarray]:
     """Camera-to-world trajectory of a video, an image folder or a KITTI split (module docs).
 
     Give either ``source`` (video file or folder of images, in name order) or ``data_root`` and
     ``split_file`` (consecutive frames of one drive). Frames are resized to the training size and
-    streamed: only ``batch_size`` triplets are held at a time.
+    streamed: only ``batch_size`` triplets are held at a time. ``on_frame(name, frame, size_wh)``,
+    if given, sees every frame as the pose net does (uint8 ``(3, h, w)`` at the training size) with
+    its size ``(W, H)`` before the resize.
 
     Returns:
         ``(names, traj)``: a name per frame and ``(N, 4, 4)`` float64 poses, ``traj[0] = I``.
@@ -295,6 +305,8 @@ def predict_trajectory(
             )
         names.append(name)
         window = [*window[-2:], resize_rgb_uint8(img, cfg.height, cfg.width)]
+        if on_frame is not None:
+            on_frame(name, window[-1], size)
         if len(window) == 3:
             pending.append(np.stack(window))
             if len(pending) == batch_size:
@@ -315,8 +327,11 @@ def write_trajectory(
     fmt: str = "kitti",
     fps: float = DEFAULT_FPS,
     meta: dict | None = None,
+    scale_note: str = SCALE_NOTE,
 ) -> list[Path]:
     """Write a trajectory atomically as KITTI (plus the sidecar ``<out>.json``) or TUM.
+
+    ``scale_note`` says what the translations' unit is (default: up to scale).
 
     Returns:
         The files written (the trajectory first).
@@ -335,7 +350,7 @@ def write_trajectory(
     doc = {
         "format": fmt,
         "convention": CONVENTION_NOTE,
-        "scale": SCALE_NOTE,
+        "scale": scale_note,
         "pairs": PAIR_NOTE,
         "fps": fps,
         "frames": list(names),
@@ -344,7 +359,7 @@ def write_trajectory(
     if fmt == "tum":
         comments = [
             f"sfmdepth poses: {CONVENTION_NOTE}",
-            f"scale: {SCALE_NOTE}",
+            f"scale: {scale_note}",
             f"pairs: {PAIR_NOTE}",
             f"timestamp = frame index / fps, fps = {fps:g}; {len(names)} frames, first {names[0]}, last {names[-1]}",
             *(f"{k}: {v}" for k, v in (meta or {}).items()),
@@ -371,15 +386,72 @@ def poses(
     use_ema: bool = True,
     every: int = 1,
     max_frames: int | None = None,
+    camera_height: float | None = None,
+    intrinsics: str | os.PathLike | None = None,
+    camera: int = 2,
 ) -> list[Path]:
-    """``sfmdepth poses``: predict a trajectory and write it (see :func:`predict_trajectory`)."""
+    """``sfmdepth poses``: predict a trajectory and write it (see :func:`predict_trajectory`).
+
+    With ``camera_height`` (metres above the road) the translations are in metres (module docs);
+    ``intrinsics`` (a JSON or a KITTI calibration, ``camera`` its camera) is then needed, except
+    with ``data_root`` and ``split_file``, whose drive's ``calib_cam_to_cam.txt`` is the default.
+    The sidecar (KITTI format) gets ``metric_scale``: the fields of ``depth_scale.json``.
+
+    Raises:
+        GroundNotFoundError: ``camera_height`` and no frame shows the ground (nothing is written).
+    """
+    from .predict import check_camera_height, depth_from_images, load_depth_model, metric_scale_doc
+
     # Format and fps are checked before the net runs.
     if fmt not in POSE_FORMATS:
         raise ValueError(f"--format must be one of {', '.join(POSE_FORMATS)}, got {fmt!r}")
     if not (math.isfinite(fps) and fps > 0):
         raise ValueError(f"--fps must be a finite number > 0, got {fps}")
+    on_frame: Callable[[str, np.ndarray, tuple[int, int]], None] | None = None
+    fits: dict[str, ground.GroundFit] = {}
+    if camera_height is not None:
+        if intrinsics is None and split_file is not None and data_root is not None:
+            first = read_split(split_file)[0]
+            intrinsics, camera = first.calib_path(data_root), first.camera
+        check_camera_height(camera_height, intrinsics)
+        K_for = read_intrinsics(Path(intrinsics), camera)  # type: ignore[arg-type]
+        dev = resolve_device(device)
+        depth_net: list[torch.nn.Module] = []  # loaded at the first frame, once the inputs are checked
+        pending: list[tuple[str, np.ndarray, np.ndarray]] = []
+        net_hw: list[tuple[int, int]] = []  # the nets' input size, for the record
+
+        def heights() -> None:
+            """The ground fits of the pending frames, one forward pass of the depth net."""
+            if not depth_net:
+                depth_net.append(load_depth_model(checkpoint, dev, use_ema)[0])
+            imgs = torch.from_numpy(np.stack([p[1] for p in pending]).astype(np.float32) / 255.0).to(dev)
+            for (name, _, K_net), d in zip(pending, depth_from_images(depth_net[0], imgs).cpu().numpy()):
+                fits[name] = ground.camera_height(d[0], K_net)
+            pending.clear()
+
+        def collect(name: str, frame: np.ndarray, size_wh: tuple[int, int]) -> None:
+            if name in fits or any(p[0] == name for p in pending):
+                raise ValueError(f"two frames of the input are named {name!r}; rename one")
+            net_wh = (frame.shape[2], frame.shape[1])  # the training size: the frame as the nets see it
+            net_hw[:] = [(net_wh[1], net_wh[0])]
+            pending.append((name, frame, scale_intrinsics(K_for(size_wh), size_wh, net_wh)))
+            if len(pending) == batch_size:
+                heights()
+
+        on_frame = collect
+
     names, traj = predict_trajectory(
-        checkpoint, source, data_root, split_file, device, batch_size, use_ema, every, max_frames
+        checkpoint, source, data_root, split_file, device, batch_size, use_ema, every, max_frames, on_frame
     )
     meta = {"checkpoint": str(Path(checkpoint).resolve()), "weights": "ema" if use_ema else "raw"}
-    return write_trajectory(out, traj, names, fmt, fps, meta)
+    scale_note = SCALE_NOTE
+    if camera_height is not None:
+        if pending:
+            heights()
+        factors, doc, depth_note = metric_scale_doc(fits, float(camera_height), "clip", net_hw[0])
+        traj = traj.copy()
+        traj[:, :3, 3] *= factors[names[0]]  # one clip scale: every frame's factor is the same
+        scale_note = f"translations in {depth_note} (the depth net's clip scale, as infer --camera-height)"
+        if fmt == "kitti":  # the sidecar; a TUM file's header has the scale note
+            meta["metric_scale"] = doc
+    return write_trajectory(out, traj, names, fmt, fps, meta, scale_note)

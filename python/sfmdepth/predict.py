@@ -24,11 +24,13 @@ from tqdm import tqdm
 from .checkpoint import config_of, load_checkpoint_file, load_weights
 from .config import TrainConfig
 from .data.footage import image_inputs, image_size, iter_inputs, read_intrinsics
-from .data.image_io import load_rgb, resize_rgb_uint8, save_npy_atomic, save_png_atomic
+from .data.image_io import load_rgb, resize_rgb_uint8, save_npy_atomic, save_png_atomic, scale_intrinsics
 from .data.kitti import read_split
 from .depth_formats import point_cloud, save_kitti_depth_png, save_ply
 from .distributed import resolve_device
 from .files import lock_folder, prepare_output_folder, write_text_atomic
+from .geometry import ground
+from .geometry.ground import GroundFit, GroundNotFoundError, clip_scale
 from .models import depth_from_disps, depth_net_for
 from .viz import rgb_from_disp  # noqa: F401 (re-exported: predict.rgb_from_disp)
 
@@ -161,20 +163,40 @@ def _is_prediction_file(p: Path) -> bool:
 
 
 @contextlib.contextmanager
-def output_folder(out: Path, overwrite: bool, owned: Callable[[Path], bool], what: str) -> Iterator[Path]:
+def output_folder(
+    out: Path, overwrite: bool, owned: Callable[[Path], bool], what: str, clear_later: bool = False
+) -> Iterator[Callable[[], None]]:
     """The output folder of ``predict`` and ``infer``, held for the block: locked against a second
-    command (``files.lock_folder``), then the output-folder policy (``files.prepare_output_folder``)."""
+    command (``files.lock_folder``), then the output-folder policy (``files.prepare_output_folder``).
+
+    Yields ``clear``, which removes the earlier run's files (``--overwrite``) once. It has run on
+    entry unless ``clear_later``: then a non-empty folder without ``overwrite`` is still refused on
+    entry, but the old files go only when the block calls ``clear()`` (``infer --camera-height``,
+    whose refusal after its first pass leaves an earlier run's files as they were)."""
 
     if out.exists() and not out.is_dir():
         raise FileExistsError(f"--out {out} is a file, not a folder")
     with lock_folder(out, what):
-        removed = prepare_output_folder(out, overwrite, owned)
-        if removed:
-            print(
-                f"{what}: --overwrite removed {len(removed)} files of an earlier run from {out} ({removed[0].name} …)",
-                file=sys.stderr,
-            )
-        yield out
+        done = False
+
+        def clear() -> None:
+            nonlocal done
+            if done:
+                return
+            done = True
+            removed = prepare_output_folder(out, overwrite, owned)
+            if removed:
+                print(
+                    f"{what}: --overwrite removed {len(removed)} files of an earlier run from {out} "
+                    f"({removed[0].name} …)",
+                    file=sys.stderr,
+                )
+
+        if clear_later:
+            prepare_output_folder(out, overwrite, None)  # the refusal only: removes nothing
+        else:
+            clear()
+        yield clear
 
 
 #: ``sfmdepth infer --format`` choices: what each writes per image or frame ``<name>``.
@@ -247,6 +269,78 @@ def _check_infer_inputs(
                 )
 
 
+def metric_scale_doc(
+    fits: dict[str, GroundFit], camera_height_m: float, per: str, net_size_hw: tuple[int, int]
+) -> tuple[dict[str, float], dict[str, Any], str]:
+    """The metric scales of ``--camera-height`` from the frames' ground fits (``infer``, ``poses``).
+
+    Args:
+        fits: per frame, in order, the ground fit of the net's depth at its training size.
+        camera_height_m: the camera's height above the road, metres.
+        per: ``"clip"`` (one scale: the median over the frames where the ground was found) or
+            ``"image"`` (each image its own; every image must show the ground).
+        net_size_hw: the size the heights were measured at, for the record.
+
+    Returns:
+        ``(factor per frame, the depth_scale.json fields, a one-line note)``.
+
+    Raises:
+        GroundNotFoundError: no frame shows the ground (``clip``), or an image does not
+            (``image``); the frames and the reasons are named.
+    """
+    missing = {name: fit.reason for name, fit in fits.items() if not fit.found}
+
+    def named(items: dict[str, str]) -> str:
+        shown = "; ".join(f"{name}: {why}" for name, why in list(items.items())[:5])
+        return shown + (f"; … ({len(items)} in all)" if len(items) > 5 else "")
+
+    fix = "leave out --camera-height for a result up to scale (or give a known factor: infer --depth-scale)"
+    if per == "image" and missing:
+        raise GroundNotFoundError(
+            f"--camera-height: the ground was not found in {len(missing)} of {len(fits)} images, whose depth "
+            f"cannot be put in metres ({named(missing)}); leave those images out, or {fix}"
+        )
+    heights = {name: (fit.height if fit.found else None) for name, fit in fits.items()}
+    try:
+        clip = clip_scale(heights, camera_height_m)
+    except GroundNotFoundError:
+        raise GroundNotFoundError(
+            f"--camera-height: the ground was found in none of the {len(fits)} frames ({named(missing)}); the "
+            f"depth cannot be put in metres from the camera's height; {fix}"
+        ) from None
+    doc: dict[str, Any] = {
+        "scale": "camera-height",
+        "method": (
+            "per frame, the road plane of the net's depth (normals within "
+            f"{ground.MAX_NORMAL_TILT_DEG:g} deg of up in the lower {100 * ground.GROUND_ROWS_SHARE:g} % of the "
+            "image, median plane refitted by IRLS) gives the camera height h_f in the net's units and the scale "
+            "s_f = camera_height_m / h_f; "
+            + ("one scale per image" if per == "image" else "one scale per clip: the median of s_f")
+            + " (docs/design.md 'Depth in metres')"
+        ),
+        "camera_height_m": camera_height_m,
+        "per": per,
+        "measured_at": list(net_size_hw),
+        "heights": heights,
+        "scales": clip.scales,
+        "frames_used": clip.frames_used,
+        "ground_not_found": missing,
+        "ground": {name: fit.to_dict() for name, fit in fits.items()},
+        "units": {"heights": "the net's depth units", "scales": "metres per depth unit of the net"},
+    }
+    if per == "image":
+        factors = dict(clip.scales)
+        note = f"metres, from the camera's height {camera_height_m:g} m above the road, a scale per image"
+    else:
+        factors = {name: clip.scale for name in fits}
+        doc.update(clip_scale=clip.scale, spread=clip.spread, scale_min=clip.scale_min, scale_max=clip.scale_max)
+        note = (
+            f"metres, from the camera's height {camera_height_m:g} m above the road: clip scale {clip.scale:.6g} "
+            f"(+/- {100 * clip.spread:.1f} % over {len(clip.frames_used)} of {len(fits)} frames)"
+        )
+    return factors, doc, note
+
+
 def infer(
     checkpoint: str | os.PathLike,
     source: str | os.PathLike,
@@ -264,6 +358,8 @@ def infer(
     overwrite: bool = False,
     bar: Any = None,
     use_ema: bool = True,
+    camera_height: float | None = None,
+    scale_per_image: bool = False,
 ) -> list[Path]:
     """Depth of a user's image, image folder or video, in the chosen file formats.
 
@@ -274,7 +370,16 @@ def infer(
     * ``relative`` — the net's depth, up to an unknown scale (the default);
     * ``factor`` — times ``depth_scale``;
     * ``median-gt`` — each frame median-scaled to its KITTI-format ground truth
-      ``<scale_from_gt>/<name>.png`` (the per-frame factors are listed).
+      ``<scale_from_gt>/<name>.png`` (the per-frame factors are listed);
+    * ``camera-height`` — metres, from the camera's height above the road (``camera_height``, in
+      metres; needs ``intrinsics``): the road plane of each frame's depth gives the camera height
+      in the net's units (``sfmdepth.geometry.ground``), and a video or a folder of frames gets one
+      scale, the median over its frames of ``camera_height / h_f`` (frames without ground in view
+      are named and take the clip's scale); a single image, or every image with
+      ``scale_per_image`` (a folder of unrelated photos), gets its own. The net runs over every
+      input first, the files are written after (a video is decoded twice when ``ply`` needs the
+      colours); a clip without ground anywhere, or an image without ground with
+      ``scale_per_image``, is refused before anything is written or removed.
 
     Every input is checked before the first file is written (options, intrinsics, image names and
     sizes, ground truth; a video's frames batch by batch). The output folder follows the policy of
@@ -289,8 +394,8 @@ def infer(
         batch_size: Images per forward pass (≥ 1).
         formats: Any of :data:`INFER_FORMATS`.
         intrinsics: Intrinsics JSON (``fx fy cx cy`` at the input resolution, or normalised; the
-            file ``--dataset video`` takes) or a KITTI ``calib_cam_to_cam.txt``; required for ``ply``,
-            checked whenever given.
+            file ``--dataset video`` takes) or a KITTI ``calib_cam_to_cam.txt``; required for ``ply``
+            and ``camera_height``, checked whenever given.
         camera: KITTI camera (2 or 3) when ``intrinsics`` is a calibration file.
         depth_scale: Factor on the depth (> 0), or None.
         scale_from_gt: Folder of KITTI depth PNGs named like the inputs, or None.
@@ -301,9 +406,14 @@ def infer(
         use_ema: The checkpoint's EMA weights (the exported model; default) or its raw ones.
         bar: A tqdm bar of a larger job (``sfmdepth fit``) to advance by one per frame instead
             of an own one (``progress`` is then ignored).
+        camera_height: The camera's height above the road in metres (> 0), or None (above).
+        scale_per_image: With ``camera_height``: a scale per image instead of one per clip.
 
     Returns:
         Every file written, in order (``depth_scale.json`` last).
+
+    Raises:
+        GroundNotFoundError: ``camera_height`` and no ground (above); a ``ValueError``.
     """
     formats = tuple(dict.fromkeys(formats))
     unknown = [f for f in formats if f not in INFER_FORMATS]
@@ -314,10 +424,23 @@ def infer(
             "--format ply needs the camera's intrinsics (--intrinsics: a JSON with fx, fy, cx, cy, or a KITTI "
             "calib_cam_to_cam.txt); a point cloud with a made-up focal length would be silently wrong"
         )
-    if depth_scale is not None and scale_from_gt is not None:
-        raise ValueError("--depth-scale and --scale-from-gt are two scales; give one")
+    given = [
+        flag
+        for flag, v in (
+            ("--depth-scale", depth_scale),
+            ("--scale-from-gt", scale_from_gt),
+            ("--camera-height", camera_height),
+        )
+        if v is not None
+    ]
+    if len(given) > 1:
+        raise ValueError(f"{' and '.join(given)} are {len(given)} scales; give one")
     if depth_scale is not None and not (math.isfinite(depth_scale) and depth_scale > 0):
         raise ValueError(f"--depth-scale must be a finite number > 0, got {depth_scale}")
+    if camera_height is not None:
+        check_camera_height(camera_height, intrinsics)
+    elif scale_per_image:
+        raise ValueError("--scale-per-image chooses how --camera-height scales a folder; give --camera-height")
     if scale_from_gt is not None and not Path(scale_from_gt).is_dir():
         raise FileNotFoundError(f"--scale-from-gt: {scale_from_gt} is not a folder")
     if batch_size < 1:
@@ -336,6 +459,8 @@ def infer(
     images = image_inputs(source, every, max_frames)
     if images is not None:
         _check_infer_inputs(images, K_for, gt_dir)
+    # A video or a folder is a clip (one scale); a single image, or --scale-per-image, one scale each.
+    per = "image" if scale_per_image or (images is not None and source.is_file()) else "clip"
 
     factors: dict[str, float] = {}
     if gt_dir is not None:
@@ -348,67 +473,131 @@ def infer(
         scale_doc = {"scale": "relative"}
         scale_note = "relative: the net's depth up to an unknown scale (not metres)"
 
-    with output_folder(out, overwrite, _is_infer_output, "sfmdepth infer"):
+    metric = camera_height is not None
+    with output_folder(out, overwrite, _is_infer_output, "sfmdepth infer", clear_later=metric) as clear:
         dev = resolve_device(device)
         net, cfg = load_depth_model(checkpoint, dev, use_ema=use_ema)
         written: list[Path] = []
         Ks: dict[tuple[int, int], np.ndarray] = {}
         own_bar = bar is None
         bar = bar or tqdm(desc="infer", unit="frame", disable=not progress, dynamic_ncols=True)
+        per_pass = 0.5 if metric else 1  # the bar moves by one per frame in all, over the passes
 
-        def flush(pending: list[tuple[str, np.ndarray, np.ndarray]]) -> None:
-            imgs = torch.from_numpy(np.stack([p[2] for p in pending]).astype(np.float32) / 255.0).to(dev)
-            depth = depth_from_images(net, imgs)
-            frames = []
-            # The whole batch is computed and checked (scale, intrinsics) before any of it is written.
-            for (name, rgb, _), d in zip(pending, depth):
-                size = rgb.shape[1:]
-                d_full = torch.nn.functional.interpolate(d[None], size=size, mode="bilinear", align_corners=False)
-                d_np = np.ascontiguousarray(d_full[0, 0].cpu().numpy(), dtype=np.float32)
-                if gt_dir is not None:
-                    factors[name] = _gt_scale(gt_dir, name, d_np)
-                    d_np = d_np * np.float32(factors[name])
-                elif depth_scale is not None:
-                    d_np = d_np * np.float32(depth_scale)
-                key = (size[1], size[0])
-                if K_for is not None and key not in Ks:
-                    Ks[key] = K_for(key)
-                frames.append((name, rgb, d_np, key))
-            for name, rgb, d_np, key in frames:
-                if "disp" in formats:
-                    disp_rgb = np.ascontiguousarray(rgb_from_disp(1.0 / d_np).transpose(2, 0, 1))
-                    written.append(save_png_atomic(out / f"{name}_disp.png", disp_rgb))
-                if "npy" in formats:
-                    written.append(save_npy_atomic(out / f"{name}_depth.npy", d_np))
-                if "kitti" in formats:
-                    written.append(save_kitti_depth_png(out / f"{name}_depth.png", d_np))
-                if "ply" in formats:
-                    points, colours = point_cloud(d_np, Ks[key], rgb)
-                    comments = (
-                        # A file name may hold a newline; the PLY header is line-based.
-                        f"sfmdepth infer of {json.dumps(name)}",
-                        f"scale: {scale_note}",
-                        "frame: camera, x right, y down, z forward",
-                    )
-                    written.append(save_ply(out / f"{name}.ply", points, colours, comments))
-                bar.update(1)
+        def K_at(size_wh: tuple[int, int]) -> np.ndarray:
+            if size_wh not in Ks:
+                Ks[size_wh] = K_for(size_wh)  # type: ignore[misc]
+            return Ks[size_wh]
 
-        pending: list[tuple[str, np.ndarray, np.ndarray]] = []
-        try:
+        def net_depths() -> Iterator[tuple[str, np.ndarray, torch.Tensor]]:
+            """``(name, rgb (3, H, W) uint8, depth (1, h, w) at the net's size)`` per input, in order."""
+            pending: list[tuple[str, np.ndarray, np.ndarray]] = []
+
+            def run() -> Iterator[tuple[str, np.ndarray, torch.Tensor]]:
+                imgs = torch.from_numpy(np.stack([p[2] for p in pending]).astype(np.float32) / 255.0).to(dev)
+                for (name, rgb, _), d in zip(pending, depth_from_images(net, imgs).cpu()):
+                    yield name, rgb, d
+
             for name, img in iter_inputs(source, every, max_frames):
                 pending.append((name, img, resize_rgb_uint8(img, cfg.height, cfg.width)))
                 if len(pending) == batch_size:
-                    flush(pending)
+                    yield from run()
                     pending = []
             if pending:
-                flush(pending)
+                yield from run()
+
+        def full_size(d: torch.Tensor, size_hw: tuple[int, int]) -> np.ndarray:
+            d_full = torch.nn.functional.interpolate(d[None], size=size_hw, mode="bilinear", align_corners=False)
+            return np.ascontiguousarray(d_full[0, 0].numpy(), dtype=np.float32)
+
+        def write(name: str, rgb: np.ndarray | None, d_np: np.ndarray) -> None:
+            if "disp" in formats:
+                disp_rgb = np.ascontiguousarray(rgb_from_disp(1.0 / d_np).transpose(2, 0, 1))
+                written.append(save_png_atomic(out / f"{name}_disp.png", disp_rgb))
+            if "npy" in formats:
+                written.append(save_npy_atomic(out / f"{name}_depth.npy", d_np))
+            if "kitti" in formats:
+                written.append(save_kitti_depth_png(out / f"{name}_depth.png", d_np))
+            if "ply" in formats:
+                points, colours = point_cloud(d_np, K_at((d_np.shape[1], d_np.shape[0])), rgb)
+                comments = (
+                    # A file name may hold a newline; the PLY header is line-based.
+                    f"sfmdepth infer of {json.dumps(name)}",
+                    f"scale: {scale_note}",
+                    "frame: camera, x right, y down, z forward",
+                )
+                written.append(save_ply(out / f"{name}.ply", points, colours, comments))
+            bar.update(per_pass)
+
+        try:
+            if not metric:
+                batch: list[tuple[str, np.ndarray, np.ndarray]] = []
+
+                def flush() -> None:
+                    for name, rgb, d_np in batch:
+                        write(name, rgb, d_np)
+                    batch.clear()
+
+                # The whole batch is computed and checked (scale, intrinsics) before any of it is written.
+                for name, rgb, d in net_depths():
+                    d_np = full_size(d, rgb.shape[1:])
+                    if gt_dir is not None:
+                        factors[name] = _gt_scale(gt_dir, name, d_np)
+                        d_np = d_np * np.float32(factors[name])
+                    elif depth_scale is not None:
+                        d_np = d_np * np.float32(depth_scale)
+                    if K_for is not None:
+                        K_at((d_np.shape[1], d_np.shape[0]))
+                    batch.append((name, rgb, d_np))
+                    if len(batch) == batch_size:
+                        flush()
+                flush()
+            else:
+                # First pass: the net's depth of every input (kept at the net's size) and its ground.
+                kept: list[tuple[str, tuple[int, int], torch.Tensor]] = []
+                fits: dict[str, GroundFit] = {}
+                for name, rgb, d in net_depths():
+                    size_wh = (rgb.shape[2], rgb.shape[1])
+                    K_net = scale_intrinsics(K_at(size_wh), size_wh, (cfg.width, cfg.height))
+                    try:
+                        fits[name] = ground.camera_height(d[0].numpy(), K_net)
+                    except ValueError as exc:
+                        raise ValueError(f"--camera-height: frame {name!r}: {exc}") from None
+                    kept.append((name, size_wh, d))
+                    bar.update(per_pass)
+                if not kept:
+                    raise ValueError(f"input {source} yielded no frames")
+                factors, scale_doc, scale_note = metric_scale_doc(fits, camera_height, per, (cfg.height, cfg.width))
+                clear()  # --overwrite: the earlier run's files go now, not before the scale was known
+                # Second pass: the files, in metres (the colours of a point cloud decoded again).
+                again = iter_inputs(source, every, max_frames) if "ply" in formats else None
+                for name, (w, h), d in kept:
+                    rgb = None
+                    if again is not None:
+                        name_again, rgb = next(again, (None, None))
+                        if name_again != name or rgb.shape[1:] != (h, w):  # type: ignore[union-attr]
+                            raise ValueError(f"input {source} changed while infer ran (frame {name!r})")
+                    write(name, rgb, full_size(d, (h, w)) * np.float32(factors[name]))
         finally:
             if own_bar:
                 bar.close()
         if not written:
             raise ValueError(f"input {source} yielded no frames")
-        if factors:
+        if factors and not metric:
             scale_doc["frames"] = factors
         scale_doc.update(note=scale_note, formats=list(formats))
         written.append(write_text_atomic(out / SCALE_FILE, json.dumps(scale_doc, indent=1, sort_keys=True) + "\n"))
         return written
+
+
+def check_camera_height(camera_height: float, intrinsics: object) -> None:
+    """``--camera-height``: a finite number of metres > 0, with the camera's intrinsics (the
+    height in the depth's units depends on the focal length)."""
+    if isinstance(camera_height, bool) or not (
+        isinstance(camera_height, (int, float)) and math.isfinite(camera_height) and camera_height > 0
+    ):
+        raise ValueError(f"--camera-height must be a finite number of metres > 0, got {camera_height!r}")
+    if intrinsics is None:
+        raise ValueError(
+            "--camera-height needs the camera's intrinsics (--intrinsics: a JSON with fx, fy, cx, cy, or a KITTI "
+            "calib_cam_to_cam.txt): the road plane, and so the height, is measured in the back-projected depth"
+        )

@@ -1,0 +1,168 @@
+"""sfmdepth.geometry.ground: the camera height from a depth map's road plane, and a clip's scale.
+
+The truth is independent of the finder: the synthetic world's rendered depth (its camera is
+``rig.CAMERA_HEIGHT_M`` above the plane y = 0, its poses in ``poses_02.txt``), and road planes
+written out here from the pinhole formula."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from sfmdepth.data.synth import CAMERA_HEIGHT_M, synthesize
+from sfmdepth.geometry import ground
+from sfmdepth.geometry.ground import GroundNotFoundError, camera_height, clip_scale
+
+# KITTI 2011_09_26 P_rect_02 at 1242x375 (the real camera; its rows exceed WORK_ROWS_PX, so the
+# finder subsamples).
+K_KITTI = np.array([[721.5377, 0.0, 609.5593], [0.0, 721.5377, 172.854], [0.0, 0.0, 1.0]])
+
+#: The true depth of a flat road is an exact plane, so the only error left is float32 rounding
+#: (the depth is stored in float32 and warpcore back-projects in float32: ~1e-7 relative, a few
+#: µm at 40 m); measured 4e-5 cm. A bound of 0.01 cm (0.1 mm) still fails for any real fault: a
+#: K off by one working pixel moves the height by millimetres, a normal off by 0.1° by centimetres.
+TRUE_DEPTH_BOUND_CM = 0.01
+
+
+@pytest.fixture(scope="module")
+def synth_drive(tmp_path_factory):
+    """One synthetic drive of 3 frames at 208x64 (0.4 s): its depth maps, K and true poses."""
+    from sfmdepth.data.footage import intrinsics_for
+
+    root = synthesize(
+        tmp_path_factory.mktemp("ground") / "kitti", seed=1, num_drives=1, frames_per_drive=3, width=208, height=64
+    )
+    drive = next(root.glob("*/*_sync"))
+    depths = [np.load(p) for p in sorted((drive / "depth_02" / "data").glob("*.npy"))]
+    K = intrinsics_for(drive.parent / "calib_cam_to_cam.txt", (208, 64), camera=2)
+    T_world_cam = np.loadtxt(drive / "poses_02.txt").reshape(-1, 3, 4)
+    return depths, K, T_world_cam
+
+
+def road_depth(K: np.ndarray, size_wh: tuple[int, int], height_m: float, pitch_deg: float = 0.0) -> np.ndarray:
+    """Depth of a flat road ``height_m`` below a camera pitched down by ``pitch_deg``; 0 = sky.
+
+    A ray ``r = K⁻¹ (u, v, 1)`` meets the plane ``n · X = −height`` (n the road's up normal in the
+    camera frame) at ``X = z r`` with ``z = −height / (n · r)`` where ``n · r < 0``."""
+    w, h = size_wh
+    a = math.radians(pitch_deg)
+    # Pitching the camera down by a turns the world's up (0, −1, 0) towards the camera's −z.
+    n = np.array([0.0, -math.cos(a), -math.sin(a)])
+    u, v = np.meshgrid(np.arange(w, dtype=np.float64), np.arange(h, dtype=np.float64))
+    rays = np.linalg.inv(K) @ np.stack([u.ravel(), v.ravel(), np.ones(u.size)])
+    nr = n @ rays
+    z = np.where(nr < -1e-9, -height_m / np.where(nr < -1e-9, nr, -1.0), 0.0)
+    return z.reshape(h, w).astype(np.float32)
+
+
+def test_true_synthetic_depth_gives_the_rigs_height_and_the_road_normal(synth_drive):
+    depths, K, T_world_cam = synth_drive
+    for i, depth in enumerate(depths):
+        fit = camera_height(depth, K)
+        assert fit.found and fit.reason == "", fit
+        assert abs(fit.height - CAMERA_HEIGHT_M) * 100 < TRUE_DEPTH_BOUND_CM, (i, fit.height)
+        # The road's normal is the world's up (0, −1, 0) seen from the camera: R_world_camᵀ (0, −1, 0).
+        # The rig's pitch wobble (0.1–0.4°) makes it differ from the camera's own up.
+        normal_true = T_world_cam[i, :, :3].T @ np.array([0.0, -1.0, 0.0])
+        # Measured 2e-6° (float32 points); as a sine, which keeps its precision near 0° (acos does not).
+        angle = math.degrees(math.asin(min(1.0, float(np.linalg.norm(np.cross(fit.normal_cam, normal_true))))))
+        assert angle < 1e-4, (i, angle)
+        # The road fills well over half of the lower image in this street (buildings at its sides).
+        assert 0.4 < fit.ground_share <= 1.0 and fit.ground_pixels >= ground.MIN_GROUND_PIXELS
+
+
+def test_height_scales_with_the_depth(synth_drive):
+    # Depth up to scale: depth × c must give height × c, the same plane normal and (up to float32
+    # rounding at a rare edge pixel) the same ground pixels: the thresholds are angles and shares.
+    depths, K, _ = synth_drive
+    ref = camera_height(depths[1], K)
+    for factor in (0.037, 3.7, 250.0):
+        fit = camera_height(depths[1] * np.float32(factor), K)
+        assert fit.found
+        assert fit.height == pytest.approx(factor * ref.height, rel=1e-5)
+        np.testing.assert_allclose(fit.normal_cam, ref.normal_cam, atol=1e-6)
+        assert abs(fit.ground_pixels - ref.ground_pixels) <= 0.01 * ref.ground_pixels
+
+
+def test_full_size_kitti_frame_is_subsampled_and_a_pitched_camera_is_measured():
+    # 375 rows > WORK_ROWS_PX: every 3rd pixel with K / 3. A camera pitched down by 3° (within the
+    # 11° cone) still finds the plane: height exact, the normal 3° from the camera's up.
+    for pitch in (0.0, 3.0):
+        fit = camera_height(road_depth(K_KITTI, (1242, 375), 1.65, pitch), K_KITTI)
+        assert fit.step_px == 3
+        assert fit.found, fit.reason
+        assert abs(fit.height - 1.65) * 100 < TRUE_DEPTH_BOUND_CM
+        assert fit.tilt_deg == pytest.approx(pitch, abs=1e-3)
+
+
+def test_a_frame_without_ground_is_not_found_and_says_why(synth_drive):
+    _, K, _ = synth_drive
+    # A fronto-parallel wall at constant depth: every normal points at the camera (−z), 90° from up.
+    wall = camera_height(np.full((64, 208), 7.5, np.float32), K)
+    assert not wall.found and wall.reason == "no ground pixels" and wall.ground_pixels == 0
+    assert math.isnan(wall.height)
+    # No depth at all in the lower image (0 = no depth, e.g. sky).
+    empty = camera_height(np.zeros((64, 208), np.float32), K)
+    assert not empty.found and "no valid depth" in empty.reason
+    # A road tilted 25° (the camera pitched down hard): the plane is outside the 11° cone.
+    steep = camera_height(road_depth(K, (208, 64), 1.65, 25.0), K)
+    assert not steep.found
+    # A wall with a small corner of road: ground pixels exist but too few to trust.
+    corner = np.full((64, 208), 7.5, np.float32)
+    road = road_depth(K, (208, 64), 1.65)
+    corner[-8:, :24] = road[-8:, :24]
+    fit = camera_height(corner, K)
+    assert 0 < fit.ground_pixels and fit.ground_share < ground.MIN_GROUND_SHARE
+    assert not fit.found and "too little ground" in fit.reason
+
+
+def test_bad_input_is_a_named_value_error(synth_drive):
+    depths, K, _ = synth_drive
+    d = depths[0].copy()
+    d[40, 10] = np.nan
+    with pytest.raises(ValueError, match="non-finite.*row 40, column 10"):
+        camera_height(d, K)
+    d[40, 10] = -2.0
+    with pytest.raises(ValueError, match="negative.*-2"):
+        camera_height(d, K)
+    with pytest.raises(ValueError, match=r"depth must have shape \(\*, \*\)"):
+        camera_height(depths[0][None], K)
+    with pytest.raises(ValueError, match=r"K must have shape \(3, 3\)"):
+        camera_height(depths[0], K[:2])
+    bad_K = K.copy()
+    bad_K[0, 0] = -1.0
+    with pytest.raises(ValueError, match="fx, fy > 0"):
+        camera_height(depths[0], bad_K)
+    with pytest.raises(ValueError, match="floating-point"):
+        camera_height(depths[0].astype(np.int32), K)
+    with pytest.raises(ValueError, match="too small"):
+        camera_height(np.ones((3, 3), np.float32), K)
+
+
+def test_clip_scale_is_the_median_of_the_frames_scales_with_its_spread():
+    # Heights 1, 2, 4 (depth units) at 1.65 m give scales 1.65, 0.825, 0.4125 m per unit: median
+    # 0.825; numpy's linear quartiles of the three are 0.61875 and 1.2375, so the half-IQR over the
+    # median is (1.2375 − 0.61875) / 2 / 0.825 = 0.375. Frame c had no ground: named, not used.
+    clip = clip_scale({"a": 1.0, "b": 2.0, "c": None, "d": 4.0}, 1.65)
+    assert clip.scale == pytest.approx(0.825)
+    assert clip.scales == pytest.approx({"a": 1.65, "b": 0.825, "d": 0.4125})
+    assert clip.spread == pytest.approx(0.375)
+    assert (clip.scale_min, clip.scale_max) == pytest.approx((0.4125, 1.65))
+    assert clip.frames_used == ["a", "b", "d"] and clip.frames_not_found == ["c"]
+    one = clip_scale({"x": 0.5}, 1.65)
+    assert one.scale == pytest.approx(3.3) and one.spread == 0.0
+
+
+def test_clip_scale_refuses_bad_heights_and_a_clip_without_ground():
+    with pytest.raises(GroundNotFoundError, match="none of the 2 frames.*f0, f1"):
+        clip_scale({"f0": None, "f1": None}, 1.65)
+    assert issubclass(GroundNotFoundError, ValueError)
+    for h_m in (0.0, -1.65, math.nan, math.inf):
+        with pytest.raises(ValueError, match="camera height"):
+            clip_scale({"f0": 1.0}, h_m)
+    with pytest.raises(ValueError, match="'f1' has height -1"):
+        clip_scale({"f0": 1.0, "f1": -1.0}, 1.65)
+    with pytest.raises(ValueError, match="no frames"):
+        clip_scale({}, 1.65)
