@@ -28,6 +28,7 @@ model (its preset, world and budget).
 from __future__ import annotations
 
 import dataclasses
+import errno
 import hashlib
 import json
 import os
@@ -39,7 +40,7 @@ from typing import Any, Optional
 
 import torch
 
-from .checkpoint import CHECKPOINT_DIR, LAST_CHECKPOINT, load_checkpoint_file, save_checkpoint_file
+from .checkpoint import CHECKPOINT_DIR, LAST_CHECKPOINT, CheckpointError, load_checkpoint_file, save_checkpoint_file
 from .config import TrainConfig, config_from_preset
 from .demo import DEMO_WORLD
 from .files import lock_folder, write_text_atomic
@@ -61,6 +62,9 @@ LAYOUT = 1
 START_FILE = "start.pt"
 RECORD_FILE = "start.json"
 CACHE_ENV = "SFMDEPTH_CACHE"
+#: Errors of a cache folder that cannot take the build (full, over quota, read-only, not ours):
+#: the message then names the cache and where else to put it.
+_CACHE_ERRNOS = (errno.ENOSPC, errno.EDQUOT, errno.EROFS, errno.EACCES, errno.EPERM)
 
 
 class StartInterrupted(Exception):
@@ -117,20 +121,59 @@ def synthetic_start(
     Raises:
         StartInterrupted: Ctrl-C or a kill during the build (the next call continues it).
         FolderInUseError: another process is building the same start.
-        CheckpointError: a cached ``start.pt`` is damaged (named; delete its folder).
+        CheckpointError: a cached ``start.pt`` is damaged, or its ``start.json`` missing or
+            unreadable (named, with the cache entry to delete).
+        OSError: the cache cannot take the build (a full disk, read-only): the cache folder is
+            named, with ``--cache`` / ``$SFMDEPTH_CACHE`` as the way out.
     """
-    from .data.synth import synthesize  # the renderer: only when a start is built
-    from .train import Trainer, run_lock
-
     world = {**WORLD, **(world or {})}
     cfg = start_config(fit_cfg, steps, overrides)
     root = (cache or default_cache()) / "synthetic-start"
     key = start_key(cfg, world)
     final = root / key
     if (final / START_FILE).is_file():
-        load_checkpoint_file(final / START_FILE)  # verified: a damaged cache is named, not used
-        return final / START_FILE, {**json.loads((final / RECORD_FILE).read_text()), "built_now": False}
+        return final / START_FILE, {**_cached_record(final), "built_now": False}
+    try:
+        return _build(cfg, world, root, key, steps, progress)
+    except OSError as exc:
+        if exc.errno not in _CACHE_ERRNOS:
+            raise
+        raise OSError(
+            exc.errno,
+            f"the synthetic start's cache {root} cannot take the build: {exc}. It needs a few hundred MB while "
+            f"building (about 200 MB of world and run, removed at the end); free space there, or give --cache "
+            f"(or ${CACHE_ENV}) a folder on a disk with room",
+        ) from exc
 
+
+def _cached_record(final: Path) -> dict[str, Any]:
+    """The record of a cached start, its weights verified first: a damaged entry is named, with
+    the way out (delete it: the next fit builds it again), never used."""
+    way_out = f"delete the cache entry {final} (the next fit builds it again)"
+    try:
+        load_checkpoint_file(final / START_FILE)
+    except CheckpointError as exc:
+        raise CheckpointError(f"{exc}; {way_out}") from None
+    path = final / RECORD_FILE
+    try:
+        record = json.loads(path.read_text(encoding="utf-8"))
+    except FileNotFoundError:
+        raise CheckpointError(f"the synthetic start {final} has no {RECORD_FILE} ({path}); {way_out}") from None
+    except (OSError, UnicodeDecodeError, json.JSONDecodeError) as exc:
+        raise CheckpointError(f"cannot read the synthetic start's record {path}: {exc}; {way_out}") from None
+    if not isinstance(record, dict):
+        raise CheckpointError(f"the synthetic start's record {path} is not a JSON object; {way_out}")
+    return record
+
+
+def _build(
+    cfg: TrainConfig, world: dict[str, Any], root: Path, key: str, steps: int, progress: bool
+) -> tuple[Path, dict[str, Any]]:
+    """Build the start into ``root/key`` (module docstring: the layout, the resumable build)."""
+    from .data.synth import synthesize  # the renderer: only when a start is built
+    from .train import Trainer, run_lock
+
+    final = root / key
     partial = root / f"{key}.partial"
     print(
         f"sfmdepth fit: building the synthetic start ({steps} steps of {START_PRESET} on the synthetic world; once "

@@ -356,3 +356,52 @@ def test_refused_train_leaves_no_empty_run_folder(tmp_path, capsys):
     old.mkdir()
     assert cli.main([*argv, "--run-dir", str(old)]) == cli.EXIT_ERROR
     assert old.is_dir()
+
+
+# ------------------------------------------------------------------------------ 10. synthetic-start cache
+def _cache_entry(cache: Path, tiny_checkpoint: Path):
+    """A cache entry of the default start for a cpu-real fit, holding a valid start.pt (any
+    verified checkpoint will do: the record is read after the weights are verified)."""
+    from sfmdepth import config
+    from sfmdepth.synthetic_start import START_FILE, START_STEPS, WORLD, start_config, start_key
+
+    fit_cfg = config.config_from_preset("cpu-real")
+    final = cache / "synthetic-start" / start_key(start_config(fit_cfg, START_STEPS), dict(WORLD))
+    final.mkdir(parents=True)
+    shutil.copy(tiny_checkpoint, final / START_FILE)
+    return fit_cfg, final
+
+
+@pytest.mark.parametrize("record", [None, "{not json", "[1, 2]"])
+def test_missing_or_corrupt_start_record_names_the_file_and_the_way_out(tmp_path, tiny_checkpoint, record):
+    # Before: a bare "[Errno 2] No such file or directory" or a JSONDecodeError naming no file.
+    from sfmdepth.checkpoint import CheckpointError
+    from sfmdepth.synthetic_start import RECORD_FILE, synthetic_start
+
+    fit_cfg, final = _cache_entry(tmp_path, tiny_checkpoint)
+    if record is not None:
+        (final / RECORD_FILE).write_text(record)
+    with pytest.raises(CheckpointError) as info:
+        synthetic_start(fit_cfg, tmp_path, progress=False)
+    message = str(info.value)
+    assert RECORD_FILE in message and f"delete the cache entry {final}" in message
+
+
+def test_full_cache_names_the_cache(tmp_path, monkeypatch):
+    # The build's first write (the world's render) meets a full disk: ENOSPC's own message names
+    # no file; the refusal names the cache folder and --cache / $SFMDEPTH_CACHE.
+    import errno
+
+    from sfmdepth import config
+    from sfmdepth.data import synth
+    from sfmdepth.synthetic_start import synthetic_start
+
+    def full(*args, **kwargs):
+        raise OSError(errno.ENOSPC, "No space left on device")
+
+    monkeypatch.setattr(synth, "synthesize", full)
+    with pytest.raises(OSError) as info:
+        synthetic_start(config.config_from_preset("cpu-real"), tmp_path / "cache", progress=False)
+    message = str(info.value)
+    assert info.value.errno == errno.ENOSPC
+    assert str(tmp_path / "cache" / "synthetic-start") in message and "--cache" in message
