@@ -22,6 +22,8 @@ Written (the KITTI raw layout; ``<date>`` defaults to ``2000_01_01``)::
                                                per frame its true world position and velocity (m, m/s)
         poses_02.txt                           per frame T_world_cam2, 12 numbers (3×4 row-major), not KITTI raw
     <out>/train_files.txt, <out>/test_files.txt   monodepth2 format ``<date>/<drive> <frame> l|r``
+    <out>/synth_manifest.json                  every file above (``files.write_owned_files``), written
+                                               first: ``--overwrite`` removes exactly these, then renders
 
 Geometry of the rig (as in KITTI): the world and camera frames are x right, y down, z forward;
 ground is the plane y = 0. The rectified camera 0 (the rig frame C0) is 1.65 m above the ground;
