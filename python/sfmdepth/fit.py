@@ -54,7 +54,7 @@ from tqdm import tqdm
 from .checkpoint import CHECKPOINT_DIR, LAST_CHECKPOINT, config_of, existing_checkpoints, load_checkpoint_file
 from .config import PRESETS, TrainConfig, config_from_preset, parse_overrides
 from .data.folder import VideoFolderDataset
-from .files import lock_folder, write_atomic, write_text_atomic
+from .files import TEMP_SUFFIX, lock_folder, write_atomic, write_text_atomic
 from .fit_budget import NO_NUMBERED_CHECKPOINTS, Planner, depth_reserve_s, probe_step_seconds, steps_for_budget
 from .fit_confidence import frame_confidence
 from .fit_confidence import summary as confidence_summary
@@ -62,6 +62,7 @@ from .fit_input import frame_size, intrinsics_json, resolve_input, training_size
 from .geometry import resize_bilinear
 from .frame_selection import MIN_MOTION_GREY, MIN_USABLE_FRAMES, FrameSelection, describe_unused, select_frames
 from .predict import INFER_FORMATS, infer
+from .predict import _is_infer_output as is_infer_output  # the same rule as infer --overwrite
 from .synthetic_start import CACHE_ENV, StartInterrupted, synthetic_start
 from .train import Trainer, run_lock
 from .version import git_commit
@@ -76,12 +77,17 @@ DEFAULT_INIT = SYNTHETIC
 INTRINSICS_FILE = "intrinsics.json"
 RUN_DIR = "run"
 DEPTH_DIR = "depth"
-#: What ``--force`` may replace: the entries ``fit`` writes into its folder.
-OWNED = (FIT_FILE, INTRINSICS_FILE, RUN_DIR, DEPTH_DIR, ".probe")
+#: The record's status from the first write until training begins: a fit stopped then (a kill
+#: while the synthetic start is built or the step time measured) is started again by the same
+#: command, without --force.
+STARTING = "starting"
 #: The real-video recipe (docs/studies.md) with the budget-aware learning-rate schedule.
 DEFAULT_PRESET = "cpu-real"
 DEFAULT_OVERRIDES: dict[str, Any] = {"lr_schedule": "cosine"}
+#: The exit code of a fit stopped by Ctrl-C while it writes the depth (the shell's 128 + SIGINT).
+EXIT_INTERRUPTED = 130
 DEFAULT_MINUTES = 15.0
+MAX_MINUTES = 7 * 24 * 60.0
 DEFAULT_FORMATS = ("npy", "disp")
 #: ``--format conf``: fit's own output besides infer's, the per-pixel confidence (fit_confidence).
 CONF_FORMAT = "conf"
@@ -112,35 +118,69 @@ def _write_record(out: Path, record: dict[str, Any]) -> None:
     write_text_atomic(out / FIT_FILE, json.dumps(record, indent=1, sort_keys=True) + "\n")
 
 
-def _clear(out: Path) -> None:
-    """``--force``: remove what fit wrote into ``out`` and nothing else."""
-    for name in OWNED:
-        p = out / name
-        if p.is_dir():
-            shutil.rmtree(p)
-        elif p.exists():
-            p.unlink()
+#: The files fit writes inside ``run/`` (the trainer's) and ``depth/`` (infer's and the confidence
+#: maps), by name: what ``--force`` removes there. Anything else in those folders is the user's.
+_RUN_FILES = ("config.json", ".lock")
+_RUN_GLOBS = ("checkpoints/*.pt", f"checkpoints/.*{TEMP_SUFFIX}", "tb/events.out.tfevents.*")
+
+
+def _owned_files(out: Path) -> list[Path]:
+    """The files of a fit folder (one with a ``fit.json``) that fit wrote, by their names."""
+    found = [out / name for name in (FIT_FILE, INTRINSICS_FILE) if (out / name).is_file()]
+    run, depth = out / RUN_DIR, out / DEPTH_DIR
+    found += [run / name for name in _RUN_FILES if (run / name).is_file()]
+    for pattern in _RUN_GLOBS:
+        found += sorted(p for p in run.glob(pattern) if p.is_file())
+    if depth.is_dir():
+        found += sorted(
+            p for p in depth.iterdir() if p.is_file() and (is_infer_output(p) or p.name.endswith(CONF_SUFFIX))
+        )
+    return found
+
+
+def _remove_owned(out: Path) -> None:
+    """``--force`` and an undone start: remove what fit wrote into ``out`` and nothing else (its
+    folders only where they are empty then)."""
+    for p in _owned_files(out):
+        p.unlink()
+    shutil.rmtree(out / ".probe", ignore_errors=True)
+    for folder in (out / RUN_DIR / "checkpoints", out / RUN_DIR / "tb", out / RUN_DIR, out / DEPTH_DIR):
+        if folder.is_dir() and not any(folder.iterdir()):
+            folder.rmdir()
+
+
+def _user_entries(out: Path) -> list[str]:
+    """The entries of ``out`` that no fit record accounts for (hidden names aside: .lock, .DS_Store)."""
+    return sorted(p.name for p in out.iterdir() if not p.name.startswith(".")) if out.is_dir() else []
 
 
 def _check_folder(out: Path, resume: bool, force: bool) -> Optional[dict[str, Any]]:
-    """The output-folder policy (module docstring); returns the record to resume, if any."""
+    """The output-folder policy (module docstring); returns the record to resume, if any.
+
+    Only a folder with a ``fit.json`` holds a fit: without one, every entry is the user's, whatever
+    its name (a ``run/`` or ``depth/`` of their own is not overwritten)."""
     if out.exists() and not out.is_dir():
         raise FileExistsError(f"--out {out} is a file, not a folder")
     record = _read_record(out) if out.is_dir() else None
-    others = (
-        sorted(p.name for p in out.iterdir() if p.name not in OWNED and not p.name.startswith("."))
-        if out.is_dir()
-        else []
-    )
     if resume:
         if record is None:
             raise FileNotFoundError(f"--resume: {out / FIT_FILE} not found: {out} holds no fit to continue")
+        if record["status"] == STARTING:
+            raise ValueError(
+                f"--resume: the fit in {out} was stopped before its training began; run it again without --resume"
+            )
         return record
-    if record is None and others:
-        raise FileExistsError(
-            f"--out {out} is not empty and holds no fit ({', '.join(others[:3])} …); choose an empty or new folder"
-        )
-    if record is not None and not force:
+    if record is None:
+        others = _user_entries(out)
+        if others:
+            raise FileExistsError(
+                f"--out {out} is not empty and holds no fit ({', '.join(others[:3])} …); choose an empty or new folder"
+            )
+        return None
+    if record["status"] == STARTING:  # stopped before it trained: fit's own files, replaced without --force
+        _remove_owned(out)
+        return None
+    if not force:
         if record["status"] == "done":
             raise FileExistsError(
                 f"--out {out} already holds a finished fit ({FIT_FILE}: {record.get('steps')} steps on "
@@ -150,13 +190,13 @@ def _check_folder(out: Path, resume: bool, force: bool) -> Optional[dict[str, An
             f"--out {out} holds an unfinished fit (status {record['status']!r}); continue it with --resume, or pass "
             "--force to start over"
         )
-    if force:
-        if others:
-            raise FileExistsError(
-                f"--force: {out} also holds files fit did not write ({', '.join(others[:3])} …); they are kept, "
-                "so choose another folder"
-            )
-        _clear(out)
+    _remove_owned(out)
+    kept = [p for p in out.rglob("*") if p.is_file() and not p.name.startswith(".")]
+    if kept:
+        print(
+            f"sfmdepth fit: --force kept {len(kept)} files that fit did not write ({kept[0].relative_to(out)} …)",
+            file=sys.stderr,
+        )
     return None
 
 
@@ -178,20 +218,21 @@ def fit(
     source: Optional[str],
     out_dir: str,
     intrinsics: Optional[str] = None,
-    camera: int = 2,
-    preset: str = DEFAULT_PRESET,
+    camera: Optional[int] = None,
+    preset: Optional[str] = None,
     overrides: Optional[dict[str, Any]] = None,
     steps: Optional[int] = None,
     minutes: Optional[float] = None,
-    seed: int = 0,
+    seed: Optional[int] = None,
     init: Optional[str] = None,
-    formats: tuple[str, ...] = DEFAULT_FORMATS,
+    formats: Optional[tuple[str, ...]] = None,
     resume: bool = False,
     force: bool = False,
     progress: bool = True,
     cache: Optional[Path] = None,
     synthetic: Optional[dict[str, Any]] = None,
     min_motion: Optional[float] = None,
+    camera_height: Optional[float] = None,
 ) -> int:
     """The body of ``sfmdepth fit`` (module docstring); returns the exit code (0 done, 128 +
     signal when interrupted, after which ``resume=True`` continues).
@@ -217,16 +258,35 @@ def fit(
         progress: One progress bar over training and depth writing.
         min_motion: The frame selection's threshold in grey levels (None:
             :data:`~sfmdepth.frame_selection.MIN_MOTION_GREY`; 0 trains on every frame).
+        camera_height: The camera's height above the road in metres: the depth files in metres
+            (``infer --camera-height``: one scale for the clip from the road plane of its depth).
     """
 
     started = time.monotonic()
     out = Path(out_dir)
+    if resume:
+        # Options that change the result belong to the recorded fit: refused, never ignored.
+        given_opts = {"--force": force, "--steps": steps, "--minutes": minutes, "--init": init, "--set": overrides,
+                      "--min-motion": min_motion, "--preset": preset, "--seed": seed, "--format": formats,
+                      "--intrinsics": intrinsics, "--camera": camera, "--camera-height": camera_height}  # fmt: skip
+        named = [k for k, v in given_opts.items() if v not in (None, False, {}, ())]
+        if named:
+            raise ValueError(
+                f"--resume continues the recorded fit as it was started; {', '.join(named)} would change it "
+                "(give none of them, or start a new fit with --force)"
+            )
+    camera = 2 if camera is None else camera
+    preset = DEFAULT_PRESET if preset is None else preset
+    seed = 0 if seed is None else seed
+    formats = DEFAULT_FORMATS if formats is None else formats
     if steps is not None and minutes is not None:
         raise ValueError("--steps and --minutes are two budgets; give one")
     if steps is not None and steps < 1:
         raise ValueError(f"--steps must be >= 1, got {steps}")
-    if minutes is not None and not (math.isfinite(minutes) and minutes > 0):
-        raise ValueError(f"--minutes must be a number > 0, got {minutes}")
+    if minutes is not None and not (math.isfinite(minutes) and 0 < minutes <= MAX_MINUTES):
+        raise ValueError(f"--minutes must be a number > 0 and at most {MAX_MINUTES:g} (a week), got {minutes}")
+    if camera_height is not None and not (math.isfinite(camera_height) and camera_height > 0):
+        raise ValueError(f"--camera-height must be a height in metres > 0, got {camera_height}")
     if min_motion is not None and not (math.isfinite(min_motion) and min_motion >= 0):
         raise ValueError(f"--min-motion must be a number of grey levels >= 0, got {min_motion}")
     formats = tuple(dict.fromkeys(formats))
@@ -235,84 +295,119 @@ def fit(
         raise ValueError(f"--format: unknown {unknown or 'empty list'}; choose from {', '.join(FIT_FORMATS)}")
     if formats == (CONF_FORMAT,):
         raise ValueError(f"--format {CONF_FORMAT} alone writes no depth; add a depth format (e.g. npy,{CONF_FORMAT})")
-    if resume and (
-        force or steps is not None or minutes is not None or init is not None or overrides or min_motion is not None
-    ):
-        raise ValueError(
-            "--resume continues the recorded fit as it was started; give no --force, budget, --init or --set"
-        )
+    created = not out.exists()
     out.mkdir(parents=True, exist_ok=True)
-    with lock_folder(out, "sfmdepth fit"):
-        record = _check_folder(out, resume, force)
-        if record is not None:
-            if source is not None and Path(source).resolve() != Path(record["input"]):
-                raise ValueError(f"--resume: {out} fits {record['input']}, not {Path(source).resolve()}")
-            if record["status"] == "done":
-                print(
-                    f"sfmdepth fit: {out} is already finished ({record['steps']} steps); nothing to resume",
-                    file=sys.stderr,
-                )
-                return 0
-            return _run(out, record, progress, started, probe=None)
-        if source is None:
-            raise ValueError("fit needs an INPUT (a video file, a folder of frames or a KITTI drive folder)")
-        src = Path(source)
-        frames, intr = resolve_input(src, Path(intrinsics) if intrinsics else None, camera)
-        if out.resolve() == frames.resolve() or frames.resolve() in out.resolve().parents:
-            raise ValueError(f"--out {out} is inside the input {frames}; write the fit elsewhere")
-        given = dict(overrides or {})
-        bad = [k for k in given if k in RESERVED]
-        if bad:
-            raise ValueError(f"--set {bad[0]}: set by fit itself (one of {list(RESERVED)}); use fit's own option")
-        # last.pt at least once a minute: a kill loses at most that much of the budget.
-        base = {"autosave_minutes": 1.0, **(DEFAULT_OVERRIDES if preset == DEFAULT_PRESET else {})}
-        if "height" not in given and "width" not in given:
-            preset_cfg = config_from_preset(preset)
-            size_wh = frame_size(frames)
-            base["height"], base["width"] = training_size(size_wh, (preset_cfg.height, preset_cfg.width))
-        write_text_atomic(out / INTRINSICS_FILE, json.dumps(intrinsics_json(intr, camera), indent=1) + "\n")
-        start: Optional[dict[str, Any]] = None
-        init = DEFAULT_INIT if init is None else init
-        if init == SYNTHETIC:
-            # Inside the budget: its minutes (when it is built now) are the fit's.
-            arch = config_from_preset(preset, **{**base, **given})
-            try:
-                start_path, start = synthetic_start(arch, cache, progress=progress, **(synthetic or {}))
-            except StartInterrupted as exc:
-                print(
-                    "sfmdepth fit: stopped while building the synthetic start; the same command continues it",
-                    file=sys.stderr,
-                )
-                return exc.code
-            init = str(start_path)
-            start = {**{k: v for k, v in start.items() if k != "config"}, "path": init}
-        cfg = config_from_preset(
-            preset,
-            **{**base, **given},
-            dataset="video",
-            data=str(frames.resolve()),
-            intrinsics=str((out / INTRINSICS_FILE).resolve()),
-            seed=seed,
-            init="" if init == SCRATCH else str(Path(init).resolve()),
-            steps=steps or 1,
-        )
-        record = {
-            "status": "training",
-            "input": str(src.resolve()),
-            "frames_path": str(frames.resolve()),
-            "intrinsics_source": str(intr.resolve()),
-            "camera": camera,
-            "preset": preset,
-            "overrides": {**base, **given},
-            "seed": seed,
-            "init": cfg.init or None,
-            **({"synthetic_start": start} if start is not None else {}),
-            "formats": list(formats),
-            "min_motion": MIN_MOTION_GREY if min_motion is None else float(min_motion),
-            "budget": {"steps": steps} if steps is not None else {"minutes": minutes or DEFAULT_MINUTES},
-            "commit": git_commit(),
-        }
-        return _run(out, record, progress, started, probe=cfg)
+    fresh = False
+    try:
+        with lock_folder(out, "sfmdepth fit"):
+            record = _check_folder(out, resume, force)
+            if record is not None:
+                if source is not None and Path(source).resolve() != Path(record["input"]):
+                    raise ValueError(f"--resume: {out} fits {record['input']}, not {Path(source).resolve()}")
+                if record["status"] == "done":
+                    print(
+                        f"sfmdepth fit: {out} is already finished ({record['steps']} steps); nothing to resume",
+                        file=sys.stderr,
+                    )
+                    return 0
+                return _run(out, record, progress, started, probe=None)
+            fresh = True
+            return _start(out, source, intrinsics, camera, preset, overrides, steps, minutes, seed, init, formats,
+                          progress, cache, synthetic, min_motion, camera_height, started)  # fmt: skip
+    except BaseException:
+        # A start that fails (or is stopped) before the first checkpoint leaves the folder as it was
+        # before the command; a folder this command made is removed again.
+        if fresh and not existing_checkpoints(out / RUN_DIR):
+            _remove_owned(out)
+            if created and out.is_dir() and not any(out.iterdir()):
+                out.rmdir()
+        raise
+
+
+def _start(
+    out: Path,
+    source: Optional[str],
+    intrinsics: Optional[str],
+    camera: int,
+    preset: str,
+    overrides: Optional[dict[str, Any]],
+    steps: Optional[int],
+    minutes: Optional[float],
+    seed: int,
+    init: Optional[str],
+    formats: tuple[str, ...],
+    progress: bool,
+    cache: Optional[Path],
+    synthetic: Optional[dict[str, Any]],
+    min_motion: Optional[float],
+    camera_height: Optional[float],
+    started: float,
+) -> int:
+    """A new fit in the (checked, locked) folder ``out``: the inputs checked, the record started,
+    the synthetic start, then :func:`_run`."""
+    if source is None:
+        raise ValueError("fit needs an INPUT (a video file, a folder of frames or a KITTI drive folder)")
+    src = Path(source)
+    frames, intr = resolve_input(src, Path(intrinsics) if intrinsics else None, camera)
+    if out.resolve() == frames.resolve() or frames.resolve() in out.resolve().parents:
+        raise ValueError(f"--out {out} is inside the input {frames}; write the fit elsewhere")
+    given = dict(overrides or {})
+    bad = [k for k in given if k in RESERVED]
+    if bad:
+        raise ValueError(f"--set {bad[0]}: set by fit itself (one of {list(RESERVED)}); use fit's own option")
+    # last.pt at least once a minute: a kill loses at most that much of the budget.
+    base = {"autosave_minutes": 1.0, **(DEFAULT_OVERRIDES if preset == DEFAULT_PRESET else {})}
+    if "height" not in given and "width" not in given:
+        preset_cfg = config_from_preset(preset)
+        size_wh = frame_size(frames)
+        base["height"], base["width"] = training_size(size_wh, (preset_cfg.height, preset_cfg.width))
+    intrinsics_doc = intrinsics_json(intr, camera)  # checked before anything is written
+    # From here on the folder is fit's: a record, so that a kill before training is known as fit's own.
+    _write_record(out, {"status": STARTING, "input": str(src.resolve()), "commit": git_commit()})
+    write_text_atomic(out / INTRINSICS_FILE, json.dumps(intrinsics_doc, indent=1) + "\n")
+    start: Optional[dict[str, Any]] = None
+    init = DEFAULT_INIT if init is None else init
+    if init == SYNTHETIC:
+        # Inside the budget: its minutes (when it is built now) are the fit's.
+        arch = config_from_preset(preset, **{**base, **given})
+        try:
+            start_path, start = synthetic_start(arch, cache, progress=progress, **(synthetic or {}))
+        except StartInterrupted as exc:
+            print(
+                "sfmdepth fit: stopped while building the synthetic start; the same command continues it",
+                file=sys.stderr,
+            )
+            return exc.code
+        init = str(start_path)
+        start = {**{k: v for k, v in start.items() if k != "config"}, "path": init}
+    cfg = config_from_preset(
+        preset,
+        **{**base, **given},
+        dataset="video",
+        data=str(frames.resolve()),
+        intrinsics=str((out / INTRINSICS_FILE).resolve()),
+        seed=seed,
+        init="" if init == SCRATCH else str(Path(init).resolve()),
+        steps=steps or 1,
+    )
+    record = {
+        "status": "training",
+        "input": str(src.resolve()),
+        "frames_path": str(frames.resolve()),
+        "intrinsics_source": str(intr.resolve()),
+        "camera": camera,
+        "preset": preset,
+        "overrides": {**base, **given},
+        "seed": seed,
+        "init": cfg.init or None,
+        **({"synthetic_start": start} if start is not None else {}),
+        "formats": list(formats),
+        "min_motion": MIN_MOTION_GREY if min_motion is None else float(min_motion),
+        **({"camera_height_m": float(camera_height)} if camera_height is not None else {}),
+        "budget": {"steps": steps} if steps is not None else {"minutes": minutes or DEFAULT_MINUTES},
+        "commit": git_commit(),
+    }
+    return _run(out, record, progress, started, probe=cfg)
 
 
 def _frame_names(dataset: VideoFolderDataset) -> list[str]:
@@ -323,17 +418,21 @@ def _frame_names(dataset: VideoFolderDataset) -> list[str]:
 
 def _check_usable(selection: FrameSelection, cfg: TrainConfig, frames_path: Path) -> None:
     """Refuse a clip whose camera moves in too few frames to fit (named, with the way out)."""
-    need = max(MIN_USABLE_FRAMES, cfg.batch_size + 2)
     used = selection.used_frames
-    if len(used) >= need:
-        return
-    moves = [m for m in selection.motion_prev if m is not None]
-    raise ValueError(
-        f"{frames_path}: the camera barely moves: only {len(used)} of {len(selection.used)} frames differ by "
-        f">= {selection.threshold:g} grey levels from the frame used before them (largest change between two "
-        f"frames: {max(moves):.1f}), and fitting needs {need}: a standing camera sees no parallax, so the clip "
-        "cannot teach depth. Give a clip in which the camera moves, or --min-motion 0 to train on every frame anyway"
-    )
+    if len(used) < MIN_USABLE_FRAMES:
+        moves = [m for m in selection.motion_prev if m is not None]
+        raise ValueError(
+            f"{frames_path}: the camera barely moves: only {len(used)} of {len(selection.used)} frames differ by "
+            f">= {selection.threshold:g} grey levels from the frame used before them (largest change between two "
+            f"frames: {max(moves, default=0.0):.1f}), and fitting needs {MIN_USABLE_FRAMES}: a standing camera sees "
+            "no parallax, so the clip cannot teach depth. Give a clip in which the camera moves, or --min-motion 0 "
+            "to train on every frame anyway"
+        )
+    if len(used) - 2 < cfg.batch_size:
+        raise ValueError(
+            f"{frames_path}: {len(used)} frames to train on give {len(used) - 2} triplets, fewer than one batch of "
+            f"{cfg.batch_size} (the training set has fewer than one batch); give a longer clip or --set batch_size=N"
+        )
 
 
 def _run(out: Path, record: dict[str, Any], progress: bool, started: float, probe: Optional[TrainConfig]) -> int:
@@ -436,24 +535,12 @@ def _run(out: Path, record: dict[str, Any], progress: bool, started: float, prob
             bar.update(cfg.steps)
         bar.total = bar.n + 2 * frames  # a run stopped at its deadline has fewer steps to show
         t0 = time.monotonic()
-        last = run_dir / CHECKPOINT_DIR / LAST_CHECKPOINT
         depth_formats = tuple(f for f in formats if f != CONF_FORMAT)
-        infer(
-            last,
-            cfg.data,
-            out / DEPTH_DIR,
-            device=cfg.device,
-            formats=depth_formats,
-            intrinsics=out / INTRINSICS_FILE,
-            overwrite=True,
-            bar=bar,
-        )
-        used = selection.used if selection is not None else [True] * frames
-        rows, maps = frame_confidence(
-            last, [dataset.frame_uint8(i) for i in range(frames)], dataset.K, used, device=cfg.device, bar=bar
-        )
-        if CONF_FORMAT in formats:
-            _write_confidence_maps(out / DEPTH_DIR, _frame_names(dataset), maps, dataset)
+        rows = _write_depth(out, cfg, depth_formats, formats, dataset, selection, bar, record.get("camera_height_m"))
+    except KeyboardInterrupt:
+        where = " while writing the depth" if record["status"] == "writing depth" else ""
+        print(f"sfmdepth fit: stopped{where}; continue with: sfmdepth fit --resume --out {out}", file=sys.stderr)
+        return EXIT_INTERRUPTED
     finally:
         bar.close()
     record["confidence"] = {"method": "share of pixels the fitted geometry explains better than no motion",
@@ -470,6 +557,40 @@ def _run(out: Path, record: dict[str, Any], progress: bool, started: float, prob
     )
     _report_confidence(record, _frame_names(dataset))
     return 0
+
+
+def _write_depth(
+    out: Path,
+    cfg: TrainConfig,
+    depth_formats: tuple[str, ...],
+    formats: tuple[str, ...],
+    dataset: VideoFolderDataset,
+    selection: Optional[FrameSelection],
+    bar: Any,
+    camera_height: Optional[float],
+) -> list[dict[str, Any]]:
+    """The depth of every frame (``infer`` of the fit's checkpoint) and the per-frame confidence
+    (``fit_confidence``; its maps with ``--format conf``); returns the confidence rows."""
+    last = out / RUN_DIR / CHECKPOINT_DIR / LAST_CHECKPOINT
+    infer(
+        last,
+        cfg.data,
+        out / DEPTH_DIR,
+        device=cfg.device,
+        formats=depth_formats,
+        intrinsics=out / INTRINSICS_FILE,
+        overwrite=True,
+        bar=bar,
+        camera_height=camera_height,
+    )
+    frames = dataset.num_frames
+    used = selection.used if selection is not None else [True] * frames
+    rows, maps = frame_confidence(
+        last, [dataset.frame_uint8(i) for i in range(frames)], dataset.K, used, device=cfg.device, bar=bar
+    )
+    if CONF_FORMAT in formats:
+        _write_confidence_maps(out / DEPTH_DIR, _frame_names(dataset), maps, dataset)
+    return rows
 
 
 def _report_confidence(record: dict[str, Any], names: list[str]) -> None:
@@ -516,20 +637,19 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
         "drive folder's own calibration by default",
     )
     p.add_argument(
-        "--camera", type=int, default=2, choices=(0, 1, 2, 3), help="KITTI camera (drive folder, calib file)"
+        "--camera", type=int, choices=(0, 1, 2, 3), help="KITTI camera (drive folder, calib file; default 2)"
     )
     budget = p.add_mutually_exclusive_group()
     budget.add_argument("--minutes", type=float, help=f"budget of the whole job (default {DEFAULT_MINUTES:g})")
     budget.add_argument("--steps", type=int, help="training steps instead of a time budget (reproducible)")
     p.add_argument(
         "--preset",
-        default=DEFAULT_PRESET,
         choices=sorted(PRESETS),
         help=f"training preset (default {DEFAULT_PRESET} with a cosine learning rate over the budget)",
     )
     p.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE",
                    help="a training option on top of the preset, e.g. lr=0.001 (repeatable)")  # fmt: skip
-    p.add_argument("--seed", type=int, default=0, help="seed of weights, data order and augmentation")
+    p.add_argument("--seed", type=int, help="seed of weights, data order and augmentation (default 0)")
     p.add_argument(
         "--init",
         help=f"'{SYNTHETIC}' (the default): start from nets trained on the synthetic world, made on this machine "
@@ -543,8 +663,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     )
     p.add_argument(
         "--format",
-        default=",".join(DEFAULT_FORMATS),
-        help="comma-separated outputs: " + "; ".join(f"{k} = {v}" for k, v in FIT_FORMATS.items()),
+        help=f"comma-separated outputs (default {','.join(DEFAULT_FORMATS)}): "
+        + "; ".join(f"{k} = {v}" for k, v in FIT_FORMATS.items()),
     )
     p.add_argument(
         "--min-motion",
@@ -552,6 +672,13 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
         help=f"frames whose image changes by less than this many grey levels (median, at the training size) from "
         f"the last used frame are not trained on: a standing camera has no parallax (default {MIN_MOTION_GREY:g}; "
         "0 trains on every frame)",
+    )
+    p.add_argument(
+        "--camera-height",
+        type=float,
+        metavar="H",
+        help="the camera's height above the road in metres (KITTI: 1.65): depth in metres, one scale for the clip "
+        "from the road plane of the fitted depth (depth/depth_scale.json lists it per frame)",
     )
     p.add_argument("--resume", action="store_true", help="continue the interrupted fit in --out")
     p.add_argument("--force", action="store_true", help="replace a fit already in --out")
@@ -571,10 +698,11 @@ def run_from_args(args: argparse.Namespace) -> int:
         minutes=args.minutes,
         seed=args.seed,
         init=args.init,
-        formats=tuple(f.strip() for f in args.format.split(",") if f.strip()),
+        formats=None if args.format is None else tuple(f.strip() for f in args.format.split(",") if f.strip()),
         resume=args.resume,
         force=args.force,
         progress=not args.no_progress,
         cache=args.cache,
         min_motion=args.min_motion,
+        camera_height=args.camera_height,
     )

@@ -27,6 +27,12 @@ def resolve_input(source: Path, intrinsics: Optional[Path], camera: int) -> tupl
     if not source.exists():
         raise FileNotFoundError(f"input {source} not found")
     kitti_frames = source / f"image_{camera:02d}" / "data"
+    cameras = [c for c in range(4) if (source / f"image_{c:02d}" / "data").is_dir()] if source.is_dir() else []
+    if cameras and camera not in cameras:
+        raise FileNotFoundError(
+            f"input {source} is a KITTI drive folder without {kitti_frames.relative_to(source)} (camera {camera}); "
+            f"it has camera {', '.join(map(str, cameras))}: choose --camera {cameras[0]}"
+        )
     if source.is_dir() and kitti_frames.is_dir():
         frames = kitti_frames
         if intrinsics is None:

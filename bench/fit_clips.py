@@ -1,0 +1,154 @@
+"""``sfmdepth fit`` on every clip we have, as a user with a clip would call it, scored per frame.
+
+The clips (issue 29: a default of ``fit`` is chosen on at least two real clips and a synthetic
+stop-and-go world, never on one):
+
+* ``0013``: drive 0013 of ``../shared/data/kitti_sample``, frames 0–71 (72 frames), scored on its
+  Eigen test frames (12, LiDAR);
+* ``street``: ``../shared/data/kitti_clips`` (another 2011_09_26 street, 31 frames), scored on the
+  even frames 2–28 (LiDAR on every even frame);
+* ``stopgo``: the synthetic stop-and-go world (``sfmdepth synth --stop-and-go``, one drive of
+  ``--stopgo-frames`` at 416×128, texture grain 4, world seed ``--stopgo-seed``), rendered into
+  ``<out>/world``, scored on every second frame against its LiDAR, with the moving/static rows
+  (the truck and the car that move with the camera are "moving").
+
+Every fit gets a frame folder and the calibration (``--intrinsics``), ``--threads`` and a
+``--steps`` budget (reproducible) or ``--minutes``; ``--fit-args`` adds options (e.g.
+``"--min-motion 0"``). Scores: kitti-eval, LiDAR, Garg crop, 80 m, per-frame median scaling.
+For every fit the per-frame AbsRel is printed beside fit's own per-frame confidence and whether
+the frame was trained on, and ``<out>/<clip>/<name>/seed<N>/scored.json`` keeps them; a finished
+fit is scored again, not refitted.
+
+    python bench/fit_clips.py --out /tmp/clips --clips stopgo 0013 street --seeds 0 1 2 \\
+        --fit-steps 300 --threads 1 --name default
+    python bench/fit_clips.py ... --name all-frames --fit-args "--min-motion 0"
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import statistics
+import subprocess
+import sys
+import tempfile
+from pathlib import Path
+
+import numpy as np
+
+REPO = Path(__file__).resolve().parents[1]
+SHARED = REPO.parent / "shared" / "data"
+DRIVE_0013 = "2011_09_26/2011_09_26_drive_0013_sync"
+STREET = "2011_09_26/2011_09_26_tracking_0001_sync"
+SYNTH_DRIVE = "2000_01_01/2000_01_01_drive_0001_sync"
+
+
+def sfmdepth(argv: list[str]) -> None:
+    print("$ sfmdepth", " ".join(argv), flush=True)
+    subprocess.run([sys.executable, "-m", "sfmdepth", *argv], check=True)
+
+
+def clip_of(name: str, out: Path, args: argparse.Namespace) -> tuple[Path, Path, Path, list[str]]:
+    """``(data root, frame folder, calibration, split lines)`` of a clip."""
+    if name == "0013":
+        root = SHARED / "kitti_sample"
+        eigen = (root / "splits" / "eigen" / "test_files.txt").read_text().splitlines()
+        lines = [ln for ln in eigen if ln.split()[0] == DRIVE_0013]
+        return root, root / DRIVE_0013 / "image_02" / "data", root / "2011_09_26" / "calib_cam_to_cam.txt", lines
+    if name == "street":
+        root = SHARED / "kitti_clips"
+        lines = [f"{STREET} {f:010d} l" for f in range(2, 29, 2)]
+        return root, root / STREET / "image_02" / "data", root / "2011_09_26" / "calib_cam_to_cam.txt", lines
+    if name == "stopgo":
+        root = out / "world"
+        if not (root / SYNTH_DRIVE / "moving_objects.json").is_file():
+            sfmdepth(["synth", "--out", str(root), "--seed", str(args.stopgo_seed), "--drives", "1", "--frames",
+                      str(args.stopgo_frames), "--stop-and-go", "--texture-grain", "4", "--test-drives", "0",
+                      "--overwrite"])  # fmt: skip
+        lines = [f"{SYNTH_DRIVE} {f:010d} l" for f in range(2, args.stopgo_frames - 1, 2)]
+        return root, root / SYNTH_DRIVE / "image_02" / "data", root / "2000_01_01" / "calib_cam_to_cam.txt", lines
+    raise ValueError(f"unknown clip {name!r}")
+
+
+def main() -> int:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("--out", type=Path, required=True)
+    ap.add_argument("--clips", nargs="+", default=["stopgo", "0013", "street"])
+    ap.add_argument("--name", default="default", help="the variant's name (its folder)")
+    ap.add_argument("--fit-args", default="", help="more options of sfmdepth fit")
+    ap.add_argument("--seeds", type=int, nargs="+", default=[0, 1, 2])
+    ap.add_argument("--fit-steps", type=int, help="fit for this many steps (reproducible)")
+    ap.add_argument("--minutes", type=float, default=15.0)
+    ap.add_argument("--threads", type=int, default=0)
+    ap.add_argument("--stopgo-seed", type=int, default=5)
+    ap.add_argument("--stopgo-frames", type=int, default=80)
+    args = ap.parse_args()
+
+    import warpcore.kitti
+
+    from sfmdepth.evaluation import frames_as_predictions, regions_root, write_constant
+
+    summary: dict = {"name": args.name, "fit_args": args.fit_args, "clips": {}}
+    for clip in args.clips:
+        root, frames, calib, lines = clip_of(clip, args.out, args)
+        case = args.out / clip / args.name
+        case.mkdir(parents=True, exist_ok=True)
+        split = case / "split.txt"
+        split.write_text("\n".join(lines) + "\n")
+        regions = regions_root(root, split)
+        rows = []
+        for seed in args.seeds:
+            out = case / f"seed{seed}"
+            record = out / "fit.json"
+            if not (record.is_file() and json.loads(record.read_text()).get("status") == "done"):
+                argv = ["fit", str(frames), "--out", str(out), "--intrinsics", str(calib), "--no-progress"]
+                argv += ["--seed", str(seed), "--threads", str(args.threads)]
+                argv += ["--steps", str(args.fit_steps)] if args.fit_steps else ["--minutes", str(args.minutes)]
+                sfmdepth(["fit", "--resume", "--out", str(out), "--no-progress"] if record.is_file() else
+                         [*argv, *args.fit_args.split()])  # fmt: skip
+            fit = json.loads(record.read_text())
+            with tempfile.TemporaryDirectory() as tmp:
+                pred = Path(tmp) / "pred"
+                frames_as_predictions(out / "depth", split, pred)
+                report = warpcore.kitti.evaluate(pred, root, split=split, pred_kind="depth", regions=regions)
+                write_constant(pred, Path(tmp) / "const")
+                constant = warpcore.kitti.evaluate(Path(tmp) / "const", root, split=split, pred_kind="depth")
+            conf = {r["frame"]: r["confidence"] for r in fit.get("confidence", {}).get("per_frame", [])}
+            sel = fit.get("frame_selection", {}).get("per_frame")
+            per_frame = []
+            for line, img in zip(lines, report["per_image"]):
+                f = int(line.split()[1])
+                per_frame.append({"frame": f, "abs_rel": img["abs_rel"], "confidence": conf.get(f),
+                                  "used": sel[f]["used"] if sel else True})  # fmt: skip
+            row = {"seed": seed, "abs_rel": report["abs_rel"], "a1": report["a1"], "steps": fit["steps"]}
+            if regions is not None:
+                row["moving"] = report["regions"]["moving"]["abs_rel"]
+                row["static"] = report["regions"]["static"]["abs_rel"]
+                row["moving_pred_over_gt"] = report["regions"]["moving"]["pred_over_gt"]
+            pairs = [(p["confidence"], p["abs_rel"]) for p in per_frame if p["confidence"] is not None]
+            if len(pairs) > 2:
+                row["conf_abs_rel_corr"] = float(np.corrcoef(np.array(pairs).T)[0, 1])
+            row["unused_frames"] = fit.get("frame_selection", {}).get("unused_ranges")
+            (out / "scored.json").write_text(json.dumps({**row, "per_frame": per_frame}, indent=1) + "\n")
+            rows.append(row)
+            extra = (
+                f"  moving {row['moving']:.3f} (pred/gt {row['moving_pred_over_gt']:.2f})" if "moving" in row else ""
+            )
+            print(f"{clip} {args.name} seed {seed}: AbsRel {row['abs_rel']:.4f}  d<1.25 {row['a1']:.3f}{extra}  "
+                  f"{row['steps']} steps  unused {row['unused_frames']}  corr(conf, AbsRel) "
+                  f"{row.get('conf_abs_rel_corr', float('nan')):+.2f}", flush=True)  # fmt: skip
+            for p in per_frame:
+                c = "-" if p["confidence"] is None else f"{p['confidence']:.2f}"
+                print(f"    frame {p['frame']:4d}  AbsRel {p['abs_rel']:.3f}  confidence {c}  used {p['used']}")
+        values = [r["abs_rel"] for r in rows]
+        sd = statistics.stdev(values) if len(values) > 1 else float("nan")
+        summary["clips"][clip] = {"seeds": rows, "abs_rel_mean": float(np.mean(values)), "abs_rel_std": sd,
+                                  "constant_abs_rel": constant["abs_rel"]}  # fmt: skip
+        print(f"== {clip} {args.name}: AbsRel {np.mean(values):.3f} ± {sd:.3f} over {len(rows)} seeds "
+              f"(constant {constant['abs_rel']:.3f})", flush=True)  # fmt: skip
+    (args.out / f"summary-{args.name}.json").write_text(json.dumps(summary, indent=1) + "\n")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
