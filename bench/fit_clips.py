@@ -12,6 +12,10 @@ stop-and-go world, never on one):
   ``<out>/world``, scored on every second frame against its LiDAR, with the moving/static rows
   (the truck and the car that move with the camera are "moving").
 
+Metres (issue 30): every fit is also scored without median scaling after ``infer --camera-height``
+(``--camera-height``, default 1.65 m: KITTI's colour cameras and the synthetic rig), with the
+clip scale against the LiDAR median ratio (kitti-eval's scale report: 1.0 = right).
+
 Every fit gets a frame folder and the calibration (``--intrinsics``), ``--threads`` and a
 ``--steps`` budget (reproducible) or ``--minutes``; ``--fit-args`` adds options (e.g.
 ``"--min-motion 0"``). Scores: kitti-eval, LiDAR, Garg crop, 80 m, per-frame median scaling.
@@ -82,11 +86,13 @@ def main() -> int:
     ap.add_argument("--threads", type=int, default=0)
     ap.add_argument("--stopgo-seed", type=int, default=5)
     ap.add_argument("--stopgo-frames", type=int, default=80)
+    ap.add_argument("--camera-height", type=float, default=1.65, help="metres; 0: no metric scoring")
     args = ap.parse_args()
 
     import warpcore.kitti
 
     from sfmdepth.evaluation import frames_as_predictions, regions_root, write_constant
+    from sfmdepth.predict import infer
 
     summary: dict = {"name": args.name, "fit_args": args.fit_args, "clips": {}}
     for clip in args.clips:
@@ -113,6 +119,17 @@ def main() -> int:
                 report = warpcore.kitti.evaluate(pred, root, split=split, pred_kind="depth", regions=regions)
                 write_constant(pred, Path(tmp) / "const")
                 constant = warpcore.kitti.evaluate(Path(tmp) / "const", root, split=split, pred_kind="depth")
+                metric = None
+                if args.camera_height > 0:
+                    ckpt = out / "run" / "checkpoints" / "last.pt"
+                    try:
+                        infer(ckpt, frames, Path(tmp) / "metres", formats=("npy",), intrinsics=calib,
+                              camera_height=args.camera_height, device="cpu")  # fmt: skip
+                        frames_as_predictions(Path(tmp) / "metres", split, Path(tmp) / "mpred")
+                        metric = warpcore.kitti.evaluate(Path(tmp) / "mpred", root, split=split, pred_kind="depth",
+                                                         median=False)  # fmt: skip
+                    except ValueError as exc:  # no ground found: reported as such
+                        metric = {"error": str(exc)}
             conf = {r["frame"]: r["confidence"] for r in fit.get("confidence", {}).get("per_frame", [])}
             sel = fit.get("frame_selection", {}).get("per_frame")
             per_frame = []
@@ -129,11 +146,25 @@ def main() -> int:
             if len(pairs) > 2:
                 row["conf_abs_rel_corr"] = float(np.corrcoef(np.array(pairs).T)[0, 1])
             row["unused_frames"] = fit.get("frame_selection", {}).get("unused_ranges")
+            if metric is not None and "error" not in metric:
+                ratios = metric.get("scale_ratios") or {}
+                row["metric_abs_rel"] = metric["abs_rel"]
+                row["metric_over_median"] = metric["abs_rel"] / report["abs_rel"]
+                # LiDAR median ratio of the metric depth: 1 = the clip scale is right.
+                row["scale_ratio_median"] = ratios.get("median")
+                row["scale_ratio_spread"] = ratios.get("std_over_median")
+            elif metric is not None:
+                row["metric_error"] = metric["error"]
             (out / "scored.json").write_text(json.dumps({**row, "per_frame": per_frame}, indent=1) + "\n")
             rows.append(row)
             extra = (
                 f"  moving {row['moving']:.3f} (pred/gt {row['moving_pred_over_gt']:.2f})" if "moving" in row else ""
             )
+            if "metric_abs_rel" in row:
+                extra += (f"  metres: AbsRel {row['metric_abs_rel']:.4f} ({row['metric_over_median']:.3f}x), LiDAR/pred "
+                          f"{row['scale_ratio_median']}")  # fmt: skip
+            elif "metric_error" in row:
+                extra += f"  metres: {row['metric_error'][:80]}"
             print(f"{clip} {args.name} seed {seed}: AbsRel {row['abs_rel']:.4f}  d<1.25 {row['a1']:.3f}{extra}  "
                   f"{row['steps']} steps  unused {row['unused_frames']}  corr(conf, AbsRel) "
                   f"{row.get('conf_abs_rel_corr', float('nan')):+.2f}", flush=True)  # fmt: skip

@@ -107,7 +107,7 @@ def test_folder_bad_data(tmp_path):
         ds[0]
     bad_video = tmp_path / "bad.mp4"
     bad_video.write_bytes(b"not a video")
-    with pytest.raises(DataError, match=r"cannot decode video .*bad\.mp4"):
+    with pytest.raises(DataError, match=r"cannot (decode|read) video .*bad\.mp4"):
         VideoFolderDataset(bad_video, K_json, 32, 48)
 
 

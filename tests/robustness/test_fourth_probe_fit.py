@@ -166,3 +166,19 @@ def test_camera_height_reaches_the_depth_files_and_the_record(clip, tmp_path, mo
     assert json.loads((out / fit.FIT_FILE).read_text())["camera_height_m"] == 1.65
     assert rc in (0, cli.EXIT_ERROR)  # metres, or the named refusal when no road is found
     assert _fit(folder, intr, tmp_path / "bad", "--steps", "1", "--camera-height", "-1") == cli.EXIT_ERROR
+
+
+def test_the_training_set_of_a_vfr_video_is_its_stored_frames(tmp_path):
+    # train --dataset video and fit decode through VideoFolderDataset: the 9-frame VFR clip of the
+    # probe must give 9 frames (7 triplets), each frame once, in order (its grey level), not 81.
+    from test_fourth_probe import _vfr_video
+
+    from sfmdepth.data.folder import VideoFolderDataset
+
+    video, levels = _vfr_video(tmp_path / "clip")
+    intr = tmp_path / "intr.json"
+    intr.write_text(json.dumps({"fx": 50.0, "fy": 50.0, "cx": 31.5, "cy": 15.5}))
+    ds = VideoFolderDataset(video, intr, 32, 64)
+    assert ds.num_frames == len(levels) and len(ds) == len(levels) - 2
+    means = [float(ds.frame_uint8(i).mean()) for i in range(ds.num_frames)]
+    assert np.allclose(means, levels, atol=4), means

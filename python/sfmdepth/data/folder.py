@@ -14,7 +14,6 @@ The intrinsics JSON (``fx fy cx cy`` in pixels or normalised, or a 3×3 matrix) 
 
 from __future__ import annotations
 
-import subprocess
 from pathlib import Path
 from typing import List, Optional, Tuple
 
@@ -23,7 +22,7 @@ from torch.utils.data import Dataset
 
 from .augment import build_sample
 from .errors import DataError
-from .footage import video_size
+from .footage import video_frames
 from .intrinsics import Intrinsics, intrinsics_from_json, read_intrinsics_json
 from .image_io import IMAGE_SUFFIXES, image_files, read_rgb_uint8, resize_rgb_uint8, scale_intrinsics
 
@@ -82,26 +81,26 @@ class VideoFolderDataset(Dataset):
         self._K = scale_intrinsics(K, self.full_size, (self.width, self.height)).astype(np.float32)
 
     def _decode_video(self) -> Tuple[List[np.ndarray], Tuple[int, int]]:
-        import imageio_ffmpeg  # only video input needs it
-
-        exe = imageio_ffmpeg.get_ffmpeg_exe()
-        w0, h0 = video_size(self.path)
-        cmd = [exe, "-v", "error", "-i", str(self.path), "-f", "rawvideo", "-pix_fmt", "rgb24", "-"]
+        """Every stored frame once, in order (``footage.video_frames``: no resampling of a
+        variable-frame-rate clip), resized to the training size; all of one size."""
         frames: List[np.ndarray] = []
-        frame_bytes = w0 * h0 * 3
-        with subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE) as proc:
-            while True:
-                raw = proc.stdout.read(frame_bytes)
-                if len(raw) < frame_bytes:
-                    break
-                rgb = np.frombuffer(raw, np.uint8).reshape(h0, w0, 3).transpose(2, 0, 1)
-                frames.append(resize_rgb_uint8(np.ascontiguousarray(rgb), self.height, self.width))
-            err = proc.stderr.read().decode(errors="replace").strip()
-        if proc.returncode != 0 or raw:
-            raise DataError(f"cannot decode video {self.path} after {len(frames)} frames: {err or 'truncated frame'}")
-        if len(frames) < 3:
+        size: Optional[Tuple[int, int]] = None
+        try:
+            for rgb in video_frames(self.path):
+                h0, w0 = rgb.shape[:2]
+                if size is None:
+                    size = (w0, h0)
+                elif (w0, h0) != size:
+                    raise DataError(
+                        f"video {self.path}: frame {len(frames)} is {w0}x{h0}, the first is {size[0]}x{size[1]}"
+                    )
+                chw = np.ascontiguousarray(rgb.transpose(2, 0, 1))
+                frames.append(resize_rgb_uint8(chw, self.height, self.width))
+        except ValueError as exc:
+            raise DataError(str(exc)) from None
+        if len(frames) < 3 or size is None:
             raise DataError(f"video {self.path} has {len(frames)} frames, a triplet needs 3")
-        return frames, (w0, h0)
+        return frames, size
 
     def __len__(self) -> int:
         return (self.num_frames if self._used is None else len(self._used)) - 2
