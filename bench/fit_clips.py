@@ -64,7 +64,7 @@ def clip_of(name: str, out: Path, args: argparse.Namespace) -> tuple[Path, Path,
         lines = [f"{STREET} {f:010d} l" for f in range(2, 29, 2)]
         return root, root / STREET / "image_02" / "data", root / "2011_09_26" / "calib_cam_to_cam.txt", lines
     if name == "stopgo":
-        root = out / "world"
+        root = args.stopgo_world or out / "world"
         if not (root / SYNTH_DRIVE / "moving_objects.json").is_file():
             sfmdepth(["synth", "--out", str(root), "--seed", str(args.stopgo_seed), "--drives", "1", "--frames",
                       str(args.stopgo_frames), "--stop-and-go", "--texture-grain", "4", "--test-drives", "0",
@@ -72,6 +72,35 @@ def clip_of(name: str, out: Path, args: argparse.Namespace) -> tuple[Path, Path,
         lines = [f"{SYNTH_DRIVE} {f:010d} l" for f in range(2, args.stopgo_frames - 1, 2)]
         return root, root / SYNTH_DRIVE / "image_02" / "data", root / "2000_01_01" / "calib_cam_to_cam.txt", lines
     raise ValueError(f"unknown clip {name!r}")
+
+
+def plot_confidence(out: Path, png: Path) -> None:
+    """Per-frame confidence against per-frame AbsRel, one colour per clip, every ``scored.json``
+    under ``out`` (all variants and seeds; frames not trained on drawn hollow)."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, ax = plt.subplots(figsize=(6.4, 4.2), dpi=120)
+    for colour, clip in zip(("tab:blue", "tab:orange", "tab:green"), ("0013", "street", "stopgo")):
+        pts = [(p["confidence"], p["abs_rel"], p["used"]) for f in sorted((out / clip).glob("*/seed*/scored.json"))
+               for p in json.loads(f.read_text())["per_frame"] if p["confidence"] is not None]  # fmt: skip
+        if not pts:
+            continue
+        c, a, used = (np.array(v) for v in zip(*pts))
+        corr = np.corrcoef(c, a)[0, 1] if len(c) > 2 else float("nan")
+        ax.scatter(c[used], a[used], s=14, color=colour, label=f"{clip} ({len(c)} frames, r = {corr:+.2f})")
+        ax.scatter(c[~used], a[~used], s=14, facecolors="none", edgecolors=colour)
+    ax.set_xlabel("fit's confidence (share of pixels explained better than no motion)")
+    ax.set_ylabel("AbsRel of the frame (LiDAR, median-scaled)")
+    ax.set_title("sfmdepth fit: confidence against the true error, per frame (hollow: not trained on)", fontsize=8)
+    ax.legend(fontsize=7)
+    ax.grid(alpha=0.3)
+    fig.tight_layout()
+    png.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(png)
+    print(f"wrote {png}")
 
 
 def main() -> int:
@@ -86,8 +115,13 @@ def main() -> int:
     ap.add_argument("--threads", type=int, default=0)
     ap.add_argument("--stopgo-seed", type=int, default=5)
     ap.add_argument("--stopgo-frames", type=int, default=80)
+    ap.add_argument("--stopgo-world", type=Path, help="a synthetic world already rendered, instead of <out>/world")
     ap.add_argument("--camera-height", type=float, default=1.65, help="metres; 0: no metric scoring")
+    ap.add_argument("--plot", type=Path, help="only draw the confidence plot of every fit under --out into PNG")
     args = ap.parse_args()
+    if args.plot:
+        plot_confidence(args.out, args.plot)
+        return 0
 
     import warpcore.kitti
 
@@ -130,6 +164,16 @@ def main() -> int:
                                                          median=False)  # fmt: skip
                     except ValueError as exc:  # no ground found: reported as such
                         metric = {"error": str(exc)}
+                    try:  # single images: a scale per image (--scale-per-image), each frame's LiDAR ratio
+                        infer(ckpt, frames, Path(tmp) / "per_image", formats=("npy",), intrinsics=calib,
+                              camera_height=args.camera_height, scale_per_image=True, device="cpu")  # fmt: skip
+                        frames_as_predictions(Path(tmp) / "per_image", split, Path(tmp) / "ipred")
+                        single = warpcore.kitti.evaluate(Path(tmp) / "ipred", root, split=split, pred_kind="depth",
+                                                         median=False)  # fmt: skip
+                        r = [img["scale_ratio"] for img in single["per_image"] if img.get("scale_ratio")]
+                        metric["per_image_abs_error_median"] = float(np.median(np.abs(np.array(r) - 1.0)))
+                    except ValueError as exc:
+                        metric["per_image_error"] = str(exc)
             conf = {r["frame"]: r["confidence"] for r in fit.get("confidence", {}).get("per_frame", [])}
             sel = fit.get("frame_selection", {}).get("per_frame")
             per_frame = []
@@ -153,6 +197,7 @@ def main() -> int:
                 # LiDAR median ratio of the metric depth: 1 = the clip scale is right.
                 row["scale_ratio_median"] = ratios.get("median")
                 row["scale_ratio_spread"] = ratios.get("std_over_median")
+                row["per_image_scale_error_median"] = metric.get("per_image_abs_error_median")
             elif metric is not None:
                 row["metric_error"] = metric["error"]
             (out / "scored.json").write_text(json.dumps({**row, "per_frame": per_frame}, indent=1) + "\n")

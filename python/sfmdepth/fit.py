@@ -40,7 +40,6 @@ import argparse
 import dataclasses
 import json
 import math
-import shutil
 import sys
 import time
 from pathlib import Path
@@ -51,36 +50,39 @@ import torch
 from PIL import Image
 from tqdm import tqdm
 
-from .checkpoint import CHECKPOINT_DIR, LAST_CHECKPOINT, config_of, existing_checkpoints, load_checkpoint_file
+from .checkpoint import CHECKPOINT_DIR, LAST_CHECKPOINT, config_of, existing_checkpoints
 from .config import PRESETS, TrainConfig, config_from_preset, parse_overrides
 from .data.folder import VideoFolderDataset
-from .files import TEMP_SUFFIX, lock_folder, write_atomic, write_text_atomic
+from .files import lock_folder, write_atomic, write_text_atomic
 from .fit_budget import NO_NUMBERED_CHECKPOINTS, Planner, depth_reserve_s, probe_step_seconds, steps_for_budget
 from .fit_confidence import frame_confidence
 from .fit_confidence import summary as confidence_summary
+from .fit_folder import (
+    CONF_SUFFIX,
+    DEPTH_DIR,
+    FIT_FILE,
+    INTRINSICS_FILE,
+    RUN_DIR,
+    STARTING,
+    check_folder,
+    newest_checkpoint,
+    remove_owned,
+    write_record,
+)
 from .fit_input import frame_size, intrinsics_json, resolve_input, training_size
 from .geometry import resize_bilinear
 from .frame_selection import MIN_MOTION_GREY, MIN_USABLE_FRAMES, FrameSelection, describe_unused, select_frames
 from .predict import INFER_FORMATS, infer
-from .predict import _is_infer_output as is_infer_output  # the same rule as infer --overwrite
 from .synthetic_start import CACHE_ENV, StartInterrupted, synthetic_start
 from .train import Trainer, run_lock
 from .version import git_commit
 
-FIT_FILE = "fit.json"
 #: ``--init synthetic``: start from the synthetic world's model (sfmdepth.synthetic_start); the
 #: default (docs/studies.md "Fitting a clip": lower AbsRel than random weights on every seed in the
 #: same 15 minutes, the start's own minutes included). ``--init none``: random weights.
 SYNTHETIC = "synthetic"
 SCRATCH = "none"
 DEFAULT_INIT = SYNTHETIC
-INTRINSICS_FILE = "intrinsics.json"
-RUN_DIR = "run"
-DEPTH_DIR = "depth"
-#: The record's status from the first write until training begins: a fit stopped then (a kill
-#: while the synthetic start is built or the step time measured) is started again by the same
-#: command, without --force.
-STARTING = "starting"
 #: The real-video recipe (docs/studies.md) with the budget-aware learning-rate schedule.
 DEFAULT_PRESET = "cpu-real"
 DEFAULT_OVERRIDES: dict[str, Any] = {"lr_schedule": "cosine"}
@@ -91,126 +93,12 @@ MAX_MINUTES = 7 * 24 * 60.0
 DEFAULT_FORMATS = ("npy", "disp")
 #: ``--format conf``: fit's own output besides infer's, the per-pixel confidence (fit_confidence).
 CONF_FORMAT = "conf"
-CONF_SUFFIX = "_conf.png"
 FIT_FORMATS = {**INFER_FORMATS, CONF_FORMAT: f"<name>{CONF_SUFFIX}, the per-pixel confidence (8-bit, 255 = 1)"}
 #: A frame below this confidence is named in the output: on the real clips the confidence of
 #: well-fitted frames is (docs/studies.md "Fitting a clip") well above it.
 LOW_CONFIDENCE = 0.3
 #: Config fields ``fit`` sets itself (from the input and its own options).
 RESERVED = ("dataset", "data", "split", "intrinsics", "steps", "seed", "init", "preset", "checkpoint_every")
-
-
-# --------------------------------------------------------------------------------- the folder
-def _read_record(out: Path) -> Optional[dict[str, Any]]:
-    path = out / FIT_FILE
-    if not path.is_file():
-        return None
-    try:
-        record = json.loads(path.read_text())
-    except (OSError, ValueError) as exc:
-        raise ValueError(f"{path} cannot be read ({exc}); it is not a fit record") from None
-    if not isinstance(record, dict) or "status" not in record:
-        raise ValueError(f"{path} is not a record of sfmdepth fit (no status)")
-    return record
-
-
-def _write_record(out: Path, record: dict[str, Any]) -> None:
-    write_text_atomic(out / FIT_FILE, json.dumps(record, indent=1, sort_keys=True) + "\n")
-
-
-#: The files fit writes inside ``run/`` (the trainer's) and ``depth/`` (infer's and the confidence
-#: maps), by name: what ``--force`` removes there. Anything else in those folders is the user's.
-_RUN_FILES = ("config.json", ".lock")
-_RUN_GLOBS = ("checkpoints/*.pt", f"checkpoints/.*{TEMP_SUFFIX}", "tb/events.out.tfevents.*")
-
-
-def _owned_files(out: Path) -> list[Path]:
-    """The files of a fit folder (one with a ``fit.json``) that fit wrote, by their names."""
-    found = [out / name for name in (FIT_FILE, INTRINSICS_FILE) if (out / name).is_file()]
-    run, depth = out / RUN_DIR, out / DEPTH_DIR
-    found += [run / name for name in _RUN_FILES if (run / name).is_file()]
-    for pattern in _RUN_GLOBS:
-        found += sorted(p for p in run.glob(pattern) if p.is_file())
-    if depth.is_dir():
-        found += sorted(
-            p for p in depth.iterdir() if p.is_file() and (is_infer_output(p) or p.name.endswith(CONF_SUFFIX))
-        )
-    return found
-
-
-def _remove_owned(out: Path) -> None:
-    """``--force`` and an undone start: remove what fit wrote into ``out`` and nothing else (its
-    folders only where they are empty then)."""
-    for p in _owned_files(out):
-        p.unlink()
-    shutil.rmtree(out / ".probe", ignore_errors=True)
-    for folder in (out / RUN_DIR / "checkpoints", out / RUN_DIR / "tb", out / RUN_DIR, out / DEPTH_DIR):
-        if folder.is_dir() and not any(folder.iterdir()):
-            folder.rmdir()
-
-
-def _user_entries(out: Path) -> list[str]:
-    """The entries of ``out`` that no fit record accounts for (hidden names aside: .lock, .DS_Store)."""
-    return sorted(p.name for p in out.iterdir() if not p.name.startswith(".")) if out.is_dir() else []
-
-
-def _check_folder(out: Path, resume: bool, force: bool) -> Optional[dict[str, Any]]:
-    """The output-folder policy (module docstring); returns the record to resume, if any.
-
-    Only a folder with a ``fit.json`` holds a fit: without one, every entry is the user's, whatever
-    its name (a ``run/`` or ``depth/`` of their own is not overwritten)."""
-    if out.exists() and not out.is_dir():
-        raise FileExistsError(f"--out {out} is a file, not a folder")
-    record = _read_record(out) if out.is_dir() else None
-    if resume:
-        if record is None:
-            raise FileNotFoundError(f"--resume: {out / FIT_FILE} not found: {out} holds no fit to continue")
-        if record["status"] == STARTING:
-            raise ValueError(
-                f"--resume: the fit in {out} was stopped before its training began; run it again without --resume"
-            )
-        return record
-    if record is None:
-        others = _user_entries(out)
-        if others:
-            raise FileExistsError(
-                f"--out {out} is not empty and holds no fit ({', '.join(others[:3])} …); choose an empty or new folder"
-            )
-        return None
-    if record["status"] == STARTING:  # stopped before it trained: fit's own files, replaced without --force
-        _remove_owned(out)
-        return None
-    if not force:
-        if record["status"] == "done":
-            raise FileExistsError(
-                f"--out {out} already holds a finished fit ({FIT_FILE}: {record.get('steps')} steps on "
-                f"{record.get('input')}); pass --force to fit again (replacing it) or choose another folder"
-            )
-        raise FileExistsError(
-            f"--out {out} holds an unfinished fit (status {record['status']!r}); continue it with --resume, or pass "
-            "--force to start over"
-        )
-    _remove_owned(out)
-    kept = [p for p in out.rglob("*") if p.is_file() and not p.name.startswith(".")]
-    if kept:
-        print(
-            f"sfmdepth fit: --force kept {len(kept)} files that fit did not write ({kept[0].relative_to(out)} …)",
-            file=sys.stderr,
-        )
-    return None
-
-
-def _newest_checkpoint(run_dir: Path) -> tuple[Optional[Path], Optional[dict[str, Any]]]:
-    """The checkpoint of ``run_dir`` with the highest step, loaded (``last.pt`` or a numbered one: a
-    kill may come after a numbered checkpoint and before the next ``last.pt``); a numbered file's
-    step is in its name, so each file is read at most once."""
-    found = existing_checkpoints(run_dir)
-    last = next((p for p in found if p.name == LAST_CHECKPOINT), None)
-    numbered = [p for p in found if p is not last]
-    ckpt = load_checkpoint_file(last) if last is not None else None
-    if numbered and (ckpt is None or int(numbered[-1].stem.split("_")[1]) > int(ckpt["step"])):
-        return numbered[-1], load_checkpoint_file(numbered[-1])
-    return last, ckpt
 
 
 # --------------------------------------------------------------------------------- the job
@@ -300,7 +188,7 @@ def fit(
     fresh = False
     try:
         with lock_folder(out, "sfmdepth fit"):
-            record = _check_folder(out, resume, force)
+            record = check_folder(out, resume, force)
             if record is not None:
                 if source is not None and Path(source).resolve() != Path(record["input"]):
                     raise ValueError(f"--resume: {out} fits {record['input']}, not {Path(source).resolve()}")
@@ -318,7 +206,7 @@ def fit(
         # A start that fails (or is stopped) before the first checkpoint leaves the folder as it was
         # before the command; a folder this command made is removed again.
         if fresh and not existing_checkpoints(out / RUN_DIR):
-            _remove_owned(out)
+            remove_owned(out)
             if created and out.is_dir() and not any(out.iterdir()):
                 out.rmdir()
         raise
@@ -363,7 +251,7 @@ def _start(
         base["height"], base["width"] = training_size(size_wh, (preset_cfg.height, preset_cfg.width))
     intrinsics_doc = intrinsics_json(intr, camera)  # checked before anything is written
     # From here on the folder is fit's: a record, so that a kill before training is known as fit's own.
-    _write_record(out, {"status": STARTING, "input": str(src.resolve()), "commit": git_commit()})
+    write_record(out, {"status": STARTING, "input": str(src.resolve()), "commit": git_commit()})
     write_text_atomic(out / INTRINSICS_FILE, json.dumps(intrinsics_doc, indent=1) + "\n")
     start: Optional[dict[str, Any]] = None
     init = DEFAULT_INIT if init is None else init
@@ -441,7 +329,7 @@ def _run(out: Path, record: dict[str, Any], progress: bool, started: float, prob
 
     run_dir = out / RUN_DIR
     formats = tuple(record["formats"])
-    ckpt_path, ckpt = _newest_checkpoint(run_dir) if probe is None else (None, None)
+    ckpt_path, ckpt = newest_checkpoint(run_dir) if probe is None else (None, None)
     if probe is not None:
         cfg = probe
     elif ckpt is not None:
@@ -493,7 +381,7 @@ def _run(out: Path, record: dict[str, Any], progress: bool, started: float, prob
         cfg = dataclasses.replace(cfg, steps=n, checkpoint_every=n if planner is None else NO_NUMBERED_CHECKPOINTS)
         cfg.validate()
         record.update(steps=n, frames=frames, samples=len(dataset), config=cfg.to_dict())
-        _write_record(out, record)
+        write_record(out, record)
     bar = tqdm(
         total=cfg.steps + frames,
         desc="fit",
@@ -526,11 +414,11 @@ def _run(out: Path, record: dict[str, Any], progress: bool, started: float, prob
                 )
             record["seconds_train"] = round(record.get("seconds_train", 0.0) + time.monotonic() - t0, 1)
             if rc != 0:
-                _write_record(out, record)
+                write_record(out, record)
                 print(f"sfmdepth fit: stopped; continue with: sfmdepth fit --resume --out {out}", file=sys.stderr)
                 return rc
             record["status"] = "writing depth"
-            _write_record(out, record)
+            write_record(out, record)
         else:
             bar.update(cfg.steps)
         bar.total = bar.n + 2 * frames  # a run stopped at its deadline has fewer steps to show
@@ -549,7 +437,7 @@ def _run(out: Path, record: dict[str, Any], progress: bool, started: float, prob
     if probe is not None:  # one uninterrupted job: its whole time (a resumed one has seconds_train)
         record["seconds_total"] = round(time.monotonic() - started, 1)
     record["status"] = "done"
-    _write_record(out, record)
+    write_record(out, record)
     print(
         f"sfmdepth fit: {record['steps']} steps on {frames} frames; depth of every frame in {out / DEPTH_DIR} "
         f"({', '.join(formats)}); record in {out / FIT_FILE}",
