@@ -144,8 +144,8 @@ def fit(
         resume: Continue the fit recorded in ``out_dir``.
         force: Replace a fit already in ``out_dir``.
         progress: One progress bar over training and depth writing.
-        min_motion: The frame selection's threshold in grey levels (None:
-            :data:`~sfmdepth.frame_selection.MIN_MOTION_GREY`; 0 trains on every frame).
+        min_motion: The frame selection's threshold in grey levels (None: the clip's own,
+            :func:`~sfmdepth.frame_selection.clip_threshold`; 0 trains on every frame).
         camera_height: The camera's height above the road in metres: the depth files in metres
             (``infer --camera-height``: one scale for the clip from the road plane of its depth).
     """
@@ -290,7 +290,7 @@ def _start(
         "init": cfg.init or None,
         **({"synthetic_start": start} if start is not None else {}),
         "formats": list(formats),
-        "min_motion": MIN_MOTION_GREY if min_motion is None else float(min_motion),
+        "min_motion": None if min_motion is None else float(min_motion),  # None: the clip's own threshold
         **({"camera_height_m": float(camera_height)} if camera_height is not None else {}),
         "budget": {"steps": steps} if steps is not None else {"minutes": minutes or DEFAULT_MINUTES},
         "commit": git_commit(),
@@ -346,7 +346,7 @@ def _run(out: Path, record: dict[str, Any], progress: bool, started: float, prob
     frames = dataset.num_frames
     dataset.preload()  # every frame decoded once: the probe times steady steps, training skips the decoding
     if probe is not None:
-        selection = select_frames([dataset.frame_uint8(i) for i in range(frames)], record["min_motion"])
+        selection = select_frames([dataset.frame_uint8(i) for i in range(frames)], record.get("min_motion"))
         _check_usable(selection, cfg, Path(cfg.data))
         record["frame_selection"] = selection.record()
     else:
@@ -557,9 +557,10 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument(
         "--min-motion",
         type=float,
-        help=f"frames whose image changes by less than this many grey levels (median, at the training size) from "
-        f"the last used frame are not trained on: a standing camera has no parallax (default {MIN_MOTION_GREY:g}; "
-        "0 trains on every frame)",
+        help="frames whose image changes by less than this many grey levels (median, at the training size) from "
+        "the last used frame are not trained on: a standing camera has no parallax, a creeping one little (default: "
+        f"the clip's own, half its typical change between frames and at least {MIN_MOTION_GREY:g}; 0 trains on "
+        "every frame)",
     )
     p.add_argument(
         "--camera-height",

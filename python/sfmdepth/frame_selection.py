@@ -15,11 +15,13 @@ frames; kitti_clips' residential street, 31 frames), the synthetic world 15–21
 0.7–1.3 (the synthetic stop-and-go world: only the traffic ahead moves).
 
 The selection is greedy, as keyframes are chosen in visual odometry: frame 0 is used; each later
-frame is used when its difference to the **last used** frame reaches :data:`MIN_MOTION_GREY`. A
-camera that always moves uses every frame (the training set is then exactly the one of the plain
-clip); a slow one uses every second or third frame (a longer baseline); a standing one uses none
-until it moves again. Training triplets are consecutive used frames; depth is still written for
-every frame, from the fitted net.
+frame is used when its difference to the **last used** frame reaches the clip's threshold: half
+the clip's typical change between neighbouring frames (:data:`RELATIVE_MOTION`, the median over
+the frames that move) and at least :data:`MIN_MOTION_GREY`. A camera that moves at a steady pace
+uses every frame (the training set is then exactly the one of the plain clip); one that slows
+down is used at a longer stride (the baseline of half its cruising motion); a standing one not at
+all until it moves again. Training triplets are consecutive used frames; depth is still written
+for every frame, from the fitted net.
 
 Limits: a pure rotation (panning on the spot) changes the image without parallax and counts as
 motion; a scene whose lower half is textureless changes little even when the camera moves (it is
@@ -34,9 +36,17 @@ from typing import Any, Sequence
 import numpy as np
 
 #: The difference (grey levels, median over pixels, at the training size) from the last used frame
-#: that makes a frame usable. Between a standing camera (≤ 1.3 measured) and the slowest driving
-#: frame of the real clips (4.7), at 2.3× the first and 0.64× the second.
+#: that makes a frame usable, at the least. Between a standing camera (≤ 1.3 measured) and the
+#: slowest driving frame of the real clips (4.7), at 2.3× the first and 0.64× the second.
 MIN_MOTION_GREY = 3.0
+#: And at least this share of the clip's typical motion (the median difference between
+#: neighbouring frames, over the frames that move at all): a camera that slows down is used at
+#: the baseline of half its cruising motion, not at every frame. The real clips' slowest frames
+#: are at 0.62× (kitti_clips) and 0.77× (drive 0013) of their clip's median, so both keep every
+#: frame; the synthetic stop-and-go world's braking frames are used at a longer stride
+#: (docs/studies.md "Fitting a clip": slow frames with their short baselines were what made
+#: its depth worse than a constant).
+RELATIVE_MOTION = 0.5
 #: Fewer usable frames than this is a refusal: a triplet needs 3, and 5 give 3 targets.
 MIN_USABLE_FRAMES = 5
 
@@ -63,7 +73,7 @@ class FrameSelection:
         motion_prev: per frame, the difference to the frame before (None for frame 0).
         motion_used: per frame, the difference to the last used frame before it (None for frame 0).
         used: per frame, whether it is a training frame (a target or a source).
-        threshold: the :data:`MIN_MOTION_GREY` it was made with.
+        threshold: the threshold it was made with (grey levels).
     """
 
     motion_prev: list[float | None]
@@ -90,7 +100,8 @@ class FrameSelection:
     def record(self) -> dict[str, Any]:
         """For ``fit.json``: the method, the threshold and, per frame, the measures and the flag."""
         return {
-            "method": "median |grey difference| to the last used frame at the training size (grey levels)",
+            "method": "median |grey difference| to the last used frame at the training size (grey levels); used "
+            "when it reaches the threshold",
             "threshold_grey": self.threshold,
             "frames_used": len(self.used_frames),
             "frames": len(self.used),
@@ -118,23 +129,32 @@ class FrameSelection:
         )
 
 
-def select_frames(frames_uint8: Sequence[np.ndarray], threshold: float = MIN_MOTION_GREY) -> FrameSelection:
+def clip_threshold(motion_prev: Sequence[float | None]) -> float:
+    """The default threshold of a clip: ``max(MIN_MOTION_GREY, RELATIVE_MOTION × median)`` of the
+    differences between neighbouring frames that reach :data:`MIN_MOTION_GREY` (the moving part)."""
+    moving = [m for m in motion_prev if m is not None and m >= MIN_MOTION_GREY]
+    return max(MIN_MOTION_GREY, RELATIVE_MOTION * float(np.median(moving))) if moving else MIN_MOTION_GREY
+
+
+def select_frames(frames_uint8: Sequence[np.ndarray], threshold: float | None = None) -> FrameSelection:
     """The greedy selection of the module docstring over ``(3, H, W)`` uint8 frames (in order).
 
-    ``threshold`` 0 uses every frame (the measures are still recorded).
+    ``threshold`` None: the clip's own (:func:`clip_threshold`); a number fixes it (0 uses every
+    frame; the measures are still recorded).
     """
-    if not threshold >= 0:
+    if threshold is not None and not threshold >= 0:
         raise ValueError(f"the motion threshold must be >= 0 grey levels, got {threshold}")
     if len(frames_uint8) == 0:
         raise ValueError("no frames to select from")
     grey = [grey_levels(f) for f in frames_uint8]
-    motion_prev: list[float | None] = [None]
+    motion_prev: list[float | None] = [None] + [frame_motion(grey[j - 1], grey[j]) for j in range(1, len(grey))]
+    if threshold is None:
+        threshold = clip_threshold(motion_prev)
     motion_used: list[float | None] = [None]
     used = [True]
     last = 0
     for j in range(1, len(grey)):
-        motion_prev.append(frame_motion(grey[j - 1], grey[j]))
-        m = motion_prev[-1] if last == j - 1 else frame_motion(grey[last], grey[j])
+        m = motion_prev[j] if last == j - 1 else frame_motion(grey[last], grey[j])
         motion_used.append(m)
         take = m >= threshold
         used.append(take)

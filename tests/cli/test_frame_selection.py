@@ -71,6 +71,27 @@ def test_a_slow_camera_is_used_at_a_longer_stride():
     assert select_frames(frames).used_frames == [0, 6, 12, 18]
 
 
+def test_a_camera_that_slows_down_is_used_at_the_baseline_of_half_its_cruising_motion():
+    # A smooth sinusoidal texture (period 200 px): the image change grows with the shift (about
+    # 2.2 grey levels a pixel). 14 steps of 8 px, then 6 of 2 px: the clip's threshold is half the
+    # median change of the moving frames (the fast ones), so every fast frame is used and the slow
+    # ones only every few frames, each used frame at least the threshold from the one before.
+    x = np.arange(400)
+    row = (128 + 100 * np.sin(2 * np.pi * x / 200)).astype(np.uint8)
+    img = np.broadcast_to(row, (3, 16, 400))
+    offsets = list(np.cumsum([0] + [8] * 14 + [2] * 6))
+    frames = [np.ascontiguousarray(img[:, :, o : o + 100]) for o in offsets]
+    sel = select_frames(frames)
+    fast = [m for m in sel.motion_prev[1:15]]
+    assert sel.threshold == pytest.approx(0.5 * float(np.median(fast)))
+    assert all(sel.used[:15])
+    slow_used = [i for i in range(15, 21) if sel.used[i]]
+    assert 0 < len(slow_used) < 6
+    assert all(sel.motion_used[i] >= sel.threshold for i in slow_used)
+    # A fixed threshold below the slow frames' change uses every frame.
+    assert select_frames(frames, threshold=MIN_MOTION_GREY).used == [True] * 21
+
+
 def test_neighbours_are_the_nearest_used_frames():
     assert neighbours_of([True, True, False, False, True, True]) == [None, (0, 4), (1, 4), (1, 4), (1, 5), None]
 
@@ -153,7 +174,9 @@ def test_synth_stop_and_go_world_stands_still_with_its_traffic_and_the_selection
     sel = select_frames(frames)
     unused = ~np.array(sel.used)
     assert unused[standing].mean() >= 0.9  # nearly every standing frame (the first may follow a used one)
-    assert not unused[speed >= 0.5 * speed.max()].any()  # and no frame at more than half the cruise speed
+    # And no frame near the cruise speed (the threshold is half the clip's typical motion, so frames
+    # below about half the cruise speed go to a longer stride).
+    assert not unused[speed >= 0.75 * speed.max()].any()
 
 
 def test_the_constant_speed_world_is_unchanged_by_the_option(tmp_path):
