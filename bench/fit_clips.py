@@ -57,7 +57,9 @@ def clip_of(name: str, out: Path, args: argparse.Namespace) -> tuple[Path, Path,
     if name == "0013":
         root = SHARED / "kitti_sample"
         eigen = (root / "splits" / "eigen" / "test_files.txt").read_text().splitlines()
-        lines = [ln for ln in eigen if ln.split()[0] == DRIVE_0013]
+        have = {int(f.stem) for f in (root / DRIVE_0013 / "image_02" / "data").glob("*.png")}
+        # The sample holds frames 0-71 of the drive, with LiDAR for the Eigen frames among them.
+        lines = [ln for ln in eigen if ln.split()[0] == DRIVE_0013 and int(ln.split()[1]) in have]
         return root, root / DRIVE_0013 / "image_02" / "data", root / "2011_09_26" / "calib_cam_to_cam.txt", lines
     if name == "street":
         root = SHARED / "kitti_clips"
@@ -74,9 +76,9 @@ def clip_of(name: str, out: Path, args: argparse.Namespace) -> tuple[Path, Path,
     raise ValueError(f"unknown clip {name!r}")
 
 
-def plot_confidence(out: Path, png: Path) -> None:
-    """Per-frame confidence against per-frame AbsRel, one colour per clip, every ``scored.json``
-    under ``out`` (all variants and seeds; frames not trained on drawn hollow)."""
+def plot_confidence(out: Path, png: Path, variants: list[str]) -> None:
+    """Per-frame confidence against per-frame AbsRel, one colour per clip and one marker per
+    variant, every ``scored.json`` under ``out/<clip>/<variant>/`` (frames not trained on hollow)."""
     import matplotlib
 
     matplotlib.use("Agg")
@@ -84,18 +86,21 @@ def plot_confidence(out: Path, png: Path) -> None:
 
     fig, ax = plt.subplots(figsize=(6.4, 4.2), dpi=120)
     for colour, clip in zip(("tab:blue", "tab:orange", "tab:green"), ("0013", "street", "stopgo")):
-        pts = [(p["confidence"], p["abs_rel"], p["used"]) for f in sorted((out / clip).glob("*/seed*/scored.json"))
-               for p in json.loads(f.read_text())["per_frame"] if p["confidence"] is not None]  # fmt: skip
-        if not pts:
-            continue
-        c, a, used = (np.array(v) for v in zip(*pts))
-        corr = np.corrcoef(c, a)[0, 1] if len(c) > 2 else float("nan")
-        ax.scatter(c[used], a[used], s=14, color=colour, label=f"{clip} ({len(c)} frames, r = {corr:+.2f})")
-        ax.scatter(c[~used], a[~used], s=14, facecolors="none", edgecolors=colour)
+        for marker, variant in zip("o^sD", variants):
+            pts = [(p["confidence"], p["abs_rel"], p["used"]) for f in sorted((out / clip / variant).glob("seed*/scored.json"))
+                   for p in json.loads(f.read_text())["per_frame"] if p["confidence"] is not None]  # fmt: skip
+            if not pts:
+                continue
+            c, a, used = (np.array(v) for v in zip(*pts))
+            corr = np.corrcoef(c, a)[0, 1] if len(c) > 2 else float("nan")
+            label = f"{clip} {variant} ({len(c)} frames, r = {corr:+.2f})"
+            ax.scatter(c[used], a[used], s=14, marker=marker, color=colour, label=label)
+            ax.scatter(c[~used], a[~used], s=14, marker=marker, facecolors="none", edgecolors=colour)
+    ax.axvline(0.3, color="grey", lw=0.8, ls="--")
     ax.set_xlabel("fit's confidence (share of pixels explained better than no motion)")
     ax.set_ylabel("AbsRel of the frame (LiDAR, median-scaled)")
     ax.set_title("sfmdepth fit: confidence against the true error, per frame (hollow: not trained on)", fontsize=8)
-    ax.legend(fontsize=7)
+    ax.legend(fontsize=6)
     ax.grid(alpha=0.3)
     fig.tight_layout()
     png.parent.mkdir(parents=True, exist_ok=True)
@@ -117,10 +122,11 @@ def main() -> int:
     ap.add_argument("--stopgo-frames", type=int, default=80)
     ap.add_argument("--stopgo-world", type=Path, help="a synthetic world already rendered, instead of <out>/world")
     ap.add_argument("--camera-height", type=float, default=1.65, help="metres; 0: no metric scoring")
-    ap.add_argument("--plot", type=Path, help="only draw the confidence plot of every fit under --out into PNG")
+    ap.add_argument("--plot", type=Path, help="only draw the confidence plot of the fits under --out into PNG")
+    ap.add_argument("--plot-variants", nargs="+", default=["default"], help="the variants (--name) the plot shows")
     args = ap.parse_args()
     if args.plot:
-        plot_confidence(args.out, args.plot)
+        plot_confidence(args.out, args.plot, args.plot_variants)
         return 0
 
     import warpcore.kitti
