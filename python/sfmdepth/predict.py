@@ -28,7 +28,7 @@ from .data.image_io import load_rgb, resize_rgb_uint8, save_npy_atomic, save_png
 from .data.kitti import read_split
 from .depth_formats import point_cloud, save_kitti_depth_png, save_ply
 from .distributed import resolve_device
-from .files import lock_folder, prepare_output_folder, write_text_atomic
+from .files import lock_folder, new_folder_removed_if_left_empty, prepare_output_folder, write_text_atomic
 from .geometry import ground
 from .geometry.ground import GroundFit, GroundNotFoundError, clip_scale
 from .models import depth_from_disps, depth_net_for
@@ -176,7 +176,8 @@ def output_folder(
 
     if out.exists() and not out.is_dir():
         raise FileExistsError(f"--out {out} is a file, not a folder")
-    with lock_folder(out, what):
+    # A command refused after the folder was made (a missing checkpoint) leaves no empty folder.
+    with new_folder_removed_if_left_empty(out), lock_folder(out, what):
         done = False
 
         def clear() -> None:

@@ -58,7 +58,7 @@ from .checkpoint import (  # noqa: F401 (re-exported: the run folder's names)
 from .config import TrainConfig
 from .data import build_dataset  # noqa: F401 (re-exported)
 from .distributed import DistInfo, resolve_device, setup_distributed, teardown_distributed  # noqa: F401 (DistInfo re-exported)
-from .files import lock_folder, remove_stale_temps
+from .files import lock_folder, new_folder_removed_if_left_empty, remove_stale_temps
 from .geometry import forward_warp, inverse_warp, mean_normalize, pose_vec_to_mat
 from .losses import objective, supervised_objective
 from .models import depth_net_for, pose_net_for, pose_width
@@ -637,8 +637,6 @@ def run(
     A run folder this call creates is removed again when the run fails before writing anything
     there (the data or the intrinsics refused as the trainer builds its dataset).
     """
-    from .files import new_folder_removed_if_left_empty
-
     run_dir = Path(run_dir)
     with new_folder_removed_if_left_empty(run_dir), run_lock(run_dir):
         last = run_dir / CHECKPOINT_DIR / LAST_CHECKPOINT

@@ -5,6 +5,7 @@ fails leaves the folder as it was, and every refusal names the way out."""
 from __future__ import annotations
 
 import json
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -182,3 +183,27 @@ def test_the_training_set_of_a_vfr_video_is_its_stored_frames(tmp_path):
     assert ds.num_frames == len(levels) and len(ds) == len(levels) - 2
     means = [float(ds.frame_uint8(i).mean()) for i in range(ds.num_frames)]
     assert np.allclose(means, levels, atol=4), means
+
+
+CLIPS = Path(__file__).resolve().parents[2].parent / "shared" / "data" / "kitti_clips"
+
+
+@pytest.mark.parametrize("command", ["infer", "predict"])
+def test_a_refused_infer_or_predict_leaves_no_empty_folder(tmp_path, capsys, command):
+    # The output folder is made (and locked) before the checkpoint is read: a missing checkpoint
+    # must not leave an empty folder behind (inside the input, even, for a folder of frames).
+    out = tmp_path / "new" / "out"
+    if command == "infer":
+        frames = tmp_path / "frames"
+        frames.mkdir()
+        Image.fromarray(np.zeros((8, 8, 3), np.uint8)).save(frames / "a.png")
+        argv = ["infer", str(frames)]
+    else:
+        if not CLIPS.is_dir():
+            pytest.skip(f"{CLIPS} is absent (the real clip of ../shared/data)")
+        split = tmp_path / "split.txt"
+        split.write_text("2011_09_26/2011_09_26_tracking_0001_sync 0000000002 l\n")
+        argv = ["predict", "--data", str(CLIPS), "--split", str(split)]
+    assert cli.main([*argv, "--checkpoint", str(tmp_path / "missing.pt"), "--out", str(out)]) != 0
+    assert "missing.pt" in capsys.readouterr().err
+    assert not (tmp_path / "new").exists()
