@@ -179,7 +179,7 @@ def test_no_ground_is_refused_before_anything_is_written(tmp_path, tiny_checkpoi
     argv = (mixed, "--checkpoint", tiny_checkpoint, "--out", out2, "--intrinsics", intr, "--camera-height", H_M)
     assert _infer(*argv, "--scale-per-image") == cli.EXIT_ERROR
     assert "not found in 1 of 2 images" in capsys.readouterr().err
-    assert not list(out2.iterdir())
+    assert not out2.exists()  # the folder the refused command made is removed again
 
 
 @pytest.mark.parametrize(
