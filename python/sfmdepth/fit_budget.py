@@ -31,6 +31,10 @@ NO_NUMBERED_CHECKPOINTS = 10**9
 #: Seconds budgeted per frame for writing the depth (decode, forward, resize, files) and per ply.
 DEPTH_SECONDS_PER_FRAME = 0.25
 PLY_SECONDS_PER_FRAME = 0.5
+#: And for the confidence pass (fit_confidence: both nets and two warps a frame at the training
+#: size). Measured with one thread: the depth and the confidence of 72 KITTI frames took 15 s
+#: (0.21 s a frame), of 80 synthetic frames 9 s.
+CONFIDENCE_SECONDS_PER_FRAME = 0.05
 
 
 def probe_step_seconds(cfg: TrainConfig, dataset: Any, probe_dir: Path) -> float:
@@ -90,4 +94,7 @@ class Planner:
 
 
 def depth_reserve_s(frames: int, formats: tuple[str, ...]) -> float:
-    return frames * (DEPTH_SECONDS_PER_FRAME + (PLY_SECONDS_PER_FRAME if "ply" in formats else 0.0)) + 5.0
+    per_frame = (
+        DEPTH_SECONDS_PER_FRAME + CONFIDENCE_SECONDS_PER_FRAME + (PLY_SECONDS_PER_FRAME if "ply" in formats else 0.0)
+    )
+    return frames * per_frame + 5.0
