@@ -10,8 +10,10 @@ command (docs/design.md "Fitting a clip"):
    (``…/<date>_drive_<n>_sync``: its ``image_0X/data`` frames, and ``../calib_cam_to_cam.txt``
    unless ``--intrinsics`` is given). The intrinsics (a JSON as ``--dataset video`` takes it, or a
    KITTI calibration) are checked and written to ``<out>/intrinsics.json``.
-2. It trains self-supervised (``sfmdepth train --dataset video``: every triplet of consecutive
-   frames, every frame but the first and last a target) in ``<out>/run/`` — for ``--steps N``
+2. It chooses the frames that can teach depth (:mod:`sfmdepth.frame_selection`: a standing or
+   creeping camera's frames are left out and named; a clip whose camera stands still is refused)
+   and trains self-supervised (``sfmdepth train --dataset video``: the triplets of consecutive used
+   frames) in ``<out>/run/`` — for ``--steps N``
    (reproducible bit for bit at the same thread count), or for as many steps as fit in
    ``--minutes M``: a probe on a throwaway copy of the nets gives the first plan, and the run
    re-plans its length from its own recent step time (:class:`Planner`; on the 2-core VM the
@@ -25,13 +27,16 @@ command (docs/design.md "Fitting a clip"):
    world, made on this machine the first time (inside the budget) and cached
    (:mod:`sfmdepth.synthetic_start`).
 3. It writes depth for every frame into ``<out>/depth/`` in ``sfmdepth infer``'s formats
-   (``<name>_depth.npy``, ``_depth.png``, ``_disp.png``, ``.ply``, and ``depth_scale.json``).
+   (``<name>_depth.npy``, ``_depth.png``, ``_disp.png``, ``.ply``, and ``depth_scale.json``; in
+   metres with ``--camera-height``), and checks every frame against its neighbours
+   (:mod:`sfmdepth.fit_confidence`; ``--format conf`` for the per-pixel maps).
 
-``<out>/fit.json`` says what was done (input, frames, preset, steps, seconds, commit) and how far
-(``status``: ``training``, ``writing depth``, ``done``). An interrupted fit (Ctrl-C, a kill) is
-continued by ``fit --resume --out DIR`` from its newest checkpoint (``last.pt`` is written at
-least once a minute); a folder that holds a finished fit is refused unless ``--force``, which
-replaces what ``fit`` wrote there and nothing else.
+``<out>/fit.json`` says what was done (input, frames, the frame selection, preset, steps, seconds,
+the confidence, commit) and how far (``status``: ``starting``, ``training``, ``writing depth``,
+``done``). An interrupted fit (Ctrl-C, a kill) is continued by ``fit --resume --out DIR`` from its
+newest checkpoint (``last.pt`` is written at least once a minute); a folder that holds a finished
+fit is refused unless ``--force``, which removes what ``fit`` wrote there and nothing else
+(:mod:`sfmdepth.fit_folder`).
 """
 
 from __future__ import annotations
