@@ -15,12 +15,9 @@ command (docs/design.md "Fitting a clip"):
    and trains self-supervised (``sfmdepth train --dataset video``: the triplets of consecutive used
    frames) in ``<out>/run/`` — for ``--steps N``
    (reproducible bit for bit at the same thread count), or for as many steps as fit in
-   ``--minutes M``: a probe on a throwaway copy of the nets gives the first plan, and the run
-   re-plans its length from its own recent step time (:class:`Planner`; on the 2-core VM the
-   step time moved by 1.5x between runs and within one), so that the schedule (``--lr-schedule
-   cosine`` by default: the rate falls to a tenth) ends with the budget; no step starts after
-   the deadline. ``fit.json`` records the steps run; a ``--minutes`` fit is not bit-reproducible
-   (its length follows the clock).
+   ``--minutes M``: a probe gives the first plan and the run re-plans its length from its own
+   step time (:mod:`sfmdepth.fit_budget`), so that the cosine schedule ends with the budget; no
+   step starts after the deadline (a ``--minutes`` fit is not bit-reproducible).
    The training size keeps the frames' aspect ratio at about the preset's pixel count
    (:func:`training_size`) unless ``--set height=… --set width=…`` is given. ``--init CKPT``
    starts from a checkpoint's weights; ``--init synthetic`` from nets trained on the synthetic
