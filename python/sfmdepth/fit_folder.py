@@ -17,7 +17,7 @@ from typing import Any, Optional
 
 from .checkpoint import LAST_CHECKPOINT, existing_checkpoints, load_checkpoint_file
 from .files import TEMP_SUFFIX, write_text_atomic
-from .predict import _is_infer_output as is_infer_output  # the same rule as infer --overwrite
+from .predict import is_infer_output  # the same rule as infer --overwrite
 
 FIT_FILE = "fit.json"
 INTRINSICS_FILE = "intrinsics.json"

@@ -31,7 +31,7 @@ With ``--camera-height H`` the translations are in metres: the checkpoint's dept
 the same frames at the same size, its road plane gives each frame's camera height in the net's
 units (``sfmdepth.geometry.ground``), and the translations are multiplied by the clip's scale, the
 median over the frames of ``H / h_f`` — the scale ``sfmdepth infer --camera-height`` puts on the
-depth of the same clip (``predict.metric_scale_doc``). The pose net and the depth net are trained
+depth of the same clip (``metric_scale.metric_scale_doc``). The pose net and the depth net are trained
 together on one scale (the depth warps the frames with the poses), so one factor serves both.
 """
 
@@ -54,7 +54,9 @@ from .data.kitti import read_split
 from .distributed import resolve_device
 from .files import write_text_atomic
 from .geometry import ground, pose_vec_to_mat
+from .metric_scale import check_camera_height, metric_scale_doc
 from .models import pose_net_for
+from .predict import depth_from_images, load_depth_model
 
 #: ``sfmdepth poses --format``.
 POSE_FORMATS = ("kitti", "tum")
@@ -400,8 +402,6 @@ def poses(
     Raises:
         GroundNotFoundError: ``camera_height`` and no frame shows the ground (nothing is written).
     """
-    from .predict import check_camera_height, depth_from_images, load_depth_model, metric_scale_doc
-
     # Format and fps are checked before the net runs.
     if fmt not in POSE_FORMATS:
         raise ValueError(f"--format must be one of {', '.join(POSE_FORMATS)}, got {fmt!r}")

@@ -30,7 +30,8 @@ from .depth_formats import point_cloud, save_kitti_depth_png, save_ply
 from .distributed import resolve_device
 from .files import lock_folder, new_folder_removed_if_left_empty, prepare_output_folder, write_text_atomic
 from .geometry import ground
-from .geometry.ground import GroundFit, GroundNotFoundError, clip_scale
+from .metric_scale import check_camera_height, metric_scale_doc
+from .geometry.ground import GroundFit
 from .models import depth_from_disps, depth_net_for
 from .viz import rgb_from_disp  # noqa: F401 (re-exported: predict.rgb_from_disp)
 
@@ -213,7 +214,7 @@ SCALE_FILE = "depth_scale.json"
 _INFER_OUTPUTS = ("_disp.png", "_depth.npy", "_depth.png", ".ply")
 
 
-def _is_infer_output(p: Path) -> bool:
+def is_infer_output(p: Path) -> bool:
     return p.name == SCALE_FILE or p.name.endswith(_INFER_OUTPUTS)
 
 
@@ -268,78 +269,6 @@ def _check_infer_inputs(
                     f"--scale-from-gt: {scale_from_gt / (name + '.png')} is {gt_size[0]}x{gt_size[1]}, the input "
                     f"{name!r} is {size[0]}x{size[1]}"
                 )
-
-
-def metric_scale_doc(
-    fits: dict[str, GroundFit], camera_height_m: float, per: str, net_size_hw: tuple[int, int]
-) -> tuple[dict[str, float], dict[str, Any], str]:
-    """The metric scales of ``--camera-height`` from the frames' ground fits (``infer``, ``poses``).
-
-    Args:
-        fits: per frame, in order, the ground fit of the net's depth at its training size.
-        camera_height_m: the camera's height above the road, metres.
-        per: ``"clip"`` (one scale: the median over the frames where the ground was found) or
-            ``"image"`` (each image its own; every image must show the ground).
-        net_size_hw: the size the heights were measured at, for the record.
-
-    Returns:
-        ``(factor per frame, the depth_scale.json fields, a one-line note)``.
-
-    Raises:
-        GroundNotFoundError: no frame shows the ground (``clip``), or an image does not
-            (``image``); the frames and the reasons are named.
-    """
-    missing = {name: fit.reason for name, fit in fits.items() if not fit.found}
-
-    def named(items: dict[str, str]) -> str:
-        shown = "; ".join(f"{name}: {why}" for name, why in list(items.items())[:5])
-        return shown + (f"; … ({len(items)} in all)" if len(items) > 5 else "")
-
-    fix = "leave out --camera-height for a result up to scale (or give a known factor: infer --depth-scale)"
-    if per == "image" and missing:
-        raise GroundNotFoundError(
-            f"--camera-height: the ground was not found in {len(missing)} of {len(fits)} images, whose depth "
-            f"cannot be put in metres ({named(missing)}); leave those images out, or {fix}"
-        )
-    heights = {name: (fit.height if fit.found else None) for name, fit in fits.items()}
-    try:
-        clip = clip_scale(heights, camera_height_m)
-    except GroundNotFoundError:
-        raise GroundNotFoundError(
-            f"--camera-height: the ground was found in none of the {len(fits)} frames ({named(missing)}); the "
-            f"depth cannot be put in metres from the camera's height; {fix}"
-        ) from None
-    doc: dict[str, Any] = {
-        "scale": "camera-height",
-        "method": (
-            "per frame, the road plane of the net's depth (normals within "
-            f"{ground.MAX_NORMAL_TILT_DEG:g} deg of up in the lower {100 * ground.GROUND_ROWS_SHARE:g} % of the "
-            "image, median plane refitted by IRLS) gives the camera height h_f in the net's units and the scale "
-            "s_f = camera_height_m / h_f; "
-            + ("one scale per image" if per == "image" else "one scale per clip: the median of s_f")
-            + " (docs/design.md 'Depth in metres')"
-        ),
-        "camera_height_m": camera_height_m,
-        "per": per,
-        "measured_at": list(net_size_hw),
-        "heights": heights,
-        "scales": clip.scales,
-        "frames_used": clip.frames_used,
-        "ground_not_found": missing,
-        "ground": {name: fit.to_dict() for name, fit in fits.items()},
-        "units": {"heights": "the net's depth units", "scales": "metres per depth unit of the net"},
-    }
-    if per == "image":
-        factors = dict(clip.scales)
-        note = f"metres, from the camera's height {camera_height_m:g} m above the road, a scale per image"
-    else:
-        factors = {name: clip.scale for name in fits}
-        doc.update(clip_scale=clip.scale, spread=clip.spread, scale_min=clip.scale_min, scale_max=clip.scale_max)
-        note = (
-            f"metres, from the camera's height {camera_height_m:g} m above the road: clip scale {clip.scale:.6g} "
-            f"(+/- {100 * clip.spread:.1f} % over {len(clip.frames_used)} of {len(fits)} frames)"
-        )
-    return factors, doc, note
 
 
 def infer(
@@ -475,7 +404,7 @@ def infer(
         scale_note = "relative: the net's depth up to an unknown scale (not metres)"
 
     metric = camera_height is not None
-    with output_folder(out, overwrite, _is_infer_output, "sfmdepth infer", clear_later=metric) as clear:
+    with output_folder(out, overwrite, is_infer_output, "sfmdepth infer", clear_later=metric) as clear:
         dev = resolve_device(device)
         net, cfg = load_depth_model(checkpoint, dev, use_ema=use_ema)
         written: list[Path] = []
@@ -588,17 +517,3 @@ def infer(
         scale_doc.update(note=scale_note, formats=list(formats))
         written.append(write_text_atomic(out / SCALE_FILE, json.dumps(scale_doc, indent=1, sort_keys=True) + "\n"))
         return written
-
-
-def check_camera_height(camera_height: float, intrinsics: object) -> None:
-    """``--camera-height``: a finite number of metres > 0, with the camera's intrinsics (the
-    height in the depth's units depends on the focal length)."""
-    if isinstance(camera_height, bool) or not (
-        isinstance(camera_height, (int, float)) and math.isfinite(camera_height) and camera_height > 0
-    ):
-        raise ValueError(f"--camera-height must be a finite number of metres > 0, got {camera_height!r}")
-    if intrinsics is None:
-        raise ValueError(
-            "--camera-height needs the camera's intrinsics (--intrinsics: a JSON with fx, fy, cx, cy, or a KITTI "
-            "calib_cam_to_cam.txt): the road plane, and so the height, is measured in the back-projected depth"
-        )

@@ -19,6 +19,7 @@ import torch
 from PIL import Image
 
 from sfmdepth import cli, predict
+from sfmdepth import poses as poses_mod
 from sfmdepth.data.image_io import read_rgb_uint8, resize_rgb_uint8, scale_intrinsics
 
 H_M = 1.65
@@ -50,7 +51,7 @@ def road_or_wall(K_net: np.ndarray, mean_grey: float) -> np.ndarray:
 
 @pytest.fixture
 def road_net(monkeypatch):
-    """Replace the depth net's forward pass (``predict.depth_from_images``, which infer and poses call)."""
+    """Replace the depth net's forward pass (``depth_from_images``), where infer and poses look it up."""
 
     def install(K_frames: np.ndarray = K_FRAMES, frames_wh: tuple[int, int] = SIZE_WH) -> None:
         K_net = scale_intrinsics(K_frames, frames_wh, NET_WH)
@@ -61,6 +62,7 @@ def road_net(monkeypatch):
             return torch.from_numpy(np.stack(depth))[:, None]
 
         monkeypatch.setattr(predict, "depth_from_images", depth_from_images)
+        monkeypatch.setattr(poses_mod, "depth_from_images", depth_from_images)
 
     install()
     return install
