@@ -46,6 +46,25 @@ def _add_camera_height(p: argparse.ArgumentParser, what: str) -> None:
     )
 
 
+def _add_speed(p: argparse.ArgumentParser, what: str, fps: bool) -> None:
+    """``--speed-from``, ``--speed`` (and ``--fps``) of ``poses`` and ``fit`` (one definition)."""
+    p.add_argument(
+        "--speed-from",
+        metavar="PATH",
+        help=f"a KITTI oxts folder (data/*.txt, timestamps.txt) or a CSV 'time_s,speed_mps': puts {what} in "
+        "metres, the clip scale being the median over the moving pairs of frames of the distance driven over the "
+        "pose net's translation",
+    )
+    p.add_argument("--speed", type=float, metavar="V", help=f"a constant speed in m/s (with --fps): {what} in metres")
+    if fps:
+        p.add_argument(
+            "--fps",
+            type=float,
+            help="frame rate of the clip, for --speed and a CSV (frame i at i / fps) where no KITTI timestamps.txt "
+            "lies beside the frames",
+        )
+
+
 def _add_train(sub: argparse._SubParsersAction) -> None:
     from . import config
 
@@ -201,7 +220,8 @@ def _add_poses(sub: argparse._SubParsersAction) -> None:
         description="Runs the pose net (EMA weights) on every triplet of consecutive frames at the training size "
         "and chains the motions into camera-to-world poses, the first being the identity. Translations are up to "
         "an unknown scale (evaluate with `kitti-eval pose`), or in metres with --camera-height (the clip scale of "
-        "the depth net's road plane, as sfmdepth infer --camera-height finds it).",
+        "the depth net's road plane, as sfmdepth infer --camera-height finds it) or with a known speed "
+        "(--speed-from, --speed).",
     )
     p.add_argument("input", nargs="?", help="video file or folder of images (name order); or give --data and --split")
     _add_model_options(p, batch=8, unit="triplets")
@@ -215,10 +235,16 @@ def _add_poses(sub: argparse._SubParsersAction) -> None:
         help="kitti: 12 numbers a line (3x4 camera-to-world, row-major) + <out>.json with the scale note, fps and "
         "frame names; tum: 'timestamp tx ty tz qx qy qz qw' lines after # comments",
     )
-    p.add_argument("--fps", type=float, default=DEFAULT_FPS, help="frame rate for TUM timestamps (index / fps)")
+    p.add_argument(
+        "--fps",
+        type=float,
+        help=f"frame rate for TUM timestamps (index / fps, default {DEFAULT_FPS:g}) and for --speed and a speed CSV "
+        "(frame i at i / fps) where no KITTI timestamps.txt lies beside the frames",
+    )
     p.add_argument("--every", type=int, default=1, help="keep every N-th image or video frame")
     p.add_argument("--max-frames", type=int, help="stop after this many images or frames")
     _add_camera_height(p, "the translations")
+    _add_speed(p, "the translations", fps=False)
     p.add_argument(
         "--intrinsics",
         help="intrinsics JSON or KITTI calib_cam_to_cam.txt, for --camera-height (default with --data/--split: "
@@ -248,8 +274,14 @@ def _cmd_poses(args: argparse.Namespace) -> int:
         camera_height=args.camera_height,
         intrinsics=args.intrinsics,
         camera=args.camera,
+        speed_from=args.speed_from,
+        speed=args.speed,
     )
-    scale = "up to scale" if args.camera_height is None else f"metres from the camera height {args.camera_height:g} m"
+    scale = "up to scale"
+    if args.camera_height is not None:
+        scale = f"metres from the camera height {args.camera_height:g} m"
+    elif args.speed_from is not None or args.speed is not None:
+        scale = "metres from the speed"
     print(
         f"wrote the trajectory {written[0]} ({args.format}, {scale})"
         + (f" and {written[1]}" if len(written) > 1 else "")
@@ -296,6 +328,7 @@ def _add_fit(sub: argparse._SubParsersAction) -> None:
         "a model for other footage (README 'Depth for your video').",
     )
     fit.add_arguments(p)
+    _add_speed(p, "the depth", fps=True)
     add_threads_option(p)
     p.set_defaults(func=_cmd_fit)
 

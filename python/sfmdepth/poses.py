@@ -33,6 +33,10 @@ units (``sfmdepth.geometry.ground``), and the translations are multiplied by the
 median over the frames of ``H / h_f`` — the scale ``sfmdepth infer --camera-height`` puts on the
 depth of the same clip (``metric_scale.metric_scale_doc``). The pose net and the depth net are trained
 together on one scale (the depth warps the frames with the poses), so one factor serves both.
+
+With ``--speed-from PATH`` (a KITTI OXTS folder or a ``time_s,speed_mps`` CSV) or ``--speed V``
+the scale is the median over the moving pairs of the distance the speed covers between two frames
+over the net's translation between them (``sfmdepth.speed_scale``).
 """
 
 from __future__ import annotations
@@ -41,7 +45,7 @@ import json
 import math
 import os
 from pathlib import Path
-from typing import Callable, Iterator, Sequence
+from typing import Callable, Iterable, Iterator, Sequence
 
 import numpy as np
 import torch
@@ -57,6 +61,7 @@ from .geometry import ground, pose_vec_to_mat
 from .metric_scale import check_camera_height, metric_scale_doc
 from .models import pose_net_for
 from .predict import depth_from_images, load_depth_model
+from .speed_scale import TIMESTAMPS, frame_times, read_speed, speed_note, speed_scale_doc, translation_norms
 
 #: ``sfmdepth poses --format``.
 POSE_FORMATS = ("kitti", "tum")
@@ -237,6 +242,47 @@ def _iter_frames(
         yield from iter_inputs(Path(source), every, max_frames)  # type: ignore[arg-type]
 
 
+def _triplet_motions(
+    net: torch.nn.Module, frames: Iterable[np.ndarray], dev: torch.device, batch_size: int
+) -> tuple[list[np.ndarray], list[np.ndarray]]:
+    """The pose net's ``(T_{k−1←k}, T_{k+1←k})`` of every triplet of consecutive frames (uint8
+    ``(3, H, W)`` at the net's size, streamed: ``batch_size`` triplets are held at a time)."""
+    window: list[np.ndarray] = []
+    pending: list[np.ndarray] = []  # (3, 3, H, W) uint8 triplets [t−1, t, t+1]
+    prev_mats: list[np.ndarray] = []
+    next_mats: list[np.ndarray] = []
+
+    def flush() -> None:
+        x = torch.from_numpy(np.stack(pending).astype(np.float32) / 255.0).to(dev)
+        vec, _ = net(x[:, 1], x[:, [0, 2]])
+        mats = pose_vec_to_mat(vec.reshape(-1, 6).double()).reshape(-1, 2, 4, 4).cpu().numpy()
+        prev_mats.extend(mats[:, 0])
+        next_mats.extend(mats[:, 1])
+        pending.clear()
+
+    for frame in frames:
+        window = [*window[-2:], frame]
+        if len(window) == 3:
+            pending.append(np.stack(window))
+            if len(pending) == batch_size:
+                flush()
+    if pending:
+        flush()
+    return prev_mats, next_mats
+
+
+@torch.no_grad()
+def trajectory_from_frames(
+    net: torch.nn.Module, frames: Sequence[np.ndarray], dev: torch.device | str = "cpu", batch_size: int = 8
+) -> np.ndarray:
+    """The camera-to-world trajectory ``(N, 4, 4)`` of frames already at the net's size (uint8
+    ``(3, H, W)``, in order; ``fit --speed-from`` on its used frames), as :func:`predict_trajectory`."""
+    if len(frames) < MIN_FRAMES:
+        raise ValueError(f"{len(frames)} frame(s); a trajectory needs at least {MIN_FRAMES} (one triplet)")
+    prev_mats, next_mats = _triplet_motions(net, frames, torch.device(dev), batch_size)
+    return trajectory_from_motions(motions_from_triplets(np.stack(prev_mats), np.stack(next_mats)))
+
+
 @torch.no_grad()
 def predict_trajectory(
     checkpoint: str | os.PathLike,
@@ -280,44 +326,31 @@ def predict_trajectory(
     net, cfg = load_pose_model(checkpoint, dev, use_ema)
 
     names: list[str] = []
-    window: list[np.ndarray] = []
-    pending: list[np.ndarray] = []  # (3, 3, H, W) uint8 triplets [t−1, t, t+1]
-    prev_mats: list[np.ndarray] = []
-    next_mats: list[np.ndarray] = []
+    first_size: list[tuple[int, int]] = []
 
-    def flush() -> None:
-        x = torch.from_numpy(np.stack(pending).astype(np.float32) / 255.0).to(dev)
-        vec, _ = net(x[:, 1], x[:, [0, 2]])
-        mats = pose_vec_to_mat(vec.reshape(-1, 6).double()).reshape(-1, 2, 4, 4).cpu().numpy()
-        prev_mats.extend(mats[:, 0])
-        next_mats.extend(mats[:, 1])
-        pending.clear()
+    def resized() -> Iterator[np.ndarray]:
+        for name, img in _iter_frames(source, split_frames, every, max_frames):
+            # One camera, one size: a frame of another size is another camera (or a thumbnail), and
+            # resizing it to the training size would silently bend the trajectory.
+            size = (img.shape[2], img.shape[1])
+            if not first_size:
+                first_size.append(size)
+            elif size != first_size[0]:
+                w, h = first_size[0]
+                raise ValueError(
+                    f"frame {name} is {size[0]}x{size[1]}, the first frame {names[0]} is {w}x{h}; "
+                    "a trajectory is one camera's frames, of one size"
+                )
+            names.append(name)
+            frame = resize_rgb_uint8(img, cfg.height, cfg.width)
+            if on_frame is not None:
+                on_frame(name, frame, size)
+            yield frame
 
-    first_size: tuple[int, int] | None = None
-    for name, img in _iter_frames(source, split_frames, every, max_frames):
-        # One camera, one size: a frame of another size is another camera (or a thumbnail), and
-        # resizing it to the training size would silently bend the trajectory.
-        size = (img.shape[2], img.shape[1])
-        if first_size is None:
-            first_size = size
-        elif size != first_size:
-            raise ValueError(
-                f"frame {name} is {size[0]}x{size[1]}, the first frame {names[0]} is {first_size[0]}x{first_size[1]}; "
-                "a trajectory is one camera's frames, of one size"
-            )
-        names.append(name)
-        window = [*window[-2:], resize_rgb_uint8(img, cfg.height, cfg.width)]
-        if on_frame is not None:
-            on_frame(name, window[-1], size)
-        if len(window) == 3:
-            pending.append(np.stack(window))
-            if len(pending) == batch_size:
-                flush()
+    prev_mats, next_mats = _triplet_motions(net, resized(), dev, batch_size)
     if len(names) < MIN_FRAMES:
         what = source if source is not None else split_file
         raise ValueError(f"{what} gave {len(names)} frame(s); a trajectory needs at least {MIN_FRAMES} (one triplet)")
-    if pending:
-        flush()
     traj = trajectory_from_motions(motions_from_triplets(np.stack(prev_mats), np.stack(next_mats)))
     return names, traj
 
@@ -382,7 +415,7 @@ def poses(
     data_root: str | os.PathLike | None = None,
     split_file: str | os.PathLike | None = None,
     fmt: str = "kitti",
-    fps: float = DEFAULT_FPS,
+    fps: float | None = None,
     device: str = "auto",
     batch_size: int = 8,
     use_ema: bool = True,
@@ -391,22 +424,34 @@ def poses(
     camera_height: float | None = None,
     intrinsics: str | os.PathLike | None = None,
     camera: int = 2,
+    speed_from: str | os.PathLike | None = None,
+    speed: float | None = None,
 ) -> list[Path]:
     """``sfmdepth poses``: predict a trajectory and write it (see :func:`predict_trajectory`).
 
     With ``camera_height`` (metres above the road) the translations are in metres (module docs);
     ``intrinsics`` (a JSON or a KITTI calibration, ``camera`` its camera) is then needed, except
     with ``data_root`` and ``split_file``, whose drive's ``calib_cam_to_cam.txt`` is the default.
-    The sidecar (KITTI format) gets ``metric_scale``: the fields of ``depth_scale.json``.
+    With ``speed_from`` (a KITTI OXTS folder or a ``time_s,speed_mps`` CSV) or ``speed`` (m/s)
+    they are in metres from the distance driven (:mod:`sfmdepth.speed_scale`; the frame times
+    from the OXTS records, a KITTI ``timestamps.txt`` beside the frames, or ``fps``). The sidecar
+    (KITTI format) gets ``metric_scale``: the fields of ``depth_scale.json``. ``fps`` (None:
+    :data:`DEFAULT_FPS`) also gives the TUM timestamps.
 
     Raises:
         GroundNotFoundError: ``camera_height`` and no frame shows the ground (nothing is written).
+        TooFewMovingPairsError: a speed, and the camera moves in too few pairs of frames.
     """
-    # Format and fps are checked before the net runs.
+    # Format, fps and the speed are checked before the net runs.
     if fmt not in POSE_FORMATS:
         raise ValueError(f"--format must be one of {', '.join(POSE_FORMATS)}, got {fmt!r}")
-    if not (math.isfinite(fps) and fps > 0):
+    if fps is not None and not (math.isfinite(fps) and fps > 0):
         raise ValueError(f"--fps must be a finite number > 0, got {fps}")
+    scales = [f for f, v in (("--camera-height", camera_height), ("--speed-from", speed_from), ("--speed", speed))
+              if v is not None]  # fmt: skip
+    if len(scales) > 1:
+        raise ValueError(f"{' and '.join(scales)} are {len(scales)} scales; give one")
+    known_speed = read_speed(speed_from, speed) if scales and scales[0] != "--camera-height" else None
     on_frame: Callable[[str, np.ndarray, tuple[int, int]], None] | None = None
     fits: dict[str, ground.GroundFit] = {}
     if camera_height is not None:
@@ -454,4 +499,18 @@ def poses(
         scale_note = f"translations in {depth_note} (the depth net's clip scale, as infer --camera-height)"
         if fmt == "kitti":  # the sidecar; a TUM file's header has the scale note
             meta["metric_scale"] = doc
-    return write_trajectory(out, traj, names, fmt, fps, meta, scale_note)
+    if known_speed is not None:
+        if split_file is not None:  # a split's frames are named by frame number: their place in the drive
+            indices = [int(n) for n in names]
+            stamps = read_split(split_file)[0].image_path(data_root).parent.parent / TIMESTAMPS  # type: ignore[arg-type]
+        else:
+            indices = [k * every for k in range(len(names))]
+            stamps = Path(source).parent / TIMESTAMPS if Path(source).is_dir() else None  # type: ignore[arg-type]
+        known_speed, times, how = frame_times(known_speed, names, indices, fps, stamps)
+        doc = speed_scale_doc(known_speed, names, times, translation_norms(traj), how)
+        traj = traj.copy()
+        traj[:, :3, 3] *= doc["clip_scale"]
+        scale_note = f"translations in {speed_note(doc)}"
+        if fmt == "kitti":
+            meta["metric_scale"] = doc
+    return write_trajectory(out, traj, names, fmt, DEFAULT_FPS if fps is None else fps, meta, scale_note)
