@@ -6,8 +6,9 @@ checkpoint, so prediction and export work unchanged) and no photometric term is 
 
 The maths lives elsewhere (``sfmdepth.losses.objective``, ``sfmdepth.models``); this module owns the
 loop around it: data order, NAdam, the EMA of the weights (what is evaluated and exported),
-atomic checkpoints with everything needed to resume exactly, TensorBoard, signals and
-``torchrun`` / DistributedDataParallel.
+signals and ``torchrun`` / DistributedDataParallel. Two jobs of the :class:`Trainer` live beside
+it, as the mixins it is built from: its checkpoints with everything needed to resume exactly
+(``sfmdepth.train_state``) and its TensorBoard log (``sfmdepth.train_logging``).
 
 Exact resume. A checkpoint stores model, EMA, optimiser, step, the global torch / numpy / Python
 RNG states and the data position (epoch, batch within the epoch). The data order is a pure
@@ -31,7 +32,6 @@ import copy
 import dataclasses
 import math
 import os
-import random
 import signal
 import sys
 import threading
@@ -39,7 +39,6 @@ import time
 from pathlib import Path
 from typing import Any, Callable, Iterator
 
-import numpy as np
 import torch
 from torch.nn.parallel import DistributedDataParallel
 from torch.utils.data import DataLoader, Dataset, DistributedSampler
@@ -58,11 +57,11 @@ from .checkpoint import (  # noqa: F401 (re-exported: the run folder's names)
 from .config import TrainConfig
 from .data import build_dataset  # noqa: F401 (re-exported)
 from .distributed import DistInfo, resolve_device, setup_distributed, teardown_distributed  # noqa: F401 (DistInfo re-exported)
-from .files import lock_folder, new_folder_removed_if_left_empty, remove_stale_temps
-from .geometry import forward_warp, inverse_warp, mean_normalize, pose_vec_to_mat
+from .files import lock_folder, new_folder_removed_if_left_empty
 from .losses import objective, supervised_objective
-from .models import depth_net_for, pose_net_for, pose_width
-from .viz import colormap_disparity
+from .models import depth_net_for, pose_net_for
+from .train_logging import TrainerLogging
+from .train_state import TrainerState, _unwrap
 
 # Exit codes of an interrupted run: the shell's 128 + signal number convention.
 EXIT_SIGNAL_BASE = 128
@@ -126,34 +125,7 @@ def learning_rate(cfg: TrainConfig, step: int) -> float:
     return lr_min + (cfg.lr - lr_min) * 0.5 * (1.0 + math.cos(math.pi * progress))
 
 
-def _unwrap(module: torch.nn.Module) -> torch.nn.Module:
-    return module.module if isinstance(module, DistributedDataParallel) else module
-
-
-def _rng_state() -> dict[str, Any]:
-    # Stored as tensors and plain Python values so torch.load(weights_only=True) can read them.
-    np_name, np_keys, np_pos, np_has_gauss, np_gauss = np.random.get_state()
-    state: dict[str, Any] = {
-        "torch": torch.get_rng_state(),
-        "numpy": [np_name, torch.from_numpy(np_keys.astype(np.int64)), int(np_pos), int(np_has_gauss), float(np_gauss)],
-        "python": random.getstate(),
-    }
-    if torch.cuda.is_available():
-        state["cuda"] = torch.cuda.get_rng_state_all()
-    return state
-
-
-def _set_rng_state(state: dict[str, Any]) -> None:
-    torch.set_rng_state(state["torch"])
-    name, keys, pos, has_gauss, gauss = state["numpy"]
-    np.random.set_state((name, keys.numpy().astype(np.uint32), pos, has_gauss, gauss))
-    py = state["python"]
-    random.setstate((py[0], tuple(py[1]), py[2]))
-    if "cuda" in state and torch.cuda.is_available():
-        torch.cuda.set_rng_state_all(state["cuda"])
-
-
-class Trainer:
+class Trainer(TrainerState, TrainerLogging):
     """Self-supervised training of DepthNet + PoseNet with the objective of docs/design.md (or, with
     ``cfg.supervision == "depth"``, of DepthNet alone on the true depth: the supervised ceiling).
 
@@ -293,58 +265,6 @@ class Trainer:
             if not math.isfinite(values[name]):
                 raise NonFiniteLossError(self.step + 1, name, values[name])
 
-    def log(
-        self,
-        losses: dict[str, torch.Tensor],
-        batch: dict[str, torch.Tensor],
-        disps: list[torch.Tensor],
-        poses: torch.Tensor | None,
-        taus: list[torch.Tensor] | None,
-    ) -> None:
-        """TensorBoard: every loss term; every ``image_every`` steps disparity and warped/splatted
-        images (disparity only without poses: the supervised ceiling)."""
-        if not self.info.is_main:
-            return
-        if self._writer is None:
-            # Here, not at the top: tensorboard's import costs a second and only a logging run needs it.
-            from torch.utils.tensorboard import SummaryWriter
-
-            self._writer = SummaryWriter(str(self.run_dir / "tb"))
-        if self.step % self.cfg.log_every == 0:
-            for name, value in losses.items():
-                self._writer.add_scalar(f"loss/{name}", float(value), self.step)
-        if self.cfg.image_every and self.step % self.cfg.image_every == 0:
-            self._log_images(batch, disps, poses, taus)
-
-    @torch.no_grad()
-    def _log_images(
-        self,
-        batch: dict[str, torch.Tensor],
-        disps: list[torch.Tensor],
-        poses: torch.Tensor | None,
-        taus: list[torch.Tensor] | None,
-    ) -> None:
-        w = self._writer
-        disps = [d.detach() for d in disps]
-        for s, disp in enumerate(disps):
-            w.add_image(f"disp/{s}", colormap_disparity(disp[0, 0]), self.step)
-        if poses is None:
-            return
-        poses = poses.detach()
-        taus = [t.detach() for t in taus] if taus is not None else None
-        # Scale 0, source t-1, first sample: the images the inverse and forward terms compare.
-        disp0 = disps[0][:1].float()
-        depth_tgt = 1.0 / mean_normalize(disp0)
-        T_src_tgt = pose_vec_to_mat(poses[:1, 0].float())
-        tau = taus[0][:1, 0:3].float() if taus is not None else None
-        img_tgt, img_src, K = batch["img_tgt"][:1], batch["img_srcs"][:1, 0], batch["K"][:1]
-        warped, valid = inverse_warp(img_src, depth_tgt, T_src_tgt, K, tau, self.cfg.tau_form)
-        splat, weight = forward_warp(img_tgt, depth_tgt, T_src_tgt, K, tau, self.cfg.z_temperature, self.cfg.tau_form)
-        w.add_image("img/tgt", img_tgt[0].clamp(0, 1), self.step)
-        w.add_image("img/src_prev", img_src[0].clamp(0, 1), self.step)
-        w.add_image("img/inverse_warped_prev", (warped[0] * valid[0]).clamp(0, 1), self.step)
-        w.add_image("img/forward_splatted_tgt_into_prev", splat[0].clamp(0, 1), self.step)
-
     def _autocast(self) -> torch.autocast:
         """bf16 autocast around the nets when ``cfg.amp == "bf16"`` (the objective disables it
         again for its geometry and losses: ``geometry.checks.full_precision``)."""
@@ -389,102 +309,6 @@ class Trainer:
             if ema_buffers:  # the pose net has no BN
                 torch._foreach_copy_(ema_buffers, list(live.buffers()))
 
-    # ----------------------------------------------------------------- checkpoints
-    def state_dict(self) -> dict[str, Any]:
-        """Everything :meth:`load_state_dict` needs to continue exactly."""
-        return {
-            "format": CHECKPOINT_FORMAT,
-            "config": self.cfg.to_dict(),
-            "step": self.step,
-            "epoch": self.epoch,
-            "batch_in_epoch": self.batch_in_epoch,
-            "world_size": self.info.world_size,
-            "depth_net": _unwrap(self.depth_net).state_dict(),
-            "pose_net": _unwrap(self.pose_net).state_dict(),
-            "ema_depth": self.ema_depth.state_dict(),
-            "ema_pose": self.ema_pose.state_dict(),
-            "optimizer": self.optimizer.state_dict(),
-            "rng": _rng_state(),
-        }
-
-    def load_state_dict(self, ckpt: dict[str, Any]) -> None:
-        """Restore a :meth:`state_dict` (the run's shape must match: model, batch, world size)."""
-        saved = TrainConfig.from_dict(ckpt["config"])
-        for name in ("encoder", "width_mult", "height", "width", "batch_size", "seed", "translation", "supervision"):
-            if getattr(saved, name) != getattr(self.cfg, name):
-                raise ValueError(
-                    f"cannot resume: checkpoint has {name}={getattr(saved, name)!r}, "
-                    f"this run has {getattr(self.cfg, name)!r}"
-                )
-        if ckpt["world_size"] != self.info.world_size:
-            raise ValueError(
-                f"cannot resume exactly: checkpoint was written by {ckpt['world_size']} processes, "
-                f"this run has {self.info.world_size}"
-            )
-        _unwrap(self.depth_net).load_state_dict(ckpt["depth_net"])
-        _unwrap(self.pose_net).load_state_dict(ckpt["pose_net"])
-        self.ema_depth.load_state_dict(ckpt["ema_depth"])
-        self.ema_pose.load_state_dict(ckpt["ema_pose"])
-        self.optimizer.load_state_dict(ckpt["optimizer"])
-        self.step, self.epoch, self.batch_in_epoch = ckpt["step"], ckpt["epoch"], ckpt["batch_in_epoch"]
-        _set_rng_state(ckpt["rng"])
-
-    def save_checkpoint(self, name: str | None = None) -> Path | None:
-        """Write ``checkpoints/<name>`` atomically (main process only); returns its path."""
-        if not self.info.is_main:
-            return None
-        path = self.run_dir / CHECKPOINT_DIR / (name or f"step_{self.step:07d}.pt")
-        save_checkpoint_file(self.state_dict(), path)
-        self._last_save = time.monotonic()
-        return path
-
-    def remove_stale_temps(self) -> None:
-        """Delete the temporary files that a killed run left in ``checkpoints/`` (main process)."""
-
-        if self.info.is_main:
-            removed = remove_stale_temps(self.run_dir / CHECKPOINT_DIR)
-            if removed:
-                print(
-                    f"sfmdepth train: removed {len(removed)} temporary files of an interrupted write "
-                    f"({removed[0].name} …)",
-                    file=sys.stderr,
-                )
-
-    def resume(self) -> None:
-        """Load ``<run_dir>/checkpoints/last.pt``."""
-        self.load_state_dict(load_checkpoint_file(self.run_dir / CHECKPOINT_DIR / LAST_CHECKPOINT, "cpu"))
-
-    def init_from(self, path: str | os.PathLike) -> None:
-        """Start from another run's weights (``--init``): its EMA depth and pose nets (the exported
-        model) become this run's live and EMA weights; the optimiser, step and data position stay
-        fresh. The two runs must have one architecture (encoder, decoder and pose widths).
-
-        Raises:
-            FileNotFoundError: no such checkpoint.
-            CheckpointError: a damaged or foreign file, or a checkpoint of another architecture
-                (the differing option is named).
-        """
-
-        ckpt = load_checkpoint_file(path, "cpu")
-        src = config_of(ckpt, path)
-
-        for option, theirs, ours in (
-            ("encoder", src.encoder, self.cfg.encoder),
-            ("width_mult", src.width_mult, self.cfg.width_mult),
-            ("pose width", pose_width(src), pose_width(self.cfg)),
-        ):
-            if theirs != ours:
-                raise CheckpointError(
-                    f"--init {path}: its {option} is {theirs!r}, this run's is {ours!r}; weights of one "
-                    "architecture cannot start another (choose a checkpoint of this preset's architecture)"
-                )
-        for live, ema, key in (
-            (self.depth_net, self.ema_depth, "ema_depth"),
-            (self.pose_net, self.ema_pose, "ema_pose"),
-        ):
-            load_weights(_unwrap(live), ckpt, key, path)
-            ema.load_state_dict(_unwrap(live).state_dict())
-
     # ----------------------------------------------------------------- the loop
     def _batches(self) -> Iterator[dict[str, torch.Tensor]]:
         while True:
@@ -515,13 +339,6 @@ class Trainer:
                 yield batch
                 if end_of_epoch:
                     break
-
-    def close(self) -> None:
-        """Flush and close the TensorBoard writer (``train`` does at its end; a caller that only
-        runs ``train_step``, such as ``fit``'s probe, calls this before removing the folder)."""
-        if self._writer is not None:
-            self._writer.close()
-            self._writer = None
 
     def _on_signal(self, signum: int, frame: Any) -> None:
         self._stop_signal = signum

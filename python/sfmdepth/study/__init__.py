@@ -1,16 +1,19 @@
 """``sfmdepth study``: an ablation harness — a grid of variants × seeds, evaluated with kitti-eval.
 
 :mod:`.variants` says what a variant is (named and ad-hoc ``TrainConfig`` overrides);
-:mod:`.runner` trains, evaluates and resumes the runs, with the baselines and the held-out split
-(its docstring describes the study folder); :mod:`.report` turns the metrics into statistics over
-seeds and ``study.md|csv|png``; :mod:`.command` is the command line.
+:mod:`.runner` runs the grid, resuming (its docstring describes the study folder); :mod:`.runs`
+trains one run in chunks; :mod:`.scoring` evaluates its checkpoints, the baselines and the
+held-out split; :mod:`.folder` holds the folder's identity (configs, test set, synthetic data);
+:mod:`.report` turns the metrics into statistics over seeds and ``study.md|csv|png``;
+:mod:`.command` is the command line.
 """
 
 from ..config import parse_overrides
 from ..evaluation import METRICS
 from .command import add_arguments, run_from_args
 from .report import BASELINE_CONSTANT, BASELINE_TRUE, STD_NOTE, summarize
-from .runner import StudyStopped, _test_set_id, run_study
+from .folder import _test_set_id
+from .runner import StudyStopped, run_study
 from .variants import (
     DEFAULT_SEEDS,
     DEFAULT_SYNTH,

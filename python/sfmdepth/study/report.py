@@ -56,6 +56,20 @@ def _stats_of_reports(reports: list[dict[str, Any]]) -> dict[str, Any]:
     return {k: _stats([f[k] for f in flats]) for k in keys}
 
 
+def _heldout_summary(reports: dict[str, list[tuple[int, dict[str, Any]]]]) -> dict[str, Any]:
+    """Per variant: seeds and the mean/std/min/max over seeds of every metric on the held-out split."""
+    out: dict[str, Any] = {}
+    for variant, runs in reports.items():
+        if runs:
+            runs = sorted(runs, key=lambda r: r[0])
+            out[variant] = {
+                "n_seeds": len(runs),
+                "seeds": [seed for seed, _ in runs],
+                "metrics": _stats_of_reports([rep for _, rep in runs]),
+            }
+    return out
+
+
 def summarize(
     metrics: dict[str, list[dict[str, Any]]],
     steps: int,
