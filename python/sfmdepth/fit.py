@@ -47,15 +47,12 @@ import time
 from pathlib import Path
 from typing import Any, Optional
 
-import numpy as np
-import torch
-from PIL import Image
 from tqdm import tqdm
 
 from .checkpoint import CHECKPOINT_DIR, LAST_CHECKPOINT, config_of, existing_checkpoints
 from .config import PRESETS, TrainConfig, config_from_preset, parse_overrides
 from .data.folder import VideoFolderDataset
-from .files import lock_folder, write_atomic, write_text_atomic
+from .files import lock_folder, write_text_atomic
 from .fit_budget import NO_NUMBERED_CHECKPOINTS, Planner, depth_reserve_s, probe_step_seconds, steps_for_budget
 from .fit_confidence import frame_confidence
 from .fit_confidence import summary as confidence_summary
@@ -72,7 +69,7 @@ from .fit_folder import (
     write_record,
 )
 from .fit_input import frame_size, intrinsics_json, resolve_input, training_size
-from .geometry import resize_bilinear
+from .fit_output import frame_names, report_confidence, write_confidence_maps
 from .frame_selection import MIN_MOTION_GREY, MIN_USABLE_FRAMES, FrameSelection, describe_unused, select_frames
 from .predict import INFER_FORMATS, infer
 from .synthetic_start import CACHE_ENV, StartInterrupted, synthetic_start
@@ -96,9 +93,6 @@ DEFAULT_FORMATS = ("npy", "disp")
 #: ``--format conf``: fit's own output besides infer's, the per-pixel confidence (fit_confidence).
 CONF_FORMAT = "conf"
 FIT_FORMATS = {**INFER_FORMATS, CONF_FORMAT: f"<name>{CONF_SUFFIX}, the per-pixel confidence (8-bit, 255 = 1)"}
-#: A frame below this confidence is named in the output: on the real clips the confidence of
-#: well-fitted frames is (docs/studies.md "Fitting a clip") well above it.
-LOW_CONFIDENCE = 0.3
 #: Config fields ``fit`` sets itself (from the input and its own options).
 RESERVED = ("dataset", "data", "split", "intrinsics", "steps", "seed", "init", "preset", "checkpoint_every")
 
@@ -300,12 +294,6 @@ def _start(
     return _run(out, record, progress, started, probe=cfg)
 
 
-def _frame_names(dataset: VideoFolderDataset) -> list[str]:
-    """The names ``infer`` gives the frames (a folder's file stems, a video's ``frame_NNNNNN``)."""
-    files = dataset.files
-    return [p.stem for p in files] if files else [f"frame_{i:06d}" for i in range(dataset.num_frames)]
-
-
 def _check_usable(selection: FrameSelection, cfg: TrainConfig, frames_path: Path) -> None:
     """Refuse a clip whose camera moves in too few frames to fit (named, with the way out)."""
     used = selection.used_frames
@@ -360,7 +348,7 @@ def _run(out: Path, record: dict[str, Any], progress: bool, started: float, prob
                 "start it again with --force"
             )
         dataset.use_frames(selection.used_frames)
-        for line in describe_unused(selection, _frame_names(dataset)):
+        for line in describe_unused(selection, frame_names(dataset)):
             print(f"sfmdepth fit: warning: {line}", file=sys.stderr)
     deadline, planner = None, None
     if probe is not None:
@@ -445,7 +433,7 @@ def _run(out: Path, record: dict[str, Any], progress: bool, started: float, prob
         f"({', '.join(formats)}); record in {out / FIT_FILE}",
         file=sys.stderr,
     )
-    _report_confidence(record, _frame_names(dataset))
+    report_confidence(record, frame_names(dataset))
     return 0
 
 
@@ -479,40 +467,8 @@ def _write_depth(
         last, [dataset.frame_uint8(i) for i in range(frames)], dataset.K, used, device=cfg.device, bar=bar
     )
     if CONF_FORMAT in formats:
-        _write_confidence_maps(out / DEPTH_DIR, _frame_names(dataset), maps, dataset)
+        write_confidence_maps(out / DEPTH_DIR, frame_names(dataset), maps, dataset)
     return rows
-
-
-def _report_confidence(record: dict[str, Any], names: list[str]) -> None:
-    """The fit's self-check in words: the median confidence, and the frames that fall well below it."""
-    conf = record["confidence"]
-    if conf["median"] is None:
-        return
-    low = [r for r in conf["per_frame"] if r["confidence"] is not None and r["confidence"] < LOW_CONFIDENCE]
-    print(
-        f"sfmdepth fit: confidence (share of pixels the fitted depth and motion explain better than no motion): "
-        f"median {conf['median']:.2f}, lowest {conf['min']:.2f} (frame {names[conf['frame_of_min']]})",
-        file=sys.stderr,
-    )
-    if low:
-        print(
-            f"sfmdepth fit: warning: {len(low)} of {len(names)} frames have a confidence below {LOW_CONFIDENCE:g} "
-            f"(e.g. {', '.join(names[r['frame']] for r in low[:5])}): their depth is not checked by the video "
-            "(a standing camera, traffic moving with the camera, little texture); treat it with care",
-            file=sys.stderr,
-        )
-
-
-def _write_confidence_maps(folder: Path, names: list[str], maps: list, dataset: VideoFolderDataset) -> None:
-    """``<name>_conf.png``: the per-pixel confidence (``fit_confidence``) as 8-bit grey (255 = 1) at the
-    frames' size; all black for a frame without two neighbours (no check)."""
-    w, h = dataset.full_size
-    for name, conf in zip(names, maps):
-        if conf is None:
-            conf = np.zeros((dataset.height, dataset.width), np.float32)
-        full = resize_bilinear(torch.from_numpy(conf)[None, None], h, w)[0, 0].clamp(0.0, 1.0).numpy()
-        grey = Image.fromarray(np.round(full * 255.0).astype(np.uint8))
-        write_atomic(folder / f"{name}{CONF_SUFFIX}", lambda f, grey=grey: grey.save(f, format="PNG"))
 
 
 # --------------------------------------------------------------------------------- the command
