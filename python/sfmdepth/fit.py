@@ -25,8 +25,8 @@ command (docs/design.md "Fitting a clip"):
    (:mod:`sfmdepth.synthetic_start`).
 3. It writes depth for every frame into ``<out>/depth/`` in ``sfmdepth infer``'s formats
    (``<name>_depth.npy``, ``_depth.png``, ``_disp.png``, ``.ply``, and ``depth_scale.json``; in
-   metres with ``--camera-height``), and checks every frame against its neighbours
-   (:mod:`sfmdepth.fit_confidence`; ``--format conf`` for the per-pixel maps).
+   metres with ``--camera-height`` or a speed, ``--speed-from``), and checks every frame against its
+   neighbours (:mod:`sfmdepth.fit_confidence`; ``--format conf`` for the per-pixel maps).
 
 ``<out>/fit.json`` says what was done (input, frames, the frame selection, preset, steps, seconds,
 the confidence, commit) and how far (``status``: ``starting``, ``training``, ``writing depth``,
@@ -69,7 +69,15 @@ from .fit_folder import (
     write_record,
 )
 from .fit_input import frame_size, intrinsics_json, resolve_input, training_size
-from .fit_output import frame_names, report_confidence, write_confidence_maps
+from .fit_output import (
+    check_speed,
+    frame_names,
+    report_confidence,
+    speed_record,
+    speed_scale_of_fit,
+    write_confidence_maps,
+    write_speed_scale,
+)
 from .frame_selection import MIN_MOTION_GREY, MIN_USABLE_FRAMES, FrameSelection, describe_unused, select_frames
 from .predict import INFER_FORMATS, infer
 from .synthetic_start import CACHE_ENV, StartInterrupted, synthetic_start
@@ -117,6 +125,9 @@ def fit(
     synthetic: Optional[dict[str, Any]] = None,
     min_motion: Optional[float] = None,
     camera_height: Optional[float] = None,
+    speed_from: Optional[str] = None,
+    speed: Optional[float] = None,
+    fps: Optional[float] = None,
 ) -> int:
     """The body of ``sfmdepth fit`` (module docstring); returns the exit code (0 done, 128 +
     signal when interrupted, after which ``resume=True`` continues).
@@ -144,6 +155,9 @@ def fit(
             :func:`~sfmdepth.frame_selection.clip_threshold`; 0 trains on every frame).
         camera_height: The camera's height above the road in metres: the depth files in metres
             (``infer --camera-height``: one scale for the clip from the road plane of its depth).
+        speed_from, speed, fps: A KITTI OXTS folder or a ``time_s,speed_mps`` CSV, or a constant
+            speed (m/s), and the frame rate: the depth files in metres from the pose net's
+            translations between the used frames (:mod:`sfmdepth.speed_scale`).
     """
 
     started = time.monotonic()
@@ -152,7 +166,8 @@ def fit(
         # Options that change the result belong to the recorded fit: refused, never ignored.
         given_opts = {"--force": force, "--steps": steps, "--minutes": minutes, "--init": init, "--set": overrides,
                       "--min-motion": min_motion, "--preset": preset, "--seed": seed, "--format": formats,
-                      "--intrinsics": intrinsics, "--camera": camera, "--camera-height": camera_height}  # fmt: skip
+                      "--intrinsics": intrinsics, "--camera": camera, "--camera-height": camera_height,
+                      "--speed-from": speed_from, "--speed": speed, "--fps": fps}  # fmt: skip
         named = [k for k, v in given_opts.items() if v not in (None, False, {}, ())]
         if named:
             raise ValueError(
@@ -171,6 +186,11 @@ def fit(
         raise ValueError(f"--minutes must be a number > 0 and at most {MAX_MINUTES:g} (a week), got {minutes}")
     if camera_height is not None and not (math.isfinite(camera_height) and camera_height > 0):
         raise ValueError(f"--camera-height must be a height in metres > 0, got {camera_height}")
+    scales = [k for k, v in (("--camera-height", camera_height), ("--speed-from", speed_from), ("--speed", speed))
+              if v is not None]  # fmt: skip
+    if len(scales) > 1:
+        raise ValueError(f"{' and '.join(scales)} are {len(scales)} scales; give one")
+    speed_doc = speed_record(speed_from, speed, fps) if speed_from is not None or speed is not None else None
     if min_motion is not None and not (math.isfinite(min_motion) and min_motion >= 0):
         raise ValueError(f"--min-motion must be a number of grey levels >= 0, got {min_motion}")
     formats = tuple(dict.fromkeys(formats))
@@ -197,7 +217,7 @@ def fit(
                 return _run(out, record, progress, started, probe=None)
             fresh = True
             return _start(out, source, intrinsics, camera, preset, overrides, steps, minutes, seed, init, formats,
-                          progress, cache, synthetic, min_motion, camera_height, started)  # fmt: skip
+                          progress, cache, synthetic, min_motion, camera_height, speed_doc, started)  # fmt: skip
     except BaseException:
         # A start that fails (or is stopped) before the first checkpoint leaves the folder as it was
         # before the command; a folder this command made is removed again.
@@ -225,6 +245,7 @@ def _start(
     synthetic: Optional[dict[str, Any]],
     min_motion: Optional[float],
     camera_height: Optional[float],
+    speed_doc: Optional[dict[str, Any]],
     started: float,
 ) -> int:
     """A new fit in the (checked, locked) folder ``out``: the inputs checked, the record started,
@@ -288,6 +309,7 @@ def _start(
         "formats": list(formats),
         "min_motion": None if min_motion is None else float(min_motion),  # None: the clip's own threshold
         **({"camera_height_m": float(camera_height)} if camera_height is not None else {}),
+        **({"speed": speed_doc} if speed_doc is not None else {}),
         "budget": {"steps": steps} if steps is not None else {"minutes": minutes or DEFAULT_MINUTES},
         "commit": git_commit(),
     }
@@ -339,6 +361,8 @@ def _run(out: Path, record: dict[str, Any], progress: bool, started: float, prob
         selection = select_frames([dataset.frame_uint8(i) for i in range(frames)], record.get("min_motion"))
         _check_usable(selection, cfg, Path(cfg.data))
         record["frame_selection"] = selection.record()
+        if "speed" in record:  # the speed covers the frames, and moves in enough pairs: before training
+            check_speed(record["speed"], dataset, selection.used_frames)
     else:
         selection = FrameSelection.from_record(record["frame_selection"]) if "frame_selection" in record else None
     if selection is not None:
@@ -414,7 +438,7 @@ def _run(out: Path, record: dict[str, Any], progress: bool, started: float, prob
         bar.total = bar.n + 2 * frames  # a run stopped at its deadline has fewer steps to show
         t0 = time.monotonic()
         depth_formats = tuple(f for f in formats if f != CONF_FORMAT)
-        rows = _write_depth(out, cfg, depth_formats, formats, dataset, selection, bar, record.get("camera_height_m"))
+        rows = _write_depth(out, cfg, depth_formats, formats, dataset, selection, bar, record)
     except KeyboardInterrupt:
         where = " while writing the depth" if record["status"] == "writing depth" else ""
         print(f"sfmdepth fit: stopped{where}; continue with: sfmdepth fit --resume --out {out}", file=sys.stderr)
@@ -445,11 +469,18 @@ def _write_depth(
     dataset: VideoFolderDataset,
     selection: Optional[FrameSelection],
     bar: Any,
-    camera_height: Optional[float],
+    record: dict[str, Any],
 ) -> list[dict[str, Any]]:
-    """The depth of every frame (``infer`` of the fit's checkpoint) and the per-frame confidence
-    (``fit_confidence``; its maps with ``--format conf``); returns the confidence rows."""
+    """The depth of every frame (``infer`` of the fit's checkpoint; in metres with the camera's
+    height or a speed) and the per-frame confidence (``fit_confidence``; its maps with ``--format
+    conf``); returns the confidence rows."""
     last = out / RUN_DIR / CHECKPOINT_DIR / LAST_CHECKPOINT
+    frames = dataset.num_frames
+    used = selection.used if selection is not None else [True] * frames
+    speed = None
+    if "speed" in record:  # the clip scale of the pose net between the used frames
+        speed = speed_scale_of_fit(last, dataset, [i for i in range(frames) if used[i]], record["speed"], cfg.device)
+        record["metric_scale"] = {k: speed[k] for k in ("scale", "clip_scale", "spread", "pairs_used", "speed_source")}
     infer(
         last,
         cfg.data,
@@ -459,10 +490,11 @@ def _write_depth(
         intrinsics=out / INTRINSICS_FILE,
         overwrite=True,
         bar=bar,
-        camera_height=camera_height,
+        camera_height=record.get("camera_height_m"),
+        depth_scale=None if speed is None else speed["clip_scale"],
     )
-    frames = dataset.num_frames
-    used = selection.used if selection is not None else [True] * frames
+    if speed is not None:
+        write_speed_scale(out / DEPTH_DIR, speed)
     rows, maps = frame_confidence(
         last, [dataset.frame_uint8(i) for i in range(frames)], dataset.K, used, device=cfg.device, bar=bar
     )
@@ -552,4 +584,7 @@ def run_from_args(args: argparse.Namespace) -> int:
         cache=args.cache,
         min_motion=args.min_motion,
         camera_height=args.camera_height,
+        speed_from=args.speed_from,
+        speed=args.speed,
+        fps=args.fps,
     )

@@ -1,21 +1,27 @@
 """What ``sfmdepth fit`` writes and says after training, besides ``infer``'s depth files: the
-frames' names, the per-pixel confidence maps (``--format conf``) and the confidence report
-(docs/design.md "Fitting a clip")."""
+frames' names, the per-pixel confidence maps (``--format conf``), the confidence report, and the
+clip scale of ``--speed-from`` / ``--speed`` (docs/design.md "Fitting a clip", "Depth in metres")."""
 
 from __future__ import annotations
 
+import json
+import math
 import sys
 from pathlib import Path
-from typing import Any
+from typing import Any, Optional
 
 import numpy as np
 import torch
 from PIL import Image
 
 from .data.folder import VideoFolderDataset
-from .files import write_atomic
+from .distributed import resolve_device
+from .files import write_atomic, write_text_atomic
 from .fit_folder import CONF_SUFFIX
 from .geometry import resize_bilinear
+from .poses import load_pose_model, trajectory_from_frames
+from .predict import SCALE_FILE
+from .speed_scale import TIMESTAMPS, frame_times, read_speed, speed_note, speed_scale_doc, translation_norms
 
 #: A frame below this confidence is named in the output: on the real clips the confidence of
 #: well-fitted frames is (docs/studies.md "Fitting a clip") well above it.
@@ -58,3 +64,53 @@ def write_confidence_maps(folder: Path, names: list[str], maps: list, dataset: V
         full = resize_bilinear(torch.from_numpy(conf)[None, None], h, w)[0, 0].clamp(0.0, 1.0).numpy()
         grey = Image.fromarray(np.round(full * 255.0).astype(np.uint8))
         write_atomic(folder / f"{name}{CONF_SUFFIX}", lambda f, grey=grey: grey.save(f, format="PNG"))
+
+
+# --------------------------------------------------------------------------------- metres from a speed
+def speed_record(speed_from: Optional[str], speed: Optional[float], fps: Optional[float]) -> dict[str, Any]:
+    """``fit.json``'s ``speed`` of ``--speed-from`` / ``--speed`` / ``--fps``, the speed checked
+    (a file's problems named) before anything is written."""
+    if fps is not None and not (math.isfinite(fps) and fps > 0):
+        raise ValueError(f"--fps must be a finite number > 0, got {fps}")
+    read_speed(speed_from, speed)
+    return {"speed_from": None if speed_from is None else str(Path(speed_from).resolve()), "speed_mps": speed,
+            "fps": fps}  # fmt: skip
+
+
+def _speed_times(record: dict[str, Any], dataset: VideoFolderDataset, used: list[int]) -> tuple[Any, Any, str]:
+    """The speed and the used frames' times (``speed_scale.frame_times``; a frame folder's
+    ``../timestamps.txt`` where there is one)."""
+    names = frame_names(dataset)
+    data = dataset.path
+    stamps = data.parent / TIMESTAMPS if data.is_dir() else None
+    speed = read_speed(record["speed_from"], record["speed_mps"])
+    return frame_times(speed, [names[i] for i in used], used, record["fps"], stamps)
+
+
+def check_speed(record: dict[str, Any], dataset: VideoFolderDataset, used: list[int]) -> None:
+    """Before training: the speed covers the used frames, and enough pairs of them move by the
+    speed (the net's translations, unknown yet, are taken as 1: only the speed's rule is checked)."""
+    speed, times, how = _speed_times(record, dataset, used)
+    speed_scale_doc(speed, [frame_names(dataset)[i] for i in used], times, np.ones(len(used) - 1), how)
+
+
+def speed_scale_of_fit(
+    checkpoint: Path, dataset: VideoFolderDataset, used: list[int], record: dict[str, Any], device: str
+) -> dict[str, Any]:
+    """The clip scale of the fit's pose net against the speed (``speed_scale.speed_scale_doc``):
+    its translations between consecutive used frames (the triplets it was trained on)."""
+    speed, times, how = _speed_times(record, dataset, used)
+    dev = resolve_device(device)
+    net, _ = load_pose_model(checkpoint, dev)
+    traj = trajectory_from_frames(net, [dataset.frame_uint8(i) for i in used], dev)
+    doc = speed_scale_doc(speed, [frame_names(dataset)[i] for i in used], times, translation_norms(traj), how)
+    return {**doc, "pairs_of": "consecutive frames fit trained on (frame_selection)"}
+
+
+def write_speed_scale(depth_dir: Path, doc: dict[str, Any]) -> None:
+    """``depth_scale.json`` of depth written with the speed's clip scale (``infer --depth-scale``
+    wrote it as a factor): the speed's record, with infer's formats."""
+    path = depth_dir / SCALE_FILE
+    written = json.loads(path.read_text())
+    doc = {**doc, "note": speed_note(doc), "formats": written.get("formats")}
+    write_text_atomic(path, json.dumps(doc, indent=1, sort_keys=True) + "\n")

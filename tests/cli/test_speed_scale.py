@@ -378,3 +378,83 @@ def test_poses_speed_from_the_real_oxts_of_drive_0013(tmp_path, tiny_checkpoint,
     dist = 0.5 * (np.array(v[1:]) + v[:-1]) * np.diff(secs)  # the car drives ~11 m/s: every pair moves
     assert side["metric_scale"]["clip_scale"] == pytest.approx(float(np.median(dist / norms)), rel=1e-6)
     assert side["metric_scale"]["speed_source"] == f"OXTS {drive / 'oxts'}"
+
+
+# --- fit --------------------------------------------------------------------------------------------
+
+
+def _clip(tmp_path: Path) -> tuple[Path, Path]:
+    """8 frames of a noise texture sliding sideways (40x70; every frame moves, so fit uses all) and
+    their intrinsics."""
+    base = (np.random.default_rng(0).random((40, 90, 3)) * 255).astype(np.uint8)
+    folder = tmp_path / "clip"
+    folder.mkdir()
+    for i in range(8):
+        save_png_atomic(folder / f"{i:010d}.png", np.ascontiguousarray(base[:, i : i + 70].transpose(2, 0, 1)))
+    intr = tmp_path / "intr.json"
+    intr.write_text(json.dumps({"fx": 50.0, "fy": 48.0, "cx": 35.0, "cy": 20.0}))
+    return folder, intr
+
+
+def _fit(folder: Path, intr: Path, out: Path, *extra: str) -> int:
+    args = ["fit", str(folder), "--intrinsics", str(intr), "--out", str(out), "--preset", "cpu-tiny", "--steps", "1"]
+    return cli.main([*args, "--init", "none", "--threads", "1", "--no-progress", *extra])
+
+
+def test_fit_speed_writes_the_depth_in_metres(tmp_path, one_torch_thread):
+    # fit's clip scale is that of its pose net between the used frames (here all 8: the texture
+    # slides by a pixel a frame), so `poses --speed 5 --fps 10` on the fit's checkpoint must find the
+    # same scale; the depth files must be the relative depth (infer, no scale) times it.
+    folder, intr = _clip(tmp_path)
+    out = tmp_path / "fit"
+    assert _fit(folder, intr, out, "--speed", "5", "--fps", "10") == 0
+    record = json.loads((out / "fit.json").read_text())
+    assert record["frame_selection"]["frames_used"] == 8
+    assert record["speed"] == {"speed_from": None, "speed_mps": 5.0, "fps": 10.0}
+    doc = json.loads((out / "depth" / "depth_scale.json").read_text())
+    assert doc["scale"] == "speed" and len(doc["pairs_used"]) == 7 and doc["note"].startswith("metres, from the speed")
+    assert record["metric_scale"]["clip_scale"] == doc["clip_scale"]
+    ckpt = out / "run" / "checkpoints" / "last.pt"
+    argv = ["poses", str(folder), "--checkpoint", str(ckpt), "--device", "cpu", "--out", str(tmp_path / "t.txt")]
+    assert cli.main([*argv, "--speed", "5", "--fps", "10"]) == 0
+    side = json.loads((tmp_path / "t.txt.json").read_text())["metric_scale"]
+    assert side["clip_scale"] == pytest.approx(doc["clip_scale"], rel=1e-9)
+    rel = tmp_path / "rel"
+    assert cli.main(["infer", str(folder), "--checkpoint", str(ckpt), "--out", str(rel), "--format", "npy"]) == 0
+    for name in ("0000000000", "0000000005"):
+        metres, units = np.load(out / "depth" / f"{name}_depth.npy"), np.load(rel / f"{name}_depth.npy")
+        np.testing.assert_allclose(metres, units * np.float32(doc["clip_scale"]), rtol=1e-5)
+
+
+@pytest.mark.parametrize(
+    "extra, message",
+    [
+        (["--speed", "5", "--camera-height", "1.65"], "--camera-height and --speed are 2 scales; give one"),
+        (["--speed-from", "bad.csv"], "bad.csv line 1: the header must be 'time_s,speed_mps'"),
+        (["--speed", "5", "--fps", "0"], "--fps must be a finite number > 0, got 0"),
+        # 8 frames at 10 fps end at 0.7 s, the CSV at 0.5 s: checked before training.
+        (["--speed-from", "short.csv", "--fps", "10"], "frame 0000000006 at 0.6 s is outside the CSV's times"),
+        # Standing still (0 m/s throughout): no pair moves by the speed, refused before training.
+        (["--speed-from", "stand.csv", "--fps", "10"], "the camera moves in 0 of 7 pairs of frames"),
+    ],
+)
+def test_fit_speed_refusals_come_before_training(extra, message, tmp_path, capsys, one_torch_thread):
+    folder, intr = _clip(tmp_path)
+    _csv(tmp_path / "bad.csv", "t,v\n0,1\n")
+    _csv(tmp_path / "short.csv", "time_s,speed_mps\n0,5\n0.5,5\n")
+    _csv(tmp_path / "stand.csv", "time_s,speed_mps\n0,0\n1,0\n")
+    extra = [str(tmp_path / e) if e.endswith(".csv") else e for e in extra]
+    out = tmp_path / "fit"
+    assert _fit(folder, intr, out, *extra) == cli.EXIT_ERROR
+    err = capsys.readouterr().err
+    assert message in err and "Traceback" not in err
+    assert not out.exists()  # a refused start removes the folder it made: nothing was trained
+
+
+def test_fit_resume_refuses_a_speed(tmp_path, capsys, one_torch_thread):
+    # The speed belongs to the recorded fit: --resume with one is refused by name, never ignored.
+    folder, intr = _clip(tmp_path)
+    out = tmp_path / "fit"
+    argv = ["fit", "--resume", "--out", str(out), "--no-progress", "--threads", "1", "--speed", "5"]
+    assert cli.main(argv) == cli.EXIT_ERROR
+    assert "--speed would change it" in capsys.readouterr().err
