@@ -14,7 +14,11 @@ stop-and-go world, never on one):
 
 Metres (issue 30): every fit is also scored without median scaling after ``infer --camera-height``
 (``--camera-height``, default 1.65 m: KITTI's colour cameras and the synthetic rig), with the
-clip scale against the LiDAR median ratio (kitti-eval's scale report: 1.0 = right).
+clip scale against the LiDAR median ratio (kitti-eval's scale report: 1.0 = right). With
+``--speed-from oxts`` the clips that have OXTS records (``0013``) are also scored in metres from
+the speed: ``sfmdepth poses --speed-from <drive>/oxts`` on the fit's checkpoint gives the clip
+scale (the pose net's translations against the distance driven), the depth is written with it
+(``infer --depth-scale``) and scored without median scaling.
 
 Every fit gets a frame folder and the calibration (``--intrinsics``), ``--threads`` and a
 ``--steps`` budget (reproducible) or ``--minutes``; ``--fit-args`` adds options (e.g.
@@ -108,6 +112,33 @@ def plot_confidence(out: Path, png: Path, variants: list[str]) -> None:
     print(f"wrote {png}")
 
 
+def score_speed(fit_dir: Path, frames: Path, oxts: Path, root: Path, split: Path, tmp: Path, threads: int) -> dict:
+    """Metres from the OXTS speed: the clip scale of ``poses --speed-from`` on the fit's checkpoint,
+    the depth written with it and scored without median scaling (the LiDAR ratio: 1 = right)."""
+    import warpcore.kitti
+
+    from sfmdepth.evaluation import frames_as_predictions
+    from sfmdepth.predict import infer
+
+    ckpt = fit_dir / "run" / "checkpoints" / "last.pt"
+    traj = tmp / "speed_traj.txt"
+    sfmdepth(["poses", str(frames), "--checkpoint", str(ckpt), "--out", str(traj), "--speed-from", str(oxts),
+              "--device", "cpu", "--threads", str(threads)])  # fmt: skip
+    doc = json.loads((tmp / "speed_traj.txt.json").read_text())["metric_scale"]
+    infer(ckpt, frames, tmp / "speed_metres", formats=("npy",), depth_scale=doc["clip_scale"], device="cpu")
+    frames_as_predictions(tmp / "speed_metres", split, tmp / "spred")
+    report = warpcore.kitti.evaluate(tmp / "spred", root, split=split, pred_kind="depth", median=False)
+    ratios = report.get("scale_ratios") or {}
+    return {
+        "speed_clip_scale": doc["clip_scale"],
+        "speed_spread": doc["spread"],
+        "speed_pairs_used": len(doc["pairs_used"]),
+        "speed_abs_rel": report["abs_rel"],
+        "speed_scale_ratio_median": ratios.get("median"),
+        "speed_scale_ratio_spread": ratios.get("std_over_median"),
+    }
+
+
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--out", type=Path, required=True)
@@ -122,6 +153,8 @@ def main() -> int:
     ap.add_argument("--stopgo-frames", type=int, default=80)
     ap.add_argument("--stopgo-world", type=Path, help="a synthetic world already rendered, instead of <out>/world")
     ap.add_argument("--camera-height", type=float, default=1.65, help="metres; 0: no metric scoring")
+    ap.add_argument("--speed-from", choices=("none", "oxts"), default="none",
+                    help="oxts: also score metres from the OXTS speed on the clips that have it (0013)")  # fmt: skip
     ap.add_argument("--plot", type=Path, help="only draw the confidence plot of the fits under --out into PNG")
     ap.add_argument("--plot-variants", nargs="+", default=["default"], help="the variants (--name) the plot shows")
     args = ap.parse_args()
@@ -180,6 +213,13 @@ def main() -> int:
                         metric["per_image_abs_error_median"] = float(np.median(np.abs(np.array(r) - 1.0)))
                     except ValueError as exc:
                         metric["per_image_error"] = str(exc)
+                    if (Path(tmp) / "metres" / "depth_scale.json").is_file():
+                        metric["clip_scale"] = json.loads((Path(tmp) / "metres" / "depth_scale.json").read_text())[
+                            "clip_scale"
+                        ]
+                oxts = frames.parent.parent / "oxts"
+                if args.speed_from == "oxts" and oxts.is_dir():
+                    speed = score_speed(out, frames, oxts, root, split, Path(tmp), args.threads)
             conf = {r["frame"]: r["confidence"] for r in fit.get("confidence", {}).get("per_frame", [])}
             sel = fit.get("frame_selection", {}).get("per_frame")
             per_frame = []
@@ -196,6 +236,10 @@ def main() -> int:
             if len(pairs) > 2:
                 row["conf_abs_rel_corr"] = float(np.corrcoef(np.array(pairs).T)[0, 1])
             row["unused_frames"] = fit.get("frame_selection", {}).get("unused_ranges")
+            if metric is not None and "clip_scale" in metric:
+                row["camera_height_clip_scale"] = metric["clip_scale"]
+            if args.speed_from == "oxts" and oxts.is_dir():
+                row.update(speed)
             if metric is not None and "error" not in metric:
                 ratios = metric.get("scale_ratios") or {}
                 row["metric_abs_rel"] = metric["abs_rel"]
@@ -216,6 +260,10 @@ def main() -> int:
                           f"{row['scale_ratio_median']}")  # fmt: skip
             elif "metric_error" in row:
                 extra += f"  metres: {row['metric_error'][:80]}"
+            if "speed_clip_scale" in row:
+                extra += (f"  speed: scale {row['speed_clip_scale']:.4g} (camera height "
+                          f"{row.get('camera_height_clip_scale', float('nan')):.4g}), AbsRel {row['speed_abs_rel']:.4f}, "
+                          f"LiDAR/pred {row['speed_scale_ratio_median']:.4f}")  # fmt: skip
             print(f"{clip} {args.name} seed {seed}: AbsRel {row['abs_rel']:.4f}  d<1.25 {row['a1']:.3f}{extra}  "
                   f"{row['steps']} steps  unused {row['unused_frames']}  corr(conf, AbsRel) "
                   f"{row.get('conf_abs_rel_corr', float('nan')):+.2f}", flush=True)  # fmt: skip
