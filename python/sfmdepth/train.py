@@ -189,6 +189,10 @@ class Trainer(TrainerState, TrainerLogging):
                 f"{cfg.batch_size} per process ({self.info.world_size} processes)"
             )
         self.step = 0
+        #: Seconds spent in training steps over the whole run, resumes included (in the checkpoint):
+        #: fetching the batch, forward, backward, optimiser, EMA, the log; not checkpoint writes.
+        #: A study's --minutes budget counts these.
+        self.train_seconds = 0.0
         self.epoch = 0
         self.batch_in_epoch = 0
         self._stop_signal: int | None = None
@@ -355,7 +359,8 @@ class Trainer(TrainerState, TrainerLogging):
         0 when done; ``128 + signum`` when SIGINT/SIGTERM stopped the run (after writing
         ``last.pt``). A non-finite loss raises :class:`NonFiniteLossError`. ``bar``: a tqdm bar
         of a larger job (``sfmdepth fit``) to advance by one per step instead of the run's own.
-        ``deadline``: a ``time.monotonic()`` value after which no step starts (``fit --minutes``);
+        ``deadline``: a ``time.monotonic()`` value after which no step starts (``fit --minutes``,
+        and ``study --minutes`` per chunk);
         the run then ends as if done, ``last.pt`` written, with ``self.step`` short of the target.
         ``replan``: called after every step with the step reached; returns the run's new total
         (``cfg.steps``, which the learning-rate schedule and the checkpoints follow; ``fit
@@ -389,7 +394,9 @@ class Trainer(TrainerState, TrainerLogging):
             while self.step < target and self._stop_signal is None:
                 if deadline is not None and time.monotonic() >= deadline:
                     break
+                started = time.perf_counter()
                 losses = self.train_step(next(batches))
+                self.train_seconds += time.perf_counter() - started
                 bar.update(1)
                 bar.set_postfix(loss=f"{float(losses['total']):.4f}", refresh=False)
                 if replan is not None:

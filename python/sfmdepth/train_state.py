@@ -72,6 +72,7 @@ class TrainerState:
             "format": CHECKPOINT_FORMAT,
             "config": self.cfg.to_dict(),
             "step": self.step,
+            "train_seconds": self.train_seconds,
             "epoch": self.epoch,
             "batch_in_epoch": self.batch_in_epoch,
             "world_size": self.info.world_size,
@@ -103,6 +104,8 @@ class TrainerState:
         self.ema_pose.load_state_dict(ckpt["ema_pose"])
         self.optimizer.load_state_dict(ckpt["optimizer"])
         self.step, self.epoch, self.batch_in_epoch = ckpt["step"], ckpt["epoch"], ckpt["batch_in_epoch"]
+        # A checkpoint written before the count existed restarts it at 0.
+        self.train_seconds = float(ckpt.get("train_seconds", 0.0))
         _set_rng_state(ckpt["rng"])
 
     def save_checkpoint(self, name: str | None = None) -> Path | None:

@@ -33,13 +33,29 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
         default=",".join(map(str, DEFAULT_SEEDS)),
         help="comma-separated training seeds (default: %(default)s)",
     )
-    p.add_argument("--steps", type=int, default=DEFAULT_STEPS, help="training steps per run (default: %(default)s)")
+    p.add_argument(
+        "--steps",
+        type=int,
+        default=None,
+        help=f"training steps per run (default: {DEFAULT_STEPS}; with --minutes: unbounded)",
+    )
+    p.add_argument(
+        "--minutes",
+        type=float,
+        default=None,
+        metavar="M",
+        help="training minutes per run: its steps' own time, not the evaluation nor the checkpoint writes. "
+        "With --steps a run stops at whichever comes first; alone the steps are unbounded and --eval-every "
+        "is required. A minutes run is not reproducible step for step on another machine (its length "
+        "follows the clock); an interrupted one resumes with the minutes it has left",
+    )
     p.add_argument(
         "--eval-every",
         type=int,
         default=None,
         help="steps between evaluated checkpoints, a divisor of --steps (default: steps/4 when "
-        "4 divides steps, else steps); step 0 (untrained) is always evaluated",
+        "4 divides steps, else steps); step 0 (untrained) is always evaluated, and the step a "
+        "--minutes run ended at",
     )
     p.add_argument("--preset", default="cpu-small", choices=sorted(config.PRESETS), help="training preset")
     g = p.add_argument_group("data (default: a synthetic set rendered into <out>/data)")
@@ -71,6 +87,12 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
         action="store_true",
         help="keep every numbered checkpoint (default: after evaluation only last.pt and the final "
         "step_<steps>.pt stay; each is ~190 MB)",
+    )
+    p.add_argument(
+        "--report-only",
+        action="store_true",
+        help="train and score no run: write the report (study.md|json|csv, study.png, minutes.png) of the "
+        "runs already finished in --out, with the study's other options as given when it ran",
     )
     p.add_argument("--no-progress", action="store_true", help="no tqdm bar")
 
@@ -107,7 +129,7 @@ def run_from_args(args: argparse.Namespace) -> int:
             args.out,
             specs,
             seeds,
-            args.steps,
+            args.steps if args.steps is not None or args.minutes is not None else DEFAULT_STEPS,
             args.eval_every,
             preset=args.preset,
             data=args.data,
@@ -121,11 +143,14 @@ def run_from_args(args: argparse.Namespace) -> int:
             keep_checkpoints=args.keep_checkpoints,
             heldout_split=args.heldout_split,
             heldout_data=args.heldout_data,
+            minutes=args.minutes,
+            report_only=args.report_only,
         )
     except StudyStopped as exc:
         print(f"sfmdepth study: {exc}", file=sys.stderr)
         return exc.rc
     out = Path(args.out)
     print((out / "study.md").read_text())
-    print(f"wrote {out / 'study.md'}, study.json, study.csv" + (", study.png" if (out / "study.png").exists() else ""))
+    figures = "".join(f", {name}" for name in ("study.png", "minutes.png") if (out / name).exists())
+    print(f"wrote {out / 'study.md'}, study.json, study.csv{figures}")
     return 0 if doc["complete"] else 1

@@ -1,12 +1,12 @@
-"""The study's report: statistics over seeds, ``study.md``, ``study.csv`` and ``study.png`` (written
-by :func:`sfmdepth.study.runner.run_study` after every finished run)."""
+"""The study's report: statistics over seeds, ``study.md``, ``study.csv`` and the figures of
+:mod:`.plots` (``study.png``, ``minutes.png``), written by :func:`sfmdepth.study.runner.run_study`
+after every finished run."""
 
 from __future__ import annotations
 
 import csv
 import io
 import json
-import sys
 from pathlib import Path
 from typing import Any
 
@@ -20,16 +20,14 @@ from ..evaluation import (
     flat_metrics,
     region_key,
 )
-from ..files import write_atomic, write_text_atomic
+from ..files import write_text_atomic
+from .budget import MINUTES_NOTE
+from .plots import plot_minutes, plot_steps
 from .variants import VARIANT_LABELS
 
 BASELINE_CONSTANT = "constant depth"
 BASELINE_TRUE = "true depth (ceiling)"
 STD_NOTE = "mean ± std over seeds; std is the sample standard deviation (ddof = 1), shown as n/a for a single seed"
-
-
-def _expected_steps(steps: int, eval_every: int) -> list[int]:
-    return list(range(0, steps + 1, eval_every))
 
 
 def _write_json(path: Path, obj: Any) -> None:
@@ -70,18 +68,20 @@ def _heldout_summary(reports: dict[str, list[tuple[int, dict[str, Any]]]]) -> di
     return out
 
 
+def _final_step(m: dict[str, Any]) -> int:
+    """The step a run's training ended at (``metrics.json`` before minutes budgets: its last step)."""
+    return int(m.get("final_step", max(int(k) for k in m["steps"])))
+
+
 def summarize(
-    metrics: dict[str, list[dict[str, Any]]],
-    steps: int,
-    eval_every: int,
-    overrides: dict[str, dict[str, Any]] | None = None,
+    metrics: dict[str, list[dict[str, Any]]], overrides: dict[str, dict[str, Any]] | None = None
 ) -> dict[str, Any]:
-    """Per variant: seeds, and per step the mean/std/min/max and per-seed values of every metric.
+    """Per variant: seeds, per evaluated step the mean/std/min/max and per-seed values of every
+    metric, and the same at each run's final checkpoint (``final``; under a minutes budget the seeds
+    end at different steps, so ``steps`` holds only the steps every seed reached).
 
     Args:
         metrics: variant -> the ``metrics.json`` documents of its finished runs.
-        steps: Training steps of the runs.
-        eval_every: Steps between evaluated checkpoints.
         overrides: variant -> its config overrides (recorded as given).
     """
     out: dict[str, Any] = {}
@@ -89,19 +89,43 @@ def summarize(
         if not runs:
             continue
         runs = sorted(runs, key=lambda m: m["seed"])
-        per_step = {}
-        for step in _expected_steps(steps, eval_every):
-            key = str(step)
-            per_step[key] = _stats_of_reports([m["steps"][key] for m in runs])
+        common = set.intersection(*(set(m["steps"]) for m in runs))
+        per_step = {key: _stats_of_reports([m["steps"][key] for m in runs]) for key in sorted(common, key=int)}
         sps = [m["seconds_per_step"] for m in runs if m.get("seconds_per_step") is not None]
+        seconds = [m["train_seconds"] for m in runs if m.get("train_seconds") is not None]
         out[variant] = {
             "n_seeds": len(runs),
             "seeds": [m["seed"] for m in runs],
             "overrides": (overrides or {}).get(variant),
             "seconds_per_step": _stats(sps) if sps else None,
+            "final_steps": _stats([float(_final_step(m)) for m in runs]),
+            "train_seconds": _stats(seconds) if len(seconds) == len(runs) else None,
+            "final": _stats_of_reports([m["steps"][str(_final_step(m))] for m in runs]),
             "steps": per_step,
         }
     return out
+
+
+def study_eval_steps(summary: dict[str, Any]) -> list[int]:
+    """The evaluated steps of the report's per-step tables: every step some variant's seeds all reached."""
+    return sorted({int(k) for v in summary.values() for k in v["steps"]})
+
+
+def run_rows(metrics: dict[str, list[dict[str, Any]]]) -> list[dict[str, Any]]:
+    """Per run: variant, seed, the step it ended at, its training seconds (its steps' own time) and
+    per evaluated checkpoint its step and the training seconds then."""
+    return [
+        {
+            "variant": variant,
+            "seed": m["seed"],
+            "steps": _final_step(m),
+            "train_seconds": m.get("train_seconds"),
+            "seconds_per_step": m.get("seconds_per_step"),
+            "checkpoints": m.get("checkpoints"),
+        }
+        for variant, runs in metrics.items()
+        for m in sorted(runs, key=lambda m: m["seed"])
+    ]
 
 
 def _fmt(stat: dict[str, Any] | None, digits: int = 4) -> str:
@@ -122,10 +146,10 @@ _REGION_COLUMNS = (
 )
 
 
-def _region_markdown(doc: dict[str, Any], final: str) -> list[str]:
-    """The moving-objects table (final step), when the reports have region rows."""
+def _region_markdown(doc: dict[str, Any]) -> list[str]:
+    """The moving-objects table (each run's final checkpoint), when the reports have region rows."""
     key = region_key("moving", "abs_rel")
-    if not any(key in v["steps"][final] for v in doc["variants"].values()):
+    if not any(key in v["final"] for v in doc["variants"].values()):
         return []
     cols = ["variant", "seeds"] + [label for label, _ in _REGION_COLUMNS]
     lines = [
@@ -135,7 +159,7 @@ def _region_markdown(doc: dict[str, Any], final: str) -> list[str]:
         "|" + "---|" * len(cols),
     ]
     for name, v in doc["variants"].items():
-        stats = v["steps"][final]
+        stats = v["final"]
         lines.append(
             "| " + " | ".join([name, str(v["n_seeds"])] + [_fmt(stats.get(k)) for _, k in _REGION_COLUMNS]) + " |"
         )
@@ -174,7 +198,8 @@ def _per_step_markdown(doc: dict[str, Any]) -> list[str]:
     eval_steps = [str(s) for s in doc["eval_steps"]]
     lines: list[str] = []
     for title, key in _PER_STEP:
-        if not all(key in v["steps"][s] for v in doc["variants"].values() for s in eval_steps):
+        # A step some variant's seeds did not all reach (a minutes budget) is a "–" cell.
+        if not all(key in v["steps"][s] for v in doc["variants"].values() for s in eval_steps if s in v["steps"]):
             continue
         lines += [
             f"## {title} at every evaluated step",
@@ -183,24 +208,43 @@ def _per_step_markdown(doc: dict[str, Any]) -> list[str]:
             "|" + "---|" * (len(eval_steps) + 1),
         ]
         for name, v in doc["variants"].items():
-            lines.append(f"| {name} | " + " | ".join(_fmt(v["steps"][s][key]) for s in eval_steps) + " |")
+            lines.append(f"| {name} | " + " | ".join(_fmt(v["steps"].get(s, {}).get(key)) for s in eval_steps) + " |")
         lines.append("")
     return lines[:-1]
 
 
+def _runs_markdown(doc: dict[str, Any]) -> list[str]:
+    """Per run: the step its training ended at and its training time (its steps' own time, without
+    evaluation and checkpoint writes)."""
+    lines = [
+        "",
+        "## Training time per run",
+        "",
+        "| variant | seed | steps | training seconds | s/step |",
+        "|---|---|---|---|---|",
+    ]
+    for r in doc["runs"]:
+        seconds, sps = r.get("train_seconds"), r.get("seconds_per_step")
+        cells = [r["variant"], str(r["seed"]), str(r["steps"])]
+        cells += ["–" if seconds is None else f"{seconds:.1f}", "–" if sps is None else f"{sps:.3f}"]
+        lines.append("| " + " | ".join(cells) + " |")
+    return lines
+
+
 def _markdown(doc: dict[str, Any]) -> str:
-    steps, final = doc["steps"], str(doc["steps"])
     cols = ["variant", "seeds"] + [LABELS[k] for k in METRICS]
-    lines = [f"# sfmdepth study — kitti-eval after {steps} steps", ""]
+    lines = [f"# sfmdepth study — kitti-eval after {doc['budget']}", ""]
     if not doc["complete"]:
         lines += [f"_In progress: {doc['runs_done']} of {doc['runs_total']} runs finished._", ""]
     lines += ["| " + " | ".join(cols) + " |", "|" + "---|" * len(cols)]
     for name, v in doc["variants"].items():
-        cells = [name, str(v["n_seeds"])] + [_fmt(v["steps"][final][k]) for k in METRICS]
+        cells = [name, str(v["n_seeds"])] + [_fmt(v["final"][k]) for k in METRICS]
         lines.append("| " + " | ".join(cells) + " |")
     for name, rep in (doc.get("baselines") or {}).items():
         cells = [f"_{name}_", "–"] + [f"{rep[k]:.4f}" for k in METRICS]
         lines.append("| " + " | ".join(cells) + " |")
+    if doc.get("minutes") is not None:
+        lines += ["", MINUTES_NOTE.format(minutes=doc["minutes"])]
     lines += [
         "",
         f"Values are {STD_NOTE}. AbsRel, SqRel, RMSE, RMSElog: lower is better; δ: higher is "
@@ -208,13 +252,14 @@ def _markdown(doc: dict[str, Any]) -> str:
         f"frames; baselines (italic) are evaluated once on the same split.",
         "",
     ]
-    lines += _region_markdown(doc, final)
+    lines += _region_markdown(doc)
     lines += _per_step_markdown(doc)
+    lines += _runs_markdown(doc)
     ho = doc.get("heldout")
     if ho:
         lines += [
             "",
-            f"## Held-out split: the final checkpoint (step {steps}) on frames outside training and tuning",
+            "## Held-out split: each run's final checkpoint on frames outside training and tuning",
             "",
             "| " + " | ".join(cols) + " |",
             "|" + "---|" * len(cols),
@@ -246,18 +291,20 @@ def _markdown(doc: dict[str, Any]) -> str:
     return "\n".join(lines)
 
 
-def _csv(metrics: dict[str, list[dict[str, Any]]], steps: int, eval_every: int) -> str:
+def _csv(metrics: dict[str, list[dict[str, Any]]]) -> str:
     buf = io.StringIO()
     w = csv.writer(buf, lineterminator="\n")
     reports = [rep for runs in metrics.values() for m in runs for rep in m["steps"].values()]
     region_cols = [k for k in REGION_KEYS if any(k in flat_metrics(r) for r in reports)]
-    w.writerow(["variant", "seed", "step", *METRICS, *region_cols, "n_frames", "seconds_per_step"])
+    w.writerow(["variant", "seed", "step", *METRICS, *region_cols, "n_frames", "seconds_per_step", "train_seconds"])
     for variant, runs in metrics.items():
         for m in sorted(runs, key=lambda m: m["seed"]):
-            for step in _expected_steps(steps, eval_every):
-                rep = m["steps"][str(step)]
+            seconds = {str(c["step"]): c["train_seconds"] for c in m.get("checkpoints") or []}
+            for step in sorted(m["steps"], key=int):
+                rep = m["steps"][step]
                 flat = flat_metrics(rep)
                 sps = m.get("seconds_per_step")
+                at = seconds.get(step)
                 w.writerow(
                     [
                         variant,
@@ -267,58 +314,16 @@ def _csv(metrics: dict[str, list[dict[str, Any]]], steps: int, eval_every: int) 
                         *(repr(flat[k]) if k in flat else "" for k in region_cols),
                         rep.get("n_frames", ""),
                         "" if sps is None else repr(float(sps)),
+                        "" if at is None else repr(float(at)),
                     ]
                 )
     return buf.getvalue()
 
 
-def _plot(doc: dict[str, Any], path: Path) -> bool:
-    """AbsRel vs step per variant (mean, min–max band over seeds), baselines dashed; False without matplotlib."""
-    try:  # matplotlib is optional here: without it the study writes no plot
-        import matplotlib
-
-        matplotlib.use("Agg")
-        import matplotlib.pyplot as plt
-    except ImportError as exc:
-        print(f"sfmdepth study: no plot ({exc}); install matplotlib", file=sys.stderr)
-        return False
-    xs = doc["eval_steps"]
-    moving = region_key("moving", "abs_rel")
-    panels = [("abs_rel", "AbsRel (kitti-eval, lower is better)")]
-    if all(moving in v["steps"][str(s)] for v in doc["variants"].values() for s in xs):
-        panels.append((moving, "moving-pixel AbsRel"))
-    fig, axes = plt.subplots(1, len(panels), figsize=(7 * len(panels), 4.5), dpi=120, squeeze=False)
-    for ax, (key, ylabel) in zip(axes[0], panels):
-        for name, v in doc["variants"].items():
-            stats = [v["steps"][str(s)][key] for s in xs]
-            mean = [s["mean"] for s in stats]
-            (line,) = ax.plot(xs, mean, marker="o", ms=3, label=f"{name} (n={v['n_seeds']})")
-            if v["n_seeds"] > 1:
-                ax.fill_between(
-                    xs, [s["min"] for s in stats], [s["max"] for s in stats], color=line.get_color(), alpha=0.2, lw=0
-                )
-        for i, (name, rep) in enumerate((doc.get("baselines") or {}).items()):
-            flat = flat_metrics(rep)
-            if key in flat:
-                ax.axhline(flat[key], ls="--", lw=1, color=f"C{7 + i}", label=name)
-        ax.set_xlabel("training step")
-        ax.set_ylabel(ylabel)
-        ax.set_title("mean over seeds; band: min–max over seeds", fontsize=9)
-        ax.grid(alpha=0.3)
-        ax.legend(fontsize=8)
-    fig.tight_layout()
-    buf = io.BytesIO()
-    fig.savefig(buf, format="png")
-    plt.close(fig)
-    write_atomic(path, lambda f: f.write(buf.getvalue()))
-    return True
-
-
-def _write_report(
-    out: Path, doc: dict[str, Any], metrics: dict[str, list[dict[str, Any]]], steps: int, eval_every: int
-) -> None:
+def _write_report(out: Path, doc: dict[str, Any], metrics: dict[str, list[dict[str, Any]]]) -> None:
     _write_json(out / "study.json", doc)
-    write_text_atomic(out / "study.csv", _csv(metrics, steps, eval_every))
+    write_text_atomic(out / "study.csv", _csv(metrics))
     write_text_atomic(out / "study.md", _markdown(doc))
     if doc["variants"]:
-        _plot(doc, out / "study.png")
+        plot_steps(doc, out / "study.png")
+        plot_minutes(metrics, doc.get("baselines"), out / "minutes.png")

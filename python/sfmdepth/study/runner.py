@@ -1,23 +1,26 @@
 """``sfmdepth study``: an ablation harness — a grid of variants × seeds, evaluated with kitti-eval.
 
-One call trains every (variant, seed) run on one dataset, evaluates each run's checkpoints at
-step 0 (the untrained net), ``eval_every``, 2·``eval_every``, …, ``steps`` with ``kitti-eval``
-(the single source of the protocol), and writes a report into the study folder::
+One call trains every (variant, seed) run on one dataset to its budget (``steps``, ``minutes`` of
+training or both: :mod:`.budget`), evaluates each run's checkpoints at step 0 (the untrained net),
+``eval_every``, 2·``eval_every``, … and the step it ended at with ``kitti-eval`` (the single source
+of the protocol), and writes a report into the study folder::
 
     DIR/data/                       the synthetic set (without --data), rendered once
-    DIR/runs/<variant>/seed<s>/     a training run (config.json, checkpoints/, tb/) + metrics.json
-                                    (after evaluation only last.pt and the final step_*.pt are kept
-                                    unless keep_checkpoints)
+    DIR/runs/<variant>/seed<s>/     a training run (config.json, budget.json, checkpoints/, tb/) +
+                                    metrics.json (after evaluation only last.pt and the final
+                                    step_*.pt are kept unless keep_checkpoints)
     DIR/baselines.json              constant depth and true depth (when the data has it), once
-    DIR/study.json|csv|md|png       the report, refreshed after every finished run
+    DIR/study.json|csv|md|png       the report, refreshed after every finished run (study.png:
+    DIR/minutes.png                 AbsRel against steps; minutes.png: against training minutes)
     DIR/runs/<variant>/seed<s>/heldout.json, DIR/heldout_baselines.json
                                     with a held-out split: the final checkpoint of every run and
                                     the constant depth scored on frames the study neither trains
                                     nor tunes on (e.g. another drive); added to finished runs too
 
 Everything resumes: a finished run (its ``metrics.json`` holds the final step and the same
-config) is skipped, a partly trained run continues from ``checkpoints/last.pt``, and a run folder
-made with a different config is an error (results are never silently mixed).
+config) is skipped, a partly trained run continues from ``checkpoints/last.pt`` (with the training
+seconds it has spent), and a run folder made with a different config or budget is an error
+(results are never silently mixed).
 
 This module runs the grid; :mod:`.runs` trains one run (and says when it is done), :mod:`.scoring`
 scores checkpoints, baselines and the held-out split with kitti-eval, :mod:`.folder` keeps the
@@ -45,7 +48,8 @@ from ..evaluation import METRICS, regions_root
 from ..files import lock_folder
 from ..version import git_commit
 from .folder import _check_test_set, _json_ready, _n_lines, _prepare_synth, _read_json, _test_set_id
-from .report import STD_NOTE, _expected_steps, _heldout_summary, _write_report, summarize
+from .budget import Budget
+from .report import STD_NOTE, _heldout_summary, _write_report, run_rows, study_eval_steps, summarize
 from .runs import StudyStopped, _prune_checkpoints, _Run, _run_state, _train_run  # noqa: F401 (StudyStopped re-exported)
 from .scoring import _baselines, _evaluate_heldout, _evaluate_run, _heldout_baselines, _heldout_id
 from .variants import DEFAULT_SEEDS, DEFAULT_SYNTH, DEFAULT_VARIANTS, RESERVED_KEYS, resolve_variants
@@ -56,7 +60,7 @@ def run_study(
     out_dir: str | os.PathLike,
     variants: Sequence[str | tuple[str, dict[str, Any]]] = DEFAULT_VARIANTS,
     seeds: Sequence[int] = DEFAULT_SEEDS,
-    steps: int = DEFAULT_STEPS,
+    steps: int | None = DEFAULT_STEPS,
     eval_every: int | None = None,
     preset: str = "cpu-small",
     data: str | os.PathLike | None = None,
@@ -70,6 +74,8 @@ def run_study(
     keep_checkpoints: bool = False,
     heldout_split: str | os.PathLike | None = None,
     heldout_data: str | os.PathLike | None = None,
+    minutes: float | None = None,
+    report_only: bool = False,
 ) -> dict[str, Any]:
     """Train and evaluate every (variant, seed); returns the content of ``study.json``.
 
@@ -78,9 +84,9 @@ def run_study(
         variants: Names in :data:`VARIANTS`, ad-hoc ``name:key=value;key=value`` specs, or
             ``(name, overrides)`` pairs.
         seeds: Training seeds (each run's ``cfg.seed``).
-        steps: Training steps per run.
+        steps: Training steps per run (None: unbounded, with ``minutes``).
         eval_every: Steps between evaluated checkpoints; must divide ``steps`` (None: ``steps / 4``
-            when 4 divides ``steps``, else ``steps``).
+            when 4 divides ``steps``, else ``steps``; required with ``minutes`` alone).
         preset: Training preset (``sfmdepth.config.PRESETS``).
         data: KITTI-layout root; None renders a synthetic set into ``out_dir/data``.
         train_split: Training split (required with ``data``).
@@ -98,6 +104,11 @@ def run_study(
             the test split: frames the study neither trains on nor is tuned on (another drive).
             Added to finished runs without retraining.
         heldout_data: KITTI-layout root of ``heldout_split`` (default: the study's data root).
+        minutes: Training minutes per run (its steps' own time, ``Trainer.train_seconds``: not the
+            evaluation, not the checkpoint writes); with ``steps`` a run stops at whichever comes
+            first. Such a run does not repeat step for step on another machine (:mod:`.budget`).
+        report_only: Train and score no run: write the report of the runs already finished (the
+            baselines and a held-out split are scored if the report lacks them).
     """
 
     out = Path(out_dir).resolve()
@@ -107,12 +118,8 @@ def run_study(
         raise ValueError("no seeds given")
     if len(set(seeds)) != len(seeds):
         raise ValueError(f"seeds must be distinct; got {seeds}")
-    if steps < 1:
-        raise ValueError(f"steps must be >= 1; got {steps}")
-    if eval_every is None:
-        eval_every = steps // 4 if steps % 4 == 0 else steps
-    if eval_every < 1 or steps % eval_every:
-        raise ValueError(f"eval_every must be a divisor of steps ({steps}); got {eval_every}")
+    budget = Budget.from_options(steps, minutes, eval_every)
+    eval_every = budget.eval_every
     if preset not in config.PRESETS:
         raise ValueError(f"unknown preset {preset!r}; choose from {sorted(config.PRESETS)}")
     common = dict(overrides or {})
@@ -161,7 +168,7 @@ def run_study(
                     dataset="kitti",
                     data=str(data_root),
                     split=str(train_path),
-                    steps=steps,
+                    steps=budget.cap,
                     seed=seed,
                     device="cpu",
                     image_every=0,
@@ -172,7 +179,14 @@ def run_study(
                 raise ValueError(f"variant {name!r}: bad overrides {merged}: {exc}") from exc
             except ValueError as exc:
                 raise ValueError(f"variant {name!r}: {exc}") from exc
+            if budget.steps is None and cfg.lr_schedule != "constant":
+                raise ValueError(
+                    f"variant {name!r}: the {cfg.lr_schedule} schedule's length is --steps; a --minutes study "
+                    "without --steps has none (give --steps too, or train each budget as its own study)"
+                )
             runs.append(_Run(name, seed, cfg, out / "runs" / name / f"seed{seed}"))
+    if report_only and not (test_path.is_file() and (out / "runs").is_dir()):
+        raise FileNotFoundError(f"--report-only: {out} holds no study (no runs/ or no test split)")
     out.mkdir(parents=True, exist_ok=True)
     # The study folder is locked for the whole study: a second study on it (the same command
     # twice) would train the same runs and delete the other's checkpoint temporaries.
@@ -182,7 +196,7 @@ def run_study(
         _check_test_set(out, runs, _test_set_id(out, data_root, test_path))
         # A synthetic set not rendered yet has no finished runs either: nothing to re-evaluate.
         with_regions = test_path.is_file() and regions_root(data_root, test_path) is not None
-        states = [_run_state(r, out, steps, eval_every, with_regions) for r in runs]
+        states = [_run_state(r, out, budget.cap, eval_every, with_regions, budget.minutes) for r in runs]
     except BaseException:
         held.close()
         raise
@@ -192,7 +206,8 @@ def run_study(
         torch.set_num_threads(threads)
     try:
         if data is None:
-            _prepare_synth(out, synth_args)
+            if not report_only:
+                _prepare_synth(out, synth_args)
             data_id = {"kind": "synthetic", "synth": _json_ready(synth_args)}
             description = (
                 f"synthetic ({synth_args['num_drives']} drives × {synth_args['frames_per_drive']} frames, "
@@ -227,17 +242,19 @@ def run_study(
         baselines = _baselines(out, data_root, test_path, data_id, None)
         heldout_reports: dict[str, list[tuple[int, dict[str, Any]]]] = {name: [] for name in chosen}
         heldout_base: dict[str, Any] | None = None
+        finals: dict[Path, int] = {}  # run folder -> the step its training ended at
 
         def add_heldout(run: _Run) -> None:
             nonlocal heldout_base
             if heldout is None:
                 return
-            heldout_reports[run.variant].append((run.seed, _evaluate_heldout(run, steps, heldout)))
+            final = finals[run.run_dir]
+            heldout_reports[run.variant].append((run.seed, _evaluate_heldout(run, final, heldout)))
             if heldout_base is None:
-                heldout_base = _heldout_baselines(out, heldout, run.checkpoint(steps))
+                heldout_base = _heldout_baselines(out, heldout, run.checkpoint(final))
 
         def report() -> dict[str, Any]:
-            summary = summarize(metrics, steps, eval_every, chosen)
+            summary = summarize(metrics, chosen)
             done = sum(len(v) for v in metrics.values())
             doc = {
                 "complete": done == len(runs),
@@ -246,9 +263,13 @@ def run_study(
                 "metrics": list(METRICS),
                 "std": STD_NOTE,
                 "preset": preset,
-                "steps": steps,
+                "steps": budget.steps,
+                "minutes": budget.minutes,
+                "budget": budget.describe(),
+                "reproducible_steps": budget.minutes is None,
                 "eval_every": eval_every,
-                "eval_steps": _expected_steps(steps, eval_every),
+                "eval_steps": study_eval_steps(summary),
+                "runs": run_rows(metrics),
                 "seeds": seeds,
                 "overrides": common,
                 "torch_threads": n_threads,
@@ -265,44 +286,49 @@ def run_study(
                 },
                 "command": command
                 or f"run_study({str(out)!r}, variants={list(chosen)}, seeds={seeds}, "
-                f"steps={steps}, eval_every={eval_every}, preset={preset!r})",
+                f"steps={steps}, minutes={minutes}, eval_every={eval_every}, preset={preset!r})",
                 "git_commit": git_commit(),
             }
-            _write_report(out, doc, metrics, steps, eval_every)
+            _write_report(out, doc, metrics)
             return doc
 
         initial = sum(done for _, done in states)
         bar = tqdm(
-            total=len(runs) * steps,
+            total=None if budget.steps is None else len(runs) * budget.steps,
             initial=initial,
             desc="study",
             unit="step",
             dynamic_ncols=True,
-            disable=not progress,
+            disable=not progress or report_only,
             mininterval=1.0,
             file=sys.stderr,
         )
         try:
             for run, (state, done) in zip(runs, states):
                 if state == "done":
+                    finals[run.run_dir] = done
                     metrics[run.variant].append(_read_json(run.metrics_path))
                     add_heldout(run)
                     continue
+                if report_only:
+                    continue
                 bar.set_postfix_str(f"{run.variant} seed {run.seed}", refresh=False)
-                timing = _train_run(run, steps, eval_every, bar, done)
+                final = done if state == "trained" else _train_run(run, budget, bar)
+                finals[run.run_dir] = final
                 metrics[run.variant].append(
-                    _evaluate_run(run, steps, eval_every, data_root, test_path, timing, n_threads)
+                    _evaluate_run(run, final, eval_every, data_root, test_path, n_threads, budget.minutes)
                 )
                 if not keep_checkpoints:
-                    _prune_checkpoints(run, steps)
+                    _prune_checkpoints(run, final)
                 add_heldout(run)
                 if baselines is None:
-                    baselines = _baselines(out, data_root, test_path, data_id, run.checkpoint(steps))
+                    baselines = _baselines(out, data_root, test_path, data_id, run.checkpoint(final))
                 report()
         finally:
             bar.close()
-        if baselines is None:
-            baselines = _baselines(out, data_root, test_path, data_id, runs[0].checkpoint(steps))
+        if baselines is None and finals:
+            first = next(r for r in runs if r.run_dir in finals)
+            baselines = _baselines(out, data_root, test_path, data_id, first.checkpoint(finals[first.run_dir]))
         return report()
     finally:
         torch.set_num_threads(old_threads)

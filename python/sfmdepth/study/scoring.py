@@ -9,11 +9,13 @@ import tempfile
 from pathlib import Path
 from typing import Any
 
+from ..checkpoint import load_checkpoint_file
 from ..evaluation import kitti_eval, regions_root, write_constant, write_true_depth
 from ..predict import predict_split
 from ..version import git_commit
 from .folder import _read_json, _test_set_id
-from .report import BASELINE_CONSTANT, BASELINE_TRUE, _expected_steps, _write_json
+from .budget import eval_steps
+from .report import BASELINE_CONSTANT, BASELINE_TRUE, _write_json
 from .runs import _Run
 
 
@@ -31,39 +33,54 @@ def _eval_checkpoint(ckpt: Path, data_root: Path, test_split: Path, scratch: Pat
 
 
 def _evaluate_run(
-    run: _Run, steps: int, eval_every: int, data_root: Path, test_split: Path, timing: dict[str, Any], threads: int
+    run: _Run,
+    final_step: int,
+    eval_every: int,
+    data_root: Path,
+    test_split: Path,
+    threads: int,
+    minutes: float | None = None,
 ) -> dict[str, Any]:
-    """Score every evaluated step's checkpoint; write and return ``metrics.json`` (with the test set it
-    was scored on, ``_test_set_id``).
+    """Score every evaluated step's checkpoint of a run that ended at ``final_step``; write and return
+    ``metrics.json`` (with the test set it was scored on, ``_test_set_id``, and per checkpoint its
+    step and the run's training seconds then, read from the checkpoint).
 
     A run evaluated before (without region rows) keeps its earlier report for the steps whose
     checkpoint was pruned after that evaluation; the kept checkpoints (the final one always) are
     scored again. ``regions`` records whether the final step has region rows.
     """
-    previous = _read_json(run.metrics_path).get("steps", {}) if run.metrics_path.is_file() else {}
+    before = _read_json(run.metrics_path) if run.metrics_path.is_file() else {}
+    previous = before.get("steps", {})
+    previous_seconds = {str(c["step"]): c["train_seconds"] for c in before.get("checkpoints", [])}
     reports: dict[str, Any] = {}
+    seconds: dict[str, float | None] = {}
     with tempfile.TemporaryDirectory(prefix=".eval-", dir=run.run_dir) as scratch:
-        for step in _expected_steps(steps, eval_every):
+        for step in eval_steps(final_step, eval_every):
             ckpt = run.checkpoint(step)
             if ckpt.is_file():
                 reports[str(step)] = _eval_checkpoint(ckpt, data_root, test_split, Path(scratch))
+                seconds[str(step)] = load_checkpoint_file(ckpt).get("train_seconds")
             elif str(step) in previous:
                 reports[str(step)] = previous[str(step)]
+                seconds[str(step)] = previous_seconds.get(str(step))
             else:
                 raise FileNotFoundError(
                     f"{run.run_dir}: checkpoint {ckpt.name} is missing; delete the run folder to retrain it"
                 )
-    n = timing.get("steps_timed", 0)
-    with_regions = "regions" in reports[str(steps)]
+    final_seconds = seconds[str(final_step)]
+    with_regions = "regions" in reports[str(final_step)]
     metrics = {
         "variant": run.variant,
         "seed": run.seed,
         "config": run.cfg.to_dict(),
         "git_commit": git_commit(),
+        "minutes": minutes,
+        "final_step": final_step,
         "steps": reports,
+        "checkpoints": [{"step": int(k), "train_seconds": v} for k, v in seconds.items()],
         "regions": with_regions,
-        "train_seconds": timing.get("train_seconds", 0.0),
-        "seconds_per_step": timing["train_seconds"] / n if n else None,
+        "train_seconds": final_seconds,
+        "seconds_per_step": final_seconds / final_step if final_seconds is not None and final_step else None,
         "torch_threads": threads,
         # The study folder holds runs/<variant>/seed<N>.
         "test_set": _test_set_id(run.run_dir.parents[2], data_root, test_split),
@@ -79,21 +96,21 @@ def _heldout_id(heldout: tuple[Path, Path]) -> dict[str, Any]:
     return {"root": str(heldout[0]), "split": str(heldout[1]), "regions": regions_root(*heldout) is not None}
 
 
-def _evaluate_heldout(run: _Run, steps: int, heldout: tuple[Path, Path]) -> dict[str, Any]:
+def _evaluate_heldout(run: _Run, final_step: int, heldout: tuple[Path, Path]) -> dict[str, Any]:
     """The run's final checkpoint on the held-out split, cached in ``heldout.json`` (per split)."""
     path, want = run.run_dir / "heldout.json", _heldout_id(heldout)
     if path.is_file():
         saved = _read_json(path)
-        if saved.get("split") == want and saved.get("step") == steps:
+        if saved.get("split") == want and saved.get("step") == final_step:
             return saved["report"]
-    ckpt = run.checkpoint(steps)
+    ckpt = run.checkpoint(final_step)
     if not ckpt.is_file():
         raise FileNotFoundError(
             f"{run.run_dir}: the final checkpoint {ckpt.name}, needed for the held-out split, is missing"
         )
     with tempfile.TemporaryDirectory(prefix=".heldout-", dir=run.run_dir) as scratch:
         report = _eval_checkpoint(ckpt, heldout[0], heldout[1], Path(scratch))
-    _write_json(path, {"split": want, "step": steps, "report": report})
+    _write_json(path, {"split": want, "step": final_step, "report": report})
     return report
 
 
