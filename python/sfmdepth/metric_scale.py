@@ -5,10 +5,18 @@ docs/design.md "Depth in metres")."""
 from __future__ import annotations
 
 import math
+import sys
 from typing import Any
 
 from .geometry import ground
 from .geometry.ground import GroundFit, GroundNotFoundError, clip_scale
+
+#: A clip scale whose frames disagree by more than this (half the interquartile range of the
+#: per-frame scales over their median) is named as uncertain. Measured on 300-step fits, 3 seeds
+#: each (docs/studies.md "Fitting a clip"): drive 0013 3.8-4.9 %, kitti_clips 1.4-2.9 % (the clip
+#: scale 6-8 % from the LiDAR's), the stop-and-go world, whose road a truck hides, 61-91 % (the
+#: clip scale 31-54 % off).
+UNCERTAIN_SPREAD = 0.10
 
 
 def metric_scale_doc(
@@ -80,6 +88,15 @@ def metric_scale_doc(
             f"metres, from the camera's height {camera_height_m:g} m above the road: clip scale {clip.scale:.6g} "
             f"(+/- {100 * clip.spread:.1f} % over {len(clip.frames_used)} of {len(fits)} frames)"
         )
+        if clip.spread > UNCERTAIN_SPREAD:
+            doc["warning"] = (
+                f"the frames' road planes disagree by +/- {100 * clip.spread:.0f} % (over {100 * UNCERTAIN_SPREAD:g} "
+                "%): the road is hidden or not flat in part of the clip, so these metres may be far off (on a "
+                "synthetic queue behind a truck, 30-55 %); check a known distance, or scale from a known speed "
+                "(--speed-from)"
+            )
+            note += f"; uncertain: the frames disagree by +/- {100 * clip.spread:.0f} %"
+            print(f"sfmdepth: warning: --camera-height: {doc['warning']}", file=sys.stderr)
     return factors, doc, note
 
 

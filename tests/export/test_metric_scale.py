@@ -258,3 +258,35 @@ def test_poses_of_a_kitti_split_take_the_drives_calibration(tmp_path, tiny_check
         )
         grey = float((resize_rgb_uint8(img, NET_WH[1], NET_WH[0]).astype(np.float32) / 255.0).mean())
         assert h == pytest.approx(H_M * (1 + 4 * grey), rel=1e-4)
+
+
+def _fit_of_height(height: float):
+    from sfmdepth.geometry.ground import GroundFit
+
+    return GroundFit(True, "", height, np.array([0.0, -1.0, 0.0]), 0.0, 100, 200, 0.5, 1)
+
+
+@pytest.mark.parametrize(
+    ("heights", "uncertain"),
+    [
+        # 1.65 / h: 1.00, 0.98, 1.02, 0.99, 1.01 -> quartiles 0.99 and 1.01, spread 1 %: agreed.
+        ([1.65, 1.65 / 0.98, 1.65 / 1.02, 1.65 / 0.99, 1.65 / 1.01], False),
+        # Scales 1, 1, 2, 3, 3 (a hidden road halves or thirds the height in some frames): quartiles
+        # 1 and 3, median 2, spread (3 - 1) / 2 / 2 = 50 % > 10 %: named as uncertain.
+        ([1.65, 1.65, 1.65 / 2, 1.65 / 3, 1.65 / 3], True),
+    ],
+)
+def test_a_clip_scale_whose_frames_disagree_is_named_uncertain(heights, uncertain, capsys):
+    from sfmdepth.metric_scale import UNCERTAIN_SPREAD, metric_scale_doc
+
+    fits = {f"f{i}": _fit_of_height(h) for i, h in enumerate(heights)}
+    factors, doc, note = metric_scale_doc(fits, H_M, "clip", (32, 64))
+    assert (doc["spread"] > UNCERTAIN_SPREAD) == uncertain
+    assert ("warning" in doc) == uncertain
+    assert ("uncertain" in note) == uncertain
+    err = capsys.readouterr().err
+    assert ("warning: --camera-height" in err) == uncertain
+    if uncertain:
+        assert "50 %" in doc["warning"] and "--speed-from" in doc["warning"]
+    # The scale is still the median, warned about or not (the files carry it).
+    assert factors["f0"] == pytest.approx(float(np.median([H_M / h for h in heights])))
