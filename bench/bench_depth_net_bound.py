@@ -19,6 +19,10 @@ Read: if the depth net runs at a large fraction of the reference rates, the step
 model's arithmetic; then the remaining levers change the numbers (bf16, a smaller model or
 input) or need more cores.
 
+One such lever is measured beside its baseline: ``cpu-synth`` with ``encoder=resnet18-w0.5``
+(ResNet-18 at half of every width, a quarter of its encoder's arithmetic; issue 31). Its ``vs``
+column is its time and GFLOP over the full-encoder ``cpu-synth`` row's, in the same process.
+
 Environment: ``SFMDEPTH_BENCH_REPEATS`` (default 5) timed repeats after 2 warm-ups, median;
 ``SFMDEPTH_BENCH_THREAD_LIST`` (default ``1,2``) torch thread counts, each in a fresh process.
 """
@@ -34,9 +38,10 @@ from benchtools import median_ms
 
 REPEATS = int(os.environ.get("SFMDEPTH_BENCH_REPEATS", "5"))
 THREAD_LIST = [int(t) for t in os.environ.get("SFMDEPTH_BENCH_THREAD_LIST", "1,2").split(",")]
-#: (preset, batch): the CPU presets share one depth net (cpu-synth = cpu-real's net); the paper's
-#: ResNet-50 at 128×416 is measured at batch 2, as issue 22's paper row.
-CASES = (("cpu-synth", None), ("paper", 2))
+#: (preset, batch, overrides): the CPU presets share one depth net (cpu-synth = cpu-real's net);
+#: the narrow encoder on it; the paper's ResNet-50 at 128×416 at batch 2, as issue 22's paper row.
+NARROW = {"encoder": "resnet18-w0.5"}
+CASES = (("cpu-synth", None, {}), ("cpu-synth", None, NARROW), ("paper", 2, {}))
 
 
 def worker(threads: int) -> dict:
@@ -66,8 +71,8 @@ def worker(threads: int) -> dict:
 
     out["conv_gflops"] = conv_flop / median_ms(conv_step, REPEATS, warmup=2) / 1e6
 
-    for preset, batch in CASES:
-        cfg = config_from_preset(preset)
+    for preset, batch, overrides in CASES:
+        cfg = config_from_preset(preset, **overrides)
         b_size = batch or cfg.batch_size
         net = depth_net_for(cfg).train()
         img = torch.rand(b_size, 3, cfg.height, cfg.width)
@@ -95,6 +100,8 @@ def worker(threads: int) -> dict:
         out["cases"].append(
             {
                 "preset": preset,
+                "encoder": cfg.encoder,
+                "baseline": not overrides,
                 "batch": b_size,
                 "size": f"{cfg.height}x{cfg.width}",
                 "gflop": total / 1e9,
@@ -118,17 +125,25 @@ def main() -> None:
         rows.append(json.loads(proc.stdout.strip().splitlines()[-1]))
     print("depth net forward+backward (the model's arithmetic) against this machine's reference rates")
     print(
-        f"{'threads':>7} {'preset':<10} {'batch':>5} {'size':>8} {'GFLOP':>7} {'enc':>5} "
-        f"{'fp32 ms':>8} {'GFLOP/s':>8} {'%matmul':>8} {'%conv':>6} {'bf16 ms':>8} {'bf16 x':>7}"
+        f"{'threads':>7} {'preset':<10} {'encoder':<13} {'batch':>5} {'size':>8} {'GFLOP':>7} {'enc':>5} "
+        f"{'fp32 ms':>8} {'GFLOP/s':>8} {'%matmul':>8} {'%conv':>6} {'bf16 ms':>8} {'bf16 x':>7} "
+        f"{'vs full: ms':>11} {'GFLOP':>6}"
     )
     for row in rows:
+        baselines = {c["preset"]: c for c in row["cases"] if c["baseline"]}
         for c in row["cases"]:
             rate = c["gflop"] / c["fp32_ms"] * 1e3
+            base = baselines[c["preset"]]
+            versus = (
+                f"{c['fp32_ms'] / base['fp32_ms']:10.2f}x {c['gflop'] / base['gflop']:5.2f}x"
+                if not c["baseline"]
+                else ""
+            )
             print(
-                f"{row['threads']:>7} {c['preset']:<10} {c['batch']:>5} {c['size']:>8} {c['gflop']:7.2f} "
-                f"{c['encoder_share']:5.0%} {c['fp32_ms']:8.1f} {rate:8.1f} "
+                f"{row['threads']:>7} {c['preset']:<10} {c['encoder']:<13} {c['batch']:>5} {c['size']:>8} "
+                f"{c['gflop']:7.2f} {c['encoder_share']:5.0%} {c['fp32_ms']:8.1f} {rate:8.1f} "
                 f"{rate / row['matmul_gflops']:8.0%} {rate / row['conv_gflops']:6.0%} "
-                f"{c['bf16_ms']:8.1f} {c['fp32_ms'] / c['bf16_ms']:6.2f}x"
+                f"{c['bf16_ms']:8.1f} {c['fp32_ms'] / c['bf16_ms']:6.2f}x {versus}"
             )
         print(
             f"{'':>7} reference at {row['threads']} threads: float32 matmul 1024^3 "

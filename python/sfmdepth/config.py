@@ -9,7 +9,8 @@ Presets:
 * ``paper`` — docs/design.md "Training" / Luo (2019) §4: ResNet-50 encoder, 128×416, batch 8, NAdam
   lr 1e-4, betas (0.9, 0.999), eps 1e-8, EMA 0.9997, three scales, a checkpoint every 5100 steps.
 * ``cpu-small`` — the same objective on a CPU budget: ResNet-18, decoder width 0.25, 64×224,
-  batch 4, lr 5e-4 (short runs).
+  batch 4, lr 5e-4 (short runs). ``encoder=resnet18-w0.5`` halves every encoder width (a quarter
+  of its arithmetic); no preset uses it yet.
 * ``cpu-recipe`` — ``cpu-small`` with the study's recipe (pose output factor 0.1, see
   ``docs/recipes.md``): what to train on a CPU.
 * ``cpu-real`` — ``cpu-recipe`` with the disparity heads starting at zero, without the
@@ -158,7 +159,14 @@ class TrainConfig:
         True, "disable colour augmentation and flips", "data", flag="--no-augment", action="store_false"
     )
     num_workers: int = _opt(4, "DataLoader worker processes", "data")
-    encoder: str = _opt("resnet50", "depth encoder", "model", choices=("resnet50", "resnet18"))
+    encoder: str = _opt(
+        "resnet50",
+        "depth encoder: resnet50 (paper), resnet18, or resnet18-w0.5 (resnet18 at half of every width, "
+        "a quarter of its arithmetic; docs/design.md 'Networks')",
+        "model",
+        # models/depth.py's ENCODERS; a test holds the two lists equal (config imports no torch).
+        choices=("resnet50", "resnet18", "resnet18-w0.5"),
+    )
     width_mult: float = _opt(
         1.0, "channel multiplier of the depth decoder (and of the pose net unless --pose-width)", "model"
     )
@@ -421,6 +429,8 @@ class TrainConfig:
 # lr 5e-4, not the paper's 1e-4: a CPU run has hundreds of steps, not 10^5. Measured on the
 # synthetic set (AbsRel after 100/200/300 steps): 1e-4 -> 0.78/0.96/0.83, 5e-4 -> 0.95/0.68/0.52.
 _CPU_SMALL: dict[str, Any] = dict(
+    # The full ResNet-18 (2/3 of the depth net's arithmetic); resnet18-w0.5 does a quarter of its
+    # encoder's and waits for a study at equal minutes before any preset takes it (issue 31).
     encoder="resnet18",
     width_mult=0.25,
     height=64,

@@ -1,8 +1,10 @@
 """Depth network: modified ResNet encoder + the ASPP-style decoder of the paper's Table 1.
 
-Encoder (torchvision body, random init, nothing downloaded): the max-pool after ``conv1`` is
+Encoder (a ResNet body, random init, nothing downloaded): the max-pool after ``conv1`` is
 removed and ``layer1`` gets stride 2, so the features sit at 1/2 (``conv1``), 1/4 (``layer1``),
-1/8, 1/16 and 1/32 (``layer4``). Input images in [0, 1] are mapped to [−1, 1] (the paper's code).
+1/8, 1/16 and 1/32 (``layer4``). ``resnet50`` and ``resnet18`` are torchvision's; ``resnet18-w0.5``
+is a ResNet-18 with every width halved (``models/resnet.py``), a quarter of resnet18's arithmetic.
+Input images in [0, 1] are mapped to [−1, 1] (the paper's code).
 
 Decoder (Table 1): from 1/32 up to full resolution, five blocks. A block takes the coarser
 feature ``X``, upsamples it (bilinear ×2) and runs a 1×1 conv (``conv``, the block's input
@@ -18,6 +20,7 @@ Channel widths (1024, 512, 256, 128, 64, 32 for ResNet-50) scale with ``width``.
 
 from __future__ import annotations
 
+from functools import partial
 from pathlib import Path
 from typing import Optional, Union
 
@@ -27,6 +30,7 @@ import torch.nn.functional as F
 import torchvision
 
 from ..geometry.checks import check_tensor
+from .resnet import RESNET18_WIDTHS, ResNet18Body
 
 #: Disparity head: ``DISP_SCALE · sigmoid(·) + DISP_MIN`` (paper's code, ``nets.py``).
 DISP_SCALE = 10.0
@@ -34,10 +38,18 @@ DISP_MIN = 0.01
 #: Input sizes must be multiples of the encoder's total stride.
 STRIDE = 32
 
+#: ResNet-18 at half of every width: a quarter of the multiply-adds of every conv but ``conv1``
+#: (whose input stays RGB), 0.266 of resnet18's encoder arithmetic (docs/design.md "Networks").
+NARROW_WIDTHS = tuple(c // 2 for c in RESNET18_WIDTHS)
+#: encoder name -> (body builder, output channels of ``conv1`` and ``layer1``–``layer4``). The
+#: decoder's skips take these widths. config.py's ``encoder`` choices list the same names.
 _ENCODERS = {
-    "resnet50": (torchvision.models.resnet50, (64, 256, 512, 1024, 2048)),
-    "resnet18": (torchvision.models.resnet18, (64, 64, 128, 256, 512)),
+    "resnet50": (partial(torchvision.models.resnet50, weights=None), (64, 256, 512, 1024, 2048)),
+    "resnet18": (partial(torchvision.models.resnet18, weights=None), RESNET18_WIDTHS),
+    "resnet18-w0.5": (partial(ResNet18Body, NARROW_WIDTHS), NARROW_WIDTHS),
 }
+#: The encoder names, for config validation (tests hold config.py's choices to them).
+ENCODERS = tuple(_ENCODERS)
 #: Table 1 widths: ``upnet`` and the (input, output) widths of the five decoder blocks.
 _UPNET = 1024
 _BLOCKS = ((1024, 512), (512, 256), (256, 128), (128, 64), (64, 32))
@@ -122,14 +134,15 @@ class DispHead(nn.Module):
 
 
 class Encoder(nn.Module):
-    """torchvision ResNet body without max-pool, ``layer1`` at stride 2 (five feature maps)."""
+    """ResNet body without max-pool, ``layer1`` at stride 2 (five feature maps)."""
 
     def __init__(self, name: str) -> None:
         super().__init__()
         if name not in _ENCODERS:
             raise ValueError(f"DepthNet: encoder must be one of {sorted(_ENCODERS)}, got {name!r}")
         build, self.channels = _ENCODERS[name]
-        net = build(weights=None)
+        self.name = name
+        net = build()
         self.conv1, self.bn1, self.relu = net.conv1, net.bn1, net.relu
         self.layer1, self.layer2, self.layer3, self.layer4 = net.layer1, net.layer2, net.layer3, net.layer4
         first = self.layer1[0]
@@ -137,9 +150,10 @@ class Encoder(nn.Module):
             first.conv2.stride = (2, 2)  # torchvision puts the stride on the 3×3 conv
             first.downsample[0].stride = (2, 2)
         else:
-            # BasicBlock 64 → 64 has no projection: add one so the residual can be strided.
+            # BasicBlock c → c (64, or 32 narrow) has no projection: add one so the residual can be strided.
+            c = first.conv1.in_channels
             first.conv1.stride = (2, 2)
-            first.downsample = nn.Sequential(nn.Conv2d(64, 64, 1, stride=2, bias=False), nn.BatchNorm2d(64))
+            first.downsample = nn.Sequential(nn.Conv2d(c, c, 1, stride=2, bias=False), nn.BatchNorm2d(c))
             nn.init.kaiming_normal_(first.downsample[0].weight, mode="fan_out", nonlinearity="relu")
             first.stride = 2
 
@@ -156,13 +170,16 @@ class DepthNet(nn.Module):
     """Disparity network of the paper (Table 1), outputs at full, 1/2 and 1/4 resolution.
 
     Args:
-        encoder: ``"resnet50"`` (paper) or ``"resnet18"`` (small CPU presets).
-        width: decoder width multiplier (1.0 = Table 1).
+        encoder: ``"resnet50"`` (paper), ``"resnet18"`` (small CPU presets) or
+            ``"resnet18-w0.5"`` (ResNet-18 at half of every width, for CPU budgets).
+        width: decoder width multiplier (1.0 = Table 1); the encoder's widths are the encoder's.
         weights_path: optional local file with a torchvision ResNet ``state_dict`` for the encoder
             (for instance ImageNet weights the user saved with
             ``torch.save(torchvision.models.resnet50(weights="IMAGENET1K_V2").state_dict(), path)``
             on a machine with network access). ``fc.*`` keys are ignored; any other missing or
-            unexpected key is an error. Nothing is ever downloaded.
+            unexpected key is an error. Nothing is ever downloaded. ``resnet18-w0.5`` has
+            torchvision's parameter names at half the widths: no ImageNet file fits it (a
+            resnet18 file is refused by its first shape), one saved from a narrow encoder does.
         head_init: ``kaiming`` (like every decoder conv) or ``zero``: the disparity heads' weights
             start at 0, so the untrained net predicts a flat map (beyond the paper).
     """
@@ -194,7 +211,7 @@ class DepthNet(nn.Module):
         self.heads = nn.ModuleList([DispHead(_scaled(c, width)) for _, c in _BLOCKS[2:]])  # 1/4, 1/2, 1
         for name, module in self.named_modules():
             if name.startswith("encoder"):
-                continue  # torchvision's own init
+                continue  # the body's own (torchvision's) init
             if isinstance(module, nn.Conv2d):
                 nn.init.kaiming_normal_(module.weight, mode="fan_in", nonlinearity="relu")
                 if module.bias is not None:
@@ -276,6 +293,7 @@ def load_encoder_weights(encoder: Encoder, weights_path: Union[str, Path]) -> No
     for key, value in state.items():
         if own[key].shape != value.shape:
             raise ValueError(
-                f"DepthNet: {path}: {key} has shape {tuple(value.shape)}, expected {tuple(own[key].shape)}"
+                f"DepthNet: {path}: {key} has shape {tuple(value.shape)}, expected {tuple(own[key].shape)} "
+                f"(encoder {encoder.name!r})"
             )
     encoder.load_state_dict(state, strict=False)
