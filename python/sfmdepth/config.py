@@ -429,8 +429,9 @@ class TrainConfig:
 # lr 5e-4, not the paper's 1e-4: a CPU run has hundreds of steps, not 10^5. Measured on the
 # synthetic set (AbsRel after 100/200/300 steps): 1e-4 -> 0.78/0.96/0.83, 5e-4 -> 0.95/0.68/0.52.
 _CPU_SMALL: dict[str, Any] = dict(
-    # The full ResNet-18 (2/3 of the depth net's arithmetic); resnet18-w0.5 does a quarter of its
-    # encoder's and waits for a study at equal minutes before any preset takes it (issue 31).
+    # The full ResNet-18 (2/3 of the depth net's arithmetic). resnet18-w0.5 does a quarter of its
+    # encoder's (a step 0.61-0.70x as long) but is no better at equal minutes on the demo's world
+    # (docs/studies.md, ninth round, 3 seeds: 0.229 +- 0.021 at 450 steps against 0.220 +- 0.008).
     encoder="resnet18",
     width_mult=0.25,
     height=64,
