@@ -40,6 +40,8 @@ from typing import Any, Sequence
 
 import numpy as np
 
+from .geometry.ground import median_and_spread
+
 #: A pair moves at this mean speed or more, m/s: walking pace (3.6 km/h; 0.1 m a frame at KITTI's
 #: 10 fps), far above the OXTS speed of a standing car (a few cm/s in drive 0013's records).
 MIN_MOVING_SPEED_MPS = 1.0
@@ -264,8 +266,7 @@ def speed_scale_doc(
             "carries no scale"
         )
     s = np.array(list(scales.values()))
-    clip = float(np.median(s))
-    q1, q3 = np.percentile(s, [25, 75])
+    clip, spread = median_and_spread(s)
     return {
         "scale": "speed",
         "method": (
@@ -282,7 +283,7 @@ def speed_scale_doc(
         "pairs_used": list(scales),
         "frames_used": [names[i] for i in sorted(used)],
         "clip_scale": clip,
-        "spread": float((q3 - q1) / 2 / clip),
+        "spread": spread,
         "scale_min": float(s.min()),
         "scale_max": float(s.max()),
         "distance_m": float(sum(p["distance_m"] for p in pairs)),

@@ -300,6 +300,15 @@ class ClipScale:
     frames_not_found: list[str]
 
 
+def median_and_spread(values: np.ndarray) -> tuple[float, float]:
+    """A clip scale from per-frame (or per-pair) scales: their median and its spread, half the
+    interquartile range over the median (0.02 = +/- 2 %). The one definition for the camera
+    height's scale and the speed's (``sfmdepth.speed_scale``)."""
+    median = float(np.median(values))
+    q25, q75 = np.percentile(values, [25, 75])
+    return median, float((q75 - q25) / 2 / median)
+
+
 def clip_scale(heights: Mapping[str, Optional[float]], camera_height_m: float) -> ClipScale:
     """The clip's scale: the median over its frames of ``camera_height_m / h_f``.
 
@@ -333,13 +342,12 @@ def clip_scale(heights: Mapping[str, Optional[float]], camera_height_m: float) -
         raise GroundNotFoundError(f"the ground was found in none of the {len(missing)} frames ({shown})")
     scales = {name: float(camera_height_m) / float(heights[name]) for name in used}  # type: ignore[arg-type]
     values = np.array(list(scales.values()))
-    median = float(np.median(values))
-    q25, q75 = np.percentile(values, [25, 75])
+    median, spread = median_and_spread(values)
     return ClipScale(
         scale=median,
         camera_height_m=float(camera_height_m),
         scales=scales,
-        spread=float((q75 - q25) / 2 / median),
+        spread=spread,
         scale_min=float(values.min()),
         scale_max=float(values.max()),
         frames_used=used,
