@@ -21,8 +21,9 @@ the finished weights appear in one ``rename``, so a reader never sees half a sta
 need the same start at once: the second is refused by name (the build folder's lock).
 
 The start has the fit's architecture (encoder, decoder and pose widths, the pose scale) and
-``cpu-synth``'s recipe, size and batch: a ``cpu-real`` fit (the default) starts from the demo's
-model (its preset, world and budget).
+``cpu-synth``'s recipe and size with a batch of 2 and no forward warp (:data:`START_OVERRIDES`):
+a ``cpu-real`` fit (the default) starts from a cheaper cousin of the demo's model (its preset,
+training drives and budget).
 """
 
 from __future__ import annotations
@@ -48,12 +49,17 @@ from .version import git_commit
 
 #: The recipe the start is trained with.
 START_PRESET = "cpu-synth"
-#: Its training steps: the demo's budget (with the world's rendering 5-7 minutes at two threads on
-#: the 2-core VM).
+#: Its training steps: the demo's budget.
 START_STEPS = 300
-#: The world: the demo's (2 training drives and 1 test drive of 50 frames, the texture grain that
-#: brings the image gradients close to KITTI's; sfmdepth.demo), seed 0.
-WORLD: dict[str, Any] = dict(DEMO_WORLD)
+#: What the start changes in that recipe (docs/studies.md "The synthetic start in two minutes"):
+#: batch 2 and no forward warp, a step 0.65x as long (0.33 against 0.51 s at two threads on the
+#: 2-core VM), so the start's 300 steps and its world take about 2 minutes instead of 3.5. Fits of
+#: 300 steps from it against the demo's recipe (3 seeds each): kitti_clips 0.138 against 0.142, the
+#: stop-and-go world 0.253 against 0.291, drive 0013 0.191 against 0.188.
+START_OVERRIDES: dict[str, Any] = {"batch_size": 2, "forward": False}
+#: The world: the demo's two training drives of 50 frames (the texture grain that brings the image
+#: gradients close to KITTI's; sfmdepth.demo), seed 0, without its test drive (nobody scores it).
+WORLD: dict[str, Any] = {**DEMO_WORLD, "num_drives": DEMO_WORLD["num_drives"] - 1, "num_test_drives": 0}
 #: The fields of a fit's config that the start takes over: the ones that fix the weights' shapes
 #: (``Trainer.init_from`` checks them) and the pose net's output scale.
 ARCHITECTURE = ("encoder", "width_mult", "pose_width", "pose_scale")
@@ -94,7 +100,7 @@ def start_config(fit_cfg: TrainConfig, steps: int, overrides: Optional[dict[str,
         "checkpoint_every": steps,
         "autosave_minutes": 1.0,  # a kill loses at most a minute of the build
     }
-    return config_from_preset(START_PRESET, **{**fields, **(overrides or {})})
+    return config_from_preset(START_PRESET, **{**fields, **START_OVERRIDES, **(overrides or {})})
 
 
 def start_key(cfg: TrainConfig, world: dict[str, Any]) -> str:

@@ -303,6 +303,22 @@ def test_the_start_is_built_once_and_a_cached_start_fits_alike(clip, tmp_path, o
     assert any(not np.array_equal(a[n], c[n]) for n in a)
 
 
+def test_the_start_is_cpu_synth_at_batch_2_without_the_forward_warp_on_the_demos_training_drives():
+    # synthetic_start.START_OVERRIDES and WORLD (docs/studies.md "The synthetic start in two
+    # minutes"): everything else is cpu-synth's, and the drives are the demo world's first two.
+    from sfmdepth.demo import DEMO_WORLD
+    from sfmdepth.synthetic_start import START_OVERRIDES
+
+    cfg = start_config(config_from_preset("cpu-real"), 300)
+    synth = config_from_preset("cpu-synth")
+    assert (cfg.batch_size, cfg.forward) == (2, False)
+    assert START_OVERRIDES == {"batch_size": 2, "forward": False}
+    for name in ("lr", "lr_schedule", "height", "width", "automask", "reduction", "disp_head_init", "translation"):
+        assert getattr(cfg, name) == getattr(synth, name), name
+    assert start_config(config_from_preset("cpu-real"), 300, {"batch_size": 3}).batch_size == 3  # tests' overrides win
+    assert WORLD == {**DEMO_WORLD, "num_drives": DEMO_WORLD["num_drives"] - 1, "num_test_drives": 0}
+
+
 def test_the_key_follows_what_makes_the_start(one_torch_thread):
     # Architecture, world and thread count each make another start; the fit's own recipe
     # (learning rate, auto-masking) does not — the start is trained with cpu-synth's recipe.
