@@ -531,7 +531,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument(
         "--init",
         help=f"'{SYNTHETIC}' (the default): start from nets trained on the synthetic world, made on this machine "
-        f"the first time (5-7 minutes of the budget on 2 cores) and kept in --cache; '{SCRATCH}': random "
+        f"the first time (about 2 minutes of the budget on 2 cores) and kept in --cache; '{SCRATCH}': random "
         "weights; or a checkpoint of the preset's architecture (its weights)",
     )
     p.add_argument(
