@@ -177,6 +177,12 @@ def _add_infer(sub: argparse._SubParsersAction) -> None:
         action="store_true",
         help="with --camera-height: a scale per image (a folder of unrelated photos) instead of one per clip",
     )
+    p.add_argument(
+        "--ground-bound",
+        action="store_true",
+        help="no depth beyond the road plane along each pixel's ray (needs --intrinsics; fit's default): near cars "
+        "and hedges that the net puts far come back onto the road",
+    )
     p.add_argument("--every", type=int, default=1, help="keep every N-th image or video frame")
     p.add_argument("--max-frames", type=int, help="stop after this many images or frames")
     _add_overwrite(p)
@@ -206,6 +212,7 @@ def _cmd_infer(args: argparse.Namespace) -> int:
         use_ema=not args.raw_weights,
         camera_height=args.camera_height,
         scale_per_image=args.scale_per_image,
+        ground_bound=args.ground_bound,
     )
     print(f"wrote {len(written) - 1} files ({', '.join(formats)}) and depth_scale.json to {args.out}")
     return 0
@@ -317,7 +324,7 @@ def _cmd_export(args: argparse.Namespace) -> int:
 
 
 def _add_fit(sub: argparse._SubParsersAction) -> None:
-    from . import fit
+    from . import fit_cli
 
     p = sub.add_parser(
         "fit",
@@ -327,16 +334,16 @@ def _add_fit(sub: argparse._SubParsersAction) -> None:
         "and a record into <out>/fit.json. Interrupted: --resume continues. The depth fits this clip; it is not "
         "a model for other footage (README 'Depth for your video').",
     )
-    fit.add_arguments(p)
+    fit_cli.add_arguments(p)
     _add_speed(p, "the depth", fps=True)
     add_threads_option(p)
     p.set_defaults(func=_cmd_fit)
 
 
 def _cmd_fit(args: argparse.Namespace) -> int:
-    from . import fit
+    from . import fit_cli
 
-    return fit.run_from_args(args)
+    return fit_cli.run_from_args(args)
 
 
 def _add_study(sub: argparse._SubParsersAction) -> None:

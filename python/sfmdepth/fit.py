@@ -38,7 +38,6 @@ fit is refused unless ``--force``, which removes what ``fit`` wrote there and no
 
 from __future__ import annotations
 
-import argparse
 import dataclasses
 import json
 import math
@@ -50,7 +49,7 @@ from typing import Any, Optional
 from tqdm import tqdm
 
 from .checkpoint import CHECKPOINT_DIR, LAST_CHECKPOINT, config_of, existing_checkpoints
-from .config import PRESETS, TrainConfig, config_from_preset, parse_overrides
+from .config import TrainConfig, config_from_preset
 from .data.folder import VideoFolderDataset
 from .files import lock_folder, write_text_atomic
 from .fit_budget import NO_NUMBERED_CHECKPOINTS, Planner, depth_reserve_s, probe_step_seconds, steps_for_budget
@@ -72,15 +71,17 @@ from .fit_input import frame_size, intrinsics_json, resolve_input, training_size
 from .fit_output import (
     check_speed,
     frame_names,
+    ground_bound_record,
     report_confidence,
+    report_ground_bound,
     speed_record,
     speed_scale_of_fit,
     write_confidence_maps,
     write_speed_scale,
 )
-from .frame_selection import MIN_MOTION_GREY, MIN_USABLE_FRAMES, FrameSelection, describe_unused, select_frames
+from .frame_selection import MIN_USABLE_FRAMES, FrameSelection, describe_unused, select_frames
 from .predict import INFER_FORMATS, infer
-from .synthetic_start import CACHE_ENV, StartInterrupted, synthetic_start
+from .synthetic_start import StartInterrupted, synthetic_start
 from .train import Trainer, run_lock
 from .version import git_commit
 
@@ -96,6 +97,9 @@ DEFAULT_OVERRIDES: dict[str, Any] = {"lr_schedule": "cosine"}
 #: The exit code of a fit stopped by Ctrl-C while it writes the depth (the shell's 128 + SIGINT).
 EXIT_INTERRUPTED = 130
 DEFAULT_MINUTES = 15.0
+#: The depth files are bounded by each frame's road plane (``infer --ground-bound``): lower AbsRel on
+#: every fit of every clip measured (docs/studies.md "The ground bound"); ``--no-ground-bound`` off.
+DEFAULT_GROUND_BOUND = True
 MAX_MINUTES = 7 * 24 * 60.0
 DEFAULT_FORMATS = ("npy", "disp")
 #: ``--format conf``: fit's own output besides infer's, the per-pixel confidence (fit_confidence).
@@ -128,6 +132,7 @@ def fit(
     speed_from: Optional[str] = None,
     speed: Optional[float] = None,
     fps: Optional[float] = None,
+    ground_bound: Optional[bool] = None,
 ) -> int:
     """The body of ``sfmdepth fit`` (module docstring); returns the exit code (0 done, 128 +
     signal when interrupted, after which ``resume=True`` continues).
@@ -158,6 +163,8 @@ def fit(
         speed_from, speed, fps: A KITTI OXTS folder or a ``time_s,speed_mps`` CSV, or a constant
             speed (m/s), and the frame rate: the depth files in metres from the pose net's
             translations between the used frames (:mod:`sfmdepth.speed_scale`).
+        ground_bound: No depth beyond the road plane along a pixel's ray (``infer --ground-bound``;
+            None: :data:`DEFAULT_GROUND_BOUND`).
     """
 
     started = time.monotonic()
@@ -167,7 +174,8 @@ def fit(
         given_opts = {"--force": force, "--steps": steps, "--minutes": minutes, "--init": init, "--set": overrides,
                       "--min-motion": min_motion, "--preset": preset, "--seed": seed, "--format": formats,
                       "--intrinsics": intrinsics, "--camera": camera, "--camera-height": camera_height,
-                      "--speed-from": speed_from, "--speed": speed, "--fps": fps}  # fmt: skip
+                      "--speed-from": speed_from, "--speed": speed, "--fps": fps,
+                      "--no-ground-bound": ground_bound is False}  # fmt: skip
         named = [k for k, v in given_opts.items() if v not in (None, False, {}, ())]
         if named:
             raise ValueError(
@@ -217,7 +225,8 @@ def fit(
                 return _run(out, record, progress, started, probe=None)
             fresh = True
             return _start(out, source, intrinsics, camera, preset, overrides, steps, minutes, seed, init, formats,
-                          progress, cache, synthetic, min_motion, camera_height, speed_doc, started)  # fmt: skip
+                          progress, cache, synthetic, min_motion, camera_height, speed_doc, started,
+                          DEFAULT_GROUND_BOUND if ground_bound is None else ground_bound)  # fmt: skip
     except BaseException:
         # A start that fails (or is stopped) before the first checkpoint leaves the folder as it was
         # before the command; a folder this command made is removed again.
@@ -247,6 +256,7 @@ def _start(
     camera_height: Optional[float],
     speed_doc: Optional[dict[str, Any]],
     started: float,
+    ground_bound: bool,
 ) -> int:
     """A new fit in the (checked, locked) folder ``out``: the inputs checked, the record started,
     the synthetic start, then :func:`_run`."""
@@ -310,6 +320,7 @@ def _start(
         "min_motion": None if min_motion is None else float(min_motion),  # None: the clip's own threshold
         **({"camera_height_m": float(camera_height)} if camera_height is not None else {}),
         **({"speed": speed_doc} if speed_doc is not None else {}),
+        "ground_bound": ground_bound,
         "budget": {"steps": steps} if steps is not None else {"minutes": minutes or DEFAULT_MINUTES},
         "commit": git_commit(),
     }
@@ -457,6 +468,8 @@ def _run(out: Path, record: dict[str, Any], progress: bool, started: float, prob
         f"({', '.join(formats)}); record in {out / FIT_FILE}",
         file=sys.stderr,
     )
+    if "ground_bound_result" in record:
+        report_ground_bound(record["ground_bound_result"])
     report_confidence(record, frame_names(dataset))
     return 0
 
@@ -492,99 +505,15 @@ def _write_depth(
         bar=bar,
         camera_height=record.get("camera_height_m"),
         depth_scale=None if speed is None else speed["clip_scale"],
+        ground_bound=record.get("ground_bound", False),  # a fit started before the bound: without it
     )
     if speed is not None:
         write_speed_scale(out / DEPTH_DIR, speed)
+    if record.get("ground_bound"):
+        record["ground_bound_result"] = ground_bound_record(out / DEPTH_DIR)
     rows, maps = frame_confidence(
         last, [dataset.frame_uint8(i) for i in range(frames)], dataset.K, used, device=cfg.device, bar=bar
     )
     if CONF_FORMAT in formats:
         write_confidence_maps(out / DEPTH_DIR, frame_names(dataset), maps, dataset)
     return rows
-
-
-# --------------------------------------------------------------------------------- the command
-def add_arguments(p: argparse.ArgumentParser) -> None:
-    """The options of ``sfmdepth fit``."""
-
-    p.add_argument("input", nargs="?", help="video file, folder of frames, or KITTI drive folder (…_drive_NNNN_sync)")
-    p.add_argument("--out", required=True, help="fit folder: fit.json, intrinsics.json, run/, depth/")
-    p.add_argument(
-        "--intrinsics",
-        help="intrinsics JSON (fx fy cx cy, as --dataset video takes) or KITTI calib_cam_to_cam.txt; a KITTI "
-        "drive folder's own calibration by default",
-    )
-    p.add_argument(
-        "--camera", type=int, choices=(0, 1, 2, 3), help="KITTI camera (drive folder, calib file; default 2)"
-    )
-    budget = p.add_mutually_exclusive_group()
-    budget.add_argument("--minutes", type=float, help=f"budget of the whole job (default {DEFAULT_MINUTES:g})")
-    budget.add_argument("--steps", type=int, help="training steps instead of a time budget (reproducible)")
-    p.add_argument(
-        "--preset",
-        choices=sorted(PRESETS),
-        help=f"training preset (default {DEFAULT_PRESET} with a cosine learning rate over the budget)",
-    )
-    p.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE",
-                   help="a training option on top of the preset, e.g. lr=0.001 (repeatable)")  # fmt: skip
-    p.add_argument("--seed", type=int, help="seed of weights, data order and augmentation (default 0)")
-    p.add_argument(
-        "--init",
-        help=f"'{SYNTHETIC}' (the default): start from nets trained on the synthetic world, made on this machine "
-        f"the first time (about 2 minutes of the budget on 2 cores) and kept in --cache; '{SCRATCH}': random "
-        "weights; or a checkpoint of the preset's architecture (its weights)",
-    )
-    p.add_argument(
-        "--cache",
-        type=Path,
-        help=f"folder of the synthetic start (default ${CACHE_ENV} or ~/.cache/sfmdepth)",
-    )
-    p.add_argument(
-        "--format",
-        help=f"comma-separated outputs (default {','.join(DEFAULT_FORMATS)}): "
-        + "; ".join(f"{k} = {v}" for k, v in FIT_FORMATS.items()),
-    )
-    p.add_argument(
-        "--min-motion",
-        type=float,
-        help="frames whose image changes by less than this many grey levels (median, at the training size) from "
-        "the last used frame are not trained on: a standing camera has no parallax, a creeping one little (default: "
-        f"the clip's own, half its typical change between frames and at least {MIN_MOTION_GREY:g}; 0 trains on "
-        "every frame)",
-    )
-    p.add_argument(
-        "--camera-height",
-        type=float,
-        metavar="H",
-        help="the camera's height above the road in metres (KITTI: 1.65): depth in metres, one scale for the clip "
-        "from the road plane of the fitted depth (depth/depth_scale.json lists it per frame)",
-    )
-    p.add_argument("--resume", action="store_true", help="continue the interrupted fit in --out")
-    p.add_argument("--force", action="store_true", help="replace a fit already in --out")
-    p.add_argument("--no-progress", action="store_true", help="no progress bar")
-
-
-def run_from_args(args: argparse.Namespace) -> int:
-    """``sfmdepth fit`` from parsed arguments."""
-    return fit(
-        args.input,
-        args.out,
-        intrinsics=args.intrinsics,
-        camera=args.camera,
-        preset=args.preset,
-        overrides=parse_overrides(args.overrides, reserved=RESERVED, owner="fit"),
-        steps=args.steps,
-        minutes=args.minutes,
-        seed=args.seed,
-        init=args.init,
-        formats=None if args.format is None else tuple(f.strip() for f in args.format.split(",") if f.strip()),
-        resume=args.resume,
-        force=args.force,
-        progress=not args.no_progress,
-        cache=args.cache,
-        min_motion=args.min_motion,
-        camera_height=args.camera_height,
-        speed_from=args.speed_from,
-        speed=args.speed,
-        fps=args.fps,
-    )

@@ -34,6 +34,38 @@ def frame_names(dataset: VideoFolderDataset) -> list[str]:
     return [p.stem for p in files] if files else [f"frame_{i:06d}" for i in range(dataset.num_frames)]
 
 
+def ground_bound_record(depth_dir: Path) -> dict[str, Any]:
+    """``fit.json``'s ``ground_bound_result``: the median and largest share per frame of pixels that
+    were far beyond the road plane (``ground.FAR_BEYOND_PLANE``) before the bound, and the frames without ground in view (``infer --ground-bound``'s record in
+    ``depth_scale.json``)."""
+    doc = json.loads((depth_dir / SCALE_FILE).read_text())["ground_bound"]
+    shares = list(doc["beyond_share"].values())
+    return {
+        "frames_bounded": len(shares),
+        "beyond_share_median": float(np.median(shares)) if shares else None,
+        "beyond_share_max": max(shares) if shares else None,
+        "frames_without_ground": doc["frames_without_ground"],
+    }
+
+
+def report_ground_bound(summary: dict[str, Any]) -> None:
+    """The bound in words; the frames where it could not act are named."""
+    missing = summary["frames_without_ground"]
+    if summary["frames_bounded"]:
+        print(
+            f"sfmdepth fit: the road plane bounds the depth of {summary['frames_bounded']} frames (a median "
+            f"{100 * summary['beyond_share_median']:.1f} % of their pixels were far beyond it)",
+            file=sys.stderr,
+        )
+    if missing:
+        shown = ", ".join(missing[:5]) + (" …" if len(missing) > 5 else "")
+        print(
+            f"sfmdepth fit: warning: no road found in {len(missing)} frames ({shown}): their depth is not bounded "
+            "by it",
+            file=sys.stderr,
+        )
+
+
 def report_confidence(record: dict[str, Any], names: list[str]) -> None:
     """The fit's self-check in words: the median confidence, and the frames that fall well below it."""
     conf = record["confidence"]

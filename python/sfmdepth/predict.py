@@ -290,6 +290,7 @@ def infer(
     use_ema: bool = True,
     camera_height: float | None = None,
     scale_per_image: bool = False,
+    ground_bound: bool = False,
 ) -> list[Path]:
     """Depth of a user's image, image folder or video, in the chosen file formats.
 
@@ -310,6 +311,12 @@ def infer(
       input first, the files are written after (a video is decoded twice when ``ply`` needs the
       colours); a clip without ground anywhere, or an image without ground with
       ``scale_per_image``, is refused before anything is written or removed.
+
+    With ``ground_bound`` (needs ``intrinsics``) no pixel's depth is beyond the road plane of its
+    frame along its ray (``sfmdepth.geometry.ground.bound_by_ground``, at the net's size, before
+    any scale): the near cars and hedges that a self-supervised net pushes towards infinity come
+    back onto the road. ``depth_scale.json``'s ``ground_bound`` lists per frame the share of pixels that
+    were far beyond the plane (``ground.FAR_BEYOND_PLANE``) and the frames where the ground was not found (left as they were).
 
     Every input is checked before the first file is written (options, intrinsics, image names and
     sizes, ground truth; a video's frames batch by batch). The output folder follows the policy of
@@ -338,6 +345,7 @@ def infer(
             of an own one (``progress`` is then ignored).
         camera_height: The camera's height above the road in metres (> 0), or None (above).
         scale_per_image: With ``camera_height``: a scale per image instead of one per clip.
+        ground_bound: Bound the depth by the road plane (above).
 
     Returns:
         Every file written, in order (``depth_scale.json`` last).
@@ -367,6 +375,11 @@ def infer(
         raise ValueError(f"{' and '.join(given)} are {len(given)} scales; give one")
     if depth_scale is not None and not (math.isfinite(depth_scale) and depth_scale > 0):
         raise ValueError(f"--depth-scale must be a finite number > 0, got {depth_scale}")
+    if ground_bound and intrinsics is None:
+        raise ValueError(
+            "--ground-bound needs the camera's intrinsics (--intrinsics): the road plane's depth along each ray "
+            "depends on the focal length"
+        )
     if camera_height is not None:
         check_camera_height(camera_height, intrinsics)
     elif scale_per_image:
@@ -435,6 +448,20 @@ def infer(
             if pending:
                 yield from run()
 
+        bounds: dict[str, float | None] = {}  # --ground-bound: share of pixels far beyond the road (None: no ground)
+
+        def bounded(name: str, size_wh: tuple[int, int], d: torch.Tensor, fit: GroundFit | None = None) -> torch.Tensor:
+            """``d`` (the net's size) bounded by its road plane with ``ground_bound``, else as it is."""
+            if not ground_bound:
+                return d
+            K_net = scale_intrinsics(K_at(size_wh), size_wh, (cfg.width, cfg.height))
+            try:
+                d_np, fit, share = ground.bound_by_ground(d[0].numpy(), K_net, fit)
+            except ValueError as exc:
+                raise ValueError(f"--ground-bound: frame {name!r}: {exc}") from None
+            bounds[name] = round(share, 4) if fit.found else None
+            return torch.from_numpy(d_np)[None]
+
         def full_size(d: torch.Tensor, size_hw: tuple[int, int]) -> np.ndarray:
             d_full = torch.nn.functional.interpolate(d[None], size=size_hw, mode="bilinear", align_corners=False)
             return np.ascontiguousarray(d_full[0, 0].numpy(), dtype=np.float32)
@@ -469,7 +496,7 @@ def infer(
 
                 # The whole batch is computed and checked (scale, intrinsics) before any of it is written.
                 for name, rgb, d in net_depths():
-                    d_np = full_size(d, rgb.shape[1:])
+                    d_np = full_size(bounded(name, (rgb.shape[2], rgb.shape[1]), d), rgb.shape[1:])
                     if gt_dir is not None:
                         factors[name] = _gt_scale(gt_dir, name, d_np)
                         d_np = d_np * np.float32(factors[name])
@@ -492,7 +519,7 @@ def infer(
                         fits[name] = ground.camera_height(d[0].numpy(), K_net)
                     except ValueError as exc:
                         raise ValueError(f"--camera-height: frame {name!r}: {exc}") from None
-                    kept.append((name, size_wh, d))
+                    kept.append((name, size_wh, bounded(name, size_wh, d, fits[name])))
                     bar.update(per_pass)
                 if not kept:
                     raise ValueError(f"input {source} yielded no frames")
@@ -514,6 +541,12 @@ def infer(
             raise ValueError(f"input {source} yielded no frames")
         if factors and not metric:
             scale_doc["frames"] = factors
+        if ground_bound:
+            scale_doc["ground_bound"] = {
+                "method": "no depth beyond the road plane of its frame along the pixel's ray",
+                "beyond_share": {k: v for k, v in bounds.items() if v is not None},
+                "frames_without_ground": [k for k, v in bounds.items() if v is None],
+            }
         scale_doc.update(note=scale_note, formats=list(formats))
         written.append(write_text_atomic(out / SCALE_FILE, json.dumps(scale_doc, indent=1, sort_keys=True) + "\n"))
         return written

@@ -61,13 +61,36 @@ def test_fit_folder_writes_every_frame_in_every_format(clip, tmp_path, one_torch
         for suffix in ("_depth.npy", "_depth.png", "_disp.png", ".ply"):
             assert (out / "depth" / f"f{i}{suffix}").is_file(), f"f{i}{suffix}"
     assert np.load(out / "depth" / "f0_depth.npy").shape == (40, 70)
-    # The depth files are the fitted checkpoint's prediction: infer of last.pt writes the same maps.
+    # The depth files are the fitted checkpoint's prediction bounded by the road plane (the default):
+    # infer of last.pt with --ground-bound and the fit's intrinsics writes the same maps.
+    assert record["ground_bound"] is True
+    bound = record["ground_bound_result"]
+    assert bound["frames_bounded"] + len(bound["frames_without_ground"]) == 8
     again = tmp_path / "infer"
-    assert (
-        cli.main(["infer", str(folder), "--checkpoint", str(out / "run/checkpoints/last.pt"), "--out", str(again)]) == 0
-    )
+    ckpt_path = str(out / "run/checkpoints/last.pt")
+    argv = ["infer", str(folder), "--checkpoint", ckpt_path, "--out", str(again), "--ground-bound"]
+    assert cli.main([*argv, "--intrinsics", str(out / fit.INTRINSICS_FILE)]) == 0
     for name, depth in _depths(out).items():
         np.testing.assert_array_equal(np.load(again / name), depth)
+
+
+def test_no_ground_bound_writes_the_nets_depth_and_cannot_be_changed_on_resume(
+    clip, tmp_path, one_torch_thread, capsys
+):
+    folder, intr = clip
+    out = tmp_path / "fit"
+    assert _fit(folder, intr, out, "--steps", "2", "--format", "npy", "--no-ground-bound") == 0
+    record = json.loads((out / fit.FIT_FILE).read_text())
+    assert record["ground_bound"] is False and "ground_bound_result" not in record
+    # Without the bound the files are infer's plain output of last.pt.
+    again = tmp_path / "infer"
+    ckpt_path = str(out / "run/checkpoints/last.pt")
+    assert cli.main(["infer", str(folder), "--checkpoint", ckpt_path, "--out", str(again), "--format", "npy"]) == 0
+    for name, depth in _depths(out).items():
+        np.testing.assert_array_equal(np.load(again / name), depth)
+    # The bound belongs to the recorded fit: --resume with --no-ground-bound is refused by name.
+    assert cli.main(["fit", "--resume", "--out", str(out), "--no-ground-bound"]) == cli.EXIT_ERROR
+    assert "--no-ground-bound would change it" in capsys.readouterr().err
 
 
 def test_fit_video(clip, tmp_path, one_torch_thread):

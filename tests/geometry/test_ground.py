@@ -166,3 +166,59 @@ def test_clip_scale_refuses_bad_heights_and_a_clip_without_ground():
         clip_scale({"f0": 1.0, "f1": -1.0}, 1.65)
     with pytest.raises(ValueError, match="no frames"):
         clip_scale({}, 1.65)
+
+
+# --------------------------------------------------------------------------------- the ground bound
+def test_ground_depth_is_the_road_along_every_ray_below_the_horizon_and_inf_above():
+    # The plane found in an exact road of a pitched camera gives back that road's depth on every
+    # pixel below the horizon (the independent pinhole formula of road_depth; float32 depth:
+    # 1e-5 relative), and +inf at and above it, where road_depth has 0 (no road).
+    for pitch in (0.0, 3.0):
+        road = road_depth(K_KITTI, (1242, 375), 1.65, pitch)
+        fit = camera_height(road, K_KITTI)
+        z_g = ground.ground_depth(fit, K_KITTI, road.shape)
+        below = road > 0
+        np.testing.assert_allclose(z_g[below], road[below], rtol=1e-5)
+        assert np.isinf(z_g[~below]).all() and below.mean() > 0.4
+    with pytest.raises(ValueError, match="not found.*no ground pixels"):
+        ground.ground_depth(camera_height(np.full((64, 208), 7.5, np.float32), K_KITTI), K_KITTI, (64, 208))
+
+
+def test_the_bound_puts_a_car_pushed_to_infinity_back_onto_the_road(synth_drive):
+    depths, K, _ = synth_drive
+    true = depths[1]
+    # The rendered world obeys the bound: its road is the plane, and whatever stands on the road is
+    # nearer than the road behind it. So the bound leaves it as it is (the road's own pixels to
+    # float32 rounding of the plane fit, 1e-5), and no pixel is reported far beyond.
+    kept, fit, share = ground.bound_by_ground(true, K)
+    assert fit.found and share == 0.0
+    np.testing.assert_allclose(kept, true, rtol=1e-5)
+    # The failure of a self-supervised net: a car ahead in the lower centre put 100x too far. The
+    # bound brings each of its pixels to the road along its ray (road_depth at the rig's height:
+    # the synthetic road is y = 0, CAMERA_HEIGHT_M below the camera; the rig's pitch wobble of
+    # 0.1–0.4° moves the far rows, so 1 % there), and touches nothing else.
+    hole = true.copy()
+    rows, cols = slice(44, 56), slice(90, 118)
+    hole[rows, cols] *= 100.0
+    bounded, fit_h, share = ground.bound_by_ground(hole, K)
+    assert fit_h.found
+    road = road_depth(K, (208, 64), CAMERA_HEIGHT_M)
+    np.testing.assert_allclose(bounded[rows, cols], road[rows, cols], rtol=0.01)
+    outside = np.ones_like(true, bool)
+    outside[rows, cols] = False
+    np.testing.assert_allclose(bounded[outside], true[outside], rtol=1e-4)
+    # The share is of the valid pixels (depth > 0): the box's 12 x 28 pixels, all far beyond.
+    assert share == pytest.approx(12 * 28 / int((true > 0).sum()))
+    # Scale-free: the depth times c gives the bounded depth times c.
+    bounded_c, _, share_c = ground.bound_by_ground(hole * 3.0, K)
+    np.testing.assert_allclose(bounded_c, bounded * 3.0, rtol=1e-5)
+    assert share_c == share
+
+
+def test_the_bound_leaves_a_frame_without_ground_as_it_is():
+    wall = np.full((64, 208), 7.5, np.float32)
+    bounded, fit, share = ground.bound_by_ground(wall, K_KITTI)
+    assert not fit.found and fit.reason == "no ground pixels" and share == 0.0
+    np.testing.assert_array_equal(bounded, wall)
+    with pytest.raises(ValueError, match="non-finite"):
+        ground.bound_by_ground(np.full((64, 208), np.nan, np.float32), K_KITTI)

@@ -88,6 +88,11 @@ REFIT_ITERATIONS = 5
 #: usual 95 %-efficiency constant (2.385) for Gaussian residuals.
 CAUCHY_C = 2.385
 
+#: :func:`bound_by_ground` reports the share of pixels more than this factor beyond the road plane:
+#: a net's road pixels scatter a few per cent around the plane fitted to them (half of them beyond
+#: it), a car or hedge put far is beyond it by tens of per cent or more.
+FAR_BEYOND_PLANE = 1.1
+
 _UP_CAM = np.array([0.0, -1.0, 0.0])  # the camera's up axis in its own frame (y points down)
 
 
@@ -247,6 +252,67 @@ def camera_height(
     elif not height > 0:
         reason = f"the plane is not below the camera (height {height:.3g})"
     return GroundFit(not reason, reason, height, normal, tilt, n_ground, n_lower, share, step)
+
+
+def ground_depth(fit: GroundFit, K: np.ndarray, shape_hw: tuple[int, int]) -> np.ndarray:
+    """Per pixel, the depth ``z`` at which its ray meets the road plane of ``fit``; ``+inf`` where
+    the ray does not go down to it (at and above the plane's horizon).
+
+    A pixel's ray is ``X = z · r`` with ``r = K⁻¹ (u, v, 1)ᵀ`` (``r_z = 1``, so the ray's
+    parameter is the depth). The plane is ``−n · X = h`` (``n`` the unit normal pointing up,
+    towards the camera, ``h`` the camera's height above it), so the ray meets it at
+    ``z_g = h / (−n · r)`` where ``−n · r > 0``.
+
+    Args:
+        fit: a found :class:`GroundFit` of a depth map at the resolution of ``K``.
+        K: ``(3, 3)`` pixel intrinsics of that resolution.
+        shape_hw: ``(H, W)`` of the map.
+
+    Raises:
+        ValueError: ``fit`` not found (its reason named), or a ``K`` that is no intrinsic matrix.
+    """
+    if not fit.found:
+        raise ValueError(f"ground_depth: the ground was not found ({fit.reason})")
+    _check_depth_and_K(np.ones(shape_hw, np.float32), K)
+    h, w = shape_hw
+    fx, fy, cx, cy = float(K[0, 0]), float(K[1, 1]), float(K[0, 2]), float(K[1, 2])
+    rx = (np.arange(w, dtype=np.float64) - cx) / fx
+    ry = (np.arange(h, dtype=np.float64) - cy) / fy
+    down = -(fit.normal_cam[0] * rx[None, :] + fit.normal_cam[1] * ry[:, None] + fit.normal_cam[2])
+    with np.errstate(divide="ignore"):
+        return np.where(down > 0, fit.height / np.where(down > 0, down, 1.0), np.inf)
+
+
+def bound_by_ground(
+    depth: np.ndarray, K: np.ndarray, fit: Optional[GroundFit] = None
+) -> tuple[np.ndarray, GroundFit, float]:
+    """``depth`` with every pixel no farther than the road plane along its ray: ``min(z, z_g)``
+    (:func:`ground_depth`), the plane found in ``depth`` itself (:func:`camera_height`) unless
+    ``fit`` is given.
+
+    Why it holds: the camera looks down at the road from above; a ray below the horizon reaches
+    the road at ``z_g``, so whatever the pixel shows (the road, or a car, a truck, a hedge standing
+    on it) is at most that far. A self-supervised net breaks it where the photometric loss cannot
+    see depth: a car moving with the camera has no parallax and is pushed towards infinity, and so
+    is a near object at the image edge (docs/studies.md "The ground bound"). It does not hold for
+    a road that falls away beyond a crest (the bound brings that nearer), and it is not applied
+    where the ground is not found. Scale-free: the plane is in the depth's own units.
+
+    Returns:
+        ``(bounded depth (float32), the fit, share of the valid pixels that were more than
+        :data:`FAR_BEYOND_PLANE` beyond the plane)``: the road's own pixels straddle the fitted
+        plane and are lowered by little, so the share counts what the bound corrected. The depth
+        is returned unchanged (share 0) when the ground was not found (``fit.reason`` says why).
+    """
+    depth, K = _check_depth_and_K(depth, K)
+    fit = camera_height(depth, K) if fit is None else fit
+    if not fit.found:
+        return depth.astype(np.float32, copy=True), fit, 0.0
+    z_g = ground_depth(fit, K, depth.shape)
+    valid = depth > 0
+    bounded = np.where(valid & (depth > z_g), z_g, depth).astype(np.float32)
+    far_beyond = valid & (depth > FAR_BEYOND_PLANE * z_g)
+    return bounded, fit, float(far_beyond.sum() / max(int(valid.sum()), 1))
 
 
 def _angle_deg(a: np.ndarray, b: np.ndarray) -> float:
