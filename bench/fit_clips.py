@@ -195,9 +195,10 @@ def main() -> int:
                 metric = None
                 if args.camera_height > 0:
                     ckpt = out / "run" / "checkpoints" / "last.pt"
+                    bound = bool(fit.get("ground_bound", False))  # the metres as fit writes them
                     try:
                         infer(ckpt, frames, Path(tmp) / "metres", formats=("npy",), intrinsics=calib,
-                              camera_height=args.camera_height, device="cpu")  # fmt: skip
+                              camera_height=args.camera_height, ground_bound=bound, device="cpu")  # fmt: skip
                         frames_as_predictions(Path(tmp) / "metres", split, Path(tmp) / "mpred")
                         metric = warpcore.kitti.evaluate(Path(tmp) / "mpred", root, split=split, pred_kind="depth",
                                                          median=False)  # fmt: skip
@@ -205,7 +206,8 @@ def main() -> int:
                         metric = {"error": str(exc)}
                     try:  # single images: a scale per image (--scale-per-image), each frame's LiDAR ratio
                         infer(ckpt, frames, Path(tmp) / "per_image", formats=("npy",), intrinsics=calib,
-                              camera_height=args.camera_height, scale_per_image=True, device="cpu")  # fmt: skip
+                              camera_height=args.camera_height, scale_per_image=True, ground_bound=bound,
+                              device="cpu")  # fmt: skip
                         frames_as_predictions(Path(tmp) / "per_image", split, Path(tmp) / "ipred")
                         single = warpcore.kitti.evaluate(Path(tmp) / "ipred", root, split=split, pred_kind="depth",
                                                          median=False)  # fmt: skip

@@ -50,6 +50,22 @@ def score(ckpt: Path, frames: Path, calib: Path, root: Path, split: Path, bound:
     return row
 
 
+def figure(png: Path, frames: Path, tmp: Path, names: list[str]) -> None:
+    """Rows of image | the net's disparity | the bounded disparity (one colour scale per row)."""
+    from PIL import Image
+
+    from sfmdepth.viz import rgb_from_disp
+
+    rows = []
+    for name in names:
+        rgb = np.asarray(Image.open(frames / f"{name}.png").convert("RGB"))
+        raw, bound = (np.load(tmp / tag / f"{name}_depth.npy") for tag in ("raw", "bound"))
+        maps = rgb_from_disp(np.concatenate([1.0 / raw, 1.0 / bound], axis=1))  # one colour scale for both
+        rows.append(np.concatenate([rgb, maps], axis=1))
+    img = Image.fromarray(np.concatenate(rows, axis=0))
+    img.resize((img.width // 2, img.height // 2)).save(png)
+
+
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--out", type=Path, required=True, help="the --out of bench/fit_clips.py")
@@ -58,6 +74,9 @@ def main() -> int:
     ap.add_argument("--stopgo-frames", type=int, default=80)
     ap.add_argument("--stopgo-world", type=Path, help="the rendered stop-and-go world (default <out>/world)")
     ap.add_argument("--json", type=Path, help="write the rows here too")
+    ap.add_argument("--figure", type=Path, help="PNG: per --figure-frames frame of the first fit, the image, "
+                    "the net's disparity and the bounded one")  # fmt: skip
+    ap.add_argument("--figure-frames", default="", help="comma-separated frame names for --figure")
     args = ap.parse_args()
     rows = []
     for rel in args.fits:
@@ -71,6 +90,8 @@ def main() -> int:
         with tempfile.TemporaryDirectory() as tmp:
             raw = score(ckpt, frames, calib, root, fit.parent / "split.txt", False, Path(tmp))
             bound = score(ckpt, frames, calib, root, fit.parent / "split.txt", True, Path(tmp))
+            if args.figure and not rows:
+                figure(args.figure, frames, Path(tmp), args.figure_frames.split(","))
         steps = json.loads((fit / "fit.json").read_text()).get("steps")
         rows.append({"fit": rel, "steps": steps, "raw": raw, "bound": bound})
         regions = (

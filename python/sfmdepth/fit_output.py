@@ -35,35 +35,40 @@ def frame_names(dataset: VideoFolderDataset) -> list[str]:
 
 
 def ground_bound_record(depth_dir: Path) -> dict[str, Any]:
-    """``fit.json``'s ``ground_bound_result``: the median and largest share per frame of pixels that
-    were far beyond the road plane (``ground.FAR_BEYOND_PLANE``) before the bound, and the frames without ground in view (``infer --ground-bound``'s record in
-    ``depth_scale.json``)."""
+    """``fit.json``'s ``ground_bound_result``: the median and largest share per frame of pixels
+    that were far beyond the road plane (``ground.FAR_BEYOND_PLANE``) before the bound, the frames
+    whose ground was hidden (bounded by a neighbour's plane) and those left unbounded
+    (``infer --ground-bound``'s record in ``depth_scale.json``)."""
     doc = json.loads((depth_dir / SCALE_FILE).read_text())["ground_bound"]
     shares = list(doc["beyond_share"].values())
     return {
         "frames_bounded": len(shares),
         "beyond_share_median": float(np.median(shares)) if shares else None,
         "beyond_share_max": max(shares) if shares else None,
-        "frames_without_ground": doc["frames_without_ground"],
+        "frames_without_ground": sorted(doc["frames_without_ground"]),
+        "frames_not_bounded": doc["frames_not_bounded"],
     }
 
 
 def report_ground_bound(summary: dict[str, Any]) -> None:
-    """The bound in words; the frames where it could not act are named."""
-    missing = summary["frames_without_ground"]
+    """The bound in words; the frames where it could not act on their own road are named."""
+    hidden, unbounded = summary["frames_without_ground"], summary["frames_not_bounded"]
     if summary["frames_bounded"]:
         print(
             f"sfmdepth fit: the road plane bounds the depth of {summary['frames_bounded']} frames (a median "
             f"{100 * summary['beyond_share_median']:.1f} % of their pixels were far beyond it)",
             file=sys.stderr,
         )
-    if missing:
-        shown = ", ".join(missing[:5]) + (" …" if len(missing) > 5 else "")
+    if hidden:
         print(
-            f"sfmdepth fit: warning: no road found in {len(missing)} frames ({shown}): their depth is not bounded "
-            "by it",
+            f"sfmdepth fit: the road is hidden in {len(hidden)} frames ({_shown(hidden)}): they are bounded by the "
+            "plane of the nearest frame that shows it" + ("" if not unbounded else "; where none does, not at all"),
             file=sys.stderr,
         )
+
+
+def _shown(names: list[str]) -> str:
+    return ", ".join(names[:5]) + (" …" if len(names) > 5 else "")
 
 
 def report_confidence(record: dict[str, Any], names: list[str]) -> None:

@@ -417,6 +417,8 @@ def infer(
         scale_note = "relative: the net's depth up to an unknown scale (not metres)"
 
     metric = camera_height is not None
+    # The camera height and the bound need every frame's road plane before the first file is written.
+    two_pass = metric or ground_bound
     with output_folder(out, overwrite, is_infer_output, "sfmdepth infer", clear_later=metric) as clear:
         dev = resolve_device(device)
         net, cfg = load_depth_model(checkpoint, dev, use_ema=use_ema)
@@ -424,7 +426,7 @@ def infer(
         Ks: dict[tuple[int, int], np.ndarray] = {}
         own_bar = bar is None
         bar = bar or tqdm(desc="infer", unit="frame", disable=not progress, dynamic_ncols=True)
-        per_pass = 0.5 if metric else 1  # the bar moves by one per frame in all, over the passes
+        per_pass = 0.5 if two_pass else 1  # the bar moves by one per frame in all, over the passes
 
         def K_at(size_wh: tuple[int, int]) -> np.ndarray:
             if size_wh not in Ks:
@@ -448,19 +450,7 @@ def infer(
             if pending:
                 yield from run()
 
-        bounds: dict[str, float | None] = {}  # --ground-bound: share of pixels far beyond the road (None: no ground)
-
-        def bounded(name: str, size_wh: tuple[int, int], d: torch.Tensor, fit: GroundFit | None = None) -> torch.Tensor:
-            """``d`` (the net's size) bounded by its road plane with ``ground_bound``, else as it is."""
-            if not ground_bound:
-                return d
-            K_net = scale_intrinsics(K_at(size_wh), size_wh, (cfg.width, cfg.height))
-            try:
-                d_np, fit, share = ground.bound_by_ground(d[0].numpy(), K_net, fit)
-            except ValueError as exc:
-                raise ValueError(f"--ground-bound: frame {name!r}: {exc}") from None
-            bounds[name] = round(share, 4) if fit.found else None
-            return torch.from_numpy(d_np)[None]
+        bounds: dict[str, float] = {}  # --ground-bound: per frame, the share of pixels far beyond the road
 
         def full_size(d: torch.Tensor, size_hw: tuple[int, int]) -> np.ndarray:
             d_full = torch.nn.functional.interpolate(d[None], size=size_hw, mode="bilinear", align_corners=False)
@@ -485,8 +475,16 @@ def infer(
                 written.append(save_ply(out / f"{name}.ply", points, colours, comments))
             bar.update(per_pass)
 
+        def scaled(name: str, d_np: np.ndarray) -> np.ndarray:
+            """A full-size depth map times its frame's scale (ground truth, factor, metres)."""
+            if gt_dir is not None:
+                factors[name] = _gt_scale(gt_dir, name, d_np)
+            elif depth_scale is not None:
+                return d_np * np.float32(depth_scale)
+            return d_np * np.float32(factors[name]) if name in factors else d_np
+
         try:
-            if not metric:
+            if not two_pass:
                 batch: list[tuple[str, np.ndarray, np.ndarray]] = []
 
                 def flush() -> None:
@@ -496,12 +494,7 @@ def infer(
 
                 # The whole batch is computed and checked (scale, intrinsics) before any of it is written.
                 for name, rgb, d in net_depths():
-                    d_np = full_size(bounded(name, (rgb.shape[2], rgb.shape[1]), d), rgb.shape[1:])
-                    if gt_dir is not None:
-                        factors[name] = _gt_scale(gt_dir, name, d_np)
-                        d_np = d_np * np.float32(factors[name])
-                    elif depth_scale is not None:
-                        d_np = d_np * np.float32(depth_scale)
+                    d_np = scaled(name, full_size(d, rgb.shape[1:]))
                     if K_for is not None:
                         K_at((d_np.shape[1], d_np.shape[0]))
                     batch.append((name, rgb, d_np))
@@ -518,14 +511,19 @@ def infer(
                     try:
                         fits[name] = ground.camera_height(d[0].numpy(), K_net)
                     except ValueError as exc:
-                        raise ValueError(f"--camera-height: frame {name!r}: {exc}") from None
-                    kept.append((name, size_wh, bounded(name, size_wh, d, fits[name])))
+                        flag = "--camera-height" if metric else "--ground-bound"
+                        raise ValueError(f"{flag}: frame {name!r}: {exc}") from None
+                    kept.append((name, size_wh, d))
                     bar.update(per_pass)
                 if not kept:
                     raise ValueError(f"input {source} yielded no frames")
-                factors, scale_doc, scale_note = metric_scale_doc(fits, camera_height, per, (cfg.height, cfg.width))
+                if metric:
+                    factors, scale_doc, scale_note = metric_scale_doc(fits, camera_height, per, (cfg.height, cfg.width))
+                # A frame without ground in a clip takes the plane of the nearest frame with it: the road
+                # is where the camera's mount puts it, the same in every frame but for pitch and bumps.
+                plane_of = ground.nearest_found(fits) if per == "clip" else ground.own_planes(fits)
                 clear()  # --overwrite: the earlier run's files go now, not before the scale was known
-                # Second pass: the files, in metres (the colours of a point cloud decoded again).
+                # Second pass: the files (the colours of a point cloud decoded again).
                 again = iter_inputs(source, every, max_frames) if "ply" in formats else None
                 for name, (w, h), d in kept:
                     rgb = None
@@ -533,7 +531,12 @@ def infer(
                         name_again, rgb = next(again, (None, None))
                         if name_again != name or rgb.shape[1:] != (h, w):  # type: ignore[union-attr]
                             raise ValueError(f"input {source} changed while infer ran (frame {name!r})")
-                    write(name, rgb, full_size(d, (h, w)) * np.float32(factors[name]))
+                    if ground_bound and plane_of[name] is not None:
+                        K_net = scale_intrinsics(K_at((w, h)), (w, h), (cfg.width, cfg.height))
+                        plane = fits[plane_of[name]]  # type: ignore[index]
+                        bounded, _, bounds[name] = ground.bound_by_ground(d[0].numpy(), K_net, plane)
+                        d = torch.from_numpy(bounded)[None]
+                    write(name, rgb, scaled(name, full_size(d, (h, w))))
         finally:
             if own_bar:
                 bar.close()
@@ -542,11 +545,7 @@ def infer(
         if factors and not metric:
             scale_doc["frames"] = factors
         if ground_bound:
-            scale_doc["ground_bound"] = {
-                "method": "no depth beyond the road plane of its frame along the pixel's ray",
-                "beyond_share": {k: v for k, v in bounds.items() if v is not None},
-                "frames_without_ground": [k for k, v in bounds.items() if v is None],
-            }
+            scale_doc["ground_bound"] = ground.bound_record(fits, plane_of, bounds)
         scale_doc.update(note=scale_note, formats=list(formats))
         written.append(write_text_atomic(out / SCALE_FILE, json.dumps(scale_doc, indent=1, sort_keys=True) + "\n"))
         return written

@@ -65,7 +65,7 @@ def test_fit_folder_writes_every_frame_in_every_format(clip, tmp_path, one_torch
     # infer of last.pt with --ground-bound and the fit's intrinsics writes the same maps.
     assert record["ground_bound"] is True
     bound = record["ground_bound_result"]
-    assert bound["frames_bounded"] + len(bound["frames_without_ground"]) == 8
+    assert bound["frames_bounded"] + len(bound["frames_not_bounded"]) == 8
     again = tmp_path / "infer"
     ckpt_path = str(out / "run/checkpoints/last.pt")
     argv = ["infer", str(folder), "--checkpoint", ckpt_path, "--out", str(again), "--ground-bound"]

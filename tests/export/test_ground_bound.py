@@ -79,14 +79,29 @@ def test_the_bound_brings_the_far_car_onto_the_road_and_names_frames_without_gro
     )[0, 0].numpy()
     np.testing.assert_allclose(np.load(out / "f0_depth.npy"), expected, rtol=1e-4)
     assert np.load(raw / "f0_depth.npy")[45, 64] > 10 * expected[45, 64]  # the raw car was far
-    # The wall frame has no ground: written as the net gives it, and named.
-    np.testing.assert_array_equal(np.load(out / "wall_depth.npy"), np.load(raw / "wall_depth.npy"))
+    # The wall frame shows no ground of its own: in a clip it takes the plane of the nearest frame
+    # that does (the camera's mount puts the road in the same place), so its lower rows, nearer
+    # than 7.5 on that road, come down onto it; it is named, with the frame it took the plane from.
+    wall = np.minimum(7.5, road(car_net))
+    expected_wall = predict.torch.nn.functional.interpolate(
+        torch.from_numpy(wall)[None, None], size=SIZE_WH[::-1], mode="bilinear", align_corners=False
+    )[0, 0].numpy()
+    np.testing.assert_allclose(np.load(out / "wall_depth.npy"), expected_wall, rtol=1e-4)
     doc = json.loads((out / "depth_scale.json").read_text())
     assert doc["scale"] == "relative"
     bound = doc["ground_bound"]
-    assert bound["frames_without_ground"] == ["wall"]
-    # Far beyond: the car's 7 x 12 pixels of the 64 x 32 map (every pixel has depth).
-    assert bound["beyond_share"] == {"f0": round(7 * 12 / (64 * 32), 4)}
+    assert bound["frames_without_ground"] == {"wall": "no ground pixels"}
+    assert bound["plane_from"] == {"wall": "f0"} and bound["frames_not_bounded"] == []
+    # Far beyond (> 1.1 x the road): the car's 7 x 12 pixels of the 64 x 32 map (every pixel has
+    # depth); for the wall, its rows where 7.5 > 1.1 x the road (to the plane fit's 1e-4).
+    assert bound["beyond_share"]["f0"] == round(7 * 12 / (64 * 32), 4)
+    assert bound["beyond_share"]["wall"] == pytest.approx(float((7.5 > 1.1 * road(car_net)).mean()), abs=2e-3)
+    # A single image is its own clip: without ground it is written as the net gives it.
+    single = tmp_path / "single"
+    argv = ["infer", str(frames / "wall.png"), *base[1:], "--out", str(single), "--ground-bound", "--intrinsics"]
+    assert cli.main([*argv, str(intr)]) == 0
+    np.testing.assert_array_equal(np.load(single / "wall_depth.npy"), np.load(raw / "wall_depth.npy"))
+    assert json.loads((single / "depth_scale.json").read_text())["ground_bound"]["frames_not_bounded"] == ["wall"]
 
 
 def test_the_bound_with_camera_height_keeps_the_scale_of_the_unbounded_road(
@@ -100,7 +115,7 @@ def test_the_bound_with_camera_height_keeps_the_scale_of_the_unbounded_road(
     assert cli.main([*argv, "--intrinsics", str(intr), "--camera-height", str(H), "--ground-bound"]) == 0
     doc = json.loads((out / "depth_scale.json").read_text())
     assert doc["clip_scale"] == pytest.approx(1.0, rel=1e-5)
-    assert doc["ground_bound"]["frames_without_ground"] == ["wall"]
+    assert doc["ground_bound"]["plane_from"] == {"wall": "f0"}
     assert np.load(out / "f0_depth.npy")[45, 64] < 1.01 * np.load(out / "f0_depth.npy")[45, 20]
 
 

@@ -222,3 +222,18 @@ def test_the_bound_leaves_a_frame_without_ground_as_it_is():
     np.testing.assert_array_equal(bounded, wall)
     with pytest.raises(ValueError, match="non-finite"):
         ground.bound_by_ground(np.full((64, 208), np.nan, np.float32), K_KITTI)
+
+
+def test_a_frame_without_ground_takes_the_nearest_frames_plane():
+    # Frames in clip order; b and e see no road. b's nearest found frames are a and c (both one
+    # away): the earlier, a. e's nearest is d. Unrelated images keep their own planes only.
+    road = road_depth(K_KITTI, (1242, 375), 1.65)
+    wall = np.full((375, 1242), 7.5, np.float32)
+    fits = {n: camera_height(road if n in "acd" else wall, K_KITTI) for n in "abcde"}
+    assert ground.nearest_found(fits) == {"a": "a", "b": "a", "c": "c", "d": "d", "e": "d"}
+    assert ground.own_planes(fits) == {"a": "a", "b": None, "c": "c", "d": "d", "e": None}
+    none = {n: fits["b"] for n in "xy"}
+    assert ground.nearest_found(none) == {"x": None, "y": None}
+    record = ground.bound_record(fits, ground.nearest_found(fits), {"a": 0.1, "b": 0.25})
+    assert record["frames_without_ground"] == {"b": "no ground pixels", "e": "no ground pixels"}
+    assert record["plane_from"] == {"b": "a", "e": "d"} and record["frames_not_bounded"] == []

@@ -315,6 +315,38 @@ def bound_by_ground(
     return bounded, fit, float(far_beyond.sum() / max(int(valid.sum()), 1))
 
 
+def nearest_found(fits: Mapping[str, GroundFit]) -> dict[str, Optional[str]]:
+    """For the frames of a clip, in order: the frame whose road plane bounds each one, itself
+    where its ground was found, else the nearest frame (in order; the earlier of two) where it
+    was; None for all when it was found in none."""
+    names = list(fits)
+    found = [i for i, n in enumerate(names) if fits[n].found]
+    if not found:
+        return {n: None for n in names}
+    return {n: names[min(found, key=lambda j: (abs(j - i), j))] for i, n in enumerate(names)}
+
+
+def own_planes(fits: Mapping[str, GroundFit]) -> dict[str, Optional[str]]:
+    """Unrelated images: each bounded by its own plane only (None where it was not found)."""
+    return {n: (n if f.found else None) for n, f in fits.items()}
+
+
+def bound_record(
+    fits: Mapping[str, GroundFit], plane_of: Mapping[str, Optional[str]], beyond: Mapping[str, float]
+) -> dict:
+    """``depth_scale.json``'s ``ground_bound``: per frame the share of pixels far beyond the
+    plane, the frames without ground of their own, the plane each of them took, and those left
+    unbounded."""
+    return {
+        "method": "no depth beyond the road plane along the pixel's ray (the frame's own plane, or the nearest "
+        "frame's where its ground is hidden)",
+        "beyond_share": {n: round(v, 4) for n, v in beyond.items()},
+        "frames_without_ground": {n: f.reason for n, f in fits.items() if not f.found},
+        "plane_from": {n: src for n, src in plane_of.items() if src is not None and src != n},
+        "frames_not_bounded": [n for n, src in plane_of.items() if src is None],
+    }
+
+
 def _angle_deg(a: np.ndarray, b: np.ndarray) -> float:
     """Angle between unit vectors, degrees (atan2 of sine and cosine: exact near 0°, where acos is not)."""
     return math.degrees(math.atan2(float(np.linalg.norm(np.cross(a, b))), float(a @ b)))
