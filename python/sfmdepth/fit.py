@@ -25,7 +25,8 @@ command (docs/design.md "Fitting a clip"):
    (:mod:`sfmdepth.synthetic_start`).
 3. It writes depth for every frame into ``<out>/depth/`` in ``sfmdepth infer``'s formats
    (``<name>_depth.npy``, ``_depth.png``, ``_disp.png``, ``.ply``, and ``depth_scale.json``; in
-   metres with ``--camera-height`` or a speed, ``--speed-from``), and checks every frame against its
+   metres with ``--camera-height`` or a speed, ``--speed-from``), bounded by each frame's road plane
+   (``infer --ground-bound``; ``--no-ground-bound`` off), and checks every frame against its
    neighbours (:mod:`sfmdepth.fit_confidence`; ``--format conf`` for the per-pixel maps).
 
 ``<out>/fit.json`` says what was done (input, frames, the frame selection, preset, steps, seconds,
