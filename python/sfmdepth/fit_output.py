@@ -146,8 +146,10 @@ def speed_scale_of_fit(
 
 def write_speed_scale(depth_dir: Path, doc: dict[str, Any]) -> None:
     """``depth_scale.json`` of depth written with the speed's clip scale (``infer --depth-scale``
-    wrote it as a factor): the speed's record, with infer's formats."""
+    wrote it as a factor): the speed's record, with infer's formats and its ground bound."""
     path = depth_dir / SCALE_FILE
     written = json.loads(path.read_text())
     doc = {**doc, "note": speed_note(doc), "formats": written.get("formats")}
+    if "ground_bound" in written:
+        doc["ground_bound"] = written["ground_bound"]
     write_text_atomic(path, json.dumps(doc, indent=1, sort_keys=True) + "\n")

@@ -404,7 +404,8 @@ def _fit(folder: Path, intr: Path, out: Path, *extra: str) -> int:
 def test_fit_speed_writes_the_depth_in_metres(tmp_path, one_torch_thread):
     # fit's clip scale is that of its pose net between the used frames (here all 8: the texture
     # slides by a pixel a frame), so `poses --speed 5 --fps 10` on the fit's checkpoint must find the
-    # same scale; the depth files must be the relative depth (infer, no scale) times it.
+    # same scale; the depth files must be the relative depth (infer, no scale, the ground bound
+    # as fit applies it) times it.
     folder, intr = _clip(tmp_path)
     out = tmp_path / "fit"
     assert _fit(folder, intr, out, "--speed", "5", "--fps", "10") == 0
@@ -414,13 +415,16 @@ def test_fit_speed_writes_the_depth_in_metres(tmp_path, one_torch_thread):
     doc = json.loads((out / "depth" / "depth_scale.json").read_text())
     assert doc["scale"] == "speed" and len(doc["pairs_used"]) == 7 and doc["note"].startswith("metres, from the speed")
     assert record["metric_scale"]["clip_scale"] == doc["clip_scale"]
+    # The bound (fit's default) is kept in the speed's record.
+    assert "beyond_share" in doc["ground_bound"] and record["ground_bound"] is True
     ckpt = out / "run" / "checkpoints" / "last.pt"
     argv = ["poses", str(folder), "--checkpoint", str(ckpt), "--device", "cpu", "--out", str(tmp_path / "t.txt")]
     assert cli.main([*argv, "--speed", "5", "--fps", "10"]) == 0
     side = json.loads((tmp_path / "t.txt.json").read_text())["metric_scale"]
     assert side["clip_scale"] == pytest.approx(doc["clip_scale"], rel=1e-9)
     rel = tmp_path / "rel"
-    assert cli.main(["infer", str(folder), "--checkpoint", str(ckpt), "--out", str(rel), "--format", "npy"]) == 0
+    argv = ["infer", str(folder), "--checkpoint", str(ckpt), "--out", str(rel), "--format", "npy", "--ground-bound"]
+    assert cli.main([*argv, "--intrinsics", str(out / "intrinsics.json")]) == 0
     for name in ("0000000000", "0000000005"):
         metres, units = np.load(out / "depth" / f"{name}_depth.npy"), np.load(rel / f"{name}_depth.npy")
         np.testing.assert_allclose(metres, units * np.float32(doc["clip_scale"]), rtol=1e-5)
