@@ -315,8 +315,10 @@ def infer(
     With ``ground_bound`` (needs ``intrinsics``) no pixel's depth is beyond the road plane of its
     frame along its ray (``sfmdepth.geometry.ground.bound_by_ground``, at the net's size, before
     any scale): the near cars and hedges that a self-supervised net pushes towards infinity come
-    back onto the road. ``depth_scale.json``'s ``ground_bound`` lists per frame the share of pixels that
-    were far beyond the plane (``ground.FAR_BEYOND_PLANE``) and the frames where the ground was not found (left as they were).
+    back onto the road. In a clip, a frame whose ground is not found takes the nearest such frame's
+    plane; a single image (or each with ``scale_per_image``) only its own. ``depth_scale.json``'s
+    ``ground_bound`` (``ground.bound_record``) lists per frame the share of pixels that were far
+    beyond the plane, the frames without ground and the plane each took.
 
     Every input is checked before the first file is written (options, intrinsics, image names and
     sizes, ground truth; a video's frames batch by batch). The output folder follows the policy of

@@ -149,9 +149,7 @@ class GroundFit:
 
 def _check_depth_and_K(depth: np.ndarray, K: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     depth = np.asarray(depth)
-    K = np.asarray(K)
     check_shape(depth, (None, None), "depth")
-    check_shape(K, (3, 3), "K")
     if not np.issubdtype(depth.dtype, np.floating):
         raise ValueError(f"depth must be a floating-point map, got dtype {depth.dtype}")
     if min(depth.shape) < 2 * NORMAL_STRIDE_PX + 1:
@@ -163,9 +161,15 @@ def _check_depth_and_K(depth: np.ndarray, K: np.ndarray) -> tuple[np.ndarray, np
     if (depth < 0).any():
         r, c = np.argwhere(depth < 0)[0]
         raise ValueError(f"depth has negative values (first at row {r}, column {c}: {depth[r, c]}); 0 = no depth")
+    return depth, _check_K(K)
+
+
+def _check_K(K: np.ndarray) -> np.ndarray:
+    K = np.asarray(K)
+    check_shape(K, (3, 3), "K")
     if not np.isfinite(K).all() or K[0, 0] <= 0 or K[1, 1] <= 0 or tuple(K[2]) != (0.0, 0.0, 1.0):
         raise ValueError(f"K must be a pixel intrinsic matrix (fx, fy > 0, last row 0 0 1), got {K.tolist()}")
-    return depth, K
+    return K
 
 
 def camera_height(
@@ -273,7 +277,7 @@ def ground_depth(fit: GroundFit, K: np.ndarray, shape_hw: tuple[int, int]) -> np
     """
     if not fit.found:
         raise ValueError(f"ground_depth: the ground was not found ({fit.reason})")
-    _check_depth_and_K(np.ones(shape_hw, np.float32), K)
+    K = _check_K(K)
     h, w = shape_hw
     fx, fy, cx, cy = float(K[0, 0]), float(K[1, 1]), float(K[0, 2]), float(K[1, 2])
     rx = (np.arange(w, dtype=np.float64) - cx) / fx
