@@ -19,6 +19,9 @@ $(PY):
 
 # One install step: maturin builds the extension in release mode into python/warpcore and installs
 # the package (editable) with its pinned dependencies from pyproject.toml, torch included.
+# PIP_NO_CACHE_DIR: torch and its CUDA libraries are ~5 GB; a wheel cache beside the install would
+# double that on the disk (a CI run once failed with "No space left on device" in this step).
+$(STAMP): export PIP_NO_CACHE_DIR := 1
 $(STAMP): $(PY) $(RUST_SRC)
 	$(PY) -m pip install --quiet "$$(grep -oE 'maturin[>=<~]=[0-9.]+' pyproject.toml | head -n1)"
 	VIRTUAL_ENV=$(abspath $(VENV)) PATH=$(abspath $(VENV))/bin:$$PATH \
