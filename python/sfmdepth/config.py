@@ -263,6 +263,12 @@ class TrainConfig:
         "beyond the paper (docs/recipes.md)",
         action="store_true",
     )
+    tau_gate_detach_both: bool = _opt(
+        False,
+        "with --tau-gate-detach: stop the depth gradient only where both neighbours' gates are on",
+        "beyond the paper (docs/recipes.md)",
+        action="store_true",
+    )
     smooth_weight: float = _opt(
         1.0,
         "factor on the disparity smoothness (1 = the paper's 0.01/2^s)",
@@ -383,6 +389,8 @@ class TrainConfig:
             raise ValueError(f"translation_warmup must be >= 0; got {self.translation_warmup}")
         if self.tau_gate_detach and not self.tau_gate:
             raise ValueError("tau_gate_detach needs tau_gate")
+        if self.tau_gate_detach_both and not self.tau_gate_detach:
+            raise ValueError("tau_gate_detach_both needs tau_gate_detach")
         for name in ("tau_weight", "smooth_weight"):
             if not getattr(self, name) >= 0:
                 raise ValueError(f"{name} must be >= 0; got {getattr(self, name)}")

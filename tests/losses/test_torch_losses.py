@@ -334,6 +334,52 @@ def test_objective_gate_multiplies_tau_by_the_rigid_residual_test_and_leaves_aut
             torch.testing.assert_close(out["forward/0"], fwd, atol=1e-12, rtol=0)
 
 
+def _gate_detach_grads(batch, **kw):
+    img_tgt, img_srcs, disps, poses, taus, K = batch
+    out = objective(img_tgt, img_srcs, disps, poses, taus, K, reduction="avg", tau_gate=True, **kw)
+    return out, torch.autograd.grad(out["total"], [*disps, poses, *taus])
+
+
+def _assert_grads(a, b, same: bool) -> None:
+    if same:
+        for x, y in zip(a, b):
+            torch.testing.assert_close(x, y, atol=1e-13, rtol=0)
+    else:
+        assert max((x - y).abs().max().item() for x, y in zip(a, b)) > 1e-6
+
+
+def test_objective_detach_both_stops_the_depth_gradient_only_where_both_gates_are_on():
+    # The detach rules change gradients only: every value is tau_gate's. Two cases pin where
+    # "both" stops the depth's gradient:
+    # (1) source t+1 moved out of view (tx = 50 depth units): its rigid warp is valid nowhere, so
+    #     its gate is off everywhere and "both" stops nothing: its gradient is the undetached
+    #     gate's, while the per-source rule stops it on t−1's gated pixels (a different gradient);
+    # (2) the same source twice (same image and pose): the two gates agree pixel by pixel, so
+    #     "both" is the per-source rule, and both differ from no detach (some pixel is gated).
+    img_tgt, img_srcs, disps, poses, taus, K = make_batch(b=1, seed=3, dtype=F64, requires_grad=True)
+    with torch.no_grad():
+        poses.mul_(5)  # motion the rigid warp does not explain everywhere
+    far = poses.detach().clone()
+    far[:, 1, 0] = 50.0
+    far.requires_grad_(True)
+    same_srcs = img_srcs[:, :1].repeat(1, 2, 1, 1, 1)
+    same_poses = poses.detach()[:, :1].repeat(1, 2, 1).requires_grad_(True)
+    for case, batch, both_is_undetached in (
+        ("t+1 out of view", (img_tgt, img_srcs, disps, far, taus, K), True),
+        ("the same source twice", (img_tgt, same_srcs, disps, same_poses, taus, K), False),
+    ):
+        plain, g_plain = _gate_detach_grads(batch)
+        each, g_each = _gate_detach_grads(batch, tau_gate_detach=True)
+        both, g_both = _gate_detach_grads(batch, tau_gate_detach=True, tau_gate_detach_both=True)
+        for key in plain:
+            assert each[key].item() == plain[key].item() == both[key].item(), (case, key)
+        _assert_grads(g_each, g_plain, same=False)
+        _assert_grads(g_both, g_plain, same=both_is_undetached)
+        _assert_grads(g_both, g_each, same=not both_is_undetached)
+    with pytest.raises(ValueError, match="tau_gate_detach_both needs tau_gate_detach"):
+        objective(img_tgt, img_srcs, disps, poses, taus, K, tau_gate=True, tau_gate_detach_both=True)
+
+
 def test_objective_is_per_sample_then_batch_mean():
     # Two samples with very different valid-pixel counts: the batch value is the mean of the two
     # single-sample values (per-sample means), not a pooled mean over all pixels.

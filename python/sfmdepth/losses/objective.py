@@ -85,6 +85,7 @@ def objective(
     tau_smoothness: str = "paper",
     tau_gate: bool = False,
     tau_gate_detach: bool = False,
+    tau_gate_detach_both: bool = False,
 ) -> dict[str, torch.Tensor]:
     """Multi-scale photometric objective with forward warping and per-pixel translation.
 
@@ -136,6 +137,10 @@ def objective(
             traded against each other without changing any image (docs/recipes.md "Moving
             objects"), so there the photometric loss only drifts the depth; the depth net learns
             such pixels from appearance instead (static objects that look alike).
+        tau_gate_detach_both: with ``tau_gate_detach``, stop the depth's gradient only where the
+            gates of both sources are on (in both warps); the field is still gated per source. A
+            static pixel with little parallax passes one source's test by noise far more often
+            than both (docs/studies.md, "The gate on distant static pixels").
 
     Returns:
         0-dim tensors, batch-averaged: ``total`` and the terms ``inverse``, ``forward``,
@@ -174,6 +179,8 @@ def objective(
         raise ValueError(f"objective: tau_smoothness must be one of {TAU_SMOOTHNESSES}, got {tau_smoothness!r}")
     if tau_gate_detach and not tau_gate:
         raise ValueError("objective: tau_gate_detach needs tau_gate")
+    if tau_gate_detach_both and not tau_gate_detach:
+        raise ValueError("objective: tau_gate_detach_both needs tau_gate_detach")
     # Both sources run as one batch of 2B, source-major (row i·B + b is source i of sample b): one
     # projection per scale serves the inverse and the forward warp, and the fixed images' SSIM
     # moments are blurred once per step (docs/design.md "Objective", "Speed").
@@ -203,7 +210,11 @@ def objective(
                 gate = _rigid_gate_projected(srcs, tgts, tgt_ref, depth, T_src_tgt, K_n, identity)
                 tau = tau * gate
                 if tau_gate_detach:
-                    depth = torch.where(gate > 0, depth.detach(), depth)
+                    stop = gate
+                    if tau_gate_detach_both:
+                        per_source = gate.view(NUM_SOURCES, b, 1, h, w)
+                        stop = (per_source[0] * per_source[1]).repeat(NUM_SOURCES, 1, 1, 1)
+                    depth = torch.where(stop > 0, depth.detach(), depth)
         u, v, z, valid_z = project_safe(depth, T_src_tgt, K_n, tau, tau_form=tau_form)
         warped, valid = sample_projected(srcs, u, v, valid_z)
         error = photometric_error(warped, tgts, y_reference=tgt_ref)

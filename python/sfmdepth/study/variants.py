@@ -34,6 +34,12 @@ VARIANTS: dict[str, dict[str, Any]] = {
     "field-group": {"translation": True, "tau_smoothness": "group"},
     "field-gate": {"translation": True, "tau_gate": True},
     "field-gate-detach": {"translation": True, "tau_gate": True, "tau_gate_detach": True},
+    "field-gate-detach-both": {
+        "translation": True,
+        "tau_gate": True,
+        "tau_gate_detach": True,
+        "tau_gate_detach_both": True,
+    },
     "field-gate-additive": {"translation": True, "tau_gate": True, "tau_form": "additive"},
     "field-li2020": {"translation": True, "tau_form": "additive", "tau_sparsity": "sqrt", "tau_smoothness": "group"},
     # Not an ablation: the same depth net trained on the true depth (docs/recipes.md "Supervised
