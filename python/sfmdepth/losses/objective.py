@@ -140,7 +140,7 @@ def objective(
         tau_gate_detach_both: with ``tau_gate_detach``, stop the depth's gradient only where the
             gates of both sources are on (in both warps); the field is still gated per source. A
             static pixel with little parallax passes one source's test by noise far more often
-            than both (docs/studies.md, "The gate on distant static pixels").
+            than both (docs/studies.md, eleventh round).
 
     Returns:
         0-dim tensors, batch-averaged: ``total`` and the terms ``inverse``, ``forward``,
