@@ -75,7 +75,7 @@ def analyse_run(run: Path, frames: list[tuple[Path, str]]) -> dict:
     from sfmdepth.checkpoint import load_checkpoint_file, load_weights
     from sfmdepth.data.footage import read_intrinsics
     from sfmdepth.data.image_io import scale_intrinsics
-    from sfmdepth.geometry import pose_vec_to_mat
+    from sfmdepth.geometry import mean_normalize, pose_vec_to_mat, resize_bilinear
     from sfmdepth.losses import photometric_error
     from sfmdepth.losses.objective import rigid_gate
     from sfmdepth.models.build import depth_net_for, pose_net_for
@@ -114,10 +114,8 @@ def analyse_run(run: Path, frames: list[tuple[Path, str]]) -> dict:
                 read_intrinsics(drive.parent / "calib_cam_to_cam.txt", 2)((W, H)), (W, H), (cfg.width, cfg.height)
             )
             K = torch.from_numpy(K.astype(np.float32))[None]
-            disp = raw(tgt)[0]
-            depth = F.interpolate(
-                1.0 / (disp / disp.mean()), size=(cfg.height, cfg.width), mode="bilinear", align_corners=False
-            )
+            # The objective's depth at scale 0 (losses/objective.py).
+            depth = resize_bilinear(1.0 / mean_normalize(raw(tgt)[0]), cfg.height, cfg.width)
             poses, _ = pose(tgt, torch.stack(srcs, 1))
             g = [
                 rigid_gate(src, tgt, depth, pose_vec_to_mat(poses[:, i]), K, photometric_error(src, tgt))[0, 0].numpy()
