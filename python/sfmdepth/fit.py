@@ -366,7 +366,9 @@ def _run(out: Path, record: dict[str, Any], progress: bool, started: float, prob
             f"--resume: the fit in {out} was stopped before its training began (while measuring the step time); "
             "start it again with --force"
         )
-    dataset = VideoFolderDataset(cfg.data, cfg.intrinsics, cfg.height, cfg.width, augment=cfg.augment, seed=cfg.seed)
+    dataset = VideoFolderDataset(
+        cfg.data, cfg.intrinsics, cfg.height, cfg.width, augment=cfg.augment, seed=cfg.seed, flip=cfg.flip
+    )
     frames = dataset.num_frames
     dataset.preload()  # every frame decoded once: the probe times steady steps, training skips the decoding
     if probe is not None:

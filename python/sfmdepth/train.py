@@ -244,6 +244,7 @@ class Trainer(TrainerState, TrainerLogging):
             tau_gate=self.cfg.tau_gate,
             tau_gate_detach=self.cfg.tau_gate_detach,
             tau_gate_detach_both=self.cfg.tau_gate_detach_both,
+            tau_gate_both=self.cfg.tau_gate_both,
         )
         self._check_finite(losses)
         return losses

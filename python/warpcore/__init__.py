@@ -24,7 +24,8 @@ Options beyond the paper (their defaults are the paper): ``tau_form="multiplicat
 point ``(1 + tau) ⊙ X``) or ``"additive"`` (``X + tau``) on ``project``, ``inverse_warp``,
 ``forward_warp`` and ``objective``; ``objective``'s ``tau_sparsity="l1" | "sqrt"``
 (:func:`sqrt_sparsity`), ``tau_smoothness="paper" | "group"`` (:func:`group_smoothness`) and
-``tau_gate`` (the field only where the rigid warp explains a pixel worse than no motion). An
+``tau_gate`` (the field only where the rigid warp explains a pixel worse than no motion; with
+``tau_gate_both``, only where both sources' rigid warps do). An
 unknown option name is an :class:`InvalidValueError` naming the option.
 
 Forked processes (torch ``DataLoader`` workers): rayon's thread pool does not survive ``fork``,

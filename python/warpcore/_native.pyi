@@ -116,12 +116,14 @@ def objective(
     tau_sparsity: str = "l1",
     tau_smoothness: str = "paper",
     tau_gate: bool = False,
+    tau_gate_both: bool = False,
 ) -> dict[str, float]:
     """Per-sample objective: ``total, inverse, forward, smooth_disp, smooth_tau, sparse_tau`` and ``<term>/<s>``.
 
     ``tau_sparsity``: ``"l1"`` (``mean|tau|``) or ``"sqrt"`` (``sqrt_sparsity``); ``tau_smoothness``:
     ``"paper"`` (``smoothness``) or ``"group"`` (``group_smoothness``, groups of 3); ``tau_gate``:
-    each source's tau times ``valid_rigid & (e_rigid > id)`` (the regularisers see it ungated).
+    each source's tau times ``valid_rigid & (e_rigid > id)`` (the regularisers see it ungated);
+    ``tau_gate_both`` (needs ``tau_gate``): each source's tau times both sources' gates.
     """
 
 def scale_invariant_log_loss(depth_pred: _F32, depth_gt: _F32) -> Union[float, npt.NDArray[np.float64]]:

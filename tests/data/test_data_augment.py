@@ -3,11 +3,14 @@ shared by the three frames, determinism from (seed, epoch, index)."""
 
 from __future__ import annotations
 
+import dataclasses
+
 import numpy as np
 import pytest
 import torch
 
-from sfmdepth.data import KittiRawDataset, load_rgb
+from sfmdepth import config
+from sfmdepth.data import KittiRawDataset, build_dataset, load_rgb
 from sfmdepth.data.augment import (
     BRIGHTNESS_RANGE,
     CONTRAST_RANGE,
@@ -133,6 +136,34 @@ def test_dataset_augmentation_reproducible(kitti_sample, tmp_path):
     assert torch.equal(
         ds[0]["img_tgt"], KittiRawDataset(kitti_sample, split, 128, 416, augment=True, seed=5)[0]["img_tgt"]
     )
+
+
+def test_no_flip_keeps_the_colour_draws_and_never_mirrors(kitti_sample, tmp_path):
+    # flip=False changes one thing: a sample whose draw flips comes out as the flipped sample
+    # mirrored back (same colours, same K as unflipped); a sample whose draw does not flip is
+    # the same sample bit for bit. Expected values come from the flip=True dataset and the
+    # exact inverse of the flip (flip twice = identity, above).
+    split = tmp_path / "s.txt"
+    split.write_text("".join(f"{DRIVE} {f} l\n" for f in range(1, 11)))
+    with_flip = KittiRawDataset(kitti_sample, split, 128, 416, augment=True, seed=5)
+    no_flip = KittiRawDataset(kitti_sample, split, 128, 416, augment=True, seed=5, flip=False)
+    plain = KittiRawDataset(kitti_sample, split, 128, 416)
+    flipped = 0
+    for i in range(len(no_flip)):
+        a, b = with_flip[i], no_flip[i]
+        torch.testing.assert_close(b["K"], plain[i]["K"], atol=0, rtol=0)
+        if draw_params(rng_for(5, i, 0)).flip:
+            flipped += 1
+            for key in ("img_tgt", "img_srcs"):
+                assert torch.equal(b[key], a[key].flip(-1))
+        else:
+            for key in ("img_tgt", "img_srcs", "K"):
+                assert torch.equal(a[key], b[key])
+        assert not torch.equal(b["img_tgt"], plain[i]["img_tgt"])  # the colour draw is applied
+    assert 0 < flipped < len(no_flip)
+    # The config's --no-flip reaches the dataset that training builds.
+    cfg = config.config_from_preset("cpu-tiny", data=str(kitti_sample), split=str(split), flip=False)
+    assert build_dataset(cfg).flip is False and build_dataset(dataclasses.replace(cfg, flip=True)).flip is True
 
 
 def test_workers_give_the_same_samples(synth_root):

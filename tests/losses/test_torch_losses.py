@@ -334,6 +334,40 @@ def test_objective_gate_multiplies_tau_by_the_rigid_residual_test_and_leaves_aut
             torch.testing.assert_close(out["forward/0"], fwd, atol=1e-12, rtol=0)
 
 
+def test_objective_gate_both_multiplies_tau_by_both_sources_gates():
+    # Scale 0 restated with the public pieces: tau_i · g_0 · g_1 in both warps, g_i =
+    # valid_rigid_i & (e_rigid_i > id_i). The scene makes the rule matter: the product is on for
+    # fewer pixels than either source's own gate, and for some (asserted). Refused without the gate.
+    from sfmdepth.geometry import forward_warp, inverse_warp, mean_normalize
+
+    img_tgt, img_srcs, disps, poses, taus, K = make_batch(b=1, seed=4, dtype=F64)
+    poses = poses * 5  # motion the rigid warp does not explain everywhere
+    depth = 1.0 / mean_normalize(disps[0])
+    identity = [photometric_error(img_srcs[:, i], img_tgt) for i in range(2)]
+    Ts = [pose_vec_to_mat(poses[:, i]) for i in range(2)]
+    gates = []
+    for i in range(2):
+        rigid, valid = inverse_warp(img_srcs[:, i], depth, Ts[i], K)
+        gates.append(valid & (photometric_error(rigid, img_tgt) > identity[i]))
+    both = gates[0] & gates[1]
+    assert 0.02 < both.double().mean() < min(g.double().mean() for g in gates) - 0.01
+    errors, fwd = [], 0.0
+    for i in range(2):
+        tau = taus[0][:, 3 * i : 3 * i + 3] * both
+        warped, ok = inverse_warp(img_srcs[:, i], depth, Ts[i], K, tau)
+        errors.append(torch.where(ok, photometric_error(warped, img_tgt), torch.inf))
+        splat, weight = forward_warp(img_tgt, depth, Ts[i], K, tau, None)
+        fwd = fwd + photometric_error(splat, img_srcs[:, i])[weight > 0].mean()
+    want = sum(e[torch.isfinite(e)].mean() for e in errors)
+    out = objective(img_tgt, img_srcs, disps, poses, taus, K, reduction="avg", tau_gate=True, tau_gate_both=True)
+    torch.testing.assert_close(out["inverse/0"], want, atol=1e-12, rtol=0)
+    torch.testing.assert_close(out["forward/0"], fwd, atol=1e-12, rtol=0)
+    each = objective(img_tgt, img_srcs, disps, poses, taus, K, reduction="avg", tau_gate=True)
+    assert abs(each["inverse/0"].item() - want.item()) > 1e-6  # the per-source gate is another value
+    with pytest.raises(ValueError, match="tau_gate_both needs tau_gate"):
+        objective(img_tgt, img_srcs, disps, poses, taus, K, tau_gate_both=True)
+
+
 def _gate_detach_grads(batch, **kw):
     img_tgt, img_srcs, disps, poses, taus, K = batch
     out = objective(img_tgt, img_srcs, disps, poses, taus, K, reduction="avg", tau_gate=True, **kw)

@@ -545,6 +545,65 @@ def _gate_fractions(scene) -> list[float]:
     return fractions
 
 
+def _both_gate_fractions(scene) -> list[tuple[float, float]]:
+    """Per scale: the fraction of the pixels where both sources' gates are on, and the smaller of
+    the two sources' own fractions (torch's own gates, float64)."""
+    per_source = _gate_fractions(scene)
+    img_tgt, img_srcs, K = scene.img_tgt.double(), scene.img_srcs.double(), scene.K.double()
+    out = []
+    for s, disp in enumerate(scene.disps):
+        depth = G.resize_bilinear(1.0 / G.mean_normalize(disp.double()), scene.h, scene.w)
+        gates = []
+        for i in range(2):
+            T = G.pose_vec_to_mat(scene.poses[:, i].double())
+            identity = L.photometric_error(img_srcs[:, i], img_tgt)
+            gates.append(rigid_gate(img_srcs[:, i], img_tgt, depth, T, K, identity))
+        out.append(((gates[0] * gates[1]).mean().item(), min(per_source[2 * s], per_source[2 * s + 1])))
+    return out
+
+
+@pytest.mark.parametrize(
+    "scene, dtype, options",
+    [
+        pytest.param("small", F64, dict(reduction="min", forward=True), id="random24x36-torch64-min-fwd"),
+        pytest.param(
+            "small", F64, dict(reduction="avg", forward=True, tau_form="additive"), id="random24x36-torch64-avg-add"
+        ),
+        pytest.param("small", F32, dict(reduction="avg", forward=False), id="random24x36-torch32-avg-nofwd"),
+        pytest.param("train", F32, dict(reduction="avg", forward=True), id="random128x416-torch32-avg-fwd"),
+    ],
+    indirect=["scene"],
+)
+def test_objective_tau_gate_both(scene, dtype, options):
+    # tau_gate_both (each source's field times both sources' gates) held to warpcore's twin. The
+    # scenes must make the rule matter: both gates on for some pixels and off for others, and on
+    # for fewer pixels than either source's own gate (else this would test the per-source gate).
+    # The random scenes' gates are off mostly where a warp leaves the image, so one source's gate
+    # holds the other's; moving the two sources sideways in opposite directions (x ± 0.15) puts
+    # each one's out-of-view strip on another side.
+    shift = torch.tensor([0.15, 0.0, 0.0, 0.0, 0.0, 0.0])
+    poses = scene.poses + torch.stack([shift, -shift])[None]
+    scene = Scene(scene.img_tgt, scene.img_srcs, scene.depth, poses, scene.tau, scene.K, scene.disps, scene.taus)
+    for both, each in _both_gate_fractions(scene):
+        assert 0.01 < both < 0.99 and both < each - 0.01, (both, each)
+    _compare_objective(scene, dtype, True, z_temperature=None, tau_gate=True, tau_gate_both=True, **options)
+
+
+def test_objective_tau_gate_both_needs_tau_gate_in_warpcore(scenes):
+    # The twin refuses the option alone, naming it, as torch and the config do.
+    scene = scenes["small"]
+    with pytest.raises(wc.InvalidValueError, match="tau_gate_both"):
+        wc.objective(
+            npy(scene.img_tgt[0]),
+            npy(scene.img_srcs[0]),
+            [npy(d[0, 0]) for d in scene.disps],
+            npy(scene.poses[0]),
+            [npy(t[0]) for t in scene.taus],
+            npy(scene.K[0]),
+            tau_gate_both=True,
+        )
+
+
 @pytest.mark.parametrize("scene, dtype, options", _tau_option_cases(), indirect=["scene"])
 def test_objective_translation_field_options(scene, dtype, options):
     # The options of the translation field (tau_form, tau_sparsity, tau_smoothness, tau_gate), on

@@ -103,6 +103,18 @@ def test_bad_option_values_are_refused_by_name(field, value):
         config.config_from_preset("cpu-tiny", **{field: value})
 
 
+@pytest.mark.parametrize(
+    "needs, option",
+    [("tau_gate", "tau_gate_detach"), ("tau_gate_detach", "tau_gate_detach_both"), ("tau_gate", "tau_gate_both")],
+)
+def test_gate_options_need_their_gate(needs, option):
+    # Each refinement of the gate means nothing without what it refines: refused by both names.
+    with pytest.raises(ValueError, match=f"{option} needs {needs}"):
+        config.config_from_preset("cpu-synth", translation=True, **{option: True})
+    on = dict(translation=True, tau_gate=True, tau_gate_detach=True)
+    assert getattr(config.config_from_preset("cpu-synth", **{**on, option: True}), option) is True
+
+
 def test_pose_scale_multiplies_the_pose_head_only():
     # Same weights, output factor 0.1 vs 0.01: the poses are 10× larger, the translation fields
     # (which keep the paper's 0.01) are identical.

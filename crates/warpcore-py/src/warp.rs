@@ -340,7 +340,7 @@ fn views3<'a>(inputs: &'a [Input<'_>]) -> PyResult<[View<'a>; 3]> {
 
 /// The per-sample objective of docs/design.md: a dict of floats.
 #[pyfunction]
-#[pyo3(signature = (img_tgt, img_srcs, disps, poses, taus, K, reduction="min", forward=true, z_temperature=None, automask=false, tau_weight=1.0, smooth_weight=1.0, tau_form="multiplicative", tau_sparsity="l1", tau_smoothness="paper", tau_gate=false))]
+#[pyo3(signature = (img_tgt, img_srcs, disps, poses, taus, K, reduction="min", forward=true, z_temperature=None, automask=false, tau_weight=1.0, smooth_weight=1.0, tau_form="multiplicative", tau_sparsity="l1", tau_smoothness="paper", tau_gate=false, tau_gate_both=false))]
 #[allow(non_snake_case, clippy::too_many_arguments)]
 fn objective<'py>(
     py: Python<'py>,
@@ -360,6 +360,7 @@ fn objective<'py>(
     tau_sparsity: &str,
     tau_smoothness: &str,
     tau_gate: bool,
+    tau_gate_both: bool,
 ) -> PyResult<Bound<'py, PyDict>> {
     let reduction = match reduction {
         "min" => warpcore::Reduction::Min,
@@ -393,6 +394,7 @@ fn objective<'py>(
         tau_sparsity,
         tau_smoothness,
         tau_gate,
+        tau_gate_both,
     };
     let ex = exec();
     let terms = compute(py, || warpcore::objective(&input, ex).map_err(WarpError))?;

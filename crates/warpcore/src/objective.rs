@@ -32,6 +32,9 @@
 //!   `g_i = valid_rigid_i ∧ (e_rigid_i > id_i)`, `e_rigid_i` the photometric error of
 //!   `inverse_warp(I_i, Z_s, T_i, K)` without tau (valid where `valid_rigid_i`) and `id_i` as
 //!   for `automask` (which it does not switch on). The regularisers see the ungated `trans_s`.
+//!   With `tau_gate_both` both sources' warps use `tau_s,i · g_0 · g_1`: the field acts only
+//!   where neither rigid warp explains the pixel better than no motion (a mover, not a far
+//!   static pixel that one source happens to explain no better).
 //!
 //! A mean over an empty pixel set is 0 (that term then contributes nothing).
 
@@ -149,6 +152,9 @@ pub struct ObjectiveInput<'a> {
     pub tau_smoothness: TauSmoothness,
     /// Gate the field by the rigid residual (module doc; `false` = the paper).
     pub tau_gate: bool,
+    /// With `tau_gate`: the field of each source acts only where both sources' gates are on
+    /// (module doc; needs `tau_gate`).
+    pub tau_gate_both: bool,
 }
 
 /// The five weighted terms of one scale; `total` is their sum.
@@ -266,6 +272,13 @@ pub fn objective(inp: &ObjectiveInput<'_>, exec: Exec) -> Result<ObjectiveTerms>
             });
         }
     }
+    if inp.tau_gate_both && !inp.tau_gate {
+        return Err(Error::InvalidValue {
+            what: "tau_gate_both".to_string(),
+            value: "true".to_string(),
+            why: "needs tau_gate".to_string(),
+        });
+    }
     let poses: [[f32; 16]; 2] = [0, 1].map(|i| pose_mat_f64(&inp.poses.data[6 * i..6 * i + 6]).map(|x| x as f32));
     let run = |s: usize| scale_terms(inp, s, h, w, &poses);
     let scales = match exec {
@@ -335,19 +348,32 @@ fn scale_terms(inp: &ObjectiveInput<'_>, s: usize, h: usize, w: usize, poses: &[
     let mut warped = vec![0.0f32; 3 * hw];
     let mut valid = vec![false; hw];
     let mut weight = vec![0.0f32; hw];
+    // The 0/1 gate of each source: its rigid warp (no tau) is valid and explains the target
+    // worse than the unwarped source; with `tau_gate_both`, both sources' gates multiplied.
+    let mut gates: [Vec<f32>; 2] = [Vec::new(), Vec::new()];
+    if let (true, Some(id)) = (gate, &identity) {
+        for (i, g_i) in gates.iter_mut().enumerate() {
+            let src_v = View { data: &inp.img_srcs.data[i * 3 * hw..(i + 1) * 3 * hw], shape: &img_shape };
+            let t_v = View { data: &poses[i], shape: &k4 };
+            inverse_warp_into(src_v, depth_v, t_v, inp.k, None, inp.tau_form, &mut warped, &mut valid, Exec::Serial)?;
+            pe.error(&warped, tgt.data, SSIM_WEIGHT, &mut errors[i]);
+            *g_i = (0..hw).map(|j| if valid[j] && errors[i][j] > id[i][j] { 1.0f32 } else { 0.0 }).collect();
+        }
+        if inp.tau_gate_both {
+            let both: Vec<f32> = gates[0].iter().zip(&gates[1]).map(|(&a, &b)| a * b).collect();
+            gates = [both.clone(), both];
+        }
+    }
     let mut gated = if gate { vec![0.0f32; 3 * hw] } else { Vec::new() };
     for i in 0..2 {
         let src = &inp.img_srcs.data[i * 3 * hw..(i + 1) * 3 * hw];
         let src_v = View { data: src, shape: &img_shape };
         let t_v = View { data: &poses[i], shape: &k4 };
         let mut tau_i = tau_full.as_ref().map(|t| &t[3 * i * hw..3 * (i + 1) * hw]);
-        if let (Some(tau), Some(id)) = (tau_i.filter(|_| gate), &identity) {
-            // The rigid warp (no tau) and its error; tau · g with g = 1.0 or 0.0, as torch's
-            // `tau * gate` (so a NaN tau stays NaN even where the gate is off).
-            inverse_warp_into(src_v, depth_v, t_v, inp.k, None, inp.tau_form, &mut warped, &mut valid, Exec::Serial)?;
-            pe.error(&warped, tgt.data, SSIM_WEIGHT, &mut errors[i]);
-            for j in 0..hw {
-                let g = if valid[j] && errors[i][j] > id[i][j] { 1.0f32 } else { 0.0 };
+        if let Some(tau) = tau_i.filter(|_| gate) {
+            // tau · g with g = 1.0 or 0.0, as torch's `tau * gate` (so a NaN tau stays NaN even
+            // where the gate is off).
+            for (j, &g) in gates[i].iter().enumerate() {
                 for ch in 0..3 {
                     gated[ch * hw + j] = tau[ch * hw + j] * g;
                 }

@@ -226,6 +226,17 @@ fn run_custom(
     taus: bool,
     tweak: impl FnOnce(&mut ObjectiveInput<'_>),
 ) -> Vec<(String, f64)> {
+    try_custom(s, poses, disps, taus, tweak).unwrap().entries()
+}
+
+/// [`run_custom`]'s objective, its error kept.
+fn try_custom(
+    s: &Sample,
+    poses: &[f32],
+    disps: Option<&[Vec<f32>; 3]>,
+    taus: bool,
+    tweak: impl FnOnce(&mut ObjectiveInput<'_>),
+) -> warpcore::Result<warpcore::ObjectiveTerms> {
     let (h, w) = (s.h, s.w);
     let shapes = [[h, w], [h / 2, w / 2], [h / 4, w / 4]];
     let tshapes = [[6, h, w], [6, h / 2, w / 2], [6, h / 4, w / 4]];
@@ -248,9 +259,10 @@ fn run_custom(
         tau_sparsity: TauSparsity::L1,
         tau_smoothness: TauSmoothness::Paper,
         tau_gate: false,
+        tau_gate_both: false,
     };
     tweak(&mut inp);
-    objective(&inp, Exec::Serial).unwrap().entries()
+    objective(&inp, Exec::Serial)
 }
 
 fn get(terms: &[(String, f64)], name: &str) -> f64 {
@@ -382,6 +394,7 @@ fn objective_rejects_bad_shapes() {
         tau_sparsity: TauSparsity::L1,
         tau_smoothness: TauSmoothness::Paper,
         tau_gate: false,
+        tau_gate_both: false,
     };
     let err = objective(&inp, Exec::Serial).unwrap_err().to_string();
     assert!(err.contains("disps[2]") && err.contains("(4, 6)") && err.contains("(8, 12)"), "{err}");
@@ -509,4 +522,49 @@ fn tau_gate_is_the_rigid_residual_test_and_leaves_automask_off() {
         inp.automask = true;
     });
     assert!(get(&gated, "inverse") != get(&gated_masked, "inverse"), "tau_gate must not imply automask");
+}
+
+/// `tau_gate_both`: each source's warps use the field times both sources' gates. On identical
+/// frames (as above) a zero pose puts source 0's gate off everywhere and a forward translation
+/// puts source 1's on everywhere: per source, source 1 keeps its field (its terms differ from no
+/// field); with both, neither source has one, so the photometric terms are those without any
+/// field, and the regularisers still see the ungated field. Where both gates are on everywhere
+/// (a forward translation of both) the rule changes nothing. Without `tau_gate` it is refused.
+#[test]
+fn tau_gate_both_needs_both_sources_gates() {
+    let s = sample(21, true);
+    let mixed = [0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.08, 0.0, 0.0, 0.0];
+    // The avg reduction: with min, source 0's exact zero error would hide source 1's inverse term.
+    let no_tau = run_custom(&s, &mixed, None, false, |inp| inp.reduction = Reduction::Avg);
+    let per_source = run_custom(&s, &mixed, None, true, |inp| {
+        inp.reduction = Reduction::Avg;
+        inp.tau_gate = true;
+    });
+    let both = run_custom(&s, &mixed, None, true, |inp| {
+        inp.reduction = Reduction::Avg;
+        inp.tau_gate = true;
+        inp.tau_gate_both = true;
+    });
+    for name in ["inverse", "forward"] {
+        assert!(get(&per_source, name) != get(&no_tau, name), "{name}: source 1's field must matter per source");
+        assert_eq!(get(&both, name), get(&no_tau, name), "{name}: one source's gate off = no field anywhere");
+    }
+    for name in ["smooth_tau", "sparse_tau"] {
+        assert!(get(&both, name) > 0.0);
+        assert_eq!(get(&both, name), get(&per_source, name), "{name}: the regularisers see the ungated field");
+    }
+    let forward = [0.0, 0.0, 0.05, 0.0, 0.0, 0.0, 0.0, 0.0, 0.08, 0.0, 0.0, 0.0];
+    let plain = run_custom(&s, &forward, None, true, |_| {});
+    let both = run_custom(&s, &forward, None, true, |inp| {
+        inp.tau_gate = true;
+        inp.tau_gate_both = true;
+    });
+    assert_eq!(both, plain, "both gates on everywhere: the ungated result");
+}
+
+#[test]
+fn tau_gate_both_without_tau_gate_is_refused() {
+    let s = sample(21, true);
+    let err = try_custom(&s, &s.poses, None, true, |inp| inp.tau_gate_both = true).unwrap_err().to_string();
+    assert!(err.contains("tau_gate_both") && err.contains("needs tau_gate"), "{err}");
 }

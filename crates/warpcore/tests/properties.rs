@@ -58,7 +58,7 @@ proptest! {
         hq in 3usize..6, wq in 3usize..7, seed in 0u64..1_000_000, with_tau in any::<bool>(),
         avg in any::<bool>(), forward in any::<bool>(), z_temperature in proptest::option::of(0.5f32..8.0),
         automask in any::<bool>(), additive in any::<bool>(), sqrt in any::<bool>(), group in any::<bool>(),
-        tau_gate in any::<bool>(),
+        tau_gate in any::<bool>(), gate_both in any::<bool>(),
     ) {
         let (h, w) = (4 * hq, 4 * wq);
         let tgt = noise(3 * h * w, seed, 0.0, 1.0);
@@ -87,6 +87,7 @@ proptest! {
             tau_sparsity: if sqrt { TauSparsity::Sqrt } else { TauSparsity::L1 },
             tau_smoothness: if group { TauSmoothness::Group } else { TauSmoothness::Paper },
             tau_gate,
+            tau_gate_both: tau_gate && gate_both,
         };
         let terms = objective(&inp, Exec::Serial).unwrap();
         for (name, value) in terms.entries() {

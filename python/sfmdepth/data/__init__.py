@@ -64,6 +64,7 @@ def build_dataset(cfg):
             cfg.width,
             augment=cfg.augment,
             seed=cfg.seed,
+            flip=cfg.flip,
             cache_dir=cfg.cache_dir or None,
             depth_gt=cfg.supervision == "depth",
         )
@@ -71,7 +72,9 @@ def build_dataset(cfg):
     def cityscapes():
         if not cfg.cityscapes_data:
             raise ValueError(f"--dataset {cfg.dataset} needs --cityscapes-data (Cityscapes root)")
-        return CityscapesSequenceDataset(cfg.cityscapes_data, cfg.height, cfg.width, augment=cfg.augment, seed=cfg.seed)
+        return CityscapesSequenceDataset(
+            cfg.cityscapes_data, cfg.height, cfg.width, augment=cfg.augment, seed=cfg.seed, flip=cfg.flip
+        )
 
     if cfg.dataset == "kitti":
         return kitti()
@@ -81,4 +84,6 @@ def build_dataset(cfg):
         return ConcatDataset([cityscapes(), kitti()])
     if not cfg.data or not cfg.intrinsics:
         raise ValueError("--dataset video needs --data (video file or frame folder) and --intrinsics (JSON)")
-    return VideoFolderDataset(cfg.data, cfg.intrinsics, cfg.height, cfg.width, augment=cfg.augment, seed=cfg.seed)
+    return VideoFolderDataset(
+        cfg.data, cfg.intrinsics, cfg.height, cfg.width, augment=cfg.augment, seed=cfg.seed, flip=cfg.flip
+    )

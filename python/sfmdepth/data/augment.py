@@ -12,6 +12,7 @@ so a resumed run sees the same data.
 
 from __future__ import annotations
 
+import dataclasses
 from dataclasses import dataclass
 from typing import Tuple
 
@@ -136,7 +137,14 @@ def augment_sample(
 
 
 def build_sample(
-    frames_uint8, K: np.ndarray, index: int, augment: bool, seed: int, epoch: int, depth_gt: np.ndarray | None = None
+    frames_uint8,
+    K: np.ndarray,
+    index: int,
+    augment: bool,
+    seed: int,
+    epoch: int,
+    depth_gt: np.ndarray | None = None,
+    flip: bool = True,
 ) -> dict:
     """One training sample in the schema of `sfmdepth.data` (the one place every loader builds it).
 
@@ -150,6 +158,8 @@ def build_sample(
         depth_gt: the target frame's true depth ``(H, W)`` float32 (``supervision=depth``), or
             None. It is mirrored with the frames when the draw flips; colour changes do not touch
             it.
+        flip: with `augment`, let the draw mirror the sample; False keeps every frame as it was
+            shot and the colour draws unchanged (the flip's draw is still taken, never applied).
 
     Returns:
         ``{"img_tgt", "img_srcs", "K", "index"}`` as documented in `sfmdepth.data`, plus
@@ -162,6 +172,8 @@ def build_sample(
         check_shape(depth_gt, tgt.shape[1:], "depth_gt")
     if augment:
         params = draw_params(rng_for(seed, index, epoch))
+        if not flip:
+            params = dataclasses.replace(params, flip=False)
         tgt, img_srcs, K = augment_sample(tgt, img_srcs, K, params)
         if depth_gt is not None and params.flip:
             depth_gt = depth_gt[:, ::-1]

@@ -43,6 +43,7 @@ class CityscapesSequenceDataset(Dataset):
         split: ``train``, ``val`` or ``test`` (a sub-folder name).
         augment: apply `sfmdepth.data.augment`, deterministic from (seed, epoch, index).
         seed: augmentation seed.
+        flip: with `augment`, mirror half the samples (False: colour augmentation only).
         frame_gap: frames between t and its neighbours (1 = consecutive 17 Hz frames).
     """
 
@@ -55,6 +56,7 @@ class CityscapesSequenceDataset(Dataset):
         augment: bool = False,
         seed: int = 0,
         frame_gap: int = 1,
+        flip: bool = True,
     ) -> None:
         if int(height) < 1 or int(width) < 1:
             raise ValueError(f"height and width must be positive, got {height}×{width}")
@@ -64,6 +66,7 @@ class CityscapesSequenceDataset(Dataset):
         self.height, self.width = int(height), int(width)
         self.split, self.frame_gap = split, int(frame_gap)
         self.augment, self.seed, self.epoch = bool(augment), int(seed), 0
+        self.flip = bool(flip)
         image_dir = self.root / "leftImg8bit_sequence" / split
         if not image_dir.is_dir():
             raise DataError(f"Cityscapes sequence folder not found: {image_dir}")
@@ -130,4 +133,4 @@ class CityscapesSequenceDataset(Dataset):
             raise IndexError(f"index {index} out of range for {len(self.samples)} samples")
         tgt_path, prev_path, next_path, _ = self.samples[index]
         frames = [self._load(p) for p in (prev_path, tgt_path, next_path)]
-        return build_sample(frames, self.intrinsics(index), index, self.augment, self.seed, self.epoch)
+        return build_sample(frames, self.intrinsics(index), index, self.augment, self.seed, self.epoch, flip=self.flip)

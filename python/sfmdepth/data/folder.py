@@ -50,14 +50,18 @@ class VideoFolderDataset(Dataset):
         width: training width W.
         augment: apply `sfmdepth.data.augment`, deterministic from (seed, epoch, index).
         seed: augmentation seed.
+        flip: with `augment`, mirror half the samples (False: colour augmentation only).
     """
 
-    def __init__(self, path, intrinsics_json, height: int, width: int, augment: bool = False, seed: int = 0) -> None:
+    def __init__(
+        self, path, intrinsics_json, height: int, width: int, augment: bool = False, seed: int = 0, flip: bool = True
+    ) -> None:
         if int(height) < 1 or int(width) < 1:
             raise ValueError(f"height and width must be positive, got {height}×{width}")
         self.path = Path(path)
         self.height, self.width = int(height), int(width)
         self.augment, self.seed, self.epoch = bool(augment), int(seed), 0
+        self.flip = bool(flip)
         self._frames: Optional[List[np.ndarray]] = None
         self._files: List[Path] = []
         # Frames of a folder, decoded and resized once (each frame is read by three triplets and
@@ -168,4 +172,4 @@ class VideoFolderDataset(Dataset):
             raise IndexError(f"index {index} out of range for {len(self)} samples")
         which = range(index, index + 3) if self._used is None else self._used[index : index + 3]
         frames = [self._frame(i) for i in which]
-        return build_sample(frames, self._K, index, self.augment, self.seed, self.epoch)
+        return build_sample(frames, self._K, index, self.augment, self.seed, self.epoch, flip=self.flip)

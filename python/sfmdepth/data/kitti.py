@@ -229,6 +229,7 @@ class KittiRawDataset(Dataset):
         width: training width W.
         augment: apply `sfmdepth.data.augment` (deterministic from seed, epoch, index).
         seed: augmentation seed (≥ 0).
+        flip: with `augment`, mirror half the samples (False: colour augmentation only).
         cache_dir: folder given to ``sfmdepth prepare --out``; None decodes the PNGs.
         memory_cache_mb: budget of the decoded frames (and true-depth maps) kept in memory.
         depth_gt: also return the target frame's true depth (``supervision=depth``); it is
@@ -246,6 +247,7 @@ class KittiRawDataset(Dataset):
         cache_dir: Optional[PathLike] = None,
         memory_cache_mb: float = 1024.0,
         depth_gt: bool = False,
+        flip: bool = True,
     ) -> None:
         if int(height) < 1 or int(width) < 1:
             raise ValueError(f"height and width must be positive, got {height}×{width}")
@@ -253,7 +255,7 @@ class KittiRawDataset(Dataset):
         self.split_file = Path(split_file)
         self.height = int(height)
         self.width = int(width)
-        self.augment = bool(augment)
+        self.augment, self.flip = bool(augment), bool(flip)
         self.seed = int(seed)
         self.epoch = 0
         self.cache_dir = None if cache_dir is None else Path(cache_dir)
@@ -462,4 +464,6 @@ class KittiRawDataset(Dataset):
         entry = self.entries[index]
         frames = [self.load_frame_uint8(entry, entry.frame + o) for o in (SOURCE_OFFSETS[0], 0, SOURCE_OFFSETS[1])]
         depth_gt = self.load_depth_gt(index) if self.depth_gt else None
-        return build_sample(frames, self.intrinsics(index), index, self.augment, self.seed, self.epoch, depth_gt)
+        return build_sample(
+            frames, self.intrinsics(index), index, self.augment, self.seed, self.epoch, depth_gt, flip=self.flip
+        )

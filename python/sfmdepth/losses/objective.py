@@ -86,6 +86,7 @@ def objective(
     tau_gate: bool = False,
     tau_gate_detach: bool = False,
     tau_gate_detach_both: bool = False,
+    tau_gate_both: bool = False,
 ) -> dict[str, torch.Tensor]:
     """Multi-scale photometric objective with forward warping and per-pixel translation.
 
@@ -141,6 +142,9 @@ def objective(
             gates of both sources are on (in both warps); the field is still gated per source. A
             static pixel with little parallax passes one source's test by noise far more often
             than both (docs/studies.md, eleventh round).
+        tau_gate_both: with ``tau_gate``, each source's field is multiplied by both sources' gates
+            ``g_0 * g_1`` (and, with ``tau_gate_detach``, that is where the depth's gradient stops):
+            the field acts only where neither rigid warp explains a pixel better than no motion.
 
     Returns:
         0-dim tensors, batch-averaged: ``total`` and the terms ``inverse``, ``forward``,
@@ -181,6 +185,8 @@ def objective(
         raise ValueError("objective: tau_gate_detach needs tau_gate")
     if tau_gate_detach_both and not tau_gate_detach:
         raise ValueError("objective: tau_gate_detach_both needs tau_gate_detach")
+    if tau_gate_both and not tau_gate:
+        raise ValueError("objective: tau_gate_both needs tau_gate")
     # Both sources run as one batch of 2B, source-major (row i·B + b is source i of sample b): one
     # projection per scale serves the inverse and the forward warp, and the fixed images' SSIM
     # moments are blurred once per step (docs/design.md "Objective", "Speed").
@@ -208,6 +214,9 @@ def objective(
             tau = resize_bilinear(taus[s], h, w).view(b, NUM_SOURCES, 3, h, w).transpose(0, 1).reshape(n, 3, h, w)
             if tau_gate:
                 gate = _rigid_gate_projected(srcs, tgts, tgt_ref, depth, T_src_tgt, K_n, identity)
+                if tau_gate_both:
+                    per_source = gate.view(NUM_SOURCES, b, 1, h, w)
+                    gate = (per_source[0] * per_source[1]).repeat(NUM_SOURCES, 1, 1, 1)
                 tau = tau * gate
                 if tau_gate_detach:
                     stop = gate

@@ -40,6 +40,7 @@ VARIANTS: dict[str, dict[str, Any]] = {
         "tau_gate_detach": True,
         "tau_gate_detach_both": True,
     },
+    "field-gate-both": {"translation": True, "tau_gate": True, "tau_gate_detach": True, "tau_gate_both": True},
     "field-gate-additive": {"translation": True, "tau_gate": True, "tau_form": "additive"},
     "field-li2020": {"translation": True, "tau_form": "additive", "tau_sparsity": "sqrt", "tau_smoothness": "group"},
     # Not an ablation: the same depth net trained on the true depth (docs/recipes.md "Supervised
