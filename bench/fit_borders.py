@@ -17,6 +17,9 @@ For fits made by ``bench/fit_clips.py`` (``<out>/<clip>/<name>/seed<N>/``, clips
 
     python bench/fit_borders.py --out /tmp/x/bench --name default --seeds 0 1 2
 
+``--per-frame`` adds each frame's AbsRel on the right fifth and elsewhere (on drive 0013 the right
+fifth's error sits in the frames where a car overtakes the camera on the right).
+
 Prints the tables; asserts nothing (a study tool). One torch thread.
 """
 
@@ -48,31 +51,50 @@ def lidar(root: Path, drive: str, frame: str) -> np.ndarray:
     return warpcore.kitti.gt_depth_from_velodyne(velo, root / drive.split("/")[0], 2).astype(np.float64)
 
 
-def error_by_band(fit: Path, root: Path, split: list[list[str]], bands: int) -> tuple[np.ndarray, np.ndarray]:
-    """Per column band: AbsRel over all scored pixels, and the mean over frames of the band's
-    median log(pred / true)."""
+def _scaled(fit: Path, root: Path, drive: str, frame: str) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """``(pred, gt, mask)`` of one frame at the LiDAR image's size: the fit's depth resized
+    bilinearly and median-scaled on ``mask`` (kitti-eval's protocol: Garg crop, 1e-3–80 m)."""
     import torch
     import torch.nn.functional as F
 
+    gt = lidar(root, drive, frame)
+    h, w = gt.shape
+    pred = np.load(fit / "depth" / f"{frame}_depth.npy").astype(np.float64).squeeze()
+    pred = F.interpolate(torch.from_numpy(pred)[None, None], size=(h, w), mode="bilinear", align_corners=False)
+    pred = pred[0, 0].numpy()
+    mask = (gt > MIN_DEPTH) & (gt < MAX_DEPTH)
+    crop = np.zeros_like(mask)
+    crop[int(GARG[0] * h) : int(GARG[1] * h), int(GARG[2] * w) : int(GARG[3] * w)] = True
+    mask &= crop
+    pred = np.clip(pred * np.median(gt[mask]) / np.median(pred[mask]), MIN_DEPTH, MAX_DEPTH)
+    return pred, gt, mask
+
+
+def error_by_band(fit: Path, root: Path, split: list[list[str]], bands: int) -> tuple[np.ndarray, np.ndarray]:
+    """Per column band: AbsRel over all scored pixels, and the mean over frames of the band's
+    median log(pred / true)."""
     abs_sum, count, logs = np.zeros(bands), np.zeros(bands), []
     for drive, frame, _ in split:
-        gt = lidar(root, drive, frame)
-        h, w = gt.shape
-        pred = np.load(fit / "depth" / f"{frame}_depth.npy").astype(np.float64).squeeze()
-        pred = F.interpolate(torch.from_numpy(pred)[None, None], size=(h, w), mode="bilinear", align_corners=False)
-        pred = pred[0, 0].numpy()
-        mask = (gt > MIN_DEPTH) & (gt < MAX_DEPTH)
-        crop = np.zeros_like(mask)
-        crop[int(GARG[0] * h) : int(GARG[1] * h), int(GARG[2] * w) : int(GARG[3] * w)] = True
-        mask &= crop
-        pred = np.clip(pred * np.median(gt[mask]) / np.median(pred[mask]), MIN_DEPTH, MAX_DEPTH)
-        band = np.minimum(np.nonzero(mask)[1] * bands // w, bands - 1)
+        pred, gt, mask = _scaled(fit, root, drive, frame)
+        band = np.minimum(np.nonzero(mask)[1] * bands // gt.shape[1], bands - 1)
         p, g = pred[mask], gt[mask]
         abs_sum += np.bincount(band, np.abs(p - g) / g, bands)
         count += np.bincount(band, None, bands)
         logs.append([np.median(np.log(p[band == b] / g[band == b])) if (band == b).sum() > 20 else np.nan
                      for b in range(bands)])  # fmt: skip
     return abs_sum / np.maximum(count, 1), np.nanmean(np.array(logs), axis=0)
+
+
+def right_fifth_by_frame(fit: Path, root: Path, split: list[list[str]]) -> list[tuple[str, float, float, int]]:
+    """Per frame: ``(frame, AbsRel on the right fifth of the width, AbsRel elsewhere, LiDAR points
+    on the right fifth)``, so the frames that carry the right edge's error can be looked at."""
+    rows = []
+    for drive, frame, _ in split:
+        pred, gt, mask = _scaled(fit, root, drive, frame)
+        right = np.nonzero(mask)[1] >= 0.8 * gt.shape[1]
+        err = np.abs(pred[mask] - gt[mask]) / gt[mask]
+        rows.append((frame, float(err[right].mean()), float(err[~right].mean()), int(right.sum())))
+    return rows
 
 
 def loss_by_band(fit: Path, root: Path, drive: str, split: list[list[str]], bands: int) -> dict[str, np.ndarray]:
@@ -151,6 +173,9 @@ def main() -> int:
     ap.add_argument("--seeds", type=int, nargs="+", default=[0, 1, 2])
     ap.add_argument("--bands", type=int, default=10, help="column bands of the error table")
     ap.add_argument("--loss-bands", type=int, default=5, help="column bands of the loss table")
+    ap.add_argument(
+        "--per-frame", action="store_true", help="also each frame's AbsRel on the right fifth and elsewhere"
+    )
     args = ap.parse_args()
     import torch
 
@@ -166,6 +191,9 @@ def main() -> int:
             print(f"{clip} seed {seed}, {args.bands} column bands, left to right")
             print("  AbsRel          " + " ".join(f"{x:7.3f}" for x in absrel))
             print("  log(pred/true)  " + " ".join(f"{x:+7.3f}" for x in logr))
+            if args.per_frame:
+                for frame, right, rest, n in right_fifth_by_frame(fit, root, split):
+                    print(f"  frame {frame}: AbsRel right fifth {right:.3f} ({n} points), elsewhere {rest:.3f}")
             if (root / drive / "oxts").is_dir():
                 print(f"  photometric error at LiDAR pixels, {args.loss_bands} bands")
                 for kind, row in loss_by_band(fit, root, drive, split, args.loss_bands).items():
