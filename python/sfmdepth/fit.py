@@ -101,6 +101,10 @@ DEFAULT_MINUTES = 15.0
 #: The depth files are bounded by each frame's road plane (``infer --ground-bound``): lower AbsRel on
 #: every fit of every clip measured (docs/studies.md "The ground bound"); ``--no-ground-bound`` off.
 DEFAULT_GROUND_BOUND = True
+#: With the ground bound, each column's run of pixels that the fitted motion cannot explain is no
+#: farther than the road at its foot (``geometry.contact``; docs/studies.md "The contact bound");
+#: ``--no-contact-bound`` off.
+DEFAULT_CONTACT_BOUND = True
 MAX_MINUTES = 7 * 24 * 60.0
 DEFAULT_FORMATS = ("npy", "disp")
 #: ``--format conf``: fit's own output besides infer's, the per-pixel confidence (fit_confidence).
@@ -134,6 +138,7 @@ def fit(
     speed: Optional[float] = None,
     fps: Optional[float] = None,
     ground_bound: Optional[bool] = None,
+    contact_bound: Optional[bool] = None,
 ) -> int:
     """The body of ``sfmdepth fit`` (module docstring); returns the exit code (0 done, 128 +
     signal when interrupted, after which ``resume=True`` continues).
@@ -166,6 +171,8 @@ def fit(
             translations between the used frames (:mod:`sfmdepth.speed_scale`).
         ground_bound: No depth beyond the road plane along a pixel's ray (``infer --ground-bound``;
             None: :data:`DEFAULT_GROUND_BOUND`).
+        contact_bound: With the ground bound, the contact bound too (None:
+            :data:`DEFAULT_CONTACT_BOUND`); without the ground bound there is none.
     """
 
     started = time.monotonic()
@@ -176,7 +183,8 @@ def fit(
                       "--min-motion": min_motion, "--preset": preset, "--seed": seed, "--format": formats,
                       "--intrinsics": intrinsics, "--camera": camera, "--camera-height": camera_height,
                       "--speed-from": speed_from, "--speed": speed, "--fps": fps,
-                      "--no-ground-bound": ground_bound is False}  # fmt: skip
+                      "--no-ground-bound": ground_bound is False,
+                      "--no-contact-bound": contact_bound is False}  # fmt: skip
         named = [k for k, v in given_opts.items() if v not in (None, False, {}, ())]
         if named:
             raise ValueError(
@@ -227,7 +235,8 @@ def fit(
             fresh = True
             return _start(out, source, intrinsics, camera, preset, overrides, steps, minutes, seed, init, formats,
                           progress, cache, synthetic, min_motion, camera_height, speed_doc, started,
-                          DEFAULT_GROUND_BOUND if ground_bound is None else ground_bound)  # fmt: skip
+                          DEFAULT_GROUND_BOUND if ground_bound is None else ground_bound,
+                          DEFAULT_CONTACT_BOUND if contact_bound is None else contact_bound)  # fmt: skip
     except BaseException:
         # A start that fails (or is stopped) before the first checkpoint leaves the folder as it was
         # before the command; a folder this command made is removed again.
@@ -258,6 +267,7 @@ def _start(
     speed_doc: Optional[dict[str, Any]],
     started: float,
     ground_bound: bool,
+    contact_bound: bool,
 ) -> int:
     """A new fit in the (checked, locked) folder ``out``: the inputs checked, the record started,
     the synthetic start, then :func:`_run`."""
@@ -322,6 +332,7 @@ def _start(
         **({"camera_height_m": float(camera_height)} if camera_height is not None else {}),
         **({"speed": speed_doc} if speed_doc is not None else {}),
         "ground_bound": ground_bound,
+        "contact_bound": ground_bound and contact_bound,
         "budget": {"steps": steps} if steps is not None else {"minutes": minutes or DEFAULT_MINUTES},
         "commit": git_commit(),
     }
@@ -497,6 +508,14 @@ def _write_depth(
     if "speed" in record:  # the clip scale of the pose net between the used frames
         speed = speed_scale_of_fit(last, dataset, [i for i in range(frames) if used[i]], record["speed"], cfg.device)
         record["metric_scale"] = {k: speed[k] for k in ("scale", "clip_scale", "spread", "pairs_used", "speed_source")}
+    # The check first: its unexplained pixels are the contact bound's.
+    rows, maps, unexplained = frame_confidence(
+        last, [dataset.frame_uint8(i) for i in range(frames)], dataset.K, used, device=cfg.device, bar=bar
+    )
+    names = frame_names(dataset)
+    contact = None
+    if record.get("contact_bound"):  # a fit recorded before the contact bound: without it
+        contact = {n: m for n, m in zip(names, unexplained) if m is not None}
     infer(
         last,
         cfg.data,
@@ -509,14 +528,12 @@ def _write_depth(
         camera_height=record.get("camera_height_m"),
         depth_scale=None if speed is None else speed["clip_scale"],
         ground_bound=record.get("ground_bound", False),  # a fit started before the bound: without it
+        contact_masks=contact,
     )
     if speed is not None:
         write_speed_scale(out / DEPTH_DIR, speed)
     if record.get("ground_bound"):
         record["ground_bound_result"] = ground_bound_record(out / DEPTH_DIR)
-    rows, maps = frame_confidence(
-        last, [dataset.frame_uint8(i) for i in range(frames)], dataset.K, used, device=cfg.device, bar=bar
-    )
     if CONF_FORMAT in formats:
-        write_confidence_maps(out / DEPTH_DIR, frame_names(dataset), maps, dataset)
+        write_confidence_maps(out / DEPTH_DIR, names, maps, dataset)
     return rows

@@ -81,6 +81,12 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
         help="write the net's depth as it is, beyond the road plane where it puts it there (by default no pixel is "
         "farther than the road along its ray: infer --ground-bound)",
     )
+    p.add_argument(
+        "--no-contact-bound",
+        action="store_true",
+        help="keep the ground bound but not its contact bound (by default what the fitted motion cannot explain, "
+        "such as a car that moves with the camera, is no farther than the road where it stands)",
+    )
     p.add_argument("--resume", action="store_true", help="continue the interrupted fit in --out")
     p.add_argument("--force", action="store_true", help="replace a fit already in --out")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
@@ -110,4 +116,5 @@ def run_from_args(args: argparse.Namespace) -> int:
         speed=args.speed,
         fps=args.fps,
         ground_bound=False if args.no_ground_bound else None,
+        contact_bound=False if args.no_contact_bound else None,
     )

@@ -2,8 +2,12 @@
 
 After fitting, each frame is checked against its neighbours with the fitted nets: the target is
 rebuilt from the nearest used frame before and after it (``sfmdepth.frame_selection``) by the
-rigid warp with its fitted depth and the pose net's motion, and compared with the neighbours as
-they are (no motion). Per pixel (at the training size):
+rigid warp with its fitted depth and the pose net's camera motion, and compared with the
+neighbours as they are (no motion). The warp is rigid also for a fit with the translation field:
+the objective applies the field only where its gate is on (``--tau-gate``), which needs the
+training's residuals, and the check is of the depth and the camera motion; a mover that only the
+field explains is what the contact bound looks for. Per pixel (at the training size):
+Per pixel (at the training size):
 
 * ``e_warp`` = min over the two neighbours of the photometric error of the warped neighbour
   (the objective's SSIM + L1 error, ``losses.photometric_error``; infinite where the warp leaves
@@ -15,9 +19,11 @@ they are (no motion). Per pixel (at the training size):
   camera, the sky), towards 1 where it explains much more.
 
 Per frame, ``confidence`` is the share of explained pixels and ``photometric_error`` the mean
-``e_warp`` over the pixels that stay in view. The first and last frames have only one neighbour
-and get none (``None``). How well the confidence follows the true error on real and synthetic
-clips is measured in docs/studies.md ("Fitting a clip").
+``e_warp`` over the pixels that stay in view. The pixels that the warp rebuilds clearly worse
+than no motion, ``e_warp > e_still + contact.UNEXPLAINED_MARGIN``, are the frame's *unexplained*
+mask, which the contact bound uses (``geometry.contact``). The first and last frames have only
+one neighbour and get none (``None``). How well the confidence follows the true error on real
+and synthetic clips is measured in docs/studies.md ("Fitting a clip").
 """
 
 from __future__ import annotations
@@ -30,7 +36,7 @@ import numpy as np
 import torch
 
 from .checkpoint import config_of, load_checkpoint_file, load_weights
-from .geometry import inverse_warp, mean_normalize, pose_vec_to_mat
+from .geometry import contact, inverse_warp, mean_normalize, pose_vec_to_mat
 from .losses.photometric import photometric_error
 from .models import depth_net_for, pose_net_for
 
@@ -75,7 +81,7 @@ def frame_confidence(
     used: Sequence[bool],
     device: str | torch.device = "cpu",
     bar: Any = None,
-) -> tuple[list[dict[str, Any]], list[np.ndarray | None]]:
+) -> tuple[list[dict[str, Any]], list[np.ndarray | None], list[np.ndarray | None]]:
     """The per-frame check of the module docstring.
 
     Args:
@@ -86,9 +92,10 @@ def frame_confidence(
         bar: A progress bar to advance by one per frame.
 
     Returns:
-        ``(rows, maps)``: per frame ``{"frame", "neighbours", "confidence", "photometric_error"}``
-        (None values for a frame without two neighbours) and its ``(H, W)`` float32 confidence map
-        in [0, 1] (or None).
+        ``(rows, maps, unexplained)``: per frame ``{"frame", "neighbours", "confidence",
+        "photometric_error"}`` (None values for a frame without two neighbours), its ``(H, W)``
+        float32 confidence map in [0, 1] and its ``(H, W)`` bool unexplained mask (both None for
+        such a frame).
     """
     if len(frames_uint8) != len(used):
         raise ValueError(f"{len(frames_uint8)} frames but {len(used)} used flags")
@@ -97,6 +104,7 @@ def frame_confidence(
     pairs = neighbours_of(used)
     rows: list[dict[str, Any]] = []
     maps: list[np.ndarray | None] = [None] * len(used)
+    unexplained: list[np.ndarray | None] = [None] * len(used)
     todo = [i for i, p in enumerate(pairs) if p is not None]
 
     def img(i: int) -> torch.Tensor:
@@ -109,19 +117,19 @@ def frame_confidence(
         srcs = torch.stack([torch.stack([img(pairs[i][0]), img(pairs[i][1])]) for i in chunk]).to(dev)
         b, _, h, w = tgt.shape
         disps = depth_net(tgt)
-        poses, taus = pose_net(tgt, srcs)
+        poses, _ = pose_net(tgt, srcs)  # the rigid motion only: module docstring
         depth = 1.0 / mean_normalize(disps[0].float())
         Kb = torch.from_numpy(np.asarray(K, np.float32))[None].expand(b, 3, 3).to(dev)
         e_warp, e_still = [], []
         for s in range(2):
-            tau = taus[0][:, 3 * s : 3 * s + 3].float() if cfg.translation and taus is not None else None
-            warped, valid = inverse_warp(srcs[:, s], depth, pose_vec_to_mat(poses[:, s].float()), Kb, tau, cfg.tau_form)
+            warped, valid = inverse_warp(srcs[:, s], depth, pose_vec_to_mat(poses[:, s].float()), Kb, None, cfg.tau_form)
             err = photometric_error(warped, tgt)
             e_warp.append(torch.where(valid, err, torch.full_like(err, math.inf)))
             e_still.append(photometric_error(srcs[:, s], tgt))
         best_warp = torch.minimum(e_warp[0], e_warp[1])
         best_still = torch.minimum(e_still[0], e_still[1])
         explained = best_warp < best_still
+        worse = torch.isfinite(best_warp) & (best_warp > best_still + contact.UNEXPLAINED_MARGIN)
         conf = ((best_still - best_warp) / (best_still + EPS_ERROR)).clamp(0.0, 1.0)
         conf = torch.where(torch.isfinite(best_warp), conf, torch.zeros_like(conf))
         for k, i in enumerate(chunk):
@@ -129,6 +137,7 @@ def frame_confidence(
             err = float(best_warp[k][in_view].mean()) if bool(in_view.any()) else math.nan
             results[i] = (float(explained[k].float().mean()), err)
             maps[i] = conf[k, 0].cpu().numpy().astype(np.float32)
+            unexplained[i] = worse[k, 0].cpu().numpy()
         if bar is not None:
             bar.update(len(chunk))
     for i, p in enumerate(pairs):
@@ -143,7 +152,7 @@ def frame_confidence(
         )
     if bar is not None:
         bar.update(len(used) - len(todo))
-    return rows, maps
+    return rows, maps, unexplained
 
 
 def summary(rows: Sequence[dict[str, Any]]) -> dict[str, Any]:

@@ -47,7 +47,12 @@ def ground_bound_record(depth_dir: Path) -> dict[str, Any]:
         "beyond_share_max": max(shares) if shares else None,
         "frames_without_ground": sorted(doc["frames_without_ground"]),
         "frames_not_bounded": doc["frames_not_bounded"],
+        **({"contact_lowered_share_median": _median(doc["contact"]["lowered_share"])} if "contact" in doc else {}),
     }
+
+
+def _median(shares: dict[str, float]) -> float | None:
+    return float(np.median(list(shares.values()))) if shares else None
 
 
 def report_ground_bound(summary: dict[str, Any]) -> None:
@@ -57,6 +62,13 @@ def report_ground_bound(summary: dict[str, Any]) -> None:
         print(
             f"sfmdepth fit: the road plane bounds the depth of {summary['frames_bounded']} frames (a median "
             f"{100 * summary['beyond_share_median']:.1f} % of their pixels were far beyond it)",
+            file=sys.stderr,
+        )
+    if summary.get("contact_lowered_share_median") is not None:
+        print(
+            "sfmdepth fit: what the fitted motion cannot explain stands on the road: a median "
+            f"{100 * summary['contact_lowered_share_median']:.1f} % of each frame's pixels brought to the road "
+            "depth at their foot (the contact bound; --no-contact-bound off)",
             file=sys.stderr,
         )
     if hidden:

@@ -29,7 +29,7 @@ from .data.kitti import read_split
 from .depth_formats import point_cloud, save_kitti_depth_png, save_ply
 from .distributed import resolve_device
 from .files import lock_folder, new_folder_removed_if_left_empty, prepare_output_folder, write_text_atomic
-from .geometry import ground
+from .geometry import contact, ground
 from .metric_scale import check_camera_height, metric_scale_doc
 from .geometry.ground import GroundFit
 from .models import depth_from_disps, depth_net_for
@@ -291,6 +291,7 @@ def infer(
     camera_height: float | None = None,
     scale_per_image: bool = False,
     ground_bound: bool = False,
+    contact_masks: dict[str, np.ndarray] | None = None,
 ) -> list[Path]:
     """Depth of a user's image, image folder or video, in the chosen file formats.
 
@@ -318,7 +319,10 @@ def infer(
     back onto the road. In a clip, a frame whose ground is not found takes the nearest such frame's
     plane; a single image (or each with ``scale_per_image``) only its own. ``depth_scale.json``'s
     ``ground_bound`` (``ground.bound_record``) lists per frame the share of pixels that were far
-    beyond the plane, the frames without ground and the plane each took.
+    beyond the plane, the frames without ground and the plane each took. ``contact_masks`` (from
+    ``sfmdepth fit``, which has a clip's fitted motion) adds the contact bound on top
+    (``sfmdepth.geometry.contact``: each column's run of pixels that the fitted motion cannot
+    explain is no farther than the road at its foot), with its share of lowered pixels per frame.
 
     Every input is checked before the first file is written (options, intrinsics, image names and
     sizes, ground truth; a video's frames batch by batch). The output folder follows the policy of
@@ -348,6 +352,8 @@ def infer(
         camera_height: The camera's height above the road in metres (> 0), or None (above).
         scale_per_image: With ``camera_height``: a scale per image instead of one per clip.
         ground_bound: Bound the depth by the road plane (above).
+        contact_masks: With ``ground_bound``: per input name, its unexplained pixels at the net's
+            size (``fit_confidence``); those inputs get the contact bound too (above).
 
     Returns:
         Every file written, in order (``depth_scale.json`` last).
@@ -382,6 +388,8 @@ def infer(
             "--ground-bound needs the camera's intrinsics (--intrinsics): the road plane's depth along each ray "
             "depends on the focal length"
         )
+    if contact_masks is not None and not ground_bound:
+        raise ValueError("the contact bound stands on the road plane: contact_masks needs ground_bound")
     if camera_height is not None:
         check_camera_height(camera_height, intrinsics)
     elif scale_per_image:
@@ -453,6 +461,7 @@ def infer(
                 yield from run()
 
         bounds: dict[str, float] = {}  # --ground-bound: per frame, the share of pixels far beyond the road
+        contacts: dict[str, float] = {}  # the contact bound: per frame, the share of pixels it lowered
 
         def full_size(d: torch.Tensor, size_hw: tuple[int, int]) -> np.ndarray:
             d_full = torch.nn.functional.interpolate(d[None], size=size_hw, mode="bilinear", align_corners=False)
@@ -537,6 +546,10 @@ def infer(
                         K_net = scale_intrinsics(K_at((w, h)), (w, h), (cfg.width, cfg.height))
                         plane = fits[plane_of[name]]  # type: ignore[index]
                         bounded, _, bounds[name] = ground.bound_by_ground(d[0].numpy(), K_net, plane)
+                        if contact_masks is not None and name in contact_masks:
+                            bounded, contacts[name] = contact.bound_by_contact(
+                                bounded, K_net, plane, contact_masks[name]
+                            )
                         d = torch.from_numpy(bounded)[None]
                     write(name, rgb, scaled(name, full_size(d, (h, w))))
         finally:
@@ -548,6 +561,8 @@ def infer(
             scale_doc["frames"] = factors
         if ground_bound:
             scale_doc["ground_bound"] = ground.bound_record(fits, plane_of, bounds)
+            if contact_masks is not None:
+                scale_doc["ground_bound"]["contact"] = contact.contact_record(contacts)
         scale_doc.update(note=scale_note, formats=list(formats))
         written.append(write_text_atomic(out / SCALE_FILE, json.dumps(scale_doc, indent=1, sort_keys=True) + "\n"))
         return written

@@ -61,17 +61,43 @@ def test_fit_folder_writes_every_frame_in_every_format(clip, tmp_path, one_torch
         for suffix in ("_depth.npy", "_depth.png", "_disp.png", ".ply"):
             assert (out / "depth" / f"f{i}{suffix}").is_file(), f"f{i}{suffix}"
     assert np.load(out / "depth" / "f0_depth.npy").shape == (40, 70)
-    # The depth files are the fitted checkpoint's prediction bounded by the road plane (the default):
-    # infer of last.pt with --ground-bound and the fit's intrinsics writes the same maps.
-    assert record["ground_bound"] is True
+    # The depth files are the fitted checkpoint's prediction bounded by the road plane and by the
+    # contact bound (the defaults). The contact bound only ever lowers a pixel (a min, and the
+    # bilinear resize to full size keeps the order), so against infer of last.pt with --ground-bound
+    # and the fit's intrinsics every pixel is the same or nearer.
+    assert record["ground_bound"] is True and record["contact_bound"] is True
     bound = record["ground_bound_result"]
     assert bound["frames_bounded"] + len(bound["frames_not_bounded"]) == 8
     again = tmp_path / "infer"
     ckpt_path = str(out / "run/checkpoints/last.pt")
     argv = ["infer", str(folder), "--checkpoint", ckpt_path, "--out", str(again), "--ground-bound"]
     assert cli.main([*argv, "--intrinsics", str(out / fit.INTRINSICS_FILE)]) == 0
+    lowered = json.loads((out / "depth" / "depth_scale.json").read_text())["ground_bound"]["contact"]["lowered_share"]
+    assert set(lowered) == {f"f{i}" for i in range(1, 7)}  # the frames with two neighbours
     for name, depth in _depths(out).items():
-        np.testing.assert_array_equal(np.load(again / name), depth)
+        assert (depth <= np.load(again / name)).all(), name
+
+
+def test_the_contact_bound_acts_on_the_pixels_the_fit_cannot_explain(clip, tmp_path, one_torch_thread, monkeypatch):
+    # The wiring from fit_confidence's masks to the files: with a margin of -1 every pixel in view
+    # counts as unexplained, so each frame with two neighbours has runs from the image's bottom
+    # up, bounded by the road at their foot: nearer files than the ground bound alone, in exactly
+    # the frames whose record says so, and never farther.
+    from sfmdepth.geometry import contact
+
+    monkeypatch.setattr(contact, "UNEXPLAINED_MARGIN", -1.0)
+    folder, intr = clip
+    out = tmp_path / "fit"
+    assert _fit(folder, intr, out, "--steps", "2", "--format", "npy") == 0
+    again = tmp_path / "infer"
+    argv = ["infer", str(folder), "--checkpoint", str(out / "run/checkpoints/last.pt"), "--out", str(again)]
+    assert cli.main([*argv, "--format", "npy", "--ground-bound", "--intrinsics", str(out / fit.INTRINSICS_FILE)]) == 0
+    lowered = json.loads((out / "depth" / "depth_scale.json").read_text())["ground_bound"]["contact"]["lowered_share"]
+    for i in range(8):
+        depth, plain = np.load(out / "depth" / f"f{i}_depth.npy"), np.load(again / f"f{i}_depth.npy")
+        assert (depth <= plain).all(), i
+        assert (depth < plain).any() == (lowered.get(f"f{i}", 0.0) > 0), (i, lowered)
+    assert sum(v > 0 for v in lowered.values()) >= 3, lowered
 
 
 def test_no_ground_bound_writes_the_nets_depth_and_cannot_be_changed_on_resume(
@@ -91,6 +117,22 @@ def test_no_ground_bound_writes_the_nets_depth_and_cannot_be_changed_on_resume(
     # The bound belongs to the recorded fit: --resume with --no-ground-bound is refused by name.
     assert cli.main(["fit", "--resume", "--out", str(out), "--no-ground-bound"]) == cli.EXIT_ERROR
     assert "--no-ground-bound would change it" in capsys.readouterr().err
+    assert cli.main(["fit", "--resume", "--out", str(out), "--no-contact-bound"]) == cli.EXIT_ERROR
+    assert "--no-contact-bound would change it" in capsys.readouterr().err
+
+
+def test_no_contact_bound_writes_the_ground_bound_alone(clip, tmp_path, one_torch_thread):
+    folder, intr = clip
+    out = tmp_path / "fit"
+    assert _fit(folder, intr, out, "--steps", "2", "--format", "npy", "--no-contact-bound") == 0
+    record = json.loads((out / fit.FIT_FILE).read_text())
+    assert record["ground_bound"] is True and record["contact_bound"] is False
+    again = tmp_path / "infer"
+    argv = ["infer", str(folder), "--checkpoint", str(out / "run/checkpoints/last.pt"), "--out", str(again)]
+    assert cli.main([*argv, "--format", "npy", "--ground-bound", "--intrinsics", str(out / fit.INTRINSICS_FILE)]) == 0
+    for name, depth in _depths(out).items():
+        np.testing.assert_array_equal(np.load(again / name), depth)
+    assert "contact" not in json.loads((out / "depth" / "depth_scale.json").read_text())["ground_bound"]
 
 
 def test_fit_video(clip, tmp_path, one_torch_thread):
