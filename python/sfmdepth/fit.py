@@ -515,7 +515,9 @@ def _write_depth(
     names = frame_names(dataset)
     contact = None
     if record.get("contact_bound"):  # a fit recorded before the contact bound: without it
-        contact = {n: m for n, m in zip(names, unexplained) if m is not None}
+        # Frames trained on only: a standing frame's check warps the nearest used frames, which
+        # can be many frames away, and fails there for more than what moves (docs/design.md).
+        contact = {n: m for n, m, u in zip(names, unexplained, used) if m is not None and u}
     infer(
         last,
         cfg.data,

@@ -120,6 +120,10 @@ def test_fit_skips_the_standing_frames_names_them_and_writes_depth_and_confidenc
     # A standing frame between its neighbours (5 and 12, the same view as 6-11 but 12) is checked too.
     assert rows[8]["neighbours"] == [5, 12]
     assert "confidence (share of pixels" in err
+    # The contact bound acts on the frames trained on that have two neighbours, never on the
+    # standing ones (whose check warps frames up to 7 away).
+    contact = json.loads((out / "depth" / "depth_scale.json").read_text())["ground_bound"]["contact"]
+    assert set(contact["lowered_share"]) == {f"f{i:02d}" for i in (1, 2, 3, 4, 5, 12, 13, 14, 15, 16)}
 
 
 def test_a_clip_whose_camera_stands_still_is_refused_by_name(tmp_path, capsys):
