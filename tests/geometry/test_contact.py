@@ -86,7 +86,7 @@ def test_it_is_a_bound_not_a_fill(plane):
 
 def test_gaps_in_a_run_are_closed_up_to_the_share_and_not_beyond(plane):
     # A car's uniform panel is explained by any depth, so its mask has holes. A 1.8 m car at 8 m
-    # (foot row 53, top row 26). A hole of 3 rows (the closing fills up to 4 rows at H = 64)
+    # (foot row 53, top row 26). A hole of 3 rows (the closing fills up to 8 rows at H = 64)
     # is closed and bounded with the rest: the whole car takes its foot's depth. A hole of 12 rows
     # is not: the part above it (rows 26-32) takes its own foot, row 32, whose road is farther.
     true, mask, rows = box_scene(8.0, slice(40, 60), 1.8)

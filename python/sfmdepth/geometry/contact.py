@@ -40,13 +40,14 @@ from ..data.image_io import check_shape
 from . import ground
 
 #: A pixel is unexplained when the warp's photometric error exceeds the unwarped neighbour's by more
-#: than this (a hundredth of the [0, 1] error range; ``fit_confidence``): on a uniform surface both
-#: errors are near 0 and their sign is chance. Chosen on the fits of three clips (docs/studies.md
-#: "The contact bound").
-UNEXPLAINED_MARGIN = 0.01
+#: than this (2 % of the [0, 1] error range; ``fit_confidence``): on a uniform surface both errors
+#: are near 0 and their sign is chance. Chosen with :data:`CLOSE_ROWS_SHARE` on 300-step fits of
+#: three clips, 3 seeds each (docs/studies.md "The contact bound": 0.01–0.03 × 1/32–1/8).
+UNEXPLAINED_MARGIN = 0.02
 #: Gaps inside a column's unexplained pixels of at most this share of the image height are closed
-#: before the runs are taken (4 rows of a 64-row fit, 23 of KITTI's 375).
-CLOSE_ROWS_SHARE = 1.0 / 16.0
+#: before the runs are taken (8 rows of a 64-row fit, 47 of KITTI's 375; a car 10 m away is about
+#: a fifth of the image high).
+CLOSE_ROWS_SHARE = 1.0 / 8.0
 #: Pixels more than this many camera heights above their run's foot keep their depth: 2.5 × 1.65 m
 #: is 4.1 m, the tallest road vehicle (4 m in the EU).
 MAX_HEIGHT_CAMERA_HEIGHTS = 2.5
