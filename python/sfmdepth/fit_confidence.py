@@ -122,7 +122,9 @@ def frame_confidence(
         Kb = torch.from_numpy(np.asarray(K, np.float32))[None].expand(b, 3, 3).to(dev)
         e_warp, e_still = [], []
         for s in range(2):
-            warped, valid = inverse_warp(srcs[:, s], depth, pose_vec_to_mat(poses[:, s].float()), Kb, None, cfg.tau_form)
+            warped, valid = inverse_warp(
+                srcs[:, s], depth, pose_vec_to_mat(poses[:, s].float()), Kb, None, cfg.tau_form
+            )
             err = photometric_error(warped, tgt)
             e_warp.append(torch.where(valid, err, torch.full_like(err, math.inf)))
             e_still.append(photometric_error(srcs[:, s], tgt))
