@@ -61,7 +61,11 @@ def score(ckpt: Path, frames: Path, calib: Path, root: Path, split: Path, tag: s
     frames_as_predictions(tmp / tag, split, tmp / f"{tag}-pred")
     regions = regions_root(root, split)
     report = warpcore.kitti.evaluate(tmp / f"{tag}-pred", root, split=split, pred_kind="depth", regions=regions)
-    row = {"abs_rel": report["abs_rel"], "a1": report["a1"]}
+    row = {
+        "abs_rel": report["abs_rel"],
+        "a1": report["a1"],
+        "per_frame": [img["abs_rel"] for img in report["per_image"]],
+    }
     if regions is not None:
         row["moving"] = report["regions"]["moving"]["abs_rel"]
         row["static"] = report["regions"]["static"]["abs_rel"]

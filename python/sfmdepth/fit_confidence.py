@@ -7,7 +7,6 @@ neighbours as they are (no motion). The warp is rigid also for a fit with the tr
 the objective applies the field only where its gate is on (``--tau-gate``), which needs the
 training's residuals, and the check is of the depth and the camera motion; a mover that only the
 field explains is what the contact bound looks for. Per pixel (at the training size):
-Per pixel (at the training size):
 
 * ``e_warp`` = min over the two neighbours of the photometric error of the warped neighbour
   (the objective's SSIM + L1 error, ``losses.photometric_error``; infinite where the warp leaves
@@ -21,9 +20,14 @@ Per pixel (at the training size):
 Per frame, ``confidence`` is the share of explained pixels and ``photometric_error`` the mean
 ``e_warp`` over the pixels that stay in view. The pixels that the warp rebuilds clearly worse
 than no motion, ``e_warp > e_still + contact.UNEXPLAINED_MARGIN``, are the frame's *unexplained*
-mask, which the contact bound uses (``geometry.contact``). The first and last frames have only
-one neighbour and get none (``None``). How well the confidence follows the true error on real
-and synthetic clips is measured in docs/studies.md ("Fitting a clip").
+mask, which the contact bound uses (``geometry.contact``).
+
+The first and last used frames have one used neighbour. They get no confidence (``None``: a
+minimum over one neighbour is not the same statistic), but they get an unexplained mask from that
+one neighbour (:func:`edge_triplets_of`): the pose net is asked in the triplet it was trained on,
+centred on the neighbour, and its motion to the edge frame is inverted. Only pixels that stay in
+view are tested, as for every frame. How well the confidence follows the true error on real and
+synthetic clips is measured in docs/studies.md ("Fitting a clip").
 """
 
 from __future__ import annotations
@@ -34,6 +38,7 @@ from typing import Any, Sequence
 
 import numpy as np
 import torch
+import torch.nn.functional as F
 
 from .checkpoint import config_of, load_checkpoint_file, load_weights
 from .geometry import contact, inverse_warp, mean_normalize, pose_vec_to_mat
@@ -62,6 +67,28 @@ def neighbours_of(used: Sequence[bool]) -> list[tuple[int, int] | None]:
         if used[i]:
             last = i
     return [(b, a) if b is not None and a is not None else None for b, a in zip(before, after)]
+
+
+def edge_triplets_of(used: Sequence[bool]) -> dict[int, tuple[int, int, int, int]]:
+    """The first and last used frames' checks against their one used neighbour.
+
+    Per such frame ``i``: ``(neighbour, before, after, side)``, the pose net's triplet centred on
+    the neighbour (``before``, ``after`` the used frames around it, one of them ``i``) and the
+    index ``side`` (0 or 1) of ``i`` among its sources: ``poses[:, side]`` is ``T_i_neighbour``,
+    whose inverse warps the neighbour onto ``i``. Absent where fewer than three frames are used.
+    """
+    idx = [i for i, u in enumerate(used) if u]
+    if len(idx) < 3:
+        return {}
+    return {idx[0]: (idx[1], idx[0], idx[2], 0), idx[-1]: (idx[-2], idx[-3], idx[-1], 1)}
+
+
+def in_full_view(valid: torch.Tensor) -> torch.Tensor:
+    """``(B, 1, H, W)`` ``valid`` less the pixels whose 3×3 SSIM window reaches a pixel out of view:
+    there the warped image is 0 (``inverse_warp``) and the error is the border's, not the geometry's.
+    With two neighbours the other one's warp covers such a row; with one it would be a line of
+    unexplained pixels along the view's edge."""
+    return -F.max_pool2d(-valid.float(), 3, stride=1, padding=1) > 0.5
 
 
 def _nets(checkpoint: Path, device: torch.device) -> tuple[torch.nn.Module, torch.nn.Module, Any]:
@@ -95,7 +122,7 @@ def frame_confidence(
         ``(rows, maps, unexplained)``: per frame ``{"frame", "neighbours", "confidence",
         "photometric_error"}`` (None values for a frame without two neighbours), its ``(H, W)``
         float32 confidence map in [0, 1] and its ``(H, W)`` bool unexplained mask (both None for
-        such a frame).
+        such a frame, except the mask of the first and last used frames: module docstring).
     """
     if len(frames_uint8) != len(used):
         raise ValueError(f"{len(frames_uint8)} frames but {len(used)} used flags")
@@ -142,6 +169,18 @@ def frame_confidence(
             unexplained[i] = worse[k, 0].cpu().numpy()
         if bar is not None:
             bar.update(len(chunk))
+    Kb = torch.from_numpy(np.asarray(K, np.float32))[None].to(dev)
+    for i, (n, before, after, side) in edge_triplets_of(used).items():
+        if pairs[i] is not None:
+            continue
+        neighbour, target = img(n)[None].to(dev), img(i)[None].to(dev)
+        poses, _ = pose_net(neighbour, torch.stack([img(before), img(after)])[None].to(dev))
+        T_n_i = torch.linalg.inv(pose_vec_to_mat(poses[:, side].float()))  # T_i_n inverted
+        depth = 1.0 / mean_normalize(depth_net(target)[0].float())
+        warped, valid = inverse_warp(neighbour, depth, T_n_i, Kb, None, cfg.tau_form)
+        e_warp, e_still = photometric_error(warped, target), photometric_error(neighbour, target)
+        worse = in_full_view(valid) & (e_warp > e_still + contact.UNEXPLAINED_MARGIN)
+        unexplained[i] = worse[0, 0].cpu().numpy()
     for i, p in enumerate(pairs):
         share, err = results.get(i, (None, None))
         rows.append(

@@ -73,14 +73,14 @@ def test_fit_folder_writes_every_frame_in_every_format(clip, tmp_path, one_torch
     argv = ["infer", str(folder), "--checkpoint", ckpt_path, "--out", str(again), "--ground-bound"]
     assert cli.main([*argv, "--intrinsics", str(out / fit.INTRINSICS_FILE)]) == 0
     lowered = json.loads((out / "depth" / "depth_scale.json").read_text())["ground_bound"]["contact"]["lowered_share"]
-    assert set(lowered) == {f"f{i}" for i in range(1, 7)}  # the frames with two neighbours
+    assert set(lowered) == {f"f{i}" for i in range(8)}  # every frame trained on, the first and last too
     for name, depth in _depths(out).items():
         assert (depth <= np.load(again / name)).all(), name
 
 
 def test_the_contact_bound_acts_on_the_pixels_the_fit_cannot_explain(clip, tmp_path, one_torch_thread, monkeypatch):
     # The wiring from fit_confidence's masks to the files: with a margin of -1 every pixel in view
-    # counts as unexplained, so each frame with two neighbours has runs from the image's bottom
+    # counts as unexplained, so each frame (the first and last too) has runs from the image's bottom
     # up, bounded by the road at their foot: nearer files than the ground bound alone, in exactly
     # the frames whose record says so, and never farther.
     from sfmdepth.geometry import contact

@@ -7,12 +7,13 @@ import json
 
 import numpy as np
 import pytest
+import torch
 from PIL import Image
 
 from sfmdepth import cli, fit
 from sfmdepth.data.synth import synthesize
 from sfmdepth.data.synth.scene import STOP_AND_GO_PHASES, stop_and_go_factor, stop_and_go_travel_s
-from sfmdepth.fit_confidence import neighbours_of
+from sfmdepth.fit_confidence import edge_triplets_of, in_full_view, neighbours_of
 from sfmdepth.frame_selection import MIN_MOTION_GREY, frame_motion, grey_levels, select_frames
 
 INTRINSICS = {"fx": 50.0, "fy": 48.0, "cx": 35.0, "cy": 20.0}
@@ -96,6 +97,27 @@ def test_neighbours_are_the_nearest_used_frames():
     assert neighbours_of([True, True, False, False, True, True]) == [None, (0, 4), (1, 4), (1, 4), (1, 5), None]
 
 
+def test_the_edge_frames_are_checked_in_the_triplet_centred_on_their_neighbour():
+    # Frame 0's one used neighbour is 1, whose triplet is (0, 1, 4): frame 0 is its source 0; the
+    # last used frame 6 is source 1 of 5's triplet (4, 5, 6). Unused frames (2, 3) are skipped.
+    used = [True, True, False, False, True, True, True, False]
+    assert edge_triplets_of(used) == {0: (1, 0, 4, 0), 6: (5, 4, 6, 1)}
+    # Fewer than three used frames make no triplet: no edge check.
+    assert edge_triplets_of([True, False, True]) == {}
+
+
+def test_in_full_view_drops_the_pixels_whose_ssim_window_leaves_the_view():
+    # A warp whose right third is out of view: the column beside it is dropped (its 3x3 window
+    # reaches a zero-filled pixel), the image's own borders are not (SSIM pads them itself).
+    valid = torch.ones(1, 1, 6, 9, dtype=torch.bool)
+    valid[..., 6:] = False
+    kept = in_full_view(valid)[0, 0]
+    assert kept[:, :5].all() and not kept[:, 5:].any()
+    hole = torch.ones(1, 1, 7, 7, dtype=torch.bool)
+    hole[..., 3, 3] = False
+    assert int((~in_full_view(hole)).sum()) == 9  # the pixel and its 8 neighbours
+
+
 # --------------------------------------------------------------------------------- fit
 def test_fit_skips_the_standing_frames_names_them_and_writes_depth_and_confidence_for_all(tmp_path, capsys):
     # Frames 0-5 slide, 6-11 repeat frame 5 (the camera stands), 12-17 slide on.
@@ -120,10 +142,10 @@ def test_fit_skips_the_standing_frames_names_them_and_writes_depth_and_confidenc
     # A standing frame between its neighbours (5 and 12, the same view as 6-11 but 12) is checked too.
     assert rows[8]["neighbours"] == [5, 12]
     assert "confidence (share of pixels" in err
-    # The contact bound acts on the frames trained on that have two neighbours, never on the
-    # standing ones (whose check warps frames up to 7 away).
+    # The contact bound acts on every frame trained on (the first and last against their one
+    # neighbour), never on the standing ones (whose check warps frames up to 7 away).
     contact = json.loads((out / "depth" / "depth_scale.json").read_text())["ground_bound"]["contact"]
-    assert set(contact["lowered_share"]) == {f"f{i:02d}" for i in (1, 2, 3, 4, 5, 12, 13, 14, 15, 16)}
+    assert set(contact["lowered_share"]) == {f"f{i:02d}" for i in (0, 1, 2, 3, 4, 5, 12, 13, 14, 15, 16, 17)}
 
 
 def test_a_clip_whose_camera_stands_still_is_refused_by_name(tmp_path, capsys):
