@@ -33,7 +33,7 @@ def contact_masks(fit: Path, frames: Path) -> dict:
     """The fit's unexplained pixels per frame name, as ``fit`` computes them (its used frames)."""
     from sfmdepth.checkpoint import config_of, load_checkpoint_file
     from sfmdepth.data.folder import VideoFolderDataset
-    from sfmdepth.fit_confidence import frame_confidence
+    from sfmdepth.fit_confidence import contact_masks_of, frame_confidence
     from sfmdepth.fit_output import frame_names
     from sfmdepth.frame_selection import FrameSelection
 
@@ -44,7 +44,7 @@ def contact_masks(fit: Path, frames: Path) -> dict:
     used = (FrameSelection.from_record(record["frame_selection"]).used if "frame_selection" in record
             else [True] * dataset.num_frames)  # fmt: skip
     _, _, masks = frame_confidence(ckpt, [dataset.frame_uint8(i) for i in range(dataset.num_frames)], dataset.K, used)
-    return {n: m for n, m, u in zip(frame_names(dataset), masks, used) if m is not None and u}  # as fit.py
+    return contact_masks_of(frame_names(dataset), masks, used)  # as fit.py
 
 
 def score(ckpt: Path, frames: Path, calib: Path, root: Path, split: Path, tag: str, tmp: Path, masks=None) -> dict:

@@ -54,7 +54,7 @@ from .config import TrainConfig, config_from_preset
 from .data.folder import VideoFolderDataset
 from .files import lock_folder, write_text_atomic
 from .fit_budget import NO_NUMBERED_CHECKPOINTS, Planner, depth_reserve_s, probe_step_seconds, steps_for_budget
-from .fit_confidence import frame_confidence
+from .fit_confidence import contact_masks_of, frame_confidence
 from .fit_confidence import summary as confidence_summary
 from .fit_folder import (
     CONF_SUFFIX,
@@ -515,9 +515,7 @@ def _write_depth(
     names = frame_names(dataset)
     contact = None
     if record.get("contact_bound"):  # a fit recorded before the contact bound: without it
-        # Frames trained on only: a standing frame's check warps the nearest used frames, which
-        # can be many frames away, and fails there for more than what moves (docs/design.md).
-        contact = {n: m for n, m, u in zip(names, unexplained, used) if m is not None and u}
+        contact = contact_masks_of(names, unexplained, used)  # a standing frame: the used one's before it
     infer(
         last,
         cfg.data,

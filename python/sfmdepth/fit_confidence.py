@@ -196,6 +196,30 @@ def frame_confidence(
     return rows, maps, unexplained
 
 
+def contact_masks_of(
+    names: Sequence[str], unexplained: Sequence[np.ndarray | None], used: Sequence[bool]
+) -> dict[str, np.ndarray]:
+    """The unexplained mask the contact bound gives each frame (docs/design.md "The contact bound").
+
+    A frame trained on has its own. A frame left out (the camera barely moved) has the mask of the
+    last used frame before it: the frame selection leaves a frame out only when it differs from
+    that frame by less than the threshold (``frame_selection.select_frames``: half the clip's
+    typical motion), so it shows the same view, and its own check would warp the nearest used
+    frames, up to dozens of frames away, where the warp fails for more than what moves. Frames
+    without a mask (fewer than three used frames at the clip's ends) are absent.
+    """
+    if not len(names) == len(unexplained) == len(used):
+        raise ValueError(f"{len(names)} names, {len(unexplained)} masks and {len(used)} used flags")
+    out: dict[str, np.ndarray] = {}
+    last: np.ndarray | None = None
+    for name, mask, u in zip(names, unexplained, used):
+        if u:
+            last = mask
+        if last is not None:
+            out[name] = last
+    return out
+
+
 def summary(rows: Sequence[dict[str, Any]]) -> dict[str, Any]:
     """Median, min and the frame of the min of the per-frame confidence (for fit.json and the output)."""
     vals = [(r["confidence"], r["frame"]) for r in rows if r["confidence"] is not None]

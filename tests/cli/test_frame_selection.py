@@ -13,7 +13,7 @@ from PIL import Image
 from sfmdepth import cli, fit
 from sfmdepth.data.synth import synthesize
 from sfmdepth.data.synth.scene import STOP_AND_GO_PHASES, stop_and_go_factor, stop_and_go_travel_s
-from sfmdepth.fit_confidence import edge_triplets_of, in_full_view, neighbours_of
+from sfmdepth.fit_confidence import contact_masks_of, edge_triplets_of, in_full_view, neighbours_of
 from sfmdepth.frame_selection import MIN_MOTION_GREY, frame_motion, grey_levels, select_frames
 
 INTRINSICS = {"fx": 50.0, "fy": 48.0, "cx": 35.0, "cy": 20.0}
@@ -106,6 +106,16 @@ def test_the_edge_frames_are_checked_in_the_triplet_centred_on_their_neighbour()
     assert edge_triplets_of([True, False, True]) == {}
 
 
+def test_a_standing_frame_takes_the_mask_of_the_used_frame_before_it():
+    a, b, c = (np.full((2, 3), v) for v in (True, False, True))
+    masks = contact_masks_of(["f0", "f1", "f2", "f3", "f4"], [a, None, b, None, c], [True, False, True, False, False])
+    assert masks["f0"] is a and masks["f1"] is a and masks["f2"] is b and masks["f3"] is b and masks["f4"] is b
+    # A used frame without a mask (too few used frames around it) passes none on.
+    assert contact_masks_of(["f0", "f1"], [None, None], [True, False]) == {}
+    with pytest.raises(ValueError, match="2 names, 1 masks"):
+        contact_masks_of(["f0", "f1"], [a], [True, True])
+
+
 def test_in_full_view_drops_the_pixels_whose_ssim_window_leaves_the_view():
     # A warp whose right third is out of view: the column beside it is dropped (its 3x3 window
     # reaches a zero-filled pixel), the image's own borders are not (SSIM pads them itself).
@@ -142,10 +152,14 @@ def test_fit_skips_the_standing_frames_names_them_and_writes_depth_and_confidenc
     # A standing frame between its neighbours (5 and 12, the same view as 6-11 but 12) is checked too.
     assert rows[8]["neighbours"] == [5, 12]
     assert "confidence (share of pixels" in err
-    # The contact bound acts on every frame trained on (the first and last against their one
-    # neighbour), never on the standing ones (whose check warps frames up to 7 away).
+    # The contact bound acts on every frame: those trained on with their own mask (the first and
+    # last against their one neighbour), the standing ones with frame 5's, the used frame before
+    # them (their own check would warp frames up to 7 away). Frames 6-11 are frame 5's image, so
+    # the same depth, plane and mask must lower exactly the same share of their pixels.
     contact = json.loads((out / "depth" / "depth_scale.json").read_text())["ground_bound"]["contact"]
-    assert set(contact["lowered_share"]) == {f"f{i:02d}" for i in (0, 1, 2, 3, 4, 5, 12, 13, 14, 15, 16, 17)}
+    lowered = contact["lowered_share"]
+    assert set(lowered) == {f"f{i:02d}" for i in range(18)}
+    assert all(lowered[f"f{i:02d}"] == lowered["f05"] for i in range(6, 12)), lowered
 
 
 def test_a_clip_whose_camera_stands_still_is_refused_by_name(tmp_path, capsys):
