@@ -25,8 +25,8 @@ mask, which the contact bound uses (``geometry.contact``).
 The first and last used frames have one used neighbour. They get no confidence (``None``: a
 minimum over one neighbour is not the same statistic), but they get an unexplained mask from that
 one neighbour (:func:`edge_triplets_of`): the pose net is asked in the triplet it was trained on,
-centred on the neighbour, and its motion to the edge frame is inverted. Only pixels that stay in
-view are tested, as for every frame. How well the confidence follows the true error on real and
+centred on the neighbour, and its motion to the edge frame is inverted. Only pixels whose SSIM
+window stays in view are tested (:func:`in_full_view`). How well the confidence follows the true error on real and
 synthetic clips is measured in docs/studies.md ("Fitting a clip").
 """
 
@@ -205,8 +205,9 @@ def contact_masks_of(
     last used frame before it: the frame selection leaves a frame out only when it differs from
     that frame by less than the threshold (``frame_selection.select_frames``: half the clip's
     typical motion), so it shows the same view, and its own check would warp the nearest used
-    frames, up to dozens of frames away, where the warp fails for more than what moves. Frames
-    without a mask (fewer than three used frames at the clip's ends) are absent.
+    frames, up to dozens of frames away, where the warp fails for more than what moves. A used
+    frame without a mask (an end of a clip with fewer than three used frames) passes none on, and
+    the frames without one are absent.
     """
     if not len(names) == len(unexplained) == len(used):
         raise ValueError(f"{len(names)} names, {len(unexplained)} masks and {len(used)} used flags")
