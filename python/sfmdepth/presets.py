@@ -13,9 +13,10 @@
 * ``cpu-synth`` — ``cpu-real`` without auto-masking and with the avg reduction: what the
   synthetic-world studies support (the demo's preset; docs/studies.md).
 * ``cpu-synth-field`` — ``cpu-synth`` with the paper's translation field on, gated by the rigid
-  residual (``tau_gate``), and no photometric gradient into the depth of gated pixels
-  (``tau_gate_detach``): for clips with moving objects; moving-car AbsRel −44 % at the demo's
-  budget, static pixels unchanged (docs/studies.md, eighth round).
+  residual of both sources (``tau_gate``, ``tau_gate_both``), and no photometric gradient into
+  the depth of gated pixels (``tau_gate_detach``): for clips with moving objects; at 900 steps
+  the movers −12 % and −46 % on two worlds, the whole image level or better (docs/studies.md,
+  thirteenth round).
 * ``cpu-tiny`` — for tests and smoke runs: ResNet-18, width 0.125, 32×64, batch 2.
 
 Each preset is a plain dict of field values (no torch, no config import), so ``config`` builds a
@@ -79,12 +80,17 @@ PRESETS: dict[str, dict[str, Any]] = {
     # depth gradient stopped on gated pixels (tau_gate_detach; eighth round, 4 seeds, 300 steps):
     # moving 0.242 +- 0.014 against 0.434 +- 0.168 without the field (-44 %, lower on every seed, the
     # ranges apart), static 0.207 +- 0.004 against 0.206 +- 0.005, whole image 0.217 against 0.220.
-    # Opt-in (not yet measured at 900 steps or on real video; 13 % slower a step).
+    # At 900 steps the per-source gate kept the movers' gain (-16 %) but compressed the far range
+    # (RMSE 6.70 against 6.22); gated by both sources (thirteenth round: the demo's world, 4 seeds,
+    # and world 7, 2 seeds) the movers are -12 % / -46 %, the whole image 0.199 against 0.202 and
+    # 0.097 against 0.103, RMSE 6.18 against 6.22 on the demo's world. Opt-in (not measured on real
+    # video, where fit's contact bound does the movers' work; 13 % slower a step).
     "cpu-synth-field": {
         **_CPU_RECIPE,
         "disp_head_init": "zero",
         "translation": True,
         "tau_gate": True,
+        "tau_gate_both": True,
         "tau_gate_detach": True,
         "reduction": "avg",
     },

@@ -49,16 +49,19 @@ def test_paper_preset_keeps_the_papers_values():
     synth = config.config_from_preset("cpu-synth").to_dict()
     assert {k for k in real if real[k] != synth[k]} == {"preset", "automask", "reduction"}
     assert (synth["automask"], synth["reduction"]) == (False, "avg")
-    # The moving-objects preset is cpu-synth with the paper's field on, gated by the rigid residual,
-    # with the depth gradient stopped on gated pixels (docs/studies.md, eighth round).
+    # The moving-objects preset is cpu-synth with the paper's field on, gated by the rigid residual
+    # of both sources, with the depth gradient stopped on gated pixels (docs/studies.md, eighth and
+    # thirteenth rounds).
     field = config.config_from_preset("cpu-synth-field").to_dict()
-    assert {k for k in synth if synth[k] != field[k]} == {"preset", "translation", "tau_gate", "tau_gate_detach"}
-    assert (field["translation"], field["tau_gate"], field["tau_gate_detach"], field["tau_form"]) == (
+    changed = {k for k in synth if synth[k] != field[k]}
+    assert changed == {"preset", "translation", "tau_gate", "tau_gate_both", "tau_gate_detach"}
+    assert (field["translation"], field["tau_gate"], field["tau_gate_both"], field["tau_gate_detach"]) == (
         True,
         True,
         True,
-        "multiplicative",
+        True,
     )
+    assert (field["tau_gate_detach_both"], field["tau_form"]) == (False, "multiplicative")
 
 
 def test_translation_field_choices_are_the_torch_constants():
