@@ -15,8 +15,8 @@
 * ``cpu-synth-field`` — ``cpu-synth`` with the paper's translation field on, gated by the rigid
   residual of both sources (``tau_gate``, ``tau_gate_both``), and no photometric gradient into
   the depth of gated pixels (``tau_gate_detach``): for clips with moving objects; at 900 steps
-  the movers −12 % and −46 % on two worlds, the whole image level or better (docs/studies.md,
-  thirteenth round).
+  the movers −12 %, −46 % and −24 % on three worlds, the whole image level or better than
+  without the field (docs/studies.md, thirteenth round).
 * ``cpu-tiny`` — for tests and smoke runs: ResNet-18, width 0.125, 32×64, batch 2.
 
 Each preset is a plain dict of field values (no torch, no config import), so ``config`` builds a
@@ -82,8 +82,9 @@ PRESETS: dict[str, dict[str, Any]] = {
     # ranges apart), static 0.207 +- 0.004 against 0.206 +- 0.005, whole image 0.217 against 0.220.
     # At 900 steps the per-source gate kept the movers' gain (-16 %) but compressed the far range
     # (RMSE 6.70 against 6.22); gated by both sources (thirteenth round: the demo's world, 4 seeds,
-    # and world 7, 2 seeds) the movers are -12 % / -46 %, the whole image 0.199 against 0.202 and
-    # 0.097 against 0.103, RMSE 6.18 against 6.22 on the demo's world. Opt-in (not measured on real
+    # worlds 7 and 23, 2 seeds each) the movers are -12 % / -46 % / -24 %, the whole image 0.199 /
+    # 0.097 / 0.203 against 0.202 / 0.103 / 0.211, RMSE 6.18 against 6.22 on the demo's world (the
+    # per-source gate is better on world 23's movers and whole image). Opt-in (not measured on real
     # video, where fit's contact bound does the movers' work; 13 % slower a step).
     "cpu-synth-field": {
         **_CPU_RECIPE,
