@@ -30,7 +30,8 @@ import fit_clips  # noqa: E402  (the clips and their splits, one definition)
 
 
 def contact_masks(fit: Path, frames: Path) -> dict:
-    """The fit's unexplained pixels per frame name, as ``fit`` computes them (its used frames)."""
+    """The fit's unexplained pixels per frame name, as ``fit`` computes them (``contact_masks_of``:
+    a frame not trained on takes the mask of the used frame before it)."""
     from sfmdepth.checkpoint import config_of, load_checkpoint_file
     from sfmdepth.data.folder import VideoFolderDataset
     from sfmdepth.fit_confidence import contact_masks_of, frame_confidence

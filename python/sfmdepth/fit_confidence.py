@@ -170,9 +170,7 @@ def frame_confidence(
         if bar is not None:
             bar.update(len(chunk))
     Kb = torch.from_numpy(np.asarray(K, np.float32))[None].to(dev)
-    for i, (n, before, after, side) in edge_triplets_of(used).items():
-        if pairs[i] is not None:
-            continue
+    for i, (n, before, after, side) in edge_triplets_of(used).items():  # no used frame beyond them: no pair
         neighbour, target = img(n)[None].to(dev), img(i)[None].to(dev)
         poses, _ = pose_net(neighbour, torch.stack([img(before), img(after)])[None].to(dev))
         T_n_i = torch.linalg.inv(pose_vec_to_mat(poses[:, side].float()))  # T_i_n inverted
