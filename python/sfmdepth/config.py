@@ -266,6 +266,13 @@ class TrainConfig:
         "beyond the paper (docs/recipes.md)",
         action="store_true",
     )
+    loss_scales: int = _opt(
+        3,
+        "how many scales the objective sums, from the full one: 3 = full, 1/2 and 1/4 (the paper); "
+        "1 = the full-resolution disparity only (each scale is warped at full size and costs the same)",
+        "beyond the paper (docs/recipes.md)",
+        choices=(1, 2, 3),
+    )
     smooth_weight: float = _opt(
         1.0,
         "factor on the disparity smoothness (1 = the paper's 0.01/2^s)",

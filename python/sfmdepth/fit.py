@@ -77,6 +77,7 @@ from .fit_output import (
     report_ground_bound,
     speed_record,
     speed_scale_of_fit,
+    travel_of_fit,
     write_confidence_maps,
     write_speed_scale,
 )
@@ -333,6 +334,8 @@ def _start(
         **({"speed": speed_doc} if speed_doc is not None else {}),
         "ground_bound": ground_bound,
         "contact_bound": ground_bound and contact_bound,
+        # The road planes (the bound's, the camera height's) hold the pose net's direction of travel.
+        "travel_in_plane": True,
         "budget": {"steps": steps} if steps is not None else {"minutes": minutes or DEFAULT_MINUTES},
         "commit": git_commit(),
     }
@@ -513,6 +516,10 @@ def _write_depth(
         last, [dataset.frame_uint8(i) for i in range(frames)], dataset.K, used, device=cfg.device, bar=bar
     )
     names = frame_names(dataset)
+    travel = None
+    if record.get("travel_in_plane") and (record.get("ground_bound") or "camera_height_m" in record):
+        travel = travel_of_fit(last, dataset, [i for i in range(frames) if used[i]], cfg.device)
+        record["travel"] = travel.to_dict()
     contact = None
     if record.get("contact_bound"):  # a fit recorded before the contact bound: without it
         contact = contact_masks_of(names, unexplained, used)  # a standing frame: the used one's before it
@@ -529,6 +536,7 @@ def _write_depth(
         depth_scale=None if speed is None else speed["clip_scale"],
         ground_bound=record.get("ground_bound", False),  # a fit started before the bound: without it
         contact_masks=contact,
+        travel=travel,
     )
     if speed is not None:
         write_speed_scale(out / DEPTH_DIR, speed)

@@ -63,7 +63,13 @@ def metric_scale_doc(
         "method": (
             "per frame, the road plane of the net's depth (normals within "
             f"{ground.MAX_NORMAL_TILT_DEG:g} deg of up in the lower {100 * ground.GROUND_ROWS_SHARE:g} % of the "
-            "image, median plane refitted by IRLS) gives the camera height h_f in the net's units and the scale "
+            "image, median plane refitted by IRLS"
+            + (
+                "; its normal perpendicular to the clip's direction of travel"
+                if any(f.travel_in_plane for f in fits.values())
+                else ""
+            )
+            + ") gives the camera height h_f in the net's units and the scale "
             "s_f = camera_height_m / h_f; "
             + ("one scale per image" if per == "image" else "one scale per clip: the median of s_f")
             + " (docs/design.md 'Depth in metres')"

@@ -292,6 +292,7 @@ def infer(
     scale_per_image: bool = False,
     ground_bound: bool = False,
     contact_masks: dict[str, np.ndarray] | None = None,
+    travel: ground.Travel | None = None,
 ) -> list[Path]:
     """Depth of a user's image, image folder or video, in the chosen file formats.
 
@@ -354,6 +355,9 @@ def infer(
         ground_bound: Bound the depth by the road plane (above).
         contact_masks: With ``ground_bound``: per input name, its unexplained pixels at the net's
             size (``fit_confidence``); those inputs get the contact bound too (above).
+        travel: The clip's direction of travel (``ground.travel_direction``; ``fit`` gives it from
+            its pose net): where it is used, every road plane (the scale's and the bound's) has its
+            normal perpendicular to it; ``depth_scale.json`` records it as ``travel``.
 
     Returns:
         Every file written, in order (``depth_scale.json`` last).
@@ -427,6 +431,7 @@ def infer(
         scale_note = "relative: the net's depth up to an unknown scale (not metres)"
 
     metric = camera_height is not None
+    travel_cam = None if travel is None else travel.direction_cam
     # The camera height and the bound need every frame's road plane before the first file is written.
     two_pass = metric or ground_bound
     with output_folder(out, overwrite, is_infer_output, "sfmdepth infer", clear_later=metric) as clear:
@@ -520,7 +525,7 @@ def infer(
                     size_wh = (rgb.shape[2], rgb.shape[1])
                     K_net = scale_intrinsics(K_at(size_wh), size_wh, (cfg.width, cfg.height))
                     try:
-                        fits[name] = ground.camera_height(d[0].numpy(), K_net)
+                        fits[name] = ground.camera_height(d[0].numpy(), K_net, travel_cam=travel_cam)
                     except ValueError as exc:
                         flag = "--camera-height" if metric else "--ground-bound"
                         raise ValueError(f"{flag}: frame {name!r}: {exc}") from None
@@ -563,6 +568,8 @@ def infer(
             scale_doc["ground_bound"] = ground.bound_record(fits, plane_of, bounds)
             if contact_masks is not None:
                 scale_doc["ground_bound"]["contact"] = contact.contact_record(contacts)
+        if travel is not None and two_pass:
+            scale_doc["travel"] = travel.to_dict()
         scale_doc.update(note=scale_note, formats=list(formats))
         written.append(write_text_atomic(out / SCALE_FILE, json.dumps(scale_doc, indent=1, sort_keys=True) + "\n"))
         return written

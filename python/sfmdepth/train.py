@@ -245,6 +245,7 @@ class Trainer(TrainerState, TrainerLogging):
             tau_gate_detach=self.cfg.tau_gate_detach,
             tau_gate_detach_both=self.cfg.tau_gate_detach_both,
             tau_gate_both=self.cfg.tau_gate_both,
+            loss_scales=self.cfg.loss_scales,
         )
         self._check_finite(losses)
         return losses

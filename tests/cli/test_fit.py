@@ -8,6 +8,7 @@ on the real KITTI clip.
 from __future__ import annotations
 
 import json
+import math
 
 import numpy as np
 import pytest
@@ -17,6 +18,9 @@ from PIL import Image
 from sfmdepth import cli, fit, fit_budget, train
 from sfmdepth.checkpoint import CheckpointError, load_checkpoint_file
 from sfmdepth.config import config_from_preset
+from sfmdepth.geometry import ground
+from sfmdepth.geometry.ground import Travel
+from sfmdepth.predict import infer
 from sfmdepth.synthetic_start import RECORD_FILE, START_FILE, WORLD, start_config, start_key, synthetic_start
 
 INTRINSICS = {"fx": 50.0, "fy": 48.0, "cx": 35.0, "cy": 20.0}
@@ -48,7 +52,7 @@ def _depths(out):
     return {p.name: np.load(p) for p in sorted((out / "depth").glob("*_depth.npy"))}
 
 
-def test_fit_folder_writes_every_frame_in_every_format(clip, tmp_path, one_torch_thread):
+def test_fit_folder_writes_every_frame_in_every_format(clip, tmp_path, one_torch_thread, monkeypatch):
     folder, intr = clip
     out = tmp_path / "fit"
     assert _fit(folder, intr, out, "--steps", "3", "--format", "npy,kitti,disp,ply") == 0
@@ -68,14 +72,35 @@ def test_fit_folder_writes_every_frame_in_every_format(clip, tmp_path, one_torch
     assert record["ground_bound"] is True and record["contact_bound"] is True
     bound = record["ground_bound_result"]
     assert bound["frames_bounded"] + len(bound["frames_not_bounded"]) == 8
+    # The road planes hold the pose net's direction of travel where it is usable: recorded with
+    # why not otherwise, and in depth_scale.json as the planes' record.
+    travel = record["travel"]
+    assert record["travel_in_plane"] is True and travel["used"] == (travel["reason"] == "")
+    assert (travel["direction_cam"] is not None) == travel["used"]
+    assert json.loads((out / "depth" / "depth_scale.json").read_text())["travel"] == travel
     again = tmp_path / "infer"
-    ckpt_path = str(out / "run/checkpoints/last.pt")
-    argv = ["infer", str(folder), "--checkpoint", ckpt_path, "--out", str(again), "--ground-bound"]
-    assert cli.main([*argv, "--intrinsics", str(out / fit.INTRINSICS_FILE)]) == 0
+    direction = None if travel["direction_cam"] is None else np.array(travel["direction_cam"])
+    infer(out / "run/checkpoints/last.pt", folder, again, intrinsics=out / fit.INTRINSICS_FILE, ground_bound=True,
+          travel=Travel(direction, travel["reason"], travel["frames_moving"], math.nan, math.nan))  # fmt: skip
     lowered = json.loads((out / "depth" / "depth_scale.json").read_text())["ground_bound"]["contact"]["lowered_share"]
     assert set(lowered) == {f"f{i}" for i in range(8)}  # every frame trained on, the first and last too
     for name, depth in _depths(out).items():
         assert (depth <= np.load(again / name)).all(), name
+    # A usable direction reaches every frame's plane (this 3-step pose net's is not usable, so
+    # one is given): the frames' fits and depth_scale.json carry it.
+    level = Travel(np.array([0.0, 0.0, 1.0]), "", 6, 0.0, 0.0)
+    held, seen = tmp_path / "held", []
+    finder = ground.camera_height
+
+    def spy(*args, **kwargs):
+        seen.append(kwargs.get("travel_cam"))
+        return finder(*args, **kwargs)
+
+    monkeypatch.setattr(ground, "camera_height", spy)
+    infer(out / "run/checkpoints/last.pt", folder, held, intrinsics=out / fit.INTRINSICS_FILE, ground_bound=True,
+          travel=level)  # fmt: skip
+    assert len(seen) == 8 and all(t is level.direction_cam for t in seen)
+    assert json.loads((held / "depth_scale.json").read_text())["travel"]["direction_cam"] == [0.0, 0.0, 1.0]
 
 
 def test_the_contact_bound_acts_on_the_pixels_the_fit_cannot_explain(clip, tmp_path, one_torch_thread, monkeypatch):

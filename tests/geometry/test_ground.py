@@ -237,3 +237,99 @@ def test_a_frame_without_ground_takes_the_nearest_frames_plane():
     record = ground.bound_record(fits, ground.nearest_found(fits), {"a": 0.1, "b": 0.25})
     assert record["frames_without_ground"] == {"b": "no ground pixels", "e": "no ground pixels"}
     assert record["plane_from"] == {"b": "a", "e": "d"} and record["frames_not_bounded"] == []
+
+
+def _poses(R_world_cam: np.ndarray, centres: np.ndarray) -> np.ndarray:
+    """Camera-to-world ``(N, 4, 4)`` poses: one rotation per frame (or one for all) and centres."""
+    traj = np.tile(np.eye(4), (len(centres), 1, 1))
+    traj[:, :3, :3] = R_world_cam
+    traj[:, :3, 3] = centres
+    return traj
+
+
+def _rot_x(deg: float) -> np.ndarray:
+    a = math.radians(deg)
+    return np.array([[1, 0, 0], [0, math.cos(a), -math.sin(a)], [0, math.sin(a), math.cos(a)]])
+
+
+def _rot_y(deg: float) -> np.ndarray:
+    a = math.radians(deg)
+    return np.array([[math.cos(a), 0, math.sin(a)], [0, 1, 0], [-math.sin(a), 0, math.cos(a)]])
+
+
+def test_travel_direction_of_a_straight_drive_and_of_a_curve_is_the_heading_in_the_camera_frame():
+    # A camera mounted pitched by 2° and yawed by 1° on a car: whatever the path, the car moves
+    # along its own heading, which the camera sees as R_car_cam^T (0, 0, 1).
+    mount = _rot_y(1.0) @ _rot_x(2.0)  # R_car_cam
+    want = mount.T @ np.array([0.0, 0.0, 1.0])
+    straight = _poses(mount, np.outer(np.arange(12), [0.0, 0.0, 1.3]))
+    # A circle of radius 40 at 2° of heading per frame: the chord from k−1 to k+1 is parallel to
+    # the tangent at k (the arc is symmetric about k), so every frame gives the heading exactly.
+    yaw = np.radians(2.0 * np.arange(12))
+    centres = np.stack([40 * (1 - np.cos(yaw)), np.zeros(12), 40 * np.sin(yaw)], 1)
+    curve = _poses(np.stack([_rot_y(math.degrees(y)) @ mount for y in yaw]), centres)
+    for traj in (straight, curve):
+        travel = ground.travel_direction(traj)
+        assert travel.reason == "" and travel.frames_moving == 10
+        np.testing.assert_allclose(travel.direction_cam, want, atol=1e-12)
+        # The heading's angle to the camera's x–z plane: asin(|t_y|) = asin(sin 2° cos 1°), just under 2°.
+        horizontal = math.degrees(math.asin(math.sin(math.radians(2.0)) * math.cos(math.radians(1.0))))
+        assert travel.spread_deg < 1e-6 and travel.from_horizontal_deg == pytest.approx(horizontal, abs=1e-9)
+    # Scale-free: a trajectory up to scale has the same direction.
+    scaled = straight.copy()
+    scaled[:, :3, 3] *= 0.013
+    np.testing.assert_allclose(ground.travel_direction(scaled).direction_cam, want, atol=1e-12)
+
+
+def test_travel_direction_leaves_out_standing_frames_and_refuses_what_is_no_drive():
+    forward = np.array([0.0, 0.0, 1.0])
+    # Stop-and-go: 18 frames, 6 standing in the middle. Of the 16 inner frames' displacements
+    # across them, 4 are 0 (under 0.3 × the median, 2: left out), 2 are half a step at the ends
+    # of the stop (kept) and 10 a full step: 12 count, all along the heading.
+    z = np.concatenate([np.arange(6), np.full(6, 6.0), 6 + np.arange(1, 7)])
+    travel = ground.travel_direction(_poses(np.eye(3), np.outer(z, forward)))
+    assert travel.reason == "" and travel.frames_moving == 12
+    np.testing.assert_allclose(travel.direction_cam, forward, atol=1e-12)
+    # A camera that stands: nothing moves.
+    standing = ground.travel_direction(_poses(np.eye(3), np.zeros((8, 3))))
+    assert standing.direction_cam is None and "0 frame(s) move (at least 3 needed)" in standing.reason
+    # A camera lowered along its own y axis (down): no road plane within 10° of level holds that.
+    down = ground.travel_direction(_poses(np.eye(3), np.outer(np.arange(8), [0.0, 1.0, 0.2])))
+    assert down.direction_cam is None and "from the camera's horizontal plane" in down.reason
+    assert down.from_horizontal_deg == pytest.approx(math.degrees(math.atan2(1.0, 0.2)), abs=1e-9)
+    # A camera carried around: directions all over the place.
+    rng = np.random.default_rng(0)
+    walk = ground.travel_direction(_poses(np.eye(3), np.cumsum(rng.normal(size=(30, 3)), axis=0)))
+    assert walk.direction_cam is None and "spread by" in walk.reason and walk.spread_deg > 10
+    assert walk.to_dict()["used"] is False and walk.to_dict()["direction_cam"] is None
+    for bad in (np.zeros((2, 4, 4)), np.zeros((5, 3, 4)), np.full((5, 4, 4), np.nan)):
+        with pytest.raises(ValueError, match=r"travel_direction: a trajectory must be \(N >= 3, 4, 4\)"):
+            ground.travel_direction(bad)
+
+
+def test_the_travel_in_the_road_plane_leaves_an_exact_road_exact_and_levels_a_tilted_normal():
+    # A camera pitched down by 3° over a flat road travels along the road: t = (0, −sin 3°, cos 3°)
+    # is perpendicular to the road's normal (0, −cos 3°, −sin 3°), so the constraint changes
+    # nothing: the height stays exact and the normal 3° from the camera's up.
+    a = math.radians(3.0)
+    depth = road_depth(K_KITTI, (1242, 375), 1.65, 3.0)
+    free = camera_height(depth, K_KITTI)
+    held = camera_height(depth, K_KITTI, travel_cam=np.array([0.0, -math.sin(a), math.cos(a)]))
+    assert held.found and held.travel_in_plane and not free.travel_in_plane
+    assert abs(held.height - 1.65) * 100 < TRUE_DEPTH_BOUND_CM
+    np.testing.assert_allclose(held.normal_cam, free.normal_cam, atol=1e-9)
+    # Told that it travels level, (0, 0, 1), the normal becomes the nearest one perpendicular to
+    # it: the level up (0, −1, 0), and the height the median of the road points' −y. The road of a
+    # 3°-pitched camera is not level in its frame, so that height is not 1.65 m: the travel is
+    # trusted over the depth's own tilt (the pose net's direction is the better-measured one).
+    level = camera_height(depth, K_KITTI, travel_cam=np.array([0.0, 0.0, 1.0]))
+    np.testing.assert_allclose(level.normal_cam, [0.0, -1.0, 0.0], atol=1e-12)
+    assert level.tilt_deg == pytest.approx(0.0, abs=1e-9) and level.to_dict()["travel_in_plane"] is True
+    np.testing.assert_allclose(
+        ground.perpendicular_to(free.normal_cam, np.array([0.0, 0.0, 1.0])),
+        free.normal_cam * [1, 1, 0] / np.linalg.norm(free.normal_cam * [1, 1, 0]),
+        atol=1e-12,
+    )
+    for bad in ([0.0, 0.0, 2.0], [0.0, 1.0], [np.nan, 0.0, 1.0]):
+        with pytest.raises(ValueError, match="travel_cam must be a unit 3-vector"):
+            camera_height(depth, K_KITTI, travel_cam=np.array(bad))

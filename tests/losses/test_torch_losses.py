@@ -471,6 +471,32 @@ def test_objective_stays_float32_under_autocast():
     assert abs(out["total"].item() - ref["total"].item()) < 0.05  # bf16 rounding of the disparities only
 
 
+def test_objective_loss_scales_keeps_the_finest_scales_terms_exactly():
+    # Each scale's terms are computed from its own disparity and field alone (every scale is
+    # warped at full size, and nothing is shared across scales but the fixed images), so summing
+    # the first k scales must give the k scales' terms of the full objective bit for bit, the
+    # scales left out must be 0, and no gradient may reach their disparities or fields.
+    batch = make_batch(b=2, seed=5, dtype=F64, requires_grad=True)
+    img_tgt, img_srcs, disps, poses, taus, K = batch
+    kw = dict(reduction="min", forward=True, automask=True, tau_gate=True)
+    full = objective(*batch, **kw)
+    for k in (1, 2):
+        out = objective(*batch, **kw, loss_scales=k)
+        assert set(out) == set(full)
+        for name in ("inverse", "forward", "smooth_disp", "smooth_tau", "sparse_tau", "total"):
+            for s in range(3):
+                want = full[f"{name}/{s}"] if s < k else torch.zeros((), dtype=F64)
+                torch.testing.assert_close(out[f"{name}/{s}"], want, atol=0, rtol=0)
+            torch.testing.assert_close(out[name], sum(full[f"{name}/{s}"] for s in range(k)), atol=1e-15, rtol=0)
+        grads = torch.autograd.grad(out["total"], [*disps, *taus], allow_unused=True)
+        for s in range(3):
+            for g in (grads[s], grads[3 + s]):
+                assert (g is not None and g.abs().max() > 0) if s < k else (g is None or not g.any())
+    for bad in (0, 4, True, 2.0):
+        with pytest.raises(ValueError, match=r"loss_scales must be an integer in 1\.\.3"):
+            objective(*batch, loss_scales=bad)
+
+
 def test_objective_bad_input():
     img_tgt, img_srcs, disps, poses, taus, K = make_batch()
     with pytest.raises(ValueError, match="reduction"):

@@ -31,6 +31,15 @@ The ground finder (:func:`camera_height`), in the camera frame (x right, y down,
    scan point, whose flat bands tilt the local normals) the median plane gave 1.31–1.43 m for the
    1.65 m camera, the refitted one 1.57–1.71 m.
 
+5. with the clip's **direction of travel** ``t`` (:func:`travel_direction`, from the pose net's
+   trajectory; ``fit`` gives it), the normal is then made perpendicular to it,
+   ``n ← (n − (n·t) t) / |…|``, before the height's median: a car drives on its road, so the
+   direction it moves in lies in the road plane. The pitch of a plane fitted to a net's depth is
+   what its height is most sensitive to (0.3° moves it by 4.5 % at 15 m), and a net's road is
+   not flat: on the synthetic stop-and-go world the fitted normals pitch 4.6° from the travel's
+   perpendicular, and the clip scale is 57 % off without the constraint, 4 % with it
+   (docs/studies.md "The road plane holds the direction of travel").
+
 The fit is "found" only with enough ground (:data:`MIN_GROUND_SHARE` of the lower image's valid
 pixels and :data:`MIN_GROUND_PIXELS`), a plane below the camera (``h > 0``) and a normal within
 :data:`MAX_PLANE_TILT_DEG` of up; otherwise :class:`GroundFit` says why.
@@ -88,6 +97,17 @@ REFIT_ITERATIONS = 5
 #: usual 95 %-efficiency constant (2.385) for Gaussian residuals.
 CAUCHY_C = 2.385
 
+#: :func:`travel_direction` leaves out frames that move less than this share of the clip's median
+#: displacement (a standing camera's direction is noise) ...
+TRAVEL_MIN_MOTION_SHARE = 0.3
+#: ... and needs at least this many frames that move.
+TRAVEL_MIN_FRAMES = 3
+#: The frames' directions must agree: the median angle between a frame's direction and the clip's
+#: at most this (degrees). A camera on a car sees it move along the car's heading, through curves
+#: too (the pose net's directions of 300-step fits spread by 0.2-0.4° on drive 0013, kitti_clips and
+#: the synthetic stop-and-go world); a camera carried around, or a 3-step net's, spreads by more.
+TRAVEL_MAX_SPREAD_DEG = 10.0
+
 #: :func:`bound_by_ground` reports the share of pixels more than this factor beyond the road plane:
 #: a net's road pixels scatter a few per cent around the plane fitted to them (half of them beyond
 #: it), a car or hedge put far is beyond it by tens of per cent or more.
@@ -117,6 +137,8 @@ class GroundFit:
         lower_pixels: working pixels of the lower image with a normal (valid depth around them).
         ground_share: ``ground_pixels / lower_pixels`` (0 when there are none).
         step_px: the subsampling step from the input to the working resolution.
+        travel_in_plane: whether the normal was made perpendicular to a direction of travel
+            (module docs, step 5).
     """
 
     found: bool
@@ -128,6 +150,7 @@ class GroundFit:
     lower_pixels: int
     ground_share: float
     step_px: int
+    travel_in_plane: bool = False
 
     def to_dict(self) -> dict:
         """JSON-ready fields (``height`` etc. None where NaN)."""
@@ -144,6 +167,7 @@ class GroundFit:
             "ground_pixels": self.ground_pixels,
             "lower_pixels": self.lower_pixels,
             "ground_share": self.ground_share,
+            "travel_in_plane": self.travel_in_plane,
         }
 
 
@@ -179,6 +203,7 @@ def camera_height(
     rows_share: float = GROUND_ROWS_SHARE,
     max_normal_tilt_deg: float = MAX_NORMAL_TILT_DEG,
     stride_px: int = NORMAL_STRIDE_PX,
+    travel_cam: Optional[np.ndarray] = None,
 ) -> GroundFit:
     """The camera's height above the road plane seen in ``depth`` (module docs), in its units.
 
@@ -188,6 +213,8 @@ def camera_height(
         rows_share: share of the image rows, from the bottom, that may hold ground.
         max_normal_tilt_deg: largest angle of a ground pixel's normal from up.
         stride_px: half-baseline of the normals' differences, working pixels.
+        travel_cam: ``(3,)`` unit direction of travel in the camera frame (:func:`travel_direction`),
+            or None: the plane's normal is made perpendicular to it (module docs, step 5).
 
     Returns:
         The fit; ``found`` False (with ``reason``) when the frame shows too little ground.
@@ -203,6 +230,10 @@ def camera_height(
         raise ValueError(f"max_normal_tilt_deg must be in (0, 90), got {max_normal_tilt_deg}")
     if int(stride_px) != stride_px or stride_px < 1:
         raise ValueError(f"stride_px must be an integer >= 1, got {stride_px}")
+    if travel_cam is not None:
+        travel_cam = np.asarray(travel_cam, dtype=np.float64)
+        if travel_cam.shape != (3,) or not np.isfinite(travel_cam).all() or abs(np.linalg.norm(travel_cam) - 1) > 1e-6:
+            raise ValueError(f"travel_cam must be a unit 3-vector, got {travel_cam.tolist()}")
     s = int(stride_px)
     # Every step-th pixel: pixel (i, j) of the working map is pixel (step·i, step·j) of the input,
     # so u = step·u' and K' = diag(1/step, 1/step, 1) · K exactly.
@@ -243,6 +274,9 @@ def camera_height(
     normal = np.median(n[:, ground], axis=1)
     normal /= np.linalg.norm(normal)
     normal = _refit_normal(pts, normal, float(np.median(-(normal @ pts))))
+    in_plane = travel_cam is not None
+    if in_plane:
+        normal = perpendicular_to(normal, travel_cam)  # type: ignore[arg-type]
     height = float(np.median(-(normal @ pts)))
     tilt = _angle_deg(normal, _UP_CAM)
     reason = ""
@@ -255,7 +289,92 @@ def camera_height(
         reason = f"the plane's normal is {tilt:.1f}° from vertical (at most {MAX_PLANE_TILT_DEG:g}°)"
     elif not height > 0:
         reason = f"the plane is not below the camera (height {height:.3g})"
-    return GroundFit(not reason, reason, height, normal, tilt, n_ground, n_lower, share, step)
+    return GroundFit(not reason, reason, height, normal, tilt, n_ground, n_lower, share, step, in_plane)
+
+
+def perpendicular_to(normal: np.ndarray, direction: np.ndarray) -> np.ndarray:
+    """The unit vector nearest to ``normal`` that is perpendicular to the unit ``direction``:
+    ``(n − (n·t) t) / |n − (n·t) t|`` (``normal`` itself if it is parallel to ``direction``)."""
+    m = normal - float(normal @ direction) * direction
+    norm = float(np.linalg.norm(m))
+    return m / norm if norm > 1e-9 else normal
+
+
+@dataclass(frozen=True)
+class Travel:
+    """A clip's direction of travel in the camera frame (:func:`travel_direction`).
+
+    Attributes:
+        direction_cam: ``(3,)`` unit vector, or None when it is not used (``reason``).
+        reason: why not, ``""`` when used.
+        frames_moving: frames whose displacement counted.
+        spread_deg: the median angle between those frames' directions and ``direction_cam``.
+        from_horizontal_deg: the angle between ``direction_cam`` and the camera's horizontal
+            plane (``x``–``z``).
+    """
+
+    direction_cam: Optional[np.ndarray]
+    reason: str
+    frames_moving: int
+    spread_deg: float
+    from_horizontal_deg: float
+
+    def to_dict(self) -> dict:
+        return {
+            "direction_cam": None if self.direction_cam is None else [float(v) for v in self.direction_cam],
+            "used": self.direction_cam is not None,
+            "reason": self.reason,
+            "frames_moving": self.frames_moving,
+            "spread_deg": None if not math.isfinite(self.spread_deg) else self.spread_deg,
+            "from_horizontal_deg": None if not math.isfinite(self.from_horizontal_deg) else self.from_horizontal_deg,
+        }
+
+
+def travel_direction(traj_cam_to_world: np.ndarray) -> Travel:
+    """The direction a camera travels in, in its own frame, over a clip's trajectory.
+
+    Per inner frame ``k``, ``d_k = R_kᵀ (p_{k+1} − p_{k−1})`` (the displacement across it, in
+    camera ``k``'s axes; ``R_k``, ``p_k`` the camera-to-world rotation and centre); frames whose
+    ``|d_k|`` is under :data:`TRAVEL_MIN_MOTION_SHARE` of the median are left out, and the clip's
+    direction is the component-wise median of the others' unit vectors, normalised. Scale-free
+    (a trajectory up to scale gives the same direction).
+
+    It is not used (``direction_cam`` None, ``reason`` says why) with fewer than
+    :data:`TRAVEL_MIN_FRAMES` moving frames, when their directions spread by more than
+    :data:`TRAVEL_MAX_SPREAD_DEG` (median angle), or when it is more than
+    :data:`MAX_PLANE_TILT_DEG` from the camera's horizontal plane (it could not lie in a road
+    plane that the finder accepts).
+
+    Raises:
+        ValueError: a trajectory that is not ``(N, 4, 4)`` finite, N >= 3.
+    """
+    traj = np.asarray(traj_cam_to_world, dtype=np.float64)
+    if traj.ndim != 3 or traj.shape[1:] != (4, 4) or traj.shape[0] < 3 or not np.isfinite(traj).all():
+        raise ValueError(f"travel_direction: a trajectory must be (N >= 3, 4, 4) and finite, got {traj.shape}")
+    d = np.einsum("kji,kj->ki", traj[1:-1, :3, :3], traj[2:, :3, 3] - traj[:-2, :3, 3])
+    length = np.linalg.norm(d, axis=1)
+    median_length = float(np.median(length))
+    moving = length > TRAVEL_MIN_MOTION_SHARE * median_length if median_length > 0 else np.zeros(len(d), bool)
+    n_moving = int(moving.sum())
+    if n_moving < TRAVEL_MIN_FRAMES:
+        why = f"{n_moving} frame(s) move (at least {TRAVEL_MIN_FRAMES} needed)"
+        return Travel(None, why, n_moving, math.nan, math.nan)
+    units = d[moving] / length[moving, None]
+    t = np.median(units, axis=0)
+    if not np.linalg.norm(t) > 0:
+        return Travel(None, "the frames' directions cancel out", n_moving, math.nan, math.nan)
+    t /= np.linalg.norm(t)
+    spread = float(np.median(np.degrees(np.arctan2(np.linalg.norm(np.cross(units, t), axis=1), units @ t))))
+    from_horizontal = math.degrees(math.asin(min(1.0, abs(float(t[1])))))
+    reason = ""
+    if spread > TRAVEL_MAX_SPREAD_DEG:
+        reason = f"the frames' directions of travel spread by {spread:.1f} deg (at most {TRAVEL_MAX_SPREAD_DEG:g})"
+    elif from_horizontal > MAX_PLANE_TILT_DEG:
+        reason = (
+            f"the direction of travel is {from_horizontal:.1f} deg from the camera's horizontal plane (at most "
+            f"{MAX_PLANE_TILT_DEG:g}: it could not lie in a road plane)"
+        )
+    return Travel(None if reason else t, reason, n_moving, spread, from_horizontal)
 
 
 def ground_depth(fit: GroundFit, K: np.ndarray, shape_hw: tuple[int, int]) -> np.ndarray:

@@ -87,6 +87,7 @@ def objective(
     tau_gate_detach: bool = False,
     tau_gate_detach_both: bool = False,
     tau_gate_both: bool = False,
+    loss_scales: int = NUM_SCALES,
 ) -> dict[str, torch.Tensor]:
     """Multi-scale photometric objective with forward warping and per-pixel translation.
 
@@ -145,6 +146,10 @@ def objective(
         tau_gate_both: with ``tau_gate``, each source's field is multiplied by both sources' gates
             ``g_0 * g_1`` (and, with ``tau_gate_detach``, that is where the depth's gradient stops):
             the field acts only where neither rigid warp explains a pixel better than no motion.
+        loss_scales: how many of the scales enter the objective, from the full one (3 = all, the
+            paper; 1 = the full-resolution disparity only, Godard et al.'s upsampled scales cut to
+            the finest). Every scale is warped at full size, so each costs the same; the terms of
+            the scales left out are 0. The net still predicts all three.
 
     Returns:
         0-dim tensors, batch-averaged: ``total`` and the terms ``inverse``, ``forward``,
@@ -187,6 +192,8 @@ def objective(
         raise ValueError("objective: tau_gate_detach_both needs tau_gate_detach")
     if tau_gate_both and not tau_gate:
         raise ValueError("objective: tau_gate_both needs tau_gate")
+    if type(loss_scales) is not int or not 1 <= loss_scales <= NUM_SCALES:
+        raise ValueError(f"objective: loss_scales must be an integer in 1..{NUM_SCALES}, got {loss_scales!r}")
     # Both sources run as one batch of 2B, source-major (row i·B + b is source i of sample b): one
     # projection per scale serves the inverse and the forward warp, and the fixed images' SSIM
     # moments are blurred once per step (docs/design.md "Objective", "Speed").
@@ -204,7 +211,7 @@ def objective(
         identity = photometric_error(srcs, tgts, y_reference=tgt_ref)
     zero = img_tgt.new_zeros(b)
     per_scale: dict[str, list[torch.Tensor]] = {t: [] for t in TERMS}
-    for s in range(NUM_SCALES):
+    for s in range(loss_scales):
         weight_s = REG_WEIGHT / 2**s
         disp_norm = mean_normalize(disps[s])
         depth = resize_bilinear(1.0 / disp_norm, h, w).repeat(NUM_SOURCES, 1, 1, 1)
@@ -258,6 +265,9 @@ def objective(
             per_scale["smooth_tau"].append(tau_weight * weight_s * smooth)
             per_scale["sparse_tau"].append(tau_weight * weight_s * sparse)
 
+    for s in range(loss_scales, NUM_SCALES):  # scales left out: 0 (the records keep every key)
+        for term in TERMS:
+            per_scale[term].append(zero)
     out: dict[str, torch.Tensor] = {}
     total = zero
     for term in TERMS:
