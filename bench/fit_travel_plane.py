@@ -84,7 +84,7 @@ def main() -> int:
         used = FrameSelection.from_record(record["frame_selection"]).used
         travel = travel_of_fit(ckpt, dataset, [i for i, u in enumerate(used) if u], "cpu")
         masks = contact_masks(fit, frames)
-        row = {"fit": rel, "steps": record.get("steps"), "travel": travel.to_dict()}
+        row = {"fit": rel, "steps": record.get("steps"), "direction_of_travel": travel.to_dict()}
         with tempfile.TemporaryDirectory() as tmp:
             for tag, tr in (("own", None), ("travel", travel)):
                 row[tag] = scored(ckpt, frames, calib, root, fit.parent / "split.txt", Path(tmp) / tag, masks, tr,
