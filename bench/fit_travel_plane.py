@@ -67,8 +67,9 @@ def main() -> int:
     args = ap.parse_args()
     from sfmdepth.checkpoint import config_of, load_checkpoint_file
     from sfmdepth.data.folder import VideoFolderDataset
-    from sfmdepth.fit_output import travel_of_fit
+    from sfmdepth.fit_output import trajectory_of_fit
     from sfmdepth.frame_selection import FrameSelection
+    from sfmdepth.geometry.ground import travel_direction
 
     rows = []
     for rel in args.fits:
@@ -82,7 +83,7 @@ def main() -> int:
         dataset = VideoFolderDataset(frames, fit / "intrinsics.json", cfg.height, cfg.width)
         record = json.loads((fit / "fit.json").read_text())
         used = FrameSelection.from_record(record["frame_selection"]).used
-        travel = travel_of_fit(ckpt, dataset, [i for i, u in enumerate(used) if u], "cpu")
+        travel = travel_direction(trajectory_of_fit(ckpt, dataset, [i for i, u in enumerate(used) if u], "cpu"))
         masks = contact_masks(fit, frames)
         row = {"fit": rel, "steps": record.get("steps"), "direction_of_travel": travel.to_dict()}
         with tempfile.TemporaryDirectory() as tmp:

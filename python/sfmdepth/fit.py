@@ -77,11 +77,12 @@ from .fit_output import (
     report_ground_bound,
     speed_record,
     speed_scale_of_fit,
-    travel_of_fit,
+    trajectory_of_fit,
     write_confidence_maps,
     write_speed_scale,
 )
 from .frame_selection import MIN_USABLE_FRAMES, FrameSelection, describe_unused, select_frames
+from .geometry import ground
 from .predict import INFER_FORMATS, infer
 from .synthetic_start import StartInterrupted, synthetic_start
 from .train import Trainer, run_lock
@@ -507,9 +508,13 @@ def _write_depth(
     last = out / RUN_DIR / CHECKPOINT_DIR / LAST_CHECKPOINT
     frames = dataset.num_frames
     used = selection.used if selection is not None else [True] * frames
+    used_frames = [i for i in range(frames) if used[i]]
+    travel_wanted = record.get("travel_in_plane") and (record.get("ground_bound") or "camera_height_m" in record)
+    # The pose net's trajectory over the used frames, once, for the speed and the direction of travel.
+    traj = trajectory_of_fit(last, dataset, used_frames, cfg.device) if "speed" in record or travel_wanted else None
     speed = None
     if "speed" in record:  # the clip scale of the pose net between the used frames
-        speed = speed_scale_of_fit(last, dataset, [i for i in range(frames) if used[i]], record["speed"], cfg.device)
+        speed = speed_scale_of_fit(traj, dataset, used_frames, record["speed"])
         record["metric_scale"] = {k: speed[k] for k in ("scale", "clip_scale", "spread", "pairs_used", "speed_source")}
     # The check first: its unexplained pixels are the contact bound's.
     rows, maps, unexplained = frame_confidence(
@@ -517,8 +522,8 @@ def _write_depth(
     )
     names = frame_names(dataset)
     travel = None
-    if record.get("travel_in_plane") and (record.get("ground_bound") or "camera_height_m" in record):
-        travel = travel_of_fit(last, dataset, [i for i in range(frames) if used[i]], cfg.device)
+    if travel_wanted:
+        travel = ground.travel_direction(traj)
         record["travel"] = travel.to_dict()
     contact = None
     if record.get("contact_bound"):  # a fit recorded before the contact bound: without it

@@ -18,7 +18,7 @@ from .data.folder import VideoFolderDataset
 from .distributed import resolve_device
 from .files import write_atomic, write_text_atomic
 from .fit_folder import CONF_SUFFIX
-from .geometry import ground, resize_bilinear
+from .geometry import resize_bilinear
 from .poses import load_pose_model, trajectory_from_frames
 from .predict import SCALE_FILE
 from .speed_scale import TIMESTAMPS, frame_times, read_speed, speed_note, speed_scale_doc, translation_norms
@@ -143,25 +143,23 @@ def check_speed(record: dict[str, Any], dataset: VideoFolderDataset, used: list[
     speed_scale_doc(speed, [frame_names(dataset)[i] for i in used], times, np.ones(len(used) - 1), how)
 
 
+def trajectory_of_fit(checkpoint: Path, dataset: VideoFolderDataset, used: list[int], device: str) -> np.ndarray:
+    """The fit's pose net's camera-to-world trajectory ``(len(used), 4, 4)`` over the consecutive
+    used frames (the triplets it was trained on): the speed's translations and the direction of
+    travel (``ground.travel_direction``) both come from it."""
+    dev = resolve_device(device)
+    net, _ = load_pose_model(checkpoint, dev)
+    return trajectory_from_frames(net, [dataset.frame_uint8(i) for i in used], dev)
+
+
 def speed_scale_of_fit(
-    checkpoint: Path, dataset: VideoFolderDataset, used: list[int], record: dict[str, Any], device: str
+    traj: np.ndarray, dataset: VideoFolderDataset, used: list[int], record: dict[str, Any]
 ) -> dict[str, Any]:
     """The clip scale of the fit's pose net against the speed (``speed_scale.speed_scale_doc``):
-    its translations between consecutive used frames (the triplets it was trained on)."""
+    its translations between consecutive used frames (``traj``, :func:`trajectory_of_fit`)."""
     speed, times, how = _speed_times(record, dataset, used)
-    dev = resolve_device(device)
-    net, _ = load_pose_model(checkpoint, dev)
-    traj = trajectory_from_frames(net, [dataset.frame_uint8(i) for i in used], dev)
     doc = speed_scale_doc(speed, [frame_names(dataset)[i] for i in used], times, translation_norms(traj), how)
     return {**doc, "pairs_of": "consecutive frames fit trained on (frame_selection)"}
-
-
-def travel_of_fit(checkpoint: Path, dataset: VideoFolderDataset, used: list[int], device: str) -> ground.Travel:
-    """The clip's direction of travel (``ground.travel_direction``) from the fit's pose net over
-    the consecutive used frames (the triplets it was trained on)."""
-    dev = resolve_device(device)
-    net, _ = load_pose_model(checkpoint, dev)
-    return ground.travel_direction(trajectory_from_frames(net, [dataset.frame_uint8(i) for i in used], dev))
 
 
 def write_speed_scale(depth_dir: Path, doc: dict[str, Any]) -> None:

@@ -364,7 +364,7 @@ def travel_direction(traj_cam_to_world: np.ndarray) -> Travel:
     if not np.linalg.norm(t) > 0:
         return Travel(None, "the frames' directions cancel out", n_moving, math.nan, math.nan)
     t /= np.linalg.norm(t)
-    spread = float(np.median(np.degrees(np.arctan2(np.linalg.norm(np.cross(units, t), axis=1), units @ t))))
+    spread = float(np.median([_angle_deg(u, t) for u in units]))
     from_horizontal = math.degrees(math.asin(min(1.0, abs(float(t[1])))))
     reason = ""
     if spread > TRAVEL_MAX_SPREAD_DEG:
