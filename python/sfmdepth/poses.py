@@ -27,12 +27,17 @@ Scale: the net is trained with mean-normalised depth, so translations are **up t
 scale** (constant over a video only as far as the net is consistent). The files say so: a ``#``
 header in TUM files, and a sidecar ``<out>.json`` for the KITTI format, which has no comments.
 
-With ``--camera-height H`` the translations are in metres: the checkpoint's depth net runs on
-the same frames at the same size, its road plane gives each frame's camera height in the net's
-units (``sfmdepth.geometry.ground``), and the translations are multiplied by the clip's scale, the
-median over the frames of ``H / h_f`` — the scale ``sfmdepth infer --camera-height`` puts on the
-depth of the same clip (``metric_scale.metric_scale_doc``). The pose net and the depth net are trained
-together on one scale (the depth warps the frames with the poses), so one factor serves both.
+With ``--camera-height H`` the translations are in metres: the input is read a second time, the
+checkpoint's depth net runs on the same frames at the same size, its road plane gives each frame's
+camera height in the net's units (``sfmdepth.geometry.ground``), and the translations are
+multiplied by the clip's scale, the median over the frames of ``H / h_f``
+(``metric_scale.metric_scale_doc``). As in ``fit``, the planes' normals are held perpendicular to
+the trajectory's own direction of travel (``ground.travel_direction``; a car drives on its road),
+and each frame keeps its own normal where that direction is not used (a standing or turning
+camera, named in the record's ``travel``). ``infer --camera-height`` has no trajectory and keeps
+each frame's normal, so its scale of the same clip can differ by the planes' pitch. The pose net
+and the depth net are trained together on one scale (the depth warps the frames with the poses),
+so one factor serves both.
 
 With ``--speed-from PATH`` (a KITTI OXTS folder or a ``time_s,speed_mps`` CSV) or ``--speed V``
 the scale is the median over the moving pairs of the distance the speed covers between two frames
@@ -242,6 +247,31 @@ def _iter_frames(
         yield from iter_inputs(Path(source), every, max_frames)  # type: ignore[arg-type]
 
 
+def _frames_at_net_size(
+    source: str | os.PathLike | None,
+    split_frames: list[tuple[str, Path]] | None,
+    every: int,
+    max_frames: int | None,
+    net_hw: tuple[int, int],
+) -> Iterator[tuple[str, np.ndarray, tuple[int, int]]]:
+    """``(name, frame, size_wh)`` of every input frame: uint8 ``(3, H, W)`` resized to the nets'
+    ``net_hw``, and its size ``(W, H)`` before the resize. One camera, one size: a frame of another
+    size is another camera (or a thumbnail), and resizing it to the training size would silently
+    bend the trajectory (and the road's height), so it is an error."""
+    first: tuple[str, tuple[int, int]] | None = None
+    for name, img in _iter_frames(source, split_frames, every, max_frames):
+        size = (img.shape[2], img.shape[1])
+        if first is None:
+            first = (name, size)
+        elif size != first[1]:
+            (w, h), first_name = first[1], first[0]
+            raise ValueError(
+                f"frame {name} is {size[0]}x{size[1]}, the first frame {first_name} is {w}x{h}; "
+                "a trajectory is one camera's frames, of one size"
+            )
+        yield name, resize_rgb_uint8(img, *net_hw), size
+
+
 def _triplet_motions(
     net: torch.nn.Module, frames: Iterable[np.ndarray], dev: torch.device, batch_size: int
 ) -> tuple[list[np.ndarray], list[np.ndarray]]:
@@ -294,15 +324,12 @@ def predict_trajectory(
     use_ema: bool = True,
     every: int = 1,
     max_frames: int | None = None,
-    on_frame: Callable[[str, np.ndarray, tuple[int, int]], None] | None = None,
 ) -> tuple[list[str], np.ndarray]:
     """Camera-to-world trajectory of a video, an image folder or a KITTI split (module docs).
 
     Give either ``source`` (video file or folder of images, in name order) or ``data_root`` and
     ``split_file`` (consecutive frames of one drive). Frames are resized to the training size and
-    streamed: only ``batch_size`` triplets are held at a time. ``on_frame(name, frame, size_wh)``,
-    if given, sees every frame as the pose net does (uint8 ``(3, h, w)`` at the training size) with
-    its size ``(W, H)`` before the resize.
+    streamed: only ``batch_size`` triplets are held at a time.
 
     Returns:
         ``(names, traj)``: a name per frame and ``(N, 4, 4)`` float64 poses, ``traj[0] = I``.
@@ -326,25 +353,10 @@ def predict_trajectory(
     net, cfg = load_pose_model(checkpoint, dev, use_ema)
 
     names: list[str] = []
-    first_size: list[tuple[int, int]] = []
 
     def resized() -> Iterator[np.ndarray]:
-        for name, img in _iter_frames(source, split_frames, every, max_frames):
-            # One camera, one size: a frame of another size is another camera (or a thumbnail), and
-            # resizing it to the training size would silently bend the trajectory.
-            size = (img.shape[2], img.shape[1])
-            if not first_size:
-                first_size.append(size)
-            elif size != first_size[0]:
-                w, h = first_size[0]
-                raise ValueError(
-                    f"frame {name} is {size[0]}x{size[1]}, the first frame {names[0]} is {w}x{h}; "
-                    "a trajectory is one camera's frames, of one size"
-                )
+        for name, frame, _ in _frames_at_net_size(source, split_frames, every, max_frames, (cfg.height, cfg.width)):
             names.append(name)
-            frame = resize_rgb_uint8(img, cfg.height, cfg.width)
-            if on_frame is not None:
-                on_frame(name, frame, size)
             yield frame
 
     prev_mats, next_mats = _triplet_motions(net, resized(), dev, batch_size)
@@ -353,6 +365,52 @@ def predict_trajectory(
         raise ValueError(f"{what} gave {len(names)} frame(s); a trajectory needs at least {MIN_FRAMES} (one triplet)")
     traj = trajectory_from_motions(motions_from_triplets(np.stack(prev_mats), np.stack(next_mats)))
     return names, traj
+
+
+@torch.no_grad()
+def road_fits(
+    checkpoint: str | os.PathLike,
+    source: str | os.PathLike | None,
+    split_frames: list[tuple[str, Path]] | None,
+    every: int,
+    max_frames: int | None,
+    K_for: Callable[[tuple[int, int]], np.ndarray],
+    travel: ground.Travel,
+    device: str = "auto",
+    batch_size: int = 8,
+    use_ema: bool = True,
+) -> tuple[dict[str, ground.GroundFit], tuple[int, int]]:
+    """``poses --camera-height``'s second reading of the input: per frame, in order, the road plane
+    of the checkpoint's depth at the nets' size (``ground.camera_height``), its normal held
+    perpendicular to ``travel`` where that is used (``travel.direction_cam``; else each frame's own
+    normal). ``K_for(size_wh)`` gives a frame's intrinsics at its size. Streamed: ``batch_size``
+    frames at a time.
+
+    Returns:
+        ``(fits, net_hw)``: the fit per frame name and the size they were measured at.
+    """
+    dev = resolve_device(device)
+    net, cfg = load_depth_model(checkpoint, dev, use_ema)
+    net_hw = (cfg.height, cfg.width)
+    travel_cam = travel.direction_cam
+    fits: dict[str, ground.GroundFit] = {}
+    pending: list[tuple[str, np.ndarray, np.ndarray]] = []
+
+    def flush() -> None:
+        imgs = torch.from_numpy(np.stack([p[1] for p in pending]).astype(np.float32) / 255.0).to(dev)
+        for (name, _, K_net), d in zip(pending, depth_from_images(net, imgs).cpu().numpy()):
+            fits[name] = ground.camera_height(d[0], K_net, travel_cam=travel_cam)
+        pending.clear()
+
+    for name, frame, size_wh in _frames_at_net_size(source, split_frames, every, max_frames, net_hw):
+        if name in fits or any(p[0] == name for p in pending):
+            raise ValueError(f"two frames of the input are named {name!r}; rename one")
+        pending.append((name, frame, scale_intrinsics(K_for(size_wh), size_wh, (net_hw[1], net_hw[0]))))
+        if len(pending) == batch_size:
+            flush()
+    if pending:
+        flush()
+    return fits, net_hw
 
 
 def write_trajectory(
@@ -452,48 +510,39 @@ def poses(
     if len(scales) > 1:
         raise ValueError(f"{' and '.join(scales)} are {len(scales)} scales; give one")
     known_speed = read_speed(speed_from, speed) if scales and scales[0] != "--camera-height" else None
-    on_frame: Callable[[str, np.ndarray, tuple[int, int]], None] | None = None
-    fits: dict[str, ground.GroundFit] = {}
+    K_for: Callable[[tuple[int, int]], np.ndarray] | None = None
     if camera_height is not None:
         if intrinsics is None and split_file is not None and data_root is not None:
             first = read_split(split_file)[0]
             intrinsics, camera = first.calib_path(data_root), first.camera
         check_camera_height(camera_height, intrinsics)
         K_for = read_intrinsics(Path(intrinsics), camera)  # type: ignore[arg-type]
-        dev = resolve_device(device)
-        depth_net: list[torch.nn.Module] = []  # loaded at the first frame, once the inputs are checked
-        pending: list[tuple[str, np.ndarray, np.ndarray]] = []
-        net_hw: list[tuple[int, int]] = []  # the nets' input size, for the record
-
-        def heights() -> None:
-            """The ground fits of the pending frames, one forward pass of the depth net."""
-            if not depth_net:
-                depth_net.append(load_depth_model(checkpoint, dev, use_ema)[0])
-            imgs = torch.from_numpy(np.stack([p[1] for p in pending]).astype(np.float32) / 255.0).to(dev)
-            for (name, _, K_net), d in zip(pending, depth_from_images(depth_net[0], imgs).cpu().numpy()):
-                fits[name] = ground.camera_height(d[0], K_net)
-            pending.clear()
-
-        def collect(name: str, frame: np.ndarray, size_wh: tuple[int, int]) -> None:
-            if name in fits or any(p[0] == name for p in pending):
-                raise ValueError(f"two frames of the input are named {name!r}; rename one")
-            net_wh = (frame.shape[2], frame.shape[1])  # the training size: the frame as the nets see it
-            net_hw[:] = [(net_wh[1], net_wh[0])]
-            pending.append((name, frame, scale_intrinsics(K_for(size_wh), size_wh, net_wh)))
-            if len(pending) == batch_size:
-                heights()
-
-        on_frame = collect
 
     names, traj = predict_trajectory(
-        checkpoint, source, data_root, split_file, device, batch_size, use_ema, every, max_frames, on_frame
+        checkpoint, source, data_root, split_file, device, batch_size, use_ema, every, max_frames
     )
     meta = {"checkpoint": str(Path(checkpoint).resolve()), "weights": "ema" if use_ema else "raw"}
     scale_note = SCALE_NOTE
     if camera_height is not None:
-        if pending:
-            heights()
-        factors, doc, depth_note = metric_scale_doc(fits, float(camera_height), "clip", net_hw[0])
+        # The road planes hold the trajectory's direction of travel, as fit's (module docs).
+        travel = ground.travel_direction(traj)
+        split_frames = frames_from_split(data_root, split_file) if split_file is not None else None  # type: ignore[arg-type]
+        fits, net_hw = road_fits(
+            checkpoint,
+            source,
+            split_frames,
+            every,
+            max_frames,
+            K_for,
+            travel,
+            device,
+            batch_size,
+            use_ema,  # type: ignore[arg-type]
+        )
+        if list(fits) != names:
+            raise ValueError(f"the input {source} gave other frames on its second reading; it changed while being read")
+        factors, doc, depth_note = metric_scale_doc(fits, float(camera_height), "clip", net_hw)
+        doc["travel"] = travel.to_dict()
         traj = traj.copy()
         traj[:, :3, 3] *= factors[names[0]]  # one clip scale: every frame's factor is the same
         scale_note = f"translations in {depth_note} (the depth net's clip scale, as infer --camera-height)"

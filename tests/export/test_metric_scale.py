@@ -217,6 +217,11 @@ def test_poses_camera_height_scales_the_translations_by_the_clip_scale(tmp_path,
     assert clip == pytest.approx(1 / units(102), rel=1e-5)
     assert side["metric_scale"]["ground_not_found"] == {"wall": "no ground pixels"}
     assert side["scale"].startswith("translations in metres")
+    # Four frames have two inner frames: too few for a direction of travel (at least 3 moving),
+    # so each frame keeps its own plane, and the record says why.
+    travel = side["metric_scale"]["travel"]
+    assert travel["used"] is False and travel["reason"] == "2 frame(s) move (at least 3 needed)"
+    assert not any(g["travel_in_plane"] for g in side["metric_scale"]["ground"].values())
     np.testing.assert_allclose(metric[:, :, :3], rel[:, :, :3], atol=1e-8)
     np.testing.assert_allclose(metric[:, :, 3], rel[:, :, 3] * clip, rtol=1e-6, atol=1e-12)
     # No ground anywhere: refused, nothing written.
@@ -235,6 +240,59 @@ def test_poses_camera_height_scales_the_translations_by_the_clip_scale(tmp_path,
     ]
     assert cli.main([*argv, "--camera-height", str(H_M), "--intrinsics", str(intr)]) == cli.EXIT_ERROR
     assert not (tmp_path / "w.txt").exists()
+
+
+def test_poses_camera_height_planes_hold_the_trajectorys_direction_of_travel(
+    tmp_path, tiny_checkpoint, road_net, monkeypatch
+):
+    # poses measures the direction of travel on the trajectory it writes and hands it to every
+    # frame's road finder, as fit does (ground.travel_direction; its own tests are in
+    # tests/geometry/test_ground.py). The tiny pose net's random motion gives no usable direction,
+    # so the spy hands on a 5-degree pitch: then every plane holds it, which moves the heights of
+    # the level fake road off 1.65 · c_k (a plane that is not the road's), so the scale follows it.
+    from sfmdepth.geometry import ground
+
+    frames = _frames(tmp_path, ("f0", "f1", "f2"))
+    for k, grey in enumerate((60, 80, 110, 130)):
+        Image.fromarray(np.full((SIZE_WH[1], SIZE_WH[0], 3), grey, np.uint8)).save(frames / f"g{k}.png")
+    pitch = np.array([0.0, np.sin(np.radians(5.0)), np.cos(np.radians(5.0))])
+    seen_traj, seen_travel = [], []
+    real_travel, real_height = ground.travel_direction, ground.camera_height
+
+    def travel_direction(traj):
+        seen_traj.append(traj)
+        real = real_travel(traj)
+        return ground.Travel(pitch, "", real.frames_moving, 0.0, 5.0)
+
+    def camera_height(depth, K, **kw):
+        seen_travel.append(kw.get("travel_cam"))
+        return real_height(depth, K, **kw)
+
+    monkeypatch.setattr(ground, "travel_direction", travel_direction)
+    monkeypatch.setattr(ground, "camera_height", camera_height)
+    base = ["poses", str(frames), "--checkpoint", str(tiny_checkpoint), "--device", "cpu"]
+    argv = [
+        *base,
+        "--out",
+        str(tmp_path / "m.txt"),
+        "--camera-height",
+        str(H_M),
+        "--intrinsics",
+        str(_intrinsics(tmp_path)),
+    ]
+    assert cli.main(argv) == 0
+    doc = json.loads((tmp_path / "m.txt.json").read_text())["metric_scale"]
+    # The trajectory measured is the one written, before its scale (the direction is scale-free).
+    written = np.loadtxt(tmp_path / "m.txt").reshape(-1, 3, 4)
+    assert len(seen_traj) == 1 and len(seen_traj[0]) == 7
+    np.testing.assert_allclose(seen_traj[0][:, :3, :3], written[:, :, :3], atol=1e-9)
+    np.testing.assert_allclose(seen_traj[0][:, :3, 3] * doc["clip_scale"], written[:, :, 3], rtol=1e-6, atol=1e-12)
+    assert len(seen_travel) == 7 and all(t is pitch for t in seen_travel)
+    assert doc["travel"]["used"] is True and doc["travel"]["direction_cam"] == pytest.approx(pitch.tolist())
+    assert all(g["travel_in_plane"] for g in doc["ground"].values())
+    assert "perpendicular to the clip's direction of travel" in doc["method"]
+    # The fake road is level, so a plane pitched 5 degrees off it measures another height.
+    assert doc["heights"]["f1"] != pytest.approx(H_M * units(102), rel=1e-3)
 
 
 def test_poses_of_a_kitti_split_take_the_drives_calibration(tmp_path, tiny_checkpoint, road_net, kitti_sample):

@@ -1,0 +1,79 @@
+"""``poses --camera-height``'s metres against independent ones, on finished fits of
+``bench/fit_clips.py``: the trajectory's clip scale from the road planes holding its own direction
+of travel (``poses``' default since issue 30), from each frame's own plane (what ``infer
+--camera-height`` measures on the same frames), and, where the clip has OXTS (drive 0013), from
+the distance the car drove (``poses --speed-from``). The depth and the translations share one
+scale, so the LiDAR gives a reference too: the clip scale of ``infer``'s metres times the median
+LiDAR / metric ratio of the scored frames::
+
+    python bench/poses_metres.py --out /tmp/clips --fits 0013/default/seed0 street/default/seed0 --json /tmp/p.json
+
+Each ratio is scale / reference (1 = the metres are right).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import tempfile
+from pathlib import Path
+
+import numpy as np
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+import fit_clips  # noqa: E402  (the clips and their splits, one definition)
+
+
+def main() -> int:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("--out", type=Path, required=True, help="the --out of bench/fit_clips.py")
+    ap.add_argument("--fits", nargs="+", required=True, help="<clip>/<name>/seed<N> under --out")
+    ap.add_argument("--camera-height", type=float, default=1.65, help="metres (KITTI and the synthetic rig)")
+    ap.add_argument("--stopgo-seed", type=int, default=5)
+    ap.add_argument("--stopgo-frames", type=int, default=80)
+    ap.add_argument("--stopgo-world", type=Path, help="the rendered stop-and-go world (default <out>/world)")
+    ap.add_argument("--json", type=Path, help="write the rows here too")
+    args = ap.parse_args()
+    import warpcore.kitti
+
+    from sfmdepth.evaluation import frames_as_predictions
+    from sfmdepth.poses import poses
+    from sfmdepth.predict import infer
+
+    rows = []
+    for rel in args.fits:
+        fit = args.out / rel
+        root, frames, calib, _ = fit_clips.clip_of(Path(rel).parts[0], args.out, args)
+        ckpt = fit / "run" / "checkpoints" / "last.pt"
+        if not ckpt.is_file():
+            print(f"poses_metres: {fit} has no {ckpt.name}; run bench/fit_clips.py first", file=sys.stderr)
+            return 2
+        row: dict = {"fit": rel}
+        with tempfile.TemporaryDirectory() as tmp:
+            t = Path(tmp)
+            poses(ckpt, t / "road.txt", source=frames, device="cpu", camera_height=args.camera_height,
+                  intrinsics=calib)  # fmt: skip
+            road = json.loads((t / "road.txt.json").read_text())["metric_scale"]
+            row["travel"], row["road"] = road["travel"], road["clip_scale"]
+            infer(ckpt, frames, t / "own", formats=("npy",), intrinsics=calib, device="cpu",
+                  camera_height=args.camera_height)  # fmt: skip
+            row["own"] = json.loads((t / "own" / "depth_scale.json").read_text())["clip_scale"]
+            frames_as_predictions(t / "own", fit.parent / "split.txt", t / "pred")
+            rep = warpcore.kitti.evaluate(t / "pred", root, split=fit.parent / "split.txt", pred_kind="depth")
+            row["lidar"] = row["own"] * float(np.median([im["ratio"] for im in rep["per_image"]]))
+            oxts = frames.parent.parent / "oxts"
+            if oxts.is_dir():
+                poses(ckpt, t / "speed.txt", source=frames, device="cpu", speed_from=oxts)
+                row["oxts"] = json.loads((t / "speed.txt.json").read_text())["metric_scale"]["clip_scale"]
+        rows.append(row)
+        refs = [k for k in ("lidar", "oxts") if k in row]
+        parts = [f"{k} / {ref} {row[k] / row[ref]:.3f}" for ref in refs for k in ("road", "own")]
+        print(f"{rel:24s} travel {'used' if row['travel']['used'] else 'not used'} | " + " | ".join(parts), flush=True)
+    if args.json:
+        args.json.write_text(json.dumps(rows, indent=1) + "\n")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
