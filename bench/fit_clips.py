@@ -80,6 +80,40 @@ def clip_of(name: str, out: Path, args: argparse.Namespace) -> tuple[Path, Path,
     raise ValueError(f"unknown clip {name!r}")
 
 
+def finished_fits_parser(doc: str) -> argparse.ArgumentParser:
+    """The options of the scripts that score finished fits of this one (``--out``, ``--fits``, the
+    stop-and-go world's, ``--camera-height``, ``--json``)."""
+    ap = argparse.ArgumentParser(description=doc.split("\n\n")[0])
+    ap.add_argument("--out", type=Path, required=True, help="the --out of bench/fit_clips.py")
+    ap.add_argument("--fits", nargs="+", required=True, help="<clip>/<name>/seed<N> under --out")
+    ap.add_argument("--camera-height", type=float, default=1.65, help="metres (KITTI and the synthetic rig)")
+    ap.add_argument("--stopgo-seed", type=int, default=5)
+    ap.add_argument("--stopgo-frames", type=int, default=80)
+    ap.add_argument("--stopgo-world", type=Path, help="the rendered stop-and-go world (default <out>/world)")
+    ap.add_argument("--json", type=Path, help="write the rows here too")
+    return ap
+
+
+def finished_fit(fit: Path, frames: Path):
+    """``(checkpoint, the fit's direction of travel)`` of a finished fit: ``ground.travel_direction``
+    of the pose net's trajectory over the used frames, as ``fit`` measures it; None if the fit has
+    no ``last.pt``."""
+    from sfmdepth.checkpoint import config_of, load_checkpoint_file
+    from sfmdepth.data.folder import VideoFolderDataset
+    from sfmdepth.fit_output import trajectory_of_fit
+    from sfmdepth.frame_selection import FrameSelection
+    from sfmdepth.geometry.ground import travel_direction
+
+    ckpt = fit / "run" / "checkpoints" / "last.pt"
+    if not ckpt.is_file():
+        print(f"{fit} has no {ckpt.name}; run bench/fit_clips.py first", file=sys.stderr)
+        return None
+    cfg = config_of(load_checkpoint_file(ckpt), ckpt)
+    dataset = VideoFolderDataset(frames, fit / "intrinsics.json", cfg.height, cfg.width)
+    used = FrameSelection.from_record(json.loads((fit / "fit.json").read_text())["frame_selection"]).used
+    return ckpt, travel_direction(trajectory_of_fit(ckpt, dataset, [i for i, u in enumerate(used) if u], "cpu"))
+
+
 def plot_confidence(out: Path, png: Path, variants: list[str]) -> None:
     """Per-frame confidence against per-frame AbsRel, one colour per clip and one marker per
     variant, every ``scored.json`` under ``out/<clip>/<variant>/`` (frames not trained on hollow)."""

@@ -17,7 +17,6 @@ Frames trained on are scored (``fit`` gives depth of its own clip; README "Depth
 
 from __future__ import annotations
 
-import argparse
 import json
 import sys
 import tempfile
@@ -48,38 +47,21 @@ def frame_factors(doc: dict, window: int | None) -> dict[str, float]:
 
 
 def main() -> int:
-    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    ap.add_argument("--out", type=Path, required=True, help="the --out of bench/fit_clips.py")
-    ap.add_argument("--fits", nargs="+", required=True, help="<clip>/<name>/seed<N> under --out")
-    ap.add_argument("--camera-height", type=float, default=1.65, help="metres (KITTI and the synthetic rig)")
-    ap.add_argument("--stopgo-seed", type=int, default=5)
-    ap.add_argument("--stopgo-frames", type=int, default=80)
-    ap.add_argument("--stopgo-world", type=Path, help="the rendered stop-and-go world (default <out>/world)")
-    ap.add_argument("--json", type=Path, help="write the rows here too")
-    args = ap.parse_args()
+    args = fit_clips.finished_fits_parser(__doc__).parse_args()
     import warpcore.kitti
 
-    from sfmdepth.checkpoint import config_of, load_checkpoint_file
-    from sfmdepth.data.folder import VideoFolderDataset
     from sfmdepth.evaluation import frames_as_predictions, regions_root
-    from sfmdepth.fit_output import trajectory_of_fit
-    from sfmdepth.frame_selection import FrameSelection
-    from sfmdepth.geometry.ground import travel_direction
     from sfmdepth.predict import infer
 
     rows = []
     for rel in args.fits:
         fit = args.out / rel
         root, frames, calib, _ = fit_clips.clip_of(Path(rel).parts[0], args.out, args)
-        ckpt = fit / "run" / "checkpoints" / "last.pt"
-        if not ckpt.is_file():
-            print(f"fit_scale_per_frame: {fit} has no {ckpt.name}; run bench/fit_clips.py first", file=sys.stderr)
+        found = fit_clips.finished_fit(fit, frames)
+        if found is None:
             return 2
-        cfg = config_of(load_checkpoint_file(ckpt), ckpt)
-        dataset = VideoFolderDataset(frames, fit / "intrinsics.json", cfg.height, cfg.width)
+        ckpt, travel = found
         record = json.loads((fit / "fit.json").read_text())
-        used = FrameSelection.from_record(record["frame_selection"]).used
-        travel = travel_direction(trajectory_of_fit(ckpt, dataset, [i for i, u in enumerate(used) if u], "cpu"))
         split = fit.parent / "split.txt"
         regions = regions_root(root, split)
         row: dict = {"fit": rel, "steps": record.get("steps")}

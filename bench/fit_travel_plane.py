@@ -14,7 +14,6 @@ Frames trained on are scored (``fit`` gives depth of its own clip; README "Depth
 
 from __future__ import annotations
 
-import argparse
 import json
 import sys
 import tempfile
@@ -56,34 +55,16 @@ def scored(ckpt: Path, frames: Path, calib: Path, root: Path, split: Path, out: 
 
 
 def main() -> int:
-    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    ap.add_argument("--out", type=Path, required=True, help="the --out of bench/fit_clips.py")
-    ap.add_argument("--fits", nargs="+", required=True, help="<clip>/<name>/seed<N> under --out")
-    ap.add_argument("--camera-height", type=float, default=1.65, help="metres (KITTI and the synthetic rig)")
-    ap.add_argument("--stopgo-seed", type=int, default=5)
-    ap.add_argument("--stopgo-frames", type=int, default=80)
-    ap.add_argument("--stopgo-world", type=Path, help="the rendered stop-and-go world (default <out>/world)")
-    ap.add_argument("--json", type=Path, help="write the rows here too")
-    args = ap.parse_args()
-    from sfmdepth.checkpoint import config_of, load_checkpoint_file
-    from sfmdepth.data.folder import VideoFolderDataset
-    from sfmdepth.fit_output import trajectory_of_fit
-    from sfmdepth.frame_selection import FrameSelection
-    from sfmdepth.geometry.ground import travel_direction
-
+    args = fit_clips.finished_fits_parser(__doc__).parse_args()
     rows = []
     for rel in args.fits:
         fit = args.out / rel
         root, frames, calib, _ = fit_clips.clip_of(Path(rel).parts[0], args.out, args)
-        ckpt = fit / "run" / "checkpoints" / "last.pt"
-        if not ckpt.is_file():
-            print(f"fit_travel_plane: {fit} has no {ckpt.name}; run bench/fit_clips.py first", file=sys.stderr)
+        found = fit_clips.finished_fit(fit, frames)
+        if found is None:
             return 2
-        cfg = config_of(load_checkpoint_file(ckpt), ckpt)
-        dataset = VideoFolderDataset(frames, fit / "intrinsics.json", cfg.height, cfg.width)
+        ckpt, travel = found
         record = json.loads((fit / "fit.json").read_text())
-        used = FrameSelection.from_record(record["frame_selection"]).used
-        travel = travel_direction(trajectory_of_fit(ckpt, dataset, [i for i, u in enumerate(used) if u], "cpu"))
         masks = contact_masks(fit, frames)
         row = {"fit": rel, "steps": record.get("steps"), "direction_of_travel": travel.to_dict()}
         with tempfile.TemporaryDirectory() as tmp:

@@ -13,7 +13,6 @@ Each ratio is scale / reference (1 = the metres are right).
 
 from __future__ import annotations
 
-import argparse
 import json
 import sys
 import tempfile
@@ -26,15 +25,7 @@ import fit_clips  # noqa: E402  (the clips and their splits, one definition)
 
 
 def main() -> int:
-    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    ap.add_argument("--out", type=Path, required=True, help="the --out of bench/fit_clips.py")
-    ap.add_argument("--fits", nargs="+", required=True, help="<clip>/<name>/seed<N> under --out")
-    ap.add_argument("--camera-height", type=float, default=1.65, help="metres (KITTI and the synthetic rig)")
-    ap.add_argument("--stopgo-seed", type=int, default=5)
-    ap.add_argument("--stopgo-frames", type=int, default=80)
-    ap.add_argument("--stopgo-world", type=Path, help="the rendered stop-and-go world (default <out>/world)")
-    ap.add_argument("--json", type=Path, help="write the rows here too")
-    args = ap.parse_args()
+    args = fit_clips.finished_fits_parser(__doc__).parse_args()
     import warpcore.kitti
 
     from sfmdepth.evaluation import frames_as_predictions
@@ -47,7 +38,7 @@ def main() -> int:
         root, frames, calib, _ = fit_clips.clip_of(Path(rel).parts[0], args.out, args)
         ckpt = fit / "run" / "checkpoints" / "last.pt"
         if not ckpt.is_file():
-            print(f"poses_metres: {fit} has no {ckpt.name}; run bench/fit_clips.py first", file=sys.stderr)
+            print(f"{fit} has no {ckpt.name}; run bench/fit_clips.py first", file=sys.stderr)
             return 2
         row: dict = {"fit": rel}
         with tempfile.TemporaryDirectory() as tmp:

@@ -340,10 +340,14 @@ def test_cli_poses_on_a_kitti_split(tiny_checkpoint, tmp_path, one_torch_thread)
         ("split_missing_image", "not found"),
         ("input_and_split", "not both"),
         ("bad_fps", "--fps"),
+        # One camera, one size: a frame of another size would bend the trajectory if resized.
+        ("mixed_sizes", "frame 0002 is 40x20, the first frame 0000 is 80x40"),
     ],
 )
 def test_cli_poses_bad_inputs(case, message, tiny_checkpoint, tmp_path, capsys, one_torch_thread):
     frames = _image_folder(tmp_path / "frames", 2 if case == "two_frames" else 4)
+    if case == "mixed_sizes":
+        save_png_atomic(frames / "0002.png", np.zeros((3, 20, 40), np.uint8))
     root = _kitti_root(tmp_path / "raw", [3, 4, 6])
     split = tmp_path / "split.txt"
     lines = {
