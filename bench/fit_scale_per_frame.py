@@ -6,8 +6,8 @@ carries that per-frame variation into the metres. Each frame's own road plane me
 too (``s_f = H / h_f``, ``depth_scale.json`` ``scales``). This scores the depth ``fit`` writes
 (``infer`` with the ground bound, the contact masks and the planes holding the direction of
 travel) in metres three ways, without median scaling: the clip scale (``fit``'s today), each
-frame's ``s_f``, and the median of ``s_f`` over a window of neighbouring frames (frames without
-ground take the clip scale)::
+frame's ``s_f`` (a frame without ground the nearest found frame's: ``infer --camera-height``), and
+the median of ``s_f`` over a window of neighbouring frames::
 
     python bench/fit_scale_per_frame.py --out /tmp/clips --fits 0013/default/seed0 street/default/seed0 \\
         --json /tmp/per-frame.json
@@ -34,15 +34,19 @@ WINDOWS = (2, 5)
 
 def frame_factors(doc: dict, window: int | None) -> dict[str, float]:
     """Per frame, the factor that takes the clip-scaled depth to the scheme's: ``None`` window =
-    the frame's own ``s_f``, else the median of ``s_f`` over the frames found within ``window``
-    of it in the clip's order; a frame with none keeps the clip scale (factor 1)."""
+    the frame's own ``s_f``, a frame without ground the nearest found frame's (``infer
+    --camera-height``'s default, ``metric_scale.metric_scale_doc``), else the median of ``s_f`` over the
+    frames found within ``window`` of it in the clip's order (none: the clip scale, factor 1)."""
     names = list(doc["heights"])
-    clip = doc["clip_scale"]
+    clip, scales = doc["clip_scale"], doc["scales"]
+    found = [k for k, n in enumerate(names) if n in scales]
     out = {}
     for k, name in enumerate(names):
-        near = names[max(0, k - (window or 0)) : k + (window or 0) + 1]
-        found = [doc["scales"][n] for n in near if n in doc["scales"]]
-        out[name] = float(np.median(found)) / clip if found else 1.0
+        if window is None:
+            out[name] = scales[names[min(found, key=lambda j: (abs(j - k), j))]] / clip
+            continue
+        near = [scales[n] for n in names[max(0, k - window) : k + window + 1] if n in scales]
+        out[name] = float(np.median(near)) / clip if near else 1.0
     return out
 
 
@@ -68,7 +72,8 @@ def main() -> int:
         with tempfile.TemporaryDirectory() as tmp:
             depth = Path(tmp) / "depth"
             infer(ckpt, frames, depth, formats=("npy",), intrinsics=calib, ground_bound=True, device="cpu",
-                  contact_masks=contact_masks(fit, frames), travel=travel, camera_height=args.camera_height)  # fmt: skip
+                  contact_masks=contact_masks(fit, frames), travel=travel, camera_height=args.camera_height,
+                  scale_per_clip=True)  # fmt: skip
             doc = json.loads((depth / "depth_scale.json").read_text())
 
             def score(kind: str, factors: dict[str, float] | None, median: bool = False) -> dict:

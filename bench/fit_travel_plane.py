@@ -34,7 +34,7 @@ def scored(ckpt: Path, frames: Path, calib: Path, root: Path, split: Path, out: 
     from sfmdepth.predict import infer
 
     infer(ckpt, frames, out, formats=("npy",), intrinsics=calib, ground_bound=True, device="cpu",
-          contact_masks=masks, travel=travel, camera_height=height)  # fmt: skip
+          contact_masks=masks, travel=travel, camera_height=height, scale_per_clip=True)  # fmt: skip
     frames_as_predictions(out, split, out.with_name(out.name + "-pred"))
     regions = regions_root(root, split)
     row = {}

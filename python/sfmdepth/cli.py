@@ -42,7 +42,7 @@ def _add_camera_height(p: argparse.ArgumentParser, what: str) -> None:
         type=float,
         metavar="H",
         help=f"the camera's height above the road in metres (KITTI: 1.65): puts {what} in metres from the road "
-        "plane of the net's depth, one scale per clip (needs --intrinsics)",
+        "planes of the net's depth (needs --intrinsics)",
     )
 
 
@@ -175,7 +175,13 @@ def _add_infer(sub: argparse._SubParsersAction) -> None:
     p.add_argument(
         "--scale-per-image",
         action="store_true",
-        help="with --camera-height: a scale per image (a folder of unrelated photos) instead of one per clip",
+        help="with --camera-height: a scale per image, every image showing the road (a folder of unrelated "
+        "photos); by default each frame of a clip its own, a frame without ground the nearest found frame's",
+    )
+    p.add_argument(
+        "--scale-per-clip",
+        action="store_true",
+        help="with --camera-height: one scale for the clip (the median of the frames') instead of one per frame",
     )
     p.add_argument(
         "--ground-bound",
@@ -212,6 +218,7 @@ def _cmd_infer(args: argparse.Namespace) -> int:
         use_ema=not args.raw_weights,
         camera_height=args.camera_height,
         scale_per_image=args.scale_per_image,
+        scale_per_clip=args.scale_per_clip,
         ground_bound=args.ground_bound,
     )
     print(f"wrote {len(written) - 1} files ({', '.join(formats)}) and depth_scale.json to {args.out}")

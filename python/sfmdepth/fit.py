@@ -136,6 +136,7 @@ def fit(
     synthetic: Optional[dict[str, Any]] = None,
     min_motion: Optional[float] = None,
     camera_height: Optional[float] = None,
+    scale_per_clip: bool = False,
     speed_from: Optional[str] = None,
     speed: Optional[float] = None,
     fps: Optional[float] = None,
@@ -167,7 +168,10 @@ def fit(
         min_motion: The frame selection's threshold in grey levels (None: the clip's own,
             :func:`~sfmdepth.frame_selection.clip_threshold`; 0 trains on every frame).
         camera_height: The camera's height above the road in metres: the depth files in metres
-            (``infer --camera-height``: one scale for the clip from the road plane of its depth).
+            (``infer --camera-height``: each frame's scale from its own road plane; the net's depth is
+            normalised per frame).
+        scale_per_clip: With ``camera_height``, one scale for the clip (the median of the frames')
+            instead of one per frame.
         speed_from, speed, fps: A KITTI OXTS folder or a ``time_s,speed_mps`` CSV, or a constant
             speed (m/s), and the frame rate: the depth files in metres from the pose net's
             translations between the used frames (:mod:`sfmdepth.speed_scale`).
@@ -184,6 +188,7 @@ def fit(
         given_opts = {"--force": force, "--steps": steps, "--minutes": minutes, "--init": init, "--set": overrides,
                       "--min-motion": min_motion, "--preset": preset, "--seed": seed, "--format": formats,
                       "--intrinsics": intrinsics, "--camera": camera, "--camera-height": camera_height,
+                      "--scale-per-clip": scale_per_clip,
                       "--speed-from": speed_from, "--speed": speed, "--fps": fps,
                       "--no-ground-bound": ground_bound is False,
                       "--no-contact-bound": contact_bound is False}  # fmt: skip
@@ -205,6 +210,8 @@ def fit(
         raise ValueError(f"--minutes must be a number > 0 and at most {MAX_MINUTES:g} (a week), got {minutes}")
     if camera_height is not None and not (math.isfinite(camera_height) and camera_height > 0):
         raise ValueError(f"--camera-height must be a height in metres > 0, got {camera_height}")
+    if scale_per_clip and camera_height is None:
+        raise ValueError("--scale-per-clip chooses how --camera-height scales the clip; give --camera-height")
     scales = [k for k, v in (("--camera-height", camera_height), ("--speed-from", speed_from), ("--speed", speed))
               if v is not None]  # fmt: skip
     if len(scales) > 1:
@@ -236,7 +243,7 @@ def fit(
                 return _run(out, record, progress, started, probe=None)
             fresh = True
             return _start(out, source, intrinsics, camera, preset, overrides, steps, minutes, seed, init, formats,
-                          progress, cache, synthetic, min_motion, camera_height, speed_doc, started,
+                          progress, cache, synthetic, min_motion, camera_height, scale_per_clip, speed_doc, started,
                           DEFAULT_GROUND_BOUND if ground_bound is None else ground_bound,
                           DEFAULT_CONTACT_BOUND if contact_bound is None else contact_bound)  # fmt: skip
     except BaseException:
@@ -266,6 +273,7 @@ def _start(
     synthetic: Optional[dict[str, Any]],
     min_motion: Optional[float],
     camera_height: Optional[float],
+    scale_per_clip: bool,
     speed_doc: Optional[dict[str, Any]],
     started: float,
     ground_bound: bool,
@@ -332,6 +340,8 @@ def _start(
         "formats": list(formats),
         "min_motion": None if min_motion is None else float(min_motion),  # None: the clip's own threshold
         **({"camera_height_m": float(camera_height)} if camera_height is not None else {}),
+        # The metres' scale per frame (the net's depth is normalised per frame) or one for the clip.
+        **({"camera_height_per": "clip" if scale_per_clip else "frame"} if camera_height is not None else {}),
         **({"speed": speed_doc} if speed_doc is not None else {}),
         "ground_bound": ground_bound,
         "contact_bound": ground_bound and contact_bound,
@@ -538,6 +548,8 @@ def _write_depth(
         overwrite=True,
         bar=bar,
         camera_height=record.get("camera_height_m"),
+        # A fit recorded before the per-frame scale: one scale for the clip, as it was started.
+        scale_per_clip="camera_height_m" in record and record.get("camera_height_per", "clip") == "clip",
         depth_scale=None if speed is None else speed["clip_scale"],
         ground_bound=record.get("ground_bound", False),  # a fit started before the bound: without it
         contact_masks=contact,

@@ -72,8 +72,13 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
         "--camera-height",
         type=float,
         metavar="H",
-        help="the camera's height above the road in metres (KITTI: 1.65): depth in metres, one scale for the clip "
-        "from the road plane of the fitted depth (depth/depth_scale.json lists it per frame)",
+        help="the camera's height above the road in metres (KITTI: 1.65): depth in metres, each frame's scale from "
+        "the road plane of its fitted depth (depth/depth_scale.json lists them)",
+    )
+    p.add_argument(
+        "--scale-per-clip",
+        action="store_true",
+        help="with --camera-height: one scale for the whole clip (the median of the frames') instead of one per frame",
     )
     p.add_argument(
         "--no-ground-bound",
@@ -112,6 +117,7 @@ def run_from_args(args: argparse.Namespace) -> int:
         cache=args.cache,
         min_motion=args.min_motion,
         camera_height=args.camera_height,
+        scale_per_clip=args.scale_per_clip,
         speed_from=args.speed_from,
         speed=args.speed,
         fps=args.fps,

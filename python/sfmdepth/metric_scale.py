@@ -11,11 +11,13 @@ from typing import Any
 from .geometry import ground
 from .geometry.ground import GroundFit, GroundNotFoundError, clip_scale
 
-#: A clip scale whose frames disagree by more than this (half the interquartile range of the
-#: per-frame scales over their median) is named as uncertain. Measured on 300-step fits, 3 seeds
-#: each (docs/studies.md "Fitting a clip"): drive 0013 3.8-4.9 %, kitti_clips 1.4-2.9 % (the clip
-#: scale 6-8 % from the LiDAR's), the stop-and-go world, whose road a truck hides, 61-91 % (the
-#: clip scale 31-54 % off).
+#: One clip scale whose frames disagree by more than this (half the interquartile range of the
+#: per-frame scales over their median) is named as uncertain (``per="clip"``; a scale per frame is
+#: not warned about, each frame carrying its own). Measured on 300-step fits, 3 seeds each
+#: (docs/studies.md "Fitting a clip"): drive 0013 3.8-4.9 %, kitti_clips 1.4-2.9 % (the clip
+#: scale 6-8 % from the LiDAR's), the stop-and-go world 61-91 % before its planes held the
+#: direction of travel (the clip scale 31-54 % off), +/- 31 % since (seed 0; one scale 1.25-1.31x the
+#: median-scaled AbsRel, a scale per frame 1.02-1.04x; docs/studies.md "A scale per frame").
 UNCERTAIN_SPREAD = 0.10
 
 
@@ -27,8 +29,10 @@ def metric_scale_doc(
     Args:
         fits: per frame, in order, the ground fit of the net's depth at its training size.
         camera_height_m: the camera's height above the road, metres.
-        per: ``"clip"`` (one scale: the median over the frames where the ground was found) or
-            ``"image"`` (each image its own; every image must show the ground).
+        per: ``"frame"`` (a clip's frames in order, each its own scale, a frame without ground
+            the nearest found frame's), ``"clip"`` (one scale: the median over the frames where
+            the ground was found) or ``"image"`` (each image its own; every image must show the
+            ground).
         net_size_hw: the size the heights were measured at, for the record.
 
     Returns:
@@ -71,7 +75,12 @@ def metric_scale_doc(
             )
             + ") gives the camera height h_f in the net's units and the scale "
             "s_f = camera_height_m / h_f; "
-            + ("one scale per image" if per == "image" else "one scale per clip: the median of s_f")
+            + {
+                "image": "one scale per image",
+                "clip": "one scale per clip: the median of s_f",
+                "frame": "each frame its own s_f (the net's depth is normalised per frame), a frame without ground "
+                "the nearest found frame's",
+            }[per]
             + " (docs/design.md 'Depth in metres')"
         ),
         "camera_height_m": camera_height_m,
@@ -88,13 +97,24 @@ def metric_scale_doc(
         factors = dict(clip.scales)
         note = f"metres, from the camera's height {camera_height_m:g} m above the road, a scale per image"
     else:
-        factors = {name: clip.scale for name in fits}
         doc.update(clip_scale=clip.scale, spread=clip.spread, scale_min=clip.scale_min, scale_max=clip.scale_max)
-        note = (
-            f"metres, from the camera's height {camera_height_m:g} m above the road: clip scale {clip.scale:.6g} "
-            f"(+/- {100 * clip.spread:.1f} % over {len(clip.frames_used)} of {len(fits)} frames)"
-        )
-        if clip.spread > UNCERTAIN_SPREAD:
+        over = f"+/- {100 * clip.spread:.1f} % over {len(clip.frames_used)} of {len(fits)} frames"
+        if per == "frame":
+            nearest = ground.nearest_found(fits)
+            factors = {name: clip.scales[nearest[name]] for name in fits}  # type: ignore[index]
+            doc["scale_from"] = {name: src for name, src in nearest.items() if src != name}
+            note = (
+                f"metres, from the camera's height {camera_height_m:g} m above the road: a scale per frame, median "
+                f"{clip.scale:.6g} ({over})"
+            )
+        else:
+            factors = {name: clip.scale for name in fits}
+            note = f"metres, from the camera's height {camera_height_m:g} m above the road: clip scale {clip.scale:.6g} ({over})"
+        # One scale for frames that disagree is wrong in some of them. Per frame, each takes its own:
+        # the disagreement is mostly the net's per-frame normalisation, which that removes (the
+        # synthetic queue: +/- 31 % between frames, metres 2 % off per frame against 7 % and 1.31x
+        # the median-scaled AbsRel with one scale; docs/studies.md "A scale per frame").
+        if per == "clip" and clip.spread > UNCERTAIN_SPREAD:
             doc["warning"] = (
                 f"the frames' road planes disagree by +/- {100 * clip.spread:.0f} % (over {100 * UNCERTAIN_SPREAD:g} "
                 "%): the road is hidden or not flat in part of the clip, so these metres may be far off (on a "

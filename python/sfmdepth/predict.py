@@ -290,6 +290,7 @@ def infer(
     use_ema: bool = True,
     camera_height: float | None = None,
     scale_per_image: bool = False,
+    scale_per_clip: bool = False,
     ground_bound: bool = False,
     contact_masks: dict[str, np.ndarray] | None = None,
     travel: ground.Travel | None = None,
@@ -306,10 +307,12 @@ def infer(
       ``<scale_from_gt>/<name>.png`` (the per-frame factors are listed);
     * ``camera-height`` — metres, from the camera's height above the road (``camera_height``, in
       metres; needs ``intrinsics``): the road plane of each frame's depth gives the camera height
-      in the net's units (``sfmdepth.geometry.ground``), and a video or a folder of frames gets one
-      scale, the median over its frames of ``camera_height / h_f`` (frames without ground in view
-      are named and take the clip's scale); a single image, or every image with
-      ``scale_per_image`` (a folder of unrelated photos), gets its own. The net runs over every
+      in the net's units (``sfmdepth.geometry.ground``), and every frame of a video or a folder
+      gets its own scale ``camera_height / h_f`` (the net's depth is normalised per frame, so its
+      scale varies from frame to frame), a frame without ground in view the nearest found frame's
+      (named); with ``scale_per_clip`` one scale, the median over the frames; a single image, or
+      every image with ``scale_per_image`` (a folder of unrelated photos), gets its own, and every
+      image must show the ground. The net runs over every
       input first, the files are written after (a video is decoded twice when ``ply`` needs the
       colours); a clip without ground anywhere, or an image without ground with
       ``scale_per_image``, is refused before anything is written or removed.
@@ -352,6 +355,7 @@ def infer(
             of an own one (``progress`` is then ignored).
         camera_height: The camera's height above the road in metres (> 0), or None (above).
         scale_per_image: With ``camera_height``: a scale per image instead of one per clip.
+        scale_per_clip: With ``camera_height``: one scale for a clip instead of one per frame.
         ground_bound: Bound the depth by the road plane (above).
         contact_masks: With ``ground_bound``: per input name, its unexplained pixels at the net's
             size (``fit_confidence``); those inputs get the contact bound too (above).
@@ -396,8 +400,11 @@ def infer(
         raise ValueError("the contact bound stands on the road plane: contact_masks needs ground_bound")
     if camera_height is not None:
         check_camera_height(camera_height, intrinsics)
-    elif scale_per_image:
-        raise ValueError("--scale-per-image chooses how --camera-height scales a folder; give --camera-height")
+    elif scale_per_image or scale_per_clip:
+        flag = "--scale-per-image" if scale_per_image else "--scale-per-clip"
+        raise ValueError(f"{flag} chooses how --camera-height scales a folder; give --camera-height")
+    if scale_per_image and scale_per_clip:
+        raise ValueError("--scale-per-image and --scale-per-clip are two ways to scale a folder; give one")
     if scale_from_gt is not None and not Path(scale_from_gt).is_dir():
         raise FileNotFoundError(f"--scale-from-gt: {scale_from_gt} is not a folder")
     if batch_size < 1:
@@ -416,8 +423,12 @@ def infer(
     images = image_inputs(source, every, max_frames)
     if images is not None:
         _check_infer_inputs(images, K_for, gt_dir)
-    # A video or a folder is a clip (one scale); a single image, or --scale-per-image, one scale each.
-    per = "image" if scale_per_image or (images is not None and source.is_file()) else "clip"
+    # A video or a folder is a clip (a scale per frame, or with --scale-per-clip one); a single image,
+    # or --scale-per-image, one scale each.
+    if scale_per_image or (images is not None and source.is_file()):
+        per = "image"
+    else:
+        per = "clip" if scale_per_clip else "frame"
 
     factors: dict[str, float] = {}
     if gt_dir is not None:
@@ -537,7 +548,7 @@ def infer(
                     factors, scale_doc, scale_note = metric_scale_doc(fits, camera_height, per, (cfg.height, cfg.width))
                 # A frame without ground in a clip takes the plane of the nearest frame with it: the road
                 # is where the camera's mount puts it, the same in every frame but for pitch and bumps.
-                plane_of = ground.nearest_found(fits) if per == "clip" else ground.own_planes(fits)
+                plane_of = ground.own_planes(fits) if per == "image" else ground.nearest_found(fits)
                 clear()  # --overwrite: the earlier run's files go now, not before the scale was known
                 # Second pass: the files (the colours of a point cloud decoded again).
                 again = iter_inputs(source, every, max_frames) if "ply" in formats else None

@@ -87,13 +87,15 @@ def _infer(*args):
     return cli.main(["infer", *map(str, args), "--device", "cpu"])
 
 
-def test_infer_camera_height_writes_metres_with_one_clip_scale(tmp_path, tiny_checkpoint, road_net, one_torch_thread):
+def test_infer_camera_height_per_clip_writes_metres_with_one_clip_scale(
+    tmp_path, tiny_checkpoint, road_net, one_torch_thread
+):
     frames, intr = _frames(tmp_path), _intrinsics(tmp_path)
     rel, out = tmp_path / "rel", tmp_path / "metric"
     assert _infer(frames, "--checkpoint", tiny_checkpoint, "--out", rel, "--format", "npy") == 0
     fmt = "npy,kitti,ply"
     args = (frames, "--checkpoint", tiny_checkpoint, "--out", out, "--format", fmt, "--intrinsics", intr)
-    assert _infer(*args, "--camera-height", H_M) == 0
+    assert _infer(*args, "--camera-height", H_M, "--scale-per-clip") == 0
 
     doc = json.loads((out / "depth_scale.json").read_text())
     assert doc["scale"] == "camera-height" and doc["per"] == "clip" and doc["camera_height_m"] == H_M
@@ -127,6 +129,35 @@ def test_infer_camera_height_writes_metres_with_one_clip_scale(tmp_path, tiny_ch
     np.testing.assert_allclose(rows, road, rtol=0.005)
     header = (out / "f1.ply").read_bytes().split(b"end_header")[0].decode()
     assert "metres, from the camera's height 1.65 m" in header
+
+
+def test_infer_gives_each_frame_of_a_clip_its_road_and_a_hidden_road_the_nearest(
+    tmp_path, tiny_checkpoint, road_net, one_torch_thread
+):
+    # Frame k's fake road reads 1.65 · c_k, so its own scale is 1 / c_k exactly; the wall (the
+    # fourth frame, no ground) takes the nearest found frame's, f2's (the third). The clip's median
+    # and spread are still recorded.
+    frames, intr = _frames(tmp_path), _intrinsics(tmp_path)
+    rel, out = tmp_path / "rel", tmp_path / "metric"
+    assert _infer(frames, "--checkpoint", tiny_checkpoint, "--out", rel, "--format", "npy") == 0
+    args = (frames, "--checkpoint", tiny_checkpoint, "--out", out, "--format", "npy", "--intrinsics", intr)
+    assert _infer(*args, "--camera-height", H_M) == 0
+    doc = json.loads((out / "depth_scale.json").read_text())
+    assert doc["per"] == "frame" and doc["scale_from"] == {"wall": "f2"}
+    assert doc["clip_scale"] == pytest.approx(1 / units(102), rel=1e-5)
+    assert "each frame its own s_f" in doc["method"] and "a scale per frame" in doc["note"]
+    expected = {"f0": 51, "f1": 102, "f2": 153, "wall": 153}
+    for name, grey in expected.items():
+        np.testing.assert_allclose(
+            np.load(out / f"{name}_depth.npy"),
+            np.load(rel / f"{name}_depth.npy") * np.float32(1 / units(grey)),
+            rtol=2e-5,
+        )
+    # Two ways to scale a folder at once are refused, and either without --camera-height is named.
+    assert (
+        _infer(*args, "--camera-height", H_M, "--scale-per-clip", "--scale-per-image", "--overwrite") == cli.EXIT_ERROR
+    )
+    assert _infer(*args, "--scale-per-clip", "--overwrite") == cli.EXIT_ERROR
 
 
 def test_infer_scale_per_image_and_the_python_keyword(tmp_path, tiny_checkpoint, road_net, one_torch_thread):
@@ -348,3 +379,10 @@ def test_a_clip_scale_whose_frames_disagree_is_named_uncertain(heights, uncertai
         assert "50 %" in doc["warning"] and "--speed-from" in doc["warning"]
     # The scale is still the median, warned about or not (the files carry it).
     assert factors["f0"] == pytest.approx(float(np.median([H_M / h for h in heights])))
+    # Per frame each frame carries its own scale, so frames that disagree are no warning: their
+    # spread is recorded, and each factor is the frame's 1.65 / h.
+    spread = doc["spread"]
+    factors, doc, note = metric_scale_doc(fits, H_M, "frame", (32, 64))
+    assert "warning" not in doc and "uncertain" not in note and doc["spread"] == spread
+    assert "warning" not in capsys.readouterr().err
+    assert factors == pytest.approx({f"f{i}": H_M / h for i, h in enumerate(heights)})

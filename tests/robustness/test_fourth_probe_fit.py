@@ -158,15 +158,23 @@ def test_camera_height_reaches_the_depth_files_and_the_record(clip, tmp_path, mo
 
     def spy(*args, **kwargs):
         seen["camera_height"] = kwargs.get("camera_height")
+        seen["scale_per_clip"] = kwargs.get("scale_per_clip")
         return real(*args, **kwargs)
 
     monkeypatch.setattr(fit, "infer", spy)
     out = tmp_path / "fit"
     rc = _fit(folder, intr, out, "--steps", "1", "--camera-height", "1.65")
-    assert seen["camera_height"] == 1.65
-    assert json.loads((out / fit.FIT_FILE).read_text())["camera_height_m"] == 1.65
+    # A scale per frame by default (the net's depth is normalised per frame; docs/studies.md).
+    assert seen == {"camera_height": 1.65, "scale_per_clip": False}
+    record = json.loads((out / fit.FIT_FILE).read_text())
+    assert record["camera_height_m"] == 1.65 and record["camera_height_per"] == "frame"
     assert rc in (0, cli.EXIT_ERROR)  # metres, or the named refusal when no road is found
+    out2 = tmp_path / "fit-clip"
+    _fit(folder, intr, out2, "--steps", "1", "--camera-height", "1.65", "--scale-per-clip")
+    assert seen["scale_per_clip"] is True
+    assert json.loads((out2 / fit.FIT_FILE).read_text())["camera_height_per"] == "clip"
     assert _fit(folder, intr, tmp_path / "bad", "--steps", "1", "--camera-height", "-1") == cli.EXIT_ERROR
+    assert _fit(folder, intr, tmp_path / "bad2", "--steps", "1", "--scale-per-clip") == cli.EXIT_ERROR
 
 
 def test_the_training_set_of_a_vfr_video_is_its_stored_frames(tmp_path):
