@@ -114,6 +114,19 @@ def finished_fit(fit: Path, frames: Path):
     return ckpt, travel_direction(trajectory_of_fit(ckpt, dataset, [i for i, u in enumerate(used) if u], "cpu"))
 
 
+def finished_fits(args: argparse.Namespace):
+    """Per ``--fits`` entry of :func:`finished_fits_parser`'s arguments: ``(rel, fit folder, data
+    root, frame folder, calibration, checkpoint, direction of travel)``; a fit without its
+    checkpoint ends the script with status 2 (named on stderr)."""
+    for rel in args.fits:
+        fit = args.out / rel
+        root, frames, calib, _ = clip_of(Path(rel).parts[0], args.out, args)
+        found = finished_fit(fit, frames)
+        if found is None:
+            raise SystemExit(2)
+        yield (rel, fit, root, frames, calib, *found)
+
+
 def plot_confidence(out: Path, png: Path, variants: list[str]) -> None:
     """Per-frame confidence against per-frame AbsRel, one colour per clip and one marker per
     variant, every ``scored.json`` under ``out/<clip>/<variant>/`` (frames not trained on hollow)."""

@@ -58,13 +58,7 @@ def main() -> int:
     from sfmdepth.predict import infer
 
     rows = []
-    for rel in args.fits:
-        fit = args.out / rel
-        root, frames, calib, _ = fit_clips.clip_of(Path(rel).parts[0], args.out, args)
-        found = fit_clips.finished_fit(fit, frames)
-        if found is None:
-            return 2
-        ckpt, travel = found
+    for rel, fit, root, frames, calib, ckpt, travel in fit_clips.finished_fits(args):
         record = json.loads((fit / "fit.json").read_text())
         split = fit.parent / "split.txt"
         regions = regions_root(root, split)

@@ -57,13 +57,7 @@ def scored(ckpt: Path, frames: Path, calib: Path, root: Path, split: Path, out: 
 def main() -> int:
     args = fit_clips.finished_fits_parser(__doc__).parse_args()
     rows = []
-    for rel in args.fits:
-        fit = args.out / rel
-        root, frames, calib, _ = fit_clips.clip_of(Path(rel).parts[0], args.out, args)
-        found = fit_clips.finished_fit(fit, frames)
-        if found is None:
-            return 2
-        ckpt, travel = found
+    for rel, fit, root, frames, calib, ckpt, travel in fit_clips.finished_fits(args):
         record = json.loads((fit / "fit.json").read_text())
         masks = contact_masks(fit, frames)
         row = {"fit": rel, "steps": record.get("steps"), "direction_of_travel": travel.to_dict()}
