@@ -1,27 +1,7 @@
 """Camera trajectory of a video with the pose net: ``sfmdepth poses``.
 
-Which transform is which
-------------------------
-For a target frame ``t`` the pose net predicts ``T_src_tgt`` for the sources ``[t−1, t+1]``
-(docs/design.md): the rigid motion mapping points of the *target* camera into the *source* camera,
-``X_src = R X_tgt + t``. Write ``T_{a←b}`` for the motion mapping camera-``b`` points to camera
-``a``; the triplet centred at ``k`` gives ``T_{k−1←k}`` (output 0) and ``T_{k+1←k}`` (output 1).
-
-The trajectory is **camera-to-world**, ``C_k`` with ``X_world = C_k X_k``, the world being the
-first camera: ``C_0 = I``. From ``C_k X_k = C_{k+1} X_{k+1}`` and ``X_{k+1} = T_{k+1←k} X_k``:
-
-    C_{k+1} = C_k · T_{k+1←k}⁻¹
-
-Each consecutive pair ``(k, k+1)`` has two estimates of ``T_{k+1←k}``: output 1 of the triplet
-centred at ``k``, and the inverse of output 0 of the triplet centred at ``k+1``. **Both are
-averaged** where both exist (translations averaged; rotation the nearest rotation to the mean of
-the two matrices, which for two rotations is their geodesic midpoint): the net sees every pair
-twice, in both directions, and the mean cancels part of its forward/backward disagreement.
-
-Ends: frame 0 and frame ``N−1`` are the centre of no full triplet. The pair ``(0, 1)`` therefore
-uses only the triplet centred at 1 (its inverted output 0), and the pair ``(N−2, N−1)`` only the
-triplet centred at ``N−2`` (its output 1). No frame is padded or duplicated; ``N ≥ 3`` frames
-are needed, and every frame gets a pose.
+The maths of the chain (which transform is which, how the two estimates of each pair are averaged,
+and how far they agree) is in :mod:`sfmdepth.trajectory`.
 
 Scale: the net is trained with mean-normalised depth, so translations are **up to an unknown
 scale** (constant over a video only as far as the net is consistent). The files say so: a ``#``
@@ -49,6 +29,7 @@ from __future__ import annotations
 import json
 import math
 import os
+import sys
 from pathlib import Path
 from typing import Callable, Iterable, Iterator, Sequence
 
@@ -67,13 +48,22 @@ from .metric_scale import check_camera_height, metric_scale_doc
 from .models import pose_net_for
 from .predict import depth_from_images, load_depth_model
 from .speed_scale import TIMESTAMPS, frame_times, read_speed, speed_note, speed_scale_doc, translation_norms
+from .trajectory import (  # noqa: F401 (the chain's maths and formats, re-exported: sfmdepth.poses.*)
+    MIN_FRAMES,
+    _rigid_inverse,
+    agreement_warning,
+    format_kitti,
+    format_tum,
+    motions_from_triplets,
+    quaternion_from_rotation,
+    step_agreement,
+    trajectory_from_motions,
+)
 
 #: ``sfmdepth poses --format``.
 POSE_FORMATS = ("kitti", "tum")
 #: Frame rate of KITTI raw (and the default of ``--fps``), frames per second.
 DEFAULT_FPS = 10.0
-#: A trajectory needs at least one full triplet.
-MIN_FRAMES = 3
 SCALE_NOTE = (
     "translations are up to an unknown scale: the pose net is trained with mean-normalised depth "
     "(align scale before comparing with metric ground truth, e.g. kitti-eval pose)"
@@ -104,103 +94,6 @@ def load_pose_model(
     net = pose_net_for(cfg)
     load_weights(net, ckpt, "ema_pose" if use_ema else "pose_net", checkpoint)
     return net.to(device).eval(), cfg
-
-
-def _rigid_inverse(T: np.ndarray) -> np.ndarray:
-    """Inverse of rigid ``(..., 4, 4)`` transforms: ``[Rᵀ | −Rᵀ t]``."""
-    inv = np.zeros_like(T)
-    Rt = np.swapaxes(T[..., :3, :3], -1, -2)
-    inv[..., :3, :3] = Rt
-    inv[..., :3, 3] = -(Rt @ T[..., :3, 3:4])[..., 0]
-    inv[..., 3, 3] = 1.0
-    return inv
-
-
-def _nearest_rotation(M: np.ndarray) -> np.ndarray:
-    """The rotation closest to ``M`` (3×3) in the Frobenius norm (SVD, determinant kept at +1)."""
-    U, _, Vt = np.linalg.svd(M)
-    D = np.diag([1.0, 1.0, np.sign(np.linalg.det(U @ Vt))])
-    return U @ D @ Vt
-
-
-def motions_from_triplets(T_prev_tgt: np.ndarray, T_next_tgt: np.ndarray) -> np.ndarray:
-    """``T_{k+1←k}`` for every consecutive pair from the triplet outputs (see the module docs).
-
-    Args:
-        T_prev_tgt: ``(N−2, 4, 4)``; row ``j`` is ``T_{k−1←k}`` of the triplet centred at ``k = j+1``.
-        T_next_tgt: ``(N−2, 4, 4)``; row ``j`` is ``T_{k+1←k}`` of the same triplet.
-
-    Returns:
-        ``(N−1, 4, 4)`` float64; row ``k`` maps camera-``k`` points to camera ``k+1``.
-    """
-    if T_prev_tgt.shape != T_next_tgt.shape or T_prev_tgt.ndim != 3 or T_prev_tgt.shape[1:] != (4, 4):
-        raise ValueError(f"expected two (N-2, 4, 4) stacks, got {T_prev_tgt.shape} and {T_next_tgt.shape}")
-    m = T_prev_tgt.shape[0]
-    if m < 1:
-        raise ValueError(f"a trajectory needs at least {MIN_FRAMES} frames (one triplet)")
-    fwd = T_next_tgt.astype(np.float64)  # pair (k, k+1) for k = 1 … N−2
-    bwd = _rigid_inverse(T_prev_tgt.astype(np.float64))  # pair (k−1, k) for k = 1 … N−2
-    out = np.zeros((m + 1, 4, 4))
-    out[0] = bwd[0]  # pair (0, 1): no triplet is centred at 0
-    out[m] = fwd[m - 1]  # pair (N−2, N−1): none is centred at N−1
-    for k in range(1, m):  # pair (k, k+1): triplets centred at k (fwd[k−1]) and k+1 (bwd[k])
-        a, b = fwd[k - 1], bwd[k]
-        out[k] = np.eye(4)
-        out[k, :3, :3] = _nearest_rotation(0.5 * (a[:3, :3] + b[:3, :3]))
-        out[k, :3, 3] = 0.5 * (a[:3, 3] + b[:3, 3])
-    return out
-
-
-def trajectory_from_motions(T_next_prev: np.ndarray) -> np.ndarray:
-    """Chain ``T_{k+1←k}`` into camera-to-world poses: ``C_0 = I``, ``C_{k+1} = C_k · T_{k+1←k}⁻¹``.
-
-    Args:
-        T_next_prev: ``(N−1, 4, 4)`` rigid motions.
-
-    Returns:
-        ``(N, 4, 4)`` float64.
-    """
-    traj = np.zeros((len(T_next_prev) + 1, 4, 4))
-    traj[0] = np.eye(4)
-    for k, T in enumerate(_rigid_inverse(np.asarray(T_next_prev, dtype=np.float64))):
-        traj[k + 1] = traj[k] @ T
-    return traj
-
-
-def quaternion_from_rotation(R: np.ndarray) -> np.ndarray:
-    """Unit quaternion ``(qx, qy, qz, qw)`` of a rotation matrix, ``qw ≥ 0`` (Shepperd's method)."""
-    tr = np.trace(R)
-    diag = np.diag(R)
-    # Branch on the largest of (qw, qx, qy, qz)² · 4 to keep the square root away from 0.
-    i = int(np.argmax([tr, *diag]))
-    if i == 0:
-        w = math.sqrt(max(1.0 + tr, 0.0)) / 2
-        q = np.array([(R[2, 1] - R[1, 2]) / (4 * w), (R[0, 2] - R[2, 0]) / (4 * w), (R[1, 0] - R[0, 1]) / (4 * w), w])
-    else:
-        a = i - 1
-        b, c = (a + 1) % 3, (a + 2) % 3
-        s = math.sqrt(max(1.0 + R[a, a] - R[b, b] - R[c, c], 0.0)) * 2  # s = 4 |q_a|
-        q = np.zeros(4)
-        q[a] = s / 4
-        q[b] = (R[b, a] + R[a, b]) / s
-        q[c] = (R[c, a] + R[a, c]) / s
-        q[3] = (R[c, b] - R[b, c]) / s
-    q /= np.linalg.norm(q)
-    return -q if q[3] < 0 else q
-
-
-def format_kitti(traj: np.ndarray) -> str:
-    """KITTI odometry lines: the first 3 rows of each 4×4 pose, row-major, 12 numbers a line."""
-    return "".join(" ".join(f"{v:.9e}" for v in T[:3].reshape(-1)) + "\n" for T in traj)
-
-
-def format_tum(traj: np.ndarray, fps: float, comments: Sequence[str]) -> str:
-    """TUM lines ``timestamp tx ty tz qx qy qz qw`` (timestamp = frame index / fps) after ``#`` comments."""
-    lines = [f"# {c}\n" for c in comments]
-    for k, T in enumerate(traj):
-        q = quaternion_from_rotation(T[:3, :3])
-        lines.append(" ".join(f"{v:.9f}" for v in (k / fps, *T[:3, 3], *q)) + "\n")
-    return "".join(lines)
 
 
 def frames_from_split(data_root: str | os.PathLike, split_file: str | os.PathLike) -> list[tuple[str, Path]]:
@@ -334,6 +227,27 @@ def predict_trajectory(
     Returns:
         ``(names, traj)``: a name per frame and ``(N, 4, 4)`` float64 poses, ``traj[0] = I``.
     """
+    names, prev_mats, next_mats = predict_triplet_motions(
+        checkpoint, source, data_root, split_file, device, batch_size, use_ema, every, max_frames
+    )
+    return names, trajectory_from_motions(motions_from_triplets(prev_mats, next_mats))
+
+
+@torch.no_grad()
+def predict_triplet_motions(
+    checkpoint: str | os.PathLike,
+    source: str | os.PathLike | None = None,
+    data_root: str | os.PathLike | None = None,
+    split_file: str | os.PathLike | None = None,
+    device: str = "auto",
+    batch_size: int = 8,
+    use_ema: bool = True,
+    every: int = 1,
+    max_frames: int | None = None,
+) -> tuple[list[str], np.ndarray, np.ndarray]:
+    """The pose net's outputs of every triplet of the input (:func:`predict_trajectory`'s arguments):
+    ``(names, T_prev_tgt, T_next_tgt)``, the stacks :func:`~sfmdepth.trajectory.motions_from_triplets`
+    and :func:`~sfmdepth.trajectory.step_agreement` take."""
 
     if (source is None) == (split_file is None) or (split_file is None) != (data_root is None):
         raise ValueError("give an input (video or image folder), or --data and --split; not both")
@@ -363,8 +277,7 @@ def predict_trajectory(
     if len(names) < MIN_FRAMES:
         what = source if source is not None else split_file
         raise ValueError(f"{what} gave {len(names)} frame(s); a trajectory needs at least {MIN_FRAMES} (one triplet)")
-    traj = trajectory_from_motions(motions_from_triplets(np.stack(prev_mats), np.stack(next_mats)))
-    return names, traj
+    return names, np.stack(prev_mats), np.stack(next_mats)
 
 
 @torch.no_grad()
@@ -518,10 +431,16 @@ def poses(
         check_camera_height(camera_height, intrinsics)
         K_for = read_intrinsics(Path(intrinsics), camera)  # type: ignore[arg-type]
 
-    names, traj = predict_trajectory(
+    names, prev_mats, next_mats = predict_triplet_motions(
         checkpoint, source, data_root, split_file, device, batch_size, use_ema, every, max_frames
     )
-    meta = {"checkpoint": str(Path(checkpoint).resolve()), "weights": "ema" if use_ema else "raw"}
+    traj = trajectory_from_motions(motions_from_triplets(prev_mats, next_mats))
+    agreement = step_agreement(prev_mats, next_mats)
+    meta = {
+        "checkpoint": str(Path(checkpoint).resolve()),
+        "weights": "ema" if use_ema else "raw",
+        "step_agreement": agreement,
+    }
     scale_note = SCALE_NOTE
     if camera_height is not None:
         # The road planes hold the trajectory's direction of travel, as fit's (module docs).
@@ -562,4 +481,10 @@ def poses(
         scale_note = f"translations in {speed_note(doc)}"
         if fmt == "kitti":
             meta["metric_scale"] = doc
+    # Metres from the road are the depth's: the steps' disagreement is in the length. A speed's scale
+    # is fitted to the averaged steps themselves, so it is not.
+    warning = agreement_warning(agreement) if camera_height is not None else None
+    if warning is not None:
+        meta["step_agreement"] = {**agreement, "warning": warning}  # type: ignore[dict-item]
+        print(f"sfmdepth: warning: poses --camera-height: {warning}", file=sys.stderr)
     return write_trajectory(out, traj, names, fmt, DEFAULT_FPS if fps is None else fps, meta, scale_note)

@@ -12,6 +12,7 @@ world's true depth in tests/geometry/test_ground.py.
 from __future__ import annotations
 
 import json
+import types
 
 import numpy as np
 import pytest
@@ -271,6 +272,41 @@ def test_poses_camera_height_scales_the_translations_by_the_clip_scale(tmp_path,
     ]
     assert cli.main([*argv, "--camera-height", str(H_M), "--intrinsics", str(intr)]) == cli.EXIT_ERROR
     assert not (tmp_path / "w.txt").exists()
+
+
+def test_poses_camera_height_warns_when_the_pose_nets_two_estimates_disagree(
+    tmp_path, tiny_checkpoint, road_net, monkeypatch, capsys
+):
+    # A fake pose net: the camera drives 1.5 units a frame straight ahead, but every triplet's t+1
+    # output says 0.85 of that (its t-1 output is exact). The metres come from the road (the
+    # depth), so the trajectory's length inherits the disagreement: recorded and warned about
+    # (trajectory.step_agreement; the ratio 0.85 by construction).
+    def fake_net(img_tgt, img_srcs):
+        b = img_tgt.shape[0]
+        vec = torch.tensor([[[0.0, 0.0, 1.5, 0.0, 0.0, 0.0], [0.0, 0.0, -1.5 * 0.85, 0.0, 0.0, 0.0]]] * b)
+        return vec, None
+
+    monkeypatch.setattr(
+        poses_mod, "load_pose_model", lambda *a, **k: (fake_net, types.SimpleNamespace(height=32, width=64))
+    )
+    frames, intr = _frames(tmp_path, ("f0", "f1", "f2")), _intrinsics(tmp_path)
+    for i, name in enumerate(("f0", "f1", "f2")):  # six frames: three pairs with both estimates
+        (frames / f"g{i}.png").write_bytes((frames / f"{name}.png").read_bytes())
+    argv = [
+        "poses",
+        str(frames),
+        "--checkpoint",
+        str(tiny_checkpoint),
+        "--device",
+        "cpu",
+        "--out",
+        str(tmp_path / "m.txt"),
+    ]
+    assert cli.main([*argv, "--camera-height", str(H_M), "--intrinsics", str(intr)]) == 0
+    doc = json.loads((tmp_path / "m.txt.json").read_text())["step_agreement"]
+    assert doc["length_ratio"] == pytest.approx(0.85, rel=1e-6) and doc["pairs"] == 3
+    assert "15% shorter" in doc["warning"]
+    assert "poses --camera-height: the pose net's two estimates" in capsys.readouterr().err
 
 
 def test_poses_camera_height_planes_hold_the_trajectorys_direction_of_travel(
