@@ -17,7 +17,8 @@ and each frame keeps its own normal where that direction is not used (a standing
 camera, named in the record's ``travel``). ``infer --camera-height`` has no trajectory and keeps
 each frame's normal, so its scale of the same clip can differ by the planes' pitch. The pose net
 and the depth net are trained together on one scale (the depth warps the frames with the poses),
-so one factor serves both.
+so one factor serves both; the trajectory's length is then as good as the net's two estimates of
+each step agree, which the sidecar records (``step_agreement``) and ``--camera-height`` warns about.
 
 With ``--speed-from PATH`` (a KITTI OXTS folder or a ``time_s,speed_mps`` CSV) or ``--speed V``
 the scale is the median over the moving pairs of the distance the speed covers between two frames

@@ -68,6 +68,15 @@ def _nearest_rotation(M: np.ndarray) -> np.ndarray:
     return U @ D @ Vt
 
 
+def _estimates(T_prev_tgt: np.ndarray, T_next_tgt: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """The triplet outputs as estimates of ``T_{k+1←k}``, float64: ``fwd[j]`` of the pair
+    ``(j+1, j+2)`` (output 1 of the triplet at ``j+1``) and ``bwd[j]`` of the pair ``(j, j+1)``
+    (output 0 of the triplet at ``j+1``, inverted). Pair ``(k, k+1)`` has ``fwd[k−1]`` and ``bwd[k]``."""
+    if T_prev_tgt.shape != T_next_tgt.shape or T_prev_tgt.ndim != 3 or T_prev_tgt.shape[1:] != (4, 4):
+        raise ValueError(f"expected two (N-2, 4, 4) stacks, got {T_prev_tgt.shape} and {T_next_tgt.shape}")
+    return np.asarray(T_next_tgt, dtype=np.float64), _rigid_inverse(np.asarray(T_prev_tgt, dtype=np.float64))
+
+
 def motions_from_triplets(T_prev_tgt: np.ndarray, T_next_tgt: np.ndarray) -> np.ndarray:
     """``T_{k+1←k}`` for every consecutive pair from the triplet outputs (see the module docs).
 
@@ -78,13 +87,10 @@ def motions_from_triplets(T_prev_tgt: np.ndarray, T_next_tgt: np.ndarray) -> np.
     Returns:
         ``(N−1, 4, 4)`` float64; row ``k`` maps camera-``k`` points to camera ``k+1``.
     """
-    if T_prev_tgt.shape != T_next_tgt.shape or T_prev_tgt.ndim != 3 or T_prev_tgt.shape[1:] != (4, 4):
-        raise ValueError(f"expected two (N-2, 4, 4) stacks, got {T_prev_tgt.shape} and {T_next_tgt.shape}")
-    m = T_prev_tgt.shape[0]
+    fwd, bwd = _estimates(T_prev_tgt, T_next_tgt)
+    m = len(fwd)
     if m < 1:
         raise ValueError(f"a trajectory needs at least {MIN_FRAMES} frames (one triplet)")
-    fwd = T_next_tgt.astype(np.float64)  # pair (k, k+1) for k = 1 … N−2
-    bwd = _rigid_inverse(T_prev_tgt.astype(np.float64))  # pair (k−1, k) for k = 1 … N−2
     out = np.zeros((m + 1, 4, 4))
     out[0] = bwd[0]  # pair (0, 1): no triplet is centred at 0
     out[m] = fwd[m - 1]  # pair (N−2, N−1): none is centred at N−1
@@ -160,11 +166,9 @@ def step_agreement(T_prev_tgt: np.ndarray, T_next_tgt: np.ndarray) -> Optional[d
         range, and the median angle between the two directions of travel in degrees; ``None`` with
         fewer than :data:`AGREEMENT_MIN_PAIRS` such pairs (a clip of 3 frames, a standing camera).
     """
-    if T_prev_tgt.shape != T_next_tgt.shape or T_prev_tgt.ndim != 3 or T_prev_tgt.shape[1:] != (4, 4):
-        raise ValueError(f"expected two (N-2, 4, 4) stacks, got {T_prev_tgt.shape} and {T_next_tgt.shape}")
-    # Pair (k, k+1), k = 1 … N−3: T_next of the triplet centred at k, inverted T_prev of the one at k+1.
-    fwd = np.asarray(T_next_tgt, dtype=np.float64)[:-1, :3, 3]
-    bwd = _rigid_inverse(np.asarray(T_prev_tgt, dtype=np.float64)[1:])[:, :3, 3]
+    fwd_all, bwd_all = _estimates(T_prev_tgt, T_next_tgt)
+    # The pairs (k, k+1) with both, k = 1 … N−3: fwd[k−1] and bwd[k].
+    fwd, bwd = fwd_all[:-1, :3, 3], bwd_all[1:, :3, 3]
     len_f, len_b = np.linalg.norm(fwd, axis=1), np.linalg.norm(bwd, axis=1)
     if len(len_f) == 0:
         return None
