@@ -13,6 +13,9 @@ the median of ``s_f`` over a window of neighbouring frames::
         --json /tmp/per-frame.json
 
 Frames trained on are scored (``fit`` gives depth of its own clip; README "Depth for your video").
+``--gt-depth camera`` scores against the camera's depth instead of the legacy LiDAR forward
+distance, which is about 0.27 m deeper (the velodyne sits behind the cameras): the reference for
+metres (``docs/studies.md``, "The LiDAR's depth is not the camera's").
 """
 
 from __future__ import annotations
@@ -51,7 +54,9 @@ def frame_factors(doc: dict, window: int | None) -> dict[str, float]:
 
 
 def main() -> int:
-    args = fit_clips.finished_fits_parser(__doc__).parse_args()
+    ap = fit_clips.finished_fits_parser(__doc__)
+    ap.add_argument("--gt-depth", choices=("lidar", "camera"), default="lidar", help="kitti-eval's --gt-depth")
+    args = ap.parse_args()
     import warpcore.kitti
 
     from sfmdepth.evaluation import frames_as_predictions, regions_root
@@ -78,9 +83,9 @@ def main() -> int:
                     np.save(scaled / f"{name}_depth.npy", (d * np.float32(factor)).astype(d.dtype))
                 frames_as_predictions(scaled, split, Path(tmp) / f"{kind}-pred")
                 rep = warpcore.kitti.evaluate(Path(tmp) / f"{kind}-pred", root, split=split, pred_kind="depth",
-                                              regions=regions, median=median)  # fmt: skip
+                                              regions=regions, median=median, gt_depth=args.gt_depth)  # fmt: skip
                 ratios = [im["ratio"] for im in warpcore.kitti.evaluate(
-                    Path(tmp) / f"{kind}-pred", root, split=split, pred_kind="depth", median=True)["per_image"]]  # fmt: skip
+                    Path(tmp) / f"{kind}-pred", root, split=split, pred_kind="depth", median=True, gt_depth=args.gt_depth)["per_image"]]  # fmt: skip
                 return {"abs_rel": rep["abs_rel"], "a1": rep["a1"], "lidar_over_pred": float(np.median(ratios)),
                         "ratio_spread": float(np.std(ratios) / np.mean(ratios))}  # fmt: skip
 

@@ -167,6 +167,44 @@ def eigen3(kitti_sample: Path, tmp_path_factory: pytest.TempPathFactory) -> tupl
     return split, gt
 
 
+def test_lidar_depth_is_deeper_than_the_camera_and_the_scale_report_says_so(
+    kitti_sample: Path, eigen3: tuple[Path, Path], tmp_path: Path, capfd: pytest.CaptureFixture[str]
+) -> None:
+    # A prediction equal to the camera's depth w at every scored pixel is a right metric depth.
+    # Against camera ground truth its scale ratio median(gt)/median(pred) is exactly 1. Against
+    # the legacy LiDAR ground truth (x_velo, the default) it is above 1: the velodyne sits 0.27 m
+    # behind the cameras (calib_velo_to_cam.txt T_z = -0.2718), so x_velo - w is that offset on
+    # every point to within 2 cm (the small rotations between the LiDAR's and the rectified
+    # camera's axes, and w's own P[2,3] of 3 mm), and the ratio is 1 + 0.27 m over the scene's
+    # median depth. The printed scale report says which ground truth it measured.
+    split, _ = eigen3
+    t_z = float((kitti_sample / "2011_09_26/calib_velo_to_cam.txt").read_text().split("T:")[1].split()[2])
+    assert t_z == pytest.approx(-0.2718, abs=1e-4)
+    preds = []
+    for line in split.read_text().splitlines():
+        velo = kitti_sample / DRIVE_13 / "velodyne_points/data" / f"{int(line.split()[1]):010d}.bin"
+        cam = kitti.gt_depth_from_velodyne(velo, kitti_sample / "2011_09_26", 2, gt_depth="camera")
+        lid = kitti.gt_depth_from_velodyne(velo, kitti_sample / "2011_09_26", 2, gt_depth="lidar")
+        both = (cam > 0) & (lid > 0)
+        assert np.array_equal(cam > 0, lid > 0)  # the same projected pixels, another stored value
+        assert np.median(lid[both] - cam[both]) == pytest.approx(-t_z, abs=0.02)
+        preds.append(np.where(cam > 0, cam, 10.0).astype(np.float32))
+    pred = tmp_path / "pred.npy"
+    np.save(pred, np.stack(preds))
+    common = ["eval", "--pred", str(pred), "--gt", str(kitti_sample), "--split", str(split)]
+    common += ["--pred-kind", "depth", "--no-median", "--crop", "none"]
+    camera = kitti.evaluate(pred, kitti_sample, split=split, pred_kind="depth", median=False, crop="none",
+                            gt_depth="camera")  # fmt: skip
+    assert camera["scale_ratios"]["median"] == pytest.approx(1.0, abs=1e-6) and camera["abs_rel"] < 1e-6
+    lidar = kitti.evaluate(pred, kitti_sample, split=split, pred_kind="depth", median=False, crop="none")
+    depth = np.median(np.concatenate([p[p != 10.0] for p in preds]))
+    assert lidar["scale_ratios"]["median"] == pytest.approx(1.0 - t_z / depth, rel=0.02)
+    assert kitti.main(common) == 0
+    assert "about 0.27 m deeper than the camera's depth" in capfd.readouterr().out
+    assert kitti.main(common + ["--gt-depth", "camera"]) == 0
+    assert "deeper than the camera" not in capfd.readouterr().out
+
+
 def test_exported_gt_is_plain_numpy(kitti_sample: Path, eigen3: tuple[Path, Path]) -> None:
     split, gt = eigen3
     maps = kitti.load_exported_gt(gt)

@@ -73,6 +73,9 @@ pub fn text_block(report: &EvalReport) -> String {
     }
     if let Some(s) = &report.scale_ratios {
         out.push_str(&scale_line(s));
+        if report.ground_truth.gt_depth == Some(GtDepth::Lidar) {
+            out.push_str(LIDAR_DEPTH_NOTE);
+        }
     }
     if let Some(regions) = &report.regions {
         out.push_str(&region_table(report, regions));
@@ -80,6 +83,14 @@ pub fn text_block(report: &EvalReport) -> String {
     out.push_str(&protocol_lines(report));
     out
 }
+
+/// Printed under the scale line when the ground truth stores the LiDAR's forward distance: KITTI's
+/// velodyne sits 0.27 m behind the cameras (`calib_velo_to_cam.txt`, `T_z`), so `x_velo` is about
+/// 0.27 m more than the camera's depth `w` and a metric depth that is right in the camera's frame
+/// scores `med` above 1 by about 0.27 m over the scene's depth (3 % at 9 m).
+const LIDAR_DEPTH_NOTE: &str = "kitti-eval scale: the ground truth is the LiDAR's forward distance \
+     (--gt-depth lidar, the legacy default), about 0.27 m deeper than the camera's depth: a right metric \
+     depth scores med above 1 by about 0.27 m over the scene's depth; --gt-depth camera measures metres\n";
 
 /// The `kitti-eval scale:` line of [`text_block`] (without median scaling): the per-frame ratios
 /// `median(gt)/median(pred)` summarised with monodepth2's three decimals, `-` where undefined.
