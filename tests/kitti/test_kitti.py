@@ -180,7 +180,7 @@ def test_lidar_depth_is_deeper_than_the_camera_and_the_scale_report_says_so(
     split, _ = eigen3
     t_z = float((kitti_sample / "2011_09_26/calib_velo_to_cam.txt").read_text().split("T:")[1].split()[2])
     assert t_z == pytest.approx(-0.2718, abs=1e-4)
-    preds = []
+    preds, depths = [], []
     for line in split.read_text().splitlines():
         velo = kitti_sample / DRIVE_13 / "velodyne_points/data" / f"{int(line.split()[1]):010d}.bin"
         cam = kitti.gt_depth_from_velodyne(velo, kitti_sample / "2011_09_26", 2, gt_depth="camera")
@@ -189,6 +189,7 @@ def test_lidar_depth_is_deeper_than_the_camera_and_the_scale_report_says_so(
         assert np.array_equal(cam > 0, lid > 0)  # the same projected pixels, another stored value
         assert np.median(lid[both] - cam[both]) == pytest.approx(-t_z, abs=0.02)
         preds.append(np.where(cam > 0, cam, 10.0).astype(np.float32))
+        depths.append(cam[both])
     pred = tmp_path / "pred.npy"
     np.save(pred, np.stack(preds))
     common = ["eval", "--pred", str(pred), "--gt", str(kitti_sample), "--split", str(split)]
@@ -197,7 +198,7 @@ def test_lidar_depth_is_deeper_than_the_camera_and_the_scale_report_says_so(
                             gt_depth="camera")  # fmt: skip
     assert camera["scale_ratios"]["median"] == pytest.approx(1.0, abs=1e-6) and camera["abs_rel"] < 1e-6
     lidar = kitti.evaluate(pred, kitti_sample, split=split, pred_kind="depth", median=False, crop="none")
-    depth = np.median(np.concatenate([p[p != 10.0] for p in preds]))
+    depth = np.median(np.concatenate(depths))
     assert lidar["scale_ratios"]["median"] == pytest.approx(1.0 - t_z / depth, rel=0.02)
     assert kitti.main(common) == 0
     assert "about 0.27 m deeper than the camera's depth" in capfd.readouterr().out
